@@ -1,0 +1,110 @@
+"""The per-step state message: what one control step did (recorded, plotted, exported)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+SCHEMA_NAME = "mmteleop.State"
+"""MCAP schema name of :class:`StepState` messages."""
+SCHEMA_VERSION = 1
+"""Version of the state message and recording layout; bumped on incompatible change."""
+STATE_TOPIC = "/mmteleop/state"
+"""MCAP topic of the state messages."""
+
+_VECTOR_FIELDS: dict[str, int] = {
+    "p_world_target": 3,
+    "q_world_target": 4,
+    "p_world_ee": 3,
+    "q_world_ee": 4,
+    "e_p": 3,
+    "e_o": 3,
+    "base": 3,
+    "q": 8,
+    "dq": 8,
+}
+_SCALAR_FIELDS = ("t", "eps", "v_x", "omega", "v_y")
+
+
+def _vec(n: int) -> Any:
+    return field(default_factory=lambda: np.zeros(n))
+
+
+@dataclass(frozen=True)
+class StepState:
+    """State after one control step. SI units, radians, quaternions ``(w, x, y, z)``.
+
+    Attributes:
+        t: Simulated time [s].
+        eps: The weighting variable ``epsilon`` in [0, 1] used for this step.
+        p_world_target: Desired operating-end position ``x_rd`` in the world frame [m], (3,).
+        q_world_target: Desired orientation, unit quaternion wxyz, (4,).
+        p_world_ee: Operating-end position ``x_r`` in the world frame [m], (3,).
+        q_world_ee: Operating-end orientation, unit quaternion wxyz, (4,).
+        e_p: Position error ``x_rd - x_r`` (eq. 18), world frame [m], (3,).
+        e_o: Vector part ``e_v`` of the quaternion error (eq. 20), (3,).
+        base: Platform pose ``q_M = (x, y, phi)`` (eq. 3) [m, m, rad], (3,).
+        v_x: Commanded forward velocity of the platform [m/s].
+        omega: Commanded yaw rate of the platform [rad/s].
+        v_y: Lateral slip velocity applied this step (eq. 4), a disturbance [m/s].
+        q: Arm joint positions ``q_1 .. q_8`` [rad], (8,).
+        dq: Commanded arm joint velocities [rad/s], (8,).
+    """
+
+    t: float = 0.0
+    eps: float = 0.0
+    p_world_target: np.ndarray = _vec(3)
+    q_world_target: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    p_world_ee: np.ndarray = _vec(3)
+    q_world_ee: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    e_p: np.ndarray = _vec(3)
+    e_o: np.ndarray = _vec(3)
+    base: np.ndarray = _vec(3)
+    v_x: float = 0.0
+    omega: float = 0.0
+    v_y: float = 0.0
+    q: np.ndarray = _vec(8)
+    dq: np.ndarray = _vec(8)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """Plain-JSON form: floats and lists of floats, keyed by attribute name."""
+        out: dict[str, Any] = {name: float(getattr(self, name)) for name in _SCALAR_FIELDS}
+        for name in _VECTOR_FIELDS:
+            out[name] = [float(v) for v in getattr(self, name)]
+        return out
+
+    @classmethod
+    def from_json_dict(cls, data: dict[str, Any]) -> StepState:
+        """Inverse of :meth:`to_json_dict`.
+
+        Raises:
+            ValueError: a field is missing or has the wrong length or type.
+        """
+        try:
+            kwargs: dict[str, Any] = {name: float(data[name]) for name in _SCALAR_FIELDS}
+            for name, n in _VECTOR_FIELDS.items():
+                arr = np.asarray(data[name], dtype=float)
+                if arr.shape != (n,):
+                    raise ValueError(f"field {name!r} must have {n} numbers, got {arr.shape}")
+                kwargs[name] = arr
+        except KeyError as exc:
+            raise ValueError(f"state message misses field {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"bad state message: {exc}") from None
+        return cls(**kwargs)
+
+
+def state_json_schema() -> dict[str, Any]:
+    """JSON Schema (draft 2020-12) of :meth:`StepState.to_json_dict`, for the MCAP schema record."""
+    props: dict[str, Any] = {name: {"type": "number"} for name in _SCALAR_FIELDS}
+    for name, n in _VECTOR_FIELDS.items():
+        props[name] = {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": SCHEMA_NAME,
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+    }
