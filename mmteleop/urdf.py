@@ -77,7 +77,8 @@ def _joint(name: str, kind: str, parent: str, child: str, T: np.ndarray | None,
     if limit is not None:
         lo, hi, vel = limit
         lines.append(
-            f'    <limit lower="{_fmt(lo)}" upper="{_fmt(hi)}" effort="100" velocity="{_fmt(vel)}"/>'
+            f'    <limit lower="{_fmt(lo)}" upper="{_fmt(hi)}" effort="100"'
+            f' velocity="{_fmt(vel)}"/>'
         )
     lines.append("  </joint>")
     return "\n".join(lines)

@@ -1,0 +1,155 @@
+"""Kinematic model of the mobile manipulator (eqs. 1-8) on Pinocchio.
+
+The Pinocchio model (from the URDF) has 11 coordinates ``q = [x, y, phi, q_1 .. q_8]``
+(eq. 2 and 3). The controller works with the 10 *inputs*
+``eta = [v_x, omega, qdot_1 .. qdot_8]``: the platform's columns of the Jacobian are
+mapped through ``S(q_M)`` of eq. 5, and the lateral slip ``v_y`` (eq. 4, ``A(q_M)`` of
+eq. 6) is not an input but a disturbance the simulation may add.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from mmteleop.params import DEFAULT_URDF_PATH, RobotParams, default_params
+from mmteleop.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME
+
+N_Q = 11
+"""Pinocchio configuration size: ``x, y, phi`` and 8 arm joints."""
+N_INPUTS = 10
+"""Number of inputs ``eta = [v_x, omega, qdot_1 .. qdot_8]``."""
+PLATFORM_INPUTS = slice(0, 2)
+"""Indices of the platform inputs ``v_x, omega`` in ``eta``."""
+ARM_INPUTS = slice(2, 10)
+"""Indices of the arm inputs ``qdot_1 .. qdot_8`` in ``eta``."""
+
+
+def platform_matrix_S(phi: float, a: float) -> np.ndarray:
+    """``S(q_M)`` of eq. 5: ``qdot_M = S v`` for ``v = [v_x, omega]``, shape (3, 2)."""
+    c, s = np.cos(phi), np.sin(phi)
+    return np.array([[c, -a * s], [s, a * c], [0.0, 1.0]])
+
+
+def platform_matrix_A(phi: float) -> np.ndarray:
+    """``A(q_M)`` of eq. 6: the direction of the lateral slip ``v_y``, shape (3,)."""
+    return np.array([-np.sin(phi), np.cos(phi), 0.0])
+
+
+@dataclass(frozen=True)
+class EEKinematics:
+    """Operating-end pose and Jacobians in input space at one configuration.
+
+    Attributes:
+        p_world_ee: Position of the operating end in the world frame [m], shape (3,).
+        R_world_ee: Orientation of the operating end, rotation matrix, shape (3, 3).
+        J_p: Position Jacobian ``d p_world_ee / d eta``, world frame, shape (3, 10),
+            [m/s] per input.
+        J_o: Angular Jacobian, world frame (``omega_world = J_o eta``), shape (3, 10),
+            [rad/s] per input.
+    """
+
+    p_world_ee: np.ndarray
+    R_world_ee: np.ndarray
+    J_p: np.ndarray
+    J_o: np.ndarray
+
+
+class MobileManipulator:
+    """The skid-steer platform plus 8-joint arm, loaded from a URDF into Pinocchio.
+
+    Args:
+        urdf_path: URDF of the robot; defaults to the embedded ``assets/mm_robot.urdf``.
+        params: Robot parameters; only ``a`` (eq. 5) is used here. Defaults to the
+            embedded ``assets/robot.toml``.
+    """
+
+    def __init__(
+        self, urdf_path: str | Path | None = None, params: RobotParams | None = None
+    ) -> None:
+        self.urdf_path = Path(urdf_path) if urdf_path is not None else DEFAULT_URDF_PATH
+        self.params = params if params is not None else default_params()
+        self.model = pin.buildModelFromUrdf(str(self.urdf_path))
+        self.data = self.model.createData()
+        names = tuple(self.model.names[1:])
+        expected = BASE_JOINTS + ARM_JOINTS
+        if names != expected or self.model.nq != N_Q or self.model.nv != N_Q:
+            raise ValueError(
+                f"{self.urdf_path}: expected joints {expected} with nq = nv = {N_Q}, got {names}"
+            )
+        if not self.model.existFrame(EE_FRAME):
+            raise ValueError(f"{self.urdf_path}: no frame named {EE_FRAME!r}")
+        self.ee_frame_id = self.model.getFrameId(EE_FRAME)
+        self.joint_names: tuple[str, ...] = names
+        self.arm_lower = np.array(self.model.lowerPositionLimit[3:])
+        self.arm_upper = np.array(self.model.upperPositionLimit[3:])
+
+    @property
+    def a(self) -> float:
+        """Offset ``a`` of eq. 5 [m]."""
+        return self.params.a
+
+    def input_matrix(self, q: np.ndarray) -> np.ndarray:
+        """``qdot = T(q) eta``: ``blockdiag(S(q_M), I_8)`` of eqs. 4-7, shape (11, 10)."""
+        T = np.zeros((N_Q, N_INPUTS))
+        T[:3, :2] = platform_matrix_S(q[2], self.a)
+        T[3:, 2:] = np.eye(8)
+        return T
+
+    def kinematics(self, q: np.ndarray) -> EEKinematics:
+        """Pose and input-space Jacobians of the operating end.
+
+        Args:
+            q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
+        """
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, self.ee_frame_id)
+        J = pin.getFrameJacobian(model, data, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
+        # Map the platform's generalised velocities (xdot, ydot, phidot) through S (eq. 5).
+        c, s, a = np.cos(q[2]), np.sin(q[2]), self.a
+        J_eta = np.empty((6, N_INPUTS))
+        J_eta[:, 0] = c * J[:, 0] + s * J[:, 1]
+        J_eta[:, 1] = -a * s * J[:, 0] + a * c * J[:, 1] + J[:, 2]
+        J_eta[:, 2:] = J[:, 3:]
+        oMf = data.oMf[self.ee_frame_id]
+        return EEKinematics(
+            p_world_ee=np.array(oMf.translation),
+            R_world_ee=np.array(oMf.rotation),
+            J_p=J_eta[:3],
+            J_o=J_eta[3:],
+        )
+
+    def ee_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Operating-end position (3,) [m] and rotation matrix (3, 3) in the world frame."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        oMf = self.data.oMf[self.ee_frame_id]
+        return np.array(oMf.translation), np.array(oMf.rotation)
+
+    def integrate(self, q: np.ndarray, eta: np.ndarray, v_y: float, dt: float) -> np.ndarray:
+        """Configuration after applying ``eta`` and slip ``v_y`` for ``dt`` seconds (eq. 4).
+
+        The platform uses the heading at mid-step (second-order accurate for a
+        constant ``omega``); the arm integrates ``qdot`` directly.
+
+        Args:
+            q: Configuration, shape (11,).
+            eta: Inputs ``[v_x, omega, qdot_1 .. qdot_8]``, shape (10,).
+            v_y: Lateral slip velocity [m/s].
+            dt: Time step [s].
+
+        Returns:
+            The new configuration, shape (11,).
+        """
+        v_x, omega = eta[0], eta[1]
+        phi_mid = q[2] + 0.5 * omega * dt
+        c, s = np.cos(phi_mid), np.sin(phi_mid)
+        out = q.copy()
+        out[0] += (c * v_x - self.a * s * omega - s * v_y) * dt
+        out[1] += (s * v_x + self.a * c * omega + c * v_y) * dt
+        out[2] += omega * dt
+        out[3:] += eta[2:] * dt
+        return out

@@ -1,0 +1,68 @@
+"""Unit quaternions (``w, x, y, z``) and the orientation error of eqs. 20-21."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """``S_o(v)`` of eq. 21: ``skew(v) @ u == cross(v, u)``, shape (3, 3)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, with ``w >= 0``, shape (4,)."""
+    x, y, z, w = pin.Quaternion(np.asarray(R, dtype=float)).coeffs()
+    q = np.array([w, x, y, z])
+    q /= np.linalg.norm(q)
+    return -q if q[0] < 0.0 else q
+
+
+def matrix_from_quat(q_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion ``(w, x, y, z)`` (normalised first), shape (3, 3)."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_multiply(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Hamilton product ``q1 * q2`` of quaternions ``(w, x, y, z)``, shape (4,)."""
+    w1, v1 = q1[0], np.asarray(q1[1:])
+    w2, v2 = q2[0], np.asarray(q2[1:])
+    return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+
+
+def orientation_error(q_current: np.ndarray, q_desired: np.ndarray) -> tuple[float, np.ndarray]:
+    """Quaternion orientation error of eq. 20, taking the shorter rotation.
+
+    With ``q = (r, v)`` the current and ``q_d = (r_d, v_d)`` the desired orientation,
+
+    ``e_r = r r_d + v^T v_d``,  ``e_v = r v_d - r_d v - S_o(v) v_d``.
+
+    This is the quaternion ``q^{-1} * q_d``: the rotation from the current to the
+    desired orientation *expressed in the operating end's own frame*, so ``e_v`` must
+    be paired with the angular Jacobian in that frame (see docs/paper-departures.md).
+    ``q`` and ``-q`` describe the same orientation; when ``e_r < 0`` the error is
+    negated so that it describes the shorter of the two rotations (``e_r >= 0``).
+
+    Args:
+        q_current: Current orientation ``(w, x, y, z)``, unit norm, shape (4,).
+        q_desired: Desired orientation ``(w, x, y, z)``, unit norm, shape (4,).
+
+    Returns:
+        ``(e_r, e_v)``: the scalar part in [0, 1] and the vector part, shape (3,),
+        with ``e_r**2 + |e_v|**2 == 1``.
+    """
+    r, v = float(q_current[0]), np.asarray(q_current[1:], dtype=float)
+    r_d, v_d = float(q_desired[0]), np.asarray(q_desired[1:], dtype=float)
+    e_r = r * r_d + float(v @ v_d)
+    e_v = r * v_d - r_d * v - np.cross(v, v_d)
+    if e_r < 0.0:
+        return -e_r, -e_v
+    return e_r, e_v
