@@ -1,0 +1,904 @@
+"""Live teleoperation in the browser: ``mmteleop serve``.
+
+A thin layer wiring library objects to viser: the :class:`~mmteleop.loop.ControlLoop`
+runs the controller on its own thread; this module draws its latest state at a steady
+display rate and turns browser events into validated loop inputs. One browser at a
+time is the operator (:class:`~mmteleop.loop.OperatorSeat`); everyone else watches
+with disabled inputs that the server ignores anyway.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+import viser
+import viser.uplot
+from viser.extras import ViserUrdf
+
+from mmteleop.loop import (
+    ControlLoop,
+    HistorySnapshot,
+    OperatorSeat,
+    RecordingStatus,
+)
+from mmteleop.state import StepState
+from mmteleop.weighting import section_activation
+
+logger = logging.getLogger(__name__)
+
+PLATFORM_RGB = (31, 119, 180)
+"""Colour of the platform (velocities, trail, activation)."""
+ARM_RGB = (255, 127, 14)
+"""Colour of the arm (joint velocities, end-effector trail, activation)."""
+FROZEN_RGB = (185, 185, 190)
+"""Colour of a frozen section."""
+_BACKGROUND_RGB = np.array([240.0, 240.0, 240.0])
+_AXIS_RGB = ("#d62728", "#2ca02c", "#1f77b4")
+_JOINT_RGB = (
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+)
+_FILE_NAME_RE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+# --------------------------------------------------------------------------------------
+# Shared scene and plots (also used by the replay app)
+# --------------------------------------------------------------------------------------
+
+
+def _mix(rgb: Sequence[int], activation: float) -> tuple[int, int, int]:
+    a = min(1.0, max(0.0, float(activation)))
+    out = np.asarray(FROZEN_RGB, float) * (1.0 - a) + np.asarray(rgb, float) * a
+    return (int(out[0]), int(out[1]), int(out[2]))
+
+
+def _fading_segments(
+    points: np.ndarray, t: np.ndarray, rgb: Sequence[int], window: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Line segments through ``points`` coloured from ``rgb`` (new) to background (old)."""
+    seg = np.stack([points[:-1], points[1:]], axis=1)
+    age = np.clip((t[-1] - t) / max(window, 1e-6), 0.0, 1.0) * 0.9
+    cols = np.asarray(rgb, float)[None, :] * (1.0 - age[:, None]) + _BACKGROUND_RGB * age[:, None]
+    cols = np.stack([cols[:-1], cols[1:]], axis=1)
+    return seg.astype(np.float32), np.clip(cols, 0, 255).astype(np.uint8)
+
+
+class RobotScene:
+    """The 3D scene: ground grid, robot (URDF), target frame, fading trails and the
+    activation tint of the platform and the arm.
+
+    Args:
+        server: The viser server (scene shared by all clients).
+        urdf_path: URDF of the robot.
+        joint_names: Names of the 11 configuration entries ``[x, y, phi, q1..q8]``.
+        trail_seconds: Age at which trails have faded out [s].
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        urdf_path: Path,
+        joint_names: Sequence[str],
+        trail_seconds: float = 20.0,
+    ) -> None:
+        self.server = server
+        self.trail_seconds = trail_seconds
+        scene = server.scene
+        scene.add_grid(
+            "/ground", width=12.0, height=12.0, cell_size=0.25, section_size=1.0,
+            plane="xy", position=(0.0, 0.0, -0.001), infinite_grid=True, fade_distance=30.0,
+        )
+        scene.add_frame("/world_axes", axes_length=0.25, axes_radius=0.008)
+        self.urdf = ViserUrdf(server, urdf_or_path=Path(urdf_path), root_node_name="/robot")
+        names = list(joint_names)
+        self._cfg_index = np.array([names.index(n) for n in self.urdf.get_actuated_joint_names()])
+        # Independent kinematics for the display thread (never touches the loop's model).
+        self._pin_model = pin.buildModelFromUrdf(str(urdf_path))
+        self._pin_data = self._pin_model.createData()
+        self._pin_index = np.array([names.index(n) for n in self._pin_model.names[1:]])
+
+        self.target = scene.add_frame(
+            "/target", axes_length=0.16, axes_radius=0.009, origin_radius=0.022,
+            origin_color=(220, 40, 40),
+        )
+        scene.add_label("/target/label", "target", position=(0.0, 0.0, 0.07),
+                        font_screen_scale=0.8)
+        self.error_line = scene.add_line_segments(
+            "/error_line", points=np.zeros((1, 2, 3)), colors=(220, 40, 40), thickness=0.006,
+        )
+        empty = np.zeros((1, 2, 3), dtype=np.float32)
+        self.platform_trail = scene.add_line_segments(
+            "/trails/platform", points=empty, colors=PLATFORM_RGB, thickness=0.018, visible=False,
+        )
+        self.ee_trail = scene.add_line_segments(
+            "/trails/ee", points=empty, colors=ARM_RGB, thickness=0.012, visible=False,
+        )
+        ring = trimesh.creation.annulus(r_min=0.50, r_max=0.58, height=0.012, sections=64)
+        self.platform_halo = scene.add_mesh_simple(
+            "/activation/platform", vertices=ring.vertices, faces=ring.faces,
+            color=PLATFORM_RGB, opacity=0.85, position=(0.0, 0.0, 0.008),
+        )
+        ball = trimesh.creation.icosphere(subdivisions=2, radius=0.06)
+        n_arm = len(names) - 3
+        self.arm_joints = scene.add_batched_meshes_simple(
+            "/activation/arm", vertices=ball.vertices, faces=ball.faces,
+            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n_arm, 1)),
+            batched_positions=np.zeros((n_arm, 3)), batched_colors=ARM_RGB, opacity=0.55,
+        )
+        self._last_tint: tuple[tuple[int, int, int], tuple[int, int, int]] | None = None
+
+    def update(
+        self,
+        state: StepState,
+        activation: tuple[float, float],
+        target: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """Pose the robot, the target and the tint (call inside ``server.atomic()``)."""
+        cfg = np.concatenate([state.base, state.q])
+        self.urdf.update_cfg(cfg[self._cfg_index])
+        p_t, q_t = target if target is not None else (state.p_world_target, state.q_world_target)
+        self.target.position = tuple(float(v) for v in p_t)
+        self.target.wxyz = tuple(float(v) for v in q_t)
+        self.error_line.points = np.array([[state.p_world_ee, p_t]], dtype=np.float32)
+
+        q_pin = cfg[self._pin_index]
+        pin.forwardKinematics(self._pin_model, self._pin_data, q_pin)
+        joints = np.array([self._pin_data.oMi[j].translation for j in range(4, 12)])
+        self.arm_joints.batched_positions = joints.astype(np.float32)
+        self.platform_halo.position = (float(state.base[0]), float(state.base[1]), 0.008)
+        tint = (_mix(PLATFORM_RGB, activation[0]), _mix(ARM_RGB, activation[1]))
+        if tint != self._last_tint:
+            self._last_tint = tint
+            self.platform_halo.color = tint[0]
+            self.arm_joints.batched_colors = np.array(tint[1], dtype=np.uint8)
+
+    def update_trails(self, snap: HistorySnapshot) -> None:
+        """Redraw the platform and end-effector paths, fading by age."""
+        if len(snap) < 2:
+            self.platform_trail.visible = False
+            self.ee_trail.visible = False
+            return
+        base = np.column_stack([snap.base[:, :2], np.full(len(snap), 0.01)])
+        pts, cols = _fading_segments(base, snap.t, PLATFORM_RGB, self.trail_seconds)
+        self.platform_trail.points, self.platform_trail.colors = pts, cols
+        pts, cols = _fading_segments(snap.p_ee, snap.t, ARM_RGB, self.trail_seconds)
+        self.ee_trail.points, self.ee_trail.colors = pts, cols
+        self.platform_trail.visible = True
+        self.ee_trail.visible = True
+
+
+@dataclass(frozen=True)
+class _PlotSpec:
+    title: str
+    labels: tuple[str, ...]
+    colors: tuple[str, ...]
+    extract: Callable[[HistorySnapshot], tuple[np.ndarray, ...]]
+    floor: float  # smallest half-range of the y axis
+    fixed: tuple[float, float] | None = None
+
+
+def _nice_ceil(x: float) -> float:
+    if x <= 0.0 or not math.isfinite(x):
+        return 1.0
+    e = 10.0 ** math.floor(math.log10(x))
+    for m in (1.0, 2.0, 2.5, 5.0, 10.0):
+        if x <= m * e:
+            return m * e
+    return 10.0 * e  # pragma: no cover
+
+
+PLOTS: tuple[_PlotSpec, ...] = (
+    _PlotSpec(
+        "Position error e_p [m]", ("e_x", "e_y", "e_z"), _AXIS_RGB,
+        lambda s: (s.e_p[:, 0], s.e_p[:, 1], s.e_p[:, 2]), 0.05,
+    ),
+    _PlotSpec(
+        "Orientation error e_v", ("e_vx", "e_vy", "e_vz"), _AXIS_RGB,
+        lambda s: (s.e_o[:, 0], s.e_o[:, 1], s.e_o[:, 2]), 0.05,
+    ),
+    _PlotSpec(
+        "Platform: v_x [m/s], ω [rad/s], slip v_y [m/s]", ("v_x", "ω", "v_y"),
+        ("#1f77b4", "#9467bd", "#7f7f7f"), lambda s: (s.v_x, s.omega, s.v_y), 0.1,
+    ),
+    _PlotSpec(
+        "Arm joint velocities [rad/s]", tuple(f"q̇{k}" for k in range(1, 9)), _JOINT_RGB,
+        lambda s: tuple(s.dq[:, k] for k in range(8)), 0.1,
+    ),
+    _PlotSpec("Weighting ε", ("ε",), ("#444444",), lambda s: (s.eps,), 1.0, (-0.02, 1.02)),
+)
+
+
+class PlotPanel:
+    """Live uPlot charts of the windowed history (numeric x axis: simulated time [s]).
+
+    Args:
+        gui: Where to add the charts (``server.gui``: shared by all clients).
+        height: Height of each chart [px].
+        window: Width of the time axis [s].
+    """
+
+    def __init__(self, gui: viser.GuiApi, height: int = 150, window: float = 20.0) -> None:
+        self.window = float(window)
+        self._handles: list[viser.GuiUplotHandle] = []
+        empty = np.zeros(1)
+        for spec in PLOTS:
+            series: list[viser.uplot.Series] = [viser.uplot.Series(label="t [s]")]
+            series += [
+                viser.uplot.Series(label=lab, stroke=col, width=1.5)
+                for lab, col in zip(spec.labels, spec.colors)
+            ]
+            rng = spec.fixed or (-spec.floor, spec.floor)
+            handle = gui.add_uplot(
+                data=(empty, *[empty for _ in spec.labels]),
+                series=tuple(series),
+                title=spec.title,
+                scales={
+                    "x": viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)),
+                    "y": viser.uplot.Scale(auto=False, range=rng),
+                },
+                legend=viser.uplot.Legend(show=True),
+                cursor=viser.uplot.Cursor(show=True),
+                height=height,
+                padding=(12, 12, 0, 0),
+            )
+            self._handles.append(handle)
+
+    def update(self, snap: HistorySnapshot) -> None:
+        """Show ``snap`` (oldest first)."""
+        if len(snap) == 0:
+            return
+        t_end = float(snap.t[-1])
+        x_range = (max(float(snap.t[0]), t_end - self.window), max(t_end, self.window))
+        x_range = (min(x_range[0], x_range[1] - self.window), x_range[1])
+        for spec, handle in zip(PLOTS, self._handles):
+            ys = spec.extract(snap)
+            if spec.fixed is None:
+                peak = max(float(np.max(np.abs(y))) for y in ys)
+                half = max(spec.floor, _nice_ceil(1.1 * peak))
+                y_range = (-half, half)
+            else:
+                y_range = spec.fixed
+            handle.scales = {
+                "x": viser.uplot.Scale(time=False, auto=False, range=x_range),
+                "y": viser.uplot.Scale(auto=False, range=y_range),
+            }
+            handle.data = (snap.t, *[np.asarray(y, float) for y in ys])
+
+    @property
+    def handles(self) -> list[viser.GuiUplotHandle]:
+        """The chart handles."""
+        return list(self._handles)
+
+
+def format_bytes(n: int) -> str:
+    """``1234567`` -> ``'1.2 MB'``."""
+    size = float(n)
+    for unit in ("B", "kB", "MB", "GB"):
+        if size < 1000.0 or unit == "GB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1000.0
+    return f"{n} B"  # pragma: no cover
+
+
+def sanitize_file_name(name: str, default: str) -> str:
+    """A plain ``*.mcap`` file name from browser text: no directories, safe characters."""
+    base = Path(str(name).strip().replace("\\", "/")).name
+    base = _FILE_NAME_RE.sub("_", base).strip("._")
+    if not base:
+        base = default
+    if not base.endswith(".mcap"):
+        base += ".mcap"
+    return base
+
+
+def _default_file_name() -> str:
+    return time.strftime("session-%Y%m%d-%H%M%S.mcap")
+
+
+# --------------------------------------------------------------------------------------
+# Per-client controls
+# --------------------------------------------------------------------------------------
+
+
+class _ClientView:
+    """The controls of one browser tab; inputs act only if this client is the operator."""
+
+    def __init__(self, app: TeleopApp, client: viser.ClientHandle) -> None:
+        self.app = app
+        self.client = client
+        self.id = client.client_id
+        loop = app.loop
+        cmd = loop.command
+        lim = loop.limits
+        g = client.gui
+        self._shown_p = np.array(cmd.p_world_target, float)
+        self._shown_q = np.array(cmd.q_world_target, float)
+        self._shown_eps = float(cmd.eps)
+        self._shown_v_y = float(cmd.v_y)
+        self._shown_gains = (float(loop.gains.kp), float(loop.gains.ko))
+        self._shown_text: dict[str, str] = {}
+        self._role: tuple[bool, ...] | None = None
+
+        self.gizmo = client.scene.add_transform_controls(
+            "/target_gizmo", scale=0.35, line_width=3.0, depth_test=False,
+            position=tuple(self._shown_p), wxyz=tuple(self._shown_q), visible=False,
+        )
+
+        with g.add_folder("Operator", order=1):
+            self.role_md = g.add_markdown("…")
+            self.take_btn = g.add_button("Take control", icon=viser.Icon.HAND_STOP, color="green")
+            self.release_btn = g.add_button("Release control", icon=viser.Icon.HAND_OFF)
+        with g.add_folder("Target and ε", order=2):
+            self.eps = g.add_slider(
+                "ε (0 = platform, 1 = arm)", min=0.0, max=1.0, step=0.01,
+                initial_value=self._shown_eps,
+                marks=((0.0, "platform"), (0.5, "0.5"), (1.0, "arm")),
+                hint="Weighting variable: moves the work from the platform (0) to the arm (1).",
+            )
+            self.activation_md = g.add_markdown("")
+            self.platform_bar = g.add_progress_bar(100.0, color="blue")
+            self.arm_bar = g.add_progress_bar(0.0, color="orange")
+            self.target = g.add_vector3(
+                "Target [m]", initial_value=tuple(self._shown_p), min=lim.target_min,
+                max=lim.target_max, step=0.01,
+                hint="Desired end-effector position x_rd (world). Drag the gizmo for pose.",
+            )
+            self.snap_btn = g.add_button("Snap target to end effector", icon=viser.Icon.TARGET)
+        with g.add_folder("Robot", order=3):
+            self.pause_btn = g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+            self.reset_btn = g.add_button("Reset robot", icon=viser.Icon.REFRESH)
+            self.scenario_btn = g.add_button(
+                "Play paper scenario", icon=viser.Icon.MOVIE, color="violet",
+                hint="Section 3 of the paper: three targets, ε switched over time.",
+            )
+            self.scenario_md = g.add_markdown("", visible=False)
+            self.kp = g.add_slider("K_p [1/s]", min=0.0, max=lim.gain_max, step=0.1,
+                                   initial_value=self._shown_gains[0])
+            self.ko = g.add_slider("K_o [1/s]", min=0.0, max=lim.gain_max, step=0.1,
+                                   initial_value=self._shown_gains[1])
+            self.v_y = g.add_slider("Slip v_y [m/s]", min=-lim.v_y_max, max=lim.v_y_max,
+                                    step=0.01, initial_value=self._shown_v_y,
+                                    hint="Lateral slip of the platform (a disturbance, eq. 4).")
+        with g.add_folder("Record", order=4):
+            self.file_name = g.add_text("File name", initial_value=_default_file_name())
+            self.rec_start = g.add_button("Start recording", icon=viser.Icon.PLAYER_RECORD,
+                                          color="red")
+            self.rec_stop = g.add_button("Stop recording", icon=viser.Icon.PLAYER_STOP)
+            self.rec_md = g.add_markdown("Not recording.")
+            self.download_btn = g.add_button("Download last recording", icon=viser.Icon.DOWNLOAD,
+                                             disabled=True)
+        with g.add_folder("Loop", order=5, expand_by_default=True):
+            self.stats_md = g.add_markdown("")
+
+        self._wire()
+        self.refresh_role()
+
+    # ------------------------------------------------------------ helpers
+
+    def _is_operator(self, event: Any) -> bool:
+        """True if the event comes from this client while it operates; else notify."""
+        if event.client is None:  # our own programmatic update
+            return False
+        if self.app.seat.is_operator(event.client.client_id):
+            return True
+        self.notify("Watching only", "Press “Take control” to operate.", color="yellow")
+        return False
+
+    def notify(self, title: str, body: str, color: str = "red") -> None:
+        """Pop a short notification in this browser."""
+        try:
+            self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
+        except Exception:  # pragma: no cover - the client left
+            logger.debug("notification to client %s failed", self.id)
+
+    def _rejected(self, what: str, exc: Exception) -> None:
+        self.notify(f"Invalid {what}", f"{exc}; kept the previous value.")
+
+    # ------------------------------------------------------------ callbacks
+
+    def _wire(self) -> None:
+        app, loop = self.app, self.app.loop
+
+        @self.take_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is None:
+                return
+            if not app.seat.take_control(event.client.client_id):
+                self.notify("Control is taken", "Someone else is operating.", color="yellow")
+            app.refresh_roles()
+
+        @self.release_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None and app.seat.release(event.client.client_id):
+                loop.release_operator()
+                app.refresh_roles()
+
+        @self.eps.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                self.eps.value = self._shown_eps
+                return
+            try:
+                applied = loop.set_eps(self.eps.value)
+            except ValueError as exc:
+                self._rejected("ε", exc)
+                applied = loop.command.eps
+            self._shown_eps = applied
+            if applied != self.eps.value:
+                self.eps.value = applied
+
+        @self.target.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                self.target.value = tuple(self._shown_p)
+                return
+            try:
+                p, q = loop.set_target(self.target.value)
+            except ValueError as exc:
+                self._rejected("target", exc)
+                p, q = loop.command.p_world_target, loop.command.q_world_target
+            self._show_target(p, q, force=True)
+
+        @self.gizmo.on_update
+        def _(event: viser.TransformControlsEvent) -> None:
+            if event.client is None:
+                return
+            if not app.seat.is_operator(event.client.client_id):
+                self._show_target(self._shown_p, self._shown_q, force=True)
+                return
+            try:
+                p, q = loop.set_target(self.gizmo.position, self.gizmo.wxyz)
+            except ValueError as exc:
+                self._rejected("target pose", exc)
+                p, q = loop.command.p_world_target, loop.command.q_world_target
+            clamped = not np.allclose(p, self.gizmo.position)
+            self._shown_p, self._shown_q = p.copy(), q.copy()
+            self.target.value = tuple(float(v) for v in p)
+            if clamped:
+                self.gizmo.position = tuple(float(v) for v in p)
+
+        @self.snap_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if self._is_operator(event):
+                s = loop.latest
+                p, q = loop.set_target(s.p_world_ee, s.q_world_ee)
+                self._show_target(p, q, force=True)
+
+        @self.pause_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if self._is_operator(event):
+                if loop.paused:
+                    loop.resume()
+                else:
+                    loop.pause()
+                app.refresh_roles()
+
+        @self.reset_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if self._is_operator(event):
+                loop.reset()
+
+        @self.scenario_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                return
+            if loop.scenario_active:
+                loop.stop_scenario()
+            else:
+                loop.play_scenario()
+            app.refresh_roles()
+
+        def gain_cb(handle: viser.GuiInputHandle[float], which: str) -> None:
+            @handle.on_update
+            def _(event: viser.GuiEvent) -> None:
+                if not self._is_operator(event):
+                    handle.value = self._shown_gains[0 if which == "kp" else 1]
+                    return
+                try:
+                    gains = loop.set_gains(**{which: handle.value})
+                except ValueError as exc:
+                    self._rejected(which, exc)
+                    gains = (loop.gains.kp, loop.gains.ko)
+                self._shown_gains = gains
+                applied = gains[0 if which == "kp" else 1]
+                if applied != handle.value:
+                    handle.value = applied
+
+        gain_cb(self.kp, "kp")
+        gain_cb(self.ko, "ko")
+
+        @self.v_y.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                self.v_y.value = self._shown_v_y
+                return
+            try:
+                applied = loop.set_v_y(self.v_y.value)
+            except ValueError as exc:
+                self._rejected("slip", exc)
+                applied = loop.command.v_y
+            self._shown_v_y = applied
+            if applied != self.v_y.value:
+                self.v_y.value = applied
+
+        @self.file_name.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is None:
+                return
+            clean = sanitize_file_name(self.file_name.value, _default_file_name())
+            if clean != self.file_name.value:
+                self.file_name.value = clean
+
+        @self.rec_start.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                return
+            name = sanitize_file_name(self.file_name.value, _default_file_name())
+            self.file_name.value = name
+            try:
+                path = loop.start_recording(app.recordings_dir / name)
+            except Exception as exc:
+                self.notify("Recording not started", str(exc))
+                return
+            self.notify("Recording", f"Writing {path}", color="green")
+            app.refresh_roles()
+
+        @self.rec_stop.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                return
+            status = loop.stop_recording()
+            if status is not None:
+                app.last_recording = status.path
+                self.notify(
+                    "Recording saved",
+                    f"{status.path.name}: {status.n_written} states, "
+                    f"{format_bytes(status.bytes_written)}",
+                    color="green",
+                )
+                self.file_name.value = _default_file_name()
+            app.refresh_roles()
+
+        @self.download_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            path = app.last_recording
+            if event.client is None or path is None:
+                return
+            try:
+                content = path.read_bytes()
+            except OSError as exc:
+                self.notify("Download failed", str(exc))
+                return
+            event.client.send_file_download(path.name, content, save_immediately=True)
+
+    # ------------------------------------------------------------ display-thread updates
+
+    def _show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
+        if (
+            not force
+            and np.allclose(p, self._shown_p, atol=1e-9)
+            and np.allclose(q, self._shown_q, atol=1e-9)
+        ):
+            return
+        self._shown_p, self._shown_q = np.array(p, float), np.array(q, float)
+        self.target.value = tuple(float(v) for v in p)
+        self.gizmo.position = tuple(float(v) for v in p)
+        self.gizmo.wxyz = tuple(float(v) for v in q)
+
+    def _set_md(self, key: str, handle: viser.GuiMarkdownHandle, text: str) -> None:
+        if self._shown_text.get(key) != text:
+            self._shown_text[key] = text
+            handle.content = text
+
+    def refresh_role(self) -> None:
+        """Enable or disable inputs after a change of operator, pause or scenario."""
+        loop = self.app.loop
+        op = self.app.seat.is_operator(self.id)
+        scen = loop.scenario_active
+        recording = loop.recording
+        role = (op, scen, recording, loop.paused, self.app.seat.free)
+        if role == self._role:
+            return
+        self._role = role
+        free = self.app.seat.free
+        if op:
+            text = "**You are the operator.** Drag the gizmo or type a target."
+        elif free:
+            text = "**Nobody is operating.** Press *Take control* to drive the robot."
+        else:
+            text = f"**Watching** (client {self.app.seat.operator} is operating)."
+        self._set_md("role", self.role_md, text)
+        self.take_btn.visible = not op
+        self.take_btn.disabled = not free
+        self.release_btn.visible = op
+        for h in (self.eps, self.target, self.snap_btn, self.v_y):
+            h.disabled = (not op) or scen
+        for h in (self.pause_btn, self.reset_btn, self.scenario_btn, self.kp, self.ko,
+                  self.file_name):
+            h.disabled = not op
+        self.rec_start.disabled = (not op) or recording
+        self.rec_stop.disabled = (not op) or not recording
+        self.gizmo.visible = op and not scen
+        self.pause_btn.label = "Resume" if loop.paused else "Pause"
+        self.pause_btn.icon = viser.Icon.PLAYER_PLAY if loop.paused else viser.Icon.PLAYER_PAUSE
+        self.scenario_btn.label = "Stop scenario" if scen else "Play paper scenario"
+
+    def sync(self, activation: tuple[float, float], status_due: bool) -> None:
+        """Show the loop's current values (the loop may change them: hold, scenario)."""
+        loop = self.app.loop
+        cmd = loop.command
+        self.refresh_role()
+        self._show_target(cmd.p_world_target, cmd.q_world_target)
+        if cmd.eps != self._shown_eps:
+            self._shown_eps = float(cmd.eps)
+            self.eps.value = self._shown_eps
+        if cmd.v_y != self._shown_v_y:
+            self._shown_v_y = float(cmd.v_y)
+            self.v_y.value = self._shown_v_y
+        gains = (float(loop.gains.kp), float(loop.gains.ko))
+        if gains != self._shown_gains and not self.app.seat.is_operator(self.id):
+            self._shown_gains = gains
+            self.kp.value, self.ko.value = gains
+        pa, aa = round(100 * activation[0]), round(100 * activation[1])
+        if self._shown_text.get("act") != f"{pa}/{aa}":
+            self._shown_text["act"] = f"{pa}/{aa}"
+            self.activation_md.content = (
+                f"Active: **platform {pa} %** (blue) · **arm {aa} %** (orange)"
+            )
+            self.platform_bar.value = float(pa)
+            self.arm_bar.value = float(aa)
+        if status_due:
+            self._sync_status()
+
+    def _sync_status(self) -> None:
+        loop, app = self.app.loop, self.app
+        prog = loop.scenario_progress()
+        self.scenario_md.visible = prog is not None
+        if prog is not None:
+            name, el, dur = prog
+            self._set_md("scen", self.scenario_md, f"Playing *{name}*: {el:.1f} / {dur:.0f} s")
+        st: RecordingStatus | None = loop.recording_status()
+        if st is None:
+            text = "Not recording."
+        elif st.active:
+            m, s = divmod(st.elapsed, 60.0)
+            text = (
+                f"**● REC** `{st.path.name}` {int(m):02d}:{s:04.1f} · "
+                f"{format_bytes(st.bytes_written)} · {st.n_written} states"
+            )
+        else:
+            text = (
+                f"Saved `{st.path.name}`: {st.n_written} states, "
+                f"{format_bytes(st.bytes_written)}"
+            )
+        if st is not None and st.error:
+            text += f"\n\n**Recording failed:** {st.error}"
+        self._set_md("rec", self.rec_md, text)
+        self.download_btn.disabled = app.last_recording is None or (
+            st is not None and st.active and app.last_recording == st.path
+        )
+        stats = loop.stats()
+        s = loop.latest
+        text = (
+            f"t = {s.t:.2f} s{' (paused)' if loop.paused else ''}  \n"
+            f"rate **{stats.rate_achieved:.1f}** / {stats.rate_target:.0f} Hz  \n"
+            f"step median {stats.step_median_ms:.3f} ms · p99 {stats.step_p99_ms:.3f} ms  \n"
+            f"late {stats.late_steps} · dropped {stats.dropped_steps} · "
+            f"viewers {len(app.views)}"
+        )
+        if loop.last_error:
+            text += f"  \n**Step error:** {loop.last_error}"
+        self._set_md("stats", self.stats_md, text)
+
+
+# --------------------------------------------------------------------------------------
+# The application
+# --------------------------------------------------------------------------------------
+
+
+class TeleopApp:
+    """The live teleoperation server: control loop + viser scene + per-client controls.
+
+    Args:
+        host: Interface to listen on.
+        port: TCP port.
+        rate: Control rate [Hz].
+        record: Start recording to this file at once (its folder also receives the
+            recordings started from the page); None: recordings go to ``./runs``.
+        display_rate: Scene update rate [Hz].
+        plot_rate: Plot and trail update rate [Hz].
+        loop: Use this loop instead of building one (tests).
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        rate: float = 200.0,
+        record: Path | None = None,
+        *,
+        display_rate: float = 30.0,
+        plot_rate: float = 10.0,
+        loop: ControlLoop | None = None,
+    ) -> None:
+        # The control thread shares the GIL with viser and the display thread: a short
+        # switch interval bounds how long it waits for the GIL (default 5 ms).
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, 0.0005))
+        self.loop = loop or ControlLoop(rate=rate, history_rate=20.0)
+        self.seat = OperatorSeat()
+        self.recordings_dir = Path(record).parent if record is not None else Path("runs")
+        self.last_recording: Path | None = None
+        self.display_rate = float(display_rate)
+        self.plot_rate = float(plot_rate)
+        self.views: dict[int, _ClientView] = {}
+        self._views_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._closed = False
+        self._display_thread: threading.Thread | None = None
+
+        self.server = viser.ViserServer(host=host, port=port, label="mmteleop", verbose=False)
+        self.server.gui.configure_theme(
+            control_width="large", show_share_button=False, brand_color=(31, 119, 180),
+        )
+        self.server.initial_camera.position = (-0.4, -2.6, 1.7)
+        self.server.initial_camera.look_at = (0.75, 0.45, 0.4)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        self.server.gui.add_markdown(
+            "**mmteleop** — weighted motion and shape control of a mobile manipulator. "
+            "One slider **ε** moves the work from the platform (0) to the arm (1).",
+            order=0,
+        )
+        sim = self.loop.sim
+        self.scene = RobotScene(self.server, sim.model.urdf_path, sim.model.joint_names)
+        panel = self.server.gui.add_panel()
+        with panel.add_tab("Live plots (last 20 s)", viser.Icon.CHART_LINE):
+            self.plots = PlotPanel(self.server.gui)
+        panel.dock_left()
+        panel.set_width(430)
+        self._weights = sim.controller.settings.weights
+
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        if record is not None:
+            path = self.loop.start_recording(Path(record))
+            logger.info("recording to %s", path)
+        self.loop.start()
+
+    @property
+    def port(self) -> int:
+        """The TCP port actually served."""
+        return self.server.get_port()
+
+    # ------------------------------------------------------------ clients
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        operator = self.seat.connect(client.client_id)
+        logger.info("client %d connected%s", client.client_id, " (operator)" if operator else "")
+        view = _ClientView(self, client)
+        with self._views_lock:
+            self.views[client.client_id] = view
+        self.refresh_roles()
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._views_lock:
+            self.views.pop(client.client_id, None)
+        if self.seat.disconnect(client.client_id):
+            # Dead-man: hold the current pose, velocities zero from the next step.
+            self.loop.release_operator()
+            logger.info("operator %d left: holding, control is free", client.client_id)
+        self.refresh_roles()
+
+    def refresh_roles(self) -> None:
+        """Re-evaluate every client's enabled inputs."""
+        with self._views_lock:
+            views = list(self.views.values())
+        for v in views:
+            try:
+                v.refresh_role()
+            except Exception:  # a client racing its disconnect
+                logger.debug("refresh of client %d failed", v.id, exc_info=True)
+
+    # ------------------------------------------------------------ display loop
+
+    def _frame(self, k: int) -> None:
+        loop = self.loop
+        state = loop.latest
+        cmd = loop.command
+        activation = section_activation(state.eps, self._weights)
+        plots_due = k % max(1, round(self.display_rate / self.plot_rate)) == 0
+        status_due = k % max(1, round(self.display_rate / 2.0)) == 0
+        snap = loop.history.snapshot() if plots_due else None
+        with self.server.atomic():
+            self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
+            if snap is not None:
+                self.scene.update_trails(snap)
+        if snap is not None:
+            self.plots.update(snap)
+        with self._views_lock:
+            views = list(self.views.values())
+        for v in views:
+            try:
+                v.sync(activation, status_due)
+            except Exception:
+                logger.debug("sync of client %d failed", v.id, exc_info=True)
+
+    def run_forever(self) -> None:
+        """Update the page at the display rate until :meth:`close` (or Ctrl-C)."""
+        self._display_thread = threading.current_thread()
+        period = 1.0 / self.display_rate
+        k = 0
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            try:
+                self._frame(k)
+            except Exception:
+                logger.exception("display update failed")
+            k += 1
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay < -period:
+                next_t = time.perf_counter()
+                delay = 0.0
+            self._stop.wait(max(0.0, delay))
+
+    def close(self) -> None:
+        """Stop the loop (finalising any recording) and the server; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        th = self._display_thread
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout=2.0)
+        status = self.loop.stop()
+        if status is not None:
+            logger.info(
+                "recording finalised: %s (%d states)", status.path, status.n_written
+            )
+            self.last_recording = status.path
+        self.server.stop()
+        sys.setswitchinterval(self._switch_interval)
+
+
+def serve(
+    host: str = "127.0.0.1", port: int = 8080, rate: float = 200.0, record: Path | None = None
+) -> None:
+    """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
+
+    Args:
+        host: Interface to listen on.
+        port: TCP port.
+        rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
+        record: Record the session to this MCAP file from the start.
+    """
+    app = TeleopApp(host=host, port=port, rate=rate, record=record)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+
+        def on_term(signum: int, frame: Any) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, on_term)
+    print(f"mmteleop: open http://{host}:{app.port}  (Ctrl-C to stop)", flush=True)
+    try:
+        app.run_forever()
+    except KeyboardInterrupt:
+        logger.info("interrupted: shutting down")
+    finally:
+        app.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+        print("mmteleop: stopped", flush=True)
