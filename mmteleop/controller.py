@@ -48,15 +48,21 @@ class ControllerSettings:
             Together with the activations it sets how fast a section fades in near
             its extreme of ``eps``, and it bounds ``eta`` near singularities.
         damping_o: ``lambda_o`` of the orientation pseudo-inverse.
+        damping_null: ``lambda_N`` of the pseudo-inverse inside the null-space
+            projector ``N_p = I - J_p^+ J_p``. Kept much smaller than ``damping_p`` so
+            that ``N_p`` stays (nearly) a projector and the secondary task does not
+            leak into the primary one; ``N_p`` is bounded for any ``lambda_N > 0``
+            (its eigenvalues lie in [0, 1]).
         weights: Constants of ``W(eps)``.
     """
 
     damping_p: float = 0.1
     damping_o: float = 0.1
+    damping_null: float = 1e-3
     weights: WeightParams = field(default_factory=WeightParams)
 
     def __post_init__(self) -> None:
-        for name in ("damping_p", "damping_o"):
+        for name in ("damping_p", "damping_o", "damping_null"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
@@ -139,9 +145,9 @@ class WeightedController:
         xdot_h = self.gains.ko * e_v  # eq. 19
         J_p = kin.J_p
         J_o = kin.R_world_ee.T @ kin.J_o
-        Jp_pinv = weighted_pinv(J_p, s, self.settings.damping_p)  # eq. 15
-        N_p = np.eye(N_INPUTS) - Jp_pinv @ J_p
-        eta_p = Jp_pinv @ xdot_p
+        settings = self.settings
+        eta_p = weighted_pinv(J_p, s, settings.damping_p) @ xdot_p  # eq. 15
+        N_p = np.eye(N_INPUTS) - weighted_pinv(J_p, s, settings.damping_null) @ J_p
         Jt_o = J_o @ N_p  # eq. 14
-        Jt_o_pinv = weighted_pinv(Jt_o, s, self.settings.damping_o)  # eq. 16
+        Jt_o_pinv = weighted_pinv(Jt_o, s, settings.damping_o)  # eq. 16
         return eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))  # eq. 17

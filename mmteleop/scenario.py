@@ -73,11 +73,11 @@ def _rot_quat(R: np.ndarray) -> tuple[float, float, float, float]:
 PAPER_TARGET_1 = (1.45, 0.55, 0.50)
 """Section 3, first point [m]: about 1 m from the start in XY and 0.10 m lower, a
 change only the arm can make."""
-PAPER_TARGET_2 = (1.10, 1.20, 0.95)
-"""Section 3, second point [m]: high up, so that at ``eps = 0.6`` the platform backs up
-while the arm rises (as in the paper's Fig. 5)."""
-PAPER_TARGET_3 = (2.10, 1.60, 0.70)
-"""Section 3, third point [m]."""
+PAPER_TARGET_2 = (1.50, -0.30, 0.35)
+"""Section 3, second point [m]: to the right of the platform and low, so that at
+``eps = 0.6`` the platform backs up to make room while the arm reaches (Fig. 5)."""
+PAPER_TARGET_3 = (1.60, -1.00, 0.70)
+"""Section 3, third point [m]: ahead of the platform, 0.35 m higher."""
 # Tool pointing straight down, its x axis along world +x: one orientation throughout.
 PAPER_ORIENTATION = _rot_quat(np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]))
 

@@ -1,0 +1,90 @@
+"""Quaternion error of eqs. 20-21."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from mmteleop.quaternion import (
+    matrix_from_quat,
+    orientation_error,
+    quat_from_matrix,
+    quat_multiply,
+    skew,
+)
+
+
+def random_quat(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def test_skew_is_cross_product() -> None:
+    rng = np.random.default_rng(0)
+    v, u = rng.normal(size=3), rng.normal(size=3)
+    np.testing.assert_allclose(skew(v) @ u, np.cross(v, u))
+
+
+def test_matrix_quaternion_round_trip() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        q = random_quat(rng)
+        R = matrix_from_quat(q)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        q2 = quat_from_matrix(R)
+        assert q2[0] >= 0
+        assert min(np.linalg.norm(q2 - q), np.linalg.norm(q2 + q)) < 1e-10
+        # Against Pinocchio's own conversion (xyzw storage).
+        x, y, z, w = pin.Quaternion(R).coeffs()
+        assert min(np.linalg.norm(q2 - [w, x, y, z]), np.linalg.norm(q2 + [w, x, y, z])) < 1e-10
+
+
+def test_error_is_zero_at_target_and_unit_norm() -> None:
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        q, qd = random_quat(rng), random_quat(rng)
+        e_r, e_v = orientation_error(q, q)
+        assert e_r == np.float64(1.0) or abs(e_r - 1) < 1e-12
+        np.testing.assert_allclose(e_v, 0.0, atol=1e-12)
+        e_r, e_v = orientation_error(q, qd)
+        assert abs(e_r**2 + e_v @ e_v - 1.0) < 1e-12
+        assert e_r >= 0.0
+
+
+def test_error_is_sign_invariant() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        q, qd = random_quat(rng), random_quat(rng)
+        ref = orientation_error(q, qd)
+        for a, b in ((-q, qd), (q, -qd), (-q, -qd)):
+            e_r, e_v = orientation_error(a, b)
+            assert abs(e_r - ref[0]) < 1e-12
+            np.testing.assert_allclose(e_v, ref[1], atol=1e-12)
+
+
+def test_error_is_the_rotation_to_the_target_in_the_end_effector_frame() -> None:
+    """e_v = sin(theta/2) * axis, with the axis in the current (body) frame: q_d = q * exp."""
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        q = random_quat(rng)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        theta = rng.uniform(0.0, 3.0)
+        dq = np.concatenate([[np.cos(theta / 2)], np.sin(theta / 2) * axis])
+        qd = quat_multiply(q, dq)  # body-frame rotation applied after q
+        e_r, e_v = orientation_error(q, qd)
+        np.testing.assert_allclose(e_v, np.sin(theta / 2) * axis, atol=1e-12)
+        assert abs(e_r - np.cos(theta / 2)) < 1e-12
+        # and R_d = R exp(theta axis^) in matrix form
+        np.testing.assert_allclose(
+            matrix_from_quat(qd), matrix_from_quat(q) @ pin.exp3(theta * axis), atol=1e-12
+        )
+
+
+def test_shorter_rotation_is_taken() -> None:
+    q = np.array([1.0, 0, 0, 0])
+    theta = 1.5 * np.pi  # 270 deg about z == -90 deg about z
+    qd = np.array([np.cos(theta / 2), 0, 0, np.sin(theta / 2)])
+    e_r, e_v = orientation_error(q, qd)
+    assert e_r > 0
+    np.testing.assert_allclose(e_v, [0, 0, -np.sin(np.pi / 4)], atol=1e-12)

@@ -1,0 +1,93 @@
+"""The paper's Section 3, headless: the claims of its Results, asserted."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mmteleop.scenario import SCENARIOS, paper_scenario, run_scenario
+
+DT = 0.001
+
+
+@pytest.fixture(scope="module")
+def run() -> dict[str, np.ndarray]:
+    states = run_scenario(paper_scenario(), dt=DT)
+    return {
+        "t": np.array([s.t for s in states]),
+        "eps": np.array([s.eps for s in states]),
+        "e_p": np.array([s.e_p for s in states]),
+        "e_o": np.array([s.e_o for s in states]),
+        "platform": np.array([[s.v_x, s.omega] for s in states]),
+        "dq": np.array([s.dq for s in states]),
+        "target": np.array([s.p_world_target for s in states]),
+        "ee": np.array([s.p_world_ee for s in states]),
+    }
+
+
+def window(run: dict[str, np.ndarray], t0: float, t1: float) -> np.ndarray:
+    return (run["t"] >= t0 - 1e-9) & (run["t"] < t1 - 1e-9)
+
+
+def at(run: dict[str, np.ndarray], t: float) -> int:
+    return int(np.argmin(np.abs(run["t"] - t)))
+
+
+def test_timeline(run: dict[str, np.ndarray]) -> None:
+    for t, eps in ((0, 0.0), (4.99, 0.0), (5, 1.0), (9.99, 1.0), (10, 0.0), (12.29, 0.0),
+                   (12.3, 0.6), (19.99, 0.6), (20, 0.4), (30, 0.4)):
+        assert run["eps"][at(run, t)] == eps, t
+    assert run["t"][-1] == pytest.approx(30.0)
+    t1, t2, t3 = (run["target"][at(run, t)] for t in (0, 10, 20))
+    e0 = t1 - run["ee"][0]
+    assert np.hypot(e0[0], e0[1]) >= 0.5 and abs(e0[2]) >= 0.05
+    assert np.linalg.norm(t2 - t1) > 0.3 and np.linalg.norm(t3 - t2) > 0.3
+
+
+def test_first_five_seconds_platform_only(run: dict[str, np.ndarray]) -> None:
+    """[0, 5): XY errors tend to zero, the Z error stays constant, the arm is still."""
+    w = window(run, 0, 5)
+    e = run["e_p"][w]
+    assert np.all(np.abs(e[-1, :2]) < 0.1 * np.abs(e[0, :2]))
+    assert np.all(np.abs(e[:, 2] - e[0, 2]) <= 0.15 * abs(e[0, 2]))
+    dq_max = np.abs(run["dq"]).max()
+    assert np.abs(run["dq"][w]).max() < 0.05 * dq_max
+
+
+def test_five_to_ten_arm_only(run: dict[str, np.ndarray]) -> None:
+    """[5, 10): the platform is still, e_p reaches zero, the orientation error falls."""
+    w = window(run, 5.3, 10)
+    plat_max = np.abs(run["platform"]).max(axis=0)
+    assert np.all(np.abs(run["platform"][w]).max(axis=0) < 0.05 * plat_max)
+    assert np.linalg.norm(run["e_p"][at(run, 10) - 1]) < 5e-3
+    e_o = np.linalg.norm(run["e_o"], axis=1)
+    assert e_o[at(run, 10) - 1] < 0.05 < e_o[at(run, 5)]
+
+
+def test_second_point(run: dict[str, np.ndarray]) -> None:
+    """[10, 12.3): arm still; [12.3, 20): both move, the platform backs up, e_p -> 0."""
+    dq_max = np.abs(run["dq"]).max()
+    assert np.abs(run["dq"][window(run, 10, 12.3)]).max() < 0.05 * dq_max
+    w = window(run, 12.3, 20)
+    assert np.abs(run["dq"][w]).max() > 0.05 * dq_max
+    assert np.abs(run["platform"][w]).max() > 0.05 * np.abs(run["platform"]).max()
+    backing = run["platform"][window(run, 12.3, 15), 0]
+    assert backing.min() < -0.1 * np.abs(run["platform"][:, 0]).max()
+    assert np.sum(backing) * DT < -0.05  # it really travels backwards, > 5 cm
+    assert np.linalg.norm(run["e_p"][at(run, 20) - 1]) < 5e-3
+
+
+def test_third_point(run: dict[str, np.ndarray]) -> None:
+    """[20, 30]: continuous motion of all joints, errors to zero."""
+    w = window(run, 20, 30)
+    assert np.abs(run["dq"][w]).max() > 0.05 * np.abs(run["dq"]).max()
+    assert np.abs(run["platform"][w]).max() > 0.05 * np.abs(run["platform"]).max()
+    assert np.linalg.norm(run["e_p"][-1]) < 5e-3
+    assert np.linalg.norm(run["e_o"][-1]) < 0.01
+
+
+def test_scenarios_are_registered_by_name() -> None:
+    assert SCENARIOS["paper"]().name == "paper"
+    sc = paper_scenario()
+    assert sc.command_at(11.0).eps == 0.0 and sc.command_at(12.3).eps == 0.6
+    assert sc.command_at(-1.0).eps == 0.0 and sc.command_at(99.0).eps == 0.4
