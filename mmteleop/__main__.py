@@ -1,0 +1,7 @@
+"""``python -m mmteleop`` runs the command line."""
+
+import sys
+
+from mmteleop.cli import main
+
+sys.exit(main())

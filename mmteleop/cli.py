@@ -1,0 +1,260 @@
+"""The ``mmteleop`` command line: scenario, export, urdf, serve, replay."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import socket
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from mmteleop._version import __version__
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit status 1."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (plus a hint), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_float(lo: float, hi: float, what: str):  # noqa: ANN202
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be in [{lo:g}, {hi:g}], got {text!r}")
+        return value
+
+    return parse
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be in [1, 65535], got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mmteleop``."""
+    from mmteleop.scenario import SCENARIOS
+
+    parser = _Parser(
+        prog="mmteleop",
+        description="Weighted motion and shape control of a redundant mobile manipulator: "
+        "a browser teleoperation demo and headless tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"mmteleop {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("serve", help="serve the teleoperation page (the demo)",
+                       description="Run the control loop and serve the Viser page.")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="interface to bind (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
+    p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
+    p.add_argument("--rate", type=_positive_float(1.0, 5000.0, "--rate"), default=200.0,
+                   help="control rate in Hz (default 200, up to 1000 and more)")
+    p.add_argument("--record", type=Path, metavar="FILE.mcap",
+                   help="record the session from the start to this MCAP file")
+
+    p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
+                       description="Run a scenario headless (e.g. the paper's Section 3).")
+    p.add_argument("name", choices=sorted(SCENARIOS), help="scenario name")
+    p.add_argument("--out", type=Path, required=True, metavar="RUN.mcap",
+                   help="MCAP file to write")
+    p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
+                   help="control period in seconds (default 0.001, i.e. 1 kHz)")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
+
+    p = sub.add_parser("export", help="export a recording to CSV and/or PNG figures",
+                       description="Export a recording (MCAP) to CSV and/or figures.")
+    p.add_argument("recording", type=Path, metavar="REC.mcap")
+    p.add_argument("--csv", type=Path, metavar="OUT.csv", help="write one row per control step")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures (Figs. 4-7)")
+
+    p = sub.add_parser("replay", help="replay a recording in the browser",
+                       description="Serve a recording with a timeline; no controller runs.")
+    p.add_argument("recording", type=Path, metavar="FILE.mcap")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
+
+    p = sub.add_parser("urdf", help="regenerate the URDF from the robot parameters",
+                       description="Write the URDF generated from a robot parameter file.")
+    p.add_argument("--params", type=Path, help="robot TOML (default: the embedded robot)")
+    p.add_argument("--out", type=Path, help="URDF to write (default: the embedded URDF)")
+    p.add_argument("--check", action="store_true",
+                   help="only check that the URDF is up to date (exit 1 if not)")
+    return parser
+
+
+def _check_port_free(host: str, port: int) -> None:
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise CliError(f"cannot resolve host {host!r}: {exc.strerror}") from None
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as s:
+        try:
+            s.bind(addr)
+        except OSError as exc:
+            raise CliError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+
+
+def _cmd_scenario(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from mmteleop.recording import Recorder, read_recording
+    from mmteleop.scenario import SCENARIOS, run_scenario
+    from mmteleop.simulation import Simulation
+
+    scenario = SCENARIOS[args.name]()
+    sim = Simulation()
+    meta = sim.metadata()
+    meta["scenario"] = {"name": scenario.name, "description": scenario.description,
+                        "dt": args.dt, "duration": scenario.duration}
+    n_steps = int(round(scenario.duration / args.dt)) + 1
+    print(f"scenario {scenario.name}: {scenario.description}")
+    print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
+    start = time.perf_counter()
+    next_report = [5.0]
+
+    with Recorder(args.out, meta) as rec:
+        def on_step(state) -> None:  # noqa: ANN001
+            rec.write(state)
+            if state.t + args.dt >= next_report[0] - 1e-9:  # the step before a boundary
+                next_report[0] += 5.0
+                print(f"  t = {state.t:5.1f} s  |e_p| = {np.linalg.norm(state.e_p):.4f} m  "
+                      f"|e_v| = {np.linalg.norm(state.e_o):.4f}  eps = {state.eps:.2f}",
+                      flush=True)
+
+        states = run_scenario(scenario, dt=args.dt, sim=sim, on_step=on_step)
+    if rec.error:
+        raise CliError(f"recording failed: {rec.error}")
+    wall = time.perf_counter() - start
+    print(f"  done: {scenario.duration:g} s simulated in {wall:.2f} s wall "
+          f"({scenario.duration / wall:.1f}x real time); {len(states)} steps recorded, "
+          f"{args.out.stat().st_size / 1e6:.2f} MB")
+    if args.plots is not None:
+        from mmteleop.export import export_plots
+
+        paths = export_plots(read_recording(args.out), args.plots)
+        print(f"  figures: {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from mmteleop.recording import read_recording
+
+    if args.csv is None and args.plots is None:
+        raise CliError("nothing to do: give --csv OUT.csv and/or --plots DIR")
+    recording = read_recording(args.recording)
+    for warning in recording.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    if args.csv is not None:
+        from mmteleop.export import export_csv
+
+        path = export_csv(recording, args.csv)
+        print(f"wrote {path} ({len(recording.states)} rows)")
+    if args.plots is not None:
+        from mmteleop.export import export_plots
+
+        for path in export_plots(recording, args.plots):
+            print(f"wrote {path}")
+    return 0
+
+
+def _cmd_urdf(args: argparse.Namespace) -> int:
+    from mmteleop.params import DEFAULT_URDF_PATH, RobotParams, default_params
+    from mmteleop.urdf import generate_urdf
+
+    params = RobotParams.from_toml(args.params) if args.params else default_params()
+    out: Path = args.out or DEFAULT_URDF_PATH
+    text = generate_urdf(params)
+    if args.check:
+        try:
+            current = out.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"cannot read {out}: {exc.strerror}") from None
+        if current != text:
+            raise CliError(f"{out} is out of date: run `mmteleop urdf`")
+        print(f"{out} is up to date")
+        return 0
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise CliError(f"cannot write {out}: {exc.strerror}") from None
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    _check_port_free(args.host, args.port)
+    if args.record is not None and not args.record.parent.resolve().is_dir():
+        raise CliError(f"cannot record to {args.record}: folder does not exist")
+    from app.teleop_app import serve
+
+    serve(host=args.host, port=args.port, rate=args.rate, record=args.record)
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from mmteleop.recording import read_recording
+
+    recording = read_recording(args.recording)  # fail early with a clear line
+    for warning in recording.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    _check_port_free(args.host, args.port)
+    from app.replay_app import replay
+
+    replay(args.recording, host=args.host, port=args.port)
+    return 0
+
+
+_COMMANDS = {
+    "scenario": _cmd_scenario,
+    "export": _cmd_export,
+    "urdf": _cmd_urdf,
+    "serve": _cmd_serve,
+    "replay": _cmd_replay,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``mmteleop``; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    from mmteleop.params import ParamsError
+    from mmteleop.recording import RecordingError
+
+    try:
+        return _COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (CliError, RecordingError, ParamsError) as exc:
+        print(f"mmteleop {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"mmteleop {args.command}: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""The command line: happy paths end to end, and every error as one clear line."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mmteleop import __version__
+from mmteleop.cli import main
+from mmteleop.params import DEFAULT_URDF_PATH
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "mmteleop", *args], capture_output=True,
+                          text=True, timeout=300, check=False)
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess[str], needle: str) -> None:
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert needle in lines[0], lines[0]
+
+
+def test_version_and_help() -> None:
+    proc = run_cli("--version")
+    assert proc.returncode == 0 and proc.stdout.strip() == f"mmteleop {__version__}"
+    proc = run_cli("--help")
+    assert proc.returncode == 0
+    for command in ("serve", "scenario", "export", "replay", "urdf"):
+        assert command in proc.stdout
+
+
+def test_scenario_then_export(tmp_path: Path) -> None:
+    rec = tmp_path / "run.mcap"
+    proc = run_cli("scenario", "paper", "--out", str(rec), "--dt", "0.01")
+    assert proc.returncode == 0, proc.stderr
+    assert "3001 steps" in proc.stdout and "done" in proc.stdout
+    out = tmp_path / "run.csv"
+    plots = tmp_path / "plots"
+    proc = run_cli("export", str(rec), "--csv", str(out), "--plots", str(plots))
+    assert proc.returncode == 0, proc.stderr
+    with out.open() as f:
+        rows = list(csv.reader(f))
+    assert rows[0][:3] == ["t", "eps", "target_x"] and len(rows[0]) == 44
+    assert len(rows) == 3002
+    assert float(rows[1][0]) == 0.0 and float(rows[-1][0]) == pytest.approx(30.0)
+    assert {p.name for p in plots.glob("*.png")} >= {"overview.png", "position_errors.png"}
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("scenario", "nope", "--out", "x.mcap"), "invalid choice"),
+        (("scenario", "paper", "--out", "x.mcap", "--dt", "-1"), "--dt must be in"),
+        (("scenario", "paper", "--out", "x.mcap", "--dt", "nan"), "--dt must be in"),
+        (("scenario", "paper", "--out", "x.mcap", "--dt", "abc"), "--dt must be a number"),
+        (("serve", "--rate", "0"), "--rate must be in"),
+        (("serve", "--rate", "1e9"), "--rate must be in"),
+        (("serve", "--port", "70000"), "port must be in"),
+        (("serve", "--port", "http"), "port must be an integer"),
+        (("frobnicate",), "invalid choice"),
+        (("export",), "required"),
+    ],
+)
+def test_bad_arguments(args: tuple[str, ...], needle: str) -> None:
+    assert_one_line_error(run_cli(*args), needle)
+
+
+def test_bad_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cases = {
+        "missing": tmp_path / "missing.mcap",
+        "empty": tmp_path / "empty.mcap",
+        "random": tmp_path / "random.mcap",
+    }
+    cases["empty"].write_bytes(b"")
+    cases["random"].write_bytes(bytes(range(256)) * 40)
+    for path in cases.values():
+        for extra in (("--csv", str(tmp_path / "o.csv")), ("--plots", str(tmp_path / "p"))):
+            assert main(["export", str(path), *extra]) == 1
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and err[0].startswith("mmteleop export: error:"), err
+    assert main(["export", str(cases["random"])]) == 1
+    assert "nothing to do" in capsys.readouterr().err
+    assert main(["replay", str(cases["missing"])]) == 1
+    assert "error" in capsys.readouterr().err
+
+
+def test_scenario_into_missing_folder(tmp_path: Path) -> None:
+    proc = run_cli("scenario", "paper", "--out", str(tmp_path / "no" / "such" / "x.mcap"))
+    assert_one_line_error(proc, "error")
+
+
+def test_serve_on_a_port_in_use(capsys: pytest.CaptureFixture[str]) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["serve", "--port", str(port)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"cannot listen on 127.0.0.1:{port}" in err[0]
+
+
+def test_urdf_check_and_regenerate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["urdf", "--check"]) == 0
+    out = tmp_path / "robot.urdf"
+    assert main(["urdf", "--out", str(out)]) == 0
+    assert out.read_text() == DEFAULT_URDF_PATH.read_text()
+    out.write_text(out.read_text().replace("0.55", "0.56"))
+    assert main(["urdf", "--check", "--out", str(out)]) == 1
+    assert "out of date" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("h = 0.5\n")
+    assert main(["urdf", "--params", str(bad), "--out", str(out)]) == 1
+    assert "missing" in capsys.readouterr().err
