@@ -43,8 +43,16 @@ METADATA_NAME = "mmteleop"
 
 _MAGIC = b"\x89MCAP0\r\n"
 """The 8 bytes an MCAP file starts (and ends) with."""
-_STOP = object()
-"""Queue sentinel: drain, finish the file and end the writer thread."""
+_BATCH_PERIOD = 0.02
+"""Longest time [s] a written state waits in the queue before the writer thread encodes it."""
+MAX_BACKLOG = 500
+"""States queued but not yet written above which :meth:`Recorder.write` yields to the writer.
+
+A caller that never sleeps and keeps releasing the GIL briefly (numpy linear algebra does) can
+starve the writer thread; past this backlog ``write`` sleeps 1 ms so the writer catches up.
+A paced (real-time) control loop never gets here while the writer keeps up.
+"""
+_THROTTLE_SLEEP = 0.001
 
 
 class RecordingError(Exception):
@@ -177,11 +185,13 @@ class Recorder:
             raw.close()
             raise RecordingError(f"cannot record to {self._path}: {_one_line(exc)}") from None
 
-        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[StepState] = queue.SimpleQueue()
         self._lock = threading.Lock()
         self._closed = False
+        self._stop = threading.Event()
         self._error: str | None = None
         self._n_pending = 0
+        self._n_throttled = 0
         self._n_written = 0
         self._bytes_written = self._file.count
         self._t_first: float | None = None
@@ -198,10 +208,18 @@ class Recorder:
     # ------------------------------------------------------------------ caller side
 
     def write(self, state: StepState) -> None:
-        """Queue one state for writing. Cheap, non-blocking; ignored after close or error."""
+        """Queue one state for writing; ignored after close or error. Never raises.
+
+        Cheap (a queue put) and non-blocking while the writer thread keeps up; only if more than
+        :data:`MAX_BACKLOG` states wait does it sleep 1 ms to let the writer run (this bounds
+        memory and what a killed process loses when the caller runs flat out).
+        """
         if self._closed or self._error is not None:
             return
         self._queue.put(state)
+        if self._queue.qsize() > MAX_BACKLOG:
+            self._n_throttled += 1
+            time.sleep(_THROTTLE_SLEEP)
 
     def close(self) -> None:
         """Write everything queued, finish the MCAP file (summary, footer) and close it.
@@ -212,7 +230,7 @@ class Recorder:
             if self._closed:
                 return
             self._closed = True
-        self._queue.put(_STOP)
+        self._stop.set()
         self._thread.join()
         atexit.unregister(self._atexit)
 
@@ -236,6 +254,16 @@ class Recorder:
     def n_written(self) -> int:
         """Number of messages flushed to the file so far."""
         return self._n_written
+
+    @property
+    def backlog(self) -> int:
+        """Number of states queued by :meth:`write` and not yet encoded."""
+        return self._queue.qsize()
+
+    @property
+    def n_throttled(self) -> int:
+        """How often :meth:`write` had to pause because the backlog was too long."""
+        return self._n_throttled
 
     @property
     def bytes_written(self) -> int:
@@ -262,33 +290,26 @@ class Recorder:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
-        """Writer-thread main loop: encode, write, flush periodically, finish on ``_STOP``."""
+        """Writer-thread main loop: wake every ``_BATCH_PERIOD`` to encode and write what is
+        queued, flush every ``flush_period``, finish the file when :meth:`close` says so.
+
+        Waking in batches rather than per message keeps GIL hand-overs with the control thread
+        rare.
+        """
+        batch_period = min(_BATCH_PERIOD, self._flush_period)
         next_flush = time.monotonic() + self._flush_period
-        stop = False
         try:
-            while not stop:
-                timeout = max(0.0, next_flush - time.monotonic())
-                try:
-                    item = self._queue.get(timeout=timeout)
-                except queue.Empty:
-                    item = None
-                while item is not None:
-                    if item is _STOP:
-                        stop = True
-                        break
-                    self._add(item)
-                    if time.monotonic() >= next_flush:
-                        break
-                    try:
-                        item = self._queue.get_nowait()
-                    except queue.Empty:
-                        item = None
-                if stop:
-                    self._drain()
+            while True:
+                stopping = self._stop.wait(
+                    timeout=max(0.0, min(batch_period, next_flush - time.monotonic()))
+                )
+                self._drain(deadline=None if stopping else next_flush)
+                if stopping:
                     self._writer.finish()
                     self._file.flush()
                     self._mark_flushed()
-                elif time.monotonic() >= next_flush:
+                    return
+                if time.monotonic() >= next_flush:
                     if self._n_pending:
                         self._writer.flush()
                         self._mark_flushed()
@@ -302,15 +323,18 @@ class Recorder:
                 if self._error is None:
                     self._error = f"recording to {self._path} stopped: {_one_line(exc)}"
 
-    def _drain(self) -> None:
-        """Write every state still queued (called after ``_STOP``)."""
+    def _drain(self, deadline: float | None) -> None:
+        """Encode and write queued states until the queue is empty or ``deadline`` passed."""
+        n = 0
         while True:
             try:
-                item = self._queue.get_nowait()
+                state = self._queue.get_nowait()
             except queue.Empty:
                 return
-            if item is not _STOP:
-                self._add(item)
+            self._add(state)
+            n += 1
+            if deadline is not None and n % 32 == 0 and time.monotonic() >= deadline:
+                return
 
     def _add(self, state: StepState) -> None:
         """Encode one state and hand it to the MCAP writer."""

@@ -23,7 +23,13 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 import mmteleop
-from mmteleop.recording import Recorder, Recording, RecordingError, read_recording
+from mmteleop.recording import (
+    MAX_BACKLOG,
+    Recorder,
+    Recording,
+    RecordingError,
+    read_recording,
+)
 from mmteleop.state import SCHEMA_NAME, SCHEMA_VERSION, STATE_TOPIC, StepState, state_json_schema
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -171,14 +177,37 @@ def test_write_is_cheap_and_encodes_in_background_thread(tmp_path: Path) -> None
             return super().to_json_dict()
 
     states = [SpyState(t=i * 1e-3) for i in range(5000)]
+    busy = 0.0
     with Recorder(tmp_path / "spy.mcap", {}) as rec:
-        start = time.perf_counter()
-        for s in states:
-            rec.write(s)
-        per_call = (time.perf_counter() - start) / len(states)
-    assert per_call < 100e-6, f"write() took {per_call * 1e6:.1f} us per call"
+        for start in range(0, len(states), 250):  # bursts below MAX_BACKLOG, as a paced loop
+            t0 = time.perf_counter()
+            for s in states[start : start + 250]:
+                rec.write(s)
+            busy += time.perf_counter() - t0
+            assert wait_until(lambda: rec.backlog == 0)
+    per_call = busy / len(states)
+    assert rec.n_throttled == 0
+    assert per_call < 50e-6, f"write() took {per_call * 1e6:.1f} us per call"
     assert callers and threading.current_thread().name not in callers
     assert len(read_recording(tmp_path / "spy.mcap").states) == len(states)
+
+
+def test_backlog_stays_bounded_with_a_flat_out_caller(tmp_path: Path) -> None:
+    """A caller that never sleeps but keeps releasing the GIL (numpy linear algebra) must not
+    starve the writer: the backlog stays near MAX_BACKLOG and chunks keep being flushed."""
+    states = [make_state(i) for i in range(6000)]
+    m = np.eye(6) + 0.1
+    max_backlog = 0
+    with Recorder(tmp_path / "flat_out.mcap", {}, flush_period=0.1) as rec:
+        for s in states:
+            rec.write(s)
+            for _ in range(3):
+                np.linalg.solve(m, m[0])
+            max_backlog = max(max_backlog, rec.backlog)
+        written_before_close = rec.n_written
+    assert max_backlog <= MAX_BACKLOG + 200, max_backlog
+    assert written_before_close >= len(states) - MAX_BACKLOG - 1000, written_before_close
+    assert rec.n_written == len(states)
 
 
 def test_close_is_idempotent_and_write_after_close_is_ignored(tmp_path: Path) -> None:
