@@ -155,29 +155,18 @@ def test_plot_pixel_sizes_and_not_blank(plots: list[Path]) -> None:
         assert float(np.std(img[..., :3])) > 0.05, p.name
 
 
-def test_plot_dpi_scales_size(tmp_path: Path) -> None:
+def test_eps_shading_visible(plots: list[Path]) -> None:
+    """The fixture has ε = 0 for t < 1 s and ε = 1 for 1 s <= t < 2 s (of 3 s): the background
+    of the main axes must be white in the first third and clearly grey in the second."""
     import matplotlib.image as mpimg
 
-    paths = export_plots(make_recording(300), tmp_path, dpi=100)
-    assert mpimg.imread(paths[0]).shape[:2] == (500, 900)
-    assert mpimg.imread(paths[-1]).shape[:2] == (1250, 1000)
-
-
-def test_eps_shading_visible(tmp_path: Path) -> None:
-    """ε = 0 in the first half leaves a white background, ε = 1 in the second half greys it."""
-    import matplotlib.image as mpimg
-
-    n = 2000
-    states = tuple(StepState(t=i * 1e-3, eps=0.0 if i < n // 2 else 1.0) for i in range(n))
-    rec = Recording(Path("shade.mcap"), {}, states, truncated=False)
-    (path, *_) = export_plots(rec, tmp_path)
-    gray = mpimg.imread(path)[..., :3].mean(axis=2)
+    gray = mpimg.imread(plots[0])[..., :3].mean(axis=2)
     h, w = gray.shape
-    rows = slice(int(0.15 * h), int(0.35 * h))  # upper part of the main axes, away from y = 0
-    left = float(np.median(gray[rows, int(0.12 * w) : int(0.35 * w)]))
-    right = float(np.median(gray[rows, int(0.5 * w) : int(0.75 * w)]))
-    assert left > 0.97, left
-    assert right < left - 0.1, (left, right)
+    rows = slice(int(0.1 * h), int(0.65 * h))  # main axes, above the ε strip
+    eps0 = float(np.median(gray[rows, int(0.12 * w) : int(0.26 * w)]))
+    eps1 = float(np.median(gray[rows, int(0.37 * w) : int(0.50 * w)]))
+    assert eps0 > 0.97, eps0
+    assert eps1 < eps0 - 0.1, (eps0, eps1)
 
 
 def test_plots_of_empty_recording_raise(tmp_path: Path) -> None:
@@ -187,9 +176,13 @@ def test_plots_of_empty_recording_raise(tmp_path: Path) -> None:
     assert not list(tmp_path.iterdir())
 
 
-def test_single_step_recording_plots(tmp_path: Path) -> None:
-    paths = export_plots(make_recording(1), tmp_path)
+def test_single_step_recording_plots_and_dpi(tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    paths = export_plots(make_recording(1), tmp_path, dpi=100)
     assert len(paths) == 5 and all(p.stat().st_size > 0 for p in paths)
+    assert mpimg.imread(paths[0]).shape[:2] == (500, 900)
+    assert mpimg.imread(paths[-1]).shape[:2] == (1250, 1000)
 
 
 def test_import_does_not_load_matplotlib() -> None:
