@@ -1,4 +1,4 @@
-"""The ``mmteleop`` command line: scenario, export, urdf, serve, replay."""
+"""The ``mmteleop`` command line: scenario, export, urdf, serve, replay, bench."""
 
 from __future__ import annotations
 
@@ -97,6 +97,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="URDF to write (default: the embedded URDF)")
     p.add_argument("--check", action="store_true",
                    help="only check that the URDF is up to date (exit 1 if not)")
+
+    p = sub.add_parser("bench", help="measure controller, loop and served-loop speed",
+                       description="Benchmark the controller, the loop, the scenario and the "
+                       "served app; every figure beside its ratio to Pinocchio's own calls.")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--quick", action="store_true",
+                   help="tiny repetition counts and short phases (smoke test; noisy figures)")
+    p.add_argument("--no-served", dest="served", action="store_false",
+                   help="skip the served-loop measurement (viser + websocket viewers)")
+    p.add_argument("--plot", type=Path, metavar="FILE.png",
+                   help="also sweep the served loop over control rates and plot it")
     return parser
 
 
@@ -210,6 +221,12 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from mmteleop.bench import main as bench_main
+
+    return bench_main(json_out=args.json, quick=args.quick, plot=args.plot, served=args.served)
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from mmteleop.recording import read_recording
 
@@ -229,6 +246,7 @@ _COMMANDS = {
     "urdf": _cmd_urdf,
     "serve": _cmd_serve,
     "replay": _cmd_replay,
+    "bench": _cmd_bench,
 }
 
 

@@ -1,0 +1,826 @@
+"""``mmteleop bench``: how fast the controller, the loop and the served app run.
+
+Every figure is a median and a 99th percentile over many repetitions (after a warm-up,
+in several interleaved rounds so that machine noise hits all figures alike) and is
+shown beside its ratio to the *floor*: the Pinocchio calls the model needs per step
+(``computeJointJacobians`` + ``updateFramePlacement`` + ``getFrameJacobian``) called
+from Python. All ratios come from the same run.
+
+Sections of the report (:func:`run_bench`):
+
+1. ``floor``: the Pinocchio calls alone;
+2. one controller step (``model.kinematics`` + ``controller.compute``), and its parts;
+3. one full loop step (:meth:`Simulation.step`), with and without ``Recorder.write``;
+4. the headless paper scenario at 1 kHz, with and without recording (real-time factor);
+5. pink (``[bench]`` extra) solving the same step on the same robot, if installed;
+6. the served loop: the app's control loop at 1 kHz with 0, 1 and 8 headless viewers
+   connected over viser's websocket (from a separate process, like browsers).
+
+The targets of issue 5 are shown next to the figures, never asserted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import io
+import json
+import math
+import multiprocessing
+import os
+import platform
+import socket
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CLOCK = time.perf_counter_ns
+"""Timer of all per-call measurements [ns]."""
+
+RATE_SERVED = 1000.0
+"""Control rate of the served-loop measurement [Hz]."""
+VIEWER_COUNTS = (0, 1, 8)
+"""Numbers of headless viewers of the served-loop measurement."""
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Repetition counts and durations of one bench run.
+
+    Attributes:
+        reps: Timed calls per figure and round (micro-benchmarks).
+        rounds: Interleaved rounds of the micro-benchmarks.
+        warmup: Untimed calls per figure before the first round.
+        scenario_seconds: Simulated length of the scenario run [s] (None: the whole
+            paper scenario, 30 s).
+        pink_reps: Timed pink solves per round (slower than the rest).
+        served_seconds: Length of each served-loop phase [s].
+        viewer_counts: Viewer counts of the served-loop phases.
+        served_rate: Control rate of the served loop [Hz].
+    """
+
+    reps: int = 2000
+    rounds: int = 5
+    warmup: int = 300
+    scenario_seconds: float | None = None
+    pink_reps: int = 400
+    served_seconds: float = 4.0
+    viewer_counts: tuple[int, ...] = VIEWER_COUNTS
+    served_rate: float = RATE_SERVED
+
+    @classmethod
+    def quick(cls) -> BenchConfig:
+        """Tiny counts for tests and smoke runs (the figures are noisy)."""
+        return cls(reps=60, rounds=2, warmup=20, scenario_seconds=0.3, pink_reps=20,
+                   served_seconds=0.4)
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+def summarise_ns(samples_ns: np.ndarray) -> dict[str, float]:
+    """Median, p99 and mean of per-call durations given in ns, in microseconds."""
+    us = np.asarray(samples_ns, dtype=float) / 1e3
+    return {
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "mean_us": float(np.mean(us)),
+        "n": int(us.size),
+    }
+
+
+def _timer_overhead_ns(n: int = 2000) -> float:
+    """Median cost of one empty timed interval [ns] (already inside every figure)."""
+    buf = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        t0 = CLOCK()
+        buf[i] = CLOCK() - t0
+    return float(np.median(buf))
+
+
+Factory = Callable[[], Callable[[], object]]
+"""Builds, once per round (untimed), the call to time."""
+
+
+def interleaved(cases: dict[str, Factory], reps: int, rounds: int, warmup: int
+                ) -> dict[str, np.ndarray]:
+    """Time every case ``reps`` times per round, the cases interleaved round by round.
+
+    Args:
+        cases: Name -> factory of the call to time (the factory runs untimed each round).
+        reps: Timed calls per case and round.
+        rounds: Rounds.
+        warmup: Untimed calls per case before the first round.
+
+    Returns:
+        Name -> all per-call durations [ns], shape (reps * rounds,).
+    """
+    out = {name: np.empty(reps * rounds, dtype=np.int64) for name in cases}
+    for factory in cases.values():
+        fn = factory()
+        for _ in range(warmup):
+            fn()
+    for r in range(rounds):
+        for name, factory in cases.items():
+            fn = factory()
+            buf = out[name]
+            base = r * reps
+            for i in range(reps):
+                t0 = CLOCK()
+                fn()
+                buf[base + i] = CLOCK() - t0
+    return out
+
+
+def rss_bytes() -> int:
+    """Resident set size of this process [bytes] (peak RSS where /proc is missing)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):  # pragma: no cover - not Linux
+        import resource
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return int(peak if sys.platform == "darwin" else peak * 1024)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free on ``host`` a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Swallow stdout (viser's banner and shutdown line)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
+
+
+def _bench_command() -> Any:
+    """The command used throughout: the paper's first target at ``eps = 0.5``."""
+    from mmteleop.scenario import PAPER_ORIENTATION, PAPER_TARGET_1
+    from mmteleop.simulation import Command
+
+    return Command(p_world_target=np.array(PAPER_TARGET_1),
+                   q_world_target=np.array(PAPER_ORIENTATION), eps=0.5)
+
+
+# ------------------------------------------------------------------ 1-3: micro-benchmarks
+
+
+def micro_cases(recorder: Any) -> dict[str, Factory]:
+    """The micro-benchmark cases: floor, controller, its parts, loop step, with recording.
+
+    Args:
+        recorder: A :class:`mmteleop.recording.Recorder` to write to (``with_recording``).
+    """
+    import pinocchio as pin
+
+    from mmteleop.simulation import Simulation
+
+    cmd = _bench_command()
+    dt = 0.001
+    base = Simulation()
+    model, controller = base.model, base.controller
+    q = base.q0.copy()
+    kin0 = model.kinematics(q)
+    pm, pd, fid = model.model, model.data, model.ee_frame_id
+    frame = pin.LOCAL_WORLD_ALIGNED
+    p_t, q_t, eps = cmd.p_world_target, cmd.q_world_target, cmd.eps
+
+    def floor() -> Callable[[], object]:
+        def call() -> object:
+            pin.computeJointJacobians(pm, pd, q)
+            pin.updateFramePlacement(pm, pd, fid)
+            return pin.getFrameJacobian(pm, pd, fid, frame)
+
+        return call
+
+    def kinematics() -> Callable[[], object]:
+        return lambda: model.kinematics(q)
+
+    def controller_only() -> Callable[[], object]:
+        return lambda: controller.compute(kin0, p_t, q_t, eps, q=q)
+
+    def controller_step() -> Callable[[], object]:
+        return lambda: controller.compute(model.kinematics(q), p_t, q_t, eps, q=q)
+
+    sim_plain = Simulation()
+    sim_rec = Simulation()
+
+    def loop_step() -> Callable[[], object]:
+        sim_plain.reset()
+        return lambda: sim_plain.step(dt, cmd)
+
+    def loop_step_recording() -> Callable[[], object]:
+        sim_rec.reset()
+        write = recorder.write
+        return lambda: write(sim_rec.step(dt, cmd))
+
+    return {
+        "floor": floor,
+        "kinematics": kinematics,
+        "controller": controller_only,
+        "controller_step": controller_step,
+        "loop_step": loop_step,
+        "loop_step_recording": loop_step_recording,
+    }
+
+
+MICRO_LABELS = {
+    "floor": "floor: pin Jacobians + frame placement + frame Jacobian",
+    "kinematics": "  model.kinematics (floor + S mapping + EEKinematics)",
+    "controller": "  controller.compute alone (eq. 17)",
+    "controller_step": "controller step: kinematics + compute",
+    "loop_step": "loop step: Simulation.step",
+    "loop_step_recording": "loop step + Recorder.write",
+}
+
+
+# ------------------------------------------------------------------------ 4: scenario
+
+
+def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[str, Any]:
+    """Run the paper scenario headless at 1 kHz through :func:`run_scenario`.
+
+    Args:
+        seconds: Simulated length (None: the whole scenario).
+        recording: Write every state with a :class:`Recorder` (the time to close the
+            file counts).
+        folder: Where to put the recording.
+
+    Returns:
+        Per-step times, the real-time factor overall and over 1 s chunks.
+    """
+    from mmteleop.recording import Recorder
+    from mmteleop.scenario import paper_scenario, run_scenario
+    from mmteleop.simulation import Simulation
+
+    dt = 0.001
+    scenario = paper_scenario()
+    if seconds is not None:
+        scenario = dataclasses.replace(scenario, duration=float(seconds))
+    n_steps = int(round(scenario.duration / dt)) + 1
+    stamps = np.empty(n_steps + 1, dtype=np.int64)
+    idx = [1]
+    sim = Simulation()
+    sim.reset()
+    path = folder / f"scenario-{int(recording)}.mcap"
+    rec = Recorder(path, sim.metadata()) if recording else None
+
+    def on_step(state: Any) -> None:
+        if rec is not None:
+            rec.write(state)
+        i = idx[0]
+        stamps[i] = CLOCK()
+        idx[0] = i + 1
+
+    stamps[0] = CLOCK()
+    run_scenario(scenario, dt=dt, sim=sim, on_step=on_step)
+    end_steps = CLOCK()
+    throttled = 0
+    if rec is not None:
+        rec.close()
+        throttled = rec.n_throttled
+    end = CLOCK()
+    per_step = np.diff(stamps[: idx[0]])
+    wall = (end - stamps[0]) / 1e9
+    chunk = int(round(1.0 / dt))
+    n_chunks = per_step.size // chunk
+    factors = np.array([chunk * dt / (per_step[k * chunk:(k + 1) * chunk].sum() / 1e9)
+                        for k in range(n_chunks)]) if n_chunks else np.array([])
+    return {
+        "recording": recording,
+        "sim_seconds": float(scenario.duration),
+        "steps": int(per_step.size),
+        "wall_seconds": wall,
+        "close_seconds": (end - end_steps) / 1e9,
+        "realtime_factor": float(scenario.duration / wall),
+        "realtime_factor_chunk_median": float(np.median(factors)) if factors.size else None,
+        "realtime_factor_chunk_p1": float(np.percentile(factors, 1)) if factors.size else None,
+        "throttled_writes": throttled,
+        **summarise_ns(per_step),
+    }
+
+
+# ---------------------------------------------------------------------------- 5: pink
+
+
+def pink_cases() -> tuple[dict[str, Factory] | None, str]:
+    """Pink solving the same step on the same robot, or None and why not.
+
+    Same URDF, same configuration and target as the controller step. The frame task's
+    gain is ``K_p dt`` so that its velocity is ``K_p e`` (eq. 18); costs stand in for
+    ``W(eps)``: position 1, orientation 0.1, a posture term (1e-3) and a per-joint
+    damping term ``0.05 / sqrt(s_i)`` from the same activations ``s(eps = 0.5)``.
+    Two variants: pink's default limits (configuration and velocity: a QP with
+    inequalities) and none (``limits=[]``, a least-squares QP).
+    """
+    try:
+        import pink
+        import qpsolvers
+        from pink.tasks import DampingTask, FrameTask, PostureTask
+    except ImportError as exc:
+        return None, f"pink not installed ({exc.name}); pip install 'mmteleop[bench]'"
+    import pinocchio as pin
+
+    from mmteleop.params import DEFAULT_URDF_PATH
+    from mmteleop.simulation import Simulation
+    from mmteleop.weighting import WeightParams, activations
+
+    solvers = qpsolvers.available_solvers
+    solver = next((s for s in ("daqp", "proxqp", "quadprog", "osqp") if s in solvers), None)
+    if solver is None:
+        return None, "no QP solver for pink; pip install 'qpsolvers[daqp]'"
+    cmd = _bench_command()
+    dt = 0.001
+    sim = Simulation()
+    q = sim.q0.copy()
+    gains = sim.controller.gains
+    model = pin.buildModelFromUrdf(str(DEFAULT_URDF_PATH))
+    configuration = pink.Configuration(model, model.createData(), q)
+    w, x, y, z = (float(v) for v in cmd.q_world_target)
+    target = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), cmd.p_world_target.copy())
+    ee = FrameTask("ee", position_cost=1.0, orientation_cost=0.1, gain=gains.kp * dt)
+    ee.set_target(target)
+    posture = PostureTask(cost=1e-3)
+    posture.set_target(q)
+    s = activations(cmd.eps, WeightParams())  # (10,) inputs v_x, omega, arm
+    s_q = np.concatenate([[s[0], s[0], s[1]], s[2:]])  # x, y, phi, arm joints
+    damping = DampingTask(cost=0.05 / np.sqrt(np.maximum(s_q, 1e-4)))
+    tasks = [ee, posture, damping]
+
+    def make(limits: list[Any] | None) -> Factory:
+        def factory() -> Callable[[], object]:
+            def call() -> object:
+                configuration.update(q)
+                return pink.solve_ik(configuration, tasks, dt, solver=solver, damping=1e-6,
+                                     limits=limits)
+
+            return call
+
+        return factory
+
+    return {"pink": make(None), "pink_nolimits": make([])}, (
+        f"pink {getattr(pink, '__version__', '?')}, solver {solver}"
+    )
+
+
+PINK_LABELS = {
+    "pink": "pink solve_ik (FrameTask + posture + damping, default limits)",
+    "pink_nolimits": "pink solve_ik, limits=[]",
+}
+
+
+# --------------------------------------------------------------------- 6: served loop
+
+
+_CAMERA_MESSAGE = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [-0.6, -2.1, 1.35],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 720,
+    "image_width": 1280,
+    "look_at": [0.55, 0.05, 0.45],
+    "up_direction": [0.0, 0.0, 1.0],
+}
+"""The first message a browser sends: viser counts a client once its camera arrives."""
+
+
+async def _viewers(port: int, n: int, version: str, stop: Any, counts: list[list[int]]
+                   ) -> None:
+    import msgspec
+    import websockets
+
+    async def one(i: int) -> None:
+        async with websockets.connect(
+            f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{version}"],  # type: ignore[list-item]
+            max_size=None, open_timeout=20,
+        ) as ws:
+            await ws.send(msgspec.msgpack.encode(_CAMERA_MESSAGE))
+            while not stop.is_set():
+                try:
+                    msg = await asyncio.wait_for(ws.recv(), 0.1)
+                except asyncio.TimeoutError:
+                    continue
+                counts[i][0] += 1
+                counts[i][1] += len(msg)
+
+    await asyncio.gather(*(one(i) for i in range(n)))
+
+
+def viewer_process(port: int, n: int, version: str, stop: Any, result: Any) -> None:
+    """Entry point of the viewer process: ``n`` headless websocket clients until ``stop``.
+
+    Each performs viser's handshake (subprotocol ``viser-v<version>``, then a camera
+    message) and receives every scene update; ``result`` gets ``[(messages, bytes)]``.
+    """
+    counts = [[0, 0] for _ in range(n)]
+    try:
+        asyncio.run(_viewers(port, n, version, stop, counts))
+    finally:
+        result.put([tuple(c) for c in counts])
+
+
+def _make_stamped_simulation() -> Any:
+    """A :class:`Simulation` that stamps the start and end of every step (a ring buffer)."""
+    from mmteleop.simulation import Simulation
+
+    class StampedSimulation(Simulation):
+        def __init__(self, capacity: int = 1 << 16) -> None:
+            super().__init__()
+            self.starts = np.zeros(capacity, dtype=np.int64)
+            self.ends = np.zeros(capacity, dtype=np.int64)
+            self.count = 0
+
+        def step(self, dt: float, command: Any) -> Any:
+            i = self.count % self.starts.shape[0]
+            self.starts[i] = CLOCK()
+            state = super().step(dt, command)
+            self.ends[i] = CLOCK()
+            self.count += 1
+            return state
+
+        def window(self, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
+            cap = self.starts.shape[0]
+            first = max(first, last - cap)
+            idx = np.arange(first, last) % cap
+            return self.starts[idx], self.ends[idx]
+
+    return StampedSimulation()
+
+
+def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
+                ) -> list[dict[str, Any]]:
+    """The app's control loop served by viser, measured with 0, 1, ... headless viewers.
+
+    One :class:`app.teleop_app.TeleopApp` (its display thread running) on a free
+    loopback port; for each viewer count a separate process connects the viewers, the
+    phase starts once ``server.get_clients()`` counts them all, and lasts ``seconds``.
+
+    Returns:
+        One dict per phase: achieved rate, fraction of deadlines met (the loop's own
+        rule: started within a quarter period, not dropped), period error percentiles,
+        step times, RSS before/after, viewers counted and bytes they received.
+    """
+    import warnings
+
+    import viser
+
+    from app.teleop_app import TeleopApp
+    from mmteleop.loop import ControlLoop
+
+    sim = _make_stamped_simulation()
+    loop = ControlLoop(sim, rate=rate, history_rate=20.0, stats_window=max(1.0, seconds))
+    period = 1.0 / rate
+    ctx = multiprocessing.get_context("spawn")
+    with _quiet():
+        app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
+    display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
+    display.start()
+    phases: list[dict[str, Any]] = []
+    caught = warnings.catch_warnings()
+    caught.__enter__()
+    # The display thread may sync a viewer that just left: viser warns, harmlessly.
+    warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
+    try:
+        time.sleep(0.3)  # let the loop settle
+        for n in viewer_counts:
+            rss_before = rss_bytes()
+            stop = ctx.Event()
+            result = ctx.Queue()
+            proc = None
+            seen = 0
+            if n > 0:
+                proc = ctx.Process(target=viewer_process, daemon=True,
+                                   args=(app.port, n, viser.__version__, stop, result))
+                proc.start()
+                deadline = time.monotonic() + 30.0
+                while time.monotonic() < deadline:
+                    seen = len(app.server.get_clients())
+                    if seen >= n:
+                        break
+                    time.sleep(0.02)
+                time.sleep(0.2)  # past the initial scene replay
+            s0 = loop.stats()
+            c0 = sim.count
+            time.sleep(seconds)
+            c1 = sim.count
+            s1 = loop.stats()
+            seen_end = len(app.server.get_clients())
+            rss_after = rss_bytes()
+            received: list[tuple[int, int]] = []
+            if proc is not None:
+                stop.set()
+                with contextlib.suppress(Exception):
+                    received = result.get(timeout=10.0)
+                proc.join(5.0)
+                if proc.is_alive():
+                    proc.terminate()
+                    proc.join(2.0)
+                deadline = time.monotonic() + 10.0
+                while len(app.server.get_clients()) and time.monotonic() < deadline:
+                    time.sleep(0.02)
+            starts, ends = sim.window(c0, c1)
+            periods = np.diff(starts) / 1e9
+            err = np.abs(periods - period) * 1e3
+            ticks = s1.steps - s0.steps
+            late = s1.late_steps - s0.late_steps
+            dropped = s1.dropped_steps - s0.dropped_steps
+            deadlines = ticks + dropped
+            step = summarise_ns(ends - starts)
+            phases.append({
+                "viewers": n,
+                "viewers_counted": min(seen, seen_end) if n else 0,
+                "rate_target": rate,
+                "rate_achieved": (c1 - c0 - 1) / ((starts[-1] - starts[0]) / 1e9)
+                if c1 - c0 > 1 else 0.0,
+                "on_time_fraction": (ticks - late) / deadlines if deadlines else 0.0,
+                "late_steps": late,
+                "dropped_steps": dropped,
+                "period_error_median_ms": float(np.median(err)) if err.size else 0.0,
+                "period_error_p99_ms": float(np.percentile(err, 99)) if err.size else 0.0,
+                "step_median_us": step["median_us"],
+                "step_p99_us": step["p99_us"],
+                "steps": int(c1 - c0),
+                "rss_before_mb": rss_before / 2**20,
+                "rss_after_mb": rss_after / 2**20,
+                "bytes_received_per_viewer_per_s":
+                    float(np.mean([b for _, b in received]) / seconds) if received else 0.0,
+            })
+    finally:
+        with _quiet():
+            app.close()
+        display.join(2.0)
+        caught.__exit__(None, None, None)
+    return phases
+
+
+# ------------------------------------------------------------------------------- driver
+
+
+def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
+    """The targets of issue 5 against the measured figures (medians)."""
+    rows = report["rows"]
+    out: list[dict[str, Any]] = []
+
+    def add(name: str, target: str, value: float | None, met: bool | None) -> None:
+        out.append({"name": name, "target": target, "value": value, "met": met})
+
+    ctrl = rows["controller_step"]["ratio_median"]
+    add("controller step / floor", "<= 10x (stretch 3x)", ctrl, ctrl <= 10.0)
+    if "pink" in rows:
+        speedup = rows["pink"]["median_us"] / rows["controller_step"]["median_us"]
+        add("pink / controller step", ">= 20x", speedup, speedup >= 20.0)
+    else:
+        add("pink / controller step", ">= 20x", None, None)
+    rec = rows["loop_step_recording"]["ratio_median"]
+    add("loop step with recording / floor", "<= 25x", rec, rec <= 25.0)
+    sc = next(s for s in report["scenario"] if s["recording"])
+    add("scenario 1 kHz with recording, x real time", ">= 20x", sc["realtime_factor"],
+        sc["realtime_factor"] >= 20.0)
+    served = [p for p in report["served"] if p["viewers"] == max(VIEWER_COUNTS)]
+    for p in served:
+        add(f"served {p['rate_target']:.0f} Hz, {p['viewers']} viewers: on time", ">= 99 %",
+            p["on_time_fraction"], p["on_time_fraction"] >= 0.99)
+        add(f"served {p['rate_target']:.0f} Hz, {p['viewers']} viewers: period error p99",
+            "< 1 ms", p["period_error_p99_ms"], p["period_error_p99_ms"] < 1.0)
+    return out
+
+
+def run_bench(config: BenchConfig | None = None, *, served: bool = True,
+              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run every measurement once and return the report (JSON-serialisable).
+
+    Args:
+        config: Repetition counts; defaults to the full run.
+        served: Include the served-loop measurement (section 6).
+        progress: Called with a short line before each section (e.g. ``print``).
+
+    Returns:
+        ``{"machine", "config", "rows", "scenario", "pink", "served", "targets"}``;
+        every row has ``median_us``, ``p99_us`` and ``ratio_median`` / ``ratio_p99``
+        (figure / floor median).
+    """
+    import pinocchio as pin
+
+    from mmteleop._version import __version__
+    from mmteleop.recording import Recorder
+    from mmteleop.simulation import Simulation
+
+    cfg = config or BenchConfig()
+    say = progress or (lambda _line: None)
+    report: dict[str, Any] = {
+        "machine": {
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "numpy": np.__version__,
+            "pinocchio": pin.__version__,
+            "mmteleop": __version__,
+            "timer_overhead_ns": _timer_overhead_ns(),
+        },
+        "config": dataclasses.asdict(cfg),
+    }
+    with tempfile.TemporaryDirectory(prefix="mmteleop-bench-") as tmp:
+        folder = Path(tmp)
+        say("micro-benchmarks (floor, controller, loop step)")
+        with Recorder(folder / "micro.mcap", Simulation().metadata()) as rec:
+            cases: dict[str, Factory] = micro_cases(rec)
+            pink, pink_note = pink_cases()
+            if pink is not None:
+                say(f"  with {pink_note}")
+            samples = interleaved(cases, cfg.reps, cfg.rounds, cfg.warmup)
+            if pink is not None:
+                samples.update(interleaved(
+                    {"floor_pink": cases["floor"], **pink},
+                    cfg.pink_reps, cfg.rounds, max(5, cfg.warmup // 10)))
+        report["recorder_throttled_writes"] = rec.n_throttled
+        floor = summarise_ns(samples["floor"])
+        rows: dict[str, dict[str, Any]] = {}
+        labels = {**MICRO_LABELS, **PINK_LABELS}
+        for name, label in labels.items():
+            if name not in samples:
+                continue
+            row: dict[str, Any] = dict(summarise_ns(samples[name]))
+            row["label"] = label
+            row["ratio_median"] = row["median_us"] / floor["median_us"]
+            row["ratio_p99"] = row["p99_us"] / floor["median_us"]
+            rows[name] = row
+        if "floor_pink" in samples:
+            # The floor measured again interleaved with pink, to check the run was steady.
+            report["floor_during_pink_us"] = summarise_ns(samples["floor_pink"])["median_us"]
+        report["rows"] = rows
+        report["pink"] = {"available": pink is not None, "note": pink_note}
+        if pink is not None:
+            report["pink"]["speedup_vs_controller_step"] = (
+                rows["pink"]["median_us"] / rows["controller_step"]["median_us"])
+            report["pink"]["speedup_nolimits_vs_controller_step"] = (
+                rows["pink_nolimits"]["median_us"] / rows["controller_step"]["median_us"])
+
+        say("headless paper scenario at 1 kHz (without, with recording)")
+        scen = [scenario_run(cfg.scenario_seconds, rec_on, folder) for rec_on in (False, True)]
+        for s in scen:
+            s["ratio_median"] = s["median_us"] / floor["median_us"]
+            s["ratio_p99"] = s["p99_us"] / floor["median_us"]
+        report["scenario"] = scen
+
+    report["served"] = []
+    if served:
+        say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers, "
+            f"{cfg.served_seconds:g} s each")
+        report["served"] = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds)
+        for p in report["served"]:
+            p["ratio_median"] = p["step_median_us"] / floor["median_us"]
+            p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
+    report["targets"] = _targets(report) if served else []
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as plain-text tables (what ``mmteleop bench`` prints)."""
+    m = report["machine"]
+    lines = [
+        f"mmteleop {m['mmteleop']} bench: Python {m['python']}, numpy {m['numpy']}, "
+        f"Pinocchio {m['pinocchio']}, {m['cpus']} CPUs, timer overhead "
+        f"{m['timer_overhead_ns']:.0f} ns",
+        "",
+        f"{'figure':<66} {'median':>9} {'p99':>9} {'x floor':>8} {'p99/fl':>7}",
+        f"{'':<66} {'[us]':>9} {'[us]':>9} {'median':>8} {'':>7}",
+    ]
+    rows = report["rows"]
+    for r in rows.values():
+        lines.append(f"{r['label']:<66} {r['median_us']:9.1f} {r['p99_us']:9.1f} "
+                     f"{r['ratio_median']:8.1f} {r['ratio_p99']:7.1f}")
+    pink = report["pink"]
+    if pink["available"]:
+        lines.append(f"  pink is {pink['speedup_vs_controller_step']:.1f}x slower than the "
+                     f"controller step ({pink['speedup_nolimits_vs_controller_step']:.1f}x "
+                     f"without limits); {pink['note']}")
+    else:
+        lines.append(f"  pink row skipped: {pink['note']}")
+    lines += ["", f"{'scenario (paper, 1 kHz)':<32} {'x real time':>11} {'1-s chunks':>16} "
+              f"{'step med':>9} {'p99':>8} {'x floor':>8} {'p99/fl':>7}",
+              f"{'':<32} {'overall':>11} {'median / p1':>16} {'[us]':>9} {'[us]':>8}"]
+    for s in report["scenario"]:
+        name = f"{s['sim_seconds']:g} s simulated, " + ("recording" if s["recording"]
+                                                       else "no recording")
+        chunks = ("-" if s["realtime_factor_chunk_median"] is None else
+                  f"{s['realtime_factor_chunk_median']:.1f} / {s['realtime_factor_chunk_p1']:.1f}")
+        lines.append(f"{name:<32} {s['realtime_factor']:11.1f} {chunks:>16} "
+                     f"{s['median_us']:9.1f} {s['p99_us']:8.1f} {s['ratio_median']:8.1f} "
+                     f"{s['ratio_p99']:7.1f}")
+    if report["served"]:
+        lines += ["", f"{'served loop':<22} {'rate':>8} {'on time':>8} {'period err':>11} "
+                  f"{'step med':>9} {'p99':>8} {'x floor':>8} {'RSS before':>11} {'after':>7}",
+                  f"{'':<22} {'[Hz]':>8} {'':>8} {'p99 [ms]':>11} {'[us]':>9} {'[us]':>8} "
+                  f"{'median':>8} {'[MB]':>11} {'[MB]':>7}"]
+        for p in report["served"]:
+            name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers"
+            if p["viewers"]:
+                name += f" ({p['viewers_counted']})"
+            lines.append(f"{name:<22} {p['rate_achieved']:8.1f} "
+                         f"{100 * p['on_time_fraction']:7.2f}% {p['period_error_p99_ms']:11.3f} "
+                         f"{p['step_median_us']:9.1f} {p['step_p99_us']:8.1f} "
+                         f"{p['ratio_median']:8.1f} {p['rss_before_mb']:11.1f} "
+                         f"{p['rss_after_mb']:7.1f}")
+    if report["targets"]:
+        lines += ["", f"{'target (issue 5)':<52} {'goal':>20} {'measured':>10}  status"]
+        for t in report["targets"]:
+            value = "-" if t["value"] is None else f"{t['value']:.3g}"
+            status = {True: "met", False: "MISSED", None: "n/a"}[t["met"]]
+            lines.append(f"{t['name']:<52} {t['target']:>20} {value:>10}  {status}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------ rate sweep
+
+
+def sweep(rates: Sequence[float], viewer_counts: Sequence[int], seconds: float,
+          progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Served-loop phases at several control rates (for the plot of docs/performance.md)."""
+    out: list[dict[str, Any]] = []
+    for rate in rates:
+        if progress is not None:
+            progress(f"sweep: {rate:g} Hz")
+        out.extend(served_loop(rate, viewer_counts, seconds))
+    return out
+
+
+def plot_sweep(phases: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Step time and deadlines met vs. control rate, one line per viewer count (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    counts = sorted({p["viewers"] for p in phases})
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for n in counts:
+        ps = sorted((p for p in phases if p["viewers"] == n), key=lambda p: p["rate_target"])
+        r = [p["rate_target"] for p in ps]
+        (line,) = ax1.plot(r, [p["step_median_us"] for p in ps], "o-",
+                           label=f"{n} viewers, median")
+        ax1.plot(r, [p["step_p99_us"] for p in ps], "s--", color=line.get_color(),
+                 label=f"{n} viewers, p99")
+        ax2.plot(r, [100 * p["on_time_fraction"] for p in ps], "o-", color=line.get_color(),
+                 label=f"{n} viewers")
+    ax1.set_xlabel("control rate [Hz]")
+    ax1.set_ylabel("Simulation.step time [us]")
+    ax1.set_yscale("log")
+    ax1.set_title("step time in the served loop")
+    ax1.legend(fontsize=7)
+    ax2.set_xlabel("control rate [Hz]")
+    ax2.set_ylabel("steps on time [%]")
+    ax2.axhline(99.0, color="grey", lw=0.8, ls=":")
+    ax2.set_ylim(0, 101)
+    ax2.set_title("deadlines met (start within period/4)")
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(json_out: bool = False, quick: bool = False, plot: Path | None = None,
+         served: bool = True) -> int:
+    """What ``mmteleop bench`` does; returns the exit status."""
+    cfg = BenchConfig.quick() if quick else BenchConfig()
+    progress = None if json_out else (lambda line: print(f"... {line}", flush=True))
+    report = run_bench(cfg, served=served, progress=progress)
+    if plot is not None:
+        rates = (250.0, 500.0, 1000.0) if quick else (250.0, 500.0, 1000.0, 2000.0)
+        report["sweep"] = sweep(rates, cfg.viewer_counts, min(cfg.served_seconds, 2.0),
+                                progress)
+        plot_sweep(report["sweep"], plot)
+    if json_out:
+        print(json.dumps(report, indent=1, default=_json_default))
+    else:
+        print(format_report(report))
+        if plot is not None:
+            print(f"\nplot: {plot}")
+    return 0
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, float) and not math.isfinite(value):  # pragma: no cover
+        return None
+    raise TypeError(f"{type(value).__name__} is not JSON-serializable")
