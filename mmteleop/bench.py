@@ -27,10 +27,10 @@ import dataclasses
 import io
 import json
 import math
-import multiprocessing
 import os
 import platform
 import socket
+import subprocess
 import sys
 import tempfile
 import threading
@@ -400,10 +400,18 @@ _CAMERA_MESSAGE = {
 """The first message a browser sends: viser counts a client once its camera arrives."""
 
 
-async def _viewers(port: int, n: int, version: str, stop: Any, counts: list[list[int]]
-                   ) -> None:
+async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> None:
     import msgspec
     import websockets
+
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+
+    def wait_for_eof() -> None:  # the parent closes our stdin to stop us
+        sys.stdin.read()
+        loop.call_soon_threadsafe(stop.set)
+
+    threading.Thread(target=wait_for_eof, daemon=True).start()
 
     async def one(i: int) -> None:
         async with websockets.connect(
@@ -422,17 +430,23 @@ async def _viewers(port: int, n: int, version: str, stop: Any, counts: list[list
     await asyncio.gather(*(one(i) for i in range(n)))
 
 
-def viewer_process(port: int, n: int, version: str, stop: Any, result: Any) -> None:
-    """Entry point of the viewer process: ``n`` headless websocket clients until ``stop``.
+def viewer_main(argv: Sequence[str]) -> None:
+    """Entry point of the viewer process: ``PORT N VERSION``; runs until stdin closes.
 
-    Each performs viser's handshake (subprotocol ``viser-v<version>``, then a camera
-    message) and receives every scene update; ``result`` gets ``[(messages, bytes)]``.
+    Opens ``N`` headless websocket clients to viser on ``127.0.0.1:PORT``; each performs
+    viser's handshake (subprotocol ``viser-v<VERSION>``, then a camera message, after
+    which the server counts it as a client) and receives every scene update. Prints
+    ``[[messages, bytes], ...]`` as JSON at the end.
     """
+    port, n, version = int(argv[0]), int(argv[1]), argv[2]
     counts = [[0, 0] for _ in range(n)]
     try:
-        asyncio.run(_viewers(port, n, version, stop, counts))
+        asyncio.run(_viewers(port, n, version, counts))
     finally:
-        result.put([tuple(c) for c in counts])
+        print(json.dumps(counts), flush=True)
+
+
+_VIEWER_CODE = "import sys; from mmteleop.bench import viewer_main; viewer_main(sys.argv[1:])"
 
 
 def _make_stamped_simulation() -> Any:
@@ -486,30 +500,28 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
     sim = _make_stamped_simulation()
     loop = ControlLoop(sim, rate=rate, history_rate=20.0, stats_window=max(1.0, seconds))
     period = 1.0 / rate
-    ctx = multiprocessing.get_context("spawn")
     with _quiet():
         app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
     display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
     display.start()
     phases: list[dict[str, Any]] = []
     caught = warnings.catch_warnings()
-    caught.__enter__()
+    caught.__enter__()  # left in the finally below
     # The display thread may sync a viewer that just left: viser warns, harmlessly.
     warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
     try:
         time.sleep(0.3)  # let the loop settle
         for n in viewer_counts:
             rss_before = rss_bytes()
-            stop = ctx.Event()
-            result = ctx.Queue()
             proc = None
             seen = 0
             if n > 0:
-                proc = ctx.Process(target=viewer_process, daemon=True,
-                                   args=(app.port, n, viser.__version__, stop, result))
-                proc.start()
+                proc = subprocess.Popen(
+                    [sys.executable, "-c", _VIEWER_CODE, str(app.port), str(n), viser.__version__],
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                )
                 deadline = time.monotonic() + 30.0
-                while time.monotonic() < deadline:
+                while time.monotonic() < deadline and proc.poll() is None:
                     seen = len(app.server.get_clients())
                     if seen >= n:
                         break
@@ -522,15 +534,14 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
             s1 = loop.stats()
             seen_end = len(app.server.get_clients())
             rss_after = rss_bytes()
-            received: list[tuple[int, int]] = []
+            received: list[list[int]] = []
             if proc is not None:
-                stop.set()
-                with contextlib.suppress(Exception):
-                    received = result.get(timeout=10.0)
-                proc.join(5.0)
-                if proc.is_alive():
-                    proc.terminate()
-                    proc.join(2.0)
+                try:
+                    out, _ = proc.communicate(input="", timeout=15.0)  # EOF: stop
+                    received = json.loads(out.strip().splitlines()[-1])
+                except (subprocess.TimeoutExpired, ValueError, IndexError):
+                    proc.kill()
+                    proc.wait(5.0)
                 deadline = time.monotonic() + 10.0
                 while len(app.server.get_clients()) and time.monotonic() < deadline:
                     time.sleep(0.02)
@@ -559,7 +570,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                 "rss_before_mb": rss_before / 2**20,
                 "rss_after_mb": rss_after / 2**20,
                 "bytes_received_per_viewer_per_s":
-                    float(np.mean([b for _, b in received]) / seconds) if received else 0.0,
+                    float(np.mean([c[1] for c in received]) / seconds) if received else 0.0,
             })
     finally:
         with _quiet():

@@ -1,0 +1,120 @@
+"""``mmteleop bench --json --quick``: structure and consistency of the report.
+
+No wall-clock thresholds: only that every figure is a positive finite number and that
+the ratios are the figures divided by the floor.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mmteleop.bench import BenchConfig, format_report, summarise_ns
+from mmteleop.cli import main
+
+ROW_KEYS = ("median_us", "p99_us", "mean_us", "ratio_median", "ratio_p99")
+MICRO_ROWS = ("floor", "kinematics", "controller", "controller_step", "loop_step",
+              "loop_step_recording")
+SERVED_KEYS = ("rate_achieved", "period_error_p99_ms", "step_median_us", "step_p99_us",
+               "rss_before_mb", "rss_after_mb", "ratio_median", "ratio_p99")
+
+
+def positive(x: Any) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def bench_json() -> dict[str, Any]:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        status = main(["bench", "--json", "--quick"])
+    assert status == 0
+    return json.loads(out.getvalue())
+
+
+def test_structure(bench_json: dict[str, Any]) -> None:
+    for key in ("machine", "config", "rows", "scenario", "pink", "served", "targets"):
+        assert key in bench_json
+    quick = dataclasses.asdict(BenchConfig.quick())
+    assert bench_json["config"] == json.loads(json.dumps(quick))
+    for name in MICRO_ROWS:
+        assert name in bench_json["rows"], name
+
+
+def test_rows_positive_and_ratios_consistent(bench_json: dict[str, Any]) -> None:
+    rows = bench_json["rows"]
+    floor = rows["floor"]["median_us"]
+    assert rows["floor"]["ratio_median"] == pytest.approx(1.0)
+    for name, row in rows.items():
+        for key in ROW_KEYS:
+            assert positive(row[key]), (name, key, row[key])
+        assert row["p99_us"] >= row["median_us"]
+        assert row["ratio_median"] == pytest.approx(row["median_us"] / floor, rel=1e-9)
+        assert row["ratio_p99"] == pytest.approx(row["p99_us"] / floor, rel=1e-9)
+        assert row["n"] >= 1
+
+
+def test_scenario(bench_json: dict[str, Any]) -> None:
+    floor = bench_json["rows"]["floor"]["median_us"]
+    scen = bench_json["scenario"]
+    assert [s["recording"] for s in scen] == [False, True]
+    for s in scen:
+        for key in ("realtime_factor", "wall_seconds", "sim_seconds", *ROW_KEYS):
+            assert positive(s[key]), (key, s[key])
+        assert s["steps"] == round(s["sim_seconds"] / 0.001) + 1
+        assert s["realtime_factor"] == pytest.approx(s["sim_seconds"] / s["wall_seconds"])
+        assert s["ratio_median"] == pytest.approx(s["median_us"] / floor)
+
+
+def test_pink_row_or_reason(bench_json: dict[str, Any]) -> None:
+    pink = bench_json["pink"]
+    rows = bench_json["rows"]
+    if pink["available"]:
+        for name in ("pink", "pink_nolimits"):
+            assert positive(rows[name]["median_us"])
+        assert pink["speedup_vs_controller_step"] == pytest.approx(
+            rows["pink"]["median_us"] / rows["controller_step"]["median_us"])
+    else:
+        assert "pink" not in rows and "pink" in pink["note"]
+
+
+def test_served_loop(bench_json: dict[str, Any]) -> None:
+    served = bench_json["served"]
+    floor = bench_json["rows"]["floor"]["median_us"]
+    assert [p["viewers"] for p in served] == [0, 1, 8]
+    for p in served:
+        for key in SERVED_KEYS:
+            assert positive(p[key]), (p["viewers"], key, p[key])
+        assert 0.0 <= p["on_time_fraction"] <= 1.0
+        assert p["viewers_counted"] == p["viewers"]  # viser's get_clients() saw them all
+        assert p["steps"] > 1
+        assert p["ratio_median"] == pytest.approx(p["step_median_us"] / floor)
+        if p["viewers"]:
+            assert p["bytes_received_per_viewer_per_s"] > 0  # scene updates streamed
+
+
+def test_targets_listed_not_asserted(bench_json: dict[str, Any]) -> None:
+    names = [t["name"] for t in bench_json["targets"]]
+    assert any("controller step" in n for n in names)
+    assert any("8 viewers" in n for n in names)
+    for t in bench_json["targets"]:
+        assert t["met"] in (True, False, None)
+
+
+def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:
+    text = format_report(bench_json)
+    for row in bench_json["rows"].values():
+        assert row["label"] in text
+    assert "served loop" in text and "target (issue 5)" in text
+
+
+def test_summarise_ns() -> None:
+    s = summarise_ns(np.array([1000, 2000, 3000]))
+    assert s["median_us"] == 2.0 and s["n"] == 3
