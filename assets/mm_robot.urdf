@@ -141,7 +141,7 @@
     <child link="link_1"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-2.96705972839" upper="2.96705972839" effort="100" velocity="2"/>
   </joint>
   <link name="link_2">
     <visual name="housing_2">
@@ -160,7 +160,7 @@
     <child link="link_2"/>
     <origin xyz="0 0 0.55" rpy="1.57079632679 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-2.09439510239" upper="2.09439510239" effort="100" velocity="2"/>
   </joint>
   <link name="link_3">
     <visual name="housing_3">
@@ -179,7 +179,7 @@
     <child link="link_3"/>
     <origin xyz="6.12323399574e-18 0.1 0" rpy="0 0 1.57079632679"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-2.09439510239" upper="2.09439510239" effort="100" velocity="2"/>
   </joint>
   <link name="link_4">
     <visual name="housing_4">
@@ -198,7 +198,7 @@
     <child link="link_4"/>
     <origin xyz="0 0 0.12" rpy="1.57079632679 0 1.57079632679"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-2.09439510239" upper="2.09439510239" effort="100" velocity="2"/>
   </joint>
   <link name="link_5">
     <visual name="housing_5">
@@ -217,7 +217,7 @@
     <child link="link_5"/>
     <origin xyz="-0.03 0.264 0" rpy="0 0 1.68394730839"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-2.61799387799" upper="2.61799387799" effort="100" velocity="2"/>
   </joint>
   <link name="link_6">
     <visual name="housing_6">
@@ -236,7 +236,7 @@
     <child link="link_6"/>
     <origin xyz="0.161220346111 -0.203646752982 0" rpy="1.57079632679 0 2.24043527247"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-4.71238898038" upper="4.71238898038" effort="100" velocity="2"/>
   </joint>
   <link name="link_7">
     <visual name="housing_7">
@@ -250,7 +250,7 @@
     <child link="link_7"/>
     <origin xyz="0 0 0.22" rpy="-1.57079632679 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-2.09439510239" upper="2.09439510239" effort="100" velocity="2"/>
   </joint>
   <link name="link_8">
     <visual name="housing_8">
@@ -269,7 +269,7 @@
     <child link="link_8"/>
     <origin xyz="0 0 0" rpy="1.57079632679 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="100" velocity="2"/>
+    <limit lower="-4.71238898038" upper="4.71238898038" effort="100" velocity="2"/>
   </joint>
   <link name="link_9">
     <visual name="flange">

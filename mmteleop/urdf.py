@@ -33,8 +33,29 @@ ARM_JOINTS = tuple(f"joint_{k}" for k in range(1, 9))
 EE_FRAME = "ee"
 """Name of the operating-end frame (after Table 1 row 10)."""
 
-ARM_LIMIT = 3.0
-"""Provisional symmetric position limit of every arm joint [rad]."""
+ARM_POSITION_LIMITS_DEG: tuple[tuple[float, float], ...] = (
+    (-170.0, 170.0),  # q_1: yaw of the arm column about the platform's vertical
+    (-120.0, 120.0),  # q_2: shoulder pitch
+    (-120.0, 120.0),  # q_3: second shoulder pitch (axis parallel to q_2)
+    (-120.0, 120.0),  # q_4: elbow
+    (-150.0, 150.0),  # q_5: second elbow (axis parallel to q_4; home at -89 deg)
+    (-270.0, 270.0),  # q_6: forearm roll
+    (-120.0, 120.0),  # q_7: wrist pitch
+    (-270.0, 270.0),  # q_8: flange (tool) roll
+)
+"""Position limits ``(lower, upper)`` of the arm joints ``q_1 .. q_8`` [deg].
+
+Typical of industrial 6-7 axis arms (e.g. ABB IRB 120: axis 1 +-165, axes 2/5 +-110..120,
+axis 4 +-160, axis 6 +-400 deg): about +-170 deg for the base yaw, +-120 deg for pitch
+joints, more for the second elbow (the home posture bends it by 89 deg and the paper
+scenario by up to 123 deg) and +-270 deg for the two roll joints (the paper scenario turns
+them by up to 224 deg). The home configuration and the paper scenario's whole trajectory
+stay at least 0.47 rad inside every limit (see docs/beyond-the-paper.md).
+"""
+ARM_POSITION_LIMITS: tuple[tuple[float, float], ...] = tuple(
+    (math.radians(lo), math.radians(hi)) for lo, hi in ARM_POSITION_LIMITS_DEG
+)
+"""Position limits ``(lower, upper)`` of the arm joints ``q_1 .. q_8`` [rad]."""
 ARM_VELOCITY_LIMIT = 2.0
 """Velocity limit of every arm joint [rad/s] written in the URDF."""
 _PLANE_LIMIT = 1000.0
@@ -114,8 +135,9 @@ def generate_urdf(params: RobotParams) -> str:
         child = f"link_{k}"
         parts.append(_link(child, visuals.arm_link_visuals(k, row, params)))
         if row.actuated:
+            lower, upper = ARM_POSITION_LIMITS[k - 1]
             parts.append(_joint(f"joint_{k}", "revolute", parent, child, T_prev, "0 0 1",
-                                (-ARM_LIMIT, ARM_LIMIT, ARM_VELOCITY_LIMIT)))
+                                (lower, upper, ARM_VELOCITY_LIMIT)))
         else:
             parts.append(_joint(f"joint_{k}", "fixed", parent, child, T_prev))
         parent = child
