@@ -10,6 +10,17 @@ pseudo-inverse is weighted by ``W(eps)`` (eqs. 15-16) through the activations of
 with ``xdot_p = K_p e_p`` (eq. 18), ``xdot_h = K_o e_v`` (eq. 19) and
 ``Jt_o = J_o (I - J_p^+ J_p)`` (eq. 14, read as the definition of ``Jt_o``, not of its
 pseudo-inverse: a typo in the paper).
+
+Beyond the paper (all off by default, so that the default controller is eq. 17 exactly;
+see docs/beyond-the-paper.md):
+
+* a **tertiary objective** (the ``z*`` term of eq. 14), projected through both null
+  spaces: ``eta += (I - J_p^+ J_p)(I - Jt_o^+ Jt_o) diag(s) z*`` with ``z*`` the gradient
+  of a cost (:class:`TertiaryObjective`);
+* **joint position limits**: arm joints heading for a limit are faded out in ``W^{-1}``
+  (:class:`mmteleop.limits.JointLimits`);
+* **velocity limits**: ``eta`` is scaled down uniformly when any input exceeds its
+  limit (:class:`mmteleop.limits.VelocityLimits`).
 """
 
 from __future__ import annotations
@@ -19,7 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mmteleop.model import N_INPUTS, EEKinematics
+from mmteleop.limits import JointLimits, VelocityLimits, manipulability
+from mmteleop.model import ARM_INPUTS, N_INPUTS, EEKinematics, MobileManipulator
 from mmteleop.pseudoinverse import weighted_pinv
 from mmteleop.quaternion import orientation_error, quat_from_matrix
 from mmteleop.weighting import WeightParams, activations, clamp_eps
@@ -40,6 +52,47 @@ class Gains:
 
 
 @dataclass(frozen=True)
+class TertiaryObjective:
+    """The tertiary task ``z*`` of eq. 14: the ascent direction of a cost of the arm joints.
+
+    ``z* = -k_centre grad H_c + k_manip grad w``, zero for the platform inputs, with
+
+    * ``H_c(q) = 1/2 sum_i (q_i - m_i)^2 / h_i`` (joint-range centring: ``m_i`` the
+      middle and ``h_i`` the half range of joint ``i``), so that
+      ``-grad H_c = -(q_i - m_i) / h_i``, in [-1, 1] inside the limits [rad per rad];
+    * ``w(q) = sqrt(det(J_a J_a^T))`` Yoshikawa's manipulability of the arm's position
+      Jacobian ``J_a = J_p[:, 2:]`` [m^3], its gradient by central differences.
+
+    Attributes:
+        k_centre: Gain of joint-range centring [rad/s at a limit], >= 0.
+        k_manip: Gain of manipulability ascent [rad^2/(s m^3)], >= 0; needs the
+            controller's ``model`` to evaluate the Jacobian at nearby configurations.
+        fd_step: Step of the central differences [rad], > 0.
+    """
+
+    k_centre: float = 0.0
+    k_manip: float = 0.0
+    fd_step: float = 1e-6
+
+    def __post_init__(self) -> None:
+        for name in ("k_centre", "k_manip"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not (math.isfinite(self.fd_step) and self.fd_step > 0.0):
+            raise ValueError(f"fd_step must be finite and > 0, got {self.fd_step!r}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether ``z*`` can be non-zero (any gain > 0)."""
+        return self.k_centre > 0.0 or self.k_manip > 0.0
+
+
+MAX_LIMIT_PASSES = 4
+"""Most evaluations of eq. 17 per step when joint limits fade joints out."""
+
+
+@dataclass(frozen=True)
 class ControllerSettings:
     """Numerical settings of the controller.
 
@@ -54,12 +107,19 @@ class ControllerSettings:
             leak into the primary one; ``N_p`` is bounded for any ``lambda_N > 0``
             (its eigenvalues lie in [0, 1]).
         weights: Constants of ``W(eps)``.
+        tertiary: The ``z*`` term of eq. 14; disabled (all gains 0) by default.
+        joint_limits: Arm joint limits to respect, or None (default) to ignore them.
+            Used only when :meth:`WeightedController.compute` is given ``q``.
+        velocity_limits: Input velocity limits, or None (default) for none.
     """
 
     damping_p: float = 0.1
     damping_o: float = 0.1
     damping_null: float = 1e-3
     weights: WeightParams = field(default_factory=WeightParams)
+    tertiary: TertiaryObjective = field(default_factory=TertiaryObjective)
+    joint_limits: JointLimits | None = None
+    velocity_limits: VelocityLimits | None = None
 
     def __post_init__(self) -> None:
         for name in ("damping_p", "damping_o", "damping_null"):
@@ -77,8 +137,12 @@ class ControlOutput:
         e_p: Position error ``x_rd - x_r``, world frame [m], shape (3,).
         e_r: Scalar part of the quaternion error (eq. 20), in [0, 1].
         e_v: Vector part of the quaternion error (eq. 20), end-effector frame, shape (3,).
-        activation: Activations ``s(eps)`` used (diagonal of ``W^{-1}``), shape (10,).
+        activation: Activations used (diagonal of ``W^{-1}``): ``s(eps)`` times the
+            joint-limit factors, shape (10,).
         q_world_ee: Current orientation of the operating end, wxyz, shape (4,).
+        velocity_scale: Factor in (0, 1] ``eta`` was scaled by to meet the velocity
+            limits (1: not limited).
+        z_star: The tertiary objective ``z*`` used, shape (10,), or None if disabled.
     """
 
     eta: np.ndarray
@@ -87,6 +151,8 @@ class ControlOutput:
     e_v: np.ndarray
     activation: np.ndarray
     q_world_ee: np.ndarray
+    velocity_scale: float = 1.0
+    z_star: np.ndarray | None = None
 
 
 class WeightedController:
@@ -94,14 +160,21 @@ class WeightedController:
 
     Args:
         gains: ``K_p``, ``K_o`` of eqs. 18-19.
-        settings: Damping and weight constants.
+        settings: Damping and weight constants, tertiary objective and limits.
+        model: The robot model; needed only for the manipulability term of the
+            tertiary objective (Jacobians at nearby configurations).
+            :class:`mmteleop.simulation.Simulation` attaches its own.
     """
 
     def __init__(
-        self, gains: Gains | None = None, settings: ControllerSettings | None = None
+        self,
+        gains: Gains | None = None,
+        settings: ControllerSettings | None = None,
+        model: MobileManipulator | None = None,
     ) -> None:
         self.gains = gains or Gains()
         self.settings = settings or ControllerSettings()
+        self.model = model
 
     def compute(
         self,
@@ -109,34 +182,106 @@ class WeightedController:
         p_world_target: np.ndarray,
         q_world_target: np.ndarray,
         eps: float,
+        q: np.ndarray | None = None,
     ) -> ControlOutput:
         """Inputs ``eta`` that drive the operating end to the target (eq. 17).
+
+        With the default settings this is eq. 17 exactly, whether or not ``q`` is
+        given. The tertiary objective and the joint limits need ``q``; the velocity
+        limits do not.
 
         Args:
             kin: Pose and Jacobians at the current configuration.
             p_world_target: Desired position ``x_rd`` [m], shape (3,).
             q_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
             eps: Weighting variable in [0, 1] (clamped).
+            q: The configuration ``kin`` was computed at, ``[x, y, phi, q_1 .. q_8]``,
+                shape (11,), or None.
 
         Returns:
             The commanded inputs and the errors they were computed from.
+
+        Raises:
+            ValueError: the tertiary objective is enabled but ``q`` (or, for the
+                manipulability term, the controller's ``model``) is missing.
         """
-        s = activations(clamp_eps(eps), self.settings.weights)
+        settings = self.settings
+        s_eps = activations(clamp_eps(eps), settings.weights)
         q_world_ee = quat_from_matrix(kin.R_world_ee)
         e_p = np.asarray(p_world_target, dtype=float) - kin.p_world_ee
         e_r, e_v = orientation_error(q_world_ee, q_world_target)
-        eta = self.solve(kin, e_p, e_v, s)
+        z_star = None
+        if settings.tertiary.enabled:
+            if q is None:
+                raise ValueError("the tertiary objective needs the configuration q")
+            z_star = self.tertiary_gradient(np.asarray(q, dtype=float))
+        s = s_eps
+        eta = self.solve(kin, e_p, e_v, s, z_star)
+        limits = settings.joint_limits
+        if limits is not None and q is not None:
+            # Fade out the joints heading for a limit (ref. [5]); repeat because fading
+            # one joint can send another one towards its limit. The factors only ever
+            # decrease, so this stops; outside every margin it is a single pass.
+            q_arm = np.asarray(q, dtype=float)[3:]
+            factor = np.ones(N_INPUTS)
+            for _ in range(MAX_LIMIT_PASSES - 1):
+                g = limits.factors(q_arm, eta[ARM_INPUTS])
+                if np.all(g >= factor[ARM_INPUTS]):
+                    break
+                new = factor.copy()
+                new[ARM_INPUTS] = np.minimum(factor[ARM_INPUTS], g)
+                factor = new
+                s = s_eps * factor
+                eta = self.solve(kin, e_p, e_v, s, z_star)
+        scale = 1.0
+        if settings.velocity_limits is not None:
+            scale = settings.velocity_limits.scale(eta)
+            if scale < 1.0:
+                eta = eta * scale
         return ControlOutput(
-            eta=eta, e_p=e_p, e_r=e_r, e_v=e_v, activation=s, q_world_ee=q_world_ee
+            eta=eta, e_p=e_p, e_r=e_r, e_v=e_v, activation=s, q_world_ee=q_world_ee,
+            velocity_scale=scale, z_star=z_star,
         )
 
+    def tertiary_gradient(self, q: np.ndarray) -> np.ndarray:
+        """``z*`` of eq. 14 at configuration ``q`` (see :class:`TertiaryObjective`).
+
+        Args:
+            q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
+
+        Returns:
+            ``z*`` in input space, zero for the platform inputs, shape (10,).
+
+        Raises:
+            ValueError: the manipulability term is enabled and ``model`` is None.
+        """
+        obj = self.settings.tertiary
+        z = np.zeros(N_INPUTS)
+        if obj.k_centre > 0.0:
+            limits = self.settings.joint_limits or JointLimits()
+            z[ARM_INPUTS] -= obj.k_centre * (q[3:] - limits.middle) / limits.half_range
+        if obj.k_manip > 0.0:
+            if self.model is None:
+                raise ValueError("the manipulability objective needs the controller's model")
+            z[ARM_INPUTS] += obj.k_manip * manipulability_gradient(self.model, q, obj.fd_step)
+        return z
+
     def solve(
-        self, kin: EEKinematics, e_p: np.ndarray, e_v: np.ndarray, s: np.ndarray
+        self,
+        kin: EEKinematics,
+        e_p: np.ndarray,
+        e_v: np.ndarray,
+        s: np.ndarray,
+        z_star: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Eq. 17 for given errors and activations.
+        """Eq. 17 for given errors and activations, plus eq. 14's ``z*`` term if given.
 
         ``e_v`` is in the operating end's frame (eq. 20), so the angular Jacobian is
-        rotated into that frame: ``J_o^ee = R_world_ee^T J_o^world``.
+        rotated into that frame: ``J_o^ee = R_world_ee^T J_o^world``. The tertiary term
+        is ``N_p N_o diag(s) z*`` with ``N_o = I - Jt_o^+ Jt_o``; both projectors use
+        ``damping_null``, so with it 0 (and full rank) the term moves neither the
+        position nor the orientation. ``diag(s)`` (the weighted gradient,
+        ``W^{-1} z*``) keeps a frozen input frozen.
 
         Returns:
             ``eta``, shape (10,).
@@ -150,4 +295,36 @@ class WeightedController:
         N_p = np.eye(N_INPUTS) - weighted_pinv(J_p, s, settings.damping_null) @ J_p
         Jt_o = J_o @ N_p  # eq. 14
         Jt_o_pinv = weighted_pinv(Jt_o, s, settings.damping_o)  # eq. 16
-        return eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))  # eq. 17
+        eta = eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))  # eq. 17
+        if z_star is None:
+            return eta
+        N_o = np.eye(N_INPUTS) - weighted_pinv(Jt_o, s, settings.damping_null) @ Jt_o
+        return eta + N_p @ (N_o @ (s * z_star))  # eq. 14, third term
+
+
+def manipulability_gradient(
+    model: MobileManipulator, q: np.ndarray, step: float = 1e-6
+) -> np.ndarray:
+    """Gradient of Yoshikawa's ``w = sqrt(det(J_a J_a^T))`` w.r.t. ``q_1 .. q_8``.
+
+    Central differences of :func:`mmteleop.limits.manipulability` (16 evaluations of
+    the Jacobian). ``w`` does not depend on the platform pose.
+
+    Args:
+        model: The robot model.
+        q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
+        step: Difference step [rad].
+
+    Returns:
+        ``dw/dq_arm`` [m^3/rad], shape (8,).
+    """
+    grad = np.empty(8)
+    for i in range(8):
+        qp = np.array(q, dtype=float)
+        qm = qp.copy()
+        qp[3 + i] += step
+        qm[3 + i] -= step
+        w_p = manipulability(model.kinematics(qp).J_p)
+        w_m = manipulability(model.kinematics(qm).J_p)
+        grad[i] = (w_p - w_m) / (2.0 * step)
+    return grad

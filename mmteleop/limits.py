@@ -1,0 +1,210 @@
+"""Safety mechanisms beyond the paper: joint position limits, input velocity limits and
+the manipulability measure used near singularities.
+
+* **Joint position limits** (in the spirit of the paper's ref. [5], Huang et al.): an
+  arm joint that moves towards one of its limits and is within ``margin`` of it has
+  its activation (its entry of ``W^{-1}``, eqs. 15-16) multiplied by
+
+  ``g_i = smoothstep(d_i / margin)``,  ``smoothstep(x) = 3 x^2 - 2 x^3`` on [0, 1],
+
+  where ``d_i`` is its distance to the limit it is heading for. ``g_i`` falls
+  continuously (C^1) from 1 at the edge of the margin to 0 at the limit, where the
+  joint is frozen exactly (an infinite weight). Moving away from a limit is never
+  slowed. As a last resort :meth:`JointLimits.clip_velocity` clips a step so that no
+  joint ends it beyond a limit.
+* **Velocity limits**: if any input exceeds its limit the whole ``eta`` is scaled down
+  by one factor, which keeps its direction (and so the task-space direction of motion).
+* **Manipulability** (Yoshikawa): ``w = sqrt(det(J_a J_a^T))`` of the arm's position
+  Jacobian ``J_a = J_p[:, 2:]``, shape (3, 8) [m^3 per rad^3]; 0 at a singularity.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mmteleop.model import ARM_INPUTS, N_INPUTS
+from mmteleop.urdf import ARM_POSITION_LIMITS, ARM_VELOCITY_LIMIT
+
+if TYPE_CHECKING:
+    from mmteleop.model import MobileManipulator
+
+N_ARM = 8
+"""Number of arm joints ``q_1 .. q_8``."""
+DEFAULT_LIMIT_MARGIN = 0.2
+"""Width of the zone inside each joint limit where the joint is slowed down [rad]."""
+
+
+def smoothstep(x: np.ndarray | float) -> np.ndarray:
+    """``3 x^2 - 2 x^3`` with ``x`` clipped to [0, 1]: 0 -> 0, 1 -> 1, zero slope at both."""
+    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    return np.asarray(x * x * (3.0 - 2.0 * x))
+
+
+def _check_tuple(name: str, values: tuple[float, ...], n: int) -> None:
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{name} must be {n} finite numbers, got {values!r}")
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Position limits of the arm joints and the width of the slow-down zone.
+
+    Attributes:
+        lower: Lower limits of ``q_1 .. q_8`` [rad], 8 values.
+        upper: Upper limits of ``q_1 .. q_8`` [rad], 8 values, each > its lower one.
+        margin: Width of the zone inside each limit where a joint heading for the
+            limit has its activation ramped down to 0 [rad], > 0.
+    """
+
+    lower: tuple[float, ...] = tuple(lo for lo, _ in ARM_POSITION_LIMITS)
+    upper: tuple[float, ...] = tuple(hi for _, hi in ARM_POSITION_LIMITS)
+    margin: float = DEFAULT_LIMIT_MARGIN
+
+    def __post_init__(self) -> None:
+        _check_tuple("lower", self.lower, N_ARM)
+        _check_tuple("upper", self.upper, N_ARM)
+        if any(hi <= lo for lo, hi in zip(self.lower, self.upper)):
+            raise ValueError("every upper limit must exceed its lower limit")
+        if not (math.isfinite(self.margin) and self.margin > 0.0):
+            raise ValueError(f"margin must be finite and > 0, got {self.margin!r}")
+
+    @classmethod
+    def from_model(
+        cls, model: MobileManipulator, margin: float = DEFAULT_LIMIT_MARGIN
+    ) -> JointLimits:
+        """The limits written in the model's URDF (``model.arm_lower``/``arm_upper``)."""
+        return cls(
+            lower=tuple(float(v) for v in model.arm_lower),
+            upper=tuple(float(v) for v in model.arm_upper),
+            margin=margin,
+        )
+
+    @cached_property
+    def lower_array(self) -> np.ndarray:
+        """Lower limits [rad], shape (8,) (read-only)."""
+        out = np.array(self.lower)
+        out.flags.writeable = False
+        return out
+
+    @cached_property
+    def upper_array(self) -> np.ndarray:
+        """Upper limits [rad], shape (8,) (read-only)."""
+        out = np.array(self.upper)
+        out.flags.writeable = False
+        return out
+
+    @property
+    def middle(self) -> np.ndarray:
+        """Middle of each joint's range [rad], shape (8,)."""
+        return 0.5 * (self.lower_array + self.upper_array)
+
+    @property
+    def half_range(self) -> np.ndarray:
+        """Half of each joint's range [rad], shape (8,)."""
+        return 0.5 * (self.upper_array - self.lower_array)
+
+    def factors(self, q_arm: np.ndarray, dq_arm: np.ndarray) -> np.ndarray:
+        """Activation factors ``g_i`` in [0, 1] for joints moving with ``dq_arm``.
+
+        ``g_i = smoothstep(d_i / margin)`` with ``d_i = upper_i - q_i`` if
+        ``dq_i > 0``, ``q_i - lower_i`` if ``dq_i < 0``; ``g_i = 1`` if ``dq_i = 0``.
+
+        Args:
+            q_arm: Arm joint positions [rad], shape (8,).
+            dq_arm: Arm joint velocities the controller would command [rad/s], shape (8,).
+
+        Returns:
+            The factors, shape (8,); exactly 1 for every joint outside its margin.
+        """
+        q_arm = np.asarray(q_arm, dtype=float)
+        dq_arm = np.asarray(dq_arm, dtype=float)
+        d = np.where(dq_arm > 0.0, self.upper_array - q_arm, q_arm - self.lower_array)
+        if float(d.min()) >= self.margin:  # the usual case: nothing near a limit
+            return np.ones_like(d)
+        g = smoothstep(d / self.margin)
+        return np.where(dq_arm == 0.0, 1.0, g)
+
+    def clip_velocity(self, q_arm: np.ndarray, dq_arm: np.ndarray, dt: float) -> np.ndarray:
+        """``dq_arm`` clipped so that ``q_arm + dq_arm dt`` stays within the limits.
+
+        A joint already beyond a limit may stay there or move back but never further
+        out; the clip never pushes a joint.
+
+        Args:
+            q_arm: Arm joint positions [rad], shape (8,).
+            dq_arm: Arm joint velocities [rad/s], shape (8,).
+            dt: Step length [s], > 0.
+
+        Returns:
+            The clipped velocities, shape (8,) (the input itself if nothing is clipped).
+        """
+        q_arm = np.asarray(q_arm, dtype=float)
+        hi = np.maximum(0.0, (self.upper_array - q_arm) / dt)
+        lo = np.minimum(0.0, (self.lower_array - q_arm) / dt)
+        return np.clip(dq_arm, lo, hi)
+
+    def violation(self, q_arm: np.ndarray) -> float:
+        """How far the worst joint is beyond its limit [rad]; <= 0 when all are inside."""
+        q_arm = np.asarray(q_arm, dtype=float)
+        return float(np.max(np.maximum(q_arm - self.upper_array, self.lower_array - q_arm)))
+
+
+@dataclass(frozen=True)
+class VelocityLimits:
+    """Largest magnitude of each input of ``eta = [v_x, omega, qdot_1 .. qdot_8]``.
+
+    Attributes:
+        v_x: Forward velocity of the platform [m/s], > 0.
+        omega: Yaw rate of the platform [rad/s], > 0.
+        arm: Arm joint velocities ``qdot_1 .. qdot_8`` [rad/s], 8 values > 0
+            (default: the URDF's ``ARM_VELOCITY_LIMIT``).
+    """
+
+    v_x: float = 1.0
+    omega: float = 1.5
+    arm: tuple[float, ...] = (ARM_VELOCITY_LIMIT,) * N_ARM
+
+    def __post_init__(self) -> None:
+        _check_tuple("arm", self.arm, N_ARM)
+        values = (self.v_x, self.omega, *self.arm)
+        if not all(math.isfinite(v) and v > 0.0 for v in values):
+            raise ValueError(f"velocity limits must be finite and > 0, got {values!r}")
+
+    def as_array(self) -> np.ndarray:
+        """The limits in input order, shape (10,)."""
+        out = np.empty(N_INPUTS)
+        out[0], out[1] = self.v_x, self.omega
+        out[ARM_INPUTS] = self.arm
+        return out
+
+    def scale(self, eta: np.ndarray) -> float:
+        """Largest ``c`` in (0, 1] with ``|c eta_i| <= limit_i`` for every input.
+
+        ``c = min(1, min_i limit_i / |eta_i|)``; 1 if ``eta`` is within the limits.
+        A non-finite ``eta`` gives 0 (stop rather than send garbage).
+        """
+        eta = np.asarray(eta, dtype=float)
+        if not np.all(np.isfinite(eta)):
+            return 0.0
+        ratio = np.abs(eta) / self.as_array()
+        worst = float(np.max(ratio))
+        return 1.0 if worst <= 1.0 else 1.0 / worst
+
+
+def manipulability(J_p: np.ndarray) -> float:
+    """Yoshikawa's measure ``sqrt(det(J_a J_a^T))`` of the arm's position Jacobian.
+
+    Args:
+        J_p: Position Jacobian in input space, shape (3, 10); its arm columns
+            ``J_a = J_p[:, 2:]`` (3, 8) are used. An (3, 8) matrix is taken as ``J_a``.
+
+    Returns:
+        ``w >= 0`` [m^3 per rad^3]; 0 at a singular configuration of the arm.
+    """
+    J_a = J_p[:, ARM_INPUTS] if J_p.shape[1] == N_INPUTS else J_p
+    return math.sqrt(max(0.0, float(np.linalg.det(J_a @ J_a.T))))
