@@ -26,6 +26,10 @@ _VECTOR_FIELDS: dict[str, int] = {
     "dq": 8,
 }
 _SCALAR_FIELDS = ("t", "eps", "v_x", "omega", "v_y")
+_OPTIONAL_SCALAR_FIELDS: dict[str, float] = {"velocity_scale": 1.0}
+"""Scalars added after the first recordings: defaulted when a message lacks them."""
+_OPTIONAL_STRING_FIELDS: dict[str, str] = {"eps_source": "manual"}
+"""Strings added after the first recordings: defaulted when a message lacks them."""
 
 
 def _vec(n: int) -> Any:
@@ -51,6 +55,11 @@ class StepState:
         v_y: Lateral slip velocity applied this step (eq. 4), a disturbance [m/s].
         q: Arm joint positions ``q_1 .. q_8`` [rad], (8,).
         dq: Commanded arm joint velocities [rad/s], (8,).
+        velocity_scale: Factor in (0, 1] by which the controller scaled ``eta`` down to
+            meet the velocity limits (1: not limited).
+        eps_source: Where ``eps`` came from: ``"manual"`` (operator), ``"scripted"``
+            (a scenario's timeline) or the name of an automatic policy
+            (``"reach"``, ``"manipulability"``; see :mod:`mmteleop.policies`).
     """
 
     t: float = 0.0
@@ -67,17 +76,26 @@ class StepState:
     v_y: float = 0.0
     q: np.ndarray = _vec(8)
     dq: np.ndarray = _vec(8)
+    velocity_scale: float = 1.0
+    eps_source: str = "manual"
 
     def to_json_dict(self) -> dict[str, Any]:
         """Plain-JSON form: floats and lists of floats, keyed by attribute name."""
         out: dict[str, Any] = {name: float(getattr(self, name)) for name in _SCALAR_FIELDS}
         for name in _VECTOR_FIELDS:
             out[name] = [float(v) for v in getattr(self, name)]
+        for name in _OPTIONAL_SCALAR_FIELDS:
+            out[name] = float(getattr(self, name))
+        for name in _OPTIONAL_STRING_FIELDS:
+            out[name] = str(getattr(self, name))
         return out
 
     @classmethod
     def from_json_dict(cls, data: dict[str, Any]) -> StepState:
         """Inverse of :meth:`to_json_dict`.
+
+        ``velocity_scale`` and ``eps_source`` may be absent (older recordings): they
+        default to 1 and ``"manual"``.
 
         Raises:
             ValueError: a field is missing or has the wrong length or type.
@@ -89,6 +107,13 @@ class StepState:
                 if arr.shape != (n,):
                     raise ValueError(f"field {name!r} must have {n} numbers, got {arr.shape}")
                 kwargs[name] = arr
+            for name, default in _OPTIONAL_SCALAR_FIELDS.items():
+                kwargs[name] = float(data.get(name, default))
+            for name, text in _OPTIONAL_STRING_FIELDS.items():
+                value = data.get(name, text)
+                if not isinstance(value, str):
+                    raise ValueError(f"field {name!r} must be a string, got {value!r}")
+                kwargs[name] = value
         except KeyError as exc:
             raise ValueError(f"state message misses field {exc.args[0]!r}") from None
         except (TypeError, ValueError) as exc:
@@ -101,10 +126,15 @@ def state_json_schema() -> dict[str, Any]:
     props: dict[str, Any] = {name: {"type": "number"} for name in _SCALAR_FIELDS}
     for name, n in _VECTOR_FIELDS.items():
         props[name] = {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n}
+    required = list(props)
+    for name in _OPTIONAL_SCALAR_FIELDS:
+        props[name] = {"type": "number"}
+    for name in _OPTIONAL_STRING_FIELDS:
+        props[name] = {"type": "string"}
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": SCHEMA_NAME,
         "type": "object",
         "properties": props,
-        "required": list(props),
+        "required": required,
     }
