@@ -88,6 +88,51 @@ class TertiaryObjective:
         return self.k_centre > 0.0 or self.k_manip > 0.0
 
 
+@dataclass(frozen=True)
+class SingularityDamping:
+    """Variable damping of the null-space projector near singularities (opt-in).
+
+    With ``sigma_min`` the smallest singular value of the arm's position Jacobian
+    ``J_a = J_p[:, 2:]`` (3, 8) (a property of the arm's posture alone: it does not
+    depend on ``eps``, so a section switching on or off never makes the damping jump;
+    the platform adds no singularity of interest), the damping of
+    ``N_p = I - J_p^+ J_p`` (and of ``N_o`` of the tertiary term) becomes
+
+    ``lambda_N = max(damping_null, lambda_max (1 - (sigma_min / sigma_0)^2)^2)``
+
+    for ``sigma_min < sigma_0`` (in the style of Nakamura-Hanafusa and Chiaverini, with
+    a profile whose slope is 0 at ``sigma_0`` so that the damping sets in smoothly),
+    and stays ``damping_null`` elsewhere. Near a singularity the nearly exact projector of the
+    default (``damping_null = 1e-3``) changes so fast with ``q`` that the discrete loop
+    chatters (``eta`` flips sign every step); the extra damping removes that.
+
+    ``sigma_min`` is 0.196 at the home posture and no lower than 0.052 in the paper
+    scenario (which the default leaves untouched); stretched towards a target out of
+    reach it falls below 0.01.
+
+    Attributes:
+        sigma_0: Singular value below which damping is added [m/s per rad], > 0.
+        lambda_max: Damping at ``sigma_min = 0``, >= 0.
+    """
+
+    sigma_0: float = 0.04
+    lambda_max: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sigma_0) and self.sigma_0 > 0.0):
+            raise ValueError(f"sigma_0 must be finite and > 0, got {self.sigma_0!r}")
+        if not (math.isfinite(self.lambda_max) and self.lambda_max >= 0.0):
+            raise ValueError(f"lambda_max must be finite and >= 0, got {self.lambda_max!r}")
+
+    def damping(self, J_p: np.ndarray, base: float) -> float:
+        """``lambda_N`` for the position Jacobian ``J_p`` (3, 10) and the usual ``base``."""
+        sigma_min = float(np.linalg.svd(J_p[:, ARM_INPUTS], compute_uv=False).min())
+        ratio = sigma_min / self.sigma_0
+        if ratio >= 1.0:
+            return base
+        return max(base, self.lambda_max * (1.0 - ratio * ratio) ** 2)
+
+
 MAX_LIMIT_PASSES = 4
 """Most evaluations of eq. 17 per step when joint limits fade joints out."""
 
@@ -111,6 +156,8 @@ class ControllerSettings:
         joint_limits: Arm joint limits to respect, or None (default) to ignore them.
             Used only when :meth:`WeightedController.compute` is given ``q``.
         velocity_limits: Input velocity limits, or None (default) for none.
+        singularity: Variable damping of the null-space projectors near singular
+            configurations, or None (default): always ``damping_null``.
     """
 
     damping_p: float = 0.1
@@ -120,6 +167,7 @@ class ControllerSettings:
     tertiary: TertiaryObjective = field(default_factory=TertiaryObjective)
     joint_limits: JointLimits | None = None
     velocity_limits: VelocityLimits | None = None
+    singularity: SingularityDamping | None = None
 
     def __post_init__(self) -> None:
         for name in ("damping_p", "damping_o", "damping_null"):
@@ -291,14 +339,17 @@ class WeightedController:
         J_p = kin.J_p
         J_o = kin.R_world_ee.T @ kin.J_o
         settings = self.settings
+        damping_null = settings.damping_null
+        if settings.singularity is not None:
+            damping_null = settings.singularity.damping(J_p, damping_null)
         eta_p = weighted_pinv(J_p, s, settings.damping_p) @ xdot_p  # eq. 15
-        N_p = np.eye(N_INPUTS) - weighted_pinv(J_p, s, settings.damping_null) @ J_p
+        N_p = np.eye(N_INPUTS) - weighted_pinv(J_p, s, damping_null) @ J_p
         Jt_o = J_o @ N_p  # eq. 14
         Jt_o_pinv = weighted_pinv(Jt_o, s, settings.damping_o)  # eq. 16
         eta = eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))  # eq. 17
         if z_star is None:
             return eta
-        N_o = np.eye(N_INPUTS) - weighted_pinv(Jt_o, s, settings.damping_null) @ Jt_o
+        N_o = np.eye(N_INPUTS) - weighted_pinv(Jt_o, s, damping_null) @ Jt_o
         return eta + N_p @ (N_o @ (s * z_star))  # eq. 14, third term
 
 
