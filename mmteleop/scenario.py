@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import bisect
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from mmteleop.controller import TertiaryObjective
+from mmteleop.limits import VelocityLimits
+from mmteleop.policies import EpsPolicy, ReachEps
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.simulation import Command, Simulation
 from mmteleop.state import StepState
@@ -40,6 +43,13 @@ class Scenario:
         duration: Length of the run [s].
         segments: Segments sorted by ``t_start``, the first at 0.
         v_y: Lateral slip applied throughout [m/s] (a disturbance).
+        eps_policy: Factory of an automatic ``eps`` policy (:mod:`mmteleop.policies`)
+            that overrides the segments' ``eps`` (which it sees as ``eps_command``);
+            None (default): the segments' ``eps`` are applied as they are.
+        velocity_limits: Input velocity limits for the run; None (default): the
+            simulation's own (none unless set).
+        tertiary: Tertiary objective ``z*`` (eq. 14) for the run; None (default): the
+            simulation's own (disabled unless set).
     """
 
     name: str
@@ -47,6 +57,9 @@ class Scenario:
     duration: float
     segments: tuple[Segment, ...]
     v_y: float = 0.0
+    eps_policy: Callable[[], EpsPolicy] | None = None
+    velocity_limits: VelocityLimits | None = None
+    tertiary: TertiaryObjective | None = None
 
     def segment_at(self, t: float) -> Segment:
         """The segment in force at time ``t``."""
@@ -62,6 +75,7 @@ class Scenario:
             q_world_target=np.array(seg.q_world_target),
             eps=seg.eps,
             v_y=self.v_y,
+            eps_source="scripted",
         )
 
 
@@ -116,6 +130,11 @@ def run_scenario(
 ) -> list[StepState]:
     """Run a scenario headless from the simulation's initial configuration.
 
+    For the run, the simulation's ``eps`` policy is the scenario's (a fresh one from
+    ``scenario.eps_policy``, starting at the first segment's ``eps``) or none, and its
+    velocity limits and tertiary objective are the scenario's if it has them; all are
+    restored afterwards.
+
     Args:
         scenario: The timeline.
         dt: Control period [s].
@@ -127,11 +146,94 @@ def run_scenario(
     """
     sim = sim or Simulation()
     sim.reset()
+    saved_policy = sim.eps_policy
+    saved_settings = sim.controller.settings
+    policy = scenario.eps_policy() if scenario.eps_policy is not None else None
+    sim.set_eps_policy(policy, eps0=scenario.segments[0].eps)
+    if scenario.velocity_limits is not None:
+        sim.set_velocity_limits(scenario.velocity_limits)
+    if scenario.tertiary is not None:
+        sim.controller.settings = replace(sim.controller.settings, tertiary=scenario.tertiary)
     n_steps = int(round(scenario.duration / dt)) + 1
     states: list[StepState] = []
-    for k in range(n_steps):
-        state = sim.step(dt, scenario.command_at(k * dt))
-        states.append(state)
-        if on_step is not None:
-            on_step(state)
+    try:
+        for k in range(n_steps):
+            state = sim.step(dt, scenario.command_at(k * dt))
+            states.append(state)
+            if on_step is not None:
+                on_step(state)
+    finally:
+        sim.eps_policy = saved_policy
+        sim.controller.settings = saved_settings
     return states
+
+
+# --- Beyond the paper (docs/beyond-the-paper.md) -----------------------------------------
+
+AUTO_REACH_TARGETS = (
+    (0.55, 0.30, 0.45),
+    (2.60, 1.20, 0.55),
+    (2.30, 1.55, 0.85),
+    (0.60, -0.90, 0.65),
+)
+"""Targets of :func:`auto_reach_scenario` [m]: near (within the arm's reach at the start),
+far, near again (0.45 m from the previous one) and far behind on the right."""
+
+
+def auto_reach_scenario() -> Scenario:
+    """Only the :class:`~mmteleop.policies.ReachEps` policy sets ``eps``.
+
+    Four targets 10 s apart, near and far from the arm base; the platform drives to
+    the far ones (``eps`` falls towards 0) and hands over to the arm when the target is
+    within reach (``eps`` rises towards 1). Velocity limits on.
+    """
+    o = PAPER_ORIENTATION
+    return Scenario(
+        name="auto-reach",
+        description="eps chosen automatically from the distance to the target (ReachEps)",
+        duration=40.0,
+        segments=tuple(
+            # The segments' eps is only where the policy starts (1: the first target is
+            # within reach); ReachEps ignores it afterwards.
+            Segment(10.0 * i, 1.0 if i == 0 else 0.0, target, o)
+            for i, target in enumerate(AUTO_REACH_TARGETS)
+        ),
+        eps_policy=ReachEps,
+        velocity_limits=VelocityLimits(),
+    )
+
+
+LIMITS_TARGETS = (
+    (-0.45, 0.10, 0.60),
+    (0.10, 0.15, 0.05),
+    (0.20, -0.05, 1.80),
+    (0.61, -0.03, 0.60),
+)
+"""Targets of :func:`limits_scenario` [m]: behind the arm (turning its yaw joint the short
+way needs more than its +170 deg), at the foot of the column, far above (out of reach:
+a singular, stretched arm) and back in front at the home position."""
+
+
+def limits_scenario() -> Scenario:
+    """Targets with the platform frozen (``eps = 1``) that push arm joints to their limits.
+
+    The joint-limit fading and the step clipping of :class:`~mmteleop.simulation.Simulation`
+    keep every joint inside its range; velocity limits on; joint-range centring
+    (``k_centre = 0.5``) in the null space lets the arm work its way off the limits
+    instead of getting trapped against them.
+    """
+    o = PAPER_ORIENTATION
+    return Scenario(
+        name="limits",
+        description="targets that drive arm joints into their position limits (eps = 1)",
+        duration=32.0,
+        segments=tuple(
+            Segment(8.0 * i, 1.0, target, o) for i, target in enumerate(LIMITS_TARGETS)
+        ),
+        velocity_limits=VelocityLimits(),
+        tertiary=TertiaryObjective(k_centre=0.5),
+    )
+
+
+SCENARIOS["auto-reach"] = auto_reach_scenario
+SCENARIOS["limits"] = limits_scenario
