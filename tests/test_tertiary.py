@@ -11,6 +11,7 @@ import pytest
 from mmteleop.controller import (
     ControllerSettings,
     Gains,
+    SingularityDamping,
     TertiaryObjective,
     WeightedController,
     manipulability_gradient,
@@ -73,8 +74,10 @@ def test_default_controller_is_eq17_bit_for_bit(mm: MobileManipulator) -> None:
             assert out.velocity_scale == 1.0 and out.z_star is None
             np.testing.assert_array_equal(plain.compute(kin, target, quat, eps, q=q).eta,
                                           expected)
-            # far from every limit the simulation's default (limits on) is eq. 17 too
+            # far from every limit and singularity the simulation's default controller
+            # (joint limits and singularity damping on) is eq. 17 too
             assert JointLimits().factors(q[3:], expected[2:]).min() == 1.0
+            assert SingularityDamping().damping(kin.J_p, 1e-3) == 1e-3
             np.testing.assert_array_equal(
                 with_limits.compute(kin, target, quat, eps, q=q).eta, expected
             )
