@@ -47,10 +47,10 @@ ARM_POSITION_LIMITS_DEG: tuple[tuple[float, float], ...] = (
 
 Typical of industrial 6-7 axis arms (e.g. ABB IRB 120: axis 1 +-165, axes 2/5 +-110..120,
 axis 4 +-160, axis 6 +-400 deg): about +-170 deg for the base yaw, +-120 deg for pitch
-joints, more for the second elbow (the home posture bends it by 89 deg and the paper
-scenario by up to 123 deg) and +-270 deg for the two roll joints (the paper scenario turns
-them by up to 224 deg). The home configuration and the paper scenario's whole trajectory
-stay at least 0.47 rad inside every limit (see docs/beyond-the-paper.md).
+joints, more for the second elbow (the home posture already bends it by 89 deg) and
++-270 deg for the two roll joints (the paper scenario turns them by up to 145 deg). The
+home configuration stays 1.07 rad and the paper scenario's whole trajectory 0.69 rad
+inside every limit (see docs/beyond-the-paper.md).
 """
 ARM_POSITION_LIMITS: tuple[tuple[float, float], ...] = tuple(
     (math.radians(lo), math.radians(hi)) for lo, hi in ARM_POSITION_LIMITS_DEG
