@@ -128,12 +128,13 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmteleop.recording import Recorder, read_recording
-    from mmteleop.scenario import SCENARIOS, run_scenario
+    from mmteleop.scenario import SCENARIOS, run_scenario, scenario_settings
     from mmteleop.simulation import Simulation
 
     scenario = SCENARIOS[args.name]()
     sim = Simulation()
-    meta = sim.metadata()
+    with scenario_settings(sim, scenario):  # record the settings the run really uses
+        meta = sim.metadata()
     meta["scenario"] = {"name": scenario.name, "description": scenario.description,
                         "dt": args.dt, "duration": scenario.duration}
     n_steps = int(round(scenario.duration / args.dt)) + 1

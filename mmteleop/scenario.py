@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import bisect
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -122,6 +123,30 @@ SCENARIOS: dict[str, Callable[[], Scenario]] = {"paper": paper_scenario}
 """Scenarios by name."""
 
 
+@contextmanager
+def scenario_settings(sim: Simulation, scenario: Scenario) -> Iterator[Simulation]:
+    """Apply a scenario's ``eps`` policy, velocity limits and ``z*`` to ``sim`` for a while.
+
+    The simulation's ``eps`` policy becomes the scenario's (a fresh one from
+    ``scenario.eps_policy``, starting at the first segment's ``eps``) or none, and its
+    velocity limits and tertiary objective become the scenario's if it has them; all are
+    restored on exit.
+    """
+    saved_policy = sim.eps_policy
+    saved_settings = sim.controller.settings
+    policy = scenario.eps_policy() if scenario.eps_policy is not None else None
+    sim.set_eps_policy(policy, eps0=scenario.segments[0].eps)
+    if scenario.velocity_limits is not None:
+        sim.set_velocity_limits(scenario.velocity_limits)
+    if scenario.tertiary is not None:
+        sim.controller.settings = replace(sim.controller.settings, tertiary=scenario.tertiary)
+    try:
+        yield sim
+    finally:
+        sim.eps_policy = saved_policy
+        sim.controller.settings = saved_settings
+
+
 def run_scenario(
     scenario: Scenario,
     dt: float = 0.001,
@@ -130,10 +155,7 @@ def run_scenario(
 ) -> list[StepState]:
     """Run a scenario headless from the simulation's initial configuration.
 
-    For the run, the simulation's ``eps`` policy is the scenario's (a fresh one from
-    ``scenario.eps_policy``, starting at the first segment's ``eps``) or none, and its
-    velocity limits and tertiary objective are the scenario's if it has them; all are
-    restored afterwards.
+    The scenario's own settings apply for the run (:func:`scenario_settings`).
 
     Args:
         scenario: The timeline.
@@ -146,25 +168,14 @@ def run_scenario(
     """
     sim = sim or Simulation()
     sim.reset()
-    saved_policy = sim.eps_policy
-    saved_settings = sim.controller.settings
-    policy = scenario.eps_policy() if scenario.eps_policy is not None else None
-    sim.set_eps_policy(policy, eps0=scenario.segments[0].eps)
-    if scenario.velocity_limits is not None:
-        sim.set_velocity_limits(scenario.velocity_limits)
-    if scenario.tertiary is not None:
-        sim.controller.settings = replace(sim.controller.settings, tertiary=scenario.tertiary)
     n_steps = int(round(scenario.duration / dt)) + 1
     states: list[StepState] = []
-    try:
+    with scenario_settings(sim, scenario):
         for k in range(n_steps):
             state = sim.step(dt, scenario.command_at(k * dt))
             states.append(state)
             if on_step is not None:
                 on_step(state)
-    finally:
-        sim.eps_policy = saved_policy
-        sim.controller.settings = saved_settings
     return states
 
 
