@@ -132,6 +132,7 @@ class _Series:
     omega: np.ndarray
     v_y: np.ndarray
     dq: np.ndarray
+    velocity_scale: np.ndarray
 
     @classmethod
     def of(cls, states: Sequence[StepState]) -> _Series:
@@ -147,6 +148,7 @@ class _Series:
             omega=stack("omega"),
             v_y=stack("v_y"),
             dq=stack("dq"),
+            velocity_scale=stack("velocity_scale"),
         )
 
 
@@ -202,9 +204,15 @@ def _legend(ax: Axes, *, explain_eps: bool) -> None:
 
 
 def _plot_eps_strip(ax: Axes, s: _Series) -> None:
-    """The ε(t) trace on its own small axis, 0 = platform only, 1 = arm only."""
+    """The ε(t) trace on its own small axis, 0 = platform only, 1 = arm only.
+
+    The velocity-limit scale (1 = unscaled, see docs/beyond-the-paper.md) shares the axis.
+    """
     _shade_eps(ax, s.t, s.eps)
     ax.plot(s.t, s.eps, color="black", lw=1.4, label="ε")
+    ax.plot(s.t, s.velocity_scale, color="tab:purple", lw=1.2, ls="--",
+            label="velocity scale")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8.5)
     ax.set_ylim(-0.1, 1.1)
     ax.set_yticks([0.0, 0.5, 1.0])
     ax.set_ylabel("ε [–]")

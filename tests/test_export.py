@@ -191,3 +191,23 @@ def test_import_does_not_load_matplotlib() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, check=True
     )
     assert out.stdout.strip() == "False"
+
+
+def test_eps_strip_shows_the_velocity_scale() -> None:
+    """Issue 4: the figures show eps and the velocity-limit scale over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mmteleop.export import _plot_eps_strip, _Series
+    from mmteleop.state import StepState
+
+    states = [StepState(t=0.01 * k, eps=0.5, velocity_scale=1.0 - 0.004 * k) for k in range(100)]
+    fig, ax = plt.subplots()
+    _plot_eps_strip(ax, _Series.of(states))
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    assert set(lines) >= {"ε", "velocity scale"}
+    np.testing.assert_allclose(lines["velocity scale"].get_ydata(),
+                               [s.velocity_scale for s in states])
+    plt.close(fig)
