@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ import pinocchio as pin
 import trimesh
 import viser
 import viser.uplot
+import yourdfpy
 from viser.extras import ViserUrdf
 
 from mmteleop.loop import (
@@ -75,6 +77,31 @@ def _fading_segments(
     return seg.astype(np.float32), np.clip(cols, 0, 255).astype(np.uint8)
 
 
+def load_urdf(urdf_path: Path) -> yourdfpy.URDF:
+    """The robot's URDF for :class:`ViserUrdf`, with matte (non-metallic) materials.
+
+    The URDF's primitive visuals carry plain colours; exported to glTF without a
+    material they render fully metallic, i.e. black without an environment map.
+    """
+    urdf_path = Path(urdf_path)
+    urdf = yourdfpy.URDF.load(
+        urdf_path, build_scene_graph=True, load_meshes=True,
+        filename_handler=partial(yourdfpy.filename_handler_magic, dir=urdf_path.parent),
+    )
+    if urdf.scene is not None:
+        for mesh in urdf.scene.geometry.values():
+            if isinstance(mesh, trimesh.Trimesh) and isinstance(
+                mesh.visual, trimesh.visual.ColorVisuals
+            ):
+                rgba = np.asarray(mesh.visual.main_color, dtype=np.uint8)
+                mesh.visual = trimesh.visual.TextureVisuals(
+                    material=trimesh.visual.material.PBRMaterial(
+                        baseColorFactor=rgba, metallicFactor=0.05, roughnessFactor=0.6,
+                    )
+                )
+    return urdf
+
+
 class RobotScene:
     """The 3D scene: ground grid, robot (URDF), target frame, fading trails and the
     activation tint of the platform and the arm.
@@ -96,12 +123,21 @@ class RobotScene:
         self.server = server
         self.trail_seconds = trail_seconds
         scene = server.scene
+        # No HDRI environment map: with software WebGL (VMs, remote desktops, CI) it
+        # drops the frame rate below 1 fps; the default lights look fine for primitives.
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(enabled=True, cast_shadow=True)
+        scene.add_light_hemisphere(
+            "/lights/hemisphere", sky_color=(255, 255, 255), ground_color=(150, 150, 160),
+            intensity=2.2,
+        )
+        scene.add_light_ambient("/lights/ambient", intensity=0.6)
         scene.add_grid(
             "/ground", width=12.0, height=12.0, cell_size=0.25, section_size=1.0,
             plane="xy", position=(0.0, 0.0, -0.001), infinite_grid=True, fade_distance=30.0,
         )
         scene.add_frame("/world_axes", axes_length=0.25, axes_radius=0.008)
-        self.urdf = ViserUrdf(server, urdf_or_path=Path(urdf_path), root_node_name="/robot")
+        self.urdf = ViserUrdf(server, urdf_or_path=load_urdf(urdf_path), root_node_name="/robot")
         names = list(joint_names)
         self._cfg_index = np.array([names.index(n) for n in self.urdf.get_actuated_joint_names()])
         # Independent kinematics for the display thread (never touches the loop's model).
@@ -330,6 +366,7 @@ class _ClientView:
         self._shown_gains = (float(loop.gains.kp), float(loop.gains.ko))
         self._shown_text: dict[str, str] = {}
         self._role: tuple[bool, ...] | None = None
+        self._dragging = False
 
         self.gizmo = client.scene.add_transform_controls(
             "/target_gizmo", scale=0.35, line_width=3.0, depth_test=False,
@@ -444,17 +481,31 @@ class _ClientView:
             if not self._is_operator(event):
                 self.target.value = tuple(self._shown_p)
                 return
+            typed = self.target.value
             try:
-                p, q = loop.set_target(self.target.value)
+                p, q = loop.set_target(typed)
             except ValueError as exc:
                 self._rejected("target", exc)
                 p, q = loop.command.p_world_target, loop.command.q_world_target
-            self._show_target(p, q, force=True)
+            # Push back only what differs from what was typed (clamped or rejected):
+            # echoing the typed value would race the user's edit of the next field.
+            self._shown_p, self._shown_q = p.copy(), q.copy()
+            self.gizmo.position = tuple(float(v) for v in p)
+            if not np.allclose(p, np.asarray(typed, dtype=float), atol=1e-12, equal_nan=False):
+                self.target.value = tuple(float(v) for v in p)
 
+        # Async (awaited in order on the event loop) so the phases arrive in order; only
+        # poses during a drag count: the client may echo poses the server pushed.
         @self.gizmo.on_update
-        def _(event: viser.TransformControlsEvent) -> None:
+        async def _(event: viser.TransformControlsEvent) -> None:
             if event.client is None:
                 return
+            if event.phase == "start":
+                self._dragging = True
+            if not self._dragging:
+                return
+            if event.phase == "end":
+                self._dragging = False
             if not app.seat.is_operator(event.client.client_id):
                 self._show_target(self._shown_p, self._shown_q, force=True)
                 return
@@ -593,7 +644,7 @@ class _ClientView:
         ):
             return
         self._shown_p, self._shown_q = np.array(p, float), np.array(q, float)
-        self.target.value = tuple(float(v) for v in p)
+        self.target.value = tuple(round(float(v), 4) for v in p)
         self.gizmo.position = tuple(float(v) for v in p)
         self.gizmo.wxyz = tuple(float(v) for v in q)
 
@@ -753,8 +804,8 @@ class TeleopApp:
         self.server.gui.configure_theme(
             control_width="large", show_share_button=False, brand_color=(31, 119, 180),
         )
-        self.server.initial_camera.position = (-0.4, -2.6, 1.7)
-        self.server.initial_camera.look_at = (0.75, 0.45, 0.4)
+        self.server.initial_camera.position = (0.05, -1.6, 1.0)
+        self.server.initial_camera.look_at = (0.6, 0.2, 0.42)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.gui.add_markdown(
             "**mmteleop** — weighted motion and shape control of a mobile manipulator. "

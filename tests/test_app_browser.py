@@ -1,0 +1,342 @@
+"""End-to-end tests of the teleoperation page in a real (headless) Chromium."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+]
+ARTIFACTS = REPO / "test-artifacts"
+
+EPS_LABEL = "ε (0 = platform"
+TYPED_EPS = 0.35
+TYPED_TARGET = (1.25, 0.45, 0.65)
+SMALL = (1000, 760)
+
+
+def _require_chromium() -> None:
+    if CHROMIUM.exists():
+        return
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{CHROMIUM} is missing on CI")
+    pytest.skip(f"{CHROMIUM} is not installed")
+
+
+_MAIN_CANVAS_JS = (
+    "[...document.querySelectorAll('canvas')].findIndex("
+    "c => c.width > 300 && c.height > 300 && !c.closest('.uplot'))"
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_for_port(port: int, timeout: float = 60.0, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            out = proc.stdout.read() if proc.stdout else ""
+            raise AssertionError(f"server exited early ({proc.returncode}):\n{out}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise AssertionError(f"nothing listens on port {port} after {timeout} s")
+
+
+@pytest.fixture()
+def launch() -> Iterator[Any]:
+    """Factory of headless Chromium instances (one per simulated user: separate GPU
+    processes, so one page's software rendering does not starve the other's)."""
+    _require_chromium()
+    sync_api = pytest.importorskip("playwright.sync_api")
+    browsers: list[Any] = []
+    with sync_api.sync_playwright() as pw:
+
+        def new_browser() -> Any:
+            b = pw.chromium.launch(
+                executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
+            )
+            browsers.append(b)
+            return b
+
+        try:
+            yield new_browser
+        finally:
+            for b in browsers:
+                b.close()
+
+
+def _open(browser: Any, port: int, size: tuple[int, int] = (1600, 1000)) -> Any:
+    # Software WebGL on a shared machine is slow: a second page can take half a minute.
+    page = browser.new_page(viewport={"width": size[0], "height": size[1]})
+    page.set_default_timeout(60_000)
+    page.goto(f"http://127.0.0.1:{port}/", timeout=120_000)
+    page.wait_for_function(_MAIN_CANVAS_JS + " >= 0", timeout=120_000)
+    page.get_by_text(EPS_LABEL).first.wait_for(timeout=120_000)
+    return page
+
+
+def _row(page: Any, label: str) -> Any:
+    """The viser input row whose label starts with ``label``."""
+    return page.locator("div.mantine-Flex-root", has=page.get_by_text(label)).first
+
+
+def _eps_input(page: Any) -> Any:
+    # viser's slider is not an <input type=range>; the number box next to it is.
+    return _row(page, EPS_LABEL).locator(".mantine-NumberInput-root input").first
+
+
+def _target_inputs(page: Any) -> Any:
+    return _row(page, "Target [m]").locator("input")
+
+
+def _type(locator: Any, value: float) -> None:
+    locator.fill(f"{value:g}")
+    locator.press("Enter")
+
+
+def _dismiss_notifications(page: Any, wait: float = 0.0) -> None:
+    """Close the toasts (e.g. viser's "Software WebGL rendering detected")."""
+    buttons = page.locator(".mantine-Notification-closeButton")
+    if wait > 0.0:
+        try:
+            buttons.first.wait_for(timeout=wait * 1000.0)
+        except Exception:
+            return
+    for btn in buttons.all():
+        try:
+            btn.click(timeout=1000, force=True)
+        except Exception:
+            pass
+
+
+def _canvas_is_not_blank(page: Any) -> float:
+    from PIL import Image
+
+    index = page.evaluate(_MAIN_CANVAS_JS)
+    png = page.locator("canvas").nth(index).screenshot()
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
+    return float(img.reshape(-1, 3).std(axis=0).max())
+
+
+def _wait_until(cond: Any, timeout: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.1)
+    return bool(cond())
+
+
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def served(tmp_path: Path) -> Iterator[tuple[int, Path, subprocess.Popen]]:
+    """``serve()`` in a subprocess (so Ctrl-C is real), recording to ``tmp_path``."""
+    port = _free_port()
+    record = tmp_path / "session.mcap"
+    code = (
+        "from pathlib import Path; from app.teleop_app import serve; "
+        f"serve(host='127.0.0.1', port={port}, rate=200.0, record=Path({str(record)!r}))"
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        _wait_for_port(port, proc=proc)
+        yield port, record, proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def test_page_renders_and_typed_inputs_reach_the_recording(
+    launch: Any, served: tuple[int, Path, subprocess.Popen]
+) -> None:
+    from mmteleop.recording import read_recording
+
+    port, record, proc = served
+    page = _open(launch(), port)
+
+    # The 3D view renders and the live plots exist.
+    page.wait_for_function("document.querySelectorAll('.uplot').length >= 2", timeout=30_000)
+    assert page.locator(".uplot").count() >= 2
+    assert _wait_until(lambda: _canvas_is_not_blank(page) > 5.0, timeout=20.0)
+
+    # Type ε and the numeric target.
+    eps_box = _eps_input(page)
+    _type(eps_box, TYPED_EPS)
+    boxes = _target_inputs(page)
+    assert boxes.count() == 3
+    for k, v in enumerate(TYPED_TARGET):
+        _type(boxes.nth(k), v)
+    assert _wait_until(lambda: abs(float(eps_box.input_value()) - TYPED_EPS) < 1e-9)
+
+    # Let the robot move, then take the newcomer's first-impression screenshot.
+    _dismiss_notifications(page, wait=5.0)
+    time.sleep(6.0)
+    _dismiss_notifications(page)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "app.png"))
+    page.close()
+
+    # Ctrl-C: clean shutdown, recording finalised, port released.
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert "stopped" in out
+    with socket.socket() as s:  # nobody listens any more (TIME_WAIT is fine)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
+
+    rec = read_recording(record)
+    assert not rec.truncated, rec.warnings
+    states = rec.states
+    assert len(states) > 200
+    eps = np.array([s.eps for s in states])
+    targets = np.array([s.p_world_target for s in states])
+    hit = np.nonzero(
+        (np.abs(eps - TYPED_EPS) < 1e-9) & np.all(np.abs(targets - TYPED_TARGET) < 1e-9, axis=1)
+    )[0]
+    assert hit.size > 0, f"typed eps/target not recorded; last: {eps[-1]}, {targets[-1]}"
+    # From the change on the typed values hold until the page closes; then the
+    # dead-man holds the end effector where it is (velocities zero).
+    typed = (np.abs(eps - TYPED_EPS) < 1e-9) & np.all(
+        np.abs(targets - TYPED_TARGET) < 1e-9, axis=1
+    )
+    first = int(hit[0])
+    run_end = first + int(np.argmin(typed[first:])) if not typed[first:].all() else len(states)
+    assert run_end - first > 200, "typed values held for less than a second"
+    for s in states[run_end:]:
+        assert s.v_x == 0.0 and s.omega == 0.0 and not np.any(s.dq)
+    # The robot moved towards the typed target.
+    err = np.array([np.linalg.norm(s.e_p) for s in states[first:run_end]])
+    assert err[-1] < err[0]
+
+
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def app_in_process(tmp_path: Path) -> Iterator[Any]:
+    from app.teleop_app import TeleopApp
+
+    port = _free_port()
+    app = TeleopApp(host="127.0.0.1", port=port, rate=200.0)
+    app.recordings_dir = tmp_path
+    th = threading.Thread(target=app.run_forever, daemon=True)
+    th.start()
+    try:
+        yield app
+    finally:
+        app.close()
+        th.join(timeout=5)
+
+
+def test_non_operator_inputs_are_ignored(launch: Any, app_in_process: Any) -> None:
+    app = app_in_process
+    port = app.port
+    op_page = _open(launch(), port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    operator_id = app.seat.operator
+    watcher = _open(launch(), port, SMALL)
+    assert _wait_until(lambda: len(app.views) == 2)
+    assert app.seat.operator == operator_id  # the first client stays operator
+
+    # The watcher's inputs are disabled ...
+    w_eps = _eps_input(watcher)
+    w_thumb = _row(watcher, EPS_LABEL).locator("[role=slider]").first
+    assert _wait_until(lambda: w_thumb.get_attribute("aria-disabled") == "true")
+    assert _wait_until(lambda: _target_inputs(watcher).nth(0).is_disabled())
+    assert watcher.get_by_text("Watching").first.is_visible()
+    eps_before = app.loop.command.eps
+    p_before = app.loop.command.p_world_target.copy()
+
+    # ... and even when typed anyway (viser leaves a disabled slider's number box
+    # editable; a crafted client could send anything), the server ignores them.
+    watcher.evaluate(
+        "() => document.querySelectorAll('input[disabled]').forEach(e => e.removeAttribute("
+        "'disabled'))"
+    )
+    _type(w_eps, 0.9)
+    boxes = _target_inputs(watcher)
+    _type(boxes.nth(0), 0.1)
+    time.sleep(1.0)
+    assert app.loop.command.eps == eps_before
+    np.testing.assert_allclose(app.loop.command.p_world_target, p_before)
+    assert _wait_until(lambda: abs(float(w_eps.input_value()) - eps_before) < 1e-9)
+
+    # The operator's inputs work.
+    _type(_eps_input(op_page), 0.6)
+    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.6))
+
+    # Operator leaves: dead-man hold, seat free, the watcher may take control.
+    app.loop.set_target(app.loop.latest.p_world_ee + np.array([0.4, 0.2, 0.0]))
+    op_page.close()
+    assert _wait_until(lambda: app.seat.free, timeout=15.0)
+    assert app.loop.wait_steps(3)
+    s = app.loop.latest
+    assert s.v_x == 0.0 and s.omega == 0.0
+    np.testing.assert_allclose(s.dq, 0.0, atol=1e-12)
+
+    take = watcher.get_by_role("button", name="Take control")
+    assert _wait_until(take.is_enabled, timeout=30.0)
+    take.click(force=True)  # software WebGL keeps the page too busy for "stable"
+    assert _wait_until(lambda: app.seat.operator is not None)
+    assert app.seat.operator != operator_id
+    w_thumb = _row(watcher, EPS_LABEL).locator("[role=slider]").first
+    assert _wait_until(lambda: w_thumb.get_attribute("aria-disabled") != "true")
+    _type(_eps_input(watcher), 0.8)
+    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.8))
+
+
+def test_invalid_browser_values_are_rejected_or_clamped(launch: Any, app_in_process: Any) -> None:
+    app = app_in_process
+    page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    boxes = _target_inputs(page)
+    _type(boxes.nth(2), 7.5)  # above the 2 m ceiling of the target box
+    assert _wait_until(lambda: app.loop.command.p_world_target[2] == pytest.approx(2.0))
+    assert _wait_until(lambda: float(boxes.nth(2).input_value()) == pytest.approx(2.0))
+    # A NaN never reaches the loop (ValueError in the setter; the widget keeps its value).
+    view = next(iter(app.views.values()))
+    with pytest.raises(ValueError):
+        app.loop.set_eps(float("nan"))
+    assert view is not None and np.isfinite(app.loop.command.eps)
