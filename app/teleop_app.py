@@ -167,7 +167,7 @@ class RobotScene:
             color=PLATFORM_RGB, opacity=0.85, position=(0.0, 0.0, 0.008),
         )
         ball = trimesh.creation.icosphere(subdivisions=2, radius=0.06)
-        n_arm = len(names) - 3
+        n_arm = len(names) - 4
         self.arm_joints = scene.add_batched_meshes_simple(
             "/activation/arm", vertices=ball.vertices, faces=ball.faces,
             batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n_arm, 1)),
@@ -191,7 +191,8 @@ class RobotScene:
 
         q_pin = cfg[self._pin_index]
         pin.forwardKinematics(self._pin_model, self._pin_data, q_pin)
-        joints = np.array([self._pin_data.oMi[j].translation for j in range(4, 12)])
+        # Joints 2..8 (joint 1's origin is on the ground, under the column).
+        joints = np.array([self._pin_data.oMi[j].translation for j in range(5, 12)])
         self.arm_joints.batched_positions = joints.astype(np.float32)
         self.platform_halo.position = (float(state.base[0]), float(state.base[1]), 0.008)
         tint = (_mix(PLATFORM_RGB, activation[0]), _mix(ARM_RGB, activation[1]))

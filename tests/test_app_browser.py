@@ -340,3 +340,63 @@ def test_invalid_browser_values_are_rejected_or_clamped(launch: Any, app_in_proc
     with pytest.raises(ValueError):
         app.loop.set_eps(float("nan"))
     assert view is not None and np.isfinite(app.loop.command.eps)
+
+
+# --------------------------------------------------------------------------------------
+# Replay
+
+
+def test_session_time_is_monotonic_across_resets() -> None:
+    from app.replay_app import session_time
+
+    t = np.array([0.0, 0.01, 0.02, 0.0, 0.01, 5.0, 5.01])
+    st = session_time(t, dt=0.01)
+    np.testing.assert_allclose(st, [0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06])
+
+
+@pytest.fixture()
+def recorded(tmp_path: Path) -> Path:
+    from mmteleop.loop import ControlLoop
+
+    loop = ControlLoop(rate=100.0)
+    path = loop.start_recording(tmp_path / "replay.mcap")
+    loop.set_eps(0.5)
+    loop.set_target(loop.latest.p_world_ee + np.array([0.4, 0.2, 0.0]))
+    for _ in range(300):  # 3 s of simulated time
+        loop.step_once()
+    loop.stop_recording()
+    return path
+
+
+def test_replay_page_plays_and_scrubs(launch: Any, recorded: Path) -> None:
+    from app.replay_app import ReplayApp
+    from mmteleop.recording import read_recording
+
+    rec = read_recording(recorded)
+    app = ReplayApp(rec, host="127.0.0.1", port=_free_port(), label=recorded.name)
+    th = threading.Thread(target=app.run_forever, daemon=True)
+    th.start()
+    try:
+        assert app.duration == pytest.approx(2.99, abs=0.011)
+        assert app.state_at(1.0) is rec.states[100]
+        page = launch().new_page(viewport={"width": 1400, "height": 900})
+        page.set_default_timeout(60_000)
+        page.goto(f"http://127.0.0.1:{app.port}/", timeout=120_000)
+        page.get_by_text("Time [s]").first.wait_for(timeout=120_000)
+        page.wait_for_function("document.querySelectorAll('.uplot').length >= 2")
+
+        time_box = _row(page, "Time [s]").locator(".mantine-NumberInput-root input").first
+        _type(time_box, 1.5)
+        assert _wait_until(lambda: app.time == pytest.approx(1.5))
+        page.get_by_role("button", name="Play").click(force=True)
+        assert _wait_until(lambda: app.time > 1.8 or not app.playing)
+        assert _wait_until(lambda: app.time == pytest.approx(app.duration), timeout=30.0)
+        assert not app.playing  # stops at the end
+        assert app.seek(float("nan")) == pytest.approx(app.duration)  # NaN ignored
+        assert app.seek(-5.0) == 0.0  # clamped
+        _dismiss_notifications(page, wait=2.0)
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "replay.png"))
+    finally:
+        app.close()
+        th.join(timeout=5)
