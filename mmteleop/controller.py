@@ -32,8 +32,8 @@ import numpy as np
 
 from mmteleop.limits import JointLimits, VelocityLimits, manipulability
 from mmteleop.model import ARM_INPUTS, N_INPUTS, EEKinematics, MobileManipulator
-from mmteleop.pseudoinverse import weighted_pinv
-from mmteleop.quaternion import orientation_error, quat_from_matrix
+from mmteleop.pseudoinverse import weighted_pinv, weighted_pinv_shared
+from mmteleop.quaternion import orientation_error_floats, quat_from_rows
 from mmteleop.weighting import WeightParams, activations, clamp_eps
 
 
@@ -125,13 +125,34 @@ class SingularityDamping:
             raise ValueError(f"lambda_max must be finite and >= 0, got {self.lambda_max!r}")
 
     def damping(self, J_p: np.ndarray, base: float) -> float:
-        """``lambda_N`` for the position Jacobian ``J_p`` (3, 10) and the usual ``base``."""
-        sigma_min = float(np.linalg.svd(J_p[:, ARM_INPUTS], compute_uv=False).min())
+        """``lambda_N`` for the position Jacobian ``J_p`` (3, 10) and the usual ``base``.
+
+        Fast path: if ``J_a J_a^T - c I`` with ``c = sigma_0^2 (1 + 1e-6)`` is positive
+        definite (Sylvester's criterion on the 3x3, in floats), then ``sigma_min >
+        sigma_0`` for certain (the margin exceeds the rounding errors by orders of
+        magnitude) and ``base`` is returned without the SVD; otherwise the SVD decides.
+        """
+        J_a = J_p[:, ARM_INPUTS]
+        (m00, m01, m02), (_, m11, m12), (_, _, m22) = (J_a @ J_a.T).tolist()
+        c = self.sigma_0 * self.sigma_0 * (1.0 + 1e-6)
+        m00 -= c
+        m11 -= c
+        m22 -= c
+        minor2 = m00 * m11 - m01 * m01
+        det = m00 * (m11 * m22 - m12 * m12) - m01 * (m01 * m22 - m12 * m02) + m02 * (
+            m01 * m12 - m11 * m02
+        )
+        if m00 > 0.0 and minor2 > 0.0 and det > 0.0:
+            return base
+        sigma_min = float(np.linalg.svd(J_a, compute_uv=False).min())
         ratio = sigma_min / self.sigma_0
         if ratio >= 1.0:
             return base
         return max(base, self.lambda_max * (1.0 - ratio * ratio) ** 2)
 
+
+_EYE10 = np.eye(N_INPUTS)
+_EYE10.flags.writeable = False
 
 MAX_LIMIT_PASSES = 4
 """Most evaluations of eq. 17 per step when joint limits fade joints out."""
@@ -223,6 +244,22 @@ class WeightedController:
         self.gains = gains or Gains()
         self.settings = settings or ControllerSettings()
         self.model = model
+        self._activation_cache: tuple[float, WeightParams, np.ndarray] | None = None
+
+    def activations(self, eps: float) -> np.ndarray:
+        """``s(eps)`` of :func:`mmteleop.weighting.activations` (eqs. 9-11), cached.
+
+        ``eps`` changes rarely (a slider, a scripted segment, a rate-limited policy), so
+        the last value is kept; the array is read-only (it is shared between steps).
+        """
+        weights = self.settings.weights
+        cache = self._activation_cache
+        if cache is not None and cache[0] == eps and cache[1] is weights:
+            return cache[2]
+        s = activations(eps, weights)
+        s.flags.writeable = False
+        self._activation_cache = (eps, weights, s)
+        return s
 
     def compute(
         self,
@@ -254,10 +291,14 @@ class WeightedController:
                 manipulability term, the controller's ``model``) is missing.
         """
         settings = self.settings
-        s_eps = activations(clamp_eps(eps), settings.weights)
-        q_world_ee = quat_from_matrix(kin.R_world_ee)
+        s_eps = self.activations(clamp_eps(eps))
+        # quaternion and its error (eq. 20) in plain floats: numpy costs ~1 us per call
+        q_world_ee = quat_from_rows(kin.R_world_ee.tolist())
+        e_r, ex, ey, ez = orientation_error_floats(
+            q_world_ee, np.asarray(q_world_target, dtype=float)
+        )
+        e_v = np.array((ex, ey, ez))
         e_p = np.asarray(p_world_target, dtype=float) - kin.p_world_ee
-        e_r, e_v = orientation_error(q_world_ee, q_world_target)
         z_star = None
         if settings.tertiary.enabled:
             if q is None:
@@ -266,7 +307,11 @@ class WeightedController:
         s = s_eps
         eta = self.solve(kin, e_p, e_v, s, z_star)
         limits = settings.joint_limits
-        if limits is not None and q is not None:
+        if (
+            limits is not None
+            and q is not None
+            and not limits.clear_of_margins(np.asarray(q, dtype=float)[3:], eta[ARM_INPUTS])
+        ):
             # Fade out the joints heading for a limit (ref. [5]); repeat because fading
             # one joint can send another one towards its limit. The factors only ever
             # decrease, so this stops; outside every margin it is a single pass.
@@ -323,6 +368,56 @@ class WeightedController:
         z_star: np.ndarray | None = None,
     ) -> np.ndarray:
         """Eq. 17 for given errors and activations, plus eq. 14's ``z*`` term if given.
+
+        Bit for bit :meth:`solve_reference` (the same numpy operations on the same
+        operands), minus the repeated work: ``J_p S`` and ``J_p S J_p^T`` are formed
+        once for both pseudo-inverses of ``J_p`` (eq. 15 and ``N_p``), and the 3x3
+        solves skip numpy's wrappers (:func:`~mmteleop.pseudoinverse.weighted_pinv_shared`).
+
+        ``e_v`` is in the operating end's frame (eq. 20), so the angular Jacobian is
+        rotated into that frame: ``J_o^ee = R_world_ee^T J_o^world``. The tertiary term
+        is ``N_p N_o diag(s) z*`` with ``N_o = I - Jt_o^+ Jt_o``; both projectors use
+        ``damping_null``, so with it 0 (and full rank) the term moves neither the
+        position nor the orientation. ``diag(s)`` (the weighted gradient,
+        ``W^{-1} z*``) keeps a frozen input frozen.
+
+        Returns:
+            ``eta``, shape (10,).
+        """
+        xdot_p = self.gains.kp * e_p  # eq. 18
+        xdot_h = self.gains.ko * e_v  # eq. 19
+        J_p = kin.J_p
+        J_o = kin.R_world_ee.T @ kin.J_o
+        settings = self.settings
+        damping_null = settings.damping_null
+        if settings.singularity is not None:
+            damping_null = settings.singularity.damping(J_p, damping_null)
+        JS = J_p * s  # J_p diag(s), shared by eq. 15 and N_p
+        A = JS @ J_p.T  # J_p S J_p^T
+        eta_p = weighted_pinv_shared(JS, A, settings.damping_p) @ xdot_p  # eq. 15
+        N_p = _EYE10 - weighted_pinv_shared(JS, A, damping_null) @ J_p
+        Jt_o = J_o @ N_p  # eq. 14
+        JtS = Jt_o * s
+        B = JtS @ Jt_o.T  # Jt_o S Jt_o^T
+        Jt_o_pinv = weighted_pinv_shared(JtS, B, settings.damping_o)  # eq. 16
+        eta = eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))  # eq. 17
+        if z_star is None:
+            return eta
+        N_o = _EYE10 - weighted_pinv_shared(JtS, B, damping_null) @ Jt_o
+        return eta + N_p @ (N_o @ (s * z_star))  # eq. 14, third term
+
+    def solve_reference(
+        self,
+        kin: EEKinematics,
+        e_p: np.ndarray,
+        e_v: np.ndarray,
+        s: np.ndarray,
+        z_star: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Eq. 17 as written: the reference of :meth:`solve` (same arguments and result).
+
+        Forms every pseudo-inverse (:func:`~mmteleop.pseudoinverse.weighted_pinv`) and the
+        10x10 projectors; kept for tests and as the documentation of the algebra.
 
         ``e_v`` is in the operating end's frame (eq. 20), so the angular Jacobian is
         rotated into that frame: ``J_o^ee = R_world_ee^T J_o^world``. The tertiary term

@@ -129,6 +129,20 @@ class JointLimits:
         g = smoothstep(d / self.margin)
         return np.where(dq_arm == 0.0, 1.0, g)
 
+    def clear_of_margins(self, q_arm: np.ndarray, dq_arm: np.ndarray) -> bool:
+        """Whether :meth:`factors` would be all 1: no joint within ``margin`` of the limit
+        it is heading for (``min_i d_i >= margin``, the same ``d_i``).
+
+        The controller's fast path (plain floats, no numpy calls): joint-limit fading
+        needs a second pass only when this is False.
+        """
+        margin = self.margin
+        for qi, dqi, lo, hi in zip(q_arm.tolist(), dq_arm.tolist(), self.lower, self.upper):
+            d = hi - qi if dqi > 0.0 else qi - lo
+            if not d >= margin:  # also False for NaN, as float(d.min()) >= margin is
+                return False
+        return True
+
     def clip_velocity(self, q_arm: np.ndarray, dq_arm: np.ndarray, dt: float) -> np.ndarray:
         """``dq_arm`` clipped so that ``q_arm + dq_arm dt`` stays within the limits.
 
@@ -182,6 +196,13 @@ class VelocityLimits:
         out[ARM_INPUTS] = self.arm
         return out
 
+    @cached_property
+    def _array(self) -> np.ndarray:
+        """:meth:`as_array`, built once (read-only)."""
+        out = self.as_array()
+        out.flags.writeable = False
+        return out
+
     def scale(self, eta: np.ndarray) -> float:
         """Largest ``c`` in (0, 1] with ``|c eta_i| <= limit_i`` for every input.
 
@@ -191,7 +212,7 @@ class VelocityLimits:
         eta = np.asarray(eta, dtype=float)
         if not np.all(np.isfinite(eta)):
             return 0.0
-        ratio = np.abs(eta) / self.as_array()
+        ratio = np.abs(eta) / self._array
         worst = float(np.max(ratio))
         return 1.0 if worst <= 1.0 else 1.0 / worst
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 import pinocchio as pin
 
@@ -17,6 +20,54 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     q = np.array([w, x, y, z])
     q /= np.linalg.norm(q)
     return -q if q[0] < 0.0 else q
+
+
+def quat_from_rows(m: Sequence[Sequence[float]]) -> np.ndarray:
+    """:func:`quat_from_matrix` for the rows ``R.tolist()`` of a rotation, bit for bit.
+
+    Eigen's ``Quaternion(Matrix3)`` algorithm (what :func:`quat_from_matrix` calls
+    through Pinocchio) in plain floats: from the trace if it is positive, else from
+    the largest diagonal entry; then normalised by the same ``sqrt(q . q)`` as
+    ``np.linalg.norm`` and with ``w >= 0``. Three numpy calls instead of ten.
+
+    Returns:
+        ``(w, x, y, z)``, unit norm, ``w >= 0``, shape (4,).
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    t = m00 + (m11 + m22)  # Eigen's trace sums in this order
+    if t > 0.0:
+        t = math.sqrt(t + 1.0)
+        w = 0.5 * t
+        t = 0.5 / t
+        x = (m21 - m12) * t
+        y = (m02 - m20) * t
+        z = (m10 - m01) * t
+    elif m22 > (m11 if m11 > m00 else m00):  # largest diagonal entry i = 2: (i, j, k) = (2, 0, 1)
+        t = math.sqrt(m22 - m00 - m11 + 1.0)
+        z = 0.5 * t
+        t = 0.5 / t
+        w = (m10 - m01) * t
+        x = (m02 + m20) * t
+        y = (m12 + m21) * t
+    elif m11 > m00:  # i = 1: (1, 2, 0)
+        t = math.sqrt(m11 - m22 - m00 + 1.0)
+        y = 0.5 * t
+        t = 0.5 / t
+        w = (m02 - m20) * t
+        z = (m21 + m12) * t
+        x = (m01 + m10) * t
+    else:  # i = 0: (0, 1, 2)
+        t = math.sqrt(m00 - m11 - m22 + 1.0)
+        x = 0.5 * t
+        t = 0.5 / t
+        w = (m21 - m12) * t
+        y = (m10 + m01) * t
+        z = (m20 + m02) * t
+    q = np.array((w, x, y, z))
+    n = math.sqrt(q.dot(q))  # np.linalg.norm(q), without its wrapper
+    if w < 0.0:
+        n = -n
+    return np.array((w / n, x / n, y / n, z / n))
 
 
 def matrix_from_quat(q_wxyz: np.ndarray) -> np.ndarray:
@@ -66,3 +117,28 @@ def orientation_error(q_current: np.ndarray, q_desired: np.ndarray) -> tuple[flo
     if e_r < 0.0:
         return -e_r, -e_v
     return e_r, e_v
+
+
+def orientation_error_floats(
+    q_current: np.ndarray, q_desired: np.ndarray
+) -> tuple[float, float, float, float]:
+    """:func:`orientation_error` (eq. 20) as plain floats ``(e_r, e_v_x, e_v_y, e_v_z)``.
+
+    Bit for bit :func:`orientation_error`: the same operations in the same order
+    (``e_r = r r_d + v . v_d`` with numpy's dot, ``e_v = (r v_d - r_d v) - v x v_d``
+    with the cross product written out as ``np.cross`` computes it), without the
+    numpy calls on 3-vectors.
+
+    Args:
+        q_current: Current orientation ``(w, x, y, z)``, unit norm, float array (4,).
+        q_desired: Desired orientation ``(w, x, y, z)``, unit norm, float array (4,).
+    """
+    r, vx, vy, vz = q_current.tolist()
+    rd, dx, dy, dz = q_desired.tolist()
+    e_r = r * rd + float(q_current[1:] @ q_desired[1:])
+    ex = (r * dx - rd * vx) - (vy * dz - vz * dy)
+    ey = (r * dy - rd * vy) - (vz * dx - vx * dz)
+    ez = (r * dz - rd * vz) - (vx * dy - vy * dx)
+    if e_r < 0.0:
+        return -e_r, -ex, -ey, -ez
+    return e_r, ex, ey, ez
