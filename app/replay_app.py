@@ -130,8 +130,8 @@ class ReplayApp:
         self.server.gui.configure_theme(
             control_width="large", show_share_button=False, brand_color=(31, 119, 180),
         )
-        self.server.initial_camera.position = (0.05, -1.6, 1.0)
-        self.server.initial_camera.look_at = (0.6, 0.2, 0.42)
+        self.server.initial_camera.position = (0.35, -1.85, 1.15)
+        self.server.initial_camera.look_at = (0.95, 0.25, 0.42)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.scene = RobotScene(self.server, urdf_path or DEFAULT_URDF_PATH, joint_names,
                                 trail_seconds=WINDOW)
