@@ -31,6 +31,7 @@ import yourdfpy
 from viser.extras import ViserUrdf
 
 from mmteleop.loop import (
+    EPS_SOURCES,
     ControlLoop,
     HistorySnapshot,
     OperatorSeat,
@@ -385,6 +386,11 @@ class _ClientView:
                 marks=((0.0, "platform"), (0.5, "0.5"), (1.0, "arm")),
                 hint="Weighting variable: moves the work from the platform (0) to the arm (1).",
             )
+            self.eps_source = g.add_dropdown(
+                "ε source", options=EPS_SOURCES, initial_value=loop.eps_source,
+                hint="manual: the slider; reach: far targets to the platform, near ones to "
+                "the arm; manipulability: towards the platform as the arm nears a singularity.",
+            )
             self.activation_md = g.add_markdown("")
             self.platform_bar = g.add_progress_bar(100.0, color="blue")
             self.arm_bar = g.add_progress_bar(0.0, color="orange")
@@ -476,6 +482,19 @@ class _ClientView:
             self._shown_eps = applied
             if applied != self.eps.value:
                 self.eps.value = applied
+
+        @self.eps_source.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                self.eps_source.value = loop.eps_source
+                return
+            try:
+                loop.set_eps_source(self.eps_source.value)
+            except ValueError as exc:
+                self._rejected("ε source", exc)
+                self.eps_source.value = loop.eps_source
+            self._role = None  # re-evaluate which inputs are enabled
+            self.refresh_role()
 
         @self.target.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -660,7 +679,7 @@ class _ClientView:
         op = self.app.seat.is_operator(self.id)
         scen = loop.scenario_active
         recording = loop.recording
-        role = (op, scen, recording, loop.paused, self.app.seat.free)
+        role = (op, scen, recording, loop.paused, self.app.seat.free, loop.eps_source)
         if role == self._role:
             return
         self._role = role
@@ -675,8 +694,9 @@ class _ClientView:
         self.take_btn.visible = not op
         self.take_btn.disabled = not free
         self.release_btn.visible = op
-        for h in (self.eps, self.target, self.snap_btn, self.v_y):
+        for h in (self.target, self.snap_btn, self.v_y, self.eps_source):
             h.disabled = (not op) or scen
+        self.eps.disabled = (not op) or scen or loop.eps_source != "manual"
         for h in (self.pause_btn, self.reset_btn, self.scenario_btn, self.kp, self.ko,
                   self.file_name):
             h.disabled = not op
@@ -693,9 +713,13 @@ class _ClientView:
         cmd = loop.command
         self.refresh_role()
         self._show_target(cmd.p_world_target, cmd.q_world_target)
-        if cmd.eps != self._shown_eps:
-            self._shown_eps = float(cmd.eps)
+        # With an automatic source the slider shows the live (read-only) value.
+        eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)
+        if eps != self._shown_eps:
+            self._shown_eps = float(eps)
             self.eps.value = self._shown_eps
+        if self.eps_source.value != loop.eps_source:
+            self.eps_source.value = loop.eps_source
         if cmd.v_y != self._shown_v_y:
             self._shown_v_y = float(cmd.v_y)
             self.v_y.value = self._shown_v_y

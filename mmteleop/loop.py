@@ -26,6 +26,7 @@ import numpy as np
 from mmteleop.state import StepState
 
 if TYPE_CHECKING:
+    from mmteleop.policies import EpsPolicy
     from mmteleop.scenario import Scenario
     from mmteleop.simulation import Command, Simulation
 
@@ -363,6 +364,25 @@ class _Requests:
     gains: tuple[float, float] | None = None
     scenario: Scenario | None = None
     stop_scenario: bool = False
+    eps_source: str | None = None
+
+
+EPS_SOURCES = ("manual", "reach", "manipulability")
+"""Where ``eps`` may come from: the operator, or an automatic policy of
+:mod:`mmteleop.policies` (distance to the target, or the arm's manipulability)."""
+
+
+def make_eps_policy(name: str) -> EpsPolicy | None:
+    """The policy behind an entry of :data:`EPS_SOURCES` (None for ``"manual"``)."""
+    from mmteleop.policies import ManipulabilityEps, ReachEps
+
+    if name == "manual":
+        return None
+    if name == "reach":
+        return ReachEps()
+    if name == "manipulability":
+        return ManipulabilityEps()
+    raise ValueError(f"unknown eps source {name!r}; choose one of {', '.join(EPS_SOURCES)}")
 
 
 class ControlLoop:
@@ -441,6 +461,7 @@ class ControlLoop:
         self._paused = False
         self._scenario: Scenario | None = None
         self._scenario_t0 = 0.0
+        self._eps_source = "manual"
 
         self._rec_lock = threading.Lock()
         self._recorder: RecorderLike | None = None
@@ -534,6 +555,28 @@ class ControlLoop:
             if self._scenario is None and self._requests.scenario is None:
                 self._command = dataclasses.replace(self._command, eps=value)
             return float(self._command.eps)
+
+    def set_eps_source(self, name: Any) -> str:
+        """Choose where ``eps`` comes from (one of :data:`EPS_SOURCES`) from the next step.
+
+        An automatic source starts from the current ``eps`` and changes it at a limited
+        rate; switching back to ``"manual"`` keeps the current value (no jump).
+
+        Raises:
+            ValueError: ``name`` is not one of :data:`EPS_SOURCES`.
+        """
+        if not isinstance(name, str) or name not in EPS_SOURCES:
+            raise ValueError(f"unknown eps source {name!r}; choose one of {', '.join(EPS_SOURCES)}")
+        with self._lock:
+            self._requests.eps_source = name
+            self._eps_source = name
+        self._apply_if_idle()
+        return name
+
+    @property
+    def eps_source(self) -> str:
+        """The selected source of ``eps`` (see :data:`EPS_SOURCES`)."""
+        return self._eps_source
 
     def set_v_y(self, v_y: Any) -> float:
         """Set the injected lateral slip [m/s] (clamped); returns the applied value.
@@ -801,6 +844,12 @@ class ControlLoop:
         if req.gains is not None:
             sim.set_gains(kp=req.gains[0], ko=req.gains[1])
         revised = False
+        if req.eps_source is not None:
+            current = float(self._latest.eps)
+            sim.set_eps_policy(make_eps_policy(req.eps_source), eps0=current)
+            if req.eps_source == "manual":  # carry on from the automatic value: no jump
+                cmd = dataclasses.replace(cmd, eps=current)
+                revised = True
         if req.reset:
             self._latest = sim.reset()
             self.history.clear()
@@ -818,6 +867,10 @@ class ControlLoop:
         if req.scenario is not None:
             self._scenario = req.scenario
             self._scenario_t0 = sim.t
+            if sim.eps_policy is not None:  # the scenario's timeline sets eps
+                sim.set_eps_policy(None)
+                with self._lock:
+                    self._eps_source = "manual"
         if self._scenario is not None:
             sc = self._scenario
             elapsed = sim.t - self._scenario_t0

@@ -440,3 +440,33 @@ def test_recording_produces_a_readable_file(tmp_path: Path) -> None:
     np.testing.assert_allclose(rec.states[-1].p_world_target, target)
     ts = np.array([s.t for s in rec.states])
     np.testing.assert_allclose(np.diff(ts), 0.005, atol=1e-9)
+
+
+def test_eps_source_switches_to_a_policy_and_back_without_a_jump() -> None:
+    """Issue 4: an automatic eps source drives eps; back to manual keeps its value."""
+    import pytest as _pytest
+
+    from mmteleop.loop import EPS_SOURCES, ControlLoop
+
+    loop = ControlLoop(rate=200.0)
+    try:
+        assert loop.eps_source == "manual" and set(EPS_SOURCES) >= {"reach", "manipulability"}
+        loop.set_eps(0.0)
+        p, _ = loop.sim.ee_pose()
+        loop.set_target(p + np.array([0.05, 0.0, 0.0]))  # a near target: reach -> arm
+        loop.set_eps_source("reach")
+        states = [loop.step_once() for _ in range(200)]
+        eps = np.array([s.eps for s in states])
+        assert states[-1].eps_source == "reach"
+        assert eps[-1] > 0.5  # moved towards the arm
+        assert np.max(np.abs(np.diff(eps))) <= 2.0 * loop.dt + 1e-12  # rate-limited
+        live = float(eps[-1])
+        loop.set_eps_source("manual")
+        after = loop.step_once()
+        assert after.eps_source == "manual"
+        assert after.eps == _pytest.approx(live, abs=2.0 * loop.dt + 1e-12)
+        assert loop.command.eps == _pytest.approx(after.eps)
+        with _pytest.raises(ValueError, match="unknown eps source"):
+            loop.set_eps_source("telepathy")
+    finally:
+        loop.stop()
