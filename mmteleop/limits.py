@@ -143,6 +143,18 @@ class JointLimits:
                 return False
         return True
 
+    def step_within(self, q_arm: np.ndarray, dq_arm: np.ndarray, dt: float) -> bool:
+        """Whether ``q_arm + dq_arm dt`` ends within every limit (no clip needed).
+
+        ``not (any(q_next > upper) or any(q_next < lower))`` in plain floats, with
+        ``q_next`` rounded as numpy rounds it (a NaN counts as within, as there).
+        """
+        for qi, dqi, lo, hi in zip(q_arm.tolist(), dq_arm.tolist(), self.lower, self.upper):
+            q_next = qi + dqi * dt
+            if q_next > hi or q_next < lo:
+                return False
+        return True
+
     def clip_velocity(self, q_arm: np.ndarray, dq_arm: np.ndarray, dt: float) -> np.ndarray:
         """``dq_arm`` clipped so that ``q_arm + dq_arm dt`` stays within the limits.
 

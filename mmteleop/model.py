@@ -9,6 +9,7 @@ eq. 6) is not an input but a disturbance the simulation may add.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -109,13 +110,18 @@ class MobileManipulator:
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacement(model, data, self.ee_frame_id)
         J = pin.getFrameJacobian(model, data, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
-        # Map the platform's generalised velocities (xdot, ydot, phidot) through S (eq. 5).
-        c, s, a = np.cos(q[2]), np.sin(q[2]), self.a
+        # Map the platform's generalised velocities (xdot, ydot, phidot) through S (eq. 5):
+        # column v_x = c J_x + s J_y, column omega = -a s J_x + a c J_y + J_phi, in plain
+        # floats (6 rows; the same operations as numpy's column arithmetic, 12 fewer calls).
+        phi, a = float(q[2]), self.a
+        c, s = math.cos(phi), math.sin(phi)
+        k_x, k_y = -a * s, a * c
         J_eta = np.empty((6, N_INPUTS))
-        J_eta[:, 0] = c * J[:, 0] + s * J[:, 1]
-        J_eta[:, 1] = -a * s * J[:, 0] + a * c * J[:, 1] + J[:, 2]
+        J_eta[:, :2] = [
+            (c * jx + s * jy, k_x * jx + k_y * jy + jphi) for jx, jy, jphi in J[:, :3].tolist()
+        ]
         J_eta[:, 2:] = J[:, 3:]
-        oMf = data.oMf[self.ee_frame_id]
+        oMf = data.oMf[self.ee_frame_id]  # views into data: copied
         return EEKinematics(
             p_world_ee=np.array(oMf.translation),
             R_world_ee=np.array(oMf.rotation),
@@ -144,12 +150,16 @@ class MobileManipulator:
         Returns:
             The new configuration, shape (11,).
         """
-        v_x, omega = eta[0], eta[1]
-        phi_mid = q[2] + 0.5 * omega * dt
-        c, s = np.cos(phi_mid), np.sin(phi_mid)
+        v_x, omega = eta[:2].tolist()  # the platform in plain floats, as numpy would
+        x, y, phi = q[:3].tolist()
+        phi_mid = phi + 0.5 * omega * dt
+        c, s = math.cos(phi_mid), math.sin(phi_mid)
+        a = self.a
         out = q.copy()
-        out[0] += (c * v_x - self.a * s * omega - s * v_y) * dt
-        out[1] += (s * v_x + self.a * c * omega + c * v_y) * dt
-        out[2] += omega * dt
+        out[:3] = (
+            x + (c * v_x - a * s * omega - s * v_y) * dt,
+            y + (s * v_x + a * c * omega + c * v_y) * dt,
+            phi + omega * dt,
+        )
         out[3:] += eta[2:] * dt
         return out

@@ -339,7 +339,8 @@ class Recorder:
     def _add(self, state: StepState) -> None:
         """Encode one state and hand it to the MCAP writer."""
         t = float(state.t)
-        data = json.dumps(state.to_json_dict(), separators=(",", ":")).encode()
+        # the bytes of json.dumps(state.to_json_dict(), separators=(",", ":")), faster
+        data = state.to_json_bytes()
         stamp = int(t * 1e9)
         self._writer.add_message(
             channel_id=self._channel_id, log_time=stamp, data=data, publish_time=stamp

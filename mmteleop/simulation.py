@@ -247,26 +247,28 @@ class Simulation:
             kin, command.p_world_target, command.q_world_target, eps, q=self.q
         )
         eta = out.eta
-        q_next = self.q[3:] + eta[2:] * dt
         limits = self.joint_limits
-        if np.any(q_next > limits.upper_array) or np.any(q_next < limits.lower_array):
+        if not limits.step_within(self.q[3:], eta[2:], dt):
             # last resort: stop at the limit
             eta = np.concatenate([eta[:2], limits.clip_velocity(self.q[3:], eta[2:], dt)])
         v_y = float(command.v_y)
         if self.slip is not None:
             v_y += self.slip.sample(dt)
+        v_x, omega = eta[:2].tolist()
+        # Copies of everything that changes later (self.q, eta's buffer); the command's
+        # arrays are the caller's and the controller's outputs are fresh every step.
         state = StepState(
             t=self.t,
             eps=eps,
-            p_world_target=np.asarray(command.p_world_target, dtype=float),
+            p_world_target=p_target,
             q_world_target=np.asarray(command.q_world_target, dtype=float),
             p_world_ee=kin.p_world_ee,
             q_world_ee=out.q_world_ee,
             e_p=out.e_p,
             e_o=out.e_v,
             base=self.q[:3].copy(),
-            v_x=float(eta[0]),
-            omega=float(eta[1]),
+            v_x=v_x,
+            omega=omega,
             v_y=v_y,
             q=self.q[3:].copy(),
             dq=eta[2:].copy(),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,6 +32,33 @@ _OPTIONAL_SCALAR_FIELDS: dict[str, float] = {"velocity_scale": 1.0}
 """Scalars added after the first recordings: defaulted when a message lacks them."""
 _OPTIONAL_STRING_FIELDS: dict[str, str] = {"eps_source": "manual"}
 """Strings added after the first recordings: defaulted when a message lacks them."""
+
+
+_JSON_TEMPLATE = (
+    "{"
+    + ",".join(
+        [f'"{name}":%r' for name in _SCALAR_FIELDS]
+        + [f'"{name}":[' + ",".join(["%r"] * n) + "]" for name, n in _VECTOR_FIELDS.items()]
+        + [f'"{name}":%r' for name in _OPTIONAL_SCALAR_FIELDS]
+        + [f'"{name}":%s' for name in _OPTIONAL_STRING_FIELDS]
+    )
+    + "}"
+)
+"""The compact JSON text of :meth:`StepState.to_json_dict` with a ``%r`` per float (JSON
+writes a finite float as its ``repr``) and a ``%s`` per (JSON-encoded) string."""
+_JSON_VECTOR_SHAPES = tuple((n,) for n in _VECTOR_FIELDS.values())
+_FLOAT64 = np.dtype(np.float64)
+_json_strings: dict[str, str] = {}
+"""JSON encodings of the few distinct ``eps_source`` values seen (a small cache)."""
+
+
+def _json_string(text: str) -> str:
+    out = _json_strings.get(text)
+    if out is None:
+        out = json.dumps(text)
+        if len(_json_strings) < 64:
+            _json_strings[text] = out
+    return out
 
 
 def _vec(n: int) -> Any:
@@ -89,6 +118,39 @@ class StepState:
         for name in _OPTIONAL_STRING_FIELDS:
             out[name] = str(getattr(self, name))
         return out
+
+    def to_json_bytes(self) -> bytes:
+        """``json.dumps(self.to_json_dict(), separators=(",", ":")).encode()``, faster.
+
+        The recorder's encoding. The same bytes, from a preformatted template
+        (:data:`_JSON_TEMPLATE`: a finite float's JSON text is its ``repr``) filled with
+        the fields' ``tolist()``; about 4x cheaper than building the dictionary. Falls
+        back to ``json.dumps`` of :meth:`to_json_dict` for anything the template does not
+        cover: a non-finite value (``NaN``, ``Infinity``), a vector that is not a float64
+        array of its length, or a subclass that overrides :meth:`to_json_dict`.
+        """
+        if type(self).to_json_dict is StepState.to_json_dict and isinstance(self.eps_source, str):
+            values = [
+                float(self.t), float(self.eps), float(self.v_x), float(self.omega),
+                float(self.v_y),
+            ]
+            for v, shape in zip(
+                (
+                    self.p_world_target, self.q_world_target, self.p_world_ee, self.q_world_ee,
+                    self.e_p, self.e_o, self.base, self.q, self.dq,
+                ),
+                _JSON_VECTOR_SHAPES,
+            ):
+                if type(v) is not np.ndarray or v.dtype is not _FLOAT64 or v.shape != shape:
+                    break
+                values += v.tolist()
+            else:
+                values.append(float(self.velocity_scale))
+                # a sum of finite floats is finite unless it overflows (then: the slow path)
+                if math.isfinite(sum(values)):
+                    text = _JSON_TEMPLATE % (*values, _json_string(self.eps_source))
+                    return text.encode()
+        return json.dumps(self.to_json_dict(), separators=(",", ":")).encode()
 
     @classmethod
     def from_json_dict(cls, data: dict[str, Any]) -> StepState:
