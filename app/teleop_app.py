@@ -30,12 +30,15 @@ import viser.uplot
 import yourdfpy
 from viser.extras import ViserUrdf
 
+from mmteleop.access import OperatorAccess, Verdict, generate_token, is_loopback_host
 from mmteleop.loop import (
     EPS_SOURCES,
     ControlLoop,
     HistorySnapshot,
     OperatorSeat,
+    ReachCheck,
     RecordingStatus,
+    reach_check,
 )
 from mmteleop.state import StepState
 from mmteleop.weighting import section_activation
@@ -54,6 +57,8 @@ _JOINT_RGB = (
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
 )
 _FILE_NAME_RE = re.compile(r"[^A-Za-z0-9._-]+")
+MAX_FILE_NAME = 120
+"""Longest recording file name accepted from the page [characters]."""
 
 
 # --------------------------------------------------------------------------------------
@@ -186,8 +191,8 @@ class RobotScene:
         cfg = np.concatenate([state.base, state.q])
         self.urdf.update_cfg(cfg[self._cfg_index])
         p_t, q_t = target if target is not None else (state.p_world_target, state.q_world_target)
-        self.target.position = tuple(float(v) for v in p_t)
-        self.target.wxyz = tuple(float(v) for v in q_t)
+        self.target.position = np.asarray(p_t, dtype=float)
+        self.target.wxyz = np.asarray(q_t, dtype=float)
         self.error_line.points = np.array([[state.p_world_ee, p_t]], dtype=np.float32)
 
         q_pin = cfg[self._pin_index]
@@ -334,11 +339,28 @@ def sanitize_file_name(name: str, default: str) -> str:
     """A plain ``*.mcap`` file name from browser text: no directories, safe characters."""
     base = Path(str(name).strip().replace("\\", "/")).name
     base = _FILE_NAME_RE.sub("_", base).strip("._")
+    if base.endswith(".mcap"):
+        base = base[: -len(".mcap")]
+    base = base[: MAX_FILE_NAME - len(".mcap")].strip("._")
     if not base:
         base = default
     if not base.endswith(".mcap"):
         base += ".mcap"
     return base
+
+
+def _vec3(p: Any) -> tuple[float, float, float]:
+    a = np.asarray(p, dtype=float).reshape(3)
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def _same_vector(applied: np.ndarray, sent: Any) -> bool:
+    """True if ``sent`` (anything a browser sent) equals ``applied`` numerically."""
+    try:
+        arr = np.asarray(sent, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return False
+    return arr.shape == applied.shape and bool(np.allclose(arr, applied, atol=1e-12))
 
 
 def _default_file_name() -> str:
@@ -367,7 +389,7 @@ class _ClientView:
         self._shown_v_y = float(cmd.v_y)
         self._shown_gains = (float(loop.gains.kp), float(loop.gains.ko))
         self._shown_text: dict[str, str] = {}
-        self._role: tuple[bool, ...] | None = None
+        self._role: tuple[Any, ...] | None = None
         self._dragging = False
 
         self.gizmo = client.scene.add_transform_controls(
@@ -377,6 +399,20 @@ class _ClientView:
 
         with g.add_folder("Operator", order=1):
             self.role_md = g.add_markdown("…")
+            # Per-client widget: other viewers never receive what is typed here.
+            self.token_in = g.add_text(
+                "Operator token", initial_value="", visible=app.access.required,
+                hint="The token printed by `mmteleop serve` at start. Needed to take "
+                "control when the server is reachable from the network.",
+            )
+            # Password-style: mask the typed characters (Chromium, Safari; elsewhere the
+            # field is still cleared after every try).
+            g.add_html(
+                "<style>.mantine-Flex-root:has(label[for='"
+                + self.token_in._impl.uuid
+                + "']) input{-webkit-text-security:disc;}</style>",
+                visible=app.access.required,
+            )
             self.take_btn = g.add_button("Take control", icon=viser.Icon.HAND_STOP, color="green")
             self.release_btn = g.add_button("Release control", icon=viser.Icon.HAND_OFF)
         with g.add_folder("Target and ε", order=2):
@@ -400,6 +436,7 @@ class _ClientView:
                 hint="Desired end-effector position x_rd (world). Drag the gizmo for pose.",
             )
             self.snap_btn = g.add_button("Snap target to end effector", icon=viser.Icon.TARGET)
+            self.reach_md = g.add_markdown("", visible=False)
         with g.add_folder("Robot", order=3):
             self.pause_btn = g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
             self.reset_btn = g.add_button("Reset robot", icon=viser.Icon.REFRESH)
@@ -440,7 +477,7 @@ class _ClientView:
         self.notify("Watching only", "Press “Take control” to operate.", color="yellow")
         return False
 
-    def notify(self, title: str, body: str, color: str = "red") -> None:
+    def notify(self, title: str, body: str, color: Any = "red") -> None:
         """Pop a short notification in this browser."""
         try:
             self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
@@ -459,7 +496,28 @@ class _ClientView:
         def _(event: viser.GuiEvent) -> None:
             if event.client is None:
                 return
-            if not app.seat.take_control(event.client.client_id):
+            cid = event.client.client_id
+            if not app.seat.free and not app.seat.is_operator(cid):
+                self.notify("Control is taken", "Someone else is operating.", color="yellow")
+                return
+            if app.access.required:
+                typed = self.token_in.value
+                self.token_in.value = ""  # never leave the token on screen
+                decision = app.access.check(cid, typed)
+                if decision.verdict is Verdict.THROTTLED:
+                    logger.warning("client %d: token try refused, back-off %.1f s left",
+                                   cid, decision.retry_after)
+                    self.notify("Too many wrong tokens",
+                                f"Try again in {math.ceil(decision.retry_after)} s.")
+                    return
+                if not decision.granted:
+                    logger.warning("client %d: wrong operator token (%d in a row)",
+                                   cid, decision.failures)
+                    self.notify("Wrong token",
+                                f"Control refused. Next try in {decision.retry_after:.0f} s.")
+                    return
+                logger.info("client %d: operator token accepted", cid)
+            if not app.seat.take_control(cid):
                 self.notify("Control is taken", "Someone else is operating.", color="yellow")
             app.refresh_roles()
 
@@ -510,9 +568,9 @@ class _ClientView:
             # Push back only what differs from what was typed (clamped or rejected):
             # echoing the typed value would race the user's edit of the next field.
             self._shown_p, self._shown_q = p.copy(), q.copy()
-            self.gizmo.position = tuple(float(v) for v in p)
-            if not np.allclose(p, np.asarray(typed, dtype=float), atol=1e-12, equal_nan=False):
-                self.target.value = tuple(float(v) for v in p)
+            self._force_gizmo_pose(p, q)
+            if not _same_vector(p, typed):
+                self.target.value = _vec3(p)
 
         # Async (awaited in order on the event loop) so the phases arrive in order; only
         # poses during a drag count: the client may echo poses the server pushed.
@@ -527,18 +585,19 @@ class _ClientView:
             if event.phase == "end":
                 self._dragging = False
             if not app.seat.is_operator(event.client.client_id):
-                self._show_target(self._shown_p, self._shown_q, force=True)
+                self._force_gizmo_pose(self._shown_p, self._shown_q)
                 return
+            sent_p, sent_q = self.gizmo.position, self.gizmo.wxyz  # anything a client sent
             try:
-                p, q = loop.set_target(self.gizmo.position, self.gizmo.wxyz)
+                p, q = loop.set_target(sent_p, sent_q)
             except ValueError as exc:
                 self._rejected("target pose", exc)
                 p, q = loop.command.p_world_target, loop.command.q_world_target
-            clamped = not np.allclose(p, self.gizmo.position)
             self._shown_p, self._shown_q = p.copy(), q.copy()
-            self.target.value = tuple(float(v) for v in p)
-            if clamped:
-                self.gizmo.position = tuple(float(v) for v in p)
+            self.target.value = _vec3(p)
+            if not (_same_vector(p, sent_p) and _same_vector(q, sent_q)):
+                # Clamped, normalised or rejected: show the pose actually applied.
+                self._force_gizmo_pose(p, q)
 
         @self.snap_btn.on_click
         def _(event: viser.GuiEvent) -> None:
@@ -654,6 +713,15 @@ class _ClientView:
                 return
             event.client.send_file_download(path.name, content, save_immediately=True)
 
+    def _force_gizmo_pose(self, p: np.ndarray, q: np.ndarray) -> None:
+        """Put the gizmo at ``(p, q)`` and push it to the browser even if viser believes
+        it is there already (a client may have stored junk: wrong length, strings)."""
+        impl = self.gizmo._impl
+        impl.position = np.full(3, np.nan)
+        impl.wxyz = np.full(4, np.nan)
+        self.gizmo.position = np.asarray(p, dtype=float)
+        self.gizmo.wxyz = np.asarray(q, dtype=float)
+
     # ------------------------------------------------------------ display-thread updates
 
     def _show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
@@ -664,9 +732,8 @@ class _ClientView:
         ):
             return
         self._shown_p, self._shown_q = np.array(p, float), np.array(q, float)
-        self.target.value = tuple(round(float(v), 4) for v in p)
-        self.gizmo.position = tuple(float(v) for v in p)
-        self.gizmo.wxyz = tuple(float(v) for v in q)
+        self.target.value = _vec3(np.round(np.asarray(p, dtype=float), 4))
+        self._force_gizmo_pose(p, q)
 
     def _set_md(self, key: str, handle: viser.GuiMarkdownHandle, text: str) -> None:
         if self._shown_text.get(key) != text:
@@ -679,13 +746,19 @@ class _ClientView:
         op = self.app.seat.is_operator(self.id)
         scen = loop.scenario_active
         recording = loop.recording
-        role = (op, scen, recording, loop.paused, self.app.seat.free, loop.eps_source)
+        role: tuple[Any, ...] = (
+            op, scen, recording, loop.paused, self.app.seat.free, loop.eps_source,
+            self.app.seat.operator,
+        )
         if role == self._role:
             return
         self._role = role
         free = self.app.seat.free
         if op:
             text = "**You are the operator.** Drag the gizmo or type a target."
+        elif free and self.app.access.required:
+            text = ("**Nobody is operating.** Type the operator token and press "
+                    "*Take control* to drive the robot.")
         elif free:
             text = "**Nobody is operating.** Press *Take control* to drive the robot."
         else:
@@ -693,7 +766,10 @@ class _ClientView:
         self._set_md("role", self.role_md, text)
         self.take_btn.visible = not op
         self.take_btn.disabled = not free
+        self.token_in.visible = self.app.access.required and not op
+        self.token_in.disabled = not free
         self.release_btn.visible = op
+        h: Any
         for h in (self.target, self.snap_btn, self.v_y, self.eps_source):
             h.disabled = (not op) or scen
         self.eps.disabled = (not op) or scen or loop.eps_source != "manual"
@@ -740,6 +816,16 @@ class _ClientView:
 
     def _sync_status(self) -> None:
         loop, app = self.app.loop, self.app
+        reach = app.reach
+        show = reach is not None and reach.out_of_reach and not loop.paused
+        self.reach_md.visible = show
+        if show and reach is not None:
+            self._set_md(
+                "reach", self.reach_md,
+                f"**Target out of reach**: |e_p| = {reach.error:.3f} m has not shrunk for "
+                f"{reach.window:.0f} s (beyond the arm's reach, at a joint limit, or not "
+                "reachable with this ε).",
+            )
         prog = loop.scenario_progress()
         self.scenario_md.visible = prog is not None
         if prog is not None:
@@ -754,6 +840,11 @@ class _ClientView:
                 f"**● REC** `{st.path.name}` {int(m):02d}:{s:04.1f} · "
                 f"{format_bytes(st.bytes_written)} · {st.n_written} states"
             )
+        elif st.error:
+            text = (
+                f"**Recording stopped** `{st.path.name}`: the {st.n_written} states written "
+                f"({format_bytes(st.bytes_written)}) stay readable."
+            )
         else:
             text = (
                 f"Saved `{st.path.name}`: {st.n_written} states, "
@@ -766,9 +857,9 @@ class _ClientView:
             st is not None and st.active and app.last_recording == st.path
         )
         stats = loop.stats()
-        s = loop.latest
+        latest = loop.latest
         text = (
-            f"t = {s.t:.2f} s{' (paused)' if loop.paused else ''}  \n"
+            f"t = {latest.t:.2f} s{' (paused)' if loop.paused else ''}  \n"
             f"rate **{stats.rate_achieved:.1f}** / {stats.rate_target:.0f} Hz  \n"
             f"step median {stats.step_median_ms:.3f} ms · p99 {stats.step_p99_ms:.3f} ms  \n"
             f"late {stats.late_steps} · dropped {stats.dropped_steps} · "
@@ -796,6 +887,9 @@ class TeleopApp:
         display_rate: Scene update rate [Hz].
         plot_rate: Plot and trail update rate [Hz].
         loop: Use this loop instead of building one (tests).
+        token: Operator token needed to take control (None: anybody may, and the first
+            client to connect becomes the operator). See :mod:`mmteleop.access`.
+        access: Use this access check instead of building one from ``token`` (tests).
     """
 
     def __init__(
@@ -808,13 +902,17 @@ class TeleopApp:
         display_rate: float = 30.0,
         plot_rate: float = 10.0,
         loop: ControlLoop | None = None,
+        token: str | None = None,
+        access: OperatorAccess | None = None,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (default 5 ms).
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, 0.0005))
         self.loop = loop or ControlLoop(rate=rate, history_rate=20.0)
-        self.seat = OperatorSeat()
+        self.access = access or OperatorAccess(token)
+        self.seat = OperatorSeat(auto_assign=not self.access.required)
+        self.reach: ReachCheck | None = None
         self.recordings_dir = Path(record).parent if record is not None else Path("runs")
         self.last_recording: Path | None = None
         self.display_rate = float(display_rate)
@@ -825,7 +923,17 @@ class TeleopApp:
         self._closed = False
         self._display_thread: threading.Thread | None = None
 
-        self.server = viser.ViserServer(host=host, port=port, label="mmteleop", verbose=False)
+        # Open the recording before serving anything: a file that cannot be written is
+        # an error at start, not a server left running.
+        if record is not None:
+            path = self.loop.start_recording(Path(record))
+            logger.info("recording to %s", path)
+        try:
+            self.server = viser.ViserServer(host=host, port=port, label="mmteleop",
+                                            verbose=False)
+        except BaseException:
+            self.loop.stop()
+            raise
         self.server.gui.configure_theme(
             control_width="large", show_share_button=False, brand_color=(31, 119, 180),
         )
@@ -848,9 +956,6 @@ class TeleopApp:
 
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
-        if record is not None:
-            path = self.loop.start_recording(Path(record))
-            logger.info("recording to %s", path)
         self.loop.start()
 
     @property
@@ -871,11 +976,19 @@ class TeleopApp:
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._views_lock:
             self.views.pop(client.client_id, None)
+        self.access.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.
             self.loop.release_operator()
             logger.info("operator %d left: holding, control is free", client.client_id)
         self.refresh_roles()
+
+    def notify_all(self, title: str, body: str, color: Any = "red") -> None:
+        """Pop a notification in every connected browser."""
+        with self._views_lock:
+            views = list(self.views.values())
+        for v in views:
+            v.notify(title, body, color=color)
 
     def refresh_roles(self) -> None:
         """Re-evaluate every client's enabled inputs."""
@@ -896,12 +1009,19 @@ class TeleopApp:
         activation = section_activation(state.eps, self._weights)
         plots_due = k % max(1, round(self.display_rate / self.plot_rate)) == 0
         status_due = k % max(1, round(self.display_rate / 2.0)) == 0
-        snap = loop.history.snapshot() if plots_due else None
+        snap = loop.history.snapshot() if plots_due or status_due else None
+        if status_due:
+            failed = loop.reap_failed_recording()
+            if failed is not None:
+                self.last_recording = failed.path
+                self.notify_all("Recording stopped", failed.error or "unknown error")
+            if snap is not None:
+                self.reach = reach_check(snap)
         with self.server.atomic():
             self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
-            if snap is not None:
+            if snap is not None and plots_due:
                 self.scene.update_trails(snap)
-        if snap is not None:
+        if snap is not None and plots_due:
             self.plots.update(snap)
         with self._views_lock:
             views = list(self.views.values())
@@ -950,17 +1070,36 @@ class TeleopApp:
 
 
 def serve(
-    host: str = "127.0.0.1", port: int = 8080, rate: float = 200.0, record: Path | None = None
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    rate: float = 200.0,
+    record: Path | None = None,
+    token: str | None = None,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
+
+    On a loopback ``host`` anybody who opens the page may take control (unless a
+    ``token`` is given). On any other interface taking control needs the operator
+    token: ``token``, or a random one generated and printed here.
 
     Args:
         host: Interface to listen on.
         port: TCP port.
         rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
         record: Record the session to this MCAP file from the start.
+        token: Operator token (see above).
     """
-    app = TeleopApp(host=host, port=port, rate=rate, record=record)
+    generated = token is None and not is_loopback_host(host)
+    if generated:
+        token = generate_token()
+    if not is_loopback_host(host):
+        print(
+            f"mmteleop: warning: listening on {host}, reachable from the network; anybody "
+            "can watch, taking control needs the operator token (the connection is plain "
+            "HTTP, not encrypted: use a trusted network or a tunnel)",
+            file=sys.stderr, flush=True,
+        )
+    app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token)
     previous = None
     if threading.current_thread() is threading.main_thread():
 
@@ -968,6 +1107,8 @@ def serve(
             raise KeyboardInterrupt
 
         previous = signal.signal(signal.SIGTERM, on_term)
+    if generated:
+        print(f"mmteleop: operator token: {token}", flush=True)
     print(f"mmteleop: open http://{host}:{app.port}  (Ctrl-C to stop)", flush=True)
     try:
         app.run_forever()

@@ -63,12 +63,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("serve", help="serve the teleoperation page (the demo)",
                        description="Run the control loop and serve the Viser page.")
     p.add_argument("--host", default="127.0.0.1",
-                   help="interface to bind (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
+                   help="interface to bind (default 127.0.0.1; any other address, e.g. "
+                   "0.0.0.0, exposes it to the network and needs an operator token)")
     p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
-    p.add_argument("--rate", type=_positive_float(1.0, 5000.0, "--rate"), default=200.0,
-                   help="control rate in Hz (default 200, up to 1000 and more)")
+    p.add_argument("--rate", type=_positive_float(1.0, 2000.0, "--rate"), default=200.0,
+                   help="control rate in Hz (default 200, up to 2000)")
     p.add_argument("--record", type=Path, metavar="FILE.mcap",
                    help="record the session from the start to this MCAP file")
+    p.add_argument("--token", metavar="TOKEN",
+                   help="operator token needed to take control (default: none on a loopback "
+                   "host; generated and printed at start on any other host)")
 
     p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
                        description="Run a scenario headless (e.g. the paper's Section 3).")
@@ -213,12 +217,19 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
+    from mmteleop.access import check_token_text
+
+    if args.token is not None:
+        try:
+            check_token_text(args.token)
+        except ValueError as exc:
+            raise CliError(f"--token: {exc}") from None
     _check_port_free(args.host, args.port)
     if args.record is not None and not args.record.parent.resolve().is_dir():
         raise CliError(f"cannot record to {args.record}: folder does not exist")
     from app.teleop_app import serve
 
-    serve(host=args.host, port=args.port, rate=args.rate, record=args.record)
+    serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=args.token)
     return 0
 
 

@@ -255,6 +255,63 @@ class History:
             return HistorySnapshot(**{k: v[idx] for k, v in self._arrays.items()})
 
 
+@dataclass(frozen=True)
+class ReachCheck:
+    """Whether the target looks out of reach (see :func:`reach_check`).
+
+    Attributes:
+        out_of_reach: The criterion holds.
+        error: ``|e_p|`` at the newest sample [m].
+        progress: How much ``|e_p|`` shrank over the window [m] (negative: it grew).
+        window: Simulated time the criterion looked back [s].
+    """
+
+    out_of_reach: bool
+    error: float
+    progress: float
+    window: float
+
+
+def reach_check(
+    snap: HistorySnapshot,
+    *,
+    window: float = 2.0,
+    min_error: float = 0.02,
+    min_progress: float = 0.005,
+) -> ReachCheck:
+    """Is the target out of reach? A deliberately simple, observable criterion.
+
+    The target counts as *out of reach* when, over the last ``window`` seconds of
+    simulated time, (1) the target did not move, (2) the position error is still at
+    least ``min_error`` and (3) it shrank by less than ``min_progress``. That is: the
+    controller has stopped making progress towards a target it has not reached —
+    beyond the arm's reach (stretched arm, singularity damping), at a joint limit, or
+    unreachable with the current ``eps`` (e.g. a height change with the platform alone).
+    It needs no model of the workspace, so it also holds for targets the controller
+    merely approaches very slowly; it cannot see targets inside the robot's own body
+    (the controller does not model collisions and reaches them).
+
+    Args:
+        snap: The windowed history (oldest first).
+        window: Look-back [s].
+        min_error: Smallest error that counts as "not reached" [m].
+        min_progress: Smallest decrease of the error over the window that counts as
+            progress [m].
+    """
+    n = len(snap)
+    if n < 2 or not float(snap.t[-1]) - float(snap.t[0]) >= window:
+        err = float(np.linalg.norm(snap.e_p[-1])) if n else 0.0
+        return ReachCheck(False, err, 0.0, window)
+    first = int(np.searchsorted(snap.t, float(snap.t[-1]) - window, side="left"))
+    errs = np.linalg.norm(snap.e_p[first:], axis=1)
+    targets = snap.p_target[first:]
+    still = bool(np.all(np.abs(targets - targets[-1]) < 1e-9))
+    err = float(errs[-1])
+    progress = float(errs[0] - errs[-1])
+    out = still and err >= min_error and progress < min_progress and bool(np.all(np.isfinite(errs)))
+    return ReachCheck(out, err, progress, window)
+
+
 # --------------------------------------------------------------------------------------
 # Operator arbitration
 # --------------------------------------------------------------------------------------
@@ -263,13 +320,18 @@ class History:
 class OperatorSeat:
     """Who may command the robot: exactly one operator among many viewers.
 
-    The first client to connect becomes the operator; when the operator leaves or
-    releases, the seat is free and any client may :meth:`take_control`. Thread-safe.
+    The first client to connect becomes the operator (unless ``auto_assign`` is False,
+    e.g. when taking control needs a token); when the operator leaves or releases, the
+    seat is free and any client may :meth:`take_control`. Thread-safe.
+
+    Args:
+        auto_assign: Give the free seat to a client as soon as it connects.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, auto_assign: bool = True) -> None:
         self._operator: int | None = None
         self._lock = threading.Lock()
+        self.auto_assign = bool(auto_assign)
 
     @property
     def operator(self) -> int | None:
@@ -282,7 +344,10 @@ class OperatorSeat:
         return self._operator is None
 
     def connect(self, client_id: int) -> bool:
-        """A client arrived; it becomes operator if the seat is free. Returns True if so."""
+        """A client arrived; it becomes operator if the seat is free (and
+        ``auto_assign``). Returns True if so."""
+        if not self.auto_assign:
+            return False
         return self.take_control(client_id)
 
     def take_control(self, client_id: int) -> bool:
@@ -805,6 +870,40 @@ class ControlLoop:
     def recording(self) -> bool:
         """True while a recording is in progress."""
         return self._recorder is not None
+
+    def reap_failed_recording(self) -> RecordingStatus | None:
+        """Finalise the recording in progress if it failed; returns its status if so.
+
+        A recorder that hit a write error (disk full, ...) has stopped writing and says
+        why in ``.error``. A file that disappeared (its folder removed: writes to the
+        unlinked file would still succeed and be lost) counts as failed too. Call this
+        now and then from a non-control thread (the page does it twice a second); the
+        session goes on either way and the part already flushed stays readable.
+        """
+        rec = self._recorder
+        if rec is None:
+            return None
+        try:
+            error = rec.error
+            gone = error is None and not rec.path.exists()
+        except Exception as exc:  # pragma: no cover - defensive
+            error, gone = f"recording status unavailable: {exc}", False
+        if error is None and not gone:
+            return None
+        with self._rec_lock:
+            if self._recorder is not rec:  # stopped meanwhile
+                return None
+            self._recorder = None
+        if gone:
+            error = f"recording to {rec.path} stopped: the file disappeared (folder removed?)"
+        try:
+            rec.close()
+        except Exception:  # pragma: no cover - close never raises; be safe anyway
+            logger.exception("closing failed recording %s", rec.path)
+        status = _status_of(rec, active=False, error=error)
+        self._last_recording = status
+        logger.error("%s (%d states written)", status.error, status.n_written)
+        return status
 
     # ---------------------------------------------------------------- control thread
 

@@ -1,0 +1,208 @@
+"""Who may take control: the operator token and the back-off against guessing it.
+
+On a loopback address the page is only reachable from this machine and anybody who
+opens it may drive the robot (no token). Bound to any other interface, viewers still
+watch freely, but taking the operator seat needs the token the server printed at start.
+:class:`OperatorAccess` is the pure, thread-safe check behind the "Take control" button:
+
+* the token is compared with :func:`hmac.compare_digest` (no timing leak of how many
+  leading characters were right);
+* every wrong try of a client doubles that client's back-off window (``base``, ``2 base``,
+  ``4 base`` ... up to ``max_backoff``); a try inside the window is refused without even
+  looking at the token; a correct token clears the client's record;
+* a client that reconnects gets a new id and a fresh per-client window, so a global cap
+  (``global_max_failures`` wrong tries per ``global_window`` seconds, all clients
+  together) bounds the guessing rate of a reconnecting attacker as well. While the cap
+  is hit, token tries of *every* client are refused (an operator already in the seat is
+  not affected).
+
+This module must not import viser.
+"""
+
+from __future__ import annotations
+
+import enum
+import hmac
+import ipaddress
+import secrets
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+TOKEN_BYTES = 16
+"""Random bytes in a generated token (128 bits; ``secrets.token_urlsafe``: 22 characters)."""
+MAX_TOKEN_LENGTH = 256
+"""Longest token accepted on the command line or from the page [characters]."""
+
+
+class Verdict(enum.Enum):
+    """Outcome of one attempt to take control."""
+
+    GRANTED = "granted"
+    WRONG_TOKEN = "wrong token"
+    THROTTLED = "throttled"
+
+
+@dataclass(frozen=True)
+class AccessDecision:
+    """What :meth:`OperatorAccess.check` decided.
+
+    Attributes:
+        verdict: Granted, refused (wrong token) or refused without checking (throttled).
+        retry_after: Seconds until this client may try again (0 when granted).
+        failures: Consecutive wrong tries of this client so far.
+    """
+
+    verdict: Verdict
+    retry_after: float = 0.0
+    failures: int = 0
+
+    @property
+    def granted(self) -> bool:
+        """True if the token was right."""
+        return self.verdict is Verdict.GRANTED
+
+
+def generate_token() -> str:
+    """A fresh random operator token (URL-safe, 128 bits)."""
+    return secrets.token_urlsafe(TOKEN_BYTES)
+
+
+def is_loopback_host(host: str) -> bool:
+    """True if ``host`` only listens on this machine (``127.0.0.0/8``, ``::1``, localhost).
+
+    A name is resolved; it counts as loopback only if *every* address it resolves to
+    is a loopback address. An unresolvable name is not loopback (the server will fail
+    to bind it anyway).
+    """
+    text = host.strip().strip("[]")
+    try:
+        return ipaddress.ip_address(text).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(text, None, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError):
+        return False
+    addrs = {info[4][0] for info in infos}
+    try:
+        return bool(addrs) and all(ipaddress.ip_address(a).is_loopback for a in addrs)
+    except ValueError:  # pragma: no cover - getaddrinfo returned something odd
+        return False
+
+
+def check_token_text(token: str) -> str:
+    """Validate a token given on the command line.
+
+    Raises:
+        ValueError: empty, too long, or with whitespace / control characters.
+    """
+    if not token:
+        raise ValueError("the operator token must not be empty")
+    if len(token) > MAX_TOKEN_LENGTH:
+        raise ValueError(f"the operator token must be at most {MAX_TOKEN_LENGTH} characters")
+    if any(c.isspace() or not c.isprintable() for c in token):
+        raise ValueError("the operator token must not contain spaces or control characters")
+    return token
+
+
+@dataclass
+class _Record:
+    failures: int = 0
+    blocked_until: float = 0.0
+
+
+class OperatorAccess:
+    """Checks operator tokens with per-client exponential back-off. Thread-safe.
+
+    Args:
+        token: The operator token; None means no token is needed (loopback).
+        base_backoff: Window after the first wrong try [s]; doubles with each further one.
+        max_backoff: Longest per-client window [s].
+        global_max_failures: Wrong tries of all clients together per ``global_window``
+            beyond which every token try is refused until the window has passed.
+        global_window: Length of the global window [s].
+        clock: Monotonic time source (tests pass a fake one).
+    """
+
+    def __init__(
+        self,
+        token: str | None,
+        *,
+        base_backoff: float = 1.0,
+        max_backoff: float = 60.0,
+        global_max_failures: int = 20,
+        global_window: float = 60.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if token is not None:
+            check_token_text(token)
+        if not base_backoff > 0 or not max_backoff >= base_backoff:
+            raise ValueError("need 0 < base_backoff <= max_backoff")
+        if global_max_failures < 1 or not global_window > 0:
+            raise ValueError("need global_max_failures >= 1 and global_window > 0")
+        self._token = None if token is None else token.encode("utf-8")
+        self.base_backoff = float(base_backoff)
+        self.max_backoff = float(max_backoff)
+        self.global_max_failures = int(global_max_failures)
+        self.global_window = float(global_window)
+        self._clock = clock
+        self._records: dict[int, _Record] = {}
+        self._recent_failures: deque[float] = deque()
+        self._lock = threading.Lock()
+        self.total_failures = 0
+        """Wrong or throttled tries since start (for logs and tests)."""
+
+    @property
+    def required(self) -> bool:
+        """True if taking control needs the token."""
+        return self._token is not None
+
+    def backoff_for(self, failures: int) -> float:
+        """Window [s] after ``failures`` consecutive wrong tries (0 for none)."""
+        if failures <= 0:
+            return 0.0
+        return min(self.max_backoff, self.base_backoff * 2.0 ** min(failures - 1, 60))
+
+    def check(self, client_id: int, token: object) -> AccessDecision:
+        """One attempt of ``client_id`` to take control with ``token`` (any browser value).
+
+        Without a required token every attempt is granted. A non-string token counts as
+        a wrong one.
+        """
+        if self._token is None:
+            return AccessDecision(Verdict.GRANTED)
+        now = self._clock()
+        with self._lock:
+            rec = self._records.setdefault(int(client_id), _Record())
+            while self._recent_failures and now - self._recent_failures[0] > self.global_window:
+                self._recent_failures.popleft()
+            if now < rec.blocked_until:
+                self.total_failures += 1
+                return AccessDecision(Verdict.THROTTLED, rec.blocked_until - now, rec.failures)
+            if len(self._recent_failures) >= self.global_max_failures:
+                self.total_failures += 1
+                wait = self.global_window - (now - self._recent_failures[0])
+                return AccessDecision(Verdict.THROTTLED, max(0.0, wait), rec.failures)
+            given = token.encode("utf-8", "replace") if isinstance(token, str) else b""
+            given = given.strip()[: MAX_TOKEN_LENGTH * 4]
+            if isinstance(token, str) and hmac.compare_digest(given, self._token):
+                self._records.pop(int(client_id), None)
+                return AccessDecision(Verdict.GRANTED)
+            rec.failures += 1
+            window = self.backoff_for(rec.failures)
+            rec.blocked_until = now + window
+            self._recent_failures.append(now)
+            self.total_failures += 1
+            return AccessDecision(Verdict.WRONG_TOKEN, window, rec.failures)
+
+    def forget(self, client_id: int) -> None:
+        """Drop the per-client record (the client left); the global window remains."""
+        with self._lock:
+            self._records.pop(int(client_id), None)
+
+    def __repr__(self) -> str:  # never show the token
+        return f"OperatorAccess(required={self.required})"

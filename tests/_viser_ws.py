@@ -1,0 +1,138 @@
+"""A headless viser client for tests: speaks viser's websocket protocol, no browser.
+
+It does what a browser (or a crafted client) can do: connect with the ``viser-v<VERSION>``
+subprotocol, send its camera, receive every scene and GUI message, and send GUI updates
+and gizmo drags with *any* payload (NaN, wrong types, wrong lengths). Only ever points at
+a server the test started on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from typing import Any
+
+import msgspec
+import viser
+import websockets
+
+CAMERA_MESSAGE: dict[str, Any] = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [-0.6, -2.1, 1.35],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 720,
+    "image_width": 1280,
+    "look_at": [0.55, 0.05, 0.45],
+    "up_direction": [0.0, 0.0, 1.0],
+}
+
+
+class WsClient:
+    """One viser client on its own thread and event loop.
+
+    Args:
+        port: Port of the viser server on 127.0.0.1.
+        read_delay: Seconds to sleep after each received message (a slow viewer);
+            ``None`` never reads at all (a stuck viewer).
+    """
+
+    def __init__(self, port: int, read_delay: float | None = 0.0) -> None:
+        self.port = port
+        self.read_delay = read_delay
+        self.messages = 0
+        self.bytes = 0
+        self._loop = asyncio.new_event_loop()
+        self._ws: Any = None
+        self._opened = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"ws-client:{port}")
+        self._thread.start()
+        if not self._opened.wait(30.0):
+            raise TimeoutError("websocket did not open within 30 s")
+        if self._error is not None:
+            raise self._error
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        self._loop.run_until_complete(self._main())
+
+    async def _main(self) -> None:
+        try:
+            self._ws = await websockets.connect(
+                f"ws://127.0.0.1:{self.port}",
+                subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+                max_size=None, open_timeout=20, close_timeout=2,
+            )
+            await self._ws.send(msgspec.msgpack.encode(CAMERA_MESSAGE))
+        except BaseException as exc:  # reported to the constructor
+            self._error = exc
+            self._opened.set()
+            return
+        self._opened.set()
+        try:
+            while True:
+                if self.read_delay is None:
+                    await asyncio.sleep(0.05)
+                    if self._ws.state.name in ("CLOSING", "CLOSED"):
+                        return
+                    continue
+                msg = await self._ws.recv()
+                self.messages += 1
+                self.bytes += len(msg)
+                if self.read_delay:
+                    await asyncio.sleep(self.read_delay)
+        except (websockets.ConnectionClosed, asyncio.CancelledError, OSError):
+            return
+
+    def send(self, message: dict[str, Any], timeout: float = 10.0) -> None:
+        """Send one message (a dict with ``"type"``), msgpack-encoded as viser expects."""
+        data = msgspec.msgpack.encode(message)
+        fut = asyncio.run_coroutine_threadsafe(self._ws.send(data), self._loop)
+        fut.result(timeout)
+
+    def gui_update(self, uuid: str, value: Any) -> None:
+        """What a browser sends when the user changes a GUI input."""
+        self.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}})
+
+    def click(self, uuid: str) -> None:
+        """What a browser sends for a button click."""
+        self.gui_update(uuid, True)
+
+    def drag(self, name: str, owner: str, poses: list[tuple[Any, Any]], end: bool = True) -> None:
+        """Drag a (client-scoped) transform gizmo through ``poses`` of ``(wxyz, position)``."""
+        self.send({"type": "TransformControlsDragStartMessage", "name": name, "owner": owner})
+        for wxyz, position in poses:
+            self.send({"type": "TransformControlsUpdateMessage", "name": name,
+                       "wxyz": wxyz, "position": position, "owner": owner})
+        if end:
+            self.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": owner})
+
+    def close(self, abort: bool = False) -> None:
+        """Close the connection: politely, or ``abort`` the TCP connection (a dropped
+        network or a killed browser: no close frame)."""
+        if self._ws is not None:
+            if abort:
+                self._loop.call_soon_threadsafe(self._ws.transport.abort)
+            else:
+                fut = asyncio.run_coroutine_threadsafe(self._ws.close(), self._loop)
+                try:
+                    fut.result(5.0)
+                except Exception:
+                    pass
+        self._thread.join(10.0)
+        if not self._thread.is_alive():
+            self._loop.close()
+
+
+def wait_until(cond: Any, timeout: float = 10.0, period: float = 0.02) -> bool:
+    """Poll ``cond()`` until true or ``timeout`` [s]."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(period)
+    return bool(cond())
