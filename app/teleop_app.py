@@ -578,8 +578,9 @@ class _ClientView:
         async def _(event: viser.TransformControlsEvent) -> None:
             if event.client is None:
                 return
-            if event.phase == "start":
+            if event.phase == "start":  # carries no new pose: nothing to apply yet
                 self._dragging = True
+                return
             if not self._dragging:
                 return
             if event.phase == "end":
@@ -875,6 +876,19 @@ class _ClientView:
 # --------------------------------------------------------------------------------------
 
 
+def default_loop(rate: float) -> ControlLoop:
+    """The served loop: the default simulation with the velocity limits of
+    :class:`~mmteleop.limits.VelocityLimits` on, so that no target (too far, too high,
+    beyond the arm's reach) can command more than a real robot could do; plots and
+    trails sampled at 20 Hz."""
+    from mmteleop.limits import VelocityLimits
+    from mmteleop.simulation import Simulation
+
+    sim = Simulation()
+    sim.set_velocity_limits(VelocityLimits())
+    return ControlLoop(sim, rate=rate, history_rate=20.0)
+
+
 class TeleopApp:
     """The live teleoperation server: control loop + viser scene + per-client controls.
 
@@ -909,7 +923,7 @@ class TeleopApp:
         # switch interval bounds how long it waits for the GIL (default 5 ms).
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, 0.0005))
-        self.loop = loop or ControlLoop(rate=rate, history_rate=20.0)
+        self.loop = loop or default_loop(rate)
         self.access = access or OperatorAccess(token)
         self.seat = OperatorSeat(auto_assign=not self.access.required)
         self.reach: ReachCheck | None = None

@@ -120,9 +120,9 @@ class WsClient:
             else:
                 fut = asyncio.run_coroutine_threadsafe(self._ws.close(), self._loop)
                 try:
-                    fut.result(5.0)
-                except Exception:
-                    pass
+                    fut.result(1.0)
+                except Exception:  # the close handshake stalls: drop the connection
+                    self._loop.call_soon_threadsafe(self._ws.transport.abort)
         self._thread.join(10.0)
         if not self._thread.is_alive():
             self._loop.close()

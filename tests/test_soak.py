@@ -1,0 +1,100 @@
+"""Soak: the served loop at 1 kHz with a viewer and a recording, for a while.
+
+Short by default (CI: 20 s); the long run is the same test with an environment flag::
+
+    MMTELEOP_SOAK_SECONDS=600 python -m pytest -s tests/test_soak.py
+
+It checks that nothing drifts or grows: the loop rate of the last third against the
+first, the resident memory of the last third against the first (history, plots and
+trails are windowed, so it must level off), and that the recording holds exactly one
+message per step that ran.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from _viser_ws import WsClient, wait_until
+
+from mmteleop.bench import rss_bytes
+from mmteleop.recording import read_recording
+
+SECONDS = float(os.environ.get("MMTELEOP_SOAK_SECONDS", "20"))
+RATE = float(os.environ.get("MMTELEOP_SOAK_RATE", "1000"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_soak(tmp_path: Path) -> None:
+    from app.teleop_app import TeleopApp, default_loop
+
+    loop = default_loop(RATE)
+    record = tmp_path / "soak.mcap"
+    app = TeleopApp(host="127.0.0.1", port=_free_port(), record=record, loop=loop)
+    th = threading.Thread(target=app.run_forever, daemon=True)
+    th.start()
+    viewer = WsClient(app.port)
+    samples: list[tuple[float, int, int]] = []  # (wall time, steps, rss)
+    try:
+        assert wait_until(lambda: len(app.views) == 1, timeout=20.0)
+        loop.set_eps(0.5)
+        home = loop.latest.p_world_ee.copy()
+        t0 = time.perf_counter()
+        k = 0
+        while (now := time.perf_counter()) - t0 < SECONDS:
+            # Keep the robot busy: a new target every 2 s, around home.
+            if now - t0 >= 2.0 * k:
+                k += 1
+                angle = 0.7 * k
+                loop.set_target(home + 0.25 * np.array([np.cos(angle), np.sin(angle), 0.2]))
+            samples.append((now, loop.step_count, rss_bytes()))
+            time.sleep(0.5)
+        samples.append((time.perf_counter(), loop.step_count, rss_bytes()))
+        history_len = len(loop.history)
+        trail = int(app.scene.ee_trail.points.shape[0])
+        viewer_msgs = viewer.messages
+    finally:
+        viewer.close()
+        app.close()
+        th.join(timeout=5)
+    steps_run = loop.step_count
+
+    t = np.array([s[0] for s in samples]) - samples[0][0]
+    steps = np.array([s[1] for s in samples], dtype=float)
+    rss = np.array([s[2] for s in samples], dtype=float) / 2**20
+    third = t[-1] / 3.0
+    first = (t <= third)
+    last = (t >= 2.0 * third)
+
+    def rate(mask: np.ndarray) -> float:
+        i, j = np.nonzero(mask)[0][[0, -1]]
+        return float((steps[j] - steps[i]) / (t[j] - t[i]))
+
+    r_first, r_last = rate(first), rate(last)
+    rss_first, rss_last = float(np.median(rss[first])), float(np.median(rss[last]))
+    rec = read_recording(record)
+    print(
+        f"\nsoak {t[-1]:.0f} s at {RATE:.0f} Hz: rate first third {r_first:.0f} Hz, "
+        f"last third {r_last:.0f} Hz; RSS first third {rss_first:.0f} MB, "
+        f"last third {rss_last:.0f} MB (max {rss.max():.0f} MB); {steps_run} steps, "
+        f"{len(rec.states)} recorded; history {history_len} samples, trail {trail} "
+        f"segments; viewer got {viewer_msgs} messages"
+    )
+    assert not rec.truncated, rec.warnings
+    assert len(rec.states) == steps_run  # one message per step that ran, none lost
+    ts = np.array([s.t for s in rec.states])
+    assert np.all(np.diff(ts) > 0)
+    assert r_first > 0.6 * RATE and r_last > 0.6 * RATE
+    assert r_last > 0.85 * r_first  # no drift of the loop rate
+    assert rss_last - rss_first < max(30.0, 0.1 * rss_first)  # levels off
+    assert history_len <= loop.history.capacity and trail < loop.history.capacity
+    assert viewer_msgs > 10 * t[-1]  # the viewer was served throughout
