@@ -49,10 +49,12 @@ MAX_BACKLOG = 500
 """States queued but not yet written above which :meth:`Recorder.write` yields to the writer.
 
 A caller that never sleeps and keeps releasing the GIL briefly (numpy linear algebra does) can
-starve the writer thread; past this backlog ``write`` sleeps 1 ms so the writer catches up.
+starve the writer thread; past this backlog ``write`` waits until the writer has caught up.
 A paced (real-time) control loop never gets here while the writer keeps up.
 """
 _THROTTLE_SLEEP = 0.001
+_THROTTLE_MAX_WAIT = 0.1
+"""Longest time [s] one :meth:`Recorder.write` waits for a backlogged writer."""
 
 
 class RecordingError(Exception):
@@ -211,15 +213,25 @@ class Recorder:
         """Queue one state for writing; ignored after close or error. Never raises.
 
         Cheap (a queue put) and non-blocking while the writer thread keeps up; only if more than
-        :data:`MAX_BACKLOG` states wait does it sleep 1 ms to let the writer run (this bounds
-        memory and what a killed process loses when the caller runs flat out).
+        :data:`MAX_BACKLOG` states wait does it wait (at most 0.1 s) for the writer to catch up
+        (this bounds memory and what a killed process loses when the caller runs flat out).
         """
         if self._closed or self._error is not None:
             return
         self._queue.put(state)
         if self._queue.qsize() > MAX_BACKLOG:
+            # Wait (in short sleeps that release the GIL) until the writer has caught up, so
+            # the backlog stays bounded even on a loaded machine; give up after a while so a
+            # stalled writer can never stall the caller for long.
             self._n_throttled += 1
-            time.sleep(_THROTTLE_SLEEP)
+            give_up = time.monotonic() + _THROTTLE_MAX_WAIT
+            while (
+                self._queue.qsize() > MAX_BACKLOG
+                and self._error is None
+                and self._thread.is_alive()
+                and time.monotonic() < give_up
+            ):
+                time.sleep(_THROTTLE_SLEEP)
 
     def close(self) -> None:
         """Write everything queued, finish the MCAP file (summary, footer) and close it.
