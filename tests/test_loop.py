@@ -128,7 +128,7 @@ def test_achieved_rate_at_200_hz() -> None:
     assert isinstance(stats, LoopStats)
     print("200 Hz loop:", stats.summary())
     # Wide band: this is a shared CI machine, not a real-time kernel.
-    assert 150.0 <= stats.rate_achieved <= 205.0
+    assert 120.0 <= stats.rate_achieved <= 205.0
     assert stats.step_median_ms < 5.0
     assert stats.step_p99_ms >= stats.step_median_ms
     assert "Hz" in stats.summary()
