@@ -385,7 +385,7 @@ PINK_LABELS = {
 # --------------------------------------------------------------------- 6: served loop
 
 
-_CAMERA_MESSAGE = {
+VIEWER_CAMERA_MESSAGE: dict[str, object] = {
     "type": "ViewerCameraMessage",
     "wxyz": [1.0, 0.0, 0.0, 0.0],
     "position": [-0.6, -2.1, 1.35],
@@ -418,7 +418,7 @@ async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> 
             f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{version}"],  # type: ignore[list-item]
             max_size=None, open_timeout=20,
         ) as ws:
-            await ws.send(msgspec.msgpack.encode(_CAMERA_MESSAGE))
+            await ws.send(msgspec.msgpack.encode(VIEWER_CAMERA_MESSAGE))
             while not stop.is_set():
                 try:
                     msg = await asyncio.wait_for(ws.recv(), 0.1)

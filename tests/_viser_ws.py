@@ -17,18 +17,9 @@ import msgspec
 import viser
 import websockets
 
-CAMERA_MESSAGE: dict[str, Any] = {
-    "type": "ViewerCameraMessage",
-    "wxyz": [1.0, 0.0, 0.0, 0.0],
-    "position": [-0.6, -2.1, 1.35],
-    "fov": 1.0,
-    "near": 0.01,
-    "far": 100.0,
-    "image_height": 720,
-    "image_width": 1280,
-    "look_at": [0.55, 0.05, 0.45],
-    "up_direction": [0.0, 0.0, 1.0],
-}
+from mmteleop.bench import VIEWER_CAMERA_MESSAGE
+
+CAMERA_MESSAGE = VIEWER_CAMERA_MESSAGE
 
 
 class WsClient:
@@ -136,3 +127,17 @@ def wait_until(cond: Any, timeout: float = 10.0, period: float = 0.02) -> bool:
             return True
         time.sleep(period)
     return bool(cond())
+
+
+def connect(app: Any, **kw: Any) -> tuple[WsClient, Any]:
+    """A headless client of a running ``TeleopApp`` and the server's view of it."""
+    before = set(app.views)
+    client = WsClient(app.port, **kw)
+    assert wait_until(lambda: set(app.views) - before, timeout=20.0)
+    (cid,) = set(app.views) - before
+    return client, app.views[cid]
+
+
+def uuid(handle: Any) -> str:
+    """The id viser's messages use for a GUI handle."""
+    return str(handle._impl.uuid)

@@ -386,8 +386,13 @@ def test_replay_page_plays_and_scrubs(launch: Any, recorded: Path) -> None:
         page.wait_for_function("document.querySelectorAll('.uplot').length >= 2")
 
         time_box = _row(page, "Time [s]").locator(".mantine-NumberInput-root input").first
-        _type(time_box, 1.5)
-        assert _wait_until(lambda: app.time == pytest.approx(1.5))
+        # The first keystrokes may land before the page has wired the input (seen in CI
+        # on a loaded machine): type again, up to three times, until the server seeks.
+        for _ in range(3):
+            _type(time_box, 1.5)
+            if _wait_until(lambda: app.time == pytest.approx(1.5), timeout=7.0):
+                break
+        assert app.time == pytest.approx(1.5)
         page.get_by_role("button", name="Play").click(force=True)
         assert _wait_until(lambda: app.time > 1.8 or not app.playing)
         assert _wait_until(lambda: app.time == pytest.approx(app.duration), timeout=30.0)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _viser_ws import WsClient, wait_until
+from _viser_ws import WsClient, connect, uuid, wait_until
 
 from mmteleop.bench import rss_bytes
 from mmteleop.cli import main
@@ -59,16 +59,7 @@ def app(tmp_path: Path) -> Iterator[Any]:
         th.join(timeout=5)
 
 
-def connect(app: Any, **kw: Any) -> tuple[WsClient, Any]:
-    before = set(app.views)
-    client = WsClient(app.port, **kw)
-    assert wait_until(lambda: set(app.views) - before, timeout=20.0)
-    (cid,) = set(app.views) - before
-    return client, app.views[cid]
 
-
-def uuid(handle: Any) -> str:
-    return str(handle._impl.uuid)
 
 
 def _finite_state(loop: ControlLoop) -> bool:

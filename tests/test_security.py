@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _viser_ws import WsClient, wait_until
+from _viser_ws import WsClient, connect, uuid, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -171,17 +171,7 @@ def token_app(tmp_path: Path) -> Iterator[Any]:
         th.join(timeout=5)
 
 
-def connect(app: Any, **kw: Any) -> tuple[WsClient, Any]:
-    """A headless client and the server's view of it."""
-    before = set(app.views)
-    client = WsClient(app.port, **kw)
-    assert wait_until(lambda: set(app.views) - before, timeout=20.0)
-    (cid,) = set(app.views) - before
-    return client, app.views[cid]
 
-
-def uuid(handle: Any) -> str:
-    return str(handle._impl.uuid)
 
 
 def take_control(client: WsClient, view: Any, token: str) -> None:
