@@ -452,6 +452,10 @@ class _ClientView:
             self.v_y = g.add_slider("Slip v_y [m/s]", min=-lim.v_y_max, max=lim.v_y_max,
                                     step=0.01, initial_value=self._shown_v_y,
                                     hint="Lateral slip of the platform (a disturbance, eq. 4).")
+            self.slip_noise = g.add_slider(
+                "Slip noise σ", min=0.0, max=0.2, step=0.005, initial_value=loop.slip_noise,
+                hint="Random walk added to the slip [m/s per √s] (0: none).",
+            )
         with g.add_folder("Record", order=4):
             self.file_name = g.add_text("File name", initial_value=_default_file_name())
             self.rec_start = g.add_button("Start recording", icon=viser.Icon.PLAYER_RECORD,
@@ -664,6 +668,19 @@ class _ClientView:
             if applied != self.v_y.value:
                 self.v_y.value = applied
 
+        @self.slip_noise.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                self.slip_noise.value = loop.slip_noise
+                return
+            try:
+                applied = loop.set_slip_noise(self.slip_noise.value)
+            except ValueError as exc:
+                self._rejected("slip noise", exc)
+                applied = loop.slip_noise
+            if applied != self.slip_noise.value:
+                self.slip_noise.value = applied
+
         @self.file_name.on_update
         def _(event: viser.GuiEvent) -> None:
             if event.client is None:
@@ -771,7 +788,7 @@ class _ClientView:
         self.token_in.disabled = not free
         self.release_btn.visible = op
         h: Any
-        for h in (self.target, self.snap_btn, self.v_y, self.eps_source):
+        for h in (self.target, self.snap_btn, self.v_y, self.eps_source, self.slip_noise):
             h.disabled = (not op) or scen
         self.eps.disabled = (not op) or scen or loop.eps_source != "manual"
         for h in (self.pause_btn, self.reset_btn, self.scenario_btn, self.kp, self.ko,
@@ -795,6 +812,8 @@ class _ClientView:
         if eps != self._shown_eps:
             self._shown_eps = float(eps)
             self.eps.value = self._shown_eps
+        if self.slip_noise.value != loop.slip_noise:
+            self.slip_noise.value = loop.slip_noise
         if self.eps_source.value != loop.eps_source:
             self.eps_source.value = loop.eps_source
         if cmd.v_y != self._shown_v_y:

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from mmteleop.simulation import SlipModel, SlipParams
 from mmteleop.state import StepState
 
 if TYPE_CHECKING:
@@ -430,6 +431,7 @@ class _Requests:
     scenario: Scenario | None = None
     stop_scenario: bool = False
     eps_source: str | None = None
+    slip_sigma: float | None = None
 
 
 EPS_SOURCES = ("manual", "reach", "manipulability")
@@ -527,6 +529,7 @@ class ControlLoop:
         self._scenario: Scenario | None = None
         self._scenario_t0 = 0.0
         self._eps_source = "manual"
+        self._slip_sigma = 0.0
 
         self._rec_lock = threading.Lock()
         self._recorder: RecorderLike | None = None
@@ -642,6 +645,30 @@ class ControlLoop:
     def eps_source(self) -> str:
         """The selected source of ``eps`` (see :data:`EPS_SOURCES`)."""
         return self._eps_source
+
+    def set_slip_noise(self, sigma: Any) -> float:
+        """Add a random walk to the slip (:class:`~mmteleop.simulation.SlipModel`).
+
+        ``sigma`` [m/s per sqrt(s)] is clamped to ``[0, v_y_max]``; 0 switches the random
+        part off. The dead-man (operator gone) and a reset switch it off too.
+
+        Returns:
+            The applied ``sigma``.
+
+        Raises:
+            ValueError: not a finite number.
+        """
+        value = min(self.limits.v_y_max, max(0.0, _finite_float(sigma, "slip noise")))
+        with self._lock:
+            self._requests.slip_sigma = value
+            self._slip_sigma = value
+        self._apply_if_idle()
+        return value
+
+    @property
+    def slip_noise(self) -> float:
+        """Intensity of the random-walk slip [m/s per sqrt(s)] (0: none)."""
+        return self._slip_sigma
 
     def set_v_y(self, v_y: Any) -> float:
         """Set the injected lateral slip [m/s] (clamped); returns the applied value.
@@ -943,6 +970,12 @@ class ControlLoop:
         if req.gains is not None:
             sim.set_gains(kp=req.gains[0], ko=req.gains[1])
         revised = False
+        if req.slip_sigma is not None:
+            sim.slip = SlipModel(SlipParams(sigma=req.slip_sigma)) if req.slip_sigma > 0 else None
+        if req.reset or req.hold:  # nothing may keep pushing a held or reset robot
+            sim.slip = None
+            with self._lock:
+                self._slip_sigma = 0.0
         if req.eps_source is not None:
             current = float(self._latest.eps)
             sim.set_eps_policy(make_eps_policy(req.eps_source), eps0=current)

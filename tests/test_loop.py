@@ -470,3 +470,27 @@ def test_eps_source_switches_to_a_policy_and_back_without_a_jump() -> None:
             loop.set_eps_source("telepathy")
     finally:
         loop.stop()
+
+
+def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
+    """Issue 4: slip as a random walk in the app's loop; the dead-man stops it."""
+    from mmteleop.loop import ControlLoop
+
+    loop = ControlLoop(rate=200.0)
+    try:
+        assert loop.slip_noise == 0.0
+        assert loop.set_slip_noise(5.0) == loop.limits.v_y_max  # clamped
+        assert loop.set_slip_noise(0.1) == 0.1
+        with pytest.raises(ValueError):
+            loop.set_slip_noise(float("nan"))
+        assert loop.slip_noise == 0.1
+        v_y = np.array([loop.step_once().v_y for _ in range(200)])
+        assert loop.command.v_y == 0.0  # the commanded slip is zero: the noise is extra
+        assert np.std(v_y) > 1e-3 and np.all(np.isfinite(v_y))
+        loop.release_operator()
+        after = [loop.step_once() for _ in range(3)]
+        assert loop.slip_noise == 0.0
+        assert all(s.v_y == 0.0 for s in after)
+        assert np.allclose([after[-1].v_x, after[-1].omega, *after[-1].dq], 0.0, atol=1e-9)
+    finally:
+        loop.stop()
