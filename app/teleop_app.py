@@ -961,6 +961,8 @@ class TeleopApp:
         if record is not None:
             path = self.loop.start_recording(Path(record))
             logger.info("recording to %s", path)
+            # An existing file is never overwritten: say where the session really goes.
+            print(f"mmteleop: recording to {path}", flush=True)
         try:
             self.server = viser.ViserServer(host=host, port=port, label="mmteleop",
                                             verbose=False)

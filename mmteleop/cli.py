@@ -141,7 +141,9 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         meta = sim.metadata()
     meta["scenario"] = {"name": scenario.name, "description": scenario.description,
                         "dt": args.dt, "duration": scenario.duration}
-    n_steps = int(round(scenario.duration / args.dt)) + 1
+    n_steps = scenario.n_steps(args.dt)
+    if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
+        raise CliError(f"--plots {args.plots} is a file, not a folder")
     print(f"scenario {scenario.name}: {scenario.description}")
     print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
     start = time.perf_counter()
@@ -196,6 +198,8 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
     from mmteleop.params import DEFAULT_URDF_PATH, RobotParams, default_params
     from mmteleop.urdf import generate_urdf
 
+    if args.params is not None and args.out is None and not args.check:
+        raise CliError("--params needs --out: the embedded URDF belongs to the embedded robot")
     params = RobotParams.from_toml(args.params) if args.params else default_params()
     out: Path = args.out or DEFAULT_URDF_PATH
     text = generate_urdf(params)
@@ -227,6 +231,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     _check_port_free(args.host, args.port)
     if args.record is not None and not args.record.parent.resolve().is_dir():
         raise CliError(f"cannot record to {args.record}: folder does not exist")
+    if args.record is not None and args.record.is_dir():
+        raise CliError(f"cannot record to {args.record}: it is a folder, give a file name")
     from app.teleop_app import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=args.token)
@@ -245,6 +251,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     recording = read_recording(args.recording)  # fail early with a clear line
     for warning in recording.warnings:
         print(f"warning: {warning}", file=sys.stderr)
+    if not recording.states:
+        raise CliError(f"nothing to replay: {args.recording} has no steps")
     _check_port_free(args.host, args.port)
     from app.replay_app import replay
 

@@ -329,7 +329,9 @@ class WeightedController:
         scale = 1.0
         if settings.velocity_limits is not None:
             scale = settings.velocity_limits.scale(eta)
-            if scale < 1.0:
+            if scale == 0.0:  # non-finite eta: stop (NaN * 0 would still be NaN)
+                eta = np.zeros_like(eta)
+            elif scale < 1.0:
                 eta = eta * scale
         return ControlOutput(
             eta=eta, e_p=e_p, e_r=e_r, e_v=e_v, activation=s, q_world_ee=q_world_ee,

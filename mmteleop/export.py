@@ -265,7 +265,7 @@ def _plot_orientation_errors(ax: Axes, s: _Series) -> None:
     for i, axis in enumerate("xyz"):
         ax.plot(s.t, s.e_o[:, i], color=_AXIS_COLORS[i], lw=1.3, label=f"$e_{{o,{axis}}}$")
     norm = np.linalg.norm(s.e_o, axis=1)
-    ax.plot(s.t, norm, color="black", lw=1.3, ls="--", label="$\\|e_o\\|$")
+    ax.plot(s.t, norm, color="black", lw=1.3, ls="--", label="$\\|e_v\\|$")
     _finish_axes(ax, "quaternion error $e_v$ [–]")
 
 

@@ -103,7 +103,7 @@ class RecordingStatus:
         active: True while states are still being written.
         n_written: States written so far.
         bytes_written: Size of the file so far [bytes].
-        elapsed: Wall-clock time since the recording started [s].
+        elapsed: Simulated time recorded so far [s] (a reset does not count backwards).
         error: Why the recording failed (the session goes on), else None.
     """
 

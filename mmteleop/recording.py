@@ -141,9 +141,10 @@ def _check_target(path: Path) -> None:
 class Recorder:
     """Writes :class:`~mmteleop.state.StepState` messages to an MCAP file from a background thread.
 
-    :meth:`write` never blocks and never raises; if the file cannot be written any more (folder
-    removed, disk full, ...) the recorder stops, :attr:`error` tells why, and everything flushed
-    so far stays readable with :func:`read_recording`.
+    :meth:`write` never raises and does not block while the writer keeps up (it waits at
+    most 0.1 s when more than :data:`MAX_BACKLOG` states are queued); if the file cannot be
+    written any more (folder removed, disk full, ...) the recorder stops, :attr:`error`
+    tells why, and everything flushed so far stays readable with :func:`read_recording`.
 
     Args:
         path: The ``.mcap`` file to create (overwritten if it exists).
@@ -196,9 +197,9 @@ class Recorder:
         self._n_throttled = 0
         self._n_written = 0
         self._bytes_written = self._file.count
-        self._t_first: float | None = None
         self._t_pending: float | None = None
-        self._t_last: float | None = None
+        self._elapsed_pending = 0.0
+        self._elapsed = 0.0
         self._thread = threading.Thread(
             target=self._run, name=f"mmteleop-recorder:{self._path.name}", daemon=True
         )
@@ -284,10 +285,12 @@ class Recorder:
 
     @property
     def elapsed(self) -> float:
-        """Simulated time span [s] of the states flushed to the file so far."""
-        if self._t_first is None or self._t_last is None:
-            return 0.0
-        return self._t_last - self._t_first
+        """Simulated time [s] covered by the states flushed to the file so far.
+
+        The sum of the forward steps of ``t``: a reset of the simulation (``t`` back to 0)
+        does not count backwards.
+        """
+        return self._elapsed
 
     @property
     def error(self) -> str | None:
@@ -358,16 +361,16 @@ class Recorder:
             channel_id=self._channel_id, log_time=stamp, data=data, publish_time=stamp
         )
         self._n_pending += 1
-        if self._t_first is None:
-            self._t_first = t
+        if self._t_pending is not None and t > self._t_pending:
+            self._elapsed_pending += t - self._t_pending
         self._t_pending = t
 
     def _mark_flushed(self) -> None:
         """Publish counters after the pending messages reached the OS."""
         self._n_written += self._n_pending
         self._n_pending = 0
-        if self._t_pending is not None:
-            self._t_last = self._t_pending
+        self._elapsed += self._elapsed_pending
+        self._elapsed_pending = 0.0
         self._bytes_written = self._file.count
 
 
@@ -531,7 +534,7 @@ def read_recording(path: str | Path) -> Recording:
             if not isinstance(data, dict):
                 raise ValueError("not a JSON object")
             states.append(StepState.from_json_dict(data))
-        except ValueError as exc:
+        except (ValueError, RecursionError) as exc:  # RecursionError: absurdly nested JSON
             raise RecordingError(
                 f"{path}: state message {len(states) + 1} "
                 f"(log time {message.log_time / 1e9:.3f}s) does not decode: {_one_line(exc)}"

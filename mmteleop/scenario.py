@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -61,6 +62,10 @@ class Scenario:
     eps_policy: Callable[[], EpsPolicy] | None = None
     velocity_limits: VelocityLimits | None = None
     tertiary: TertiaryObjective | None = None
+
+    def n_steps(self, dt: float) -> int:
+        """Control steps of a run at period ``dt``: ``t = 0, dt, ...`` up to ``duration``."""
+        return math.floor(self.duration / dt + 1e-9) + 1
 
     def segment_at(self, t: float) -> Segment:
         """The segment in force at time ``t``."""
@@ -168,7 +173,7 @@ def run_scenario(
     """
     sim = sim or Simulation()
     sim.reset()
-    n_steps = int(round(scenario.duration / dt)) + 1
+    n_steps = scenario.n_steps(dt)
     states: list[StepState] = []
     with scenario_settings(sim, scenario):
         for k in range(n_steps):

@@ -4,10 +4,11 @@ Beyond the paper (docs/beyond-the-paper.md): the arm's joint position limits are
 always enforced (the default controller fades out joints heading for a limit, and
 every step is clipped so that no joint ends beyond one), and the default controller
 adds damping to its null-space projector near singular configurations. Both are inert
-in the paper scenario (it stays 0.69 rad inside every limit and its smallest weighted
-singular value is 0.20 > ``sigma_0``), which therefore runs exactly as with the plain
-eq. 17. Velocity limits, an automatic ``eps`` policy (:mod:`mmteleop.policies`) and a
-random slip ``v_y`` (:class:`SlipModel`) are opt-in.
+in the paper scenario (it stays 0.69 rad inside every limit, and the smallest singular
+value of the arm's position Jacobian stays above 0.05 > ``sigma_0`` = 0.04), which
+therefore runs exactly as with the plain eq. 17. Velocity limits, an automatic ``eps``
+policy (:mod:`mmteleop.policies`) and a random slip ``v_y`` (:class:`SlipModel`) are
+opt-in.
 """
 
 from __future__ import annotations
@@ -129,7 +130,7 @@ class Simulation:
     joints heading for a limit (``ControllerSettings.joint_limits``), which is inert
     while every joint is more than ``margin`` inside its range, and damps its
     null-space projector near singularities (``ControllerSettings.singularity``),
-    inert while the weighted Jacobian's singular values exceed ``sigma_0``.
+    inert while the arm's position Jacobian's singular values exceed ``sigma_0``.
 
     Args:
         model: Kinematic model; defaults to the embedded robot.
@@ -206,7 +207,10 @@ class Simulation:
     def reset(self, q0: np.ndarray | None = None) -> StepState:
         """Back to the initial (or the given) configuration at ``t = 0``; a zero-velocity state."""
         if q0 is not None:
-            self.q0 = np.array(q0, dtype=float)
+            q0 = np.array(q0, dtype=float)
+            if q0.shape != (N_Q,) or not np.all(np.isfinite(q0)):
+                raise ValueError(f"q0 must be {N_Q} finite numbers")
+            self.q0 = q0
         self.q = self.q0.copy()
         self.t = 0.0
         self.eps = 0.0

@@ -84,7 +84,9 @@ def _vec(n: int) -> Any:
 
 @dataclass(frozen=True)
 class StepState:
-    """State after one control step. SI units, radians, quaternions ``(w, x, y, z)``.
+    """One control step: the state at its start and the inputs applied during it.
+
+    SI units, radians, quaternions ``(w, x, y, z)``.
 
     Attributes:
         t: Simulated time [s].
@@ -96,11 +98,11 @@ class StepState:
         e_p: Position error ``x_rd - x_r`` (eq. 18), world frame [m], (3,).
         e_o: Vector part ``e_v`` of the quaternion error (eq. 20), (3,).
         base: Platform pose ``q_M = (x, y, phi)`` (eq. 3) [m, m, rad], (3,).
-        v_x: Commanded forward velocity of the platform [m/s].
-        omega: Commanded yaw rate of the platform [rad/s].
+        v_x: Forward velocity of the platform applied this step [m/s].
+        omega: Yaw rate of the platform applied this step [rad/s].
         v_y: Lateral slip velocity applied this step (eq. 4), a disturbance [m/s].
         q: Arm joint positions ``q_1 .. q_8`` [rad], (8,).
-        dq: Commanded arm joint velocities [rad/s], (8,).
+        dq: Arm joint velocities applied this step (after the joint-limit clip) [rad/s], (8,).
         velocity_scale: Factor in (0, 1] by which the controller scaled ``eta`` down to
             meet the velocity limits (1: not limited).
         eps_source: Where ``eps`` came from: ``"manual"`` (operator), ``"scripted"``

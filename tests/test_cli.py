@@ -120,3 +120,23 @@ def test_urdf_check_and_regenerate(tmp_path: Path, capsys: pytest.CaptureFixture
     bad.write_text("h = 0.5\n")
     assert main(["urdf", "--params", str(bad), "--out", str(out)]) == 1
     assert "missing" in capsys.readouterr().err
+
+
+def test_more_bad_inputs_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from mmteleop.recording import Recorder
+
+    empty = tmp_path / "empty.mcap"
+    Recorder(empty, {}).close()  # a valid recording without a single step
+    cases = [
+        (["replay", str(empty)], "nothing to replay"),
+        (["urdf", "--params", str(tmp_path / "x.toml")], "--params needs --out"),
+        (["serve", "--port", "8099", "--record", str(tmp_path)], "it is a folder"),
+    ]
+    (tmp_path / "plots.png").write_text("not a folder")
+    cases.append((["scenario", "paper", "--out", str(tmp_path / "r.mcap"),
+                   "--plots", str(tmp_path / "plots.png")], "is a file, not a folder"))
+    for argv, needle in cases:
+        assert main(argv) == 1, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0], (argv, err)
+    assert not (tmp_path / "r.mcap").exists()  # refused before the run, not after it

@@ -122,3 +122,18 @@ def test_bounded_and_finite_near_singularities(mm: MobileManipulator) -> None:
             assert np.all(np.isfinite(eta))
             # damped least squares: |eta| <= |xdot| / (2 lambda) per level, roughly
             assert np.linalg.norm(eta) < 2 * ctrl.gains.kp * 5.0 / (2 * 0.1) + 1.0
+
+
+def test_a_non_finite_target_stops_the_robot_when_velocity_limits_are_on(
+    mm: MobileManipulator,
+) -> None:
+    """NaN * 0 is NaN: a non-finite eta must become zeros, not NaN (the robot stops)."""
+    from mmteleop.limits import VelocityLimits
+
+    ctrl = WeightedController(settings=ControllerSettings(velocity_limits=VelocityLimits()))
+    kin = mm.kinematics(home_configuration())
+    quat = quat_from_matrix(kin.R_world_ee)
+    with np.errstate(invalid="ignore"):  # inf - inf inside eq. 17 is the point here
+        out = ctrl.compute(kin, np.array([np.inf, 0.0, 0.0]), quat, 0.5)
+    assert out.velocity_scale == 0.0
+    assert np.all(out.eta == 0.0)

@@ -559,3 +559,13 @@ def test_read_folder(tmp_path: Path) -> None:
     with pytest.raises(RecordingError) as exc:
         read_recording(tmp_path)
     assert "folder" in assert_one_line(exc)
+
+
+def test_elapsed_counts_forward_time_across_a_reset(tmp_path: Path) -> None:
+    """A served session may reset the simulation (t back to 0): elapsed keeps counting."""
+    with Recorder(tmp_path / "reset.mcap", {}, flush_period=0.05) as rec:
+        for k in range(1501):  # 0 .. 15 s
+            rec.write(make_state(k, dt=0.01))
+        for k in range(51):  # reset: 0 .. 0.5 s
+            rec.write(make_state(k, dt=0.01))
+    assert rec.elapsed == pytest.approx(15.5, abs=1e-6)

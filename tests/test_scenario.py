@@ -52,6 +52,9 @@ def test_first_five_seconds_platform_only(run: dict[str, np.ndarray]) -> None:
     assert np.all(np.abs(e[:, 2] - e[0, 2]) <= 0.15 * abs(e[0, 2]))
     dq_max = np.abs(run["dq"]).max()
     assert np.abs(run["dq"][w]).max() < 0.05 * dq_max
+    # Stronger than the paper's words: the section is off exactly, not approximately.
+    assert np.all(run["dq"][w] == 0.0)
+    assert np.all(e[:, 2] == e[0, 2])
 
 
 def test_five_to_ten_arm_only(run: dict[str, np.ndarray]) -> None:
@@ -59,6 +62,7 @@ def test_five_to_ten_arm_only(run: dict[str, np.ndarray]) -> None:
     w = window(run, 5.3, 10)
     plat_max = np.abs(run["platform"]).max(axis=0)
     assert np.all(np.abs(run["platform"][w]).max(axis=0) < 0.05 * plat_max)
+    assert np.all(run["platform"][window(run, 5, 10)] == 0.0)  # exactly, from the switch on
     assert np.linalg.norm(run["e_p"][at(run, 10) - 1]) < 5e-3
     e_o = np.linalg.norm(run["e_o"], axis=1)
     assert e_o[at(run, 10) - 1] < 0.05 < e_o[at(run, 5)]
@@ -68,6 +72,7 @@ def test_second_point(run: dict[str, np.ndarray]) -> None:
     """[10, 12.3): arm still; [12.3, 20): both move, the platform backs up, e_p -> 0."""
     dq_max = np.abs(run["dq"]).max()
     assert np.abs(run["dq"][window(run, 10, 12.3)]).max() < 0.05 * dq_max
+    assert np.all(run["dq"][window(run, 10, 12.3)] == 0.0)
     w = window(run, 12.3, 20)
     assert np.abs(run["dq"][w]).max() > 0.05 * dq_max
     assert np.abs(run["platform"][w]).max() > 0.05 * np.abs(run["platform"]).max()
@@ -84,6 +89,12 @@ def test_third_point(run: dict[str, np.ndarray]) -> None:
     assert np.abs(run["platform"][w]).max() > 0.05 * np.abs(run["platform"]).max()
     assert np.linalg.norm(run["e_p"][-1]) < 5e-3
     assert np.linalg.norm(run["e_o"][-1]) < 0.01
+
+
+def test_a_period_that_does_not_divide_the_duration_stops_at_the_end() -> None:
+    states = run_scenario(paper_scenario(), dt=0.07)
+    assert len(states) == paper_scenario().n_steps(0.07) == 429
+    assert states[-1].t <= 30.0 + 1e-9 < states[-1].t + 0.07
 
 
 def test_scenarios_are_registered_by_name() -> None:
