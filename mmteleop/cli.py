@@ -228,11 +228,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             check_token_text(args.token)
         except ValueError as exc:
             raise CliError(f"--token: {exc}") from None
-    _check_port_free(args.host, args.port)
     if args.record is not None and not args.record.parent.resolve().is_dir():
         raise CliError(f"cannot record to {args.record}: folder does not exist")
     if args.record is not None and args.record.is_dir():
         raise CliError(f"cannot record to {args.record}: it is a folder, give a file name")
+    _check_port_free(args.host, args.port)
     from app.teleop_app import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=args.token)

@@ -130,7 +130,7 @@ def test_more_bad_inputs_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
     cases = [
         (["replay", str(empty)], "nothing to replay"),
         (["urdf", "--params", str(tmp_path / "x.toml")], "--params needs --out"),
-        (["serve", "--port", "8099", "--record", str(tmp_path)], "it is a folder"),
+        (["serve", "--record", str(tmp_path)], "it is a folder"),  # checked before the port
     ]
     (tmp_path / "plots.png").write_text("not a folder")
     cases.append((["scenario", "paper", "--out", str(tmp_path / "r.mcap"),
