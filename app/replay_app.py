@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from app.signals import stop_on_signals
 from app.teleop_app import PlotPanel, RobotScene
 from mmteleop.loop import HistorySnapshot
 from mmteleop.params import DEFAULT_URDF_PATH
@@ -290,12 +291,18 @@ def replay(path: Path, host: str = "127.0.0.1", port: int = 8080) -> None:
     """
     path = Path(path)
     rec = read_recording(path)
-    app = ReplayApp(rec, host=host, port=port, label=path.name)
-    print(f"mmteleop replay: open http://{host}:{app.port}  (Ctrl-C to stop)", flush=True)
-    try:
-        app.run_forever()
-    except KeyboardInterrupt:
-        logger.info("interrupted: shutting down")
-    finally:
-        app.close()
-        print("mmteleop replay: stopped", flush=True)
+    with stop_on_signals():
+        try:
+            app = ReplayApp(rec, host=host, port=port, label=path.name)
+        except KeyboardInterrupt:
+            print("mmteleop replay: stopped", flush=True)
+            return
+        print(f"mmteleop replay: open http://{host}:{app.port}  (Ctrl-C or SIGTERM to stop)",
+              flush=True)
+        try:
+            app.run_forever()
+        except KeyboardInterrupt:
+            logger.info("interrupted: shutting down")
+        finally:
+            app.close()
+            print("mmteleop replay: stopped", flush=True)

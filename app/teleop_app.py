@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import math
 import re
-import signal
 import sys
 import threading
 import time
@@ -30,6 +29,7 @@ import viser.uplot
 import yourdfpy
 from viser.extras import ViserUrdf
 
+from app.signals import stop_on_signals
 from mmteleop.access import OperatorAccess, Verdict, generate_token, is_loopback_host
 from mmteleop.loop import (
     EPS_SOURCES,
@@ -172,14 +172,18 @@ class RobotScene:
             "/activation/platform", vertices=ring.vertices, faces=ring.faces,
             color=PLATFORM_RGB, opacity=0.85, position=(0.0, 0.0, 0.008),
         )
-        ball = trimesh.creation.icosphere(subdivisions=2, radius=0.06)
-        n_arm = len(names) - 4
-        self.arm_joints = scene.add_batched_meshes_simple(
-            "/activation/arm", vertices=ball.vertices, faces=ball.faces,
-            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n_arm, 1)),
-            batched_positions=np.zeros((n_arm, 3)), batched_colors=ARM_RGB, opacity=0.55,
-        )
+        # One plain sphere per arm joint 2..8 (joint 1's origin is on the ground, under the
+        # column). Separate nodes, not one batched mesh: a batched mesh's instance
+        # positions were seen to stop following the robot in a browser that connected late.
+        self.arm_joints = [
+            scene.add_icosphere(
+                f"/activation/arm/joint_{k}", radius=0.06, color=ARM_RGB, subdivisions=2,
+                opacity=0.55, cast_shadow=False,
+            )
+            for k in range(2, 9)
+        ]
         self._last_tint: tuple[tuple[int, int, int], tuple[int, int, int]] | None = None
+        self._frames_since_tint = 0
 
     def update(
         self,
@@ -198,14 +202,18 @@ class RobotScene:
         q_pin = cfg[self._pin_index]
         pin.forwardKinematics(self._pin_model, self._pin_data, q_pin)
         # Joints 2..8 (joint 1's origin is on the ground, under the column).
-        joints = np.array([self._pin_data.oMi[j].translation for j in range(5, 12)])
-        self.arm_joints.batched_positions = joints.astype(np.float32)
+        for handle, j in zip(self.arm_joints, range(5, 12), strict=True):
+            handle.position = np.array(self._pin_data.oMi[j].translation, dtype=float)
         self.platform_halo.position = (float(state.base[0]), float(state.base[1]), 0.008)
         tint = (_mix(PLATFORM_RGB, activation[0]), _mix(ARM_RGB, activation[1]))
-        if tint != self._last_tint:
+        self._frames_since_tint += 1
+        # On change, and once a second anyway (a browser that joined late gets it too).
+        if tint != self._last_tint or self._frames_since_tint >= 30:
+            self._frames_since_tint = 0
             self._last_tint = tint
             self.platform_halo.color = tint[0]
-            self.arm_joints.batched_colors = np.array(tint[1], dtype=np.uint8)
+            for handle in self.arm_joints:
+                handle.color = tint[1]
 
     def update_trails(self, snap: HistorySnapshot) -> None:
         """Redraw the platform and end-effector paths, fading by age."""
@@ -431,7 +439,8 @@ class _ClientView:
             self.platform_bar = g.add_progress_bar(100.0, color="blue")
             self.arm_bar = g.add_progress_bar(0.0, color="orange")
             self.target = g.add_vector3(
-                "Target [m]", initial_value=tuple(self._shown_p), min=lim.target_min,
+                "Target [m]", initial_value=np.round(self._shown_p, 3),
+                min=lim.target_min,
                 max=lim.target_max, step=0.01,
                 hint="Desired end-effector position x_rd (world). Drag the gizmo for pose.",
             )
@@ -534,6 +543,11 @@ class _ClientView:
         @self.eps.on_update
         def _(event: viser.GuiEvent) -> None:
             if not self._is_operator(event):
+                self.eps.value = self._shown_eps
+                return
+            if loop.eps_source != "manual":  # the policy sets eps; the box only shows it
+                self.notify("ε is automatic", f"ε source is “{loop.eps_source}”; choose "
+                            "“manual” to set it.", color="yellow")
                 self.eps.value = self._shown_eps
                 return
             try:
@@ -1134,23 +1148,21 @@ def serve(
             "HTTP, not encrypted: use a trusted network or a tunnel)",
             file=sys.stderr, flush=True,
         )
-    app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token)
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-
-        def on_term(signum: int, frame: Any) -> None:
-            raise KeyboardInterrupt
-
-        previous = signal.signal(signal.SIGTERM, on_term)
-    if generated:
-        print(f"mmteleop: operator token: {token}", flush=True)
-    print(f"mmteleop: open http://{host}:{app.port}  (Ctrl-C to stop)", flush=True)
-    try:
-        app.run_forever()
-    except KeyboardInterrupt:
-        logger.info("interrupted: shutting down")
-    finally:
-        app.close()
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-        print("mmteleop: stopped", flush=True)
+    with stop_on_signals():  # installed before the app opens its recording
+        try:
+            app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token)
+        except KeyboardInterrupt:
+            print("mmteleop: stopped", flush=True)
+            return
+        if generated:
+            print(f"mmteleop: operator token: {token}", flush=True)
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+        print(f"mmteleop: open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)",
+              flush=True)
+        try:
+            app.run_forever()
+        except KeyboardInterrupt:
+            logger.info("interrupted: shutting down")
+        finally:
+            app.close()
+            print("mmteleop: stopped", flush=True)

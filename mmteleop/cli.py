@@ -280,6 +280,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from mmteleop.params import ParamsError
     from mmteleop.recording import RecordingError
 
+    if args.command in ("serve", "replay"):  # the loop's statistics, faults, wrong tokens
+        import logging
+
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: "
+                            "%(message)s", datefmt="%H:%M:%S")
     try:
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:

@@ -1003,6 +1003,10 @@ class ControlLoop:
                 sim.set_eps_policy(None)
                 with self._lock:
                     self._eps_source = "manual"
+            if sim.slip is not None:  # and its own slip: play the scenario as written
+                sim.slip = None
+                with self._lock:
+                    self._slip_sigma = 0.0
         if self._scenario is not None:
             sc = self._scenario
             elapsed = sim.t - self._scenario_t0

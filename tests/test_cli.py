@@ -140,3 +140,42 @@ def test_more_bad_inputs_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and needle in err[0], (argv, err)
     assert not (tmp_path / "r.mcap").exists()  # refused before the run, not after it
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
+    tmp_path: Path, sig: str
+) -> None:
+    """A background job of a non-interactive shell starts with SIGINT ignored; Ctrl-C
+    (kill -INT) and SIGTERM must still stop the server and finalise its recording."""
+    import signal
+    import socket
+    import time
+
+    from mmteleop.recording import read_recording
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rec = tmp_path / "session.mcap"
+    # `trap "" INT` starts the server with SIGINT ignored, as a background job would be.
+    command = f'trap "" INT; exec "$0" -m mmteleop serve --port {port} --record "$1"'
+    proc = subprocess.Popen(
+        ["sh", "-c", command, sys.executable, str(rec)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not rec.exists():
+            time.sleep(0.2)
+        time.sleep(2.0)
+        proc.send_signal(getattr(signal, sig))
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    assert "mmteleop: recording to" in out and "mmteleop: stopped" in out
+    assert "Traceback" not in out
+    recording = read_recording(rec)
+    assert not recording.truncated and len(recording.states) > 50

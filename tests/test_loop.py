@@ -494,3 +494,21 @@ def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
         assert np.allclose([after[-1].v_x, after[-1].omega, *after[-1].dq], 0.0, atol=1e-9)
     finally:
         loop.stop()
+
+
+def test_playing_a_scenario_runs_it_as_written() -> None:
+    """The paper's timeline sets eps and has no slip: an automatic source and slip noise
+    chosen before are switched off when it starts."""
+    from mmteleop.loop import ControlLoop
+
+    loop = ControlLoop(rate=200.0)
+    try:
+        loop.set_eps_source("reach")
+        loop.set_slip_noise(0.1)
+        loop.play_scenario()
+        states = [loop.step_once() for _ in range(50)]
+        assert loop.eps_source == "manual" and loop.slip_noise == 0.0
+        assert all(s.v_y == 0.0 and s.eps == 0.0 for s in states)  # Section 3 starts at 0
+        assert all(s.eps_source == "scripted" for s in states)
+    finally:
+        loop.stop()
