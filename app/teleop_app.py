@@ -241,8 +241,12 @@ class _PlotSpec:
 
 
 def _nice_ceil(x: float) -> float:
-    if x <= 0.0 or not math.isfinite(x):
+    """The smallest of 1, 2, 2.5, 5 times a power of ten that is >= ``x`` (0 for x <= 0,
+    so that an idle plot keeps its floor range)."""
+    if not math.isfinite(x):
         return 1.0
+    if x <= 0.0:
+        return 0.0
     e = 10.0 ** math.floor(math.log10(x))
     for m in (1.0, 2.0, 2.5, 5.0, 10.0):
         if x <= m * e:
