@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from app.signals import stop_on_signals
+from app.signals import serve_until_stopped
 from app.teleop_app import PlotPanel, RobotScene
 from mmteleop.loop import HistorySnapshot
 from mmteleop.params import DEFAULT_URDF_PATH
@@ -291,18 +291,8 @@ def replay(path: Path, host: str = "127.0.0.1", port: int = 8080) -> None:
     """
     path = Path(path)
     rec = read_recording(path)
-    with stop_on_signals():
-        try:
-            app = ReplayApp(rec, host=host, port=port, label=path.name)
-        except KeyboardInterrupt:
-            print("mmteleop replay: stopped", flush=True)
-            return
-        print(f"mmteleop replay: open http://{host}:{app.port}  (Ctrl-C or SIGTERM to stop)",
-              flush=True)
-        try:
-            app.run_forever()
-        except KeyboardInterrupt:
-            logger.info("interrupted: shutting down")
-        finally:
-            app.close()
-            print("mmteleop replay: stopped", flush=True)
+    serve_until_stopped(
+        lambda: ReplayApp(rec, host=host, port=port, label=path.name),
+        lambda app: [f"open http://{host}:{app.port}  (Ctrl-C or SIGTERM to stop)"],
+        "mmteleop replay",
+    )

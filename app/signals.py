@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, Protocol
+
+logger = logging.getLogger(__name__)
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -31,3 +34,42 @@ def stop_on_signals() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+class _Served(Protocol):
+    @property
+    def port(self) -> int: ...
+
+    def run_forever(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def serve_until_stopped(
+    make_app: Callable[[], _Served], banner: Callable[[_Served], list[str]], prog: str
+) -> None:
+    """Build an app, print its banner, serve until Ctrl-C or SIGTERM, close it cleanly.
+
+    The signal handlers are installed before ``make_app`` runs, so an app that opens a
+    recording while it starts is closed properly even if stopped that early.
+
+    Args:
+        make_app: Builds the app (e.g. ``TeleopApp(...)``).
+        banner: Lines to print once the app serves (address, token).
+        prog: Prefix of the printed lines (``"mmteleop"``, ``"mmteleop replay"``).
+    """
+    with stop_on_signals():
+        try:
+            app = make_app()
+        except KeyboardInterrupt:
+            print(f"{prog}: stopped", flush=True)
+            return
+        for line in banner(app):
+            print(f"{prog}: {line}", flush=True)
+        try:
+            app.run_forever()
+        except KeyboardInterrupt:
+            logger.info("interrupted: shutting down")
+        finally:
+            app.close()
+            print(f"{prog}: stopped", flush=True)

@@ -29,7 +29,7 @@ import viser.uplot
 import yourdfpy
 from viser.extras import ViserUrdf
 
-from app.signals import stop_on_signals
+from app.signals import serve_until_stopped
 from mmteleop.access import OperatorAccess, Verdict, generate_token, is_loopback_host
 from mmteleop.loop import (
     EPS_SOURCES,
@@ -1152,21 +1152,13 @@ def serve(
             "HTTP, not encrypted: use a trusted network or a tunnel)",
             file=sys.stderr, flush=True,
         )
-    with stop_on_signals():  # installed before the app opens its recording
-        try:
-            app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token)
-        except KeyboardInterrupt:
-            print("mmteleop: stopped", flush=True)
-            return
-        if generated:
-            print(f"mmteleop: operator token: {token}", flush=True)
-        shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
-        print(f"mmteleop: open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)",
-              flush=True)
-        try:
-            app.run_forever()
-        except KeyboardInterrupt:
-            logger.info("interrupted: shutting down")
-        finally:
-            app.close()
-            print("mmteleop: stopped", flush=True)
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+
+    def banner(app: Any) -> list[str]:
+        lines = [f"operator token: {token}"] if generated else []
+        return [*lines, f"open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)"]
+
+    serve_until_stopped(
+        lambda: TeleopApp(host=host, port=port, rate=rate, record=record, token=token),
+        banner, "mmteleop",
+    )

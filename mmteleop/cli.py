@@ -285,6 +285,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: "
                             "%(message)s", datefmt="%H:%M:%S")
+        logging.getLogger("websockets").setLevel(logging.WARNING)  # one line per connection
     try:
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:
