@@ -506,6 +506,38 @@ class _ClientView:
 
     # ------------------------------------------------------------ callbacks
 
+    def _wire_number(
+        self,
+        handle: viser.GuiInputHandle[float],
+        what: str,
+        *,
+        shown: Callable[[], float],
+        current: Callable[[], float],
+        apply: Callable[[float], float],
+        remember: Callable[[float], None] | None = None,
+    ) -> None:
+        """Wire a number input to a validating loop setter.
+
+        A watcher's value is pushed back to ``shown()``; the operator's goes through
+        ``apply`` (which clamps, or raises ValueError to keep ``current()``), and the
+        applied value is shown back when it differs from what was typed.
+        """
+
+        @handle.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if not self._is_operator(event):
+                handle.value = shown()
+                return
+            try:
+                applied = apply(handle.value)
+            except ValueError as exc:
+                self._rejected(what, exc)
+                applied = current()
+            if remember is not None:
+                remember(applied)
+            if applied != handle.value:
+                handle.value = applied
+
     def _wire(self) -> None:
         app, loop = self.app, self.app.loop
 
@@ -672,32 +704,14 @@ class _ClientView:
         gain_cb(self.kp, "kp")
         gain_cb(self.ko, "ko")
 
-        @self.v_y.on_update
-        def _(event: viser.GuiEvent) -> None:
-            if not self._is_operator(event):
-                self.v_y.value = self._shown_v_y
-                return
-            try:
-                applied = loop.set_v_y(self.v_y.value)
-            except ValueError as exc:
-                self._rejected("slip", exc)
-                applied = loop.command.v_y
-            self._shown_v_y = applied
-            if applied != self.v_y.value:
-                self.v_y.value = applied
+        def remember_v_y(value: float) -> None:
+            self._shown_v_y = value
 
-        @self.slip_noise.on_update
-        def _(event: viser.GuiEvent) -> None:
-            if not self._is_operator(event):
-                self.slip_noise.value = loop.slip_noise
-                return
-            try:
-                applied = loop.set_slip_noise(self.slip_noise.value)
-            except ValueError as exc:
-                self._rejected("slip noise", exc)
-                applied = loop.slip_noise
-            if applied != self.slip_noise.value:
-                self.slip_noise.value = applied
+        self._wire_number(self.v_y, "slip", shown=lambda: self._shown_v_y,
+                          current=lambda: loop.command.v_y, apply=loop.set_v_y,
+                          remember=remember_v_y)
+        self._wire_number(self.slip_noise, "slip noise", shown=lambda: loop.slip_noise,
+                          current=lambda: loop.slip_noise, apply=loop.set_slip_noise)
 
         @self.file_name.on_update
         def _(event: viser.GuiEvent) -> None:
