@@ -870,6 +870,8 @@ class ControlLoop:
         """Finalise the recording in progress. Returns its final status (None if none)."""
         with self._rec_lock:
             rec, self._recorder = self._recorder, None
+            if rec is not None:  # closing takes a while: never report "no recording" meanwhile
+                self._last_recording = _status_of(rec, active=False)
         if rec is None:
             return None
         try:
@@ -921,8 +923,11 @@ class ControlLoop:
             if self._recorder is not rec:  # stopped meanwhile
                 return None
             self._recorder = None
-        if gone:
-            error = f"recording to {rec.path} stopped: the file disappeared (folder removed?)"
+            if gone:
+                error = (f"recording to {rec.path} stopped: the file disappeared "
+                         "(folder removed?)")
+            # closing takes a while: never report "no recording" meanwhile
+            self._last_recording = _status_of(rec, active=False, error=error)
         try:
             rec.close()
         except Exception:  # pragma: no cover - close never raises; be safe anyway
