@@ -7,6 +7,7 @@ import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -69,19 +70,38 @@ class Scenario:
 
     def segment_at(self, t: float) -> Segment:
         """The segment in force at time ``t``."""
-        starts = [s.t_start for s in self.segments]
-        i = max(0, bisect.bisect_right(starts, t) - 1)
-        return self.segments[i]
+        return self.segments[self._segment_index(t)]
 
     def command_at(self, t: float) -> Command:
-        """The command at time ``t`` [s] since the start of the scenario."""
-        seg = self.segment_at(t)
+        """The command at time ``t`` [s] since the start of the scenario.
+
+        One command per segment, built once and returned for every ``t`` in it (a scenario
+        runs ~1000 steps per second through here): its target arrays are read-only, so that
+        the states that share them (:attr:`StepState.p_world_target` is the command's array)
+        cannot be changed through one another.
+        """
+        return self._commands[self._segment_index(t)]
+
+    def _segment_index(self, t: float) -> int:
+        return max(0, bisect.bisect_right(self._starts, t) - 1)
+
+    @cached_property
+    def _starts(self) -> tuple[float, ...]:
+        """``t_start`` of every segment [s] (cached: the dataclass is frozen)."""
+        return tuple(s.t_start for s in self.segments)
+
+    @cached_property
+    def _commands(self) -> tuple[Command, ...]:
+        """The command of every segment, in order (cached: the dataclass is frozen)."""
+        return tuple(self._segment_command(seg) for seg in self.segments)
+
+    def _segment_command(self, seg: Segment) -> Command:
+        p = np.array(seg.p_world_target, dtype=float)
+        q = np.array(seg.q_world_target, dtype=float)
+        p.flags.writeable = False
+        q.flags.writeable = False
         return Command(
-            p_world_target=np.array(seg.p_world_target),
-            q_world_target=np.array(seg.q_world_target),
-            eps=seg.eps,
-            v_y=self.v_y,
-            eps_source="scripted",
+            p_world_target=p, q_world_target=q, eps=seg.eps, v_y=self.v_y, eps_source="scripted"
         )
 
 

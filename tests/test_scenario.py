@@ -2,10 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from mmteleop.scenario import SCENARIOS, paper_scenario, run_scenario
+from mmteleop.scenario import (
+    PAPER_ORIENTATION,
+    SCENARIOS,
+    Scenario,
+    Segment,
+    paper_scenario,
+    run_scenario,
+    scenario_settings,
+)
+from mmteleop.simulation import Command, Simulation
+from mmteleop.state import StepState
 
 DT = 0.001
 
@@ -102,3 +114,73 @@ def test_scenarios_are_registered_by_name() -> None:
     sc = paper_scenario()
     assert sc.command_at(11.0).eps == 0.0 and sc.command_at(12.3).eps == 0.6
     assert sc.command_at(-1.0).eps == 0.0 and sc.command_at(99.0).eps == 0.4
+
+
+# --------------------------------------------------------- the per-segment command cache
+
+
+def _fresh_command(scenario: Scenario, t: float) -> Command:
+    """The command at ``t`` built from the segment's numbers, as before the cache."""
+    seg = scenario.segment_at(t)
+    return Command(
+        p_world_target=np.array(seg.p_world_target),
+        q_world_target=np.array(seg.q_world_target),
+        eps=seg.eps,
+        v_y=scenario.v_y,
+        eps_source="scripted",
+    )
+
+
+def _short_scenario() -> Scenario:
+    o = PAPER_ORIENTATION
+    return Scenario(
+        name="short",
+        description="three quick segments",
+        duration=0.3,
+        segments=(
+            Segment(0.0, 0.2, (1.2, 0.3, 0.5), o),
+            Segment(0.1, 0.9, (1.3, -0.2, 0.6), o),
+            Segment(0.2, 0.5, (1.25, 0.0, 0.4), o),
+        ),
+        v_y=0.01,
+    )
+
+
+def test_command_at_is_the_segments_command() -> None:
+    for scenario in (paper_scenario(), _short_scenario(), *(f() for f in SCENARIOS.values())):
+        for t in (-1.0, 0.0, 0.05, 0.1, 4.999, 5.0, 12.3, 12.29999, 20.0, 99.0):
+            got, want = scenario.command_at(t), _fresh_command(scenario, t)
+            assert got.p_world_target.tobytes() == want.p_world_target.tobytes(), (t, got)
+            assert got.q_world_target.tobytes() == want.q_world_target.tobytes(), (t, got)
+            assert (got.eps, got.v_y, got.eps_source) == (want.eps, want.v_y, want.eps_source)
+            assert got.p_world_target.dtype == np.float64
+
+
+def test_cached_commands_are_read_only() -> None:
+    """The states of a segment share its command's arrays: none can change them."""
+    states = run_scenario(_short_scenario(), dt=0.01)
+    with pytest.raises(ValueError):
+        states[0].p_world_target[0] = 5.0
+    with pytest.raises(ValueError):
+        states[0].q_world_target[0] = 5.0
+    assert states[0].p_world_target.tolist() == [1.2, 0.3, 0.5] == states[9].p_world_target.tolist()
+
+
+def test_cached_commands_run_exactly_as_fresh_ones() -> None:
+    """The cache changes no bit of a run (segment switches included)."""
+    scenario = _short_scenario()
+    dt = 0.001
+    cached = run_scenario(scenario, dt=dt)
+    sim = Simulation()
+    sim.reset()
+    with scenario_settings(sim, scenario):
+        n = scenario.n_steps(dt)
+        fresh = [sim.step(dt, _fresh_command(scenario, k * dt)) for k in range(n)]
+    assert len(cached) == len(fresh) == 301
+    for a, b in zip(cached, fresh, strict=True):
+        for f in dataclasses.fields(StepState):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(x, str):
+                assert x == y
+            else:
+                assert np.asarray(x, dtype=float).tobytes() == np.asarray(y, dtype=float).tobytes()
