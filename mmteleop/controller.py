@@ -30,9 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mmteleop import kernel
 from mmteleop.limits import JointLimits, VelocityLimits, manipulability
 from mmteleop.model import ARM_INPUTS, N_INPUTS, EEKinematics, MobileManipulator
-from mmteleop.pseudoinverse import weighted_pinv, weighted_pinv_shared
+from mmteleop.pseudoinverse import weighted_pinv
 from mmteleop.quaternion import orientation_error_floats, quat_from_rows
 from mmteleop.weighting import WeightParams, activations, clamp_eps
 
@@ -151,8 +152,19 @@ class SingularityDamping:
         return max(base, self.lambda_max * (1.0 - ratio * ratio) ** 2)
 
 
-_EYE10 = np.eye(N_INPUTS)
-_EYE10.flags.writeable = False
+_ZEROS10 = np.zeros(N_INPUTS)
+_ZEROS10.flags.writeable = False
+_NO_Q = np.zeros(11)
+_NO_Q.flags.writeable = False
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _floats(x: object) -> np.ndarray:
+    """``x`` as a float64 array: itself if it already is one (no copy)."""
+    if type(x) is np.ndarray and x.dtype is _FLOAT64:
+        return x
+    return np.asarray(x, dtype=float)
+
 
 MAX_LIMIT_PASSES = 4
 """Most evaluations of eq. 17 per step when joint limits fade joints out."""
@@ -233,6 +245,9 @@ class WeightedController:
         model: The robot model; needed only for the manipulability term of the
             tertiary objective (Jacobians at nearby configurations).
             :class:`mmteleop.simulation.Simulation` attaches its own.
+        use_kernel: Evaluate eq. 17 with the compiled :mod:`mmteleop.kernel` (default);
+            False uses only the numpy reference (:meth:`solve_reference`), which is
+            ~10x slower and agrees to rounding.
     """
 
     def __init__(
@@ -240,11 +255,21 @@ class WeightedController:
         gains: Gains | None = None,
         settings: ControllerSettings | None = None,
         model: MobileManipulator | None = None,
+        *,
+        use_kernel: bool = True,
     ) -> None:
         self.gains = gains or Gains()
         self.settings = settings or ControllerSettings()
         self.model = model
         self._activation_cache: tuple[float, WeightParams, np.ndarray] | None = None
+        self._config_cache: tuple[float, bool, Gains, ControllerSettings, np.ndarray] | None = (
+            None
+        )
+        self.use_kernel = use_kernel
+        """False: numpy only (:meth:`solve_reference`, eq. 17 as written), for comparison."""
+        compiled = kernel.kernels()
+        self._control_step = compiled.control_step
+        self._solve = compiled.solve
 
     def activations(self, eps: float) -> np.ndarray:
         """``s(eps)`` of :func:`mmteleop.weighting.activations` (eqs. 9-11), cached.
@@ -260,6 +285,49 @@ class WeightedController:
         s.flags.writeable = False
         self._activation_cache = (eps, weights, s)
         return s
+
+    def packed_config(self, eps: float, with_q: bool = True) -> np.ndarray:
+        """Gains, dampings, ``s(eps)`` and limits packed for the kernel (``kernel.CFG_*``).
+
+        Cached while ``eps``, :attr:`gains` and :attr:`settings` stay the same objects
+        (they are frozen; changing them means assigning new ones). Read-only.
+
+        Args:
+            eps: Weighting variable, already clamped to [0, 1].
+            with_q: Whether the configuration will be given (needed for the
+                joint-limit check, which is otherwise off).
+        """
+        gains, settings = self.gains, self.settings
+        cache = self._config_cache
+        if (
+            cache is not None and cache[0] == eps and cache[1] is with_q
+            and cache[2] is gains and cache[3] is settings
+        ):
+            return cache[4]
+        cfg = np.zeros(kernel.CFG_SIZE)
+        cfg[kernel.CFG_KP] = gains.kp
+        cfg[kernel.CFG_KO] = gains.ko
+        cfg[kernel.CFG_LAMBDA_P] = settings.damping_p
+        cfg[kernel.CFG_LAMBDA_O] = settings.damping_o
+        cfg[kernel.CFG_LAMBDA_N] = settings.damping_null
+        sing = settings.singularity
+        cfg[kernel.CFG_SINGULAR_C] = (
+            -1.0 if sing is None else sing.sigma_0 * sing.sigma_0 * (1.0 + 1e-6)
+        )
+        limits = settings.joint_limits
+        cfg[kernel.CFG_MARGIN] = -1.0 if limits is None or not with_q else limits.margin
+        if limits is not None:
+            cfg[kernel.CFG_LOWER:kernel.CFG_LOWER + 8] = limits.lower
+            cfg[kernel.CFG_UPPER:kernel.CFG_UPPER + 8] = limits.upper
+        if settings.velocity_limits is not None:
+            cfg[kernel.CFG_HAS_VELOCITY_LIMITS] = 1.0
+            cfg[kernel.CFG_VELOCITY_LIMITS:kernel.CFG_VELOCITY_LIMITS + 10] = (
+                settings.velocity_limits.as_array()
+            )
+        cfg[kernel.CFG_S:kernel.CFG_S + 10] = self.activations(eps)
+        cfg.flags.writeable = False
+        self._config_cache = (eps, with_q, gains, settings, cfg)
+        return cfg
 
     def compute(
         self,
@@ -291,7 +359,38 @@ class WeightedController:
                 manipulability term, the controller's ``model``) is missing.
         """
         settings = self.settings
-        s_eps = self.activations(clamp_eps(eps))
+        eps = clamp_eps(eps)
+        if self.use_kernel and not settings.tertiary.enabled:
+            # the compiled kernel: errors, eq. 17, limit checks and scaling in one call
+            cfg = self.packed_config(eps, q is not None)
+            try:
+                out = self._control_step(
+                    kin.J_p, kin.J_o, kin.R_world_ee, kin.p_world_ee,
+                    _floats(p_world_target), _floats(q_world_target),
+                    _NO_Q if q is None else _floats(q), cfg,
+                )
+            except TypeError:  # not float64 arrays (e.g. a hand-made EEKinematics)
+                out = None
+            if out is not None and out[kernel.OUT_STATUS] == kernel.STATUS_OK:
+                return ControlOutput(
+                    eta=out[:10], e_p=out[10:13], e_r=float(out[16]), e_v=out[13:16],
+                    activation=self.activations(eps), q_world_ee=out[17:21],
+                    velocity_scale=float(out[21]),
+                )
+        return self._compute_general(kin, p_world_target, q_world_target, eps, q)
+
+    def _compute_general(
+        self,
+        kin: EEKinematics,
+        p_world_target: np.ndarray,
+        q_world_target: np.ndarray,
+        eps: float,
+        q: np.ndarray | None,
+    ) -> ControlOutput:
+        """:meth:`compute` step by step: the tertiary objective, joint-limit fading passes,
+        the SVD near singularities, and whatever the kernel leaves to the reference."""
+        settings = self.settings
+        s_eps = self.activations(eps)
         # quaternion and its error (eq. 20) in plain floats: numpy costs ~1 us per call
         q_world_ee = quat_from_rows(kin.R_world_ee.tolist())
         e_r, ex, ey, ez = orientation_error_floats(
@@ -371,10 +470,10 @@ class WeightedController:
     ) -> np.ndarray:
         """Eq. 17 for given errors and activations, plus eq. 14's ``z*`` term if given.
 
-        Bit for bit :meth:`solve_reference` (the same numpy operations on the same
-        operands), minus the repeated work: ``J_p S`` and ``J_p S J_p^T`` are formed
-        once for both pseudo-inverses of ``J_p`` (eq. 15 and ``N_p``), and the 3x3
-        solves skip numpy's wrappers (:func:`~mmteleop.pseudoinverse.weighted_pinv_shared`).
+        The compiled kernel (:func:`mmteleop.kernel.solve_eq17`): :meth:`solve_reference`'s
+        algebra without the 10x10 projector, equal to it to rounding. Whatever the
+        kernel does not cover (a damping of 0, which may need the least-squares limit;
+        a non-finite value; arrays that are not float64) is :meth:`solve_reference`'s.
 
         ``e_v`` is in the operating end's frame (eq. 20), so the angular Jacobian is
         rotated into that frame: ``J_o^ee = R_world_ee^T J_o^world``. The tertiary term
@@ -386,27 +485,26 @@ class WeightedController:
         Returns:
             ``eta``, shape (10,).
         """
-        xdot_p = self.gains.kp * e_p  # eq. 18
-        xdot_h = self.gains.ko * e_v  # eq. 19
-        J_p = kin.J_p
-        J_o = kin.R_world_ee.T @ kin.J_o
+        if not self.use_kernel:
+            return self.solve_reference(kin, e_p, e_v, s, z_star)
         settings = self.settings
         damping_null = settings.damping_null
         if settings.singularity is not None:
-            damping_null = settings.singularity.damping(J_p, damping_null)
-        JS = J_p * s  # J_p diag(s), shared by eq. 15 and N_p
-        A = JS @ J_p.T  # J_p S J_p^T
-        eta_p = weighted_pinv_shared(JS, A, settings.damping_p) @ xdot_p  # eq. 15
-        N_p = _EYE10 - weighted_pinv_shared(JS, A, damping_null) @ J_p
-        Jt_o = J_o @ N_p  # eq. 14
-        JtS = Jt_o * s
-        B = JtS @ Jt_o.T  # Jt_o S Jt_o^T
-        Jt_o_pinv = weighted_pinv_shared(JtS, B, settings.damping_o)  # eq. 16
-        eta = eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))  # eq. 17
-        if z_star is None:
-            return eta
-        N_o = _EYE10 - weighted_pinv_shared(JtS, B, damping_null) @ Jt_o
-        return eta + N_p @ (N_o @ (s * z_star))  # eq. 14, third term
+            damping_null = settings.singularity.damping(kin.J_p, damping_null)
+        prm = np.array((
+            self.gains.kp, self.gains.ko, settings.damping_p, settings.damping_o,
+            damping_null, 0.0 if z_star is None else 1.0,
+        ))
+        try:
+            res = self._solve(
+                kin.J_p, kin.J_o, kin.R_world_ee, _floats(e_p), _floats(e_v), _floats(s),
+                _ZEROS10 if z_star is None else _floats(z_star), prm,
+            )
+        except TypeError:  # not float64 arrays
+            res = None
+        if res is not None and res[10] == 1.0:
+            return res[:10]
+        return self.solve_reference(kin, e_p, e_v, s, z_star)
 
     def solve_reference(
         self,

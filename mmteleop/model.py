@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from mmteleop.kernel import kernels
 from mmteleop.params import DEFAULT_URDF_PATH, RobotParams, default_params
 from mmteleop.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME
 
@@ -85,6 +86,7 @@ class MobileManipulator:
             raise ValueError(f"{self.urdf_path}: no frame named {EE_FRAME!r}")
         self.ee_frame_id = self.model.getFrameId(EE_FRAME)
         self.joint_names: tuple[str, ...] = names
+        self._map_inputs = kernels().map_inputs
         self.arm_lower = np.array(self.model.lowerPositionLimit[3:])
         self.arm_upper = np.array(self.model.upperPositionLimit[3:])
 
@@ -103,30 +105,22 @@ class MobileManipulator:
     def kinematics(self, q: np.ndarray) -> EEKinematics:
         """Pose and input-space Jacobians of the operating end.
 
+        Pinocchio's joint Jacobians and frame placement, then the compiled
+        :func:`mmteleop.kernel.kernels` ``map_inputs`` (``J T(q)`` of eqs. 4-7 without
+        the zeros). The arrays are fresh: views of two new arrays that no later call
+        changes.
+
         Args:
-            q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
+            q: Configuration ``[x, y, phi, q_1 .. q_8]``, float64, shape (11,).
         """
-        model, data = self.model, self.data
+        model, data, frame = self.model, self.data, self.ee_frame_id
         pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacement(model, data, self.ee_frame_id)
-        J = pin.getFrameJacobian(model, data, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
-        # Map the platform's generalised velocities (xdot, ydot, phidot) through S (eq. 5):
-        # column v_x = c J_x + s J_y, column omega = -a s J_x + a c J_y + J_phi, in plain
-        # floats (6 rows; the same operations as numpy's column arithmetic, 12 fewer calls).
-        phi, a = float(q[2]), self.a
-        c, s = math.cos(phi), math.sin(phi)
-        k_x, k_y = -a * s, a * c
-        J_eta = np.empty((6, N_INPUTS))
-        J_eta[:, :2] = [
-            (c * jx + s * jy, k_x * jx + k_y * jy + jphi) for jx, jy, jphi in J[:, :3].tolist()
-        ]
-        J_eta[:, 2:] = J[:, 3:]
-        oMf = data.oMf[self.ee_frame_id]  # views into data: copied
+        T_world_ee = pin.updateFramePlacement(model, data, frame).homogeneous  # a copy (4, 4)
+        J_q = pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
+        # the platform's generalised velocities (xdot, ydot, phidot) through S (eq. 5)
+        J = self._map_inputs(J_q, float(q[2]), self.a)
         return EEKinematics(
-            p_world_ee=np.array(oMf.translation),
-            R_world_ee=np.array(oMf.rotation),
-            J_p=J_eta[:3],
-            J_o=J_eta[3:],
+            p_world_ee=T_world_ee[:3, 3], R_world_ee=T_world_ee[:3, :3], J_p=J[:3], J_o=J[3:]
         )
 
     def ee_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

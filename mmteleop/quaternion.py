@@ -6,7 +6,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-import pinocchio as pin
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -15,20 +14,23 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, with ``w >= 0``, shape (4,)."""
-    x, y, z, w = pin.Quaternion(np.asarray(R, dtype=float)).coeffs()
-    q = np.array([w, x, y, z])
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0.0 else q
+    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, with ``w >= 0``, shape (4,).
+
+    Eigen's algorithm (what ``pin.Quaternion(R)`` computes), see :func:`quat_from_rows`:
+    bit for bit the quaternion the controller's kernel computes, so that a target set
+    to the current orientation gives an orientation error of exactly 0.
+    """
+    return quat_from_rows(np.asarray(R, dtype=float).tolist())
 
 
 def quat_from_rows(m: Sequence[Sequence[float]]) -> np.ndarray:
-    """:func:`quat_from_matrix` for the rows ``R.tolist()`` of a rotation, bit for bit.
+    """:func:`quat_from_matrix` for the rows ``R.tolist()`` of a rotation, in plain floats.
 
-    Eigen's ``Quaternion(Matrix3)`` algorithm (what :func:`quat_from_matrix` calls
-    through Pinocchio) in plain floats: from the trace if it is positive, else from
-    the largest diagonal entry; then normalised by the same ``sqrt(q . q)`` as
-    ``np.linalg.norm`` and with ``w >= 0``. Three numpy calls instead of ten.
+    Eigen's ``Quaternion(Matrix3)`` algorithm (``pin.Quaternion``): from the trace if it
+    is positive, else from the largest diagonal entry; then normalised by
+    ``sqrt(w^2 + x^2 + y^2 + z^2)`` summed left to right and with ``w >= 0``. The same
+    operations in the same order as :func:`mmteleop.kernel.quat_from_rotation`, so
+    the same bits.
 
     Returns:
         ``(w, x, y, z)``, unit norm, ``w >= 0``, shape (4,).
@@ -63,8 +65,7 @@ def quat_from_rows(m: Sequence[Sequence[float]]) -> np.ndarray:
         w = (m21 - m12) * t
         y = (m10 + m01) * t
         z = (m20 + m02) * t
-    q = np.array((w, x, y, z))
-    n = math.sqrt(q.dot(q))  # np.linalg.norm(q), without its wrapper
+    n = math.sqrt(w * w + x * x + y * y + z * z)
     if w < 0.0:
         n = -n
     return np.array((w / n, x / n, y / n, z / n))

@@ -1,16 +1,16 @@
-"""The hot path equals its reference bit for bit (docs/performance.md).
+"""The Python-level fast paths equal their numpy references bit for bit.
 
-Every fast function is compared with the reference it replaces on random inputs,
-including the corner cases: activations with zeros, damping 0, rank-deficient and
-singular matrices (the least-squares fallback), non-finite values, every branch of
-the quaternion conversion. "Equal" means the same bytes (signs of zeros included),
-not merely close.
+The float helpers of the hot path (quaternion and its error, joint-limit checks, the
+singularity certificate, cached activations, the input mapping of the kinematics,
+integration) are compared with the numpy forms they replace on random inputs,
+including the corner cases: every branch of the quaternion conversion, NaN, values at
+the thresholds. "Equal" means the same bytes (signs of zeros included), not merely
+close. The compiled eq. 17 is tested against its reference in test_kernel.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -18,22 +18,18 @@ import pinocchio as pin
 import pytest
 
 from mmteleop.controller import (
-    ControllerSettings,
-    Gains,
     SingularityDamping,
-    TertiaryObjective,
     WeightedController,
 )
+from mmteleop.kernel import quat_from_rotation
 from mmteleop.limits import JointLimits, VelocityLimits
 from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator
-from mmteleop.pseudoinverse import weighted_pinv, weighted_pinv_shared
 from mmteleop.quaternion import (
     orientation_error,
     orientation_error_floats,
     quat_from_matrix,
     quat_from_rows,
 )
-from mmteleop.scenario import SCENARIOS, Scenario, run_scenario
 from mmteleop.simulation import Simulation, home_configuration
 from mmteleop.state import StepState
 from mmteleop.weighting import WeightParams, activations
@@ -66,83 +62,7 @@ def random_activations(rng: np.random.Generator) -> np.ndarray:
     return s
 
 
-# ---------------------------------------------------------------------- pseudo-inverse
-
-
-def test_weighted_pinv_shared_is_weighted_pinv_bit_for_bit() -> None:
-    rng = np.random.default_rng(0)
-    for _ in range(3000):
-        J = rng.normal(size=(3, N_INPUTS)) * rng.choice([1e-3, 1.0, 30.0])
-        if rng.random() < 0.3:  # rank-deficient Jacobian
-            J[rng.integers(3)] = rng.uniform() * J[rng.integers(3)]
-        if rng.random() < 0.2:
-            J[rng.integers(3)] = 0.0
-        s = random_activations(rng)
-        damping = float(rng.choice([0.0, 0.0, 1e-3, 0.1, rng.uniform(0, 2)]))
-        JS = J * s
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")  # the fast path adds no warning either
-            fast = weighted_pinv_shared(JS, JS @ J.T, damping)
-        assert same_bits(fast, weighted_pinv(J, s, damping))
-
-
-def test_weighted_pinv_shared_singular_and_non_finite() -> None:
-    J = np.zeros((3, 4))
-    J[:2, :2] = np.eye(2)
-    J[2, 2:] = 1.0
-    for s in (np.array([1.0, 1.0, 0.0, 0.0]), np.zeros(4), np.ones(4)):
-        for damping in (0.0, 1e-3, 0.1):
-            JS = J * s
-            assert same_bits(weighted_pinv_shared(JS, JS @ J.T, damping),
-                             weighted_pinv(J, s, damping))
-    s = np.array([1.0, 1.0, 0.0, 0.0])
-    JS = J * s  # undamped and singular: the least-squares limit, finite
-    assert np.all(np.isfinite(weighted_pinv_shared(JS, JS @ J.T, 0.0)))
-    J_nan = J.copy()
-    J_nan[0, 0] = np.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # numpy warns in both
-        JS = J_nan * np.ones(4)
-        fast = weighted_pinv_shared(JS, JS @ J_nan.T, 0.1)
-        assert same_bits(fast, weighted_pinv(J_nan, np.ones(4), 0.1))
-
-
-# ----------------------------------------------------------------------------- eq. 17
-
-
-SETTINGS = {
-    "default": ControllerSettings(),
-    "undamped": ControllerSettings(damping_p=0.0, damping_o=0.0, damping_null=0.0),
-    "undamped null": ControllerSettings(damping_null=0.0),
-    "singularity": ControllerSettings(singularity=SingularityDamping()),
-    "singularity strong": ControllerSettings(
-        singularity=SingularityDamping(sigma_0=0.5, lambda_max=0.3)
-    ),
-}
-
-
-@pytest.mark.parametrize("name", list(SETTINGS))
-def test_solve_is_solve_reference_bit_for_bit(mm: MobileManipulator, name: str) -> None:
-    ctrl = WeightedController(Gains(kp=1.5, ko=2.0), SETTINGS[name], mm)
-    rng = np.random.default_rng(1)
-    lo, hi = mm.arm_lower, mm.arm_upper
-    for i in range(300):
-        q = home_configuration()
-        q[:3] = rng.uniform(-3, 3, 3)
-        if i % 3 == 0:
-            q[3:] = rng.uniform(lo, hi)
-        elif i % 3 == 1:
-            q[3:] = rng.normal(scale=0.02, size=8)  # near the stretched, singular arm
-        kin = mm.kinematics(q)
-        e_p = rng.normal(size=3) * rng.choice([1e-4, 0.3, 3.0])
-        e_v = rng.normal(size=3) * 0.3
-        s = random_activations(rng)
-        z = rng.normal(size=N_INPUTS) if i % 2 else None
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the undamped reference may warn; so may we
-            expected = ctrl.solve_reference(kin, e_p, e_v, s, z)
-            got = ctrl.solve(kin, e_p, e_v, s, z)
-        assert same_bits(got, expected), (i, got, expected)
+# ----------------------------------------------------------------------- checks
 
 
 def test_singularity_damping_certificate_matches_the_svd(mm: MobileManipulator) -> None:
@@ -198,8 +118,7 @@ def test_cached_activations_follow_eps_and_weights() -> None:
 # ------------------------------------------------------------------------- quaternion
 
 
-def test_quat_from_rows_is_quat_from_matrix_bit_for_bit() -> None:
-    rng = np.random.default_rng(4)
+def random_rotations(rng: np.random.Generator) -> list[np.ndarray]:
     rotations = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
                  np.diag([-1.0, -1.0, 1.0])]
     for _ in range(4000):
@@ -209,8 +128,20 @@ def test_quat_from_rows_is_quat_from_matrix_bit_for_bit() -> None:
         if rng.random() < 0.2:
             R = R + rng.normal(scale=1e-9, size=(3, 3))  # not quite orthonormal
         rotations.append(R)
-    for R in rotations:  # every branch: trace > 0 and each largest diagonal entry
-        assert same_bits(quat_from_rows(R.tolist()), quat_from_matrix(R)), R
+    return rotations
+
+
+def test_quaternion_is_the_kernels_bit_for_bit_and_pinocchios() -> None:
+    """Every branch (trace > 0, each largest diagonal entry): quat_from_matrix, the
+    kernel's quaternion and the general path's are the same bits, and equal to
+    Pinocchio's (Eigen's) to rounding."""
+    for R in random_rotations(np.random.default_rng(4)):
+        quat = quat_from_matrix(R)
+        assert same_bits(quat_from_rows(R.tolist()), quat), R
+        assert same_bits(quat_from_rotation(R), quat), R
+        x, y, z, w = pin.Quaternion(R).coeffs()
+        eigen = np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])
+        np.testing.assert_allclose(quat, eigen if eigen[0] >= 0 else -eigen, atol=5e-16)
 
 
 def test_orientation_error_floats_is_orientation_error_bit_for_bit() -> None:
@@ -277,33 +208,6 @@ def test_kinematics_never_aliases_an_earlier_result(mm: MobileManipulator) -> No
         assert same_bits(getattr(first, name), value)
 
 
-class ReferenceController(WeightedController):
-    """The controller with eq. 17 as written (every pseudo-inverse formed)."""
-
-    solve = WeightedController.solve_reference
-
-
-def short(scenario: Scenario, seconds: float) -> Scenario:
-    """The first ``seconds`` of a scenario, plus each later segment's first ``seconds``."""
-    segments = tuple(replace(seg, t_start=i * seconds) for i, seg in enumerate(scenario.segments))
-    return replace(scenario, segments=segments, duration=seconds * len(segments))
-
-
-@pytest.mark.parametrize("name", ["paper", "auto-reach", "limits"])
-def test_scenarios_run_bit_for_bit_as_with_the_reference_controller(name: str) -> None:
-    """Joint-limit fading, velocity limits, z*, eps policy: the whole step, not just eq. 17."""
-    scenario = short(SCENARIOS[name](), 0.4)
-    fast = run_scenario(scenario, dt=0.001, sim=Simulation())
-    sim = Simulation()
-    sim.controller = ReferenceController(sim.controller.gains, sim.controller.settings, sim.model)
-    ref = run_scenario(scenario, dt=0.001, sim=sim)
-    assert len(fast) == len(ref)
-    for a, b in zip(fast, ref, strict=True):
-        for f in dataclasses.fields(StepState):
-            x, y = getattr(a, f.name), getattr(b, f.name)
-            assert (x == y) if isinstance(x, str) else same_bits(x, y), (f.name, a.t)
-
-
 def test_step_states_do_not_alias_the_simulation() -> None:
     sim = Simulation()
     sim.reset()
@@ -328,29 +232,3 @@ def test_velocity_limits_scale_unchanged() -> None:
         worst = float(np.max(ratio))
         assert limits.scale(eta) == (1.0 if worst <= 1.0 else 1.0 / worst)
     assert limits.scale(np.full(N_INPUTS, np.nan)) == 0.0
-
-
-def test_tertiary_and_limits_compute_equals_reference_compute(mm: MobileManipulator) -> None:
-    """compute() with every option on, fast solve vs reference solve."""
-    settings = ControllerSettings(
-        joint_limits=JointLimits.from_model(mm), singularity=SingularityDamping(),
-        velocity_limits=VelocityLimits(v_x=0.2, omega=0.2, arm=(0.3,) * 8),
-        tertiary=TertiaryObjective(k_centre=0.5, k_manip=0.2),
-    )
-    fast = WeightedController(settings=settings, model=mm)
-    ref = ReferenceController(settings=settings, model=mm)
-    rng = np.random.default_rng(10)
-    lo, hi = mm.arm_lower, mm.arm_upper
-    for _ in range(150):
-        q = home_configuration()
-        q[3:] = np.where(rng.random(8) < 0.5, lo + rng.uniform(0, 0.25, 8),
-                         hi - rng.uniform(0, 0.25, 8))
-        kin = mm.kinematics(q)
-        target = kin.p_world_ee + rng.normal(size=3)
-        quat = rng.normal(size=4)
-        quat /= np.linalg.norm(quat)
-        eps = float(rng.uniform())
-        a = fast.compute(kin, target, quat, eps, q=q)
-        b = ref.compute(kin, target, quat, eps, q=q)
-        for f in dataclasses.fields(a):
-            assert same_bits(getattr(a, f.name), getattr(b, f.name)), f.name

@@ -61,7 +61,12 @@ def eq17_reference(
     return eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))
 
 
-def test_default_controller_is_eq17_bit_for_bit(mm: MobileManipulator) -> None:
+EQ17_ATOL = 1e-12
+"""The compiled kernel re-associates eq. 17 (no 10x10 projector, Cholesky instead of LU):
+it agrees with the numpy form to rounding, ~2e-14 at worst over 3000 random cases."""
+
+
+def test_default_controller_is_eq17(mm: MobileManipulator) -> None:
     rng = np.random.default_rng(11)
     plain = WeightedController()
     with_limits = Simulation(model=mm).controller  # default: joint limits on
@@ -70,16 +75,17 @@ def test_default_controller_is_eq17_bit_for_bit(mm: MobileManipulator) -> None:
             q, kin, target, quat = random_case(rng, mm)
             expected = eq17_reference(kin, target, quat, eps)
             out = plain.compute(kin, target, quat, eps)
-            np.testing.assert_array_equal(out.eta, expected)
+            np.testing.assert_allclose(out.eta, expected, rtol=0, atol=EQ17_ATOL)
             assert out.velocity_scale == 1.0 and out.z_star is None
-            np.testing.assert_array_equal(plain.compute(kin, target, quat, eps, q=q).eta,
-                                          expected)
+            np.testing.assert_allclose(plain.compute(kin, target, quat, eps, q=q).eta,
+                                       expected, rtol=0, atol=EQ17_ATOL)
             # far from every limit and singularity the simulation's default controller
             # (joint limits and singularity damping on) is eq. 17 too
             assert JointLimits().factors(q[3:], expected[2:]).min() == 1.0
             assert SingularityDamping().damping(kin.J_p, 1e-3) == 1e-3
-            np.testing.assert_array_equal(
-                with_limits.compute(kin, target, quat, eps, q=q).eta, expected
+            np.testing.assert_allclose(
+                with_limits.compute(kin, target, quat, eps, q=q).eta, expected,
+                rtol=0, atol=EQ17_ATOL,
             )
 
 
