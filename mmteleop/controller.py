@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -209,9 +210,11 @@ class ControllerSettings:
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """Result of one controller evaluation.
+class ControlOutput(NamedTuple):
+    """Result of one controller evaluation (an immutable value).
+
+    A named tuple rather than a frozen dataclass: it is built at every control step,
+    and a tuple is built in a third of the time (~0.9 against ~2.7 us, measured).
 
     Attributes:
         eta: Commanded inputs ``[v_x, omega, qdot_1 .. qdot_8]``, shape (10,).
@@ -221,6 +224,8 @@ class ControlOutput:
         activation: Activations used (diagonal of ``W^{-1}``): ``s(eps)`` times the
             joint-limit factors, shape (10,).
         q_world_ee: Current orientation of the operating end, wxyz, shape (4,).
+        p_world_ee: Position of the operating end the errors were computed at
+            (``x_r`` of eq. 18), world frame [m], shape (3,).
         velocity_scale: Factor in (0, 1] ``eta`` was scaled by to meet the velocity
             limits (1: not limited).
         z_star: The tertiary objective ``z*`` used, shape (10,), or None if disabled.
@@ -232,6 +237,7 @@ class ControlOutput:
     e_v: np.ndarray
     activation: np.ndarray
     q_world_ee: np.ndarray
+    p_world_ee: np.ndarray
     velocity_scale: float = 1.0
     z_star: np.ndarray | None = None
 
@@ -262,13 +268,14 @@ class WeightedController:
         self.settings = settings or ControllerSettings()
         self.model = model
         self._activation_cache: tuple[float, WeightParams, np.ndarray] | None = None
-        self._config_cache: tuple[float, bool, Gains, ControllerSettings, np.ndarray] | None = (
-            None
-        )
+        self._config_cache: (
+            tuple[float, bool, float, Gains, ControllerSettings, np.ndarray] | None
+        ) = None
         self.use_kernel = use_kernel
         """False: numpy only (:meth:`solve_reference`, eq. 17 as written), for comparison."""
         compiled = kernel.kernels()
         self._control_step = compiled.control_step
+        self._control_step_q = compiled.control_step_q
         self._solve = compiled.solve
 
     def activations(self, eps: float) -> np.ndarray:
@@ -286,25 +293,28 @@ class WeightedController:
         self._activation_cache = (eps, weights, s)
         return s
 
-    def packed_config(self, eps: float, with_q: bool = True) -> np.ndarray:
+    def packed_config(self, eps: float, with_q: bool = True, a: float = 0.0) -> np.ndarray:
         """Gains, dampings, ``s(eps)`` and limits packed for the kernel (``kernel.CFG_*``).
 
-        Cached while ``eps``, :attr:`gains` and :attr:`settings` stay the same objects
-        (they are frozen; changing them means assigning new ones). Read-only.
+        Cached while the arguments are equal and :attr:`gains` and :attr:`settings`
+        stay the same objects (they are frozen; changing them means assigning new
+        ones). Read-only.
 
         Args:
             eps: Weighting variable, already clamped to [0, 1].
             with_q: Whether the configuration will be given (needed for the
                 joint-limit check, which is otherwise off).
+            a: The platform offset of eq. 5 [m] (used by :meth:`compute_at`).
         """
         gains, settings = self.gains, self.settings
         cache = self._config_cache
         if (
-            cache is not None and cache[0] == eps and cache[1] is with_q
-            and cache[2] is gains and cache[3] is settings
+            cache is not None and cache[0] == eps and cache[1] is with_q and cache[2] == a
+            and cache[3] is gains and cache[4] is settings
         ):
-            return cache[4]
+            return cache[5]
         cfg = np.zeros(kernel.CFG_SIZE)
+        cfg[kernel.CFG_A] = a
         cfg[kernel.CFG_KP] = gains.kp
         cfg[kernel.CFG_KO] = gains.ko
         cfg[kernel.CFG_LAMBDA_P] = settings.damping_p
@@ -326,8 +336,49 @@ class WeightedController:
             )
         cfg[kernel.CFG_S:kernel.CFG_S + 10] = self.activations(eps)
         cfg.flags.writeable = False
-        self._config_cache = (eps, with_q, gains, settings, cfg)
+        self._config_cache = (eps, with_q, a, gains, settings, cfg)
         return cfg
+
+    def compute_at(
+        self,
+        model: MobileManipulator,
+        q: np.ndarray,
+        p_world_target: np.ndarray,
+        q_world_target: np.ndarray,
+        eps: float,
+    ) -> ControlOutput:
+        """:meth:`compute` at configuration ``q``, kinematics included: the fast path.
+
+        ``compute(model.kinematics(q), p_world_target, q_world_target, eps, q=q)`` to
+        rounding, in one kernel call on Pinocchio's outputs (no :class:`EEKinematics`
+        in between); :attr:`ControlOutput.p_world_ee` gives the position.
+
+        Args:
+            model: The robot model.
+            q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
+            p_world_target: Desired position ``x_rd`` [m], shape (3,).
+            q_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
+            eps: Weighting variable in [0, 1] (clamped).
+        """
+        eps = clamp_eps(eps)
+        q = _floats(q)
+        if self.use_kernel and not self.settings.tertiary.enabled:
+            T_world_ee, J_q = model.frame_jacobian(q)
+            try:
+                out = self._control_step_q(
+                    J_q, T_world_ee, q, _floats(p_world_target), _floats(q_world_target),
+                    self.packed_config(eps, True, model.a),
+                )
+            except TypeError:  # not float64 arrays
+                out = None
+            if out is not None and out[kernel.OUT_STATUS] == kernel.STATUS_OK:
+                return ControlOutput(
+                    eta=out[:10], e_p=out[10:13], e_r=float(out[16]), e_v=out[13:16],
+                    activation=self.activations(eps), q_world_ee=out[17:21],
+                    velocity_scale=float(out[21]), p_world_ee=out[23:26],
+                )
+        kin = model.kinematics(q)
+        return self._compute_general(kin, p_world_target, q_world_target, eps, q)
 
     def compute(
         self,
@@ -375,7 +426,7 @@ class WeightedController:
                 return ControlOutput(
                     eta=out[:10], e_p=out[10:13], e_r=float(out[16]), e_v=out[13:16],
                     activation=self.activations(eps), q_world_ee=out[17:21],
-                    velocity_scale=float(out[21]),
+                    velocity_scale=float(out[21]), p_world_ee=out[23:26],
                 )
         return self._compute_general(kin, p_world_target, q_world_target, eps, q)
 
@@ -434,7 +485,7 @@ class WeightedController:
                 eta = eta * scale
         return ControlOutput(
             eta=eta, e_p=e_p, e_r=e_r, e_v=e_v, activation=s, q_world_ee=q_world_ee,
-            velocity_scale=scale, z_star=z_star,
+            velocity_scale=scale, z_star=z_star, p_world_ee=kin.p_world_ee,
         )
 
     def tertiary_gradient(self, q: np.ndarray) -> np.ndarray:

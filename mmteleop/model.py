@@ -102,6 +102,21 @@ class MobileManipulator:
         T[3:, 2:] = np.eye(8)
         return T
 
+    def frame_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pinocchio's pose and Jacobian of the operating end, in ``qdot`` (not inputs).
+
+        Args:
+            q: Configuration ``[x, y, phi, q_1 .. q_8]``, float64, shape (11,).
+
+        Returns:
+            ``T_world_ee`` (4, 4), homogeneous, and the frame Jacobian ``J_q`` (6, 11),
+            ``LOCAL_WORLD_ALIGNED`` (linear rows first, then angular): both fresh.
+        """
+        model, data, frame = self.model, self.data, self.ee_frame_id
+        pin.computeJointJacobians(model, data, q)
+        T_world_ee = pin.updateFramePlacement(model, data, frame).homogeneous  # a copy
+        return T_world_ee, pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
+
     def kinematics(self, q: np.ndarray) -> EEKinematics:
         """Pose and input-space Jacobians of the operating end.
 
@@ -113,10 +128,7 @@ class MobileManipulator:
         Args:
             q: Configuration ``[x, y, phi, q_1 .. q_8]``, float64, shape (11,).
         """
-        model, data, frame = self.model, self.data, self.ee_frame_id
-        pin.computeJointJacobians(model, data, q)
-        T_world_ee = pin.updateFramePlacement(model, data, frame).homogeneous  # a copy (4, 4)
-        J_q = pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
+        T_world_ee, J_q = self.frame_jacobian(q)
         # the platform's generalised velocities (xdot, ydot, phidot) through S (eq. 5)
         J = self._map_inputs(J_q, float(q[2]), self.a)
         return EEKinematics(

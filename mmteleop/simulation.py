@@ -26,6 +26,7 @@ from mmteleop.controller import (
     SingularityDamping,
     WeightedController,
 )
+from mmteleop.kernel import kernels
 from mmteleop.limits import JointLimits, VelocityLimits
 from mmteleop.model import N_Q, MobileManipulator
 from mmteleop.policies import EpsPolicy, PolicyContext
@@ -152,6 +153,8 @@ class Simulation:
     ) -> None:
         self.model = model or MobileManipulator()
         self.joint_limits = JointLimits.from_model(self.model)
+        self._advance = kernels().advance
+        self._advance_cache: tuple[JointLimits, float, np.ndarray] | None = None
         if controller is None:
             controller = WeightedController(
                 settings=ControllerSettings(
@@ -234,54 +237,66 @@ class Simulation:
         Returns:
             The state at the start of the step together with the inputs applied.
         """
-        kin = self.model.kinematics(self.q)
         p_target = np.asarray(command.p_world_target, dtype=float)
         if self.eps_policy is not None:
+            kin = self.model.kinematics(self.q)
             context = PolicyContext(
                 q=self.q.copy(), p_world_target=p_target, kin=kin,
                 eps_command=clamp_eps(command.eps),
             )
             eps = clamp_eps(self.eps_policy.update(self.t, dt, context))
             eps_source = self.eps_policy.name
-        else:
+            self.eps = eps
+            out = self.controller.compute(kin, p_target, command.q_world_target, eps, q=self.q)
+        else:  # the fast path: kinematics and controller in one kernel call
             eps = clamp_eps(command.eps)
             eps_source = command.eps_source
-        self.eps = eps
-        out = self.controller.compute(
-            kin, command.p_world_target, command.q_world_target, eps, q=self.q
-        )
+            self.eps = eps
+            out = self.controller.compute_at(
+                self.model, self.q, p_target, command.q_world_target, eps
+            )
         eta = out.eta
-        limits = self.joint_limits
-        if not limits.step_within(self.q[3:], eta[2:], dt):
-            # last resort: stop at the limit
-            eta = np.concatenate([eta[:2], limits.clip_velocity(self.q[3:], eta[2:], dt)])
         v_y = float(command.v_y)
         if self.slip is not None:
             v_y += self.slip.sample(dt)
+        # clip the arm at its limits as a last resort (stop at the limit), integrate
+        # eq. 4, and copy q, in one kernel call: a fresh array, so the state below
+        # shares nothing that changes later (the command's arrays are the caller's and
+        # the controller's outputs are fresh every step)
+        moved = self._advance(self.q, eta, v_y, dt, self._advance_limits())
         v_x, omega = eta[:2].tolist()
-        # Copies of everything that changes later (self.q, eta's buffer); the command's
-        # arrays are the caller's and the controller's outputs are fresh every step.
         state = StepState(
             t=self.t,
             eps=eps,
             p_world_target=p_target,
             q_world_target=np.asarray(command.q_world_target, dtype=float),
-            p_world_ee=kin.p_world_ee,
+            p_world_ee=out.p_world_ee,
             q_world_ee=out.q_world_ee,
             e_p=out.e_p,
             e_o=out.e_v,
-            base=self.q[:3].copy(),
+            base=moved[11:14],
             v_x=v_x,
             omega=omega,
             v_y=v_y,
-            q=self.q[3:].copy(),
-            dq=eta[2:].copy(),
+            q=moved[14:22],
+            dq=moved[22:30],
             velocity_scale=float(out.velocity_scale),
             eps_source=eps_source,
         )
-        self.q = self.model.integrate(self.q, eta, v_y, dt)
+        self.q = moved[:11]
         self.t += dt
         return state
+
+    def _advance_limits(self) -> np.ndarray:
+        """``[a, lower, upper]`` of :attr:`joint_limits` for ``kernel.advance``, cached."""
+        cache = self._advance_cache
+        if cache is not None and cache[0] is self.joint_limits and cache[1] == self.model.a:
+            return cache[2]
+        limits = np.concatenate([[self.model.a], self.joint_limits.lower,
+                                 self.joint_limits.upper])
+        limits.flags.writeable = False
+        self._advance_cache = (self.joint_limits, self.model.a, limits)
+        return limits
 
     def metadata(self) -> dict[str, Any]:
         """Everything needed to interpret a recording of this simulation."""

@@ -285,12 +285,12 @@ def test_compute_with_every_option_matches_the_reference(mm: MobileManipulator) 
             eps = float(rng.uniform())
             a = fast.compute(kin, target, quat, eps, q=q)
             b = ref.compute(kin, target, quat, eps, q=q)
-            for f in dataclasses.fields(a):
-                x, y = getattr(a, f.name), getattr(b, f.name)
+            for name in a._fields:
+                x, y = getattr(a, name), getattr(b, name)
                 if x is None:
                     assert y is None
                     continue
-                np.testing.assert_allclose(x, y, rtol=0, atol=ATOL, err_msg=f.name)
+                np.testing.assert_allclose(x, y, rtol=0, atol=ATOL, err_msg=name)
 
 
 def short(scenario: Scenario, seconds: float) -> Scenario:
@@ -331,3 +331,35 @@ def test_packed_config_is_cached_and_follows_changes(mm: MobileManipulator) -> N
     ctrl.gains = Gains(kp=3.0)
     assert ctrl.packed_config(0.4)[kernel.CFG_KP] == 3.0
     assert ctrl.packed_config(0.4, with_q=False)[kernel.CFG_MARGIN] < 0.0
+
+
+def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulator) -> None:
+    """The simulation's clip + integration kernel against JointLimits and integrate."""
+    sim = Simulation(model=mm)
+    limits = sim.joint_limits
+    lo, hi = limits.lower_array, limits.upper_array
+    advance = kernel.kernels().advance
+    packed_limits = sim._advance_limits()
+    rng = np.random.default_rng(11)
+    clipped = 0
+    for i in range(5000):
+        q = np.concatenate([rng.uniform(-5, 5, 3), rng.uniform(lo - 0.05, hi + 0.05)])
+        if i % 3 == 0:  # exactly at (or an ulp around) a limit
+            q[3:] = np.where(rng.random(8) < 0.5, lo, hi) + rng.choice([0.0, 1e-9, -1e-9], 8)
+        eta = rng.normal(size=N_INPUTS) * rng.choice([0.01, 1.0, 100.0])
+        if i % 50 == 0:
+            eta[rng.integers(N_INPUTS)] = math.nan
+        if i % 7 == 0:
+            eta[2 + rng.integers(8)] = -0.0
+        dt = float(rng.choice([1e-3, 0.01, 0.1]))
+        v_y = float(rng.normal())
+        expected_eta = eta
+        if not limits.step_within(q[3:], eta[2:], dt):
+            clipped += 1
+            expected_eta = np.concatenate([eta[:2], limits.clip_velocity(q[3:], eta[2:], dt)])
+        got = advance(q, eta, v_y, dt, packed_limits)
+        assert got[:11].tobytes() == mm.integrate(q, expected_eta, v_y, dt).tobytes()
+        assert got[11:22].tobytes() == q.tobytes()
+        assert got[22:].tobytes() == expected_eta[2:].tobytes()
+    assert clipped > 1000
+    assert np.all(np.isnan(advance(q[:5], eta, 0.0, 0.001, packed_limits)))
