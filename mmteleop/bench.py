@@ -186,6 +186,7 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
     """
     import pinocchio as pin
 
+    from mmteleop.controller import WeightedController
     from mmteleop.simulation import Simulation
 
     cmd = _bench_command()
@@ -212,8 +213,17 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
     def controller_only() -> Callable[[], object]:
         return lambda: controller.compute(kin0, p_t, q_t, eps, q=q)
 
-    def controller_step() -> Callable[[], object]:
+    def controller_step_parts() -> Callable[[], object]:
         return lambda: controller.compute(model.kinematics(q), p_t, q_t, eps, q=q)
+
+    def controller_step() -> Callable[[], object]:
+        return lambda: controller.compute_at(model, q, p_t, q_t, eps)
+
+    numpy_controller = WeightedController(controller.gains, controller.settings, model,
+                                          use_kernel=False)
+
+    def controller_numpy() -> Callable[[], object]:
+        return lambda: numpy_controller.compute(model.kinematics(q), p_t, q_t, eps, q=q)
 
     sim_plain = Simulation()
     sim_rec = Simulation()
@@ -231,6 +241,8 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
         "floor": floor,
         "kinematics": kinematics,
         "controller": controller_only,
+        "controller_step_parts": controller_step_parts,
+        "controller_numpy": controller_numpy,
         "controller_step": controller_step,
         "loop_step": loop_step,
         "loop_step_recording": loop_step_recording,
@@ -240,8 +252,10 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
 MICRO_LABELS = {
     "floor": "floor: pin Jacobians + frame placement + frame Jacobian",
     "kinematics": "  model.kinematics (floor + S mapping + EEKinematics)",
-    "controller": "  controller.compute alone (eq. 17)",
-    "controller_step": "controller step: kinematics + compute",
+    "controller": "  controller.compute alone (eq. 17, kernel)",
+    "controller_step_parts": "  model.kinematics + controller.compute",
+    "controller_numpy": "  the same on the numpy reference (use_kernel=False)",
+    "controller_step": "controller step: controller.compute_at (one kernel call)",
     "loop_step": "loop step: Simulation.step",
     "loop_step_recording": "loop step + Recorder.write",
 }
