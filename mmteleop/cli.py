@@ -277,15 +277,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    import logging
+
     from mmteleop.params import ParamsError
     from mmteleop.recording import RecordingError
 
     if args.command in ("serve", "replay"):  # the loop's statistics, faults, wrong tokens
-        import logging
-
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: "
                             "%(message)s", datefmt="%H:%M:%S")
         logging.getLogger("websockets").setLevel(logging.WARNING)  # one line per connection
+    else:  # warnings, and the notice of a first-run kernel compile (~10 s of silence)
+        logging.basicConfig(level=logging.WARNING, format="mmteleop: %(message)s")
+        logging.getLogger("mmteleop.kernel").setLevel(logging.INFO)
     try:
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:

@@ -726,6 +726,12 @@ _compile_lock = threading.Lock()
 def _compile() -> Kernels:
     t0 = time.perf_counter()
     logger.debug("loading the compiled controller kernel")
+    # a cache hit takes well under a second; say what is going on if it is a compile
+    notice = threading.Timer(1.0, logger.info, args=(
+        "compiling the controller kernel (first run after an install or a change, ~10 s)",
+    ))
+    notice.daemon = True
+    notice.start()
     sig_step = _A1(_R2, _R2, _R2, _R1, _R1, _R1, _R1, _R1)
     compiled = Kernels(
         control_step=njit(sig_step, cache=True, nogil=True)(_control_step),
@@ -737,6 +743,7 @@ def _compile() -> Kernels:
         advance=njit(_A1(_R1, _R1, _F8, _F8, _R1), cache=True, nogil=True)(_advance),
         seconds=time.perf_counter() - t0,
     )
+    notice.cancel()
     if compiled.seconds > 1.0:
         logger.info(
             "compiled the controller kernel in %.1f s (cached for later runs)", compiled.seconds
