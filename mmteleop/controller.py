@@ -158,6 +158,8 @@ _ZEROS10.flags.writeable = False
 _NO_Q = np.zeros(11)
 _NO_Q.flags.writeable = False
 _FLOAT64 = np.dtype(np.float64)
+_OUT_STATUS = kernel.OUT_STATUS
+_STATUS_OK = kernel.STATUS_OK
 
 
 def _floats(x: object) -> np.ndarray:
@@ -360,7 +362,9 @@ class WeightedController:
             q_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
             eps: Weighting variable in [0, 1] (clamped).
         """
-        eps = clamp_eps(eps)
+        eps = float(eps)
+        if not 0.0 <= eps <= 1.0:  # (the fast path does not call clamp_eps: 0.3 us)
+            eps = clamp_eps(eps)
         q = _floats(q)
         if self.use_kernel and not self.settings.tertiary.enabled:
             T_world_ee, J_q = model.frame_jacobian(q)
@@ -371,11 +375,11 @@ class WeightedController:
                 )
             except TypeError:  # not float64 arrays
                 out = None
-            if out is not None and out[kernel.OUT_STATUS] == kernel.STATUS_OK:
+            if out is not None and out[_OUT_STATUS] == _STATUS_OK:
+                # positional: the fields' order (faster than keywords)
                 return ControlOutput(
-                    eta=out[:10], e_p=out[10:13], e_r=float(out[16]), e_v=out[13:16],
-                    activation=self.activations(eps), q_world_ee=out[17:21],
-                    velocity_scale=float(out[21]), p_world_ee=out[23:26],
+                    out[:10], out[10:13], float(out[16]), out[13:16], self.activations(eps),
+                    out[17:21], out[23:26], float(out[21]),
                 )
         kin = model.kinematics(q)
         return self._compute_general(kin, p_world_target, q_world_target, eps, q)
