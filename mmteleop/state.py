@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from itertools import repeat
 from operator import attrgetter
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
+import orjson
 
 SCHEMA_NAME = "mmteleop.State"
 """MCAP schema name of :class:`StepState` messages."""
@@ -36,46 +37,40 @@ _OPTIONAL_STRING_FIELDS: dict[str, str] = {"eps_source": "manual"}
 """Strings added after the first recordings: defaulted when a message lacks them."""
 
 
-_JSON_TEMPLATE = (
-    "{"
-    + ",".join(
-        [f'"{name}":%r' for name in _SCALAR_FIELDS]
-        + [f'"{name}":[' + ",".join(["%r"] * n) + "]" for name, n in _VECTOR_FIELDS.items()]
-        + [f'"{name}":%r' for name in _OPTIONAL_SCALAR_FIELDS]
-        + [f'"{name}":%s' for name in _OPTIONAL_STRING_FIELDS]
-    )
-    + "}"
-)
-"""The compact JSON text of :meth:`StepState.to_json_dict` with a ``%r`` per float (JSON
-writes a finite float as its ``repr``) and a ``%s`` per (JSON-encoded) string."""
-_JSON_VECTOR_SHAPES = tuple((n,) for n in _VECTOR_FIELDS.values())
-
-
-def _fields_getter(names: Iterable[str]) -> Callable[[Any], tuple[Any, ...]]:
-    """``obj -> tuple(getattr(obj, name) for name in names)`` in one C call."""
-    fields = tuple(names)
-    get = attrgetter(*fields)
-    if len(fields) == 1:  # attrgetter of one name returns the value itself
-        return lambda obj: (get(obj),)
-    return cast(Callable[[Any], tuple[Any, ...]], get)
-
-
-_get_scalars = _fields_getter(_SCALAR_FIELDS)
-_get_vectors = _fields_getter(_VECTOR_FIELDS)
-_get_optional_scalars = _fields_getter(_OPTIONAL_SCALAR_FIELDS)
-_get_optional_strings = _fields_getter(_OPTIONAL_STRING_FIELDS)
+_NUMBER_FIELDS = (*_SCALAR_FIELDS, *_OPTIONAL_SCALAR_FIELDS)
+"""The scalar fields, in the order of :meth:`StepState.to_json_dict` (``velocity_scale``
+last): the columns of the batch encoder's scalar matrix."""
+_get_numbers = attrgetter(*_NUMBER_FIELDS)
+_VECTOR_GETTERS = tuple((attrgetter(name), n) for name, n in _VECTOR_FIELDS.items())
+_STRING_GETTERS = tuple(attrgetter(name) for name in _OPTIONAL_STRING_FIELDS)
 _FLOAT64 = np.dtype(np.float64)
-_json_strings: dict[str, str] = {}
-"""JSON encodings of the few distinct ``eps_source`` values seen (a small cache)."""
+_ORJSON_NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 
-def _json_string(text: str) -> str:
-    out = _json_strings.get(text)
-    if out is None:
-        out = json.dumps(text)
-        if len(_json_strings) < 64:
-            _json_strings[text] = out
-    return out
+def _json_prefixes() -> tuple[tuple[bytes, ...], bytes]:
+    """The JSON text before each field's value and after the last one.
+
+    In the order of :meth:`StepState.to_json_dict`: ``b'{"t":'``, ``b',"eps":'``, ...,
+    ``b',"p_world_target":['``, ``b'],"q_world_target":['``, ..., ``b',"eps_source":'``;
+    then ``b"}"``.
+    """
+    kinds = (
+        [(name, "number") for name in _SCALAR_FIELDS]
+        + [(name, "vector") for name in _VECTOR_FIELDS]
+        + [(name, "number") for name in _OPTIONAL_SCALAR_FIELDS]
+        + [(name, "string") for name in _OPTIONAL_STRING_FIELDS]
+    )
+    prefixes = []
+    previous = ""
+    for i, (name, kind) in enumerate(kinds):
+        text = "{" if i == 0 else ("]," if previous == "vector" else ",")
+        text += json.dumps(name) + ":" + ("[" if kind == "vector" else "")
+        prefixes.append(text.encode())
+        previous = kind
+    return tuple(prefixes), ("]}" if previous == "vector" else "}").encode()
+
+
+_JSON_PREFIXES, _JSON_END = _json_prefixes()
 
 
 def _vec(n: int) -> Any:
@@ -139,28 +134,11 @@ class StepState:
         return out
 
     def to_json_bytes(self) -> bytes:
-        """``json.dumps(self.to_json_dict(), separators=(",", ":")).encode()``, faster.
+        """``json.dumps(self.to_json_dict(), separators=(",", ":")).encode()``.
 
-        The recorder's encoding. The same bytes, from a preformatted template
-        (:data:`_JSON_TEMPLATE`: a finite float's JSON text is its ``repr``) filled with
-        the fields' ``tolist()``: 17 instead of 26 us per state (the 45 ``repr`` calls,
-        ~13 us, are the same in both; the dictionary and its lists are saved). Falls
-        back to ``json.dumps`` of :meth:`to_json_dict` for anything the template does not
-        cover: a non-finite value (``NaN``, ``Infinity``), a vector that is not a float64
-        array of its length, or a subclass that overrides :meth:`to_json_dict`.
+        The reference encoding of one state; the recorder encodes many at once with
+        :func:`encode_json_batch` (the same values, faster).
         """
-        if type(self).to_json_dict is StepState.to_json_dict and isinstance(self.eps_source, str):
-            values = [float(v) for v in _get_scalars(self)]
-            for v, shape in zip(_get_vectors(self), _JSON_VECTOR_SHAPES):
-                if type(v) is not np.ndarray or v.dtype is not _FLOAT64 or v.shape != shape:
-                    break
-                values += v.tolist()
-            else:
-                values += [float(v) for v in _get_optional_scalars(self)]
-                # a sum of finite floats is finite unless it overflows (then: the slow path)
-                if math.isfinite(sum(values)):
-                    strings = [_json_string(s) for s in _get_optional_strings(self)]
-                    return (_JSON_TEMPLATE % (*values, *strings)).encode()
         return json.dumps(self.to_json_dict(), separators=(",", ":")).encode()
 
     @classmethod
@@ -192,6 +170,105 @@ class StepState:
         except (TypeError, ValueError) as exc:
             raise ValueError(f"bad state message: {exc}") from None
         return cls(**kwargs)
+
+
+class _NotFast(Exception):
+    """A batch holds something the fast encoder does not take (odd types or shapes)."""
+
+
+def _json_numbers(values: np.ndarray) -> bytes:
+    """orjson's JSON array of a C-contiguous float64 array (NaN and infinities as ``null``)."""
+    return orjson.dumps(values, option=_ORJSON_NUMPY)
+
+
+def _encode_fast(states: Sequence[StepState]) -> list[bytes]:
+    """:func:`encode_json_batch` field by field, in a few calls per batch.
+
+    Raises:
+        _NotFast: a state is of a class that overrides ``to_json_dict``, or a field's
+            values do not stack into a float64 array of the field's shape, or a string
+            field is not a ``str``.
+    """
+    n = len(states)
+    for cls in set(map(type, states)):
+        if getattr(cls, "to_json_dict", None) is not StepState.to_json_dict:
+            raise _NotFast
+    try:
+        # float64 arrays: numpy converts each value as float() does (a float32, int or
+        # bool exactly as to_json_dict's float(v)); anything else (str, object, ragged
+        # shapes) gives another dtype or shape, or raises.
+        numbers = np.array(list(map(_get_numbers, states)))
+        vectors = [np.array(list(map(get, states))) for get, _ in _VECTOR_GETTERS]
+    except (TypeError, ValueError, OverflowError):
+        raise _NotFast from None
+    if numbers.dtype != _FLOAT64 or numbers.shape != (n, len(_NUMBER_FIELDS)):
+        raise _NotFast
+    for values, (_, size) in zip(vectors, _VECTOR_GETTERS):
+        if values.dtype != _FLOAT64 or values.shape != (n, size):
+            raise _NotFast
+    strings = [list(map(get, states)) for get in _STRING_GETTERS]
+    if any(set(map(type, texts)) != {str} for texts in strings):
+        raise _NotFast
+    # One orjson call per field: "[a,b,...]" for a scalar column, "[[a,b],[c,d],...]" for
+    # a vector field; cut into one text per state.
+    number_json = [_json_numbers(column) for column in np.ascontiguousarray(numbers.T)]
+    vector_json = [_json_numbers(values) for values in vectors]
+    # a finite float's text has no "n" (digits, "-", "+", ".", "e"): memchr for "null"
+    non_finite = any(b"n" in text for text in (*number_json, *vector_json))
+    number_texts = [text[1:-1].split(b",") for text in number_json]
+    vector_texts = [text[2:-2].split(b"],[") for text in vector_json]
+    string_texts = []
+    for texts in strings:
+        encoded = {text: json.dumps(text).encode() for text in set(texts)}
+        string_texts.append(list(map(encoded.__getitem__, texts)))
+    n_scalars = len(_SCALAR_FIELDS)
+    fields = [*number_texts[:n_scalars], *vector_texts, *number_texts[n_scalars:], *string_texts]
+    columns: list[Iterable[bytes]] = []
+    for prefix, pieces in zip(_JSON_PREFIXES, fields, strict=True):
+        columns += (repeat(prefix, n), pieces)
+    columns.append(repeat(_JSON_END, n))
+    messages = list(map(b"".join, zip(*columns)))
+    if non_finite:  # orjson wrote a NaN or an infinity as null: json.dumps those states
+        finite = np.isfinite(numbers).all(axis=1)
+        for values in vectors:
+            finite &= np.isfinite(values).all(axis=1)
+        for i in np.flatnonzero(~finite).tolist():
+            messages[i] = states[i].to_json_bytes()
+    return messages
+
+
+def encode_json_batch(states: Sequence[StepState]) -> list[bytes]:
+    """The JSON message of each state: what the recorder writes, for many states at once.
+
+    Each message is a compact JSON object that ``json.loads`` turns into exactly
+    :meth:`StepState.to_json_dict` (every float bit for bit: a finite float is written
+    as its shortest text that reads back to the same double, by ``orjson``; ``NaN`` and
+    ``+-Infinity`` as ``json.dumps`` writes them), with the keys in the same order. The
+    bytes are those of :meth:`StepState.to_json_bytes` except for the spelling of some
+    numbers (``1e-07`` there is ``1e-7`` here).
+
+    A batch of states of the simulation (float64 arrays of the right lengths, float
+    scalars, a ``str`` source) costs ~4 us per state here, against ~25 us per
+    :meth:`StepState.to_json_bytes` (formatting a float with ``repr`` alone takes
+    ~0.45 us, and a state has 45): the values are stacked into one float64 array per
+    field and formatted by ``orjson`` in one call per field, and the messages are
+    assembled from the pieces without a Python loop per state. A batch holding anything
+    else (a subclass overriding ``to_json_dict``, a vector of another length or a
+    non-numeric value, a non-string ``eps_source``) is encoded state by state with
+    :meth:`StepState.to_json_bytes`; so is every state with a non-finite value.
+
+    Args:
+        states: The states, in any order.
+
+    Returns:
+        One message per state, in the same order.
+    """
+    if not states:
+        return []
+    try:
+        return _encode_fast(states)
+    except _NotFast:
+        return [state.to_json_bytes() for state in states]
 
 
 def state_json_schema() -> dict[str, Any]:

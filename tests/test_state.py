@@ -9,9 +9,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mmteleop.recording import Recorder, read_recording
-from mmteleop.state import StepState
+from mmteleop.state import StepState, encode_json_batch, state_json_schema
 
 
 def same_bits(a: object, b: object) -> bool:
@@ -52,22 +53,180 @@ def random_state(rng: np.random.Generator, special: bool) -> StepState:
     return StepState(**kwargs)  # type: ignore[arg-type]
 
 
-def test_json_bytes_are_json_dumps_bytes() -> None:
-    rng = np.random.default_rng(7)
-    for i in range(3000):
-        state = random_state(rng, special=i % 2 == 0)
+def assert_decodes_like_reference(message: bytes, state: StepState) -> None:
+    """``message`` reads back (json.loads) to the same keys, in order, and the same values,
+    floats bit for bit, as the reference encoding of ``state``."""
+    got, want = json.loads(message), json.loads(reference_json(state))
+    assert list(got) == list(want)
+    for key, value in want.items():
+        if isinstance(value, str):
+            assert got[key] == value, key
+        else:
+            assert same_bits(got[key], value), (key, got[key], value)
+
+
+def test_to_json_bytes_is_the_reference() -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        state = random_state(rng, special=True)
         assert state.to_json_bytes() == reference_json(state)
-    # non-finite values, numpy scalars, lists, other dtypes: the generic path, same bytes
+
+
+@pytest.mark.parametrize("size", [1, 2, 7, 256, 300])
+def test_batch_messages_read_back_like_the_reference(size: int) -> None:
+    rng = np.random.default_rng(size)
+    states = [random_state(rng, special=i % 2 == 0) for i in range(size)]
+    messages = encode_json_batch(states)
+    assert len(messages) == size
+    for message, state in zip(messages, states, strict=True):
+        assert_decodes_like_reference(message, state)
+        assert message.startswith(b'{"t":') and b" " not in message.replace(b"\\u20ac", b"")
+
+
+def test_batch_of_nothing() -> None:
+    assert encode_json_batch([]) == []
+
+
+def test_batch_floats_are_exact_for_any_bit_pattern() -> None:
+    """Every finite double (random bit patterns, subnormals, extremes) reads back exactly."""
+    rng = np.random.default_rng(9)
+    values = rng.integers(0, 2**64, size=45 * 4000, dtype=np.uint64).view(np.float64)
+    values = values[np.isfinite(values)]
+    values = np.concatenate([np.array(SPECIAL * 3), values])[: 45 * 2000].reshape(2000, 45)
+    names = [f.name for f in dataclasses.fields(StepState)]
+    states = []
+    for row in values:
+        kwargs: dict[str, object] = {}
+        k = 0
+        for name in names:
+            default = getattr(StepState(), name)
+            if isinstance(default, np.ndarray):
+                kwargs[name] = row[k : k + default.size].copy()
+                k += default.size
+            elif isinstance(default, float):
+                kwargs[name] = float(row[k])
+                k += 1
+        assert k == 45
+        states.append(StepState(**kwargs))  # type: ignore[arg-type]
+    for message, state in zip(encode_json_batch(states), states, strict=True):
+        assert_decodes_like_reference(message, state)
+
+
+def test_batch_non_finite_values_are_written_as_json_dumps_does() -> None:
+    rng = np.random.default_rng(10)
+    states = [random_state(rng, special=False) for _ in range(40)]
+    states[3] = replace(states[3], t=math.nan)
+    states[10] = replace(states[10], v_x=math.inf, q=np.array([-math.inf] + [0.0] * 7))
+    states[39] = replace(states[39], dq=np.array([math.nan] * 8))
+    messages = encode_json_batch(states)
+    for i in (3, 10, 39):
+        assert messages[i] == reference_json(states[i])  # NaN, Infinity, -Infinity literals
+    for message, state in zip(messages, states, strict=True):
+        assert_decodes_like_reference(message, state)
+
+
+def test_batch_odd_values_read_back_like_the_reference() -> None:
+    """Numpy scalars, other dtypes, lists, strided views, wrong lengths, odd sources: alone
+    and mixed into a batch of ordinary states, each reads back as the reference does."""
+    rng = np.random.default_rng(11)
     base = random_state(rng, special=False)
     odd = [
-        replace(base, t=math.nan), replace(base, v_x=math.inf), replace(base, omega=-math.inf),
-        replace(base, q=np.array([math.nan] * 8)), replace(base, e_p=np.array([1e308, 1e308, 0.0])),
-        replace(base, eps=np.float64(0.25)), replace(base, dq=list(range(8))),  # type: ignore[arg-type]
-        replace(base, q=np.arange(8)), replace(base, base=np.zeros(3, dtype=np.float32)),
-        replace(base, e_o=np.zeros(4)),
+        replace(base, eps=np.float64(0.25)), replace(base, v_y=np.float32(0.1)),
+        replace(base, omega=3), replace(base, v_x=True),  # type: ignore[arg-type]
+        replace(base, dq=list(range(8))), replace(base, q=np.arange(8)),  # type: ignore[arg-type]
+        replace(base, base=np.array([0.1, 0.2, 0.3], dtype=np.float32)),
+        replace(base, p_world_ee=np.arange(12.0)[::4]),  # a strided view
+        replace(base, e_p=np.arange(6.0).reshape(3, 2)[:, 1]),
+        replace(base, e_o=np.zeros(4)), replace(base, q=np.zeros(7)),  # wrong lengths
+        replace(base, eps_source=None), replace(base, eps_source=["reach"]),  # type: ignore[arg-type]
+        replace(base, eps_source="\u00e9\u20ac\n\"'"), replace(base, t=2**70),  # type: ignore[arg-type]
     ]
     for state in odd:
-        assert state.to_json_bytes() == reference_json(state)
+        (message,) = encode_json_batch([state])
+        assert_decodes_like_reference(message, state)
+    ordinary = [random_state(rng, special=True) for _ in range(60)]
+    unencodable = replace(base, q_world_ee=np.zeros((4, 1)))  # the reference raises: so do we
+    with pytest.raises(TypeError):
+        reference_json(unencodable)
+    with pytest.raises(TypeError):
+        encode_json_batch([*ordinary, unencodable])
+    for state in odd:
+        batch = [*ordinary[:30], state, *ordinary[30:]]
+        for message, s in zip(encode_json_batch(batch), batch, strict=True):
+            assert_decodes_like_reference(message, s)
+
+
+def test_batch_of_ordinary_states_needs_no_per_state_encoding(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """States as the simulation makes them take the batch path: the per-state reference
+    encoding is only called for the states with a non-finite value."""
+    rng = np.random.default_rng(12)
+    states = [random_state(rng, special=True) for _ in range(100)]
+    states[42] = replace(states[42], e_o=np.array([0.0, math.nan, 0.0]))
+    expected = [reference_json(s) for s in states]
+    calls: list[float] = []
+    original = StepState.to_json_bytes
+
+    def spy(self: StepState) -> bytes:
+        calls.append(self.t)
+        return original(self)
+
+    monkeypatch.setattr(StepState, "to_json_bytes", spy)
+    messages = encode_json_batch(states)
+    assert calls == [states[42].t]
+    assert messages[42] == expected[42]
+
+
+def test_subclass_overriding_to_json_dict_is_encoded_through_it() -> None:
+    @dataclasses.dataclass(frozen=True)
+    class Tagged(StepState):
+        def to_json_dict(self) -> dict[str, object]:
+            return {**super().to_json_dict(), "eps_source": "tagged"}
+
+    rng = np.random.default_rng(13)
+    states = [random_state(rng, special=False) for _ in range(5)]
+    fields = {f.name: getattr(states[2], f.name) for f in dataclasses.fields(StepState)}
+    states[2] = Tagged(**fields)
+    messages = encode_json_batch(states)
+    assert json.loads(messages[2])["eps_source"] == "tagged"
+    assert json.loads(messages[1])["eps_source"] == states[1].eps_source
+
+
+def _validate(value: object, schema: dict[str, object], where: str = "$") -> None:
+    """A validator for the JSON-Schema keywords state_json_schema uses (and no others)."""
+    known = {"$schema", "title", "type", "properties", "required", "items", "minItems", "maxItems"}
+    assert set(schema) <= known, set(schema) - known
+    kind = schema.get("type")
+    if kind == "object":
+        assert isinstance(value, dict), where
+        for key in schema.get("required", []):  # type: ignore[attr-defined]
+            assert key in value, f"{where}: missing {key}"
+        for key, sub in schema.get("properties", {}).items():  # type: ignore[attr-defined]
+            if key in value:
+                _validate(value[key], sub, f"{where}.{key}")
+    elif kind == "array":
+        assert isinstance(value, list), where
+        assert schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", 10**9), where  # type: ignore[operator]
+        for i, item in enumerate(value):
+            _validate(item, schema["items"], f"{where}[{i}]")  # type: ignore[arg-type]
+    elif kind == "number":
+        assert isinstance(value, (int, float)) and not isinstance(value, bool), where
+        assert math.isfinite(value), where
+    elif kind == "string":
+        assert isinstance(value, str), where
+    else:
+        raise AssertionError(f"{where}: unknown type {kind!r}")
+
+
+def test_batch_messages_are_valid_per_the_schema() -> None:
+    rng = np.random.default_rng(14)
+    states = [random_state(rng, special=True) for _ in range(200)]
+    schema = state_json_schema()
+    for message in encode_json_batch(states):
+        data = json.loads(message)
+        _validate(data, schema)
+        assert set(data) == set(schema["properties"])  # no other keys either
 
 
 def test_json_round_trip_is_exact_through_a_recording(tmp_path: Path) -> None:
