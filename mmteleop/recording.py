@@ -21,22 +21,49 @@ import json
 import math
 import os
 import queue
+import struct
 import threading
 import time
 import weakref
-from collections.abc import Mapping
+import zlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from itertools import chain, repeat
+from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, cast
+from typing import IO, Any
 
 import numpy as np
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
 
 from mmteleop._version import __version__
-from mmteleop.state import SCHEMA_NAME, SCHEMA_VERSION, STATE_TOPIC, StepState, state_json_schema
+from mmteleop.state import (
+    SCHEMA_NAME,
+    SCHEMA_VERSION,
+    STATE_TOPIC,
+    StepState,
+    encode_json_batch,
+    state_json_schema,
+)
 
 METADATA_NAME = "mmteleop"
 """Name of the MCAP metadata record that marks a file as an mmteleop recording."""
@@ -45,6 +72,18 @@ _MAGIC = b"\x89MCAP0\r\n"
 """The 8 bytes an MCAP file starts (and ends) with."""
 _BATCH_PERIOD = 0.02
 """Longest time [s] a written state waits in the queue before the writer thread encodes it."""
+_BATCH_MAX = 256
+"""Most states the writer thread encodes and packs together (:func:`encode_json_batch`)."""
+CHUNK_SIZE = 1 << 20
+"""Uncompressed size [bytes] of messages above which a chunk is finished (as ``mcap``'s
+``Writer``); a flush finishes the chunk in progress whatever its size."""
+ZSTD_LEVEL = -3
+"""zstd level of the chunks. Measured on the paper scenario's chunks (CPU per message,
+compression ratio): ``mcap``'s default 3 4.6 us, 3.5; level 1 2.1 us, 4.1; -1 1.6 us, 2.4;
+-3 1.3 us, 2.3; lz4 1.5 us, 2.1. CPU matters more than size here (the writer thread
+shares the machine with the control loop): -3 gives ~440 bytes per state, 1.5x the
+~290 of level 3, for a third of its CPU."""
+_get_t = attrgetter("t")
 MAX_BACKLOG = 500
 """States queued but not yet written above which :meth:`Recorder.write` yields to the writer.
 
@@ -125,6 +164,241 @@ class _CountingFile:
         self.raw.close()
 
 
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+"""A Message record up to its data: opcode, record length, channel id, sequence, log time,
+publish time (the MCAP spec, https://mcap.dev/spec)."""
+_MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")
+"""A Message Index record up to its entries: opcode, record length, channel id, byte length
+of the entries (each a little-endian uint64 log time and uint64 offset in the chunk)."""
+_FOOTER_PREFIX = struct.Struct("<BQQQ")
+"""The part of a Footer record the summary CRC covers: opcode, length, two offsets."""
+
+
+def _record_bytes(*records: McapRecord) -> bytes:
+    """The serialised records (``mcap``'s own encoding of each record type)."""
+    builder = RecordBuilder()
+    for record in records:
+        record.write(builder)
+    return bytes(builder.end())
+
+
+class _McapWriter:
+    """Writes an MCAP file (https://mcap.dev/spec), adding messages many at a time.
+
+    The layout of ``mcap.writer.Writer`` with its defaults (zstd-compressed chunks of
+    about :data:`CHUNK_SIZE`, a message index after each chunk, a summary with schemas,
+    channels, statistics, chunk and metadata indexes and the summary offsets, a footer
+    with the summary CRC), with two differences: schema and channel records are written
+    in the data section outside any chunk, right away (so that a file cut anywhere after
+    them still says what its messages are), and :meth:`add_messages` packs each message
+    record with one ``struct`` call and builds the message index with numpy, where
+    ``Writer.add_message`` costs ~4 us of Python per message before compression. Every
+    other record is serialised by ``mcap``'s own record classes.
+
+    Everything goes through ``out.write`` (never cached: tests replace it to simulate a
+    full disk); the first exception stops the writer's user, which must then only close
+    ``out``.
+
+    Args:
+        out: Binary file-like object, written sequentially from its current position 0.
+        chunk_size: Uncompressed message bytes [bytes] above which a chunk is finished.
+    """
+
+    def __init__(self, out: _CountingFile, chunk_size: int = CHUNK_SIZE) -> None:
+        self._out = out
+        self._position = 0
+        self._chunk_size = chunk_size
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._message_count = 0
+        self._channel_message_counts: dict[int, int] = {}
+        self._message_start_time = 0
+        self._message_end_time = 0
+        self._new_chunk()
+
+    def _new_chunk(self) -> None:
+        self._parts: list[bytes] = []
+        self._chunk_bytes = 0
+        self._chunk_start_time = 0
+        self._chunk_end_time = 0
+        self._chunk_index: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+
+    def _emit(self, data: bytes) -> None:
+        self._out.write(data)
+        self._position += len(data)
+
+    def start(self, library: str, profile: str = "") -> None:
+        """Write the magic bytes and the Header record."""
+        self._emit(_MAGIC + _record_bytes(Header(profile=profile, library=library)))
+
+    def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
+        """Write a Metadata record (indexed in the summary)."""
+        data = _record_bytes(Metadata(name=name, metadata=metadata))
+        self._metadata_indexes.append(
+            MetadataIndex(offset=self._position, length=len(data), name=name)
+        )
+        self._emit(data)
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Write a Schema record; returns its id (1, 2, ...)."""
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._emit(_record_bytes(schema))
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        """Write a Channel record; returns its id (1, 2, ...)."""
+        channel = Channel(
+            id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
+            schema_id=schema_id, metadata={},
+        )
+        self._channels.append(channel)
+        self._emit(_record_bytes(channel))
+        return channel.id
+
+    def add_messages(
+        self, channel_id: int, log_times: Sequence[int], datas: Sequence[bytes]
+    ) -> None:
+        """Add messages to the chunk in progress (``publish_time = log_time``, sequence 0).
+
+        Finishes the chunk when it holds more than ``chunk_size`` bytes.
+
+        Args:
+            channel_id: A registered channel.
+            log_times: Log time of each message [ns], each in ``[0, 2**64)``.
+            datas: The messages.
+        """
+        n = len(datas)
+        if n == 0:
+            return
+        lengths = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+        headers = map(
+            _MESSAGE_HEADER.pack, repeat(Opcode.MESSAGE, n), (lengths + 22).tolist(),
+            repeat(channel_id, n), repeat(0, n), log_times, log_times,
+        )
+        self._parts += chain.from_iterable(zip(headers, datas))
+        ends = np.cumsum(lengths + _MESSAGE_HEADER.size) + self._chunk_bytes
+        offsets = ends - (lengths + _MESSAGE_HEADER.size)
+        times = np.array(log_times, dtype=np.uint64)
+        self._chunk_index.setdefault(channel_id, []).append((times, offsets))
+        lo, hi = min(log_times), max(log_times)
+        if self._chunk_bytes == 0:
+            self._chunk_start_time, self._chunk_end_time = lo, hi
+        else:
+            self._chunk_start_time = min(self._chunk_start_time, lo)
+            self._chunk_end_time = max(self._chunk_end_time, hi)
+        if self._message_count == 0:
+            self._message_start_time, self._message_end_time = lo, hi
+        else:
+            self._message_start_time = min(self._message_start_time, lo)
+            self._message_end_time = max(self._message_end_time, hi)
+        self._chunk_bytes = int(ends[-1])
+        self._message_count += n
+        self._channel_message_counts[channel_id] = (
+            self._channel_message_counts.get(channel_id, 0) + n
+        )
+        if self._chunk_bytes > self._chunk_size:
+            self._finish_chunk()
+
+    def _finish_chunk(self) -> None:
+        """Compress and write the chunk in progress and its message index (if it has any)."""
+        if not self._parts:
+            return
+        data = b"".join(self._parts)
+        compressed = self._compressor.compress(data)
+        chunk = _record_bytes(
+            Chunk(
+                compression="zstd", data=compressed,
+                message_start_time=self._chunk_start_time,
+                message_end_time=self._chunk_end_time,
+                uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data),
+            )
+        )
+        chunk_start = self._position
+        self._emit(chunk)
+        index_start = self._position
+        indexes: list[bytes] = []
+        index_offsets: dict[int, int] = {}
+        for channel_id, batches in sorted(self._chunk_index.items()):
+            entries = np.empty((sum(len(t) for t, _ in batches), 2), dtype="<u8")
+            entries[:, 0] = np.concatenate([t for t, _ in batches])
+            entries[:, 1] = np.concatenate([o for _, o in batches])
+            body = entries.tobytes()
+            index_offsets[channel_id] = index_start + sum(map(len, indexes))
+            head = _MESSAGE_INDEX_HEADER.pack(
+                Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)
+            )
+            indexes.append(head + body)
+        index = b"".join(indexes)
+        self._emit(index)
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=self._chunk_start_time,
+                message_end_time=self._chunk_end_time,
+                chunk_start_offset=chunk_start, chunk_length=len(chunk),
+                message_index_offsets=index_offsets, message_index_length=len(index),
+                compression="zstd", compressed_size=len(compressed),
+                uncompressed_size=len(data),
+            )
+        )
+        self._new_chunk()
+
+    def flush(self) -> None:
+        """Finish the chunk in progress (if any) and flush ``out``."""
+        self._finish_chunk()
+        self._out.flush()
+
+    def finish(self) -> None:
+        """Finish the chunk in progress, write Data End, the summary and the footer.
+
+        Does not flush or close ``out``.
+        """
+        self._finish_chunk()
+        self._emit(_record_bytes(DataEnd(data_section_crc=0)))
+        summary_start = self._position
+        statistics = Statistics(
+            message_count=self._message_count, schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0,
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._message_start_time,
+            message_end_time=self._message_end_time,
+            channel_message_counts=dict(self._channel_message_counts),
+        )
+        groups: list[tuple[Opcode, Sequence[McapRecord]]] = [
+            (Opcode.SCHEMA, self._schemas),
+            (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [statistics]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
+        ]
+        summary = b""
+        offsets: list[McapRecord] = []
+        for opcode, records in groups:
+            if records:
+                data = _record_bytes(*records)
+                offsets.append(
+                    SummaryOffset(
+                        group_opcode=opcode, group_start=summary_start + len(summary),
+                        group_length=len(data),
+                    )
+                )
+                summary += data
+        summary_offset_start = summary_start + len(summary)
+        summary += _record_bytes(*offsets)
+        crc = zlib.crc32(
+            _FOOTER_PREFIX.pack(Opcode.FOOTER, 20, summary_start, summary_offset_start),
+            zlib.crc32(summary),
+        )
+        footer = Footer(
+            summary_start=summary_start, summary_offset_start=summary_offset_start,
+            summary_crc=crc,
+        )
+        self._emit(summary + _record_bytes(footer) + _MAGIC)
+
+
 def _check_target(path: Path) -> None:
     """Raise :class:`RecordingError` if ``path`` cannot be a new recording file."""
     folder = path.parent
@@ -172,7 +446,7 @@ class Recorder:
             raise RecordingError(f"cannot record to {self._path}: {_one_line(exc)}") from None
         self._file = _CountingFile(raw)
         try:
-            self._writer = Writer(cast(IO[bytes], self._file))
+            self._writer = _McapWriter(self._file)
             self._writer.start(library=f"mmteleop {__version__}")
             self._writer.add_metadata(METADATA_NAME, encoded)
             schema_id = self._writer.register_schema(
@@ -192,6 +466,9 @@ class Recorder:
         self._lock = threading.Lock()
         self._closed = False
         self._stop = threading.Event()
+        self._wake = threading.Event()
+        """Set by :meth:`write` when a full batch waits, and by :meth:`close`: the writer
+        thread starts at once instead of at the end of its period."""
         self._error: str | None = None
         self._n_pending = 0
         self._n_throttled = 0
@@ -220,7 +497,15 @@ class Recorder:
         if self._closed or self._error is not None:
             return
         self._queue.put(state)
-        if self._queue.qsize() > MAX_BACKLOG:
+        backlog = self._queue.qsize()
+        if backlog < _BATCH_MAX:
+            return
+        # A caller faster than real time (a headless scenario) fills a batch well within
+        # the writer's period: wake it now rather than let the backlog reach MAX_BACKLOG
+        # while it sleeps (the caller would then sleep too, waiting for it).
+        if not self._wake.is_set():
+            self._wake.set()
+        if backlog > MAX_BACKLOG:
             # Wait (in short sleeps that release the GIL) until the writer has caught up, so
             # the backlog stays bounded even on a loaded machine; give up after a while so a
             # stalled writer can never stall the caller for long.
@@ -244,6 +529,7 @@ class Recorder:
                 return
             self._closed = True
         self._stop.set()
+        self._wake.set()
         self._thread.join()
         atexit.unregister(self._atexit)
 
@@ -305,8 +591,9 @@ class Recorder:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
-        """Writer-thread main loop: wake every ``_BATCH_PERIOD`` to encode and write what is
-        queued, flush every ``flush_period``, finish the file when :meth:`close` says so.
+        """Writer-thread main loop: wake every ``_BATCH_PERIOD`` (or as soon as :meth:`write`
+        has queued a batch of :data:`_BATCH_MAX`) to encode and write what is queued, flush
+        every ``flush_period``, finish the file when :meth:`close` says so.
 
         Waking in batches rather than per message keeps GIL hand-overs with the control thread
         rare.
@@ -315,9 +602,9 @@ class Recorder:
         next_flush = time.monotonic() + self._flush_period
         try:
             while True:
-                stopping = self._stop.wait(
-                    timeout=max(0.0, min(batch_period, next_flush - time.monotonic()))
-                )
+                self._wake.wait(timeout=max(0.0, min(batch_period, next_flush - time.monotonic())))
+                self._wake.clear()  # before draining: a write() after this wakes the next wait
+                stopping = self._stop.is_set()
                 self._drain(deadline=None if stopping else next_flush)
                 if stopping:
                     self._writer.finish()
@@ -340,30 +627,45 @@ class Recorder:
 
     def _drain(self, deadline: float | None) -> None:
         """Encode and write queued states until the queue is empty or ``deadline`` passed."""
-        n = 0
+        get = self._queue.get_nowait
         while True:
+            batch: list[StepState] = []
             try:
-                state = self._queue.get_nowait()
+                while len(batch) < _BATCH_MAX:
+                    batch.append(get())
             except queue.Empty:
+                pass
+            if batch:
+                self._add(batch)
+            if len(batch) < _BATCH_MAX:
                 return
-            self._add(state)
-            n += 1
-            if deadline is not None and n % 32 == 0 and time.monotonic() >= deadline:
+            if deadline is not None and time.monotonic() >= deadline:
                 return
 
-    def _add(self, state: StepState) -> None:
-        """Encode one state and hand it to the MCAP writer."""
-        t = float(state.t)
-        # the bytes of json.dumps(state.to_json_dict(), separators=(",", ":")), faster
-        data = state.to_json_bytes()
-        stamp = int(t * 1e9)
-        self._writer.add_message(
-            channel_id=self._channel_id, log_time=stamp, data=data, publish_time=stamp
+    def _add(self, batch: list[StepState]) -> None:
+        """Encode states and hand them to the MCAP writer.
+
+        Raises:
+            ValueError: ``t * 1e9`` of a state is not a log time (NaN, negative, 2**63 ns or
+                more); a ``t`` that is no number raises numpy's TypeError or ValueError.
+        """
+        t = np.array(list(map(_get_t, batch)), dtype=float)
+        stamps = t * 1e9
+        valid = (stamps > -1.0) & (stamps < 2.0**63)  # int() of (-1, 0) is 0, like the old code
+        if not valid.all():
+            bad = float(t[np.flatnonzero(~valid)[0]])
+            raise ValueError(f"a state's time t = {bad!r} s is not a valid MCAP log time")
+        log_times = stamps.astype(np.int64).tolist()  # = int(t * 1e9): truncation
+        self._writer.add_messages(self._channel_id, log_times, encode_json_batch(batch))
+        self._n_pending += len(batch)
+        # elapsed: the sum of the forward steps of t, in order (as one step at a time)
+        previous = t[0] if self._t_pending is None else self._t_pending
+        before = np.concatenate(([previous], t[:-1]))
+        forward = np.where(t > before, t - before, 0.0)
+        self._elapsed_pending = float(
+            np.add.accumulate(np.concatenate(([self._elapsed_pending], forward)))[-1]
         )
-        self._n_pending += 1
-        if self._t_pending is not None and t > self._t_pending:
-            self._elapsed_pending += t - self._t_pending
-        self._t_pending = t
+        self._t_pending = float(t[-1])
 
     def _mark_flushed(self) -> None:
         """Publish counters after the pending messages reached the OS."""

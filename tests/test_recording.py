@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import random
 import re
 import signal
+import struct
 import subprocess
 import sys
 import threading
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -19,10 +22,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 import mmteleop
+from mmteleop import recording as recording_module
 from mmteleop.recording import (
     MAX_BACKLOG,
     Recorder,
@@ -195,11 +200,12 @@ def test_write_is_cheap_and_encodes_in_background_thread(tmp_path: Path) -> None
 def test_backlog_stays_bounded_with_a_flat_out_caller(tmp_path: Path) -> None:
     """A caller that never sleeps but keeps releasing the GIL (numpy linear algebra) must not
     starve the writer: the backlog stays near MAX_BACKLOG and chunks keep being flushed."""
-    states = [make_state(i) for i in range(6000)]
+    states = [make_state(i) for i in range(12000)]
     m = np.eye(6) + 0.1
     max_backlog = 0
     flushed_counts = set()
-    with Recorder(tmp_path / "flat_out.mcap", {}, flush_period=0.1) as rec:
+    # flush_period: a fraction of the run (~0.4 s unloaded), so that several flushes fall in it
+    with Recorder(tmp_path / "flat_out.mcap", {}, flush_period=0.05) as rec:
         for s in states:
             rec.write(s)
             for _ in range(3):
@@ -569,3 +575,227 @@ def test_elapsed_counts_forward_time_across_a_reset(tmp_path: Path) -> None:
         for k in range(51):  # reset: 0 .. 0.5 s
             rec.write(make_state(k, dt=0.01))
     assert rec.elapsed == pytest.approx(15.5, abs=1e-6)
+
+
+def test_elapsed_is_the_forward_time_summed_in_order(tmp_path: Path) -> None:
+    """Across batches, with steps back and repeated times: the sum of the forward steps,
+    added one after the other (bit for bit what a per-state loop gives)."""
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.normal(1e-3, 2e-3, size=1500))
+    t[700:705] = t[699]  # no step
+    expected = 0.0
+    for previous, now in zip(t[:-1], t[1:]):
+        if now > previous:
+            expected += now - previous
+    with Recorder(tmp_path / "walk.mcap", {}, flush_period=100.0) as rec:  # one flush: close
+        for x in t:
+            rec.write(StepState(t=float(x)))
+    assert rec.elapsed == expected
+
+
+# ---------------------------------------------------------------------- file format
+
+
+def _records(data: bytes, start: int, end: int) -> list[tuple[int, int, bytes]]:
+    """``(offset, opcode, body)`` of the MCAP records in ``data[start:end]`` (spec framing:
+    opcode uint8, body length uint64, body)."""
+    out = []
+    pos = start
+    while pos < end:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        out.append((pos, opcode, data[pos + 9 : pos + 9 + length]))
+        pos += 9 + length
+    assert pos == end
+    return out
+
+
+def _string(body: bytes, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", body, pos)
+    return body[pos + 4 : pos + 4 + n].decode(), pos + 4 + n
+
+
+def test_file_is_consistent_mcap(tmp_path: Path) -> None:
+    """Every offset, length, count, time range and CRC that readers (Foxglove, mcap) use to
+    seek, checked against the records themselves, parsed from the bytes per the spec."""
+    path = tmp_path / "big.mcap"
+    states = [make_state(i) for i in range(4000)]
+    with Recorder(path, METADATA, flush_period=100.0) as rec:  # chunks end by size, then close
+        for start in range(0, 4000, 500):
+            for s in states[start : start + 500]:
+                rec.write(s)
+            assert wait_until(lambda: rec.backlog == 0)  # noqa: B023
+    data = path.read_bytes()
+    assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"
+    # footer: opcode 2, length 20, summary start, summary offset start, summary CRC
+    footer_at = len(data) - 8 - 29
+    opcode, length, summary_start, offsets_start, crc = struct.unpack_from(
+        "<BQQQI", data, footer_at
+    )
+    assert (opcode, length) == (0x02, 20)
+    assert crc == zlib.crc32(data[summary_start : footer_at + 1 + 8 + 16])
+    top = _records(data, 8, summary_start)
+    opcodes = [op for _, op, _ in top]
+    assert opcodes[:4] == [0x01, 0x0C, 0x03, 0x04]  # header, metadata, schema, channel
+    assert opcodes[-1] == 0x0F  # data end
+    chunks = [(off, body) for off, op, body in top if op == 0x06]
+    assert len(chunks) >= 3  # ~3.5 MB of messages in chunks of 1 MiB
+    assert set(opcodes[4:-1]) == {0x06, 0x07}  # chunks, each followed by its message index
+
+    summary = _records(data, summary_start, footer_at)
+    groups: dict[int, list[tuple[int, bytes]]] = {}
+    for off, op, body in summary:
+        groups.setdefault(op, []).append((off, body))
+    # summary offsets: each names a group of records of one opcode, exactly
+    for off, body in groups[0x0E]:
+        group_opcode, group_start, group_length = struct.unpack("<BQQ", body)
+        inside = [(op, b) for o, op, b in summary if group_start <= o < group_start + group_length]
+        assert inside and {op for op, _ in inside} == {group_opcode}
+        assert sum(9 + len(b) for _, b in inside) == group_length
+    assert offsets_start == groups[0x0E][0][0]
+    # statistics
+    (stats,) = groups[0x0B]
+    n_msg, n_schema, n_channel, n_attach, n_meta, n_chunk, t0, t1 = struct.unpack_from(
+        "<QHIIIIQQ", stats[1]
+    )
+    assert (n_msg, n_schema, n_channel, n_attach, n_meta) == (4000, 1, 1, 0, 1)
+    assert n_chunk == len(chunks) == len(groups[0x08])
+    assert (t0, t1) == (int(states[0].t * 1e9), int(states[-1].t * 1e9))
+    assert stats[1][42:] == struct.pack("<IHQ", 10, 1, 4000)  # channel 1: 4000 messages
+    # metadata index -> the metadata record
+    ((_, meta_index),) = groups[0x0D]
+    meta_off, meta_len = struct.unpack_from("<QQ", meta_index)
+    assert _string(meta_index, 16)[0] == "mmteleop"
+    assert data[meta_off] == 0x0C and 9 + len(top[1][2]) == meta_len and top[1][0] == meta_off
+    # chunk indexes -> chunks and message indexes -> messages
+    log_times = []
+    by_offset = dict(chunks)
+    for _, index in groups[0x08]:
+        start_t, end_t, chunk_off, chunk_len, map_len = struct.unpack_from("<QQQQI", index)
+        assert map_len == 10
+        channel_id, mi_off = struct.unpack_from("<HQ", index, 36)
+        mi_len = struct.unpack_from("<Q", index, 46)[0]
+        compression, pos = _string(index, 54)
+        compressed_size, uncompressed_size = struct.unpack_from("<QQ", index, pos)
+        body = by_offset[chunk_off]
+        assert chunk_len == 9 + len(body)
+        c_start, c_end, c_size, c_crc = struct.unpack_from("<QQQI", body)
+        c_compression, pos = _string(body, 28)
+        (records_len,) = struct.unpack_from("<Q", body, pos)
+        packed = body[pos + 8 :]
+        assert (c_compression, compression) == ("zstd", "zstd") and len(packed) == records_len
+        assert compressed_size == records_len and (c_start, c_end) == (start_t, end_t)
+        inner = zstandard.ZstdDecompressor().decompress(packed, max_output_size=c_size)
+        assert len(inner) == c_size == uncompressed_size and zlib.crc32(inner) == c_crc
+        messages = _records(inner, 0, len(inner))
+        assert {op for _, op, _ in messages} == {0x05}
+        # the message index right after the chunk
+        assert mi_off == chunk_off + chunk_len
+        ((_, op, mi),) = _records(data, mi_off, mi_off + mi_len)
+        assert op == 0x07
+        mi_channel, entries_len = struct.unpack_from("<HI", mi)
+        entries = np.frombuffer(mi[6:], dtype="<u8").reshape(-1, 2)
+        assert mi_channel == channel_id == 1 and entries_len == 16 * len(entries)
+        assert entries[:, 1].tolist() == [off for off, _, _ in messages]
+        for (off, _, msg), (log_time, _) in zip(messages, entries.tolist(), strict=True):
+            ch, seq, lt, pt = struct.unpack_from("<HIQQ", msg)
+            assert (ch, seq, lt, pt) == (1, 0, log_time, log_time)
+            log_times.append(lt)
+        assert (start_t, end_t) == (min(entries[:, 0]), max(entries[:, 0]))
+    assert log_times == [int(s.t * 1e9) for s in states]
+    # and the mcap library agrees
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        got = [(m.log_time, m.data) for _, _, m in reader.iter_messages()]
+    assert [t for t, _ in got] == log_times
+    assert all(json.loads(d) == s.to_json_dict() for (_, d), s in zip(got, states, strict=True))
+
+
+def test_log_times_are_int_of_t_times_1e9(tmp_path: Path) -> None:
+    times = [0.0, -1e-12, 1e-10, 0.1 + 0.2, 1.0000000000000007, 123.456, 1e9, 0.5]
+    with Recorder(tmp_path / "times.mcap", {}) as rec:
+        for t in times:
+            rec.write(StepState(t=t))
+    with open(tmp_path / "times.mcap", "rb") as f:
+        got = [(m.log_time, m.publish_time) for _, _, m in make_reader(f).iter_messages(
+            log_time_order=False
+        )]
+    assert got == [(int(t * 1e9), int(t * 1e9)) for t in times]
+
+
+@pytest.mark.parametrize("bad_t", [math.nan, -1.0, 1e10])
+def test_a_time_that_is_no_log_time_stops_the_recorder(tmp_path: Path, bad_t: float) -> None:
+    path = tmp_path / "bad_t.mcap"
+    rec = Recorder(path, {}, flush_period=0.05)
+    for i in range(100):
+        rec.write(make_state(i))
+    assert wait_until(lambda: rec.n_written == 100)
+    rec.write(StepState(t=bad_t))
+    assert wait_until(lambda: rec.error is not None)
+    assert rec.error is not None and "not a valid MCAP log time" in rec.error
+    rec.write(make_state(101))  # harmless
+    rec.close()
+    recording = read_recording(path)
+    assert recording.truncated and len(recording.states) == 100
+
+
+def test_a_full_batch_wakes_the_writer_before_its_period(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A caller faster than real time must not wait for the writer's next period."""
+    monkeypatch.setattr(recording_module, "_BATCH_PERIOD", 30.0)
+    batch = recording_module._BATCH_MAX
+    with Recorder(tmp_path / "wake.mcap", {}, flush_period=60.0) as rec:
+        time.sleep(0.1)  # the writer is asleep for its (30-s) period
+        for i in range(batch - 1):
+            rec.write(make_state(i))
+        time.sleep(0.3)
+        assert rec.backlog == batch - 1  # less than a batch: it sleeps on
+        rec.write(make_state(batch - 1))
+        assert wait_until(lambda: rec.backlog == 0, timeout=5.0)
+    assert len(read_recording(tmp_path / "wake.mcap").states) == batch
+
+
+def _write_like_the_first_recorder(path: Path, states: list[StepState], finish: bool) -> None:
+    """A recording as mmteleop wrote them before the batch writer: mcap's Writer (schema and
+    channel inside the first chunk, zstd level 3), messages from json.dumps."""
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(library="mmteleop 0.1.0")
+        writer.add_metadata(
+            "mmteleop",
+            {"scenario": json.dumps("paper"), "schema_version": json.dumps(SCHEMA_VERSION),
+             "software_version": json.dumps("0.1.0")},
+        )
+        schema_id = writer.register_schema(
+            name=SCHEMA_NAME, encoding="jsonschema", data=json.dumps(state_json_schema()).encode()
+        )
+        channel_id = writer.register_channel(STATE_TOPIC, "json", schema_id)
+        for k, s in enumerate(states):
+            stamp = int(s.t * 1e9)
+            data = json.dumps(s.to_json_dict(), separators=(",", ":")).encode()
+            writer.add_message(channel_id, log_time=stamp, data=data, publish_time=stamp)
+            if k % 500 == 499:
+                writer.flush()
+        if finish:
+            writer.finish()
+        else:
+            writer.flush()
+
+
+@pytest.mark.parametrize("finish", [True, False])
+def test_recordings_of_the_first_format_still_read(tmp_path: Path, finish: bool) -> None:
+    path = tmp_path / "old.mcap"
+    states = [make_state(i) for i in range(1200)]
+    states[7] = StepState(t=states[7].t, v_y=math.nan, q=np.array([math.inf] + [0.0] * 7))
+    _write_like_the_first_recorder(path, states, finish)
+    recording = read_recording(path)
+    assert recording.truncated is not finish
+    assert recording.metadata["scenario"] == "paper"
+    assert len(recording.states) == 1200
+    for a, b in zip(states, recording.states, strict=False):
+        for f in fields(StepState):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(x, str):
+                assert x == y
+            else:
+                assert np.asarray(x, dtype=float).tobytes() == np.asarray(y).tobytes(), f.name
