@@ -77,12 +77,13 @@ _BATCH_MAX = 256
 CHUNK_SIZE = 1 << 20
 """Uncompressed size [bytes] of messages above which a chunk is finished (as ``mcap``'s
 ``Writer``); a flush finishes the chunk in progress whatever its size."""
-ZSTD_LEVEL = -3
+ZSTD_LEVEL = 1
 """zstd level of the chunks. Measured on the paper scenario's chunks (CPU per message,
 compression ratio): ``mcap``'s default 3 4.6 us, 3.5; level 1 2.1 us, 4.1; -1 1.6 us, 2.4;
--3 1.3 us, 2.3; lz4 1.5 us, 2.1. CPU matters more than size here (the writer thread
-shares the machine with the control loop): -3 gives ~440 bytes per state, 1.5x the
-~290 of level 3, for a third of its CPU."""
+-3 1.3 us, 2.3; lz4 1.5 us, 2.1. zstandard releases the GIL while it compresses, so on
+two cores the compression overlaps the control loop and what counts is the bytes: with
+level 1 the paper scenario recorded at 42x real time (254 bytes per state), with -3 at
+34x (442 bytes per state), the same run back to back."""
 _get_t = attrgetter("t")
 MAX_BACKLOG = 500
 """States queued but not yet written above which :meth:`Recorder.write` yields to the writer.
