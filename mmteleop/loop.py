@@ -12,8 +12,11 @@ This module must not import viser: the GUI lives in ``app/``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
+import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -37,6 +40,39 @@ SPIN_WINDOW = 0.0003
 """The last part of each period [s] is waited for by spinning instead of sleeping."""
 MAX_RATE = 2000.0
 """Highest accepted control rate [Hz]."""
+REALTIME_PRIORITY = 10
+"""``SCHED_FIFO`` priority of a real-time control thread (1-99): above every normally
+scheduled thread of the machine, below the kernel's interrupt threads (50)."""
+_WAKE_MARGIN = 5e-5
+"""How early the control thread may wake before ``SPIN_WINDOW`` [s] (timer jitter)."""
+MAX_BUSY = 0.05
+"""A real-time control thread that has not slept for this long [s] (steps longer than
+the period) sleeps one period, so that it cannot starve its CPU."""
+
+
+def request_realtime(priority: int = REALTIME_PRIORITY) -> str | None:
+    """Give the calling thread real-time scheduling: ``SCHED_FIFO`` at ``priority``.
+
+    A ``SCHED_FIFO`` thread runs as soon as its sleep ends, before any normally
+    scheduled thread or process (the display thread, viser, browsers on the same
+    machine), and its sleeps end without the kernel's timer slack.
+
+    Returns:
+        None if applied, else why not (a short phrase for a log line): not Linux, not
+        permitted (needs root or ``CAP_SYS_NICE``; containers often refuse it), ...
+    """
+    setter = getattr(os, "sched_setscheduler", None)
+    policy = getattr(os, "SCHED_FIFO", None)
+    if setter is None or policy is None:
+        return f"not available on {sys.platform}"
+    try:
+        setter(0, policy, os.sched_param(int(priority)))  # 0: the calling thread
+    except (OSError, ValueError) as exc:
+        reason = getattr(exc, "strerror", None) or str(exc)
+        if isinstance(exc, PermissionError):
+            reason = f"not permitted ({reason}; needs root or CAP_SYS_NICE)"
+        return str(reason)
+    return None
 
 
 # --------------------------------------------------------------------------------------
@@ -136,10 +172,12 @@ class RecorderLike(Protocol):
 RecorderFactory = Callable[[Path, Mapping[str, Any]], RecorderLike]
 
 
-def _default_recorder_factory(path: Path, metadata: Mapping[str, Any]) -> RecorderLike:
+def _default_recorder_factory(
+    path: Path, metadata: Mapping[str, Any], pace: Callable[[float], object] | None = None
+) -> RecorderLike:
     from mmteleop.recording import Recorder
 
-    return Recorder(path, metadata)
+    return Recorder(path, metadata, pace=pace)
 
 
 # --------------------------------------------------------------------------------------
@@ -475,8 +513,15 @@ class ControlLoop:
         stats_log_period: Period of the statistics log line [s].
         limits: Input ranges.
         recorder_factory: Builds a recorder for :meth:`start_recording`; defaults to
-            :class:`mmteleop.recording.Recorder`.
+            :class:`mmteleop.recording.Recorder` with its writer thread paced by
+            :meth:`yield_to_step` (it encodes and writes between steps).
         eps: Initial weighting variable.
+        realtime: Ask for real-time scheduling of the control thread
+            (:func:`request_realtime`). Where that is not permitted or not Linux the
+            loop says so in one log line and runs at normal priority. A real-time
+            thread whose steps take longer than the period still sleeps one period
+            every :data:`MAX_BUSY` seconds.
+        realtime_priority: Its ``SCHED_FIFO`` priority.
     """
 
     def __init__(
@@ -491,6 +536,8 @@ class ControlLoop:
         limits: InputLimits | None = None,
         recorder_factory: RecorderFactory | None = None,
         eps: float = 0.0,
+        realtime: bool = False,
+        realtime_priority: int = REALTIME_PRIORITY,
     ) -> None:
         rate = _finite_float(rate, "rate")
         if not 1.0 <= rate <= MAX_RATE:
@@ -503,7 +550,9 @@ class ControlLoop:
         self.rate = rate
         self.dt = 1.0 / rate
         self.limits = limits or InputLimits()
-        self._recorder_factory = recorder_factory or _default_recorder_factory
+        # The default recorder's writer thread keeps clear of the control steps.
+        self._recorder_factory = recorder_factory or functools.partial(
+            _default_recorder_factory, pace=self.yield_to_step)
         self._stats_log_period = float(stats_log_period)
 
         self._decimation = max(1, round(rate / max(history_rate, 1e-6)))
@@ -542,6 +591,11 @@ class ControlLoop:
         self._stop = threading.Event()
         self._last_error: str | None = None
         self._error_count = 0
+        self.realtime = bool(realtime)
+        self.realtime_priority = int(realtime_priority)
+        self._scheduling = "not started"
+        self._next_deadline = 0.0  # perf_counter time of the next step (control thread)
+        self._step_estimate = 1e-4  # a running mean of the step duration [s]
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -573,12 +627,42 @@ class ControlLoop:
         """True while the control thread is alive."""
         return self._thread is not None and self._thread.is_alive()
 
+    @property
+    def scheduling(self) -> str:
+        """How the control thread is scheduled: ``"SCHED_FIFO 10"``, ``"normal"``, or
+        ``"normal (real-time ...: why)"`` when real-time was asked for and refused."""
+        return self._scheduling
+
     def __enter__(self) -> ControlLoop:
         self.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def yield_to_step(self, need: float = 0.0) -> float:
+        """Let the control thread's next step go first if it is due soon.
+
+        For other threads (the display) just before a piece of work that holds the GIL
+        for about ``need`` seconds: if the control thread would wake up
+        (``SPIN_WINDOW`` before its next deadline) before that work is done, this sleeps
+        until that step should be over. A thread that sleeps holds no GIL, so the
+        control thread finds it free instead of waiting for the holder to let go (the
+        switch interval, or longer while other threads keep passing the GIL around).
+
+        Returns:
+            The time slept [s] (0 when the loop is not running or no step is near).
+        """
+        if self._thread is None:
+            return 0.0
+        now = time.perf_counter()
+        deadline = self._next_deadline
+        wake = deadline - SPIN_WINDOW - _WAKE_MARGIN
+        done = deadline + min(0.5 * self.dt, 3.0 * self._step_estimate + _WAKE_MARGIN)
+        if now + need < wake or now >= done:
+            return 0.0
+        time.sleep(done - now)
+        return done - now
 
     # ---------------------------------------------------------------- inputs
 
@@ -1076,17 +1160,40 @@ class ControlLoop:
             self._stats_count = min(self._stats_count + 1, cap)
             self._ticks += 1
 
+    def _set_scheduling(self) -> None:
+        """Apply the scheduling option to the calling (control) thread; one log line."""
+        if not self.realtime:
+            self._scheduling = "normal"
+            return
+        why = request_realtime(self.realtime_priority)
+        if why is None:
+            self._scheduling = f"SCHED_FIFO {self.realtime_priority}"
+            logger.info("control thread: real-time scheduling (SCHED_FIFO, priority %d)",
+                        self.realtime_priority)
+        else:
+            self._scheduling = f"normal (real-time refused: {why})"
+            logger.warning("control thread: real-time scheduling unavailable (%s); running "
+                           "at normal priority, expect late steps at high rates", why)
+
     def _run(self) -> None:
+        self._set_scheduling()
+        realtime = self._scheduling.startswith("SCHED_FIFO")
         period = self.dt
         late_tolerance = 0.25 * period
         clock = time.perf_counter
         deadline = clock()
         last_log = deadline
+        last_sleep = deadline
         logger.info("control loop started at %.0f Hz", self.rate)
         while not self._stop.is_set():
+            self._next_deadline = deadline
             remaining = deadline - clock()
             if remaining > SPIN_WINDOW:
                 time.sleep(remaining - SPIN_WINDOW)
+                last_sleep = deadline
+            elif realtime and deadline - last_sleep > MAX_BUSY:
+                time.sleep(period)  # overloaded: never hold the CPU for good
+                last_sleep = deadline
             while clock() < deadline:
                 pass
             start = clock()
@@ -1095,6 +1202,7 @@ class ControlLoop:
             self._tick()
             end = clock()
             self._record_timing(start, end - start)
+            self._step_estimate += 0.05 * (end - start - self._step_estimate)
             deadline += period
             behind = end - deadline
             if behind >= period:

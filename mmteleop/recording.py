@@ -26,7 +26,7 @@ import threading
 import time
 import weakref
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import chain, repeat
 from operator import attrgetter
@@ -73,10 +73,30 @@ _MAGIC = b"\x89MCAP0\r\n"
 _BATCH_PERIOD = 0.02
 """Longest time [s] a written state waits in the queue before the writer thread encodes it."""
 _BATCH_MAX = 256
-"""Most states the writer thread encodes and packs together (:func:`encode_json_batch`)."""
-CHUNK_SIZE = 1 << 20
-"""Uncompressed size [bytes] of messages above which a chunk is finished (as ``mcap``'s
-``Writer``); a flush finishes the chunk in progress whatever its size."""
+"""Most states the writer thread takes from the queue at a time."""
+PIECE_STATES = 16
+"""Most states encoded in one piece of the writer's work (:func:`encode_json_batch`,
+~5 us each): one :data:`Pace` call per piece."""
+CHUNK_SIZE = 1 << 18
+"""Uncompressed size [bytes] of messages above which a chunk is finished (``mcap``'s
+``Writer``: 1 MiB); a flush finishes the chunk in progress whatever its size. Smaller
+than ``mcap``'s so that joining and checksumming a chunk (the pieces of the writer's
+work that hold the GIL longest, ~1 ns per byte each) stay well under a control period."""
+
+Pace = Callable[[float], object]
+"""``pace(need)``: called by the writer thread before a piece of work that holds the GIL
+for about ``need`` seconds. It may sleep, so that the piece does not start just before
+a control step is due: :meth:`mmteleop.loop.ControlLoop.yield_to_step`, which the
+control loop passes to the recorders it makes."""
+
+
+def _no_pace(need: float) -> None:
+    return None
+
+
+def _gil_seconds(n_bytes: int) -> float:
+    """About how long a copy or checksum of ``n_bytes`` holds the GIL [s]."""
+    return 5e-5 + 1e-9 * n_bytes
 ZSTD_LEVEL = 1
 """zstd level of the chunks. Measured on the paper scenario's chunks (CPU per message,
 compression ratio): ``mcap``'s default 3 4.6 us, 3.5; level 1 2.1 us, 4.1; -1 1.6 us, 2.4;
@@ -203,10 +223,14 @@ class _McapWriter:
     Args:
         out: Binary file-like object, written sequentially from its current position 0.
         chunk_size: Uncompressed message bytes [bytes] above which a chunk is finished.
+        pace: Called before each piece of a chunk's finishing that holds the GIL.
     """
 
-    def __init__(self, out: _CountingFile, chunk_size: int = CHUNK_SIZE) -> None:
+    def __init__(
+        self, out: _CountingFile, chunk_size: int = CHUNK_SIZE, pace: Pace = _no_pace
+    ) -> None:
         self._out = out
+        self._pace = pace
         self._position = 0
         self._chunk_size = chunk_size
         self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
@@ -308,14 +332,19 @@ class _McapWriter:
         """Compress and write the chunk in progress and its message index (if it has any)."""
         if not self._parts:
             return
+        pace, need = self._pace, _gil_seconds(self._chunk_bytes)
+        pace(need)
         data = b"".join(self._parts)
-        compressed = self._compressor.compress(data)
+        compressed = self._compressor.compress(data)  # zstandard lets go of the GIL
+        pace(need)
+        crc = zlib.crc32(data)
+        pace(_gil_seconds(len(compressed)))
         chunk = _record_bytes(
             Chunk(
                 compression="zstd", data=compressed,
                 message_start_time=self._chunk_start_time,
                 message_end_time=self._chunk_end_time,
-                uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data),
+                uncompressed_crc=crc, uncompressed_size=len(data),
             )
         )
         chunk_start = self._position
@@ -427,13 +456,16 @@ class Recorder:
             JSON-serializable (numpy values are converted). ``schema_version`` and
             ``software_version`` are always added and override keys of the same name.
         flush_period: Longest time [s] between finalising a chunk and flushing it to the OS.
+        pace: Called by the writer thread before each piece of its work (see
+            :data:`Pace`); the default never waits.
 
     Raises:
         RecordingError: the file cannot be created, or the metadata cannot be stored.
     """
 
     def __init__(
-        self, path: str | Path, metadata: Mapping[str, Any], *, flush_period: float = 0.5
+        self, path: str | Path, metadata: Mapping[str, Any], *, flush_period: float = 0.5,
+        pace: Pace | None = None,
     ) -> None:
         if not flush_period > 0 or not math.isfinite(flush_period):
             raise ValueError(f"flush_period must be a positive number of seconds: {flush_period}")
@@ -447,7 +479,8 @@ class Recorder:
             raise RecordingError(f"cannot record to {self._path}: {_one_line(exc)}") from None
         self._file = _CountingFile(raw)
         try:
-            self._writer = _McapWriter(self._file)
+            self._pace: Pace = pace or _no_pace
+            self._writer = _McapWriter(self._file, pace=self._pace)
             self._writer.start(library=f"mmteleop {__version__}")
             self._writer.add_metadata(METADATA_NAME, encoded)
             schema_id = self._writer.register_schema(
@@ -636,8 +669,9 @@ class Recorder:
                     batch.append(get())
             except queue.Empty:
                 pass
-            if batch:
-                self._add(batch)
+            for i in range(0, len(batch), PIECE_STATES):
+                self._pace(PIECE_STATES * 8e-6)
+                self._add(batch[i:i + PIECE_STATES])
             if len(batch) < _BATCH_MAX:
                 return
             if deadline is not None and time.monotonic() >= deadline:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from mmteleop.loop import (
     InputLimits,
     LoopStats,
     OperatorSeat,
+    request_realtime,
     validate_quaternion,
 )
 from mmteleop.simulation import Command, Simulation
@@ -151,6 +153,82 @@ def test_runs_at_1_khz() -> None:
     assert stats.step_median_ms < 1.0
     accounted = stats.steps + stats.dropped_steps
     assert 0.8 * elapsed * 1000.0 <= accounted <= 1.05 * elapsed * 1000.0 + 5
+
+
+def test_request_realtime_applies_fifo_or_says_why() -> None:
+    """Applied: the calling thread (only) is SCHED_FIFO at that priority; refused: a
+    reason to log, and the thread keeps its normal policy."""
+    result: dict[str, Any] = {}
+
+    def probe() -> None:
+        result["why"] = request_realtime(7)
+        if hasattr(os, "sched_getscheduler"):
+            result["policy"] = os.sched_getscheduler(0)
+            result["priority"] = os.sched_getparam(0).sched_priority
+
+    th = threading.Thread(target=probe)
+    th.start()
+    th.join()
+    why = result["why"]
+    print("request_realtime:", why or "applied")
+    if why is None:
+        assert result["policy"] == os.SCHED_FIFO and result["priority"] == 7
+        # Per thread: the test's own thread is untouched.
+        assert os.sched_getscheduler(0) != os.SCHED_FIFO
+    else:
+        assert isinstance(why, str) and why
+        assert result.get("policy", 0) != getattr(os, "SCHED_FIFO", -1)
+
+
+def test_loop_reports_its_scheduling() -> None:
+    plain = ControlLoop(Simulation(), rate=200.0)
+    assert plain.scheduling == "not started"
+    plain.start()
+    asked = ControlLoop(Simulation(), rate=200.0, realtime=True, realtime_priority=5)
+    asked.start()
+    try:
+        assert _wait(lambda: asked.step_count > 5 and plain.step_count > 5)
+        assert plain.scheduling == "normal"
+        print("real-time loop:", asked.scheduling)
+        assert asked.scheduling == "SCHED_FIFO 5" or asked.scheduling.startswith(
+            "normal (real-time refused: ")
+        assert asked.stats().rate_achieved > 100.0  # it runs either way
+    finally:
+        asked.stop()
+        plain.stop()
+    assert not asked.running
+
+
+def test_yield_to_step_lets_the_next_step_go_first() -> None:
+    loop = ControlLoop(Simulation(), rate=10.0)  # 100 ms period: timing is unambiguous
+    assert loop.yield_to_step(1.0) == 0.0  # not running: never sleeps
+    loop.start()
+    try:
+        assert _wait(lambda: loop.step_count >= 1)
+        time.sleep(0.02)  # well inside a period, away from any step
+        before = loop.step_count
+        due = loop._next_deadline  # perf_counter time of the next step
+        # Work that would still hold the GIL when the next step is due: wait it out.
+        slept = loop.yield_to_step(0.2)
+        returned = time.perf_counter()
+        ran = _wait(lambda: loop.step_count > before, timeout=0.05)
+        # Right after a step the next one is ~100 ms away: short work goes ahead.
+        far = loop.yield_to_step(0.0)
+    finally:
+        loop.stop()
+    assert 0.0 < slept <= 0.1 + 0.05
+    assert returned > due  # not before that step's deadline ...
+    assert ran  # ... and that step did run
+    assert far == 0.0
+
+
+def _wait(cond: Any, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return bool(cond())
 
 
 def test_rate_is_validated() -> None:

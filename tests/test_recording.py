@@ -799,3 +799,50 @@ def test_recordings_of_the_first_format_still_read(tmp_path: Path, finish: bool)
                 assert x == y
             else:
                 assert np.asarray(x, dtype=float).tobytes() == np.asarray(y).tobytes(), f.name
+
+
+def test_writer_paces_its_pieces_and_loses_nothing(tmp_path: Path) -> None:
+    """The writer thread calls ``pace(need)`` before each piece of its work (encoding up
+    to PIECE_STATES states, joining, checksumming, framing a chunk), with each piece's
+    GIL time bounded well under a control period; a slow pace only delays the file."""
+    calls: list[tuple[str, float]] = []
+
+    def pace(need: float) -> None:
+        calls.append((threading.current_thread().name, need))
+        time.sleep(0.0002)  # as yield_to_step may: the writer must cope
+
+    path = tmp_path / "paced.mcap"
+    states = [make_state(i) for i in range(3000)]
+    with Recorder(path, METADATA, flush_period=0.1, pace=pace) as rec:
+        for s in states:
+            rec.write(s)
+    assert rec.error is None and rec.n_written == len(states)
+    recording = read_recording(path)
+    assert not recording.truncated and len(recording.states) == len(states)
+    for a, b in zip(states, recording.states, strict=True):
+        assert_states_equal(a, b)
+    main = threading.current_thread().name
+    assert calls and all(name != main for name, _ in calls)  # the writer thread's own
+    needs = np.array([need for _, need in calls])
+    assert np.all(needs > 0) and needs.max() < 5e-4
+    # At least one pace per PIECE_STATES states encoded, plus three per chunk.
+    assert len(calls) >= len(states) / recording_module.PIECE_STATES
+
+
+def test_control_loop_paces_the_recorders_it_makes(tmp_path: Path) -> None:
+    from mmteleop.loop import ControlLoop
+    from mmteleop.simulation import Simulation
+
+    loop = ControlLoop(Simulation(), rate=200.0)
+    loop.start()
+    try:
+        loop.start_recording(tmp_path / "loop.mcap")
+        rec = loop._recorder
+        assert isinstance(rec, Recorder)
+        assert rec._pace == loop.yield_to_step
+        time.sleep(0.3)
+        status = loop.stop_recording()
+    finally:
+        loop.stop()
+    assert status is not None and status.error is None and status.n_written > 10
+    assert len(read_recording(tmp_path / "loop.mcap").states) == status.n_written
