@@ -9,6 +9,8 @@ with disabled inputs that the server ignores anyway.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import logging
 import math
 import re
@@ -35,6 +37,7 @@ from mmteleop.loop import (
     EPS_SOURCES,
     ControlLoop,
     HistorySnapshot,
+    LoopStats,
     OperatorSeat,
     ReachCheck,
     RecordingStatus,
@@ -83,6 +86,12 @@ def _fading_segments(
     return seg.astype(np.float32), np.clip(cols, 0, 255).astype(np.uint8)
 
 
+def _changed(shown: np.ndarray | None, value: np.ndarray) -> bool:
+    """True if ``value`` differs from what is shown by more than :data:`POSE_TOLERANCE`."""
+    return shown is None or shown.shape != value.shape or not bool(
+        np.max(np.abs(value - shown)) <= POSE_TOLERANCE)
+
+
 def load_urdf(urdf_path: Path) -> yourdfpy.URDF:
     """The robot's URDF for :class:`ViserUrdf`, with matte (non-metallic) materials.
 
@@ -106,6 +115,133 @@ def load_urdf(urdf_path: Path) -> yourdfpy.URDF:
                     )
                 )
     return urdf
+
+
+POSE_TOLERANCE = 1e-6
+"""Joint and Cartesian changes [rad, m] below which the scene is not updated (far below
+what a browser can show; viser itself ignores changes of a few 1e-6)."""
+
+
+Pace = Callable[[], object]
+"""Called between the pieces of a display update (see :meth:`ControlLoop.yield_to_step`):
+it may sleep so that the control thread's next step does not find the GIL taken."""
+
+
+def _no_pace() -> None:
+    return None
+
+
+def _quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+class UrdfPoser:
+    """Poses the robot of a :class:`ViserUrdf` from its joint values, cheaply.
+
+    ``ViserUrdf.update_cfg`` recomputes every link transform of the URDF through
+    yourdfpy and trimesh and assigns all of them (about 3 ms per frame for this robot,
+    the display thread's largest cost, and GIL time taken from the control thread).
+    Here each moving joint's transform is its fixed origin times the joint motion in
+    closed form (a quaternion product for a revolute joint, a translation for a
+    prismatic one), assigned only when that joint moved by more than
+    :data:`POSE_TOLERANCE`; fixed joints are posed once. When the URDF has joints this
+    does not handle (mimic, planar, floating) or viser's handles are not where it
+    expects them, it falls back to ``update_cfg``; it checks itself against
+    ``update_cfg`` once at construction.
+
+    Args:
+        viser_urdf: The robot in the scene.
+        urdf: The URDF it was built from.
+        cfg0: A configuration to pose it in now (actuated joint order).
+    """
+
+    def __init__(self, viser_urdf: ViserUrdf, urdf: yourdfpy.URDF, cfg0: np.ndarray) -> None:
+        self._viser_urdf = viser_urdf
+        viser_urdf.update_cfg(cfg0)  # every frame, fixed ones included, once
+        self._joints: list[tuple[Any, bool, tuple[float, ...], tuple[float, ...],
+                                 np.ndarray, np.ndarray]] = []
+        self._last = np.array(cfg0, dtype=float)
+        self.fast = self._build(viser_urdf, urdf, cfg0)
+        if not self.fast:
+            logger.debug("URDF poser: falling back to ViserUrdf.update_cfg")
+
+    def _build(self, viser_urdf: ViserUrdf, urdf: yourdfpy.URDF, cfg0: np.ndarray) -> bool:
+        frames = getattr(viser_urdf, "_joint_frames", None)
+        joints = list(urdf.joint_map.values())
+        names = list(urdf.actuated_joint_names)
+        scale = float(getattr(viser_urdf, "_scale", 1.0))
+        if frames is None or len(frames) != len(joints) or scale != 1.0:
+            return False
+        by_name = {}
+        for joint, frame in zip(joints, frames, strict=True):
+            if joint.mimic is not None or joint.type not in ("fixed", "revolute",
+                                                             "continuous", "prismatic"):
+                return False
+            if joint.type != "fixed":
+                by_name[joint.name] = (joint, frame)
+        if sorted(by_name) != sorted(names):
+            return False
+        for name in names:
+            joint, frame = by_name[name]
+            origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, float)
+            rot = origin[:3, :3]
+            axis = np.asarray(joint.axis, float)
+            q_origin = tuple(float(x) for x in viser.transforms.SO3.from_matrix(rot).wxyz)
+            self._joints.append((frame, joint.type == "prismatic", q_origin,
+                                 tuple(float(x) for x in axis), origin[:3, 3].copy(), rot))
+        # Self-check against update_cfg at a configuration away from cfg0.
+        probe = np.asarray(cfg0, float) + np.linspace(0.1, 0.6, len(names))
+        viser_urdf.update_cfg(probe)
+        expected = [(np.array(f.wxyz), np.array(f.position)) for f, *_ in self._joints]
+        viser_urdf.update_cfg(cfg0)
+        for k, (frame, *_) in enumerate(self._joints):
+            wxyz, pos = self._pose(k, float(probe[k]))
+            w = np.asarray(frame.wxyz if wxyz is None else wxyz, dtype=float)
+            t = np.asarray(frame.position if pos is None else pos, dtype=float)
+            ew, et = expected[k]
+            if not (np.allclose(t, et, rtol=0.0, atol=1e-9)
+                    and min(np.abs(w - ew).max(), np.abs(w + ew).max()) < 1e-9):
+                return False
+        return True
+
+    def _pose(self, k: int, q: float) -> tuple[tuple[float, float, float, float] | None,
+                                             tuple[float, float, float] | None]:
+        """The (wxyz, position) of joint ``k``'s frame at ``q``; None: constant."""
+        _, prismatic, q_origin, axis, t_origin, rot = self._joints[k]
+        if prismatic:
+            d = rot @ np.array(axis) * q
+            return None, (float(t_origin[0] + d[0]), float(t_origin[1] + d[1]),
+                          float(t_origin[2] + d[2]))
+        s, c = math.sin(0.5 * q), math.cos(0.5 * q)
+        return _quat_mul(q_origin, (c, s * axis[0], s * axis[1], s * axis[2])), None
+
+    def update(self, cfg: np.ndarray, pace: Pace = _no_pace) -> bool:
+        """Pose the robot at ``cfg`` (actuated joint order); False if nothing moved.
+        ``pace`` is called before each joint that is sent."""
+        if not self.fast:
+            moved = bool(np.max(np.abs(cfg - self._last)) > POSE_TOLERANCE)
+            if moved:
+                self._viser_urdf.update_cfg(cfg)
+                self._last = np.array(cfg, dtype=float)
+            return moved
+        moved = False
+        last = self._last
+        for k, q in enumerate(cfg.tolist()):
+            if abs(q - last[k]) <= POSE_TOLERANCE:
+                continue
+            last[k] = q
+            moved = True
+            pace()
+            wxyz, pos = self._pose(k, q)
+            frame = self._joints[k][0]
+            if wxyz is not None:
+                frame.wxyz = wxyz
+            if pos is not None:
+                frame.position = pos
+        return moved
 
 
 class RobotScene:
@@ -143,9 +279,11 @@ class RobotScene:
             plane="xy", position=(0.0, 0.0, -0.001), infinite_grid=True, fade_distance=30.0,
         )
         scene.add_frame("/world_axes", axes_length=0.25, axes_radius=0.008)
-        self.urdf = ViserUrdf(server, urdf_or_path=load_urdf(urdf_path), root_node_name="/robot")
+        urdf = load_urdf(urdf_path)
+        self.urdf = ViserUrdf(server, urdf_or_path=urdf, root_node_name="/robot")
         names = list(joint_names)
         self._cfg_index = np.array([names.index(n) for n in self.urdf.get_actuated_joint_names()])
+        self.poser = UrdfPoser(self.urdf, urdf, np.zeros(len(self._cfg_index)))
         # Independent kinematics for the display thread (never touches the loop's model).
         self._pin_model = pin.buildModelFromUrdf(str(urdf_path))
         self._pin_data = self._pin_model.createData()
@@ -184,6 +322,10 @@ class RobotScene:
         ]
         self._last_tint: tuple[tuple[int, int, int], tuple[int, int, int]] | None = None
         self._frames_since_tint = 0
+        self._shown_target: np.ndarray | None = None  # (7,) p and wxyz
+        self._shown_line: np.ndarray | None = None  # (6,) ee and target positions
+        self.pace: Pace = _no_pace
+        """Called between the pieces of an update (the live app yields to the loop)."""
 
     def update(
         self,
@@ -191,20 +333,32 @@ class RobotScene:
         activation: tuple[float, float],
         target: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
-        """Pose the robot, the target and the tint (call inside ``server.atomic()``)."""
-        cfg = np.concatenate([state.base, state.q])
-        self.urdf.update_cfg(cfg[self._cfg_index])
-        p_t, q_t = target if target is not None else (state.p_world_target, state.q_world_target)
-        self.target.position = np.asarray(p_t, dtype=float)
-        self.target.wxyz = np.asarray(q_t, dtype=float)
-        self.error_line.points = np.array([[state.p_world_ee, p_t]], dtype=np.float32)
+        """Pose the robot, the target and the tint (call inside ``server.atomic()``).
 
-        q_pin = cfg[self._pin_index]
-        pin.forwardKinematics(self._pin_model, self._pin_data, q_pin)
-        # Joints 2..8 (joint 1's origin is on the ground, under the column).
-        for handle, j in zip(self.arm_joints, range(5, 12), strict=True):
-            handle.position = np.array(self._pin_data.oMi[j].translation, dtype=float)
-        self.platform_halo.position = (float(state.base[0]), float(state.base[1]), 0.008)
+        Only what moved by more than :data:`POSE_TOLERANCE` is sent: an idle robot
+        costs next to nothing, to the display thread and to every viewer.
+        """
+        pace = self.pace
+        cfg = np.concatenate([state.base, state.q])
+        moved = self.poser.update(cfg[self._cfg_index], pace)
+        p_t, q_t = target if target is not None else (state.p_world_target, state.q_world_target)
+        pose = np.concatenate([np.asarray(p_t, dtype=float), np.asarray(q_t, dtype=float)])
+        if _changed(self._shown_target, pose):
+            self._shown_target = pose
+            self.target.position = pose[:3]
+            self.target.wxyz = pose[3:]
+        line = np.concatenate([np.asarray(state.p_world_ee, dtype=float), pose[:3]])
+        if _changed(self._shown_line, line):
+            self._shown_line = line
+            self.error_line.points = line.reshape(1, 2, 3).astype(np.float32)
+        if moved:
+            q_pin = cfg[self._pin_index]
+            pin.forwardKinematics(self._pin_model, self._pin_data, q_pin)
+            # Joints 2..8 (joint 1's origin is on the ground, under the column).
+            for handle, j in zip(self.arm_joints, range(5, 12), strict=True):
+                pace()
+                handle.position = np.array(self._pin_data.oMi[j].translation, dtype=float)
+            self.platform_halo.position = (float(state.base[0]), float(state.base[1]), 0.008)
         tint = (_mix(PLATFORM_RGB, activation[0]), _mix(ARM_RGB, activation[1]))
         self._frames_since_tint += 1
         # On change, and once a second anyway (a browser that joined late gets it too).
@@ -222,8 +376,10 @@ class RobotScene:
             self.ee_trail.visible = False
             return
         base = np.column_stack([snap.base[:, :2], np.full(len(snap), 0.01)])
+        self.pace()
         pts, cols = _fading_segments(base, snap.t, PLATFORM_RGB, self.trail_seconds)
         self.platform_trail.points, self.platform_trail.colors = pts, cols
+        self.pace()
         pts, cols = _fading_segments(snap.p_ee, snap.t, ARM_RGB, self.trail_seconds)
         self.ee_trail.points, self.ee_trail.colors = pts, cols
         self.platform_trail.visible = True
@@ -286,6 +442,8 @@ class PlotPanel:
 
     def __init__(self, gui: viser.GuiApi, height: int = 150, window: float = 20.0) -> None:
         self.window = float(window)
+        self.pace: Pace = _no_pace
+        """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
         empty = np.zeros(1)
         for spec in PLOTS:
@@ -318,6 +476,7 @@ class PlotPanel:
         x_range = (max(float(snap.t[0]), t_end - self.window), max(t_end, self.window))
         x_range = (min(x_range[0], x_range[1] - self.window), x_range[1])
         for spec, handle in zip(PLOTS, self._handles):
+            self.pace()
             ys = spec.extract(snap)
             if spec.fixed is None:
                 peak = max(float(np.max(np.abs(y))) for y in ys)
@@ -377,6 +536,45 @@ def _same_vector(applied: np.ndarray, sent: Any) -> bool:
 
 def _default_file_name() -> str:
     return time.strftime("session-%Y%m%d-%H%M%S.mcap")
+
+
+_ICONS = (
+    viser.Icon.HAND_STOP, viser.Icon.HAND_OFF, viser.Icon.TARGET, viser.Icon.PLAYER_PAUSE,
+    viser.Icon.PLAYER_PLAY, viser.Icon.REFRESH, viser.Icon.MOVIE, viser.Icon.PLAYER_RECORD,
+    viser.Icon.PLAYER_STOP, viser.Icon.DOWNLOAD, viser.Icon.CHART_LINE,
+)
+"""The icons of the page."""
+
+
+def _freeze_heap() -> None:
+    """Exempt everything built so far (viser, meshes, models: ~200k objects) from
+    Python's cyclic garbage collector.
+
+    A full collection walks every tracked object with the GIL held: 40-60 ms here,
+    every few seconds while browsers are connected, during which the control thread
+    cannot run (50 deadlines dropped at 1 kHz each time). Frozen objects are still freed
+    by reference counting; only cycles among them would stay (the app keeps them
+    anyway).
+    """
+    gc.collect()
+    gc.freeze()
+
+
+def _warm_icons() -> None:
+    """Read the page's icons once, before the control loop starts.
+
+    viser reads an icon by opening its 1.9 MB icon archive (about 20 ms of Python per
+    icon, cached per name). Left to the first browser, that is ~0.25 s of GIL-holding
+    work while the loop runs, repeated by every browser that connects at the same time
+    (the cache does not lock).
+    """
+    try:
+        from viser._icons import svg_from_icon
+
+        for icon in _ICONS:
+            svg_from_icon(icon)
+    except Exception:  # pragma: no cover - a viser without this helper: no harm
+        logger.debug("icon warm-up skipped", exc_info=True)
 
 
 # --------------------------------------------------------------------------------------
@@ -775,10 +973,10 @@ class _ClientView:
     # ------------------------------------------------------------ display-thread updates
 
     def _show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
-        if (
+        if (  # a plain max rather than np.allclose: 10x cheaper, run for every browser
             not force
-            and np.allclose(p, self._shown_p, atol=1e-9)
-            and np.allclose(q, self._shown_q, atol=1e-9)
+            and float(np.max(np.abs(np.asarray(p, dtype=float) - self._shown_p))) <= 1e-9
+            and float(np.max(np.abs(np.asarray(q, dtype=float) - self._shown_q))) <= 1e-9
         ):
             return
         self._shown_p, self._shown_q = np.array(p, float), np.array(q, float)
@@ -908,14 +1106,15 @@ class _ClientView:
         self.download_btn.disabled = app.last_recording is None or (
             st is not None and st.active and app.last_recording == st.path
         )
-        stats = loop.stats()
+        stats = app.loop_stats()
         latest = loop.latest
         text = (
             f"t = {latest.t:.2f} s{' (paused)' if loop.paused else ''}  \n"
             f"rate **{stats.rate_achieved:.1f}** / {stats.rate_target:.0f} Hz  \n"
             f"step median {stats.step_median_ms:.3f} ms · p99 {stats.step_p99_ms:.3f} ms  \n"
             f"late {stats.late_steps} · dropped {stats.dropped_steps} · "
-            f"viewers {len(app.views)}"
+            f"viewers {len(app.views)}  \n"
+            f"control thread: {loop.scheduling}"
         )
         if loop.last_error:
             text += f"  \n**Step error:** {loop.last_error}"
@@ -927,17 +1126,35 @@ class _ClientView:
 # --------------------------------------------------------------------------------------
 
 
-def default_loop(rate: float) -> ControlLoop:
+def default_loop(rate: float, realtime: bool = True) -> ControlLoop:
     """The served loop: the default simulation with the velocity limits of
     :class:`~mmteleop.limits.VelocityLimits` on, so that no target (too far, too high,
     beyond the arm's reach) can command more than a real robot could do; plots and
-    trails sampled at 20 Hz."""
+    trails sampled at 20 Hz; the control thread real-time scheduled where permitted
+    (``realtime``, see :func:`~mmteleop.loop.request_realtime`)."""
     from mmteleop.limits import VelocityLimits
     from mmteleop.simulation import Simulation
 
     sim = Simulation()
     sim.set_velocity_limits(VelocityLimits())
-    return ControlLoop(sim, rate=rate, history_rate=20.0)
+    return ControlLoop(sim, rate=rate, history_rate=20.0, realtime=realtime)
+
+
+PIECE_SECONDS = 1.5e-4
+"""About the longest a piece of a display update holds the GIL [s]: a piece starts only
+if it ends before the control thread wakes up (:meth:`ControlLoop.yield_to_step`)."""
+FLUSH_SECONDS = 6e-4
+"""What a display frame leaves viser's event loop before the next step [s]: the frame's
+messages are released right after a step, so that serialising and sending them to every
+browser (the event loop holds the GIL for that) mostly happens between two steps."""
+
+SWITCH_INTERVAL = 5e-5
+"""``sys.setswitchinterval`` while the app serves [s] (Python's default: 5 ms).
+
+A thread that wants the GIL asks its holder to let go after this long. The control
+thread wakes 1000 times a second and finds the GIL held by the display thread or
+viser's event loop whenever they are busy; every such wake-up waits up to this long
+(plus the holder's way to its next bytecode boundary) before the step can start."""
 
 
 class TeleopApp:
@@ -951,10 +1168,14 @@ class TeleopApp:
             recordings started from the page); None: recordings go to ``./runs``.
         display_rate: Scene update rate [Hz].
         plot_rate: Plot and trail update rate [Hz].
+        client_rate: Rate at which each browser's own controls are brought up to date
+            [Hz] (the browsers take turns, a few per display frame).
         loop: Use this loop instead of building one (tests).
         token: Operator token needed to take control (None: anybody may, and the first
             client to connect becomes the operator). See :mod:`mmteleop.access`.
         access: Use this access check instead of building one from ``token`` (tests).
+        realtime: Real-time scheduling of the control thread where permitted (ignored
+            when ``loop`` is given: that loop's own setting applies).
     """
 
     def __init__(
@@ -966,15 +1187,17 @@ class TeleopApp:
         *,
         display_rate: float = 30.0,
         plot_rate: float = 10.0,
+        client_rate: float = 10.0,
         loop: ControlLoop | None = None,
         token: str | None = None,
         access: OperatorAccess | None = None,
+        realtime: bool = True,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
-        # switch interval bounds how long it waits for the GIL (default 5 ms).
+        # switch interval bounds how long it waits for the GIL (SWITCH_INTERVAL).
         self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(min(self._switch_interval, 0.0005))
-        self.loop = loop or default_loop(rate)
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL))
+        self.loop = loop or default_loop(rate, realtime=realtime)
         self.access = access or OperatorAccess(token)
         self.seat = OperatorSeat(auto_assign=not self.access.required)
         self.reach: ReachCheck | None = None
@@ -982,8 +1205,13 @@ class TeleopApp:
         self.last_recording: Path | None = None
         self.display_rate = float(display_rate)
         self.plot_rate = float(plot_rate)
+        self.client_rate = float(client_rate)
         self.views: dict[int, _ClientView] = {}
         self._views_lock = threading.Lock()
+        # Browsers connecting together build their controls one after the other (viser
+        # calls _on_connect from its thread pool): fewer threads fighting for the GIL.
+        self._build_lock = threading.Lock()
+        self._stats_cache: tuple[float, LoopStats] | None = None
         self._stop = threading.Event()
         self._closed = False
         self._display_thread: threading.Thread | None = None
@@ -995,6 +1223,7 @@ class TeleopApp:
             logger.info("recording to %s", path)
             # An existing file is never overwritten: say where the session really goes.
             print(f"mmteleop: recording to {path}", flush=True)
+        _warm_icons()
         try:
             self.server = viser.ViserServer(host=host, port=port, label="mmteleop",
                                             verbose=False)
@@ -1020,9 +1249,12 @@ class TeleopApp:
         panel.dock_left()
         panel.set_width(430)
         self._weights = sim.controller.settings.weights
+        # The display thread yields the GIL to the control thread around its steps.
+        self.scene.pace = self.plots.pace = self._pace
 
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
+        _freeze_heap()
         self.loop.start()
 
     @property
@@ -1030,12 +1262,25 @@ class TeleopApp:
         """The TCP port actually served."""
         return self.server.get_port()
 
+    def _pace(self, need: float = PIECE_SECONDS) -> None:
+        self.loop.yield_to_step(need)
+
+    def loop_stats(self) -> LoopStats:
+        """The loop's statistics for the status panels, computed at most 4 times a
+        second (percentiles over the whole window: not once per browser)."""
+        now = time.monotonic()
+        cached = self._stats_cache
+        if cached is None or now - cached[0] > 0.25:
+            cached = self._stats_cache = (now, self.loop.stats())
+        return cached[1]
+
     # ------------------------------------------------------------ clients
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         operator = self.seat.connect(client.client_id)
         logger.info("client %d connected%s", client.client_id, " (operator)" if operator else "")
-        view = _ClientView(self, client)
+        with self._build_lock:
+            view = _ClientView(self, client)
         with self._views_lock:
             self.views[client.client_id] = view
         self.refresh_roles()
@@ -1070,13 +1315,21 @@ class TeleopApp:
     # ------------------------------------------------------------ display loop
 
     def _frame(self, k: int) -> None:
+        """One display frame. The work is spread over frames (plots and trails on
+        alternate frames, each browser's controls on every ``display/client_rate``-th
+        frame, browsers staggered) so that no frame holds the GIL for long; every part
+        is sent as one atomic batch (one wake-up of viser's event loop, not one per
+        value)."""
         loop = self.loop
         state = loop.latest
         cmd = loop.command
         activation = section_activation(state.eps, self._weights)
-        plots_due = k % max(1, round(self.display_rate / self.plot_rate)) == 0
-        status_due = k % max(1, round(self.display_rate / 2.0)) == 0
-        snap = loop.history.snapshot() if plots_due or status_due else None
+        every = max(1, round(self.display_rate / self.plot_rate))
+        plots_due = k % every == 0
+        trails_due = k % every == 1 % every
+        status_every = max(1, round(self.display_rate / 2.0))
+        status_due = k % status_every == 0
+        snap = loop.history.snapshot() if plots_due or trails_due or status_due else None
         if status_due:
             failed = loop.reap_failed_recording()
             if failed is not None:
@@ -1084,19 +1337,29 @@ class TeleopApp:
                 self.notify_all("Recording stopped", failed.error or "unknown error")
             if snap is not None:
                 self.reach = reach_check(snap)
-        with self.server.atomic():
-            self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
-            if snap is not None and plots_due:
-                self.scene.update_trails(snap)
-        if snap is not None and plots_due:
-            self.plots.update(snap)
         with self._views_lock:
             views = list(self.views.values())
-        for v in views:
-            try:
-                v.sync(activation, status_due)
-            except Exception:
-                logger.debug("sync of client %d failed", v.id, exc_info=True)
+        sync_every = max(1, round(self.display_rate / self.client_rate))
+        status_n = max(1, round(self.client_rate / 2.0))  # the status text at ~2 Hz
+        due = [(v, ((k + i) // sync_every) % status_n == 0)
+               for i, v in enumerate(views) if (k + i) % sync_every == 0]
+        # Everything (shared scene and plots, each browser's controls) is released
+        # together, right after a step (the last pace): one burst of viser's event loop.
+        with contextlib.ExitStack() as batch:
+            batch.enter_context(self.server.atomic())
+            self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
+            if snap is not None and trails_due:
+                self.scene.update_trails(snap)
+            if snap is not None and plots_due:
+                self.plots.update(snap)
+            for v, status in due:
+                self._pace()
+                try:
+                    batch.enter_context(v.client.atomic())
+                    v.sync(activation, status)
+                except Exception:
+                    logger.debug("sync of client %d failed", v.id, exc_info=True)
+            self._pace(FLUSH_SECONDS)
 
     def run_forever(self) -> None:
         """Update the page at the display rate until :meth:`close` (or Ctrl-C)."""
@@ -1142,6 +1405,7 @@ def serve(
     rate: float = 200.0,
     record: Path | None = None,
     token: str | None = None,
+    realtime: bool = True,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -1155,6 +1419,8 @@ def serve(
         rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
         record: Record the session to this MCAP file from the start.
         token: Operator token (see above).
+        realtime: Real-time scheduling of the control thread where permitted
+            (:func:`mmteleop.loop.request_realtime`).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -1173,6 +1439,7 @@ def serve(
         return [*lines, f"open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)"]
 
     serve_until_stopped(
-        lambda: TeleopApp(host=host, port=port, rate=rate, record=record, token=token),
+        lambda: TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
+                          realtime=realtime),
         banner, "mmteleop",
     )

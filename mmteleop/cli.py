@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--token", metavar="TOKEN",
                    help="operator token needed to take control (default: none on a loopback "
                    "host; generated and printed at start on any other host)")
+    p.add_argument("--no-realtime", dest="realtime", action="store_false",
+                   help="run the control thread at normal priority (default: real-time "
+                   "SCHED_FIFO where the system permits it, else normal with one warning)")
 
     p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
                        description="Run a scenario headless (e.g. the paper's Section 3).")
@@ -235,7 +238,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     _check_port_free(args.host, args.port)
     from app.teleop_app import serve
 
-    serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=args.token)
+    serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=args.token,
+          realtime=args.realtime)
     return 0
 
 

@@ -179,3 +179,11 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     assert "Traceback" not in out
     recording = read_recording(rec)
     assert not recording.truncated and len(recording.states) > 50
+
+
+def test_serve_realtime_is_the_default_and_can_be_turned_off() -> None:
+    from mmteleop.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["serve"]).realtime is True
+    assert parser.parse_args(["serve", "--no-realtime"]).realtime is False
