@@ -72,7 +72,7 @@ class BenchConfig:
     warmup: int = 300
     scenario_seconds: float | None = None
     pink_reps: int = 400
-    served_seconds: float = 4.0
+    served_seconds: float = 8.0
     viewer_counts: tuple[int, ...] = VIEWER_COUNTS
     served_rate: float = RATE_SERVED
 
@@ -491,18 +491,53 @@ def _make_stamped_simulation() -> Any:
     return StampedSimulation()
 
 
+class _Mover:
+    """Drags the target around a circle like an operator (30 updates a second, through
+    :meth:`ControlLoop.set_target`, as the gizmo's callback does), with ``eps = 0.5`` so
+    that the platform and the arm both move and every viewer gets a moving robot."""
+
+    def __init__(self, loop: Any, radius: float = 0.2, period: float = 6.0) -> None:
+        self._loop = loop
+        self._radius = radius
+        self._period = period
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-mover", daemon=True)
+
+    def __enter__(self) -> _Mover:
+        self._loop.set_eps(0.5)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def _run(self) -> None:
+        home = np.array(self._loop.latest.p_world_ee, dtype=float)
+        t0 = time.monotonic()
+        while not self._stop.wait(1.0 / 30.0):
+            a = 2.0 * math.pi * (time.monotonic() - t0) / self._period
+            offset = self._radius * np.array([math.cos(a) - 1.0, math.sin(a),
+                                              0.3 * math.sin(2.0 * a)])
+            self._loop.set_target(home + offset)
+
+
 def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
-                ) -> list[dict[str, Any]]:
+                recording_phase: bool = False) -> list[dict[str, Any]]:
     """The app's control loop served by viser, measured with 0, 1, ... headless viewers.
 
-    One :class:`app.teleop_app.TeleopApp` (its display thread running) on a free
-    loopback port; for each viewer count a separate process connects the viewers, the
-    phase starts once ``server.get_clients()`` counts them all, and lasts ``seconds``.
+    One :class:`app.teleop_app.TeleopApp` (its display thread running, the control
+    thread scheduled as ``mmteleop serve`` does it) on a free loopback port, the target
+    dragged around all the time (:class:`_Mover`); for each viewer count a separate
+    process connects the viewers, the phase starts once ``server.get_clients()`` counts
+    them all, and lasts ``seconds``. With ``recording_phase`` a last phase repeats the
+    largest viewer count with the session recorded (to a temporary folder).
 
     Returns:
         One dict per phase: achieved rate, fraction of deadlines met (the loop's own
         rule: started within a quarter period, not dropped), period error percentiles,
-        step times, RSS before/after, viewers counted and bytes they received.
+        step times, RSS before/after, viewers counted and bytes they received, whether
+        it recorded.
     """
     import warnings
 
@@ -512,7 +547,9 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
     from mmteleop.loop import ControlLoop
 
     sim = _make_stamped_simulation()
-    loop = ControlLoop(sim, rate=rate, history_rate=20.0, stats_window=max(1.0, seconds))
+    # As `mmteleop serve` runs it (app.teleop_app.default_loop): real-time where permitted.
+    loop = ControlLoop(sim, rate=rate, history_rate=20.0, stats_window=max(1.0, seconds),
+                       realtime=True)
     period = 1.0 / rate
     with _quiet():
         app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
@@ -523,9 +560,17 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
     caught.__enter__()  # left in the finally below
     # The display thread may sync a viewer that just left: viser warns, harmlessly.
     warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
+    plan = [(n, False) for n in viewer_counts]
+    if recording_phase and viewer_counts:
+        plan.append((max(viewer_counts), True))
+    scratch = tempfile.TemporaryDirectory(prefix="mmteleop-bench-")
+    mover = _Mover(loop)
     try:
         time.sleep(0.3)  # let the loop settle
-        for n in viewer_counts:
+        mover.__enter__()
+        for n, recording in plan:
+            if recording:
+                loop.start_recording(Path(scratch.name) / "served.mcap")
             rss_before = rss_bytes()
             proc = None
             seen = 0
@@ -534,20 +579,25 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                     [sys.executable, "-c", _VIEWER_CODE, str(app.port), str(n), viser.__version__],
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                 )
+                # Counted by viser, and their controls built by the app (``_on_connect``
+                # runs in viser's thread pool): a phase measures viewers that watch, not
+                # the cost of their arrival.
                 deadline = time.monotonic() + 30.0
                 while time.monotonic() < deadline and proc.poll() is None:
-                    seen = len(app.server.get_clients())
+                    seen = min(len(app.server.get_clients()), len(app.views))
                     if seen >= n:
                         break
                     time.sleep(0.02)
-                time.sleep(0.2)  # past the initial scene replay
+                time.sleep(0.5)  # past the initial scene replay
             s0 = loop.stats()
             c0 = sim.count
             time.sleep(seconds)
             c1 = sim.count
             s1 = loop.stats()
-            seen_end = len(app.server.get_clients())
+            seen_end = min(len(app.server.get_clients()), len(app.views))
             rss_after = rss_bytes()
+            if recording:
+                loop.stop_recording()
             received: list[list[int]] = []
             if proc is not None:
                 try:
@@ -569,6 +619,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
             step = summarise_ns(ends - starts)
             phases.append({
                 "viewers": n,
+                "recording": recording,
                 "viewers_counted": min(seen, seen_end) if n else 0,
                 "rate_target": rate,
                 "rate_achieved": (c1 - c0 - 1) / ((starts[-1] - starts[0]) / 1e9)
@@ -587,9 +638,11 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                     float(np.mean([c[1] for c in received]) / seconds) if received else 0.0,
             })
     finally:
+        mover.__exit__()
         with _quiet():
             app.close()
         display.join(2.0)
+        scratch.cleanup()
         caught.__exit__(None, None, None)
     return phases
 
@@ -619,9 +672,11 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
         sc["realtime_factor"] >= 20.0)
     served = [p for p in report["served"] if p["viewers"] == max(VIEWER_COUNTS)]
     for p in served:
-        add(f"served {p['rate_target']:.0f} Hz, {p['viewers']} viewers: on time", ">= 99 %",
+        what = f"served {p['rate_target']:.0f} Hz, {p['viewers']} viewers" + (
+            ", recording" if p.get("recording") else "")
+        add(f"{what}: on time", ">= 99 %",
             p["on_time_fraction"], p["on_time_fraction"] >= 0.99)
-        add(f"served {p['rate_target']:.0f} Hz, {p['viewers']} viewers: period error p99",
+        add(f"{what}: period error p99",
             "< 1 ms", p["period_error_p99_ms"], p["period_error_p99_ms"] < 1.0)
     return out
 
@@ -707,7 +762,8 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
     if served:
         say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers, "
             f"{cfg.served_seconds:g} s each")
-        report["served"] = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds)
+        report["served"] = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds,
+                                       recording_phase=True)
         for p in report["served"]:
             p["ratio_median"] = p["step_median_us"] / floor["median_us"]
             p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
@@ -757,6 +813,8 @@ def format_report(report: dict[str, Any]) -> str:
             name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers"
             if p["viewers"]:
                 name += f" ({p['viewers_counted']})"
+            if p.get("recording"):
+                name += ", rec"
             lines.append(f"{name:<22} {p['rate_achieved']:8.1f} "
                          f"{100 * p['on_time_fraction']:7.2f}% {p['period_error_p99_ms']:11.3f} "
                          f"{p['step_median_us']:9.1f} {p['step_p99_us']:8.1f} "

@@ -88,7 +88,8 @@ def test_pink_row_or_reason(bench_json: dict[str, Any]) -> None:
 def test_served_loop(bench_json: dict[str, Any]) -> None:
     served = bench_json["served"]
     floor = bench_json["rows"]["floor"]["median_us"]
-    assert [p["viewers"] for p in served] == [0, 1, 8]
+    assert [(p["viewers"], p["recording"]) for p in served] == [
+        (0, False), (1, False), (8, False), (8, True)]  # the last phase records
     for p in served:
         for key in SERVED_KEYS:
             assert positive(p[key]), (p["viewers"], key, p[key])

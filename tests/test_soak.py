@@ -2,7 +2,7 @@
 
 Short by default (CI: 20 s); the long run is the same test with an environment flag::
 
-    MMTELEOP_SOAK_SECONDS=600 python -m pytest -s tests/test_soak.py
+    MMTELEOP_SOAK_SECONDS=600 MMTELEOP_SOAK_VIEWERS=8 python -m pytest -s tests/test_soak.py
 
 It checks that nothing drifts or grows: the loop rate of the last third against the
 first, the resident memory of the last third against the first (history, plots and
@@ -26,6 +26,7 @@ from mmteleop.recording import read_recording
 
 SECONDS = float(os.environ.get("MMTELEOP_SOAK_SECONDS", "20"))
 RATE = float(os.environ.get("MMTELEOP_SOAK_RATE", "1000"))
+VIEWERS = int(os.environ.get("MMTELEOP_SOAK_VIEWERS", "1"))
 
 
 def _free_port() -> int:
@@ -42,10 +43,10 @@ def test_soak(tmp_path: Path) -> None:
     app = TeleopApp(host="127.0.0.1", port=_free_port(), record=record, loop=loop)
     th = threading.Thread(target=app.run_forever, daemon=True)
     th.start()
-    viewer = WsClient(app.port)
+    viewers = [WsClient(app.port) for _ in range(VIEWERS)]
     samples: list[tuple[float, int, int]] = []  # (wall time, steps, rss)
     try:
-        assert wait_until(lambda: len(app.views) == 1, timeout=20.0)
+        assert wait_until(lambda: len(app.views) == VIEWERS, timeout=30.0)
         loop.set_eps(0.5)
         home = loop.latest.p_world_ee.copy()
         t0 = time.perf_counter()
@@ -61,9 +62,11 @@ def test_soak(tmp_path: Path) -> None:
         samples.append((time.perf_counter(), loop.step_count, rss_bytes()))
         history_len = len(loop.history)
         trail = int(app.scene.ee_trail.points.shape[0])
-        viewer_msgs = viewer.messages
+        viewer_msgs = min(v.messages for v in viewers)
+        stats = loop.stats()
     finally:
-        viewer.close()
+        for v in viewers:
+            v.close()
         app.close()
         th.join(timeout=5)
     steps_run = loop.step_count
@@ -83,11 +86,14 @@ def test_soak(tmp_path: Path) -> None:
     rss_first, rss_last = float(np.median(rss[first])), float(np.median(rss[last]))
     rec = read_recording(record)
     print(
-        f"\nsoak {t[-1]:.0f} s at {RATE:.0f} Hz: rate first third {r_first:.0f} Hz, "
+        f"\nsoak {t[-1]:.0f} s at {RATE:.0f} Hz, {VIEWERS} viewer(s): rate first third "
+        f"{r_first:.0f} Hz, "
         f"last third {r_last:.0f} Hz; RSS first third {rss_first:.0f} MB, "
         f"last third {rss_last:.0f} MB (max {rss.max():.0f} MB); {steps_run} steps, "
         f"{len(rec.states)} recorded; history {history_len} samples, trail {trail} "
-        f"segments; viewer got {viewer_msgs} messages"
+        f"segments; each viewer got >= {viewer_msgs} messages; last {stats.window_s:.0f} s: "
+        f"{stats.late_steps} late, {stats.dropped_steps} dropped, step p99 "
+        f"{stats.step_p99_ms:.3f} ms"
     )
     assert not rec.truncated, rec.warnings
     assert len(rec.states) == steps_run  # one message per step that ran, none lost
