@@ -65,6 +65,7 @@ class BenchConfig:
         served_seconds: Length of each served-loop phase [s].
         viewer_counts: Viewer counts of the served-loop phases.
         served_rate: Control rate of the served loop [Hz].
+        served_fill: Let the plots' history window fill before each served phase.
     """
 
     reps: int = 2000
@@ -75,12 +76,13 @@ class BenchConfig:
     served_seconds: float = 8.0
     viewer_counts: tuple[int, ...] = VIEWER_COUNTS
     served_rate: float = RATE_SERVED
+    served_fill: bool = True
 
     @classmethod
     def quick(cls) -> BenchConfig:
         """Tiny counts for tests and smoke runs (the figures are noisy)."""
         return cls(reps=60, rounds=2, warmup=20, scenario_seconds=0.3, pink_reps=20,
-                   served_seconds=0.4)
+                   served_seconds=0.4, served_fill=False)
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -421,11 +423,12 @@ async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
 
-    def wait_for_eof() -> None:  # the parent closes our stdin to stop us
-        sys.stdin.read()
+    def read_commands() -> None:  # a line: print the counts so far; EOF: stop
+        for _ in sys.stdin:
+            print(json.dumps(counts), flush=True)
         loop.call_soon_threadsafe(stop.set)
 
-    threading.Thread(target=wait_for_eof, daemon=True).start()
+    threading.Thread(target=read_commands, daemon=True).start()
 
     async def one(i: int) -> None:
         async with websockets.connect(
@@ -450,7 +453,8 @@ def viewer_main(argv: Sequence[str]) -> None:
     Opens ``N`` headless websocket clients to viser on ``127.0.0.1:PORT``; each performs
     viser's handshake (subprotocol ``viser-v<VERSION>``, then a camera message, after
     which the server counts it as a client) and receives every scene update. Prints
-    ``[[messages, bytes], ...]`` as JSON at the end.
+    ``[[messages, bytes], ...]`` (per viewer, so far) as one JSON line for every line it
+    reads on stdin, and once more at the end.
     """
     port, n, version = int(argv[0]), int(argv[1]), argv[2]
     counts = [[0, 0] for _ in range(n)]
@@ -505,6 +509,7 @@ class _Mover:
 
     def __enter__(self) -> _Mover:
         self._loop.set_eps(0.5)
+        self._home = np.array(self._loop.latest.p_world_ee, dtype=float)
         self._thread.start()
         return self
 
@@ -513,7 +518,7 @@ class _Mover:
         self._thread.join(2.0)
 
     def _run(self) -> None:
-        home = np.array(self._loop.latest.p_world_ee, dtype=float)
+        home = self._home
         t0 = time.monotonic()
         while not self._stop.wait(1.0 / 30.0):
             a = 2.0 * math.pi * (time.monotonic() - t0) / self._period
@@ -522,16 +527,31 @@ class _Mover:
             self._loop.set_target(home + offset)
 
 
+def _wait_for(cond: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
 def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
-                recording_phase: bool = False) -> list[dict[str, Any]]:
+                recording_phase: bool = False, fill_history: bool = True,
+                ) -> list[dict[str, Any]]:
     """The app's control loop served by viser, measured with 0, 1, ... headless viewers.
 
     One :class:`app.teleop_app.TeleopApp` (its display thread running, the control
     thread scheduled as ``mmteleop serve`` does it) on a free loopback port, the target
-    dragged around all the time (:class:`_Mover`); for each viewer count a separate
-    process connects the viewers, the phase starts once ``server.get_clients()`` counts
-    them all, and lasts ``seconds``. With ``recording_phase`` a last phase repeats the
-    largest viewer count with the session recorded (to a temporary folder).
+    dragged around all the time (:class:`_Mover`); for each viewer count the robot is
+    reset to its home configuration (the arm drifts in its null space while the target
+    circles, and a step near a joint limit takes the slower general path: every phase
+    sees the same motion), a separate process connects the viewers, the phase starts
+    once ``server.get_clients()`` counts them all and (``fill_history``) the plots'
+    history window has filled again (20 s: every chart then carries its full width, as
+    in a long session), and lasts ``seconds``. With
+    ``recording_phase`` a last phase repeats the largest viewer count with the session
+    recorded (to a temporary folder).
 
     Returns:
         One dict per phase: achieved rate, fraction of deadlines met (the loop's own
@@ -564,11 +584,16 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
     if recording_phase and viewer_counts:
         plan.append((max(viewer_counts), True))
     scratch = tempfile.TemporaryDirectory(prefix="mmteleop-bench-")
-    mover = _Mover(loop)
+    mover: _Mover | None = None
     try:
         time.sleep(0.3)  # let the loop settle
-        mover.__enter__()
         for n, recording in plan:
+            if mover is not None:
+                mover.__exit__()
+            loop.reset()
+            if not _wait_for(lambda: loop.latest.t < 0.1, 5.0):
+                raise RuntimeError("the served loop did not reset")
+            mover = _Mover(loop).__enter__()
             if recording:
                 loop.start_recording(Path(scratch.name) / "served.mcap")
             rss_before = rss_bytes()
@@ -589,6 +614,14 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                         break
                     time.sleep(0.02)
                 time.sleep(0.5)  # past the initial scene replay
+            if fill_history:
+                full = loop.history.capacity
+                _wait_for(lambda: len(loop.history) >= full, 60.0)  # noqa: B023
+            received0: list[list[int]] = []
+            if proc is not None and proc.stdin is not None and proc.stdout is not None:
+                proc.stdin.write("\n")  # what the viewers have received before the phase
+                proc.stdin.flush()
+                received0 = json.loads(proc.stdout.readline())
             s0 = loop.stats()
             c0 = sim.count
             time.sleep(seconds)
@@ -635,10 +668,12 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                 "rss_before_mb": rss_before / 2**20,
                 "rss_after_mb": rss_after / 2**20,
                 "bytes_received_per_viewer_per_s":
-                    float(np.mean([c[1] for c in received]) / seconds) if received else 0.0,
+                    float(np.mean([c[1] - c0_[1] for c, c0_ in zip(received, received0)])
+                          / seconds) if received and received0 else 0.0,
             })
     finally:
-        mover.__exit__()
+        if mover is not None:
+            mover.__exit__()
         with _quiet():
             app.close()
         display.join(2.0)
@@ -760,10 +795,11 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
 
     report["served"] = []
     if served:
-        say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers, "
-            f"{cfg.served_seconds:g} s each")
+        say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers "
+            f"and {max(cfg.viewer_counts)} recording, {cfg.served_seconds:g} s each"
+            + (" after 20 s to fill the plots (about 2 min)" if cfg.served_fill else ""))
         report["served"] = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds,
-                                       recording_phase=True)
+                                       recording_phase=True, fill_history=cfg.served_fill)
         for p in report["served"]:
             p["ratio_median"] = p["step_median_us"] / floor["median_us"]
             p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
@@ -805,9 +841,9 @@ def format_report(report: dict[str, Any]) -> str:
                      f"{s['median_us']:9.1f} {s['p99_us']:8.1f} {s['ratio_median']:8.1f} "
                      f"{s['ratio_p99']:7.1f}")
     if report["served"]:
-        lines += ["", f"{'served loop':<22} {'rate':>8} {'on time':>8} {'period err':>11} "
+        lines += ["", f"{'served loop':<27} {'rate':>8} {'on time':>8} {'period err':>11} "
                   f"{'step med':>9} {'p99':>8} {'x floor':>8} {'RSS before':>11} {'after':>7}",
-                  f"{'':<22} {'[Hz]':>8} {'':>8} {'p99 [ms]':>11} {'[us]':>9} {'[us]':>8} "
+                  f"{'':<27} {'[Hz]':>8} {'':>8} {'p99 [ms]':>11} {'[us]':>9} {'[us]':>8} "
                   f"{'median':>8} {'[MB]':>11} {'[MB]':>7}"]
         for p in report["served"]:
             name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers"
@@ -815,7 +851,7 @@ def format_report(report: dict[str, Any]) -> str:
                 name += f" ({p['viewers_counted']})"
             if p.get("recording"):
                 name += ", rec"
-            lines.append(f"{name:<22} {p['rate_achieved']:8.1f} "
+            lines.append(f"{name:<27} {p['rate_achieved']:8.1f} "
                          f"{100 * p['on_time_fraction']:7.2f}% {p['period_error_p99_ms']:11.3f} "
                          f"{p['step_median_us']:9.1f} {p['step_p99_us']:8.1f} "
                          f"{p['ratio_median']:8.1f} {p['rss_before_mb']:11.1f} "
@@ -839,7 +875,7 @@ def sweep(rates: Sequence[float], viewer_counts: Sequence[int], seconds: float,
     for rate in rates:
         if progress is not None:
             progress(f"sweep: {rate:g} Hz")
-        out.extend(served_loop(rate, viewer_counts, seconds))
+        out.extend(served_loop(rate, viewer_counts, seconds, fill_history=False))
     return out
 
 
