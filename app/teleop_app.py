@@ -117,6 +117,25 @@ def load_urdf(urdf_path: Path) -> yourdfpy.URDF:
     return urdf
 
 
+PIN_BASE_YAW = 3
+"""Pinocchio joint index of the platform's yaw joint (after x and y)."""
+PIN_ARM_MARKERS = tuple(range(5, 12))
+"""Pinocchio joint indices of arm joints 2..8, which carry an activation marker."""
+
+
+def _joint_frame_names(viser_urdf: ViserUrdf, urdf: yourdfpy.URDF) -> dict[str, str] | None:
+    """Scene-node name of each URDF joint's frame (its child link, at the joint origin),
+    or None where viser's ``ViserUrdf`` does not expose them as expected."""
+    frames = getattr(viser_urdf, "_joint_frames", None)
+    joints = list(urdf.joint_map)
+    if frames is None or len(frames) != len(joints):
+        return None
+    try:
+        return {name: str(frame.name) for name, frame in zip(joints, frames, strict=True)}
+    except AttributeError:
+        return None
+
+
 POSE_TOLERANCE = 1e-6
 """Joint and Cartesian changes [rad, m] below which the scene is not updated (far below
 what a browser can show; viser itself ignores changes of a few 1e-6)."""
@@ -305,20 +324,40 @@ class RobotScene:
         self.ee_trail = scene.add_line_segments(
             "/trails/ee", points=empty, colors=ARM_RGB, thickness=0.012, visible=False,
         )
+        # The activation markers: a ring around the platform and one plain sphere per arm
+        # joint 2..8 (joint 1's origin is on the ground, under the column). Where the
+        # URDF's joint frames are known they are children of those frames, at the joint
+        # origins, and move with the robot without a message of their own (8 fewer per
+        # frame, for every browser); else world nodes placed every frame from Pinocchio.
+        # Separate nodes, not one batched mesh: a batched mesh's instance positions were
+        # seen to stop following the robot in a browser that connected late.
+        frames = _joint_frame_names(self.urdf, urdf)
+        pin_names = list(self._pin_model.names)
+        pin.forwardKinematics(self._pin_model, self._pin_data,
+                              pin.neutral(self._pin_model))
+        base_joint = pin_names[PIN_BASE_YAW]
+        self.markers_attached = frames is not None and all(
+            pin_names[j] in frames for j in (PIN_BASE_YAW, *PIN_ARM_MARKERS))
         ring = trimesh.creation.annulus(r_min=0.50, r_max=0.58, height=0.012, sections=64)
+        if self.markers_attached:
+            assert frames is not None
+            z_base = float(self._pin_data.oMi[PIN_BASE_YAW].translation[2])
+            halo_name, halo_pos = f"{frames[base_joint]}/activation", (0.0, 0.0, 0.008 - z_base)
+            joint_nodes = [(f"{frames[pin_names[j]]}/activation", (0.0, 0.0, 0.0))
+                           for j in PIN_ARM_MARKERS]
+        else:
+            halo_name, halo_pos = "/activation/platform", (0.0, 0.0, 0.008)
+            joint_nodes = [(f"/activation/arm/joint_{k}", (0.0, 0.0, 0.0)) for k in range(2, 9)]
         self.platform_halo = scene.add_mesh_simple(
-            "/activation/platform", vertices=ring.vertices, faces=ring.faces,
-            color=PLATFORM_RGB, opacity=0.85, position=(0.0, 0.0, 0.008),
+            halo_name, vertices=ring.vertices, faces=ring.faces,
+            color=PLATFORM_RGB, opacity=0.85, position=halo_pos,
         )
-        # One plain sphere per arm joint 2..8 (joint 1's origin is on the ground, under the
-        # column). Separate nodes, not one batched mesh: a batched mesh's instance
-        # positions were seen to stop following the robot in a browser that connected late.
         self.arm_joints = [
             scene.add_icosphere(
-                f"/activation/arm/joint_{k}", radius=0.06, color=ARM_RGB, subdivisions=2,
-                opacity=0.55, cast_shadow=False,
+                name, radius=0.06, color=ARM_RGB, subdivisions=2, opacity=0.55,
+                cast_shadow=False, position=position,
             )
-            for k in range(2, 9)
+            for name, position in joint_nodes
         ]
         self._last_tint: tuple[tuple[int, int, int], tuple[int, int, int]] | None = None
         self._frames_since_tint = 0
@@ -351,11 +390,10 @@ class RobotScene:
         if _changed(self._shown_line, line):
             self._shown_line = line
             self.error_line.points = line.reshape(1, 2, 3).astype(np.float32)
-        if moved:
+        if moved and not self.markers_attached:
             q_pin = cfg[self._pin_index]
             pin.forwardKinematics(self._pin_model, self._pin_data, q_pin)
-            # Joints 2..8 (joint 1's origin is on the ground, under the column).
-            for handle, j in zip(self.arm_joints, range(5, 12), strict=True):
+            for handle, j in zip(self.arm_joints, PIN_ARM_MARKERS, strict=True):
                 pace()
                 handle.position = np.array(self._pin_data.oMi[j].translation, dtype=float)
             self.platform_halo.position = (float(state.base[0]), float(state.base[1]), 0.008)

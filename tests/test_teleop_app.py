@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -87,3 +88,45 @@ def test_app_runs_its_loop_as_asked() -> None:
         assert not app.loop.realtime
     finally:
         app.close()
+
+
+def _world_position(scene_nodes: dict[str, Any], name: str, local: np.ndarray) -> np.ndarray:
+    """World position of ``local`` in node ``name``, composing its ancestors' poses."""
+    from viser.transforms import SE3, SO3
+
+    T = SE3.identity()
+    parts = name.split("/")
+    for k in range(2, len(parts) + 1):
+        node = scene_nodes.get("/".join(parts[:k]))
+        if node is not None:
+            T = T @ SE3.from_rotation_and_translation(
+                SO3(np.asarray(node.wxyz, float)), np.asarray(node.position, float))
+    return np.asarray(T.apply(local), float)
+
+
+def test_activation_markers_follow_the_robot(server: viser.ViserServer) -> None:
+    """The ring and the joint spheres ride on the URDF's frames (no messages of their
+    own), and sit where Pinocchio puts the platform and joints 2..8."""
+    import pinocchio as pin
+
+    from app.teleop_app import PIN_ARM_MARKERS, RobotScene
+    from mmteleop.model import MobileManipulator
+
+    model = MobileManipulator()
+    scene = RobotScene(server, DEFAULT_URDF_PATH, model.joint_names)
+    assert scene.markers_attached
+    nodes = {f.name: f for f in scene.urdf._joint_frames}
+    pm = pin.buildModelFromUrdf(str(DEFAULT_URDF_PATH))
+    pd = pm.createData()
+    rng = np.random.default_rng(5)
+    for _ in range(3):  # the poser is what update() calls: it moves the URDF's frames
+        q = np.concatenate([rng.uniform(-2, 2, 2), rng.uniform(-3, 3, 1),
+                            rng.uniform(-1.2, 1.2, 8)])
+        scene.poser.update(q[scene._cfg_index])
+        pin.forwardKinematics(pm, pd, q[scene._pin_index])
+        for handle, j in zip(scene.arm_joints, PIN_ARM_MARKERS, strict=True):
+            p = _world_position(nodes, handle.name, np.asarray(handle.position, float))
+            assert np.allclose(p, pd.oMi[j].translation, atol=1e-9)
+        halo = _world_position(nodes, scene.platform_halo.name,
+                               np.asarray(scene.platform_halo.position, float))
+        assert np.allclose(halo, [q[0], q[1], 0.008], atol=1e-9)
