@@ -50,6 +50,54 @@ MAX_BUSY = 0.05
 the period) sleeps one period, so that it cannot starve its CPU."""
 
 
+CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
+"""Linux's PM QoS device: while a process holds it open with a value written, no CPU
+enters an idle state whose exit latency exceeds that many microseconds."""
+
+
+class IdleLatencyRequest:
+    """Keep every CPU out of idle states it is slow to wake from, while this is open.
+
+    Writes 0 [us] to :data:`CPU_DMA_LATENCY`, as real-time latency tools (``cyclictest``)
+    do: an idle CPU then polls instead of halting, so a sleeping control thread, or one
+    waiting for the GIL, is back on a CPU within microseconds. Measured on this project's
+    2-core VM (a 0.7-ms sleep under ``SCHED_FIFO``): overshoot median 40 -> 21 us, p99
+    145 -> 60 us. The price is power: idle CPUs keep running. It needs root (the device is
+    ``0600``); the request ends when :meth:`close` is called or the process exits.
+
+    Attributes:
+        why_not: None if the request is in force, else why not (a short phrase).
+    """
+
+    def __init__(self, device: Path = CPU_DMA_LATENCY) -> None:
+        self._fd: int | None = None
+        self.why_not: str | None = None
+        try:
+            fd = os.open(device, os.O_WRONLY)
+        except OSError as exc:
+            self.why_not = (f"{device} not present" if isinstance(exc, FileNotFoundError)
+                            else f"{device}: {exc.strerror or exc}")
+            return
+        try:
+            os.write(fd, (0).to_bytes(4, sys.byteorder))
+        except OSError as exc:
+            os.close(fd)
+            self.why_not = f"{device}: {exc.strerror or exc}"
+            return
+        self._fd = fd
+
+    @property
+    def active(self) -> bool:
+        """True while the request is in force."""
+        return self._fd is not None
+
+    def close(self) -> None:
+        """End the request (idempotent)."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+
 def request_realtime(priority: int = REALTIME_PRIORITY) -> str | None:
     """Give the calling thread real-time scheduling: ``SCHED_FIFO`` at ``priority``.
 
@@ -517,8 +565,9 @@ class ControlLoop:
             :meth:`yield_to_step` (it encodes and writes between steps).
         eps: Initial weighting variable.
         realtime: Ask for real-time scheduling of the control thread
-            (:func:`request_realtime`). Where that is not permitted or not Linux the
-            loop says so in one log line and runs at normal priority. A real-time
+            (:func:`request_realtime`) and, while the loop runs, for CPUs that wake
+            at once (:class:`IdleLatencyRequest`). Where either is not permitted or not
+            Linux the loop says so in a log line and goes on without it. A real-time
             thread whose steps take longer than the period still sleeps one period
             every :data:`MAX_BUSY` seconds.
         realtime_priority: Its ``SCHED_FIFO`` priority.
@@ -630,7 +679,9 @@ class ControlLoop:
     @property
     def scheduling(self) -> str:
         """How the control thread is scheduled: ``"SCHED_FIFO 10"``, ``"normal"``, or
-        ``"normal (real-time ...: why)"`` when real-time was asked for and refused."""
+        ``"normal (real-time ...: why)"`` when real-time was asked for and refused; with
+        ``", CPUs kept awake"`` when the :class:`IdleLatencyRequest` of real-time mode is
+        in force."""
         return self._scheduling
 
     def __enter__(self) -> ControlLoop:
@@ -1160,11 +1211,13 @@ class ControlLoop:
             self._stats_count = min(self._stats_count + 1, cap)
             self._ticks += 1
 
-    def _set_scheduling(self) -> None:
-        """Apply the scheduling option to the calling (control) thread; one log line."""
+    def _set_scheduling(self) -> IdleLatencyRequest | None:
+        """Apply the scheduling option to the calling (control) thread; one log line each
+        for the priority and the CPU idle latency. Returns the idle-latency request to
+        close when the loop ends (None if not asked for)."""
         if not self.realtime:
             self._scheduling = "normal"
-            return
+            return None
         why = request_realtime(self.realtime_priority)
         if why is None:
             self._scheduling = f"SCHED_FIFO {self.realtime_priority}"
@@ -1174,9 +1227,24 @@ class ControlLoop:
             self._scheduling = f"normal (real-time refused: {why})"
             logger.warning("control thread: real-time scheduling unavailable (%s); running "
                            "at normal priority, expect late steps at high rates", why)
+        idle = IdleLatencyRequest()
+        if idle.active:
+            self._scheduling += ", CPUs kept awake"
+            logger.info("control loop: CPUs kept out of deep idle states while it runs "
+                        "(PM QoS, %s = 0 us)", CPU_DMA_LATENCY)
+        else:
+            logger.info("control loop: CPU idle latency left to the system (%s)", idle.why_not)
+        return idle
 
     def _run(self) -> None:
-        self._set_scheduling()
+        idle = self._set_scheduling()
+        try:
+            self._loop()
+        finally:
+            if idle is not None:
+                idle.close()
+
+    def _loop(self) -> None:
         realtime = self._scheduling.startswith("SCHED_FIFO")
         period = self.dt
         late_tolerance = 0.25 * period

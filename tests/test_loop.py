@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -16,6 +17,7 @@ from mmteleop.loop import (
     ControlLoop,
     History,
     HistorySnapshot,
+    IdleLatencyRequest,
     InputLimits,
     LoopStats,
     OperatorSeat,
@@ -180,6 +182,20 @@ def test_request_realtime_applies_fifo_or_says_why() -> None:
         assert result.get("policy", 0) != getattr(os, "SCHED_FIFO", -1)
 
 
+def test_idle_latency_request_writes_zero_and_ends_on_close(tmp_path: Path) -> None:
+    device = tmp_path / "cpu_dma_latency"  # a stand-in for the PM QoS device
+    device.write_bytes(b"")
+    req = IdleLatencyRequest(device)
+    assert req.active and req.why_not is None
+    assert device.read_bytes() == (0).to_bytes(4, sys.byteorder)  # 0 us, native int32
+    req.close()
+    req.close()  # idempotent
+    assert not req.active
+    missing = IdleLatencyRequest(tmp_path / "absent")
+    assert not missing.active and "not present" in str(missing.why_not)
+    missing.close()
+
+
 def test_loop_reports_its_scheduling() -> None:
     plain = ControlLoop(Simulation(), rate=200.0)
     assert plain.scheduling == "not started"
@@ -190,8 +206,8 @@ def test_loop_reports_its_scheduling() -> None:
         assert _wait(lambda: asked.step_count > 5 and plain.step_count > 5)
         assert plain.scheduling == "normal"
         print("real-time loop:", asked.scheduling)
-        assert asked.scheduling == "SCHED_FIFO 5" or asked.scheduling.startswith(
-            "normal (real-time refused: ")
+        policy = asked.scheduling.removesuffix(", CPUs kept awake")
+        assert policy == "SCHED_FIFO 5" or policy.startswith("normal (real-time refused: ")
         assert asked.stats().rate_achieved > 100.0  # it runs either way
     finally:
         asked.stop()
