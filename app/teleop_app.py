@@ -1168,8 +1168,8 @@ def default_loop(rate: float, realtime: bool = True) -> ControlLoop:
     """The served loop: the default simulation with the velocity limits of
     :class:`~mmteleop.limits.VelocityLimits` on, so that no target (too far, too high,
     beyond the arm's reach) can command more than a real robot could do; plots and
-    trails sampled at 20 Hz; the control thread real-time scheduled where permitted
-    (``realtime``, see :func:`~mmteleop.loop.request_realtime`)."""
+    trails sampled at 20 Hz; the loop in real-time mode where permitted (``realtime``:
+    ``SCHED_FIFO`` and CPUs kept awake, see :class:`~mmteleop.loop.ControlLoop`)."""
     from mmteleop.limits import VelocityLimits
     from mmteleop.simulation import Simulation
 
@@ -1212,8 +1212,9 @@ class TeleopApp:
         token: Operator token needed to take control (None: anybody may, and the first
             client to connect becomes the operator). See :mod:`mmteleop.access`.
         access: Use this access check instead of building one from ``token`` (tests).
-        realtime: Real-time scheduling of the control thread where permitted (ignored
-            when ``loop`` is given: that loop's own setting applies).
+        realtime: Real-time mode of the control loop where permitted (ignored when
+            ``loop`` is given: that loop's own setting applies); see
+            :class:`~mmteleop.loop.ControlLoop`.
     """
 
     def __init__(
@@ -1457,8 +1458,8 @@ def serve(
         rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
         record: Record the session to this MCAP file from the start.
         token: Operator token (see above).
-        realtime: Real-time scheduling of the control thread where permitted
-            (:func:`mmteleop.loop.request_realtime`).
+        realtime: Real-time scheduling of the control thread and CPUs kept awake
+            while it runs, where permitted (``ControlLoop(realtime=True)``).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:

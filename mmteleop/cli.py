@@ -74,8 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="operator token needed to take control (default: none on a loopback "
                    "host; generated and printed at start on any other host)")
     p.add_argument("--no-realtime", dest="realtime", action="store_false",
-                   help="run the control thread at normal priority (default: real-time "
-                   "SCHED_FIFO where the system permits it, else normal with one warning)")
+                   help="run the control thread at normal priority and let idle CPUs "
+                   "sleep (default, where the system permits it: real-time SCHED_FIFO and "
+                   "CPUs kept awake while the loop runs, for steady 1-kHz steps)")
 
     p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
                        description="Run a scenario headless (e.g. the paper's Section 3).")
