@@ -91,9 +91,9 @@ def test_soak(tmp_path: Path) -> None:
         f"last third {r_last:.0f} Hz; RSS first third {rss_first:.0f} MB, "
         f"last third {rss_last:.0f} MB (max {rss.max():.0f} MB); {steps_run} steps, "
         f"{len(rec.states)} recorded; history {history_len} samples, trail {trail} "
-        f"segments; each viewer got >= {viewer_msgs} messages; last {stats.window_s:.0f} s: "
-        f"{stats.late_steps} late, {stats.dropped_steps} dropped, step p99 "
-        f"{stats.step_p99_ms:.3f} ms"
+        f"segments; each viewer got >= {viewer_msgs} messages; since the start "
+        f"{stats.late_steps} late, {stats.dropped_steps} dropped; step p99 over the last "
+        f"{stats.window_s:.0f} s {stats.step_p99_ms:.3f} ms"
     )
     assert not rec.truncated, rec.warnings
     assert len(rec.states) == steps_run  # one message per step that ran, none lost
