@@ -1186,13 +1186,18 @@ FLUSH_SECONDS = 6e-4
 messages are released right after a step, so that serialising and sending them to every
 browser (the event loop holds the GIL for that) mostly happens between two steps."""
 
-SWITCH_INTERVAL = 5e-5
+SWITCH_INTERVAL = 5e-4
 """``sys.setswitchinterval`` while the app serves [s] (Python's default: 5 ms).
 
 A thread that wants the GIL asks its holder to let go after this long. The control
 thread wakes 1000 times a second and finds the GIL held by the display thread or
 viser's event loop whenever they are busy; every such wake-up waits up to this long
-(plus the holder's way to its next bytecode boundary) before the step can start."""
+(plus the holder's way to its next bytecode boundary) before the step can start.
+Measured (served bench, 1 kHz, 8 viewers, real-time mode): 0.5 ms gave 99.84-99.88 %
+on time, 50 us no better (99.66-99.95 %), 10 us much worse (94 %: GIL churn). Shorter
+intervals also switch threads inside viser's thread-unsafe ``asyncio.Event.set`` from
+other threads more often (a ``RuntimeError: deque mutated during iteration`` seen once
+in CI at 50 us), so the longer one stays."""
 
 
 class TeleopApp:
