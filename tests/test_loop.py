@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _viser_ws import wait_until
 
 from mmteleop.loop import (
     ControlLoop,
@@ -203,7 +204,7 @@ def test_loop_reports_its_scheduling() -> None:
     asked = ControlLoop(Simulation(), rate=200.0, realtime=True, realtime_priority=5)
     asked.start()
     try:
-        assert _wait(lambda: asked.step_count > 5 and plain.step_count > 5)
+        assert wait_until(lambda: asked.step_count > 5 and plain.step_count > 5)
         assert plain.scheduling == "normal"
         print("real-time loop:", asked.scheduling)
         policy = asked.scheduling.removesuffix(", CPUs kept awake")
@@ -220,14 +221,14 @@ def test_yield_to_step_lets_the_next_step_go_first() -> None:
     assert loop.yield_to_step(1.0) == 0.0  # not running: never sleeps
     loop.start()
     try:
-        assert _wait(lambda: loop.step_count >= 1)
+        assert wait_until(lambda: loop.step_count >= 1)
         time.sleep(0.02)  # well inside a period, away from any step
         before = loop.step_count
         due = loop._next_deadline  # perf_counter time of the next step
         # Work that would still hold the GIL when the next step is due: wait it out.
         slept = loop.yield_to_step(0.2)
         returned = time.perf_counter()
-        ran = _wait(lambda: loop.step_count > before, timeout=0.05)
+        ran = wait_until(lambda: loop.step_count > before, timeout=0.05, period=0.005)
         # Right after a step the next one is ~100 ms away: short work goes ahead.
         far = loop.yield_to_step(0.0)
     finally:
@@ -236,15 +237,6 @@ def test_yield_to_step_lets_the_next_step_go_first() -> None:
     assert returned > due  # not before that step's deadline ...
     assert ran  # ... and that step did run
     assert far == 0.0
-
-
-def _wait(cond: Any, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return bool(cond())
 
 
 def test_rate_is_validated() -> None:
