@@ -43,6 +43,7 @@ from mmteleop.loop import (
     RecordingStatus,
     reach_check,
 )
+from mmteleop.quaternion import quat_multiply_floats
 from mmteleop.state import StepState
 from mmteleop.weighting import section_activation
 
@@ -123,17 +124,13 @@ PIN_ARM_MARKERS = tuple(range(5, 12))
 """Pinocchio joint indices of arm joints 2..8, which carry an activation marker."""
 
 
-def _joint_frame_names(viser_urdf: ViserUrdf, urdf: yourdfpy.URDF) -> dict[str, str] | None:
-    """Scene-node name of each URDF joint's frame (its child link, at the joint origin),
-    or None where viser's ``ViserUrdf`` does not expose them as expected."""
+def _joint_frames(viser_urdf: ViserUrdf, urdf: yourdfpy.URDF) -> dict[str, Any] | None:
+    """Each URDF joint's frame in the scene (its child link, at the joint origin), by
+    joint name, or None where viser's ``ViserUrdf`` does not expose them as expected."""
     frames = getattr(viser_urdf, "_joint_frames", None)
-    joints = list(urdf.joint_map)
-    if frames is None or len(frames) != len(joints):
+    if frames is None or len(frames) != len(urdf.joint_map):
         return None
-    try:
-        return {name: str(frame.name) for name, frame in zip(joints, frames, strict=True)}
-    except AttributeError:
-        return None
+    return dict(zip(urdf.joint_map, frames, strict=True))
 
 
 POSE_TOLERANCE = 1e-6
@@ -148,13 +145,6 @@ it may sleep so that the control thread's next step does not find the GIL taken.
 
 def _no_pace() -> None:
     return None
-
-
-def _quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
 class UrdfPoser:
@@ -188,14 +178,14 @@ class UrdfPoser:
             logger.debug("URDF poser: falling back to ViserUrdf.update_cfg")
 
     def _build(self, viser_urdf: ViserUrdf, urdf: yourdfpy.URDF, cfg0: np.ndarray) -> bool:
-        frames = getattr(viser_urdf, "_joint_frames", None)
-        joints = list(urdf.joint_map.values())
+        frames = _joint_frames(viser_urdf, urdf)
         names = list(urdf.actuated_joint_names)
         scale = float(getattr(viser_urdf, "_scale", 1.0))
-        if frames is None or len(frames) != len(joints) or scale != 1.0:
+        if frames is None or scale != 1.0:
             return False
         by_name = {}
-        for joint, frame in zip(joints, frames, strict=True):
+        for name, frame in frames.items():
+            joint = urdf.joint_map[name]
             if joint.mimic is not None or joint.type not in ("fixed", "revolute",
                                                              "continuous", "prismatic"):
                 return False
@@ -235,7 +225,7 @@ class UrdfPoser:
             return None, (float(t_origin[0] + d[0]), float(t_origin[1] + d[1]),
                           float(t_origin[2] + d[2]))
         s, c = math.sin(0.5 * q), math.cos(0.5 * q)
-        return _quat_mul(q_origin, (c, s * axis[0], s * axis[1], s * axis[2])), None
+        return quat_multiply_floats(q_origin, (c, s * axis[0], s * axis[1], s * axis[2])), None
 
     def update(self, cfg: np.ndarray, pace: Pace = _no_pace) -> bool:
         """Pose the robot at ``cfg`` (actuated joint order); False if nothing moved.
@@ -331,7 +321,7 @@ class RobotScene:
         # frame, for every browser); else world nodes placed every frame from Pinocchio.
         # Separate nodes, not one batched mesh: a batched mesh's instance positions were
         # seen to stop following the robot in a browser that connected late.
-        frames = _joint_frame_names(self.urdf, urdf)
+        frames = _joint_frames(self.urdf, urdf)
         pin_names = list(self._pin_model.names)
         pin.forwardKinematics(self._pin_model, self._pin_data,
                               pin.neutral(self._pin_model))
@@ -342,8 +332,9 @@ class RobotScene:
         if self.markers_attached:
             assert frames is not None
             z_base = float(self._pin_data.oMi[PIN_BASE_YAW].translation[2])
-            halo_name, halo_pos = f"{frames[base_joint]}/activation", (0.0, 0.0, 0.008 - z_base)
-            joint_nodes = [(f"{frames[pin_names[j]]}/activation", (0.0, 0.0, 0.0))
+            halo_name = f"{frames[base_joint].name}/activation"
+            halo_pos = (0.0, 0.0, 0.008 - z_base)
+            joint_nodes = [(f"{frames[pin_names[j]].name}/activation", (0.0, 0.0, 0.0))
                            for j in PIN_ARM_MARKERS]
         else:
             halo_name, halo_pos = "/activation/platform", (0.0, 0.0, 0.008)

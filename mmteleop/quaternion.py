@@ -90,6 +90,16 @@ def quat_multiply(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
 
 
+def quat_multiply_floats(
+    q1: Sequence[float], q2: Sequence[float]
+) -> tuple[float, float, float, float]:
+    """:func:`quat_multiply` in plain floats, for per-call hot paths (no numpy calls)."""
+    w1, x1, y1, z1 = q1
+    w2, x2, y2, z2 = q2
+    return (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
+
+
 def orientation_error(q_current: np.ndarray, q_desired: np.ndarray) -> tuple[float, np.ndarray]:
     """Quaternion orientation error of eq. 20, taking the shorter rotation.
 

@@ -10,6 +10,7 @@ from mmteleop.quaternion import (
     orientation_error,
     quat_from_matrix,
     quat_multiply,
+    quat_multiply_floats,
     skew,
 )
 
@@ -88,3 +89,14 @@ def test_shorter_rotation_is_taken() -> None:
     e_r, e_v = orientation_error(q, qd)
     assert e_r > 0
     np.testing.assert_allclose(e_v, [0, 0, -np.sin(np.pi / 4)], atol=1e-12)
+
+
+def test_quat_multiply_floats_is_the_hamilton_product() -> None:
+    """Against the rotation matrices (independent of either implementation)."""
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        a, b = random_quat(rng), random_quat(rng)
+        ab = np.array(quat_multiply_floats(tuple(a), tuple(b)))
+        np.testing.assert_allclose(matrix_from_quat(ab),
+                                   matrix_from_quat(a) @ matrix_from_quat(b), atol=1e-12)
+        np.testing.assert_allclose(ab, quat_multiply(a, b), atol=1e-15)
