@@ -19,9 +19,9 @@ import viser
 
 from app.signals import serve_until_stopped
 from app.teleop_app import PlotPanel, RobotScene
-from mmteleop.loop import HistorySnapshot
-from mmteleop.params import DEFAULT_URDF_PATH
-from mmteleop.recording import Recording, read_recording
+from mmteleop.io.recording import Recording, read_recording
+from mmteleop.robot.params import DEFAULT_URDF_PATH
+from mmteleop.runtime.loop import HistorySnapshot
 from mmteleop.state import StepState
 from mmteleop.weighting import WeightParams, section_activation
 
@@ -77,7 +77,7 @@ class ReplayApp:
     """Serves one recording with a timeline.
 
     Args:
-        recording: The recording (from :func:`mmteleop.recording.read_recording`).
+        recording: The recording (from :func:`mmteleop.io.recording.read_recording`).
         host: Interface to listen on.
         port: TCP port.
         display_rate: Scene update rate [Hz].
@@ -122,7 +122,7 @@ class ReplayApp:
 
         joint_names = self.metadata.get("joint_names")
         if not (isinstance(joint_names, list) and len(joint_names) == 11):
-            from mmteleop.urdf import ARM_JOINTS, BASE_JOINTS
+            from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS
 
             joint_names = list(BASE_JOINTS + ARM_JOINTS)
 
@@ -286,7 +286,7 @@ def replay(path: Path, host: str = "127.0.0.1", port: int = 8080) -> None:
     """Serve ``path`` (an MCAP recording) with a timeline; blocks until Ctrl-C.
 
     Raises:
-        mmteleop.recording.RecordingError: the file cannot be read.
+        mmteleop.io.recording.RecordingError: the file cannot be read.
         ValueError: the recording holds no states.
     """
     path = Path(path)

@@ -1,9 +1,9 @@
 """Live teleoperation in the browser: ``mmteleop serve``.
 
-A thin layer wiring library objects to viser: the :class:`~mmteleop.loop.ControlLoop`
+A thin layer wiring library objects to viser: the :class:`~mmteleop.runtime.loop.ControlLoop`
 runs the controller on its own thread; this module draws its latest state at a steady
 display rate and turns browser events into validated loop inputs. One browser at a
-time is the operator (:class:`~mmteleop.loop.OperatorSeat`); everyone else watches
+time is the operator (:class:`~mmteleop.runtime.loop.OperatorSeat`); everyone else watches
 with disabled inputs that the server ignores anyway.
 """
 
@@ -32,8 +32,9 @@ import yourdfpy
 from viser.extras import ViserUrdf
 
 from app.signals import serve_until_stopped
-from mmteleop.access import OperatorAccess, Verdict, generate_token, is_loopback_host
-from mmteleop.loop import (
+from mmteleop.quaternion import quat_multiply_floats
+from mmteleop.runtime.access import OperatorAccess, Verdict, generate_token, is_loopback_host
+from mmteleop.runtime.loop import (
     EPS_SOURCES,
     ControlLoop,
     HistorySnapshot,
@@ -43,7 +44,6 @@ from mmteleop.loop import (
     RecordingStatus,
     reach_check,
 )
-from mmteleop.quaternion import quat_multiply_floats
 from mmteleop.state import StepState
 from mmteleop.weighting import section_activation
 
@@ -1157,12 +1157,12 @@ class _ClientView:
 
 def default_loop(rate: float, realtime: bool = True) -> ControlLoop:
     """The served loop: the default simulation with the velocity limits of
-    :class:`~mmteleop.limits.VelocityLimits` on, so that no target (too far, too high,
+    :class:`~mmteleop.control.limits.VelocityLimits` on, so that no target (too far, too high,
     beyond the arm's reach) can command more than a real robot could do; plots and
     trails sampled at 20 Hz; the loop in real-time mode where permitted (``realtime``:
-    ``SCHED_FIFO`` and CPUs kept awake, see :class:`~mmteleop.loop.ControlLoop`)."""
-    from mmteleop.limits import VelocityLimits
-    from mmteleop.simulation import Simulation
+    ``SCHED_FIFO`` and CPUs kept awake, see :class:`~mmteleop.runtime.loop.ControlLoop`)."""
+    from mmteleop.control.limits import VelocityLimits
+    from mmteleop.sim.simulation import Simulation
 
     sim = Simulation()
     sim.set_velocity_limits(VelocityLimits())
@@ -1206,11 +1206,11 @@ class TeleopApp:
             [Hz] (the browsers take turns, a few per display frame).
         loop: Use this loop instead of building one (tests).
         token: Operator token needed to take control (None: anybody may, and the first
-            client to connect becomes the operator). See :mod:`mmteleop.access`.
+            client to connect becomes the operator). See :mod:`mmteleop.runtime.access`.
         access: Use this access check instead of building one from ``token`` (tests).
         realtime: Real-time mode of the control loop where permitted (ignored when
             ``loop`` is given: that loop's own setting applies); see
-            :class:`~mmteleop.loop.ControlLoop`.
+            :class:`~mmteleop.runtime.loop.ControlLoop`.
     """
 
     def __init__(

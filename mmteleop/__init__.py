@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from mmteleop._version import __version__
-from mmteleop.params import RobotParams, default_params
+from mmteleop.robot.params import RobotParams, default_params
 from mmteleop.state import StepState
 
 __all__ = ["RobotParams", "StepState", "__version__", "default_params"]

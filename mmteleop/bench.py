@@ -170,8 +170,8 @@ def _quiet() -> Iterator[None]:
 
 def _bench_command() -> Any:
     """The command used throughout: the paper's first target at ``eps = 0.5``."""
-    from mmteleop.scenario import PAPER_ORIENTATION, PAPER_TARGET_1
-    from mmteleop.simulation import Command
+    from mmteleop.sim.scenario import PAPER_ORIENTATION, PAPER_TARGET_1
+    from mmteleop.sim.simulation import Command
 
     return Command(p_world_target=np.array(PAPER_TARGET_1),
                    q_world_target=np.array(PAPER_ORIENTATION), eps=0.5)
@@ -184,12 +184,12 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
     """The micro-benchmark cases: floor, controller, its parts, loop step, with recording.
 
     Args:
-        recorder: A :class:`mmteleop.recording.Recorder` to write to (``with_recording``).
+        recorder: A :class:`mmteleop.io.recording.Recorder` to write to (``with_recording``).
     """
     import pinocchio as pin
 
-    from mmteleop.controller import WeightedController
-    from mmteleop.simulation import Simulation
+    from mmteleop.control.controller import WeightedController
+    from mmteleop.sim.simulation import Simulation
 
     cmd = _bench_command()
     dt = 0.001
@@ -278,9 +278,9 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
     Returns:
         Per-step times, the real-time factor overall and over 1 s chunks.
     """
-    from mmteleop.recording import Recorder
-    from mmteleop.scenario import paper_scenario, run_scenario
-    from mmteleop.simulation import Simulation
+    from mmteleop.io.recording import Recorder
+    from mmteleop.sim.scenario import paper_scenario, run_scenario
+    from mmteleop.sim.simulation import Simulation
 
     dt = 0.001
     scenario = paper_scenario()
@@ -350,8 +350,8 @@ def pink_cases() -> tuple[dict[str, Factory] | None, str]:
         return None, f"pink not installed ({exc.name}); pip install 'mmteleop[bench]'"
     import pinocchio as pin
 
-    from mmteleop.params import DEFAULT_URDF_PATH
-    from mmteleop.simulation import Simulation
+    from mmteleop.robot.params import DEFAULT_URDF_PATH
+    from mmteleop.sim.simulation import Simulation
     from mmteleop.weighting import WeightParams, activations
 
     solvers = qpsolvers.available_solvers
@@ -469,7 +469,7 @@ _VIEWER_CODE = "import sys; from mmteleop.bench import viewer_main; viewer_main(
 
 def _make_stamped_simulation() -> Any:
     """A :class:`Simulation` that stamps the start and end of every step (a ring buffer)."""
-    from mmteleop.simulation import Simulation
+    from mmteleop.sim.simulation import Simulation
 
     class StampedSimulation(Simulation):
         def __init__(self, capacity: int = 1 << 16) -> None:
@@ -564,7 +564,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
     import viser
 
     from app.teleop_app import TeleopApp
-    from mmteleop.loop import ControlLoop
+    from mmteleop.runtime.loop import ControlLoop
 
     sim = _make_stamped_simulation()
     # As `mmteleop serve` runs it (app.teleop_app.default_loop): real-time where permitted.
@@ -733,8 +733,8 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
     import pinocchio as pin
 
     from mmteleop._version import __version__
-    from mmteleop.recording import Recorder
-    from mmteleop.simulation import Simulation
+    from mmteleop.io.recording import Recorder
+    from mmteleop.sim.simulation import Simulation
 
     cfg = config or BenchConfig()
     say = progress or (lambda _line: None)

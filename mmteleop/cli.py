@@ -50,7 +50,7 @@ def _port(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mmteleop``."""
-    from mmteleop.scenario import SCENARIOS
+    from mmteleop.sim.scenario import SCENARIOS
 
     parser = _Parser(
         prog="mmteleop",
@@ -135,9 +135,9 @@ def _check_port_free(host: str, port: int) -> None:
 def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mmteleop.recording import Recorder, read_recording
-    from mmteleop.scenario import SCENARIOS, run_scenario, scenario_settings
-    from mmteleop.simulation import Simulation
+    from mmteleop.io.recording import Recorder, read_recording
+    from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
+    from mmteleop.sim.simulation import Simulation
 
     scenario = SCENARIOS[args.name]()
     sim = Simulation()
@@ -170,7 +170,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
           f"({scenario.duration / wall:.1f}x real time); {len(states)} steps recorded, "
           f"{args.out.stat().st_size / 1e6:.2f} MB")
     if args.plots is not None:
-        from mmteleop.export import export_plots
+        from mmteleop.io.export import export_plots
 
         paths = export_plots(read_recording(args.out), args.plots)
         print(f"  figures: {', '.join(str(p) for p in paths)}")
@@ -178,7 +178,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from mmteleop.recording import read_recording
+    from mmteleop.io.recording import read_recording
 
     if args.csv is None and args.plots is None:
         raise CliError("nothing to do: give --csv OUT.csv and/or --plots DIR")
@@ -186,12 +186,12 @@ def _cmd_export(args: argparse.Namespace) -> int:
     for warning in recording.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     if args.csv is not None:
-        from mmteleop.export import export_csv
+        from mmteleop.io.export import export_csv
 
         path = export_csv(recording, args.csv)
         print(f"wrote {path} ({len(recording.states)} rows)")
     if args.plots is not None:
-        from mmteleop.export import export_plots
+        from mmteleop.io.export import export_plots
 
         for path in export_plots(recording, args.plots):
             print(f"wrote {path}")
@@ -199,8 +199,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:
-    from mmteleop.params import DEFAULT_URDF_PATH, RobotParams, default_params
-    from mmteleop.urdf import generate_urdf
+    from mmteleop.robot.params import DEFAULT_URDF_PATH, RobotParams, default_params
+    from mmteleop.robot.urdf import generate_urdf
 
     if args.params is not None and args.out is None and not args.check:
         raise CliError("--params needs --out: the embedded URDF belongs to the embedded robot")
@@ -225,7 +225,7 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from mmteleop.access import check_token_text
+    from mmteleop.runtime.access import check_token_text
 
     if args.token is not None:
         try:
@@ -251,7 +251,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from mmteleop.recording import read_recording
+    from mmteleop.io.recording import read_recording
 
     recording = read_recording(args.recording)  # fail early with a clear line
     for warning in recording.warnings:
@@ -284,8 +284,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     import logging
 
-    from mmteleop.params import ParamsError
-    from mmteleop.recording import RecordingError
+    from mmteleop.io.recording import RecordingError
+    from mmteleop.robot.params import ParamsError
 
     if args.command in ("serve", "replay"):  # the loop's statistics, faults, wrong tokens
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: "
@@ -293,7 +293,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.getLogger("websockets").setLevel(logging.WARNING)  # one line per connection
     else:  # warnings, and the notice of a first-run kernel compile (~10 s of silence)
         logging.basicConfig(level=logging.WARNING, format="mmteleop: %(message)s")
-        logging.getLogger("mmteleop.kernel").setLevel(logging.INFO)
+        logging.getLogger("mmteleop.control._kernel").setLevel(logging.INFO)
     try:
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from mmteleop.kernel import kernels
-from mmteleop.params import DEFAULT_URDF_PATH, RobotParams, default_params
-from mmteleop.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME
+from mmteleop.control._kernel import kernels
+from mmteleop.robot.params import DEFAULT_URDF_PATH, RobotParams, default_params
+from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME
 
 N_Q = 11
 """Pinocchio configuration size: ``x, y, phi`` and 8 arm joints."""
@@ -121,7 +121,7 @@ class MobileManipulator:
         """Pose and input-space Jacobians of the operating end.
 
         Pinocchio's joint Jacobians and frame placement, then the compiled
-        :func:`mmteleop.kernel.kernels` ``map_inputs`` (``J T(q)`` of eqs. 4-7 without
+        :func:`mmteleop.control._kernel.kernels` ``map_inputs`` (``J T(q)`` of eqs. 4-7 without
         the zeros). The arrays are fresh: views of two new arrays that no later call
         changes.
 

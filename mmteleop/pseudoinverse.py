@@ -1,7 +1,7 @@
 """Weighted (damped) right pseudo-inverse of eqs. 15-16.
 
-The numpy reference of :meth:`mmteleop.controller.WeightedController.solve_reference`;
-the controller's hot path is the compiled :mod:`mmteleop.kernel`.
+The numpy reference of :meth:`mmteleop.control.controller.WeightedController.solve_reference`;
+the controller's hot path is the compiled :mod:`mmteleop.control._kernel`.
 """
 
 from __future__ import annotations

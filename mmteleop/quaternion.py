@@ -29,7 +29,7 @@ def quat_from_rows(m: Sequence[Sequence[float]]) -> np.ndarray:
     Eigen's ``Quaternion(Matrix3)`` algorithm (``pin.Quaternion``): from the trace if it
     is positive, else from the largest diagonal entry; then normalised by
     ``sqrt(w^2 + x^2 + y^2 + z^2)`` summed left to right and with ``w >= 0``. The same
-    operations in the same order as :func:`mmteleop.kernel.quat_from_rotation`, so
+    operations in the same order as :func:`mmteleop.control._kernel.quat_from_rotation`, so
     the same bits.
 
     Returns:

@@ -102,7 +102,7 @@ class StepState:
             meet the velocity limits (1: not limited).
         eps_source: Where ``eps`` came from: ``"manual"`` (operator), ``"scripted"``
             (a scenario's timeline) or the name of an automatic policy
-            (``"reach"``, ``"manipulability"``; see :mod:`mmteleop.policies`).
+            (``"reach"``, ``"manipulability"``; see :mod:`mmteleop.control.policies`).
     """
 
     t: float = 0.0

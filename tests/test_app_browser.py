@@ -190,7 +190,7 @@ def served(tmp_path: Path) -> Iterator[tuple[int, Path, subprocess.Popen]]:
 def test_page_renders_and_typed_inputs_reach_the_recording(
     launch: Any, served: tuple[int, Path, subprocess.Popen]
 ) -> None:
-    from mmteleop.recording import read_recording
+    from mmteleop.io.recording import read_recording
 
     port, record, proc = served
     page = _open(launch(), port)
@@ -356,7 +356,7 @@ def test_session_time_is_monotonic_across_resets() -> None:
 
 @pytest.fixture()
 def recorded(tmp_path: Path) -> Path:
-    from mmteleop.loop import ControlLoop
+    from mmteleop.runtime.loop import ControlLoop
 
     loop = ControlLoop(rate=100.0)
     path = loop.start_recording(tmp_path / "replay.mcap")
@@ -370,7 +370,7 @@ def recorded(tmp_path: Path) -> Path:
 
 def test_replay_page_plays_and_scrubs(launch: Any, recorded: Path) -> None:
     from app.replay_app import ReplayApp
-    from mmteleop.recording import read_recording
+    from mmteleop.io.recording import read_recording
 
     rec = read_recording(recorded)
     app = ReplayApp(rec, host="127.0.0.1", port=_free_port(), label=recorded.name)

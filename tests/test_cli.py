@@ -11,7 +11,7 @@ import pytest
 
 from mmteleop import __version__
 from mmteleop.cli import main
-from mmteleop.params import DEFAULT_URDF_PATH
+from mmteleop.robot.params import DEFAULT_URDF_PATH
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -123,7 +123,7 @@ def test_urdf_check_and_regenerate(tmp_path: Path, capsys: pytest.CaptureFixture
 
 
 def test_more_bad_inputs_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from mmteleop.recording import Recorder
+    from mmteleop.io.recording import Recorder
 
     empty = tmp_path / "empty.mcap"
     Recorder(empty, {}).close()  # a valid recording without a single step
@@ -152,7 +152,7 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     import socket
     import time
 
-    from mmteleop.recording import read_recording
+    from mmteleop.io.recording import read_recording
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mmteleop.controller import ControllerSettings, Gains, WeightedController
+from mmteleop.control.controller import ControllerSettings, Gains, WeightedController
 from mmteleop.model import MobileManipulator
 from mmteleop.quaternion import matrix_from_quat, quat_from_matrix
-from mmteleop.simulation import Command, Simulation, home_configuration
+from mmteleop.sim.simulation import Command, Simulation, home_configuration
 from mmteleop.weighting import WeightParams
 
 UNDAMPED = ControllerSettings(damping_p=0.0, damping_o=0.0, damping_null=0.0)
@@ -128,7 +128,7 @@ def test_a_non_finite_target_stops_the_robot_when_velocity_limits_are_on(
     mm: MobileManipulator,
 ) -> None:
     """NaN * 0 is NaN: a non-finite eta must become zeros, not NaN (the robot stops)."""
-    from mmteleop.limits import VelocityLimits
+    from mmteleop.control.limits import VelocityLimits
 
     ctrl = WeightedController(settings=ControllerSettings(velocity_limits=VelocityLimits()))
     kin = mm.kinematics(home_configuration())

@@ -1,4 +1,4 @@
-"""Tests of :mod:`mmteleop.export`: CSV table and PNG figures."""
+"""Tests of :mod:`mmteleop.io.export`: CSV table and PNG figures."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mmteleop.export import CSV_COLUMNS, PLOT_FILES, export_csv, export_plots
-from mmteleop.recording import Recorder, Recording, RecordingError, read_recording
+from mmteleop.io.export import CSV_COLUMNS, PLOT_FILES, export_csv, export_plots
+from mmteleop.io.recording import Recorder, Recording, RecordingError, read_recording
 from mmteleop.state import StepState
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -186,7 +186,7 @@ def test_single_step_recording_plots_and_dpi(tmp_path: Path) -> None:
 
 
 def test_import_does_not_load_matplotlib() -> None:
-    code = "import sys, mmteleop.export; print('matplotlib' in sys.modules)"
+    code = "import sys, mmteleop.io.export; print('matplotlib' in sys.modules)"
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, check=True
     )
@@ -200,7 +200,7 @@ def test_eps_strip_shows_the_velocity_scale() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mmteleop.export import _plot_eps_strip, _Series
+    from mmteleop.io.export import _plot_eps_strip, _Series
     from mmteleop.state import StepState
 
     states = [StepState(t=0.01 * k, eps=0.5, velocity_scale=1.0 - 0.004 * k) for k in range(100)]

@@ -17,12 +17,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from mmteleop.controller import (
+from mmteleop.control._kernel import quat_from_rotation
+from mmteleop.control.controller import (
     SingularityDamping,
     WeightedController,
 )
-from mmteleop.kernel import quat_from_rotation
-from mmteleop.limits import JointLimits, VelocityLimits
+from mmteleop.control.limits import JointLimits, VelocityLimits
 from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator
 from mmteleop.quaternion import (
     orientation_error,
@@ -30,7 +30,7 @@ from mmteleop.quaternion import (
     quat_from_matrix,
     quat_from_rows,
 )
-from mmteleop.simulation import Simulation, home_configuration
+from mmteleop.sim.simulation import Simulation, home_configuration
 from mmteleop.state import StepState
 from mmteleop.weighting import WeightParams, activations
 

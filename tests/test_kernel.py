@@ -1,4 +1,4 @@
-"""The compiled eq. 17 (mmteleop.kernel) against the numpy reference and closed forms.
+"""The compiled eq. 17 (mmteleop.control._kernel) against the numpy reference and closed forms.
 
 The kernel re-associates eq. 17 (no 10x10 projector, Cholesky for the 3x3 systems), so
 it equals :meth:`WeightedController.solve_reference` to rounding, not bit for bit. The
@@ -15,19 +15,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mmteleop import kernel
-from mmteleop.controller import (
+from mmteleop.control import _kernel as kernel
+from mmteleop.control.controller import (
     ControllerSettings,
     Gains,
     SingularityDamping,
     TertiaryObjective,
     WeightedController,
 )
-from mmteleop.limits import JointLimits, VelocityLimits
+from mmteleop.control.limits import JointLimits, VelocityLimits
 from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator
 from mmteleop.quaternion import orientation_error, quat_from_matrix
-from mmteleop.scenario import SCENARIOS, Scenario, run_scenario
-from mmteleop.simulation import Simulation, home_configuration
+from mmteleop.sim.scenario import SCENARIOS, Scenario, run_scenario
+from mmteleop.sim.simulation import Simulation, home_configuration
 from mmteleop.state import StepState
 from mmteleop.weighting import activations
 

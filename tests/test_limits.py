@@ -9,23 +9,24 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mmteleop.controller import (
+from mmteleop.control.controller import (
     ControllerSettings,
     SingularityDamping,
     TertiaryObjective,
     WeightedController,
 )
-from mmteleop.limits import JointLimits, VelocityLimits, smoothstep
+from mmteleop.control.limits import JointLimits, VelocityLimits, smoothstep
 from mmteleop.model import MobileManipulator
 from mmteleop.quaternion import quat_from_matrix
-from mmteleop.scenario import (
+from mmteleop.robot.urdf import ARM_POSITION_LIMITS, ARM_POSITION_LIMITS_DEG
+from mmteleop.sim.scenario import (
     PAPER_ORIENTATION,
     SCENARIOS,
     limits_scenario,
     paper_scenario,
     run_scenario,
 )
-from mmteleop.simulation import (
+from mmteleop.sim.simulation import (
     HOME_ARM,
     Command,
     Simulation,
@@ -34,7 +35,6 @@ from mmteleop.simulation import (
     home_configuration,
 )
 from mmteleop.state import StepState, state_json_schema
-from mmteleop.urdf import ARM_POSITION_LIMITS, ARM_POSITION_LIMITS_DEG
 
 DT = 0.001
 LIMITS = JointLimits()

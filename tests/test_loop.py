@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from _viser_ws import wait_until
 
-from mmteleop.loop import (
+from mmteleop.runtime.loop import (
     ControlLoop,
     History,
     HistorySnapshot,
@@ -25,7 +25,7 @@ from mmteleop.loop import (
     request_realtime,
     validate_quaternion,
 )
-from mmteleop.simulation import Command, Simulation
+from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
 
 
@@ -387,7 +387,7 @@ def test_stop_scenario_holds_current_target() -> None:
 
 
 def test_paper_scenario_plays() -> None:
-    scenario = pytest.importorskip("mmteleop.scenario")
+    scenario = pytest.importorskip("mmteleop.sim.scenario")
     sc = scenario.paper_scenario()
     loop = ControlLoop(Simulation(), rate=100.0)
     loop.play_scenario()
@@ -504,7 +504,7 @@ def test_recording_never_overwrites(tmp_path: Path) -> None:
 
 
 def test_recording_produces_a_readable_file(tmp_path: Path) -> None:
-    recording = pytest.importorskip("mmteleop.recording")
+    recording = pytest.importorskip("mmteleop.io.recording")
     loop = ControlLoop(Simulation(), rate=200.0)
     loop.set_eps(0.4)
     target = _far_target(loop)
@@ -532,7 +532,7 @@ def test_eps_source_switches_to_a_policy_and_back_without_a_jump() -> None:
     """Issue 4: an automatic eps source drives eps; back to manual keeps its value."""
     import pytest as _pytest
 
-    from mmteleop.loop import EPS_SOURCES, ControlLoop
+    from mmteleop.runtime.loop import EPS_SOURCES, ControlLoop
 
     loop = ControlLoop(rate=200.0)
     try:
@@ -560,7 +560,7 @@ def test_eps_source_switches_to_a_policy_and_back_without_a_jump() -> None:
 
 def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
     """Issue 4: slip as a random walk in the app's loop; the dead-man stops it."""
-    from mmteleop.loop import ControlLoop
+    from mmteleop.runtime.loop import ControlLoop
 
     loop = ControlLoop(rate=200.0)
     try:
@@ -585,7 +585,7 @@ def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
 def test_playing_a_scenario_runs_it_as_written() -> None:
     """The paper's timeline sets eps and has no slip: an automatic source and slip noise
     chosen before are switched off when it starts."""
-    from mmteleop.loop import ControlLoop
+    from mmteleop.runtime.loop import ControlLoop
 
     loop = ControlLoop(rate=200.0)
     try:

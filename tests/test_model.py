@@ -9,7 +9,7 @@ import pinocchio as pin
 import pytest
 
 from mmteleop.model import MobileManipulator, platform_matrix_A, platform_matrix_S
-from mmteleop.params import default_params
+from mmteleop.robot.params import default_params
 
 
 def _dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:

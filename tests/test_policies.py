@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mmteleop.controller import WeightedController
-from mmteleop.model import MobileManipulator
-from mmteleop.policies import (
+from mmteleop.control.controller import WeightedController
+from mmteleop.control.policies import (
     DEFAULT_MAX_RATE,
     ManipulabilityEps,
     ManipulabilityParams,
@@ -18,8 +17,9 @@ from mmteleop.policies import (
     ScriptedEps,
     horizontal_reach,
 )
-from mmteleop.scenario import SCENARIOS, auto_reach_scenario, paper_scenario, run_scenario
-from mmteleop.simulation import Command, Simulation, home_configuration
+from mmteleop.model import MobileManipulator
+from mmteleop.sim.scenario import SCENARIOS, auto_reach_scenario, paper_scenario, run_scenario
+from mmteleop.sim.simulation import Command, Simulation, home_configuration
 
 DT = 0.001
 

@@ -1,4 +1,4 @@
-"""Tests of :mod:`mmteleop.recording`: MCAP round trip, truncation recovery, errors."""
+"""Tests of :mod:`mmteleop.io.recording`: MCAP round trip, truncation recovery, errors."""
 
 from __future__ import annotations
 
@@ -27,8 +27,8 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 import mmteleop
-from mmteleop import recording as recording_module
-from mmteleop.recording import (
+from mmteleop.io import recording as recording_module
+from mmteleop.io.recording import (
     MAX_BACKLOG,
     Recorder,
     Recording,
@@ -327,7 +327,7 @@ def test_cut_anywhere_never_crashes(
 CHILD = r"""
 import sys, time
 import numpy as np
-from mmteleop.recording import Recorder
+from mmteleop.io.recording import Recorder
 from mmteleop.state import StepState
 
 rec = Recorder(sys.argv[1], {"child": True}, flush_period=0.2)
@@ -830,8 +830,8 @@ def test_writer_paces_its_pieces_and_loses_nothing(tmp_path: Path) -> None:
 
 
 def test_control_loop_paces_the_recorders_it_makes(tmp_path: Path) -> None:
-    from mmteleop.loop import ControlLoop
-    from mmteleop.simulation import Simulation
+    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.sim.simulation import Simulation
 
     loop = ControlLoop(Simulation(), rate=200.0)
     loop.start()

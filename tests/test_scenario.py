@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mmteleop.scenario import (
+from mmteleop.sim.scenario import (
     PAPER_ORIENTATION,
     SCENARIOS,
     Scenario,
@@ -16,7 +16,7 @@ from mmteleop.scenario import (
     run_scenario,
     scenario_settings,
 )
-from mmteleop.simulation import Command, Simulation
+from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
 
 DT = 0.001

@@ -22,7 +22,7 @@ import numpy as np
 from _viser_ws import WsClient, wait_until
 
 from mmteleop.bench import rss_bytes
-from mmteleop.recording import read_recording
+from mmteleop.io.recording import read_recording
 
 SECONDS = float(os.environ.get("MMTELEOP_SOAK_SECONDS", "20"))
 RATE = float(os.environ.get("MMTELEOP_SOAK_RATE", "1000"))

@@ -12,7 +12,7 @@ import viser
 from viser.extras import ViserUrdf
 
 from app.teleop_app import POSE_TOLERANCE, UrdfPoser, load_urdf
-from mmteleop.params import DEFAULT_URDF_PATH
+from mmteleop.robot.params import DEFAULT_URDF_PATH
 
 
 def _free_port() -> int:

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mmteleop.controller import (
+from mmteleop.control.controller import (
     ControllerSettings,
     Gains,
     SingularityDamping,
@@ -16,11 +16,11 @@ from mmteleop.controller import (
     WeightedController,
     manipulability_gradient,
 )
-from mmteleop.limits import JointLimits, manipulability
+from mmteleop.control.limits import JointLimits, manipulability
 from mmteleop.model import EEKinematics, MobileManipulator
 from mmteleop.pseudoinverse import weighted_pinv
 from mmteleop.quaternion import orientation_error, quat_from_matrix
-from mmteleop.simulation import Simulation, home_configuration
+from mmteleop.sim.simulation import Simulation, home_configuration
 from mmteleop.weighting import activations
 
 UNDAMPED = ControllerSettings(damping_p=0.0, damping_o=0.0, damping_null=0.0)

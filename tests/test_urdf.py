@@ -10,9 +10,9 @@ import pinocchio as pin
 import pytest
 import yourdfpy
 
-from mmteleop.dh import dh_table
-from mmteleop.params import DEFAULT_URDF_PATH, default_params
-from mmteleop.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME, generate_urdf, rpy_from_matrix
+from mmteleop.robot.dh import dh_table
+from mmteleop.robot.params import DEFAULT_URDF_PATH, default_params
+from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME, generate_urdf, rpy_from_matrix
 
 INVISIBLE_LINKS = {"world", "base_x_link", "base_y_link"}
 """Virtual links of the planar base joints: they carry no geometry."""

@@ -11,11 +11,11 @@ from functools import cached_property
 
 import numpy as np
 
-from mmteleop.controller import TertiaryObjective
-from mmteleop.limits import VelocityLimits
-from mmteleop.policies import EpsPolicy, ReachEps
+from mmteleop.control.controller import TertiaryObjective
+from mmteleop.control.limits import VelocityLimits
+from mmteleop.control.policies import EpsPolicy, ReachEps
 from mmteleop.quaternion import quat_from_matrix
-from mmteleop.simulation import Command, Simulation
+from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
 
 
@@ -46,7 +46,7 @@ class Scenario:
         duration: Length of the run [s].
         segments: Segments sorted by ``t_start``, the first at 0.
         v_y: Lateral slip applied throughout [m/s] (a disturbance).
-        eps_policy: Factory of an automatic ``eps`` policy (:mod:`mmteleop.policies`)
+        eps_policy: Factory of an automatic ``eps`` policy (:mod:`mmteleop.control.policies`)
             that overrides the segments' ``eps`` (which it sees as ``eps_command``);
             None (default): the segments' ``eps`` are applied as they are.
         velocity_limits: Input velocity limits for the run; None (default): the
@@ -217,7 +217,7 @@ far, near again (0.45 m from the previous one) and far behind on the right."""
 
 
 def auto_reach_scenario() -> Scenario:
-    """Only the :class:`~mmteleop.policies.ReachEps` policy sets ``eps``.
+    """Only the :class:`~mmteleop.control.policies.ReachEps` policy sets ``eps``.
 
     Four targets 10 s apart, near and far from the arm base; the platform drives to
     the far ones (``eps`` falls towards 0) and hands over to the arm when the target is
@@ -253,7 +253,7 @@ a singular, stretched arm) and back in front at the home position."""
 def limits_scenario() -> Scenario:
     """Targets with the platform frozen (``eps = 1``) that push arm joints to their limits.
 
-    The joint-limit fading and the step clipping of :class:`~mmteleop.simulation.Simulation`
+    The joint-limit fading and the step clipping of :class:`~mmteleop.sim.simulation.Simulation`
     keep every joint inside its range; velocity limits on; joint-range centring
     (``k_centre = 0.5``) in the null space lets the arm work its way off the limits
     instead of getting trapped against them.

@@ -19,7 +19,7 @@ The algebra is eq. 17 without the 10x10 projector. With ``S = diag(s)`` and
   ``N_o w = w - S Jt_o^T (Jt_o S Jt_o^T + lambda_N^2 I)^{-1} Jt_o w``  (eq. 14).
 
 Every 3x3 system is solved by Cholesky. This is the algebra of
-:meth:`mmteleop.controller.WeightedController.solve_reference` (eq. 17 as written,
+:meth:`mmteleop.control.controller.WeightedController.solve_reference` (eq. 17 as written,
 numpy), re-associated, so the two agree to rounding (tests/test_kernel.py), not bit for
 bit. The kernel covers the damped controller (every ``lambda > 0``) with finite inputs;
 anything else (an undamped pseudo-inverse, which may need the least-squares limit, or a
@@ -638,7 +638,7 @@ def _advance(
 ) -> np.ndarray:
     """One step of the simulation's integration, joint-limit clip included.
 
-    Bit for bit what :class:`mmteleop.simulation.Simulation` did in numpy: if some arm
+    Bit for bit what :class:`mmteleop.sim.simulation.Simulation` did in numpy: if some arm
     joint would end the step beyond a limit (``JointLimits.step_within``), the arm's
     velocities are clipped to ``[min(0, (lower - q) / dt), max(0, (upper - q) / dt)]``
     (``JointLimits.clip_velocity``); then :meth:`MobileManipulator.integrate`

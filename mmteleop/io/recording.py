@@ -86,7 +86,7 @@ work that hold the GIL longest, ~1 ns per byte each) stay well under a control p
 Pace = Callable[[float], object]
 """``pace(need)``: called by the writer thread before a piece of work that holds the GIL
 for about ``need`` seconds. It may sleep, so that the piece does not start just before
-a control step is due: :meth:`mmteleop.loop.ControlLoop.yield_to_step`, which the
+a control step is due: :meth:`mmteleop.runtime.loop.ControlLoop.yield_to_step`, which the
 control loop passes to the recorders it makes."""
 
 

@@ -18,9 +18,9 @@ see docs/beyond-the-paper.md):
   spaces: ``eta += (I - J_p^+ J_p)(I - Jt_o^+ Jt_o) diag(s) z*`` with ``z*`` the gradient
   of a cost (:class:`TertiaryObjective`);
 * **joint position limits**: arm joints heading for a limit are faded out in ``W^{-1}``
-  (:class:`mmteleop.limits.JointLimits`);
+  (:class:`mmteleop.control.limits.JointLimits`);
 * **velocity limits**: ``eta`` is scaled down uniformly when any input exceeds its
-  limit (:class:`mmteleop.limits.VelocityLimits`).
+  limit (:class:`mmteleop.control.limits.VelocityLimits`).
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mmteleop import kernel
-from mmteleop.limits import JointLimits, VelocityLimits, manipulability
+from mmteleop.control import _kernel as kernel
+from mmteleop.control.limits import JointLimits, VelocityLimits, manipulability
 from mmteleop.model import ARM_INPUTS, N_INPUTS, EEKinematics, MobileManipulator
 from mmteleop.pseudoinverse import weighted_pinv
 from mmteleop.quaternion import orientation_error_floats, quat_from_rows
@@ -252,8 +252,8 @@ class WeightedController:
         settings: Damping and weight constants, tertiary objective and limits.
         model: The robot model; needed only for the manipulability term of the
             tertiary objective (Jacobians at nearby configurations).
-            :class:`mmteleop.simulation.Simulation` attaches its own.
-        use_kernel: Evaluate eq. 17 with the compiled :mod:`mmteleop.kernel` (default);
+            :class:`mmteleop.sim.simulation.Simulation` attaches its own.
+        use_kernel: Evaluate eq. 17 with the compiled :mod:`mmteleop.control._kernel` (default);
             False uses only the numpy reference (:meth:`solve_reference`), which is
             ~10x slower and agrees to rounding.
     """
@@ -525,7 +525,7 @@ class WeightedController:
     ) -> np.ndarray:
         """Eq. 17 for given errors and activations, plus eq. 14's ``z*`` term if given.
 
-        The compiled kernel (:func:`mmteleop.kernel.solve_eq17`): :meth:`solve_reference`'s
+        The compiled kernel (:func:`mmteleop.control._kernel.solve_eq17`): :meth:`solve_reference`'s
         algebra without the 10x10 projector, equal to it to rounding. Whatever the
         kernel does not cover (a damping of 0, which may need the least-squares limit;
         a non-finite value; arrays that are not float64) is :meth:`solve_reference`'s.
@@ -608,7 +608,7 @@ def manipulability_gradient(
 ) -> np.ndarray:
     """Gradient of Yoshikawa's ``w = sqrt(det(J_a J_a^T))`` w.r.t. ``q_1 .. q_8``.
 
-    Central differences of :func:`mmteleop.limits.manipulability` (16 evaluations of
+    Central differences of :func:`mmteleop.control.limits.manipulability` (16 evaluations of
     the Jacobian). ``w`` does not depend on the platform pose.
 
     Args:

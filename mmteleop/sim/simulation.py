@@ -7,7 +7,7 @@ adds damping to its null-space projector near singular configurations. Both are 
 in the paper scenario (it stays 0.69 rad inside every limit, and the smallest singular
 value of the arm's position Jacobian stays above 0.05 > ``sigma_0`` = 0.04), which
 therefore runs exactly as with the plain eq. 17. Velocity limits, an automatic ``eps``
-policy (:mod:`mmteleop.policies`) and a random slip ``v_y`` (:class:`SlipModel`) are
+policy (:mod:`mmteleop.control.policies`) and a random slip ``v_y`` (:class:`SlipModel`) are
 opt-in.
 """
 
@@ -20,16 +20,16 @@ from typing import Any
 import numpy as np
 
 from mmteleop._version import __version__
-from mmteleop.controller import (
+from mmteleop.control._kernel import kernels
+from mmteleop.control.controller import (
     ControllerSettings,
     Gains,
     SingularityDamping,
     WeightedController,
 )
-from mmteleop.kernel import kernels
-from mmteleop.limits import JointLimits, VelocityLimits
+from mmteleop.control.limits import JointLimits, VelocityLimits
+from mmteleop.control.policies import EpsPolicy, PolicyContext
 from mmteleop.model import N_Q, MobileManipulator
-from mmteleop.policies import EpsPolicy, PolicyContext
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.state import StepState
 from mmteleop.weighting import clamp_eps

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mmteleop.params import RobotParams
+from mmteleop.robot.params import RobotParams
 
 N_ARM = 8
 """Number of actuated arm joints (Table 1 rows 1-8); rows 9-10 are fixed."""

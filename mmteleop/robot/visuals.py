@@ -1,7 +1,7 @@
 """Visual geometry of the robot for the URDF: URDF primitives with named materials.
 
 Every function returns ``<visual>`` (or ``<material>``) XML as a list of lines, one
-element line per string; :mod:`mmteleop.urdf` indents them into the right link.
+element line per string; :mod:`mmteleop.robot.urdf` indents them into the right link.
 Only URDF primitives (box, cylinder, sphere) are used, so the URDF needs no mesh
 files and loads the same in yourdfpy, Pinocchio and viser.
 
@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 
-from mmteleop.dh import DHRow
-from mmteleop.params import RobotParams
+from mmteleop.robot.dh import DHRow
+from mmteleop.robot.params import RobotParams
 
 MATERIALS: dict[str, tuple[float, float, float, float]] = {
     "body_grey": (0.22, 0.23, 0.25, 1.0),
@@ -98,7 +98,7 @@ def _rot_x_axis_y() -> np.ndarray:
 
 
 def _visual(name: str, T: np.ndarray, geometry: str, material: str) -> list[str]:
-    from mmteleop.urdf import origin_xml  # urdf.py imports this module
+    from mmteleop.robot.urdf import origin_xml  # urdf.py imports this module
 
     if material not in MATERIALS:
         raise KeyError(f"unknown material {material!r}")

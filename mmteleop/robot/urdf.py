@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mmteleop import visuals
-from mmteleop.dh import dh_table
-from mmteleop.params import RobotParams
+from mmteleop.robot import visuals
+from mmteleop.robot.dh import dh_table
+from mmteleop.robot.params import RobotParams
 
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
 """Names of the platform's virtual joints ``x, y, phi`` (eq. 3)."""

@@ -19,10 +19,11 @@ def assets_dir() -> Path:
     In a source checkout (editable install) this is the top-level ``assets/``;
     in a wheel the same folder is packaged as ``mmteleop/_assets``.
     """
-    packaged = Path(__file__).resolve().parent / "_assets"
+    package = Path(__file__).resolve().parent.parent
+    packaged = package / "_assets"
     if packaged.is_dir():
         return packaged
-    return Path(__file__).resolve().parent.parent / "assets"
+    return package.parent / "assets"
 
 
 DEFAULT_PARAMS_PATH = assets_dir() / "robot.toml"

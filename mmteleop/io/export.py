@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mmteleop.recording import Recording, RecordingError
+from mmteleop.io.recording import Recording, RecordingError
 from mmteleop.state import StepState
 
 if TYPE_CHECKING:

@@ -26,13 +26,13 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from mmteleop.simulation import SlipModel, SlipParams
+from mmteleop.sim.simulation import SlipModel, SlipParams
 from mmteleop.state import StepState
 
 if TYPE_CHECKING:
-    from mmteleop.policies import EpsPolicy
-    from mmteleop.scenario import Scenario
-    from mmteleop.simulation import Command, Simulation
+    from mmteleop.control.policies import EpsPolicy
+    from mmteleop.sim.scenario import Scenario
+    from mmteleop.sim.simulation import Command, Simulation
 
 logger = logging.getLogger(__name__)
 
@@ -200,7 +200,7 @@ class RecordingStatus:
 
 
 class RecorderLike(Protocol):
-    """What the loop needs of :class:`mmteleop.recording.Recorder`."""
+    """What the loop needs of :class:`mmteleop.io.recording.Recorder`."""
 
     def write(self, state: StepState) -> None: ...  # noqa: D102
     def close(self) -> None: ...  # noqa: D102
@@ -223,7 +223,7 @@ RecorderFactory = Callable[[Path, Mapping[str, Any]], RecorderLike]
 def _default_recorder_factory(
     path: Path, metadata: Mapping[str, Any], pace: Callable[[float], object] | None = None
 ) -> RecorderLike:
-    from mmteleop.recording import Recorder
+    from mmteleop.io.recording import Recorder
 
     return Recorder(path, metadata, pace=pace)
 
@@ -522,12 +522,12 @@ class _Requests:
 
 EPS_SOURCES = ("manual", "reach", "manipulability")
 """Where ``eps`` may come from: the operator, or an automatic policy of
-:mod:`mmteleop.policies` (distance to the target, or the arm's manipulability)."""
+:mod:`mmteleop.control.policies` (distance to the target, or the arm's manipulability)."""
 
 
 def make_eps_policy(name: str) -> EpsPolicy | None:
     """The policy behind an entry of :data:`EPS_SOURCES` (None for ``"manual"``)."""
-    from mmteleop.policies import ManipulabilityEps, ReachEps
+    from mmteleop.control.policies import ManipulabilityEps, ReachEps
 
     if name == "manual":
         return None
@@ -561,7 +561,7 @@ class ControlLoop:
         stats_log_period: Period of the statistics log line [s].
         limits: Input ranges.
         recorder_factory: Builds a recorder for :meth:`start_recording`; defaults to
-            :class:`mmteleop.recording.Recorder` with its writer thread paced by
+            :class:`mmteleop.io.recording.Recorder` with its writer thread paced by
             :meth:`yield_to_step` (it encodes and writes between steps).
         eps: Initial weighting variable.
         realtime: Ask for real-time scheduling of the control thread
@@ -592,7 +592,7 @@ class ControlLoop:
         if not 1.0 <= rate <= MAX_RATE:
             raise ValueError(f"rate must be in [1, {MAX_RATE:g}] Hz, got {rate}")
         if sim is None:
-            from mmteleop.simulation import Simulation
+            from mmteleop.sim.simulation import Simulation
 
             sim = Simulation()
         self.sim = sim
@@ -782,7 +782,7 @@ class ControlLoop:
         return self._eps_source
 
     def set_slip_noise(self, sigma: Any) -> float:
-        """Add a random walk to the slip (:class:`~mmteleop.simulation.SlipModel`).
+        """Add a random walk to the slip (:class:`~mmteleop.sim.simulation.SlipModel`).
 
         ``sigma`` [m/s per sqrt(s)] is clamped to ``[0, v_y_max]``; 0 switches the random
         part off. The dead-man (operator gone) and a reset switch it off too.
@@ -837,7 +837,7 @@ class ControlLoop:
 
     @property
     def gains(self) -> Any:
-        """The controller's current :class:`~mmteleop.controller.Gains`."""
+        """The controller's current :class:`~mmteleop.control.controller.Gains`."""
         return self.sim.controller.gains
 
     def pause(self) -> None:
@@ -886,7 +886,7 @@ class ControlLoop:
         target and ``eps`` with zero slip.
         """
         if scenario is None:
-            from mmteleop.scenario import paper_scenario
+            from mmteleop.sim.scenario import paper_scenario
 
             scenario = paper_scenario()
         with self._lock:

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mmteleop.model import ARM_INPUTS, N_INPUTS
-from mmteleop.urdf import ARM_POSITION_LIMITS, ARM_VELOCITY_LIMIT
+from mmteleop.robot.urdf import ARM_POSITION_LIMITS, ARM_VELOCITY_LIMIT
 
 if TYPE_CHECKING:
     from mmteleop.model import MobileManipulator

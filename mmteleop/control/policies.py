@@ -5,7 +5,7 @@ freedom of the master") but notes it "can be calibrated considering several fact
 automatically". A policy turns the situation into ``eps`` once per control step:
 
 * :class:`ManualEps`: the value set from outside (the operator's slider);
-* :class:`ScriptedEps`: a timeline ``eps(t)``, e.g. a :class:`~mmteleop.scenario.Scenario`'s;
+* :class:`ScriptedEps`: a timeline ``eps(t)``, e.g. a :class:`~mmteleop.sim.scenario.Scenario`'s;
 * :class:`ReachEps`: from the horizontal distance between the arm base ``O_r`` and the
   target: far away -> 0 (the platform drives), within comfortable reach -> 1 (the arm
   works), a smoothstep between two radii, with play (backlash) hysteresis;
@@ -28,12 +28,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmteleop.limits import manipulability, smoothstep
+from mmteleop.control.limits import manipulability, smoothstep
 from mmteleop.model import EEKinematics
 from mmteleop.weighting import clamp_eps
 
 if TYPE_CHECKING:
-    from mmteleop.scenario import Scenario
+    from mmteleop.sim.scenario import Scenario
 
 DEFAULT_MAX_RATE = 2.0
 """Default largest ``|d eps / dt|`` of every policy [1/s]: 0 -> 1 in half a second."""
