@@ -21,7 +21,7 @@ from app.signals import serve_until_stopped
 from app.teleop_app import PlotPanel, RobotScene
 from mmteleop.io.recording import Recording, read_recording
 from mmteleop.robot.params import DEFAULT_URDF_PATH
-from mmteleop.runtime.loop import HistorySnapshot
+from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 from mmteleop.weighting import WeightParams, section_activation
 

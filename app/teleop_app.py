@@ -33,15 +33,18 @@ from viser.extras import ViserUrdf
 
 from app.signals import serve_until_stopped
 from mmteleop.quaternion import quat_multiply_floats
-from mmteleop.runtime.access import OperatorAccess, Verdict, generate_token, is_loopback_host
-from mmteleop.runtime.loop import (
+from mmteleop.runtime import (
     EPS_SOURCES,
     ControlLoop,
     HistorySnapshot,
     LoopStats,
+    OperatorAccess,
     OperatorSeat,
     ReachCheck,
     RecordingStatus,
+    Verdict,
+    generate_token,
+    is_loopback_host,
     reach_check,
 )
 from mmteleop.state import StepState

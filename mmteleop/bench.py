@@ -564,7 +564,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
     import viser
 
     from app.teleop_app import TeleopApp
-    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.runtime import ControlLoop
 
     sim = _make_stamped_simulation()
     # As `mmteleop serve` runs it (app.teleop_app.default_loop): real-time where permitted.

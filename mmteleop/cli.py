@@ -225,7 +225,7 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from mmteleop.runtime.access import check_token_text
+    from mmteleop.runtime import check_token_text
 
     if args.token is not None:
         try:

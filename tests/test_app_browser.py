@@ -356,7 +356,7 @@ def test_session_time_is_monotonic_across_resets() -> None:
 
 @pytest.fixture()
 def recorded(tmp_path: Path) -> Path:
-    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.runtime import ControlLoop
 
     loop = ControlLoop(rate=100.0)
     path = loop.start_recording(tmp_path / "replay.mcap")

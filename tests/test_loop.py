@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from _viser_ws import wait_until
 
-from mmteleop.runtime.loop import (
+from mmteleop.runtime import (
     ControlLoop,
     History,
     HistorySnapshot,
@@ -532,7 +532,7 @@ def test_eps_source_switches_to_a_policy_and_back_without_a_jump() -> None:
     """Issue 4: an automatic eps source drives eps; back to manual keeps its value."""
     import pytest as _pytest
 
-    from mmteleop.runtime.loop import EPS_SOURCES, ControlLoop
+    from mmteleop.runtime import EPS_SOURCES, ControlLoop
 
     loop = ControlLoop(rate=200.0)
     try:
@@ -560,7 +560,7 @@ def test_eps_source_switches_to_a_policy_and_back_without_a_jump() -> None:
 
 def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
     """Issue 4: slip as a random walk in the app's loop; the dead-man stops it."""
-    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.runtime import ControlLoop
 
     loop = ControlLoop(rate=200.0)
     try:
@@ -585,7 +585,7 @@ def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
 def test_playing_a_scenario_runs_it_as_written() -> None:
     """The paper's timeline sets eps and has no slip: an automatic source and slip noise
     chosen before are switched off when it starts."""
-    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.runtime import ControlLoop
 
     loop = ControlLoop(rate=200.0)
     try:

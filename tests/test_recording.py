@@ -830,7 +830,7 @@ def test_writer_paces_its_pieces_and_loses_nothing(tmp_path: Path) -> None:
 
 
 def test_control_loop_paces_the_recorders_it_makes(tmp_path: Path) -> None:
-    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.runtime import ControlLoop
     from mmteleop.sim.simulation import Simulation
 
     loop = ControlLoop(Simulation(), rate=200.0)

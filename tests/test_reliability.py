@@ -28,7 +28,7 @@ from _viser_ws import WsClient, connect, uuid, wait_until
 from mmteleop.bench import rss_bytes
 from mmteleop.cli import main
 from mmteleop.io.recording import read_recording
-from mmteleop.runtime.loop import ControlLoop, reach_check
+from mmteleop.runtime import ControlLoop, reach_check
 
 REPO = Path(__file__).resolve().parent.parent
 GIZMO = "/target_gizmo"

@@ -25,7 +25,7 @@ from _viser_ws import WsClient, connect, uuid, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mmteleop.runtime.access import (
+from mmteleop.runtime import (
     OperatorAccess,
     Verdict,
     check_token_text,
