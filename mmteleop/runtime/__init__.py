@@ -12,18 +12,26 @@ from mmteleop.runtime.access import (
 from mmteleop.runtime.loop import (
     EPS_SOURCES,
     ControlLoop,
+    History,
     HistorySnapshot,
+    IdleLatencyRequest,
+    InputLimits,
     LoopStats,
     OperatorSeat,
     ReachCheck,
     RecordingStatus,
     reach_check,
+    request_realtime,
+    validate_quaternion,
 )
 
 __all__ = [
     "EPS_SOURCES",
     "ControlLoop",
+    "History",
     "HistorySnapshot",
+    "IdleLatencyRequest",
+    "InputLimits",
     "LoopStats",
     "OperatorAccess",
     "OperatorSeat",
@@ -34,4 +42,6 @@ __all__ = [
     "generate_token",
     "is_loopback_host",
     "reach_check",
+    "request_realtime",
+    "validate_quaternion",
 ]
