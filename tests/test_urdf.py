@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -12,7 +11,7 @@ import yourdfpy
 
 from mmteleop.robot.dh import dh_table
 from mmteleop.robot.params import DEFAULT_URDF_PATH, default_params
-from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME, generate_urdf, rpy_from_matrix
+from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME, generate_urdf
 
 INVISIBLE_LINKS = {"world", "base_x_link", "base_y_link"}
 """Virtual links of the planar base joints: they carry no geometry."""
@@ -26,19 +25,6 @@ def urdf_text() -> str:
 @pytest.fixture(scope="module")
 def robot() -> yourdfpy.URDF:
     return yourdfpy.URDF.load(str(DEFAULT_URDF_PATH), load_meshes=False)
-
-
-def _rot(axis: str, angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    if axis == "x":
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    if axis == "y":
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-def _from_rpy(r: float, p: float, y: float) -> np.ndarray:
-    return _rot("z", y) @ _rot("y", p) @ _rot("x", r)
 
 
 def test_committed_urdf_is_up_to_date(urdf_text: str) -> None:
@@ -141,30 +127,3 @@ def test_joint_housings_lie_on_the_joint_axes(robot: yourdfpy.URDF) -> None:
         T = housings[0].origin
         np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, 1.0], atol=1e-12)
         np.testing.assert_allclose(T[:2, 3], 0.0, atol=1e-12)
-
-
-def test_rpy_from_matrix_round_trips_random_rotations() -> None:
-    rng = np.random.default_rng(20240521)
-    for _ in range(500):
-        r, y = rng.uniform(-math.pi, math.pi, size=2)
-        p = rng.uniform(-math.pi / 2, math.pi / 2)
-        R = _from_rpy(r, p, y)
-        rpy = rpy_from_matrix(R)
-        np.testing.assert_allclose(_from_rpy(*rpy), R, atol=1e-9)
-        if abs(p) < math.pi / 2 - 1e-3:  # away from gimbal lock the angles are unique
-            np.testing.assert_allclose(rpy, (r, p, y), atol=1e-9)
-
-
-@pytest.mark.parametrize("pitch", [math.pi / 2, -math.pi / 2])
-def test_rpy_from_matrix_at_gimbal_lock(pitch: float) -> None:
-    rng = np.random.default_rng(7)
-    for r, y in rng.uniform(-math.pi, math.pi, size=(50, 2)):
-        R = _from_rpy(r, pitch, y)
-        np.testing.assert_allclose(_from_rpy(*rpy_from_matrix(R)), R, atol=1e-9)
-
-
-def test_rpy_from_matrix_of_random_quaternions() -> None:
-    rng = np.random.default_rng(3)
-    for quat in rng.normal(size=(200, 4)):
-        R = pin.Quaternion(*(quat / np.linalg.norm(quat))).toRotationMatrix()
-        np.testing.assert_allclose(_from_rpy(*rpy_from_matrix(R)), R, atol=1e-9)

@@ -7,6 +7,8 @@ import sys
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from mmteleop.exceptions import ParamsError
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -28,10 +30,6 @@ def assets_dir() -> Path:
 
 DEFAULT_PARAMS_PATH = assets_dir() / "robot.toml"
 DEFAULT_URDF_PATH = assets_dir() / "mm_robot.urdf"
-
-
-class ParamsError(ValueError):
-    """A robot parameter file is missing, unreadable or invalid."""
 
 
 @dataclass(frozen=True)

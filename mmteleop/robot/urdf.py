@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from mmteleop.robot import visuals
+from mmteleop.robot._xml import fmt as _fmt
+from mmteleop.robot._xml import origin_xml
 from mmteleop.robot.dh import dh_table
 from mmteleop.robot.params import RobotParams
 
@@ -60,32 +62,6 @@ ARM_VELOCITY_LIMIT = 2.0
 """Velocity limit of every arm joint [rad/s] written in the URDF."""
 _PLANE_LIMIT = 1000.0
 _YAW_LIMIT = 1000.0 * math.pi
-
-
-def _fmt(x: float) -> str:
-    """Format a float so that the URDF text is stable across platforms."""
-    s = f"{x:.12g}"
-    return "0" if s == "-0" else s
-
-
-def rpy_from_matrix(R: np.ndarray) -> tuple[float, float, float]:
-    """URDF roll-pitch-yaw (``R = Rz(y) Ry(p) Rx(r)``) of a rotation matrix, shape (3, 3)."""
-    sy = -R[2, 0]
-    pitch = math.asin(max(-1.0, min(1.0, sy)))
-    if abs(sy) < 1.0 - 1e-12:
-        roll = math.atan2(R[2, 1], R[2, 2])
-        yaw = math.atan2(R[1, 0], R[0, 0])
-    else:  # gimbal lock: put everything into yaw
-        roll = 0.0
-        yaw = math.atan2(-R[0, 1], R[1, 1])
-    return roll, pitch, yaw
-
-
-def origin_xml(T: np.ndarray) -> str:
-    """``<origin>`` element of a homogeneous transform, shape (4, 4)."""
-    r, p, y = rpy_from_matrix(T[:3, :3])
-    xyz = " ".join(_fmt(v) for v in T[:3, 3])
-    return f'<origin xyz="{xyz}" rpy="{_fmt(r)} {_fmt(p)} {_fmt(y)}"/>'
 
 
 def _joint(name: str, kind: str, parent: str, child: str, T: np.ndarray | None,

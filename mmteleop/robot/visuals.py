@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from mmteleop.robot._xml import fmt as _fmt
+from mmteleop.robot._xml import origin_xml
 from mmteleop.robot.dh import DHRow
 from mmteleop.robot.params import RobotParams
 
@@ -68,11 +70,6 @@ FINGER_X = 0.04
 _MIN_SEGMENT = 1e-9
 
 
-def _fmt(x: float) -> str:
-    s = f"{x:.12g}"
-    return "0" if s == "-0" else s
-
-
 def _pose(R: np.ndarray | None = None, p: tuple[float, float, float] | np.ndarray = (0, 0, 0)
           ) -> np.ndarray:
     T = np.eye(4)
@@ -98,7 +95,6 @@ def _rot_x_axis_y() -> np.ndarray:
 
 
 def _visual(name: str, T: np.ndarray, geometry: str, material: str) -> list[str]:
-    from mmteleop.robot.urdf import origin_xml  # urdf.py imports this module
 
     if material not in MATERIALS:
         raise KeyError(f"unknown material {material!r}")
