@@ -12,10 +12,10 @@ from pathlib import Path
 from typing import NoReturn
 
 from mmteleop._version import __version__
+from mmteleop.exceptions import MmteleopError, UsageError
 
-
-class CliError(Exception):
-    """A user-facing error: printed as one line, exit status 1."""
+CliError = UsageError
+"""The command line's own errors: printed as one line, exit status 1."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -284,9 +284,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     import logging
 
-    from mmteleop.io.recording import RecordingError
-    from mmteleop.robot.params import ParamsError
-
     if args.command in ("serve", "replay"):  # the loop's statistics, faults, wrong tokens
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: "
                             "%(message)s", datefmt="%H:%M:%S")
@@ -299,7 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (CliError, RecordingError, ParamsError) as exc:
+    except MmteleopError as exc:
         print(f"mmteleop {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:

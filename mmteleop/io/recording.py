@@ -56,6 +56,7 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader
 
 from mmteleop._version import __version__
+from mmteleop.exceptions import RecordingError
 from mmteleop.state import (
     SCHEMA_NAME,
     SCHEMA_VERSION,
@@ -115,10 +116,6 @@ A paced (real-time) control loop never gets here while the writer keeps up.
 _THROTTLE_SLEEP = 0.001
 _THROTTLE_MAX_WAIT = 0.1
 """Longest time [s] one :meth:`Recorder.write` waits for a backlogged writer."""
-
-
-class RecordingError(Exception):
-    """A recording cannot be written or read. The message is one user-facing line."""
 
 
 def _one_line(exc: BaseException) -> str:
