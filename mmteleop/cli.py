@@ -135,7 +135,7 @@ def _check_port_free(host: str, port: int) -> None:
 def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mmteleop.io.recording import Recorder, read_recording
+    from mmteleop.io import Recorder, read_recording
     from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
     from mmteleop.sim.simulation import Simulation
 
@@ -178,7 +178,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from mmteleop.io.recording import read_recording
+    from mmteleop.io import read_recording
 
     if args.csv is None and args.plots is None:
         raise CliError("nothing to do: give --csv OUT.csv and/or --plots DIR")
@@ -251,7 +251,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from mmteleop.io.recording import read_recording
+    from mmteleop.io import read_recording
 
     recording = read_recording(args.recording)  # fail early with a clear line
     for warning in recording.warnings:

@@ -8,7 +8,14 @@ anything else is a bug and keeps its traceback.
 
 from __future__ import annotations
 
-__all__ = ["InputError", "MmteleopError", "ParamsError", "RecordingError", "UsageError"]
+__all__ = [
+    "InputError",
+    "MmteleopError",
+    "ParamsError",
+    "RecordingError",
+    "UsageError",
+    "one_line",
+]
 
 
 class MmteleopError(Exception):
@@ -29,3 +36,12 @@ class InputError(MmteleopError, ValueError):
 
 class UsageError(MmteleopError):
     """A command-line request that cannot be carried out (bad path, port in use, ...)."""
+
+
+def one_line(exc: BaseException) -> str:
+    """Short one-line description of an exception (``strerror`` for an OSError)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        text = exc.strerror
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(text.split())

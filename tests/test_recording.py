@@ -27,14 +27,10 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 import mmteleop
-from mmteleop.io import recording as recording_module
-from mmteleop.io.recording import (
-    MAX_BACKLOG,
-    Recorder,
-    Recording,
-    RecordingError,
-    read_recording,
-)
+from mmteleop.exceptions import RecordingError
+from mmteleop.io import Recorder, Recording, read_recording
+from mmteleop.io import recorder as recording_module
+from mmteleop.io.recorder import MAX_BACKLOG
 from mmteleop.state import SCHEMA_NAME, SCHEMA_VERSION, STATE_TOPIC, StepState, state_json_schema
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -327,7 +323,7 @@ def test_cut_anywhere_never_crashes(
 CHILD = r"""
 import sys, time
 import numpy as np
-from mmteleop.io.recording import Recorder
+from mmteleop.io import Recorder
 from mmteleop.state import StepState
 
 rec = Recorder(sys.argv[1], {"child": True}, flush_period=0.2)

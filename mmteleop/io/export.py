@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mmteleop.io.recording import Recording, RecordingError
+from mmteleop.exceptions import RecordingError
+from mmteleop.io.recording import Recording
 from mmteleop.state import StepState
 
 if TYPE_CHECKING:

@@ -1,0 +1,352 @@
+"""The recorder: per-step states to an MCAP file, from a background thread.
+
+:meth:`Recorder.write` only puts the state on a queue; a writer thread encodes batches of
+states (:func:`~mmteleop.state.encode_json_batch`), writes them with
+:class:`~mmteleop.io.mcap_writer.McapWriter` and finalises a chunk at least every
+``flush_period`` seconds, so a killed process loses at most about that much and
+:func:`~mmteleop.io.recording.read_recording` recovers the rest. The file layout is
+described in :mod:`mmteleop.io.recording`.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import math
+import os
+import queue
+import threading
+import time
+import weakref
+from collections.abc import Mapping
+from operator import attrgetter
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from mmteleop._version import __version__
+from mmteleop.exceptions import RecordingError, one_line
+from mmteleop.io.mcap_writer import CountingFile, McapWriter, Pace, no_pace
+from mmteleop.io.metadata import METADATA_NAME, encode_metadata
+from mmteleop.state import (
+    SCHEMA_NAME,
+    STATE_TOPIC,
+    StepState,
+    encode_json_batch,
+    state_json_schema,
+)
+
+_BATCH_PERIOD = 0.02
+"""Longest time [s] a written state waits in the queue before the writer thread encodes it."""
+_BATCH_MAX = 256
+"""Most states the writer thread takes from the queue at a time."""
+PIECE_STATES = 16
+"""Most states encoded in one piece of the writer's work (:func:`encode_json_batch`,
+~5 us each): one :data:`Pace` call per piece."""
+_get_t = attrgetter("t")
+MAX_BACKLOG = 500
+"""States queued but not yet written above which :meth:`Recorder.write` yields to the writer.
+
+A caller that never sleeps and keeps releasing the GIL briefly (numpy linear algebra does) can
+starve the writer thread; past this backlog ``write`` waits until the writer has caught up.
+A paced (real-time) control loop never gets here while the writer keeps up.
+"""
+_THROTTLE_SLEEP = 0.001
+_THROTTLE_MAX_WAIT = 0.1
+"""Longest time [s] one :meth:`Recorder.write` waits for a backlogged writer."""
+
+
+def _check_target(path: Path) -> None:
+    """Raise :class:`RecordingError` if ``path`` cannot be a new recording file."""
+    folder = path.parent
+    if not folder.exists():
+        raise RecordingError(f"cannot record to {path}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise RecordingError(f"cannot record to {path}: {folder} is not a folder")
+    if path.is_dir():
+        raise RecordingError(f"cannot record to {path}: it is a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise RecordingError(f"cannot record to {path}: folder {folder} is not writable")
+
+
+class Recorder:
+    """Writes :class:`~mmteleop.state.StepState` messages to an MCAP file from a background thread.
+
+    :meth:`write` never raises and does not block while the writer keeps up (it waits at
+    most 0.1 s when more than :data:`MAX_BACKLOG` states are queued); if the file cannot be
+    written any more (folder removed, disk full, ...) the recorder stops, :attr:`error`
+    tells why, and everything flushed so far stays readable with :func:`read_recording`.
+
+    Args:
+        path: The ``.mcap`` file to create (overwritten if it exists).
+        metadata: Run description (parameters, scenario, ...); each value must be
+            JSON-serializable (numpy values are converted). ``schema_version`` and
+            ``software_version`` are always added and override keys of the same name.
+        flush_period: Longest time [s] between finalising a chunk and flushing it to the OS.
+        pace: Called by the writer thread before each piece of its work (see
+            :data:`Pace`); the default never waits.
+
+    Raises:
+        RecordingError: the file cannot be created, or the metadata cannot be stored.
+    """
+
+    def __init__(
+        self, path: str | Path, metadata: Mapping[str, Any], *, flush_period: float = 0.5,
+        pace: Pace | None = None,
+    ) -> None:
+        if not flush_period > 0 or not math.isfinite(flush_period):
+            raise ValueError(f"flush_period must be a positive number of seconds: {flush_period}")
+        self._path = Path(path)
+        self._flush_period = float(flush_period)
+        encoded = encode_metadata(metadata)
+        _check_target(self._path)
+        try:
+            raw = open(self._path, "wb")  # closed by the writer thread
+        except OSError as exc:
+            raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
+        self._file = CountingFile(raw)
+        try:
+            self._pace: Pace = pace or no_pace
+            self._writer = McapWriter(self._file, pace=self._pace)
+            self._writer.start(library=f"mmteleop {__version__}")
+            self._writer.add_metadata(METADATA_NAME, encoded)
+            schema_id = self._writer.register_schema(
+                name=SCHEMA_NAME,
+                encoding="jsonschema",
+                data=json.dumps(state_json_schema()).encode(),
+            )
+            self._channel_id = self._writer.register_channel(
+                topic=STATE_TOPIC, message_encoding="json", schema_id=schema_id
+            )
+            self._file.flush()
+        except OSError as exc:
+            raw.close()
+            raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
+
+        self._queue: queue.SimpleQueue[StepState] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._closed = False
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        """Set by :meth:`write` when a full batch waits, and by :meth:`close`: the writer
+        thread starts at once instead of at the end of its period."""
+        self._error: str | None = None
+        self._n_pending = 0
+        self._n_throttled = 0
+        self._n_written = 0
+        self._bytes_written = self._file.count
+        self._t_pending: float | None = None
+        self._elapsed_pending = 0.0
+        self._elapsed = 0.0
+        self._thread = threading.Thread(
+            target=self._run, name=f"mmteleop-recorder:{self._path.name}", daemon=True
+        )
+        self._thread.start()
+        # Finish the file if the program exits without closing the recorder.
+        self._atexit = _make_atexit_closer(self)
+        atexit.register(self._atexit)
+
+    # ------------------------------------------------------------------ caller side
+
+    def write(self, state: StepState) -> None:
+        """Queue one state for writing; ignored after close or error. Never raises.
+
+        Cheap (a queue put) and non-blocking while the writer thread keeps up; only if more than
+        :data:`MAX_BACKLOG` states wait does it wait (at most 0.1 s) for the writer to catch up
+        (this bounds memory and what a killed process loses when the caller runs flat out).
+        """
+        if self._closed or self._error is not None:
+            return
+        self._queue.put(state)
+        backlog = self._queue.qsize()
+        if backlog < _BATCH_MAX:
+            return
+        # A caller faster than real time (a headless scenario) fills a batch well within
+        # the writer's period: wake it now rather than let the backlog reach MAX_BACKLOG
+        # while it sleeps (the caller would then sleep too, waiting for it).
+        if not self._wake.is_set():
+            self._wake.set()
+        if backlog > MAX_BACKLOG:
+            # Wait (in short sleeps that release the GIL) until the writer has caught up, so
+            # the backlog stays bounded even on a loaded machine; give up after a while so a
+            # stalled writer can never stall the caller for long.
+            self._n_throttled += 1
+            give_up = time.monotonic() + _THROTTLE_MAX_WAIT
+            while (
+                self._queue.qsize() > MAX_BACKLOG
+                and self._error is None
+                and self._thread.is_alive()
+                and time.monotonic() < give_up
+            ):
+                time.sleep(_THROTTLE_SLEEP)
+
+    def close(self) -> None:
+        """Write everything queued, finish the MCAP file (summary, footer) and close it.
+
+        Idempotent. Does not raise: if finishing fails, :attr:`error` says why.
+        """
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        self._wake.set()
+        self._thread.join()
+        atexit.unregister(self._atexit)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    @property
+    def path(self) -> Path:
+        """The recording file."""
+        return self._path
+
+    @property
+    def n_written(self) -> int:
+        """Number of messages flushed to the file so far."""
+        return self._n_written
+
+    @property
+    def backlog(self) -> int:
+        """Number of states queued by :meth:`write` and not yet encoded."""
+        return self._queue.qsize()
+
+    @property
+    def n_throttled(self) -> int:
+        """How often :meth:`write` had to pause because the backlog was too long."""
+        return self._n_throttled
+
+    @property
+    def bytes_written(self) -> int:
+        """Size of the file so far [bytes]."""
+        return self._bytes_written
+
+    @property
+    def elapsed(self) -> float:
+        """Simulated time [s] covered by the states flushed to the file so far.
+
+        The sum of the forward steps of ``t``: a reset of the simulation (``t`` back to 0)
+        does not count backwards.
+        """
+        return self._elapsed
+
+    @property
+    def error(self) -> str | None:
+        """Why writing stopped (one line), or ``None`` while all is well."""
+        return self._error
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._closed
+
+    # ------------------------------------------------------------------ writer thread
+
+    def _run(self) -> None:
+        """Writer-thread main loop: wake every ``_BATCH_PERIOD`` (or as soon as :meth:`write`
+        has queued a batch of :data:`_BATCH_MAX`) to encode and write what is queued, flush
+        every ``flush_period``, finish the file when :meth:`close` says so.
+
+        Waking in batches rather than per message keeps GIL hand-overs with the control thread
+        rare.
+        """
+        batch_period = min(_BATCH_PERIOD, self._flush_period)
+        next_flush = time.monotonic() + self._flush_period
+        try:
+            while True:
+                self._wake.wait(timeout=max(0.0, min(batch_period, next_flush - time.monotonic())))
+                self._wake.clear()  # before draining: a write() after this wakes the next wait
+                stopping = self._stop.is_set()
+                self._drain(deadline=None if stopping else next_flush)
+                if stopping:
+                    self._writer.finish()
+                    self._file.flush()
+                    self._mark_flushed()
+                    return
+                if time.monotonic() >= next_flush:
+                    if self._n_pending:
+                        self._writer.flush()
+                        self._mark_flushed()
+                    next_flush = time.monotonic() + self._flush_period
+        except Exception as exc:  # any failure stops the recorder, never the caller
+            self._error = f"recording to {self._path} stopped: {one_line(exc)}"
+        finally:
+            try:
+                self._file.close()
+            except OSError as exc:
+                if self._error is None:
+                    self._error = f"recording to {self._path} stopped: {one_line(exc)}"
+
+    def _drain(self, deadline: float | None) -> None:
+        """Encode and write queued states until the queue is empty or ``deadline`` passed."""
+        get = self._queue.get_nowait
+        while True:
+            batch: list[StepState] = []
+            try:
+                while len(batch) < _BATCH_MAX:
+                    batch.append(get())
+            except queue.Empty:
+                pass
+            for i in range(0, len(batch), PIECE_STATES):
+                self._pace(PIECE_STATES * 8e-6)
+                self._add(batch[i:i + PIECE_STATES])
+            if len(batch) < _BATCH_MAX:
+                return
+            if deadline is not None and time.monotonic() >= deadline:
+                return
+
+    def _add(self, batch: list[StepState]) -> None:
+        """Encode states and hand them to the MCAP writer.
+
+        Raises:
+            ValueError: ``t * 1e9`` of a state is not a log time (NaN, negative, 2**63 ns or
+                more); a ``t`` that is no number raises numpy's TypeError or ValueError.
+        """
+        t = np.array(list(map(_get_t, batch)), dtype=float)
+        stamps = t * 1e9
+        valid = (stamps > -1.0) & (stamps < 2.0**63)  # int() of (-1, 0) is 0, like the old code
+        if not valid.all():
+            bad = float(t[np.flatnonzero(~valid)[0]])
+            raise ValueError(f"a state's time t = {bad!r} s is not a valid MCAP log time")
+        log_times = stamps.astype(np.int64).tolist()  # = int(t * 1e9): truncation
+        self._writer.add_messages(self._channel_id, log_times, encode_json_batch(batch))
+        self._n_pending += len(batch)
+        # elapsed: the sum of the forward steps of t, in order (as one step at a time)
+        previous = t[0] if self._t_pending is None else self._t_pending
+        before = np.concatenate(([previous], t[:-1]))
+        forward = np.where(t > before, t - before, 0.0)
+        self._elapsed_pending = float(
+            np.add.accumulate(np.concatenate(([self._elapsed_pending], forward)))[-1]
+        )
+        self._t_pending = float(t[-1])
+
+    def _mark_flushed(self) -> None:
+        """Publish counters after the pending messages reached the OS."""
+        self._n_written += self._n_pending
+        self._n_pending = 0
+        self._elapsed += self._elapsed_pending
+        self._elapsed_pending = 0.0
+        self._bytes_written = self._file.count
+
+
+def _make_atexit_closer(recorder: Recorder) -> Any:
+    """An exit hook that closes ``recorder`` if it still exists, without keeping it alive."""
+    ref = weakref.ref(recorder)
+
+    def _close() -> None:
+        rec = ref()
+        if rec is not None:
+            rec.close()
+
+    return _close
