@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import socket
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import NoReturn
 
 from mmteleop._version import __version__
-from mmteleop.exceptions import MmteleopError, UsageError
+from mmteleop.exceptions import MmteleopError, UsageError, one_line
+
+TOKEN_ENV = "MMTELEOP_TOKEN"
+"""Environment variable that may hold the operator token (kept out of the process list)."""
 
 CliError = UsageError
 """The command line's own errors: printed as one line, exit status 1."""
@@ -70,13 +74,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control rate in Hz (default 200, up to 2000)")
     p.add_argument("--record", type=Path, metavar="FILE.mcap",
                    help="record the session from the start to this MCAP file")
-    p.add_argument("--token", metavar="TOKEN",
-                   help="operator token needed to take control (default: none on a loopback "
-                   "host; generated and printed at start on any other host)")
+    token = p.add_mutually_exclusive_group()
+    token.add_argument("--token-file", type=Path, metavar="FILE",
+                       help="read the operator token needed to take control from the first "
+                       f"line of FILE (or set {TOKEN_ENV}; default: none on a loopback host, "
+                       "generated and printed at start on any other host)")
+    token.add_argument("--token", metavar="TOKEN",
+                       help="the operator token itself; other users of this machine can read "
+                       "it in the process list, so prefer --token-file or "
+                       f"{TOKEN_ENV}")
     p.add_argument("--no-realtime", dest="realtime", action="store_false",
-                   help="run the control thread at normal priority and let idle CPUs "
-                   "sleep (default, where the system permits it: real-time SCHED_FIFO and "
-                   "CPUs kept awake while the loop runs, for steady 1-kHz steps)")
+                   help="turn off real-time scheduling: no SCHED_FIFO priority for the "
+                   "control thread and no request keeping idle CPUs awake (both are on by "
+                   "default where the system permits them, for steady 1-kHz steps)")
 
     p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
                        description="Run a scenario headless (e.g. the paper's Section 3).")
@@ -120,12 +130,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_port_free(host: str, port: int) -> None:
+    """Fail with one line unless the server could listen on ``host:port``.
+
+    The probe binds with ``SO_REUSEADDR``, as the server's own listening socket does
+    (asyncio's default on POSIX), so that connections of a server just stopped, still in
+    TIME_WAIT, do not make the port look taken.
+    """
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as exc:
         raise CliError(f"cannot resolve host {host!r}: {exc.strerror}") from None
     family, kind, proto, _, addr = infos[0]
     with socket.socket(family, kind, proto) as s:
+        if os.name == "posix":
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(addr)
         except OSError as exc:
@@ -224,14 +242,37 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_serve(args: argparse.Namespace) -> int:
+def operator_token(args: argparse.Namespace, environ: Mapping[str, str]) -> str | None:
+    """The operator token from ``--token-file``, ``--token`` or :data:`TOKEN_ENV`, checked.
+
+    Raises:
+        UsageError: the file cannot be read, or the token is empty or malformed.
+    """
     from mmteleop.runtime import check_token_text
 
-    if args.token is not None:
+    if args.token_file is not None:
+        where = f"--token-file {args.token_file}"
         try:
-            check_token_text(args.token)
-        except ValueError as exc:
-            raise CliError(f"--token: {exc}") from None
+            lines = args.token_file.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise CliError(f"{where}: cannot read it: {one_line(exc)}") from None
+        token: str | None = lines[0].strip() if lines else ""
+    elif args.token is not None:
+        where, token = "--token", args.token
+        print(f"mmteleop serve: warning: a token given with --token shows in the process "
+              f"list; prefer --token-file or {TOKEN_ENV}", file=sys.stderr)
+    else:
+        where, token = TOKEN_ENV, environ.get(TOKEN_ENV)
+    if token is None:
+        return None
+    try:
+        return check_token_text(token)
+    except ValueError as exc:
+        raise CliError(f"{where}: {exc}") from None
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    token = operator_token(args, os.environ)
     if args.record is not None and not args.record.parent.resolve().is_dir():
         raise CliError(f"cannot record to {args.record}: folder does not exist")
     if args.record is not None and args.record.is_dir():
@@ -239,7 +280,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     _check_port_free(args.host, args.port)
     from app.teleop_app import serve
 
-    serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=args.token,
+    serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime)
     return 0
 
