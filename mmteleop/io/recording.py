@@ -15,21 +15,13 @@ and recovers the complete part of a truncated one.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mcap.records import (
-    Channel,
-    Footer,
-    Message,
-    Metadata,
-    Schema,
-)
-from mcap.stream_reader import StreamReader
-
 from mmteleop.exceptions import RecordingError, one_line
-from mmteleop.io.mcap_writer import MCAP_MAGIC
+from mmteleop.io.mcap_reader import scan_mcap
 from mmteleop.io.metadata import METADATA_NAME, decode_metadata
 from mmteleop.io.recorder import Recorder  # noqa: F401  # its old home, until importers move
 from mmteleop.state import (
@@ -67,53 +59,23 @@ class Recording:
         return self.states[-1].t - self.states[0].t
 
 
-@dataclass(frozen=True)
-class _RawContents:
-    """Records collected from one sequential pass over an MCAP file."""
+def _is_valid(state: StepState) -> bool:
+    """``t`` finite and ``eps`` in [0, 1]: what the replay's timeline and tints rely on.
 
-    metadata: dict[str, str] | None
-    schemas: dict[int, Schema]
-    channels: dict[int, Channel]
-    messages: list[Message]
-    complete: bool
-
-
-def _scan(path: Path) -> _RawContents:
-    """Read all records of ``path`` in order, stopping quietly at the first damaged record."""
-    metadata: dict[str, str] | None = None
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    messages: list[Message] = []
-    complete = False
-    with open(path, "rb") as stream:
-        if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise RecordingError(f"not an MCAP file: {path}")
-        stream.seek(0)
-        reader = StreamReader(stream, validate_crcs=True, record_size_limit=2**31)
-        records = reader.records
-        try:
-            for record in records:
-                if isinstance(record, Metadata) and record.name == METADATA_NAME:
-                    if metadata is None:
-                        metadata = dict(record.metadata)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    messages.append(record)
-                elif isinstance(record, Footer):
-                    complete = True
-        except Exception:  # any failure here means damage from here on
-            complete = False
-    return _RawContents(metadata, schemas, channels, messages, complete)
+    Other fields keep whatever the recorder wrote, non-finite values included (a file
+    round-trips every state bit for bit).
+    """
+    return math.isfinite(state.t) and 0.0 <= state.eps <= 1.0
 
 
 def read_recording(path: str | Path) -> Recording:
     """Read a recording written by :class:`Recorder`.
 
     A file without a valid end (killed recorder, copy cut short) is read up to the damage; the
-    result then has ``truncated=True`` and a warning.
+    result then has ``truncated=True`` and a warning. A damaged chunk is skipped and the rest
+    read (:func:`~mmteleop.io.mcap_reader.scan_mcap`, which also bounds the memory a file
+    can cost); a state whose ``t`` is not finite or whose ``eps`` is outside [0, 1] is
+    skipped. Each of these is said once in :attr:`Recording.warnings`.
 
     Raises:
         RecordingError: the file is missing, empty, not MCAP, not an mmteleop recording, of
@@ -128,7 +90,7 @@ def read_recording(path: str | Path) -> Recording:
         size = path.stat().st_size
         if size == 0:
             raise RecordingError(f"recording {path} is empty (0 bytes)")
-        raw = _scan(path)
+        raw = scan_mcap(path, METADATA_NAME)
     except OSError as exc:
         raise RecordingError(f"cannot read {path}: {one_line(exc)}") from None
 
@@ -164,6 +126,7 @@ def read_recording(path: str | Path) -> Recording:
 
     states: list[StepState] = []
     n_other = 0
+    invalid: list[int] = []
     for message in raw.messages:
         if message.channel_id not in state_channels:
             n_other += 1
@@ -172,18 +135,28 @@ def read_recording(path: str | Path) -> Recording:
             data = json.loads(message.data)
             if not isinstance(data, dict):
                 raise ValueError("not a JSON object")
-            states.append(StepState.from_json_dict(data))
+            state = StepState.from_json_dict(data)
         except (ValueError, RecursionError) as exc:  # RecursionError: absurdly nested JSON
             raise RecordingError(
                 f"{path}: state message {len(states) + 1} "
                 f"(log time {message.log_time / 1e9:.3f}s) does not decode: {one_line(exc)}"
             ) from None
+        if _is_valid(state):
+            states.append(state)
+        else:
+            invalid.append(len(states) + len(invalid) + 1)
+    if invalid:
+        warnings.append(f"skipped {len(invalid)} state messages with a non-finite t or an eps "
+                        f"outside [0, 1] (the first is message {invalid[0]})")
     if n_other:
         warnings.append(f"ignored {n_other} messages on other topics than {STATE_TOPIC}")
 
     truncated = not raw.complete
-    if truncated:
-        last = f" up to t={states[-1].t:.3f}s" if states else ""
+    last = f" up to t={states[-1].t:.3f}s" if states else ""
+    if raw.skipped:
+        warnings[:0] = [f"recording is damaged: {line}" for line in raw.skipped]
+        warnings.insert(len(raw.skipped), f"recovered {len(states)} steps{last}")
+    elif truncated:
         warnings.insert(
             0, f"recording is truncated (process killed?): recovered {len(states)} steps{last}"
         )
