@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 
 from mmteleop.cli import TOKEN_ENV, _check_port_free, build_parser, operator_token
-from mmteleop.exceptions import UsageError
+from mmteleop.exceptions import RecordingError, UsageError
 from mmteleop.io import Recorder, read_recording
 from mmteleop.io.mcap_writer import MCAP_MAGIC
 from mmteleop.state import SCHEMA_NAME, SCHEMA_VERSION, STATE_TOPIC, StepState, state_json_schema
@@ -237,3 +237,34 @@ def test_w11_one_damaged_chunk_loses_only_that_chunk(tmp_path: Path) -> None:
     assert got.states[-1].t == states[-1].t  # everything after the damage is back
     assert any("damaged chunk 1" in w for w in got.warnings), got.warnings
     assert not any("process killed" in w for w in got.warnings), got.warnings
+
+
+# ------------------------------------------------------------------ files the server writes
+
+
+def test_w5_recording_never_follows_a_symbolic_link(tmp_path: Path) -> None:
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    dangling = runs / "x.mcap"
+    dangling.symlink_to(outside / "pwned.mcap")  # points at a file that does not exist yet
+    with pytest.raises(RecordingError, match="symbolic link"):
+        Recorder(dangling, {})
+    victim = outside / "victim.mcap"
+    victim.write_bytes(b"precious")
+    (runs / "y.mcap").symlink_to(victim)
+    with pytest.raises(RecordingError, match="symbolic link"):
+        Recorder(runs / "y.mcap", {})
+    assert not (outside / "pwned.mcap").exists()
+    assert victim.read_bytes() == b"precious"
+
+
+def test_w5_an_exclusive_recording_refuses_an_existing_name(tmp_path: Path) -> None:
+    path = tmp_path / "taken.mcap"
+    path.write_bytes(b"")
+    with pytest.raises(RecordingError, match="exists"):
+        Recorder(path, {}, exclusive=True)
+    with Recorder(tmp_path / "new.mcap", {}, exclusive=True) as rec:
+        rec.write(StepState())
+    assert len(read_recording(tmp_path / "new.mcap").states) == 1

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -60,6 +60,8 @@ _THROTTLE_MAX_WAIT = 0.1
 
 def _check_target(path: Path) -> None:
     """Raise :class:`RecordingError` if ``path`` cannot be a new recording file."""
+    if path.is_symlink():
+        raise RecordingError(f"cannot record to {path}: it is a symbolic link")
     folder = path.parent
     if not folder.exists():
         raise RecordingError(f"cannot record to {path}: folder {folder} does not exist")
@@ -71,6 +73,14 @@ def _check_target(path: Path) -> None:
         raise RecordingError(f"cannot record to {path}: folder {folder} is not writable")
 
 
+def _create(path: Path, exclusive: bool) -> IO[bytes]:
+    """Open ``path`` for writing without following a symbolic link at its last component."""
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_EXCL if exclusive else os.O_TRUNC)
+    flags |= getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    fd = os.open(path, flags, 0o644)
+    return os.fdopen(fd, "wb")
+
+
 class Recorder:
     """Writes :class:`~mmteleop.state.StepState` messages to an MCAP file from a background thread.
 
@@ -80,13 +90,16 @@ class Recorder:
     tells why, and everything flushed so far stays readable with :func:`read_recording`.
 
     Args:
-        path: The ``.mcap`` file to create (overwritten if it exists).
+        path: The ``.mcap`` file to create (overwritten if it exists, unless
+            ``exclusive``). A symbolic link is never followed: recording to one fails.
         metadata: Run description (parameters, scenario, ...); each value must be
             JSON-serializable (numpy values are converted). ``schema_version`` and
             ``software_version`` are always added and override keys of the same name.
         flush_period: Longest time [s] between finalising a chunk and flushing it to the OS.
         pace: Called by the writer thread before each piece of its work (see
             :data:`Pace`); the default never waits.
+        exclusive: Fail if ``path`` exists at all (``O_EXCL``): the caller chose a new name
+            and nothing may have taken it in between.
 
     Raises:
         RecordingError: the file cannot be created, or the metadata cannot be stored.
@@ -94,7 +107,7 @@ class Recorder:
 
     def __init__(
         self, path: str | Path, metadata: Mapping[str, Any], *, flush_period: float = 0.5,
-        pace: Pace | None = None,
+        pace: Pace | None = None, exclusive: bool = False,
     ) -> None:
         if not flush_period > 0 or not math.isfinite(flush_period):
             raise ValueError(f"flush_period must be a positive number of seconds: {flush_period}")
@@ -103,7 +116,7 @@ class Recorder:
         encoded = encode_metadata(metadata)
         _check_target(self._path)
         try:
-            raw = open(self._path, "wb")  # closed by the writer thread
+            raw = _create(self._path, exclusive)  # closed by the writer thread
         except OSError as exc:
             raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
         self._file = CountingFile(raw)
