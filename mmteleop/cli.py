@@ -166,12 +166,12 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     n_steps = scenario.n_steps(args.dt)
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
         raise CliError(f"--plots {args.plots} is a file, not a folder")
-    print(f"scenario {scenario.name}: {scenario.description}")
-    print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
-    start = time.perf_counter()
-    next_report = [5.0]
+    with Recorder(args.out, meta) as rec:  # a bad --out fails here, before any output
+        print(f"scenario {scenario.name}: {scenario.description}")
+        print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
+        start = time.perf_counter()
+        next_report = [5.0]
 
-    with Recorder(args.out, meta) as rec:
         def on_step(state) -> None:  # noqa: ANN001
             rec.write(state)
             if state.t + args.dt >= next_report[0] - 1e-9:  # the step before a boundary
