@@ -317,3 +317,24 @@ class ManipulabilityEps(EpsPolicy):
         self.last_w = w
         base = context.eps_command if self._base_eps is None else self._base_eps
         return float(clamp_eps(base) * smoothstep((w - p.w_min) / (p.w_ok - p.w_min)))
+
+
+EPS_SOURCES = ("manual", "reach", "manipulability")
+"""Where ``eps`` may come from: the operator, or an automatic policy of this module
+(:class:`ReachEps`: distance to the target; :class:`ManipulabilityEps`: the arm's
+manipulability)."""
+
+
+def make_eps_policy(name: str) -> EpsPolicy | None:
+    """The policy behind an entry of :data:`EPS_SOURCES` (None for ``"manual"``).
+
+    Raises:
+        ValueError: ``name`` is not one of :data:`EPS_SOURCES`.
+    """
+    if name == "manual":
+        return None
+    if name == "reach":
+        return ReachEps()
+    if name == "manipulability":
+        return ManipulabilityEps()
+    raise ValueError(f"unknown eps source {name!r}; choose one of {', '.join(EPS_SOURCES)}")
