@@ -1,7 +1,16 @@
-"""The served runtime: the control loop's thread and clock, its inputs, the operator seat."""
+"""The served runtime: the control loop's thread and clock, its inputs, the operator seat.
+
+One concept per module: :mod:`~mmteleop.runtime.loop` (the thread, its clock, the step),
+:mod:`~mmteleop.runtime.inputs` (validated setters and the request mailbox),
+:mod:`~mmteleop.runtime.playback` (scenario playback), :mod:`~mmteleop.runtime.session`
+(recording), :mod:`~mmteleop.runtime.history`, :mod:`~mmteleop.runtime.stats`,
+:mod:`~mmteleop.runtime.reach`, :mod:`~mmteleop.runtime.realtime` (``SCHED_FIFO``, PM QoS),
+:mod:`~mmteleop.runtime.operator` (the seat) and :mod:`~mmteleop.runtime.access`.
+"""
 
 from __future__ import annotations
 
+from mmteleop.control.policies import EPS_SOURCES
 from mmteleop.runtime.access import (
     OperatorAccess,
     Verdict,
@@ -9,21 +18,14 @@ from mmteleop.runtime.access import (
     generate_token,
     is_loopback_host,
 )
-from mmteleop.runtime.loop import (
-    EPS_SOURCES,
-    ControlLoop,
-    History,
-    HistorySnapshot,
-    IdleLatencyRequest,
-    InputLimits,
-    LoopStats,
-    OperatorSeat,
-    ReachCheck,
-    RecordingStatus,
-    reach_check,
-    request_realtime,
-    validate_quaternion,
-)
+from mmteleop.runtime.history import History, HistorySnapshot
+from mmteleop.runtime.inputs import InputLimits, validate_quaternion
+from mmteleop.runtime.loop import ControlLoop
+from mmteleop.runtime.operator import OperatorSeat
+from mmteleop.runtime.reach import ReachCheck, reach_check
+from mmteleop.runtime.realtime import IdleLatencyRequest, request_realtime
+from mmteleop.runtime.session import RecordingStatus
+from mmteleop.runtime.stats import LoopStats
 
 __all__ = [
     "EPS_SOURCES",

@@ -1,0 +1,198 @@
+"""The operator- and recording-facing methods of the control loop.
+
+:class:`~mmteleop.runtime.loop.ControlLoop` keeps its thread, its clock and the step;
+what the GUI calls on it (``loop.set_eps(...)``, ``loop.start_recording(...)``, ...) is
+this class's, each forwarding to one of the loop's collaborators: :attr:`inputs`
+(:class:`~mmteleop.runtime.inputs.Inputs`) or :attr:`session`
+(:class:`~mmteleop.runtime.session.RecordingSession`).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+    import numpy as np
+
+    from mmteleop.control.controller import Gains
+    from mmteleop.runtime.inputs import Inputs
+    from mmteleop.runtime.session import RecorderLike, RecordingSession, RecordingStatus
+    from mmteleop.sim.scenario import Scenario
+    from mmteleop.sim.simulation import Command, Simulation
+    from mmteleop.state import StepState
+
+
+class LoopFacade:
+    """The loop's inputs and recording, as methods of the loop (see the module doc).
+
+    Attributes:
+        sim: The simulation the loop steps.
+        rate: Control rate [Hz].
+        dt: Control period [s].
+        inputs: The validated setters and the request mailbox.
+        session: The recording in progress, if any.
+    """
+
+    sim: Simulation
+    rate: float
+    dt: float
+    inputs: Inputs
+    session: RecordingSession
+    _latest: StepState
+
+    # ---------------------------------------------------------------- inputs
+
+    def set_target(self, p_world: Any, q_world: Any | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """See :meth:`Inputs.set_target <mmteleop.runtime.inputs.Inputs.set_target>`."""
+        return self.inputs.set_target(p_world, q_world)
+
+    def set_eps(self, eps: Any) -> float:
+        """See :meth:`Inputs.set_eps <mmteleop.runtime.inputs.Inputs.set_eps>`."""
+        return self.inputs.set_eps(eps)
+
+    def set_eps_source(self, name: Any) -> str:
+        """See :meth:`Inputs.set_eps_source <mmteleop.runtime.inputs.Inputs.set_eps_source>`."""
+        return self.inputs.set_eps_source(name)
+
+    def set_slip_noise(self, sigma: Any) -> float:
+        """See :meth:`Inputs.set_slip_noise <mmteleop.runtime.inputs.Inputs.set_slip_noise>`."""
+        return self.inputs.set_slip_noise(sigma)
+
+    def set_v_y(self, v_y: Any) -> float:
+        """See :meth:`Inputs.set_v_y <mmteleop.runtime.inputs.Inputs.set_v_y>`."""
+        return self.inputs.set_v_y(v_y)
+
+    def set_gains(self, kp: Any | None = None, ko: Any | None = None) -> tuple[float, float]:
+        """See :meth:`Inputs.set_gains <mmteleop.runtime.inputs.Inputs.set_gains>`."""
+        return self.inputs.set_gains(kp, ko)
+
+    def pause(self) -> None:
+        """Stop stepping the simulation (the thread keeps its schedule)."""
+        self.inputs.pause()
+
+    def resume(self) -> None:
+        """Continue stepping after :meth:`pause`."""
+        self.inputs.resume()
+
+    def reset(self) -> None:
+        """Back to the home configuration at ``t = 0``, holding the home pose.
+
+        Clears the history and cancels scenario playback. Applied at the next step
+        (immediately when the thread is not running).
+        """
+        self.inputs.reset()
+
+    def release_operator(self) -> None:
+        """See :meth:`Inputs.release_operator <mmteleop.runtime.inputs.Inputs.release_operator>`."""
+        self.inputs.release_operator()
+
+    def play_scenario(self, scenario: Scenario | None = None) -> None:
+        """Drive target and ``eps`` from ``scenario`` (default: the paper's) from now on.
+
+        When the scenario ends, control returns to the operator, holding the last
+        target and ``eps`` with zero slip.
+        """
+        if scenario is None:
+            from mmteleop.sim.scenario import paper_scenario
+
+            scenario = paper_scenario()
+        self.inputs.play_scenario(scenario)
+
+    def stop_scenario(self) -> None:
+        """End playback now; the scenario's current target is held."""
+        self.inputs.stop_scenario()
+
+    def scenario_progress(self) -> tuple[str, float, float] | None:
+        """``(name, elapsed, duration)`` [s] of the playing scenario, else None."""
+        return self.inputs.scenario_progress(self._latest.t)
+
+    @property
+    def gains(self) -> Gains:
+        """The controller's current :class:`~mmteleop.control.controller.Gains`."""
+        return self.inputs.gains
+
+    @property
+    def paused(self) -> bool:
+        """True while paused."""
+        return self.inputs.paused
+
+    @property
+    def eps_source(self) -> str:
+        """The selected source of ``eps`` (see :data:`~mmteleop.control.policies.EPS_SOURCES`)."""
+        return self.inputs.eps_source
+
+    @property
+    def slip_noise(self) -> float:
+        """Intensity of the random-walk slip [m/s per sqrt(s)] (0: none)."""
+        return self.inputs.slip_noise
+
+    @property
+    def scenario_active(self) -> bool:
+        """True while a scenario drives the robot (or is about to)."""
+        return self.inputs.scenario_active
+
+    @property
+    def command(self) -> Command:
+        """The command the next step will use."""
+        return self.inputs.command
+
+    @property
+    def command_revision(self) -> int:
+        """Incremented whenever the loop itself changes the command (hold, reset,
+        scenario), so a GUI knows when to re-sync its widgets."""
+        return self.inputs.revision
+
+    # ---------------------------------------------------------------- recording
+
+    def start_recording(self, path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
+        """Start recording every step to ``path`` (an MCAP file), with the simulation's and
+        the loop's metadata (``loop.rate``, ``loop.dt``, ``started_unix``) and ``metadata``.
+
+        An existing file is never overwritten: ``name-1.mcap``, ``name-2.mcap`` ... are
+        tried instead.
+
+        Returns:
+            The path actually written.
+
+        Raises:
+            RuntimeError: a recording is already in progress (stop it first).
+            Exception: whatever the recorder raises when it cannot open the file.
+        """
+        meta: dict[str, Any] = dict(self.sim.metadata())
+        meta["loop"] = {"rate": self.rate, "dt": self.dt}
+        meta["started_unix"] = time.time()
+        if metadata:
+            meta.update(metadata)
+        return self.session.start(Path(path), meta)
+
+    def stop_recording(self) -> RecordingStatus | None:
+        """Finalise the recording in progress. Returns its final status (None if none)."""
+        return self.session.stop()
+
+    def recording_status(self) -> RecordingStatus | None:
+        """Status of the recording in progress, else of the last finished one."""
+        return self.session.status()
+
+    def reap_failed_recording(self) -> RecordingStatus | None:
+        """Finalise the recording in progress if it failed; returns its status if so.
+
+        Call this now and then from a non-control thread (the page does it twice a
+        second); the session goes on either way and the part already flushed stays
+        readable. See :meth:`RecordingSession.reap_failed
+        <mmteleop.runtime.session.RecordingSession.reap_failed>`.
+        """
+        return self.session.reap_failed()
+
+    @property
+    def recording(self) -> bool:
+        """True while a recording is in progress."""
+        return self.session.active
+
+    @property
+    def _recorder(self) -> RecorderLike | None:
+        """The recorder in progress (for tests that inspect it)."""
+        return self.session.recorder
