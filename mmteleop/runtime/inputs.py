@@ -14,7 +14,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -108,9 +108,8 @@ class _Requests:
     slip_sigma: float | None = None
 
 
-@dataclass(frozen=True)
-class Taken:
-    """What the control thread took from :class:`Inputs` for one step.
+class Taken(NamedTuple):
+    """What the control thread took from :class:`Inputs` for one step (a value).
 
     Attributes:
         command: The command of this step.
@@ -137,13 +136,8 @@ class Inputs:
             (the loop applies it at once when its thread is not running).
     """
 
-    def __init__(
-        self,
-        sim: Simulation,
-        limits: InputLimits,
-        eps: float = 0.0,
-        on_request: Callable[[], None] | None = None,
-    ) -> None:
+    def __init__(self, sim: Simulation, limits: InputLimits, eps: float = 0.0,
+                 on_request: Callable[[], None] | None = None) -> None:
         self._sim = sim
         self.limits = limits
         self._on_request = on_request or (lambda: None)
@@ -155,8 +149,6 @@ class Inputs:
         self._playback = Playback()
         self._eps_source = "manual"
         self._slip_sigma = 0.0
-
-    # ------------------------------------------------------------------ read
 
     @property
     def command(self) -> Command:
@@ -198,9 +190,7 @@ class Inputs:
     def _operator_may_command(self) -> bool:  # call with the lock held
         return not self._playback.active and self._requests.scenario is None
 
-    def set_target(
-        self, p_world: Any, q_world: Any | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def set_target(self, p_world: Any, q_world: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Set the desired operating-end pose (eq. 17's ``p_d``, ``Q_d``).
 
         Args:
@@ -414,24 +404,23 @@ class Inputs:
         return dataclasses.replace(cmd, eps=eps_now)  # carry on from the automatic value
 
     def _apply_playback(self, req: _Requests, cmd: Command) -> Command | None:
-        """Stop, start or advance the scenario; its command if it changes this step's."""
-        stopped = None
+        """Stop, start or advance the scenario; its command if it changes this step's.
+
+        A scenario plays as written: its timeline sets ``eps`` and has its own slip, so
+        an automatic eps source and the slip noise are switched off when it starts.
+        """
+        sim, stopped = self._sim, None
         if req.stop_scenario and self._playback.active:
             self._playback.stop()
             stopped = dataclasses.replace(cmd, v_y=0.0)
         if req.scenario is not None:
-            self._start_playback(req.scenario)
-        return self._playback.command(self._sim.t) or stopped
-
-    def _start_playback(self, scenario: Scenario) -> None:
-        """Play ``scenario`` as written: its timeline sets ``eps`` and has its own slip."""
-        sim = self._sim
-        self._playback.start(scenario, sim.t)
-        if sim.eps_policy is not None:
-            sim.set_eps_policy(None)
-            with self._lock:
-                self._eps_source = "manual"
-        if sim.slip is not None:
-            sim.slip = None
-            with self._lock:
-                self._slip_sigma = 0.0
+            self._playback.start(req.scenario, sim.t)
+            if sim.eps_policy is not None:
+                sim.set_eps_policy(None)
+                with self._lock:
+                    self._eps_source = "manual"
+            if sim.slip is not None:
+                sim.slip = None
+                with self._lock:
+                    self._slip_sigma = 0.0
+        return self._playback.command(sim.t) or stopped
