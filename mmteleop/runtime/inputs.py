@@ -191,7 +191,7 @@ class Inputs:
         return not self._playback.active and self._requests.scenario is None
 
     def set_target(self, p_world: Any, q_world: Any = None) -> tuple[np.ndarray, np.ndarray]:
-        """Set the desired operating-end pose (eq. 17's ``p_d``, ``Q_d``).
+        """Set the desired operating-end pose: ``x_rd`` of eq. 18, ``(r_d, v_d)`` of eq. 20.
 
         Args:
             p_world: Position, 3 numbers [m]; clamped to the target box of
@@ -281,7 +281,7 @@ class Inputs:
         return value
 
     def set_gains(self, kp: Any | None = None, ko: Any | None = None) -> tuple[float, float]:
-        """Change ``K_p`` and/or ``K_o`` of eq. 17 (clamped to ``[0, gain_max]`` [1/s]).
+        """Change ``K_p`` (eq. 18) and/or ``K_o`` (eq. 19), clamped to ``[0, gain_max]`` [1/s].
 
         Returns:
             The gains ``(kp, ko)`` that will apply from the next step.
@@ -322,7 +322,7 @@ class Inputs:
     def release_operator(self) -> None:
         """Dead-man: target := current operating-end pose and zero slip, from the next step.
 
-        With zero errors the controller outputs ``eta = 0``, so all velocities are zero
+        With zero errors the controller outputs ``eta = 0`` (eq. 17), so all velocities are zero
         within one control step. Also cancels scenario playback.
         """
         with self._lock:
