@@ -10,6 +10,9 @@ watch freely, but taking the operator seat needs the token the server printed at
 * every wrong try of a client doubles that client's back-off window (``base``, ``2 base``,
   ``4 base`` ... up to ``max_backoff``); a try inside the window is refused without even
   looking at the token; a correct token clears the client's record;
+* :func:`take_control` is the whole decision behind the button: the seat first (an
+  occupied seat is refused before any token is looked at), then the token, then the seat
+  is taken;
 * a client that reconnects gets a new id and a fresh per-client window, so a global cap
   (``global_max_failures`` wrong tries per ``global_window`` seconds, all clients
   together) bounds the guessing rate of a reconnecting attacker as well. While the cap
@@ -31,6 +34,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 TOKEN_BYTES = 16
 """Random bytes in a generated token (128 bits; ``secrets.token_urlsafe``: 22 characters)."""
@@ -206,3 +210,86 @@ class OperatorAccess:
 
     def __repr__(self) -> str:  # never show the token
         return f"OperatorAccess(required={self.required})"
+
+
+class Seat(Protocol):
+    """What :func:`take_control` needs of the operator seat
+    (:class:`~mmteleop.runtime.loop.OperatorSeat`)."""
+
+    @property
+    def free(self) -> bool:
+        """True when nobody is operating."""
+        ...
+
+    def is_operator(self, client_id: int | None) -> bool:
+        """True if ``client_id`` holds the seat."""
+        ...
+
+    def take_control(self, client_id: int) -> bool:
+        """Take the seat if it is free (or already ours); True if so."""
+        ...
+
+
+class TakeOutcome(enum.Enum):
+    """Outcome of one press of "Take control"."""
+
+    GRANTED = "granted"
+    SEAT_TAKEN = "seat taken"
+    WRONG_TOKEN = "wrong token"
+    THROTTLED = "throttled"
+
+
+@dataclass(frozen=True)
+class TakeControlResult:
+    """What :func:`take_control` decided.
+
+    Attributes:
+        outcome: The client now operates, or why not.
+        token_checked: True if the token was consulted (the page then clears the field
+            it was typed in; it is not when the seat was taken by someone else first).
+        retry_after: Seconds until this client may try a token again (wrong token,
+            throttled; else 0).
+        failures: Consecutive wrong tokens of this client so far.
+    """
+
+    outcome: TakeOutcome
+    token_checked: bool = False
+    retry_after: float = 0.0
+    failures: int = 0
+
+    @property
+    def granted(self) -> bool:
+        """True if the client holds the seat now."""
+        return self.outcome is TakeOutcome.GRANTED
+
+
+def take_control(
+    access: OperatorAccess, seat: Seat, client_id: int, token: object
+) -> TakeControlResult:
+    """One attempt of ``client_id`` to take the operator seat with ``token``.
+
+    In this order: a seat held by another client is refused without looking at the
+    token (no token try is spent, no back-off starts); where a token is required it is
+    checked (:meth:`OperatorAccess.check`: wrong or throttled tries are refused); then
+    the seat is taken, which another client may have done in the meantime.
+
+    Args:
+        access: The token check.
+        seat: The operator seat; taken here on success.
+        client_id: The client pressing the button.
+        token: What it typed (any browser value; ignored when no token is required).
+    """
+    if not seat.free and not seat.is_operator(client_id):
+        return TakeControlResult(TakeOutcome.SEAT_TAKEN)
+    checked = access.required
+    if checked:
+        decision = access.check(client_id, token)
+        if decision.verdict is Verdict.THROTTLED:
+            return TakeControlResult(TakeOutcome.THROTTLED, True, decision.retry_after,
+                                     decision.failures)
+        if not decision.granted:
+            return TakeControlResult(TakeOutcome.WRONG_TOKEN, True, decision.retry_after,
+                                     decision.failures)
+    if not seat.take_control(client_id):
+        return TakeControlResult(TakeOutcome.SEAT_TAKEN, checked)
+    return TakeControlResult(TakeOutcome.GRANTED, checked)

@@ -1,0 +1,86 @@
+"""Every use of viser's private API, each behind one small function.
+
+viser 1.x offers no public way to do these things; keeping them here means a viser
+upgrade that moves them breaks one module, and each function says what it falls back
+to (or why it cannot).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+import viser
+import yourdfpy
+from viser.extras import ViserUrdf
+
+logger = logging.getLogger(__name__)
+
+
+def joint_frames(viser_urdf: ViserUrdf, urdf: yourdfpy.URDF) -> dict[str, Any] | None:
+    """Each URDF joint's frame in the scene (its child link, at the joint origin), by
+    joint name, or None where ``ViserUrdf`` does not expose them as expected.
+
+    Why private: ``ViserUrdf`` keeps the frame handles it poses in ``_joint_frames``
+    (one per joint of ``urdf.joint_map``, in that order). The closed-form poser assigns
+    them directly and the activation markers are attached to them, so that neither
+    needs a full ``update_cfg`` per frame.
+    """
+    frames = getattr(viser_urdf, "_joint_frames", None)
+    if frames is None or len(frames) != len(urdf.joint_map):
+        return None
+    return dict(zip(urdf.joint_map, frames, strict=True))
+
+
+def urdf_scale(viser_urdf: ViserUrdf) -> float:
+    """The scale ``ViserUrdf`` was built with (1.0 where it does not say).
+
+    Why private: the closed-form poser only reproduces ``update_cfg`` at scale 1, and
+    ``ViserUrdf`` stores its ``scale`` argument only as ``_scale``.
+    """
+    return float(getattr(viser_urdf, "_scale", 1.0))
+
+
+def warm_icons(icons: Iterable[viser.IconName]) -> None:
+    """Load ``icons`` into viser's per-name icon cache now.
+
+    Why private: viser reads an icon's SVG from its icon archive on first use, in
+    ``viser._icons.svg_from_icon``; there is no public way to do it ahead of time. A
+    viser without this helper only loses the warm-up.
+    """
+    try:
+        from viser._icons import svg_from_icon
+
+        for icon in icons:
+            svg_from_icon(icon)
+    except Exception:  # pragma: no cover - a viser without this helper: no harm
+        logger.debug("icon warm-up skipped", exc_info=True)
+
+
+def force_transform_pose(
+    gizmo: viser.TransformControlsHandle, position: np.ndarray, wxyz: np.ndarray
+) -> None:
+    """Put ``gizmo`` at ``(position, wxyz)`` and send it even if viser believes it is
+    there already.
+
+    Why private: a handle's setter sends nothing when the new value equals the stored
+    one, but a client may have stored junk there (wrong length, strings) that the
+    browser never showed. Invalidating the stored pose in ``gizmo._impl`` makes the
+    public setters send.
+    """
+    impl = gizmo._impl
+    impl.position = np.full(3, np.nan)
+    impl.wxyz = np.full(4, np.nan)
+    gizmo.position = np.asarray(position, dtype=float)
+    gizmo.wxyz = np.asarray(wxyz, dtype=float)
+
+
+def gui_uuid(handle: Any) -> str:
+    """The DOM id viser gives a GUI input (its ``for=`` label target).
+
+    Why private: the id is only in ``handle._impl.uuid``; the operator-token field needs
+    it to be masked by a CSS rule (viser has no password input).
+    """
+    return str(handle._impl.uuid)

@@ -1,0 +1,250 @@
+"""The controls of one browser tab, and how they follow the loop.
+
+Inputs act only if this client is the operator (:class:`~mmteleop.runtime.OperatorSeat`);
+every other browser watches, with disabled inputs that the server ignores anyway.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import viser
+
+from ._viser_private import force_transform_pose
+from .controls import Page, Shown
+from .controls._host import add_operator_button
+from .controls.operator import add_release_button, add_take_button, add_token_input
+from .controls.record import add_download_button, add_file_name, start_recording, stop_recording
+from .controls.robot import (
+    add_gain_slider,
+    add_slip_noise_slider,
+    add_slip_slider,
+    toggle_pause,
+    toggle_scenario,
+)
+from .controls.target import (
+    add_eps_slider,
+    add_eps_source,
+    add_gizmo,
+    add_snap_button,
+    add_target_input,
+    vec3,
+)
+from .status import (
+    activation_text,
+    reach_text,
+    recording_text,
+    role_text,
+    scenario_text,
+    stats_text,
+)
+
+logger = logging.getLogger(__name__)
+
+
+class ClientView:
+    """The controls of one browser tab; inputs act only if this client is the operator.
+
+    Args:
+        app: The live app (its loop, seat, access check and recordings).
+        client: The browser.
+    """
+
+    def __init__(self, app: Page, client: viser.ClientHandle) -> None:
+        self.app = app
+        self.client = client
+        self.id = client.client_id
+        self.shown = Shown(app.loop)
+        self.gizmo = add_gizmo(self, client)
+        g = client.gui
+        with g.add_folder("Operator", order=1):
+            self.role_md = g.add_markdown("…")
+            self.token_in = add_token_input(g, app.access.required)
+            self.take_btn = add_take_button(self, g)
+            self.release_btn = add_release_button(self, g)
+        with g.add_folder("Target and ε", order=2):
+            self.eps = add_eps_slider(self, g)
+            self.eps_source = add_eps_source(self, g)
+            self.activation_md = g.add_markdown("")
+            self.platform_bar = g.add_progress_bar(100.0, color="blue")
+            self.arm_bar = g.add_progress_bar(0.0, color="orange")
+            self.target = add_target_input(self, g)
+            self.snap_btn = add_snap_button(self, g)
+            self.reach_md = g.add_markdown("", visible=False)
+        self._add_robot_folder(g)
+        self._add_record_folder(g)
+        with g.add_folder("Loop", order=5, expand_by_default=True):
+            self.stats_md = g.add_markdown("")
+        self.refresh_role()
+
+    def _add_robot_folder(self, g: viser.GuiApi) -> None:
+        loop = self.app.loop
+        with g.add_folder("Robot", order=3):
+            self.pause_btn = add_operator_button(
+                self, g, "Pause", viser.Icon.PLAYER_PAUSE, lambda: toggle_pause(loop))
+            self.reset_btn = add_operator_button(
+                self, g, "Reset robot", viser.Icon.REFRESH, loop.reset, refresh=False)
+            self.scenario_btn = add_operator_button(
+                self, g, "Play paper scenario", viser.Icon.MOVIE,
+                lambda: toggle_scenario(loop), color="violet",
+                hint="Section 3 of the paper: three targets, ε switched over time.",
+            )
+            self.scenario_md = g.add_markdown("", visible=False)
+            self.kp = add_gain_slider(self, g, "kp")
+            self.ko = add_gain_slider(self, g, "ko")
+            self.v_y = add_slip_slider(self, g)
+            self.slip_noise = add_slip_noise_slider(self, g)
+
+    def _add_record_folder(self, g: viser.GuiApi) -> None:
+        with g.add_folder("Record", order=4):
+            self.file_name = add_file_name(g)
+            self.rec_start = add_operator_button(
+                self, g, "Start recording", viser.Icon.PLAYER_RECORD,
+                lambda: start_recording(self), refresh=False, color="red")
+            self.rec_stop = add_operator_button(
+                self, g, "Stop recording", viser.Icon.PLAYER_STOP,
+                lambda: stop_recording(self), refresh=False)
+            self.rec_md = g.add_markdown("Not recording.")
+            self.download_btn = add_download_button(self, g)
+
+    # ------------------------------------------------------------ helpers of the controls
+
+    def is_operator(self, event: Any) -> bool:
+        """True if the event comes from this client while it operates; else notify."""
+        if event.client is None:  # our own programmatic update
+            return False
+        if self.app.seat.is_operator(event.client.client_id):
+            return True
+        self.notify("Watching only", "Press “Take control” to operate.", color="yellow")
+        return False
+
+    def notify(self, title: str, body: str, color: Any = "red") -> None:
+        """Pop a short notification in this browser."""
+        try:
+            self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
+        except Exception:  # pragma: no cover - the client left
+            logger.debug("notification to client %s failed", self.id)
+
+    def rejected(self, what: str, exc: Exception) -> None:
+        """Say that ``what`` was invalid and the previous value is kept."""
+        self.notify(f"Invalid {what}", f"{exc}; kept the previous value.")
+
+    def force_gizmo_pose(self, p: np.ndarray, q: np.ndarray) -> None:
+        """Put the gizmo at ``(p, q)`` and push it to the browser even if viser believes
+        it is there already (a client may have stored junk: wrong length, strings)."""
+        force_transform_pose(self.gizmo, p, q)
+
+    def show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
+        """Show the target pose ``p`` (3,) [m], ``q`` (4,) wxyz in the box and the gizmo
+        (only if it moved by more than 1e-9, unless ``force``)."""
+        shown = self.shown
+        if (  # a plain max: this runs for every browser
+            not force
+            and float(np.max(np.abs(np.asarray(p, dtype=float) - shown.p))) <= 1e-9
+            and float(np.max(np.abs(np.asarray(q, dtype=float) - shown.q))) <= 1e-9
+        ):
+            return
+        shown.p, shown.q = np.array(p, float), np.array(q, float)
+        self.target.value = vec3(np.round(np.asarray(p, dtype=float), 4))
+        self.force_gizmo_pose(p, q)
+
+    def _set_md(self, key: str, handle: viser.GuiMarkdownHandle, text: str) -> None:
+        if self.shown.text.get(key) != text:
+            self.shown.text[key] = text
+            handle.content = text
+
+    # ------------------------------------------------------------ display-thread updates
+
+    def refresh_role(self) -> None:
+        """Enable or disable inputs after a change of operator, pause or scenario."""
+        loop, seat = self.app.loop, self.app.seat
+        op = seat.is_operator(self.id)
+        scen, recording, paused, eps_source = (
+            loop.scenario_active, loop.recording, loop.paused, loop.eps_source)
+        role: tuple[Any, ...] = (op, scen, recording, paused, seat.free, eps_source,
+                                 seat.operator)
+        if role == self.shown.role:
+            return
+        self.shown.role = role
+        required = self.app.access.required
+        self._set_md("role", self.role_md, role_text(op, seat.free, required, seat.operator))
+        self.take_btn.visible = not op
+        self.take_btn.disabled = not seat.free
+        self.token_in.visible = required and not op
+        self.token_in.disabled = not seat.free
+        self.release_btn.visible = op
+        self._enable_inputs(op, scen, recording, paused, eps_source)
+
+    def _enable_inputs(self, op: bool, scen: bool, recording: bool, paused: bool,
+                       eps_source: str) -> None:
+        h: Any
+        for h in (self.target, self.snap_btn, self.v_y, self.eps_source, self.slip_noise):
+            h.disabled = (not op) or scen
+        self.eps.disabled = (not op) or scen or eps_source != "manual"
+        for h in (self.pause_btn, self.reset_btn, self.scenario_btn, self.kp, self.ko,
+                  self.file_name):
+            h.disabled = not op
+        self.rec_start.disabled = (not op) or recording
+        self.rec_stop.disabled = (not op) or not recording
+        self.gizmo.visible = op and not scen
+        self.pause_btn.label = "Resume" if paused else "Pause"
+        self.pause_btn.icon = viser.Icon.PLAYER_PLAY if paused else viser.Icon.PLAYER_PAUSE
+        self.scenario_btn.label = "Stop scenario" if scen else "Play paper scenario"
+
+    def sync(self, activation: tuple[float, float], status_due: bool) -> None:
+        """Show the loop's current values (the loop may change them: hold, scenario)."""
+        loop, shown = self.app.loop, self.shown
+        cmd = loop.command
+        self.refresh_role()
+        self.show_target(cmd.p_world_target, cmd.q_world_target)
+        # With an automatic source the slider shows the live (read-only) value.
+        eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)
+        if eps != shown.eps:
+            shown.eps = float(eps)
+            self.eps.value = shown.eps
+        if self.slip_noise.value != loop.slip_noise:
+            self.slip_noise.value = loop.slip_noise
+        if self.eps_source.value != loop.eps_source:
+            self.eps_source.value = loop.eps_source
+        if cmd.v_y != shown.v_y:
+            shown.v_y = float(cmd.v_y)
+            self.v_y.value = shown.v_y
+        gains = (float(loop.gains.kp), float(loop.gains.ko))
+        if gains != shown.gains and not self.app.seat.is_operator(self.id):
+            shown.gains = gains
+            self.kp.value, self.ko.value = gains
+        self._sync_activation(activation)
+        if status_due:
+            self._sync_status()
+
+    def _sync_activation(self, activation: tuple[float, float]) -> None:
+        pa, aa = round(100 * activation[0]), round(100 * activation[1])
+        if self.shown.text.get("act") != f"{pa}/{aa}":
+            self.shown.text["act"] = f"{pa}/{aa}"
+            self.activation_md.content = activation_text(pa, aa)
+            self.platform_bar.value = float(pa)
+            self.arm_bar.value = float(aa)
+
+    def _sync_status(self) -> None:
+        """The slower status lines: reach, scenario, recording, loop statistics."""
+        loop, app = self.app.loop, self.app
+        reach = app.reach
+        show = reach is not None and reach.out_of_reach and not loop.paused
+        self.reach_md.visible = show
+        if show and reach is not None:
+            self._set_md("reach", self.reach_md, reach_text(reach))
+        prog = loop.scenario_progress()
+        self.scenario_md.visible = prog is not None
+        if prog is not None:
+            self._set_md("scen", self.scenario_md, scenario_text(*prog))
+        st = loop.recording_status()
+        self._set_md("rec", self.rec_md, recording_text(st))
+        self.download_btn.disabled = app.last_recording is None or (
+            st is not None and st.active and app.last_recording == st.path
+        )
+        latest = loop.latest
+        self._set_md("stats", self.stats_md, stats_text(
+            app.loop_stats(), latest.t, loop.paused, app.viewer_count(), loop.scheduling,
+            loop.last_error))

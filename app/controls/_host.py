@@ -1,0 +1,136 @@
+"""What the controls of one browser need of it and of the app, and the state they share.
+
+Every callback acts only if the event comes from the operator
+(:meth:`Host.is_operator`); a watcher's input is pushed back to what the loop runs.
+Values go through the loop's validating setters (which clamp, or raise ValueError to
+keep the previous value), and the value applied is shown back where it differs from
+what was typed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import viser
+
+from mmteleop.runtime import (
+    ControlLoop,
+    LoopStats,
+    OperatorAccess,
+    OperatorSeat,
+    ReachCheck,
+)
+
+
+class Page(Protocol):
+    """The live app as its controls see it (:class:`app.teleop.TeleopApp`)."""
+
+    loop: ControlLoop
+    seat: OperatorSeat
+    access: OperatorAccess
+    reach: ReachCheck | None
+    recordings_dir: Path
+    last_recording: Path | None
+
+    def refresh_roles(self) -> None:
+        """Re-evaluate every client's enabled inputs."""
+
+    def loop_stats(self) -> LoopStats:
+        """The loop's statistics (cached)."""
+        ...
+
+    def viewer_count(self) -> int:
+        """Browsers connected."""
+        ...
+
+
+class Shown:
+    """What one browser's controls show of the loop's values (to push back a
+    watcher's input, and to send only what changed).
+
+    Args:
+        loop: The loop whose current command and gains are shown first.
+    """
+
+    def __init__(self, loop: ControlLoop) -> None:
+        cmd = loop.command
+        self.p = np.array(cmd.p_world_target, float)
+        """Target position (3,) [m]."""
+        self.q = np.array(cmd.q_world_target, float)
+        """Target orientation (4,), wxyz."""
+        self.eps = float(cmd.eps)
+        self.v_y = float(cmd.v_y)
+        """Slip [m/s]."""
+        self.gains = (float(loop.gains.kp), float(loop.gains.ko))
+        """``(K_p, K_o)`` [1/s]."""
+        self.text: dict[str, str] = {}
+        """Markdown shown, by key."""
+        self.role: tuple[Any, ...] | None = None
+        """What the enabled inputs were last computed from (None: recompute)."""
+        self.dragging = False
+        """True between a gizmo drag's start and end."""
+
+
+class Host(Protocol):
+    """One browser's view as its controls see it (:class:`app.client_view.ClientView`)."""
+
+    app: Page
+    shown: Shown
+    gizmo: viser.TransformControlsHandle
+    target: viser.GuiVector3Handle
+    token_in: viser.GuiTextHandle
+    file_name: viser.GuiTextHandle
+
+    def is_operator(self, event: Any) -> bool:
+        """True if ``event`` comes from this client while it operates; else notify."""
+        ...
+
+    def notify(self, title: str, body: str, color: Any = "red") -> None:
+        """Pop a notification in this browser."""
+
+    def rejected(self, what: str, exc: Exception) -> None:
+        """Say that ``what`` was invalid and the previous value kept."""
+
+    def refresh_role(self) -> None:
+        """Enable or disable inputs for the current role."""
+
+    def force_gizmo_pose(self, p: np.ndarray, q: np.ndarray) -> None:
+        """Put the gizmo at ``(p, q)`` (sent even if viser believes it is there)."""
+
+    def show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
+        """Show the target pose in the box and the gizmo."""
+
+
+def vec3(p: Any) -> tuple[float, float, float]:
+    """``p`` as three plain floats."""
+    a = np.asarray(p, dtype=float).reshape(3)
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def same_vector(applied: np.ndarray, sent: Any) -> bool:
+    """True if ``sent`` (anything a browser sent) equals ``applied`` numerically."""
+    try:
+        arr = np.asarray(sent, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return False
+    return arr.shape == applied.shape and bool(np.allclose(arr, applied, atol=1e-12))
+
+
+def add_operator_button(view: Host, gui: viser.GuiApi, label: str, icon: viser.IconName,
+                        action: Callable[[], object], *, refresh: bool = True,
+                        **kwargs: Any) -> viser.GuiButtonHandle:
+    """A button that runs ``action`` when the operator clicks it (then, with
+    ``refresh``, re-evaluates every client's inputs)."""
+    button = gui.add_button(label, icon=icon, **kwargs)
+
+    @button.on_click
+    def _(event: viser.GuiEvent) -> None:
+        if view.is_operator(event):
+            action()
+            if refresh:
+                view.app.refresh_roles()
+
+    return button

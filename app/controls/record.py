@@ -1,0 +1,73 @@
+"""The Record folder: file name, start, stop and download of recordings."""
+
+from __future__ import annotations
+
+import viser
+
+from ..status import default_file_name, format_bytes, sanitize_file_name
+from ._host import Host
+
+
+def add_file_name(gui: viser.GuiApi) -> viser.GuiTextHandle:
+    """The recording's file name, cleaned up as it is typed."""
+    text = gui.add_text("File name", initial_value=default_file_name())
+
+    @text.on_update
+    def _(event: viser.GuiEvent) -> None:
+        if event.client is None:
+            return
+        clean = sanitize_file_name(text.value, default_file_name())
+        if clean != text.value:
+            text.value = clean
+
+    return text
+
+
+def start_recording(view: Host) -> None:
+    """Start recording to the typed file name in the app's recordings folder."""
+    app = view.app
+    name = sanitize_file_name(view.file_name.value, default_file_name())
+    view.file_name.value = name
+    try:
+        path = app.loop.start_recording(app.recordings_dir / name)
+    except Exception as exc:
+        view.notify("Recording not started", str(exc))
+        return
+    view.notify("Recording", f"Writing {path}", color="green")
+    app.refresh_roles()
+
+
+def stop_recording(view: Host) -> None:
+    """Stop the recording and say what was saved."""
+    app = view.app
+    status = app.loop.stop_recording()
+    if status is not None:
+        app.last_recording = status.path
+        view.notify(
+            "Recording saved",
+            f"{status.path.name}: {status.n_written} states, "
+            f"{format_bytes(status.bytes_written)}",
+            color="green",
+        )
+        view.file_name.value = default_file_name()
+    app.refresh_roles()
+
+
+def add_download_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
+    """*Download last recording* (anybody may: viewers watch freely)."""
+    button = gui.add_button("Download last recording", icon=viser.Icon.DOWNLOAD,
+                            disabled=True)
+
+    @button.on_click
+    def _(event: viser.GuiEvent) -> None:
+        path = view.app.last_recording
+        if event.client is None or path is None:
+            return
+        try:
+            content = path.read_bytes()
+        except OSError as exc:
+            view.notify("Download failed", str(exc))
+            return
+        event.client.send_file_download(path.name, content, save_immediately=True)
+
+    return button

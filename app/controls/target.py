@@ -1,0 +1,158 @@
+"""The Target and ε folder: ε and its source, the target box, the gizmo, *Snap*."""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from mmteleop.runtime import EPS_SOURCES
+
+from ._host import Host, same_vector, vec3
+
+
+def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:
+    """The ε slider (eqs. 9-11): set by the operator while the ε source is manual."""
+    slider = gui.add_slider(
+        "ε (0 = platform, 1 = arm)", min=0.0, max=1.0, step=0.01,
+        initial_value=view.shown.eps,
+        marks=((0.0, "platform"), (0.5, "0.5"), (1.0, "arm")),
+        hint="Weighting variable: moves the work from the platform (0) to the arm (1).",
+    )
+
+    @slider.on_update
+    def _(event: viser.GuiEvent) -> None:
+        loop, shown = view.app.loop, view.shown
+        if not view.is_operator(event):
+            slider.value = shown.eps
+            return
+        if loop.eps_source != "manual":  # the policy sets eps; the box only shows it
+            view.notify("ε is automatic", f"ε source is “{loop.eps_source}”; choose "
+                        "“manual” to set it.", color="yellow")
+            slider.value = shown.eps
+            return
+        try:
+            applied = loop.set_eps(slider.value)
+        except ValueError as exc:
+            view.rejected("ε", exc)
+            applied = loop.command.eps
+        shown.eps = applied
+        if applied != slider.value:
+            slider.value = applied
+
+    return slider
+
+
+def add_eps_source(view: Host, gui: viser.GuiApi) -> viser.GuiDropdownHandle[str]:
+    """Who sets ε: the slider, or one of the loop's policies."""
+    loop = view.app.loop
+    dropdown = gui.add_dropdown(
+        "ε source", options=EPS_SOURCES, initial_value=loop.eps_source,
+        hint="manual: the slider; reach: far targets to the platform, near ones to "
+        "the arm; manipulability: towards the platform as the arm nears a singularity.",
+    )
+
+    @dropdown.on_update
+    def _(event: viser.GuiEvent) -> None:
+        if not view.is_operator(event):
+            dropdown.value = loop.eps_source
+            return
+        try:
+            loop.set_eps_source(dropdown.value)
+        except ValueError as exc:
+            view.rejected("ε source", exc)
+            dropdown.value = loop.eps_source
+        view.shown.role = None  # re-evaluate which inputs are enabled
+        view.refresh_role()
+
+    return dropdown
+
+
+def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
+    """The *Target [m]* box: the desired end-effector position ``x_rd`` (world)."""
+    loop = view.app.loop
+    box = gui.add_vector3(
+        "Target [m]", initial_value=np.round(view.shown.p, 3),
+        min=loop.limits.target_min, max=loop.limits.target_max, step=0.01,
+        hint="Desired end-effector position x_rd (world). Drag the gizmo for pose.",
+    )
+
+    @box.on_update
+    def _(event: viser.GuiEvent) -> None:
+        shown = view.shown
+        if not view.is_operator(event):
+            box.value = tuple(shown.p)
+            return
+        typed = box.value
+        try:
+            p, q = loop.set_target(typed)
+        except ValueError as exc:
+            view.rejected("target", exc)
+            p, q = loop.command.p_world_target, loop.command.q_world_target
+        # Push back only what differs from what was typed (clamped or rejected):
+        # echoing the typed value would race the user's edit of the next field.
+        shown.p, shown.q = p.copy(), q.copy()
+        view.force_gizmo_pose(p, q)
+        if not same_vector(p, typed):
+            box.value = vec3(p)
+
+    return box
+
+
+def _apply_gizmo_pose(view: Host) -> None:
+    """The operator dragged the gizmo: apply its pose (clamped, normalised) as target."""
+    loop, shown, gizmo = view.app.loop, view.shown, view.gizmo
+    sent_p, sent_q = gizmo.position, gizmo.wxyz  # anything a client sent
+    try:
+        p, q = loop.set_target(sent_p, sent_q)
+    except ValueError as exc:
+        view.rejected("target pose", exc)
+        p, q = loop.command.p_world_target, loop.command.q_world_target
+    shown.p, shown.q = p.copy(), q.copy()
+    view.target.value = vec3(p)
+    if not (same_vector(p, sent_p) and same_vector(q, sent_q)):
+        # Clamped, normalised or rejected: show the pose actually applied.
+        view.force_gizmo_pose(p, q)
+
+
+def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControlsHandle:
+    """The target gizmo (this browser only), shown to the operator."""
+    gizmo = client.scene.add_transform_controls(
+        "/target_gizmo", scale=0.35, line_width=3.0, depth_test=False,
+        position=tuple(view.shown.p), wxyz=tuple(view.shown.q), visible=False,
+    )
+
+    # Async (awaited in order on the event loop) so the phases arrive in order; only
+    # poses during a drag count: the client may echo poses the server pushed.
+    @gizmo.on_update
+    async def _(event: viser.TransformControlsEvent) -> None:
+        shown = view.shown
+        if event.client is None:
+            return
+        if event.phase == "start":  # carries no new pose: nothing to apply yet
+            shown.dragging = True
+            return
+        if not shown.dragging:
+            return
+        if event.phase == "end":
+            shown.dragging = False
+        if not view.app.seat.is_operator(event.client.client_id):
+            view.force_gizmo_pose(shown.p, shown.q)
+            return
+        _apply_gizmo_pose(view)
+
+    return gizmo
+
+
+def add_snap_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
+    """*Snap target to end effector*: the target becomes the current pose."""
+    button = gui.add_button("Snap target to end effector", icon=viser.Icon.TARGET)
+
+    @button.on_click
+    def _(event: viser.GuiEvent) -> None:
+        if view.is_operator(event):
+            loop = view.app.loop
+            s = loop.latest
+            p, q = loop.set_target(s.p_world_ee, s.q_world_ee)
+            view.show_target(p, q, force=True)
+
+    return button

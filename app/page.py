@@ -1,0 +1,21 @@
+"""The viser server of a page, with the look both pages share (theme, first camera)."""
+
+from __future__ import annotations
+
+import viser
+
+BRAND_RGB = (31, 119, 180)
+"""The page's brand colour (the platform's blue)."""
+
+
+def start_server(host: str, port: int, label: str) -> viser.ViserServer:
+    """A viser server on ``host:port`` with the pages' theme and first camera view:
+    behind and left of the robot's home, looking at the arm's workspace [m]."""
+    server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    server.gui.configure_theme(
+        control_width="large", show_share_button=False, brand_color=BRAND_RGB,
+    )
+    server.initial_camera.position = (0.35, -1.85, 1.15)
+    server.initial_camera.look_at = (0.95, 0.25, 0.42)
+    server.initial_camera.up = (0.0, 0.0, 1.0)
+    return server

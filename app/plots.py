@@ -1,0 +1,141 @@
+"""The live charts shared by the live and the replay page: errors (eqs. 18-21),
+platform and arm velocities and ε over a sliding window of simulated time."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+import viser.uplot
+
+from mmteleop.runtime import HistorySnapshot
+
+from .scene import Pace, no_pace
+
+_AXIS_RGB = ("#d62728", "#2ca02c", "#1f77b4")
+_JOINT_RGB = (
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+)
+
+
+@dataclass(frozen=True)
+class _PlotSpec:
+    title: str
+    labels: tuple[str, ...]
+    colors: tuple[str, ...]
+    extract: Callable[[HistorySnapshot], tuple[np.ndarray, ...]]
+    floor: float  # smallest half-range of the y axis
+    fixed: tuple[float, float] | None = None
+
+
+def _nice_ceil(x: float) -> float:
+    """The smallest of 1, 2, 2.5, 5 times a power of ten that is >= ``x`` (0 for x <= 0,
+    so that an idle plot keeps its floor range)."""
+    if not math.isfinite(x):
+        return 1.0
+    if x <= 0.0:
+        return 0.0
+    e = 10.0 ** math.floor(math.log10(x))
+    for m in (1.0, 2.0, 2.5, 5.0, 10.0):
+        if x <= m * e:
+            return m * e
+    return 10.0 * e  # pragma: no cover
+
+
+PLOTS: tuple[_PlotSpec, ...] = (
+    _PlotSpec(
+        "Position error e_p [m]", ("e_x", "e_y", "e_z"), _AXIS_RGB,
+        lambda s: (s.e_p[:, 0], s.e_p[:, 1], s.e_p[:, 2]), 0.05,
+    ),
+    _PlotSpec(
+        "Orientation error e_v", ("e_vx", "e_vy", "e_vz"), _AXIS_RGB,
+        lambda s: (s.e_o[:, 0], s.e_o[:, 1], s.e_o[:, 2]), 0.05,
+    ),
+    _PlotSpec(
+        "Platform: v_x [m/s], ω [rad/s], slip v_y [m/s]", ("v_x", "ω", "v_y"),
+        ("#1f77b4", "#9467bd", "#7f7f7f"), lambda s: (s.v_x, s.omega, s.v_y), 0.1,
+    ),
+    _PlotSpec(
+        "Arm joint velocities [rad/s]", tuple(f"q̇{k}" for k in range(1, 9)), _JOINT_RGB,
+        lambda s: tuple(s.dq[:, k] for k in range(8)), 0.1,
+    ),
+    _PlotSpec("Weighting ε", ("ε",), ("#444444",), lambda s: (s.eps,), 1.0, (-0.02, 1.02)),
+)
+
+
+class PlotPanel:
+    """Live uPlot charts of the windowed history (numeric x axis: simulated time [s]).
+
+    Args:
+        gui: Where to add the charts (``server.gui``: shared by all clients).
+        height: Height of each chart [px].
+        window: Width of the time axis [s].
+    """
+
+    def __init__(self, gui: viser.GuiApi, height: int = 150, window: float = 20.0) -> None:
+        self.window = float(window)
+        self.pace: Pace = no_pace
+        """Called before each chart's update (the live app yields to the loop)."""
+        self._handles: list[viser.GuiUplotHandle] = []
+        empty = np.zeros(1)
+        for spec in PLOTS:
+            series: list[viser.uplot.Series] = [viser.uplot.Series(label="t [s]")]
+            series += [
+                viser.uplot.Series(label=lab, stroke=col, width=1.5)
+                for lab, col in zip(spec.labels, spec.colors)
+            ]
+            rng = spec.fixed or (-spec.floor, spec.floor)
+            handle = gui.add_uplot(
+                data=(empty, *[empty for _ in spec.labels]),
+                series=tuple(series),
+                title=spec.title,
+                scales={
+                    "x": viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)),
+                    "y": viser.uplot.Scale(auto=False, range=rng),
+                },
+                legend=viser.uplot.Legend(show=True),
+                cursor=viser.uplot.Cursor(show=True),
+                height=height,
+                padding=(12, 12, 0, 0),
+            )
+            self._handles.append(handle)
+
+    def update(self, snap: HistorySnapshot) -> None:
+        """Show ``snap`` (oldest first)."""
+        if len(snap) == 0:
+            return
+        t_end = float(snap.t[-1])
+        x_range = (max(float(snap.t[0]), t_end - self.window), max(t_end, self.window))
+        x_range = (min(x_range[0], x_range[1] - self.window), x_range[1])
+        for spec, handle in zip(PLOTS, self._handles):
+            self.pace()
+            ys = spec.extract(snap)
+            if spec.fixed is None:
+                peak = max(float(np.max(np.abs(y))) for y in ys)
+                half = max(spec.floor, _nice_ceil(1.1 * peak))
+                y_range = (-half, half)
+            else:
+                y_range = spec.fixed
+            handle.scales = {
+                "x": viser.uplot.Scale(time=False, auto=False, range=x_range),
+                "y": viser.uplot.Scale(auto=False, range=y_range),
+            }
+            handle.data = (snap.t, *[np.asarray(y, float) for y in ys])
+
+    @property
+    def handles(self) -> list[viser.GuiUplotHandle]:
+        """The chart handles."""
+        return list(self._handles)
+
+
+def add_plot_panel(server: viser.ViserServer, title: str, window: float = 20.0) -> PlotPanel:
+    """The charts in a tab ``title`` of a panel docked left, 430 px wide."""
+    panel = server.gui.add_panel()
+    with panel.add_tab(title, viser.Icon.CHART_LINE):
+        plots = PlotPanel(server.gui, window=window)
+    panel.dock_left()
+    panel.set_width(430)
+    return plots

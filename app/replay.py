@@ -1,0 +1,298 @@
+"""Replay a recorded session in the browser: ``mmteleop replay FILE``.
+
+No controller runs: the recorded states drive the same scene and plots as the live
+page (robot, target, fading trails, activation tint), under a timeline with play,
+pause, speed and scrubbing shared by all viewers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+
+from mmteleop.io.recording import Recording, read_recording
+from mmteleop.robot.params import DEFAULT_URDF_PATH
+from mmteleop.runtime import HistorySnapshot
+from mmteleop.state import StepState
+from mmteleop.weighting import WeightParams, section_activation
+
+from .page import start_server
+from .plots import add_plot_panel
+from .scene import RobotScene
+from .signals import serve_until_stopped
+
+logger = logging.getLogger(__name__)
+
+SPEEDS = ("0.25×", "0.5×", "1×", "2×", "4×")
+"""Playback speeds offered in the page."""
+WINDOW = 20.0
+"""Width of the plot window and age of the fully faded trail [s]."""
+
+
+def session_time(t: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """Monotonic session time from recorded simulated times.
+
+    A reset of the robot restarts simulated time at 0; a pause leaves no gap. Each
+    backwards jump (or a gap longer than a second) counts as one nominal step ``dt``
+    (default: the median positive step).
+    """
+    t = np.asarray(t, dtype=float)
+    if t.size == 0:
+        return t.copy()
+    d = np.diff(t)
+    positive = d[d > 0]
+    if dt is None:
+        dt = float(np.median(positive)) if positive.size else 0.005
+    d = np.where((d <= 0.0) | (d > 1.0), dt, d)
+    return np.concatenate([[0.0], np.cumsum(d)])
+
+
+def _slice(snap: HistorySnapshot, sl: slice) -> HistorySnapshot:
+    return HistorySnapshot(
+        **{f.name: getattr(snap, f.name)[sl] for f in dataclasses.fields(HistorySnapshot)}
+    )
+
+
+def _weights_from_metadata(meta: dict[str, Any]) -> WeightParams | None:
+    w = meta.get("weights")
+    if not isinstance(w, dict):
+        return None
+    names = {f.name for f in dataclasses.fields(WeightParams)}
+    kwargs = {k: v for k, v in w.items() if k in names}
+    for key in ("platform_inputs", "arm_inputs"):
+        if key in kwargs:
+            kwargs[key] = tuple(kwargs[key])
+    try:
+        return WeightParams(**kwargs)
+    except (TypeError, ValueError):
+        logger.warning("recording's weight parameters are unusable; using the defaults")
+        return None
+
+
+def _decode_metadata(
+    meta: dict[str, Any],
+) -> tuple[float | None, WeightParams | None, list[str]]:
+    """What the page needs of a recording's metadata: the loop's step ``dt`` [s] (None:
+    not recorded), the weight parameters (None: the defaults) and the 11 configuration
+    names ``[x, y, phi, q1..q8]`` (the embedded robot's where not recorded)."""
+    dt = None
+    loop_meta = meta.get("loop")
+    if isinstance(loop_meta, dict) and isinstance(loop_meta.get("dt"), (int, float)):
+        dt = float(loop_meta["dt"])
+    joint_names = meta.get("joint_names")
+    if not (isinstance(joint_names, list) and len(joint_names) == 11):
+        from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS
+
+        joint_names = list(BASE_JOINTS + ARM_JOINTS)
+    return dt, _weights_from_metadata(meta), joint_names
+
+
+class ReplayApp:
+    """Serves one recording with a timeline.
+
+    Args:
+        recording: The recording (from :func:`mmteleop.io.recording.read_recording`).
+        host: Interface to listen on.
+        port: TCP port.
+        display_rate: Scene update rate [Hz].
+        urdf_path: URDF to draw; defaults to the embedded robot.
+        label: Shown in the page (e.g. the file name).
+    """
+
+    def __init__(
+        self,
+        recording: Recording,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        *,
+        display_rate: float = 30.0,
+        urdf_path: Path | None = None,
+        label: str = "recording",
+    ) -> None:
+        states: list[StepState] = list(recording.states)
+        if not states:
+            raise ValueError(f"{label}: the recording holds no states")
+        self.states = states
+        self.metadata = dict(recording.metadata)
+        dt, self._weights, joint_names = _decode_metadata(self.metadata)
+        self.t = session_time(np.array([s.t for s in states]), dt)
+        self.duration = float(self.t[-1])
+        rate = (len(states) - 1) / self.duration if self.duration > 0 else 1.0
+        self._dec = max(1, round(rate / 20.0))
+        full = HistorySnapshot.from_states(states[:: self._dec])
+        self._snap = dataclasses.replace(full, t=self.t[:: self._dec])
+        self.display_rate = float(display_rate)
+        self.playing = False
+        self.speed = 1.0
+        self.time = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._closed = False
+        self._display_thread: threading.Thread | None = None
+
+        self.server = start_server(host, port, "mmteleop replay")
+        self.scene = RobotScene(self.server, urdf_path or DEFAULT_URDF_PATH, joint_names,
+                                trail_seconds=WINDOW)
+        self.plots = add_plot_panel(self.server, "Plots (20 s window)", window=WINDOW)
+
+        gui = self.server.gui
+        note = " · **truncated file**" if recording.truncated else ""
+        gui.add_markdown(
+            f"**mmteleop replay** — `{label}`: {len(states)} states, "
+            f"{self.duration:.1f} s{note}. No controller runs.",
+            order=0,
+        )
+        for w in list(getattr(recording, "warnings", []) or [])[:3]:
+            gui.add_markdown(f"*{w}*", order=0.5)
+        with gui.add_folder("Timeline", order=1):
+            self.slider = gui.add_slider(
+                "Time [s]", min=0.0, max=max(self.duration, 1e-3),
+                step=max(1e-3, round(self.duration / 2000.0, 3)), initial_value=0.0,
+            )
+            self.play_btn = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+            self.speed_dd = gui.add_dropdown("Speed", SPEEDS, initial_value="1×")
+            self.loop_cb = gui.add_checkbox("Loop", initial_value=False)
+            self.info_md = gui.add_markdown("")
+        self._wire()
+        self.seek(0.0)
+
+    def _wire(self) -> None:
+        @self.slider.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is None:  # our own update while playing
+                return
+            self.seek(self.slider.value)
+
+        @self.play_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            self.set_playing(not self.playing)
+
+        @self.speed_dd.on_update
+        def _(event: viser.GuiEvent) -> None:
+            value = self.speed_dd.value
+            if value in SPEEDS:
+                self.speed = float(value.rstrip("×"))
+            else:  # not one of ours: keep the previous speed
+                self.speed_dd.value = f"{self.speed:g}×"
+
+    # ------------------------------------------------------------ timeline
+
+    def set_playing(self, playing: bool) -> None:
+        """Start or pause playback (restarting from 0 at the end)."""
+        with self._lock:
+            if playing and self.time >= self.duration:
+                self.time = 0.0
+            self.playing = bool(playing)
+        self.play_btn.label = "Pause" if self.playing else "Play"
+        self.play_btn.icon = viser.Icon.PLAYER_PAUSE if self.playing else viser.Icon.PLAYER_PLAY
+
+    def seek(self, t: Any) -> float:
+        """Jump to session time ``t`` [s] (clamped; NaN keeps the current time)."""
+        try:
+            value = float(t)
+        except (TypeError, ValueError):
+            value = float("nan")
+        with self._lock:
+            if np.isfinite(value):
+                self.time = min(self.duration, max(0.0, value))
+            return self.time
+
+    def index_at(self, t: float) -> int:
+        """Index of the state shown at session time ``t``."""
+        i = np.searchsorted(self.t, t + 1e-9, side="right") - 1
+        return int(min(len(self.t) - 1, max(0, i)))
+
+    def state_at(self, t: float) -> StepState:
+        """The recorded state shown at session time ``t``."""
+        return self.states[self.index_at(t)]
+
+    def _window(self, t: float) -> HistorySnapshot:
+        ts = self._snap.t
+        hi = int(np.searchsorted(ts, t, side="right"))
+        lo = int(np.searchsorted(ts, t - WINDOW, side="left"))
+        return _slice(self._snap, slice(lo, max(hi, lo + 1)))
+
+    def _frame(self, k: int, wall_dt: float) -> None:
+        with self._lock:
+            if self.playing:
+                self.time += wall_dt * self.speed
+                if self.time >= self.duration:
+                    if self.loop_cb.value:
+                        self.time = 0.0
+                    else:
+                        self.time = self.duration
+                        self.playing = False
+            t, playing = self.time, self.playing
+        if not playing and self.play_btn.label != "Play":
+            self.set_playing(False)
+        state = self.state_at(t)
+        activation = section_activation(state.eps, self._weights)
+        plots_due = k % 3 == 0
+        snap = self._window(t) if plots_due else None
+        with self.server.atomic():
+            self.scene.update(state, activation)
+            if snap is not None:
+                self.scene.update_trails(snap)
+        if snap is not None:
+            self.plots.update(snap)
+        if abs(self.slider.value - t) > 1e-9:
+            self.slider.value = round(t, 3)
+        self.info_md.content = (
+            f"t = {t:.2f} / {self.duration:.2f} s · ε = {state.eps:.2f} · "
+            f"|e_p| = {np.linalg.norm(state.e_p) * 1000:.1f} mm"
+        )
+
+    def run_forever(self) -> None:
+        """Update the page until :meth:`close` (or Ctrl-C)."""
+        self._display_thread = threading.current_thread()
+        period = 1.0 / self.display_rate
+        k = 0
+        last = time.perf_counter()
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            try:
+                self._frame(k, now - last)
+            except Exception:
+                logger.exception("replay update failed")
+            last = now
+            k += 1
+            self._stop.wait(max(0.0, period - (time.perf_counter() - now)))
+
+    def close(self) -> None:
+        """Stop serving; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        th = self._display_thread
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout=2.0)
+        self.server.stop()
+
+    @property
+    def port(self) -> int:
+        """The TCP port actually served."""
+        return self.server.get_port()
+
+
+def replay(path: Path, host: str = "127.0.0.1", port: int = 8080) -> None:
+    """Serve ``path`` (an MCAP recording) with a timeline; blocks until Ctrl-C.
+
+    Raises:
+        mmteleop.io.recording.RecordingError: the file cannot be read.
+        ValueError: the recording holds no states.
+    """
+    path = Path(path)
+    rec = read_recording(path)
+    serve_until_stopped(
+        lambda: ReplayApp(rec, host=host, port=port, label=path.name),
+        lambda app: [f"open http://{host}:{app.port}  (Ctrl-C or SIGTERM to stop)"],
+        "mmteleop replay",
+    )

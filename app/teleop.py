@@ -1,0 +1,343 @@
+"""Live teleoperation in the browser: ``mmteleop serve``.
+
+A thin layer wiring library objects to viser: the :class:`~mmteleop.runtime.ControlLoop`
+runs the controller on its own thread; this module draws its latest state at a steady
+display rate (:mod:`.scene`, :mod:`.plots`) and gives every browser its controls
+(:mod:`.client_view`), which turn browser events into validated loop inputs. One browser
+at a time is the operator (:class:`~mmteleop.runtime.OperatorSeat`); everyone else
+watches with disabled inputs that the server ignores anyway.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from mmteleop.runtime import (
+    ControlLoop,
+    HistorySnapshot,
+    LoopStats,
+    OperatorAccess,
+    OperatorSeat,
+    ReachCheck,
+    generate_token,
+    is_loopback_host,
+    reach_check,
+)
+from mmteleop.weighting import section_activation
+
+from .client_view import ClientView
+from .page import start_server
+from .plots import add_plot_panel
+from .scene import RobotScene
+from .signals import serve_until_stopped
+from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
+
+logger = logging.getLogger(__name__)
+
+
+def default_loop(rate: float, realtime: bool = True) -> ControlLoop:
+    """The served loop: the default simulation with the velocity limits of
+    :class:`~mmteleop.control.limits.VelocityLimits` on, so that no target (too far, too high,
+    beyond the arm's reach) can command more than a real robot could do; plots and
+    trails sampled at 20 Hz; the loop in real-time mode where permitted (``realtime``:
+    ``SCHED_FIFO`` and CPUs kept awake, see :class:`~mmteleop.runtime.loop.ControlLoop`)."""
+    from mmteleop.control.limits import VelocityLimits
+    from mmteleop.sim.simulation import Simulation
+
+    sim = Simulation()
+    sim.set_velocity_limits(VelocityLimits())
+    return ControlLoop(sim, rate=rate, history_rate=20.0, realtime=realtime)
+
+
+class TeleopApp:
+    """The live teleoperation server: control loop + viser scene + per-client controls.
+
+    Args:
+        host: Interface to listen on.
+        port: TCP port.
+        rate: Control rate [Hz].
+        record: Start recording to this file at once (its folder also receives the
+            recordings started from the page); None: recordings go to ``./runs``.
+        display_rate: Scene update rate [Hz].
+        plot_rate: Plot and trail update rate [Hz].
+        client_rate: Rate at which each browser's own controls are brought up to date
+            [Hz] (the browsers take turns, a few per display frame).
+        loop: Use this loop instead of building one (tests).
+        token: Operator token needed to take control (None: anybody may, and the first
+            client to connect becomes the operator). See :mod:`mmteleop.runtime.access`.
+        access: Use this access check instead of building one from ``token`` (tests).
+        realtime: Real-time mode of the control loop where permitted (ignored when
+            ``loop`` is given: that loop's own setting applies); see
+            :class:`~mmteleop.runtime.loop.ControlLoop`.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        rate: float = 200.0,
+        record: Path | None = None,
+        *,
+        display_rate: float = 30.0,
+        plot_rate: float = 10.0,
+        client_rate: float = 10.0,
+        loop: ControlLoop | None = None,
+        token: str | None = None,
+        access: OperatorAccess | None = None,
+        realtime: bool = True,
+    ) -> None:
+        # The control thread shares the GIL with viser and the display thread: a short
+        # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
+        self._switch_interval = shorten_switch_interval()
+        self.loop = loop or default_loop(rate, realtime=realtime)
+        self.access = access or OperatorAccess(token)
+        self.seat = OperatorSeat(auto_assign=not self.access.required)
+        self.reach: ReachCheck | None = None
+        self.recordings_dir = Path(record).parent if record is not None else Path("runs")
+        self.last_recording: Path | None = None
+        self.display_rate = float(display_rate)
+        self.plot_rate = float(plot_rate)
+        self.client_rate = float(client_rate)
+        self.views: dict[int, ClientView] = {}
+        self._views_lock = threading.Lock()
+        # Browsers connecting together build their controls one after the other (viser
+        # calls _on_connect from its thread pool): fewer threads fighting for the GIL.
+        self._build_lock = threading.Lock()
+        self._stats_cache: tuple[float, LoopStats] | None = None
+        self._stop = threading.Event()
+        self._closed = False
+        self._display_thread: threading.Thread | None = None
+
+        # Open the recording before serving anything: a file that cannot be written is
+        # an error at start, not a server left running.
+        if record is not None:
+            path = self.loop.start_recording(Path(record))
+            logger.info("recording to %s", path)
+            # An existing file is never overwritten: say where the session really goes.
+            print(f"mmteleop: recording to {path}", flush=True)
+        warm_icons()
+        try:
+            self.server = start_server(host, port, "mmteleop")
+        except BaseException:
+            self.loop.stop()
+            raise
+        self.server.gui.add_markdown(
+            "**mmteleop** — weighted motion and shape control of a mobile manipulator. "
+            "One slider **ε** moves the work from the platform (0) to the arm (1).",
+            order=0,
+        )
+        sim = self.loop.sim
+        self.scene = RobotScene(self.server, sim.model.urdf_path, sim.model.joint_names,
+                                kinematics=sim.model.model)
+        self.plots = add_plot_panel(self.server, "Live plots (last 20 s)")
+        self._weights = sim.controller.settings.weights
+        # The display thread yields the GIL to the control thread around its steps.
+        self.scene.pace = self.plots.pace = self._pace
+
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        freeze_heap()
+        self.loop.start()
+
+    @property
+    def port(self) -> int:
+        """The TCP port actually served."""
+        return self.server.get_port()
+
+    def _pace(self, need: float = PIECE_SECONDS) -> None:
+        self.loop.yield_to_step(need)
+
+    def loop_stats(self) -> LoopStats:
+        """The loop's statistics for the status panels, computed at most 4 times a
+        second (percentiles over the whole window: not once per browser)."""
+        now = time.monotonic()
+        cached = self._stats_cache
+        if cached is None or now - cached[0] > 0.25:
+            cached = self._stats_cache = (now, self.loop.stats())
+        return cached[1]
+
+    def viewer_count(self) -> int:
+        """Browsers connected (whose controls are built)."""
+        return len(self.views)
+
+    # ------------------------------------------------------------ clients
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        operator = self.seat.connect(client.client_id)
+        logger.info("client %d connected%s", client.client_id, " (operator)" if operator else "")
+        with self._build_lock:
+            view = ClientView(self, client)
+        with self._views_lock:
+            self.views[client.client_id] = view
+        self.refresh_roles()
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._views_lock:
+            self.views.pop(client.client_id, None)
+        self.access.forget(client.client_id)
+        if self.seat.disconnect(client.client_id):
+            # Dead-man: hold the current pose, velocities zero from the next step.
+            self.loop.release_operator()
+            logger.info("operator %d left: holding, control is free", client.client_id)
+        self.refresh_roles()
+
+    def notify_all(self, title: str, body: str, color: Any = "red") -> None:
+        """Pop a notification in every connected browser."""
+        with self._views_lock:
+            views = list(self.views.values())
+        for v in views:
+            v.notify(title, body, color=color)
+
+    def refresh_roles(self) -> None:
+        """Re-evaluate every client's enabled inputs."""
+        with self._views_lock:
+            views = list(self.views.values())
+        for v in views:
+            try:
+                v.refresh_role()
+            except Exception:  # a client racing its disconnect
+                logger.debug("refresh of client %d failed", v.id, exc_info=True)
+
+    # ------------------------------------------------------------ display loop
+
+    def _frame(self, k: int) -> None:
+        """One display frame. The work is spread over frames (plots and trails on
+        alternate frames, each browser's controls on every ``display/client_rate``-th
+        frame, browsers staggered) so that no frame holds the GIL for long; every part
+        is sent as one atomic batch (one wake-up of viser's event loop, not one per
+        value)."""
+        loop = self.loop
+        state = loop.latest
+        cmd = loop.command
+        activation = section_activation(state.eps, self._weights)
+        every = max(1, round(self.display_rate / self.plot_rate))
+        plots_due = k % every == 0
+        trails_due = k % every == 1 % every
+        status_every = max(1, round(self.display_rate / 2.0))
+        status_due = k % status_every == 0
+        snap = loop.history.snapshot() if plots_due or trails_due or status_due else None
+        if status_due:
+            self._check_status(snap)
+        with self._views_lock:
+            views = list(self.views.values())
+        sync_every = max(1, round(self.display_rate / self.client_rate))
+        status_n = max(1, round(self.client_rate / 2.0))  # the status text at ~2 Hz
+        due = [(v, ((k + i) // sync_every) % status_n == 0)
+               for i, v in enumerate(views) if (k + i) % sync_every == 0]
+        # Everything (shared scene and plots, each browser's controls) is released
+        # together, right after a step (the last pace): one burst of viser's event loop.
+        with contextlib.ExitStack() as batch:
+            batch.enter_context(self.server.atomic())
+            self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
+            if snap is not None and trails_due:
+                self.scene.update_trails(snap)
+            if snap is not None and plots_due:
+                self.plots.update(snap)
+            for v, status in due:
+                self._pace()
+                try:
+                    batch.enter_context(v.client.atomic())
+                    v.sync(activation, status)
+                except Exception:
+                    logger.debug("sync of client %d failed", v.id, exc_info=True)
+            self._pace(FLUSH_SECONDS)
+
+    def _check_status(self, snap: HistorySnapshot | None) -> None:
+        """Say if a recording failed; re-evaluate whether the target is out of reach."""
+        failed = self.loop.reap_failed_recording()
+        if failed is not None:
+            self.last_recording = failed.path
+            self.notify_all("Recording stopped", failed.error or "unknown error")
+        if snap is not None:
+            self.reach = reach_check(snap)
+
+    def run_forever(self) -> None:
+        """Update the page at the display rate until :meth:`close` (or Ctrl-C)."""
+        self._display_thread = threading.current_thread()
+        period = 1.0 / self.display_rate
+        k = 0
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            try:
+                self._frame(k)
+            except Exception:
+                logger.exception("display update failed")
+            k += 1
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay < -period:
+                next_t = time.perf_counter()
+                delay = 0.0
+            self._stop.wait(max(0.0, delay))
+
+    def close(self) -> None:
+        """Stop the loop (finalising any recording) and the server; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        th = self._display_thread
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout=2.0)
+        status = self.loop.stop()
+        if status is not None:
+            logger.info(
+                "recording finalised: %s (%d states)", status.path, status.n_written
+            )
+            self.last_recording = status.path
+        self.server.stop()
+        sys.setswitchinterval(self._switch_interval)
+
+
+def serve(
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    rate: float = 200.0,
+    record: Path | None = None,
+    token: str | None = None,
+    realtime: bool = True,
+) -> None:
+    """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
+
+    On a loopback ``host`` anybody who opens the page may take control (unless a
+    ``token`` is given). On any other interface taking control needs the operator
+    token: ``token``, or a random one generated and printed here.
+
+    Args:
+        host: Interface to listen on.
+        port: TCP port.
+        rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
+        record: Record the session to this MCAP file from the start.
+        token: Operator token (see above).
+        realtime: Real-time scheduling of the control thread and CPUs kept awake
+            while it runs, where permitted (``ControlLoop(realtime=True)``).
+    """
+    generated = token is None and not is_loopback_host(host)
+    if generated:
+        token = generate_token()
+    if not is_loopback_host(host):
+        print(
+            f"mmteleop: warning: listening on {host}, reachable from the network; anybody "
+            "can watch, taking control needs the operator token (the connection is plain "
+            "HTTP, not encrypted: use a trusted network or a tunnel)",
+            file=sys.stderr, flush=True,
+        )
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+
+    def banner(app: Any) -> list[str]:
+        lines = [f"operator token: {token}"] if generated else []
+        return [*lines, f"open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)"]
+
+    serve_until_stopped(
+        lambda: TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
+                          realtime=realtime),
+        banner, "mmteleop",
+    )
