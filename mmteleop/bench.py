@@ -22,20 +22,16 @@ The targets of issue 5 are shown next to the figures, never asserted.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
-import io
 import json
 import math
 import os
 import platform
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -152,20 +148,6 @@ def rss_bytes() -> int:
 
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         return int(peak if sys.platform == "darwin" else peak * 1024)
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free on ``host`` a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
-@contextlib.contextmanager
-def _quiet() -> Iterator[None]:
-    """Swallow stdout (viser's banner and shutdown line)."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        yield
 
 
 def _bench_command() -> Any:
@@ -399,6 +381,10 @@ PINK_LABELS = {
 
 
 # --------------------------------------------------------------------- 6: served loop
+#
+# The phase itself (the app served, viewers connected, steps stamped) is
+# app.served_bench.served_loop, imported only when it runs: this module imports neither
+# viser nor the app. What stays here is the viewer process, which needs neither.
 
 
 VIEWER_CAMERA_MESSAGE: dict[str, object] = {
@@ -464,222 +450,9 @@ def viewer_main(argv: Sequence[str]) -> None:
         print(json.dumps(counts), flush=True)
 
 
-_VIEWER_CODE = "import sys; from mmteleop.bench import viewer_main; viewer_main(sys.argv[1:])"
-
-
-def _make_stamped_simulation() -> Any:
-    """A :class:`Simulation` that stamps the start and end of every step (a ring buffer)."""
-    from mmteleop.sim.simulation import Simulation
-
-    class StampedSimulation(Simulation):
-        def __init__(self, capacity: int = 1 << 16) -> None:
-            super().__init__()
-            self.starts = np.zeros(capacity, dtype=np.int64)
-            self.ends = np.zeros(capacity, dtype=np.int64)
-            self.count = 0
-
-        def step(self, dt: float, command: Any) -> Any:
-            i = self.count % self.starts.shape[0]
-            self.starts[i] = CLOCK()
-            state = super().step(dt, command)
-            self.ends[i] = CLOCK()
-            self.count += 1
-            return state
-
-        def window(self, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
-            cap = self.starts.shape[0]
-            first = max(first, last - cap)
-            idx = np.arange(first, last) % cap
-            return self.starts[idx], self.ends[idx]
-
-    return StampedSimulation()
-
-
-class _Mover:
-    """Drags the target around a circle like an operator (30 updates a second, through
-    :meth:`ControlLoop.set_target`, as the gizmo's callback does), with ``eps = 0.5`` so
-    that the platform and the arm both move and every viewer gets a moving robot."""
-
-    def __init__(self, loop: Any, radius: float = 0.2, period: float = 6.0) -> None:
-        self._loop = loop
-        self._radius = radius
-        self._period = period
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="bench-mover", daemon=True)
-
-    def __enter__(self) -> _Mover:
-        self._loop.set_eps(0.5)
-        self._home = np.array(self._loop.latest.p_world_ee, dtype=float)
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-
-    def _run(self) -> None:
-        home = self._home
-        t0 = time.monotonic()
-        while not self._stop.wait(1.0 / 30.0):
-            a = 2.0 * math.pi * (time.monotonic() - t0) / self._period
-            offset = self._radius * np.array([math.cos(a) - 1.0, math.sin(a),
-                                              0.3 * math.sin(2.0 * a)])
-            self._loop.set_target(home + offset)
-
-
-def _wait_for(cond: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
-
-
-def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
-                recording_phase: bool = False, fill_history: bool = True,
-                ) -> list[dict[str, Any]]:
-    """The app's control loop served by viser, measured with 0, 1, ... headless viewers.
-
-    One :class:`app.teleop_app.TeleopApp` (its display thread running, the control
-    thread scheduled as ``mmteleop serve`` does it) on a free loopback port, the target
-    dragged around all the time (:class:`_Mover`); for each viewer count the robot is
-    reset to its home configuration (the arm drifts in its null space while the target
-    circles, and a step near a joint limit takes the slower general path: every phase
-    sees the same motion), a separate process connects the viewers, the phase starts
-    once ``server.get_clients()`` counts them all and (``fill_history``) the plots'
-    history window has filled again (20 s: every chart then carries its full width, as
-    in a long session), and lasts ``seconds``. With
-    ``recording_phase`` a last phase repeats the largest viewer count with the session
-    recorded (to a temporary folder).
-
-    Returns:
-        One dict per phase: achieved rate, fraction of deadlines met (the loop's own
-        rule: started within a quarter period, not dropped), period error percentiles,
-        step times, RSS before/after, viewers counted and bytes they received, whether
-        it recorded.
-    """
-    import warnings
-
-    import viser
-
-    from app.teleop_app import TeleopApp
-    from mmteleop.runtime import ControlLoop
-
-    sim = _make_stamped_simulation()
-    # As `mmteleop serve` runs it (app.teleop_app.default_loop): real-time where permitted.
-    loop = ControlLoop(sim, rate=rate, history_rate=20.0, stats_window=max(1.0, seconds),
-                       realtime=True)
-    period = 1.0 / rate
-    with _quiet():
-        app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
-    display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
-    display.start()
-    phases: list[dict[str, Any]] = []
-    caught = warnings.catch_warnings()
-    caught.__enter__()  # left in the finally below
-    # The display thread may sync a viewer that just left: viser warns, harmlessly.
-    warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
-    plan = [(n, False) for n in viewer_counts]
-    if recording_phase and viewer_counts:
-        plan.append((max(viewer_counts), True))
-    scratch = tempfile.TemporaryDirectory(prefix="mmteleop-bench-")
-    mover: _Mover | None = None
-    try:
-        time.sleep(0.3)  # let the loop settle
-        for n, recording in plan:
-            if mover is not None:
-                mover.__exit__()
-            loop.reset()
-            if not _wait_for(lambda: loop.latest.t < 0.1, 5.0):
-                raise RuntimeError("the served loop did not reset")
-            mover = _Mover(loop).__enter__()
-            if recording:
-                loop.start_recording(Path(scratch.name) / "served.mcap")
-            rss_before = rss_bytes()
-            proc = None
-            seen = 0
-            if n > 0:
-                proc = subprocess.Popen(
-                    [sys.executable, "-c", _VIEWER_CODE, str(app.port), str(n), viser.__version__],
-                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                )
-                # Counted by viser, and their controls built by the app (``_on_connect``
-                # runs in viser's thread pool): a phase measures viewers that watch, not
-                # the cost of their arrival.
-                deadline = time.monotonic() + 30.0
-                while time.monotonic() < deadline and proc.poll() is None:
-                    seen = min(len(app.server.get_clients()), len(app.views))
-                    if seen >= n:
-                        break
-                    time.sleep(0.02)
-                time.sleep(0.5)  # past the initial scene replay
-            if fill_history:
-                full = loop.history.capacity
-                _wait_for(lambda: len(loop.history) >= full, 60.0)  # noqa: B023
-            received0: list[list[int]] = []
-            if proc is not None and proc.stdin is not None and proc.stdout is not None:
-                proc.stdin.write("\n")  # what the viewers have received before the phase
-                proc.stdin.flush()
-                received0 = json.loads(proc.stdout.readline())
-            s0 = loop.stats()
-            c0 = sim.count
-            time.sleep(seconds)
-            c1 = sim.count
-            s1 = loop.stats()
-            seen_end = min(len(app.server.get_clients()), len(app.views))
-            rss_after = rss_bytes()
-            if recording:
-                loop.stop_recording()
-            received: list[list[int]] = []
-            if proc is not None:
-                try:
-                    out, _ = proc.communicate(input="", timeout=15.0)  # EOF: stop
-                    received = json.loads(out.strip().splitlines()[-1])
-                except (subprocess.TimeoutExpired, ValueError, IndexError):
-                    proc.kill()
-                    proc.wait(5.0)
-                deadline = time.monotonic() + 10.0
-                while len(app.server.get_clients()) and time.monotonic() < deadline:
-                    time.sleep(0.02)
-            starts, ends = sim.window(c0, c1)
-            periods = np.diff(starts) / 1e9
-            err = np.abs(periods - period) * 1e3
-            ticks = s1.steps - s0.steps
-            late = s1.late_steps - s0.late_steps
-            dropped = s1.dropped_steps - s0.dropped_steps
-            deadlines = ticks + dropped
-            step = summarise_ns(ends - starts)
-            phases.append({
-                "viewers": n,
-                "recording": recording,
-                "viewers_counted": min(seen, seen_end) if n else 0,
-                "rate_target": rate,
-                "rate_achieved": (c1 - c0 - 1) / ((starts[-1] - starts[0]) / 1e9)
-                if c1 - c0 > 1 else 0.0,
-                "on_time_fraction": (ticks - late) / deadlines if deadlines else 0.0,
-                "late_steps": late,
-                "dropped_steps": dropped,
-                "period_error_median_ms": float(np.median(err)) if err.size else 0.0,
-                "period_error_p99_ms": float(np.percentile(err, 99)) if err.size else 0.0,
-                "step_median_us": step["median_us"],
-                "step_p99_us": step["p99_us"],
-                "steps": int(c1 - c0),
-                "rss_before_mb": rss_before / 2**20,
-                "rss_after_mb": rss_after / 2**20,
-                "bytes_received_per_viewer_per_s":
-                    float(np.mean([c[1] - c0_[1] for c, c0_ in zip(received, received0)])
-                          / seconds) if received and received0 else 0.0,
-            })
-    finally:
-        if mover is not None:
-            mover.__exit__()
-        with _quiet():
-            app.close()
-        display.join(2.0)
-        scratch.cleanup()
-        caught.__exit__(None, None, None)
-    return phases
+VIEWER_CODE = "import sys; from mmteleop.bench import viewer_main; viewer_main(sys.argv[1:])"
+"""``python -c`` code of the viewer process (:func:`viewer_main`), as the served phase
+(:mod:`app.served_bench`) starts it."""
 
 
 # ------------------------------------------------------------------------------- driver
@@ -795,6 +568,8 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
 
     report["served"] = []
     if served:
+        from app.served_bench import served_loop
+
         say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers "
             f"and {max(cfg.viewer_counts)} recording, {cfg.served_seconds:g} s each"
             + (" after 20 s to fill the plots (about 2 min)" if cfg.served_fill else ""))
@@ -871,6 +646,8 @@ def format_report(report: dict[str, Any]) -> str:
 def sweep(rates: Sequence[float], viewer_counts: Sequence[int], seconds: float,
           progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Served-loop phases at several control rates (for the plot of docs/performance.md)."""
+    from app.served_bench import served_loop
+
     out: list[dict[str, Any]] = []
     for rate in rates:
         if progress is not None:
