@@ -1,4 +1,5 @@
-"""Unit tests of the app's display pieces that need a viser server but no browser."""
+"""app.scene: the closed-form URDF poser and the activation markers (a viser server, no
+browser)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 import viser
 from viser.extras import ViserUrdf
 
-from app.teleop_app import POSE_TOLERANCE, UrdfPoser, load_urdf
+from app.scene import POSE_TOLERANCE, UrdfPoser, load_urdf
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 
 
@@ -72,24 +73,6 @@ def test_urdf_poser_sends_only_what_moved(server: viser.ViserServer) -> None:
     assert len(calls) == 2  # one pace per joint sent
 
 
-def test_app_runs_its_loop_as_asked() -> None:
-    """``realtime=False`` (``mmteleop serve --no-realtime``): a normally scheduled
-    control thread, and the status panel says how it is scheduled."""
-    import time
-
-    from app.teleop_app import TeleopApp
-
-    app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, realtime=False)
-    try:
-        deadline = time.monotonic() + 5.0
-        while app.loop.step_count < 5 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert app.loop.scheduling == "normal"
-        assert not app.loop.realtime
-    finally:
-        app.close()
-
-
 def _world_position(scene_nodes: dict[str, Any], name: str, local: np.ndarray) -> np.ndarray:
     """World position of ``local`` in node ``name``, composing its ancestors' poses."""
     from viser.transforms import SE3, SO3
@@ -109,7 +92,7 @@ def test_activation_markers_follow_the_robot(server: viser.ViserServer) -> None:
     own), and sit where Pinocchio puts the platform and joints 2..8."""
     import pinocchio as pin
 
-    from app.teleop_app import PIN_ARM_MARKERS, RobotScene
+    from app.scene import PIN_ARM_MARKERS, RobotScene
     from mmteleop.model import MobileManipulator
 
     model = MobileManipulator()
