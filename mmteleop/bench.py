@@ -489,6 +489,24 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _served_section(cfg: BenchConfig, floor: dict[str, float],
+                    say: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Section 6: the served phases (:func:`app.served_bench.served_loop`, imported
+    here so that this module imports neither viser nor the app), with their step
+    times as ratios to the floor median."""
+    from app.served_bench import served_loop
+
+    say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers "
+        f"and {max(cfg.viewer_counts)} recording, {cfg.served_seconds:g} s each"
+        + (" after 20 s to fill the plots (about 2 min)" if cfg.served_fill else ""))
+    phases = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds,
+                         recording_phase=True, fill_history=cfg.served_fill)
+    for p in phases:
+        p["ratio_median"] = p["step_median_us"] / floor["median_us"]
+        p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
+    return phases
+
+
 def run_bench(config: BenchConfig | None = None, *, served: bool = True,
               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run every measurement once and return the report (JSON-serialisable).
@@ -566,18 +584,7 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
             s["ratio_p99"] = s["p99_us"] / floor["median_us"]
         report["scenario"] = scen
 
-    report["served"] = []
-    if served:
-        from app.served_bench import served_loop
-
-        say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers "
-            f"and {max(cfg.viewer_counts)} recording, {cfg.served_seconds:g} s each"
-            + (" after 20 s to fill the plots (about 2 min)" if cfg.served_fill else ""))
-        report["served"] = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds,
-                                       recording_phase=True, fill_history=cfg.served_fill)
-        for p in report["served"]:
-            p["ratio_median"] = p["step_median_us"] / floor["median_us"]
-            p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
+    report["served"] = _served_section(cfg, floor, say) if served else []
     report["targets"] = _targets(report) if served else []
     return report
 
