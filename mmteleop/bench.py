@@ -494,7 +494,7 @@ def _served_section(cfg: BenchConfig, floor: dict[str, float],
     """Section 6: the served phases (:func:`app.served_bench.served_loop`, imported
     here so that this module imports neither viser nor the app), with their step
     times as ratios to the floor median."""
-    from app.served_bench import served_loop
+    from mmteleop_app.served_bench import served_loop
 
     say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers "
         f"and {max(cfg.viewer_counts)} recording, {cfg.served_seconds:g} s each"
@@ -653,7 +653,7 @@ def format_report(report: dict[str, Any]) -> str:
 def sweep(rates: Sequence[float], viewer_counts: Sequence[int], seconds: float,
           progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Served-loop phases at several control rates (for the plot of docs/performance.md)."""
-    from app.served_bench import served_loop
+    from mmteleop_app.served_bench import served_loop
 
     out: list[dict[str, Any]] = []
     for rate in rates:

@@ -278,7 +278,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.record is not None and args.record.is_dir():
         raise CliError(f"cannot record to {args.record}: it is a folder, give a file name")
     _check_port_free(args.host, args.port)
-    from app.teleop_app import serve
+    from mmteleop_app.teleop import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime)
@@ -300,7 +300,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if not recording.states:
         raise CliError(f"nothing to replay: {args.recording} has no steps")
     _check_port_free(args.host, args.port)
-    from app.replay_app import replay
+    from mmteleop_app.replay import replay
 
     replay(args.recording, host=args.host, port=args.port)
     return 0

@@ -26,7 +26,7 @@ from mmteleop.runtime import (
 
 
 class Page(Protocol):
-    """The live app as its controls see it (:class:`app.teleop.TeleopApp`)."""
+    """The live app as its controls see it (:class:`mmteleop_app.teleop.TeleopApp`)."""
 
     loop: ControlLoop
     seat: OperatorSeat
@@ -75,7 +75,7 @@ class Shown:
 
 
 class Host(Protocol):
-    """One browser's view as its controls see it (:class:`app.client_view.ClientView`)."""
+    """One browser's view as its controls see it (:class:`mmteleop_app.client_view.ClientView`)."""
 
     app: Page
     shown: Shown

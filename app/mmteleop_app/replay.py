@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 import viser
 
-from mmteleop.io.recording import Recording, read_recording
+from mmteleop.io import Recording, read_recording
+from mmteleop.io.metadata import RunMetadata
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
-from mmteleop.weighting import WeightParams, section_activation
+from mmteleop.weighting import section_activation
 
 from .page import start_server
 from .plots import add_plot_panel
@@ -60,40 +61,6 @@ def _slice(snap: HistorySnapshot, sl: slice) -> HistorySnapshot:
     )
 
 
-def _weights_from_metadata(meta: dict[str, Any]) -> WeightParams | None:
-    w = meta.get("weights")
-    if not isinstance(w, dict):
-        return None
-    names = {f.name for f in dataclasses.fields(WeightParams)}
-    kwargs = {k: v for k, v in w.items() if k in names}
-    for key in ("platform_inputs", "arm_inputs"):
-        if key in kwargs:
-            kwargs[key] = tuple(kwargs[key])
-    try:
-        return WeightParams(**kwargs)
-    except (TypeError, ValueError):
-        logger.warning("recording's weight parameters are unusable; using the defaults")
-        return None
-
-
-def _decode_metadata(
-    meta: dict[str, Any],
-) -> tuple[float | None, WeightParams | None, list[str]]:
-    """What the page needs of a recording's metadata: the loop's step ``dt`` [s] (None:
-    not recorded), the weight parameters (None: the defaults) and the 11 configuration
-    names ``[x, y, phi, q1..q8]`` (the embedded robot's where not recorded)."""
-    dt = None
-    loop_meta = meta.get("loop")
-    if isinstance(loop_meta, dict) and isinstance(loop_meta.get("dt"), (int, float)):
-        dt = float(loop_meta["dt"])
-    joint_names = meta.get("joint_names")
-    if not (isinstance(joint_names, list) and len(joint_names) == 11):
-        from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS
-
-        joint_names = list(BASE_JOINTS + ARM_JOINTS)
-    return dt, _weights_from_metadata(meta), joint_names
-
-
 class ReplayApp:
     """Serves one recording with a timeline.
 
@@ -121,7 +88,10 @@ class ReplayApp:
             raise ValueError(f"{label}: the recording holds no states")
         self.states = states
         self.metadata = dict(recording.metadata)
-        dt, self._weights, joint_names = _decode_metadata(self.metadata)
+        run = RunMetadata.from_metadata(self.metadata)
+        for warning in run.warnings:
+            logger.warning("%s: %s", label, warning)
+        dt, self._weights, joint_names = run.dt, run.weights, list(run.joint_names)
         self.t = session_time(np.array([s.t for s in states]), dt)
         self.duration = float(self.t[-1])
         rate = (len(states) - 1) / self.duration if self.duration > 0 else 1.0

@@ -267,7 +267,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                 ) -> list[dict[str, Any]]:
     """The app's control loop served by viser, measured with 0, 1, ... headless viewers.
 
-    One :class:`~app.teleop.TeleopApp` (its display thread running, the control thread
+    One :class:`~mmteleop_app.teleop.TeleopApp` (its display thread running, the control thread
     scheduled as ``mmteleop serve`` does it) on a free loopback port, the target dragged
     around all the time (:class:`_Mover`); for each viewer count the robot is reset to
     its home configuration (the arm drifts in its null space while the target circles,
@@ -285,7 +285,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
         it recorded.
     """
     sim = StampedSimulation()
-    # As `mmteleop serve` runs it (app.teleop.default_loop): real-time where permitted.
+    # As `mmteleop serve` runs it (mmteleop_app.teleop.default_loop): real-time where permitted.
     loop = ControlLoop(sim, rate=rate, history_rate=20.0, stats_window=max(1.0, seconds),
                        realtime=True)
     with _quiet():

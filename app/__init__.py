@@ -1,4 +1,0 @@
-"""Browser front-ends (viser): live teleoperation (:mod:`app.teleop_app`) and replay
-of recordings (:mod:`app.replay_app`)."""
-
-from __future__ import annotations
