@@ -1,4 +1,5 @@
-"""Browser front-ends (viser): live teleoperation (:mod:`app.teleop_app`) and replay
-of recordings (:mod:`app.replay_app`)."""
+"""Browser front-ends (viser): live teleoperation (:mod:`.teleop`) and replay of
+recordings (:mod:`.replay`), sharing the 3D scene (:mod:`.scene`) and the charts
+(:mod:`.plots`). ``teleop_app`` and ``replay_app`` are compatibility shims."""
 
 from __future__ import annotations
