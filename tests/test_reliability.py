@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -23,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _served_child import ServedChild
 from _viser_ws import WsClient, connect, uuid, wait_until
 
 from mmteleop.bench import rss_bytes
@@ -238,40 +238,37 @@ def test_the_page_says_when_the_target_is_out_of_reach(app: Any) -> None:
 
 
 def test_sigkill_keeps_the_recording_up_to_about_a_second(tmp_path: Path) -> None:
+    """The recorder's promise (chunks flushed at least every 0.5 s): of the steps the loop
+    ran before a SIGKILL, at most about a second's worth are missing from the file.
+
+    The loop's own step count (reported by the child after every step) is the reference,
+    not the wall clock: steps the loop dropped under load were never run, so they are no
+    loss of the recording.
+    """
     record = tmp_path / "killed.mcap"
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mmteleop", "serve", "--port", str(port), "--rate", "200",
-         "--record", str(record)],
-        cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
+    rate = 200.0
+    child = ServedChild(_free_port(), record, rate)
     try:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if "open http://" in line:
-                break
-        time.sleep(4.0)
-        killed_at = time.time()
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
+        # At least 4 s of steps, however long a loaded machine takes to run them.
+        assert child.wait_for_steps(int(4 * rate), timeout=120.0), child.output()
+        executed = child.kill()
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        child.close()
+    assert "mmteleop: recording to" in child.output(), child.output()
     rec = read_recording(record)
     assert rec.truncated and rec.warnings
-    started = float(rec.metadata["started_unix"])
-    rate = float(rec.metadata["loop"]["rate"])
-    # Simulated time runs with the wall clock at 200 Hz (dropped steps make it lag, so
-    # this overestimates the loss).
-    expected = killed_at - started
-    recovered = rec.states[-1].t + 1.0 / rate
-    lost = expected - recovered
-    print(f"\nSIGKILL after {expected:.2f} s: recovered {recovered:.2f} s "
-          f"({len(rec.states)} steps), lost <= {lost:.2f} s")
+    assert float(rec.metadata["loop"]["rate"]) == rate
+    missing = executed - len(rec.states)
+    print(f"\nSIGKILL after {executed} steps: {len(rec.states)} recovered, "
+          f"{missing} missing ({missing / rate:.2f} s of steps)")
     assert len(rec.states) > 200
-    assert lost < 1.5
+    # The report follows each step, so ``executed`` may miss the last few steps before the
+    # kill (too few to matter against the 1 s budget); the budget itself is the 0.5 s flush
+    # period plus the writer's encode lag, with room for a loaded machine.
+    assert missing <= 1.0 * rate
     ts = np.array([s.t for s in rec.states])
-    assert np.all(np.diff(ts) > 0)  # complete steps in order, no damage inside
+    # Complete steps in order, none missing inside: one fixed dt per step the loop ran.
+    np.testing.assert_allclose(np.diff(ts), 1.0 / rate, rtol=1e-6)
     csv = tmp_path / "killed.csv"
     proc2 = subprocess.run(
         [sys.executable, "-m", "mmteleop", "export", str(record), "--csv", str(csv)],
