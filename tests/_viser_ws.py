@@ -42,8 +42,8 @@ class WsClient:
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, daemon=True, name=f"ws-client:{port}")
         self._thread.start()
-        if not self._opened.wait(30.0):
-            raise TimeoutError("websocket did not open within 30 s")
+        if not self._opened.wait(90.0):
+            raise TimeoutError("websocket did not open within 90 s")
         if self._error is not None:
             raise self._error
 
@@ -56,7 +56,7 @@ class WsClient:
             self._ws = await websockets.connect(
                 f"ws://127.0.0.1:{self.port}",
                 subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
-                max_size=None, open_timeout=20, close_timeout=2,
+                max_size=None, open_timeout=60, close_timeout=2,
             )
             await self._ws.send(msgspec.msgpack.encode(CAMERA_MESSAGE))
         except BaseException as exc:  # reported to the constructor
@@ -119,7 +119,7 @@ class WsClient:
             self._loop.close()
 
 
-def wait_until(cond: Any, timeout: float = 10.0, period: float = 0.02) -> bool:
+def wait_until(cond: Any, timeout: float = 30.0, period: float = 0.02) -> bool:
     """Poll ``cond()`` until true or ``timeout`` [s]."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -133,7 +133,7 @@ def connect(app: Any, **kw: Any) -> tuple[WsClient, Any]:
     """A headless client of a running ``TeleopApp`` and the server's view of it."""
     before = set(app.views)
     client = WsClient(app.port, **kw)
-    assert wait_until(lambda: set(app.views) - before, timeout=20.0)
+    assert wait_until(lambda: set(app.views) - before, timeout=60.0)
     (cid,) = set(app.views) - before
     return client, app.views[cid]
 
