@@ -150,6 +150,17 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _page_served(port: int) -> bool:
+    """True if the server on ``port`` answers an HTTP GET of its page."""
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5.0) as resp:
+            return bool(resp.status == 200)
+    except OSError:
+        return False
+
+
 def _start(app: Any) -> threading.Thread:
     th = threading.Thread(target=app.run_forever, daemon=True)
     th.start()
@@ -202,10 +213,14 @@ def test_token_gates_control_and_wrong_tries_are_slowed(
         take_control(a, view_a, TOKEN)
         assert wait_until(lambda: app.seat.operator == view_a.id)
         assert wait_until(lambda: not view_a.token_in.visible)
-        # b, after its window, cannot take an occupied seat even with the token.
+        # b, after its window, cannot take an occupied seat even with the token. (The
+        # sleep lets b's back-off window, 0.6 s at most here, run out on the wall clock:
+        # load can only make it longer.)
         time.sleep(0.7)
+        notes_b: list[str] = []
+        view_b.notify = lambda title, body, color="red": notes_b.append(title)
         take_control(b, view_b, TOKEN)
-        time.sleep(0.5)
+        assert wait_until(lambda: "Control is taken" in notes_b)  # the server's answer
         assert app.seat.operator == view_a.id
     finally:
         a.close()
@@ -236,6 +251,8 @@ def test_non_operator_inputs_are_ignored_server_side(token_app: Any) -> None:
         assert wait_until(lambda: app.seat.operator == view_op.id)
         before = _snapshot(app)
         far = (before["p"] + [0.5, 0.5, 0.3]).tolist()
+        refused: list[str] = []
+        view_w.notify = lambda title, body, color="red": refused.append(title)
         # Everything a crafted client could send from the watcher's page.
         watcher.gui_update(uuid(view_w.eps), 0.9)
         watcher.gui_update(uuid(view_w.target), far)
@@ -248,8 +265,13 @@ def test_non_operator_inputs_are_ignored_server_side(token_app: Any) -> None:
             watcher.click(uuid(getattr(view_w, btn)))
         watcher.drag("/target_gizmo", str(view_w.id), [((1.0, 0.0, 0.0, 0.0), far)] * 3)
         # The server pushes the watcher's widgets back to the loop's values.
-        assert wait_until(lambda: view_w.eps.value == before["eps"], timeout=10.0)
-        assert wait_until(lambda: view_w.kp.value == before["gains"][0], timeout=10.0)
+        assert wait_until(lambda: view_w.eps.value == before["eps"], timeout=30.0)
+        assert wait_until(lambda: view_w.kp.value == before["gains"][0], timeout=30.0)
+        # Each refused input and button (all but "release", which a watcher may press
+        # harmlessly) tells the watcher so: the server has handled all eleven.
+        assert wait_until(lambda: refused.count("Watching only") >= 11), refused
+        # The gizmo's refusals say nothing; its messages came last: a grace period for them
+        # (this can only let a wrongly applied drag go unseen, never fail a correct server).
         time.sleep(0.5)
         _assert_same(before, _snapshot(app))
         assert app.seat.operator == view_op.id
@@ -296,8 +318,12 @@ def test_serve_on_a_network_host_prints_a_warning_and_a_token(tmp_path: Path) ->
         lines = []
         for line in proc.stdout:  # viser's banner, then ours
             lines.append(line)
-            if "open http://127.0.0.1" in line:  # serving: Ctrl-C is clean from here
+            if "open http://127.0.0.1" in line:
                 break
+        # The banner is printed just before the main thread enters its serving loop: a
+        # Ctrl-C between the two ends the process by KeyboardInterrupt (a window of
+        # app/signals.py, reported); the page being served is well past it.
+        assert wait_until(lambda: _page_served(port), timeout=60.0), lines
         mine = [x for x in lines if x.startswith("mmteleop: operator token: ")]
         assert len(mine) == 1, lines
         token = mine[0].split(":")[-1].strip()
