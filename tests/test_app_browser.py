@@ -121,6 +121,26 @@ def _type(locator: Any, value: float) -> None:
     locator.press("Enter")
 
 
+def _type_anyway(locator: Any, value: float) -> None:
+    """Type into a box the page has disabled, as a crafted client could.
+
+    React disables the box again whenever it re-renders it (a server update of the same
+    widget, e.g. the push-back of a refused value): enable it right before typing, and
+    again if a re-render won that race.
+    """
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    for _ in range(5):
+        locator.evaluate("e => e.removeAttribute('disabled')")
+        try:
+            locator.fill(f"{value:g}", timeout=10_000)
+            locator.press("Enter", timeout=10_000)
+            return
+        except PlaywrightTimeout:
+            continue
+    raise AssertionError(f"could not type {value:g} into a disabled box")
+
+
 def _dismiss_notifications(page: Any, wait: float = 0.0) -> None:
     """Close the toasts (e.g. viser's "Software WebGL rendering detected")."""
     buttons = page.locator(".mantine-Notification-closeButton")
@@ -140,18 +160,50 @@ def _canvas_is_not_blank(page: Any) -> float:
     from PIL import Image
 
     index = page.evaluate(_MAIN_CANVAS_JS)
-    png = page.locator("canvas").nth(index).screenshot()
+    # A screenshot of the page clipped to the canvas: an element screenshot first waits
+    # for the element to be "stable" over animation frames, which a page rendering in
+    # software on a busy machine may not reach within any timeout.
+    box = page.locator("canvas").nth(index).bounding_box()
+    if box is None:
+        return 0.0
+    png = page.screenshot(clip=box)
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
     return float(img.reshape(-1, 3).std(axis=0).max())
 
 
-def _wait_until(cond: Any, timeout: float = 20.0) -> bool:
+def _reads(box: Any, value: float, tol: float = 1e-9) -> bool:
+    """True if the number ``box`` shows ``value`` within ``tol``."""
+    try:
+        return abs(float(box.input_value()) - value) < tol
+    except ValueError:  # empty or half-typed
+        return False
+
+
+def _wait_until(cond: Any, timeout: float = 60.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if cond():
             return True
         time.sleep(0.1)
     return bool(cond())
+
+
+def _typed(states: Any) -> np.ndarray:
+    """Which recorded states carry the typed ε and target."""
+    eps = np.array([s.eps for s in states])
+    targets = np.array([s.p_world_target for s in states]).reshape(-1, 3)
+    return (np.abs(eps - TYPED_EPS) < 1e-9) & np.all(np.abs(targets - TYPED_TARGET) < 1e-9,
+                                                       axis=1)
+
+
+def _typed_steps(record: Path) -> int:
+    """Steps with the typed values in the part of the recording flushed so far."""
+    from mmteleop.io.recording import read_recording
+
+    try:
+        return int(_typed(read_recording(record).states).sum())
+    except Exception:  # not created yet, or caught between two writes of its header
+        return 0
 
 
 # --------------------------------------------------------------------------------------
@@ -196,9 +248,9 @@ def test_page_renders_and_typed_inputs_reach_the_recording(
     page = _open(launch(), port)
 
     # The 3D view renders and the live plots exist.
-    page.wait_for_function("document.querySelectorAll('.uplot').length >= 2", timeout=30_000)
+    page.wait_for_function("document.querySelectorAll('.uplot').length >= 2", timeout=120_000)
     assert page.locator(".uplot").count() >= 2
-    assert _wait_until(lambda: _canvas_is_not_blank(page) > 5.0, timeout=20.0)
+    assert _wait_until(lambda: _canvas_is_not_blank(page) > 5.0, timeout=120.0)
 
     # Type ε and the numeric target.
     eps_box = _eps_input(page)
@@ -209,9 +261,10 @@ def test_page_renders_and_typed_inputs_reach_the_recording(
         _type(boxes.nth(k), v)
     assert _wait_until(lambda: abs(float(eps_box.input_value()) - TYPED_EPS) < 1e-9)
 
-    # Let the robot move, then take the newcomer's first-impression screenshot.
+    # Let the robot move for 6 s of steps with the typed values (as the recording in
+    # progress shows), then take the newcomer's first-impression screenshot.
     _dismiss_notifications(page, wait=5.0)
-    time.sleep(6.0)
+    assert _wait_until(lambda: _typed_steps(record) >= 1200, timeout=120.0)
     _dismiss_notifications(page)
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "app.png"))
@@ -295,13 +348,21 @@ def test_non_operator_inputs_are_ignored(launch: Any, app_in_process: Any) -> No
         "() => document.querySelectorAll('input[disabled]').forEach(e => e.removeAttribute("
         "'disabled'))"
     )
-    _type(w_eps, 0.9)
+    # The server answers each typed value by pushing the loop's value back into the box:
+    # wait for that answer (proof the server has handled the input). A value typed before
+    # the page has wired the box never leaves the browser (seen on a loaded machine): type
+    # another one then, up to three times.
     boxes = _target_inputs(watcher)
-    _type(boxes.nth(0), 0.1)
-    time.sleep(1.0)
+    # (The target box shows the target rounded to a few digits.)
+    for box, typed, shown, tol in ((w_eps, (0.9, 0.85, 0.8), eps_before, 1e-9),
+                                   (boxes.nth(0), (0.1, 0.15, 0.2), p_before[0], 2e-3)):
+        for value in typed:
+            _type_anyway(box, value)
+            if _wait_until(lambda b=box, v=shown, e=tol: _reads(b, v, e), timeout=20.0):
+                break
+        assert _reads(box, shown, tol), (box.input_value(), shown)
     assert app.loop.command.eps == eps_before
     np.testing.assert_allclose(app.loop.command.p_world_target, p_before)
-    assert _wait_until(lambda: abs(float(w_eps.input_value()) - eps_before) < 1e-9)
 
     # The operator's inputs work.
     _type(_eps_input(op_page), 0.6)
