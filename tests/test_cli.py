@@ -142,6 +142,16 @@ def test_more_bad_inputs_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
     assert not (tmp_path / "r.mcap").exists()  # refused before the run, not after it
 
 
+def _steps_in(path: Path) -> int:
+    """States in the part of a recording flushed so far (0 while there is none)."""
+    from mmteleop.io.recording import read_recording
+
+    try:
+        return len(read_recording(path).states)
+    except Exception:  # not created yet, or caught between two writes of its header
+        return 0
+
+
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     tmp_path: Path, sig: str
@@ -164,16 +174,24 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
         ["sh", "-c", command, sys.executable, str(rec)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
+    head: list[str] = []
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not rec.exists():
+        assert proc.stdout is not None
+        for line in proc.stdout:  # until the server serves (or the output ends)
+            head.append(line)
+            if "open http://" in line:
+                break
+        # More than 50 steps in the file (flushed at least every 0.5 s) before the signal,
+        # however long that takes on a busy machine.
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and _steps_in(rec) <= 50:
             time.sleep(0.2)
-        time.sleep(2.0)
         proc.send_signal(getattr(signal, sig))
-        out, _ = proc.communicate(timeout=30)
+        tail, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
+    out = "".join(head) + tail
     assert proc.returncode == 0, out
     assert "mmteleop: recording to" in out and "mmteleop: stopped" in out
     assert "Traceback" not in out

@@ -70,7 +70,7 @@ def assert_states_equal(a: StepState, b: StepState) -> None:
         assert np.array_equal(np.asarray(va), np.asarray(vb)), (f.name, va, vb)
 
 
-def wait_until(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
+def wait_until(cond: Callable[[], bool], timeout: float = 30.0) -> bool:
     """Poll ``cond`` until true or timeout; return its last value."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -185,10 +185,12 @@ def test_write_is_cheap_and_encodes_in_background_thread(tmp_path: Path) -> None
     busy = 0.0
     with Recorder(tmp_path / "spy.mcap", {}) as rec:
         for start in range(0, len(states), 250):  # bursts below MAX_BACKLOG, as a paced loop
-            t0 = time.perf_counter()
+            # The caller's own CPU time: what write() costs the control thread, without the
+            # time other processes of a busy machine run meanwhile (wall time counts that).
+            t0 = time.thread_time()
             for s in states[start : start + 250]:
                 rec.write(s)
-            busy += time.perf_counter() - t0
+            busy += time.thread_time() - t0
             assert wait_until(lambda: rec.backlog == 0)
     per_call = busy / len(states)
     assert rec.n_throttled == 0
@@ -255,7 +257,7 @@ def test_periodic_flush_makes_unclosed_file_readable(tmp_path: Path) -> None:
         states = [make_state(i) for i in range(300)]
         for s in states:
             rec.write(s)
-        assert wait_until(lambda: rec.n_written == 300, timeout=2.0), rec.n_written
+        assert wait_until(lambda: rec.n_written == 300), rec.n_written
         assert rec.bytes_written == path.stat().st_size
         assert rec.elapsed == pytest.approx(0.299)
         recording = read_recording(path)  # no footer yet
@@ -358,19 +360,25 @@ def test_killed_recorder_process_is_recovered(tmp_path: Path) -> None:
         text=True,
         env=env,
     )
+    lines: list[str] = []
+    # The child's reports are read on a thread, so the test can wait for them.
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout or ()), daemon=True)
     try:
         assert proc.stdout is not None
         first = proc.stdout.readline()
         assert first.strip() == "ready", first + (proc.stderr.read() if proc.stderr else "")
-        time.sleep(1.5)
+        reader.start()
+        # 1.5 s of steps written (however long a busy machine takes), then the kill.
+        assert wait_until(lambda: bool(lines) and float(lines[-1]) >= 1.5, timeout=60.0)
         proc.send_signal(signal.SIGKILL)
-        out, _ = proc.communicate(timeout=10)
+        proc.wait(timeout=30)
+        reader.join(timeout=30)  # the reports still in the pipe
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == -signal.SIGKILL
-    reported = [float(line) for line in out.split()]
+    reported = [float(line) for line in lines]
     assert reported, "child reported no writes"
     last_reported = reported[-1]
     assert last_reported > 0.5
@@ -748,10 +756,12 @@ def test_a_full_batch_wakes_the_writer_before_its_period(
         time.sleep(0.1)  # the writer is asleep for its (30-s) period
         for i in range(batch - 1):
             rec.write(make_state(i))
+        # A non-event needs a wait: a writer that wrongly woke would drain the queue in
+        # this time; a busy machine can only make the writer slower, never wake it.
         time.sleep(0.3)
         assert rec.backlog == batch - 1  # less than a batch: it sleeps on
         rec.write(make_state(batch - 1))
-        assert wait_until(lambda: rec.backlog == 0, timeout=5.0)
+        assert wait_until(lambda: rec.backlog == 0)
     assert len(read_recording(tmp_path / "wake.mcap").states) == batch
 
 
@@ -840,7 +850,7 @@ def test_control_loop_paces_the_recorders_it_makes(tmp_path: Path) -> None:
         rec = loop._recorder
         assert isinstance(rec, Recorder)
         assert rec._pace == loop.yield_to_step
-        time.sleep(0.3)
+        assert loop.wait_steps(60, timeout=60.0)
         status = loop.stop_recording()
     finally:
         loop.stop()
