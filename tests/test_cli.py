@@ -19,10 +19,17 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=300, check=False)
 
 
+KERNEL_NOTICES = ("mmteleop: compiling the controller kernel",
+                  "mmteleop: compiled the controller kernel")
+"""The kernel's progress notices on stderr: shown whenever loading it takes over a second,
+which a busy machine can make of a mere cache hit; they are no part of an error message."""
+
+
 def assert_one_line_error(proc: subprocess.CompletedProcess[str], needle: str) -> None:
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    lines = [line for line in proc.stderr.splitlines()
+             if line.strip() and not line.startswith(KERNEL_NOTICES)]
     assert len(lines) == 1, proc.stderr
     assert needle in lines[0], lines[0]
 
