@@ -1,7 +1,7 @@
 """The served app in a child process that reports every step it runs, for fault tests.
 
 Run as a script (``python tests/_served_child.py PORT RECORD RATE``), it serves
-:class:`app.teleop_app.TeleopApp` on 127.0.0.1 exactly as ``mmteleop serve --record``
+:class:`mmteleop_app.teleop.TeleopApp` on 127.0.0.1 exactly as ``mmteleop serve --record``
 does (same loop, display thread, recorder and scheduling) and writes one line
 ``steps N`` to stdout after each control step, where ``N`` is the loop's own
 ``step_count``: every step counted has been handed to the recorder before it is
@@ -107,7 +107,7 @@ def _report_steps(loop: object) -> None:
 
 def main(argv: list[str]) -> None:
     """Serve until killed: ``PORT RECORD RATE``."""
-    from app.teleop_app import TeleopApp
+    from mmteleop_app.teleop import TeleopApp
 
     port, record, rate = int(argv[0]), Path(argv[1]), float(argv[2])
     app = TeleopApp(host="127.0.0.1", port=port, rate=rate, record=record)

@@ -215,7 +215,7 @@ def served(tmp_path: Path) -> Iterator[tuple[int, Path, subprocess.Popen]]:
     port = _free_port()
     record = tmp_path / "session.mcap"
     code = (
-        "from pathlib import Path; from app.teleop_app import serve; "
+        "from pathlib import Path; from mmteleop_app.teleop import serve; "
         f"serve(host='127.0.0.1', port={port}, rate=200.0, record=Path({str(record)!r}))"
     )
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -309,7 +309,7 @@ def test_page_renders_and_typed_inputs_reach_the_recording(
 
 @pytest.fixture()
 def app_in_process(tmp_path: Path) -> Iterator[Any]:
-    from app.teleop_app import TeleopApp
+    from mmteleop_app.teleop import TeleopApp
 
     port = _free_port()
     app = TeleopApp(host="127.0.0.1", port=port, rate=200.0)
@@ -408,7 +408,7 @@ def test_invalid_browser_values_are_rejected_or_clamped(launch: Any, app_in_proc
 
 
 def test_session_time_is_monotonic_across_resets() -> None:
-    from app.replay_app import session_time
+    from mmteleop_app.replay import session_time
 
     t = np.array([0.0, 0.01, 0.02, 0.0, 0.01, 5.0, 5.01])
     st = session_time(t, dt=0.01)
@@ -430,7 +430,8 @@ def recorded(tmp_path: Path) -> Path:
 
 
 def test_replay_page_plays_and_scrubs(launch: Any, recorded: Path) -> None:
-    from app.replay_app import ReplayApp
+    from mmteleop_app.replay import ReplayApp
+
     from mmteleop.io.recording import read_recording
 
     rec = read_recording(recorded)

@@ -46,7 +46,7 @@ def _env() -> dict[str, str]:
 
 @pytest.fixture()
 def app(tmp_path: Path) -> Iterator[Any]:
-    from app.teleop_app import TeleopApp
+    from mmteleop_app.teleop import TeleopApp
 
     a = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0)
     a.recordings_dir = tmp_path
@@ -192,7 +192,7 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:
 def test_unreachable_targets_stay_bounded_and_are_flagged(
     name: str, eps: float, offset: Any
 ) -> None:
-    from app.teleop_app import default_loop
+    from mmteleop_app.teleop import default_loop
 
     loop = default_loop(200.0)
     p = loop.latest.p_world_ee
@@ -378,7 +378,7 @@ def _burst(port: int, n: int) -> subprocess.Popen[str]:
 def test_viewer_bursts_and_a_slow_viewer_keep_the_loop_rate(tmp_path: Path) -> None:
     import warnings
 
-    from app.teleop_app import TeleopApp, default_loop
+    from mmteleop_app.teleop import TeleopApp, default_loop
 
     rate = 500.0
     loop = default_loop(rate)

@@ -1,4 +1,4 @@
-"""app.scene: the closed-form URDF poser and the activation markers (a viser server, no
+"""mmteleop_app.scene: the closed-form URDF poser and the activation markers (a viser server, no
 browser)."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 import pytest
 import viser
+from mmteleop_app.scene import POSE_TOLERANCE, UrdfPoser, load_urdf
 from viser.extras import ViserUrdf
 
-from app.scene import POSE_TOLERANCE, UrdfPoser, load_urdf
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 
 
@@ -91,8 +91,8 @@ def test_activation_markers_follow_the_robot(server: viser.ViserServer) -> None:
     """The ring and the joint spheres ride on the URDF's frames (no messages of their
     own), and sit where Pinocchio puts the platform and joints 2..8."""
     import pinocchio as pin
+    from mmteleop_app.scene import PIN_ARM_MARKERS, RobotScene
 
-    from app.scene import PIN_ARM_MARKERS, RobotScene
     from mmteleop.model import MobileManipulator
 
     model = MobileManipulator()

@@ -1,6 +1,6 @@
 """Who may control: the operator token, its back-off, and server-side enforcement.
 
-The enforcement tests talk to a real :class:`~app.teleop_app.TeleopApp` on 127.0.0.1 through
+The enforcement tests talk to a real :class:`~mmteleop_app.teleop.TeleopApp` on 127.0.0.1 through
 headless websocket clients (``tests/_viser_ws.py``): they send what a crafted client could
 send, not only what the page's widgets allow.
 """
@@ -169,7 +169,7 @@ def _start(app: Any) -> threading.Thread:
 
 @pytest.fixture()
 def token_app(tmp_path: Path) -> Iterator[Any]:
-    from app.teleop_app import TeleopApp
+    from mmteleop_app.teleop import TeleopApp
 
     access = OperatorAccess(TOKEN, base_backoff=0.3, max_backoff=2.0)
     app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, access=access)
@@ -200,7 +200,7 @@ def test_token_gates_control_and_wrong_tries_are_slowed(
     try:
         # With a token nobody is operator on connect; viewers see the token field.
         assert app.seat.free and view_a.token_in.visible
-        with caplog.at_level(logging.WARNING, logger="app.teleop_app"):
+        with caplog.at_level(logging.WARNING, logger="mmteleop_app"):
             take_control(b, view_b, "not-the-token")
             assert wait_until(lambda: "wrong operator token" in caplog.text)
         assert app.seat.free
@@ -286,7 +286,7 @@ def test_non_operator_inputs_are_ignored_server_side(token_app: Any) -> None:
 
 
 def test_loopback_without_token_keeps_first_come_operator() -> None:
-    from app.teleop_app import TeleopApp
+    from mmteleop_app.teleop import TeleopApp
 
     app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=100.0)
     th = _start(app)
@@ -307,7 +307,7 @@ def test_serve_on_a_network_host_prints_a_warning_and_a_token(tmp_path: Path) ->
     test still only listens on 127.0.0.1)."""
     port = _free_port()
     code = (
-        "import app.teleop_app as t; t.is_loopback_host = lambda host: False; "
+        "import mmteleop_app.teleop as t; t.is_loopback_host = lambda host: False; "
         f"t.serve(host='127.0.0.1', port={port}, rate=100.0)"
     )
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))

@@ -1,11 +1,11 @@
-"""app.served_bench: the served phase of the bench, outside the library."""
+"""mmteleop_app.served_bench: the served phase of the bench, outside the library."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
-from app.served_bench import StampedSimulation
+from mmteleop_app.served_bench import StampedSimulation
 
 
 def test_the_bench_imports_neither_viser_nor_the_app() -> None:

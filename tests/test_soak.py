@@ -36,7 +36,7 @@ def _free_port() -> int:
 
 
 def test_soak(tmp_path: Path) -> None:
-    from app.teleop_app import TeleopApp, default_loop
+    from mmteleop_app.teleop import TeleopApp, default_loop
 
     loop = default_loop(RATE)
     record = tmp_path / "soak.mcap"

@@ -1,8 +1,8 @@
-"""app.status: the live page's status texts and recording file names."""
+"""mmteleop_app.status: the live page's status texts and recording file names."""
 
 from __future__ import annotations
 
-from app.status import MAX_FILE_NAME, format_bytes, role_text, sanitize_file_name
+from mmteleop_app.status import MAX_FILE_NAME, format_bytes, role_text, sanitize_file_name
 
 
 def test_format_bytes() -> None:

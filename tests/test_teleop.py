@@ -1,4 +1,4 @@
-"""app.teleop: the live app's own settings (a viser server, no browser)."""
+"""mmteleop_app.teleop: the live app's own settings (a viser server, no browser)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def test_app_runs_its_loop_as_asked() -> None:
     control thread, and the status panel says how it is scheduled."""
     import time
 
-    from app.teleop import TeleopApp
+    from mmteleop_app.teleop import TeleopApp
 
     app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, realtime=False)
     try:
