@@ -430,9 +430,8 @@ def recorded(tmp_path: Path) -> Path:
 
 
 def test_replay_page_plays_and_scrubs(launch: Any, recorded: Path) -> None:
-    from mmteleop_app.replay import ReplayApp
-
     from mmteleop.io.recording import read_recording
+    from mmteleop_app.replay import ReplayApp
 
     rec = read_recording(recorded)
     app = ReplayApp(rec, host="127.0.0.1", port=_free_port(), label=recorded.name)

@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 import viser
-from mmteleop_app.scene import POSE_TOLERANCE, UrdfPoser, load_urdf
 from viser.extras import ViserUrdf
 
 from mmteleop.robot.params import DEFAULT_URDF_PATH
+from mmteleop_app.scene import POSE_TOLERANCE, UrdfPoser, load_urdf
 
 
 def _free_port() -> int:
@@ -91,9 +91,9 @@ def test_activation_markers_follow_the_robot(server: viser.ViserServer) -> None:
     """The ring and the joint spheres ride on the URDF's frames (no messages of their
     own), and sit where Pinocchio puts the platform and joints 2..8."""
     import pinocchio as pin
-    from mmteleop_app.scene import PIN_ARM_MARKERS, RobotScene
 
     from mmteleop.model import MobileManipulator
+    from mmteleop_app.scene import PIN_ARM_MARKERS, RobotScene
 
     model = MobileManipulator()
     scene = RobotScene(server, DEFAULT_URDF_PATH, model.joint_names)

@@ -320,9 +320,8 @@ def test_serve_on_a_network_host_prints_a_warning_and_a_token(tmp_path: Path) ->
             lines.append(line)
             if "open http://127.0.0.1" in line:
                 break
-        # The banner is printed just before the main thread enters its serving loop: a
-        # Ctrl-C between the two ends the process by KeyboardInterrupt (a window of
-        # app/signals.py, reported); the page being served is well past it.
+        # The banner is printed just before the main thread enters its serving loop; wait
+        # until the page is really served before going on.
         assert wait_until(lambda: _page_served(port), timeout=60.0), lines
         mine = [x for x in lines if x.startswith("mmteleop: operator token: ")]
         assert len(mine) == 1, lines

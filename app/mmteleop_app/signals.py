@@ -64,9 +64,9 @@ def serve_until_stopped(
         except KeyboardInterrupt:
             print(f"{prog}: stopped", flush=True)
             return
-        for line in banner(app):
-            print(f"{prog}: {line}", flush=True)
-        try:
+        try:  # from here on a stop closes the app (and finalises its recording)
+            for line in banner(app):
+                print(f"{prog}: {line}", flush=True)
             app.run_forever()
         except KeyboardInterrupt:
             logger.info("interrupted: shutting down")
