@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mmteleop.model import ARM_INPUTS, N_INPUTS, PLATFORM_INPUTS
+from mmteleop.robot.joints import ARM_INPUTS, N_INPUTS, PLATFORM_INPUTS
 
 
 @dataclass(frozen=True)
