@@ -188,7 +188,7 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
     """
     import pinocchio as pin
 
-    from mmteleop.control.controller import WeightedController
+    from mmteleop.control.reference import ReferenceController
     from mmteleop.sim.simulation import Simulation
 
     cmd = _bench_command()
@@ -213,19 +213,18 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
         return lambda: model.kinematics(q)
 
     def controller_only() -> Callable[[], object]:
-        return lambda: controller.compute(kin0, p_t, q_t, eps, q=q)
+        return lambda: controller.compute(q, p_t, q_t, eps, kin=kin0)
 
     def controller_step_parts() -> Callable[[], object]:
-        return lambda: controller.compute(model.kinematics(q), p_t, q_t, eps, q=q)
+        return lambda: controller.compute(q, p_t, q_t, eps, kin=model.kinematics(q))
 
     def controller_step() -> Callable[[], object]:
-        return lambda: controller.compute_at(model, q, p_t, q_t, eps)
+        return lambda: controller.compute(q, p_t, q_t, eps)
 
-    numpy_controller = WeightedController(controller.gains, controller.settings, model,
-                                          use_kernel=False)
+    numpy_controller = ReferenceController(controller.gains, controller.settings, model)
 
     def controller_numpy() -> Callable[[], object]:
-        return lambda: numpy_controller.compute(model.kinematics(q), p_t, q_t, eps, q=q)
+        return lambda: numpy_controller.compute(q, p_t, q_t, eps, kin=model.kinematics(q))
 
     sim_plain = Simulation()
     sim_rec = Simulation()
@@ -254,10 +253,10 @@ def micro_cases(recorder: Any) -> dict[str, Factory]:
 MICRO_LABELS = {
     "floor": "floor: pin Jacobians + frame placement + frame Jacobian",
     "kinematics": "  model.kinematics (floor + S mapping + EEKinematics)",
-    "controller": "  controller.compute alone (eq. 17, kernel)",
-    "controller_step_parts": "  model.kinematics + controller.compute",
-    "controller_numpy": "  the same on the numpy reference (use_kernel=False)",
-    "controller_step": "controller step: controller.compute_at (one kernel call)",
+    "controller": "  controller.compute(kin=...) alone (eq. 17, kernel)",
+    "controller_step_parts": "  model.kinematics + controller.compute(kin=...)",
+    "controller_numpy": "  the same on the numpy reference (ReferenceController)",
+    "controller_step": "controller step: controller.compute (one kernel call)",
     "loop_step": "loop step: Simulation.step",
     "loop_step_recording": "loop step + Recorder.write",
 }

@@ -9,25 +9,39 @@ eq. 6) is not an input but a disturbance the simulation may add.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from mmteleop.control._kernel import kernels
+from mmteleop.robot.joints import (
+    ARM_INPUTS,
+    ARM_JOINTS,
+    BASE_JOINTS,
+    EE_FRAME,
+    N_INPUTS,
+    N_Q,
+    PLATFORM_INPUTS,
+)
 from mmteleop.robot.params import DEFAULT_URDF_PATH, RobotParams, default_params
-from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME
 
-N_Q = 11
-"""Pinocchio configuration size: ``x, y, phi`` and 8 arm joints."""
-N_INPUTS = 10
-"""Number of inputs ``eta = [v_x, omega, qdot_1 .. qdot_8]``."""
-PLATFORM_INPUTS = slice(0, 2)
-"""Indices of the platform inputs ``v_x, omega`` in ``eta``."""
-ARM_INPUTS = slice(2, 10)
-"""Indices of the arm inputs ``qdot_1 .. qdot_8`` in ``eta``."""
+__all__ = [
+    "ARM_INPUTS",
+    "N_INPUTS",
+    "N_Q",
+    "PLATFORM_INPUTS",
+    "EEKinematics",
+    "MobileManipulator",
+    "compiled_map_inputs",
+    "map_inputs",
+    "platform_matrix_A",
+    "platform_matrix_S",
+    "platform_step",
+]
 
 
 def platform_matrix_S(phi: float, a: float) -> np.ndarray:
@@ -39,6 +53,79 @@ def platform_matrix_S(phi: float, a: float) -> np.ndarray:
 def platform_matrix_A(phi: float) -> np.ndarray:
     """``A(q_M)`` of eq. 6: the direction of the lateral slip ``v_y``, shape (3,)."""
     return np.array([-np.sin(phi), np.cos(phi), 0.0])
+
+
+# ----------------------------------------- plain-Python helpers (numba compiles them)
+
+
+def platform_step(
+    x: float, y: float, phi: float, v_x: float, omega: float, v_y: float, a: float, dt: float
+) -> tuple[float, float, float]:
+    """The platform pose after ``dt`` [s] of eq. 4, with the heading at mid-step.
+
+    ``qdot_M = S(phi) [v_x, omega] + A(phi) v_y`` (eqs. 4-6) integrated with
+    ``phi_mid = phi + omega dt / 2`` (second-order accurate for a constant ``omega``).
+
+    Args:
+        x, y, phi: Platform pose [m, m, rad].
+        v_x, omega: Platform inputs [m/s, rad/s].
+        v_y: Lateral slip [m/s].
+        a: Offset ``a`` of eq. 5 [m].
+        dt: Step [s].
+
+    Returns:
+        The new ``(x, y, phi)``.
+    """
+    phi_mid = phi + 0.5 * omega * dt
+    c, s = math.cos(phi_mid), math.sin(phi_mid)
+    return (
+        x + (c * v_x - a * s * omega - s * v_y) * dt,
+        y + (s * v_x + a * c * omega + c * v_y) * dt,
+        phi + omega * dt,
+    )
+
+
+def map_inputs(J_q: np.ndarray, phi: float, a: float) -> np.ndarray:
+    """A (6, 11) Jacobian in ``qdot`` mapped to the 10 inputs ``eta`` (``J T(q)``, eq. 5).
+
+    Column ``v_x`` is ``cos(phi) J_x + sin(phi) J_y``, column ``omega`` is
+    ``-a sin(phi) J_x + a cos(phi) J_y + J_phi``; the arm's columns are copied.
+    Plain Python loops for numba (:func:`compiled_map_inputs`); the controller's
+    kernel compiles it too.
+
+    Args:
+        J_q: Jacobian in ``qdot``, shape (6, 11).
+        phi: Platform heading [rad].
+        a: Offset ``a`` of eq. 5 [m].
+
+    Returns:
+        A fresh (6, 10) array.
+
+    Raises:
+        ValueError: ``J_q`` is not (6, 11).
+    """
+    if J_q.shape[0] != 6 or J_q.shape[1] != 11:
+        raise ValueError("map_inputs needs a (6, 11) Jacobian")
+    c, sn = math.cos(phi), math.sin(phi)
+    out = np.empty((6, 10))
+    for i in range(6):
+        jx, jy, jphi = J_q[i, 0], J_q[i, 1], J_q[i, 2]
+        out[i, 0] = c * jx + sn * jy
+        out[i, 1] = (-a * sn) * jx + (a * c) * jy + jphi
+        for k in range(8):
+            out[i, 2 + k] = J_q[i, 3 + k]
+    return out
+
+
+@functools.cache
+def compiled_map_inputs() -> Callable[[np.ndarray, float, float], np.ndarray]:
+    """:func:`map_inputs` compiled by numba (on the first call of the process)."""
+    from mmteleop import _jit  # numba: loaded only when a model is built
+
+    return _jit.jit(map_inputs, _jit.A2(_jit.R2, _jit.F8, _jit.F8))  # type: ignore[no-any-return]
+
+
+# ------------------------------------------------------------------------- model
 
 
 @dataclass(frozen=True)
@@ -86,7 +173,7 @@ class MobileManipulator:
             raise ValueError(f"{self.urdf_path}: no frame named {EE_FRAME!r}")
         self.ee_frame_id = self.model.getFrameId(EE_FRAME)
         self.joint_names: tuple[str, ...] = names
-        self._map_inputs = kernels().map_inputs
+        self._map_inputs = compiled_map_inputs()
         self.arm_lower = np.array(self.model.lowerPositionLimit[3:])
         self.arm_upper = np.array(self.model.upperPositionLimit[3:])
 
@@ -121,9 +208,8 @@ class MobileManipulator:
         """Pose and input-space Jacobians of the operating end.
 
         Pinocchio's joint Jacobians and frame placement, then the compiled
-        :func:`mmteleop.control._kernel.kernels` ``map_inputs`` (``J T(q)`` of eqs. 4-7 without
-        the zeros). The arrays are fresh: views of two new arrays that no later call
-        changes.
+        :func:`map_inputs` (``J T(q)`` of eqs. 4-7 without the zeros). The arrays are
+        fresh: views of two new arrays that no later call changes.
 
         Args:
             q: Configuration ``[x, y, phi, q_1 .. q_8]``, float64, shape (11,).
@@ -144,8 +230,8 @@ class MobileManipulator:
     def integrate(self, q: np.ndarray, eta: np.ndarray, v_y: float, dt: float) -> np.ndarray:
         """Configuration after applying ``eta`` and slip ``v_y`` for ``dt`` seconds (eq. 4).
 
-        The platform uses the heading at mid-step (second-order accurate for a
-        constant ``omega``); the arm integrates ``qdot`` directly.
+        The platform by :func:`platform_step` (heading at mid-step); the arm integrates
+        ``qdot`` directly.
 
         Args:
             q: Configuration, shape (11,).
@@ -158,14 +244,7 @@ class MobileManipulator:
         """
         v_x, omega = eta[:2].tolist()  # the platform in plain floats, as numpy would
         x, y, phi = q[:3].tolist()
-        phi_mid = phi + 0.5 * omega * dt
-        c, s = math.cos(phi_mid), math.sin(phi_mid)
-        a = self.a
         out = q.copy()
-        out[:3] = (
-            x + (c * v_x - a * s * omega - s * v_y) * dt,
-            y + (s * v_x + a * c * omega + c * v_y) * dt,
-            phi + omega * dt,
-        )
+        out[:3] = platform_step(x, y, phi, v_x, omega, v_y, self.a, dt)
         out[3:] += eta[2:] * dt
         return out

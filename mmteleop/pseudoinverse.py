@@ -1,6 +1,6 @@
 """Weighted (damped) right pseudo-inverse of eqs. 15-16.
 
-The numpy reference of :meth:`mmteleop.control.controller.WeightedController.solve_reference`;
+The numpy reference solver of eq. 17 (:mod:`mmteleop.control.reference`) is built on it;
 the controller's hot path is the compiled :mod:`mmteleop.control._kernel`.
 """
 

@@ -34,11 +34,11 @@ def test_secondary_never_disturbs_primary(mm: MobileManipulator) -> None:
     for eps in (0.2, 0.4, 0.6, 0.8):
         for _ in range(20):
             _, kin, target, quat = random_case(rng, mm)
-            out = ctrl.compute(kin, target, quat, eps)
+            out = ctrl.compute(None, target, quat, eps, kin=kin)
             np.testing.assert_allclose(kin.J_p @ out.eta, 1.3 * out.e_p, atol=1e-9)
             # and the secondary part alone lies in the primary's null space
             primary_only = WeightedController(Gains(kp=1.3, ko=0.0), UNDAMPED)
-            eta_p = primary_only.compute(kin, target, quat, eps).eta
+            eta_p = primary_only.compute(None, target, quat, eps, kin=kin).eta
             np.testing.assert_allclose(kin.J_p @ (out.eta - eta_p), 0.0, atol=1e-9)
 
 
@@ -47,7 +47,7 @@ def test_both_tasks_are_met_by_the_arm_alone_at_eps_1(mm: MobileManipulator) -> 
     ctrl = WeightedController(Gains(kp=1.0, ko=1.0), UNDAMPED)
     for _ in range(20):
         _, kin, target, quat = random_case(rng, mm)
-        out = ctrl.compute(kin, target, quat, 1.0)
+        out = ctrl.compute(None, target, quat, 1.0, kin=kin)
         assert np.all(out.eta[:2] == 0.0)
         np.testing.assert_allclose(kin.J_p @ out.eta, out.e_p, atol=1e-8)
         # e_v lives in the end-effector frame: J_o (world) rotated into it
@@ -61,7 +61,7 @@ def test_extremes_freeze_a_section_exactly(mm: MobileManipulator, eps: float,
     ctrl = WeightedController()
     for _ in range(20):
         _, kin, target, quat = random_case(rng, mm)
-        eta = ctrl.compute(kin, target, quat, eps).eta
+        eta = ctrl.compute(None, target, quat, eps, kin=kin).eta
         assert np.all(eta[frozen] == 0.0)
         assert np.linalg.norm(eta) > 0
 
@@ -71,7 +71,7 @@ def test_at_eps_0_the_z_error_is_left_alone(mm: MobileManipulator) -> None:
     _, kin, _, _ = random_case(np.random.default_rng(3), mm)
     target = kin.p_world_ee + np.array([0.0, 0.0, 0.2])
     quat = quat_from_matrix(kin.R_world_ee)
-    eta = WeightedController().compute(kin, target, quat, 0.0).eta
+    eta = WeightedController().compute(None, target, quat, 0.0, kin=kin).eta
     assert np.all(eta == 0.0) or abs((kin.J_p @ eta)[2]) < 1e-15
 
 
@@ -82,14 +82,15 @@ def test_literal_eq9_weights_move_the_arm_at_eps_0(mm: MobileManipulator) -> Non
     quat = quat_from_matrix(kin.R_world_ee)
     literal = WeightedController(settings=ControllerSettings(
         damping_p=0.0, damping_o=0.0, damping_null=0.0, weights=WeightParams(normalise=False)))
-    eta = literal.compute(kin, target, quat, 0.0).eta
+    eta = literal.compute(None, target, quat, 0.0, kin=kin).eta
     assert np.max(np.abs(eta[2:])) > 1e-3
     assert (kin.J_p @ eta)[2] == pytest.approx(literal.gains.kp * 0.2, rel=1e-6)
 
 
 def test_zero_error_gives_zero_velocity(mm: MobileManipulator) -> None:
     _, kin, _, _ = random_case(np.random.default_rng(5), mm)
-    out = WeightedController().compute(kin, kin.p_world_ee, quat_from_matrix(kin.R_world_ee), 0.5)
+    quat = quat_from_matrix(kin.R_world_ee)
+    out = WeightedController().compute(None, kin.p_world_ee, quat, 0.5, kin=kin)
     np.testing.assert_allclose(out.eta, 0.0, atol=1e-12)
 
 
@@ -118,7 +119,7 @@ def test_bounded_and_finite_near_singularities(mm: MobileManipulator) -> None:
     quat = quat_from_matrix(kin.R_world_ee)
     for target in (kin.p_world_ee + [0, 0, 5.0], kin.p_world_ee + [3.0, 0, 0]):
         for eps in (0.0, 0.5, 1.0):
-            eta = ctrl.compute(kin, target, quat, eps).eta
+            eta = ctrl.compute(None, target, quat, eps, kin=kin).eta
             assert np.all(np.isfinite(eta))
             # damped least squares: |eta| <= |xdot| / (2 lambda) per level, roughly
             assert np.linalg.norm(eta) < 2 * ctrl.gains.kp * 5.0 / (2 * 0.1) + 1.0
@@ -134,6 +135,6 @@ def test_a_non_finite_target_stops_the_robot_when_velocity_limits_are_on(
     kin = mm.kinematics(home_configuration())
     quat = quat_from_matrix(kin.R_world_ee)
     with np.errstate(invalid="ignore"):  # inf - inf inside eq. 17 is the point here
-        out = ctrl.compute(kin, np.array([np.inf, 0.0, 0.0]), quat, 0.5)
+        out = ctrl.compute(None, np.array([np.inf, 0.0, 0.0]), quat, 0.5, kin=kin)
     assert out.velocity_scale == 0.0
     assert np.all(out.eta == 0.0)

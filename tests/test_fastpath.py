@@ -1,45 +1,41 @@
-"""The Python-level fast paths equal their numpy references bit for bit.
+"""The compiled fast path against the numpy reference solver (mmteleop.control.reference).
 
-The float helpers of the hot path (quaternion and its error, joint-limit checks, the
-singularity certificate, cached activations, the input mapping of the kinematics,
-integration) are compared with the numpy forms they replace on random inputs,
-including the corner cases: every branch of the quaternion conversion, NaN, values at
-the thresholds. "Equal" means the same bytes (signs of zeros included), not merely
-close. The compiled eq. 17 is tested against its reference in test_kernel.py.
+:class:`WeightedController` runs eq. 17 in the compiled kernel
+(mmteleop.control._kernel), which re-associates it (no 10x10 projector, Cholesky for
+the 3x3 systems); :mod:`mmteleop.control.reference` is eq. 17 as written, in numpy. The
+two agree to rounding, not bit for bit: the tolerances below are ~50x the worst
+difference seen over thousands of random cases. What the kernel does not cover, the
+controller leaves to the reference, with its very result.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import warnings
 from dataclasses import replace
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
-from mmteleop.control._kernel import quat_from_rotation
+from mmteleop.control import _kernel as kernel
 from mmteleop.control.controller import (
+    ControllerSettings,
+    Gains,
     SingularityDamping,
+    TertiaryObjective,
     WeightedController,
 )
 from mmteleop.control.limits import JointLimits, VelocityLimits
+from mmteleop.control.reference import ReferenceController, solve_reference
 from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator
-from mmteleop.quaternion import (
-    orientation_error,
-    orientation_error_floats,
-    quat_from_matrix,
-    quat_from_rows,
-)
+from mmteleop.sim.scenario import SCENARIOS, Scenario, run_scenario
 from mmteleop.sim.simulation import Simulation, home_configuration
 from mmteleop.state import StepState
-from mmteleop.weighting import WeightParams, activations
+from mmteleop.weighting import activations
 
-
-def same_bits(a: object, b: object) -> bool:
-    """The same float64 values, bit for bit (shape, signs of zeros and NaNs included)."""
-    x = np.asarray(a, dtype=float)
-    y = np.asarray(b, dtype=float)
-    return x.shape == y.shape and x.tobytes() == y.tobytes()
+ATOL = 1e-12
+"""|eta| is O(1); the kernel and the reference differ by ~2e-14 at worst."""
 
 
 @pytest.fixture(scope="module")
@@ -62,150 +58,191 @@ def random_activations(rng: np.random.Generator) -> np.ndarray:
     return s
 
 
-# ----------------------------------------------------------------------- checks
-
-
-def test_singularity_damping_certificate_matches_the_svd(mm: MobileManipulator) -> None:
-    """The fast certificate (no SVD) never changes lambda_N, also right at sigma_0."""
-    rng = np.random.default_rng(2)
-    damping = SingularityDamping()
-    for i in range(600):
-        J_p = rng.normal(size=(3, N_INPUTS))
-        if i % 2:  # put the smallest singular value of J_a close to sigma_0
-            U, _, Vt = np.linalg.svd(J_p[:, 2:], full_matrices=False)
-            sigma = np.array([1.0, 0.5, damping.sigma_0 * (1.0 + rng.normal(scale=1e-5))])
-            J_p[:, 2:] = U @ np.diag(sigma) @ Vt
-        sigma_min = float(np.linalg.svd(J_p[:, 2:], compute_uv=False).min())
-        ratio = sigma_min / damping.sigma_0
-        expected = 1e-3 if ratio >= 1.0 else max(
-            1e-3, damping.lambda_max * (1.0 - ratio * ratio) ** 2
-        )
-        assert damping.damping(J_p, 1e-3) == expected
-
-
-def test_joint_limit_checks_match_their_numpy_forms() -> None:
-    limits = JointLimits()
-    rng = np.random.default_rng(3)
-    lo, hi = limits.lower_array, limits.upper_array
-    for _ in range(3000):
-        q = rng.uniform(lo - 0.1, hi + 0.1)
-        if rng.random() < 0.5:
-            q = np.where(rng.random(8) < 0.5, lo + rng.uniform(-0.01, 0.3, 8), q)
-        dq = rng.normal(size=8) * rng.choice([0.0, 1.0, 100.0])
-        if rng.random() < 0.05:
-            dq[rng.integers(8)] = np.nan
-        if limits.clear_of_margins(q, dq):  # then the reference's first pass breaks
-            assert np.all(limits.factors(q, dq) == 1.0)
-        d = np.where(dq > 0.0, hi - q, q - lo)
-        assert limits.clear_of_margins(q, dq) == (float(d.min()) >= limits.margin)
-        dt = float(rng.choice([1e-3, 0.01, 0.1]))
-        q_next = q + dq * dt
-        assert limits.step_within(q, dq, dt) == (
-            not (np.any(q_next > hi) or np.any(q_next < lo))
-        )
-
-
-def test_cached_activations_follow_eps_and_weights() -> None:
-    ctrl = WeightedController()
-    for eps in (0.0, 0.3, 0.3, 1.0, 0.3, 0.0):
-        s = ctrl.activations(eps)
-        assert same_bits(s, activations(eps)) and not s.flags.writeable
-    literal = WeightParams(normalise=False)
-    ctrl.settings = replace(ctrl.settings, weights=literal)
-    assert same_bits(ctrl.activations(0.0), activations(0.0, literal))
-
-
-# ------------------------------------------------------------------------- quaternion
-
-
-def random_rotations(rng: np.random.Generator) -> list[np.ndarray]:
-    rotations = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
-                 np.diag([-1.0, -1.0, 1.0])]
-    for _ in range(4000):
-        axis = rng.normal(size=3)
-        angle = float(rng.choice([rng.uniform(0, np.pi), rng.uniform(2.5, np.pi), np.pi]))
-        R = pin.exp3(axis / np.linalg.norm(axis) * angle)
-        if rng.random() < 0.2:
-            R = R + rng.normal(scale=1e-9, size=(3, 3))  # not quite orthonormal
-        rotations.append(R)
-    return rotations
-
-
-def test_quaternion_is_the_kernels_bit_for_bit_and_pinocchios() -> None:
-    """Every branch (trace > 0, each largest diagonal entry): quat_from_matrix, the
-    kernel's quaternion and the general path's are the same bits, and equal to
-    Pinocchio's (Eigen's) to rounding."""
-    for R in random_rotations(np.random.default_rng(4)):
-        quat = quat_from_matrix(R)
-        assert same_bits(quat_from_rows(R.tolist()), quat), R
-        assert same_bits(quat_from_rotation(R), quat), R
-        x, y, z, w = pin.Quaternion(R).coeffs()
-        eigen = np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])
-        np.testing.assert_allclose(quat, eigen if eigen[0] >= 0 else -eigen, atol=5e-16)
-
-
-def test_orientation_error_floats_is_orientation_error_bit_for_bit() -> None:
-    rng = np.random.default_rng(5)
-    for _ in range(4000):
-        q1, q2 = rng.normal(size=4), rng.normal(size=4)
-        q1, q2 = q1 / np.linalg.norm(q1), q2 / np.linalg.norm(q2)
-        if rng.random() < 0.1:
-            q2 = -q1  # e_r = -1 exactly: the flip
-        e_r, e_v = orientation_error(q1, q2)
-        assert same_bits(orientation_error_floats(q1, q2), np.r_[e_r, e_v])
-
-
-# ------------------------------------------------------------------ model, simulation
-
-
-def kinematics_reference(model: MobileManipulator, q: np.ndarray) -> EEKinematics:
-    """``MobileManipulator.kinematics`` before the fast path (numpy column arithmetic)."""
-    pm, pd, fid = model.model, model.data, model.ee_frame_id
-    pin.computeJointJacobians(pm, pd, q)
-    pin.updateFramePlacement(pm, pd, fid)
-    J = pin.getFrameJacobian(pm, pd, fid, pin.LOCAL_WORLD_ALIGNED)
-    c, s, a = np.cos(q[2]), np.sin(q[2]), model.a
-    J_eta = np.empty((6, N_INPUTS))
-    J_eta[:, 0] = c * J[:, 0] + s * J[:, 1]
-    J_eta[:, 1] = -a * s * J[:, 0] + a * c * J[:, 1] + J[:, 2]
-    J_eta[:, 2:] = J[:, 3:]
-    oMf = pd.oMf[fid]
-    return EEKinematics(np.array(oMf.translation), np.array(oMf.rotation), J_eta[:3], J_eta[3:])
-
-
-def integrate_reference(model: MobileManipulator, q: np.ndarray, eta: np.ndarray, v_y: float,
-                        dt: float) -> np.ndarray:
-    """``MobileManipulator.integrate`` before the fast path (numpy scalars)."""
-    v_x, omega = eta[0], eta[1]
-    phi_mid = q[2] + 0.5 * omega * dt
-    c, s = np.cos(phi_mid), np.sin(phi_mid)
-    out = q.copy()
-    out[0] += (c * v_x - model.a * s * omega - s * v_y) * dt
-    out[1] += (s * v_x + model.a * c * omega + c * v_y) * dt
-    out[2] += omega * dt
-    out[3:] += eta[2:] * dt
-    return out
-
-
-def test_kinematics_and_integrate_match_their_references(mm: MobileManipulator) -> None:
-    rng = np.random.default_rng(6)
-    for _ in range(1000):
-        q = np.concatenate([rng.uniform(-20, 20, 3), rng.uniform(-3, 3, 8)])
-        fast, ref = mm.kinematics(q), kinematics_reference(mm, q)
-        for f in dataclasses.fields(EEKinematics):
-            assert same_bits(getattr(fast, f.name), getattr(ref, f.name))
-        eta = rng.normal(size=N_INPUTS)
-        v_y, dt = float(rng.normal()), float(rng.choice([1e-3, 0.02, rng.uniform()]))
-        assert same_bits(mm.integrate(q, eta, v_y, dt), integrate_reference(mm, q, eta, v_y, dt))
-
-
-def test_kinematics_never_aliases_an_earlier_result(mm: MobileManipulator) -> None:
+def random_configuration(rng: np.random.Generator, mm: MobileManipulator, i: int) -> np.ndarray:
     q = home_configuration()
-    first = mm.kinematics(q)
-    kept = {f.name: getattr(first, f.name).copy() for f in dataclasses.fields(EEKinematics)}
-    mm.kinematics(q + 0.3)
-    for name, value in kept.items():
-        assert same_bits(getattr(first, name), value)
+    q[:3] = rng.uniform(-3, 3, 3)
+    if i % 3 == 0:
+        q[3:] = rng.uniform(mm.arm_lower, mm.arm_upper)
+    elif i % 3 == 1:
+        q[3:] = rng.normal(scale=0.02, size=8)  # near the stretched, singular arm
+    return q
+
+
+SETTINGS = {
+    "default": ControllerSettings(),
+    "undamped": ControllerSettings(damping_p=0.0, damping_o=0.0, damping_null=0.0),
+    "undamped null": ControllerSettings(damping_null=0.0),
+    "singularity": ControllerSettings(singularity=SingularityDamping()),
+    "singularity strong": ControllerSettings(
+        singularity=SingularityDamping(sigma_0=0.5, lambda_max=0.3)
+    ),
+}
+
+
+def damping_null(settings: ControllerSettings, J_p: np.ndarray) -> float:
+    """``lambda_N`` of ``settings`` at ``J_p`` (raised near singularities if configured)."""
+    if settings.singularity is None:
+        return settings.damping_null
+    return settings.singularity.damping(J_p, settings.damping_null)
+
+
+@pytest.mark.parametrize("name", list(SETTINGS))
+def test_kernel_solve_matches_solve_reference(mm: MobileManipulator, name: str) -> None:
+    """Random configurations (incl. near-singular arms), errors, activations, z*."""
+    gains, settings = Gains(kp=1.5, ko=2.0), SETTINGS[name]
+    solve = kernel.kernels().solve
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for i in range(300):
+        kin = mm.kinematics(random_configuration(rng, mm, i))
+        e_p = rng.normal(size=3) * rng.choice([1e-4, 0.3, 3.0])
+        e_v = rng.normal(size=3) * 0.3
+        s = random_activations(rng)
+        z = rng.normal(size=N_INPUTS) if i % 2 else None
+        lam_n = damping_null(settings, kin.J_p)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the undamped reference may warn
+            expected = solve_reference(
+                kin.J_p, kin.R_world_ee.T @ kin.J_o, gains.kp * e_p, gains.ko * e_v, s,
+                settings.damping_p, settings.damping_o, lam_n, z,
+            )
+        prm = np.array((gains.kp, gains.ko, settings.damping_p, settings.damping_o, lam_n,
+                        0.0 if z is None else 1.0))
+        got = solve(kin.J_p, kin.J_o, kin.R_world_ee, e_p, e_v, s,
+                    np.zeros(N_INPUTS) if z is None else z, prm)
+        if name.startswith("undamped"):  # not the kernel's: the reference's
+            assert got[10] == 0.0
+            continue
+        assert got[10] == 1.0
+        scale = max(1.0, float(np.abs(expected).max()))
+        worst = max(worst, float(np.abs(got[:10] - expected).max()) / scale)
+    assert worst <= ATOL, worst
+
+
+def test_compute_leaves_what_the_kernel_does_not_cover_to_the_reference(
+    mm: MobileManipulator,
+) -> None:
+    """NaN, undamped, other dtypes, lists: the reference's result (bit for bit where the
+    kernel is not involved at all)."""
+    ctrl = WeightedController(model=mm)
+    q = home_configuration()
+    kin = mm.kinematics(q)
+    target = kin.p_world_ee + 0.1
+    quat = np.array([0.0, 1.0, 0.0, 0.0])
+    nan_target = target.copy()
+    nan_target[1] = math.nan
+    # compute() takes the reference for what the kernel leaves, with its very result
+    reference = ReferenceController(model=mm)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a = ctrl.compute(None, nan_target, quat, 0.5, kin=kin)
+        b = reference.compute(None, nan_target, quat, 0.5, kin=kin)
+    assert a.eta.tobytes() == b.eta.tobytes()
+    # a hand-made EEKinematics with another dtype, lists and integer arrays: still right
+    hand_made = EEKinematics(kin.p_world_ee.astype(np.float32), kin.R_world_ee, kin.J_p, kin.J_o)
+    a = ctrl.compute(None, target, quat, 0.5, kin=hand_made)
+    b = reference.compute(None, target, quat, 0.5, kin=hand_made)
+    np.testing.assert_allclose(a.eta, b.eta, rtol=0, atol=ATOL)
+    for tgt in ([1, 2, 3], np.array([1, 2, 3])):
+        a = ctrl.compute(None, tgt, quat, 0.5, kin=kin)  # type: ignore[arg-type]
+        b = reference.compute(None, tgt, quat, 0.5, kin=kin)  # type: ignore[arg-type]
+        np.testing.assert_allclose(a.eta, b.eta, rtol=0, atol=ATOL)
+    with pytest.raises(ValueError):  # as numpy's broadcasting in the reference
+        ctrl.compute(None, target[:2], quat, 0.5, kin=kin)
+    undamped = SETTINGS["undamped"]
+    for q_arg, kin_arg in ((q, kin), (q, None), (None, kin)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            a = WeightedController(settings=undamped, model=mm).compute(
+                q_arg, target, quat, 0.5, kin=kin_arg)
+            b = ReferenceController(settings=undamped, model=mm).compute(
+                q_arg, target, quat, 0.5, kin=kin_arg)
+        for name in a._fields:
+            if getattr(a, name) is not None:
+                assert np.asarray(getattr(a, name)).tobytes() == np.asarray(
+                    getattr(b, name)).tobytes(), name
+
+
+def test_compute_needs_q_or_kin(mm: MobileManipulator) -> None:
+    kin = mm.kinematics(home_configuration())
+    quat = np.array([0.0, 1.0, 0.0, 0.0])
+    for ctrl in (WeightedController(model=mm), ReferenceController(model=mm)):
+        with pytest.raises(ValueError):
+            ctrl.compute(None, kin.p_world_ee, quat, 0.5)
+    for ctrl in (WeightedController(), ReferenceController()):  # no model
+        with pytest.raises(ValueError):
+            ctrl.compute(home_configuration(), kin.p_world_ee, quat, 0.5)
+        assert ctrl.compute(None, kin.p_world_ee, quat, 0.5, kin=kin).eta.shape == (10,)
+
+
+def test_compute_with_every_option_matches_the_reference(mm: MobileManipulator) -> None:
+    """Joint-limit fading, singularity damping, velocity limits, z*: kernel vs numpy."""
+    settings = ControllerSettings(
+        joint_limits=JointLimits.from_model(mm), singularity=SingularityDamping(),
+        velocity_limits=VelocityLimits(v_x=0.2, omega=0.2, arm=(0.3,) * 8),
+        tertiary=TertiaryObjective(k_centre=0.5, k_manip=0.2),
+    )
+    rng = np.random.default_rng(10)
+    lo, hi = mm.arm_lower, mm.arm_upper
+    for tertiary in (True, False):
+        s = settings if tertiary else replace(settings, tertiary=TertiaryObjective())
+        fast = WeightedController(settings=s, model=mm)
+        ref = ReferenceController(settings=s, model=mm)
+        for _ in range(150):
+            q = home_configuration()
+            q[3:] = np.where(rng.random(8) < 0.5, lo + rng.uniform(0, 0.25, 8),
+                             hi - rng.uniform(0, 0.25, 8))
+            kin = mm.kinematics(q)
+            target = kin.p_world_ee + rng.normal(size=3)
+            quat = rng.normal(size=4)
+            quat /= np.linalg.norm(quat)
+            eps = float(rng.uniform())
+            a = fast.compute(q, target, quat, eps, kin=kin)
+            b = ref.compute(q, target, quat, eps, kin=kin)
+            c = fast.compute(q, target, quat, eps)  # kinematics by the kernel
+            for name in a._fields:
+                x, y = getattr(a, name), getattr(b, name)
+                if x is None:
+                    assert y is None
+                    continue
+                np.testing.assert_allclose(x, y, rtol=0, atol=ATOL, err_msg=name)
+                np.testing.assert_allclose(getattr(c, name), y, rtol=0, atol=ATOL, err_msg=name)
+
+
+def short(scenario: Scenario, seconds: float) -> Scenario:
+    """The first ``seconds`` of a scenario, plus each later segment's first ``seconds``."""
+    segments = tuple(replace(seg, t_start=i * seconds) for i, seg in enumerate(scenario.segments))
+    return replace(scenario, segments=segments, duration=seconds * len(segments))
+
+
+@pytest.mark.parametrize("name", ["paper", "auto-reach", "limits"])
+def test_scenarios_run_as_with_the_reference_controller(name: str) -> None:
+    """The whole closed loop (fading, velocity limits, eps policy), kernel vs numpy.
+
+    The loop amplifies rounding (one ulp of eta per step moves the limits scenario's
+    dq by ~1e-11 at a joint-limit fade-in), so whole runs agree to 1e-9, not 1e-12.
+    """
+    scenario = short(SCENARIOS[name](), 0.4)
+    fast = run_scenario(scenario, dt=0.001, sim=Simulation())
+    sim = Simulation()
+    sim.controller = ReferenceController(sim.controller.gains, sim.controller.settings,
+                                         sim.model)
+    ref = run_scenario(scenario, dt=0.001, sim=sim)
+    assert len(fast) == len(ref)
+    for a, b in zip(fast, ref, strict=True):
+        for f in dataclasses.fields(StepState):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(x, str):
+                assert x == y
+            else:
+                np.testing.assert_allclose(x, y, rtol=0, atol=1e-9, err_msg=f"{f.name} {a.t}")
+
+
+def same_bits(a: object, b: object) -> bool:
+    """The same float64 values, bit for bit (shape, signs of zeros and NaNs included)."""
+    x = np.asarray(a, dtype=float)
+    y = np.asarray(b, dtype=float)
+    return x.shape == y.shape and x.tobytes() == y.tobytes()
 
 
 def test_step_states_do_not_alias_the_simulation() -> None:
@@ -221,14 +258,3 @@ def test_step_states_do_not_alias_the_simulation() -> None:
     sim.q[:] += 1.0  # even an in-place change of the simulation's state
     for name, value in kept.items():
         assert same_bits(getattr(first, name), value), name
-
-
-def test_velocity_limits_scale_unchanged() -> None:
-    limits = VelocityLimits()
-    rng = np.random.default_rng(9)
-    for _ in range(500):
-        eta = rng.normal(size=N_INPUTS) * rng.choice([0.1, 1.0, 10.0])
-        ratio = np.abs(eta) / limits.as_array()
-        worst = float(np.max(ratio))
-        assert limits.scale(eta) == (1.0 if worst <= 1.0 else 1.0 / worst)
-    assert limits.scale(np.full(N_INPUTS, np.nan)) == 0.0

@@ -1,43 +1,57 @@
-"""The compiled eq. 17 (mmteleop.control._kernel) against the numpy reference and closed forms.
+"""The compiled kernel (mmteleop.control._kernel): its entry points, statuses and helpers.
 
-The kernel re-associates eq. 17 (no 10x10 projector, Cholesky for the 3x3 systems), so
-it equals :meth:`WeightedController.solve_reference` to rounding, not bit for bit. The
-tolerances below are ~50x the worst difference seen over thousands of random cases.
+The kernel compiles the library's plain-Python helpers (quaternion, orientation error,
+joint-limit checks and clip, velocity scale, singularity certificate, S mapping,
+platform step): compiled, they give the same bits as run by Python. Its eq. 17 is
+tested against the numpy reference solver in test_fastpath.py.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import warnings
-from dataclasses import replace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
+from mmteleop.control import _advance as advance_kernel
 from mmteleop.control import _kernel as kernel
 from mmteleop.control.controller import (
     ControllerSettings,
     Gains,
     SingularityDamping,
-    TertiaryObjective,
     WeightedController,
 )
-from mmteleop.control.limits import JointLimits, VelocityLimits
-from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator
-from mmteleop.quaternion import orientation_error, quat_from_matrix
-from mmteleop.sim.scenario import SCENARIOS, Scenario, run_scenario
+from mmteleop.control.limits import (
+    JointLimits,
+    VelocityLimits,
+    clip_joint_velocity,
+    joint_clearance,
+    joint_step_within,
+    velocity_scale,
+)
+from mmteleop.control.settings import certified_regular
+from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator, map_inputs, platform_step
+from mmteleop.quaternion import (
+    orientation_error,
+    orientation_error_parts,
+    quat_from_entries,
+    quat_from_matrix,
+)
 from mmteleop.sim.simulation import Simulation, home_configuration
-from mmteleop.state import StepState
 from mmteleop.weighting import activations
-
-ATOL = 1e-12
-"""|eta| is O(1); the kernel and the reference differ by ~2e-14 at worst."""
 
 
 @pytest.fixture(scope="module")
 def mm() -> MobileManipulator:
     return MobileManipulator()
+
+
+def same_bits(a: object, b: object) -> bool:
+    """The same float64 values, bit for bit (shape, signs of zeros and NaNs included)."""
+    x = np.asarray(a, dtype=float)
+    y = np.asarray(b, dtype=float)
+    return x.shape == y.shape and x.tobytes() == y.tobytes()
 
 
 def random_activations(rng: np.random.Generator) -> np.ndarray:
@@ -65,38 +79,16 @@ def random_configuration(rng: np.random.Generator, mm: MobileManipulator, i: int
     return q
 
 
-SETTINGS = {
-    "default": ControllerSettings(),
-    "undamped": ControllerSettings(damping_p=0.0, damping_o=0.0, damping_null=0.0),
-    "undamped null": ControllerSettings(damping_null=0.0),
-    "singularity": ControllerSettings(singularity=SingularityDamping()),
-    "singularity strong": ControllerSettings(
-        singularity=SingularityDamping(sigma_0=0.5, lambda_max=0.3)
-    ),
-}
-
-
-@pytest.mark.parametrize("name", list(SETTINGS))
-def test_solve_matches_solve_reference(mm: MobileManipulator, name: str) -> None:
-    """Random configurations (incl. near-singular arms), errors, activations, z*."""
-    ctrl = WeightedController(Gains(kp=1.5, ko=2.0), SETTINGS[name], mm)
-    rng = np.random.default_rng(1)
-    worst = 0.0
-    for i in range(300):
-        kin = mm.kinematics(random_configuration(rng, mm, i))
-        e_p = rng.normal(size=3) * rng.choice([1e-4, 0.3, 3.0])
-        e_v = rng.normal(size=3) * 0.3
-        s = random_activations(rng)
-        z = rng.normal(size=N_INPUTS) if i % 2 else None
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the undamped reference may warn
-            expected = ctrl.solve_reference(kin, e_p, e_v, s, z)
-            got = ctrl.solve(kin, e_p, e_v, s, z)
-        scale = max(1.0, float(np.abs(expected).max()))
-        worst = max(worst, float(np.abs(got - expected).max()) / scale)
-        if name.startswith("undamped"):  # not the kernel's: the reference itself
-            assert got.tobytes() == expected.tobytes()
-    assert worst <= ATOL, worst
+def kernel_solve(ctrl: WeightedController, kin: EEKinematics, e_p: np.ndarray,
+                 e_v: np.ndarray, s: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+    """The kernel's eq. 17 (``kernels().solve``) with ``ctrl``'s gains and dampings."""
+    st = ctrl.settings
+    prm = np.array((ctrl.gains.kp, ctrl.gains.ko, st.damping_p, st.damping_o,
+                    st.damping_null, 0.0 if z is None else 1.0))
+    res = kernel.kernels().solve(kin.J_p, kin.J_o, kin.R_world_ee, e_p, e_v, s,
+                                 np.zeros(N_INPUTS) if z is None else z, prm)
+    assert res[10] == 1.0
+    return res[:10]
 
 
 def test_frozen_inputs_stay_exactly_frozen(mm: MobileManipulator) -> None:
@@ -106,8 +98,8 @@ def test_frozen_inputs_stay_exactly_frozen(mm: MobileManipulator) -> None:
     for i in range(200):
         kin = mm.kinematics(random_configuration(rng, mm, i))
         s = random_activations(rng)
-        eta = ctrl.solve(kin, rng.normal(size=3), rng.normal(size=3), s,
-                         rng.normal(size=N_INPUTS) if i % 2 else None)
+        eta = kernel_solve(ctrl, kin, rng.normal(size=3), rng.normal(size=3), s,
+                           rng.normal(size=N_INPUTS) if i % 2 else None)
         assert np.all(eta[s == 0.0] == 0.0)
 
 
@@ -122,8 +114,8 @@ def test_secondary_task_does_not_disturb_the_primary(mm: MobileManipulator) -> N
         kin = mm.kinematics(q)
         e_p = rng.normal(size=3) * 0.2
         s = activations(float(rng.uniform(0.2, 0.8)))  # both sections on: full rank
-        primary_only = ctrl.solve(kin, e_p, np.zeros(3), s)
-        full = ctrl.solve(kin, e_p, rng.normal(size=3), s, rng.normal(size=N_INPUTS))
+        primary_only = kernel_solve(ctrl, kin, e_p, np.zeros(3), s)
+        full = kernel_solve(ctrl, kin, e_p, rng.normal(size=3), s, rng.normal(size=N_INPUTS))
         np.testing.assert_allclose(kin.J_p @ full, 2.0 * e_p, atol=1e-8)
         np.testing.assert_allclose(kin.J_p @ (full - primary_only), 0.0, atol=1e-8)
 
@@ -155,6 +147,10 @@ def test_control_step_errors_are_eqs_18_to_20(mm: MobileManipulator) -> None:
         assert out[kernel.OUT_E_R] == pytest.approx(e_r, abs=1e-15)
         np.testing.assert_array_equal(out[kernel.OUT_E_P:kernel.OUT_E_P + 3],
                                       target - kin.p_world_ee)
+        # the same helpers as the numpy side: the same bits
+        assert same_bits(out[kernel.OUT_Q_EE:kernel.OUT_Q_EE + 4], q_ee)
+        assert same_bits(out[kernel.OUT_E_R:kernel.OUT_E_R + 1], [e_r])
+        assert same_bits(out[kernel.OUT_E_V:kernel.OUT_E_V + 3], e_v)
 
 
 def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) -> None:
@@ -197,8 +193,8 @@ def test_control_step_velocity_scale_is_velocity_limits_scale(mm: MobileManipula
         kin = mm.kinematics(q)
         target = kin.p_world_ee + rng.normal(size=3) * rng.choice([0.01, 1.0])
         quat = np.array([0.0, 1.0, 0.0, 0.0])
-        out = ctrl.compute(kin, target, quat, 0.5, q=q)
-        raw = free.compute(kin, target, quat, 0.5, q=q).eta
+        out = ctrl.compute(q, target, quat, 0.5, kin=kin)
+        raw = free.compute(q, target, quat, 0.5, kin=kin).eta
         assert out.velocity_scale == limits.scale(raw)
         np.testing.assert_array_equal(out.eta, raw * out.velocity_scale
                                       if out.velocity_scale < 1.0 else raw)
@@ -207,9 +203,7 @@ def test_control_step_velocity_scale_is_velocity_limits_scale(mm: MobileManipula
     assert 30 < scaled < 270
 
 
-def test_control_step_leaves_what_it_does_not_cover_to_the_reference(
-    mm: MobileManipulator,
-) -> None:
+def test_control_step_reports_what_it_does_not_cover(mm: MobileManipulator) -> None:
     """Damping 0, NaN, wrong lengths: STATUS_FALLBACK, never a read out of bounds."""
     ctrl = WeightedController(model=mm)
     q = home_configuration()
@@ -236,90 +230,11 @@ def test_control_step_leaves_what_it_does_not_cover_to_the_reference(
     assert status(quat=quat[:3]) == kernel.STATUS_FALLBACK
     assert status(q=q[:8]) == kernel.STATUS_FALLBACK
     assert status(cfg=cfg[:10]) == kernel.STATUS_FALLBACK
-    undamped = WeightedController(settings=SETTINGS["undamped null"], model=mm)
+    undamped = WeightedController(settings=ControllerSettings(damping_null=0.0), model=mm)
     assert status(cfg=packed(undamped, 0.5)) == kernel.STATUS_FALLBACK
     with pytest.raises(TypeError):
         ks.control_step(kin.J_p.astype(np.float32), kin.J_o, kin.R_world_ee, kin.p_world_ee,
                         target, quat, q, cfg)
-    # compute() takes the reference for what the kernel leaves, with its very result
-    reference = WeightedController(model=mm, use_kernel=False)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        a = ctrl.compute(kin, nan_target, quat, 0.5)
-        b = reference.compute(kin, nan_target, quat, 0.5)
-    assert a.eta.tobytes() == b.eta.tobytes()
-    # a hand-made EEKinematics with another dtype, lists and integer arrays: still right
-    hand_made = EEKinematics(kin.p_world_ee.astype(np.float32), kin.R_world_ee, kin.J_p, kin.J_o)
-    a = ctrl.compute(hand_made, target, quat, 0.5)
-    b = reference.compute(hand_made, target, quat, 0.5)
-    np.testing.assert_allclose(a.eta, b.eta, rtol=0, atol=ATOL)
-    for tgt in ([1, 2, 3], np.array([1, 2, 3])):
-        a = ctrl.compute(kin, tgt, quat, 0.5)  # type: ignore[arg-type]
-        b = reference.compute(kin, tgt, quat, 0.5)  # type: ignore[arg-type]
-        np.testing.assert_allclose(a.eta, b.eta, rtol=0, atol=ATOL)
-    with pytest.raises(ValueError):  # as numpy's broadcasting in the reference
-        ctrl.compute(kin, target[:2], quat, 0.5)
-
-
-def test_compute_with_every_option_matches_the_reference(mm: MobileManipulator) -> None:
-    """Joint-limit fading, singularity damping, velocity limits, z*: kernel vs numpy."""
-    settings = ControllerSettings(
-        joint_limits=JointLimits.from_model(mm), singularity=SingularityDamping(),
-        velocity_limits=VelocityLimits(v_x=0.2, omega=0.2, arm=(0.3,) * 8),
-        tertiary=TertiaryObjective(k_centre=0.5, k_manip=0.2),
-    )
-    rng = np.random.default_rng(10)
-    lo, hi = mm.arm_lower, mm.arm_upper
-    for tertiary in (True, False):
-        s = settings if tertiary else replace(settings, tertiary=TertiaryObjective())
-        fast = WeightedController(settings=s, model=mm)
-        ref = WeightedController(settings=s, model=mm, use_kernel=False)
-        for _ in range(150):
-            q = home_configuration()
-            q[3:] = np.where(rng.random(8) < 0.5, lo + rng.uniform(0, 0.25, 8),
-                             hi - rng.uniform(0, 0.25, 8))
-            kin = mm.kinematics(q)
-            target = kin.p_world_ee + rng.normal(size=3)
-            quat = rng.normal(size=4)
-            quat /= np.linalg.norm(quat)
-            eps = float(rng.uniform())
-            a = fast.compute(kin, target, quat, eps, q=q)
-            b = ref.compute(kin, target, quat, eps, q=q)
-            for name in a._fields:
-                x, y = getattr(a, name), getattr(b, name)
-                if x is None:
-                    assert y is None
-                    continue
-                np.testing.assert_allclose(x, y, rtol=0, atol=ATOL, err_msg=name)
-
-
-def short(scenario: Scenario, seconds: float) -> Scenario:
-    """The first ``seconds`` of a scenario, plus each later segment's first ``seconds``."""
-    segments = tuple(replace(seg, t_start=i * seconds) for i, seg in enumerate(scenario.segments))
-    return replace(scenario, segments=segments, duration=seconds * len(segments))
-
-
-@pytest.mark.parametrize("name", ["paper", "auto-reach", "limits"])
-def test_scenarios_run_as_with_the_reference_controller(name: str) -> None:
-    """The whole closed loop (fading, velocity limits, eps policy), kernel vs numpy.
-
-    The loop amplifies rounding (one ulp of eta per step moves the limits scenario's
-    dq by ~1e-11 at a joint-limit fade-in), so whole runs agree to 1e-9, not 1e-12.
-    """
-    scenario = short(SCENARIOS[name](), 0.4)
-    fast = run_scenario(scenario, dt=0.001, sim=Simulation())
-    sim = Simulation()
-    sim.controller = WeightedController(sim.controller.gains, sim.controller.settings,
-                                        sim.model, use_kernel=False)
-    ref = run_scenario(scenario, dt=0.001, sim=sim)
-    assert len(fast) == len(ref)
-    for a, b in zip(fast, ref, strict=True):
-        for f in dataclasses.fields(StepState):
-            x, y = getattr(a, f.name), getattr(b, f.name)
-            if isinstance(x, str):
-                assert x == y
-            else:
-                np.testing.assert_allclose(x, y, rtol=0, atol=1e-9, err_msg=f"{f.name} {a.t}")
 
 
 def test_packed_config_is_cached_and_follows_changes(mm: MobileManipulator) -> None:
@@ -334,7 +249,7 @@ def test_packed_config_is_cached_and_follows_changes(mm: MobileManipulator) -> N
 
 
 def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulator) -> None:
-    """The simulation's clip + integration kernel against JointLimits and integrate."""
+    """The simulation's clip + integration kernel against numpy's clip and integrate."""
     sim = Simulation(model=mm)
     limits = sim.joint_limits
     lo, hi = limits.lower_array, limits.upper_array
@@ -354,12 +269,97 @@ def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulat
         dt = float(rng.choice([1e-3, 0.01, 0.1]))
         v_y = float(rng.normal())
         expected_eta = eta
-        if not limits.step_within(q[3:], eta[2:], dt):
+        q_next = q[3:] + eta[2:] * dt
+        within = not (np.any(q_next > hi) or np.any(q_next < lo))  # numpy's forms
+        assert limits.step_within(q[3:], eta[2:], dt) == within
+        if not within:
             clipped += 1
-            expected_eta = np.concatenate([eta[:2], limits.clip_velocity(q[3:], eta[2:], dt)])
+            dq = np.clip(eta[2:], np.minimum(0.0, (lo - q[3:]) / dt),
+                         np.maximum(0.0, (hi - q[3:]) / dt))
+            assert dq.tobytes() == limits.clip_velocity(q[3:], eta[2:], dt).tobytes()
+            expected_eta = np.concatenate([eta[:2], dq])
         got = advance(q, eta, v_y, dt, packed_limits)
         assert got[:11].tobytes() == mm.integrate(q, expected_eta, v_y, dt).tobytes()
         assert got[11:22].tobytes() == q.tobytes()
         assert got[22:].tobytes() == expected_eta[2:].tobytes()
     assert clipped > 1000
     assert np.all(np.isnan(advance(q[:5], eta, 0.0, 0.001, packed_limits)))
+
+
+
+# ------------------------------------------------------------- the compiled helpers
+
+
+def random_rotations(rng: np.random.Generator) -> list[np.ndarray]:
+    rotations = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                 np.diag([-1.0, -1.0, 1.0])]
+    for _ in range(4000):
+        axis = rng.normal(size=3)
+        angle = float(rng.choice([rng.uniform(0, np.pi), rng.uniform(2.5, np.pi), np.pi]))
+        R = pin.exp3(axis / np.linalg.norm(axis) * angle)
+        if rng.random() < 0.2:
+            R = R + rng.normal(scale=1e-9, size=(3, 3))  # not quite orthonormal
+        rotations.append(R)
+    return rotations
+
+
+def test_compiled_quaternion_is_the_python_one_bit_for_bit() -> None:
+    """Every branch (trace > 0, each largest diagonal entry), compiled and not."""
+    for R in random_rotations(np.random.default_rng(4)):
+        entries = R.ravel().tolist()
+        assert same_bits(kernel._quat_from_entries(*entries), quat_from_entries(*entries)), R
+        assert same_bits(quat_from_matrix(R), quat_from_entries(*entries)), R
+
+
+def test_compiled_orientation_error_is_the_python_one_bit_for_bit() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(4000):
+        q1, q2 = rng.normal(size=4), rng.normal(size=4)
+        q1, q2 = q1 / np.linalg.norm(q1), q2 / np.linalg.norm(q2)
+        if rng.random() < 0.1:
+            q2 = -q1  # e_r = -1 exactly: the flip
+        parts = (*q1.tolist(), *q2.tolist())
+        expected = orientation_error_parts(*parts)
+        assert same_bits(kernel._orientation_error(*parts), expected)
+        e_r, e_v = orientation_error(q1, q2)
+        assert same_bits(np.r_[e_r, e_v], expected)
+
+
+def test_compiled_limit_helpers_are_the_python_ones_bit_for_bit() -> None:
+    rng = np.random.default_rng(7)
+    specials = [0.0, -0.0, math.nan, math.inf, -math.inf, 1e-300]
+    for _ in range(5000):
+        lo, hi = sorted(rng.uniform(-3, 3, 2))
+        qi = float(rng.choice([lo, hi, rng.uniform(lo - 0.1, hi + 0.1)]))
+        dq = float(rng.choice([rng.normal() * 100.0, *specials]))
+        dt = float(rng.choice([1e-3, 0.01, 0.1]))
+        args = (qi, dq, dt, lo, hi)
+        assert same_bits(advance_kernel._clip_joint_velocity(*args), clip_joint_velocity(*args))
+        assert advance_kernel._joint_step_within(*args) == joint_step_within(*args)
+        assert same_bits(kernel._joint_clearance(qi, dq, lo, hi),
+                         joint_clearance(qi, dq, lo, hi))
+    limits = VelocityLimits().as_array()
+    for _ in range(500):
+        eta = rng.normal(size=N_INPUTS) * rng.choice([0.1, 1.0, 10.0])
+        if rng.random() < 0.05:
+            eta[rng.integers(N_INPUTS)] = math.nan
+        assert same_bits(kernel._velocity_scale(eta, limits),
+                         velocity_scale(eta.tolist(), limits.tolist()))
+
+
+def test_compiled_certificate_and_model_helpers_are_the_python_ones() -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(2000):
+        J_a = rng.normal(size=(3, 8)) * rng.choice([0.01, 0.1, 1.0])
+        (m00, m01, m02), (_, m11, m12), (_, _, m22) = (J_a @ J_a.T).tolist()
+        c = float(rng.choice([1e-4, 1e-2, 1.0]))
+        assert kernel._certified_regular(m00, m01, m02, m11, m12, m22, c) == (
+            certified_regular(m00, m01, m02, m11, m12, m22, c))
+        pose = rng.normal(size=8) * rng.choice([0.1, 10.0])
+        step = advance_kernel._platform_step
+        assert same_bits(step(*pose.tolist()), platform_step(*pose.tolist()))
+        J_q = rng.normal(size=(6, 11))
+        phi, a = float(rng.normal()), float(rng.uniform(0, 1))
+        assert same_bits(kernel._map_inputs(J_q, phi, a), map_inputs(J_q, phi, a))
+    with pytest.raises(ValueError):
+        map_inputs(np.zeros((6, 10)), 0.0, 0.0)

@@ -16,7 +16,7 @@ from mmteleop.control.controller import (
     WeightedController,
 )
 from mmteleop.control.limits import JointLimits, VelocityLimits, smoothstep
-from mmteleop.model import MobileManipulator
+from mmteleop.model import N_INPUTS, MobileManipulator
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.robot.urdf import ARM_POSITION_LIMITS, ARM_POSITION_LIMITS_DEG
 from mmteleop.sim.scenario import (
@@ -166,9 +166,9 @@ def test_velocity_scaling_keeps_the_direction(mm: MobileManipulator) -> None:
     kin = mm.kinematics(home_configuration())
     quat = quat_from_matrix(kin.R_world_ee)
     target = kin.p_world_ee + np.array([2.0, -1.0, 0.3])
-    free = WeightedController().compute(kin, target, quat, 0.5)
+    free = WeightedController().compute(None, target, quat, 0.5, kin=kin)
     limited = WeightedController(settings=ControllerSettings(velocity_limits=VEL)).compute(
-        kin, target, quat, 0.5)
+        None, target, quat, 0.5, kin=kin)
     assert 0.0 < limited.velocity_scale < 1.0
     np.testing.assert_allclose(limited.eta, limited.velocity_scale * free.eta, rtol=1e-15)
     assert np.max(np.abs(limited.eta) / VEL.as_array()) == pytest.approx(1.0)
@@ -291,7 +291,7 @@ def test_eta_is_finite_and_within_the_velocity_limits(
                                     tertiary=objective, singularity=SingularityDamping()),
         model=mm)
     quat_a = np.array(quat) / np.linalg.norm(quat)
-    out = ctrl.compute(kin, np.array(target), quat_a, eps, q=q)
+    out = ctrl.compute(q, np.array(target), quat_a, eps, kin=kin)
     assert np.all(np.isfinite(out.eta))
     assert np.all(np.abs(out.eta) <= VEL.as_array() * (1 + 1e-12))
     assert 0.0 < out.velocity_scale <= 1.0
@@ -366,3 +366,39 @@ def test_state_carries_velocity_scale_and_eps_source() -> None:
     assert set(data) == set(schema["properties"])
     with pytest.raises(ValueError):
         StepState.from_json_dict({**data, "eps_source": 3})
+
+
+def test_joint_limit_checks_match_their_numpy_forms() -> None:
+    limits = JointLimits()
+    rng = np.random.default_rng(3)
+    lo, hi = limits.lower_array, limits.upper_array
+    for _ in range(3000):
+        q = rng.uniform(lo - 0.1, hi + 0.1)
+        if rng.random() < 0.5:
+            q = np.where(rng.random(8) < 0.5, lo + rng.uniform(-0.01, 0.3, 8), q)
+        dq = rng.normal(size=8) * rng.choice([0.0, 1.0, 100.0])
+        if rng.random() < 0.05:
+            dq[rng.integers(8)] = np.nan
+        if limits.clear_of_margins(q, dq):  # then the reference's first pass breaks
+            assert np.all(limits.factors(q, dq) == 1.0)
+        d = np.where(dq > 0.0, hi - q, q - lo)
+        assert limits.clear_of_margins(q, dq) == (float(d.min()) >= limits.margin)
+        dt = float(rng.choice([1e-3, 0.01, 0.1]))
+        q_next = q + dq * dt
+        assert limits.step_within(q, dq, dt) == (
+            not (np.any(q_next > hi) or np.any(q_next < lo))
+        )
+        if rng.random() < 0.5:  # the clip against numpy's form, bit for bit
+            clipped = np.clip(dq, np.minimum(0.0, (lo - q) / dt), np.maximum(0.0, (hi - q) / dt))
+            assert clipped.tobytes() == limits.clip_velocity(q, dq, dt).tobytes()
+
+
+def test_velocity_limits_scale_unchanged() -> None:
+    limits = VelocityLimits()
+    rng = np.random.default_rng(9)
+    for _ in range(500):
+        eta = rng.normal(size=N_INPUTS) * rng.choice([0.1, 1.0, 10.0])
+        ratio = np.abs(eta) / limits.as_array()
+        worst = float(np.max(ratio))
+        assert limits.scale(eta) == (1.0 if worst <= 1.0 else 1.0 / worst)
+    assert limits.scale(np.full(N_INPUTS, np.nan)) == 0.0

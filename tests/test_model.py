@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from mmteleop.model import MobileManipulator, platform_matrix_A, platform_matrix_S
+from mmteleop.model import (
+    N_INPUTS,
+    EEKinematics,
+    MobileManipulator,
+    platform_matrix_A,
+    platform_matrix_S,
+)
 from mmteleop.robot.params import default_params
+from mmteleop.sim.simulation import home_configuration
 
 
 def _dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
@@ -145,3 +153,60 @@ def test_bad_urdf_is_rejected(tmp_path) -> None:
     bad.write_text('<robot name="x"><link name="a"/></robot>')
     with pytest.raises(ValueError, match="expected joints"):
         MobileManipulator(bad)
+
+
+def same_bits(a: object, b: object) -> bool:
+    """The same float64 values, bit for bit (shape, signs of zeros and NaNs included)."""
+    x = np.asarray(a, dtype=float)
+    y = np.asarray(b, dtype=float)
+    return x.shape == y.shape and x.tobytes() == y.tobytes()
+
+
+def kinematics_reference(model: MobileManipulator, q: np.ndarray) -> EEKinematics:
+    """``MobileManipulator.kinematics`` before the fast path (numpy column arithmetic)."""
+    pm, pd, fid = model.model, model.data, model.ee_frame_id
+    pin.computeJointJacobians(pm, pd, q)
+    pin.updateFramePlacement(pm, pd, fid)
+    J = pin.getFrameJacobian(pm, pd, fid, pin.LOCAL_WORLD_ALIGNED)
+    c, s, a = np.cos(q[2]), np.sin(q[2]), model.a
+    J_eta = np.empty((6, N_INPUTS))
+    J_eta[:, 0] = c * J[:, 0] + s * J[:, 1]
+    J_eta[:, 1] = -a * s * J[:, 0] + a * c * J[:, 1] + J[:, 2]
+    J_eta[:, 2:] = J[:, 3:]
+    oMf = pd.oMf[fid]
+    return EEKinematics(np.array(oMf.translation), np.array(oMf.rotation), J_eta[:3], J_eta[3:])
+
+
+def integrate_reference(model: MobileManipulator, q: np.ndarray, eta: np.ndarray, v_y: float,
+                        dt: float) -> np.ndarray:
+    """``MobileManipulator.integrate`` before the fast path (numpy scalars)."""
+    v_x, omega = eta[0], eta[1]
+    phi_mid = q[2] + 0.5 * omega * dt
+    c, s = np.cos(phi_mid), np.sin(phi_mid)
+    out = q.copy()
+    out[0] += (c * v_x - model.a * s * omega - s * v_y) * dt
+    out[1] += (s * v_x + model.a * c * omega + c * v_y) * dt
+    out[2] += omega * dt
+    out[3:] += eta[2:] * dt
+    return out
+
+
+def test_kinematics_and_integrate_match_their_references(mm: MobileManipulator) -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(1000):
+        q = np.concatenate([rng.uniform(-20, 20, 3), rng.uniform(-3, 3, 8)])
+        fast, ref = mm.kinematics(q), kinematics_reference(mm, q)
+        for f in dataclasses.fields(EEKinematics):
+            assert same_bits(getattr(fast, f.name), getattr(ref, f.name))
+        eta = rng.normal(size=N_INPUTS)
+        v_y, dt = float(rng.normal()), float(rng.choice([1e-3, 0.02, rng.uniform()]))
+        assert same_bits(mm.integrate(q, eta, v_y, dt), integrate_reference(mm, q, eta, v_y, dt))
+
+
+def test_kinematics_never_aliases_an_earlier_result(mm: MobileManipulator) -> None:
+    q = home_configuration()
+    first = mm.kinematics(q)
+    kept = {f.name: getattr(first, f.name).copy() for f in dataclasses.fields(EEKinematics)}
+    mm.kinematics(q + 0.3)
+    for name, value in kept.items():
+        assert same_bits(getattr(first, name), value)

@@ -100,3 +100,46 @@ def test_quat_multiply_floats_is_the_hamilton_product() -> None:
         np.testing.assert_allclose(matrix_from_quat(ab),
                                    matrix_from_quat(a) @ matrix_from_quat(b), atol=1e-12)
         np.testing.assert_allclose(ab, quat_multiply(a, b), atol=1e-15)
+
+
+def random_rotations(rng: np.random.Generator) -> list[np.ndarray]:
+    rotations = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                 np.diag([-1.0, -1.0, 1.0])]
+    for _ in range(4000):
+        axis = rng.normal(size=3)
+        angle = float(rng.choice([rng.uniform(0, np.pi), rng.uniform(2.5, np.pi), np.pi]))
+        R = pin.exp3(axis / np.linalg.norm(axis) * angle)
+        if rng.random() < 0.2:
+            R = R + rng.normal(scale=1e-9, size=(3, 3))  # not quite orthonormal
+        rotations.append(R)
+    return rotations
+
+
+def test_quaternion_is_pinocchios_on_every_branch() -> None:
+    """Every branch (trace > 0, each largest diagonal entry): Eigen's to rounding."""
+    for R in random_rotations(np.random.default_rng(4)):
+        quat = quat_from_matrix(R)
+        x, y, z, w = pin.Quaternion(R).coeffs()
+        eigen = np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])
+        np.testing.assert_allclose(quat, eigen if eigen[0] >= 0 else -eigen, atol=5e-16)
+
+
+def test_orientation_error_is_the_numpy_formula() -> None:
+    """``e_v`` bit for bit as numpy computes it, ``e_r`` to the rounding of a 3-term dot."""
+    rng = np.random.default_rng(5)
+    for _ in range(4000):
+        q1, q2 = rng.normal(size=4), rng.normal(size=4)
+        q1, q2 = q1 / np.linalg.norm(q1), q2 / np.linalg.norm(q2)
+        if rng.random() < 0.1:
+            q2 = -q1  # e_r = -1 exactly: the flip
+        e_r, e_v = orientation_error(q1, q2)
+        r, v, rd, vd = q1[0], q1[1:], q2[0], q2[1:]
+        e_r_np, e_v_np = r * rd + v @ vd, r * vd - rd * v - np.cross(v, vd)
+        flipped = bool(e_r_np < 0.0)
+        if flipped:
+            e_r_np, e_v_np = -e_r_np, -e_v_np
+        assert abs(e_r - e_r_np) <= 4e-16
+        if flipped == bool(r * rd + (v[0] * vd[0] + v[1] * vd[1] + v[2] * vd[2]) < 0.0):
+            assert e_v.tobytes() == e_v_np.tobytes()
+        else:  # e_r is ~0: the two sums round to opposite signs
+            assert abs(e_r) <= 4e-16

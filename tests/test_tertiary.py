@@ -74,17 +74,17 @@ def test_default_controller_is_eq17(mm: MobileManipulator) -> None:
         for _ in range(15):
             q, kin, target, quat = random_case(rng, mm)
             expected = eq17_reference(kin, target, quat, eps)
-            out = plain.compute(kin, target, quat, eps)
+            out = plain.compute(None, target, quat, eps, kin=kin)
             np.testing.assert_allclose(out.eta, expected, rtol=0, atol=EQ17_ATOL)
             assert out.velocity_scale == 1.0 and out.z_star is None
-            np.testing.assert_allclose(plain.compute(kin, target, quat, eps, q=q).eta,
+            np.testing.assert_allclose(plain.compute(q, target, quat, eps, kin=kin).eta,
                                        expected, rtol=0, atol=EQ17_ATOL)
             # far from every limit and singularity the simulation's default controller
             # (joint limits and singularity damping on) is eq. 17 too
             assert JointLimits().factors(q[3:], expected[2:]).min() == 1.0
             assert SingularityDamping().damping(kin.J_p, 1e-3) == 1e-3
             np.testing.assert_allclose(
-                with_limits.compute(kin, target, quat, eps, q=q).eta, expected,
+                with_limits.compute(q, target, quat, eps, kin=kin).eta, expected,
                 rtol=0, atol=EQ17_ATOL,
             )
 
@@ -92,7 +92,8 @@ def test_default_controller_is_eq17(mm: MobileManipulator) -> None:
 def tertiary_part(ctrl: WeightedController, kin: EEKinematics, target: np.ndarray,
                   quat: np.ndarray, eps: float, q: np.ndarray) -> np.ndarray:
     base = WeightedController(ctrl.gains, replace(ctrl.settings, tertiary=TertiaryObjective()))
-    return ctrl.compute(kin, target, quat, eps, q=q).eta - base.compute(kin, target, quat, eps).eta
+    return (ctrl.compute(q, target, quat, eps, kin=kin).eta
+            - base.compute(None, target, quat, eps, kin=kin).eta)
 
 
 @pytest.mark.parametrize("objective", [
@@ -122,10 +123,10 @@ def test_tertiary_keeps_a_frozen_section_frozen(mm: MobileManipulator) -> None:
         tertiary=TertiaryObjective(k_centre=1.0, k_manip=10.0)), model=mm)
     for _ in range(10):
         q, kin, target, quat = random_case(rng, mm)
-        out0 = ctrl.compute(kin, target, quat, 0.0, q=q)
+        out0 = ctrl.compute(q, target, quat, 0.0, kin=kin)
         assert np.all(out0.eta[2:] == 0.0)
         assert out0.z_star is not None and np.all(out0.z_star[:2] == 0.0)
-        out1 = ctrl.compute(kin, target, quat, 1.0, q=q)
+        out1 = ctrl.compute(q, target, quat, 1.0, kin=kin)
         assert np.all(out1.eta[:2] == 0.0)
 
 
@@ -135,9 +136,9 @@ def test_tertiary_needs_the_configuration(mm: MobileManipulator) -> None:
     ctrl = WeightedController(settings=ControllerSettings(
         tertiary=TertiaryObjective(k_manip=1.0)))
     with pytest.raises(ValueError, match="configuration"):
-        ctrl.compute(kin, kin.p_world_ee, quat, 0.5)
+        ctrl.compute(None, kin.p_world_ee, quat, 0.5, kin=kin)
     with pytest.raises(ValueError, match="model"):
-        ctrl.compute(kin, kin.p_world_ee, quat, 0.5, q=home_configuration())
+        ctrl.compute(home_configuration(), kin.p_world_ee, quat, 0.5, kin=kin)
     with pytest.raises(ValueError):
         TertiaryObjective(k_centre=-1.0)
 

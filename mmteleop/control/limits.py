@@ -21,20 +21,33 @@ the manipulability measure used near singularities.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmteleop.model import ARM_INPUTS, N_INPUTS
+from mmteleop.robot.joints import ARM_INPUTS, N_ARM, N_INPUTS
 from mmteleop.robot.urdf import ARM_POSITION_LIMITS, ARM_VELOCITY_LIMIT
 
 if TYPE_CHECKING:
     from mmteleop.model import MobileManipulator
 
-N_ARM = 8
-"""Number of arm joints ``q_1 .. q_8``."""
+__all__ = [
+    "DEFAULT_LIMIT_MARGIN",
+    "N_ARM",
+    "JointLimits",
+    "VelocityLimits",
+    "clip_joint_velocity",
+    "joint_clearance",
+    "joint_step_within",
+    "manipulability",
+    "manipulability_gradient",
+    "smoothstep",
+    "velocity_scale",
+]
+
 DEFAULT_LIMIT_MARGIN = 0.2
 """Width of the zone inside each joint limit where the joint is slowed down [rad]."""
 
@@ -43,6 +56,66 @@ def smoothstep(x: np.ndarray | float) -> np.ndarray:
     """``3 x^2 - 2 x^3`` with ``x`` clipped to [0, 1]: 0 -> 0, 1 -> 1, zero slope at both."""
     x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
     return np.asarray(x * x * (3.0 - 2.0 * x))
+
+
+# ------------------------------------------- scalar helpers (the kernel compiles these)
+
+
+def joint_clearance(q_i: float, dq_i: float, lower_i: float, upper_i: float) -> float:
+    """Distance [rad] of joint ``i`` at ``q_i`` to the limit it heads for with ``dq_i``.
+
+    ``upper_i - q_i`` if ``dq_i > 0``, else ``q_i - lower_i`` (a NaN stays NaN).
+    """
+    return upper_i - q_i if dq_i > 0.0 else q_i - lower_i
+
+
+def joint_step_within(q_i: float, dq_i: float, dt: float, lower_i: float, upper_i: float) -> bool:
+    """Whether ``q_i + dq_i dt`` ends within ``[lower_i, upper_i]`` (a NaN counts as within)."""
+    q_next = q_i + dq_i * dt
+    return not (q_next > upper_i or q_next < lower_i)
+
+
+def clip_joint_velocity(
+    q_i: float, dq_i: float, dt: float, lower_i: float, upper_i: float
+) -> float:
+    """``dq_i`` clipped to ``[min(0, (lower_i - q_i) / dt), max(0, (upper_i - q_i) / dt)]``.
+
+    Bit for bit ``np.clip(dq, np.minimum(0, lo), np.maximum(0, hi))``: NaN propagates
+    through the bounds as in numpy, a tie keeps ``0.0`` in the bounds and the bound
+    in the clip.
+    """
+    hi = (upper_i - q_i) / dt
+    hi = 0.0 if 0.0 >= hi else hi  # np.maximum(0.0, hi), NaN kept
+    lo = (lower_i - q_i) / dt
+    lo = 0.0 if 0.0 <= lo else lo  # np.minimum(0.0, lo), NaN kept
+    v = dq_i
+    if not math.isnan(v):
+        v = v if v > lo else lo
+    if not math.isnan(v):
+        v = v if v < hi else hi
+    return v
+
+
+def velocity_scale(eta: Sequence[float], limits: Sequence[float]) -> float:
+    """Largest ``c`` in (0, 1] with ``|c eta_k| <= limits_k`` for every input ``k``.
+
+    ``c = min(1, min_k limits_k / |eta_k|)``; 0 if some ``eta_k`` is not finite (stop
+    rather than send garbage). Works on lists (the numpy side) and float64 arrays (the
+    kernel) alike.
+
+    Args:
+        eta: The inputs, 10 values.
+        limits: Their velocity limits, 10 values > 0.
+    """
+    worst = 0.0
+    for k in range(len(eta)):
+        if not math.isfinite(eta[k]):
+            return 0.0
+        worst = max(worst, abs(eta[k]) / limits[k])
+    return 1.0 if worst <= 1.0 else 1.0 / worst
+
+
+# ------------------------------------------------------------------------- values
 
 
 def _check_tuple(name: str, values: tuple[float, ...], n: int) -> None:
@@ -138,8 +211,7 @@ class JointLimits:
         """
         margin = self.margin
         for qi, dqi, lo, hi in zip(q_arm.tolist(), dq_arm.tolist(), self.lower, self.upper):
-            d = hi - qi if dqi > 0.0 else qi - lo
-            if not d >= margin:  # also False for NaN, as float(d.min()) >= margin is
+            if not joint_clearance(qi, dqi, lo, hi) >= margin:  # also False for NaN
                 return False
         return True
 
@@ -149,11 +221,10 @@ class JointLimits:
         ``not (any(q_next > upper) or any(q_next < lower))`` in plain floats, with
         ``q_next`` rounded as numpy rounds it (a NaN counts as within, as there).
         """
-        for qi, dqi, lo, hi in zip(q_arm.tolist(), dq_arm.tolist(), self.lower, self.upper):
-            q_next = qi + dqi * dt
-            if q_next > hi or q_next < lo:
-                return False
-        return True
+        return all(
+            joint_step_within(qi, dqi, dt, lo, hi)
+            for qi, dqi, lo, hi in zip(q_arm.tolist(), dq_arm.tolist(), self.lower, self.upper)
+        )
 
     def clip_velocity(self, q_arm: np.ndarray, dq_arm: np.ndarray, dt: float) -> np.ndarray:
         """``dq_arm`` clipped so that ``q_arm + dq_arm dt`` stays within the limits.
@@ -167,12 +238,14 @@ class JointLimits:
             dt: Step length [s], > 0.
 
         Returns:
-            The clipped velocities, shape (8,) (the input itself if nothing is clipped).
+            The clipped velocities, shape (8,), fresh (:func:`clip_joint_velocity`).
         """
-        q_arm = np.asarray(q_arm, dtype=float)
-        hi = np.maximum(0.0, (self.upper_array - q_arm) / dt)
-        lo = np.minimum(0.0, (self.lower_array - q_arm) / dt)
-        return np.clip(dq_arm, lo, hi)
+        q_list = np.asarray(q_arm, dtype=float).tolist()
+        dq_list = np.asarray(dq_arm, dtype=float).tolist()
+        return np.array([
+            clip_joint_velocity(qi, dqi, dt, lo, hi)
+            for qi, dqi, lo, hi in zip(q_list, dq_list, self.lower, self.upper)
+        ])
 
     def violation(self, q_arm: np.ndarray) -> float:
         """How far the worst joint is beyond its limit [rad]; <= 0 when all are inside."""
@@ -209,24 +282,18 @@ class VelocityLimits:
         return out
 
     @cached_property
-    def _array(self) -> np.ndarray:
-        """:meth:`as_array`, built once (read-only)."""
-        out = self.as_array()
-        out.flags.writeable = False
-        return out
+    def _values(self) -> tuple[float, ...]:
+        """The limits in input order, as floats (built once)."""
+        return (self.v_x, self.omega, *self.arm)
 
     def scale(self, eta: np.ndarray) -> float:
         """Largest ``c`` in (0, 1] with ``|c eta_i| <= limit_i`` for every input.
 
-        ``c = min(1, min_i limit_i / |eta_i|)``; 1 if ``eta`` is within the limits.
-        A non-finite ``eta`` gives 0 (stop rather than send garbage).
+        :func:`velocity_scale`: ``c = min(1, min_i limit_i / |eta_i|)``; 1 if ``eta``
+        is within the limits. A non-finite ``eta`` gives 0 (stop rather than send
+        garbage).
         """
-        eta = np.asarray(eta, dtype=float)
-        if not np.all(np.isfinite(eta)):
-            return 0.0
-        ratio = np.abs(eta) / self._array
-        worst = float(np.max(ratio))
-        return 1.0 if worst <= 1.0 else 1.0 / worst
+        return velocity_scale(np.asarray(eta, dtype=float).tolist(), self._values)
 
 
 def manipulability(J_p: np.ndarray) -> float:
@@ -241,3 +308,31 @@ def manipulability(J_p: np.ndarray) -> float:
     """
     J_a = J_p[:, ARM_INPUTS] if J_p.shape[1] == N_INPUTS else J_p
     return math.sqrt(max(0.0, float(np.linalg.det(J_a @ J_a.T))))
+
+
+def manipulability_gradient(
+    model: MobileManipulator, q: np.ndarray, step: float = 1e-6
+) -> np.ndarray:
+    """Gradient of Yoshikawa's ``w = sqrt(det(J_a J_a^T))`` w.r.t. ``q_1 .. q_8``.
+
+    Central differences of :func:`manipulability` (16 evaluations of the Jacobian).
+    ``w`` does not depend on the platform pose.
+
+    Args:
+        model: The robot model.
+        q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
+        step: Difference step [rad].
+
+    Returns:
+        ``dw/dq_arm`` [m^3/rad], shape (8,).
+    """
+    grad = np.empty(N_ARM)
+    for i in range(N_ARM):
+        q_plus = np.array(q, dtype=float)
+        q_minus = q_plus.copy()
+        q_plus[3 + i] += step
+        q_minus[3 + i] -= step
+        w_plus = manipulability(model.kinematics(q_plus).J_p)
+        w_minus = manipulability(model.kinematics(q_minus).J_p)
+        grad[i] = (w_plus - w_minus) / (2.0 * step)
+    return grad

@@ -11,9 +11,9 @@ from functools import cached_property
 
 import numpy as np
 
-from mmteleop.control.controller import TertiaryObjective
 from mmteleop.control.limits import VelocityLimits
 from mmteleop.control.policies import EpsPolicy, ReachEps
+from mmteleop.control.settings import TertiaryObjective
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState

@@ -21,16 +21,14 @@ import numpy as np
 
 from mmteleop._version import __version__
 from mmteleop.control._kernel import kernels
-from mmteleop.control.controller import (
-    ControllerSettings,
-    Gains,
-    SingularityDamping,
-    WeightedController,
-)
+from mmteleop.control.controller import WeightedController
 from mmteleop.control.limits import JointLimits, VelocityLimits
 from mmteleop.control.policies import EpsPolicy, PolicyContext
-from mmteleop.model import N_Q, MobileManipulator
+from mmteleop.control.reference import ReferenceController
+from mmteleop.control.settings import ControllerSettings, Gains, SingularityDamping
+from mmteleop.model import MobileManipulator
 from mmteleop.quaternion import quat_from_matrix
+from mmteleop.robot.joints import N_Q
 from mmteleop.state import StepState
 from mmteleop.weighting import clamp_eps
 
@@ -135,9 +133,10 @@ class Simulation:
 
     Args:
         model: Kinematic model; defaults to the embedded robot.
-        controller: Controller; defaults to :class:`WeightedController` defaults plus
-            the model's joint limits and :class:`SingularityDamping`. Its ``model`` is
-            set to ``model`` if None.
+        controller: Controller (a :class:`WeightedController`, or its numpy reference
+            :class:`ReferenceController`); defaults to :class:`WeightedController`
+            defaults plus the model's joint limits and :class:`SingularityDamping`. Its
+            ``model`` is set to ``model`` if None; it evaluates the kinematics.
         q0: Initial configuration, shape (11,); defaults to :func:`home_configuration`.
         slip: Random lateral slip added to every command's ``v_y``; None for none.
         eps_policy: Automatic source of ``eps``; None (default) to use the commands'.
@@ -146,7 +145,7 @@ class Simulation:
     def __init__(
         self,
         model: MobileManipulator | None = None,
-        controller: WeightedController | None = None,
+        controller: ReferenceController | None = None,
         q0: np.ndarray | None = None,
         slip: SlipModel | None = None,
         eps_policy: EpsPolicy | None = None,
@@ -163,7 +162,7 @@ class Simulation:
             )
         if controller.model is None:
             controller.model = self.model
-        self.controller = controller
+        self.controller: ReferenceController = controller
         self.q0 = home_configuration() if q0 is None else np.array(q0, dtype=float)
         if self.q0.shape != (N_Q,) or not np.all(np.isfinite(self.q0)):
             raise ValueError(f"q0 must be {N_Q} finite numbers")
@@ -247,14 +246,12 @@ class Simulation:
             eps = clamp_eps(self.eps_policy.update(self.t, dt, context))
             eps_source = self.eps_policy.name
             self.eps = eps
-            out = self.controller.compute(kin, p_target, command.q_world_target, eps, q=self.q)
+            out = self.controller.compute(self.q, p_target, command.q_world_target, eps, kin=kin)
         else:  # the fast path: kinematics and controller in one kernel call
             eps = clamp_eps(command.eps)
             eps_source = command.eps_source
             self.eps = eps
-            out = self.controller.compute_at(
-                self.model, self.q, p_target, command.q_world_target, eps
-            )
+            out = self.controller.compute(self.q, p_target, command.q_world_target, eps)
         eta = out.eta
         v_y = float(command.v_y)
         if self.slip is not None:
