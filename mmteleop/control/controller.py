@@ -76,23 +76,23 @@ def _floats(x: object) -> np.ndarray:
     return np.asarray(x, dtype=float)
 
 
-def _vector(x: np.ndarray) -> bool:
-    """Whether ``x`` (from :func:`_floats`) is a vector the kernel takes."""
-    return x.ndim == 1
+def _is_float64(x: object, ndim: int) -> bool:
+    """Whether ``x`` is a native float64 array of rank ``ndim`` (any layout)."""
+    if type(x) is not np.ndarray or x.ndim != ndim:
+        return False
+    dtype = x.dtype
+    return dtype is _FLOAT64 or dtype == _FLOAT64  # numba's arrays have their own dtype object
 
 
 def _kernel_takes(kin: EEKinematics) -> bool:
-    """Whether the kernel takes ``kin``'s arrays: float64 (any layout) of the right rank.
+    """Whether the kernel takes ``kin``'s arrays: native float64 of the right rank.
 
     The one check of types before a kernel call (the kernel itself checks shapes and
     finiteness); what fails it goes the numpy way.
     """
-    p, R, J_p, J_o = kin.p_world_ee, kin.R_world_ee, kin.J_p, kin.J_o
     return (
-        type(p) is np.ndarray and p.dtype is _FLOAT64 and p.ndim == 1
-        and type(R) is np.ndarray and R.dtype is _FLOAT64 and R.ndim == 2
-        and type(J_p) is np.ndarray and J_p.dtype is _FLOAT64 and J_p.ndim == 2
-        and type(J_o) is np.ndarray and J_o.dtype is _FLOAT64 and J_o.ndim == 2
+        _is_float64(kin.p_world_ee, 1) and _is_float64(kin.R_world_ee, 2)
+        and _is_float64(kin.J_p, 2) and _is_float64(kin.J_o, 2)
     )
 
 
@@ -188,8 +188,11 @@ class WeightedController(ReferenceController):
             eps = clamp_eps(eps)
         q_floats = None if q is None else _floats(q)
         if not self.settings.tertiary.enabled:
-            out = self._kernel_step(q_floats, _floats(p_world_target),
-                                    _floats(quat_world_target), eps, kin)
+            p_floats, quat_floats = _floats(p_world_target), _floats(quat_world_target)
+            if kin is None:
+                out = self._kernel_step_q(q_floats, p_floats, quat_floats, eps)
+            else:
+                out = self._kernel_step_kin(kin, q_floats, p_floats, quat_floats, eps)
             if out is not None and out[_OUT_STATUS] == _STATUS_OK:
                 # positional: the fields' order
                 return ControlOutput(
@@ -200,27 +203,42 @@ class WeightedController(ReferenceController):
             kin = self._kinematics(q_floats)
         return self._compute_from(kin, p_world_target, quat_world_target, eps, q_floats)
 
-    def _kernel_step(
+    def _kernel_step_q(
         self,
         q: np.ndarray | None,
         p_world_target: np.ndarray,
         quat_world_target: np.ndarray,
         eps: float,
-        kin: EEKinematics | None,
     ) -> np.ndarray | None:
-        """The kernel's packed result (``OUT_*``), or None if it does not take the inputs."""
-        if not (_vector(p_world_target) and _vector(quat_world_target)):
+        """The kernel's packed result (``OUT_*``) from Pinocchio's outputs at ``q``.
+
+        None if the kernel does not take the inputs (no ``q`` or model, not vectors).
+        """
+        model = self.model
+        if (
+            q is None or model is None or q.ndim != 1 or p_world_target.ndim != 1
+            or quat_world_target.ndim != 1
+        ):
             return None
-        if kin is None:
-            model = self.model
-            if q is None or model is None or not _vector(q):
-                return None
-            T_world_ee, J_q = model.frame_jacobian(q)
-            return self._control_step_q(  # type: ignore[no-any-return]
-                J_q, T_world_ee, q, p_world_target, quat_world_target,
-                self.packed_config(eps, True, model.a),
-            )
-        if not _kernel_takes(kin) or (q is not None and not _vector(q)):
+        T_world_ee, J_q = model.frame_jacobian(q)
+        return self._control_step_q(  # type: ignore[no-any-return]
+            J_q, T_world_ee, q, p_world_target, quat_world_target,
+            self.packed_config(eps, True, model.a),
+        )
+
+    def _kernel_step_kin(
+        self,
+        kin: EEKinematics,
+        q: np.ndarray | None,
+        p_world_target: np.ndarray,
+        quat_world_target: np.ndarray,
+        eps: float,
+    ) -> np.ndarray | None:
+        """The kernel's packed result (``OUT_*``) from ``kin``; None if it does not take them."""
+        if not (
+            _kernel_takes(kin) and p_world_target.ndim == 1 and quat_world_target.ndim == 1
+            and (q is None or q.ndim == 1)
+        ):
             return None
         return self._control_step(  # type: ignore[no-any-return]
             kin.J_p, kin.J_o, kin.R_world_ee, kin.p_world_ee, p_world_target, quat_world_target,
@@ -244,7 +262,7 @@ class WeightedController(ReferenceController):
         """
         e_p, e_v, s = _floats(e_p), _floats(e_v), _floats(s)
         z = _ZEROS10 if z_star is None else _floats(z_star)
-        if _kernel_takes(kin) and _vector(e_p) and _vector(e_v) and _vector(s) and _vector(z):
+        if _kernel_takes(kin) and e_p.ndim == 1 and e_v.ndim == 1 and s.ndim == 1 and z.ndim == 1:
             settings = self.settings
             prm = np.array((
                 self.gains.kp, self.gains.ko, settings.damping_p, settings.damping_o,
