@@ -24,7 +24,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
@@ -32,8 +32,21 @@ from mmteleop.control.limits import manipulability, smoothstep
 from mmteleop.model import EEKinematics
 from mmteleop.weighting import clamp_eps
 
-if TYPE_CHECKING:
-    from mmteleop.sim.scenario import Scenario
+
+class _HasEps(Protocol):
+    @property
+    def eps(self) -> float: ...
+
+
+class EpsTimeline(Protocol):
+    """What :meth:`ScriptedEps.from_scenario` needs of a scenario: its segment at ``t``.
+
+    :class:`~mmteleop.sim.scenario.Scenario` is one; a Protocol, so that the policies
+    (control) do not import the scenarios (sim), which import them.
+    """
+
+    def segment_at(self, t: float) -> _HasEps: ...
+
 
 DEFAULT_MAX_RATE = 2.0
 """Default largest ``|d eps / dt|`` of every policy [1/s]: 0 -> 1 in half a second."""
@@ -147,7 +160,9 @@ class ScriptedEps(EpsPolicy):
         self.schedule = schedule
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, max_rate: float = DEFAULT_MAX_RATE) -> ScriptedEps:
+    def from_scenario(
+        cls, scenario: EpsTimeline, max_rate: float = DEFAULT_MAX_RATE
+    ) -> ScriptedEps:
         """Follow the ``eps`` of a scenario's segments."""
         return cls(lambda t: scenario.segment_at(t).eps, max_rate)
 
