@@ -1,11 +1,13 @@
-"""The names and sizes of mmteleop.robot.joints: consistent, and the URDF's."""
+"""robot.joints: the names and sizes are consistent, and the URDF's."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 
 from mmteleop.robot import joints, urdf
+from mmteleop.robot.params import default_params
 
 
 def test_sizes_and_slices_agree() -> None:
@@ -15,10 +17,11 @@ def test_sizes_and_slices_agree() -> None:
     assert inputs[joints.PLATFORM_INPUTS] + inputs[joints.ARM_INPUTS] == inputs
 
 
-def test_the_urdf_uses_the_same_names() -> None:
-    assert urdf.BASE_JOINTS == joints.BASE_JOINTS
-    assert urdf.ARM_JOINTS == joints.ARM_JOINTS
-    assert urdf.EE_FRAME == joints.EE_FRAME
+def test_the_generated_urdf_has_these_joints_in_this_order() -> None:
+    root = ET.fromstring(urdf.generate_urdf(default_params()))
+    movable = [j.get("name") for j in root.iter("joint") if j.get("type") != "fixed"]
+    assert tuple(movable) == joints.BASE_JOINTS + joints.ARM_JOINTS
+    assert joints.EE_FRAME in {link.get("name") for link in root.iter("link")}
 
 
 def test_math_modules_load_neither_pinocchio_nor_numba() -> None:

@@ -9,7 +9,7 @@ import pytest
 
 from mmteleop.exceptions import RecordingError
 from mmteleop.io.metadata import RunMetadata, decode_metadata, encode_metadata
-from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS
+from mmteleop.robot.joints import ARM_JOINTS, BASE_JOINTS
 from mmteleop.sim.simulation import Simulation
 from mmteleop.state import SCHEMA_VERSION
 from mmteleop.weighting import WeightParams

@@ -10,8 +10,9 @@ import pytest
 import yourdfpy
 
 from mmteleop.robot.dh import dh_table
+from mmteleop.robot.joints import ARM_JOINTS, BASE_JOINTS, EE_FRAME
 from mmteleop.robot.params import DEFAULT_URDF_PATH, default_params
-from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS, EE_FRAME, generate_urdf
+from mmteleop.robot.urdf import generate_urdf
 
 INVISIBLE_LINKS = {"world", "base_x_link", "base_y_link"}
 """Virtual links of the planar base joints: they carry no geometry."""

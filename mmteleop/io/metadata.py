@@ -18,7 +18,7 @@ import numpy as np
 
 from mmteleop._version import __version__
 from mmteleop.exceptions import RecordingError, one_line
-from mmteleop.robot.urdf import ARM_JOINTS, BASE_JOINTS
+from mmteleop.robot.joints import ARM_JOINTS, BASE_JOINTS
 from mmteleop.state import (
     SCHEMA_VERSION,
 )

@@ -26,14 +26,8 @@ from mmteleop.robot import visuals
 from mmteleop.robot._xml import fmt as _fmt
 from mmteleop.robot._xml import origin_xml
 from mmteleop.robot.dh import dh_table
+from mmteleop.robot.joints import EE_FRAME
 from mmteleop.robot.params import RobotParams
-
-BASE_JOINTS = ("base_x", "base_y", "base_yaw")
-"""Names of the platform's virtual joints ``x, y, phi`` (eq. 3)."""
-ARM_JOINTS = tuple(f"joint_{k}" for k in range(1, 9))
-"""Names of the arm's actuated joints ``q_1 .. q_8``."""
-EE_FRAME = "ee"
-"""Name of the operating-end frame (after Table 1 row 10)."""
 
 ARM_POSITION_LIMITS_DEG: tuple[tuple[float, float], ...] = (
     (-170.0, 170.0),  # q_1: yaw of the arm column about the platform's vertical
