@@ -25,7 +25,7 @@ import pytest
 from _served_child import ServedChild
 from _viser_ws import WsClient, connect, uuid, wait_until
 
-from mmteleop.bench import rss_bytes
+from mmteleop.bench import VIEWER_CODE, rss_bytes
 from mmteleop.cli import main
 from mmteleop.io.recording import read_recording
 from mmteleop.runtime import ControlLoop, reach_check
@@ -363,7 +363,7 @@ def test_client_vanishing_mid_drag_holds_the_robot(app: Any) -> None:
         other.close()
 
 
-_VIEWER_CODE = "import sys; from mmteleop.bench import viewer_main; viewer_main(sys.argv[1:])"
+_VIEWER_CODE = VIEWER_CODE
 
 
 def _burst(port: int, n: int) -> subprocess.Popen[str]:

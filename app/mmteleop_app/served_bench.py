@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 import viser
 
-from mmteleop.bench import CLOCK, VIEWER_CODE, rss_bytes, summarise_ns
+from mmteleop.bench.timing import CLOCK, rss_bytes, summarise_ns
+from mmteleop.bench.viewers import VIEWER_CODE
 from mmteleop.runtime import ControlLoop, LoopStats
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
