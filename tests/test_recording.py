@@ -618,7 +618,7 @@ def _string(body: bytes, pos: int) -> tuple[str, int]:
     return body[pos + 4 : pos + 4 + n].decode(), pos + 4 + n
 
 
-def test_file_is_consistent_mcap(tmp_path: Path) -> None:
+def test_file_is_consistent_mcap(tmp_path: Path) -> None:  # noqa: PLR0915 - one check per field
     """Every offset, length, count, time range and CRC that readers (Foxglove, mcap) use to
     seek, checked against the records themselves, parsed from the bytes per the spec."""
     path = tmp_path / "big.mcap"

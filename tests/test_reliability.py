@@ -71,7 +71,7 @@ def _finite_state(loop: ControlLoop) -> bool:
 # ------------------------------------------------------------------ bad input
 
 
-def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:
+def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # noqa: PLR0915 - a script of cases
     """NaN, ±inf, wrong types, wrong lengths, out of range, non-unit quaternions,
     sent as a client would; nothing reaches the controller that could make it NaN."""
     client, view = connect(app)
@@ -375,7 +375,7 @@ def _burst(port: int, n: int) -> subprocess.Popen[str]:
     )
 
 
-def test_viewer_bursts_and_a_slow_viewer_keep_the_loop_rate(tmp_path: Path) -> None:
+def test_viewer_bursts_and_a_slow_viewer_keep_the_loop_rate(tmp_path: Path) -> None:  # noqa: PLR0915 - a script of cases
     import warnings
 
     from mmteleop_app.teleop import TeleopApp, default_loop

@@ -35,7 +35,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_soak(tmp_path: Path) -> None:
+def test_soak(tmp_path: Path) -> None:  # noqa: PLR0915 - one scripted session, phase by phase
     from mmteleop_app.teleop import TeleopApp, default_loop
 
     loop = default_loop(RATE)

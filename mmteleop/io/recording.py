@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from mmteleop.exceptions import RecordingError, one_line
-from mmteleop.io.mcap_reader import scan_mcap
+from mmteleop.io.mcap_reader import McapContents, scan_mcap
 from mmteleop.io.metadata import METADATA_NAME, decode_metadata
 from mmteleop.io.recorder import Recorder  # noqa: F401  # its old home, until importers move
 from mmteleop.state import (
@@ -82,26 +82,48 @@ def read_recording(path: str | Path) -> Recording:
             another schema version, or holds a state message that does not decode.
     """
     path = Path(path)
+    raw = _scan(path)
+    warnings: list[str] = []
+    metadata = _metadata(raw, path, warnings)
+    states, n_other, invalid = _states(raw, _state_channels(raw, path), path)
+    if invalid:
+        warnings.append(f"skipped {len(invalid)} state messages with a non-finite t or an eps "
+                        f"outside [0, 1] (the first is message {invalid[0]})")
+    if n_other:
+        warnings.append(f"ignored {n_other} messages on other topics than {STATE_TOPIC}")
+    last = f" up to t={states[-1].t:.3f}s" if states else ""
+    if raw.skipped:
+        warnings[:0] = [f"recording is damaged: {line}" for line in raw.skipped]
+        warnings.insert(len(raw.skipped), f"recovered {len(states)} steps{last}")
+    elif not raw.complete:
+        warnings.insert(
+            0, f"recording is truncated (process killed?): recovered {len(states)} steps{last}"
+        )
+    return Recording(path=path, metadata=metadata, states=tuple(states),
+                     truncated=not raw.complete, warnings=tuple(warnings))
+
+
+def _scan(path: Path) -> McapContents:
     if not path.exists():
         raise RecordingError(f"no such recording: {path}")
     if path.is_dir():
         raise RecordingError(f"{path} is a folder, not a recording")
     try:
-        size = path.stat().st_size
-        if size == 0:
+        if path.stat().st_size == 0:
             raise RecordingError(f"recording {path} is empty (0 bytes)")
-        raw = scan_mcap(path, METADATA_NAME)
+        return scan_mcap(path, METADATA_NAME)
     except OSError as exc:
         raise RecordingError(f"cannot read {path}: {one_line(exc)}") from None
 
+
+def _metadata(raw: McapContents, path: Path, warnings: list[str]) -> dict[str, Any]:
+    """The decoded ``"mmteleop"`` metadata, of this schema version."""
     if raw.metadata is None:
         if raw.complete or raw.messages or raw.channels:
             raise RecordingError(
                 f"not an mmteleop recording (no {METADATA_NAME!r} metadata): {path}"
             )
         raise RecordingError(f"{path} is damaged or cut short before any mmteleop data")
-
-    warnings: list[str] = []
     metadata = decode_metadata(raw.metadata, warnings)
     if "schema_version" not in metadata:
         raise RecordingError(f"not an mmteleop recording (no schema_version in metadata): {path}")
@@ -111,8 +133,12 @@ def read_recording(path: str | Path) -> Recording:
             f"{path} was recorded with schema version {version}, "
             f"this mmteleop reads version {SCHEMA_VERSION}"
         )
+    return metadata
 
-    state_channels: set[int] = set()
+
+def _state_channels(raw: McapContents, path: Path) -> set[int]:
+    """Ids of the channels on :data:`STATE_TOPIC`, each checked to carry our JSON schema."""
+    ids: set[int] = set()
     for channel in raw.channels.values():
         if channel.topic != STATE_TOPIC:
             continue
@@ -122,13 +148,18 @@ def read_recording(path: str | Path) -> Recording:
                 f"not an mmteleop recording ({STATE_TOPIC} does not carry {SCHEMA_NAME} JSON): "
                 f"{path}"
             )
-        state_channels.add(channel.id)
+        ids.add(channel.id)
+    return ids
 
+
+def _states(raw: McapContents, channels: set[int], path: Path
+            ) -> tuple[list[StepState], int, list[int]]:
+    """The valid states, the count of messages on other channels, the invalid ones' numbers."""
     states: list[StepState] = []
     n_other = 0
     invalid: list[int] = []
     for message in raw.messages:
-        if message.channel_id not in state_channels:
+        if message.channel_id not in channels:
             n_other += 1
             continue
         try:
@@ -138,32 +169,11 @@ def read_recording(path: str | Path) -> Recording:
             state = StepState.from_json_dict(data)
         except (ValueError, RecursionError) as exc:  # RecursionError: absurdly nested JSON
             raise RecordingError(
-                f"{path}: state message {len(states) + 1} "
+                f"{path}: state message {len(states) + len(invalid) + 1} "
                 f"(log time {message.log_time / 1e9:.3f}s) does not decode: {one_line(exc)}"
             ) from None
         if _is_valid(state):
             states.append(state)
         else:
             invalid.append(len(states) + len(invalid) + 1)
-    if invalid:
-        warnings.append(f"skipped {len(invalid)} state messages with a non-finite t or an eps "
-                        f"outside [0, 1] (the first is message {invalid[0]})")
-    if n_other:
-        warnings.append(f"ignored {n_other} messages on other topics than {STATE_TOPIC}")
-
-    truncated = not raw.complete
-    last = f" up to t={states[-1].t:.3f}s" if states else ""
-    if raw.skipped:
-        warnings[:0] = [f"recording is damaged: {line}" for line in raw.skipped]
-        warnings.insert(len(raw.skipped), f"recovered {len(states)} steps{last}")
-    elif truncated:
-        warnings.insert(
-            0, f"recording is truncated (process killed?): recovered {len(states)} steps{last}"
-        )
-    return Recording(
-        path=path,
-        metadata=metadata,
-        states=tuple(states),
-        truncated=truncated,
-        warnings=tuple(warnings),
-    )
+    return states, n_other, invalid
