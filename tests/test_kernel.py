@@ -16,6 +16,7 @@ import pytest
 
 from mmteleop.control import _advance as advance_kernel
 from mmteleop.control import _kernel as kernel
+from mmteleop.control import _layout as layout
 from mmteleop.control.controller import (
     ControllerSettings,
     Gains,
@@ -142,15 +143,15 @@ def test_control_step_errors_are_eqs_18_to_20(mm: MobileManipulator) -> None:
         out = call_kernel(ctrl, kin, target, quat, q, 0.5)
         q_ee = quat_from_matrix(kin.R_world_ee)
         e_r, e_v = orientation_error(q_ee, quat)
-        np.testing.assert_allclose(out[kernel.OUT_Q_EE:kernel.OUT_Q_EE + 4], q_ee, atol=1e-15)
-        np.testing.assert_allclose(out[kernel.OUT_E_V:kernel.OUT_E_V + 3], e_v, atol=1e-15)
-        assert out[kernel.OUT_E_R] == pytest.approx(e_r, abs=1e-15)
-        np.testing.assert_array_equal(out[kernel.OUT_E_P:kernel.OUT_E_P + 3],
+        np.testing.assert_allclose(out[layout.OUT_Q_EE:layout.OUT_Q_EE + 4], q_ee, atol=1e-15)
+        np.testing.assert_allclose(out[layout.OUT_E_V:layout.OUT_E_V + 3], e_v, atol=1e-15)
+        assert out[layout.OUT_E_R] == pytest.approx(e_r, abs=1e-15)
+        np.testing.assert_array_equal(out[layout.OUT_E_P:layout.OUT_E_P + 3],
                                       target - kin.p_world_ee)
         # the same helpers as the numpy side: the same bits
-        assert same_bits(out[kernel.OUT_Q_EE:kernel.OUT_Q_EE + 4], q_ee)
-        assert same_bits(out[kernel.OUT_E_R:kernel.OUT_E_R + 1], [e_r])
-        assert same_bits(out[kernel.OUT_E_V:kernel.OUT_E_V + 3], e_v)
+        assert same_bits(out[layout.OUT_Q_EE:layout.OUT_Q_EE + 4], q_ee)
+        assert same_bits(out[layout.OUT_E_R:layout.OUT_E_R + 1], [e_r])
+        assert same_bits(out[layout.OUT_E_V:layout.OUT_E_V + 3], e_v)
 
 
 def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) -> None:
@@ -168,18 +169,18 @@ def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) ->
         kin = mm.kinematics(q)
         target = kin.p_world_ee + rng.normal(size=3) * 0.3
         out = call_kernel(ctrl, kin, target, np.array([0.0, 1.0, 0.0, 0.0]), q, 0.6)
-        status = int(out[kernel.OUT_STATUS])
+        status = int(out[layout.OUT_STATUS])
         seen.add(status)
         regular = sing.damping(kin.J_p, 1e-3) == 1e-3 and np.linalg.svd(
             kin.J_p[:, 2:], compute_uv=False).min() > sing.sigma_0
         if not regular:
-            assert status == kernel.STATUS_NEAR_SINGULAR
+            assert status == layout.STATUS_NEAR_SINGULAR
             continue
-        assert status != kernel.STATUS_NEAR_SINGULAR
+        assert status != layout.STATUS_NEAR_SINGULAR
         eta = out[:10]
         clear = limits.clear_of_margins(q[3:], eta[2:])
-        assert (status == kernel.STATUS_NEAR_LIMIT) == (not clear)
-    assert seen == {kernel.STATUS_OK, kernel.STATUS_NEAR_SINGULAR, kernel.STATUS_NEAR_LIMIT}
+        assert (status == layout.STATUS_NEAR_LIMIT) == (not clear)
+    assert seen == {layout.STATUS_OK, layout.STATUS_NEAR_SINGULAR, layout.STATUS_NEAR_LIMIT}
 
 
 def test_control_step_velocity_scale_is_velocity_limits_scale(mm: MobileManipulator) -> None:
@@ -216,22 +217,22 @@ def test_control_step_reports_what_it_does_not_cover(mm: MobileManipulator) -> N
     def status(**kw: np.ndarray) -> int:
         args = {"J_p": kin.J_p, "J_o": kin.J_o, "R": kin.R_world_ee, "p": kin.p_world_ee,
                 "target": target, "quat": quat, "q": q, "cfg": cfg, **kw}
-        return int(ks.control_step(*args.values())[kernel.OUT_STATUS])
+        return int(ks.control_step(*args.values())[layout.OUT_STATUS])
 
-    assert status() == kernel.STATUS_OK
+    assert status() == layout.STATUS_OK
     nan_target = target.copy()
     nan_target[1] = math.nan
-    assert status(target=nan_target) == kernel.STATUS_FALLBACK
+    assert status(target=nan_target) == layout.STATUS_FALLBACK
     J_nan = kin.J_p.copy()
     J_nan[2, 4] = math.nan
-    assert status(J_p=J_nan) == kernel.STATUS_FALLBACK
-    assert status(J_p=kin.J_p[:, :5]) == kernel.STATUS_FALLBACK
-    assert status(target=target[:2]) == kernel.STATUS_FALLBACK
-    assert status(quat=quat[:3]) == kernel.STATUS_FALLBACK
-    assert status(q=q[:8]) == kernel.STATUS_FALLBACK
-    assert status(cfg=cfg[:10]) == kernel.STATUS_FALLBACK
+    assert status(J_p=J_nan) == layout.STATUS_FALLBACK
+    assert status(J_p=kin.J_p[:, :5]) == layout.STATUS_FALLBACK
+    assert status(target=target[:2]) == layout.STATUS_FALLBACK
+    assert status(quat=quat[:3]) == layout.STATUS_FALLBACK
+    assert status(q=q[:8]) == layout.STATUS_FALLBACK
+    assert status(cfg=cfg[:10]) == layout.STATUS_FALLBACK
     undamped = WeightedController(settings=ControllerSettings(damping_null=0.0), model=mm)
-    assert status(cfg=packed(undamped, 0.5)) == kernel.STATUS_FALLBACK
+    assert status(cfg=packed(undamped, 0.5)) == layout.STATUS_FALLBACK
     with pytest.raises(TypeError):
         ks.control_step(kin.J_p.astype(np.float32), kin.J_o, kin.R_world_ee, kin.p_world_ee,
                         target, quat, q, cfg)
@@ -241,11 +242,11 @@ def test_packed_config_is_cached_and_follows_changes(mm: MobileManipulator) -> N
     ctrl = WeightedController(model=mm)
     cfg = ctrl.packed_config(0.3)
     assert ctrl.packed_config(0.3) is cfg and not cfg.flags.writeable
-    np.testing.assert_array_equal(cfg[kernel.CFG_S:kernel.CFG_S + 10], activations(0.3))
+    np.testing.assert_array_equal(cfg[layout.CFG_S:layout.CFG_S + 10], activations(0.3))
     assert ctrl.packed_config(0.4) is not cfg
     ctrl.gains = Gains(kp=3.0)
-    assert ctrl.packed_config(0.4)[kernel.CFG_KP] == 3.0
-    assert ctrl.packed_config(0.4, with_q=False)[kernel.CFG_MARGIN] < 0.0
+    assert ctrl.packed_config(0.4)[layout.CFG_KP] == 3.0
+    assert ctrl.packed_config(0.4, with_q=False)[layout.CFG_MARGIN] < 0.0
 
 
 def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulator) -> None:

@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from mmteleop.control import _kernel as kernel
+from mmteleop.control import _layout as layout
 from mmteleop.control.limits import manipulability_gradient
 from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import (
@@ -65,8 +66,8 @@ _ZEROS10.flags.writeable = False
 _NO_Q = np.zeros(N_Q)
 _NO_Q.flags.writeable = False
 _FLOAT64 = np.dtype(np.float64)
-_OUT_STATUS = kernel.OUT_STATUS
-_STATUS_OK = kernel.STATUS_OK
+_OUT_STATUS = layout.OUT_STATUS
+_STATUS_OK = layout.STATUS_OK
 
 
 def _floats(x: object) -> np.ndarray:
@@ -146,7 +147,7 @@ class WeightedController(ReferenceController):
             and cache[3] is gains and cache[4] is settings
         ):
             return cache[5]
-        cfg = kernel.pack_config(gains, settings, self.activations(eps), with_q, a)
+        cfg = layout.pack_config(gains, settings, self.activations(eps), with_q, a)
         cfg.flags.writeable = False
         self._config_cache = (eps, with_q, a, gains, settings, cfg)
         return cfg
