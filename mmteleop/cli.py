@@ -259,16 +259,18 @@ def operator_token(args: argparse.Namespace, environ: Mapping[str, str]) -> str 
         token: str | None = lines[0].strip() if lines else ""
     elif args.token is not None:
         where, token = "--token", args.token
-        print(f"mmteleop serve: warning: a token given with --token shows in the process "
-              f"list; prefer --token-file or {TOKEN_ENV}", file=sys.stderr)
     else:
         where, token = TOKEN_ENV, environ.get(TOKEN_ENV)
     if token is None:
         return None
     try:
-        return check_token_text(token)
+        check_token_text(token)
     except ValueError as exc:
         raise CliError(f"{where}: {exc}") from None
+    if where == "--token":
+        print(f"mmteleop serve: warning: a token given with --token shows in the process "
+              f"list; prefer --token-file or {TOKEN_ENV}", file=sys.stderr)
+    return token
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:

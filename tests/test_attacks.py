@@ -14,19 +14,22 @@ import subprocess
 import sys
 import zlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import zstandard
+from _viser_ws import WsClient, connect, wait_until
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 
 from mmteleop.cli import TOKEN_ENV, _check_port_free, build_parser, operator_token
-from mmteleop.exceptions import RecordingError, UsageError
+from mmteleop.exceptions import InputError, RecordingError, UsageError
 from mmteleop.io import Recorder, read_recording
 from mmteleop.io.mcap_writer import MCAP_MAGIC
+from mmteleop.runtime.inputs import finite_float, finite_vector, validate_quaternion
 from mmteleop.state import SCHEMA_NAME, SCHEMA_VERSION, STATE_TOPIC, StepState, state_json_schema
 
 
@@ -268,3 +271,58 @@ def test_w5_an_exclusive_recording_refuses_an_existing_name(tmp_path: Path) -> N
     with Recorder(tmp_path / "new.mcap", {}, exclusive=True) as rec:
         rec.write(StepState())
     assert len(read_recording(tmp_path / "new.mcap").states) == 1
+
+
+# ------------------------------------------------------------------ the served page
+
+
+@pytest.fixture()
+def served() -> Any:
+    from mmteleop_app.teleop import TeleopApp
+
+    app = TeleopApp(port=0, rate=200.0, realtime=False)
+    app.loop.start()
+    try:
+        yield app
+    finally:
+        app.close()
+
+
+def test_w6_a_value_the_loop_accepts_never_breaks_a_widget(served: Any) -> None:
+    applied = served.loop.set_slip_noise(0.5)  # as an operator could send it
+    assert applied == served.loop.limits.slip_noise_max
+    client, view = connect(served)  # a browser arriving afterwards gets all its controls
+    try:
+        assert view.slip_noise.max == served.loop.limits.slip_noise_max
+        assert view.slip_noise.value == applied
+    finally:
+        client.close()
+
+
+def test_w4_connections_aborted_at_once_leave_no_ghost_views(served: Any) -> None:
+    for _ in range(40):
+        WsClient(served.port).close(abort=True)
+    client, _ = connect(served)  # the server has caught up with every connect before it
+    try:
+        assert wait_until(lambda: served.viewer_count() == 1, timeout=60.0), served.views
+    finally:
+        client.close()
+    assert wait_until(lambda: served.viewer_count() == 0, timeout=60.0), served.views
+
+
+def test_w7_a_huge_but_finite_quaternion_is_a_rotation_not_zero() -> None:
+    np.testing.assert_array_equal(validate_quaternion([0, 0, 1e200, 0]), [0.0, 0.0, 1.0, 0.0])
+    q = validate_quaternion([1e308, 1e308, 0, 0])
+    np.testing.assert_allclose(q, [2**-0.5, 2**-0.5, 0.0, 0.0], rtol=1e-15)
+    for zero in ([0, 0, 0, 0], [0.0, -0.0, 0.0, 0.0]):
+        with pytest.raises(InputError, match="zero length"):
+            validate_quaternion(zero)
+
+
+@pytest.mark.parametrize("value", [[0.5] * 1_000_000, "9" * 100_000, {"a": list(range(10**5))}])
+def test_w2_a_rejected_value_is_named_in_one_short_line(value: Any) -> None:
+    for check in (lambda: finite_float(value, "eps"),
+                  lambda: finite_vector(value, 3, "target position")):
+        with pytest.raises(InputError) as info:
+            check()
+        assert len(str(info.value)) < 200 and "\n" not in str(info.value)

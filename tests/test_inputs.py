@@ -150,7 +150,7 @@ def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
     loop = ControlLoop(rate=200.0)
     try:
         assert loop.slip_noise == 0.0
-        assert loop.set_slip_noise(5.0) == loop.limits.v_y_max  # clamped
+        assert loop.set_slip_noise(5.0) == loop.limits.slip_noise_max  # clamped
         assert loop.set_slip_noise(0.1) == 0.1
         with pytest.raises(ValueError):
             loop.set_slip_noise(float("nan"))

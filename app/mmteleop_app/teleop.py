@@ -57,6 +57,11 @@ def default_loop(rate: float, realtime: bool = True) -> ControlLoop:
     return ControlLoop(sim, rate=rate, history_rate=20.0, realtime=realtime)
 
 
+MAX_GONE = 10_000
+"""Most ids of clients that left before their connect handler ran, kept so that the
+handler drops them (ids only grow; the oldest are forgotten first)."""
+
+
 class TeleopApp:
     """The live teleoperation server: control loop + viser scene + per-client controls.
 
@@ -107,6 +112,7 @@ class TeleopApp:
         self.plot_rate = float(plot_rate)
         self.client_rate = float(client_rate)
         self.views: dict[int, ClientView] = {}
+        self._gone: set[int] = set()  # left before their controls were built
         self._views_lock = threading.Lock()
         # Browsers connecting together build their controls one after the other (viser
         # calls _on_connect from its thread pool): fewer threads fighting for the GIL.
@@ -165,23 +171,45 @@ class TeleopApp:
         return cached[1]
 
     def viewer_count(self) -> int:
-        """Browsers connected (whose controls are built)."""
+        """Browsers connected now (whose controls are built)."""
         return len(self.views)
 
     # ------------------------------------------------------------ clients
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        operator = self.seat.connect(client.client_id)
-        logger.info("client %d connected%s", client.client_id, " (operator)" if operator else "")
+        # viser runs the connect and disconnect handlers on its thread pool, unordered: a
+        # client that left while (or before) its controls were built is dropped here.
+        cid = client.client_id
+        if self._left(cid):
+            return
+        operator = self.seat.connect(cid)
+        logger.info("client %d connected%s", cid, " (operator)" if operator else "")
         with self._build_lock:
             view = ClientView(self, client)
         with self._views_lock:
-            self.views[client.client_id] = view
+            gone = cid in self._gone
+            self._gone.discard(cid)
+            if not gone:
+                self.views[cid] = view
+        if gone and self.seat.disconnect(cid):
+            self.loop.release_operator()
         self.refresh_roles()
+
+    def _left(self, cid: int) -> bool:
+        """True (and forgotten) if client ``cid`` disconnected before its connect ran."""
+        with self._views_lock:
+            if cid in self._gone:
+                self._gone.discard(cid)
+                return True
+            return False
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._views_lock:
-            self.views.pop(client.client_id, None)
+            if self.views.pop(client.client_id, None) is None:
+                # its connect handler has not finished (or not started): it must not add it
+                self._gone.add(client.client_id)
+                while len(self._gone) > MAX_GONE:
+                    self._gone.discard(min(self._gone))
         self.access.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.

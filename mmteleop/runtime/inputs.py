@@ -1,7 +1,8 @@
 """Operator inputs of the loop: validated setters and a mailbox for the control thread.
 
 Setters run in the caller's thread (the GUI's): they validate their arguments there
-(raising :class:`ValueError` for non-finite values, clamping out-of-range ones), swap
+(raising :class:`~mmteleop.exceptions.InputError`, a ``ValueError``, for non-finite
+values, clamping out-of-range ones), swap
 small values under a short lock and return what was applied. The control thread takes
 the command and the pending one-shot requests at the start of each step
 (:meth:`Inputs.take`), so nothing a setter accepts can raise in the control thread.
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import reprlib
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,6 +21,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from mmteleop.control.policies import EPS_SOURCES, make_eps_policy
+from mmteleop.exceptions import InputError
 from mmteleop.runtime.playback import Playback
 from mmteleop.sim.simulation import SlipModel, SlipParams
 
@@ -37,27 +40,45 @@ class InputLimits:
         target_min: Lower corner of the allowed target-position box, world frame [m].
         target_max: Upper corner of the allowed target-position box [m].
         v_y_max: Largest magnitude of the injected lateral slip [m/s].
+        slip_noise_max: Largest intensity of the slip's random walk [m/s per sqrt(s)].
         gain_max: Largest ``K_p`` / ``K_o`` [1/s].
+
+    The page's widgets take their ranges from here too: one source of truth, so that
+    no value the loop accepts is outside a widget's range.
     """
 
     target_min: tuple[float, float, float] = (-25.0, -25.0, 0.0)
     target_max: tuple[float, float, float] = (25.0, 25.0, 2.0)
     v_y_max: float = 1.0
+    slip_noise_max: float = 0.2
     gain_max: float = 20.0
+
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlist = _SHORT.maxtuple = 6
+_SHORT.maxstring = _SHORT.maxother = 40
+
+
+def short_repr(value: Any) -> str:
+    """``repr(value)``, cut short: a message about a bad value stays one short line, however
+    large the value a client sent."""
+    return _SHORT.repr(value)
 
 
 def finite_float(value: Any, name: str) -> float:
     """``value`` as a finite float.
 
     Raises:
-        ValueError: not a number, or not finite (``name`` says which input).
+        InputError: not a number, or not finite (``name`` says which input).
     """
+    if isinstance(value, (str, bytes)) and len(value) > 64:
+        raise InputError(f"{name} must be a number, got {short_repr(value)}")
     try:
         x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name} must be a number, got {short_repr(value)}") from None
     if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise InputError(f"{name} must be finite, got {short_repr(value)}")
     return x
 
 
@@ -65,30 +86,36 @@ def finite_vector(value: Any, n: int, name: str) -> np.ndarray:
     """``value`` as ``n`` finite floats, shape (n,).
 
     Raises:
-        ValueError: not ``n`` numbers, or one is not finite (``name`` says which input).
+        InputError: not ``n`` numbers, or one is not finite (``name`` says which input).
     """
+    if isinstance(value, (list, tuple)) and len(value) != n:
+        raise InputError(f"{name} must be {n} numbers, got {len(value)}")
     try:
         arr = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be {n} numbers, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name} must be {n} numbers, got {short_repr(value)}") from None
     if arr.shape != (n,):
-        raise ValueError(f"{name} must be {n} numbers, got {arr.shape[0]}")
+        raise InputError(f"{name} must be {n} numbers, got {arr.shape[0]}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+        raise InputError(f"{name} must be finite, got {short_repr(arr.tolist())}")
     return arr
 
 
 def validate_quaternion(value: Any) -> np.ndarray:
     """A finite wxyz quaternion normalised to unit length, shape (4,).
 
+    The quaternion is divided by its largest component before its norm is taken, so
+    that no finite input overflows the norm (``[0, 0, 1e200, 0]`` is a valid rotation).
+
     Raises:
-        ValueError: not 4 finite numbers, or (almost) zero length.
+        InputError: not 4 finite numbers, or zero length.
     """
     q = finite_vector(value, 4, "target orientation")
-    norm = float(np.linalg.norm(q))
-    if norm < 1e-9:
-        raise ValueError("target orientation quaternion has zero length")
-    return q / norm
+    biggest = float(np.max(np.abs(q)))
+    if not biggest > 0.0:
+        raise InputError("target orientation quaternion has zero length")
+    q = q / biggest
+    return q / float(np.linalg.norm(q))
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -202,7 +229,7 @@ class Inputs:
             The position (3,) and orientation (4,) actually applied.
 
         Raises:
-            ValueError: non-finite numbers, wrong length, or a zero quaternion.
+            InputError: non-finite numbers, wrong length, or a zero quaternion.
         """
         p = finite_vector(p_world, 3, "target position")
         p = np.clip(p, self.limits.target_min, self.limits.target_max)
@@ -221,7 +248,7 @@ class Inputs:
         """Set the weighting variable (clamped to [0, 1]); returns the applied value.
 
         Raises:
-            ValueError: ``eps`` is not a finite number.
+            InputError: ``eps`` is not a finite number.
         """
         value = _clamp(finite_float(eps, "eps"), 0.0, 1.0)
         with self._lock:
@@ -233,7 +260,7 @@ class Inputs:
         """Set the injected lateral slip [m/s] (clamped); returns the applied value.
 
         Raises:
-            ValueError: not a finite number.
+            InputError: not a finite number.
         """
         vmax = self.limits.v_y_max
         value = _clamp(finite_float(v_y, "v_y"), -vmax, vmax)
@@ -251,10 +278,11 @@ class Inputs:
         rate; switching back to ``"manual"`` keeps the current value (no jump).
 
         Raises:
-            ValueError: ``name`` is not one of :data:`EPS_SOURCES`.
+            InputError: ``name`` is not one of :data:`EPS_SOURCES`.
         """
         if not isinstance(name, str) or name not in EPS_SOURCES:
-            raise ValueError(f"unknown eps source {name!r}; choose one of {', '.join(EPS_SOURCES)}")
+            raise InputError(f"unknown eps source {short_repr(name)}; choose one of "
+                             f"{', '.join(EPS_SOURCES)}")
         with self._lock:
             self._requests.eps_source = name
             self._eps_source = name
@@ -264,16 +292,16 @@ class Inputs:
     def set_slip_noise(self, sigma: Any) -> float:
         """Add a random walk to the slip (:class:`~mmteleop.sim.simulation.SlipModel`).
 
-        ``sigma`` [m/s per sqrt(s)] is clamped to ``[0, v_y_max]``; 0 switches the random
+        ``sigma`` [m/s per sqrt(s)] is clamped to ``[0, slip_noise_max]``; 0 switches the random
         part off. The dead-man (operator gone) and a reset switch it off too.
 
         Returns:
             The applied ``sigma``.
 
         Raises:
-            ValueError: not a finite number.
+            InputError: not a finite number.
         """
-        value = _clamp(finite_float(sigma, "slip noise"), 0.0, self.limits.v_y_max)
+        value = _clamp(finite_float(sigma, "slip noise"), 0.0, self.limits.slip_noise_max)
         with self._lock:
             self._requests.slip_sigma = value
             self._slip_sigma = value
@@ -287,7 +315,7 @@ class Inputs:
             The gains ``(kp, ko)`` that will apply from the next step.
 
         Raises:
-            ValueError: a given gain is not a finite number.
+            InputError: a given gain is not a finite number.
         """
         gmax = self.limits.gain_max
         with self._lock:

@@ -105,7 +105,8 @@ def add_slip_noise_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandl
     """The slip's random walk σ [m/s per √s]."""
     loop = view.app.loop
     slider = gui.add_slider(
-        "Slip noise σ", min=0.0, max=0.2, step=0.005, initial_value=loop.slip_noise,
+        "Slip noise σ", min=0.0, max=loop.limits.slip_noise_max, step=0.005,
+        initial_value=loop.slip_noise,
         hint="Random walk added to the slip [m/s per √s] (0: none).",
     )
     wire_number(view, slider, "slip noise", shown=lambda: loop.slip_noise,
