@@ -398,7 +398,7 @@ class RobotScene:
         pts, cols = _fading_segments(base, snap.t, PLATFORM_RGB, self.trail_seconds)
         self.platform_trail.points, self.platform_trail.colors = pts, cols
         self.pace()
-        pts, cols = _fading_segments(snap.p_ee, snap.t, ARM_RGB, self.trail_seconds)
+        pts, cols = _fading_segments(snap.p_world_ee, snap.t, ARM_RGB, self.trail_seconds)
         self.ee_trail.points, self.ee_trail.colors = pts, cols
         self.platform_trail.visible = True
         self.ee_trail.visible = True

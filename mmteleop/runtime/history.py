@@ -29,8 +29,8 @@ class HistorySnapshot:
         v_y: Injected slip, (n,).
         dq: Arm joint velocities, (n, 8).
         base: Platform pose ``(x, y, phi)``, (n, 3).
-        p_ee: Operating-end position, (n, 3).
-        p_target: Target position, (n, 3).
+        p_world_ee: Operating-end position, (n, 3).
+        p_world_target: Target position, (n, 3).
     """
 
     t: np.ndarray
@@ -42,8 +42,8 @@ class HistorySnapshot:
     v_y: np.ndarray
     dq: np.ndarray
     base: np.ndarray
-    p_ee: np.ndarray
-    p_target: np.ndarray
+    p_world_ee: np.ndarray
+    p_world_target: np.ndarray
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -74,8 +74,8 @@ class History:
         "v_y": (),
         "dq": (8,),
         "base": (3,),
-        "p_ee": (3,),
-        "p_target": (3,),
+        "p_world_ee": (3,),
+        "p_world_target": (3,),
     }
 
     def __init__(self, capacity: int) -> None:
@@ -101,8 +101,8 @@ class History:
             a["v_y"][i] = s.v_y
             a["dq"][i] = s.dq
             a["base"][i] = s.base
-            a["p_ee"][i] = s.p_world_ee
-            a["p_target"][i] = s.p_world_target
+            a["p_world_ee"][i] = s.p_world_ee
+            a["p_world_target"][i] = s.p_world_target
             self._head = (i + 1) % self.capacity
             self._count = min(self._count + 1, self.capacity)
 

@@ -214,8 +214,12 @@ class Inputs:
 
     # ------------------------------------------------------------------ operator values
 
-    def _operator_may_command(self) -> bool:  # call with the lock held
-        return not self._playback.active and self._requests.scenario is None
+    def _update_command(self, **changes: Any) -> Command:
+        """Apply an operator's ``changes`` unless a scenario drives; the command after."""
+        with self._lock:
+            if not self._playback.active and self._requests.scenario is None:
+                self._command = dataclasses.replace(self._command, **changes)
+            return self._command
 
     def set_target(self, p_world: Any, q_world: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Set the desired operating-end pose: ``x_rd`` of eq. 18, ``(r_d, v_d)`` of eq. 20.
@@ -233,15 +237,8 @@ class Inputs:
         """
         p = finite_vector(p_world, 3, "target position")
         p = np.clip(p, self.limits.target_min, self.limits.target_max)
-        q = None if q_world is None else validate_quaternion(q_world)
-        with self._lock:
-            if self._operator_may_command():
-                self._command = dataclasses.replace(
-                    self._command,
-                    p_world_target=p,
-                    q_world_target=self._command.q_world_target if q is None else q,
-                )
-            cmd = self._command
+        q = {} if q_world is None else {"q_world_target": validate_quaternion(q_world)}
+        cmd = self._update_command(p_world_target=p, **q)
         return cmd.p_world_target.copy(), cmd.q_world_target.copy()
 
     def set_eps(self, eps: Any) -> float:
@@ -251,10 +248,7 @@ class Inputs:
             InputError: ``eps`` is not a finite number.
         """
         value = _clamp(finite_float(eps, "eps"), 0.0, 1.0)
-        with self._lock:
-            if self._operator_may_command():
-                self._command = dataclasses.replace(self._command, eps=value)
-            return float(self._command.eps)
+        return float(self._update_command(eps=value).eps)
 
     def set_v_y(self, v_y: Any) -> float:
         """Set the injected lateral slip [m/s] (clamped); returns the applied value.
@@ -264,10 +258,7 @@ class Inputs:
         """
         vmax = self.limits.v_y_max
         value = _clamp(finite_float(v_y, "v_y"), -vmax, vmax)
-        with self._lock:
-            if self._operator_may_command():
-                self._command = dataclasses.replace(self._command, v_y=value)
-            return float(self._command.v_y)
+        return float(self._update_command(v_y=value).v_y)
 
     # ------------------------------------------------------------------ requests
 

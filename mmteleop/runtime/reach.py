@@ -60,7 +60,7 @@ def reach_check(
         return ReachCheck(False, err, 0.0, window)
     first = int(np.searchsorted(snap.t, float(snap.t[-1]) - window, side="left"))
     errs = np.linalg.norm(snap.e_p[first:], axis=1)
-    targets = snap.p_target[first:]
+    targets = snap.p_world_target[first:]
     still = bool(np.all(np.abs(targets - targets[-1]) < 1e-9))
     err = float(errs[-1])
     progress = float(errs[0] - errs[-1])
