@@ -331,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: "
                             "%(message)s", datefmt="%H:%M:%S")
         logging.getLogger("websockets").setLevel(logging.WARNING)  # one line per connection
-    else:  # warnings, and the notice of a first-run kernel compile (~10 s of silence)
+    else:  # warnings, and the notice of a first-run kernel compile (else a long silence)
         logging.basicConfig(level=logging.WARNING, format="mmteleop: %(message)s")
         logging.getLogger("mmteleop.control._kernel").setLevel(logging.INFO)
     try:

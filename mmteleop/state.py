@@ -247,12 +247,11 @@ def encode_json_batch(states: Sequence[StepState]) -> list[bytes]:
     bytes are those of :meth:`StepState.to_json_bytes` except for the spelling of some
     numbers (``1e-07`` there is ``1e-7`` here).
 
-    A batch of states of the simulation (float64 arrays of the right lengths, float
-    scalars, a ``str`` source) costs ~4 us per state here, against ~25 us per
-    :meth:`StepState.to_json_bytes` (formatting a float with ``repr`` alone takes
-    ~0.45 us, and a state has 45): the values are stacked into one float64 array per
-    field and formatted by ``orjson`` in one call per field, and the messages are
-    assembled from the pieces without a Python loop per state. A batch holding anything
+    For a batch of states of the simulation (float64 arrays of the right lengths, float
+    scalars, a ``str`` source) the values are stacked into one float64 array per field
+    and formatted by ``orjson`` in one call per field, and the messages are assembled
+    from the pieces without a Python loop per state (the cost per state against
+    :meth:`StepState.to_json_bytes` is in docs/performance.md). A batch holding anything
     else (a subclass overriding ``to_json_dict``, a vector of another length or a
     non-numeric value, a non-string ``eps_source``) is encoded state by state with
     :meth:`StepState.to_json_bytes`; so is every state with a non-finite value.

@@ -40,7 +40,8 @@ CHUNK_SIZE = 1 << 18
 """Uncompressed size [bytes] of messages above which a chunk is finished (``mcap``'s
 ``Writer``: 1 MiB); a flush finishes the chunk in progress whatever its size. Smaller
 than ``mcap``'s so that joining and checksumming a chunk (the pieces of the writer's
-work that hold the GIL longest, ~1 ns per byte each) stay well under a control period."""
+work that hold the GIL longest, in proportion to the chunk's size) stay well under a
+control period."""
 
 Pace = Callable[[float], object]
 """``pace(need)``: called by the writer thread before a piece of work that holds the GIL
@@ -57,12 +58,9 @@ def _gil_seconds(n_bytes: int) -> float:
     """About how long a copy or checksum of ``n_bytes`` holds the GIL [s]."""
     return 5e-5 + 1e-9 * n_bytes
 ZSTD_LEVEL = 1
-"""zstd level of the chunks. Measured on the paper scenario's chunks (CPU per message,
-compression ratio): ``mcap``'s default 3 4.6 us, 3.5; level 1 2.1 us, 4.1; -1 1.6 us, 2.4;
--3 1.3 us, 2.3; lz4 1.5 us, 2.1. zstandard releases the GIL while it compresses, so on
-two cores the compression overlaps the control loop and what counts is the bytes: with
-level 1 the paper scenario recorded at 42x real time (254 bytes per state), with -3 at
-34x (442 bytes per state), the same run back to back."""
+"""zstd level of the chunks. zstandard releases the GIL while it compresses, so the
+compression overlaps the control loop and what counts is the bytes written; the levels
+compared (CPU per message, ratio, real-time factor) are in docs/performance.md."""
 
 
 class CountingFile:
@@ -118,7 +116,7 @@ class McapWriter:
     in the data section outside any chunk, right away (so that a file cut anywhere after
     them still says what its messages are), and :meth:`add_messages` packs each message
     record with one ``struct`` call and builds the message index with numpy, where
-    ``Writer.add_message`` costs ~4 us of Python per message before compression. Every
+    ``Writer.add_message`` runs Python code per message. Every
     other record is serialised by ``mcap``'s own record classes.
 
     Everything goes through ``out.write`` (never cached: tests replace it to simulate a

@@ -43,8 +43,8 @@ _BATCH_PERIOD = 0.02
 _BATCH_MAX = 256
 """Most states the writer thread takes from the queue at a time."""
 PIECE_STATES = 16
-"""Most states encoded in one piece of the writer's work (:func:`encode_json_batch`,
-~5 us each): one :data:`Pace` call per piece."""
+"""Most states encoded in one piece of the writer's work (:func:`encode_json_batch`):
+one :data:`Pace` call per piece."""
 _get_t = attrgetter("t")
 MAX_BACKLOG = 500
 """States queued but not yet written above which :meth:`Recorder.write` yields to the writer.
