@@ -19,7 +19,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=300, check=False)
 
 
-KERNEL_NOTICES = ("mmteleop: compiling the controller kernel",
+KERNEL_NOTICES = ("mmteleop: loading the controller kernel",
                   "mmteleop: compiled the controller kernel")
 """The kernel's progress notices on stderr: shown whenever loading it takes over a second,
 which a busy machine can make of a mere cache hit; they are no part of an error message."""

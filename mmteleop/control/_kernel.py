@@ -431,7 +431,8 @@ def _compile() -> Kernels:
     logger.debug("loading the compiled controller kernel")
     # a cache hit is quick; say what is going on if it is a compile
     notice = threading.Timer(1.0, logger.info, args=(
-        "compiling the controller kernel (first run after an install or a change)",
+        "loading the controller kernel (a compile, after an install or a change, takes a "
+        "while)",
     ))
     notice.daemon = True
     notice.start()
@@ -445,11 +446,18 @@ def _compile() -> Kernels:
         seconds=time.perf_counter() - t0,
     )
     notice.cancel()
-    if compiled.seconds > 1.0:
+    if _cache_misses(compiled) > 0:  # numba's own count: a real compile, not a slow load
         logger.info(
             "compiled the controller kernel in %.1f s (cached for later runs)", compiled.seconds
         )
     return compiled
+
+
+def _cache_misses(compiled: Kernels) -> int:
+    """Signatures numba compiled instead of loading them from its cache."""
+    dispatchers = (compiled.control_step, compiled.control_step_q, compiled.solve,
+                   compiled.advance)
+    return sum(sum(getattr(d, "stats").cache_misses.values()) for d in dispatchers)
 
 
 def kernels() -> Kernels:
