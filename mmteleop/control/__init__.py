@@ -1,1 +1,52 @@
-"""control."""
+"""The controller of eq. 17 and what shapes its command: settings, limits, ε policies.
+
+:class:`WeightedController` is the controller (compiled kernel, numpy fallback);
+:class:`ReferenceController` is eq. 17 in plain numpy, the reference it is tested
+against. The private modules are the kernel (``_kernel``, ``_eq17``, ``_advance``,
+``_layout``).
+"""
+
+from __future__ import annotations
+
+from mmteleop.control.controller import WeightedController
+from mmteleop.control.limits import JointLimits, VelocityLimits, manipulability
+from mmteleop.control.policies import (
+    EPS_SOURCES,
+    EpsPolicy,
+    ManipulabilityEps,
+    ManualEps,
+    PolicyContext,
+    ReachEps,
+    ScriptedEps,
+    make_eps_policy,
+)
+from mmteleop.control.reference import ReferenceController, solve_reference
+from mmteleop.control.settings import (
+    ControllerSettings,
+    ControlOutput,
+    Gains,
+    SingularityDamping,
+    TertiaryObjective,
+)
+
+__all__ = [
+    "EPS_SOURCES",
+    "ControlOutput",
+    "ControllerSettings",
+    "EpsPolicy",
+    "Gains",
+    "JointLimits",
+    "ManipulabilityEps",
+    "ManualEps",
+    "PolicyContext",
+    "ReachEps",
+    "ReferenceController",
+    "ScriptedEps",
+    "SingularityDamping",
+    "TertiaryObjective",
+    "VelocityLimits",
+    "WeightedController",
+    "make_eps_policy",
+    "manipulability",
+    "solve_reference",
+]
