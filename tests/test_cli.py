@@ -101,6 +101,7 @@ def test_bad_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 def test_scenario_into_missing_folder(tmp_path: Path) -> None:
     proc = run_cli("scenario", "paper", "--out", str(tmp_path / "no" / "such" / "x.mcap"))
     assert_one_line_error(proc, "error")
+    assert proc.stdout == ""  # the error comes before the run's header, not after it
 
 
 def test_serve_on_a_port_in_use(capsys: pytest.CaptureFixture[str]) -> None:

@@ -132,7 +132,7 @@ def paper_scenario() -> Scenario:
     o = PAPER_ORIENTATION
     return Scenario(
         name="paper",
-        description="Section 3 of the paper: three targets, eps = 0, 1, 0, 0.6, 0.4",
+        description="Section 3 of the paper: five eps segments (0, 1, 0, 0.6, 0.4), three targets",
         duration=30.0,
         segments=(
             Segment(0.0, 0.0, PAPER_TARGET_1, o),
