@@ -843,7 +843,7 @@ def test_control_loop_paces_the_recorders_it_makes(tmp_path: Path) -> None:
     loop.start()
     try:
         loop.start_recording(tmp_path / "loop.mcap")
-        rec = loop._recorder
+        rec = loop.session.recorder
         assert isinstance(rec, Recorder)
         assert rec._pace == loop.yield_to_step
         assert loop.wait_steps(60, timeout=60.0)

@@ -291,7 +291,7 @@ def test_disk_full_mid_recording_stops_recording_not_the_session(app: Any) -> No
     try:
         path = loop.start_recording(app.recordings_dir / "full.mcap")
         assert wait_until(lambda: loop.recording_status().n_written > 50, timeout=30.0)
-        rec = loop._recorder
+        rec = loop.session.recorder
 
         def enospc(data: bytes) -> int:
             raise OSError(28, "No space left on device")
@@ -382,7 +382,6 @@ def test_viewer_bursts_and_a_slow_viewer_keep_the_loop_rate(tmp_path: Path) -> N
 
     rate = 500.0
     loop = default_loop(rate)
-    loop._stats_window = 1.0  # noqa: SLF001 - short windows to see the bursts
     app = TeleopApp(host="127.0.0.1", port=_free_port(), loop=loop)
     th = threading.Thread(target=app.run_forever, daemon=True)
     th.start()

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
     from mmteleop.control.controller import Gains
     from mmteleop.runtime.inputs import Inputs
-    from mmteleop.runtime.session import RecorderLike, RecordingSession, RecordingStatus
+    from mmteleop.runtime.session import RecordingSession, RecordingStatus
     from mmteleop.sim.scenario import Scenario
     from mmteleop.sim.simulation import Command, Simulation
     from mmteleop.state import StepState
@@ -191,8 +191,3 @@ class LoopFacade:
     def recording(self) -> bool:
         """True while a recording is in progress."""
         return self.session.active
-
-    @property
-    def _recorder(self) -> RecorderLike | None:
-        """The recorder in progress (for tests that inspect it)."""
-        return self.session.recorder
