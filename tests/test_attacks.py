@@ -214,6 +214,7 @@ def test_w10_non_finite_states_are_skipped_with_one_warning(tmp_path: Path) -> N
     rec = read_recording(path)
     assert [s.t for s in rec.states] == [1e-3, 5e-3]
     assert sum("non-finite t" in w for w in rec.warnings) == 1, rec.warnings
+    assert len(read_recording(path, validate=False).states) == 5  # the file keeps them all
     proc = subprocess.run([sys.executable, "-m", "mmteleop", "export", str(path), "--csv",
                            str(tmp_path / "nan.csv")], check=False, capture_output=True,
                           text=True, timeout=120)

@@ -237,7 +237,7 @@ def test_json_round_trip_is_exact_through_a_recording(tmp_path: Path) -> None:
     with Recorder(tmp_path / "rt.mcap", {}) as rec:
         for s in states:
             rec.write(s)
-    back = read_recording(tmp_path / "rt.mcap").states
+    back = read_recording(tmp_path / "rt.mcap", validate=False).states  # every state as written
     assert len(back) == len(states)
     for a, b in zip(states, back, strict=True):
         for f in dataclasses.fields(StepState):

@@ -68,14 +68,16 @@ def _is_valid(state: StepState) -> bool:
     return math.isfinite(state.t) and 0.0 <= state.eps <= 1.0
 
 
-def read_recording(path: str | Path) -> Recording:
+def read_recording(path: str | Path, *, validate: bool = True) -> Recording:
     """Read a recording written by :class:`Recorder`.
 
     A file without a valid end (killed recorder, copy cut short) is read up to the damage; the
     result then has ``truncated=True`` and a warning. A damaged chunk is skipped and the rest
     read (:func:`~mmteleop.io.mcap_reader.scan_mcap`, which also bounds the memory a file
-    can cost); a state whose ``t`` is not finite or whose ``eps`` is outside [0, 1] is
-    skipped. Each of these is said once in :attr:`Recording.warnings`.
+    can cost). With ``validate`` (the default, for readers that show or export the
+    states) a state whose ``t`` is not finite or whose ``eps`` is outside [0, 1] is
+    skipped; without it every state comes back exactly as written. Each of these is said
+    once in :attr:`Recording.warnings`.
 
     Raises:
         RecordingError: the file is missing, empty, not MCAP, not an mmteleop recording, of
@@ -85,7 +87,7 @@ def read_recording(path: str | Path) -> Recording:
     raw = _scan(path)
     warnings: list[str] = []
     metadata = _metadata(raw, path, warnings)
-    states, n_other, invalid = _states(raw, _state_channels(raw, path), path)
+    states, n_other, invalid = _states(raw, _state_channels(raw, path), path, validate)
     if invalid:
         warnings.append(f"skipped {len(invalid)} state messages with a non-finite t or an eps "
                         f"outside [0, 1] (the first is message {invalid[0]})")
@@ -152,7 +154,7 @@ def _state_channels(raw: McapContents, path: Path) -> set[int]:
     return ids
 
 
-def _states(raw: McapContents, channels: set[int], path: Path
+def _states(raw: McapContents, channels: set[int], path: Path, validate: bool
             ) -> tuple[list[StepState], int, list[int]]:
     """The valid states, the count of messages on other channels, the invalid ones' numbers."""
     states: list[StepState] = []
@@ -172,7 +174,7 @@ def _states(raw: McapContents, channels: set[int], path: Path
                 f"{path}: state message {len(states) + len(invalid) + 1} "
                 f"(log time {message.log_time / 1e9:.3f}s) does not decode: {one_line(exc)}"
             ) from None
-        if _is_valid(state):
+        if not validate or _is_valid(state):
             states.append(state)
         else:
             invalid.append(len(states) + len(invalid) + 1)
