@@ -158,7 +158,7 @@ def _crafted(path: Path, *chunks: Chunk) -> Path:
 
 
 _PEAK_RSS_CHILD = """
-import resource, sys
+import re, sys
 from mmteleop.exceptions import RecordingError
 from mmteleop.io import read_recording
 try:
@@ -166,7 +166,10 @@ try:
     print(len(rec.states), *rec.warnings, sep="\\n")
 except RecordingError as exc:
     print("error:", exc)
-print("peak_mb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+# the peak RSS of this program (VmHWM: per address space, so unlike getrusage's
+# ru_maxrss it does not count the parent's pages a forked child started with)
+status = open("/proc/self/status").read()
+print("peak_mb", int(re.search(r"VmHWM:\\s+(\\d+) kB", status).group(1)) / 1024)
 """
 
 
