@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pinocchio as pin
 import pytest
+from _rotations import random_rotations
 
 from mmteleop.control import _advance as advance_kernel
 from mmteleop.control import _kernel as kernel
@@ -289,19 +289,6 @@ def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulat
 
 
 # ------------------------------------------------------------- the compiled helpers
-
-
-def random_rotations(rng: np.random.Generator) -> list[np.ndarray]:
-    rotations = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
-                 np.diag([-1.0, -1.0, 1.0])]
-    for _ in range(4000):
-        axis = rng.normal(size=3)
-        angle = float(rng.choice([rng.uniform(0, np.pi), rng.uniform(2.5, np.pi), np.pi]))
-        R = pin.exp3(axis / np.linalg.norm(axis) * angle)
-        if rng.random() < 0.2:
-            R = R + rng.normal(scale=1e-9, size=(3, 3))  # not quite orthonormal
-        rotations.append(R)
-    return rotations
 
 
 def test_compiled_quaternion_is_the_python_one_bit_for_bit() -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from _rotations import random_rotations
 
 from mmteleop.quaternion import (
     matrix_from_quat,
@@ -100,19 +101,6 @@ def test_quat_multiply_floats_is_the_hamilton_product() -> None:
         np.testing.assert_allclose(matrix_from_quat(ab),
                                    matrix_from_quat(a) @ matrix_from_quat(b), atol=1e-12)
         np.testing.assert_allclose(ab, quat_multiply(a, b), atol=1e-15)
-
-
-def random_rotations(rng: np.random.Generator) -> list[np.ndarray]:
-    rotations = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
-                 np.diag([-1.0, -1.0, 1.0])]
-    for _ in range(4000):
-        axis = rng.normal(size=3)
-        angle = float(rng.choice([rng.uniform(0, np.pi), rng.uniform(2.5, np.pi), np.pi]))
-        R = pin.exp3(axis / np.linalg.norm(axis) * angle)
-        if rng.random() < 0.2:
-            R = R + rng.normal(scale=1e-9, size=(3, 3))  # not quite orthonormal
-        rotations.append(R)
-    return rotations
 
 
 def test_quaternion_is_pinocchios_on_every_branch() -> None:

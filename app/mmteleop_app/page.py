@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import viser
 
 BRAND_RGB = (31, 119, 180)
@@ -19,3 +21,11 @@ def start_server(host: str, port: int, label: str) -> viser.ViserServer:
     server.initial_camera.look_at = (0.95, 0.25, 0.42)
     server.initial_camera.up = (0.0, 0.0, 1.0)
     return server
+
+
+def stop_display(stop: threading.Event, thread: threading.Thread | None,
+                 timeout: float = 2.0) -> None:
+    """Signal a page's display thread to end and wait for it (not if called from it)."""
+    stop.set()
+    if thread is not None and thread is not threading.current_thread():
+        thread.join(timeout=timeout)

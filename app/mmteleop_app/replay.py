@@ -24,7 +24,7 @@ from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 from mmteleop.weighting import section_activation
 
-from .page import start_server
+from .page import start_server, stop_display
 from .plots import add_plot_panel
 from .scene import RobotScene
 from .signals import serve_until_stopped
@@ -240,10 +240,7 @@ class ReplayApp:
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        th = self._display_thread
-        if th is not None and th is not threading.current_thread():
-            th.join(timeout=2.0)
+        stop_display(self._stop, self._display_thread)
         self.server.stop()
 
     @property

@@ -34,7 +34,7 @@ from mmteleop.runtime import (
 from mmteleop.weighting import section_activation
 
 from .client_view import ClientView
-from .page import start_server
+from .page import start_server, stop_display
 from .plots import add_plot_panel
 from .scene import RobotScene
 from .signals import serve_until_stopped
@@ -311,10 +311,7 @@ class TeleopApp:
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        th = self._display_thread
-        if th is not None and th is not threading.current_thread():
-            th.join(timeout=2.0)
+        stop_display(self._stop, self._display_thread)
         status = self.loop.stop()
         if status is not None:
             logger.info(
