@@ -18,8 +18,6 @@ from mmteleop.exceptions import MmteleopError, UsageError, one_line
 TOKEN_ENV = "MMTELEOP_TOKEN"
 """Environment variable that may hold the operator token (kept out of the process list)."""
 
-CliError = UsageError
-"""The command line's own errors: printed as one line, exit status 1."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -139,7 +137,7 @@ def _check_port_free(host: str, port: int) -> None:
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as exc:
-        raise CliError(f"cannot resolve host {host!r}: {exc.strerror}") from None
+        raise UsageError(f"cannot resolve host {host!r}: {exc.strerror}") from None
     family, kind, proto, _, addr = infos[0]
     with socket.socket(family, kind, proto) as s:
         if os.name == "posix":
@@ -147,7 +145,7 @@ def _check_port_free(host: str, port: int) -> None:
         try:
             s.bind(addr)
         except OSError as exc:
-            raise CliError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+            raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
 
 
 def _cmd_scenario(args: argparse.Namespace) -> int:
@@ -165,7 +163,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
                         "dt": args.dt, "duration": scenario.duration}
     n_steps = scenario.n_steps(args.dt)
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
-        raise CliError(f"--plots {args.plots} is a file, not a folder")
+        raise UsageError(f"--plots {args.plots} is a file, not a folder")
     with Recorder(args.out, meta) as rec:  # a bad --out fails here, before any output
         print(f"scenario {scenario.name}: {scenario.description}")
         print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
@@ -182,7 +180,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
         states = run_scenario(scenario, dt=args.dt, sim=sim, on_step=on_step)
     if rec.error:
-        raise CliError(f"recording failed: {rec.error}")
+        raise UsageError(f"recording failed: {rec.error}")
     wall = time.perf_counter() - start
     print(f"  done: {scenario.duration:g} s simulated in {wall:.2f} s wall "
           f"({scenario.duration / wall:.1f}x real time); {len(states)} steps recorded, "
@@ -199,7 +197,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from mmteleop.io import read_recording
 
     if args.csv is None and args.plots is None:
-        raise CliError("nothing to do: give --csv OUT.csv and/or --plots DIR")
+        raise UsageError("nothing to do: give --csv OUT.csv and/or --plots DIR")
     recording = read_recording(args.recording)
     for warning in recording.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -221,7 +219,7 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
     from mmteleop.robot.urdf import generate_urdf
 
     if args.params is not None and args.out is None and not args.check:
-        raise CliError("--params needs --out: the embedded URDF belongs to the embedded robot")
+        raise UsageError("--params needs --out: the embedded URDF belongs to the embedded robot")
     params = RobotParams.from_toml(args.params) if args.params else default_params()
     out: Path = args.out or DEFAULT_URDF_PATH
     text = generate_urdf(params)
@@ -229,15 +227,15 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
         try:
             current = out.read_text(encoding="utf-8")
         except OSError as exc:
-            raise CliError(f"cannot read {out}: {exc.strerror}") from None
+            raise UsageError(f"cannot read {out}: {exc.strerror}") from None
         if current != text:
-            raise CliError(f"{out} is out of date: run `mmteleop urdf`")
+            raise UsageError(f"{out} is out of date: run `mmteleop urdf`")
         print(f"{out} is up to date")
         return 0
     try:
         out.write_text(text, encoding="utf-8")
     except OSError as exc:
-        raise CliError(f"cannot write {out}: {exc.strerror}") from None
+        raise UsageError(f"cannot write {out}: {exc.strerror}") from None
     print(f"wrote {out}")
     return 0
 
@@ -255,7 +253,7 @@ def operator_token(args: argparse.Namespace, environ: Mapping[str, str]) -> str 
         try:
             lines = args.token_file.read_text(encoding="utf-8").splitlines()
         except (OSError, UnicodeDecodeError) as exc:
-            raise CliError(f"{where}: cannot read it: {one_line(exc)}") from None
+            raise UsageError(f"{where}: cannot read it: {one_line(exc)}") from None
         token: str | None = lines[0].strip() if lines else ""
     elif args.token is not None:
         where, token = "--token", args.token
@@ -266,7 +264,7 @@ def operator_token(args: argparse.Namespace, environ: Mapping[str, str]) -> str 
     try:
         check_token_text(token)
     except ValueError as exc:
-        raise CliError(f"{where}: {exc}") from None
+        raise UsageError(f"{where}: {exc}") from None
     if where == "--token":
         print(f"mmteleop serve: warning: a token given with --token shows in the process "
               f"list; prefer --token-file or {TOKEN_ENV}", file=sys.stderr)
@@ -276,9 +274,9 @@ def operator_token(args: argparse.Namespace, environ: Mapping[str, str]) -> str 
 def _cmd_serve(args: argparse.Namespace) -> int:
     token = operator_token(args, os.environ)
     if args.record is not None and not args.record.parent.resolve().is_dir():
-        raise CliError(f"cannot record to {args.record}: folder does not exist")
+        raise UsageError(f"cannot record to {args.record}: folder does not exist")
     if args.record is not None and args.record.is_dir():
-        raise CliError(f"cannot record to {args.record}: it is a folder, give a file name")
+        raise UsageError(f"cannot record to {args.record}: it is a folder, give a file name")
     _check_port_free(args.host, args.port)
     from mmteleop_app.teleop import serve
 
@@ -300,7 +298,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     for warning in recording.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     if not recording.states:
-        raise CliError(f"nothing to replay: {args.recording} has no steps")
+        raise UsageError(f"nothing to replay: {args.recording} has no steps")
     _check_port_free(args.host, args.port)
     from mmteleop_app.replay import replay
 

@@ -131,7 +131,7 @@ def test_urdf_check_and_regenerate(tmp_path: Path, capsys: pytest.CaptureFixture
 
 
 def test_more_bad_inputs_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from mmteleop.io.recording import Recorder
+    from mmteleop.io import Recorder
 
     empty = tmp_path / "empty.mcap"
     Recorder(empty, {}).close()  # a valid recording without a single step

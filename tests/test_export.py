@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mmteleop.exceptions import RecordingError
+from mmteleop.io import Recorder, Recording, read_recording
 from mmteleop.io.export import CSV_COLUMNS, PLOT_FILES, export_csv, export_plots
-from mmteleop.io.recording import Recorder, Recording, RecordingError, read_recording
 from mmteleop.state import StepState
 
 REPO_ROOT = Path(__file__).resolve().parents[1]

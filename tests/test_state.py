@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mmteleop.io.recording import Recorder, read_recording
+from mmteleop.io import Recorder, read_recording
 from mmteleop.state import StepState, encode_json_batch, state_json_schema
 
 

@@ -122,7 +122,7 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
     Returns:
         Per-step times, the real-time factor overall and over 1 s chunks.
     """
-    from mmteleop.io.recording import Recorder
+    from mmteleop.io import Recorder
     from mmteleop.sim.scenario import paper_scenario, run_scenario
     from mmteleop.sim.simulation import Simulation
 

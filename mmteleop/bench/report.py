@@ -146,7 +146,7 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
     import pinocchio as pin
 
     from mmteleop._version import __version__
-    from mmteleop.io.recording import Recorder
+    from mmteleop.io import Recorder
     from mmteleop.sim.simulation import Simulation
 
     cfg = config or BenchConfig()

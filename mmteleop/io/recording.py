@@ -23,7 +23,6 @@ from typing import Any
 from mmteleop.exceptions import RecordingError, one_line
 from mmteleop.io.mcap_reader import McapContents, scan_mcap
 from mmteleop.io.metadata import METADATA_NAME, decode_metadata
-from mmteleop.io.recorder import Recorder  # noqa: F401  # its old home, until importers move
 from mmteleop.state import (
     SCHEMA_NAME,
     SCHEMA_VERSION,
@@ -69,7 +68,7 @@ def _is_valid(state: StepState) -> bool:
 
 
 def read_recording(path: str | Path, *, validate: bool = True) -> Recording:
-    """Read a recording written by :class:`Recorder`.
+    """Read a recording written by :class:`~mmteleop.io.recorder.Recorder`.
 
     A file without a valid end (killed recorder, copy cut short) is read up to the damage; the
     result then has ``truncated=True`` and a warning. A damaged chunk is skipped and the rest

@@ -75,7 +75,7 @@ def default_recorder_factory(
             with its expected duration [s] (e.g.
             :meth:`~mmteleop.runtime.loop.ControlLoop.yield_to_step`).
     """
-    from mmteleop.io.recording import Recorder
+    from mmteleop.io import Recorder
 
     return Recorder(path, metadata, pace=pace)
 
