@@ -78,15 +78,72 @@ def test_token_check_and_exponential_backoff() -> None:
     assert access.check(7, "wrong").retry_after == 1.0
 
 
-def test_global_cap_bounds_guessing_by_reconnecting_clients() -> None:
+def test_global_cap_gives_every_further_wrong_try_the_longest_window() -> None:
     clock = FakeClock()
-    access = OperatorAccess(TOKEN, global_max_failures=5, global_window=60.0, clock=clock)
+    access = OperatorAccess(TOKEN, base_backoff=1.0, max_backoff=60.0,
+                            global_max_failures=5, global_window=60.0, clock=clock)
     for cid in range(5):  # a fresh client id per try, as a reconnecting attacker gets
-        assert access.check(cid, "guess").verdict is Verdict.WRONG_TOKEN
-    d = access.check(99, TOKEN)
-    assert d.verdict is Verdict.THROTTLED and 0.0 < d.retry_after <= 60.0
-    clock.now += 61.0
+        assert access.check(cid, "guess").retry_after == 1.0
+    d = access.check(5, "guess")
+    assert d.verdict is Verdict.WRONG_TOKEN and d.retry_after == 60.0
+    # ... but the cap never refuses a correct token (W1).
     assert access.check(99, TOKEN).granted
+    clock.now += 61.0
+    assert access.check(6, "guess").retry_after == 1.0
+
+
+def test_w1_guessers_never_keep_the_operator_out() -> None:
+    """Issue 11, W1: 25 viewers cycling wrong tries every 50 ms while the real operator
+    (connected, same machine) tries the right token every 3 s for 120 s."""
+    clock = FakeClock()
+    access = OperatorAccess(TOKEN, clock=clock)
+    OPERATOR = 10**9  # noqa: N806 - an id no reconnecting attacker reaches
+    access.connect(OPERATOR, "127.0.0.1")  # the operator's page, open before the attack
+    clock.now += 1.0
+    attackers = list(range(25))
+    for cid in attackers:
+        access.connect(cid, "127.0.0.1")
+    refused = granted = wrong_checked = 0
+    next_id = 25
+    for tick in range(int(120 / 0.05)):
+        clock.now += 0.05
+        cid = attackers[tick % 25]
+        d = access.check(cid, f"guess-{tick}")
+        assert not d.granted
+        wrong_checked += d.verdict is Verdict.WRONG_TOKEN
+        if d.verdict is Verdict.THROTTLED:  # reconnect: a fresh id from the same source
+            access.forget(cid)
+            attackers[tick % 25] = next_id
+            access.connect(next_id, "127.0.0.1")
+            next_id += 1
+        if tick % 60 == 0:
+            if access.check(OPERATOR, TOKEN).granted:
+                granted += 1
+            else:
+                refused += 1
+    assert refused == 0 and granted == 40
+    # Reconnecting does not reset the back-off (each window starts at the source's
+    # count): each of the 25 connections had its tokens looked at about once per
+    # longest window (60 s), not every 50 ms.
+    assert wrong_checked <= 25 * (1 + 120 / 60), wrong_checked
+
+
+def test_a_client_connected_during_its_sources_backoff_waits_it_out() -> None:
+    clock = FakeClock()
+    access = OperatorAccess(TOKEN, base_backoff=1.0, max_backoff=60.0, clock=clock)
+    access.connect(1, "10.0.0.5")
+    for _ in range(4):
+        access.check(1, "guess")
+        clock.now += 100.0
+    clock.now -= 100.0
+    access.forget(1)
+    access.connect(2, "10.0.0.5")  # reconnected: a fresh id, the same source
+    d = access.check(2, TOKEN)
+    assert d.verdict is Verdict.THROTTLED and d.retry_after == pytest.approx(8.0)
+    access.connect(3, "10.0.0.9")  # another machine is not slowed down
+    assert access.check(3, TOKEN).granted
+    clock.now += 8.0
+    assert access.check(2, TOKEN).granted
 
 
 def test_token_comparison_uses_compare_digest(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -225,6 +282,42 @@ def test_token_gates_control_and_wrong_tries_are_slowed(
     finally:
         a.close()
         b.close()
+
+
+def test_w1_served_guessers_never_keep_the_connected_operator_out(tmp_path: Path) -> None:
+    """Issue 11, W1 on the real server: guessers past the global cap, then the operator."""
+    from mmteleop_app.teleop import TeleopApp
+
+    access = OperatorAccess(TOKEN, base_backoff=0.05, max_backoff=30.0,
+                            global_max_failures=3)
+    app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, access=access)
+    app.recordings_dir = tmp_path
+    th = _start(app)
+    clients: list[WsClient] = []
+    try:
+        op, view_op = connect(app)  # the operator's page, open before the attack
+        clients.append(op)
+        for i in range(6):
+            guesser, view_g = connect(app)
+            clients.append(guesser)
+            take_control(guesser, view_g, f"guess-{i}")
+            assert wait_until(lambda i=i: access.total_failures >= i + 1)
+        assert access.total_failures >= 6 and app.seat.free  # past the global cap
+        # A page opened now, from the guessers' address, waits the source's window out:
+        late, view_late = connect(app)
+        clients.append(late)
+        notes: list[str] = []
+        view_late.notify = lambda title, body, color="red": notes.append(title)
+        take_control(late, view_late, TOKEN)
+        assert wait_until(lambda: "Too many wrong tokens" in notes)
+        # ... but the operator, connected before, is let in with the right token at once.
+        take_control(op, view_op, TOKEN)
+        assert wait_until(lambda: app.seat.operator == view_op.id)
+    finally:
+        for c in clients:
+            c.close()
+        app.close()
+        th.join(timeout=5)
 
 
 def _snapshot(app: Any) -> dict[str, Any]:

@@ -84,3 +84,21 @@ def gui_uuid(handle: Any) -> str:
     it to be masked by a CSS rule (viser has no password input).
     """
     return str(handle._impl.uuid)
+
+
+def remote_address(server: viser.ViserServer, client_id: int) -> str | None:
+    """The remote IP address of client ``client_id``'s websocket, or None if unknown.
+
+    Why private: viser keeps each live ``websockets`` connection in
+    ``_websock_server._live_connections`` and does not expose its ``remote_address``.
+    The operator-token back-off counts wrong tries per source with it (issue 11, W1);
+    None (a viser without it, or a client already gone) only loses the per-source count.
+    """
+    try:
+        conn = server._websock_server._live_connections.get(client_id)  # type: ignore[attr-defined]
+        addr = None if conn is None else conn.remote_address
+    except Exception:  # pragma: no cover - a viser without these attributes
+        return None
+    if isinstance(addr, tuple) and addr and isinstance(addr[0], str):
+        return addr[0]
+    return None

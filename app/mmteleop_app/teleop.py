@@ -33,6 +33,7 @@ from mmteleop.runtime import (
 )
 from mmteleop.weighting import section_activation
 
+from ._viser_private import remote_address
 from .client_view import ClientView
 from .page import start_server, stop_display
 from .plots import add_plot_panel
@@ -182,6 +183,7 @@ class TeleopApp:
         cid = client.client_id
         if self._left(cid):
             return
+        self.access.connect(cid, remote_address(self.server, cid))
         operator = self.seat.connect(cid)
         logger.info("client %d connected%s", cid, " (operator)" if operator else "")
         with self._build_lock:
@@ -191,8 +193,10 @@ class TeleopApp:
             self._gone.discard(cid)
             if not gone:
                 self.views[cid] = view
-        if gone and self.seat.disconnect(cid):
-            self.loop.release_operator()
+        if gone:
+            self.access.forget(cid)
+            if self.seat.disconnect(cid):
+                self.loop.release_operator()
         self.refresh_roles()
 
     def _left(self, cid: int) -> bool:

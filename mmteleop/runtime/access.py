@@ -13,11 +13,17 @@ watch freely, but taking the operator seat needs the token the server printed at
 * :func:`take_control` is the whole decision behind the button: the seat first (an
   occupied seat is refused before any token is looked at), then the token, then the seat
   is taken;
-* a client that reconnects gets a new id and a fresh per-client window, so a global cap
-  (``global_max_failures`` wrong tries per ``global_window`` seconds, all clients
-  together) bounds the guessing rate of a reconnecting attacker as well. While the cap
-  is hit, token tries of *every* client are refused (an operator already in the seat is
-  not affected).
+* a correct token is checked *first*: it is never refused by what other clients did
+  (issue 11, W1: 25 guessing viewers used to keep the real operator out through the
+  global cap). Only the client's own back-off window refuses without looking;
+* a client that reconnects gets a new id, so wrong tries are also counted per *source*
+  (the remote address, given to :meth:`OperatorAccess.connect`): a client that connected
+  while its source is in back-off has to wait that window out before its first try is
+  checked, and a wrong try starts at the source's count, not at one. Clients that were
+  connected before the source's latest wrong try (an operator whose page was already
+  open, on the same machine as the guesser) are not affected;
+* a global cap (``global_max_failures`` wrong tries per ``global_window`` seconds, all
+  clients together) makes every further *wrong* try start the longest window at once.
 
 This module must not import viser.
 """
@@ -117,6 +123,15 @@ def check_token_text(token: str) -> str:
 class _Record:
     failures: int = 0
     blocked_until: float = 0.0
+    source: str | None = None
+    connected_at: float = float("-inf")
+
+
+@dataclass
+class _SourceRecord:
+    failures: int = 0
+    window_start: float = 0.0
+    blocked_until: float = 0.0
 
 
 class OperatorAccess:
@@ -155,6 +170,7 @@ class OperatorAccess:
         self.global_window = float(global_window)
         self._clock = clock
         self._records: dict[int, _Record] = {}
+        self._sources: dict[str, _SourceRecord] = {}
         self._recent_failures: deque[float] = deque()
         self._lock = threading.Lock()
         self.total_failures = 0
@@ -171,40 +187,67 @@ class OperatorAccess:
             return 0.0
         return min(self.max_backoff, self.base_backoff * 2.0 ** min(failures - 1, 60))
 
+    def connect(self, client_id: int, source: str | None) -> None:
+        """Note that ``client_id`` connected now from ``source`` (its remote address).
+
+        Clients never registered count as connected long ago from no known source.
+        """
+        with self._lock:
+            self._records[int(client_id)] = _Record(source=source,
+                                                    connected_at=self._clock())
+
     def check(self, client_id: int, token: object) -> AccessDecision:
         """One attempt of ``client_id`` to take control with ``token`` (any browser value).
 
         Without a required token every attempt is granted. A non-string token counts as
-        a wrong one.
+        a wrong one. In this order: the client's own back-off window (and, for a client
+        that connected while its source was in back-off, the source's) refuses without
+        looking at the token; a correct token is granted whatever other clients did; a
+        wrong one starts the next window (the longest while the global cap is hit).
         """
         if self._token is None:
             return AccessDecision(Verdict.GRANTED)
         now = self._clock()
         with self._lock:
             rec = self._records.setdefault(int(client_id), _Record())
-            while self._recent_failures and now - self._recent_failures[0] > self.global_window:
-                self._recent_failures.popleft()
-            if now < rec.blocked_until:
+            src = self._sources.get(rec.source) if rec.source is not None else None
+            blocked_until = rec.blocked_until
+            if src is not None and rec.connected_at >= src.window_start:
+                blocked_until = max(blocked_until, src.blocked_until)
+            if now < blocked_until:
                 self.total_failures += 1
-                return AccessDecision(Verdict.THROTTLED, rec.blocked_until - now, rec.failures)
-            if len(self._recent_failures) >= self.global_max_failures:
-                self.total_failures += 1
-                wait = self.global_window - (now - self._recent_failures[0])
-                return AccessDecision(Verdict.THROTTLED, max(0.0, wait), rec.failures)
+                return AccessDecision(Verdict.THROTTLED, blocked_until - now, rec.failures)
             given = token.encode("utf-8", "replace") if isinstance(token, str) else b""
             given = given.strip()[: MAX_TOKEN_LENGTH * 4]
             if isinstance(token, str) and hmac.compare_digest(given, self._token):
-                self._records.pop(int(client_id), None)
+                rec.failures, rec.blocked_until = 0, 0.0
                 return AccessDecision(Verdict.GRANTED)
-            rec.failures += 1
-            window = self.backoff_for(rec.failures)
-            rec.blocked_until = now + window
-            self._recent_failures.append(now)
-            self.total_failures += 1
-            return AccessDecision(Verdict.WRONG_TOKEN, window, rec.failures)
+            return self._wrong(rec, now)
+
+    def _wrong(self, rec: _Record, now: float) -> AccessDecision:
+        """Count one wrong try of ``rec``'s client (lock held) and start its window."""
+        while self._recent_failures and now - self._recent_failures[0] > self.global_window:
+            self._recent_failures.popleft()
+        self._recent_failures.append(now)
+        self.total_failures += 1
+        src = None if rec.source is None else self._sources.setdefault(rec.source,
+                                                                        _SourceRecord())
+        rec.failures += 1
+        if src is not None:
+            if now >= src.blocked_until + self.max_backoff:  # quiet for long: forgiven
+                src.failures = 0
+            src.failures += 1
+            rec.failures = max(rec.failures, src.failures)
+        window = self.backoff_for(rec.failures)
+        if len(self._recent_failures) > self.global_max_failures:
+            window = self.max_backoff
+        rec.blocked_until = now + window
+        if src is not None:
+            src.window_start, src.blocked_until = now, rec.blocked_until
+        return AccessDecision(Verdict.WRONG_TOKEN, window, rec.failures)
 
     def forget(self, client_id: int) -> None:
-        """Drop the per-client record (the client left); the global window remains."""
+        """Drop the per-client record (the client left); its source's record remains."""
         with self._lock:
             self._records.pop(int(client_id), None)
 
