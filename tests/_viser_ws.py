@@ -16,10 +16,38 @@ from typing import Any
 import msgspec
 import viser
 import websockets
+import zstandard
 
 from mmteleop.bench import VIEWER_CAMERA_MESSAGE
 
 CAMERA_MESSAGE = VIEWER_CAMERA_MESSAGE
+
+
+def decode_frame(data: bytes) -> list[dict[str, Any]]:
+    """The messages of one viser websocket frame (zstd-compressed msgpack after two
+    little-endian uint64 sizes; binary buffers after it are not decoded)."""
+    raw = int.from_bytes(data[0:8], "little")
+    size = int.from_bytes(data[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(data[16:16 + size], max_output_size=raw)
+    return list(msgspec.msgpack.decode(inner)["messages"])
+
+
+class Download:
+    """One file a :class:`WsClient` received (``keep_files=True``)."""
+
+    def __init__(self, filename: str, part_count: int, size: int) -> None:
+        self.filename, self.part_count, self.size = filename, part_count, size
+        self.parts: dict[int, bytes] = {}
+
+    @property
+    def complete(self) -> bool:
+        """True when every announced part arrived."""
+        return len(self.parts) == self.part_count
+
+    @property
+    def content(self) -> bytes:
+        """The parts in order."""
+        return b"".join(self.parts[i] for i in range(self.part_count))
 
 
 class WsClient:
@@ -29,11 +57,16 @@ class WsClient:
         port: Port of the viser server on 127.0.0.1.
         read_delay: Seconds to sleep after each received message (a slow viewer);
             ``None`` never reads at all (a stuck viewer).
+        keep_files: Decode every frame and keep the file downloads received
+            (:attr:`files`, by transfer id).
     """
 
-    def __init__(self, port: int, read_delay: float | None = 0.0) -> None:
+    def __init__(self, port: int, read_delay: float | None = 0.0,
+                 keep_files: bool = False) -> None:
         self.port = port
         self.read_delay = read_delay
+        self.keep_files = keep_files
+        self.files: dict[str, Download] = {}
         self.messages = 0
         self.bytes = 0
         self._loop = asyncio.new_event_loop()
@@ -74,10 +107,20 @@ class WsClient:
                 msg = await self._ws.recv()
                 self.messages += 1
                 self.bytes += len(msg)
+                if self.keep_files and isinstance(msg, bytes):
+                    self._keep_files(msg)
                 if self.read_delay:
                     await asyncio.sleep(self.read_delay)
         except (websockets.ConnectionClosed, asyncio.CancelledError, OSError):
             return
+
+    def _keep_files(self, frame: bytes) -> None:
+        for m in decode_frame(frame):
+            if m.get("type") == "FileTransferStartDownload":
+                self.files[m["transfer_uuid"]] = Download(m["filename"], m["part_count"],
+                                                          m["size_bytes"])
+            elif m.get("type") == "FileTransferPart" and m["transfer_uuid"] in self.files:
+                self.files[m["transfer_uuid"]].parts[m["part_index"]] = bytes(m["content"])
 
     def send(self, message: dict[str, Any], timeout: float = 10.0) -> None:
         """Send one message (a dict with ``"type"``), msgpack-encoded as viser expects."""

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zstandard
-from _viser_ws import WsClient, connect, wait_until
+from _viser_ws import WsClient, connect, uuid, wait_until
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
@@ -330,3 +330,122 @@ def test_w2_a_rejected_value_is_named_in_one_short_line(value: Any) -> None:
         with pytest.raises(InputError) as info:
             check()
         assert len(str(info.value)) < 200 and "\n" not in str(info.value)
+
+
+def _notes(view: Any) -> list[tuple[str, str]]:
+    notes: list[tuple[str, str]] = []
+    view.notify = lambda title, body, color="red": notes.append((title, body))
+    return notes
+
+
+def _finished_recording(app: Any, path: Path, size: int) -> bytes:
+    """A finished recording of ``size`` random bytes, as the page's stop leaves it."""
+    content = np.random.default_rng(3).bytes(size)
+    path.write_bytes(content)
+    st = path.stat()
+    app.last_recording, app.last_identity = path, (st.st_dev, st.st_ino)
+    return content
+
+
+def test_w3_a_download_arrives_whole_in_paced_parts(served: Any, tmp_path: Path) -> None:
+    from mmteleop_app.downloads import PART_BYTES
+
+    content = _finished_recording(served, tmp_path / "run.mcap", 3 * PART_BYTES + 1234)
+    client, view = connect(served, keep_files=True)
+    try:
+        client.click(uuid(view.download_btn))
+        assert wait_until(lambda: any(f.complete for f in client.files.values()), 60.0)
+        (got,) = client.files.values()
+        assert got.filename == "run.mcap" and got.part_count == 4
+        assert got.content == content
+    finally:
+        client.close()
+
+
+def test_w3_a_stuck_viewer_clicking_download_100_times_costs_one_part(
+        served: Any, tmp_path: Path) -> None:
+    from mmteleop_app._viser_private import transfer_pending
+    from mmteleop_app.downloads import PART_BYTES
+
+    _finished_recording(served, tmp_path / "run.mcap", 4 << 20)
+    client, view = connect(served, read_delay=None)  # never reads a byte
+    notes = _notes(view)
+    try:
+        for _ in range(100):
+            client.click(uuid(view.download_btn))
+        assert wait_until(lambda: len(notes) == 99, 60.0), notes[:3]
+        assert {body for _, body in notes} == {"your previous download is still in progress"}
+        assert served.downloads.active(view.id) == 1 and served.downloads.active() == 1
+        buffer = view.client._websock_connection.get_message_buffer()
+        with buffer.buffer_lock:
+            queued = [m for m in buffer.message_from_id.values()
+                      if type(m).__name__ == "FileTransferPart"]
+        assert sum(len(m.content) for m in queued) <= PART_BYTES
+        assert transfer_pending(view.client, "no-such-transfer") is False
+    finally:
+        client.close(abort=True)
+    # The viewer left: its transfer ends, and another viewer may download.
+    assert wait_until(lambda: served.downloads.active() == 0, 60.0)
+
+
+def test_w5_a_finished_recording_swapped_for_another_file_is_not_sent(
+        served: Any, tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    _finished_recording(served, path, 1000)
+    secret = tmp_path / "secret.txt"
+    secret.write_text("not a recording")
+    client, view = connect(served, keep_files=True)
+    notes = _notes(view)
+    try:
+        path.rename(tmp_path / "kept.mcap")  # kept: its inode cannot be reused below
+        path.symlink_to(secret)  # a link in its place
+        client.click(uuid(view.download_btn))
+        assert wait_until(lambda: len(notes) == 1, 30.0)
+        path.unlink()
+        path.write_text("another file under the same name")  # a new inode
+        client.click(uuid(view.download_btn))
+        assert wait_until(lambda: len(notes) == 2, 30.0)
+        assert [t for t, _ in notes] == ["Download not started"] * 2
+        assert "was replaced" in notes[1][1]
+        assert client.files == {}
+    finally:
+        client.close()
+
+
+def test_w5_a_default_recordings_folder_that_is_a_link_is_refused(
+        served: Any, tmp_path: Path) -> None:
+    from mmteleop_app.controls.record import start_recording
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (tmp_path / "runs").symlink_to(elsewhere)
+    served.recordings_dir, served.recordings_dir_explicit = tmp_path / "runs", False
+    client, view = connect(served)
+    notes = _notes(view)
+    try:
+        start_recording(view)
+        assert notes and notes[0][0] == "Recording not started"
+        assert "symbolic link" in notes[0][1] and not served.loop.recording
+        assert list(elsewhere.iterdir()) == []
+        served.recordings_dir_explicit = True  # given with --record: the user chose it
+        start_recording(view)
+        assert served.loop.recording
+        served.loop.stop_recording()
+        assert len(list(elsewhere.iterdir())) == 1
+    finally:
+        client.close()
+
+
+def test_w5_a_dangling_link_never_gets_a_recording(tmp_path: Path) -> None:
+    from mmteleop.runtime.session import RecordingSession, default_recorder_factory
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / "x.mcap").symlink_to(outside / "pwned.mcap")  # dangling
+    session = RecordingSession(default_recorder_factory)
+    path = session.start(runs / "x.mcap", {"scenario": "w5"})
+    session.stop()
+    assert path == runs / "x-1.mcap" and path.is_file() and not path.is_symlink()
+    assert list(outside.iterdir()) == []

@@ -102,3 +102,52 @@ def remote_address(server: viser.ViserServer, client_id: int) -> str | None:
     if isinstance(addr, tuple) and addr and isinstance(addr[0], str):
         return addr[0]
     return None
+
+
+def transfer_pending(client: viser.ClientHandle, transfer_uuid: str) -> bool | None:
+    """True while a part of download ``transfer_uuid`` waits in ``client``'s queue (viser
+    has not yet taken it for sending); None if the client is gone (or this viser keeps
+    its queue elsewhere).
+
+    Why private: viser's per-client ``AsyncMessageBuffer`` (``message_from_id`` under
+    ``buffer_lock``; ``done`` once the connection closed) is not exposed. The paced
+    downloads queue one part at a time and wait for it to leave (issue 11, W3); without
+    this a transfer cannot be paced and is abandoned.
+    """
+    try:
+        buffer = client._websock_connection.get_message_buffer()  # type: ignore[attr-defined]
+        if buffer.done:
+            return None
+        with buffer.buffer_lock:
+            queued = list(buffer.message_from_id.values())
+    except Exception:  # pragma: no cover - a viser without these attributes
+        return None
+    return any(getattr(m, "transfer_uuid", None) == transfer_uuid for m in queued)
+
+
+def queue_file_start(client: viser.ClientHandle, transfer_uuid: str, filename: str,
+                     mime_type: str, part_count: int, size_bytes: int) -> None:
+    """Announce a file download of ``part_count`` parts to ``client``.
+
+    Why private: ``ClientHandle.send_file_download`` takes the whole content as one
+    ``bytes`` and queues every part at once; streaming a file part by part needs its two
+    messages (``FileTransferStartDownload``, ``FileTransferPart``) queued one by one.
+    """
+    from viser import _messages
+
+    client._websock_connection.queue_message(  # type: ignore[attr-defined]
+        _messages.FileTransferStartDownload(
+            save_immediately=True, transfer_uuid=transfer_uuid, filename=filename,
+            mime_type=mime_type, part_count=part_count, size_bytes=size_bytes))
+    client.flush()
+
+
+def queue_file_part(client: viser.ClientHandle, transfer_uuid: str, index: int,
+                    content: bytes) -> None:
+    """Send part ``index`` of a download announced by :func:`queue_file_start`."""
+    from viser import _messages
+
+    client._websock_connection.queue_message(  # type: ignore[attr-defined]
+        _messages.FileTransferPart(None, transfer_uuid=transfer_uuid, part_index=index,
+                                   content=content))
+    client.flush()

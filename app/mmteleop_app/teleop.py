@@ -27,6 +27,7 @@ from mmteleop.runtime import (
     OperatorAccess,
     OperatorSeat,
     ReachCheck,
+    RecordingStatus,
     generate_token,
     is_loopback_host,
     reach_check,
@@ -35,6 +36,7 @@ from mmteleop.weighting import section_activation
 
 from ._viser_private import remote_address
 from .client_view import ClientView
+from .downloads import Downloads
 from .page import start_server, stop_display
 from .plots import add_plot_panel
 from .scene import RobotScene
@@ -108,7 +110,10 @@ class TeleopApp:
         self.seat = OperatorSeat(auto_assign=not self.access.required)
         self.reach: ReachCheck | None = None
         self.recordings_dir = Path(record).parent if record is not None else Path("runs")
+        self.recordings_dir_explicit = record is not None
         self.last_recording: Path | None = None
+        self.last_identity: tuple[int, int] | None = None
+        self.downloads = Downloads()
         self.display_rate = float(display_rate)
         self.plot_rate = float(plot_rate)
         self.client_rate = float(client_rate)
@@ -170,6 +175,11 @@ class TeleopApp:
         if cached is None or now - cached[0] > 0.25:
             cached = self._stats_cache = (now, self.loop.stats())
         return cached[1]
+
+    def remember_recording(self, status: RecordingStatus) -> None:
+        """The recording *Download last recording* sends from now on (and its file's
+        identity, so a file swapped for another afterwards is refused)."""
+        self.last_recording, self.last_identity = status.path, status.identity
 
     def viewer_count(self) -> int:
         """Browsers connected now (whose controls are built)."""
@@ -286,7 +296,7 @@ class TeleopApp:
         """Say if a recording failed; re-evaluate whether the target is out of reach."""
         failed = self.loop.reap_failed_recording()
         if failed is not None:
-            self.last_recording = failed.path
+            self.remember_recording(failed)
             self.notify_all("Recording stopped", failed.error or "unknown error")
         if snap is not None:
             self.reach = reach_check(snap)
@@ -321,7 +331,8 @@ class TeleopApp:
             logger.info(
                 "recording finalised: %s (%d states)", status.path, status.n_written
             )
-            self.last_recording = status.path
+            self.remember_recording(status)
+        self.downloads.close()
         self.server.stop()
         sys.setswitchinterval(self._switch_interval)
 

@@ -73,6 +73,22 @@ def _check_target(path: Path) -> None:
         raise RecordingError(f"cannot record to {path}: folder {folder} is not writable")
 
 
+def check_default_folder(folder: Path) -> None:
+    """Refuse a default recordings folder (``runs/``) that is a symbolic link.
+
+    A link there would send every recording of the page somewhere nobody chose (on a
+    shared machine: somewhere another user chose). A folder given explicitly
+    (``serve --record DIR/NAME.mcap``) may be a link.
+
+    Raises:
+        RecordingError: ``folder`` is a symbolic link.
+    """
+    if folder.is_symlink():
+        raise RecordingError(
+            f"cannot record to {folder}/: it is a symbolic link (to record there anyway, "
+            f"start with --record {folder}/NAME.mcap)")
+
+
 def _create(path: Path, exclusive: bool) -> IO[bytes]:
     """Open ``path`` for writing without following a symbolic link at its last component."""
     flags = os.O_WRONLY | os.O_CREAT | (os.O_EXCL if exclusive else os.O_TRUNC)
@@ -119,6 +135,8 @@ class Recorder:
             raw = _create(self._path, exclusive)  # closed by the writer thread
         except OSError as exc:
             raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
+        st = os.fstat(raw.fileno())
+        self._identity = (st.st_dev, st.st_ino)
         self._file = CountingFile(raw)
         try:
             self._pace: Pace = pace or no_pace
@@ -219,6 +237,12 @@ class Recorder:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+    @property
+    def identity(self) -> tuple[int, int]:
+        """``(st_dev, st_ino)`` of the file this recorder created: a download checks the
+        file it sends is still this one (a finished file swapped for a link is not)."""
+        return self._identity
 
     @property
     def path(self) -> Path:

@@ -9,6 +9,7 @@ by :meth:`RecordingSession.reap_failed` and the session goes on without it.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ class RecordingStatus:
         bytes_written: Size of the file so far [bytes].
         elapsed: Simulated time recorded so far [s] (a reset does not count backwards).
         error: Why the recording failed (the session goes on), else None.
+        identity: ``(st_dev, st_ino)`` of the file the recorder created, if it says.
     """
 
     path: Path
@@ -40,6 +42,7 @@ class RecordingStatus:
     bytes_written: int
     elapsed: float
     error: str | None
+    identity: tuple[int, int] | None = None
 
 
 class RecorderLike(Protocol):
@@ -77,7 +80,8 @@ def default_recorder_factory(
     """
     from mmteleop.io import Recorder
 
-    return Recorder(path, metadata, pace=pace)
+    # The session chose a name nothing held: O_EXCL, so nothing can take it meanwhile.
+    return Recorder(path, metadata, pace=pace, exclusive=True)
 
 
 class RecordingSession:
@@ -226,15 +230,18 @@ def _status_of(rec: RecorderLike, *, active: bool, error: str | None = None) -> 
         bytes_written=int(safe("bytes_written", 0)),
         elapsed=float(safe("elapsed", 0.0)),
         error=error or safe("error", None),
+        identity=safe("identity", None),
     )
 
 
 def _unique_path(path: Path) -> Path:
-    if not path.exists():
+    """``path``, or ``name-1.mcap``, ... : the first name nothing holds, not even a
+    dangling symbolic link (the recorder then creates it with ``O_EXCL``)."""
+    if not os.path.lexists(path):
         return path
     stem, suffix = path.stem, path.suffix
     for k in range(1, 10000):
         cand = path.with_name(f"{stem}-{k}{suffix}")
-        if not cand.exists():
+        if not os.path.lexists(cand):
             return cand
     raise FileExistsError(f"no free file name next to {path}")

@@ -22,7 +22,10 @@ from mmteleop.runtime import (
     OperatorAccess,
     OperatorSeat,
     ReachCheck,
+    RecordingStatus,
 )
+
+from ..downloads import Downloads
 
 
 class Page(Protocol):
@@ -33,7 +36,13 @@ class Page(Protocol):
     access: OperatorAccess
     reach: ReachCheck | None
     recordings_dir: Path
+    recordings_dir_explicit: bool
     last_recording: Path | None
+    last_identity: tuple[int, int] | None
+    downloads: Downloads
+
+    def remember_recording(self, status: RecordingStatus) -> None:
+        """The recording *Download last recording* sends from now on."""
 
     def refresh_roles(self) -> None:
         """Re-evaluate every client's enabled inputs."""

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import viser
 
+from mmteleop.io.recorder import check_default_folder
+
 from ..status import default_file_name, format_bytes, sanitize_file_name
 from ._host import Host
 
@@ -29,6 +31,8 @@ def start_recording(view: Host) -> None:
     name = sanitize_file_name(view.file_name.value, default_file_name())
     view.file_name.value = name
     try:
+        if not app.recordings_dir_explicit:
+            check_default_folder(app.recordings_dir)
         path = app.loop.start_recording(app.recordings_dir / name)
     except Exception as exc:
         view.notify("Recording not started", str(exc))
@@ -42,7 +46,7 @@ def stop_recording(view: Host) -> None:
     app = view.app
     status = app.loop.stop_recording()
     if status is not None:
-        app.last_recording = status.path
+        app.remember_recording(status)
         view.notify(
             "Recording saved",
             f"{status.path.name}: {status.n_written} states, "
@@ -60,14 +64,12 @@ def add_download_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
 
     @button.on_click
     def _(event: viser.GuiEvent) -> None:
-        path = view.app.last_recording
+        app = view.app
+        path = app.last_recording
         if event.client is None or path is None:
             return
-        try:
-            content = path.read_bytes()
-        except OSError as exc:
-            view.notify("Download failed", str(exc))
-            return
-        event.client.send_file_download(path.name, content, save_immediately=True)
+        refusal = app.downloads.send_file(event.client, path, app.last_identity)
+        if refusal is not None:
+            view.notify("Download not started", refusal)
 
     return button
