@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import socket
 import subprocess
 import sys
+import time
 import zlib
 from pathlib import Path
 from typing import Any
@@ -449,3 +451,129 @@ def test_w5_a_dangling_link_never_gets_a_recording(tmp_path: Path) -> None:
     session.stop()
     assert path == runs / "x-1.mcap" and path.is_file() and not path.is_symlink()
     assert list(outside.iterdir()) == []
+
+
+def _raw_send(client: WsClient, data: bytes) -> None:
+    import asyncio
+
+    asyncio.run_coroutine_threadsafe(client._ws.send(data), client._loop).result(10)
+
+
+def _closed(client: WsClient) -> bool:
+    return client._ws.state.name == "CLOSED"
+
+
+def _viser_registry() -> int:
+    import viser.infra._messages as messages
+
+    # Python keeps one key per distinct warning text shown (and a "version" key).
+    return len([k for k in getattr(messages, "__warningregistry__", {}) if k != "version"])
+
+
+def test_w2_an_oversize_frame_closes_only_its_connection(served: Any) -> None:
+    from mmteleop_app.noise import MAX_FRAME_BYTES
+
+    good, _ = connect(served)
+    bad, _ = connect(served)
+    registry = _viser_registry()
+    try:
+        pose = [0.5] * (MAX_FRAME_BYTES // 4)  # ~9 bytes each in msgpack: over the cap
+        bad.send({"type": "TransformControlsUpdateMessage", "name": "/target",
+                  "wxyz": pose, "position": [0, 0, 0], "owner": ""})
+        assert wait_until(lambda: _closed(bad), 30.0)
+        assert bad._ws.close_code == 1009  # message too big, refused before decoding
+        assert wait_until(lambda: served.viewer_count() == 1, 30.0)
+        assert not _closed(good) and served.loop.running
+        assert _viser_registry() == registry
+    finally:
+        good.close()
+        bad.close()
+
+
+def test_w2_mistyped_values_are_short_lines_and_not_remembered(
+        served: Any, caplog: pytest.LogCaptureFixture) -> None:
+    from mmteleop_app.noise import held
+
+    client, _ = connect(served)
+    registry = _viser_registry()
+    try:
+        with caplog.at_level(logging.WARNING, logger="mmteleop_app.clients"):
+            for i in range(30):  # 30 distinct texts: each used to stay in the registry
+                client.send({"type": "TransformControlsUpdateMessage", "name": "/target",
+                             "wxyz": [0.5] * 2000 + [i], "position": [0, 0, 0], "owner": ""})
+            assert wait_until(lambda: any("mistyped" in r.getMessage()
+                                          for r in caplog.records), 30.0)
+            assert wait_until(lambda: held("mistyped") >= 29, 30.0)
+        lines = [r.getMessage() for r in caplog.records if r.name == "mmteleop_app.clients"]
+        assert len(lines) == 1 and len(lines[0]) < 300, lines
+        assert _viser_registry() == registry
+        assert not _closed(client) and served.viewer_count() == 1
+    finally:
+        client.close()
+
+
+def test_w13_malformed_frames_are_one_line_not_a_traceback_each(
+        served: Any, caplog: pytest.LogCaptureFixture) -> None:
+    from mmteleop_app.noise import held
+
+    with caplog.at_level(logging.INFO):
+        for _ in range(5):
+            bad = WsClient(served.port)
+            _raw_send(bad, b"\xc1 not msgpack")
+            assert wait_until(lambda bad=bad: _closed(bad), 30.0)
+            bad.close()
+        assert wait_until(lambda: held("handler:DecodeError") >= 4, 30.0)
+    dropped = [r for r in caplog.records if "connection was dropped" in r.getMessage()]
+    assert len(dropped) == 1 and "DecodeError" in dropped[0].getMessage()
+    assert not any(r.exc_info for r in caplog.records if r.name.startswith("websockets"))
+
+
+def test_w13_message_events_are_set_on_their_own_loop_only() -> None:
+    """viser sets an asyncio.Event from foreign threads; Event.set iterates its waiters,
+    which the loop mutates meanwhile ("deque mutated during iteration")."""
+    import asyncio
+    import collections
+    import threading
+
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    from mmteleop_app._viser_private import make_buffer_thread_safe
+
+    loop = asyncio.new_event_loop()
+    loop_thread = threading.Thread(target=loop.run_forever, daemon=True)
+    loop_thread.start()
+    buffer = AsyncMessageBuffer(loop, persistent_messages=False)
+    event = buffer.message_event
+    foreign: list[int] = []
+
+    class Watched(collections.deque):  # type: ignore[type-arg]
+        def __iter__(self) -> Any:
+            if threading.current_thread() is not loop_thread:
+                foreign.append(threading.get_ident())
+            return super().__iter__()
+
+    woken = 0
+
+    async def waiter() -> None:
+        nonlocal woken
+        while woken < 200:
+            await event.wait()
+            event.clear()
+            woken += 1
+
+    async def install_watch() -> None:
+        event._waiters = Watched()
+
+    asyncio.run_coroutine_threadsafe(install_watch(), loop).result(5)
+    assert make_buffer_thread_safe(buffer)
+    task = asyncio.run_coroutine_threadsafe(waiter(), loop)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not task.done() and time.monotonic() < deadline:
+            event.set()  # from this (foreign) thread, as viser's push does
+            time.sleep(0.0001)
+        task.result(5)
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        loop_thread.join(5)
+    assert foreign == [] and woken == 200

@@ -8,6 +8,7 @@ to (or why it cannot).
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Iterable
 from typing import Any
 
@@ -151,3 +152,101 @@ def queue_file_part(client: viser.ClientHandle, transfer_uuid: str, index: int,
         _messages.FileTransferPart(None, transfer_uuid=transfer_uuid, part_index=index,
                                    content=content))
     client.flush()
+
+
+def cap_incoming_frames(server: viser.ViserServer, client_id: int, max_bytes: int) -> bool:
+    """Make ``client_id``'s websocket refuse frames above ``max_bytes`` (the connection
+    is closed with 1009 *message too big* before such a frame is decoded); True if set.
+
+    Why private: viser serves every connection with ``max_size=50 MiB`` and offers no
+    option; the ``websockets`` protocol object of a live connection
+    (``_websock_server._live_connections``) keeps its limit in ``max_size``. A 9-MB
+    mistyped gizmo pose was decoded into a million Python floats and echoed whole into a
+    warning (issue 11, W2).
+    """
+    try:
+        conn = server._websock_server._live_connections.get(client_id)  # type: ignore[attr-defined]
+        if conn is None:
+            return False
+        protocol = conn.protocol
+        # websockets >= 13 reads max_message_size for every frame it parses.
+        attr = next((a for a in ("max_message_size", "max_size") if hasattr(protocol, a)), None)
+        if attr is None:  # pragma: no cover - a websockets that keeps it elsewhere
+            return False
+        setattr(protocol, attr, int(max_bytes))
+    except Exception:  # pragma: no cover - a viser or websockets without these
+        return False
+    return True
+
+
+def _wake_waiters(event: Any) -> None:
+    """What ``asyncio.Event.set`` does, on the event's own loop thread."""
+    event._value = True
+    for fut in list(event._waiters):
+        if not fut.done():
+            fut.set_result(True)
+
+
+class _ThreadSafeEvent:
+    """Mixin whose ``set`` from a foreign thread hands the wake-up to the event's loop."""
+
+    def set(self) -> None:
+        loop = getattr(self, "_mmteleop_loop", None) or getattr(self, "_loop", None)
+        if loop is None or getattr(loop, "_thread_id", None) == threading.get_ident():
+            super().set()  # type: ignore[misc]
+            return
+        self._value = True  # type: ignore[attr-defined]  # read at once by is_set()
+        try:
+            loop.call_soon_threadsafe(_wake_waiters, self)
+        except RuntimeError:  # loop closed: nobody left to wake
+            pass
+
+
+_SAFE_EVENT_CLASSES: dict[type, type] = {}
+
+
+def make_buffer_thread_safe(buffer: Any) -> bool:
+    """Make ``buffer.message_event.set()`` safe from any thread; True if done.
+
+    Why private: viser's ``AsyncMessageBuffer.push`` calls ``asyncio.Event.set()`` on
+    ``message_event`` from whatever thread queues a message; ``Event.set`` iterates the
+    waiters' deque that the event loop mutates concurrently, which raised ``RuntimeError:
+    deque mutated during iteration`` under load and lost that display frame or a
+    browser's controls (issue 11, W13). The event's class is switched in place (it may
+    already be awaited) to one whose foreign-thread ``set`` marks it set and wakes the
+    waiters on the loop via ``call_soon_threadsafe``.
+    """
+    event = getattr(buffer, "message_event", None)
+    if event is None or not hasattr(event, "_waiters") or not hasattr(event, "_value"):
+        return False
+    cls = type(event)
+    if issubclass(cls, _ThreadSafeEvent):
+        return True
+    safe = _SAFE_EVENT_CLASSES.get(cls)
+    if safe is None:
+        safe = _SAFE_EVENT_CLASSES[cls] = type(f"ThreadSafe{cls.__name__}",
+                                               (_ThreadSafeEvent, cls), {})
+    try:
+        event._mmteleop_loop = getattr(buffer, "event_loop", None)
+        event.__class__ = safe
+    except TypeError:  # pragma: no cover - an Event implemented in C
+        return False
+    return True
+
+
+def make_server_thread_safe(server: viser.ViserServer) -> bool:
+    """:func:`make_buffer_thread_safe` for the broadcast buffer of ``server``."""
+    try:
+        buffer = server._websock_server._broadcast_buffer  # type: ignore[attr-defined]
+    except AttributeError:  # pragma: no cover
+        return False
+    return make_buffer_thread_safe(buffer)
+
+
+def make_client_thread_safe(client: viser.ClientHandle) -> bool:
+    """:func:`make_buffer_thread_safe` for ``client``'s own buffer."""
+    try:
+        buffer = client._websock_connection.get_message_buffer()  # type: ignore[attr-defined]
+    except AttributeError:  # pragma: no cover
+        return False
+    return make_buffer_thread_safe(buffer)

@@ -26,6 +26,7 @@ from mmteleop.runtime import (
     LoopStats,
     OperatorAccess,
     OperatorSeat,
+    RateLimitedLog,
     ReachCheck,
     RecordingStatus,
     generate_token,
@@ -114,6 +115,8 @@ class TeleopApp:
         self.last_recording: Path | None = None
         self.last_identity: tuple[int, int] | None = None
         self.downloads = Downloads()
+        # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
+        self.refusals = RateLimitedLog(logging.getLogger("mmteleop_app.controls.operator"))
         self.display_rate = float(display_rate)
         self.plot_rate = float(plot_rate)
         self.client_rate = float(client_rate)

@@ -5,7 +5,8 @@ One concept per module: :mod:`~mmteleop.runtime.loop` (the thread, its clock, th
 :mod:`~mmteleop.runtime.playback` (scenario playback), :mod:`~mmteleop.runtime.session`
 (recording), :mod:`~mmteleop.runtime.history`, :mod:`~mmteleop.runtime.stats`,
 :mod:`~mmteleop.runtime.reach`, :mod:`~mmteleop.runtime.realtime` (``SCHED_FIFO``, PM QoS),
-:mod:`~mmteleop.runtime.operator` (the seat) and :mod:`~mmteleop.runtime.access`.
+:mod:`~mmteleop.runtime.operator` (the seat), :mod:`~mmteleop.runtime.access` and
+:mod:`~mmteleop.runtime.ratelog` (rate-limited log lines).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from mmteleop.runtime.history import History, HistorySnapshot
 from mmteleop.runtime.inputs import InputLimits, validate_quaternion
 from mmteleop.runtime.loop import ControlLoop
 from mmteleop.runtime.operator import OperatorSeat
+from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.reach import ReachCheck, reach_check
 from mmteleop.runtime.realtime import IdleLatencyRequest, request_realtime
 from mmteleop.runtime.session import RecordingStatus
@@ -37,6 +39,7 @@ __all__ = [
     "LoopStats",
     "OperatorAccess",
     "OperatorSeat",
+    "RateLimitedLog",
     "ReachCheck",
     "RecordingStatus",
     "Verdict",

@@ -21,6 +21,7 @@ from mmteleop.runtime import (
     LoopStats,
     OperatorAccess,
     OperatorSeat,
+    RateLimitedLog,
     ReachCheck,
     RecordingStatus,
 )
@@ -40,6 +41,7 @@ class Page(Protocol):
     last_recording: Path | None
     last_identity: tuple[int, int] | None
     downloads: Downloads
+    refusals: RateLimitedLog
 
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on."""

@@ -36,11 +36,13 @@ def _say_take_result(view: Host, cid: int, outcome: TakeOutcome, retry_after: fl
                      failures: int, token_checked: bool) -> None:
     """Log and show what :func:`~mmteleop.runtime.access.take_control` decided."""
     if outcome is TakeOutcome.THROTTLED:
-        logger.warning("client %d: token try refused, back-off %.1f s left", cid, retry_after)
+        view.app.refusals.warn_line(
+            "throttled", "client %d: token try refused, back-off %.1f s left", cid, retry_after)
         view.notify("Too many wrong tokens", f"Try again in {math.ceil(retry_after)} s.")
         return
     if outcome is TakeOutcome.WRONG_TOKEN:
-        logger.warning("client %d: wrong operator token (%d in a row)", cid, failures)
+        view.app.refusals.warn_line(
+            "wrong", "client %d: wrong operator token (%d in a row)", cid, failures)
         view.notify("Wrong token", f"Control refused. Next try in {retry_after:.0f} s.")
         return
     if token_checked:
