@@ -10,10 +10,13 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from mmteleop._version import __version__
 from mmteleop.exceptions import MmteleopError, UsageError, one_line
+
+if TYPE_CHECKING:
+    from mmteleop.io import Recording
 
 TOKEN_ENV = "MMTELEOP_TOKEN"
 """Environment variable that may hold the operator token (kept out of the process list)."""
@@ -95,11 +98,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control period in seconds (default 0.001, i.e. 1 kHz)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
 
-    p = sub.add_parser("export", help="export a recording to CSV and/or PNG figures",
-                       description="Export a recording (MCAP) to CSV and/or figures.")
+    p = sub.add_parser("export", help="export a recording to CSV, figures, HTML or video",
+                       description="Export a recording (MCAP) to CSV, figures, an offline "
+                       "HTML page and/or an MP4 video.")
     p.add_argument("recording", type=Path, metavar="REC.mcap")
     p.add_argument("--csv", type=Path, metavar="OUT.csv", help="write one row per control step")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures (Figs. 4-7)")
+    _add_share_options(p)
 
     p = sub.add_parser("replay", help="replay a recording in the browser",
                        description="Serve a recording with a timeline; no controller runs.")
@@ -125,6 +130,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, metavar="FILE.png",
                    help="also sweep the served loop over control rates and plot it")
     return parser
+
+
+def _add_share_options(p: argparse.ArgumentParser) -> None:
+    """``export``'s options for a demonstration: ``--html``, ``--video`` and the clip."""
+    p.add_argument("--html", type=Path, metavar="OUT.html",
+                   help="write one self-contained HTML page that plays the session offline")
+    p.add_argument("--video", type=Path, metavar="OUT.mp4",
+                   help="write an MP4 (H.264) video of the session (needs the [video] extra)")
+    p.add_argument("--fps", type=_positive_float(1.0, 120.0, "--fps"), default=30.0,
+                   help="frames per second of --html and --video (default 30)")
+    p.add_argument("--start", type=_positive_float(0.0, 1e7, "--start"), metavar="SECONDS",
+                   help="clip from this time [s] after the first recorded step (default 0)")
+    p.add_argument("--end", type=_positive_float(0.0, 1e7, "--end"), metavar="SECONDS",
+                   help="clip up to this time [s] (default: the end of the recording)")
+    p.add_argument("--title", help="title of the HTML page (default: the recording's name)")
 
 
 def _check_port_free(host: str, port: int) -> None:
@@ -196,8 +216,10 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from mmteleop.io import read_recording
 
-    if args.csv is None and args.plots is None:
-        raise UsageError("nothing to do: give --csv OUT.csv and/or --plots DIR")
+    if all(getattr(args, k) is None for k in ("csv", "plots", "html", "video")):
+        raise UsageError("nothing to do: give --csv OUT.csv, --plots DIR, --html OUT.html "
+                         "and/or --video OUT.mp4")
+    _check_clip(args)
     recording = read_recording(args.recording)
     for warning in recording.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -211,7 +233,58 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
         for path in export_plots(recording, args.plots):
             print(f"wrote {path}")
+    if args.html is not None:
+        _export_html(args, recording)
+    if args.video is not None:
+        _export_video(args, recording)
     return 0
+
+
+def _check_clip(args: argparse.Namespace) -> None:
+    """Fail before reading the recording on a clip that cannot be (``--start >= --end``)."""
+    if args.start is not None and args.end is not None and args.start >= args.end:
+        raise UsageError(f"--start {args.start:g} s is not before --end {args.end:g} s")
+
+
+def _progress(label: str):  # noqa: ANN202
+    """A progress bar on stderr (when it is a terminal) for ``(done, total)`` calls."""
+    tty = sys.stderr.isatty()
+    shown = [-1]
+
+    def report(done: int, total: int) -> None:
+        percent = 100 * done // max(total, 1)
+        if not tty or percent == shown[0]:
+            return
+        shown[0] = percent
+        bar = "#" * (percent * 30 // 100)
+        end = "\n" if done >= total else ""
+        print(f"\r{label} [{bar:<30}] {percent:3d} % ({done}/{total} frames)", end=end,
+              file=sys.stderr, flush=True)
+
+    return report
+
+
+def _export_html(args: argparse.Namespace, recording: Recording) -> None:
+    from mmteleop_app.html_export import export_html
+
+    start = time.perf_counter()
+    out = export_html(recording, args.html, fps=args.fps, start=args.start,
+                      end=args.end, title=args.title, progress=_progress("html"))
+    capped = f" (capped from {args.fps:g})" if out.fps < args.fps - 1e-9 else ""
+    print(f"wrote {out.path} ({out.n_bytes / 1e6:.2f} MB, {out.n_frames} frames at "
+          f"{out.fps:.3g} fps{capped}, {out.duration:.1f} s, "
+          f"{time.perf_counter() - start:.1f} s)")
+
+
+def _export_video(args: argparse.Namespace, recording: Recording) -> None:
+    from mmteleop.io.video import export_video
+
+    start = time.perf_counter()
+    out = export_video(recording, args.video, fps=args.fps, start=args.start,
+                       end=args.end, progress=_progress("video"))
+    print(f"wrote {out.path} ({out.n_bytes / 1e6:.2f} MB, {out.n_frames} frames of "
+          f"{out.width}x{out.height} at {out.fps:g} fps, {out.duration:.1f} s, "
+          f"{time.perf_counter() - start:.1f} s)")
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:

@@ -18,6 +18,7 @@ import numpy as np
 import viser
 
 from mmteleop.io import Recording, read_recording
+from mmteleop.io.clip import session_time
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.runtime import HistorySnapshot
@@ -31,28 +32,12 @@ from .signals import serve_until_stopped
 
 logger = logging.getLogger(__name__)
 
+__all__ = ["ReplayApp", "replay", "session_time"]
+
 SPEEDS = ("0.25×", "0.5×", "1×", "2×", "4×")
 """Playback speeds offered in the page."""
 WINDOW = 20.0
 """Width of the plot window and age of the fully faded trail [s]."""
-
-
-def session_time(t: np.ndarray, dt: float | None = None) -> np.ndarray:
-    """Monotonic session time from recorded simulated times.
-
-    A reset of the robot restarts simulated time at 0; a pause leaves no gap. Each
-    backwards jump (or a gap longer than a second) counts as one nominal step ``dt``
-    (default: the median positive step).
-    """
-    t = np.asarray(t, dtype=float)
-    if t.size == 0:
-        return t.copy()
-    d = np.diff(t)
-    positive = d[d > 0]
-    if dt is None:
-        dt = float(np.median(positive)) if positive.size else 0.005
-    d = np.where((d <= 0.0) | (d > 1.0), dt, d)
-    return np.concatenate([[0.0], np.cumsum(d)])
 
 
 def _slice(snap: HistorySnapshot, sl: slice) -> HistorySnapshot:

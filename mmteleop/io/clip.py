@@ -1,0 +1,228 @@
+"""A clip of a recording to show as frames: what the HTML and the video exports share.
+
+A :class:`Clip` is the recording seen at a frame rate: the session time of each frame,
+relative to the first recorded state (so it does not matter whether a recording starts
+at ``t = 0``), and the state each frame shows. :func:`frame_camera` frames the robot and
+the target; :func:`hud_text` is the line both exports print over the scene; and
+:func:`atomic_output` writes an output file so that an error leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mmteleop.exceptions import UsageError, one_line
+from mmteleop.state import StepState
+from mmteleop.weighting import WeightParams, section_activation
+
+__all__ = [
+    "CameraView",
+    "Clip",
+    "atomic_output",
+    "frame_camera",
+    "hud_text",
+    "session_time",
+]
+
+
+def session_time(t: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """Monotonic session time [s] from recorded simulated times, 0 at the first state.
+
+    A reset of the robot restarts simulated time at 0; a pause leaves no gap. Each
+    backwards jump (or a gap longer than a second) counts as one nominal step ``dt``
+    (default: the median positive step).
+
+    Args:
+        t: Recorded times [s], shape (n,).
+        dt: Nominal control period [s]; None: the median positive step.
+
+    Returns:
+        Session times [s], shape (n,), starting at 0.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.size == 0:
+        return t.copy()
+    d = np.diff(t)
+    positive = d[d > 0]
+    if dt is None:
+        dt = float(np.median(positive)) if positive.size else 0.005
+    d = np.where((d <= 0.0) | (d > 1.0), dt, d)
+    return np.concatenate([[0.0], np.cumsum(d)])
+
+
+@dataclass(frozen=True)
+class Clip:
+    """Frames of a recording between ``start`` and ``end`` of session time.
+
+    Attributes:
+        start: Session time of the first frame [s].
+        end: Session time the clip ends at [s].
+        fps: Frame rate of the clip [1/s] (at most the requested one, see ``max_frames``).
+        frame_times: Session time of each frame [s], shape (n_frames,): ``start + k / fps``.
+        indices: Index of the state each frame shows (the last one recorded at or before
+            the frame's time), shape (n_frames,).
+    """
+
+    start: float
+    end: float
+    fps: float
+    frame_times: np.ndarray
+    indices: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames."""
+        return len(self.frame_times)
+
+    @property
+    def duration(self) -> float:
+        """Length of the clip [s]."""
+        return self.end - self.start
+
+    @classmethod
+    def of(
+        cls,
+        states: Sequence[StepState],
+        fps: float = 30.0,
+        start: float | None = None,
+        end: float | None = None,
+        *,
+        max_frames: int | None = None,
+        dt: float | None = None,
+    ) -> Clip:
+        """The clip of ``states`` from ``start`` to ``end`` [s of session time].
+
+        Args:
+            states: The recorded states, in order.
+            fps: Requested frame rate [1/s].
+            start: First session time [s]; None: 0.
+            end: Last session time [s]; None: the recording's end.
+            max_frames: Cap on the number of frames: a longer clip gets a lower frame
+                rate, ``max_frames / duration`` (the recording is decimated, never cut).
+            dt: Nominal control period, for :func:`session_time`.
+
+        Raises:
+            UsageError: no states, a non-positive ``fps``, ``start`` not before ``end``,
+                or ``start`` past the recording's end.
+        """
+        if not states:
+            raise UsageError("the recording holds no states: nothing to export")
+        if not (math.isfinite(fps) and fps > 0.0):
+            raise UsageError(f"--fps must be a positive number, got {fps:g}")
+        t = session_time(np.array([s.t for s in states]), dt)
+        total = float(t[-1])
+        lo = 0.0 if start is None else float(start)
+        hi = total if end is None else min(float(end), total)
+        if lo < 0.0 or not math.isfinite(lo):
+            raise UsageError(f"--start must be >= 0 s, got {lo:g}")
+        if end is not None and start is not None and float(end) <= lo:
+            raise UsageError(f"--start {lo:g} s is not before --end {float(end):g} s")
+        if lo > total or (lo == total and total > 0.0):
+            raise UsageError(f"--start {lo:g} s is past the recording's end ({total:.3f} s)")
+        rate = float(fps)
+        if max_frames is not None and (hi - lo) * rate + 1 > max_frames:
+            rate = (max_frames - 1) / (hi - lo)
+        n = int(math.floor((hi - lo) * rate + 1e-9)) + 1
+        frame_times = lo + np.arange(n) / rate
+        idx = np.searchsorted(t, frame_times + 1e-9, side="right") - 1
+        return cls(start=lo, end=hi, fps=rate, frame_times=frame_times,
+                   indices=np.clip(idx, 0, len(states) - 1))
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """A perspective camera looking at the scene, z up.
+
+    Attributes:
+        position: Camera centre in the world frame [m], (3,).
+        look_at: Point looked at, world frame [m], (3,).
+        fov: Vertical field of view [rad].
+    """
+
+    position: np.ndarray
+    look_at: np.ndarray
+    fov: float
+
+
+def frame_camera(states: Sequence[StepState], aspect: float = 16 / 9,
+                 fov: float = math.radians(50.0)) -> CameraView:
+    """A camera that sees the robot and the target throughout ``states``.
+
+    The bounding box of the platform (with the robot's height), the end-effector and
+    the target positions is viewed from the front left and above (azimuth -60°,
+    elevation 25° around the box's centre), at the distance where the box's enclosing
+    sphere (grown by 0.25 m) fits in the narrower of the two fields of view.
+
+    Args:
+        states: The states shown.
+        aspect: Width / height of the view.
+        fov: Vertical field of view [rad].
+    """
+    base = np.array([[s.base[0], s.base[1], 0.0] for s in states])
+    pts = np.concatenate([
+        base, base + [0.0, 0.0, 1.2],
+        np.array([s.p_world_ee for s in states]),
+        np.array([s.p_world_target for s in states]),
+    ])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = max(0.6, 0.5 * float(np.linalg.norm(hi - lo)) + 0.25)
+    half = min(fov / 2.0, math.atan(math.tan(fov / 2.0) * aspect))
+    distance = radius / math.sin(half)
+    az, el = math.radians(-60.0), math.radians(25.0)
+    direction = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az),
+                          math.sin(el)])
+    return CameraView(position=centre + distance * direction, look_at=centre, fov=fov)
+
+
+def hud_text(t: float, state: StepState, weights: WeightParams | None = None) -> str:
+    """The line shown over the scene: time [s], ε and the sections' active shares.
+
+    The shares are :func:`~mmteleop.weighting.section_activation` of ε (eqs. 9-11),
+    in percent: 100 % a fully active section, 0 % a frozen one.
+    """
+    platform, arm = section_activation(state.eps, weights)
+    return (f"t = {t:5.1f} s   ε = {state.eps:.2f}   "
+            f"platform {platform * 100:3.0f} %   arm {arm * 100:3.0f} %")
+
+
+@contextlib.contextmanager
+def atomic_output(out: str | Path, what: str) -> Iterator[Path]:
+    """A temporary path beside ``out``, renamed to ``out`` when the block succeeds.
+
+    On any error the temporary file is removed, so a failed export leaves no partial
+    file behind (and an existing ``out`` untouched).
+
+    Raises:
+        UsageError: ``out`` is a folder, its folder does not exist or is not writable.
+    """
+    out = Path(out)
+    if out.is_dir():
+        raise UsageError(f"cannot write {what} {out}: it is a folder, give a file name")
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        problem = "is not a folder" if folder.exists() else "does not exist"
+        raise UsageError(f"cannot write {what} {out}: {folder} {problem}")
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=folder)
+    except OSError as exc:
+        raise UsageError(f"cannot write {what} {out}: {one_line(exc)}") from None
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would hide the file from others
+        os.replace(tmp, out)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()

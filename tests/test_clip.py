@@ -1,0 +1,95 @@
+"""Clips of a recording: frame times and states, the cap, the camera, atomic output."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mmteleop.exceptions import UsageError
+from mmteleop.io.clip import Clip, atomic_output, frame_camera, hud_text, session_time
+from mmteleop.state import StepState
+from mmteleop.weighting import section_activation
+
+
+def _states(n: int, dt: float, t0: float = 0.0) -> list[StepState]:
+    return [StepState(t=t0 + k * dt, eps=k / max(n - 1, 1),
+                      base=np.array([0.01 * k, 0.0, 0.0]),
+                      p_world_ee=np.array([0.01 * k, 0.0, 0.8])) for k in range(n)]
+
+
+def test_session_time_is_relative_and_monotonic() -> None:
+    t = np.array([0.0, 0.01, 0.02, 0.0, 0.01, 5.0, 5.01])
+    np.testing.assert_allclose(session_time(t, dt=0.01),
+                               [0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06])
+    np.testing.assert_allclose(session_time(np.array([7.0, 7.5, 8.0])), [0.0, 0.5, 1.0])
+
+
+@pytest.mark.parametrize("t0", [0.0, 123.4])
+def test_frames_show_the_last_state_at_or_before_their_time(t0: float) -> None:
+    states = _states(1001, 0.001, t0)  # 1 s at 1 kHz, starting at t0
+    clip = Clip.of(states, fps=30.0)
+    assert clip.n_frames == 31 and clip.fps == 30.0
+    np.testing.assert_allclose(clip.frame_times, np.arange(31) / 30.0)
+    # state k is at k ms: frame j (at j/30 s) shows state floor(j * 1000 / 30)
+    np.testing.assert_array_equal(clip.indices, [j * 1000 // 30 for j in range(31)])
+
+
+def test_start_end_cut_and_the_cap_lowers_the_rate() -> None:
+    states = _states(2001, 0.01)  # 20 s
+    clip = Clip.of(states, fps=30.0, start=5.0, end=7.0)
+    assert (clip.start, clip.end, clip.n_frames) == (5.0, 7.0, 61)
+    assert states[clip.indices[0]].t == pytest.approx(5.0)
+    capped = Clip.of(states, fps=30.0, max_frames=101)
+    assert capped.n_frames == 101 and capped.fps == pytest.approx(5.0)
+    assert capped.frame_times[-1] == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize(("start", "end", "words"), [
+    (3.0, 1.0, "not before"), (3.0, 3.0, "not before"), (50.0, None, "past the recording"),
+    (-1.0, None, ">= 0"),
+])
+def test_bad_clips_are_one_line_errors(start: float, end: float | None, words: str) -> None:
+    with pytest.raises(UsageError, match=words):
+        Clip.of(_states(101, 0.1), start=start, end=end)
+    with pytest.raises(UsageError, match="no states"):
+        Clip.of([])
+
+
+def test_camera_sees_every_point() -> None:
+    states = _states(300, 0.01)
+    view = frame_camera(states, aspect=16 / 9)
+    forward = (view.look_at - view.position) / np.linalg.norm(view.look_at - view.position)
+    for s in states:
+        for p in (s.p_world_ee, np.array([s.base[0], s.base[1], 0.0])):
+            d = p - view.position
+            angle = math.acos(float(d @ forward) / np.linalg.norm(d))
+            assert angle < view.fov / 2  # inside the vertical (narrower) half-angle cone
+
+
+def test_hud_text_gives_time_eps_and_shares() -> None:
+    state = StepState(eps=0.25)
+    platform, arm = section_activation(0.25)
+    text = hud_text(12.34, state)
+    assert text.startswith("t =  12.3 s   ε = 0.25")
+    assert f"platform {platform * 100:3.0f} %" in text and f"arm {arm * 100:3.0f} %" in text
+
+
+def test_atomic_output_leaves_nothing_on_error(tmp_path: Path) -> None:
+    out = tmp_path / "a.html"
+    with pytest.raises(RuntimeError), atomic_output(out, "HTML") as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+    with atomic_output(out, "HTML") as tmp:
+        tmp.write_text("whole")
+    assert out.read_text() == "whole" and list(tmp_path.iterdir()) == [out]
+    with pytest.raises(UsageError, match="does not exist"), atomic_output(
+            tmp_path / "no" / "x.html", "HTML"):
+        pass
+    with pytest.raises(UsageError, match="is not a folder"), atomic_output(out / "x", "HTML"):
+        pass
+    with pytest.raises(UsageError, match="it is a folder"), atomic_output(tmp_path, "HTML"):
+        pass
