@@ -62,11 +62,19 @@ def test_camera_sees_every_point() -> None:
     states = _states(300, 0.01)
     view = frame_camera(states, aspect=16 / 9)
     forward = (view.look_at - view.position) / np.linalg.norm(view.look_at - view.position)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    tan_v = math.tan(view.fov / 2)
     for s in states:
         for p in (s.p_world_ee, np.array([s.base[0], s.base[1], 0.0])):
             d = p - view.position
-            angle = math.acos(float(d @ forward) / np.linalg.norm(d))
-            assert angle < view.fov / 2  # inside the vertical (narrower) half-angle cone
+            z = float(d @ forward)
+            assert abs(float(d @ up)) / z < tan_v  # inside the vertical field of view
+            assert abs(float(d @ right)) / z < tan_v * 16 / 9  # and the horizontal one
+    # and it is not absurdly far: the scene fills a good part of the view
+    d = states[-1].p_world_ee - view.position
+    assert abs(float(d @ right)) / float(d @ forward) > 0.2 * tan_v * 16 / 9
 
 
 def test_hud_text_gives_time_eps_and_shares() -> None:

@@ -157,9 +157,9 @@ def frame_camera(states: Sequence[StepState], aspect: float = 16 / 9,
     """A camera that sees the robot and the target throughout ``states``.
 
     The bounding box of the platform (with the robot's height), the end-effector and
-    the target positions is viewed from the front left and above (azimuth -60°,
-    elevation 25° around the box's centre), at the distance where the box's enclosing
-    sphere (grown by 0.25 m) fits in the narrower of the two fields of view.
+    the target positions, padded by 0.25 m sideways, is viewed from the front left and
+    above (azimuth -60°, elevation 25° around the box's centre), from the nearest
+    distance at which all its corners are in view.
 
     Args:
         states: The states shown.
@@ -175,12 +175,40 @@ def frame_camera(states: Sequence[StepState], aspect: float = 16 / 9,
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = 0.5 * (lo + hi)
     radius = max(0.6, 0.5 * float(np.linalg.norm(hi - lo)) + 0.25)
-    half = min(fov / 2.0, math.atan(math.tan(fov / 2.0) * aspect))
-    distance = radius / math.sin(half)
+    half_v = fov / 2.0
+    half_h = math.atan(math.tan(half_v) * aspect)
     az, el = math.radians(-60.0), math.radians(25.0)
     direction = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az),
                           math.sin(el)])
+    pad = np.array([0.25, 0.25, 0.1])
+    corners = np.array([[x, y, z] for x in (lo[0] - pad[0], hi[0] + pad[0])
+                        for y in (lo[1] - pad[1], hi[1] + pad[1])
+                        for z in (max(0.0, lo[2] - pad[2]), hi[2] + pad[2])])
+    # The nearest distance at which every corner of the (padded) box is in view,
+    # within 92 % of each half-angle; the enclosing sphere's fit is the farthest.
+    far = radius / math.sin(min(half_v, half_h))
+    distance = far
+    for scale in np.linspace(0.3, 1.0, 36):
+        if _in_view(corners, centre, centre + scale * far * direction, 0.92 * half_v,
+                    0.92 * half_h):
+            distance = float(scale * far)
+            break
     return CameraView(position=centre + distance * direction, look_at=centre, fov=fov)
+
+
+def _in_view(points: np.ndarray, look_at: np.ndarray, position: np.ndarray, half_v: float,
+             half_h: float) -> bool:
+    """True if every point is inside the camera's view (half-angles [rad])."""
+    forward = (look_at - position) / np.linalg.norm(look_at - position)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    d = points - position
+    z = d @ forward
+    if np.any(z <= 0.1):
+        return False
+    return bool(np.all(np.abs(d @ right) / z <= math.tan(half_h))
+                and np.all(np.abs(d @ up) / z <= math.tan(half_v)))
 
 
 def hud_text(t: float, state: StepState, weights: WeightParams | None = None) -> str:
