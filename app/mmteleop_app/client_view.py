@@ -16,7 +16,13 @@ from ._viser_private import force_transform_pose
 from .controls import Page, Shown
 from .controls._host import add_operator_button
 from .controls.operator import add_release_button, add_take_button, add_token_input
-from .controls.record import add_download_button, add_file_name, start_recording, stop_recording
+from .controls.record import (
+    add_download_button,
+    add_export_html_button,
+    add_file_name,
+    start_recording,
+    stop_recording,
+)
 from .controls.robot import (
     add_gain_slider,
     add_slip_noise_slider,
@@ -108,6 +114,7 @@ class ClientView:
                 lambda: stop_recording(self), refresh=False)
             self.rec_md = g.add_markdown("Not recording.")
             self.download_btn = add_download_button(self, g)
+            self.export_html_btn = add_export_html_button(self, g)
 
     # ------------------------------------------------------------ helpers of the controls
 

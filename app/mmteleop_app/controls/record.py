@@ -1,9 +1,10 @@
-"""The Record folder: file name, start, stop and download of recordings."""
+"""The Record folder: file name, start, stop, download and HTML export of recordings."""
 
 from __future__ import annotations
 
 import viser
 
+from ..share import SHARE
 from ..status import default_file_name, format_bytes, sanitize_file_name
 from ._host import Host
 
@@ -69,5 +70,19 @@ def add_download_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
             view.notify("Download failed", str(exc))
             return
         event.client.send_file_download(path.name, content, save_immediately=True)
+
+    return button
+
+
+def add_export_html_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
+    """*Export HTML*: the last recording as one offline HTML page, sent to this browser
+    (anybody may; :mod:`mmteleop_app.share` runs one export per browser at a time)."""
+    button = gui.add_button("Export HTML", icon=viser.Icon.FILE_EXPORT)
+
+    @button.on_click
+    def _(event: viser.GuiEvent) -> None:
+        if event.client is not None:
+            SHARE.request(event.client, view.app.last_recording,
+                          lambda title, body, color: view.notify(title, body, color=color))
 
     return button

@@ -1,0 +1,105 @@
+"""The page's *Export HTML*: the last recording as an offline HTML file, sent to a browser.
+
+Each request runs ``mmteleop export REC --html`` in a child process at low priority
+(``nice``), not in the page's process: reading a long recording and serializing its
+frames is seconds of Python, which in-process would take the GIL from the control
+thread. One export per browser at a time and at most :data:`MAX_EXPORTS` at once; the
+file (a few MB at most: the export caps its frames) is then sent to that browser only.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["EXPORT_TIMEOUT", "MAX_EXPORTS", "SHARE", "HtmlShare"]
+
+MAX_EXPORTS = 2
+"""Exports running at once, over all browsers."""
+EXPORT_TIMEOUT = 600.0
+"""Seconds after which an export is given up [s]."""
+
+Notify = Callable[[str, str, str], object]
+"""``notify(title, body, color)``: a notification in the requesting browser."""
+
+
+class HtmlShare:
+    """Runs the *Export HTML* requests of a page's browsers.
+
+    Args:
+        command: The command line before ``export`` (default: this Python running
+            ``-m mmteleop``, at ``nice`` 10 where ``nice`` exists).
+    """
+
+    def __init__(self, command: list[str] | None = None) -> None:
+        if command is None:
+            command = [sys.executable, "-m", "mmteleop"]
+            nice = shutil.which("nice")
+            if nice is not None:
+                command = [nice, "-n", "10", *command]
+        self._command = command
+        self._lock = threading.Lock()
+        self._busy: set[int] = set()
+        self.threads: list[threading.Thread] = []
+        """The export threads started (tests join them)."""
+
+    def request(self, client: Any, recording: Path | None, notify: Notify) -> bool:
+        """Start exporting ``recording`` for ``client`` (a viser ClientHandle); False
+        (and a notification) if there is nothing to export or it must wait."""
+        if recording is None:
+            notify("Nothing to export", "Record a session first.", "yellow")
+            return False
+        key = id(client)  # the connection (client ids repeat across servers)
+        with self._lock:
+            if key in self._busy:
+                notify("Export running", "Your previous export is still being made.",
+                       "yellow")
+                return False
+            if len(self._busy) >= MAX_EXPORTS:
+                notify("Exports busy", "Other viewers are exporting; try again shortly.",
+                       "yellow")
+                return False
+            self._busy.add(key)
+        notify("Exporting", f"Making {recording.stem}.html …", "blue")
+        thread = threading.Thread(target=self._run, args=(key, client, recording, notify),
+                                  name="mmteleop-share", daemon=True)
+        self.threads.append(thread)
+        thread.start()
+        return True
+
+    def _run(self, key: int, client: Any, recording: Path, notify: Notify) -> None:
+        try:
+            with tempfile.TemporaryDirectory(prefix="mmteleop-share-") as folder:
+                out = Path(folder) / f"{recording.stem}.html"
+                proc = subprocess.run(
+                    [*self._command, "export", str(recording), "--html", str(out),
+                     "--title", recording.stem],
+                    capture_output=True, text=True, timeout=EXPORT_TIMEOUT, env=os.environ,
+                    check=False)
+                if proc.returncode != 0:
+                    lines = (proc.stderr or proc.stdout or "failed").strip().splitlines()
+                    notify("Export failed", lines[-1] if lines else "failed", "red")
+                    return
+                content = out.read_bytes()
+            client.send_file_download(f"{recording.stem}.html", content, save_immediately=True)
+            notify("Exported", f"{recording.stem}.html, {len(content) / 1e6:.1f} MB", "green")
+        except Exception as exc:  # the client left, timeout, disk full: say it, keep serving
+            logger.warning("HTML export of %s failed: %s", recording, exc)
+            notify("Export failed", str(exc).splitlines()[0] if str(exc) else "failed", "red")
+        finally:
+            with self._lock:
+                self._busy.discard(key)
+
+
+SHARE = HtmlShare()
+"""The exports of this process's pages."""
