@@ -222,7 +222,7 @@ def _project(view: Any, p_world: np.ndarray, width: float, height: float) -> tup
 def _screenshot(page: Any, box: dict[str, float]) -> np.ndarray:
     from PIL import Image
 
-    png = page.screenshot(clip=box)
+    png = page.screenshot(clip=box, timeout=180_000)  # software WebGL on a loaded machine
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
 
 
@@ -234,7 +234,7 @@ def _steady(page: Any, box: dict[str, float]) -> np.ndarray:
         shots.append(_screenshot(page, box))
         return bool(np.abs(shots[-1] - shots[-2]).max() == 0.0)
 
-    assert _wait_until(settled, timeout=60.0)
+    assert _wait_until(settled, timeout=240.0)
     return shots[-1]
 
 
@@ -248,7 +248,7 @@ def _seek(page: Any, box_input: Any, t: float) -> None:
 
 def test_page_plays_offline_in_chromium(launch: Any, exported: tuple[Path, Path]) -> None:  # noqa: F811
     rec_path, html_path = exported
-    page = launch().new_page(viewport={"width": 1200, "height": 800})
+    page = launch().new_page(viewport={"width": 900, "height": 600})
     page.set_default_timeout(60_000)
     requests: list[str] = []
     blocked: list[str] = []

@@ -27,10 +27,10 @@ import numpy as np
 import viser
 
 from mmteleop.io import Recording
-from mmteleop.io.clip import Clip, atomic_output, frame_camera, hud_text
+from mmteleop.io.clip import Clip, atomic_output, frame_camera, hud_text, session_time
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.robot.params import DEFAULT_URDF_PATH
-from mmteleop.weighting import section_activation
+from mmteleop.weighting import WeightParams, section_activation
 
 from .scene import _BACKGROUND_RGB, ARM_RGB, PLATFORM_RGB, RobotScene
 
@@ -149,10 +149,9 @@ def _samples(recording: Recording, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: RobotScene,
-            weights: object, progress: Progress | None) -> viser.infra.StateSerializer:
+            weights: WeightParams | None, progress: Progress | None
+            ) -> viser.infra.StateSerializer:
     """Record the clip's frames into a scene serializer of ``server``."""
-    from mmteleop.io.clip import session_time
-
     run_t = session_time(np.array([s.t for s in recording.states]))
     ts, base, ee = _samples(recording, run_t)
     hud = server.scene.add_label("/hud", "", position=(0.0, 0.0, 1.9), font_screen_scale=1.3,
@@ -164,10 +163,10 @@ def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: 
     dt = 1.0 / clip.fps
     for k, (t, i) in enumerate(zip(clip.frame_times, clip.indices, strict=True)):
         state = recording.states[int(i)]
-        scene.update(state, section_activation(state.eps, weights))  # type: ignore[arg-type]
+        scene.update(state, section_activation(state.eps, weights))
         trails[0].update(float(t), np.array([state.base[0], state.base[1], 0.01]))
         trails[1].update(float(t), np.asarray(state.p_world_ee))
-        text = hud_text(float(t - clip.start), state, weights)  # type: ignore[arg-type]
+        text = hud_text(float(t - clip.start), state, weights)
         if text != shown_text:
             hud.text = shown_text = text
         if np.max(np.abs(state.base[:2] - shown_at)) > 1e-3:
