@@ -128,6 +128,8 @@ class RobotModel:
                 lo.append(float(model.lowerPositionLimit[j.idx_q]))
                 hi.append(float(model.upperPositionLimit[j.idx_q]))
         self.joint_lower, self.joint_upper = np.array(lo), np.array(hi)
+        self.joint_q = np.array([model.joints[i].idx_q if nq == 1 else -1
+                                 for i, nq in zip(self.joint_ids, self.joint_nq)], dtype=np.intp)
         self.velocity_limits = np.array(desc.velocity_limits)
         self._q_home = self._home(q_home)
 

@@ -52,9 +52,10 @@ def solve_reference(
     ``W^{-1} z*``) keeps a frozen input frozen.
 
     Args:
-        J_p: Position Jacobian in input space, world frame, shape (3, 10).
+        J_p: Position Jacobian in input space, world frame, shape (3, n) (n = 10 for
+            the embedded robot).
         J_o: Angular Jacobian in input space, *end-effector* frame (the frame of
-            ``e_v``, eq. 20), shape (3, 10).
+            ``e_v``, eq. 20), shape (3, n).
         xdot_p: ``K_p e_p`` (eq. 18) [m/s], shape (3,).
         xdot_h: ``K_o e_v`` (eq. 19) [1/s], shape (3,).
         s: Activations, the diagonal of ``W^{-1}`` (eqs. 15-16), shape (10,).
@@ -65,13 +66,14 @@ def solve_reference(
         ``eta``, shape (10,).
     """
     eta_p = weighted_pinv(J_p, s, damping_p) @ xdot_p  # eq. 15
-    N_p = np.eye(N_INPUTS) - weighted_pinv(J_p, s, damping_null) @ J_p
+    n = J_p.shape[1]  # 10 for the embedded robot; any number for a described one
+    N_p = np.eye(n) - weighted_pinv(J_p, s, damping_null) @ J_p
     Jt_o = J_o @ N_p  # eq. 14
     Jt_o_pinv = weighted_pinv(Jt_o, s, damping_o)  # eq. 16
     eta = eta_p + N_p @ (Jt_o_pinv @ (xdot_h - J_o @ eta_p))  # eq. 17
     if z_star is None:
         return eta
-    N_o = np.eye(N_INPUTS) - weighted_pinv(Jt_o, s, damping_null) @ Jt_o
+    N_o = np.eye(n) - weighted_pinv(Jt_o, s, damping_null) @ Jt_o
     return eta + N_p @ (N_o @ (s * z_star))  # eq. 14, third term
 
 
