@@ -50,6 +50,28 @@ def _port(text: str) -> int:
     return value
 
 
+def _robot_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", metavar="NAME|FILE.toml", default=None,
+                   help="the robot: embedded (default), tiago, pr2 (pip install -e "
+                   '".[robots]"), or a robot description (docs/robots.md)')
+
+
+def make_simulation(robot: str | None):  # noqa: ANN201
+    """The simulation of ``--robot``: the embedded robot's, or a described robot's.
+
+    Raises:
+        MmteleopError: the robot cannot be loaded (one line).
+    """
+    from mmteleop.sim.simulation import Simulation
+
+    if robot is None or robot == "embedded":
+        return Simulation()
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.sim.robot_simulation import RobotSimulation
+
+    return RobotSimulation(robot_description(robot))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mmteleop``."""
     from mmteleop.sim.scenario import SCENARIOS
@@ -88,9 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
                        description="Run a scenario headless (e.g. the paper's Section 3).")
-    p.add_argument("name", choices=sorted(SCENARIOS), help="scenario name")
+    p.add_argument("name", choices=sorted([*SCENARIOS, "reach"]),
+                   help="scenario name (reach: any robot; the others: the embedded robot)")
     p.add_argument("--out", type=Path, required=True, metavar="RUN.mcap",
                    help="MCAP file to write")
+    _robot_argument(p)
     p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
                    help="control period in seconds (default 0.001, i.e. 1 kHz)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
@@ -152,11 +176,17 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmteleop.io import Recorder, read_recording
+    from mmteleop.sim.reach_scenario import reach_scenario
     from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
-    from mmteleop.sim.simulation import Simulation
 
-    scenario = SCENARIOS[args.name]()
-    sim = Simulation()
+    sim = make_simulation(args.robot)
+    if args.name == "reach":
+        scenario = reach_scenario(sim)
+    elif args.robot not in (None, "embedded"):
+        raise UsageError(f"scenario {args.name} is the embedded robot's; for --robot "
+                         f"{args.robot} use: scenario reach")
+    else:
+        scenario = SCENARIOS[args.name]()
     with scenario_settings(sim, scenario):  # record the settings the run really uses
         meta = sim.metadata()
     meta["scenario"] = {"name": scenario.name, "description": scenario.description,

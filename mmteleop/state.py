@@ -30,6 +30,10 @@ _VECTOR_FIELDS: dict[str, int] = {
     "q": 8,
     "dq": 8,
 }
+_VARIABLE_FIELDS = frozenset({"q", "dq"})
+"""Vector fields whose length is the robot's number of section joints (8 for the embedded
+robot; any for a described one, docs/robots.md): every message of a recording has the
+same length, the one of its first message."""
 _SCALAR_FIELDS = ("t", "eps", "v_x", "omega", "v_y")
 _OPTIONAL_SCALAR_FIELDS: dict[str, float] = {"velocity_scale": 1.0}
 """Scalars added after the first recordings: defaulted when a message lacks them."""
@@ -96,8 +100,10 @@ class StepState:
         v_x: Forward velocity of the platform applied this step [m/s].
         omega: Yaw rate of the platform applied this step [rad/s].
         v_y: Lateral slip velocity applied this step (eq. 4), a disturbance [m/s].
-        q: Arm joint positions ``q_1 .. q_8`` [rad], (8,).
-        dq: Arm joint velocities applied this step (after the joint-limit clip) [rad/s], (8,).
+        q: Arm joint positions ``q_1 .. q_8`` [rad], (8,); for a described robot
+            (docs/robots.md) its section joints' positions in input order, (n,).
+        dq: Arm joint velocities applied this step (after the joint-limit clip) [rad/s],
+            (8,); for a described robot its section joints' velocities, (n,).
         velocity_scale: Factor in (0, 1] by which the controller scaled ``eta`` down to
             meet the velocity limits (1: not limited).
         eps_source: Where ``eps`` came from: ``"manual"`` (operator), ``"scripted"``
@@ -155,7 +161,9 @@ class StepState:
             kwargs: dict[str, Any] = {name: float(data[name]) for name in _SCALAR_FIELDS}
             for name, n in _VECTOR_FIELDS.items():
                 arr = np.asarray(data[name], dtype=float)
-                if arr.shape != (n,):
+                if name in _VARIABLE_FIELDS and arr.ndim == 1:
+                    pass
+                elif arr.shape != (n,):
                     raise ValueError(f"field {name!r} must have {n} numbers, got {arr.shape}")
                 kwargs[name] = arr
             for name, default in _OPTIONAL_SCALAR_FIELDS.items():
@@ -181,6 +189,13 @@ def _json_numbers(values: np.ndarray) -> bytes:
     return orjson.dumps(values, option=_ORJSON_NUMPY)
 
 
+def _stacks(values: np.ndarray, getter: tuple[Any, int], name: str, n: int) -> bool:
+    """Whether a field's stacked values are float64 (n, size) (any size > 0 for q, dq)."""
+    if values.dtype != _FLOAT64 or values.ndim != 2 or values.shape[0] != n:
+        return False
+    return values.shape[1] == getter[1] or (name in _VARIABLE_FIELDS and values.shape[1] > 0)
+
+
 def _encode_fast(states: Sequence[StepState]) -> list[bytes]:
     """:func:`encode_json_batch` field by field, in a few calls per batch.
 
@@ -203,9 +218,8 @@ def _encode_fast(states: Sequence[StepState]) -> list[bytes]:
         raise _NotFast from None
     if numbers.dtype != _FLOAT64 or numbers.shape != (n, len(_NUMBER_FIELDS)):
         raise _NotFast
-    for values, (_, size) in zip(vectors, _VECTOR_GETTERS):
-        if values.dtype != _FLOAT64 or values.shape != (n, size):
-            raise _NotFast
+    if not all(map(_stacks, vectors, _VECTOR_GETTERS, _VECTOR_FIELDS, repeat(n))):
+        raise _NotFast
     strings = [list(map(get, states)) for get in _STRING_GETTERS]
     if any(set(map(type, texts)) != {str} for texts in strings):
         raise _NotFast
@@ -275,6 +289,8 @@ def state_json_schema() -> dict[str, Any]:
     props: dict[str, Any] = {name: {"type": "number"} for name in _SCALAR_FIELDS}
     for name, n in _VECTOR_FIELDS.items():
         props[name] = {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n}
+        if name in _VARIABLE_FIELDS:  # one per section joint: 8 for the embedded robot
+            props[name] = {"type": "array", "items": {"type": "number"}, "minItems": 1}
     required = list(props)
     for name in _OPTIONAL_SCALAR_FIELDS:
         props[name] = {"type": "number"}

@@ -53,7 +53,15 @@ CSV_COLUMNS: tuple[str, ...] = (
     *(f"q{i}" for i in range(1, 9)),
     *(f"dq{i}" for i in range(1, 9)),
 )
-"""Header of :func:`export_csv`; quaternions are ``(w, x, y, z)`` as in :class:`StepState`."""
+"""Header of :func:`export_csv` for the embedded robot (8 joints); quaternions are
+``(w, x, y, z)`` as in :class:`StepState`."""
+
+
+def csv_columns(n_joints: int = 8) -> tuple[str, ...]:
+    """The CSV header for a robot of ``n_joints`` section joints (8: :data:`CSV_COLUMNS`)."""
+    head = CSV_COLUMNS[:CSV_COLUMNS.index("q1")]
+    return (*head, *(f"q{i}" for i in range(1, n_joints + 1)),
+            *(f"dq{i}" for i in range(1, n_joints + 1)))
 
 PLOT_FILES: tuple[str, ...] = (
     "position_errors.png",
@@ -98,8 +106,9 @@ def export_csv(recording: Recording, out: str | Path) -> Path:
     try:
         with open(out, "w", newline="", encoding="utf-8") as f:
             writer = csv.writer(f)
-            writer.writerow(CSV_COLUMNS)
-            for state in recording.states:
+            states = recording.states
+            writer.writerow(csv_columns(len(states[0].q)) if states else CSV_COLUMNS)
+            for state in states:
                 writer.writerow([repr(float(v)) for v in _row(state)])
     except OSError as exc:
         raise RecordingError(f"cannot write {out}: {exc.strerror or exc}") from None
