@@ -148,6 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the served-loop measurement (viser + websocket viewers)")
     p.add_argument("--plot", type=Path, metavar="FILE.png",
                    help="also sweep the served loop over control rates and plot it")
+    p.add_argument("--robot", metavar="NAME|FILE.toml", default=None,
+                   help="time only this robot's controller step and loop step against its "
+                   "Pinocchio floor (embedded, tiago, pr2 or a description)")
+    p.add_argument("--scaling", type=Path, metavar="FILE.png", default=None,
+                   help="time generated chains of 6-30 joints on a holonomic base and plot "
+                   "step and floor against the number of inputs")
     return parser
 
 
@@ -316,9 +322,27 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.robot is not None or args.scaling is not None:
+        return _bench_robot(args)
     from mmteleop.bench import main as bench_main
 
     return bench_main(json_out=args.json, quick=args.quick, plot=args.plot, served=args.served)
+
+
+def _bench_robot(args: argparse.Namespace) -> int:
+    """``bench --robot`` / ``--scaling``: the rows of :mod:`mmteleop.bench.robots`."""
+    import json
+
+    from mmteleop.bench import robots
+
+    counts = dict(reps=60, rounds=2, warmup=20) if args.quick else {}
+    report = robots.robot_rows(args.robot or "embedded", **counts)
+    if args.scaling is not None:
+        ns = (6, 18, 30) if args.quick else (6, 10, 14, 18, 22, 26, 30)
+        report["scaling"] = robots.scaling_rows(ns, **counts)
+        robots.plot_scaling(report["scaling"], args.scaling)
+    print(json.dumps(report, indent=1) if args.json else robots.format_robot_rows(report))
+    return 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
