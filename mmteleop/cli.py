@@ -148,13 +148,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the served-loop measurement (viser + websocket viewers)")
     p.add_argument("--plot", type=Path, metavar="FILE.png",
                    help="also sweep the served loop over control rates and plot it")
+    _bench_robot_arguments(p)
+    return parser
+
+
+def _bench_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", metavar="NAME|FILE.toml", default=None,
                    help="time only this robot's controller step and loop step against its "
                    "Pinocchio floor (embedded, tiago, pr2 or a description)")
     p.add_argument("--scaling", type=Path, metavar="FILE.png", default=None,
                    help="time generated chains of 6-30 joints on a holonomic base and plot "
                    "step and floor against the number of inputs")
-    return parser
 
 
 def _check_port_free(host: str, port: int) -> None:

@@ -54,13 +54,6 @@ def _set_joint(model: pin.Model, q: np.ndarray, name: str, value: float) -> None
         q[joint.idx_q] = value
 
 
-def _joint_value(model: pin.Model, q: np.ndarray, name: str) -> float:
-    joint = model.joints[model.getJointId(name)]
-    if joint.nq == 2:
-        return math.atan2(q[joint.idx_q + 1], q[joint.idx_q])
-    return float(q[joint.idx_q])
-
-
 def _load(desc: RobotDescription) -> pin.Model:
     path = str(desc.urdf_path)
     try:
@@ -131,6 +124,21 @@ class RobotModel:
         self.joint_q = np.array([model.joints[i].idx_q if nq == 1 else -1
                                  for i, nq in zip(self.joint_ids, self.joint_nq)], dtype=np.intp)
         self.velocity_limits = np.array(desc.velocity_limits)
+        # vectorised views of the joints: 1-coordinate joints (and their limits), and
+        # continuous joints' (cos, sin) coordinates
+        one = [k for k, nq in enumerate(self.joint_nq) if nq == 1]
+        two = [k for k, nq in enumerate(self.joint_nq) if nq == 2]
+        q_idx = [model.joints[i].idx_q for i in self.joint_ids]
+        self._one, self._one_q = np.array(one, dtype=np.intp), np.array(
+            [q_idx[k] for k in one], dtype=np.intp)
+        self._two, self._two_q = np.array(two, dtype=np.intp), np.array(
+            [q_idx[k] for k in two], dtype=np.intp)
+        self._one_lo = np.array([model.lowerPositionLimit[i] for i in self._one_q])
+        self._one_hi = np.array([model.upperPositionLimit[i] for i in self._one_q])
+        self._base_q = (0, 1, 2)
+        if desc.base_joints:
+            self._base_q = tuple(model.joints[model.getJointId(n)].idx_q
+                                 for n in desc.base_joints)  # type: ignore[assignment]
         self._q_home = self._home(q_home)
 
     def _home(self, q_full_home: np.ndarray) -> np.ndarray:
@@ -153,25 +161,21 @@ class RobotModel:
         """The base's ``(x, y, phi)`` [m, m, rad] (zeros for a fixed base)."""
         if self.yaw_q < 0:
             return 0.0, 0.0, 0.0
-        if self.description.base_joints:
-            m = self.model
-            xj, yj = (m.joints[m.getJointId(n)] for n in self.description.base_joints[:2])
-            return float(q[xj.idx_q]), float(q[yj.idx_q]), float(q[self.yaw_q])
-        return float(q[0]), float(q[1]), float(q[2])
+        ix, iy, iphi = self._base_q
+        return float(q[ix]), float(q[iy]), float(q[iphi])
 
     def set_base_pose(self, q: np.ndarray, x: float, y: float, phi: float) -> None:
         """Write the base's pose into ``q`` (in place)."""
-        if self.description.base_joints:
-            m = self.model
-            xj, yj = (m.joints[m.getJointId(n)] for n in self.description.base_joints[:2])
-            q[xj.idx_q], q[yj.idx_q], q[self.yaw_q] = x, y, phi
-        else:
-            q[0], q[1], q[2] = x, y, phi
+        ix, iy, iphi = self._base_q
+        q[ix], q[iy], q[iphi] = x, y, phi
 
     def joint_positions(self, q: np.ndarray) -> np.ndarray:
         """The section joints' positions [rad or m] in input order, shape (n_inputs - n_base,)."""
-        names = self.description.joints
-        return np.array([_joint_value(self.model, q, n) for n in names])
+        out = np.empty(len(self.joint_ids))
+        out[self._one] = q[self._one_q]
+        if self._two.size:
+            out[self._two] = np.arctan2(q[self._two_q + 1], q[self._two_q])
+        return out
 
     def with_joint_positions(self, q: np.ndarray, values: np.ndarray) -> np.ndarray:
         """A copy of ``q`` with the section joints set to ``values`` (input order)."""
@@ -243,8 +247,4 @@ class RobotModel:
         return out  # type: ignore[no-any-return]
 
     def _clip(self, q: np.ndarray) -> None:
-        model = self.model
-        for i, nq in zip(self.joint_ids, self.joint_nq):
-            if nq == 1:
-                k = model.joints[i].idx_q
-                q[k] = min(max(q[k], model.lowerPositionLimit[k]), model.upperPositionLimit[k])
+        q[self._one_q] = np.minimum(np.maximum(q[self._one_q], self._one_lo), self._one_hi)
