@@ -111,6 +111,12 @@ class RobotModel:
         self.joint_ids = tuple(model.getJointId(n) for n in desc.joints)
         self.joint_v = np.array([model.joints[i].idx_v for i in self.joint_ids], dtype=np.intp)
         self.joint_nq = tuple(model.joints[i].nq for i in self.joint_ids)
+        self._index_joints()
+        self._q_home = self._home(q_home)
+
+    def _index_joints(self) -> None:
+        """Limits and index arrays of the section joints, built once (vectorised reads)."""
+        model, desc = self.model, self.description
         lo, hi = [], []
         for i in self.joint_ids:
             j = model.joints[i]
@@ -139,7 +145,6 @@ class RobotModel:
         if desc.base_joints:
             self._base_q = tuple(model.joints[model.getJointId(n)].idx_q
                                  for n in desc.base_joints)  # type: ignore[assignment]
-        self._q_home = self._home(q_home)
 
     def _home(self, q_full_home: np.ndarray) -> np.ndarray:
         q = pin.neutral(self.model)
