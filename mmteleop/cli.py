@@ -107,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="turn off real-time scheduling: no SCHED_FIFO priority for the "
                    "control thread and no request keeping idle CPUs awake (both are on by "
                    "default where the system permits them, for steady 1-kHz steps)")
+    _robot_argument(p)
 
     p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
                        description="Run a scenario headless (e.g. the paper's Section 3).")
@@ -317,11 +318,15 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot record to {args.record}: folder does not exist")
     if args.record is not None and args.record.is_dir():
         raise UsageError(f"cannot record to {args.record}: it is a folder, give a file name")
+    if args.robot not in (None, "embedded"):  # a bad description fails before the port
+        from mmteleop.robot.shipped import robot_description
+
+        robot_description(args.robot)
     _check_port_free(args.host, args.port)
     from mmteleop_app.teleop import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
-          realtime=args.realtime)
+          realtime=args.realtime, robot=args.robot)
     return 0
 
 

@@ -33,11 +33,11 @@ from .controls.target import (
     vec3,
 )
 from .status import (
-    activation_text,
     reach_text,
     recording_text,
     role_text,
     scenario_text,
+    sections_text,
     stats_text,
 )
 
@@ -68,8 +68,14 @@ class ClientView:
             self.eps = add_eps_slider(self, g)
             self.eps_source = add_eps_source(self, g)
             self.activation_md = g.add_markdown("")
-            self.platform_bar = g.add_progress_bar(100.0, color="blue")
-            self.arm_bar = g.add_progress_bar(0.0, color="orange")
+            # one share bar per section (platform blue, arm orange; middle sections in
+            # between), in chain order
+            names = list(getattr(app, "section_names", ("platform", "arm")))
+            colors = list(getattr(app, "section_gui_colors", ("blue", "orange")))
+            self.section_names = names
+            self.section_bars = [g.add_progress_bar(100.0 if i == 0 else 0.0, color=c)
+                                 for i, c in enumerate(colors)]  # type: ignore[arg-type]
+            self.platform_bar, self.arm_bar = self.section_bars[0], self.section_bars[-1]
             self.target = add_target_input(self, g)
             self.snap_btn = add_snap_button(self, g)
             self.reach_md = g.add_markdown("", visible=False)
@@ -193,7 +199,7 @@ class ClientView:
         self.pause_btn.icon = viser.Icon.PLAYER_PLAY if paused else viser.Icon.PLAYER_PAUSE
         self.scenario_btn.label = "Stop scenario" if scen else "Play paper scenario"
 
-    def sync(self, activation: tuple[float, float], status_due: bool) -> None:
+    def sync(self, activation: tuple[float, ...], status_due: bool) -> None:
         """Show the loop's current values (the loop may change them: hold, scenario)."""
         loop, shown = self.app.loop, self.shown
         cmd = loop.command
@@ -219,13 +225,14 @@ class ClientView:
         if status_due:
             self._sync_status()
 
-    def _sync_activation(self, activation: tuple[float, float]) -> None:
-        pa, aa = round(100 * activation[0]), round(100 * activation[1])
-        if self.shown.text.get("act") != f"{pa}/{aa}":
-            self.shown.text["act"] = f"{pa}/{aa}"
-            self.activation_md.content = activation_text(pa, aa)
-            self.platform_bar.value = float(pa)
-            self.arm_bar.value = float(aa)
+    def _sync_activation(self, activation: tuple[float, ...]) -> None:
+        percents = [round(100 * a) for a in activation]
+        key = "/".join(map(str, percents))
+        if self.shown.text.get("act") != key:
+            self.shown.text["act"] = key
+            self.activation_md.content = sections_text(self.section_names, percents)
+            for bar, p in zip(self.section_bars, percents):
+                bar.value = float(p)
 
     def _sync_status(self) -> None:
         """The slower status lines: reach, scenario, recording, loop statistics."""

@@ -66,6 +66,18 @@ PLOTS: tuple[_PlotSpec, ...] = (
 )
 
 
+def _plots(n_joints: int) -> tuple[_PlotSpec, ...]:
+    """:data:`PLOTS` with the joint-velocity chart sized to ``n_joints`` joints."""
+    if n_joints == 8:
+        return PLOTS
+    colors = tuple(_JOINT_RGB[k % len(_JOINT_RGB)] for k in range(n_joints))
+    joints = _PlotSpec(
+        "Joint velocities [rad/s or m/s]", tuple(f"q̇{k}" for k in range(1, n_joints + 1)),
+        colors, lambda s: tuple(s.dq[:, k] for k in range(n_joints)), 0.1,
+    )
+    return (*PLOTS[:3], joints, *PLOTS[4:])
+
+
 class PlotPanel:
     """Live uPlot charts of the windowed history (numeric x axis: simulated time [s]).
 
@@ -75,13 +87,15 @@ class PlotPanel:
         window: Width of the time axis [s].
     """
 
-    def __init__(self, gui: viser.GuiApi, height: int = 150, window: float = 20.0) -> None:
+    def __init__(self, gui: viser.GuiApi, height: int = 150, window: float = 20.0,
+                 n_joints: int = 8) -> None:
         self.window = float(window)
+        self.specs = _plots(n_joints)
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
         empty = np.zeros(1)
-        for spec in PLOTS:
+        for spec in self.specs:
             series: list[viser.uplot.Series] = [viser.uplot.Series(label="t [s]")]
             series += [
                 viser.uplot.Series(label=lab, stroke=col, width=1.5)
@@ -110,7 +124,7 @@ class PlotPanel:
         t_end = float(snap.t[-1])
         x_range = (max(float(snap.t[0]), t_end - self.window), max(t_end, self.window))
         x_range = (min(x_range[0], x_range[1] - self.window), x_range[1])
-        for spec, handle in zip(PLOTS, self._handles):
+        for spec, handle in zip(self.specs, self._handles):
             self.pace()
             ys = spec.extract(snap)
             if spec.fixed is None:
@@ -131,11 +145,13 @@ class PlotPanel:
         return list(self._handles)
 
 
-def add_plot_panel(server: viser.ViserServer, title: str, window: float = 20.0) -> PlotPanel:
-    """The charts in a tab ``title`` of a panel docked left, 430 px wide."""
+def add_plot_panel(server: viser.ViserServer, title: str, window: float = 20.0,
+                   n_joints: int = 8) -> PlotPanel:
+    """The charts in a tab ``title`` of a panel docked left, 430 px wide (the joint
+    chart with ``n_joints`` series)."""
     panel = server.gui.add_panel()
     with panel.add_tab(title, viser.Icon.CHART_LINE):
-        plots = PlotPanel(server.gui, window=window)
+        plots = PlotPanel(server.gui, window=window, n_joints=n_joints)
     panel.dock_left()
     panel.set_width(430)
     return plots

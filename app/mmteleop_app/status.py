@@ -75,6 +75,14 @@ def activation_text(platform_percent: int, arm_percent: int) -> str:
             f"**arm {arm_percent} %** (orange)")
 
 
+def sections_text(names: list[str], percents: list[int]) -> str:
+    """How active each of ``k`` sections is (``mmteleop.sections``) [%]; for the two
+    sections ``platform``, ``arm`` exactly :func:`activation_text`."""
+    if names == ["platform", "arm"]:
+        return activation_text(percents[0], percents[1])
+    return "Active: " + " · ".join(f"**{n} {p} %**" for n, p in zip(names, percents))
+
+
 def recording_text(st: RecordingStatus | None) -> str:
     """The Record folder's status line."""
     if st is None:

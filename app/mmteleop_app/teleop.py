@@ -43,15 +43,25 @@ from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_in
 logger = logging.getLogger(__name__)
 
 
-def default_loop(rate: float, realtime: bool = True) -> ControlLoop:
+def default_loop(rate: float, realtime: bool = True, robot: str | None = None) -> ControlLoop:
     """The served loop: the default simulation with the velocity limits of
     :class:`~mmteleop.control.limits.VelocityLimits` on, so that no target (too far, too high,
     beyond the arm's reach) can command more than a real robot could do; plots and
     trails sampled at 20 Hz; the loop in real-time mode where permitted (``realtime``:
-    ``SCHED_FIFO`` and CPUs kept awake, see :class:`~mmteleop.runtime.loop.ControlLoop`)."""
+    ``SCHED_FIFO`` and CPUs kept awake, see :class:`~mmteleop.runtime.loop.ControlLoop`).
+    ``robot``: a shipped robot's name or a description (docs/robots.md); None: the
+    embedded robot. A described robot's velocity limits are its description's."""
     from mmteleop.control.limits import VelocityLimits
     from mmteleop.sim.simulation import Simulation
 
+    if robot is not None and robot != "embedded":
+        from mmteleop.robot.shipped import robot_description
+        from mmteleop.sim.robot_simulation import RobotSimulation
+
+        described = RobotSimulation(robot_description(robot))
+        described.set_velocity_limits(True)
+        return ControlLoop(described, rate=rate, history_rate=20.0,  # type: ignore[arg-type]
+                           realtime=realtime)
     sim = Simulation()
     sim.set_velocity_limits(VelocityLimits())
     return ControlLoop(sim, rate=rate, history_rate=20.0, realtime=realtime)
@@ -98,11 +108,12 @@ class TeleopApp:
         token: str | None = None,
         access: OperatorAccess | None = None,
         realtime: bool = True,
+        robot: str | None = None,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
         self._switch_interval = shorten_switch_interval()
-        self.loop = loop or default_loop(rate, realtime=realtime)
+        self.loop = loop or default_loop(rate, realtime=realtime, robot=robot)
         self.access = access or OperatorAccess(token)
         self.seat = OperatorSeat(auto_assign=not self.access.required)
         self.reach: ReachCheck | None = None
@@ -140,11 +151,7 @@ class TeleopApp:
             "One slider **ε** moves the work from the platform (0) to the arm (1).",
             order=0,
         )
-        sim = self.loop.sim
-        self.scene = RobotScene(self.server, sim.model.urdf_path, sim.model.joint_names,
-                                kinematics=sim.model.model)
-        self.plots = add_plot_panel(self.server, "Live plots (last 20 s)")
-        self._weights = sim.controller.settings.weights
+        self._add_scene()
         # The display thread yields the GIL to the control thread around its steps.
         self.scene.pace = self.plots.pace = self._pace
 
@@ -152,6 +159,29 @@ class TeleopApp:
         self.server.on_client_disconnect(self._on_disconnect)
         freeze_heap()
         self.loop.start()
+
+    def _add_scene(self) -> None:
+        """The robot's scene and plots: the embedded robot's, or a described one's (k
+        sections, docs/robots.md)."""
+        sim = self.loop.sim
+        self._weights = sim.controller.settings.weights
+        self._sections = None
+        self.section_names: tuple[str, ...] = ("platform", "arm")
+        self.section_gui_colors: tuple[str, ...] = ("blue", "orange")
+        self.scene: Any
+        desc = getattr(sim, "description", None)
+        if desc is not None:
+            from .robot_scene import DescribedRobotScene
+
+            self.scene = DescribedRobotScene(self.server, desc)
+            self._sections = sim.controller.weighting  # type: ignore[attr-defined]
+            self.section_names = tuple(s.name for s in desc.all_sections)
+            self.section_gui_colors = tuple(self.scene.gui_colors)
+        else:
+            self.scene = RobotScene(self.server, sim.model.urdf_path, sim.model.joint_names,
+                                    kinematics=sim.model.model)
+        self.plots = add_plot_panel(self.server, "Live plots (last 20 s)",
+                                    n_joints=getattr(sim, "n_joints", 8))
 
     @property
     def port(self) -> int:
@@ -245,7 +275,8 @@ class TeleopApp:
         loop = self.loop
         state = loop.latest
         cmd = loop.command
-        activation = section_activation(state.eps, self._weights)
+        activation = (section_activation(state.eps, self._weights) if self._sections is None
+                      else tuple(self._sections.sections(state.eps)))
         every = max(1, round(self.display_rate / self.plot_rate))
         plots_due = k % every == 0
         trails_due = k % every == 1 % every
@@ -329,6 +360,7 @@ def serve(
     record: Path | None = None,
     token: str | None = None,
     realtime: bool = True,
+    robot: str | None = None,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -344,6 +376,7 @@ def serve(
         token: Operator token (see above).
         realtime: Real-time scheduling of the control thread and CPUs kept awake
             while it runs, where permitted (``ControlLoop(realtime=True)``).
+        robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -363,6 +396,6 @@ def serve(
 
     serve_until_stopped(
         lambda: TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
-                          realtime=realtime),
+                          realtime=realtime, robot=robot),
         banner, "mmteleop",
     )

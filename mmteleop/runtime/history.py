@@ -27,7 +27,7 @@ class HistorySnapshot:
         v_x: Platform forward velocity, (n,).
         omega: Platform yaw rate, (n,).
         v_y: Injected slip, (n,).
-        dq: Arm joint velocities, (n, 8).
+        dq: Arm joint velocities, (n, 8) (a described robot's section joints: (n, m)).
         base: Platform pose ``(x, y, phi)``, (n, 3).
         p_world_ee: Operating-end position, (n, 3).
         p_world_target: Target position, (n, 3).
@@ -51,7 +51,7 @@ class HistorySnapshot:
     @classmethod
     def from_states(cls, states: list[StepState]) -> HistorySnapshot:
         """Build a snapshot from a list of states (e.g. a recording)."""
-        buf = History(max(1, len(states)))
+        buf = History(max(1, len(states)), len(states[0].dq) if states else 8)
         for s in states:
             buf.push(s)
         return buf.snapshot()
@@ -78,11 +78,12 @@ class History:
         "p_world_target": (3,),
     }
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, n_joints: int = 8) -> None:
         if capacity < 1:
             raise ValueError("history capacity must be >= 1")
         self.capacity = int(capacity)
-        self._arrays = {k: np.zeros((self.capacity, *s)) for k, s in self._SHAPES.items()}
+        shapes = dict(self._SHAPES, dq=(int(n_joints),))  # a described robot's joints
+        self._arrays = {k: np.zeros((self.capacity, *s)) for k, s in shapes.items()}
         self._head = 0  # next write index
         self._count = 0
         self._lock = threading.Lock()

@@ -120,7 +120,8 @@ class ControlLoop(LoopFacade):
 
         self._decimation = max(1, round(rate / max(history_rate, 1e-6)))
         self.history_rate = rate / self._decimation
-        self.history = History(max(2, math.ceil(history_seconds * self.history_rate)))
+        self.history = History(max(2, math.ceil(history_seconds * self.history_rate)),
+                               getattr(sim, "n_joints", 8))
 
         self._latest: StepState = self._initial_state()
         self._step_count = 0
@@ -252,11 +253,12 @@ class ControlLoop(LoopFacade):
 
     def _initial_state(self) -> StepState:
         p, q = self.sim.ee_pose()
+        base, joints = self.sim.base_and_joints()
         cmd = self.inputs.command
         return StepState(
             t=self.sim.t, eps=float(cmd.eps), p_world_target=cmd.p_world_target.copy(),
             q_world_target=cmd.q_world_target.copy(), p_world_ee=p, q_world_ee=q,
-            base=np.array(self.sim.q[:3], dtype=float), q=np.array(self.sim.q[3:], dtype=float),
+            base=base, q=joints, dq=np.zeros(len(joints)),
         )
 
     def _take_requests(self) -> tuple[Command, bool]:

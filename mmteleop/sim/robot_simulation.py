@@ -14,6 +14,7 @@ tertiary objective (see :mod:`mmteleop.control.any_robot`).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import replace
 from typing import Any
 
@@ -31,6 +32,8 @@ from mmteleop.state import StepState
 from mmteleop.weighting import clamp_eps
 
 __all__ = ["RobotSimulation", "description_metadata"]
+
+logger = logging.getLogger(__name__)
 
 
 def description_metadata(desc: RobotDescription) -> dict[str, Any]:
@@ -81,13 +84,12 @@ class RobotSimulation:
     # ------------------------------------------------------------------ settings
 
     def set_eps_policy(self, policy: EpsPolicy | None, eps0: float | None = None) -> None:
-        """Only None: automatic ``eps`` policies are the embedded robot's (for now).
-
-        Raises:
-            ValueError: a policy is given.
+        """Only None: automatic ``eps`` policies are the embedded robot's (for now); a
+        policy given (the page's ε source) is ignored with a warning, ``eps`` stays manual.
         """
         if policy is not None:
-            raise ValueError("automatic eps policies need the embedded robot (for now)")
+            logger.warning("automatic eps policies need the embedded robot (for now); "
+                           "eps stays manual")
         self.eps_policy = None
 
     def set_velocity_limits(self, limits: VelocityLimits | bool | None) -> None:
@@ -107,6 +109,15 @@ class RobotSimulation:
         """Current operating-frame position (3,) [m] and orientation wxyz (4,)."""
         p, R = self.model.ee_pose(self.q)
         return p, quat_from_matrix(R)
+
+    @property
+    def n_joints(self) -> int:
+        """Length of a state's ``q`` and ``dq``: the section joints."""
+        return self.model.n_inputs - self.model.n_base
+
+    def base_and_joints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The base pose ``(x, y, phi)`` and the section joints' positions now."""
+        return np.array(self.model.base_pose(self.q)), self.model.joint_positions(self.q)
 
     def hold_command(self, eps: float) -> Command:
         """A command that holds the current pose (zero errors, ``eta = 0``)."""

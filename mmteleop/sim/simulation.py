@@ -201,6 +201,15 @@ class Simulation:
         p, R = self.model.ee_pose(self.q)
         return p, quat_from_matrix(R)
 
+    @property
+    def n_joints(self) -> int:
+        """Length of a state's ``q`` and ``dq``: the 8 arm joints."""
+        return N_Q - 3
+
+    def base_and_joints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The platform pose ``(x, y, phi)`` and the arm joints now, fresh copies."""
+        return self.q[:3].copy(), self.q[3:].copy()
+
     def hold_command(self, eps: float) -> Command:
         """A command that holds the current pose: zero errors, so ``eta = 0`` (dead-man)."""
         p, quat = self.ee_pose()

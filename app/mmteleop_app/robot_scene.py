@@ -1,0 +1,182 @@
+"""The 3D scene of a described robot (docs/robots.md): its URDF and meshes, posed from the
+states, with one activation tint per section (``k`` sections).
+
+The same interface as :class:`.scene.RobotScene` (``update``, ``update_trails``,
+``pace``), for :class:`mmteleop.sim.robot_simulation.RobotSimulation`. A URDF without
+base joints hangs under a frame ``/robot`` that carries the base pose; locked joints are
+drawn at their home values; ``package://`` meshes are resolved from the description's
+package folders (for TIAGo and PR2: the example-robot-data package).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+import viser
+import yourdfpy
+from viser.extras import ViserUrdf
+
+from mmteleop.robot.description import RobotDescription
+from mmteleop.runtime import HistorySnapshot
+from mmteleop.state import StepState
+
+from ._viser_private import joint_frames
+from .scene import (
+    ARM_RGB,
+    PLATFORM_RGB,
+    Pace,
+    UrdfPoser,
+    _add_environment,
+    _changed,
+    _fading_segments,
+    _mix,
+    no_pace,
+)
+
+__all__ = ["SECTION_GUI_COLORS", "DescribedRobotScene", "section_colors"]
+
+_MIDDLE_RGB = ((44, 160, 44), (148, 103, 189), (23, 190, 207), (188, 189, 34))
+_MIDDLE_GUI = ("green", "violet", "cyan", "lime")
+SECTION_GUI_COLORS = ("blue", "orange")
+"""The page's bar colours of a two-section robot (platform blue, arm orange)."""
+
+
+def section_colors(k: int) -> tuple[list[tuple[int, int, int]], list[str]]:
+    """RGB tints and page colour names of ``k`` sections: first blue, last orange."""
+    rgb = [PLATFORM_RGB, *(_MIDDLE_RGB[i % 4] for i in range(k - 2)), ARM_RGB]
+    gui = [SECTION_GUI_COLORS[0], *(_MIDDLE_GUI[i % 4] for i in range(k - 2)),
+           SECTION_GUI_COLORS[1]]
+    return rgb, gui
+
+
+def _load(desc: RobotDescription) -> yourdfpy.URDF:
+    dirs = [Path(d) for d in desc.package_dirs] or [desc.urdf_path.parent]
+
+    def handler(fname: str) -> str:
+        if fname.startswith("package://"):  # package://<pkg>/<path>: under a package folder
+            rest = fname[len("package://"):]
+            tail = rest.split("/", 1)[-1]
+            for d in dirs:
+                for candidate in (d / rest, d / tail):
+                    if candidate.is_file():
+                        return str(candidate)
+        return str(yourdfpy.filename_handler_magic(fname, dir=str(desc.urdf_path.parent)))
+
+    return yourdfpy.URDF.load(desc.urdf_path, build_scene_graph=True, load_meshes=True,
+                              filename_handler=handler)
+
+
+class DescribedRobotScene:
+    """Ground, the robot, the target, trails and per-section activation markers.
+
+    Args:
+        server: The viser server.
+        description: The robot.
+        trail_seconds: Age at which trails have faded out [s].
+    """
+
+    def __init__(self, server: viser.ViserServer, description: RobotDescription,
+                 trail_seconds: float = 20.0) -> None:
+        self.server, self.description = server, description
+        self.trail_seconds = trail_seconds
+        scene = server.scene
+        _add_environment(scene)
+        urdf = _load(description)
+        self.base_frame = scene.add_frame("/robot", show_axes=False)
+        self.urdf = ViserUrdf(server, urdf_or_path=urdf, root_node_name="/robot")
+        names = list(self.urdf.get_actuated_joint_names())
+        home = description.home_map
+        self._cfg = np.array([home.get(n, 0.0) for n in names])
+        self._index = [(names.index(j), k) for k, j in enumerate(description.joints)
+                       if j in names]
+        self._base_index = [(names.index(j), k) for k, j in enumerate(description.base_joints)
+                            if j in names]
+        self.poser = UrdfPoser(self.urdf, urdf, self._cfg.copy())
+        self.colors, self.gui_colors = section_colors(len(description.section_sizes))
+        self._add_markers(scene, joint_frames(self.urdf, urdf))
+        self.target = scene.add_frame("/target", axes_length=0.16, axes_radius=0.009,
+                                      origin_radius=0.022, origin_color=(220, 40, 40))
+        self.error_line = scene.add_line_segments(
+            "/error_line", points=np.zeros((1, 2, 3)), colors=(220, 40, 40), thickness=0.006)
+        empty = np.zeros((1, 2, 3), dtype=np.float32)
+        self.platform_trail = scene.add_line_segments(
+            "/trails/platform", points=empty, colors=PLATFORM_RGB, thickness=0.018,
+            visible=False)
+        self.ee_trail = scene.add_line_segments(
+            "/trails/ee", points=empty, colors=ARM_RGB, thickness=0.012, visible=False)
+        self._shown: dict[str, np.ndarray] = {}
+        self._last_tint: tuple[tuple[int, int, int], ...] | None = None
+        self.pace: Pace = no_pace
+
+    def _add_markers(self, scene: viser.SceneApi, frames: dict[str, Any] | None) -> None:
+        """A ring around the base (if it moves) and a sphere at every section joint."""
+        self.markers: list[tuple[int, Any]] = []
+        desc = self.description
+        first = 0
+        if desc.base_kind != "fixed":
+            ring = trimesh.creation.annulus(r_min=0.45, r_max=0.52, height=0.012, sections=64)
+            halo = scene.add_mesh_simple("/robot/activation", vertices=ring.vertices,
+                                         faces=ring.faces, color=PLATFORM_RGB, opacity=0.85,
+                                         position=(0.0, 0.0, 0.008))
+            self.markers.append((0, halo))
+            first = 1
+        if frames is None:
+            return
+        for i, section in enumerate(desc.sections, start=first):
+            for joint in section.joints:
+                if joint in frames:
+                    handle = scene.add_icosphere(
+                        f"{frames[joint].name}/activation", radius=0.05, subdivisions=2,
+                        color=self.colors[i], opacity=0.55, cast_shadow=False)
+                    self.markers.append((i, handle))
+
+    def update(self, state: StepState, activation: Sequence[float],
+               target: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Pose the robot, the target and the tint (inside ``server.atomic()``)."""
+        cfg = self._cfg
+        for i, k in self._index:
+            cfg[i] = state.q[k]
+        for i, k in self._base_index:
+            cfg[i] = state.base[k]
+        self.poser.update(cfg, self.pace)
+        if not self._base_index and self.description.base_kind != "fixed":
+            base = np.asarray(state.base, dtype=float)
+            if _changed(self._shown.get("base"), base):
+                self._shown["base"] = base.copy()
+                self.base_frame.position = (float(base[0]), float(base[1]), 0.0)
+                half = 0.5 * float(base[2])
+                self.base_frame.wxyz = (math.cos(half), 0.0, 0.0, math.sin(half))
+        p_t, q_t = target if target is not None else (state.p_world_target, state.q_world_target)
+        pose = np.concatenate([np.asarray(p_t, dtype=float), np.asarray(q_t, dtype=float)])
+        if _changed(self._shown.get("target"), pose):
+            self._shown["target"] = pose
+            self.target.position, self.target.wxyz = pose[:3], pose[3:]
+        line = np.concatenate([np.asarray(state.p_world_ee, dtype=float), pose[:3]])
+        if _changed(self._shown.get("line"), line):
+            self._shown["line"] = line
+            self.error_line.points = line.reshape(1, 2, 3).astype(np.float32)
+        self._tint(activation)
+
+    def _tint(self, activation: Sequence[float]) -> None:
+        tint = tuple(_mix(rgb, a) for rgb, a in zip(self.colors, activation))
+        if tint != self._last_tint:
+            self._last_tint = tint
+            for i, handle in self.markers:
+                handle.color = tint[i]
+
+    def update_trails(self, snap: HistorySnapshot) -> None:
+        """Redraw the base and operating-frame paths, fading by age."""
+        if len(snap) < 2:
+            self.platform_trail.visible = self.ee_trail.visible = False
+            return
+        base = np.column_stack([snap.base[:, :2], np.full(len(snap), 0.01)])
+        pts, cols = _fading_segments(base, snap.t, PLATFORM_RGB, self.trail_seconds)
+        self.platform_trail.points, self.platform_trail.colors = pts, cols
+        pts, cols = _fading_segments(snap.p_world_ee, snap.t, ARM_RGB, self.trail_seconds)
+        self.ee_trail.points, self.ee_trail.colors = pts, cols
+        self.platform_trail.visible = self.ee_trail.visible = True

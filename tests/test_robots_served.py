@@ -1,0 +1,111 @@
+"""Described robots served: a generated URDF through ``serve --robot FILE.toml`` (start,
+answer, record, stop, export), and TIAGo's page in a real browser (three section bars)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from _robots import HAS_ERD, write_holonomic_arm
+from test_app_browser import (  # the launch flags and helpers of the page's browser tests
+    _canvas_is_not_blank,
+    _dismiss_notifications,
+    _free_port,
+    _open,
+    _wait_for_port,
+    _wait_until,
+    launch,  # noqa: F401 - a fixture
+)
+
+from mmteleop.io import read_recording
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _serve(robot: str, tmp_path: Path, record: Path | None = None) -> tuple[int, Any]:
+    port = _free_port()
+    args = [sys.executable, "-m", "mmteleop", "serve", "--robot", robot, "--port", str(port),
+            "--no-realtime"]
+    if record is not None:
+        args += ["--record", str(record)]
+    env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{REPO / 'app'}")
+    proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    _wait_for_port(port, timeout=180.0, proc=proc)
+    return port, proc
+
+
+def _stop(proc: Any) -> str:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.stdout.read() if proc.stdout else ""
+
+
+def _recorded(record: Path) -> int:
+    """States flushed to ``record`` so far (0 before its first chunk)."""
+    try:
+        return len(read_recording(record).states)
+    except Exception:  # not created yet, or caught between two writes
+        return 0
+
+
+def test_a_generated_urdf_serves_records_and_exports(tmp_path: Path) -> None:
+    toml = write_holonomic_arm(tmp_path)
+    record = tmp_path / "session.mcap"
+    port, proc = _serve(str(toml), tmp_path, record)
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30) as r:
+            assert r.status == 200 and b"<html" in r.read().lower()
+        assert _wait_until(lambda: _recorded(record) > 10, 120.0)
+    finally:
+        out = _stop(proc)
+    assert proc.returncode == 0, out
+    rec = read_recording(record)
+    assert rec.metadata["robot_description"]["name"] == "gen_arm"
+    assert len(rec.states) > 10 and all(s.q.shape == (6,) for s in rec.states)
+    res = subprocess.run([sys.executable, "-m", "mmteleop", "export", str(record), "--csv",
+                          str(tmp_path / "s.csv")], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{REPO / 'app'}"),
+                         timeout=120, check=False)
+    assert res.returncode == 0, res.stderr
+
+
+def test_serve_with_a_bad_description_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('urdf = "nope.urdf"\n', encoding="utf-8")
+    res = subprocess.run([sys.executable, "-m", "mmteleop", "serve", "--robot", str(bad)],
+                         capture_output=True, text=True, timeout=120, check=False,
+                         env=dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{REPO / 'app'}"))
+    assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1
+    assert "key 'urdf'" in res.stderr
+
+
+@pytest.fixture()
+def tiago(tmp_path: Path) -> Iterator[int]:
+    if not HAS_ERD:
+        pytest.skip('needs the robots extra: pip install -e ".[robots]"')
+    port, proc = _serve("tiago", tmp_path)
+    try:
+        yield port
+    finally:
+        _stop(proc)
+
+
+def test_tiago_page_draws_and_has_three_section_bars(launch: Any, tiago: int) -> None:  # noqa: F811
+    page = _open(launch(), tiago)
+    _dismiss_notifications(page, wait=2.0)
+    bars = page.locator(".mantine-Progress-root")
+    assert _wait_until(lambda: bars.count() == 3, 60.0), bars.count()
+    assert page.get_by_text("torso", exact=False).count() >= 1
+    assert _wait_until(lambda: _canvas_is_not_blank(page) > 5.0, 120.0)
