@@ -109,3 +109,29 @@ def test_tiago_page_draws_and_has_three_section_bars(launch: Any, tiago: int) ->
     assert _wait_until(lambda: bars.count() == 3, 60.0), bars.count()
     assert page.get_by_text("torso", exact=False).count() >= 1
     assert _wait_until(lambda: _canvas_is_not_blank(page) > 5.0, 120.0)
+
+
+def test_replay_draws_the_recorded_robot(tmp_path: Path) -> None:
+    """The metadata carries the description: replay draws that robot, k sections."""
+    from mmteleop.io import Recorder
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.sim.reach_scenario import reach_scenario
+    from mmteleop.sim.robot_simulation import RobotSimulation, description_from_metadata
+    from mmteleop.sim.scenario import run_scenario
+    from mmteleop_app.replay import ReplayApp
+    from mmteleop_app.robot_scene import DescribedRobotScene
+
+    sim = RobotSimulation(robot_description(str(write_holonomic_arm(tmp_path))))
+    out = tmp_path / "r.mcap"
+    with Recorder(out, sim.metadata()) as rec:
+        run_scenario(reach_scenario(sim), dt=0.05, sim=sim, on_step=rec.write)
+    recording = read_recording(out)
+    desc = description_from_metadata(dict(recording.metadata))
+    assert desc is not None and desc.joints == sim.description.joints
+    app = ReplayApp(recording, port=_free_port(), label="r.mcap")
+    try:
+        assert isinstance(app.scene, DescribedRobotScene)
+        app.seek(10.0)
+        assert app._sections.k == 2  # noqa: SLF001
+    finally:
+        app.close()

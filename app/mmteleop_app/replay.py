@@ -22,7 +22,7 @@ from mmteleop.io.metadata import RunMetadata
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
-from mmteleop.weighting import section_activation
+from mmteleop.weighting import WeightParams, section_activation
 
 from .page import start_server, stop_display
 from .plots import add_plot_panel
@@ -108,9 +108,7 @@ class ReplayApp:
         self._display_thread: threading.Thread | None = None
 
         self.server = start_server(host, port, "mmteleop replay")
-        self.scene = RobotScene(self.server, urdf_path or DEFAULT_URDF_PATH, joint_names,
-                                trail_seconds=WINDOW)
-        self.plots = add_plot_panel(self.server, "Plots (20 s window)", window=WINDOW)
+        self._add_scene(urdf_path, joint_names, len(states[0].dq), label)
 
         gui = self.server.gui
         note = " · **truncated file**" if recording.truncated else ""
@@ -132,6 +130,32 @@ class ReplayApp:
             self.info_md = gui.add_markdown("")
         self._wire()
         self.seek(0.0)
+
+    def _add_scene(self, urdf_path: Path | None, joint_names: list[str], n_joints: int,
+                   label: str) -> None:
+        """The recorded robot: the embedded one, or the described robot its metadata
+        carries (docs/robots.md), with one activation per section."""
+        from mmteleop.sim.robot_simulation import description_from_metadata
+
+        self._sections: Any = None
+        desc = description_from_metadata(self.metadata)
+        self.scene: Any
+        if desc is not None:
+            from mmteleop.sections import SectionWeighting
+
+            from .robot_scene import DescribedRobotScene
+
+            self.scene = DescribedRobotScene(self.server, desc, trail_seconds=WINDOW)
+            self._sections = SectionWeighting(desc.section_sizes, rule=desc.rule,
+                                              params=self._weights or WeightParams())
+        else:
+            if "robot_description" in self.metadata:
+                logger.warning("%s: the recorded robot's URDF is not here; drawing the "
+                               "embedded robot", label)
+            self.scene = RobotScene(self.server, urdf_path or DEFAULT_URDF_PATH, joint_names,
+                                    trail_seconds=WINDOW)
+        self.plots = add_plot_panel(self.server, "Plots (20 s window)", window=WINDOW,
+                                    n_joints=n_joints)
 
     def _wire(self) -> None:
         @self.slider.on_update
@@ -203,7 +227,8 @@ class ReplayApp:
         if not playing and self.play_btn.label != "Play":
             self.set_playing(False)
         state = self.state_at(t)
-        activation = section_activation(state.eps, self._weights)
+        activation = (section_activation(state.eps, self._weights) if self._sections is None
+                      else tuple(self._sections.sections(state.eps)))
         plots_due = k % 3 == 0
         snap = self._window(t) if plots_due else None
         with self.server.atomic():

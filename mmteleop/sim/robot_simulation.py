@@ -31,7 +31,7 @@ from mmteleop.sim.simulation import Command
 from mmteleop.state import StepState
 from mmteleop.weighting import clamp_eps
 
-__all__ = ["RobotSimulation", "description_metadata"]
+__all__ = ["RobotSimulation", "description_from_metadata", "description_metadata"]
 
 logger = logging.getLogger(__name__)
 
@@ -57,6 +57,28 @@ def description_metadata(desc: RobotDescription) -> dict[str, Any]:
         "package_dirs": list(desc.package_dirs),
         "source": desc.source,
     }
+
+
+def description_from_metadata(meta: dict[str, Any]) -> RobotDescription | None:
+    """The robot a recording was made with, from its ``robot_description`` metadata.
+
+    None for a recording of the embedded robot, or if the recorded URDF is not found
+    on this machine (then the embedded robot is drawn, with a warning by the caller).
+    """
+    from pathlib import Path
+
+    from mmteleop.exceptions import ParamsError
+    from mmteleop.robot.description import parse_description
+
+    rd = meta.get("robot_description")
+    if not isinstance(rd, dict) or not isinstance(rd.get("source"), dict):
+        return None
+    try:
+        return parse_description(dict(rd["source"]), f"<recorded {rd.get('name')}>",
+                                 Path(str(rd.get("urdf"))),
+                                 tuple(str(d) for d in rd.get("package_dirs", [])))
+    except (ParamsError, TypeError, ValueError):
+        return None
 
 
 class RobotSimulation:
