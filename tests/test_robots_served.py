@@ -15,10 +15,11 @@ from typing import Any
 import pytest
 from _robots import HAS_ERD, write_holonomic_arm
 from test_app_browser import (  # the launch flags and helpers of the page's browser tests
+    _MAIN_CANVAS_JS,
+    EPS_LABEL,
     _canvas_is_not_blank,
     _dismiss_notifications,
     _free_port,
-    _open,
     _wait_for_port,
     _wait_until,
     launch,  # noqa: F401 - a fixture
@@ -102,13 +103,24 @@ def tiago(tmp_path: Path) -> Iterator[int]:
         _stop(proc)
 
 
+def _open_slow(browser: Any, port: int) -> Any:
+    """``test_app_browser._open`` with longer waits: TIAGo's 65 meshes (114k triangles)
+    take minutes to show in software WebGL on a loaded 2-core machine (77 s measured)."""
+    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+    page.set_default_timeout(240_000)
+    page.goto(f"http://127.0.0.1:{port}/", timeout=240_000)
+    page.wait_for_function(_MAIN_CANVAS_JS + " >= 0", timeout=240_000)
+    page.get_by_text(EPS_LABEL).first.wait_for(timeout=240_000)
+    return page
+
+
 def test_tiago_page_draws_and_has_three_section_bars(launch: Any, tiago: int) -> None:  # noqa: F811
-    page = _open(launch(), tiago)
+    page = _open_slow(launch(), tiago)
     _dismiss_notifications(page, wait=2.0)
     bars = page.locator(".mantine-Progress-root")
-    assert _wait_until(lambda: bars.count() == 3, 60.0), bars.count()
+    assert _wait_until(lambda: bars.count() == 3, 120.0), bars.count()
     assert page.get_by_text("torso", exact=False).count() >= 1
-    assert _wait_until(lambda: _canvas_is_not_blank(page) > 5.0, 120.0)
+    assert _wait_until(lambda: _canvas_is_not_blank(page) > 5.0, 240.0)
 
 
 def test_replay_draws_the_recorded_robot(tmp_path: Path) -> None:
