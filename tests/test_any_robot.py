@@ -138,3 +138,14 @@ def test_velocity_limits_scale_every_input(model: RobotModel) -> None:
     out = ctrl.compute(model.home_configuration(), p + 1.0, quat, 0.7)
     assert out.velocity_scale < 1.0
     assert np.all(np.abs(out.eta) <= model.velocity_limits * (1 + 1e-12))
+
+
+def test_velocity_limits_can_be_switched(model: RobotModel) -> None:
+    ctrl = RobotController(model, Gains(kp=50.0, ko=50.0))
+    p, quat = _near_target(model, np.random.default_rng(2), spread=0.5)
+    q = model.home_configuration()
+    limited = ctrl.compute(q, p + 1.0, quat, 0.7)
+    ctrl.use_velocity_limits = False
+    free = ctrl.compute(q, p + 1.0, quat, 0.7)
+    assert limited.velocity_scale < 1.0 and free.velocity_scale == 1.0
+    np.testing.assert_allclose(free.eta * limited.velocity_scale, limited.eta, rtol=1e-12)

@@ -65,9 +65,19 @@ class RobotController:
         self.gains = gains or Gains()
         self.settings = settings or ControllerSettings()
         self.weighting = section_weighting(model, self.settings)
-        self.use_velocity_limits = velocity_limits
         self._step = kany.any_step()
         self._cache: tuple[float, Gains, ControllerSettings, np.ndarray, np.ndarray] | None = None
+        self._use_velocity_limits = bool(velocity_limits)
+
+    @property
+    def use_velocity_limits(self) -> bool:
+        """Whether ``eta`` is scaled to the description's velocity limits."""
+        return self._use_velocity_limits
+
+    @use_velocity_limits.setter
+    def use_velocity_limits(self, on: bool) -> None:
+        self._use_velocity_limits = bool(on)
+        self._cache = None  # the kernel's packed configuration carries the flag
 
     def activations(self, eps: float) -> np.ndarray:
         """Per-input activations ``s(eps)``, shape (n_inputs,)."""

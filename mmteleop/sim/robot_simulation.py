@@ -117,7 +117,6 @@ class RobotSimulation:
     def set_velocity_limits(self, limits: VelocityLimits | bool | None) -> None:
         """Scale ``eta`` to the description's velocity limits (anything but None/False: on)."""
         self.controller.use_velocity_limits = limits is not None and limits is not False
-        self.controller._cache = None  # noqa: SLF001 - repack the kernel's configuration
 
     def set_gains(self, kp: float | None = None, ko: float | None = None) -> None:
         """Change ``K_p`` and/or ``K_o`` (eqs. 18-19) from the next step on."""
