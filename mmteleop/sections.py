@@ -127,9 +127,8 @@ def section_activations(
     p = params or WeightParams()
     eps = clamp_eps(eps)
     if rule == "sequential":
-        if k == 2:  # the paper's rule, the same floats
-            return np.array(section_activation(eps, p))
-        s = _sequential(eps, k, p)
+        # k = 2: the paper's rule, the same floats
+        s = np.array(section_activation(eps, p)) if k == 2 else _sequential(eps, k, p)
     elif rule == "bumps":
         s = _bumps(eps, k)
     else:

@@ -149,3 +149,20 @@ def test_velocity_limits_can_be_switched(model: RobotModel) -> None:
     free = ctrl.compute(q, p + 1.0, quat, 0.7)
     assert limited.velocity_scale < 1.0 and free.velocity_scale == 1.0
     np.testing.assert_allclose(free.eta * limited.velocity_scale, limited.eta, rtol=1e-12)
+
+
+def test_a_descriptions_activation_table_drives_the_controller(tmp_path) -> None:  # noqa: ANN001
+    """``activation = [[eps, s], ...]`` of a section replaces the rule for that section."""
+    from _robots import write_holonomic_arm
+
+    toml = write_holonomic_arm(tmp_path)
+    text = toml.read_text(encoding="utf-8").replace(
+        'name = "arm"\n', 'name = "arm"\nactivation = [[0, 0.25], [1, 0.25]]\n')
+    toml.write_text(text, encoding="utf-8")
+    model = RobotModel(robot_description(str(toml)))
+    ctrl = RobotController(model)
+    s = ctrl.activations(0.0)
+    assert np.all(s[:3] == 1.0) and np.all(s[3:] == 0.25)  # the arm moves even at eps = 0
+    p, quat = _near_target(model, np.random.default_rng(4))
+    etas, _, _ = _run(model, ctrl, 0.0, p, quat, 20)
+    assert np.max(np.abs(etas[:, 3:])) > 0.0

@@ -83,6 +83,8 @@ def test_tables_override_one_section() -> None:
     assert w.sections(0.25)[1] == pytest.approx(0.6)
     assert w.sections(0.0)[0] == 1.0
     assert w.inputs(0.25).shape == (10,)
+    two = SectionWeighting((2, 8), tables=(None, ActivationTable.from_points([[0, 0.3], [1, 0.3]])))
+    assert np.array_equal(two.sections(0.0), [1.0, 0.3])  # k = 2 takes tables too
 
 
 @pytest.mark.parametrize(
