@@ -3,148 +3,38 @@
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import socket
 import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING
 
-from mmteleop._version import __version__
 from mmteleop.exceptions import MmteleopError, UsageError, one_line
 
 if TYPE_CHECKING:
     from mmteleop.io import Recording
 
-TOKEN_ENV = "MMTELEOP_TOKEN"
-"""Environment variable that may hold the operator token (kept out of the process list)."""
+from mmteleop.cli_args import TOKEN_ENV, build_parser
+
+__all__ = ["TOKEN_ENV", "build_parser", "main", "make_simulation", "operator_token"]
 
 
+def make_simulation(robot: str | None):  # noqa: ANN201
+    """The simulation of ``--robot``: the embedded robot's, or a described robot's.
 
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line (plus a hint), exit status 2."""
+    Raises:
+        MmteleopError: the robot cannot be loaded (one line).
+    """
+    from mmteleop.sim.simulation import Simulation
 
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+    if robot is None or robot == "embedded":
+        return Simulation()
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.sim.robot_simulation import RobotSimulation
 
-
-def _positive_float(lo: float, hi: float, what: str):  # noqa: ANN202
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{what} must be in [{lo:g}, {hi:g}], got {text!r}")
-        return value
-
-    return parse
-
-
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be in [1, 65535], got {text!r}")
-    return value
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``mmteleop``."""
-    from mmteleop.sim.scenario import SCENARIOS
-
-    parser = _Parser(
-        prog="mmteleop",
-        description="Weighted motion and shape control of a redundant mobile manipulator: "
-        "a browser teleoperation demo and headless tools.",
-    )
-    parser.add_argument("--version", action="version", version=f"mmteleop {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-
-    p = sub.add_parser("serve", help="serve the teleoperation page (the demo)",
-                       description="Run the control loop and serve the Viser page.")
-    p.add_argument("--host", default="127.0.0.1",
-                   help="interface to bind (default 127.0.0.1; any other address, e.g. "
-                   "0.0.0.0, exposes it to the network and needs an operator token)")
-    p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
-    p.add_argument("--rate", type=_positive_float(1.0, 2000.0, "--rate"), default=200.0,
-                   help="control rate in Hz (default 200, up to 2000)")
-    p.add_argument("--record", type=Path, metavar="FILE.mcap",
-                   help="record the session from the start to this MCAP file")
-    token = p.add_mutually_exclusive_group()
-    token.add_argument("--token-file", type=Path, metavar="FILE",
-                       help="read the operator token needed to take control from the first "
-                       f"line of FILE (or set {TOKEN_ENV}; default: none on a loopback host, "
-                       "generated and printed at start on any other host)")
-    token.add_argument("--token", metavar="TOKEN",
-                       help="the operator token itself; other users of this machine can read "
-                       "it in the process list, so prefer --token-file or "
-                       f"{TOKEN_ENV}")
-    p.add_argument("--no-realtime", dest="realtime", action="store_false",
-                   help="turn off real-time scheduling: no SCHED_FIFO priority for the "
-                   "control thread and no request keeping idle CPUs awake (both are on by "
-                   "default where the system permits them, for steady 1-kHz steps)")
-
-    p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
-                       description="Run a scenario headless (e.g. the paper's Section 3).")
-    p.add_argument("name", choices=sorted(SCENARIOS), help="scenario name")
-    p.add_argument("--out", type=Path, required=True, metavar="RUN.mcap",
-                   help="MCAP file to write")
-    p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
-                   help="control period in seconds (default 0.001, i.e. 1 kHz)")
-    p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
-
-    p = sub.add_parser("export", help="export a recording to CSV, figures, HTML or video",
-                       description="Export a recording (MCAP) to CSV, figures, an offline "
-                       "HTML page and/or an MP4 video.")
-    p.add_argument("recording", type=Path, metavar="REC.mcap")
-    p.add_argument("--csv", type=Path, metavar="OUT.csv", help="write one row per control step")
-    p.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures (Figs. 4-7)")
-    _add_share_options(p)
-
-    p = sub.add_parser("replay", help="replay a recording in the browser",
-                       description="Serve a recording with a timeline; no controller runs.")
-    p.add_argument("recording", type=Path, metavar="FILE.mcap")
-    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
-    p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
-
-    p = sub.add_parser("urdf", help="regenerate the URDF from the robot parameters",
-                       description="Write the URDF generated from a robot parameter file.")
-    p.add_argument("--params", type=Path, help="robot TOML (default: the embedded robot)")
-    p.add_argument("--out", type=Path, help="URDF to write (default: the embedded URDF)")
-    p.add_argument("--check", action="store_true",
-                   help="only check that the URDF is up to date (exit 1 if not)")
-
-    p = sub.add_parser("bench", help="measure controller, loop and served-loop speed",
-                       description="Benchmark the controller, the loop, the scenario and the "
-                       "served app; every figure beside its ratio to Pinocchio's own calls.")
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.add_argument("--quick", action="store_true",
-                   help="tiny repetition counts and short phases (smoke test; noisy figures)")
-    p.add_argument("--no-served", dest="served", action="store_false",
-                   help="skip the served-loop measurement (viser + websocket viewers)")
-    p.add_argument("--plot", type=Path, metavar="FILE.png",
-                   help="also sweep the served loop over control rates and plot it")
-    return parser
-
-
-def _add_share_options(p: argparse.ArgumentParser) -> None:
-    """``export``'s options for a demonstration: ``--html``, ``--video`` and the clip."""
-    p.add_argument("--html", type=Path, metavar="OUT.html",
-                   help="write one self-contained HTML page that plays the session offline")
-    p.add_argument("--video", type=Path, metavar="OUT.mp4",
-                   help="write an MP4 (H.264) video of the session (needs the [video] extra)")
-    p.add_argument("--fps", type=_positive_float(1.0, 120.0, "--fps"), default=30.0,
-                   help="frames per second of --html and --video (default 30)")
-    p.add_argument("--start", type=_positive_float(0.0, 1e7, "--start"), metavar="SECONDS",
-                   help="clip from this time [s] after the first recorded step (default 0)")
-    p.add_argument("--end", type=_positive_float(0.0, 1e7, "--end"), metavar="SECONDS",
-                   help="clip up to this time [s] (default: the end of the recording)")
-    p.add_argument("--title", help="title of the HTML page (default: the recording's name)")
+    return RobotSimulation(robot_description(robot))
 
 
 def _check_port_free(host: str, port: int) -> None:
@@ -172,11 +62,17 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmteleop.io import Recorder, read_recording
+    from mmteleop.sim.reach_scenario import reach_scenario
     from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
-    from mmteleop.sim.simulation import Simulation
 
-    scenario = SCENARIOS[args.name]()
-    sim = Simulation()
+    sim = make_simulation(args.robot)
+    if args.name == "reach":
+        scenario = reach_scenario(sim)
+    elif args.robot not in (None, "embedded"):
+        raise UsageError(f"scenario {args.name} is the embedded robot's; for --robot "
+                         f"{args.robot} use: scenario reach")
+    else:
+        scenario = SCENARIOS[args.name]()
     with scenario_settings(sim, scenario):  # record the settings the run really uses
         meta = sim.metadata()
     meta["scenario"] = {"name": scenario.name, "description": scenario.description,
@@ -350,18 +246,40 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot record to {args.record}: folder does not exist")
     if args.record is not None and args.record.is_dir():
         raise UsageError(f"cannot record to {args.record}: it is a folder, give a file name")
+    if args.robot not in (None, "embedded"):  # a bad description fails before the port
+        from mmteleop.robot.shipped import robot_description
+
+        robot_description(args.robot)
     _check_port_free(args.host, args.port)
     from mmteleop_app.teleop import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
-          realtime=args.realtime)
+          realtime=args.realtime, robot=args.robot)
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.robot is not None or args.scaling is not None:
+        return _bench_robot(args)
     from mmteleop.bench import main as bench_main
 
     return bench_main(json_out=args.json, quick=args.quick, plot=args.plot, served=args.served)
+
+
+def _bench_robot(args: argparse.Namespace) -> int:
+    """``bench --robot`` / ``--scaling``: the rows of :mod:`mmteleop.bench.robots`."""
+    import json
+
+    from mmteleop.bench import robots
+
+    counts = dict(reps=60, rounds=2, warmup=20) if args.quick else {}
+    report = robots.robot_rows(args.robot or "embedded", **counts)
+    if args.scaling is not None:
+        ns = (6, 18, 30) if args.quick else (6, 10, 14, 18, 22, 26, 30)
+        report["scaling"] = robots.scaling_rows(ns, **counts)
+        robots.plot_scaling(report["scaling"], args.scaling)
+    print(json.dumps(report, indent=1) if args.json else robots.format_robot_rows(report))
+    return 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:

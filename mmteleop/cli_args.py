@@ -1,0 +1,179 @@
+"""The ``mmteleop`` command line's arguments: one parser function per command.
+
+:mod:`mmteleop.cli` runs the commands; this module only declares what each accepts
+(types that fail with one line, ranges, defaults and help).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any, NoReturn
+
+from mmteleop._version import __version__
+
+TOKEN_ENV = "MMTELEOP_TOKEN"
+"""Environment variable that may hold the operator token (kept out of the process list)."""
+
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (plus a hint), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_float(lo: float, hi: float, what: str):  # noqa: ANN202
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be in [{lo:g}, {hi:g}], got {text!r}")
+        return value
+
+    return parse
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be in [1, 65535], got {text!r}")
+    return value
+
+
+def _robot_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", metavar="NAME|FILE.toml", default=None,
+                   help="the robot: embedded (default), tiago, pr2 (pip install -e "
+                   '".[robots]"), or a robot description (docs/robots.md)')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mmteleop``."""
+    parser = _Parser(
+        prog="mmteleop",
+        description="Weighted motion and shape control of a redundant mobile manipulator: "
+        "a browser teleoperation demo and headless tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"mmteleop {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for add in (_add_serve, _add_scenario, _add_export, _add_replay, _add_urdf, _add_bench):
+        add(sub)
+    return parser
+
+
+Subparsers = Any
+"""``argparse``'s subparsers action (its class is private)."""
+
+
+def _add_serve(sub: Subparsers) -> None:
+    p = sub.add_parser("serve", help="serve the teleoperation page (the demo)",
+                       description="Run the control loop and serve the Viser page.")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="interface to bind (default 127.0.0.1; any other address, e.g. "
+                   "0.0.0.0, exposes it to the network and needs an operator token)")
+    p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
+    p.add_argument("--rate", type=_positive_float(1.0, 2000.0, "--rate"), default=200.0,
+                   help="control rate in Hz (default 200, up to 2000)")
+    p.add_argument("--record", type=Path, metavar="FILE.mcap",
+                   help="record the session from the start to this MCAP file")
+    token = p.add_mutually_exclusive_group()
+    token.add_argument("--token-file", type=Path, metavar="FILE",
+                       help="read the operator token needed to take control from the first "
+                       f"line of FILE (or set {TOKEN_ENV}; default: none on a loopback host, "
+                       "generated and printed at start on any other host)")
+    token.add_argument("--token", metavar="TOKEN",
+                       help="the operator token itself; other users of this machine can read "
+                       "it in the process list, so prefer --token-file or "
+                       f"{TOKEN_ENV}")
+    p.add_argument("--no-realtime", dest="realtime", action="store_false",
+                   help="turn off real-time scheduling: no SCHED_FIFO priority for the "
+                   "control thread and no request keeping idle CPUs awake (both are on by "
+                   "default where the system permits them, for steady 1-kHz steps)")
+    _robot_argument(p)
+
+
+def _add_scenario(sub: Subparsers) -> None:
+    from mmteleop.sim.scenario import SCENARIOS
+
+    p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
+                       description="Run a scenario headless (e.g. the paper's Section 3).")
+    p.add_argument("name", choices=sorted([*SCENARIOS, "reach"]),
+                   help="scenario name (reach: any robot; the others: the embedded robot)")
+    p.add_argument("--out", type=Path, required=True, metavar="RUN.mcap",
+                   help="MCAP file to write")
+    _robot_argument(p)
+    p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
+                   help="control period in seconds (default 0.001, i.e. 1 kHz)")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
+
+
+def _add_export(sub: Subparsers) -> None:
+    p = sub.add_parser("export", help="export a recording to CSV, figures, HTML or video",
+                       description="Export a recording (MCAP) to CSV, figures, an offline "
+                       "HTML page and/or an MP4 video.")
+    p.add_argument("recording", type=Path, metavar="REC.mcap")
+    p.add_argument("--csv", type=Path, metavar="OUT.csv", help="write one row per control step")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures (Figs. 4-7)")
+    _add_share_options(p)
+
+
+def _add_replay(sub: Subparsers) -> None:
+    p = sub.add_parser("replay", help="replay a recording in the browser",
+                       description="Serve a recording with a timeline; no controller runs.")
+    p.add_argument("recording", type=Path, metavar="FILE.mcap")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
+
+
+def _add_urdf(sub: Subparsers) -> None:
+    p = sub.add_parser("urdf", help="regenerate the URDF from the robot parameters",
+                       description="Write the URDF generated from a robot parameter file.")
+    p.add_argument("--params", type=Path, help="robot TOML (default: the embedded robot)")
+    p.add_argument("--out", type=Path, help="URDF to write (default: the embedded URDF)")
+    p.add_argument("--check", action="store_true",
+                   help="only check that the URDF is up to date (exit 1 if not)")
+
+
+def _add_bench(sub: Subparsers) -> None:
+    p = sub.add_parser("bench", help="measure controller, loop and served-loop speed",
+                       description="Benchmark the controller, the loop, the scenario and the "
+                       "served app; every figure beside its ratio to Pinocchio's own calls.")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--quick", action="store_true",
+                   help="tiny repetition counts and short phases (smoke test; noisy figures)")
+    p.add_argument("--no-served", dest="served", action="store_false",
+                   help="skip the served-loop measurement (viser + websocket viewers)")
+    p.add_argument("--plot", type=Path, metavar="FILE.png",
+                   help="also sweep the served loop over control rates and plot it")
+    _bench_robot_arguments(p)
+
+
+def _add_share_options(p: argparse.ArgumentParser) -> None:
+    """``export``'s options for a demonstration: ``--html``, ``--video`` and the clip."""
+    p.add_argument("--html", type=Path, metavar="OUT.html",
+                   help="write one self-contained HTML page that plays the session offline")
+    p.add_argument("--video", type=Path, metavar="OUT.mp4",
+                   help="write an MP4 (H.264) video of the session (needs the [video] extra)")
+    p.add_argument("--fps", type=_positive_float(1.0, 120.0, "--fps"), default=30.0,
+                   help="frames per second of --html and --video (default 30)")
+    p.add_argument("--start", type=_positive_float(0.0, 1e7, "--start"), metavar="SECONDS",
+                   help="clip from this time [s] after the first recorded step (default 0)")
+    p.add_argument("--end", type=_positive_float(0.0, 1e7, "--end"), metavar="SECONDS",
+                   help="clip up to this time [s] (default: the end of the recording)")
+    p.add_argument("--title", help="title of the HTML page (default: the recording's name)")
+
+
+def _bench_robot_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", metavar="NAME|FILE.toml", default=None,
+                   help="time only this robot's controller step and loop step against its "
+                   "Pinocchio floor (embedded, tiago, pr2 or a description)")
+    p.add_argument("--scaling", type=Path, metavar="FILE.png", default=None,
+                   help="time generated chains of 6-30 joints on a holonomic base and plot "
+                   "step and floor against the number of inputs")
