@@ -30,6 +30,7 @@ from mmteleop.model import MobileManipulator
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.robot.joints import N_Q
 from mmteleop.state import StepState
+from mmteleop.timebase import TimeGrid
 from mmteleop.weighting import clamp_eps
 
 HOME_ARM = (1.84, 0.7, -0.35, 0.45, -1.55, 0.25, 0.75, -0.15)
@@ -168,6 +169,8 @@ class Simulation:
             raise ValueError(f"q0 must be {N_Q} finite numbers")
         self.q = self.q0.copy()
         self.t = 0.0
+        """Simulated time [s]: ``t_base + k dt`` from the step count ``k`` (never summed)."""
+        self._restart_clock()
         self.eps = 0.0
         """``eps`` applied at the last step (0 after a reset)."""
         self.slip = slip
@@ -215,6 +218,7 @@ class Simulation:
             self.q0 = q0
         self.q = self.q0.copy()
         self.t = 0.0
+        self._restart_clock()
         self.eps = 0.0
         if self.slip is not None:
             self.slip.reset()
@@ -281,8 +285,27 @@ class Simulation:
             eps_source=eps_source,
         )
         self.q = moved[:11]
-        self.t += dt
+        self._advance_clock(dt)
         return state
+
+    def _restart_clock(self) -> None:
+        """Count steps afresh from the current :attr:`t`."""
+        self._t_base = self.t
+        self._grid: TimeGrid | None = None
+        self._k = 0
+
+    def _advance_clock(self, dt: float) -> None:
+        """``t = t_base + k dt`` after one more step of ``dt`` (exact: :class:`TimeGrid`).
+
+        A step of another length than the last ones starts a new count from the
+        current ``t``.
+        """
+        grid = self._grid
+        if grid is None or grid.dt != dt:
+            self._restart_clock()
+            grid = self._grid = TimeGrid.of(dt)
+        self._k += 1
+        self.t = self._t_base + grid.time(self._k)
 
     def _advance_limits(self) -> np.ndarray:
         """``[a, lower, upper]`` of :attr:`joint_limits` for ``kernel.advance``, cached."""
