@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -181,8 +182,9 @@ def _json_numbers(values: np.ndarray) -> bytes:
     return orjson.dumps(values, option=_ORJSON_NUMPY)
 
 
-def _encode_fast(states: Sequence[StepState]) -> list[bytes]:
-    """:func:`encode_json_batch` field by field, in a few calls per batch.
+def _stacked(states: Sequence[StepState]
+             ) -> tuple[np.ndarray, list[np.ndarray], list[list[str]]]:
+    """The scalar matrix, the vector fields and the string fields of a batch.
 
     Raises:
         _NotFast: a state is of a class that overrides ``to_json_dict``, or a field's
@@ -209,6 +211,19 @@ def _encode_fast(states: Sequence[StepState]) -> list[bytes]:
     strings = [list(map(get, states)) for get in _STRING_GETTERS]
     if any(set(map(type, texts)) != {str} for texts in strings):
         raise _NotFast
+    return numbers, vectors, strings
+
+
+def _encode_fast(states: Sequence[StepState], t: np.ndarray | None) -> list[bytes]:
+    """:func:`encode_json_batch` field by field, in a few calls per batch.
+
+    Raises:
+        _NotFast: see :func:`_stacked`.
+    """
+    n = len(states)
+    numbers, vectors, strings = _stacked(states)
+    if t is not None:
+        numbers[:, 0] = t
     # One orjson call per field: "[a,b,...]" for a scalar column, "[[a,b],[c,d],...]" for
     # a vector field; cut into one text per state.
     number_json = [_json_numbers(column) for column in np.ascontiguousarray(numbers.T)]
@@ -233,11 +248,17 @@ def _encode_fast(states: Sequence[StepState]) -> list[bytes]:
         for values in vectors:
             finite &= np.isfinite(values).all(axis=1)
         for i in np.flatnonzero(~finite).tolist():
-            messages[i] = states[i].to_json_bytes()
+            messages[i] = _retimed(states[i], t, i).to_json_bytes()
     return messages
 
 
-def encode_json_batch(states: Sequence[StepState]) -> list[bytes]:
+def _retimed(state: StepState, t: np.ndarray | None, i: int) -> StepState:
+    """``state`` with ``t[i]`` as its time (itself if ``t`` is None)."""
+    return state if t is None else dataclasses.replace(state, t=float(t[i]))
+
+
+def encode_json_batch(states: Sequence[StepState],
+                      t: Sequence[float] | np.ndarray | None = None) -> list[bytes]:
     """The JSON message of each state: what the recorder writes, for many states at once.
 
     Each message is a compact JSON object that ``json.loads`` turns into exactly
@@ -258,16 +279,24 @@ def encode_json_batch(states: Sequence[StepState]) -> list[bytes]:
 
     Args:
         states: The states, in any order.
+        t: The time [s] to write for each state instead of its own ``t`` (the
+            recorder's time since the recording started); None: their own.
 
     Returns:
         One message per state, in the same order.
+
+    Raises:
+        ValueError: ``t`` does not have one time per state.
     """
     if not states:
         return []
+    times = None if t is None else np.asarray(t, dtype=np.float64)
+    if times is not None and times.shape != (len(states),):
+        raise ValueError(f"need {len(states)} times, got shape {times.shape}")
     try:
-        return _encode_fast(states)
+        return _encode_fast(states, times)
     except _NotFast:
-        return [state.to_json_bytes() for state in states]
+        return [_retimed(state, times, i).to_json_bytes() for i, state in enumerate(states)]
 
 
 def state_json_schema() -> dict[str, Any]:

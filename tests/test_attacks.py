@@ -215,7 +215,8 @@ def test_w10_non_finite_states_are_skipped_with_one_warning(tmp_path: Path) -> N
                 _state_message(3, t=math.inf), _state_message(4, eps=7.0), _state_message(5)]
     path = _crafted(tmp_path / "nan.mcap", _good_chunk(messages))
     rec = read_recording(path)
-    assert [s.t for s in rec.states] == [1e-3, 5e-3]
+    # an old-style file (no time base, no period): shifted to start at 0
+    assert [s.t for s in rec.states] == [0.0, 5e-3 - 1e-3] and rec.retimed
     assert sum("non-finite t" in w for w in rec.warnings) == 1, rec.warnings
     assert len(read_recording(path, validate=False).states) == 5  # the file keeps them all
     proc = subprocess.run([sys.executable, "-m", "mmteleop", "export", str(path), "--csv",

@@ -134,14 +134,19 @@ def test_round_trip_all_fields_and_metadata(tmp_path: Path) -> None:
     expected_meta = dict(METADATA, arr=[1.0, 2.5], count=7)
     expected_meta["schema_version"] = SCHEMA_VERSION
     expected_meta["software_version"] = mmteleop.__version__
+    base = recording.metadata.pop("time_base")
     assert recording.metadata == expected_meta
+    assert base["t"] == "since_start" and base["dt"] is None
+    assert recording.start_ns == base["start_ns"] and not recording.retimed
+    assert abs(base["start_ns"] - time.time_ns()) < 600 * 10**9  # the wall clock, not 0
 
 
 def test_file_layout_matches_spec(tmp_path: Path) -> None:
     """Checked with the plain mcap reader, independently of read_recording."""
     path = tmp_path / "run.mcap"
     states = [make_state(i) for i in range(50)]
-    with Recorder(path, {"scenario": "x", "schema_version": 99}) as rec:
+    start = 1_797_000_000_123_456_789
+    with Recorder(path, {"scenario": "x", "schema_version": 99}, start_ns=start) as rec:
         for s in states:
             rec.write(s)
     with open(path, "rb") as f:
@@ -160,11 +165,14 @@ def test_file_layout_matches_spec(tmp_path: Path) -> None:
             "scenario": '"x"',
             "schema_version": json.dumps(SCHEMA_VERSION),
             "software_version": json.dumps(mmteleop.__version__),
+            "time_base": json.dumps({"t": "since_start", "start_ns": start,
+                                     "start_utc": "2026-12-11T14:40:00.123456789Z",
+                                     "dt": None}),
         }
         msgs = list(reader.iter_messages())
     assert len(msgs) == len(states)
     for s, (_, _, m) in zip(states, msgs, strict=True):
-        assert m.log_time == m.publish_time == int(s.t * 1e9)
+        assert m.log_time == m.publish_time == start + round(s.t * 1e9)
         assert json.loads(m.data) == s.to_json_dict()
 
 
@@ -623,7 +631,7 @@ def test_file_is_consistent_mcap(tmp_path: Path) -> None:  # noqa: PLR0915 - one
     seek, checked against the records themselves, parsed from the bytes per the spec."""
     path = tmp_path / "big.mcap"
     states = [make_state(i) for i in range(4000)]
-    with Recorder(path, METADATA, flush_period=100.0) as rec:  # chunks end by size, then close
+    with Recorder(path, METADATA, flush_period=100.0, start_ns=0) as rec:  # chunks end by size
         for start in range(0, 4000, 500):
             for s in states[start : start + 500]:
                 rec.write(s)
@@ -663,7 +671,7 @@ def test_file_is_consistent_mcap(tmp_path: Path) -> None:  # noqa: PLR0915 - one
     )
     assert (n_msg, n_schema, n_channel, n_attach, n_meta) == (4000, 1, 1, 0, 1)
     assert n_chunk == len(chunks) == len(groups[0x08])
-    assert (t0, t1) == (int(states[0].t * 1e9), int(states[-1].t * 1e9))
+    assert (t0, t1) == (round(states[0].t * 1e9), round(states[-1].t * 1e9))
     assert stats[1][42:] == struct.pack("<IHQ", 10, 1, 4000)  # channel 1: 4000 messages
     # metadata index -> the metadata record
     ((_, meta_index),) = groups[0x0D]
@@ -705,7 +713,7 @@ def test_file_is_consistent_mcap(tmp_path: Path) -> None:  # noqa: PLR0915 - one
             assert (ch, seq, lt, pt) == (1, 0, log_time, log_time)
             log_times.append(lt)
         assert (start_t, end_t) == (min(entries[:, 0]), max(entries[:, 0]))
-    assert log_times == [int(s.t * 1e9) for s in states]
+    assert log_times == [round(s.t * 1e9) for s in states]
     # and the mcap library agrees
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -714,16 +722,19 @@ def test_file_is_consistent_mcap(tmp_path: Path) -> None:  # noqa: PLR0915 - one
     assert all(json.loads(d) == s.to_json_dict() for (_, d), s in zip(got, states, strict=True))
 
 
-def test_log_times_are_int_of_t_times_1e9(tmp_path: Path) -> None:
-    times = [0.0, -1e-12, 1e-10, 0.1 + 0.2, 1.0000000000000007, 123.456, 1e9, 0.5]
-    with Recorder(tmp_path / "times.mcap", {}) as rec:
+def test_log_times_are_the_start_plus_t_to_the_nearest_ns(tmp_path: Path) -> None:
+    """Without ``dt`` the states keep their ``t``; log times round it (never truncate)."""
+    times = [0.0, -1e-12, 1e-10, 0.1 + 0.2, 1.0000000000000007, 123.456, 1e9, 0.5, 12.001]
+    start = 5 * 10**18
+    with Recorder(tmp_path / "times.mcap", {}, start_ns=start) as rec:
         for t in times:
             rec.write(StepState(t=t))
     with open(tmp_path / "times.mcap", "rb") as f:
         got = [(m.log_time, m.publish_time) for _, _, m in make_reader(f).iter_messages(
             log_time_order=False
         )]
-    assert got == [(int(t * 1e9), int(t * 1e9)) for t in times]
+    assert got == [(start + round(t * 1e9),) * 2 for t in times]
+    assert got[-1][0] == start + 12_001_000_000  # int(12.001 * 1e9) is 12_000_999_999
 
 
 @pytest.mark.parametrize("bad_t", [math.nan, -1.0, 1e10])

@@ -243,3 +243,16 @@ def test_json_round_trip_is_exact_through_a_recording(tmp_path: Path) -> None:
         for f in dataclasses.fields(StepState):
             x, y = getattr(a, f.name), getattr(b, f.name)
             assert (x == y) if isinstance(x, str) else same_bits(x, y), f.name
+
+
+def test_the_batch_encoder_writes_the_times_it_is_given() -> None:
+    """The recorder's ``t`` (time since the start) replaces each state's own, on the fast
+    path and on the state-by-state one (a non-finite value sends a state there)."""
+    states = [StepState(t=100.0 + k, eps=0.5, v_x=k) for k in range(5)]
+    states[3] = StepState(t=103.0, v_x=float("nan"))
+    times = [k / 1000 for k in range(5)]
+    got = [json.loads(m) for m in encode_json_batch(states, times)]
+    assert [g["t"] for g in got] == times
+    assert [g["v_x"] for g in got][:3] == [0.0, 1.0, 2.0] and math.isnan(got[3]["v_x"])
+    with pytest.raises(ValueError, match="need 5 times"):
+        encode_json_batch(states, times[:4])

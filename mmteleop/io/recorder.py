@@ -6,6 +6,13 @@ states (:func:`~mmteleop.state.encode_json_batch`), writes them with
 ``flush_period`` seconds, so a killed process loses at most about that much and
 :func:`~mmteleop.io.recording.read_recording` recovers the rest. The file layout is
 described in :mod:`mmteleop.io.recording`.
+
+Times: given the control period ``dt``, the recorder writes the ``n``-th state it is
+handed with ``t = n dt`` (:class:`~mmteleop.timebase.TimeGrid`: exact, from the index)
+whatever the simulation's clock said (a page's loop has run since the server started,
+and a reset sets it back to 0), and every message's log time is the wall-clock start
+plus ``n dt`` in integer nanoseconds. The start is in the metadata
+(:func:`~mmteleop.io.metadata.time_base_metadata`).
 """
 
 from __future__ import annotations
@@ -18,18 +25,23 @@ import queue
 import threading
 import time
 import weakref
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import numpy as np
 
 from mmteleop._version import __version__
 from mmteleop.exceptions import RecordingError, one_line
 from mmteleop.io.mcap_writer import CountingFile, McapWriter, Pace, no_pace
-from mmteleop.io.metadata import METADATA_NAME, encode_metadata
+from mmteleop.io.metadata import (
+    METADATA_NAME,
+    TIME_BASE_KEY,
+    encode_metadata,
+    time_base_metadata,
+)
 from mmteleop.state import (
     SCHEMA_NAME,
     STATE_TOPIC,
@@ -37,6 +49,7 @@ from mmteleop.state import (
     encode_json_batch,
     state_json_schema,
 )
+from mmteleop.timebase import TimeGrid
 
 _BATCH_PERIOD = 0.02
 """Longest time [s] a written state waits in the queue before the writer thread encodes it."""
@@ -56,6 +69,24 @@ A paced (real-time) control loop never gets here while the writer keeps up.
 _THROTTLE_SLEEP = 0.001
 _THROTTLE_MAX_WAIT = 0.1
 """Longest time [s] one :meth:`Recorder.write` waits for a backlogged writer."""
+
+
+class ExtraChannels(Protocol):
+    """Channels a :class:`Recorder` writes beside the states, from its writer thread."""
+
+    def register(self, writer: McapWriter) -> None:
+        """Register the schemas and channels (before any message)."""
+
+    def messages(self, states: Sequence[StepState], t: np.ndarray, log_times: Sequence[int]
+                 ) -> Iterable[tuple[int, list[int], list[bytes]]]:
+        """``(channel id, log times, messages)`` for a batch of states.
+
+        Args:
+            states: The states, in order.
+            t: Their times since the recording started [s], as written.
+            log_times: Their MCAP log times [ns].
+        """
+        return ()
 
 
 def _check_target(path: Path) -> None:
@@ -100,6 +131,13 @@ class Recorder:
             :data:`Pace`); the default never waits.
         exclusive: Fail if ``path`` exists at all (``O_EXCL``): the caller chose a new name
             and nothing may have taken it in between.
+        dt: The control period [s]: the ``n``-th state written gets ``t = n dt`` (exact,
+            the time since the recording started). None: each state keeps its own ``t``
+            (then the time since the start is the caller's business).
+        start_ns: Wall-clock time of the first state [ns since the Unix epoch], the
+            origin of the MCAP log times; defaults to now.
+        channels: More channels to write beside the states (e.g.
+            :class:`~mmteleop.io.foxglove.FoxgloveChannels`), fed from the writer thread.
 
     Raises:
         RecordingError: the file cannot be created, or the metadata cannot be stored.
@@ -107,13 +145,18 @@ class Recorder:
 
     def __init__(
         self, path: str | Path, metadata: Mapping[str, Any], *, flush_period: float = 0.5,
-        pace: Pace | None = None, exclusive: bool = False,
+        pace: Pace | None = None, exclusive: bool = False, dt: float | None = None,
+        start_ns: int | None = None, channels: Sequence[ExtraChannels] = (),
     ) -> None:
         if not flush_period > 0 or not math.isfinite(flush_period):
             raise ValueError(f"flush_period must be a positive number of seconds: {flush_period}")
         self._path = Path(path)
         self._flush_period = float(flush_period)
+        self._grid = None if dt is None else TimeGrid.of(dt)
+        self._start_ns = time.time_ns() if start_ns is None else int(start_ns)
+        self._extras = tuple(channels)
         encoded = encode_metadata(metadata)
+        encoded[TIME_BASE_KEY] = json.dumps(time_base_metadata(self._start_ns, dt))
         _check_target(self._path)
         try:
             raw = _create(self._path, exclusive)  # closed by the writer thread
@@ -133,6 +176,8 @@ class Recorder:
             self._channel_id = self._writer.register_channel(
                 topic=STATE_TOPIC, message_encoding="json", schema_id=schema_id
             )
+            for extra in self._extras:
+                extra.register(self._writer)
             self._file.flush()
         except OSError as exc:
             raw.close()
@@ -150,6 +195,7 @@ class Recorder:
         self._n_throttled = 0
         self._n_written = 0
         self._bytes_written = self._file.count
+        self._n_added = 0  # states handed to the MCAP writer (writer thread)
         self._t_pending: float | None = None
         self._elapsed_pending = 0.0
         self._elapsed = 0.0
@@ -320,20 +366,33 @@ class Recorder:
                 return
 
     def _add(self, batch: list[StepState]) -> None:
-        """Encode states and hand them to the MCAP writer.
+        """Encode states (and the extra channels' messages) and hand them to the writer.
 
         Raises:
-            ValueError: ``t * 1e9`` of a state is not a log time (NaN, negative, 2**63 ns or
-                more); a ``t`` that is no number raises numpy's TypeError or ValueError.
+            ValueError: without ``dt``, ``t * 1e9`` of a state is not a log time (NaN,
+                negative, beyond 2**63 ns from the start); a ``t`` that is no number
+                raises numpy's TypeError or ValueError.
         """
-        t = np.array(list(map(_get_t, batch)), dtype=float)
-        stamps = t * 1e9
-        valid = (stamps > -1.0) & (stamps < 2.0**63)  # int() of (-1, 0) is 0, like the old code
-        if not valid.all():
-            bad = float(t[np.flatnonzero(~valid)[0]])
-            raise ValueError(f"a state's time t = {bad!r} s is not a valid MCAP log time")
-        log_times = stamps.astype(np.int64).tolist()  # = int(t * 1e9): truncation
-        self._writer.add_messages(self._channel_id, log_times, encode_json_batch(batch))
+        if self._grid is not None:
+            k = np.arange(self._n_added, self._n_added + len(batch), dtype=np.int64)
+            t = self._grid.times(k)
+            offsets = self._grid.ns(k)
+            encoded = encode_json_batch(batch, t)
+        else:
+            t = np.array(list(map(_get_t, batch)), dtype=float)
+            stamps = np.rint(t * 1e9)
+            valid = (stamps >= 0.0) & (stamps < 2.0**63 - self._start_ns)
+            if not valid.all():
+                bad = float(t[np.flatnonzero(~valid)[0]])
+                raise ValueError(f"a state's time t = {bad!r} s is not a valid MCAP log time")
+            offsets = stamps.astype(np.int64)
+            encoded = encode_json_batch(batch)
+        log_times = (offsets + np.int64(self._start_ns)).tolist()
+        self._writer.add_messages(self._channel_id, log_times, encoded)
+        for extra in self._extras:
+            for channel_id, times, datas in extra.messages(batch, t, log_times):
+                self._writer.add_messages(channel_id, times, datas)
+        self._n_added += len(batch)
         self._n_pending += len(batch)
         # elapsed: the sum of the forward steps of t, in order (as one step at a time)
         previous = t[0] if self._t_pending is None else self._t_pending

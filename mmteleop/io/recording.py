@@ -6,7 +6,19 @@ A recording is an MCAP file with
   metadata plus ``schema_version`` and ``software_version``), written first;
 * one JSON-schema record :data:`~mmteleop.state.SCHEMA_NAME` and one channel on
   :data:`~mmteleop.state.STATE_TOPIC` with ``json`` message encoding;
-* one message per control step, ``log_time = publish_time = int(t * 1e9)``.
+* one message per control step; ``t`` is the time since the recording started (the
+  first state at 0, ``t = n dt`` from the message's index ``n`` when the recorder knew
+  the period ``dt``) and ``log_time = publish_time`` is the wall-clock start plus ``t``
+  in nanoseconds; the start is in the metadata under ``time_base``
+  (:func:`~mmteleop.io.metadata.time_base_metadata`);
+* optionally Foxglove's own channels (``/tf``, ``/scene``, ``/joint_states``:
+  :mod:`mmteleop.io.foxglove`), which :func:`read_recording` ignores.
+
+Older recordings (no ``time_base``) used the simulation's clock (``log_time =
+int(t * 1e9)``; a page recording started at the server's uptime); read with
+``validate=True`` their times are rebuilt as the new recorder writes them (``t = n dt``
+with the recorded loop or scenario period, else shifted to start at 0), and
+:attr:`Recording.retimed` says so.
 
 :class:`~mmteleop.io.recorder.Recorder` writes such files; :func:`read_recording` reads them
 and recovers the complete part of a truncated one.
@@ -14,21 +26,25 @@ and recovers the complete part of a truncated one.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mmteleop.exceptions import RecordingError, one_line
 from mmteleop.io.mcap_reader import McapContents, scan_mcap
-from mmteleop.io.metadata import METADATA_NAME, decode_metadata
+from mmteleop.io.metadata import METADATA_NAME, TimeBase, decode_metadata
 from mmteleop.state import (
     SCHEMA_NAME,
     SCHEMA_VERSION,
     STATE_TOPIC,
     StepState,
 )
+from mmteleop.timebase import TimeGrid
 
 
 @dataclass(frozen=True)
@@ -42,6 +58,10 @@ class Recording:
         truncated: The file has no valid end (e.g. the recording process was killed); the
             states are the complete ones before the damage.
         warnings: Human-readable notes about problems that did not prevent reading.
+        start_ns: Wall-clock time of the first state [ns since the Unix epoch], if the
+            recording says (older page recordings: from ``started_unix``).
+        retimed: An older recording whose ``t`` (the simulation's clock) was rebuilt as
+            the time since the recording started.
     """
 
     path: Path
@@ -49,6 +69,8 @@ class Recording:
     states: tuple[StepState, ...]
     truncated: bool
     warnings: tuple[str, ...] = ()
+    start_ns: int | None = None
+    retimed: bool = False
 
     @property
     def duration(self) -> float:
@@ -87,6 +109,10 @@ def read_recording(path: str | Path, *, validate: bool = True) -> Recording:
     warnings: list[str] = []
     metadata = _metadata(raw, path, warnings)
     states, n_other, invalid = _states(raw, _state_channels(raw, path), path, validate)
+    base = TimeBase.from_metadata(metadata)
+    retimed = validate and not base.since_start and bool(states)
+    if retimed:
+        states = _retime(states, base.dt)
     if invalid:
         warnings.append(f"skipped {len(invalid)} state messages with a non-finite t or an eps "
                         f"outside [0, 1] (the first is message {invalid[0]})")
@@ -101,7 +127,23 @@ def read_recording(path: str | Path, *, validate: bool = True) -> Recording:
             0, f"recording is truncated (process killed?): recovered {len(states)} steps{last}"
         )
     return Recording(path=path, metadata=metadata, states=tuple(states),
-                     truncated=not raw.complete, warnings=tuple(warnings))
+                     truncated=not raw.complete, warnings=tuple(warnings),
+                     start_ns=base.start_ns, retimed=retimed)
+
+
+def _retime(states: list[StepState], dt: float | None) -> list[StepState]:
+    """An older recording's states with ``t`` since the first one: ``n dt``, else shifted.
+
+    With the period known (``loop.dt``, ``scenario.dt``) the ``n``-th state gets ``n dt``
+    exactly, as the recorder now writes it: a reset of the robot during the recording
+    (``t`` back to 0) then does not run the time backwards. Without it ``t`` is only
+    shifted so that the first state is at 0.
+    """
+    if dt is not None:
+        t = TimeGrid.of(dt).times(np.arange(len(states)))
+    else:
+        t = np.array([s.t for s in states]) - states[0].t
+    return [dataclasses.replace(s, t=v) for s, v in zip(states, t.tolist(), strict=True)]
 
 
 def _scan(path: Path) -> McapContents:

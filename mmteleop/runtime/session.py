@@ -68,6 +68,9 @@ def default_recorder_factory(
 ) -> RecorderLike:
     """A :class:`mmteleop.io.recording.Recorder` whose writer thread calls ``pace``.
 
+    The recorder writes ``t = n dt`` with the loop's period ``metadata["loop"]["dt"]``
+    (the time since the recording started, exact), if the metadata has it.
+
     Args:
         path: The MCAP file to write.
         metadata: Written into the recording's header.
@@ -77,7 +80,9 @@ def default_recorder_factory(
     """
     from mmteleop.io import Recorder
 
-    return Recorder(path, metadata, pace=pace)
+    loop = metadata.get("loop")
+    dt = loop.get("dt") if isinstance(loop, Mapping) else None
+    return Recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None)
 
 
 class RecordingSession:
