@@ -152,6 +152,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmteleop.io import Recorder, read_recording
+    from mmteleop.io.foxglove import FoxgloveChannels
     from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
     from mmteleop.sim.simulation import Simulation
 
@@ -164,7 +165,9 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     n_steps = scenario.n_steps(args.dt)
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
         raise UsageError(f"--plots {args.plots} is a file, not a folder")
-    with Recorder(args.out, meta, dt=args.dt) as rec:  # a bad --out fails here, before any output
+    channels = [FoxgloveChannels(sim.model.urdf_path, sim.model.joint_names)]
+    # a bad --out fails here, before any output
+    with Recorder(args.out, meta, dt=args.dt, channels=channels) as rec:
         print(f"scenario {scenario.name}: {scenario.description}")
         print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
         start = time.perf_counter()

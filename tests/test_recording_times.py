@@ -72,7 +72,7 @@ def test_a_page_recording_starts_at_0_whatever_the_loop_clock(tmp_path: Path) ->
     rec = read_recording(path)
     assert [s.t for s in rec.states] == [k / 200 for k in range(40)]
     with open(path, "rb") as f:
-        log_times = [m.log_time for _, _, m in make_reader(f).iter_messages()]
+        log_times = [m.log_time for _, _, m in make_reader(f).iter_messages(topics=[STATE_TOPIC])]
     start = rec.metadata["time_base"]["start_ns"]
     assert log_times == [start + k * 5_000_000 for k in range(40)]
     assert abs(start / 1e9 - rec.metadata["started_unix"]) < 60.0  # the wall clock

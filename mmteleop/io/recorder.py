@@ -74,8 +74,9 @@ _THROTTLE_MAX_WAIT = 0.1
 class ExtraChannels(Protocol):
     """Channels a :class:`Recorder` writes beside the states, from its writer thread."""
 
-    def register(self, writer: McapWriter) -> None:
-        """Register the schemas and channels (before any message)."""
+    def register(self, writer: McapWriter, pace: Pace) -> None:
+        """Register the schemas and channels (before any message); call ``pace`` before
+        each piece of work that holds the GIL (see :data:`~mmteleop.io.mcap_writer.Pace`)."""
 
     def messages(self, states: Sequence[StepState], t: np.ndarray, log_times: Sequence[int]
                  ) -> Iterable[tuple[int, list[int], list[bytes]]]:
@@ -177,7 +178,7 @@ class Recorder:
                 topic=STATE_TOPIC, message_encoding="json", schema_id=schema_id
             )
             for extra in self._extras:
-                extra.register(self._writer)
+                extra.register(self._writer, self._pace)
             self._file.flush()
         except OSError as exc:
             raw.close()

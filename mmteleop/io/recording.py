@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import RecordingError, one_line
+from mmteleop.io.foxglove import FOXGLOVE_TOPICS
 from mmteleop.io.mcap_reader import McapContents, scan_mcap
 from mmteleop.io.metadata import METADATA_NAME, TimeBase, decode_metadata
 from mmteleop.state import (
@@ -197,13 +198,15 @@ def _state_channels(raw: McapContents, path: Path) -> set[int]:
 
 def _states(raw: McapContents, channels: set[int], path: Path, validate: bool
             ) -> tuple[list[StepState], int, list[int]]:
-    """The valid states, the count of messages on other channels, the invalid ones' numbers."""
+    """The valid states, the count of messages on other channels (Foxglove's own not
+    counted: the recorder writes them), the invalid ones' numbers."""
     states: list[StepState] = []
     n_other = 0
     invalid: list[int] = []
+    companions = {c.id for c in raw.channels.values() if c.topic in FOXGLOVE_TOPICS}
     for message in raw.messages:
         if message.channel_id not in channels:
-            n_other += 1
+            n_other += message.channel_id not in companions
             continue
         try:
             data = json.loads(message.data)

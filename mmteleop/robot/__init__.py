@@ -17,6 +17,7 @@ from mmteleop.robot.joints import (
     PLATFORM_INPUTS,
 )
 from mmteleop.robot.params import DEFAULT_URDF_PATH, RobotParams, default_params
+from mmteleop.robot.tree import LinkShape, RobotTree, TreeJoint
 from mmteleop.robot.urdf import generate_urdf, write_urdf
 
 __all__ = [
@@ -30,7 +31,10 @@ __all__ = [
     "N_Q",
     "PLATFORM_INPUTS",
     "DHRow",
+    "LinkShape",
     "RobotParams",
+    "RobotTree",
+    "TreeJoint",
     "default_params",
     "dh_table",
     "generate_urdf",

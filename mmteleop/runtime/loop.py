@@ -114,7 +114,8 @@ class ControlLoop(LoopFacade):
         self.inputs = Inputs(sim, self.limits, eps, on_request=self._apply_if_idle)
         # The default recorder's writer thread keeps clear of the control steps.
         self.session = RecordingSession(recorder_factory or functools.partial(
-            default_recorder_factory, pace=self.yield_to_step))
+            default_recorder_factory, pace=self.yield_to_step,
+            urdf_path=sim.model.urdf_path, joint_names=sim.model.joint_names))
         self._timing = TimingStats(rate, stats_window)
         self._stats_log_period = float(stats_log_period)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -64,7 +64,8 @@ RecorderFactory = Callable[[Path, Mapping[str, Any]], RecorderLike]
 
 
 def default_recorder_factory(
-    path: Path, metadata: Mapping[str, Any], pace: Callable[[float], object] | None = None
+    path: Path, metadata: Mapping[str, Any], pace: Callable[[float], object] | None = None,
+    urdf_path: Path | None = None, joint_names: Sequence[str] | None = None,
 ) -> RecorderLike:
     """A :class:`mmteleop.io.recording.Recorder` whose writer thread calls ``pace``.
 
@@ -77,12 +78,17 @@ def default_recorder_factory(
         pace: Called by the writer thread before each piece of work that holds the GIL,
             with its expected duration [s] (e.g.
             :meth:`~mmteleop.runtime.loop.ControlLoop.yield_to_step`).
+        urdf_path: The robot's URDF, for the Foxglove channels
+            (:class:`~mmteleop.io.foxglove.FoxgloveChannels`); the embedded robot's if None.
+        joint_names: Its 11 coordinate names; the embedded robot's if None.
     """
     from mmteleop.io import Recorder
+    from mmteleop.io.foxglove import FoxgloveChannels
 
     loop = metadata.get("loop")
     dt = loop.get("dt") if isinstance(loop, Mapping) else None
-    return Recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None)
+    return Recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None,
+                    channels=[FoxgloveChannels(urdf_path, joint_names)])
 
 
 class RecordingSession:
