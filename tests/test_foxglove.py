@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import jsonschema
@@ -35,10 +36,8 @@ TOPIC_SCHEMAS = {TF_TOPIC: "FrameTransforms", SCENE_TOPIC: "SceneUpdate",
                  JOINTS_TOPIC: "JointStates"}
 START_NS = 1_797_000_000_000_000_000
 
-
 def published_schema(name: str) -> dict:
     return json.loads((SCHEMAS / f"{name}.json").read_text(encoding="utf-8"))
-
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory
@@ -60,11 +59,9 @@ def recorded(tmp_path_factory: pytest.TempPathFactory
                 (schema.name, schema.data, message.log_time, json.loads(message.data)))
     return path, states, by_topic
 
-
 def test_the_embedded_schemas_are_foxgloves() -> None:
     for name in TOPIC_SCHEMAS.values():
         assert foxglove_schema(name) == published_schema(name)
-
 
 def test_every_message_validates_against_foxgloves_schema(recorded) -> None:  # noqa: ANN001
     _, _, by_topic = recorded
@@ -78,10 +75,8 @@ def test_every_message_validates_against_foxgloves_schema(recorded) -> None:  # 
             assert json.loads(schema_data) == schema
             validator.validate(data)
 
-
 def _properties(schema: dict) -> set[str]:
     return set(schema["properties"])
-
 
 def test_messages_fill_every_field_of_their_schema(recorded) -> None:  # noqa: ANN001
     """The schemas require almost nothing: check that nothing is left out either."""
@@ -97,7 +92,6 @@ def test_messages_fill_every_field_of_their_schema(recorded) -> None:  # noqa: A
                 item = entity["properties"][kind]["items"]
                 assert all(set(p) == _properties(item) for p in e[kind])
 
-
 def _matrix(translation: dict, rotation: dict) -> np.ndarray:
     """The homogeneous transform of a Foxglove translation and (x, y, z, w) quaternion."""
     x, y, z, w = (rotation[k] for k in "xyzw")
@@ -108,7 +102,6 @@ def _matrix(translation: dict, rotation: dict) -> np.ndarray:
     T[:3, 3] = [translation[k] for k in "xyz"]
     return T
 
-
 def _chain(transforms: list[dict], frame: str, root: str = "world") -> np.ndarray:
     by_child = {t["child_frame_id"]: t for t in transforms}
     T = np.eye(4)
@@ -117,7 +110,6 @@ def _chain(transforms: list[dict], frame: str, root: str = "world") -> np.ndarra
         T = _matrix(t["translation"], t["rotation"]) @ T
         frame = t["parent_frame_id"]
     return T
-
 
 def test_the_tf_chain_reproduces_the_recorded_end_effector_pose(recorded) -> None:  # noqa: ANN001
     """World -> ... -> ee composed from /tf against the controller's own ee pose (its
@@ -139,7 +131,6 @@ def test_the_tf_chain_reproduces_the_recorded_end_effector_pose(recorded) -> Non
     moved = [_chain(d["transforms"], "base_link")[:2, 3] for *_, d in (tf[0], tf[-1])]
     assert np.linalg.norm(moved[1] - moved[0]) > 0.05  # the platform did move
 
-
 def test_joint_states_are_the_recorded_configuration(recorded) -> None:  # noqa: ANN001
     _, states, by_topic = recorded
     for _, _, log_time, data in by_topic[JOINTS_TOPIC][::10]:
@@ -147,7 +138,6 @@ def test_joint_states_are_the_recorded_configuration(recorded) -> None:  # noqa:
         positions = [j["position"] for j in data["joints"]]
         assert positions == [*state.base.tolist(), *state.q.tolist()]
         assert [j["velocity"] for j in data["joints"][3:]] == state.dq.tolist()
-
 
 def test_the_scene_draws_every_urdf_shape_each_second(recorded) -> None:  # noqa: ANN001
     _, _, by_topic = recorded
@@ -162,15 +152,44 @@ def test_the_scene_draws_every_urdf_shape_each_second(recorded) -> None:  # noqa
     (target,) = [e for e in data["entities"] if e["frame_id"] == TARGET_FRAME]
     assert len(target["arrows"]) == 3
 
-
 def test_the_state_reader_ignores_the_foxglove_channels(recorded) -> None:  # noqa: ANN001
     path, states, _ = recorded
     rec = read_recording(path)
     assert rec.warnings == () and len(rec.states) == len(states)
-
 
 def test_bad_rates_are_refused() -> None:
     with pytest.raises(ValueError, match="tf_rate"):
         FoxgloveChannels(tf_rate=0.0)
     with pytest.raises(ValueError, match="scene_period"):
         FoxgloveChannels(scene_period=float("nan"))
+
+def _panel_ids(node: object) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert isinstance(node, dict)
+    return _panel_ids(node["first"]) + _panel_ids(node["second"])
+
+def test_the_shipped_layout_plots_recorded_fields_and_draws_the_robot() -> None:
+    """docs/foxglove-layout.json: every plotted path is a field (and index) of the state
+    message; the 3D panel shows /tf and /scene from the URDF's root."""
+
+    layout = json.loads((SCHEMAS.parents[2] / "docs" / "foxglove-layout.json").read_text())
+    panels = layout["configById"]
+    assert sorted(_panel_ids(layout["layout"])) == sorted(panels)
+    sizes = {k: (len(v) if isinstance(v, list) else None)
+             for k, v in StepState().to_json_dict().items()}
+    plotted = set()
+    for panel_id, config in panels.items():
+        if not panel_id.startswith("Plot!"):
+            continue
+        for p in config["paths"]:
+            m = re.fullmatch(rf"{STATE_TOPIC}\.(\w+)(?:\[(\d)\])?", p["value"])
+            assert m is not None, p["value"]
+            name, index = m.group(1), m.group(2)
+            assert name in sizes and (index is None) == (sizes[name] is None), p["value"]
+            assert index is None or int(index) < sizes[name], p["value"]
+            plotted.add(name)
+    assert {"e_p", "e_o", "v_x", "omega", "dq", "eps"} <= plotted
+    (three_d,) = [c for k, c in panels.items() if k.startswith("3D!")]
+    assert three_d["followTf"] == RobotTree().root
+    assert {TF_TOPIC, SCENE_TOPIC} <= set(three_d["topics"])
