@@ -95,11 +95,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control period in seconds (default 0.001, i.e. 1 kHz)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
 
-    p = sub.add_parser("export", help="export a recording to CSV and/or PNG figures",
-                       description="Export a recording (MCAP) to CSV and/or figures.")
-    p.add_argument("recording", type=Path, metavar="REC.mcap")
+    p = sub.add_parser("export", help="export a recording to CSV, PNG figures or LeRobot",
+                       description="Export a recording (MCAP) to CSV, figures, or a LeRobot "
+                       "dataset (a folder of recordings: one episode each).")
+    p.add_argument("recording", type=Path, metavar="REC.mcap",
+                   help="a recording (or, with --lerobot only, a folder of them)")
     p.add_argument("--csv", type=Path, metavar="OUT.csv", help="write one row per control step")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures (Figs. 4-7)")
+    _add_lerobot_arguments(p)
 
     p = sub.add_parser("replay", help="replay a recording in the browser",
                        description="Serve a recording with a timeline; no controller runs.")
@@ -196,11 +199,34 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_lerobot_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lerobot", type=Path, metavar="DIR",
+                   help="write a LeRobot v3.0 dataset to the new folder DIR (needs the "
+                   "[lerobot] extra; docs/lerobot.md)")
+    p.add_argument("--fps", type=_positive_float(1.0, 1000.0, "--fps"), default=50.0,
+                   help="frames per second of the LeRobot dataset (default 50)")
+
+
+def _export_lerobot(args: argparse.Namespace) -> None:
+    from mmteleop.io.lerobot import export_lerobot
+
+    episodes = export_lerobot(args.recording, args.lerobot, fps=args.fps)
+    frames = sum(e.length for e in episodes)
+    print(f"wrote {args.lerobot} (LeRobot v3.0: {len(episodes)} episodes, {frames} frames "
+          f"at {args.fps:g} fps)")
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from mmteleop.io import read_recording
 
-    if args.csv is None and args.plots is None:
-        raise UsageError("nothing to do: give --csv OUT.csv and/or --plots DIR")
+    if args.csv is None and args.plots is None and args.lerobot is None:
+        raise UsageError("nothing to do: give --csv OUT.csv, --plots DIR and/or --lerobot DIR")
+    if args.recording.is_dir() and (args.csv is not None or args.plots is not None):
+        raise UsageError(f"{args.recording} is a folder: only --lerobot takes a folder")
+    if args.lerobot is not None:
+        _export_lerobot(args)
+        if args.csv is None and args.plots is None:
+            return 0
     recording = read_recording(args.recording)
     for warning in recording.warnings:
         print(f"warning: {warning}", file=sys.stderr)
