@@ -156,3 +156,13 @@ def test_the_cli_exports_a_folder_and_refuses_to_overwrite(runs: Path, tmp_path:
                           str(tmp_path / "x.csv")], check=False, capture_output=True,
                          text=True, timeout=300, cwd=REPO_ROOT)
     assert csv.returncode == 1 and "only --lerobot takes a folder" in csv.stderr
+
+
+def test_a_missing_extra_says_what_to_install(monkeypatch: pytest.MonkeyPatch,
+                                              tmp_path: Path) -> None:
+    from mmteleop.exceptions import UsageError
+
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow -> ImportError
+    with pytest.raises(UsageError, match=r'pip install -e "\.\[lerobot\]"'):
+        export_lerobot(tmp_path / "x.mcap", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
