@@ -81,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the operator token itself; other users of this machine can read "
                        "it in the process list, so prefer --token-file or "
                        f"{TOKEN_ENV}")
+    p.add_argument("--foxglove-port", type=_port, metavar="PORT",
+                   help="also stream the robot, target and state to the Foxglove app over "
+                   "its WebSocket protocol on 127.0.0.1:PORT (e.g. 8765; needs the "
+                   "[foxglove] extra)")
     p.add_argument("--no-realtime", dest="realtime", action="store_false",
                    help="turn off real-time scheduling: no SCHED_FIFO priority for the "
                    "control thread and no request keeping idle CPUs awake (both are on by "
@@ -307,11 +311,26 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.record is not None and args.record.is_dir():
         raise UsageError(f"cannot record to {args.record}: it is a folder, give a file name")
     _check_port_free(args.host, args.port)
+    if args.foxglove_port is not None:
+        if args.foxglove_port == args.port:
+            raise UsageError(f"--foxglove-port {args.foxglove_port} is the page's --port")
+        _check_foxglove(args.foxglove_port)
     from mmteleop_app.teleop import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
-          realtime=args.realtime)
+          realtime=args.realtime, foxglove_port=args.foxglove_port)
     return 0
+
+
+def _check_foxglove(port: int) -> None:
+    """Fail with one line before anything starts if live Foxglove cannot run."""
+    import importlib.util
+
+    from mmteleop.runtime.foxglove_live import EXTRA
+
+    if importlib.util.find_spec("foxglove") is None:
+        raise UsageError(EXTRA)
+    _check_port_free("127.0.0.1", port)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

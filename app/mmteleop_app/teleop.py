@@ -329,6 +329,7 @@ def serve(
     record: Path | None = None,
     token: str | None = None,
     realtime: bool = True,
+    foxglove_port: int | None = None,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -344,6 +345,8 @@ def serve(
         token: Operator token (see above).
         realtime: Real-time scheduling of the control thread and CPUs kept awake
             while it runs, where permitted (``ControlLoop(realtime=True)``).
+        foxglove_port: Also stream the loop to the Foxglove app on this port of
+            127.0.0.1 (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -361,8 +364,28 @@ def serve(
         lines = [f"operator token: {token}"] if generated else []
         return [*lines, f"open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)"]
 
-    serve_until_stopped(
-        lambda: TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
-                          realtime=realtime),
-        banner, "mmteleop",
-    )
+    lives: list[Any] = []
+
+    def make_app() -> TeleopApp:
+        app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
+                        realtime=realtime)
+        if foxglove_port is not None:
+            from mmteleop.runtime.foxglove_live import FoxgloveLive
+
+            try:
+                lives.append(FoxgloveLive(app.loop, port=foxglove_port).start())
+            except BaseException:
+                app.close()
+                raise
+        return app
+
+    def banner_with_foxglove(app: Any) -> list[str]:
+        extra = [f"Foxglove: open ws://127.0.0.1:{live.port} in the Foxglove app"
+                 for live in lives]
+        return [*banner(app), *extra]
+
+    try:
+        serve_until_stopped(make_app, banner_with_foxglove, "mmteleop")
+    finally:
+        for live in lives:
+            live.stop()
