@@ -81,10 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the operator token itself; other users of this machine can read "
                        "it in the process list, so prefer --token-file or "
                        f"{TOKEN_ENV}")
-    p.add_argument("--foxglove-port", type=_port, metavar="PORT",
-                   help="also stream the robot, target and state to the Foxglove app over "
-                   "its WebSocket protocol on 127.0.0.1:PORT (e.g. 8765; needs the "
-                   "[foxglove] extra)")
+    _add_foxglove_argument(p)
     p.add_argument("--no-realtime", dest="realtime", action="store_false",
                    help="turn off real-time scheduling: no SCHED_FIFO priority for the "
                    "control thread and no request keeping idle CPUs awake (both are on by "
@@ -201,6 +198,13 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         paths = export_plots(read_recording(args.out), args.plots)
         print(f"  figures: {', '.join(str(p) for p in paths)}")
     return 0
+
+
+def _add_foxglove_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--foxglove-port", type=_port, metavar="PORT",
+                   help="also stream the robot, target and state to the Foxglove app over "
+                   "its WebSocket protocol on 127.0.0.1:PORT (e.g. 8765; needs the "
+                   "[foxglove] extra)")
 
 
 def _add_lerobot_arguments(p: argparse.ArgumentParser) -> None:
