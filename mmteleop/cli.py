@@ -18,6 +18,9 @@ if TYPE_CHECKING:
 
 from mmteleop.cli_args import TOKEN_ENV, build_parser
 
+CLIP_FPS, MAX_CLIP_FPS, LEROBOT_FPS = 30.0, 120.0, 50.0
+"""``--fps`` of ``export``: its default for --html/--video, their most, and for --lerobot."""
+
 __all__ = ["TOKEN_ENV", "build_parser", "main", "make_simulation", "operator_token"]
 
 
@@ -62,6 +65,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmteleop.io import Recorder, read_recording
+    from mmteleop.io.foxglove import FoxgloveChannels
     from mmteleop.sim.reach_scenario import reach_scenario
     from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
 
@@ -80,7 +84,11 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     n_steps = scenario.n_steps(args.dt)
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
         raise UsageError(f"--plots {args.plots} is a file, not a folder")
-    with Recorder(args.out, meta) as rec:  # a bad --out fails here, before any output
+    # The Foxglove channels need the embedded robot's 11 coordinates (docs/robots.md).
+    channels = ([FoxgloveChannels(sim.model.urdf_path, sim.model.joint_names)]
+                if hasattr(sim.model, "joint_names") else [])
+    # a bad --out fails here, before any output
+    with Recorder(args.out, meta, dt=args.dt, channels=channels) as rec:
         print(f"scenario {scenario.name}: {scenario.description}")
         print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
         start = time.perf_counter()
@@ -109,13 +117,30 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_lerobot(args: argparse.Namespace) -> None:
+    from mmteleop.io.lerobot import export_lerobot
+
+    fps = LEROBOT_FPS if args.fps is None else args.fps
+    episodes = export_lerobot(args.recording, args.lerobot, fps=fps)
+    frames = sum(e.length for e in episodes)
+    print(f"wrote {args.lerobot} (LeRobot v3.0: {len(episodes)} episodes, {frames} frames "
+          f"at {fps:g} fps)")
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from mmteleop.io import read_recording
 
-    if all(getattr(args, k) is None for k in ("csv", "plots", "html", "video")):
-        raise UsageError("nothing to do: give --csv OUT.csv, --plots DIR, --html OUT.html "
-                         "and/or --video OUT.mp4")
+    if all(getattr(args, k) is None for k in ("csv", "plots", "html", "video", "lerobot")):
+        raise UsageError("nothing to do: give --csv OUT.csv, --plots DIR, --html OUT.html, "
+                         "--video OUT.mp4 and/or --lerobot DIR")
+    if args.recording.is_dir() and any(getattr(args, k) is not None
+                                       for k in ("csv", "plots", "html", "video")):
+        raise UsageError(f"{args.recording} is a folder: only --lerobot takes a folder")
     _check_clip(args)
+    if args.lerobot is not None:
+        _export_lerobot(args)
+        if all(getattr(args, k) is None for k in ("csv", "plots", "html", "video")):
+            return 0
     recording = read_recording(args.recording)
     for warning in recording.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -140,6 +165,10 @@ def _check_clip(args: argparse.Namespace) -> None:
     """Fail before reading the recording on a clip that cannot be (``--start >= --end``)."""
     if args.start is not None and args.end is not None and args.start >= args.end:
         raise UsageError(f"--start {args.start:g} s is not before --end {args.end:g} s")
+    if (args.fps is not None and args.fps > MAX_CLIP_FPS
+            and (args.html is not None or args.video is not None)):
+        raise UsageError(f"--fps {args.fps:g}: --html and --video take at most "
+                         f"{MAX_CLIP_FPS:g} frames per second")
 
 
 def _progress(label: str):  # noqa: ANN202
@@ -164,9 +193,10 @@ def _export_html(args: argparse.Namespace, recording: Recording) -> None:
     from mmteleop_app.html_export import export_html
 
     start = time.perf_counter()
-    out = export_html(recording, args.html, fps=args.fps, start=args.start,
+    fps = CLIP_FPS if args.fps is None else args.fps
+    out = export_html(recording, args.html, fps=fps, start=args.start,
                       end=args.end, title=args.title, progress=_progress("html"))
-    capped = f" (capped from {args.fps:g})" if out.fps < args.fps - 1e-9 else ""
+    capped = f" (capped from {fps:g})" if out.fps < fps - 1e-9 else ""
     print(f"wrote {out.path} ({out.n_bytes / 1e6:.2f} MB, {out.n_frames} frames at "
           f"{out.fps:.3g} fps{capped}, {out.duration:.1f} s, "
           f"{time.perf_counter() - start:.1f} s)")
@@ -176,7 +206,8 @@ def _export_video(args: argparse.Namespace, recording: Recording) -> None:
     from mmteleop.io.video import export_video
 
     start = time.perf_counter()
-    out = export_video(recording, args.video, fps=args.fps, start=args.start,
+    out = export_video(recording, args.video, fps=CLIP_FPS if args.fps is None else args.fps,
+                       start=args.start,
                        end=args.end, progress=_progress("video"))
     print(f"wrote {out.path} ({out.n_bytes / 1e6:.2f} MB, {out.n_frames} frames of "
           f"{out.width}x{out.height} at {out.fps:g} fps, {out.duration:.1f} s, "
@@ -251,11 +282,29 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
         robot_description(args.robot)
     _check_port_free(args.host, args.port)
+    if args.foxglove_port is not None:
+        if args.foxglove_port == args.port:
+            raise UsageError(f"--foxglove-port {args.foxglove_port} is the page's --port")
+        if args.robot not in (None, "embedded"):
+            raise UsageError("--foxglove-port streams the embedded robot only (a described "
+                             "robot's Foxglove channels are not written yet)")
+        _check_foxglove(args.foxglove_port)
     from mmteleop_app.teleop import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
-          realtime=args.realtime, robot=args.robot)
+          realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port)
     return 0
+
+
+def _check_foxglove(port: int) -> None:
+    """Fail with one line before anything starts if live Foxglove cannot run."""
+    import importlib.util
+
+    from mmteleop.runtime.foxglove_live import EXTRA
+
+    if importlib.util.find_spec("foxglove") is None:
+        raise UsageError(EXTRA)
+    _check_port_free("127.0.0.1", port)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

@@ -97,6 +97,7 @@ def _add_serve(sub: Subparsers) -> None:
                    "control thread and no request keeping idle CPUs awake (both are on by "
                    "default where the system permits them, for steady 1-kHz steps)")
     _robot_argument(p)
+    _add_foxglove_argument(p)
 
 
 def _add_scenario(sub: Subparsers) -> None:
@@ -115,13 +116,16 @@ def _add_scenario(sub: Subparsers) -> None:
 
 
 def _add_export(sub: Subparsers) -> None:
-    p = sub.add_parser("export", help="export a recording to CSV, figures, HTML or video",
-                       description="Export a recording (MCAP) to CSV, figures, an offline "
-                       "HTML page and/or an MP4 video.")
-    p.add_argument("recording", type=Path, metavar="REC.mcap")
+    p = sub.add_parser("export", help="export a recording to CSV, figures, HTML, video or "
+                       "LeRobot", description="Export a recording (MCAP) to CSV, figures, an "
+                       "offline HTML page, an MP4 video and/or a LeRobot dataset (a folder of "
+                       "recordings: one episode each).")
+    p.add_argument("recording", type=Path, metavar="REC.mcap",
+                   help="a recording (or, with --lerobot only, a folder of them)")
     p.add_argument("--csv", type=Path, metavar="OUT.csv", help="write one row per control step")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures (Figs. 4-7)")
     _add_share_options(p)
+    _add_lerobot_arguments(p)
 
 
 def _add_replay(sub: Subparsers) -> None:
@@ -161,8 +165,9 @@ def _add_share_options(p: argparse.ArgumentParser) -> None:
                    help="write one self-contained HTML page that plays the session offline")
     p.add_argument("--video", type=Path, metavar="OUT.mp4",
                    help="write an MP4 (H.264) video of the session (needs the [video] extra)")
-    p.add_argument("--fps", type=_positive_float(1.0, 120.0, "--fps"), default=30.0,
-                   help="frames per second of --html and --video (default 30)")
+    p.add_argument("--fps", type=_positive_float(1.0, 1000.0, "--fps"), default=None,
+                   help="frames per second: of --html and --video (default 30, at most "
+                   "120), of the --lerobot dataset (default 50)")
     p.add_argument("--start", type=_positive_float(0.0, 1e7, "--start"), metavar="SECONDS",
                    help="clip from this time [s] after the first recorded step (default 0)")
     p.add_argument("--end", type=_positive_float(0.0, 1e7, "--end"), metavar="SECONDS",
@@ -177,3 +182,17 @@ def _bench_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scaling", type=Path, metavar="FILE.png", default=None,
                    help="time generated chains of 6-30 joints on a holonomic base and plot "
                    "step and floor against the number of inputs")
+
+
+def _add_foxglove_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--foxglove-port", type=_port, metavar="PORT",
+                   help="also stream the robot, target and state to the Foxglove app over "
+                   "its WebSocket protocol on 127.0.0.1:PORT (e.g. 8765; needs the "
+                   "[foxglove] extra)")
+
+
+def _add_lerobot_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lerobot", type=Path, metavar="DIR",
+                   help="write a LeRobot v3.0 dataset to the new folder DIR (needs the "
+                   "[lerobot] extra; docs/lerobot.md)")
+    # --fps is shared with --html/--video (see _add_share_options)

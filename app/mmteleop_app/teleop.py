@@ -379,6 +379,7 @@ def serve(
     token: str | None = None,
     realtime: bool = True,
     robot: str | None = None,
+    foxglove_port: int | None = None,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -395,6 +396,8 @@ def serve(
         realtime: Real-time scheduling of the control thread and CPUs kept awake
             while it runs, where permitted (``ControlLoop(realtime=True)``).
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
+        foxglove_port: Also stream the loop to the Foxglove app on this port of
+            127.0.0.1 (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -412,8 +415,28 @@ def serve(
         lines = [f"operator token: {token}"] if generated else []
         return [*lines, f"open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)"]
 
-    serve_until_stopped(
-        lambda: TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
-                          realtime=realtime, robot=robot),
-        banner, "mmteleop",
-    )
+    lives: list[Any] = []
+
+    def make_app() -> TeleopApp:
+        app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
+                        realtime=realtime, robot=robot)
+        if foxglove_port is not None:
+            from mmteleop.runtime.foxglove_live import FoxgloveLive
+
+            try:
+                lives.append(FoxgloveLive(app.loop, port=foxglove_port).start())
+            except BaseException:
+                app.close()
+                raise
+        return app
+
+    def banner_with_foxglove(app: Any) -> list[str]:
+        extra = [f"Foxglove: open ws://127.0.0.1:{live.port} in the Foxglove app"
+                 for live in lives]
+        return [*banner(app), *extra]
+
+    try:
+        serve_until_stopped(make_app, banner_with_foxglove, "mmteleop")
+    finally:
+        for live in lives:
+            live.stop()

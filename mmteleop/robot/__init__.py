@@ -24,6 +24,7 @@ from mmteleop.robot.joints import (
 )
 from mmteleop.robot.params import DEFAULT_URDF_PATH, RobotParams, default_params
 from mmteleop.robot.shipped import SHIPPED_ROBOTS, embedded_description, robot_description
+from mmteleop.robot.tree import LinkShape, RobotTree, TreeJoint
 from mmteleop.robot.urdf import generate_urdf, write_urdf
 
 __all__ = [
@@ -39,9 +40,12 @@ __all__ = [
     "PLATFORM_INPUTS",
     "SHIPPED_ROBOTS",
     "DHRow",
+    "LinkShape",
     "RobotDescription",
     "RobotParams",
+    "RobotTree",
     "Section",
+    "TreeJoint",
     "default_params",
     "dh_table",
     "embedded_description",

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -67,9 +67,14 @@ RecorderFactory = Callable[[Path, Mapping[str, Any]], RecorderLike]
 
 
 def default_recorder_factory(
-    path: Path, metadata: Mapping[str, Any], pace: Callable[[float], object] | None = None
+    path: Path, metadata: Mapping[str, Any], pace: Callable[[float], object] | None = None,
+    urdf_path: Path | None = None, joint_names: Sequence[str] | None = None,
+    foxglove: bool = True,
 ) -> RecorderLike:
     """A :class:`mmteleop.io.recording.Recorder` whose writer thread calls ``pace``.
+
+    The recorder writes ``t = n dt`` with the loop's period ``metadata["loop"]["dt"]``
+    (the time since the recording started, exact), if the metadata has it.
 
     Args:
         path: The MCAP file to write.
@@ -77,11 +82,21 @@ def default_recorder_factory(
         pace: Called by the writer thread before each piece of work that holds the GIL,
             with its expected duration [s] (e.g.
             :meth:`~mmteleop.runtime.loop.ControlLoop.yield_to_step`).
+        urdf_path: The robot's URDF, for the Foxglove channels
+            (:class:`~mmteleop.io.foxglove.FoxgloveChannels`); the embedded robot's if None.
+        joint_names: Its 11 coordinate names; the embedded robot's if None.
+        foxglove: Write the Foxglove channels (only for a robot with those 11
+            coordinates: the embedded robot, or one generated like it).
     """
     from mmteleop.io import Recorder
+    from mmteleop.io.foxglove import FoxgloveChannels
 
+    loop = metadata.get("loop")
+    dt = loop.get("dt") if isinstance(loop, Mapping) else None
     # The session chose a name nothing held: O_EXCL, so nothing can take it meanwhile.
-    return Recorder(path, metadata, pace=pace, exclusive=True)
+    return Recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None,
+                    channels=[FoxgloveChannels(urdf_path, joint_names)] if foxglove else [],
+                    exclusive=True)
 
 
 class RecordingSession:
