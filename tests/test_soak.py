@@ -62,7 +62,7 @@ def test_soak(tmp_path: Path) -> None:  # noqa: PLR0915 - one scripted session, 
         samples.append((time.perf_counter(), loop.step_count, rss_bytes(),
                         min(v.messages for v in viewers)))
         history_len = len(loop.history)
-        trail = int(app.scene.ee_trail.points.shape[0])
+        trail = app.scene.ee_trail.segment_count
         viewer_msgs = min(v.messages for v in viewers)
         stats = loop.stats()
     finally:

@@ -13,7 +13,13 @@ import viser.uplot
 
 from mmteleop.runtime import HistorySnapshot
 
+from ._viser_private import set_uplot_data
+from .decimate import bucket_starts, envelope
 from .scene import Pace, no_pace
+
+BUCKET_SECONDS = 0.5
+"""Decimation bucket of the charts [s]: 40 buckets, 80 points per series over the
+20-s window, 9 px per bucket on a 360-px chart (min and max of each bucket kept)."""
 
 _AXIS_RGB = ("#d62728", "#2ca02c", "#1f77b4")
 _JOINT_RGB = (
@@ -73,10 +79,15 @@ class PlotPanel:
         gui: Where to add the charts (``server.gui``: shared by all clients).
         height: Height of each chart [px].
         window: Width of the time axis [s].
+        bucket: Width of a decimation bucket [s] (:func:`~mmteleop_app.decimate.envelope`;
+            0: every sample).
     """
 
-    def __init__(self, gui: viser.GuiApi, height: int = 150, window: float = 20.0) -> None:
+    def __init__(self, gui: viser.GuiApi, height: int = 150, window: float = 20.0,
+                 bucket: float = BUCKET_SECONDS) -> None:
         self.window = float(window)
+        self.bucket = float(bucket)
+        self._scales: list[dict[str, viser.uplot.Scale] | None] = [None] * len(PLOTS)
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
@@ -104,13 +115,20 @@ class PlotPanel:
             self._handles.append(handle)
 
     def update(self, snap: HistorySnapshot) -> None:
-        """Show ``snap`` (oldest first)."""
+        """Show ``snap`` (oldest first), decimated to :data:`BUCKET_SECONDS` buckets
+        (:func:`~mmteleop_app.decimate.envelope`).
+
+        Only what changed is sent: the data of each chart (float32), its scales only
+        when they change (the x axis follows the data once the window has filled, so
+        a scrolling chart needs no new scales: new scales make uPlot rebuild it).
+        """
         if len(snap) == 0:
             return
         t_end = float(snap.t[-1])
-        x_range = (max(float(snap.t[0]), t_end - self.window), max(t_end, self.window))
-        x_range = (min(x_range[0], x_range[1] - self.window), x_range[1])
-        for spec, handle in zip(PLOTS, self._handles):
+        x_scale = (viser.uplot.Scale(time=False, auto=True) if t_end > self.window else
+                   viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)))
+        starts = bucket_starts(snap.t, self.bucket)
+        for k, (spec, handle) in enumerate(zip(PLOTS, self._handles)):
             self.pace()
             ys = spec.extract(snap)
             if spec.fixed is None:
@@ -119,11 +137,12 @@ class PlotPanel:
                 y_range = (-half, half)
             else:
                 y_range = spec.fixed
-            handle.scales = {
-                "x": viser.uplot.Scale(time=False, auto=False, range=x_range),
-                "y": viser.uplot.Scale(auto=False, range=y_range),
-            }
-            handle.data = (snap.t, *[np.asarray(y, float) for y in ys])
+            scales = {"x": x_scale, "y": viser.uplot.Scale(auto=False, range=y_range)}
+            if scales != self._scales[k]:
+                self._scales[k] = scales
+                handle.scales = scales
+            x, ys_out = envelope(snap.t, ys, self.bucket, starts=starts)
+            set_uplot_data(handle, (x, *ys_out))
 
     @property
     def handles(self) -> list[viser.GuiUplotHandle]:

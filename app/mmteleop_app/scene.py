@@ -22,6 +22,7 @@ from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 
 from ._viser_private import joint_frames, urdf_scale
+from .trails import FadingTrail
 
 logger = logging.getLogger(__name__)
 
@@ -31,7 +32,6 @@ ARM_RGB = (255, 127, 14)
 """Colour of the arm (joint velocities, end-effector trail, activation)."""
 FROZEN_RGB = (185, 185, 190)
 """Colour of a frozen section."""
-_BACKGROUND_RGB = np.array([240.0, 240.0, 240.0])
 
 PIN_BASE_YAW = 3
 """Pinocchio joint index of the platform's yaw joint (after x and y)."""
@@ -56,17 +56,6 @@ def _mix(rgb: Sequence[int], activation: float) -> tuple[int, int, int]:
     a = min(1.0, max(0.0, float(activation)))
     out = np.asarray(FROZEN_RGB, float) * (1.0 - a) + np.asarray(rgb, float) * a
     return (int(out[0]), int(out[1]), int(out[2]))
-
-
-def _fading_segments(
-    points: np.ndarray, t: np.ndarray, rgb: Sequence[int], window: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Line segments through ``points`` coloured from ``rgb`` (new) to background (old)."""
-    seg = np.stack([points[:-1], points[1:]], axis=1)
-    age = np.clip((t[-1] - t) / max(window, 1e-6), 0.0, 1.0) * 0.9
-    cols = np.asarray(rgb, float)[None, :] * (1.0 - age[:, None]) + _BACKGROUND_RGB * age[:, None]
-    cols = np.stack([cols[:-1], cols[1:]], axis=1)
-    return seg.astype(np.float32), np.clip(cols, 0, 255).astype(np.uint8)
 
 
 def _changed(shown: np.ndarray | None, value: np.ndarray) -> bool:
@@ -302,13 +291,9 @@ class RobotScene:
         self.error_line = scene.add_line_segments(
             "/error_line", points=np.zeros((1, 2, 3)), colors=(220, 40, 40), thickness=0.006,
         )
-        empty = np.zeros((1, 2, 3), dtype=np.float32)
-        self.platform_trail = scene.add_line_segments(
-            "/trails/platform", points=empty, colors=PLATFORM_RGB, thickness=0.018, visible=False,
-        )
-        self.ee_trail = scene.add_line_segments(
-            "/trails/ee", points=empty, colors=ARM_RGB, thickness=0.012, visible=False,
-        )
+        self.platform_trail = FadingTrail(scene, "/trails/platform", PLATFORM_RGB, 0.018,
+                                          window=trail_seconds)
+        self.ee_trail = FadingTrail(scene, "/trails/ee", ARM_RGB, 0.012, window=trail_seconds)
         self._add_markers(scene, joint_frames(self.urdf, urdf))
         self._last_tint: tuple[tuple[int, int, int], tuple[int, int, int]] | None = None
         self._frames_since_tint = 0
@@ -388,17 +373,14 @@ class RobotScene:
                 handle.color = tint[1]
 
     def update_trails(self, snap: HistorySnapshot) -> None:
-        """Redraw the platform and end-effector paths, fading by age."""
+        """Redraw the platform and end-effector paths, fading by age (only the chunks
+        that changed are sent: :class:`~mmteleop_app.trails.FadingTrail`)."""
         if len(snap) < 2:
-            self.platform_trail.visible = False
-            self.ee_trail.visible = False
+            self.platform_trail.hide()
+            self.ee_trail.hide()
             return
         base = np.column_stack([snap.base[:, :2], np.full(len(snap), 0.01)])
         self.pace()
-        pts, cols = _fading_segments(base, snap.t, PLATFORM_RGB, self.trail_seconds)
-        self.platform_trail.points, self.platform_trail.colors = pts, cols
+        self.platform_trail.update(base, snap.t)
         self.pace()
-        pts, cols = _fading_segments(snap.p_world_ee, snap.t, ARM_RGB, self.trail_seconds)
-        self.ee_trail.points, self.ee_trail.colors = pts, cols
-        self.platform_trail.visible = True
-        self.ee_trail.visible = True
+        self.ee_trail.update(snap.p_world_ee, snap.t)

@@ -28,7 +28,7 @@ import numpy as np
 import viser
 
 from mmteleop.bench.timing import CLOCK, rss_bytes, summarise_ns
-from mmteleop.bench.viewers import VIEWER_CODE
+from mmteleop.bench.viewers import KINDS, VIEWER_CODE
 from mmteleop.runtime import ControlLoop, LoopStats
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
@@ -224,10 +224,20 @@ def _figures(w: _Window, rate: float) -> dict[str, Any]:
 
 
 def _bytes_per_viewer_per_s(received: list[list[int]], received0: list[list[int]],
-                            seconds: float) -> float:
+                            seconds: float, column: int = 1) -> float:
+    """Mean over viewers of what they received during the phase [B/s]: all bytes
+    (``column`` 1) or one of :data:`~mmteleop.bench.viewers.KINDS` (2, 3, 4)."""
     if not (received and received0):
         return 0.0
-    return float(np.mean([c[1] - c0[1] for c, c0 in zip(received, received0)]) / seconds)
+    return float(np.mean([c[column] - c0[column] for c, c0 in zip(received, received0)])
+                 / seconds)
+
+
+def _bytes_by_kind(received: list[list[int]], received0: list[list[int]],
+                   seconds: float) -> dict[str, float]:
+    """:func:`_bytes_per_viewer_per_s` split into scene, plots and other [B/s]."""
+    return {kind: _bytes_per_viewer_per_s(received, received0, seconds, 2 + k)
+            for k, kind in enumerate(KINDS)}
 
 
 def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
@@ -260,6 +270,7 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
         "rss_after_mb": rss_after / 2**20,
         "bytes_received_per_viewer_per_s": _bytes_per_viewer_per_s(received, received0,
                                                                    seconds),
+        "bytes_per_viewer_per_s_by_kind": _bytes_by_kind(received, received0, seconds),
     }
 
 

@@ -34,6 +34,7 @@ from mmteleop.runtime import (
 from mmteleop.weighting import section_activation
 
 from .client_view import ClientView
+from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
 from .plots import add_plot_panel
 from .scene import RobotScene
@@ -72,7 +73,8 @@ class TeleopApp:
         record: Start recording to this file at once (its folder also receives the
             recordings started from the page); None: recordings go to ``./runs``.
         display_rate: Scene update rate [Hz].
-        plot_rate: Plot and trail update rate [Hz].
+        plot_rate: Plot update rate [Hz] (each update sends every chart's whole window).
+        trail_rate: Trail update rate [Hz] (each sends only the trails' newest chunk).
         client_rate: Rate at which each browser's own controls are brought up to date
             [Hz] (the browsers take turns, a few per display frame).
         loop: Use this loop instead of building one (tests).
@@ -82,6 +84,13 @@ class TeleopApp:
         realtime: Real-time mode of the control loop where permitted (ignored when
             ``loop`` is given: that loop's own setting applies); see
             :class:`~mmteleop.runtime.loop.ControlLoop`.
+        flow_control: Hold back a browser's updates while it does not keep up
+            (:class:`~mmteleop_app.flow.DisplayFlow`); False: acknowledgements are
+            measured only (the bench's comparison).
+        display_clock: Put the server's clock (``time.monotonic()``) in the page with
+            every frame, in a hidden element ``#mmteleop-display-clock`` (its
+            ``data-t``), so that a test or the bench can read how old what a browser
+            shows is.
     """
 
     def __init__(
@@ -92,12 +101,15 @@ class TeleopApp:
         record: Path | None = None,
         *,
         display_rate: float = 30.0,
-        plot_rate: float = 10.0,
+        plot_rate: float = 5.0,
+        trail_rate: float = 10.0,
         client_rate: float = 10.0,
         loop: ControlLoop | None = None,
         token: str | None = None,
         access: OperatorAccess | None = None,
         realtime: bool = True,
+        flow_control: bool = True,
+        display_clock: bool = False,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
@@ -110,6 +122,7 @@ class TeleopApp:
         self.last_recording: Path | None = None
         self.display_rate = float(display_rate)
         self.plot_rate = float(plot_rate)
+        self.trail_rate = float(trail_rate)
         self.client_rate = float(client_rate)
         self.views: dict[int, ClientView] = {}
         self._gone: set[int] = set()  # left before their controls were built
@@ -135,6 +148,7 @@ class TeleopApp:
         except BaseException:
             self.loop.stop()
             raise
+        self.flow = DisplayFlow(self.server, enabled=flow_control)
         self.server.gui.add_markdown(
             "**mmteleop** — weighted motion and shape control of a mobile manipulator. "
             "One slider **ε** moves the work from the platform (0) to the arm (1).",
@@ -144,6 +158,7 @@ class TeleopApp:
         self.scene = RobotScene(self.server, sim.model.urdf_path, sim.model.joint_names,
                                 kinematics=sim.model.model)
         self.plots = add_plot_panel(self.server, "Live plots (last 20 s)")
+        self.clock = add_display_clock(self.server) if display_clock else None
         self._weights = sim.controller.settings.weights
         # The display thread yields the GIL to the control thread around its steps.
         self.scene.pace = self.plots.pace = self._pace
@@ -211,6 +226,7 @@ class TeleopApp:
                 while len(self._gone) > MAX_GONE:
                     self._gone.discard(min(self._gone))
         self.access.forget(client.client_id)
+        self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.
             self.loop.release_operator()
@@ -238,7 +254,7 @@ class TeleopApp:
 
     def _frame(self, k: int) -> None:
         """One display frame. The work is spread over frames (plots and trails on
-        alternate frames, each browser's controls on every ``display/client_rate``-th
+        different frames, each browser's controls on every ``display/client_rate``-th
         frame, browsers staggered) so that no frame holds the GIL for long; every part
         is sent as one atomic batch (one wake-up of viser's event loop, not one per
         value)."""
@@ -248,7 +264,8 @@ class TeleopApp:
         activation = section_activation(state.eps, self._weights)
         every = max(1, round(self.display_rate / self.plot_rate))
         plots_due = k % every == 0
-        trails_due = k % every == 1 % every
+        trail_every = max(1, round(self.display_rate / self.trail_rate))
+        trails_due = k % trail_every == 1 % trail_every
         status_every = max(1, round(self.display_rate / 2.0))
         status_due = k % status_every == 0
         snap = loop.history.snapshot() if plots_due or trails_due or status_due else None
@@ -269,11 +286,16 @@ class TeleopApp:
                 self.scene.update_trails(snap)
             if snap is not None and plots_due:
                 self.plots.update(snap)
+            if self.clock is not None:
+                self.clock.content = clock_html(time.monotonic())
             for v, status in due:
+                if self.flow.lagging(v.id):
+                    continue  # it has not shown what it got: nothing new until it has
                 self._pace()
                 try:
                     batch.enter_context(v.client.atomic())
                     v.sync(activation, status)
+                    self.flow.request(v.client)
                 except Exception:
                     logger.debug("sync of client %d failed", v.id, exc_info=True)
             self._pace(FLUSH_SECONDS)

@@ -35,6 +35,72 @@ VIEWER_CAMERA_MESSAGE: dict[str, object] = {
 """The first message a browser sends: viser counts a client once its camera arrives."""
 
 
+KINDS = ("scene", "plots", "other")
+"""What the viewers split their received bytes into: scene nodes (the robot, target,
+trails), the charts (uPlot data and scales) and everything else (controls, status)."""
+
+
+class WireSplit:
+    """Splits viser's websocket frames into :data:`KINDS` and answers the server's
+    ``localStorage`` requests (the display acknowledgements of
+    :mod:`mmteleop_app.flow`), as a browser does.
+
+    A frame is ``[8 B size][8 B zstd size][zstd msgpack][padding][binary buffers]``
+    (viser 1.x). Its bytes are attributed to its messages: the compressed part in
+    proportion to each message's msgpack size, every binary buffer to the message
+    that refers to it.
+    """
+
+    def __init__(self) -> None:
+        import zstandard
+
+        self._zstd = zstandard.ZstdDecompressor()
+        self._plots: set[str] = set()
+
+    def split(self, frame: bytes) -> tuple[dict[str, int], list[dict[str, object]]]:
+        """Bytes of ``frame`` per kind, and the requests to answer."""
+        import msgspec
+
+        size = int.from_bytes(frame[:8], "little")
+        zsize = int.from_bytes(frame[8:16], "little")
+        inner = msgspec.msgpack.decode(
+            self._zstd.decompress(frame[16:16 + zsize], max_output_size=size))
+        messages = inner.get("messages", [])
+        binary = list(inner.get("binaryBufferLengths", []) or [])
+        weights = [len(msgspec.msgpack.encode(m)) for m in messages]
+        head = len(frame) - sum(binary)
+        total_w = max(1, sum(weights))
+        out = dict.fromkeys(KINDS, 0)
+        replies: list[dict[str, object]] = []
+        for m, w in zip(messages, weights):
+            kind = self._kind(m)
+            out[kind] += head * w // total_w + sum(binary[i] for i in _binary_refs(m))
+            if m.get("type") == "LocalStorageGetItemRequestMessage":
+                replies.append({"type": "LocalStorageGetItemResponseMessage", "value": None,
+                                "error": None, "request_uuid": m.get("request_uuid")})
+        return out, replies
+
+    def _kind(self, m: dict[str, object]) -> str:
+        kind = m.get("type")
+        if kind == "GuiUplotMessage":
+            self._plots.add(str(m.get("uuid")))
+            return "plots"
+        if kind == "GuiUpdateMessage":
+            return "plots" if m.get("uuid") in self._plots else "other"
+        return "scene" if "name" in m else "other"
+
+
+def _binary_refs(obj: object) -> list[int]:
+    """Indices of the binary buffers ``obj`` refers to (viser's placeholders)."""
+    if isinstance(obj, dict):
+        if "__binary_index" in obj and "dtype" in obj:
+            return [int(obj["__binary_index"])]
+        return [i for v in obj.values() for i in _binary_refs(v)]
+    if isinstance(obj, (list, tuple)):
+        return [i for v in obj for i in _binary_refs(v)]
+    return []
+
+
 async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> None:
     import msgspec
     import websockets
@@ -50,6 +116,7 @@ async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> 
     threading.Thread(target=read_commands, daemon=True).start()
 
     async def one(i: int) -> None:
+        wire = WireSplit()
         async with websockets.connect(
             f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{version}"],  # type: ignore[list-item]
             max_size=None, open_timeout=20,
@@ -62,6 +129,11 @@ async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> 
                     continue
                 counts[i][0] += 1
                 counts[i][1] += len(msg)
+                kinds, replies = wire.split(msg if isinstance(msg, bytes) else msg.encode())
+                for k, kind in enumerate(KINDS):
+                    counts[i][2 + k] += kinds[kind]
+                for reply in replies:
+                    await ws.send(msgspec.msgpack.encode(reply))
 
     await asyncio.gather(*(one(i) for i in range(n)))
 
@@ -72,11 +144,13 @@ def viewer_main(argv: Sequence[str]) -> None:
     Opens ``N`` headless websocket clients to viser on ``127.0.0.1:PORT``; each performs
     viser's handshake (subprotocol ``viser-v<VERSION>``, then a camera message, after
     which the server counts it as a client) and receives every scene update. Prints
-    ``[[messages, bytes], ...]`` (per viewer, so far) as one JSON line for every line it
-    reads on stdin, and once more at the end.
+    ``[[messages, bytes, scene, plots, other], ...]`` (per viewer, so far; the last three
+    are bytes per :data:`KINDS`) as one JSON line for every line it reads on stdin, and
+    once more at the end. Each answers the server's ``localStorage`` requests as a
+    browser does (:class:`WireSplit`).
     """
     port, n, version = int(argv[0]), int(argv[1]), argv[2]
-    counts = [[0, 0] for _ in range(n)]
+    counts = [[0, 0] + [0] * len(KINDS) for _ in range(n)]
     try:
         asyncio.run(_viewers(port, n, version, counts))
     finally:
