@@ -18,6 +18,7 @@ import viser
 import websockets
 
 from mmteleop.bench import VIEWER_CAMERA_MESSAGE
+from mmteleop.bench.viewers import KINDS, WireSplit
 
 CAMERA_MESSAGE = VIEWER_CAMERA_MESSAGE
 
@@ -29,13 +30,21 @@ class WsClient:
         port: Port of the viser server on 127.0.0.1.
         read_delay: Seconds to sleep after each received message (a slow viewer);
             ``None`` never reads at all (a stuck viewer).
+        ack: Decode every frame, count its bytes per kind (:attr:`by_kind`) and answer
+            the server's display acknowledgements as a browser does
+            (:class:`mmteleop.bench.viewers.WireSplit`); :attr:`answering` can stop
+            the answers later (a browser that stops keeping up).
     """
 
-    def __init__(self, port: int, read_delay: float | None = 0.0) -> None:
+    def __init__(self, port: int, read_delay: float | None = 0.0, ack: bool = False) -> None:
         self.port = port
         self.read_delay = read_delay
         self.messages = 0
         self.bytes = 0
+        self.by_kind = dict.fromkeys(KINDS, 0)
+        self.answering = ack
+        self._wire = WireSplit() if ack else None
+        self._unanswered: list[dict[str, Any]] = []
         self._loop = asyncio.new_event_loop()
         self._ws: Any = None
         self._opened = threading.Event()
@@ -74,6 +83,15 @@ class WsClient:
                 msg = await self._ws.recv()
                 self.messages += 1
                 self.bytes += len(msg)
+                if self._wire is not None:
+                    kinds, replies = self._wire.split(msg)
+                    for kind, n in kinds.items():
+                        self.by_kind[kind] += n
+                    if not self.answering:
+                        self._unanswered.extend(replies)
+                        continue
+                    for reply in replies:
+                        await self._ws.send(msgspec.msgpack.encode(reply))
                 if self.read_delay:
                     await asyncio.sleep(self.read_delay)
         except (websockets.ConnectionClosed, asyncio.CancelledError, OSError):
@@ -84,6 +102,13 @@ class WsClient:
         data = msgspec.msgpack.encode(message)
         fut = asyncio.run_coroutine_threadsafe(self._ws.send(data), self._loop)
         fut.result(timeout)
+
+    def resume(self) -> None:
+        """Answer again, first the requests left unanswered (a browser catching up)."""
+        self.answering = True
+        pending, self._unanswered = self._unanswered, []
+        for reply in pending:
+            self.send(reply)
 
     def gui_update(self, uuid: str, value: Any) -> None:
         """What a browser sends when the user changes a GUI input."""

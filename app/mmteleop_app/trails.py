@@ -86,7 +86,8 @@ class FadingTrail:
                 node.colors = colors  # same samples, a new fade step
             else:
                 node.points, node.colors = pts, colors
-            node.visible = True
+            if not node.visible:
+                node.visible = True
             self._shown[key] = (node, sig)
         self.visible = bool(wanted)
 
