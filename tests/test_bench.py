@@ -99,6 +99,13 @@ def test_served_loop(bench_json: dict[str, Any]) -> None:
         assert p["ratio_median"] == pytest.approx(p["step_median_us"] / floor)
         if p["viewers"]:
             assert p["bytes_received_per_viewer_per_s"] > 0  # scene updates streamed
+            split = p["bytes_per_viewer_per_s_by_kind"]
+            assert set(split) == {"scene", "plots", "other"}
+            assert split["scene"] > 0
+            # Every byte is attributed to one kind (up to rounding per frame).
+            assert sum(split.values()) == pytest.approx(
+                p["bytes_received_per_viewer_per_s"], rel=0.02)
+    assert bench_json["browser"] == []  # the throttled browser is not part of --quick
 
 
 def test_targets_listed_not_asserted(bench_json: dict[str, Any]) -> None:
@@ -114,6 +121,7 @@ def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:
     for row in bench_json["rows"].values():
         assert row["label"] in text
     assert "served loop" in text and "target (issue 5)" in text
+    assert "bytes per viewer" in text
 
 
 def test_summarise_ns() -> None:

@@ -70,6 +70,8 @@ class DisplayFlow:
         self.lag = (float(lag[0]), float(lag[1]))
         self._lock = threading.Lock()
         self._clients: dict[int, _Client] = {}
+        self.held_total = 0
+        """Windows of the shared stream held back so far, from every client."""
         self.installed = on_ack(server, self._answered) and (
             not enabled or gate_broadcast(server, self._wait))
         self.enabled = enabled and self.installed
@@ -144,6 +146,7 @@ class DisplayFlow:
             state = self._clients.get(client_id)
             if state is not None:
                 state.held += 1
+            self.held_total += 1
         while self.lagging(client_id):
             await asyncio.sleep(POLL_SECONDS)
 

@@ -14,7 +14,10 @@ Sections of the report (:func:`run_bench`):
 4. the headless paper scenario at 1 kHz, with and without recording (real-time factor);
 5. pink (``[bench]`` extra) solving the same step on the same robot, if installed;
 6. the served loop: the app's control loop at 1 kHz with 0, 1 and 8 headless viewers
-   connected over viser's websocket (from a separate process, like browsers).
+   connected over viser's websocket (from a separate process, like browsers), and the
+   bytes each viewer receives, split into scene, plots and other;
+7. a throttled browser: how old what a headless Chromium slowed 6x shows is, with and
+   without display flow control (needs Playwright and a Chromium; not in ``--quick``).
 
 The targets of issue 5 are shown next to the figures, never asserted.
 """
@@ -58,6 +61,8 @@ class BenchConfig:
         viewer_counts: Viewer counts of the served-loop phases.
         served_rate: Control rate of the served loop [Hz].
         served_fill: Let the plots' history window fill before each served phase.
+        browser_seconds: Length of each throttled-browser phase [s] (0: skipped).
+        browser_throttle: CPU slow-down of the throttled browser (DevTools protocol).
     """
 
     reps: int = 2000
@@ -69,12 +74,14 @@ class BenchConfig:
     viewer_counts: tuple[int, ...] = VIEWER_COUNTS
     served_rate: float = RATE_SERVED
     served_fill: bool = True
+    browser_seconds: float = 30.0
+    browser_throttle: float = 6.0
 
     @classmethod
     def quick(cls) -> BenchConfig:
         """Tiny counts for tests and smoke runs (the figures are noisy)."""
         return cls(reps=60, rounds=2, warmup=20, scenario_seconds=0.3, pink_reps=20,
-                   served_seconds=0.4, served_fill=False)
+                   served_seconds=0.4, served_fill=False, browser_seconds=0.0)
 
 
 # ------------------------------------------------------------------------------- driver
@@ -129,6 +136,22 @@ def _served_section(cfg: BenchConfig, floor: dict[str, float],
     return phases
 
 
+def _browser_section(cfg: BenchConfig, say: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Section 7: one throttled browser with and without display flow control
+    (:func:`app.browser_bench.throttled_browser`, imported here: see section 6)."""
+    if cfg.browser_seconds <= 0:
+        return []
+    from mmteleop_app.browser_bench import throttled_browser
+
+    out = []
+    for flow in (True, False):
+        say(f"throttled browser ({cfg.browser_throttle:g}x CPU), flow control "
+            f"{'on' if flow else 'off'}, {cfg.browser_seconds:g} s after it settles")
+        out.append(throttled_browser(cfg.browser_seconds, cfg.browser_throttle,
+                                     flow_control=flow, rate=cfg.served_rate))
+    return out
+
+
 def run_bench(config: BenchConfig | None = None, *, served: bool = True,
               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run every measurement once and return the report (JSON-serialisable).
@@ -139,7 +162,7 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
         progress: Called with a short line before each section (e.g. ``print``).
 
     Returns:
-        ``{"machine", "config", "rows", "scenario", "pink", "served", "targets"}``;
+        ``{"machine", "config", "rows", "scenario", "pink", "served", "browser", "targets"}``;
         every row has ``median_us``, ``p99_us`` and ``ratio_median`` / ``ratio_p99``
         (figure / floor median).
     """
@@ -198,7 +221,6 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
                 rows["pink"]["median_us"] / rows["controller_step"]["median_us"])
             report["pink"]["speedup_nolimits_vs_controller_step"] = (
                 rows["pink_nolimits"]["median_us"] / rows["controller_step"]["median_us"])
-
         say("headless paper scenario at 1 kHz (without, with recording)")
         scen = [scenario_run(cfg.scenario_seconds, rec_on, folder) for rec_on in (False, True)]
         for s in scen:
@@ -207,6 +229,7 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
         report["scenario"] = scen
 
     report["served"] = _served_section(cfg, floor, say) if served else []
+    report["browser"] = _browser_section(cfg, say) if served else []
     report["targets"] = _targets(report) if served else []
     return report
 
@@ -260,6 +283,8 @@ def format_report(report: dict[str, Any]) -> str:
                          f"{p['step_median_us']:9.1f} {p['step_p99_us']:8.1f} "
                          f"{p['ratio_median']:8.1f} {p['rss_before_mb']:11.1f} "
                          f"{p['rss_after_mb']:7.1f}")
+        lines += _bytes_lines(report["served"])
+    lines += _browser_lines(report.get("browser", []))
     if report["targets"]:
         lines += ["", f"{'target (issue 5)':<52} {'goal':>20} {'measured':>10}  status"]
         for t in report["targets"]:
@@ -267,6 +292,47 @@ def format_report(report: dict[str, Any]) -> str:
             status = {True: "met", False: "MISSED", None: "n/a"}[t["met"]]
             lines.append(f"{t['name']:<52} {t['target']:>20} {value:>10}  {status}")
     return "\n".join(lines)
+
+
+def _bytes_lines(served: Sequence[dict[str, Any]]) -> list[str]:
+    lines = ["", f"{'bytes per viewer':<27} {'total':>8} {'scene':>8} {'plots':>8} "
+             f"{'other':>8}", f"{'':<27} {'[kB/s]':>8} {'[kB/s]':>8} {'[kB/s]':>8} "
+             f"{'[kB/s]':>8}"]
+    for p in served:
+        if not p["viewers"]:
+            continue
+        kinds = p.get("bytes_per_viewer_per_s_by_kind", {})
+        name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers" + (
+            ", rec" if p.get("recording") else "")
+        lines.append(f"{name:<27} {p['bytes_received_per_viewer_per_s'] / 1e3:8.1f} "
+                     + " ".join(f"{kinds.get(k, 0.0) / 1e3:8.1f}"
+                                for k in ("scene", "plots", "other")))
+    return lines
+
+
+def _browser_lines(browser: Sequence[dict[str, Any]]) -> list[str]:
+    if not browser:
+        return []
+    lines = ["", f"{'throttled browser':<27} {'delay':>8} {'p95':>8} {'max':>8} "
+             f"{'1st half':>9} {'2nd half':>9} {'frame':>8} {'max':>8} {'held':>6}",
+             f"{'':<27} {'med [s]':>8} {'[s]':>8} {'[s]':>8} {'med [s]':>9} {'med [s]':>9} "
+             f"{'med [s]':>8} {'[s]':>8} {'':>6}"]
+
+    def f(x: Any) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    for b in browser:
+        name = f"flow control {'on' if b['flow_control'] else 'off'}"
+        if not b.get("available"):
+            lines.append(f"{name:<27} skipped: {b.get('note', '')}")
+            continue
+        name += f", {b['throttle']:g}x CPU"
+        lines.append(
+            f"{name:<27} {f(b['delay_median_s']):>8} {f(b['delay_p95_s']):>8} "
+            f"{f(b['delay_max_s']):>8} {f(b['delay_median_first_half_s']):>9} "
+            f"{f(b['delay_median_second_half_s']):>9} {f(b['frame_interval_median_s']):>8} "
+            f"{f(b['frame_interval_max_s']):>8} {b['held_windows']:>6}")
+    return lines
 
 
 # ------------------------------------------------------------------------ rate sweep
