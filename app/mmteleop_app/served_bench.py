@@ -252,9 +252,9 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
         full = loop.history.capacity
         _wait_for(lambda: len(loop.history) >= full, 60.0)
     received0 = viewers.received()  # what the viewers have received before the phase
-    s0, c0 = loop.stats(), sim.count
+    s0, c0, f0 = loop.stats(), sim.count, app.frames
     time.sleep(seconds)
-    c1, s1 = sim.count, loop.stats()
+    c1, s1, f1 = sim.count, loop.stats(), app.frames
     seen_end = _counted(app)
     rss_after = rss_bytes()
     if recording is not None:
@@ -271,6 +271,7 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
         "bytes_received_per_viewer_per_s": _bytes_per_viewer_per_s(received, received0,
                                                                    seconds),
         "bytes_per_viewer_per_s_by_kind": _bytes_by_kind(received, received0, seconds),
+        "display_frames_per_s": (f1 - f0) / seconds,
     }
 
 

@@ -134,6 +134,8 @@ class TeleopApp:
         self._stop = threading.Event()
         self._closed = False
         self._display_thread: threading.Thread | None = None
+        self.frames = 0
+        """Display frames run so far (the bench relates bytes sent to them)."""
 
         # Open the recording before serving anything: a file that cannot be written is
         # an error at start, not a server left running.
@@ -321,6 +323,7 @@ class TeleopApp:
             except Exception:
                 logger.exception("display update failed")
             k += 1
+            self.frames = k
             next_t += period
             delay = next_t - time.perf_counter()
             if delay < -period:

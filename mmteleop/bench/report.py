@@ -296,8 +296,8 @@ def format_report(report: dict[str, Any]) -> str:
 
 def _bytes_lines(served: Sequence[dict[str, Any]]) -> list[str]:
     lines = ["", f"{'bytes per viewer':<27} {'total':>8} {'scene':>8} {'plots':>8} "
-             f"{'other':>8}", f"{'':<27} {'[kB/s]':>8} {'[kB/s]':>8} {'[kB/s]':>8} "
-             f"{'[kB/s]':>8}"]
+             f"{'other':>8} {'display':>8}", f"{'':<27} {'[kB/s]':>8} {'[kB/s]':>8} "
+             f"{'[kB/s]':>8} {'[kB/s]':>8} {'[fps]':>8}"]
     for p in served:
         if not p["viewers"]:
             continue
@@ -306,7 +306,8 @@ def _bytes_lines(served: Sequence[dict[str, Any]]) -> list[str]:
             ", rec" if p.get("recording") else "")
         lines.append(f"{name:<27} {p['bytes_received_per_viewer_per_s'] / 1e3:8.1f} "
                      + " ".join(f"{kinds.get(k, 0.0) / 1e3:8.1f}"
-                                for k in ("scene", "plots", "other")))
+                                for k in ("scene", "plots", "other"))
+                     + f" {p.get('display_frames_per_s', 0.0):8.1f}")
     return lines
 
 
