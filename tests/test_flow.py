@@ -124,3 +124,20 @@ def test_flow_control_off_measures_but_never_holds() -> None:
     finally:
         application.close()
         thread.join(5.0)
+
+
+def test_a_paused_robot_costs_next_to_nothing(app: TeleopApp) -> None:
+    """Paused, nothing moves: no chart, trail or pose is sent again."""
+    viewer, cid = _join(app, ack=True)
+    try:
+        assert wait_until(lambda: bool(app.flow.delays(cid)), timeout=30.0)
+        app.loop.pause()
+        f0 = app.frames
+        assert wait_until(lambda: app.frames - f0 >= 20, timeout=60.0)  # settled
+        k0, f1 = dict(viewer.by_kind), app.frames
+        assert wait_until(lambda: app.frames - f1 >= 60, timeout=60.0)  # 2 s of frames
+        k1 = dict(viewer.by_kind)
+        assert k1["plots"] == k0["plots"]
+        assert k1["scene"] - k0["scene"] < 2_000  # the tint's once-a-second refresh
+    finally:
+        viewer.close()

@@ -40,6 +40,8 @@ back sooner would only make what it shows older (it shows what it has at each fr
 so the threshold follows its own pace, up to the cap that bounds its backlog."""
 LAG_ANSWERS = 20
 """Answers over which a browser's typical round trip is taken."""
+MAX_CLIENTS = 10_000
+"""Most clients whose acknowledgements are kept (the oldest ids go first)."""
 POLL_SECONDS = 0.02
 """How often a held-back browser's stream checks whether it answered [s]."""
 
@@ -84,6 +86,8 @@ class DisplayFlow:
         cid = client.client_id
         with self._lock:
             state = self._clients.setdefault(cid, _Client())
+            while len(self._clients) > MAX_CLIENTS:  # ids of clients that raced away
+                del self._clients[next(iter(self._clients))]
             if state.request is not None:
                 return
             state.request = uuid.uuid4().hex

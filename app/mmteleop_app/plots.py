@@ -88,6 +88,7 @@ class PlotPanel:
         self.window = float(window)
         self.bucket = float(bucket)
         self._scales: list[dict[str, viser.uplot.Scale] | None] = [None] * len(PLOTS)
+        self._shown: tuple[int, float, float] | None = None  # the window sent last
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
@@ -125,6 +126,10 @@ class PlotPanel:
         if len(snap) == 0:
             return
         t_end = float(snap.t[-1])
+        shown = (len(snap), float(snap.t[0]), t_end)
+        if shown == self._shown:
+            return  # paused or idle: the same window, nothing to send
+        self._shown = shown
         x_scale = (viser.uplot.Scale(time=False, auto=True) if t_end > self.window else
                    viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)))
         starts = bucket_starts(snap.t, self.bucket)
