@@ -32,7 +32,8 @@ from mmteleop.io.metadata import RunMetadata
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.weighting import WeightParams, section_activation
 
-from .scene import _BACKGROUND_RGB, ARM_RGB, PLATFORM_RGB, RobotScene
+from .scene import ARM_RGB, PLATFORM_RGB, RobotScene
+from .trails import BACKGROUND_RGB as _BACKGROUND_RGB
 
 __all__ = ["MAX_FRAMES", "HtmlExport", "build_html", "export_html"]
 

@@ -33,10 +33,10 @@ from .scene import (
     UrdfPoser,
     _add_environment,
     _changed,
-    _fading_segments,
     _mix,
     no_pace,
 )
+from .trails import FadingTrail
 
 __all__ = ["SECTION_GUI_COLORS", "DescribedRobotScene", "section_colors"]
 
@@ -103,12 +103,10 @@ class DescribedRobotScene:
                                       origin_radius=0.022, origin_color=(220, 40, 40))
         self.error_line = scene.add_line_segments(
             "/error_line", points=np.zeros((1, 2, 3)), colors=(220, 40, 40), thickness=0.006)
-        empty = np.zeros((1, 2, 3), dtype=np.float32)
-        self.platform_trail = scene.add_line_segments(
-            "/trails/platform", points=empty, colors=PLATFORM_RGB, thickness=0.018,
-            visible=False)
-        self.ee_trail = scene.add_line_segments(
-            "/trails/ee", points=empty, colors=ARM_RGB, thickness=0.012, visible=False)
+        self.platform_trail = FadingTrail(scene, "/trails/platform", PLATFORM_RGB, 0.018,
+                                          window=self.trail_seconds)
+        self.ee_trail = FadingTrail(scene, "/trails/ee", ARM_RGB, 0.012,
+                                    window=self.trail_seconds)
         self._shown: dict[str, np.ndarray] = {}
         self._last_tint: tuple[tuple[int, int, int], ...] | None = None
         self.pace: Pace = no_pace
@@ -172,11 +170,9 @@ class DescribedRobotScene:
     def update_trails(self, snap: HistorySnapshot) -> None:
         """Redraw the base and operating-frame paths, fading by age."""
         if len(snap) < 2:
-            self.platform_trail.visible = self.ee_trail.visible = False
+            self.platform_trail.hide()
+            self.ee_trail.hide()
             return
         base = np.column_stack([snap.base[:, :2], np.full(len(snap), 0.01)])
-        pts, cols = _fading_segments(base, snap.t, PLATFORM_RGB, self.trail_seconds)
-        self.platform_trail.points, self.platform_trail.colors = pts, cols
-        pts, cols = _fading_segments(snap.p_world_ee, snap.t, ARM_RGB, self.trail_seconds)
-        self.ee_trail.points, self.ee_trail.colors = pts, cols
-        self.platform_trail.visible = self.ee_trail.visible = True
+        self.platform_trail.update(base, snap.t)
+        self.ee_trail.update(snap.p_world_ee, snap.t)

@@ -38,9 +38,9 @@ from mmteleop.weighting import section_activation
 from ._viser_private import remote_address
 from .client_view import ClientView
 from .downloads import Downloads
+from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
-from .plots import add_plot_panel
-from .scene import RobotScene
+from .page_robot import build_page_robot
 from .signals import serve_until_stopped
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
 
@@ -86,7 +86,8 @@ class TeleopApp:
         record: Start recording to this file at once (its folder also receives the
             recordings started from the page); None: recordings go to ``./runs``.
         display_rate: Scene update rate [Hz].
-        plot_rate: Plot and trail update rate [Hz].
+        plot_rate: Plot update rate [Hz] (each update sends every chart's whole window).
+        trail_rate: Trail update rate [Hz] (each sends only the trails' newest chunk).
         client_rate: Rate at which each browser's own controls are brought up to date
             [Hz] (the browsers take turns, a few per display frame).
         loop: Use this loop instead of building one (tests).
@@ -96,6 +97,13 @@ class TeleopApp:
         realtime: Real-time mode of the control loop where permitted (ignored when
             ``loop`` is given: that loop's own setting applies); see
             :class:`~mmteleop.runtime.loop.ControlLoop`.
+        flow_control: Hold back a browser's updates while it does not keep up
+            (:class:`~mmteleop_app.flow.DisplayFlow`); False: acknowledgements are
+            measured only (the bench's comparison).
+        display_clock: Put the server's clock (``time.monotonic()``) in the page with
+            every frame, in a hidden element ``#mmteleop-display-clock`` (its
+            ``data-t``), so that a test or the bench can read how old what a browser
+            shows is.
     """
 
     def __init__(
@@ -106,13 +114,16 @@ class TeleopApp:
         record: Path | None = None,
         *,
         display_rate: float = 30.0,
-        plot_rate: float = 10.0,
+        plot_rate: float = 4.0,
+        trail_rate: float = 5.0,
         client_rate: float = 10.0,
         loop: ControlLoop | None = None,
         token: str | None = None,
         access: OperatorAccess | None = None,
         realtime: bool = True,
         robot: str | None = None,
+        flow_control: bool = True,
+        display_clock: bool = False,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
@@ -128,9 +139,8 @@ class TeleopApp:
         self.downloads = Downloads()
         # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
         self.refusals = RateLimitedLog(logging.getLogger("mmteleop_app.controls.operator"))
-        self.display_rate = float(display_rate)
-        self.plot_rate = float(plot_rate)
-        self.client_rate = float(client_rate)
+        self.display_rate, self.plot_rate = float(display_rate), float(plot_rate)
+        self.trail_rate, self.client_rate = float(trail_rate), float(client_rate)
         self.views: dict[int, ClientView] = {}
         self._gone: set[int] = set()  # left before their controls were built
         self._views_lock = threading.Lock()
@@ -141,6 +151,8 @@ class TeleopApp:
         self._stop = threading.Event()
         self._closed = False
         self._display_thread: threading.Thread | None = None
+        self.frames = 0
+        """Display frames run so far (the bench relates bytes sent to them)."""
 
         # Open the recording before serving anything: a file that cannot be written is
         # an error at start, not a server left running.
@@ -155,12 +167,15 @@ class TeleopApp:
         except BaseException:
             self.loop.stop()
             raise
+        self.flow = DisplayFlow(self.server, enabled=flow_control)
         self.server.gui.add_markdown(
             "**mmteleop** — weighted motion and shape control of a mobile manipulator. "
-            "One slider **ε** moves the work from the platform (0) to the arm (1).",
-            order=0,
-        )
-        self._add_scene()
+            "One slider **ε** moves the work from the platform (0) to the arm (1).", order=0)
+        drawn = build_page_robot(self.server, self.loop.sim)
+        self.scene, self.plots, self._weights = drawn.scene, drawn.plots, drawn.weights
+        self._sections, self.section_names = drawn.sections, drawn.section_names
+        self.section_gui_colors = drawn.section_gui_colors
+        self.clock = add_display_clock(self.server) if display_clock else None
         # The display thread yields the GIL to the control thread around its steps.
         self.scene.pace = self.plots.pace = self._pace
 
@@ -168,29 +183,6 @@ class TeleopApp:
         self.server.on_client_disconnect(self._on_disconnect)
         freeze_heap()
         self.loop.start()
-
-    def _add_scene(self) -> None:
-        """The robot's scene and plots: the embedded robot's, or a described one's (k
-        sections, docs/robots.md)."""
-        sim = self.loop.sim
-        self._weights = sim.controller.settings.weights
-        self._sections = None
-        self.section_names: tuple[str, ...] = ("platform", "arm")
-        self.section_gui_colors: tuple[str, ...] = ("blue", "orange")
-        self.scene: Any
-        desc = getattr(sim, "description", None)
-        if desc is not None:
-            from .robot_scene import DescribedRobotScene
-
-            self.scene = DescribedRobotScene(self.server, desc)
-            self._sections = sim.controller.weighting  # type: ignore[attr-defined]
-            self.section_names = tuple(s.name for s in desc.all_sections)
-            self.section_gui_colors = tuple(self.scene.gui_colors)
-        else:
-            self.scene = RobotScene(self.server, sim.model.urdf_path, sim.model.joint_names,
-                                    kinematics=sim.model.model)
-        self.plots = add_plot_panel(self.server, "Live plots (last 20 s)",
-                                    n_joints=getattr(sim, "n_joints", 8))
 
     @property
     def port(self) -> int:
@@ -258,6 +250,7 @@ class TeleopApp:
                 while len(self._gone) > MAX_GONE:
                     self._gone.discard(min(self._gone))
         self.access.forget(client.client_id)
+        self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.
             self.loop.release_operator()
@@ -285,7 +278,7 @@ class TeleopApp:
 
     def _frame(self, k: int) -> None:
         """One display frame. The work is spread over frames (plots and trails on
-        alternate frames, each browser's controls on every ``display/client_rate``-th
+        different frames, each browser's controls on every ``display/client_rate``-th
         frame, browsers staggered) so that no frame holds the GIL for long; every part
         is sent as one atomic batch (one wake-up of viser's event loop, not one per
         value)."""
@@ -296,7 +289,8 @@ class TeleopApp:
                       else tuple(self._sections.sections(state.eps)))
         every = max(1, round(self.display_rate / self.plot_rate))
         plots_due = k % every == 0
-        trails_due = k % every == 1 % every
+        trail_every = max(1, round(self.display_rate / self.trail_rate))
+        trails_due = k % trail_every == 1 % trail_every
         status_every = max(1, round(self.display_rate / 2.0))
         status_due = k % status_every == 0
         snap = loop.history.snapshot() if plots_due or trails_due or status_due else None
@@ -317,11 +311,16 @@ class TeleopApp:
                 self.scene.update_trails(snap)
             if snap is not None and plots_due:
                 self.plots.update(snap)
+            if self.clock is not None:
+                self.clock.content = clock_html(time.monotonic())
             for v, status in due:
+                if self.flow.lagging(v.id):
+                    continue  # it has not shown what it got: nothing new until it has
                 self._pace()
                 try:
                     batch.enter_context(v.client.atomic())
                     v.sync(activation, status)
+                    self.flow.request(v.client)
                 except Exception:
                     logger.debug("sync of client %d failed", v.id, exc_info=True)
             self._pace(FLUSH_SECONDS)
@@ -347,6 +346,7 @@ class TeleopApp:
             except Exception:
                 logger.exception("display update failed")
             k += 1
+            self.frames = k
             next_t += period
             delay = next_t - time.perf_counter()
             if delay < -period:

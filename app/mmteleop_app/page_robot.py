@@ -1,0 +1,54 @@
+"""What a live page draws of its robot: the scene, the charts and the sections' names.
+
+The embedded robot gets :class:`~mmteleop_app.scene.RobotScene`; a described robot
+(docs/robots.md) gets :class:`~mmteleop_app.robot_scene.DescribedRobotScene`, one tint
+and one share bar per section, and a joint chart with one series per joint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import viser
+
+from .plots import PlotPanel, add_plot_panel
+from .scene import RobotScene
+
+
+@dataclass(frozen=True)
+class PageRobot:
+    """The robot's parts of a page.
+
+    Attributes:
+        scene: Its scene (``update``, ``update_trails``, ...).
+        plots: The live charts.
+        weights: The controller's weighting settings (two sections).
+        sections: A described robot's k-section weighting, else None.
+        section_names: One name per section, base to tip.
+        section_gui_colors: The GUI colour of each section's share bar.
+    """
+
+    scene: Any
+    plots: PlotPanel
+    weights: Any
+    sections: Any
+    section_names: tuple[str, ...]
+    section_gui_colors: tuple[str, ...]
+
+
+def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
+    """The scene and charts of ``sim``'s robot on ``server``."""
+    desc = getattr(sim, "description", None)
+    plots = add_plot_panel(server, "Live plots (last 20 s)",
+                           n_joints=getattr(sim, "n_joints", 8))
+    weights = sim.controller.settings.weights
+    if desc is None:
+        scene = RobotScene(server, sim.model.urdf_path, sim.model.joint_names,
+                           kinematics=sim.model.model)
+        return PageRobot(scene, plots, weights, None, ("platform", "arm"), ("blue", "orange"))
+    from .robot_scene import DescribedRobotScene
+
+    described = DescribedRobotScene(server, desc)
+    return PageRobot(described, plots, weights, sim.controller.weighting,
+                     tuple(s.name for s in desc.all_sections), tuple(described.gui_colors))
