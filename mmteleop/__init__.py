@@ -35,6 +35,8 @@ _EXPORTS = {
     "ControlOutput": "mmteleop.control.settings",
     "JointLimits": "mmteleop.control.limits",
     "VelocityLimits": "mmteleop.control.limits",
+    "CONTROLLERS": "mmteleop.control.controllers.registry",
+    "make_controller": "mmteleop.control.controllers.registry",
     # eps policies
     "EpsPolicy": "mmteleop.control.policies",
     "ManualEps": "mmteleop.control.policies",
@@ -66,6 +68,7 @@ _EXPORTS = {
 }
 
 __all__ = [
+    "CONTROLLERS",
     "Command",
     "ControlOutput",
     "ControllerSettings",
@@ -100,6 +103,7 @@ __all__ = [
     "default_params",
     "export_csv",
     "export_plots",
+    "make_controller",
     "make_eps_policy",
     "paper_scenario",
     "read_recording",
@@ -122,6 +126,7 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # what the type checker sees: the same names, imported eagerly
     from mmteleop.control.controller import WeightedController
+    from mmteleop.control.controllers.registry import CONTROLLERS, make_controller
     from mmteleop.control.limits import JointLimits, VelocityLimits
     from mmteleop.control.policies import (
         EpsPolicy,

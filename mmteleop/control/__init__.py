@@ -2,13 +2,15 @@
 
 :class:`WeightedController` is the controller (compiled kernel, numpy fallback);
 :class:`ReferenceController` is eq. 17 in plain numpy, the reference it is tested
-against. The private modules are the kernel (``_kernel``, ``_eq17``, ``_advance``,
+against; :mod:`.controllers` holds every controller by name (plug-ins).
+The private modules are the kernel (``_kernel``, ``_eq17``, ``_advance``,
 ``_layout``).
 """
 
 from __future__ import annotations
 
 from mmteleop.control.controller import WeightedController
+from mmteleop.control.controllers import CONTROLLERS, ControllerPlugin, make_controller
 from mmteleop.control.limits import JointLimits, VelocityLimits, manipulability
 from mmteleop.control.policies import (
     EPS_SOURCES,
@@ -30,7 +32,9 @@ from mmteleop.control.settings import (
 )
 
 __all__ = [
+    "CONTROLLERS",
     "EPS_SOURCES",
+    "ControllerPlugin",
     "ControlOutput",
     "ControllerSettings",
     "EpsPolicy",
@@ -46,6 +50,7 @@ __all__ = [
     "TertiaryObjective",
     "VelocityLimits",
     "WeightedController",
+    "make_controller",
     "make_eps_policy",
     "manipulability",
     "solve_reference",

@@ -1,0 +1,128 @@
+"""The controllers by name: one interface, a short name and a one-line description each.
+
+Every controller is a :class:`~mmteleop.control.reference.ReferenceController` (the
+interface :class:`~mmteleop.sim.simulation.Simulation` steps):
+``compute(q, p_world_target, quat_world_target, eps, kin=None) -> ControlOutput``,
+i.e. from the model (attached as ``controller.model``), the state ``q`` and the
+command (target and ``eps``) to ``eta`` and the task errors (eqs. 18-20).
+:func:`make_controller` builds one for a model, with that model's joint limits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from mmteleop.control.controller import WeightedController
+from mmteleop.control.controllers.pink_ik import PinkController, pink_available
+from mmteleop.control.controllers.variants import (
+    ExactPinvController,
+    LiteralController,
+    UnweightedController,
+)
+from mmteleop.control.limits import JointLimits
+from mmteleop.control.reference import ReferenceController
+from mmteleop.control.settings import ControllerSettings, Gains, SingularityDamping
+from mmteleop.exceptions import UsageError
+from mmteleop.model import MobileManipulator
+
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_CONTROLLER",
+    "ControllerPlugin",
+    "available_controllers",
+    "make_controller",
+    "parse_controller_names",
+]
+
+DEFAULT_CONTROLLER = "weighted"
+"""The controller of the demo and the paper scenario."""
+
+
+@dataclass(frozen=True)
+class ControllerPlugin:
+    """A controller the simulation, the compare run and the page's ghosts can use.
+
+    Attributes:
+        name: Short name (``--controllers``, recordings' metadata, the ghosts' labels).
+        description: One line: what it is and what it shows.
+        cls: Its class; built as ``cls(gains, settings, model)``.
+        needs: The optional extra it needs (``"bench"``), or None.
+    """
+
+    name: str
+    description: str
+    cls: Callable[..., ReferenceController]
+    needs: str | None = None
+
+    def available(self) -> bool:
+        """Whether it can be built here (its extra, if any, is installed)."""
+        return self.needs is None or pink_available()
+
+
+CONTROLLERS: dict[str, ControllerPlugin] = {
+    p.name: p
+    for p in (
+        ControllerPlugin("weighted", "eq. 17 with the normalised activations of W(eps) and "
+                         "damping (the default; docs/paper-departures.md)", WeightedController),
+        ControllerPlugin("literal", "eq. 17 as printed: eq. 9's f_1 on the platform, exact "
+                         "weighted pseudo-inverse, no activation rescaling", LiteralController),
+        ControllerPlugin("exact-pinv", "the paper's weighting (Section-3 assignment) with the "
+                         "exact weighted pseudo-inverse of eq. 15", ExactPinvController),
+        ControllerPlugin("unweighted", "plain Moore-Penrose pseudo-inverses, eps ignored",
+                         UnweightedController),
+        ControllerPlugin("pink", "pink's QP differential IK: frame + posture tasks, W(eps) as "
+                         "a damping cost (needs the [bench] extra)", PinkController, "bench"),
+    )
+}
+"""Every controller, by name, in the order they are listed."""
+
+
+def available_controllers() -> list[str]:
+    """Names of the controllers that can be built here."""
+    return [name for name, p in CONTROLLERS.items() if p.available()]
+
+
+def parse_controller_names(text: str) -> list[str]:
+    """``"weighted,literal"`` -> ``["weighted", "literal"]``, checked.
+
+    Raises:
+        UsageError: empty, repeated or unknown names (the message lists the known ones).
+    """
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UsageError("no controller given")
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if unknown:
+        raise UsageError(f"unknown controller {unknown[0]!r}; known: {', '.join(CONTROLLERS)}")
+    if len(set(names)) != len(names):
+        raise UsageError("a controller is named twice")
+    return names
+
+
+def make_controller(
+    name: str,
+    model: MobileManipulator,
+    gains: Gains | None = None,
+    settings: ControllerSettings | None = None,
+) -> ReferenceController:
+    """The controller ``name`` for ``model``.
+
+    Args:
+        name: A key of :data:`CONTROLLERS`.
+        model: The robot; attached to the controller (it evaluates the kinematics).
+        gains: ``K_p``, ``K_o``; the defaults if None.
+        settings: Its settings; None: the simulation's default (the model's joint
+            limits, singularity damping), which each variant adapts to its reading.
+
+    Raises:
+        UsageError: an unknown name.
+        ExtraMissingError: its extra is not installed (one line, with the pip command).
+    """
+    plugin = CONTROLLERS.get(name)
+    if plugin is None:
+        raise UsageError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
+    if settings is None:
+        settings = ControllerSettings(joint_limits=JointLimits.from_model(model),
+                                      singularity=SingularityDamping())
+    return plugin.cls(gains, settings, model)

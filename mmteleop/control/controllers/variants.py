@@ -1,0 +1,101 @@
+"""The literal readings of eq. 17 that :mod:`mmteleop.weighting` departs from (numpy).
+
+Each is :class:`~mmteleop.control.reference.ReferenceController` (eq. 17 in numpy)
+with other activations ``s`` (the diagonal of ``W^{-1}``, eqs. 15-16) and undamped
+pseudo-inverses (``lambda_p = lambda_o = lambda_N = 0``, no singularity damping):
+
+* :class:`ExactPinvController` -- the paper's weights (eqs. 10-11, with the Section-3
+  assignment of departure 1) in the exact weighted pseudo-inverse
+  ``W^{-1} J^T (J W^{-1} J^T)^{-1}`` (eq. 15): ``s_i = 1/w_i``, never 0, so a section
+  is never switched off (departure 2 of docs/paper-departures.md);
+* :class:`LiteralController` -- eq. 17 as printed: also eq. 9's assignment, ``f_1``
+  (eq. 10) on the platform and ``f_2`` (eq. 11) on the arm (departure 1);
+* :class:`UnweightedController` -- plain Moore-Penrose pseudo-inverses (``W = I``),
+  ``eps`` ignored: what the weighting adds.
+
+The joint-limit fading and velocity limits of the settings still apply (the
+simulation's own safety), as for the default controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from mmteleop.control.reference import ReferenceController
+from mmteleop.control.settings import ControllerSettings, Gains
+from mmteleop.model import MobileManipulator
+from mmteleop.robot.joints import ARM_INPUTS, N_INPUTS, PLATFORM_INPUTS
+from mmteleop.weighting import clamp_eps
+
+__all__ = [
+    "ExactPinvController",
+    "LiteralController",
+    "UnweightedController",
+    "exact_settings",
+]
+
+
+def exact_settings(settings: ControllerSettings | None = None) -> ControllerSettings:
+    """``settings`` with exact pseudo-inverses: every damping 0, the paper's ``s = 1/w``.
+
+    Joint limits, velocity limits and the tertiary objective are kept; the
+    singularity damping is dropped (it would raise ``lambda_N`` above 0).
+    """
+    base = settings or ControllerSettings()
+    return replace(
+        base, damping_p=0.0, damping_o=0.0, damping_null=0.0, singularity=None,
+        weights=replace(base.weights, normalise=False),
+    )
+
+
+class _ExactBase(ReferenceController):
+    """:class:`ReferenceController` on :func:`exact_settings`, whatever it is given."""
+
+    def __init__(
+        self,
+        gains: Gains | None = None,
+        settings: ControllerSettings | None = None,
+        model: MobileManipulator | None = None,
+    ) -> None:
+        super().__init__(gains, exact_settings(settings), model)
+
+
+class ExactPinvController(_ExactBase):
+    """Eq. 17 with the exact weighted pseudo-inverse of eq. 15 and ``s_i = 1/w_i(eps)``.
+
+    Per step the minimum-``W``-norm solution of the two stacked tasks (where they
+    are compatible): at ``eps = 0`` the arm's weight is 100, not infinite, so the arm
+    still does what only it can do (the Z error is driven to 0).
+    """
+
+
+class LiteralController(_ExactBase):
+    """Eq. 17 exactly as printed: eq. 9 (``f_1`` platform, ``f_2`` arm), eq. 15 exact.
+
+    ``s_platform = 1/f_1(eps)``, ``s_arm = 1/f_2(eps)`` (eqs. 9-11): at ``eps = 0`` the
+    platform has the large weight and the arm does the work, the opposite of Section 3.
+    """
+
+    def activations(self, eps: float) -> np.ndarray:
+        """``1 / diag(W(eps))`` of eq. 9 read literally, shape (10,), read-only."""
+        eps = clamp_eps(eps)
+        w = self.settings.weights
+        s = np.ones(N_INPUTS)
+        s[PLATFORM_INPUTS] = 1.0 / w.f1(eps)
+        s[ARM_INPUTS] = 1.0 / w.f2(eps)
+        s.flags.writeable = False
+        return s
+
+
+class UnweightedController(_ExactBase):
+    """Eq. 17 with plain Moore-Penrose pseudo-inverses (``W = I``); ``eps`` is ignored."""
+
+    _ONES = np.ones(N_INPUTS)
+    _ONES.flags.writeable = False
+
+    def activations(self, eps: float) -> np.ndarray:
+        """All ones, whatever ``eps``, shape (10,), read-only."""
+        clamp_eps(eps)  # still reject a non-finite eps
+        return self._ONES
