@@ -1,8 +1,9 @@
-"""The ``mmteleop`` command line: scenario, export, urdf, serve, replay, bench."""
+"""The ``mmteleop`` command line: scenario, compare, export, urdf, serve, replay, bench."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import socket
@@ -95,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control period in seconds (default 0.001, i.e. 1 kHz)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
 
+    _add_compare_parser(sub, sorted(SCENARIOS))
+
     p = sub.add_parser("export", help="export a recording to CSV and/or PNG figures",
                        description="Export a recording (MCAP) to CSV and/or figures.")
     p.add_argument("recording", type=Path, metavar="REC.mcap")
@@ -125,6 +128,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, metavar="FILE.png",
                    help="also sweep the served loop over control rates and plot it")
     return parser
+
+
+def _add_compare_parser(sub: argparse._SubParsersAction, scenarios: list[str]) -> None:
+    """``mmteleop compare SCENARIO --controllers A,B --out DIR``."""
+    from mmteleop.control.controllers import CONTROLLERS
+
+    p = sub.add_parser(
+        "compare", help="run several controllers on one scenario and compare them",
+        description="Run each controller on the same scenario, record each to DIR/NAME.mcap "
+        "and write a per-eps-segment table (compare.md, compare.csv) and an overlay figure "
+        "(compare.png). Controllers: " + "; ".join(
+            f"{name}: {plugin.description}" for name, plugin in CONTROLLERS.items()))
+    p.add_argument("name", choices=scenarios, help="scenario name")
+    p.add_argument("--controllers", default="weighted,literal,exact-pinv,unweighted",
+                   metavar="A,B,...",
+                   help="comma-separated controller names (default: weighted,literal,"
+                   f"exact-pinv,unweighted; known: {', '.join(CONTROLLERS)})")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder for the recordings, the table and the figure (created)")
+    p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
+                   help="control period in seconds (default 0.001, i.e. 1 kHz)")
 
 
 def _check_port_free(host: str, port: int) -> None:
@@ -190,6 +214,46 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
         paths = export_plots(read_recording(args.out), args.plots)
         print(f"  figures: {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from mmteleop.compare import run_compare, write_csv, write_figure, write_markdown
+    from mmteleop.control.controllers import make_controller, parse_controller_names
+    from mmteleop.model import MobileManipulator
+    from mmteleop.sim.scenario import SCENARIOS
+
+    names = parse_controller_names(args.controllers)
+    scenario = SCENARIOS[args.name]()
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder")
+    model = MobileManipulator()
+    for name in names:  # a missing extra fails here, before any output
+        make_controller(name, model)
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / f"{n}.mcap" for n in names] + [
+        out / f"compare.{ext}" for ext in ("md", "csv", "png")]
+    print(f"compare {scenario.name}: {', '.join(names)} ({scenario.n_steps(args.dt)} steps "
+          f"of {args.dt:g} s each) -> {out}", flush=True)
+    try:
+        runs = run_compare(scenario, names, out, args.dt,
+                           say=lambda line: print(line, flush=True))
+        rows = [row for run in runs for row in run.rows]
+        title = f"Controllers compared on the {scenario.name} scenario (dt = {args.dt:g} s)"
+        paths = [write_markdown(rows, out / "compare.md", title),
+                 write_csv(rows, out / "compare.csv"),
+                 write_figure(runs, out / "compare.png",
+                              [seg.t_start for seg in scenario.segments[1:]])]
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+    print(f"  wrote {', '.join(str(p) for p in paths)}")
     return 0
 
 
@@ -308,6 +372,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 _COMMANDS = {
     "scenario": _cmd_scenario,
+    "compare": _cmd_compare,
     "export": _cmd_export,
     "urdf": _cmd_urdf,
     "serve": _cmd_serve,

@@ -1,0 +1,49 @@
+"""The paper scenario under each controller reproduces the departures (asserted)."""
+
+from __future__ import annotations
+
+import pytest
+
+from mmteleop.compare import ControllerRun, SegmentMetrics, run_compare
+from mmteleop.sim.scenario import paper_scenario
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[str, ControllerRun]:
+    out = run_compare(paper_scenario(), ["weighted", "exact-pinv", "literal", "unweighted"])
+    return {r.name: r for r in out}
+
+
+def _rows(run: ControllerRun, eps: float) -> list[SegmentMetrics]:
+    return [r for r in run.rows if r.eps == eps]
+
+
+def test_weighted_keeps_the_arm_exactly_still_at_eps_0(runs: dict[str, ControllerRun]) -> None:
+    for row in _rows(runs["weighted"], 0.0):  # [0, 5) and [10, 12.3)
+        assert row.still == "arm" and row.still_exact is True and row.arm_travel == 0.0
+        assert row.final_e_z < -0.09  # Section 3: the Z error stays (target 0.10 lower)
+    for row in _rows(runs["weighted"], 1.0):
+        assert row.still == "platform" and row.still_exact is True
+
+
+def test_exact_pinv_moves_the_arm_at_eps_0_and_fixes_z(runs: dict[str, ControllerRun]) -> None:
+    for row in _rows(runs["exact-pinv"], 0.0):
+        assert row.still_exact is False and row.arm_travel > 1.0  # [rad]
+        assert abs(row.final_e_z) < 0.01  # the arm drove the Z error (almost) to 0
+        assert row.still_max_speed > 0.5
+
+
+def test_literal_gives_the_work_to_the_arm_at_eps_0(runs: dict[str, ControllerRun]) -> None:
+    lit, exact = _rows(runs["literal"], 0.0)[0], _rows(runs["exact-pinv"], 0.0)[0]
+    assert lit.arm_travel > 2.0 * exact.arm_travel
+    assert lit.platform_turn < 0.5 * exact.platform_turn
+
+
+def test_unweighted_never_freezes_a_section(runs: dict[str, ControllerRun]) -> None:
+    assert all(r.still_exact is False for r in runs["unweighted"].rows if r.still)
+
+
+def test_every_run_reaches_the_last_target(runs: dict[str, ControllerRun]) -> None:
+    for run in runs.values():
+        assert run.rows[-1].final_e_p < 1e-3 and len(run.rows) == 5
+        assert run.recording is None and len(run.states) == 30001
