@@ -4,7 +4,8 @@ One concept per module: :mod:`~mmteleop.runtime.loop` (the thread, its clock, th
 :mod:`~mmteleop.runtime.inputs` (validated setters and the request mailbox),
 :mod:`~mmteleop.runtime.playback` (scenario playback), :mod:`~mmteleop.runtime.session`
 (recording), :mod:`~mmteleop.runtime.history`, :mod:`~mmteleop.runtime.stats`,
-:mod:`~mmteleop.runtime.reach`, :mod:`~mmteleop.runtime.realtime` (``SCHED_FIFO``, PM QoS),
+:mod:`~mmteleop.runtime.reach`, :mod:`~mmteleop.runtime.ghosts` (other controllers on the same
+input), :mod:`~mmteleop.runtime.realtime` (``SCHED_FIFO``, PM QoS),
 :mod:`~mmteleop.runtime.operator` (the seat) and :mod:`~mmteleop.runtime.access`.
 """
 
@@ -18,6 +19,7 @@ from mmteleop.runtime.access import (
     generate_token,
     is_loopback_host,
 )
+from mmteleop.runtime.ghosts import MAX_GHOSTS, Ghost, GhostSet, GhostStatus
 from mmteleop.runtime.history import History, HistorySnapshot
 from mmteleop.runtime.inputs import InputLimits, validate_quaternion
 from mmteleop.runtime.loop import ControlLoop
@@ -29,7 +31,11 @@ from mmteleop.runtime.stats import LoopStats
 
 __all__ = [
     "EPS_SOURCES",
+    "MAX_GHOSTS",
     "ControlLoop",
+    "Ghost",
+    "GhostSet",
+    "GhostStatus",
     "History",
     "HistorySnapshot",
     "IdleLatencyRequest",

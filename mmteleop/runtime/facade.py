@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from mmteleop.control.controller import Gains
+    from mmteleop.runtime.ghosts import Ghost, GhostSet, GhostStatus
     from mmteleop.runtime.inputs import Inputs
     from mmteleop.runtime.session import RecordingSession, RecordingStatus
     from mmteleop.sim.scenario import Scenario
@@ -42,7 +43,26 @@ class LoopFacade:
     dt: float
     inputs: Inputs
     session: RecordingSession
+    ghosts: GhostSet
     _latest: StepState
+
+    # ---------------------------------------------------------------- ghosts
+
+    def add_ghost(self, name: str) -> Ghost:
+        """See :meth:`GhostSet.add <mmteleop.runtime.ghosts.GhostSet.add>` (from the robot now)."""
+        return self.ghosts.add(name, self.sim)
+
+    def remove_ghost(self, name: str) -> bool:
+        """See :meth:`GhostSet.remove <mmteleop.runtime.ghosts.GhostSet.remove>`."""
+        return self.ghosts.remove(name)
+
+    def clear_ghosts(self) -> None:
+        """See :meth:`GhostSet.clear <mmteleop.runtime.ghosts.GhostSet.clear>`."""
+        self.ghosts.clear()
+
+    def ghost_status(self) -> GhostStatus:
+        """See :meth:`GhostSet.status <mmteleop.runtime.ghosts.GhostSet.status>`."""
+        return self.ghosts.status()
 
     # ---------------------------------------------------------------- inputs
 

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mmteleop.runtime.facade import LoopFacade
+from mmteleop.runtime.ghosts import GhostSet
 from mmteleop.runtime.history import History
 from mmteleop.runtime.inputs import InputLimits, Inputs, finite_float
 from mmteleop.runtime.realtime import REALTIME_PRIORITY, apply_realtime
@@ -121,6 +122,7 @@ class ControlLoop(LoopFacade):
         self._decimation = max(1, round(rate / max(history_rate, 1e-6)))
         self.history_rate = rate / self._decimation
         self.history = History(max(2, math.ceil(history_seconds * self.history_rate)))
+        self.ghosts = GhostSet(self.dt, self.history_rate, self.history.capacity)
 
         self._latest: StepState = self._initial_state()
         self._step_count = 0
@@ -265,6 +267,7 @@ class ControlLoop(LoopFacade):
         if taken.reset_state is not None:
             self._latest = taken.reset_state
             self.history.clear()
+            self.ghosts.reset()
         return taken.command, taken.paused
 
     def _tick(self) -> None:
@@ -290,6 +293,8 @@ class ControlLoop(LoopFacade):
         with self._step_cond:
             self._step_count += 1
             self._step_cond.notify_all()
+        # after the robot's step is published: the ghosts never delay it
+        self.ghosts.step(state, cmd, self.sim)
 
     def _run(self) -> None:
         idle: IdleLatencyRequest | None = None
