@@ -15,6 +15,7 @@ import viser
 from ._viser_private import force_transform_pose
 from .controls import Page, Shown
 from .controls._host import add_operator_button
+from .controls.compare import CompareControls
 from .controls.operator import add_release_button, add_take_button, add_token_input
 from .controls.record import add_download_button, add_file_name, start_recording, stop_recording
 from .controls.robot import (
@@ -75,6 +76,7 @@ class ClientView:
             self.reach_md = g.add_markdown("", visible=False)
         self._add_robot_folder(g)
         self._add_record_folder(g)
+        self.compare = CompareControls(self, g, order=4.5)
         with g.add_folder("Loop", order=5, expand_by_default=True):
             self.stats_md = g.add_markdown("")
         self.refresh_role()
@@ -186,6 +188,7 @@ class ClientView:
         for h in (self.pause_btn, self.reset_btn, self.scenario_btn, self.kp, self.ko,
                   self.file_name):
             h.disabled = not op
+        self.compare.enable(op)
         self.rec_start.disabled = (not op) or recording
         self.rec_stop.disabled = (not op) or not recording
         self.gizmo.visible = op and not scen
@@ -239,6 +242,7 @@ class ClientView:
         self.scenario_md.visible = prog is not None
         if prog is not None:
             self._set_md("scen", self.scenario_md, scenario_text(*prog))
+        self.compare.sync()
         st = loop.recording_status()
         self._set_md("rec", self.rec_md, recording_text(st))
         self.download_btn.disabled = app.last_recording is None or (

@@ -4,7 +4,7 @@ platform and arm velocities and ε over a sliding window of simulated time."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +66,11 @@ PLOTS: tuple[_PlotSpec, ...] = (
 )
 
 
+Overlay = Callable[[HistorySnapshot], Sequence[Sequence[tuple["viser.uplot.Series", np.ndarray]]]]
+"""Extra series per chart (in the order of :data:`PLOTS`) for a snapshot: each a uPlot
+series and its values at the snapshot's times (the ghosts' dashed lines)."""
+
+
 class PlotPanel:
     """Live uPlot charts of the windowed history (numeric x axis: simulated time [s]).
 
@@ -80,6 +85,10 @@ class PlotPanel:
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
+        self.overlay: Overlay | None = None
+        """Extra series drawn over the charts (None: none)."""
+        self._series: list[tuple[viser.uplot.Series, ...]] = []
+        self._extra_labels: list[tuple[str, ...]] = [() for _ in PLOTS]
         empty = np.zeros(1)
         for spec in PLOTS:
             series: list[viser.uplot.Series] = [viser.uplot.Series(label="t [s]")]
@@ -102,6 +111,7 @@ class PlotPanel:
                 padding=(12, 12, 0, 0),
             )
             self._handles.append(handle)
+            self._series.append(tuple(series))
 
     def update(self, snap: HistorySnapshot) -> None:
         """Show ``snap`` (oldest first)."""
@@ -110,9 +120,14 @@ class PlotPanel:
         t_end = float(snap.t[-1])
         x_range = (max(float(snap.t[0]), t_end - self.window), max(t_end, self.window))
         x_range = (min(x_range[0], x_range[1] - self.window), x_range[1])
-        for spec, handle in zip(PLOTS, self._handles):
+        extras = self.overlay(snap) if self.overlay is not None else [()] * len(PLOTS)
+        for k, (spec, handle) in enumerate(zip(PLOTS, self._handles)):
             self.pace()
-            ys = spec.extract(snap)
+            ys = (*spec.extract(snap), *(y for _, y in extras[k]))
+            labels = tuple(str(s.get("label", "")) for s, _ in extras[k])
+            if labels != self._extra_labels[k]:
+                self._extra_labels[k] = labels
+                handle.series = (*self._series[k], *(s for s, _ in extras[k]))
             if spec.fixed is None:
                 peak = max(float(np.max(np.abs(y))) for y in ys)
                 half = max(spec.floor, _nice_ceil(1.1 * peak))

@@ -34,6 +34,8 @@ from mmteleop.runtime import (
 from mmteleop.weighting import section_activation
 
 from .client_view import ClientView
+from .ghost_plots import ghost_overlay
+from .ghost_scene import GhostScene
 from .page import start_server, stop_display
 from .plots import add_plot_panel
 from .scene import RobotScene
@@ -145,8 +147,10 @@ class TeleopApp:
                                 kinematics=sim.model.model)
         self.plots = add_plot_panel(self.server, "Live plots (last 20 s)")
         self._weights = sim.controller.settings.weights
+        self.ghost_scene = GhostScene(self.server, sim.model.urdf_path, sim.model.joint_names)
+        self.plots.overlay = ghost_overlay(lambda: self.loop.ghosts)
         # The display thread yields the GIL to the control thread around its steps.
-        self.scene.pace = self.plots.pace = self._pace
+        self.scene.pace = self.plots.pace = self.ghost_scene.pace = self._pace
 
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -265,6 +269,7 @@ class TeleopApp:
         with contextlib.ExitStack() as batch:
             batch.enter_context(self.server.atomic())
             self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
+            self.ghost_scene.update([(g.name, g.latest) for g in loop.ghosts.ghosts])
             if snap is not None and trails_due:
                 self.scene.update_trails(snap)
             if snap is not None and plots_due:

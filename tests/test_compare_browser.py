@@ -1,0 +1,109 @@
+"""The Compare folder in a real (headless) Chromium: a ghost robot is drawn and the
+charts gain its dashed series."""
+
+from __future__ import annotations
+
+import io
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from test_app_browser import (  # noqa: F401 (launch: a fixture)
+    _MAIN_CANVAS_JS,
+    SMALL,
+    _free_port,
+    _open,
+    _wait_until,
+    launch,
+)
+
+from mmteleop.sim.scenario import PAPER_TARGET_1
+
+
+@pytest.fixture()
+def app(tmp_path: Path) -> Iterator[Any]:
+    from mmteleop_app.teleop import TeleopApp
+
+    app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, realtime=False)
+    app.recordings_dir = tmp_path
+    th = threading.Thread(target=app.run_forever, daemon=True)
+    th.start()
+    try:
+        yield app
+    finally:
+        app.close()
+        th.join(timeout=5)
+
+
+def _magenta(page: Any, canvas: Any) -> np.ndarray:
+    """Which pixels of ``canvas`` have the first ghost's hue (magenta, maybe blended)."""
+    from PIL import Image
+
+    box = canvas.bounding_box()
+    if box is None:
+        return np.zeros((1, 1), dtype=bool)
+    img = np.asarray(Image.open(io.BytesIO(page.screenshot(clip=box))).convert("RGB"), float)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return (r - g > 60) & (b - g > 50) & (np.abs(r - b) < 90)
+
+
+def _ghost_pixels(page: Any) -> int:
+    """Pixels of the 3D view in the first ghost's colour."""
+    return int(_magenta(page, page.locator("canvas").nth(page.evaluate(_MAIN_CANVAS_JS))).sum())
+
+
+def _dash_gaps(page: Any) -> float:
+    """Of the columns the magenta line of the position-error chart spans, the share
+    without any magenta pixel: about 0 for a solid line, the gaps' share for a dashed one."""
+    chart = page.locator(".uplot", has=page.get_by_text("Position error")).first
+    mask = _magenta(page, chart.locator("canvas").first)
+    cols = np.flatnonzero(mask.any(axis=0))
+    if cols.size < 50:
+        return 0.0
+    return 1.0 - cols.size / (cols[-1] - cols[0] + 1)
+
+
+_LEGEND_JS = """label => {
+  for (const row of document.querySelectorAll('.uplot .u-legend .u-series')) {
+    if (row.textContent.includes(label)) {
+      const m = row.querySelector('.u-marker');
+      return m ? getComputedStyle(m).borderColor : 'no marker';
+    }
+  }
+  return null;
+}"""
+
+
+def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any) -> None:  # noqa: F811
+    page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    app.loop.set_eps(0.0)
+    app.loop.set_target(np.array(PAPER_TARGET_1))
+    before = _ghost_pixels(page)
+    assert page.evaluate(_LEGEND_JS, "|e_p| exact-pinv") is None
+
+    page.get_by_text("Compare", exact=True).first.click(force=True)  # open the folder
+    add = page.get_by_role("button", name="Add ghost")
+    add.wait_for(timeout=60_000)
+    assert _wait_until(add.is_enabled, timeout=30.0)
+    for _ in range(3):  # a click before the page wired the button never leaves it
+        add.click(force=True)
+        if _wait_until(lambda: len(app.loop.ghosts.ghosts) == 1, timeout=15.0):
+            break
+    assert [g.name for g in app.loop.ghosts.ghosts] == ["exact-pinv"]
+    assert _wait_until(lambda: app.ghost_scene.drawn == ["exact-pinv"])
+
+    # A second robot is drawn: the 3D view gains the ghost's colour.
+    assert _wait_until(lambda: _ghost_pixels(page) > before + 200, timeout=90.0), (
+        before, _ghost_pixels(page))
+    # The charts gain the ghost's series, in its colour ...
+    for label in ("|e_p| exact-pinv", "|e_v| exact-pinv", "v_x exact-pinv", "|q̇| exact-pinv"):
+        assert _wait_until(lambda lab=label: page.evaluate(_LEGEND_JS, lab) is not None,
+                           timeout=60.0), label
+        assert page.evaluate(_LEGEND_JS, label) == "rgb(214, 39, 200)"
+    # ... drawn dashed: the line has gaps (uPlot's legend marks every series solid).
+    assert _wait_until(lambda: _dash_gaps(page) > 0.15, timeout=60.0), _dash_gaps(page)
+    assert page.get_by_text("stepped every control step").first.is_visible()

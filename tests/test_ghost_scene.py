@@ -1,0 +1,66 @@
+"""The ghosts in the live app (a viser server, no browser): drawn, labelled, plotted."""
+
+from __future__ import annotations
+
+import socket
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture()
+def app() -> Any:
+    from mmteleop_app.teleop import TeleopApp
+
+    app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, realtime=False)
+    try:
+        yield app
+    finally:
+        app.close()
+
+
+def _wait(cond: Any, timeout: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return bool(cond())
+
+
+def test_a_ghost_is_drawn_posed_and_plotted(app: Any) -> None:
+    from mmteleop_app.ghost_plots import overlay_labels
+    from mmteleop_app.ghost_scene import ghost_hex
+
+    loop = app.loop
+    loop.set_eps(0.0)
+    loop.set_target(np.array([1.45, 0.55, 0.50]))
+    loop.add_ghost("exact-pinv")
+    assert _wait(lambda: len(loop.history) > 5 and len(loop.ghosts.ghosts[0].history) > 5)
+    for k in range(4):
+        app._frame(k)
+    assert app.ghost_scene.drawn == ["exact-pinv"]
+    slot = app.ghost_scene._slots[0]
+    assert slot.label.text == "ghost: exact-pinv" and slot.robot.show_visual
+    handles = app.plots.handles
+    assert overlay_labels(handles[0].series) == ["|e_p| exact-pinv"]
+    assert overlay_labels(handles[1].series) == ["|e_v| exact-pinv"]
+    assert overlay_labels(handles[2].series) == ["v_x exact-pinv"]
+    assert overlay_labels(handles[3].series) == ["|q̇| exact-pinv"]
+    assert handles[0].series[-1]["stroke"] == ghost_hex(0)
+    for h in handles:
+        assert len(h.data) == len(h.series)
+    # The ghost's own errors, not the robot's: at eps = 0 its arm fixes the Z error.
+    ghost_ep = handles[0].data[-1]
+    assert ghost_ep[-1] == pytest.approx(
+        np.linalg.norm(loop.ghosts.ghosts[0].history.snapshot().e_p[-1]), rel=0.2, abs=1e-3)
+    loop.clear_ghosts()
+    app._frame(6)  # a frame that updates the plots
+    assert app.ghost_scene.drawn == [] and not slot.robot.show_visual
+    assert overlay_labels(handles[0].series) == []
