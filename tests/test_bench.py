@@ -88,8 +88,11 @@ def test_pink_row_or_reason(bench_json: dict[str, Any]) -> None:
 def test_served_loop(bench_json: dict[str, Any]) -> None:
     served = bench_json["served"]
     floor = bench_json["rows"]["floor"]["median_us"]
-    assert [(p["viewers"], p["recording"]) for p in served] == [
-        (0, False), (1, False), (8, False), (8, True)]  # the last phase records
+    assert [(p["viewers"], p["recording"], len(p["ghosts"])) for p in served] == [
+        (0, False, 0), (1, False, 0), (8, False, 0), (8, True, 0),  # this one records
+        (1, False, 1), (1, False, 2)]  # with ghost robots
+    pink = "pink" if bench_json["pink"]["available"] else "unweighted"
+    assert [p["ghosts"] for p in served[-2:]] == [["exact-pinv"], ["exact-pinv", pink]]
     for p in served:
         for key in SERVED_KEYS:
             assert positive(p[key]), (p["viewers"], key, p[key])
@@ -99,6 +102,10 @@ def test_served_loop(bench_json: dict[str, Any]) -> None:
         assert p["ratio_median"] == pytest.approx(p["step_median_us"] / floor)
         if p["viewers"]:
             assert p["bytes_received_per_viewer_per_s"] > 0  # scene updates streamed
+        assert positive(p["tick_median_us"]) and p["tick_p99_us"] >= p["tick_median_us"]
+        if p["ghosts"]:
+            assert p["ghost_stride"] >= 1 and len(p["ghost_step_us"]) == len(p["ghosts"])
+            assert p["ghost_rate"] == pytest.approx(p["rate_target"] / p["ghost_stride"])
 
 
 def test_targets_listed_not_asserted(bench_json: dict[str, Any]) -> None:
@@ -114,6 +121,7 @@ def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:
     for row in bench_json["rows"].values():
         assert row["label"] in text
     assert "served loop" in text and "target (issue 5)" in text
+    assert "(1), 2 ghosts" in text and "exact-pinv: ghosts at" in text
 
 
 def test_summarise_ns() -> None:

@@ -209,6 +209,9 @@ def _figures(w: _Window, rate: float) -> dict[str, Any]:
     deadlines = ticks + dropped
     step = summarise_ns(ends - starts)
     return {
+        # the loop's whole tick (robot step, recording, ghosts), over the stats window
+        "tick_median_us": w.s1.step_median_ms * 1e3,
+        "tick_p99_us": w.s1.step_p99_ms * 1e3,
         "rate_target": rate,
         "rate_achieved": (w.steps - 1) / ((starts[-1] - starts[0]) / 1e9)
         if w.steps > 1 else 0.0,
@@ -231,9 +234,13 @@ def _bytes_per_viewer_per_s(received: list[list[int]], received0: list[list[int]
 
 
 def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
-           recording: Path | None, seconds: float, fill_history: bool) -> dict[str, Any]:
-    """One phase: ``n`` viewers connected, optionally ``recording`` to that file."""
+           recording: Path | None, seconds: float, fill_history: bool,
+           ghosts: Sequence[str] = ()) -> dict[str, Any]:
+    """One phase: ``n`` viewers connected, optionally ``recording`` to that file, with
+    ``ghosts`` (controller names) running beside the robot."""
     loop = app.loop
+    for name in ghosts:
+        loop.add_ghost(name)
     if recording is not None:
         loop.start_recording(recording)
     rss_before = rss_bytes()
@@ -245,6 +252,8 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
     s0, c0 = loop.stats(), sim.count
     time.sleep(seconds)
     c1, s1 = sim.count, loop.stats()
+    ghost_status = loop.ghost_status()
+    loop.clear_ghosts()
     seen_end = _counted(app)
     rss_after = rss_bytes()
     if recording is not None:
@@ -254,6 +263,10 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
     return {
         "viewers": n,
         "recording": recording is not None,
+        "ghosts": list(ghost_status.names),
+        "ghost_stride": ghost_status.stride,
+        "ghost_rate": ghost_status.rate if ghosts else 0.0,
+        "ghost_step_us": list(ghost_status.step_us),
         "viewers_counted": min(viewers.seen, seen_end) if n else 0,
         **_figures(_Window(s0, s1, starts, ends, c1 - c0, seconds), rate),
         "rss_before_mb": rss_before / 2**20,
@@ -265,6 +278,7 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
 
 def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                 recording_phase: bool = False, fill_history: bool = True,
+                ghost_sets: Sequence[Sequence[str]] = (),
                 ) -> list[dict[str, Any]]:
     """The app's control loop served by viser, measured with 0, 1, ... headless viewers.
 
@@ -277,13 +291,16 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
     ``server.get_clients()`` counts them all and (``fill_history``) the plots' history
     window has filled again (every chart then carries its full width, as in a long
     session), and lasts ``seconds``. With ``recording_phase`` a last phase repeats the
-    largest viewer count with the session recorded (to a temporary folder).
+    largest viewer count with the session recorded (to a temporary folder). Then one
+    phase with one viewer per entry of ``ghost_sets``: those ghost robots
+    (:mod:`mmteleop.runtime.ghosts`) running beside the robot.
 
     Returns:
         One dict per phase: achieved rate, fraction of deadlines met (the loop's own
         rule: started within a quarter period, not dropped), period error percentiles,
-        step times, RSS before/after, viewers counted and bytes they received, whether
-        it recorded.
+        step times (the robot's ``Simulation.step``) and tick times (the whole tick,
+        ghosts included), RSS before/after, viewers counted and bytes they received,
+        whether it recorded, the ghosts and the rate they stepped at.
     """
     sim = StampedSimulation()
     # As `mmteleop serve` runs it (mmteleop_app.teleop.default_loop): real-time where permitted.
@@ -293,9 +310,10 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
         app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
     display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
     display.start()
-    plan = [(n, False) for n in viewer_counts]
+    plan: list[tuple[int, bool, Sequence[str]]] = [(n, False, ()) for n in viewer_counts]
     if recording_phase and viewer_counts:
-        plan.append((max(viewer_counts), True))
+        plan.append((max(viewer_counts), True, ()))
+    plan += [(1, False, tuple(names)) for names in ghost_sets]
     phases: list[dict[str, Any]] = []
     scratch = tempfile.TemporaryDirectory(prefix="mmteleop-bench-")
     try:
@@ -303,13 +321,14 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
             # The display thread may sync a viewer that just left: viser warns, harmlessly.
             warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
             time.sleep(0.3)  # let the loop settle
-            for n, recording in plan:
+            for n, recording, ghosts in plan:
                 loop.reset()
                 if not _wait_for(lambda: loop.latest.t < 0.1, 5.0):
                     raise RuntimeError("the served loop did not reset")
                 with _Mover(loop):
                     path = Path(scratch.name) / "served.mcap" if recording else None
-                    phases.append(_phase(app, sim, rate, n, path, seconds, fill_history))
+                    phases.append(_phase(app, sim, rate, n, path, seconds, fill_history,
+                                         ghosts))
     finally:
         with _quiet():
             app.close()

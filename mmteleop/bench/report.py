@@ -14,7 +14,8 @@ Sections of the report (:func:`run_bench`):
 4. the headless paper scenario at 1 kHz, with and without recording (real-time factor);
 5. pink (``[bench]`` extra) solving the same step on the same robot, if installed;
 6. the served loop: the app's control loop at 1 kHz with 0, 1 and 8 headless viewers
-   connected over viser's websocket (from a separate process, like browsers).
+   connected over viser's websocket (from a separate process, like browsers), and with
+   one viewer and one or two ghost robots (:mod:`mmteleop.runtime.ghosts`).
 
 The targets of issue 5 are shown next to the figures, never asserted.
 """
@@ -41,6 +42,9 @@ RATE_SERVED = 1000.0
 """Control rate of the served-loop measurement [Hz]."""
 VIEWER_COUNTS = (0, 1, 8)
 """Numbers of headless viewers of the served-loop measurement."""
+GHOST_SETS = (("exact-pinv",), ("exact-pinv", "pink"))
+"""Ghost robots of the served-loop phases with ghosts (one viewer each); ``pink`` is
+replaced by ``unweighted`` where the ``[bench]`` extra is missing."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,7 @@ class BenchConfig:
         viewer_counts: Viewer counts of the served-loop phases.
         served_rate: Control rate of the served loop [Hz].
         served_fill: Let the plots' history window fill before each served phase.
+        ghost_sets: The ghosts of the served phases with ghosts (one viewer each).
     """
 
     reps: int = 2000
@@ -69,6 +74,7 @@ class BenchConfig:
     viewer_counts: tuple[int, ...] = VIEWER_COUNTS
     served_rate: float = RATE_SERVED
     served_fill: bool = True
+    ghost_sets: tuple[tuple[str, ...], ...] = GHOST_SETS
 
     @classmethod
     def quick(cls) -> BenchConfig:
@@ -121,8 +127,13 @@ def _served_section(cfg: BenchConfig, floor: dict[str, float],
     say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers "
         f"and {max(cfg.viewer_counts)} recording, {cfg.served_seconds:g} s each"
         + (" after 20 s to fill the plots (about 2 min)" if cfg.served_fill else ""))
+    from mmteleop.control.controllers import pink_available
+
+    ghost_sets = [tuple(n if n != "pink" or pink_available() else "unweighted" for n in s)
+                  for s in cfg.ghost_sets]
     phases = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds,
-                         recording_phase=True, fill_history=cfg.served_fill)
+                         recording_phase=True, fill_history=cfg.served_fill,
+                         ghost_sets=ghost_sets)
     for p in phases:
         p["ratio_median"] = p["step_median_us"] / floor["median_us"]
         p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
@@ -211,6 +222,14 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
     return report
 
 
+def _ghost_line(p: dict[str, Any]) -> str:
+    """What a served phase with ghosts did with them, and its whole tick's time."""
+    steps = ", ".join(f"{u:.0f}" for u in p["ghost_step_us"])
+    return (f"  {', '.join(p['ghosts'])}: ghosts at {p['ghost_rate']:.0f} Hz (every "
+            f"{p['ghost_stride']} steps), a ghost step {steps} us; whole tick median "
+            f"{p['tick_median_us']:.1f} us, p99 {p['tick_p99_us']:.1f} us")
+
+
 def format_report(report: dict[str, Any]) -> str:
     """The report as plain-text tables (what ``mmteleop bench`` prints)."""
     m = report["machine"]
@@ -245,9 +264,9 @@ def format_report(report: dict[str, Any]) -> str:
                      f"{s['median_us']:9.1f} {s['p99_us']:8.1f} {s['ratio_median']:8.1f} "
                      f"{s['ratio_p99']:7.1f}")
     if report["served"]:
-        lines += ["", f"{'served loop':<27} {'rate':>8} {'on time':>8} {'period err':>11} "
+        lines += ["", f"{'served loop':<34} {'rate':>8} {'on time':>8} {'period err':>11} "
                   f"{'step med':>9} {'p99':>8} {'x floor':>8} {'RSS before':>11} {'after':>7}",
-                  f"{'':<27} {'[Hz]':>8} {'':>8} {'p99 [ms]':>11} {'[us]':>9} {'[us]':>8} "
+                  f"{'':<34} {'[Hz]':>8} {'':>8} {'p99 [ms]':>11} {'[us]':>9} {'[us]':>8} "
                   f"{'median':>8} {'[MB]':>11} {'[MB]':>7}"]
         for p in report["served"]:
             name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers"
@@ -255,11 +274,14 @@ def format_report(report: dict[str, Any]) -> str:
                 name += f" ({p['viewers_counted']})"
             if p.get("recording"):
                 name += ", rec"
-            lines.append(f"{name:<27} {p['rate_achieved']:8.1f} "
+            if p.get("ghosts"):
+                name += f", {len(p['ghosts'])} ghost" + ("s" if len(p["ghosts"]) > 1 else "")
+            lines.append(f"{name:<34} {p['rate_achieved']:8.1f} "
                          f"{100 * p['on_time_fraction']:7.2f}% {p['period_error_p99_ms']:11.3f} "
                          f"{p['step_median_us']:9.1f} {p['step_p99_us']:8.1f} "
                          f"{p['ratio_median']:8.1f} {p['rss_before_mb']:11.1f} "
                          f"{p['rss_after_mb']:7.1f}")
+        lines += [_ghost_line(p) for p in report["served"] if p.get("ghosts")]
     if report["targets"]:
         lines += ["", f"{'target (issue 5)':<52} {'goal':>20} {'measured':>10}  status"]
         for t in report["targets"]:
