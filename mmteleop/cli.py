@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path, metavar="FILE.mcap")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
     p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
+    p.add_argument("--ghost", type=Path, action="append", default=[], metavar="OTHER.mcap",
+                   help="also draw this recording as a ghost robot on the same timeline "
+                   "(up to twice; e.g. another controller of a `mmteleop compare` run)")
 
     p = sub.add_parser("urdf", help="regenerate the URDF from the robot parameters",
                        description="Write the URDF generated from a robot parameter file.")
@@ -363,10 +366,15 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         print(f"warning: {warning}", file=sys.stderr)
     if not recording.states:
         raise UsageError(f"nothing to replay: {args.recording} has no steps")
+    if len(args.ghost) > 2:
+        raise UsageError("at most two --ghost recordings")
+    for ghost in args.ghost:
+        if not read_recording(ghost).states:
+            raise UsageError(f"nothing to replay: {ghost} has no steps")
     _check_port_free(args.host, args.port)
     from mmteleop_app.replay import replay
 
-    replay(args.recording, host=args.host, port=args.port)
+    replay(args.recording, host=args.host, port=args.port, ghosts=args.ghost)
     return 0
 
 

@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import viser.uplot
 
-from mmteleop.runtime import GhostSet, HistorySnapshot
+from mmteleop.runtime import HistorySnapshot
 
 from .ghost_scene import ghost_hex
 from .plots import PLOTS
@@ -34,13 +34,14 @@ def _at(t: np.ndarray, snap: HistorySnapshot, y: np.ndarray) -> np.ndarray:
     return np.interp(t, snap.t, y)
 
 
-def ghost_overlay(ghosts: Callable[[], GhostSet]) -> Callable[
+def ghost_overlay(ghosts: Callable[[], Sequence[tuple[str, HistorySnapshot]]]) -> Callable[
         [HistorySnapshot], list[list[tuple[viser.uplot.Series, np.ndarray]]]]:
-    """The :data:`~mmteleop_app.plots.Overlay` of the loop's ghosts (read at each call)."""
+    """The :data:`~mmteleop_app.plots.Overlay` of ghosts given as ``(name, history)``
+    (the live loop's, or recordings' in a replay), read at each call."""
 
     def overlay(snap: HistorySnapshot) -> list[list[tuple[viser.uplot.Series, np.ndarray]]]:
         out: list[list[tuple[viser.uplot.Series, np.ndarray]]] = [[] for _ in PLOTS]
-        for slot, (name, _, hist) in enumerate(ghosts().snapshots()):
+        for slot, (name, hist) in enumerate(ghosts()):
             color = ghost_hex(slot)
             for k, quantity in enumerate(_QUANTITIES):
                 if quantity is None:

@@ -11,6 +11,7 @@ import dataclasses
 import logging
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +25,11 @@ from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 from mmteleop.weighting import section_activation
 
+from .ghost_plots import ghost_overlay
+from .ghost_scene import GhostScene
 from .page import start_server, stop_display
 from .plots import add_plot_panel
+from .replay_ghosts import ReplayGhost, load_ghosts
 from .scene import RobotScene
 from .signals import serve_until_stopped
 
@@ -71,6 +75,8 @@ class ReplayApp:
         display_rate: Scene update rate [Hz].
         urdf_path: URDF to draw; defaults to the embedded robot.
         label: Shown in the page (e.g. the file name).
+        ghosts: Other recordings to draw as ghost robots on the same timeline (e.g.
+            the other controllers of a ``mmteleop compare`` run).
     """
 
     def __init__(
@@ -82,6 +88,7 @@ class ReplayApp:
         display_rate: float = 30.0,
         urdf_path: Path | None = None,
         label: str = "recording",
+        ghosts: Sequence[ReplayGhost] = (),
     ) -> None:
         states: list[StepState] = list(recording.states)
         if not states:
@@ -111,6 +118,13 @@ class ReplayApp:
         self.scene = RobotScene(self.server, urdf_path or DEFAULT_URDF_PATH, joint_names,
                                 trail_seconds=WINDOW)
         self.plots = add_plot_panel(self.server, "Plots (20 s window)", window=WINDOW)
+        self.ghosts = list(ghosts)
+        self.ghost_scene: GhostScene | None = None
+        if self.ghosts:
+            self.ghost_scene = GhostScene(self.server, urdf_path or DEFAULT_URDF_PATH,
+                                          joint_names)
+            self.plots.overlay = ghost_overlay(
+                lambda: [(g.name, g.window(self.time - WINDOW, self.time)) for g in self.ghosts])
 
         gui = self.server.gui
         note = " · **truncated file**" if recording.truncated else ""
@@ -119,6 +133,9 @@ class ReplayApp:
             f"{self.duration:.1f} s{note}. No controller runs.",
             order=0,
         )
+        if self.ghosts:
+            names = ", ".join(f"`{g.name}`" for g in self.ghosts)
+            gui.add_markdown(f"Ghosts (dashed in the plots): {names}.", order=0.4)
         for w in list(getattr(recording, "warnings", []) or [])[:3]:
             gui.add_markdown(f"*{w}*", order=0.5)
         with gui.add_folder("Timeline", order=1):
@@ -208,6 +225,8 @@ class ReplayApp:
         snap = self._window(t) if plots_due else None
         with self.server.atomic():
             self.scene.update(state, activation)
+            if self.ghost_scene is not None:
+                self.ghost_scene.update([(g.name, g.state_at(t)) for g in self.ghosts])
             if snap is not None:
                 self.scene.update_trails(snap)
         if snap is not None:
@@ -249,17 +268,22 @@ class ReplayApp:
         return self.server.get_port()
 
 
-def replay(path: Path, host: str = "127.0.0.1", port: int = 8080) -> None:
+def replay(path: Path, host: str = "127.0.0.1", port: int = 8080,
+           ghosts: Sequence[Path] = ()) -> None:
     """Serve ``path`` (an MCAP recording) with a timeline; blocks until Ctrl-C.
 
+    ``ghosts``: other recordings drawn as ghost robots (at most two), e.g. the other
+    controllers of a ``mmteleop compare`` run.
+
     Raises:
-        mmteleop.io.recording.RecordingError: the file cannot be read.
-        ValueError: the recording holds no states.
+        mmteleop.io.recording.RecordingError: a file cannot be read.
+        ValueError: a recording holds no states, or too many ghosts.
     """
     path = Path(path)
     rec = read_recording(path)
+    loaded = load_ghosts([(Path(g).stem, read_recording(Path(g))) for g in ghosts])
     serve_until_stopped(
-        lambda: ReplayApp(rec, host=host, port=port, label=path.name),
+        lambda: ReplayApp(rec, host=host, port=port, label=path.name, ghosts=loaded),
         lambda app: [f"open http://{host}:{app.port}  (Ctrl-C or SIGTERM to stop)"],
         "mmteleop replay",
     )

@@ -148,7 +148,8 @@ class TeleopApp:
         self.plots = add_plot_panel(self.server, "Live plots (last 20 s)")
         self._weights = sim.controller.settings.weights
         self.ghost_scene = GhostScene(self.server, sim.model.urdf_path, sim.model.joint_names)
-        self.plots.overlay = ghost_overlay(lambda: self.loop.ghosts)
+        self.plots.overlay = ghost_overlay(
+            lambda: [(name, hist) for name, _, hist in self.loop.ghosts.snapshots()])
         # The display thread yields the GIL to the control thread around its steps.
         self.scene.pace = self.plots.pace = self.ghost_scene.pace = self._pace
 
