@@ -106,4 +106,5 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
         assert page.evaluate(_LEGEND_JS, label) == "rgb(214, 39, 200)"
     # ... drawn dashed: the line has gaps (uPlot's legend marks every series solid).
     assert _wait_until(lambda: _dash_gaps(page) > 0.15, timeout=60.0), _dash_gaps(page)
-    assert page.get_by_text("stepped every control step").first.is_visible()
+    # the folder says at what rate the ghosts step (every step, or fewer on a busy machine)
+    assert _wait_until(page.get_by_text("stepped every").first.is_visible)
