@@ -1,4 +1,4 @@
-"""The ``mmteleop`` command line: scenario, export, urdf, serve, replay, bench."""
+"""The ``mmteleop`` command line: scenario, compare, export, urdf, serve, replay, bench."""
 
 from __future__ import annotations
 
@@ -339,15 +339,27 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         print(f"warning: {warning}", file=sys.stderr)
     if not recording.states:
         raise UsageError(f"nothing to replay: {args.recording} has no steps")
+    if len(args.ghost) > 2:
+        raise UsageError("at most two --ghost recordings")
+    for ghost in args.ghost:
+        if not read_recording(ghost).states:
+            raise UsageError(f"nothing to replay: {ghost} has no steps")
     _check_port_free(args.host, args.port)
     from mmteleop_app.replay import replay
 
-    replay(args.recording, host=args.host, port=args.port)
+    replay(args.recording, host=args.host, port=args.port, ghosts=args.ghost)
     return 0
+
+
+def _compare_command(args: argparse.Namespace) -> int:
+    from mmteleop.compare.command import compare_command
+
+    return compare_command(args)
 
 
 _COMMANDS = {
     "scenario": _cmd_scenario,
+    "compare": _compare_command,
     "export": _cmd_export,
     "urdf": _cmd_urdf,
     "serve": _cmd_serve,

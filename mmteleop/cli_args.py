@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for add in (_add_serve, _add_scenario, _add_export, _add_replay, _add_urdf, _add_bench):
         add(sub)
+    from mmteleop.sim.scenario import SCENARIOS
+
+    _add_compare_parser(sub, sorted(SCENARIOS))
     return parser
 
 
@@ -132,6 +135,9 @@ def _add_replay(sub: Subparsers) -> None:
     p = sub.add_parser("replay", help="replay a recording in the browser",
                        description="Serve a recording with a timeline; no controller runs.")
     p.add_argument("recording", type=Path, metavar="FILE.mcap")
+    p.add_argument("--ghost", type=Path, action="append", default=[], metavar="OTHER.mcap",
+                   help="also draw this recording as a ghost robot on the same timeline "
+                   "(up to twice; e.g. another controller of a `mmteleop compare` run)")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
     p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
 
@@ -196,3 +202,24 @@ def _add_lerobot_arguments(p: argparse.ArgumentParser) -> None:
                    help="write a LeRobot v3.0 dataset to the new folder DIR (needs the "
                    "[lerobot] extra; docs/lerobot.md)")
     # --fps is shared with --html/--video (see _add_share_options)
+
+
+def _add_compare_parser(sub: Subparsers, scenarios: list[str]) -> None:
+    """``mmteleop compare SCENARIO --controllers A,B --out DIR``."""
+    from mmteleop.control.controllers import CONTROLLERS
+
+    p = sub.add_parser(
+        "compare", help="run several controllers on one scenario and compare them",
+        description="Run each controller on the same scenario, record each to DIR/NAME.mcap "
+        "and write a per-eps-segment table (compare.md, compare.csv) and an overlay figure "
+        "(compare.png). Controllers: " + "; ".join(
+            f"{name}: {plugin.description}" for name, plugin in CONTROLLERS.items()))
+    p.add_argument("name", choices=scenarios, help="scenario name")
+    p.add_argument("--controllers", default="weighted,literal,exact-pinv,unweighted",
+                   metavar="A,B,...",
+                   help="comma-separated controller names (default: weighted,literal,"
+                   f"exact-pinv,unweighted; known: {', '.join(CONTROLLERS)})")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder for the recordings, the table and the figure (created)")
+    p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
+                   help="control period in seconds (default 0.001, i.e. 1 kHz)")

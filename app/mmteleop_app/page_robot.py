@@ -12,6 +12,8 @@ from typing import Any
 
 import viser
 
+from .ghost_plots import ghost_overlay
+from .ghost_scene import GhostScene
 from .plots import PlotPanel, add_plot_panel
 from .scene import RobotScene
 
@@ -52,3 +54,14 @@ def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
     described = DescribedRobotScene(server, desc)
     return PageRobot(described, plots, weights, sim.controller.weighting,
                      tuple(s.name for s in desc.all_sections), tuple(described.gui_colors))
+
+
+def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> GhostScene | None:
+    """The ghost robots' scene and dashed chart series of ``loop.ghosts`` (issue 15); None
+    for a described robot (the compared controllers are the embedded robot's)."""
+    sim = loop.sim
+    if hasattr(sim, "description"):
+        return None
+    plots.overlay = ghost_overlay(
+        lambda: [(name, hist) for name, _, hist in loop.ghosts.snapshots()])
+    return GhostScene(server, sim.model.urdf_path, sim.model.joint_names)

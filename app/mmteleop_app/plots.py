@@ -4,7 +4,7 @@ platform and arm velocities and ε over a sliding window of simulated time."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +84,11 @@ def _plots(n_joints: int) -> tuple[_PlotSpec, ...]:
     return (*PLOTS[:3], joints, *PLOTS[4:])
 
 
+Overlay = Callable[[HistorySnapshot], Sequence[Sequence[tuple["viser.uplot.Series", np.ndarray]]]]
+"""Extra series per chart (in the order of the panel's charts) for a snapshot: each a uPlot
+series and its values at the snapshot's times (the ghosts' dashed lines)."""
+
+
 class PlotPanel:
     """Live uPlot charts of the windowed history (numeric x axis: simulated time [s]).
 
@@ -106,6 +111,10 @@ class PlotPanel:
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
+        self.overlay: Overlay | None = None
+        """Extra series drawn over the charts (None: none)."""
+        self._series: list[tuple[viser.uplot.Series, ...]] = []
+        self._extra_labels: list[tuple[str, ...]] = [() for _ in self.specs]
         empty = np.zeros(1)
         for spec in self.specs:
             series: list[viser.uplot.Series] = [viser.uplot.Series(label="t [s]")]
@@ -128,6 +137,7 @@ class PlotPanel:
                 padding=(12, 12, 0, 0),
             )
             self._handles.append(handle)
+            self._series.append(tuple(series))
 
     def update(self, snap: HistorySnapshot) -> None:
         """Show ``snap`` (oldest first), decimated to :data:`BUCKET_SECONDS` buckets
@@ -147,9 +157,14 @@ class PlotPanel:
         x_scale = (viser.uplot.Scale(time=False, auto=True) if t_end > self.window else
                    viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)))
         starts = bucket_starts(snap.t, self.bucket)
+        extras = self.overlay(snap) if self.overlay is not None else [()] * len(self.specs)
         for k, (spec, handle) in enumerate(zip(self.specs, self._handles)):
             self.pace()
-            ys = spec.extract(snap)
+            ys = (*spec.extract(snap), *(y for _, y in extras[k]))
+            labels = tuple(str(s.get("label", "")) for s, _ in extras[k])
+            if labels != self._extra_labels[k]:
+                self._extra_labels[k] = labels
+                handle.series = (*self._series[k], *(s for s, _ in extras[k]))
             if spec.fixed is None:
                 peak = max(float(np.max(np.abs(y))) for y in ys)
                 half = max(spec.floor, _nice_ceil(1.1 * peak))

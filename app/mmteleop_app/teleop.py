@@ -40,7 +40,7 @@ from .client_view import ClientView
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
-from .page_robot import build_page_robot
+from .page_robot import build_ghosts, build_page_robot
 from .signals import serve_until_stopped
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
 
@@ -176,8 +176,11 @@ class TeleopApp:
         self._sections, self.section_names = drawn.sections, drawn.section_names
         self.section_gui_colors = drawn.section_gui_colors
         self.clock = add_display_clock(self.server) if display_clock else None
+        self.ghost_scene = build_ghosts(self.server, self.loop, self.plots)
         # The display thread yields the GIL to the control thread around its steps.
         self.scene.pace = self.plots.pace = self._pace
+        if self.ghost_scene is not None:
+            self.ghost_scene.pace = self._pace
 
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -307,6 +310,8 @@ class TeleopApp:
         with contextlib.ExitStack() as batch:
             batch.enter_context(self.server.atomic())
             self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
+            if self.ghost_scene is not None:
+                self.ghost_scene.update([(g.name, g.latest) for g in loop.ghosts.ghosts])
             if snap is not None and trails_due:
                 self.scene.update_trails(snap)
             if snap is not None and plots_due:

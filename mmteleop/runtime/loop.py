@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mmteleop.runtime.facade import LoopFacade
+from mmteleop.runtime.ghosts import GhostSet
 from mmteleop.runtime.history import History
 from mmteleop.runtime.inputs import InputLimits, Inputs, finite_float
 from mmteleop.runtime.realtime import REALTIME_PRIORITY, apply_realtime
@@ -47,6 +48,17 @@ _WAKE_MARGIN = 5e-5
 MAX_BUSY = 0.05
 """A real-time control thread that has not slept for this long [s] (steps longer than
 the period) sleeps one period, so that it cannot starve its CPU."""
+
+
+def initial_state(sim: Simulation, cmd: Command) -> StepState:
+    """The state shown before the first step: ``sim``'s pose at rest, ``cmd``'s target."""
+    p, q = sim.ee_pose()
+    base, joints = sim.base_and_joints()
+    return StepState(
+        t=sim.t, eps=float(cmd.eps), p_world_target=cmd.p_world_target.copy(),
+        q_world_target=cmd.q_world_target.copy(), p_world_ee=p, q_world_ee=q,
+        base=base, q=joints, dq=np.zeros(len(joints)),
+    )
 
 
 class ControlLoop(LoopFacade):
@@ -127,8 +139,9 @@ class ControlLoop(LoopFacade):
         self.history_rate = rate / self._decimation
         self.history = History(max(2, math.ceil(history_seconds * self.history_rate)),
                                getattr(sim, "n_joints", 8))
+        self.ghosts = GhostSet(self.dt, self.history_rate, self.history.capacity)
 
-        self._latest: StepState = self._initial_state()
+        self._latest: StepState = initial_state(self.sim, self.inputs.command)
         self._step_count = 0
         self._step_cond = threading.Condition()
         self._thread: threading.Thread | None = None
@@ -256,22 +269,13 @@ class ControlLoop(LoopFacade):
         if not self.running:
             self._take_requests()
 
-    def _initial_state(self) -> StepState:
-        p, q = self.sim.ee_pose()
-        base, joints = self.sim.base_and_joints()
-        cmd = self.inputs.command
-        return StepState(
-            t=self.sim.t, eps=float(cmd.eps), p_world_target=cmd.p_world_target.copy(),
-            q_world_target=cmd.q_world_target.copy(), p_world_ee=p, q_world_ee=q,
-            base=base, q=joints, dq=np.zeros(len(joints)),
-        )
-
     def _take_requests(self) -> tuple[Command, bool]:
         """Consume pending requests (control thread). Returns (command, paused)."""
         taken = self.inputs.take(float(self._latest.eps))
         if taken.reset_state is not None:
             self._latest = taken.reset_state
             self.history.clear()
+            self.ghosts.reset()
         return taken.command, taken.paused
 
     def _tick(self) -> None:
@@ -297,6 +301,8 @@ class ControlLoop(LoopFacade):
         with self._step_cond:
             self._step_count += 1
             self._step_cond.notify_all()
+        # after the robot's step is published: the ghosts never delay it
+        self.ghosts.step(state, cmd, self.sim)
 
     def _run(self) -> None:
         idle: IdleLatencyRequest | None = None
