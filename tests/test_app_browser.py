@@ -32,7 +32,7 @@ ARTIFACTS = REPO / "test-artifacts"
 EPS_LABEL = "ε (0 = platform"
 TYPED_EPS = 0.35
 TYPED_TARGET = (1.25, 0.45, 0.65)
-SMALL = (1000, 760)
+SMALL = (1280, 720)  # the smallest window the page is made for
 
 
 def _require_chromium() -> None:

@@ -13,6 +13,7 @@ import numpy as np
 import viser
 
 from ._viser_private import force_transform_pose
+from .camera import add_follow_toggle, framing_points
 from .controls import Page, Shown
 from .controls._host import add_operator_button
 from .controls.operator import add_release_button, add_take_button, add_token_input
@@ -32,6 +33,7 @@ from .controls.target import (
     add_target_input,
     vec3,
 )
+from .page import home_direction
 from .status import (
     activation_text,
     reach_text,
@@ -59,6 +61,7 @@ class ClientView:
         self.shown = Shown(app.loop)
         self.gizmo = add_gizmo(self, client)
         g = client.gui
+        self.follow = add_follow_toggle(client, order=0.5, home=home_direction())
         with g.add_folder("Operator", order=1):
             self.role_md = g.add_markdown("…")
             self.token_in = add_token_input(g, app.access.required)
@@ -81,7 +84,7 @@ class ClientView:
 
     def _add_robot_folder(self, g: viser.GuiApi) -> None:
         loop = self.app.loop
-        with g.add_folder("Robot", order=3):
+        with g.add_folder("Robot", order=4):
             self.pause_btn = add_operator_button(
                 self, g, "Pause", viser.Icon.PLAYER_PAUSE, lambda: toggle_pause(loop))
             self.reset_btn = add_operator_button(
@@ -89,16 +92,20 @@ class ClientView:
             self.scenario_btn = add_operator_button(
                 self, g, "Play paper scenario", viser.Icon.MOVIE,
                 lambda: toggle_scenario(loop), color="violet",
-                hint="Section 3 of the paper: three targets, ε switched over time.",
+                hint="Section 3 of the paper: three targets, five ε segments over 30 s.",
             )
             self.scenario_md = g.add_markdown("", visible=False)
-            self.kp = add_gain_slider(self, g, "kp")
-            self.ko = add_gain_slider(self, g, "ko")
-            self.v_y = add_slip_slider(self, g)
-            self.slip_noise = add_slip_noise_slider(self, g)
+            # Rarely changed: folded away, so that Record fits a 720-px-high window.
+            with g.add_folder("Gains and slip", expand_by_default=False):
+                self.kp = add_gain_slider(self, g, "kp")
+                self.ko = add_gain_slider(self, g, "ko")
+                self.v_y = add_slip_slider(self, g)
+                self.slip_noise = add_slip_noise_slider(self, g)
 
     def _add_record_folder(self, g: viser.GuiApi) -> None:
-        with g.add_folder("Record", order=4):
+        # Right under Target and ε: start, stop, status and download stay in view
+        # without scrolling at 1280 x 720.
+        with g.add_folder("Record", order=3):
             self.file_name = add_file_name(g)
             self.rec_start = add_operator_button(
                 self, g, "Start recording", viser.Icon.PLAYER_RECORD,
@@ -199,6 +206,9 @@ class ClientView:
         cmd = loop.command
         self.refresh_role()
         self.show_target(cmd.p_world_target, cmd.q_world_target)
+        latest = loop.latest
+        self.follow.update(*framing_points(latest.base, latest.p_world_ee, cmd.p_world_target),
+                           busy=shown.dragging)
         # With an automatic source the slider shows the live (read-only) value.
         eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)
         if eps != shown.eps:

@@ -8,19 +8,34 @@ import viser
 
 BRAND_RGB = (31, 119, 180)
 """The page's brand colour (the platform's blue)."""
+HOME_CAMERA = ((0.35, -1.85, 1.15), (0.95, 0.25, 0.42))
+"""The first camera view: position and look-at point [m], behind and left of the
+robot's home, looking at the arm's workspace."""
 
 
 def start_server(host: str, port: int, label: str) -> viser.ViserServer:
     """A viser server on ``host:port`` with the pages' theme and first camera view:
-    behind and left of the robot's home, looking at the arm's workspace [m]."""
+    behind and left of the robot's home, looking at the arm's workspace [m].
+
+    The control panel is docked right (and the plots, see :mod:`.plots`, left), so the
+    3D canvas is exactly the part of the page no panel covers: what the camera frames
+    (:mod:`.camera`) is never hidden behind a panel, and each panel scrolls on its own.
+    """
     server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     server.gui.configure_theme(
         control_width="large", show_share_button=False, brand_color=BRAND_RGB,
     )
-    server.initial_camera.position = (0.35, -1.85, 1.15)
-    server.initial_camera.look_at = (0.95, 0.25, 0.42)
+    server.gui.main_panel.dock_right()
+    server.initial_camera.position = HOME_CAMERA[0]
+    server.initial_camera.look_at = HOME_CAMERA[1]
     server.initial_camera.up = (0.0, 0.0, 1.0)
     return server
+
+
+def home_direction() -> tuple[float, float, float]:
+    """The first view's direction from its look-at point to the camera (unnormalised)."""
+    (px, py, pz), (lx, ly, lz) = HOME_CAMERA
+    return (px - lx, py - ly, pz - lz)
 
 
 def stop_display(stop: threading.Event, thread: threading.Thread | None,

@@ -82,7 +82,8 @@ class PlotPanel:
         self._handles: list[viser.GuiUplotHandle] = []
         empty = np.zeros(1)
         for spec in PLOTS:
-            series: list[viser.uplot.Series] = [viser.uplot.Series(label="t [s]")]
+            series: list[viser.uplot.Series] = [
+                viser.uplot.Series(label=f"t [s], last {self.window:g} s")]
             series += [
                 viser.uplot.Series(label=lab, stroke=col, width=1.5)
                 for lab, col in zip(spec.labels, spec.colors)
@@ -96,6 +97,9 @@ class PlotPanel:
                     "x": viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)),
                     "y": viser.uplot.Scale(auto=False, range=rng),
                 },
+                # Short charts: ticks closer together than uPlot's default 30 px (else
+                # the y axis shows a lone 0), a slimmer time axis.
+                axes=(viser.uplot.Axis(size=34), viser.uplot.Axis(space=16, size=56)),
                 legend=viser.uplot.Legend(show=True),
                 cursor=viser.uplot.Cursor(show=True),
                 height=height,
@@ -131,11 +135,21 @@ class PlotPanel:
         return list(self._handles)
 
 
+PANEL_WIDTH = 400
+"""Width of the plot panel [CSS px]: with the control panel (384 px) it leaves a
+canvas of about 490 px at 1280 px (the narrowest window the page is made for)."""
+PLOT_HEIGHT = 105
+"""Height of each chart [px]: the five charts, titles and legends fit a 900-px-high
+window; in a 720-px one the panel scrolls."""
+
+
 def add_plot_panel(server: viser.ViserServer, title: str, window: float = 20.0) -> PlotPanel:
-    """The charts in a tab ``title`` of a panel docked left, 430 px wide."""
+    """The charts in a tab ``title`` (short: a tab shows about 18 characters) of a
+    panel docked left, :data:`PANEL_WIDTH` wide; the time window is in the x axis's
+    label."""
     panel = server.gui.add_panel()
     with panel.add_tab(title, viser.Icon.CHART_LINE):
-        plots = PlotPanel(server.gui, window=window)
+        plots = PlotPanel(server.gui, height=PLOT_HEIGHT, window=window)
     panel.dock_left()
-    panel.set_width(430)
+    panel.set_width(PANEL_WIDTH)
     return plots

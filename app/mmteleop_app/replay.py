@@ -24,7 +24,8 @@ from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 from mmteleop.weighting import section_activation
 
-from .page import start_server, stop_display
+from .camera import FollowCamera, add_follow_toggle, framing_points
+from .page import home_direction, start_server, stop_display
 from .plots import add_plot_panel
 from .scene import RobotScene
 from .signals import serve_until_stopped
@@ -110,7 +111,7 @@ class ReplayApp:
         self.server = start_server(host, port, "mmteleop replay")
         self.scene = RobotScene(self.server, urdf_path or DEFAULT_URDF_PATH, joint_names,
                                 trail_seconds=WINDOW)
-        self.plots = add_plot_panel(self.server, "Plots (20 s window)", window=WINDOW)
+        self.plots = add_plot_panel(self.server, "Plots", window=WINDOW)
 
         gui = self.server.gui
         note = " · **truncated file**" if recording.truncated else ""
@@ -130,10 +131,38 @@ class ReplayApp:
             self.speed_dd = gui.add_dropdown("Speed", SPEEDS, initial_value="1×")
             self.loop_cb = gui.add_checkbox("Loop", initial_value=False)
             self.info_md = gui.add_markdown("")
+            # The slider's number box is 3 rem wide: too narrow for "17.873".
+            gui.add_html("<style>.mantine-Slider-root + .mantine-NumberInput-root"
+                         "{width:4.5rem !important}</style>")
+        self._follows: dict[int, FollowCamera] = {}
+        self._follows_lock = threading.Lock()
         self._wire()
         self.seek(0.0)
 
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        follow = add_follow_toggle(client, order=0.5, home=home_direction())
+        with self._follows_lock:
+            self._follows[client.client_id] = follow
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._follows_lock:
+            self._follows.pop(client.client_id, None)
+
+    def _follow(self, state: StepState) -> None:
+        """Each browser's camera keeps the robot and the target in view (:mod:`.camera`)."""
+        points = framing_points(state.base, state.p_world_ee, state.p_world_target)
+        with self._follows_lock:
+            follows = list(self._follows.values())
+        for follow in follows:
+            try:
+                follow.update(*points)
+            except Exception:  # a client racing its disconnect
+                logger.debug("camera follow failed", exc_info=True)
+
     def _wire(self) -> None:
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
         @self.slider.on_update
         def _(event: viser.GuiEvent) -> None:
             if event.client is None:  # our own update while playing
@@ -212,6 +241,7 @@ class ReplayApp:
                 self.scene.update_trails(snap)
         if snap is not None:
             self.plots.update(snap)
+            self._follow(state)
         if abs(self.slider.value - t) > 1e-9:
             self.slider.value = round(t, 3)
         self.info_md.content = (

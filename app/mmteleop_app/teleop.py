@@ -136,14 +136,14 @@ class TeleopApp:
             self.loop.stop()
             raise
         self.server.gui.add_markdown(
-            "**mmteleop** — weighted motion and shape control of a mobile manipulator. "
-            "One slider **ε** moves the work from the platform (0) to the arm (1).",
+            "**mmteleop** — drag the gizmo; **ε** moves the work from the platform (0) "
+            "to the arm (1).",
             order=0,
         )
         sim = self.loop.sim
         self.scene = RobotScene(self.server, sim.model.urdf_path, sim.model.joint_names,
                                 kinematics=sim.model.model)
-        self.plots = add_plot_panel(self.server, "Live plots (last 20 s)")
+        self.plots = add_plot_panel(self.server, "Live plots")
         self._weights = sim.controller.settings.weights
         # The display thread yields the GIL to the control thread around its steps.
         self.scene.pace = self.plots.pace = self._pace

@@ -1,0 +1,296 @@
+"""The camera follow mode of both pages: each browser's camera keeps the robot and the
+target in view, and waits while the user orbits, pans or zooms.
+
+The canvas is the part of the page no panel covers (both panels are docked, see
+:func:`.page.start_server`), so framing the points in the canvas frames them where the
+user can see them. The framing keeps the user's own viewing direction (azimuth, and the
+elevation within :data:`ELEVATION_DEG`) and only chooses the look-at point and the
+distance. It acts when something it keeps in view leaves the view, not continuously:
+an idle camera sends nothing.
+
+Who moved the camera: the browser reports its camera after every change, the user's
+and ours alike. A report that matches none of the poses this module sent recently
+(and differs from the previous report: a resize moves nothing) is the user's; the
+follow mode then waits :data:`HOLD_SECONDS`, and from then on only insists on the end
+effector and the target (the user may have zoomed in on them) until it frames again.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+FOOTPRINT_RADIUS = 0.6
+"""Half-width of the square around the platform's centre that is kept in view [m]
+(the activation ring's outer radius is 0.58 m)."""
+COLUMN_HEIGHT = 0.55
+"""Height above the ground of the arm's first joint, kept in view [m] (``h``)."""
+GIZMO_REACH = 0.35
+"""Length of the target gizmo's arrows [m] (its ``scale``): their tips stay in view."""
+MARGIN = 1.3
+"""The framed points span at most ``1 / MARGIN`` of the view (half-widths, NDC)."""
+TRIGGER = 0.95
+"""Frame again when a kept point leaves this fraction of the view (NDC)."""
+MIN_DISTANCE = 0.8
+"""Closest the framing puts the camera to its look-at point [m]."""
+ELEVATION_DEG = (12.0, 70.0)
+"""Range of the camera's elevation above the horizon the framing keeps [deg]."""
+HOLD_SECONDS = 2.0
+"""How long the follow mode waits after the user's last camera move [s]."""
+SAME_POSE = 2e-3
+"""Distance below which two camera positions (or look-at points) are the same [m] (the
+browser reports them in float32, after its own transforms)."""
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class View:
+    """A pinhole camera as the browser reports it.
+
+    Attributes:
+        position: Camera position (3,), world frame [m].
+        look_at: Orbit centre (3,), world frame [m].
+        fov_y: Vertical field of view [rad].
+        aspect: Canvas width / height.
+    """
+
+    position: np.ndarray
+    look_at: np.ndarray
+    fov_y: float
+    aspect: float
+
+
+def framing_points(base: np.ndarray, p_world_ee: np.ndarray,
+                   p_world_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What the follow mode keeps in view: ``(all, essential)`` points, (N, 3) and
+    (M, 3) [m].
+
+    ``all``: the platform's footprint on the ground, the top of its column, the end
+    effector, the target and the tips of the gizmo's world-aligned arrows.
+    ``essential``: the end effector, the target and the arrow tips.
+
+    Args:
+        base: Platform pose ``(x, y, phi)`` [m, m, rad].
+        p_world_ee: End-effector position (3,) [m].
+        p_world_target: Target position (3,) [m].
+    """
+    x, y = float(base[0]), float(base[1])
+    r = FOOTPRINT_RADIUS
+    ground = np.array([[x - r, y - r, 0.0], [x + r, y - r, 0.0], [x - r, y + r, 0.0],
+                       [x + r, y + r, 0.0], [x, y, COLUMN_HEIGHT]])
+    t = np.asarray(p_world_target, dtype=float).reshape(3)
+    essential = np.vstack([np.asarray(p_world_ee, dtype=float).reshape(1, 3), t,
+                           t + GIZMO_REACH * np.eye(3)])
+    return np.vstack([ground, essential]), essential
+
+
+def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Right, up and backward unit vectors of a camera looking along ``-direction``."""
+    back = direction / np.linalg.norm(direction)
+    right = np.cross(UP, back)
+    norm = np.linalg.norm(right)
+    right = np.array([1.0, 0.0, 0.0]) if norm < 1e-9 else right / norm
+    return right, np.cross(back, right), back
+
+
+def project(view: View, points: np.ndarray) -> np.ndarray:
+    """Normalised device coordinates (N, 2) of ``points`` (N, 3): the view spans
+    [-1, 1] on both axes; a point behind the camera gets ``inf``."""
+    right, up, back = _basis(view.position - view.look_at)
+    rel = np.asarray(points, dtype=float) - view.position
+    depth = -(rel @ back)
+    ty = math.tan(0.5 * view.fov_y)
+    tx = ty * view.aspect
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ndc = np.column_stack([(rel @ right) / (depth * tx), (rel @ up) / (depth * ty)])
+    ndc[depth <= 1e-6] = np.inf
+    return ndc
+
+
+def in_view(view: View, points: np.ndarray, limit: float = TRIGGER) -> bool:
+    """True if every point is in front of the camera and within ``limit`` of the view."""
+    return bool(np.all(np.abs(project(view, points)) <= limit))
+
+
+def view_direction(view: View) -> np.ndarray:
+    """The view's direction from its look-at point to the camera (unit), its
+    elevation clamped to :data:`ELEVATION_DEG`."""
+    d = view.position - view.look_at
+    norm = float(np.linalg.norm(d))
+    d = np.array([1.0, 0.0, 1.0]) if norm < 1e-9 else d / norm
+    azimuth = math.atan2(d[1], d[0]) if abs(d[0]) + abs(d[1]) > 1e-9 else -math.pi / 2
+    lo, hi = (math.radians(v) for v in ELEVATION_DEG)
+    elevation = min(hi, max(lo, math.asin(max(-1.0, min(1.0, float(d[2]))))))
+    return np.array([math.cos(elevation) * math.cos(azimuth),
+                     math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+
+
+def _fit_distance(rel: np.ndarray, right: np.ndarray, up: np.ndarray, back: np.ndarray,
+                  tx: float, ty: float) -> float:
+    """The least camera distance (>= :data:`MIN_DISTANCE`) that shows points at ``rel``
+    from the look-at point within the half-widths ``tx``, ``ty`` (tangents)."""
+    along = rel @ back
+    return max(MIN_DISTANCE, float(np.max(along + np.abs(rel @ right) / tx)),
+               float(np.max(along + np.abs(rel @ up) / ty)))
+
+
+def frame(points: np.ndarray, direction: np.ndarray, fov_y: float, aspect: float,
+          margin: float = MARGIN) -> tuple[np.ndarray, np.ndarray]:
+    """A camera ``(position, look_at)`` [m] looking along ``-direction`` that shows
+    all ``points`` (N, 3) within ``1 / margin`` of the view, centred.
+
+    The distance is the least that fits every point (a point at ``rel = p - look_at``
+    needs ``D >= rel·b + |rel·r| / t_x`` and the same with ``u``, ``t_y``: the pinhole
+    constraint, ``b`` pointing back to the camera), then the look-at point moves to
+    the middle of the projected extent; three rounds of both settle it.
+    """
+    pts = np.asarray(points, dtype=float)
+    right, up, back = _basis(np.asarray(direction, dtype=float))
+    ty = math.tan(0.5 * fov_y) / margin
+    tx = ty * aspect
+    look_at = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    for _ in range(3):
+        rel = pts - look_at
+        distance = _fit_distance(rel, right, up, back, tx, ty)
+        depth = distance - rel @ back
+        x, y = (rel @ right) / depth, (rel @ up) / depth
+        look_at = (look_at + right * 0.5 * (x.max() + x.min()) * distance
+                   + up * 0.5 * (y.max() + y.min()) * distance)
+    distance = _fit_distance(pts - look_at, right, up, back, tx, ty)
+    return look_at + distance * back, look_at
+
+
+def _same(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> bool:
+    return bool(np.max(np.abs(a[0] - b[0])) < SAME_POSE
+                and np.max(np.abs(a[1] - b[1])) < SAME_POSE)
+
+
+class FollowCamera:
+    """The follow mode of one browser's camera (``client.camera``).
+
+    Args:
+        camera: The browser's camera handle (viser's ``CameraHandle``): read for its
+            pose, field of view and canvas size, written to frame.
+        home: Direction from the look-at point to the camera (3,) used until the user
+            moves the camera (the page's first view; the browser's first report may
+            still be its own default); from then on the user's.
+        clock: Monotonic time [s] (tests pass their own).
+        hold: Seconds to wait after the user's last camera move.
+    """
+
+    def __init__(self, camera: Any, home: Any = (-0.6, -2.1, 0.73), *,
+                 clock: Callable[[], float] = time.monotonic,
+                 hold: float = HOLD_SECONDS) -> None:
+        self.camera = camera
+        self.home = np.asarray(home, dtype=float) / np.linalg.norm(home)
+        self.enabled = True
+        """False: the camera is the user's alone."""
+        self._clock = clock
+        self._hold = float(hold)
+        self._lock = threading.Lock()
+        self._sent: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=8)
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self._user_until = -math.inf
+        self._user_chose = False  # the user moved the camera since our last framing
+        self._user_ever = False  # ... at all: then the framing keeps their direction
+        self._framed = False
+
+    def restart(self) -> None:
+        """Frame at the next :meth:`update` (the follow mode was just turned on)."""
+        with self._lock:
+            self._framed = False
+            self._user_chose = False
+            self._user_until = -math.inf
+
+    def on_camera(self, camera: Any) -> None:
+        """The browser reported its camera (viser's ``camera.on_update``)."""
+        pose = (np.array(camera.position, dtype=float), np.array(camera.look_at, dtype=float))
+        with self._lock:
+            previous, self._last = self._last, pose
+            if previous is None or _same(previous, pose):
+                return  # the first report (the initial camera), a resize, a resend
+            if any(_same(sent, pose) for sent in self._sent):
+                return  # the echo of our own move
+            self._user_until = self._clock() + self._hold
+            self._user_chose = self._user_ever = True
+
+    @property
+    def user_moved(self) -> bool:
+        """True once the user has moved the camera (the framing keeps their direction)."""
+        return self._user_ever
+
+    def user_moving(self) -> bool:
+        """True while the user moves the camera (and for ``hold`` seconds after)."""
+        return self._clock() < self._user_until
+
+    def view(self) -> View | None:
+        """The browser's camera now, or None before it has reported one."""
+        cam = self.camera
+        try:
+            position, look_at = np.array(cam.position, float), np.array(cam.look_at, float)
+            fov, width, height = float(cam.fov), int(cam.image_width), int(cam.image_height)
+        except AssertionError:  # viser: no camera report yet
+            return None
+        if width <= 0 or height <= 0 or not 0.0 < fov < math.pi:
+            return None
+        return View(position, look_at, fov, width / height)
+
+    def update(self, points: np.ndarray, essential: np.ndarray, *, busy: bool = False) -> bool:
+        """Frame ``points`` (N, 3) if a kept point left the view; True if it did.
+
+        Kept in view are all ``points`` until the user moves the camera, from then on
+        the ``essential`` ones (M, 3). Nothing happens while follow is off, while
+        ``busy`` (the user drags the gizmo) or while the user moves the camera.
+        """
+        if not self.enabled or busy or self.user_moving():
+            return False
+        view = self.view()
+        if view is None:
+            return False
+        with self._lock:
+            keep = essential if self._user_chose else points
+            if self._framed and in_view(view, keep):
+                return False
+            direction = view_direction(view) if self._user_ever else self.home
+            position, look_at = frame(points, direction, view.fov_y, view.aspect)
+            # viser's position setter moves the look-at point along (sent first).
+            self._sent.append((position, view.look_at + (position - view.position)))
+            self._sent.append((position, look_at))
+            self._framed, self._user_chose = True, False
+        self._send(position, look_at)
+        return True
+
+    def _send(self, position: np.ndarray, look_at: np.ndarray) -> None:
+        cam = self.camera
+        cam.position = position
+        cam.look_at = look_at
+
+
+def add_follow_toggle(client: Any, order: float, home: Any) -> FollowCamera:
+    """The *Follow robot* checkbox of one browser (on), wired to a :class:`FollowCamera`
+    of its camera (``home``: its first viewing direction, see there)."""
+    follow = FollowCamera(client.camera, home)
+    box = client.gui.add_checkbox(
+        "Follow robot", True, order=order,
+        hint="Keep the robot and the target in view. Orbit, pan or zoom at will: the "
+        "camera waits while you do, and then keeps what you look at in view.",
+    )
+
+    @box.on_update
+    def _(event: Any) -> None:
+        follow.enabled = bool(box.value)
+        if follow.enabled:
+            follow.restart()
+
+    @client.camera.on_update
+    async def _(camera: Any) -> None:  # on the event loop, in order
+        follow.on_camera(camera)
+
+    return follow

@@ -1,0 +1,201 @@
+"""The camera follow mode: framing (against an independent pinhole projection) and who
+moved the camera."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mmteleop_app.camera import (
+    ELEVATION_DEG,
+    MARGIN,
+    FollowCamera,
+    View,
+    frame,
+    framing_points,
+    in_view,
+    project,
+    view_direction,
+)
+
+
+def _pinhole(position: np.ndarray, look_at: np.ndarray, fov_y: float, aspect: float,
+             points: np.ndarray) -> np.ndarray:
+    """NDC of ``points`` by the textbook look-at camera (z up), written independently."""
+    forward = (look_at - position) / np.linalg.norm(look_at - position)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = points - position
+    z = rel @ forward
+    assert np.all(z > 0), "a point is behind the camera"
+    half_h = math.tan(fov_y / 2)
+    return np.column_stack([(rel @ right) / z / (half_h * aspect), (rel @ up) / z / half_h])
+
+
+@pytest.mark.parametrize("aspect", [0.6, 1.0, 1.6, 2.4])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_frame_fits_every_point_tightly_and_centred(aspect: float, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([-3, -3, 0], [3, 3, 1.5], size=(12, 3))
+    azimuth, elevation = rng.uniform(-math.pi, math.pi), rng.uniform(0.2, 1.2)
+    direction = np.array([math.cos(elevation) * math.cos(azimuth),
+                          math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+    fov = math.radians(rng.uniform(35, 75))
+    position, look_at = frame(points, direction, fov, aspect)
+    ndc = _pinhole(position, look_at, fov, aspect, points)
+    limit = 1.0 / MARGIN
+    assert np.abs(ndc).max() <= limit + 1e-6
+    assert np.abs(ndc).max() == pytest.approx(limit, abs=1e-3)  # no closer would fit
+    np.testing.assert_allclose(0.5 * (ndc.max(axis=0) + ndc.min(axis=0)), 0.0, atol=0.02)
+    # The direction is kept.
+    d = (position - look_at) / np.linalg.norm(position - look_at)
+    np.testing.assert_allclose(d, direction, atol=1e-9)
+    # The module's own projection agrees with the textbook one.
+    np.testing.assert_allclose(project(View(position, look_at, fov, aspect), points), ndc,
+                               atol=1e-9)
+
+
+def test_points_behind_the_camera_are_out_of_view() -> None:
+    view = View(np.array([0.0, -2.0, 1.0]), np.zeros(3), 1.0, 1.0)
+    assert in_view(view, np.zeros((1, 3)))
+    assert not in_view(view, np.array([[0.0, -3.0, 1.0]]))
+
+
+def test_view_direction_keeps_the_azimuth_and_clamps_the_elevation() -> None:
+    below = View(np.array([1.0, 1.0, -0.5]), np.zeros(3), 1.0, 1.0)
+    d = view_direction(below)
+    assert math.degrees(math.asin(d[2])) == pytest.approx(ELEVATION_DEG[0])
+    assert math.atan2(d[1], d[0]) == pytest.approx(math.pi / 4)
+    above = View(np.array([0.0, 0.0, 5.0]), np.zeros(3), 1.0, 1.0)
+    assert math.degrees(math.asin(view_direction(above)[2])) == pytest.approx(ELEVATION_DEG[1])
+
+
+def test_framing_points_hold_platform_tool_target_and_gizmo_tips() -> None:
+    pts, essential = framing_points(np.array([2.0, 1.0, 0.3]), np.array([2.5, 1.0, 0.6]),
+                                    np.array([2.7, 1.1, 0.5]))
+    assert pts.shape[1] == 3 and essential.shape[1] == 3
+    assert any(np.allclose(p, [2.5, 1.0, 0.6]) for p in essential)
+    assert any(np.allclose(p, [2.7, 1.1, 0.5]) for p in essential)
+    assert all(any(np.allclose(p, e) for p in pts) for e in essential)
+    assert pts[:, 0].min() < 2.0 < pts[:, 0].max()  # the footprint surrounds the platform
+
+
+class _Camera:
+    """viser's CameraHandle as far as the follow mode uses it: setting the position moves
+    the look-at point along; no property before the browser's first report."""
+
+    def __init__(self) -> None:
+        self.reported = False
+        self._position = np.array([3.0, 3.0, 3.0])
+        self._look_at = np.zeros(3)
+        self.fov, self.image_width, self.image_height = 1.0, 600, 800
+        self.sent = 0
+
+    def _check(self) -> None:
+        if not self.reported:
+            raise AssertionError("no camera report yet")
+
+    @property
+    def position(self) -> np.ndarray:
+        self._check()
+        return self._position
+
+    @position.setter
+    def position(self, value: np.ndarray) -> None:
+        offset = np.asarray(value, float) - self._position
+        self._position = np.asarray(value, float)
+        self._look_at = self._look_at + offset
+        self.sent += 1
+
+    @property
+    def look_at(self) -> np.ndarray:
+        self._check()
+        return self._look_at
+
+    @look_at.setter
+    def look_at(self, value: np.ndarray) -> None:
+        self._look_at = np.asarray(value, float)
+        self.sent += 1
+
+    def user_moves_to(self, position: tuple[float, ...], look_at: tuple[float, ...]) -> None:
+        self._position, self._look_at = np.array(position), np.array(look_at)
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _scene(x: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    return framing_points(np.array([x, 0.0, 0.0]), np.array([x + 0.5, 0.0, 0.6]),
+                          np.array([x + 0.7, 0.1, 0.5]))
+
+
+def _view(cam: _Camera) -> View:
+    return View(cam.position, cam.look_at, cam.fov, cam.image_width / cam.image_height)
+
+
+def test_follow_frames_once_then_only_when_something_leaves_the_view() -> None:
+    cam, clock = _Camera(), _Clock()
+    follow = FollowCamera(cam, (-1.0, -2.0, 1.0), clock=clock)
+    assert not follow.update(*_scene())  # no camera report yet
+    cam.reported = True
+    follow.on_camera(cam)  # the browser's first report: its default camera
+    assert follow.update(*_scene())
+    pts, _ = _scene()
+    assert in_view(_view(cam), pts, 1.0 / MARGIN + 1e-6)
+    d = (cam.position - cam.look_at) / np.linalg.norm(cam.position - cam.look_at)
+    np.testing.assert_allclose(d, np.array([-1.0, -2.0, 1.0]) / math.sqrt(6.0))  # home
+    follow.on_camera(cam)  # the echo of our own move is not the user's
+    assert not follow.user_moving()
+    assert not follow.update(*_scene(0.05))  # still in view: nothing sent
+    assert follow.update(*_scene(4.0))  # the robot drove away: framed again
+    assert in_view(_view(cam), _scene(4.0)[0], 1.0 / MARGIN + 1e-6)
+
+
+def test_follow_waits_while_the_user_moves_and_then_keeps_their_choice() -> None:
+    cam, clock = _Camera(), _Clock()
+    cam.reported = True
+    follow = FollowCamera(cam, (-1.0, -2.0, 1.0), clock=clock, hold=2.0)
+    follow.on_camera(cam)
+    assert follow.update(*_scene())
+    follow.on_camera(cam)
+    # The user zooms in on the tool (the platform's footprint leaves the view).
+    tool = np.array([0.75, 0.2, 0.6])
+    cam.user_moves_to(tuple(tool + 1.6 * np.array([0.3, -0.5, 0.3])), tuple(tool))
+    follow.on_camera(cam)
+    assert follow.user_moving()
+    sent = cam.sent
+    assert not follow.update(*_scene(3.0))  # even with the robot gone: wait
+    clock.t += 2.5
+    pts, essential = _scene()
+    assert not in_view(_view(cam), pts) and in_view(_view(cam), essential)
+    assert not follow.update(pts, essential)  # the user's zoom is kept
+    assert cam.sent == sent
+    assert follow.update(*_scene(3.0))  # the tool left the view: framed again
+    # ... keeping the user's viewing direction.
+    d = (cam.position - cam.look_at) / np.linalg.norm(cam.position - cam.look_at)
+    np.testing.assert_allclose(d, np.array([0.3, -0.5, 0.3]) / math.sqrt(0.43), atol=1e-9)
+
+
+def test_a_resize_is_not_a_camera_move_and_off_or_busy_sends_nothing() -> None:
+    cam, clock = _Camera(), _Clock()
+    cam.reported = True
+    follow = FollowCamera(cam, (-1.0, -2.0, 1.0), clock=clock)
+    follow.on_camera(cam)
+    cam.image_width = 900  # same pose, another canvas size
+    follow.on_camera(cam)
+    assert not follow.user_moving()
+    assert not follow.update(*_scene(), busy=True)  # the user drags the gizmo
+    follow.enabled = False
+    assert not follow.update(*_scene())
+    assert cam.sent == 0
+    follow.enabled = True
+    follow.restart()
+    assert follow.update(*_scene())

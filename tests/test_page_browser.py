@@ -1,0 +1,203 @@
+"""What a newcomer meets in a real (headless) Chromium: the layout at the window sizes
+the page is made for, the camera that follows the robot, the gizmo, the viewers'
+read-only inputs and the ε box (issue 16). Helpers and launch flags: test_app_browser.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from test_app_browser import (
+    SMALL,
+    _free_port,
+    _open,
+    _row,
+    _wait_until,
+    launch,  # noqa: F401 - the fixture
+)
+
+from mmteleop_app.camera import View, framing_points, project
+
+SIZES = (SMALL, (1400, 900))
+
+
+@pytest.fixture()
+def app(tmp_path: Path) -> Iterator[Any]:
+    from mmteleop_app.teleop import TeleopApp
+
+    app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0)
+    app.recordings_dir = tmp_path
+    th = threading.Thread(target=app.run_forever, daemon=True)
+    th.start()
+    try:
+        yield app
+    finally:
+        app.close()
+        th.join(timeout=5)
+
+
+_BOX_JS = """e => { const b = e.getBoundingClientRect();
+  return [b.left, b.top, b.right, b.bottom]; }"""
+
+
+_SCROLL_TO_CHART_JS = """k => { const c = document.querySelectorAll('.uplot')[k];
+  c.scrollIntoView({block: 'nearest'}); const b = c.getBoundingClientRect();
+  return [b.left, b.top, b.right, b.bottom]; }"""
+_CHART_BOXES_JS = """() => [...document.querySelectorAll('.uplot')].map(c => {
+  const b = c.getBoundingClientRect(); return [b.left, b.top, b.right, b.bottom]; })"""
+
+
+def _box(locator: Any) -> tuple[float, float, float, float]:
+    return tuple(locator.evaluate(_BOX_JS))
+
+
+def _inside(box: tuple[float, ...], size: tuple[int, int]) -> bool:
+    left, top, right, bottom = box  # (1 px of slack: sub-pixel layout)
+    return (left >= -1 and top >= -1 and right <= size[0] + 1 and bottom <= size[1] + 1
+            and right > left)
+
+
+def _main_canvas_box(page: Any) -> tuple[float, float, float, float]:
+    return tuple(page.evaluate(
+        "() => { const c = [...document.querySelectorAll('canvas')].find("
+        "c => c.width > 150 && c.height > 150 && !c.closest('.uplot'));"
+        "const b = c.getBoundingClientRect(); return [b.left, b.top, b.right, b.bottom]; }"))
+
+
+@pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+def test_recording_controls_fit_and_every_plot_is_reachable(
+    launch: Any, app: Any, size: tuple[int, int]  # noqa: F811
+) -> None:
+    page = _open(launch(), app.port, size)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    # What the operator needs while recording, without scrolling.
+    for name in ("Start recording", "Stop recording", "Download last recording"):
+        button = page.get_by_role("button", name=name)
+        assert _inside(_box(button), size), (name, _box(button))
+    status = page.get_by_text("Not recording.").first
+    assert _inside(_box(status), size)
+    assert page.evaluate("() => document.scrollingElement.scrollTop") == 0
+    # The 3D canvas is the part of the page no panel covers.
+    canvas = _main_canvas_box(page)
+    controls = _box(page.get_by_role("button", name="Start recording"))
+    plots = _box(page.locator(".uplot").first)
+    assert canvas[2] <= controls[0] and canvas[0] >= plots[2], (canvas, controls, plots)
+    # Gains and slip are folded away.
+    assert not page.get_by_text("K_p [1/s]").first.is_visible()
+    # Every chart can be brought into view; the tab title is not cut.
+    # (uPlot replaces its elements as data comes: found and measured in one go.)
+    assert page.locator(".uplot").count() == 5
+    for k in range(5):
+        box = page.evaluate(_SCROLL_TO_CHART_JS, k)
+        assert _inside(box, size), (k, box)
+    tab = page.get_by_role("tab").first
+    assert tab.evaluate(
+        "t => [...t.querySelectorAll('*')].every(e => e.scrollWidth <= e.clientWidth + 1)")
+    if size[1] >= 900:  # all five at once in the larger window
+        page.evaluate(_SCROLL_TO_CHART_JS, 0)
+        boxes = page.evaluate(_CHART_BOXES_JS)
+        assert len(boxes) == 5 and all(_inside(b, size) for b in boxes), boxes
+
+
+def _browser_view(client: Any) -> View | None:
+    """The camera as the browser itself reports it."""
+    cam = client.camera
+    try:
+        return View(np.array(cam.position), np.array(cam.look_at), float(cam.fov),
+                    cam.image_width / cam.image_height)
+    except (AssertionError, ZeroDivisionError):
+        return None
+
+
+def _frames(client: Any, points: np.ndarray) -> bool:
+    """True if the browser's camera shows every point well inside the canvas, not as a
+    speck (the points span at least a third of the view on one axis)."""
+    view = _browser_view(client)
+    if view is None:
+        return False
+    ndc = project(view, points)
+    if not np.all(np.abs(ndc) <= 0.95):
+        return False
+    return bool(np.max(ndc.max(axis=0) - ndc.min(axis=0)) >= 0.66)
+
+
+def _robot_points(app: Any) -> np.ndarray:
+    s, cmd = app.loop.latest, app.loop.command
+    return framing_points(s.base, s.p_world_ee, cmd.p_world_target)[0]
+
+
+def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
+    launch: Any, app: Any  # noqa: F811
+) -> None:
+    page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    op = app.server.get_clients()[app.seat.operator]
+    assert _wait_until(lambda: _frames(op, _robot_points(app)))
+    app.loop.play_scenario()
+    app.refresh_roles()
+    assert _wait_until(lambda: not app.loop.scenario_active, timeout=120.0)
+    base = app.loop.latest.base
+    assert np.hypot(base[0], base[1]) > 0.5  # the platform drove away from home
+    # The operator sees robot, target and gizmo after the scenario ...
+    assert _wait_until(lambda: _frames(op, _robot_points(app)), timeout=30.0)
+    view = app.views[op.client_id]
+    assert not view.follow.user_moved  # the echoes of its moves are not the user's
+    # ... and so does a viewer who joins now.
+    viewer = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: len(app.views) == 2)
+    (vid,) = (cid for cid in app.views if cid != op.client_id)
+    assert _wait_until(lambda: _frames(app.server.get_clients()[vid], _robot_points(app)))
+    # The user orbits (a drag on empty ground): the follow mode notices and waits.
+    assert not view.follow.user_moved
+    x0, y0, x1, y1 = _main_canvas_box(page)
+    page.mouse.move(x1 - 40, y1 - 40)
+    page.mouse.down()
+    page.mouse.move(x1 - 140, y1 - 70, steps=8)
+    page.mouse.up()
+    assert _wait_until(lambda: view.follow.user_moved, timeout=30.0)
+    viewer.close()
+    page.close()
+
+
+def test_replay_frames_the_robot(launch: Any, tmp_path: Path) -> None:  # noqa: F811
+    from mmteleop.io.recording import read_recording
+    from mmteleop.runtime import ControlLoop
+    from mmteleop_app.replay import ReplayApp
+
+    loop = ControlLoop(rate=100.0)
+    path = loop.start_recording(tmp_path / "far.mcap")
+    loop.set_eps(0.0)  # the platform does the work: it drives 2 m away
+    loop.set_target(loop.latest.p_world_ee + np.array([2.0, 1.0, 0.0]))
+    for _ in range(1200):  # 12 s: times of five and more digits
+        loop.step_once()
+    loop.stop_recording()
+    rec = read_recording(path)
+    app = ReplayApp(rec, host="127.0.0.1", port=_free_port(), label=path.name)
+    th = threading.Thread(target=app.run_forever, daemon=True)
+    th.start()
+    try:
+        app.seek(app.duration)
+        page = launch().new_page(viewport={"width": SMALL[0], "height": SMALL[1]})
+        page.set_default_timeout(60_000)
+        page.goto(f"http://127.0.0.1:{app.port}/", timeout=120_000)
+        page.get_by_text("Time [s]").first.wait_for(timeout=120_000)
+        s = app.state_at(app.duration)
+        points = framing_points(s.base, s.p_world_ee, s.p_world_target)[0]
+        assert np.hypot(s.base[0], s.base[1]) > 1.0
+        assert _wait_until(lambda: len(app.server.get_clients()) == 1)
+        (client,) = app.server.get_clients().values()
+        assert _wait_until(lambda: _frames(client, points))
+        # The time box shows its value whole (issue 16: "17.87…" was clipped).
+        box = _row(page, "Time [s]").locator(".mantine-NumberInput-root input").first
+        app.seek(11.873)
+        assert _wait_until(lambda: box.input_value() == "11.873")
+        assert box.evaluate("e => e.scrollWidth <= e.clientWidth + 1")
+        page.close()
+    finally:
+        app.close()
+        th.join(timeout=5)
