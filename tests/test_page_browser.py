@@ -201,3 +201,40 @@ def test_replay_frames_the_robot(launch: Any, tmp_path: Path) -> None:  # noqa: 
     finally:
         app.close()
         th.join(timeout=5)
+
+
+def _to_pixels(page: Any, view: View, points: np.ndarray) -> np.ndarray:
+    """Page coordinates (N, 2) [px] of ``points`` seen by ``view`` on the main canvas."""
+    x0, y0, x1, y1 = _main_canvas_box(page)
+    ndc = project(view, points)
+    return np.column_stack([x0 + 0.5 * (ndc[:, 0] + 1.0) * (x1 - x0),
+                            y0 + 0.5 * (1.0 - ndc[:, 1]) * (y1 - y0)])
+
+
+def test_the_gizmo_moves_the_target_along_world_axes(launch: Any, app: Any) -> None:  # noqa: F811
+    from test_app_browser import _dismiss_notifications
+
+    page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    client = app.server.get_clients()[app.seat.operator]
+    assert _wait_until(lambda: _frames(client, _robot_points(app)))
+    _dismiss_notifications(page, wait=5.0)  # a toast may cover the canvas
+    p0 = app.loop.command.p_world_target.copy()
+    q0 = app.loop.command.q_world_target.copy()
+    # The label is off the handles (below the target), not on its centre.
+    label = np.asarray(app.scene.target_label.position)
+    assert label[2] < p0[2] - 0.05
+    view = _browser_view(client)
+    assert view is not None
+    # Grab the red (world x) arrow halfway along and pull it further out.
+    grab, out = _to_pixels(page, view, np.array([p0 + [0.2, 0.0, 0.0], p0 + [0.3, 0.0, 0.0]]))
+    pull = grab + 80.0 * (out - grab) / np.linalg.norm(out - grab)
+    page.mouse.move(*grab)
+    page.mouse.down()
+    page.mouse.move(*pull, steps=10)
+    page.mouse.up()
+    assert _wait_until(lambda: app.loop.command.p_world_target[0] > p0[0] + 0.02, timeout=30.0)
+    p1 = app.loop.command.p_world_target
+    assert p1[1] == pytest.approx(p0[1], abs=1e-9) and p1[2] == pytest.approx(p0[2], abs=1e-9)
+    np.testing.assert_allclose(app.loop.command.q_world_target, q0)  # Move keeps it
+    page.close()

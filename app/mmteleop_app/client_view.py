@@ -29,8 +29,10 @@ from .controls.target import (
     add_eps_slider,
     add_eps_source,
     add_gizmo,
+    add_gizmo_mode,
     add_snap_button,
     add_target_input,
+    gizmo_wxyz,
     vec3,
 )
 from .page import home_direction
@@ -74,6 +76,7 @@ class ClientView:
             self.platform_bar = g.add_progress_bar(100.0, color="blue")
             self.arm_bar = g.add_progress_bar(0.0, color="orange")
             self.target = add_target_input(self, g)
+            self.gizmo_mode = add_gizmo_mode(self, g)
             self.snap_btn = add_snap_button(self, g)
             self.reach_md = g.add_markdown("", visible=False)
         self._add_robot_folder(g)
@@ -139,9 +142,10 @@ class ClientView:
         self.notify(f"Invalid {what}", f"{exc}; kept the previous value.")
 
     def force_gizmo_pose(self, p: np.ndarray, q: np.ndarray) -> None:
-        """Put the gizmo at ``(p, q)`` and push it to the browser even if viser believes
-        it is there already (a client may have stored junk: wrong length, strings)."""
-        force_transform_pose(self.gizmo, p, q)
+        """Put the gizmo at target pose ``(p, q)`` (world-aligned in *Move* mode) and push
+        it to the browser even if viser believes it is there already (a client may have
+        stored junk: wrong length, strings)."""
+        force_transform_pose(self.gizmo, p, gizmo_wxyz(self.shown.gizmo_mode, q))
 
     def show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
         """Show the target pose ``p`` (3,) [m], ``q`` (4,) wxyz in the box and the gizmo

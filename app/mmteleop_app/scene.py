@@ -42,6 +42,9 @@ POSE_TOLERANCE = 1e-6
 """Joint and Cartesian changes [rad, m] below which the scene is not updated (far below
 what a browser can show; viser itself ignores changes of a few 1e-6)."""
 
+LABEL_OFFSET = np.array([0.0, 0.0, -0.09])
+"""Where the "target" label sits relative to the target [m], world frame."""
+
 Pace = Callable[[], object]
 """Called between the pieces of a display update (see :meth:`ControlLoop.yield_to_step`):
 it may sleep so that the control thread's next step does not find the GIL taken."""
@@ -297,8 +300,10 @@ class RobotScene:
             "/target", axes_length=0.16, axes_radius=0.009, origin_radius=0.022,
             origin_color=(220, 40, 40),
         )
-        scene.add_label("/target/label", "target", position=(0.0, 0.0, 0.07),
-                        font_screen_scale=0.8)
+        # A world node below the target, off the gizmo's handles (its world-aligned
+        # arrows and planes point to +x, +y, +z).
+        self.target_label = scene.add_label("/target_label", "target",
+                                            position=LABEL_OFFSET, font_screen_scale=0.8)
         self.error_line = scene.add_line_segments(
             "/error_line", points=np.zeros((1, 2, 3)), colors=(220, 40, 40), thickness=0.006,
         )
@@ -358,6 +363,7 @@ class RobotScene:
             self._shown_target = pose
             self.target.position = pose[:3]
             self.target.wxyz = pose[3:]
+            self.target_label.position = pose[:3] + LABEL_OFFSET
         line = np.concatenate([np.asarray(state.p_world_ee, dtype=float), pose[:3]])
         if _changed(self._shown_line, line):
             self._shown_line = line

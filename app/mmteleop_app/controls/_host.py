@@ -72,6 +72,8 @@ class Shown:
         """What the enabled inputs were last computed from (None: recompute)."""
         self.dragging = False
         """True between a gizmo drag's start and end."""
+        self.gizmo_mode = "Move"
+        """The gizmo's mode (``controls.target.GIZMO_MODES``)."""
 
 
 class Host(Protocol):

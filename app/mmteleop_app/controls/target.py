@@ -1,4 +1,10 @@
-"""The Target and ε folder: ε and its source, the target box, the gizmo, *Snap*."""
+"""The Target and ε folder: ε and its source, the target box, the gizmo and its mode,
+*Snap*.
+
+The gizmo has two modes. *Move* (the default): arrows and planes along the world axes,
+so that dragging the red arrow changes only the target's x; the orientation is kept.
+*Rotate*: rings in the target's own frame; the position is kept.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,16 @@ import viser
 from mmteleop.runtime import EPS_SOURCES
 
 from ._host import Host, same_vector, vec3
+
+GIZMO_MODES = ("Move", "Rotate")
+"""The gizmo's modes: world-aligned translation, rotation in the target's frame."""
+IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def gizmo_wxyz(mode: str, q: np.ndarray) -> np.ndarray:
+    """The gizmo's orientation for target orientation ``q`` (4,) wxyz: the world's in
+    *Move* (world-aligned arrows), the target's in *Rotate*."""
+    return np.asarray(q, dtype=float) if mode == "Rotate" else IDENTITY
 
 
 def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:
@@ -99,17 +115,22 @@ def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
 
 
 def _apply_gizmo_pose(view: Host) -> None:
-    """The operator dragged the gizmo: apply its pose (clamped, normalised) as target."""
+    """The operator dragged the gizmo: apply its position (*Move*, clamped) or its
+    orientation (*Rotate*, normalised) to the target."""
     loop, shown, gizmo = view.app.loop, view.shown, view.gizmo
     sent_p, sent_q = gizmo.position, gizmo.wxyz  # anything a client sent
+    rotate = shown.gizmo_mode == "Rotate"
     try:
-        p, q = loop.set_target(sent_p, sent_q)
+        if rotate:
+            p, q = loop.set_target(loop.command.p_world_target, sent_q)
+        else:
+            p, q = loop.set_target(sent_p)
     except ValueError as exc:
         view.rejected("target pose", exc)
         p, q = loop.command.p_world_target, loop.command.q_world_target
     shown.p, shown.q = p.copy(), q.copy()
     view.target.value = vec3(p)
-    if not (same_vector(p, sent_p) and same_vector(q, sent_q)):
+    if not (same_vector(p, sent_p) and same_vector(gizmo_wxyz(shown.gizmo_mode, q), sent_q)):
         # Clamped, normalised or rejected: show the pose actually applied.
         view.force_gizmo_pose(p, q)
 
@@ -118,7 +139,8 @@ def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControls
     """The target gizmo (this browser only), shown to the operator."""
     gizmo = client.scene.add_transform_controls(
         "/target_gizmo", scale=0.35, line_width=3.0, depth_test=False,
-        position=tuple(view.shown.p), wxyz=tuple(view.shown.q), visible=False,
+        disable_rotations=True,  # Move: world-aligned arrows and planes
+        position=tuple(view.shown.p), wxyz=tuple(IDENTITY), visible=False,
     )
 
     # Async (awaited in order on the event loop) so the phases arrive in order; only
@@ -156,3 +178,28 @@ def add_snap_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
             view.show_target(p, q, force=True)
 
     return button
+
+
+def set_gizmo_mode(view: Host, mode: str) -> None:
+    """Switch the gizmo to ``mode`` (one of :data:`GIZMO_MODES`; anything else: Move)."""
+    mode = mode if mode in GIZMO_MODES else "Move"
+    view.shown.gizmo_mode = mode
+    gizmo = view.gizmo
+    gizmo.disable_rotations = mode != "Rotate"
+    gizmo.disable_axes = gizmo.disable_sliders = mode == "Rotate"
+    view.force_gizmo_pose(view.shown.p, view.shown.q)
+
+
+def add_gizmo_mode(view: Host, gui: viser.GuiApi) -> viser.GuiButtonGroupHandle:
+    """*Gizmo: Move | Rotate* (this browser only; anybody may switch their own)."""
+    group = gui.add_button_group(
+        "Gizmo", GIZMO_MODES,
+        hint="Move: arrows and planes along the world axes (x red, y green, z blue). "
+        "Rotate: rings in the target's frame.",
+    )
+
+    @group.on_click
+    def _(event: viser.GuiEvent) -> None:
+        set_gizmo_mode(view, str(group.value))
+
+    return group
