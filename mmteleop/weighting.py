@@ -131,3 +131,22 @@ def activations(eps: float, params: WeightParams | None = None) -> np.ndarray:
     s[list(p.platform_inputs)] = platform
     s[list(p.arm_inputs)] = arm
     return s
+
+
+def activation_shares(activation: tuple[float, float]) -> tuple[float, float]:
+    """Activations ``(platform, arm)`` as shares of their sum (1/2 each if both are 0)."""
+    platform, arm = activation
+    total = platform + arm
+    if total <= 0.0:  # both frozen: not with the paper's functions
+        return 0.5, 0.5
+    return platform / total, arm / total
+
+
+def section_shares(eps: float, params: WeightParams | None = None) -> tuple[float, float]:
+    """Each section's share of the motion, ``(platform, arm)``, summing to 1.
+
+    The share is a section's activation (:func:`section_activation`) divided by the sum
+    of both: what a user can read as "how the work is split" (the activations alone
+    do not add up: 0.28 and 0.60 at ``eps = 0.6`` with the default constants).
+    """
+    return activation_shares(section_activation(eps, params))

@@ -26,3 +26,43 @@ def test_role_text() -> None:
     assert "operator token" in role_text(False, True, True, None)
     assert "operator token" not in role_text(False, True, False, None)
     assert "client 4 is operating" in role_text(False, False, False, 4)
+
+
+def test_activation_text_splits_the_work_into_shares_that_sum_to_100() -> None:
+    import re
+
+    from mmteleop.weighting import section_activation, section_shares
+    from mmteleop_app.status import activation_text
+
+    act = section_activation(0.6)
+    text = activation_text(section_shares(0.6), act)
+    shown = [int(v) for v in re.findall(r"(?:platform|arm) (\d+) %", text)]
+    assert shown == [32, 68] and sum(shown) == 100
+    assert "Activations: platform 0.28, arm 0.60" in text  # the raw values, in the tooltip
+    assert 'style="width:32%' in text and 'style="width:68%' in text  # the bar
+    # Rounding never makes them add to 99 or 101.
+    for eps in (0.05, 0.33, 0.5, 0.77, 0.95):
+        text = activation_text(section_shares(eps), section_activation(eps))
+        assert sum(int(v) for v in re.findall(r"(?:platform|arm) (\d+) %", text)) == 100
+
+
+def test_watching_text_says_who_operates() -> None:
+    from mmteleop_app.status import watching_text
+
+    assert watching_text(False, 8) == "Client 8 is operating; you are watching."
+    assert "Take control" in watching_text(True, None)
+
+
+def test_loop_text_shows_recent_rates_and_keeps_the_totals_in_the_tooltip() -> None:
+    from mmteleop.runtime import LoopStats
+    from mmteleop_app.status import stats_text
+
+    stats = LoopStats(rate_target=1000.0, rate_achieved=998.0, step_median_ms=0.02,
+                      step_p99_ms=0.1, late_steps=10085, dropped_steps=10195,
+                      steps=2_000_000, window_s=2.0, recent_s=60.0, on_time=0.992,
+                      dropped_share=0.0005)
+    text = stats_text(stats, 12.0, False, 2, "SCHED_OTHER", None)
+    assert "on time **99.2 %** · dropped 0.1 % (last 60 s)" in text
+    assert "late 10085" not in text  # no alarming raw counters in the line ...
+    assert 'title="Since start: 2000000 steps; 10085 late' in text  # ... but on hover
+    assert "10195 deadlines dropped" in text

@@ -77,3 +77,23 @@ def test_eps_is_clamped_and_nan_rejected() -> None:
     for bad in (float("nan"), float("inf")):
         with pytest.raises(ValueError, match="finite"):
             clamp_eps(bad)
+
+
+def test_section_shares_sum_to_one_and_follow_the_activations() -> None:
+    from mmteleop.weighting import section_shares
+
+    assert section_shares(0.0) == (1.0, 0.0)
+    assert section_shares(1.0) == (0.0, 1.0)
+    for e in EPS:
+        share = section_shares(e)
+        act = section_activation(e)
+        assert sum(share) == pytest.approx(1.0)
+        assert share[0] * act[1] == pytest.approx(share[1] * act[0])  # same ratio
+    # The numbers issue 16 found on the page at eps = 0.6: 28 % and 60 % -> 32 / 68.
+    assert tuple(round(100 * a) for a in section_activation(0.6)) == (28, 60)
+    assert tuple(round(100 * s) for s in section_shares(0.6)) == (32, 68)
+    from mmteleop.weighting import activation_shares
+
+    assert activation_shares((0.0, 0.0)) == (0.5, 0.5)
+    platform = [section_shares(e)[0] for e in EPS]
+    assert all(a >= b for a, b in zip(platform, platform[1:]))  # monotone in eps

@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 import viser
 
+from mmteleop.weighting import activation_shares
+
 from ._viser_private import force_transform_pose
 from .camera import add_follow_toggle, framing_points
 from .controls import Page, Shown
@@ -43,6 +45,7 @@ from .status import (
     role_text,
     scenario_text,
     stats_text,
+    watching_text,
 )
 
 logger = logging.getLogger(__name__)
@@ -72,9 +75,7 @@ class ClientView:
         with g.add_folder("Target and ε", order=2):
             self.eps = add_eps_slider(self, g)
             self.eps_source = add_eps_source(self, g)
-            self.activation_md = g.add_markdown("")
-            self.platform_bar = g.add_progress_bar(100.0, color="blue")
-            self.arm_bar = g.add_progress_bar(0.0, color="orange")
+            self.activation_md = g.add_html("")
             self.target = add_target_input(self, g)
             self.gizmo_mode = add_gizmo_mode(self, g)
             self.snap_btn = add_snap_button(self, g)
@@ -125,9 +126,10 @@ class ClientView:
         """True if the event comes from this client while it operates; else notify."""
         if event.client is None:  # our own programmatic update
             return False
-        if self.app.seat.is_operator(event.client.client_id):
+        seat = self.app.seat
+        if seat.is_operator(event.client.client_id):
             return True
-        self.notify("Watching only", "Press “Take control” to operate.", color="yellow")
+        self.notify("Watching only", watching_text(seat.free, seat.operator), color="yellow")
         return False
 
     def notify(self, title: str, body: str, color: Any = "red") -> None:
@@ -161,7 +163,8 @@ class ClientView:
         self.target.value = vec3(np.round(np.asarray(p, dtype=float), 4))
         self.force_gizmo_pose(p, q)
 
-    def _set_md(self, key: str, handle: viser.GuiMarkdownHandle, text: str) -> None:
+    def _set_md(self, key: str, handle: viser.GuiMarkdownHandle | viser.GuiHtmlHandle,
+                text: str) -> None:
         if self.shown.text.get(key) != text:
             self.shown.text[key] = text
             handle.content = text
@@ -234,12 +237,8 @@ class ClientView:
             self._sync_status()
 
     def _sync_activation(self, activation: tuple[float, float]) -> None:
-        pa, aa = round(100 * activation[0]), round(100 * activation[1])
-        if self.shown.text.get("act") != f"{pa}/{aa}":
-            self.shown.text["act"] = f"{pa}/{aa}"
-            self.activation_md.content = activation_text(pa, aa)
-            self.platform_bar.value = float(pa)
-            self.arm_bar.value = float(aa)
+        text = activation_text(activation_shares(activation), activation)
+        self._set_md("act", self.activation_md, text)
 
     def _sync_status(self) -> None:
         """The slower status lines: reach, scenario, recording, loop statistics."""

@@ -55,6 +55,13 @@ def role_text(operator: bool, free: bool, token_required: bool, holder: int | No
     return f"**Watching** (client {holder} is operating)."
 
 
+def watching_text(free: bool, holder: int | None) -> str:
+    """What a watcher's input pops up: who operates, or how to take control."""
+    if free or holder is None:
+        return "Nobody is operating: press “Take control” to operate."
+    return f"Client {holder} is operating; you are watching."
+
+
 def reach_text(reach: ReachCheck) -> str:
     """The out-of-reach warning (|e_p| of eq. 18 not shrinking) [m, s]."""
     return (
@@ -69,10 +76,32 @@ def scenario_text(name: str, elapsed: float, duration: float) -> str:
     return f"Playing *{name}*: {elapsed:.1f} / {duration:.0f} s"
 
 
-def activation_text(platform_percent: int, arm_percent: int) -> str:
-    """How active each section is (``section_activation``, eqs. 9-11) [%]."""
-    return (f"Active: **platform {platform_percent} %** (blue) · "
-            f"**arm {arm_percent} %** (orange)")
+SPLIT_NOTE = (
+    "How W(ε) splits the motion between the sections: each one's activation (its "
+    "inverse weight, eqs. 9-11, scaled to 0…1) as a share of both."
+)
+"""What the work split means (the page's tooltip and dim line, README)."""
+
+
+def activation_text(shares: tuple[float, float], activations: tuple[float, float],
+                    platform_rgb: str = "#1f77b4", arm_rgb: str = "#ff7f0e") -> str:
+    """The work split line of the page (HTML): each section's share [%] summing to 100
+    (:func:`mmteleop.weighting.section_shares`), a two-colour bar, and the raw
+    activations (:func:`mmteleop.weighting.section_activation`) in the tooltip."""
+    pp = round(100.0 * shares[0])
+    pa = 100 - pp
+    tip = (f"Activations: platform {activations[0]:.2f}, arm {activations[1]:.2f} "
+           f"(1 = free, 0 = frozen). {SPLIT_NOTE}")
+    return (
+        f'<div title="{tip}" style="padding:0 0.75em 0.5em;font-size:0.875em">'
+        f'Work split: <b style="color:{platform_rgb}">platform {pp} %</b> · '
+        f'<b style="color:{arm_rgb}">arm {pa} %</b>'
+        '<div style="display:flex;height:0.5em;border-radius:0.25em;overflow:hidden;'
+        f'margin:0.25em 0"><div style="width:{pp}%;background:{platform_rgb}"></div>'
+        f'<div style="width:{pa}%;background:{arm_rgb}"></div></div>'
+        f'<div style="opacity:0.6;font-size:0.85em">Share of the motion each section '
+        f"takes (activations {activations[0]:.2f} / {activations[1]:.2f}).</div></div>"
+    )
 
 
 def recording_text(st: RecordingStatus | None) -> str:
@@ -100,16 +129,31 @@ def recording_text(st: RecordingStatus | None) -> str:
     return text
 
 
+def loop_health_text(stats: LoopStats) -> str:
+    """The loop's punctuality over the recent window, the totals since start in the
+    tooltip (Markdown with an HTML ``title``)."""
+    tip = (
+        f"Since start: {stats.steps} steps; {stats.late_steps} late (began more than a "
+        f"quarter period after their deadline); {stats.dropped_steps} deadlines dropped "
+        "(the loop fell a whole period behind and skipped them, keeping its clock)."
+    )
+    window = f"last {stats.recent_s:.0f} s"
+    return (
+        f'<span title="{tip}">on time **{100.0 * stats.on_time:.1f} %** · dropped '
+        f"{100.0 * stats.dropped_share:.1f} % ({window})</span>"
+    )
+
+
 def stats_text(stats: LoopStats, t: float, paused: bool, viewers: int, scheduling: str,
                last_error: str | None) -> str:
     """The Loop folder: simulated time ``t`` [s], achieved rate [Hz], step times [ms],
-    late and dropped steps, viewers and how the control thread is scheduled."""
+    steps on time and deadlines dropped over the recent window (totals in the tooltip),
+    viewers and how the control thread is scheduled."""
     text = (
-        f"t = {t:.2f} s{' (paused)' if paused else ''}  \n"
+        f"t = {t:.2f} s{' (paused)' if paused else ''} · viewers {viewers}  \n"
         f"rate **{stats.rate_achieved:.1f}** / {stats.rate_target:.0f} Hz  \n"
         f"step median {stats.step_median_ms:.3f} ms · p99 {stats.step_p99_ms:.3f} ms  \n"
-        f"late {stats.late_steps} · dropped {stats.dropped_steps} · "
-        f"viewers {viewers}  \n"
+        f"{loop_health_text(stats)}  \n"
         f"control thread: {scheduling}"
     )
     if last_error:

@@ -1,12 +1,20 @@
-"""Timing statistics of the control loop: a window of step start times and durations."""
+"""Timing statistics of the control loop: a window of step start times and durations,
+the late and dropped counters, and their rates over the last minute."""
 
 from __future__ import annotations
 
 import math
 import threading
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+
+RECENT_S = 60.0
+"""Length of the recent window of :attr:`LoopStats.on_time` and ``dropped_share`` [s]."""
+_SAMPLE_S = 1.0
+"""How often the counters are sampled for the recent window [s]."""
+
 
 
 @dataclass(frozen=True)
@@ -22,6 +30,10 @@ class LoopStats:
         dropped_steps: Deadlines skipped because the loop fell a whole period behind.
         steps: Steps run since start (paused ticks included).
         window_s: Length of the window the rate and percentiles are taken over [s].
+        recent_s: Length of the recent window the two shares below are taken over
+            [s]: up to :data:`RECENT_S`, less just after start.
+        on_time: Share of the steps in the recent window that began on time (not late).
+        dropped_share: Share of the deadlines in the recent window that were dropped.
     """
 
     rate_target: float
@@ -32,6 +44,9 @@ class LoopStats:
     dropped_steps: int
     steps: int
     window_s: float
+    recent_s: float = 0.0
+    on_time: float = 1.0
+    dropped_share: float = 0.0
 
     def summary(self) -> str:
         """One line for logs and the status panel."""
@@ -67,6 +82,9 @@ class TimingStats:
         self._late = 0
         self._dropped = 0
         self._ticks = 0
+        # (perf_counter, ticks, late, dropped), one per _SAMPLE_S: the recent window.
+        self._samples: deque[tuple[float, int, int, int]] = deque(
+            maxlen=int(RECENT_S / _SAMPLE_S) + 1)
 
     def record(self, start: float, duration: float) -> None:
         """One tick began at ``start`` (``perf_counter`` [s]) and took ``duration`` [s]."""
@@ -78,6 +96,9 @@ class TimingStats:
             self._head = (i + 1) % cap
             self._count = min(self._count + 1, cap)
             self._ticks += 1
+            samples = self._samples
+            if not samples or start - samples[-1][0] >= _SAMPLE_S:
+                samples.append((start, self._ticks, self._late, self._dropped))
 
     def count_late(self) -> None:
         """A tick began more than the late tolerance after its deadline."""
@@ -96,6 +117,15 @@ class TimingStats:
             starts = self._start[idx]
             durs = self._duration[idx]
             late, dropped, ticks = self._late, self._dropped, self._ticks
+            first = self._samples[0] if self._samples else None
+            last_start = self._start[(head - 1) % cap] if n else 0.0
+        recent_s, on_time, dropped_share = 0.0, 1.0, 0.0
+        if first is not None:
+            d_ticks, d_late, d_dropped = ticks - first[1], late - first[2], dropped - first[3]
+            recent_s = max(0.0, float(last_start - first[0]))
+            if d_ticks > 0:
+                on_time = 1.0 - min(d_late, d_ticks) / d_ticks
+                dropped_share = d_dropped / (d_ticks + d_dropped)
         if n >= 2 and starts[-1] > starts[0]:
             achieved = (n - 1) / (starts[-1] - starts[0])
         else:
@@ -111,4 +141,7 @@ class TimingStats:
             dropped_steps=dropped,
             steps=ticks,
             window_s=self.window,
+            recent_s=recent_s,
+            on_time=on_time,
+            dropped_share=dropped_share,
         )
