@@ -238,3 +238,64 @@ def test_the_gizmo_moves_the_target_along_world_axes(launch: Any, app: Any) -> N
     assert p1[1] == pytest.approx(p0[1], abs=1e-9) and p1[2] == pytest.approx(p0[2], abs=1e-9)
     np.testing.assert_allclose(app.loop.command.q_world_target, q0)  # Move keeps it
     page.close()
+
+
+def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) -> None:  # noqa: F811
+    from test_app_browser import _eps_input, _reads, _type
+
+    page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    box = _eps_input(page)
+    _type(box, 0.6)
+    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.6))
+    # "-0.2": out of range, clamps to 0 (viser's box alone dropped the minus: 0.2).
+    box.focus()  # (a click may land elsewhere while the page shifts under load)
+    box.press("Control+a")
+    box.press_sequentially("-0.2", delay=60)
+    box.press("Enter")
+    assert _wait_until(lambda: app.loop.command.eps == 0.0)
+    assert _wait_until(lambda: _reads(box, 0.0))
+    _type(box, 0.45)
+    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.45))
+    # "abc": no number; the box shows the current value again (it was left empty).
+    box.focus()  # (a click may land elsewhere while the page shifts under load)
+    box.press("Control+a")
+    box.press_sequentially("abc", delay=60)
+    box.press("Enter")
+    assert _wait_until(lambda: _reads(box, 0.45))
+    box.press("Tab")
+    assert _reads(box, 0.45) and app.loop.command.eps == pytest.approx(0.45)
+    page.close()
+
+
+def test_viewer_number_boxes_are_read_only_and_say_who_operates(
+    launch: Any, app: Any  # noqa: F811
+) -> None:
+    from test_app_browser import EPS_LABEL, _eps_input
+
+    op_page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    watcher = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: len(app.views) == 2)
+    thumb = _row(watcher, EPS_LABEL).locator("[role=slider]").first
+    assert _wait_until(lambda: thumb.get_attribute("aria-disabled") == "true")
+    box = _eps_input(watcher)
+    box.wait_for(timeout=120_000)
+    style = box.evaluate("e => { const s = getComputedStyle(e);"
+                         "return [s.pointerEvents, parseFloat(s.opacity)]; }")
+    assert style[0] == "none" and style[1] < 1.0, style
+    # A click there does not reach the box.
+    hit = box.evaluate("e => { const b = e.getBoundingClientRect();"
+                       "return document.elementFromPoint(b.x + b.width / 2, b.y + b.height / 2)"
+                       " === e; }")
+    assert not hit
+    # Typed anyway (keyboard focus): ignored, and the message says who operates.
+    box.evaluate("e => e.focus()")
+    box.press("Control+a")
+    box.press_sequentially("0.9", delay=60)
+    box.press("Enter")
+    note = watcher.get_by_text(f"Client {app.seat.operator} is operating").first
+    note.wait_for(timeout=60_000)
+    assert app.loop.command.eps == 0.0
+    op_page.close()
+    watcher.close()

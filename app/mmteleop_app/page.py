@@ -6,6 +6,8 @@ import threading
 
 import viser
 
+from . import number_boxes
+
 BRAND_RGB = (31, 119, 180)
 """The page's brand colour (the platform's blue)."""
 HOME_CAMERA = ((0.35, -1.85, 1.15), (0.95, 0.25, 0.42))
@@ -26,6 +28,7 @@ def start_server(host: str, port: int, label: str) -> viser.ViserServer:
         control_width="large", show_share_button=False, brand_color=BRAND_RGB,
     )
     server.gui.main_panel.dock_right()
+    number_boxes.install(server.gui)
     server.initial_camera.position = HOME_CAMERA[0]
     server.initial_camera.look_at = HOME_CAMERA[1]
     server.initial_camera.up = (0.0, 0.0, 1.0)
