@@ -32,7 +32,8 @@ def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float
         "ε (0 = platform, 1 = arm)", min=0.0, max=1.0, step=0.01,
         initial_value=view.shown.eps,
         marks=((0.0, "platform"), (0.5, "0.5"), (1.0, "arm")),
-        hint="Weighting variable: moves the work from the platform (0) to the arm (1).",
+        # No hint: its label says it, and a tooltip here lingered over the Operator
+        # folder's buttons just above (issue 16).
     )
 
     @slider.on_update
