@@ -191,16 +191,21 @@ def set_gizmo_mode(view: Host, mode: str) -> None:
     view.force_gizmo_pose(view.shown.p, view.shown.q)
 
 
-def add_gizmo_mode(view: Host, gui: viser.GuiApi) -> viser.GuiButtonGroupHandle:
-    """*Gizmo: Move | Rotate* (this browser only; anybody may switch their own)."""
-    group = gui.add_button_group(
-        "Gizmo", GIZMO_MODES,
+def add_gizmo_mode(view: Host, gui: viser.GuiApi) -> viser.GuiDropdownHandle[str]:
+    """*Gizmo: Move | Rotate* (this browser only; anybody may switch their own). A
+    dropdown, not buttons: it shows which mode is on."""
+    dropdown = gui.add_dropdown(
+        "Gizmo", GIZMO_MODES, initial_value=GIZMO_MODES[0],
         hint="Move: arrows and planes along the world axes (x red, y green, z blue). "
         "Rotate: rings in the target's frame.",
     )
 
-    @group.on_click
+    @dropdown.on_update
     def _(event: viser.GuiEvent) -> None:
-        set_gizmo_mode(view, str(group.value))
+        if event.client is None:
+            return
+        set_gizmo_mode(view, str(dropdown.value))
+        if dropdown.value != view.shown.gizmo_mode:  # not one of ours: show the mode
+            dropdown.value = view.shown.gizmo_mode
 
-    return group
+    return dropdown
