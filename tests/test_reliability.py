@@ -149,19 +149,29 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
         loop.set_target([1.0, 0.2, 0.6], [1.0, 0.0, 0.0, 0.0])
         before = loop.command
         assert wait_until(lambda: np.allclose(view.gizmo.position, before.p_world_target))
-        for wxyz, pos in (((0.0, 0.0, 0.0, 0.0), (1.0, 0.2, 0.6)),
-                          ((1.0, 0.0, 0.0, 0.0), (float("nan"), 0.2, 0.6)),
-                          ((float("inf"), 0.0, 0.0, 0.0), (1.0, 0.2, 0.6)),
-                          ((1.0, 0.0, 0.0, 0.0), (1.0, 2.0)),
-                          ((1.0, 0.0), (1.0, 0.2, 0.6, 7.0))):
+        # (The gizmo's Move mode applies only positions, its Rotate mode only
+        # orientations: each junk value is sent in the mode that applies it.)
+        from mmteleop_app.controls.target import set_gizmo_mode
+
+        for mode, wxyz, pos in (("Rotate", (0.0, 0.0, 0.0, 0.0), (1.0, 0.2, 0.6)),
+                                ("Move", (1.0, 0.0, 0.0, 0.0), (float("nan"), 0.2, 0.6)),
+                                ("Rotate", (float("inf"), 0.0, 0.0, 0.0), (1.0, 0.2, 0.6)),
+                                ("Move", (1.0, 0.0, 0.0, 0.0), (1.0, 2.0)),
+                                ("Rotate", (1.0, 0.0), (1.0, 0.2, 0.6)),
+                                ("Move", (1.0, 0.0, 0.0, 0.0), (1.0, 0.2, 0.6, 7.0))):
+            set_gizmo_mode(view, mode)
             n = len(notes)
             client.drag(GIZMO, str(view.id), [(wxyz, pos)])
             settle(lambda n=n: len(notes) > n)
             np.testing.assert_array_equal(loop.command.p_world_target, before.p_world_target)
             np.testing.assert_array_equal(loop.command.q_world_target, before.q_world_target)
             assert wait_until(lambda: np.allclose(view.gizmo.position, before.p_world_target))
-        client.drag(GIZMO, str(view.id), [((2.0, 0.0, 0.0, 2.0), (30.0, 0.2, -1.0))])
+        set_gizmo_mode(view, "Move")
+        client.drag(GIZMO, str(view.id), [((1.0, 0.0, 0.0, 0.0), (30.0, 0.2, -1.0))])
         settle(lambda: loop.command.p_world_target[0] == 25.0)
+        set_gizmo_mode(view, "Rotate")
+        client.drag(GIZMO, str(view.id), [((2.0, 0.0, 0.0, 2.0), (25.0, 0.2, 0.0))])
+        settle(lambda: abs(loop.command.q_world_target[0] - np.sqrt(0.5)) < 1e-12)
         h = np.sqrt(0.5)
         np.testing.assert_allclose(loop.command.q_world_target, [h, 0.0, 0.0, h])
         np.testing.assert_allclose(loop.command.p_world_target, [25.0, 0.2, 0.0])

@@ -12,7 +12,10 @@ from typing import Any
 import numpy as np
 import viser
 
+from mmteleop.weighting import activation_shares
+
 from ._viser_private import force_transform_pose
+from .camera import add_follow_toggle, framing_points
 from .controls import Page, Shown
 from .controls._host import add_operator_button
 from .controls.compare import CompareControls
@@ -35,17 +38,23 @@ from .controls.target import (
     add_eps_slider,
     add_eps_source,
     add_gizmo,
+    add_gizmo_mode,
     add_snap_button,
     add_target_input,
+    gizmo_wxyz,
     vec3,
 )
+from .page import home_direction
 from .status import (
+    activation_text,
     reach_text,
     recording_text,
     role_text,
     scenario_text,
     sections_text,
+    shares_percent,
     stats_text,
+    watching_text,
 )
 
 logger = logging.getLogger(__name__)
@@ -66,6 +75,7 @@ class ClientView:
         self.shown = Shown(app.loop)
         self.gizmo = add_gizmo(self, client)
         g = client.gui
+        self.follow = add_follow_toggle(client, order=0.5, home=home_direction())
         with g.add_folder("Operator", order=1):
             self.role_md = g.add_markdown("…")
             self.token_in = add_token_input(g, app.access.required)
@@ -74,16 +84,20 @@ class ClientView:
         with g.add_folder("Target and ε", order=2):
             self.eps = add_eps_slider(self, g)
             self.eps_source = add_eps_source(self, g)
-            self.activation_md = g.add_markdown("")
-            # one share bar per section (platform blue, arm orange; middle sections in
-            # between), in chain order
             names = list(getattr(app, "section_names", ("platform", "arm")))
-            colors = list(getattr(app, "section_gui_colors", ("blue", "orange")))
             self.section_names = names
-            self.section_bars = [g.add_progress_bar(100.0 if i == 0 else 0.0, color=c)
-                                 for i, c in enumerate(colors)]  # type: ignore[arg-type]
-            self.platform_bar, self.arm_bar = self.section_bars[0], self.section_bars[-1]
+            self.section_bars: list[Any] = []
+            self.activation_md: Any
+            if len(names) == 2:  # the work split in one line and a two-colour bar
+                self.activation_md = g.add_html("")
+            else:  # one share bar per section, in chain order (docs/robots.md)
+                self.activation_md = g.add_markdown("")
+                colors = list(getattr(app, "section_gui_colors", ()))
+                self.section_bars = [
+                    g.add_progress_bar(100.0 if i == 0 else 0.0, color=c)  # type: ignore[arg-type]
+                    for i, c in enumerate(colors)]
             self.target = add_target_input(self, g)
+            self.gizmo_mode = add_gizmo_mode(self, g)
             self.snap_btn = add_snap_button(self, g)
             self.reach_md = g.add_markdown("", visible=False)
         self._add_robot_folder(g)
@@ -95,7 +109,7 @@ class ClientView:
 
     def _add_robot_folder(self, g: viser.GuiApi) -> None:
         loop = self.app.loop
-        with g.add_folder("Robot", order=3):
+        with g.add_folder("Robot", order=4):
             self.pause_btn = add_operator_button(
                 self, g, "Pause", viser.Icon.PLAYER_PAUSE, lambda: toggle_pause(loop))
             self.reset_btn = add_operator_button(
@@ -103,16 +117,20 @@ class ClientView:
             self.scenario_btn = add_operator_button(
                 self, g, "Play paper scenario", viser.Icon.MOVIE,
                 lambda: toggle_scenario(loop), color="violet",
-                hint="Section 3 of the paper: three targets, ε switched over time.",
+                hint="Section 3 of the paper: three targets, five ε segments over 30 s.",
             )
             self.scenario_md = g.add_markdown("", visible=False)
-            self.kp = add_gain_slider(self, g, "kp")
-            self.ko = add_gain_slider(self, g, "ko")
-            self.v_y = add_slip_slider(self, g)
-            self.slip_noise = add_slip_noise_slider(self, g)
+            # Rarely changed: folded away, so that Record fits a 720-px-high window.
+            with g.add_folder("Gains and slip", expand_by_default=False):
+                self.kp = add_gain_slider(self, g, "kp")
+                self.ko = add_gain_slider(self, g, "ko")
+                self.v_y = add_slip_slider(self, g)
+                self.slip_noise = add_slip_noise_slider(self, g)
 
     def _add_record_folder(self, g: viser.GuiApi) -> None:
-        with g.add_folder("Record", order=4):
+        # Right under Target and ε: start, stop, status and download stay in view
+        # without scrolling at 1280 x 720.
+        with g.add_folder("Record", order=3):
             self.file_name = add_file_name(g)
             self.rec_start = add_operator_button(
                 self, g, "Start recording", viser.Icon.PLAYER_RECORD,
@@ -130,9 +148,10 @@ class ClientView:
         """True if the event comes from this client while it operates; else notify."""
         if event.client is None:  # our own programmatic update
             return False
-        if self.app.seat.is_operator(event.client.client_id):
+        seat = self.app.seat
+        if seat.is_operator(event.client.client_id):
             return True
-        self.notify("Watching only", "Press “Take control” to operate.", color="yellow")
+        self.notify("Watching only", watching_text(seat.free, seat.operator), color="yellow")
         return False
 
     def notify(self, title: str, body: str, color: Any = "red") -> None:
@@ -147,9 +166,10 @@ class ClientView:
         self.notify(f"Invalid {what}", f"{exc}; kept the previous value.")
 
     def force_gizmo_pose(self, p: np.ndarray, q: np.ndarray) -> None:
-        """Put the gizmo at ``(p, q)`` and push it to the browser even if viser believes
-        it is there already (a client may have stored junk: wrong length, strings)."""
-        force_transform_pose(self.gizmo, p, q)
+        """Put the gizmo at target pose ``(p, q)`` (world-aligned in *Move* mode) and push
+        it to the browser even if viser believes it is there already (a client may have
+        stored junk: wrong length, strings)."""
+        force_transform_pose(self.gizmo, p, gizmo_wxyz(self.shown.gizmo_mode, q))
 
     def show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
         """Show the target pose ``p`` (3,) [m], ``q`` (4,) wxyz in the box and the gizmo
@@ -165,7 +185,8 @@ class ClientView:
         self.target.value = vec3(np.round(np.asarray(p, dtype=float), 4))
         self.force_gizmo_pose(p, q)
 
-    def _set_md(self, key: str, handle: viser.GuiMarkdownHandle, text: str) -> None:
+    def _set_md(self, key: str, handle: viser.GuiMarkdownHandle | viser.GuiHtmlHandle,
+                text: str) -> None:
         if self.shown.text.get(key) != text:
             self.shown.text[key] = text
             handle.content = text
@@ -215,6 +236,9 @@ class ClientView:
         cmd = loop.command
         self.refresh_role()
         self.show_target(cmd.p_world_target, cmd.q_world_target)
+        latest = loop.latest
+        self.follow.update(*framing_points(latest.base, latest.p_world_ee, cmd.p_world_target),
+                           busy=shown.dragging)
         # With an automatic source the slider shows the live (read-only) value.
         eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)
         if eps != shown.eps:
@@ -236,11 +260,15 @@ class ClientView:
             self._sync_status()
 
     def _sync_activation(self, activation: tuple[float, ...]) -> None:
-        percents = [round(100 * a) for a in activation]
-        key = "/".join(map(str, percents))
+        if not self.section_bars:
+            a = (float(activation[0]), float(activation[-1]))
+            self._set_md("act", self.activation_md, activation_text(activation_shares(a), a))
+            return
+        percents = shares_percent(activation)
+        key = "/".join(f"{a:.2f}" for a in activation)
         if self.shown.text.get("act") != key:
             self.shown.text["act"] = key
-            self.activation_md.content = sections_text(self.section_names, percents)
+            self.activation_md.content = sections_text(self.section_names, activation)
             for bar, p in zip(self.section_bars, percents):
                 bar.value = float(p)
 

@@ -6,22 +6,32 @@ import threading
 
 import viser
 
-from . import noise
+from . import noise, number_boxes
 from ._viser_private import cap_incoming_frames, make_client_thread_safe, make_server_thread_safe
 
 BRAND_RGB = (31, 119, 180)
 """The page's brand colour (the platform's blue)."""
+HOME_CAMERA = ((0.35, -1.85, 1.15), (0.95, 0.25, 0.42))
+"""The first camera view: position and look-at point [m], behind and left of the
+robot's home, looking at the arm's workspace."""
 
 
 def start_server(host: str, port: int, label: str) -> viser.ViserServer:
     """A viser server on ``host:port`` with the pages' theme and first camera view:
-    behind and left of the robot's home, looking at the arm's workspace [m]."""
+    behind and left of the robot's home, looking at the arm's workspace [m].
+
+    The control panel is docked right (and the plots, see :mod:`.plots`, left), so the
+    3D canvas is exactly the part of the page no panel covers: what the camera frames
+    (:mod:`.camera`) is never hidden behind a panel, and each panel scrolls on its own.
+    """
     server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     server.gui.configure_theme(
         control_width="large", show_share_button=False, brand_color=BRAND_RGB,
     )
-    server.initial_camera.position = (0.35, -1.85, 1.15)
-    server.initial_camera.look_at = (0.95, 0.25, 0.42)
+    server.gui.main_panel.dock_right()
+    number_boxes.install(server.gui)
+    server.initial_camera.position = HOME_CAMERA[0]
+    server.initial_camera.look_at = HOME_CAMERA[1]
     server.initial_camera.up = (0.0, 0.0, 1.0)
     guard_clients(server)
     return server
@@ -41,6 +51,12 @@ def guard_clients(server: viser.ViserServer) -> None:
     async def _(client: viser.ClientHandle) -> None:
         cap_incoming_frames(server, client.client_id, noise.MAX_FRAME_BYTES)
         make_client_thread_safe(client)
+
+
+def home_direction() -> tuple[float, float, float]:
+    """The first view's direction from its look-at point to the camera (unnormalised)."""
+    (px, py, pz), (lx, ly, lz) = HOME_CAMERA
+    return (px - lx, py - ly, pz - lz)
 
 
 def stop_display(stop: threading.Event, thread: threading.Thread | None,

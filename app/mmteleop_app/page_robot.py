@@ -42,7 +42,7 @@ class PageRobot:
 def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
     """The scene and charts of ``sim``'s robot on ``server``."""
     desc = getattr(sim, "description", None)
-    plots = add_plot_panel(server, "Live plots (last 20 s)",
+    plots = add_plot_panel(server, "Live plots",
                            n_joints=getattr(sim, "n_joints", 8))
     weights = sim.controller.settings.weights
     if desc is None:

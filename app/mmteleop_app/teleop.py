@@ -169,8 +169,8 @@ class TeleopApp:
             raise
         self.flow = DisplayFlow(self.server, enabled=flow_control)
         self.server.gui.add_markdown(
-            "**mmteleop** — weighted motion and shape control of a mobile manipulator. "
-            "One slider **ε** moves the work from the platform (0) to the arm (1).", order=0)
+            "**mmteleop** — drag the gizmo; **ε** moves the work from the platform (0) "
+            "to the arm (1).", order=0)
         drawn = build_page_robot(self.server, self.loop.sim)
         self.scene, self.plots, self._weights = drawn.scene, drawn.plots, drawn.weights
         self._sections, self.section_names = drawn.sections, drawn.section_names
