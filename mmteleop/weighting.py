@@ -26,6 +26,7 @@ Two departures from the paper's text, both documented in docs/paper-departures.m
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,13 +134,13 @@ def activations(eps: float, params: WeightParams | None = None) -> np.ndarray:
     return s
 
 
-def activation_shares(activation: tuple[float, float]) -> tuple[float, float]:
-    """Activations ``(platform, arm)`` as shares of their sum (1/2 each if both are 0)."""
-    platform, arm = activation
-    total = platform + arm
-    if total <= 0.0:  # both frozen: not with the paper's functions
-        return 0.5, 0.5
-    return platform / total, arm / total
+def activation_shares(activation: Sequence[float]) -> tuple[float, ...]:
+    """Activations (``(platform, arm)``, or one per section of a described robot) as
+    shares of their sum (equal shares if all are 0)."""
+    total = sum(activation)
+    if total <= 0.0:  # all frozen: not with the paper's functions
+        return tuple(1.0 / len(activation) for _ in activation)
+    return tuple(a / total for a in activation)
 
 
 def section_shares(eps: float, params: WeightParams | None = None) -> tuple[float, float]:
@@ -149,4 +150,5 @@ def section_shares(eps: float, params: WeightParams | None = None) -> tuple[floa
     of both: what a user can read as "how the work is split" (the activations alone
     do not add up: 0.28 and 0.60 at ``eps = 0.6`` with the default constants).
     """
-    return activation_shares(section_activation(eps, params))
+    platform, arm = activation_shares(section_activation(eps, params))
+    return platform, arm

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mmteleop.runtime import LoopStats, ReachCheck, RecordingStatus
+from mmteleop.weighting import activation_shares
 
 _FILE_NAME_RE = re.compile(r"[^A-Za-z0-9._-]+")
 MAX_FILE_NAME = 120
@@ -84,7 +85,7 @@ SPLIT_NOTE = (
 """What the work split means (the page's tooltip and dim line, README)."""
 
 
-def activation_text(shares: tuple[float, float], activations: tuple[float, float],
+def activation_text(shares: Sequence[float], activations: Sequence[float],
                     platform_rgb: str = "#1f77b4", arm_rgb: str = "#ff7f0e") -> str:
     """The work split line of the page (HTML): each section's share [%] summing to 100
     (:func:`mmteleop.weighting.section_shares`), a two-colour bar, and the raw
@@ -109,8 +110,7 @@ def shares_percent(activations: Sequence[float]) -> list[int]:
     """Each section's share of the motion [%]: its activation over the sum of all,
     rounded so that they add up to 100 (largest remainders; equal shares if all are 0)."""
     a = [max(0.0, float(x)) for x in activations]
-    total = sum(a)
-    raw = [100.0 * x / total for x in a] if total > 0 else [100.0 / len(a)] * len(a)
+    raw = [100.0 * share for share in activation_shares(a)]
     out = [int(r) for r in raw]
     for i in sorted(range(len(a)), key=lambda i: out[i] - raw[i])[: 100 - sum(out)]:
         out[i] += 1
