@@ -16,9 +16,8 @@ from typing import Any
 import msgspec
 import viser
 import websockets
-import zstandard
 
-from mmteleop.bench import VIEWER_CAMERA_MESSAGE
+from mmteleop.bench import VIEWER_CAMERA_MESSAGE, viewers
 from mmteleop.bench.viewers import KINDS, WireSplit
 
 CAMERA_MESSAGE = VIEWER_CAMERA_MESSAGE
@@ -27,10 +26,7 @@ CAMERA_MESSAGE = VIEWER_CAMERA_MESSAGE
 def decode_frame(data: bytes) -> list[dict[str, Any]]:
     """The messages of one viser websocket frame (zstd-compressed msgpack after two
     little-endian uint64 sizes; binary buffers after it are not decoded)."""
-    raw = int.from_bytes(data[0:8], "little")
-    size = int.from_bytes(data[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(data[16:16 + size], max_output_size=raw)
-    return list(msgspec.msgpack.decode(inner)["messages"])
+    return list(viewers.decode_frame(data)["messages"])
 
 
 class Download:

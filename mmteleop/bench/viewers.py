@@ -12,6 +12,7 @@ import json
 import sys
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 # --------------------------------------------------------------------- 6: served loop
 #
@@ -40,6 +41,24 @@ KINDS = ("scene", "plots", "other")
 trails), the charts (uPlot data and scales) and everything else (controls, status)."""
 
 
+def decode_frame(frame: bytes, zstd: Any = None) -> dict[str, Any]:
+    """The msgpack mapping of one viser websocket frame (``messages``,
+    ``binaryBufferLengths``, ...): ``[8 B size][8 B zstd size][zstd msgpack]...``
+    (viser 1.x); the binary buffers after it are not decoded.
+
+    Args:
+        frame: The frame's bytes.
+        zstd: A ``zstandard.ZstdDecompressor`` to reuse (None: a new one).
+    """
+    import msgspec
+    import zstandard
+
+    size = int.from_bytes(frame[:8], "little")
+    zsize = int.from_bytes(frame[8:16], "little")
+    zstd = zstd or zstandard.ZstdDecompressor()
+    return msgspec.msgpack.decode(zstd.decompress(frame[16:16 + zsize], max_output_size=size))
+
+
 class WireSplit:
     """Splits viser's websocket frames into :data:`KINDS` and answers the server's
     ``localStorage`` requests (the display acknowledgements of
@@ -61,10 +80,7 @@ class WireSplit:
         """Bytes of ``frame`` per kind, and the requests to answer."""
         import msgspec
 
-        size = int.from_bytes(frame[:8], "little")
-        zsize = int.from_bytes(frame[8:16], "little")
-        inner = msgspec.msgpack.decode(
-            self._zstd.decompress(frame[16:16 + zsize], max_output_size=size))
+        inner = decode_frame(frame, self._zstd)
         messages = inner.get("messages", [])
         binary = list(inner.get("binaryBufferLengths", []) or [])
         weights = [len(msgspec.msgpack.encode(m)) for m in messages]
