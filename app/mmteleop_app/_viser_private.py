@@ -87,6 +87,15 @@ def gui_uuid(handle: Any) -> str:
     return str(handle._impl.uuid)
 
 
+def _live_connection(server: viser.ViserServer, client_id: int) -> Any:
+    """viser's live ``websockets`` connection of ``client_id`` (None if gone).
+
+    Raises:
+        AttributeError: a viser that keeps its connections elsewhere.
+    """
+    return server._websock_server._live_connections.get(client_id)  # type: ignore[attr-defined]
+
+
 def remote_address(server: viser.ViserServer, client_id: int) -> str | None:
     """The remote IP address of client ``client_id``'s websocket, or None if unknown.
 
@@ -96,7 +105,7 @@ def remote_address(server: viser.ViserServer, client_id: int) -> str | None:
     None (a viser without it, or a client already gone) only loses the per-source count.
     """
     try:
-        conn = server._websock_server._live_connections.get(client_id)  # type: ignore[attr-defined]
+        conn = _live_connection(server, client_id)
         addr = None if conn is None else conn.remote_address
     except Exception:  # pragma: no cover - a viser without these attributes
         return None
@@ -165,7 +174,7 @@ def cap_incoming_frames(server: viser.ViserServer, client_id: int, max_bytes: in
     warning (issue 11, W2).
     """
     try:
-        conn = server._websock_server._live_connections.get(client_id)  # type: ignore[attr-defined]
+        conn = _live_connection(server, client_id)
         if conn is None:
             return False
         protocol = conn.protocol

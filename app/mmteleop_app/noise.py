@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import logging
-import reprlib
 import threading
 import warnings
 from typing import Any
@@ -29,8 +28,6 @@ PERIOD = 10.0
 """Shortest time between two log lines of one kind [s]."""
 
 logger = logging.getLogger("mmteleop_app.clients")
-_short = reprlib.Repr()
-_short.maxstring, _short.maxother = 120, 120
 
 _log = RateLimitedLog(logger, PERIOD)
 
