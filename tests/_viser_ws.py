@@ -9,8 +9,12 @@ a server the test started on 127.0.0.1.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import socket
 import threading
 import time
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -205,3 +209,23 @@ def connect(app: Any, **kw: Any) -> tuple[WsClient, Any]:
 def uuid(handle: Any) -> str:
     """The id viser's messages use for a GUI handle."""
     return str(handle._impl.uuid)
+
+
+@contextlib.contextmanager
+def served_app(recordings_dir: Path, **kw: Any) -> Iterator[Any]:
+    """A ``TeleopApp`` on a free loopback port at 200 Hz, recording into
+    ``recordings_dir``, served (display thread included) until the block ends."""
+    from mmteleop_app.teleop import TeleopApp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    app = TeleopApp(host="127.0.0.1", port=port, rate=200.0, **kw)
+    app.recordings_dir = recordings_dir
+    th = threading.Thread(target=app.run_forever, daemon=True)
+    th.start()
+    try:
+        yield app
+    finally:
+        app.close()
+        th.join(timeout=5)

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _viser_ws import served_app
 
 REPO = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -309,18 +310,8 @@ def test_page_renders_and_typed_inputs_reach_the_recording(
 
 @pytest.fixture()
 def app_in_process(tmp_path: Path) -> Iterator[Any]:
-    from mmteleop_app.teleop import TeleopApp
-
-    port = _free_port()
-    app = TeleopApp(host="127.0.0.1", port=port, rate=200.0)
-    app.recordings_dir = tmp_path
-    th = threading.Thread(target=app.run_forever, daemon=True)
-    th.start()
-    try:
+    with served_app(tmp_path) as app:
         yield app
-    finally:
-        app.close()
-        th.join(timeout=5)
 
 
 def test_non_operator_inputs_are_ignored(launch: Any, app_in_process: Any) -> None:

@@ -4,13 +4,13 @@ charts gain its dashed series."""
 from __future__ import annotations
 
 import io
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from _viser_ws import served_app
 from test_app_browser import (  # noqa: F401 (launch: a fixture)
     _MAIN_CANVAS_JS,
     SMALL,
@@ -25,17 +25,8 @@ from mmteleop.sim.scenario import PAPER_TARGET_1
 
 @pytest.fixture()
 def app(tmp_path: Path) -> Iterator[Any]:
-    from mmteleop_app.teleop import TeleopApp
-
-    app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, realtime=False)
-    app.recordings_dir = tmp_path
-    th = threading.Thread(target=app.run_forever, daemon=True)
-    th.start()
-    try:
+    with served_app(tmp_path, realtime=False) as app:
         yield app
-    finally:
-        app.close()
-        th.join(timeout=5)
 
 
 def _magenta(page: Any, canvas: Any) -> np.ndarray:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _viser_ws import served_app
 from test_app_browser import (
     SMALL,
     _free_port,
@@ -28,17 +29,8 @@ SIZES = (SMALL, (1400, 900))
 
 @pytest.fixture()
 def app(tmp_path: Path) -> Iterator[Any]:
-    from mmteleop_app.teleop import TeleopApp
-
-    app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0)
-    app.recordings_dir = tmp_path
-    th = threading.Thread(target=app.run_forever, daemon=True)
-    th.start()
-    try:
+    with served_app(tmp_path) as app:
         yield app
-    finally:
-        app.close()
-        th.join(timeout=5)
 
 
 _BOX_JS = """e => { const b = e.getBoundingClientRect();

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 from _served_child import ServedChild
-from _viser_ws import WsClient, connect, uuid, wait_until
+from _viser_ws import WsClient, connect, served_app, uuid, wait_until
 
 from mmteleop.bench import VIEWER_CODE, rss_bytes
 from mmteleop.cli import main
@@ -46,17 +46,8 @@ def _env() -> dict[str, str]:
 
 @pytest.fixture()
 def app(tmp_path: Path) -> Iterator[Any]:
-    from mmteleop_app.teleop import TeleopApp
-
-    a = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0)
-    a.recordings_dir = tmp_path
-    th = threading.Thread(target=a.run_forever, daemon=True)
-    th.start()
-    try:
+    with served_app(tmp_path) as a:
         yield a
-    finally:
-        a.close()
-        th.join(timeout=5)
 
 
 
