@@ -4,6 +4,7 @@ charts gain its dashed series."""
 from __future__ import annotations
 
 import io
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,9 @@ def _magenta(page: Any, canvas: Any) -> np.ndarray:
     """Which pixels of ``canvas`` have the first ghost's hue (magenta, maybe blended)."""
     from PIL import Image
 
+    # A busy machine's longer status lines can push a chart below the fold of the small
+    # window, and a screenshot sees only what is in view.
+    canvas.scroll_into_view_if_needed(timeout=30_000)
     box = canvas.bounding_box()
     if box is None:
         return np.zeros((1, 1), dtype=bool)
@@ -96,6 +100,19 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
                            timeout=60.0), label
         assert page.evaluate(_LEGEND_JS, label) == "rgb(214, 39, 200)"
     # ... drawn dashed: the line has gaps (uPlot's legend marks every series solid).
-    assert _wait_until(lambda: _dash_gaps(page) > 0.15, timeout=60.0), _dash_gaps(page)
+    # Once both robots have reached the target their errors lie flat at 0, one over the
+    # other, for the chart's whole 20-s window (a slow page can take that long to get
+    # here): a new target every few seconds keeps the ghost's line in view.
+    targets = [np.array(PAPER_TARGET_1) + [0.6, -0.4, 0.2], np.array(PAPER_TARGET_1)]
+    moved = [time.monotonic() - 10.0]
+
+    def dashed() -> bool:
+        if time.monotonic() - moved[0] > 6.0:
+            app.loop.set_target(targets[0])
+            targets.reverse()
+            moved[0] = time.monotonic()
+        return _dash_gaps(page) > 0.15
+
+    assert _wait_until(dashed, timeout=90.0), _dash_gaps(page)
     # the folder says at what rate the ghosts step (every step, or fewer on a busy machine)
     assert _wait_until(page.get_by_text("stepped every").first.is_visible)
