@@ -292,7 +292,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from mmteleop_app.teleop import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
-          realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port)
+          realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
+          loop_process=args.loop_process)
     return 0
 
 

@@ -99,6 +99,10 @@ def _add_serve(sub: Subparsers) -> None:
                    help="turn off real-time scheduling: no SCHED_FIFO priority for the "
                    "control thread and no request keeping idle CPUs awake (both are on by "
                    "default where the system permits them, for steady 1-kHz steps)")
+    p.add_argument("--loop-thread", dest="loop_process", action="store_false",
+                   help="run the control loop and the recorder on a thread of the page's "
+                   "process, sharing its GIL with viser (default: a process of their own, "
+                   "which no viewer can delay; docs/performance.md)")
     _robot_argument(p)
     _add_foxglove_argument(p)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -160,12 +161,44 @@ def _steps_in(path: Path) -> int:
         return 0
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(") ", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _segments_of(pid: int) -> set[str]:
+    """The shared-memory segments process ``pid`` has mapped."""
+    try:
+        maps = Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return set()
+    return {line.split()[-1] for line in maps.splitlines() if "/dev/shm/" in line}
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1][0]
+    except (OSError, IndexError):
+        return True
+    return state == "Z"
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "Ctrl-C"])
 def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     tmp_path: Path, sig: str
 ) -> None:
     """A background job of a non-interactive shell starts with SIGINT ignored; Ctrl-C
-    (kill -INT) and SIGTERM must still stop the server and finalise its recording."""
+    (kill -INT) and SIGTERM must still stop the server and finalise its recording. The
+    control loop's own process (issue 17) ends with it and leaves no shared memory
+    behind; a real Ctrl-C reaches both processes (the whole process group)."""
     import signal
     import socket
     import time
@@ -181,7 +214,11 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     proc = subprocess.Popen(
         ["sh", "-c", command, sys.executable, str(rec)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True,
     )
+    loops: list[int] = []
+    children: list[int] = []
+    segments: set[str] = set()
     head: list[str] = []
     try:
         assert proc.stdout is not None
@@ -194,7 +231,13 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and _steps_in(rec) <= 50:
             time.sleep(0.2)
-        proc.send_signal(getattr(signal, sig))
+        children = _children(proc.pid)  # the loop's process, multiprocessing's tracker
+        loops = [pid for pid in children if _segments_of(pid)]
+        segments = set().union(*map(_segments_of, loops))
+        if sig == "Ctrl-C":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(getattr(signal, sig))
         tail, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -205,6 +248,12 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     assert "Traceback" not in out
     recording = read_recording(rec)
     assert not recording.truncated and len(recording.states) > 50
+    assert len(loops) == 1 and len(segments) == 1, (loops, segments)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not all(map(_gone, children)):
+        time.sleep(0.05)
+    assert all(map(_gone, children)), "a child process outlived the server"
+    assert not any(Path(seg).exists() for seg in segments), segments
 
 
 def test_serve_realtime_is_the_default_and_can_be_turned_off() -> None:

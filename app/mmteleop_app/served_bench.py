@@ -29,7 +29,7 @@ import viser
 
 from mmteleop.bench.timing import CLOCK, rss_bytes, summarise_ns
 from mmteleop.bench.viewers import KINDS, VIEWER_CODE
-from mmteleop.runtime import ControlLoop, LoopStats
+from mmteleop.runtime import ControlLoop, LoopStats, ServedLoop
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
 
@@ -82,7 +82,7 @@ class _Mover:
     :meth:`ControlLoop.set_target`, as the gizmo's callback does), with ``eps = 0.5`` so
     that the platform and the arm both move and every viewer gets a moving robot."""
 
-    def __init__(self, loop: ControlLoop, radius: float = 0.2, period: float = 6.0) -> None:
+    def __init__(self, loop: ServedLoop, radius: float = 0.2, period: float = 6.0) -> None:
         self._loop = loop
         self._radius = radius
         self._period = period

@@ -23,12 +23,16 @@ import viser
 from mmteleop.runtime import (
     ControlLoop,
     HistorySnapshot,
+    LoopGone,
+    LoopSpec,
     LoopStats,
     OperatorAccess,
     OperatorSeat,
     RateLimitedLog,
     ReachCheck,
     RecordingStatus,
+    RemoteLoop,
+    ServedLoop,
     generate_token,
     is_loopback_host,
     reach_check,
@@ -48,27 +52,53 @@ logger = logging.getLogger(__name__)
 
 
 def default_loop(rate: float, realtime: bool = True, robot: str | None = None) -> ControlLoop:
-    """The served loop: the default simulation with the velocity limits of
-    :class:`~mmteleop.control.limits.VelocityLimits` on, so that no target (too far, too high,
-    beyond the arm's reach) can command more than a real robot could do; plots and
-    trails sampled at 20 Hz; the loop in real-time mode where permitted (``realtime``:
-    ``SCHED_FIFO`` and CPUs kept awake, see :class:`~mmteleop.runtime.loop.ControlLoop`).
-    ``robot``: a shipped robot's name or a description (docs/robots.md); None: the
-    embedded robot. A described robot's velocity limits are its description's."""
-    from mmteleop.control.limits import VelocityLimits
-    from mmteleop.sim.simulation import Simulation
+    """The served loop in this process (:class:`~mmteleop.runtime.LoopSpec`: velocity
+    limits on, plots and trails sampled at 20 Hz, real-time where permitted)."""
+    return LoopSpec(rate=rate, realtime=realtime, robot=robot).build()
 
-    if robot is not None and robot != "embedded":
-        from mmteleop.robot.shipped import robot_description
-        from mmteleop.sim.robot_simulation import RobotSimulation
 
-        described = RobotSimulation(robot_description(robot))
-        described.set_velocity_limits(True)
-        return ControlLoop(described, rate=rate, history_rate=20.0,  # type: ignore[arg-type]
-                           realtime=realtime)
-    sim = Simulation()
-    sim.set_velocity_limits(VelocityLimits())
-    return ControlLoop(sim, rate=rate, history_rate=20.0, realtime=realtime)
+def served_loop(rate: float, realtime: bool, robot: str | None,
+                process: bool) -> ServedLoop:
+    """The served loop: with ``process``, started in a process of its own with its
+    recorder (issue 17: no viewer can delay it); else :func:`default_loop`."""
+    if not process:
+        return default_loop(rate, realtime=realtime, robot=robot)
+    loop = RemoteLoop(LoopSpec(rate=rate, realtime=realtime, robot=robot))
+    loop.start()
+    return loop
+
+
+def record_and_serve(loop: ServedLoop, record: Path | None, host: str,
+                     port: int) -> viser.ViserServer:
+    """Start recording to ``record`` (if given), then the server. The recording opens
+    before anything is served: a file that cannot be written is an error at start, not
+    a server left running; on any failure the loop stops (a loop process ends)."""
+    try:
+        if record is not None:
+            path = loop.start_recording(Path(record))
+            logger.info("recording to %s", path)
+            # An existing file is never overwritten: say where the session really goes.
+            print(f"mmteleop: recording to {path}", flush=True)
+        warm_icons()
+        return start_server(host, port, "mmteleop")
+    except BaseException:
+        loop.stop()
+        raise
+
+
+def tell_if_loop_gone(app: TeleopApp) -> bool:
+    """If the loop's process has ended (:attr:`RemoteLoop.gone
+    <mmteleop.runtime.RemoteLoop.gone>`), free the seat (nobody operates a loop that is
+    gone) and tell every browser why. Returns True if it did."""
+    gone = getattr(app.loop, "gone", None)
+    if gone is None:
+        return False
+    operator = app.seat.operator
+    if operator is not None:
+        app.seat.release(operator)
+        app.refresh_roles()
+    app.notify_all("Control loop stopped", gone)
+    return True
 
 
 MAX_GONE = 10_000
@@ -104,6 +134,8 @@ class TeleopApp:
             every frame, in a hidden element ``#mmteleop-display-clock`` (its
             ``data-t``), so that a test or the bench can read how old what a browser
             shows is.
+        loop_process: The loop and its recorder in a process of their own (ignored
+            when ``loop`` is given): :func:`served_loop`.
     """
 
     def __init__(
@@ -117,18 +149,20 @@ class TeleopApp:
         plot_rate: float = 4.0,
         trail_rate: float = 5.0,
         client_rate: float = 10.0,
-        loop: ControlLoop | None = None,
+        loop: ServedLoop | None = None,
         token: str | None = None,
         access: OperatorAccess | None = None,
         realtime: bool = True,
         robot: str | None = None,
         flow_control: bool = True,
         display_clock: bool = False,
+        loop_process: bool = False,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
         self._switch_interval = shorten_switch_interval()
-        self.loop = loop or default_loop(rate, realtime=realtime, robot=robot)
+        self.loop = loop or served_loop(rate, realtime, robot, loop_process)
+        self._gone_told = False
         self.access = access or OperatorAccess(token)
         self.seat = OperatorSeat(auto_assign=not self.access.required)
         self.reach: ReachCheck | None = None
@@ -154,19 +188,7 @@ class TeleopApp:
         self.frames = 0
         """Display frames run so far (the bench relates bytes sent to them)."""
 
-        # Open the recording before serving anything: a file that cannot be written is
-        # an error at start, not a server left running.
-        if record is not None:
-            path = self.loop.start_recording(Path(record))
-            logger.info("recording to %s", path)
-            # An existing file is never overwritten: say where the session really goes.
-            print(f"mmteleop: recording to {path}", flush=True)
-        warm_icons()
-        try:
-            self.server = start_server(host, port, "mmteleop")
-        except BaseException:
-            self.loop.stop()
-            raise
+        self.server = record_and_serve(self.loop, record, host, port)
         self.flow = DisplayFlow(self.server, enabled=flow_control)
         self.server.gui.add_markdown(
             "**mmteleop** — drag the gizmo; **ε** moves the work from the platform (0) "
@@ -201,7 +223,11 @@ class TeleopApp:
         now = time.monotonic()
         cached = self._stats_cache
         if cached is None or now - cached[0] > 0.25:
-            cached = self._stats_cache = (now, self.loop.stats())
+            try:
+                cached = self._stats_cache = (now, self.loop.stats())
+            except LoopGone:  # the page says so (_check_status): the last figures stay
+                if cached is None:
+                    raise
         return cached[1]
 
     def remember_recording(self, status: RecordingStatus) -> None:
@@ -331,7 +357,10 @@ class TeleopApp:
             self._pace(FLUSH_SECONDS)
 
     def _check_status(self, snap: HistorySnapshot | None) -> None:
-        """Say if a recording failed; re-evaluate whether the target is out of reach."""
+        """Say if a recording failed or the loop's process ended; re-evaluate whether the
+        target is out of reach."""
+        if not self._gone_told:
+            self._gone_told = tell_if_loop_gone(self)
         failed = self.loop.reap_failed_recording()
         if failed is not None:
             self.remember_recording(failed)
@@ -385,6 +414,7 @@ def serve(
     realtime: bool = True,
     robot: str | None = None,
     foxglove_port: int | None = None,
+    loop_process: bool = True,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -403,6 +433,8 @@ def serve(
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
         foxglove_port: Also stream the loop to the Foxglove app on this port of
             127.0.0.1 (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`).
+        loop_process: The control loop and its recorder in a process of their own
+            (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -424,7 +456,7 @@ def serve(
 
     def make_app() -> TeleopApp:
         app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
-                        realtime=realtime, robot=robot)
+                        realtime=realtime, robot=robot, loop_process=loop_process)
         if foxglove_port is not None:
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 

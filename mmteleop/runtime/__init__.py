@@ -6,8 +6,11 @@ One concept per module: :mod:`~mmteleop.runtime.loop` (the thread, its clock, th
 (recording), :mod:`~mmteleop.runtime.history`, :mod:`~mmteleop.runtime.stats`,
 :mod:`~mmteleop.runtime.reach`, :mod:`~mmteleop.runtime.ghosts` (other controllers on the same
 input), :mod:`~mmteleop.runtime.realtime` (``SCHED_FIFO``, PM QoS),
-:mod:`~mmteleop.runtime.operator` (the seat), :mod:`~mmteleop.runtime.access` and
-:mod:`~mmteleop.runtime.ratelog` (rate-limited log lines).
+:mod:`~mmteleop.runtime.operator` (the seat), :mod:`~mmteleop.runtime.access`,
+:mod:`~mmteleop.runtime.ratelog` (rate-limited log lines); the loop in a process of its
+own: :mod:`~mmteleop.runtime.loop_spec` (what it is built from),
+:mod:`~mmteleop.runtime.exchange` (the shared memory), :mod:`~mmteleop.runtime.loop_process`
+(its side) and :mod:`~mmteleop.runtime.remote_loop` (the page's side).
 """
 
 from __future__ import annotations
@@ -24,10 +27,12 @@ from mmteleop.runtime.ghosts import MAX_GHOSTS, Ghost, GhostSet, GhostStatus
 from mmteleop.runtime.history import History, HistorySnapshot
 from mmteleop.runtime.inputs import InputLimits, validate_quaternion
 from mmteleop.runtime.loop import ControlLoop
+from mmteleop.runtime.loop_spec import LoopSpec
 from mmteleop.runtime.operator import OperatorSeat
 from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.reach import ReachCheck, reach_check
 from mmteleop.runtime.realtime import IdleLatencyRequest, request_realtime
+from mmteleop.runtime.remote_loop import LoopGone, RemoteLoop, ServedLoop
 from mmteleop.runtime.session import RecordingStatus
 from mmteleop.runtime.stats import LoopStats
 
@@ -42,12 +47,16 @@ __all__ = [
     "HistorySnapshot",
     "IdleLatencyRequest",
     "InputLimits",
+    "LoopGone",
+    "LoopSpec",
     "LoopStats",
     "OperatorAccess",
     "OperatorSeat",
     "RateLimitedLog",
     "ReachCheck",
     "RecordingStatus",
+    "RemoteLoop",
+    "ServedLoop",
     "Verdict",
     "check_token_text",
     "generate_token",

@@ -32,6 +32,8 @@ from mmteleop.runtime.stats import TimingStats
 from mmteleop.state import StepState
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from mmteleop.runtime.realtime import IdleLatencyRequest
     from mmteleop.runtime.session import RecorderFactory, RecordingStatus
     from mmteleop.runtime.stats import LoopStats
@@ -143,6 +145,8 @@ class ControlLoop(LoopFacade):
 
         self._latest: StepState = initial_state(self.sim, self.inputs.command)
         self._step_count = 0
+        self.resets = 0
+        """How many times :meth:`reset` has taken effect (the history restarts each time)."""
         self._step_cond = threading.Condition()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -153,6 +157,9 @@ class ControlLoop(LoopFacade):
         self._scheduling = "not started"
         self._next_deadline = 0.0  # perf_counter time of the next step (control thread)
         self._step_estimate = 1e-4  # a running mean of the step duration [s]
+        self.on_tick: Callable[[], None] | None = None
+        """Called by the control thread after each tick (paused ones too), outside the
+        step's timing: the loop process's exchange (:mod:`~mmteleop.runtime.loop_process`)."""
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -274,6 +281,7 @@ class ControlLoop(LoopFacade):
         taken = self.inputs.take(float(self._latest.eps))
         if taken.reset_state is not None:
             self._latest = taken.reset_state
+            self.resets += 1
             self.history.clear()
             self.ghosts.reset()
         return taken.command, taken.paused
@@ -342,6 +350,8 @@ class ControlLoop(LoopFacade):
             self._tick()
             end = clock()
             self._timing.record(start, end - start)
+            if self.on_tick is not None:
+                self.on_tick()
             self._step_estimate += 0.05 * (end - start - self._step_estimate)
             deadline += period
             behind = end - deadline

@@ -17,13 +17,13 @@ import numpy as np
 import viser
 
 from mmteleop.runtime import (
-    ControlLoop,
     LoopStats,
     OperatorAccess,
     OperatorSeat,
     RateLimitedLog,
     ReachCheck,
     RecordingStatus,
+    ServedLoop,
 )
 
 from ..downloads import Downloads
@@ -32,7 +32,7 @@ from ..downloads import Downloads
 class Page(Protocol):
     """The live app as its controls see it (:class:`mmteleop_app.teleop.TeleopApp`)."""
 
-    loop: ControlLoop
+    loop: ServedLoop
     seat: OperatorSeat
     access: OperatorAccess
     reach: ReachCheck | None
@@ -66,7 +66,7 @@ class Shown:
         loop: The loop whose current command and gains are shown first.
     """
 
-    def __init__(self, loop: ControlLoop) -> None:
+    def __init__(self, loop: ServedLoop) -> None:
         cmd = loop.command
         self.p = np.array(cmd.p_world_target, float)
         """Target position (3,) [m]."""

@@ -6,12 +6,12 @@ from collections.abc import Callable
 
 import viser
 
-from mmteleop.runtime import ControlLoop
+from mmteleop.runtime import ServedLoop
 
 from ._host import Host
 
 
-def toggle_pause(loop: ControlLoop) -> None:
+def toggle_pause(loop: ServedLoop) -> None:
     """Pause a running loop, resume a paused one."""
     if loop.paused:
         loop.resume()
@@ -19,7 +19,7 @@ def toggle_pause(loop: ControlLoop) -> None:
         loop.pause()
 
 
-def toggle_scenario(loop: ControlLoop) -> None:
+def toggle_scenario(loop: ServedLoop) -> None:
     """Play the paper scenario, or stop the one playing."""
     if loop.scenario_active:
         loop.stop_scenario()

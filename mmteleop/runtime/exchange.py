@@ -1,0 +1,269 @@
+"""The shared-memory exchange between the control-loop process and the viser process.
+
+One :class:`multiprocessing.shared_memory.SharedMemory` segment holds (issue 17):
+
+* a **header**: the loop's published step count, its process id, flags;
+* a **state ring** (:class:`~mmteleop.runtime.state_ring.StateRing`): every step's
+  :class:`~mmteleop.state.StepState` as a fixed-width row of float64, written by the
+  loop, read by the page;
+* a **status blob** (:class:`Blob`): the loop's slower-changing status (command, gains,
+  flags, recording), pickled, rewritten after requests and every few steps;
+* a **ghost blob**: the ghost robots' latest states and histories (issue 15), likewise;
+* a **command mailbox** (:class:`~mmteleop.runtime.mailbox.Mailbox`): the page's
+  requests (method name and arguments, pickled), read by the loop after each step,
+  applied in order exactly once; and a reply ring the page waits on.
+
+Every record is guarded by a *seqlock*: the writer sets the record's sequence word odd,
+writes the payload, then sets it to the next even value; a reader copies the payload
+between two reads of the word and keeps the copy only if both reads are the same even
+value. So a reader never keeps a half-written record, and nobody ever waits on a lock
+held by the other process (a dead writer cannot block a reader). This relies on stores
+becoming visible in program order, which x86-64 (total store order) guarantees for
+these 8-byte aligned words; the module refuses other machines rather than risk torn
+reads (:func:`check_machine`).
+
+This module must not import viser.
+"""
+
+from __future__ import annotations
+
+import pickle
+import platform
+import threading
+import time
+from dataclasses import dataclass
+from multiprocessing import resource_tracker, shared_memory
+from typing import Any
+
+import numpy as np
+
+from mmteleop.exceptions import UsageError
+from mmteleop.runtime.mailbox import Mailbox
+from mmteleop.runtime.state_ring import StateRing, state_width
+
+MAGIC = 0x6D6D74656C656F70  # "mmteleop"
+"""First word of a segment: what a reader checks before trusting the layout."""
+LAYOUT_VERSION = 1
+"""Bumped on any change of the layout below."""
+
+_H_MAGIC, _H_VERSION, _H_HEAD, _H_PID, _H_STOP, _H_HOLD = range(6)
+_HEADER_WORDS = 16
+
+def check_machine() -> None:
+    """Refuse machines whose memory model this exchange does not rely on.
+
+    Raises:
+        UsageError: not x86-64 (see the module doc).
+    """
+    machine = platform.machine().lower()
+    if machine not in ("x86_64", "amd64"):
+        raise UsageError(f"the control-loop process needs an x86-64 machine (this is "
+                         f"{machine}); serve with --loop-thread")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Sizes of the parts of a segment.
+
+    Attributes:
+        n_joints: Joints of ``q`` and ``dq`` in a state.
+        ring_slots: States kept in the ring (the newest ones).
+        blob_bytes: Largest pickled status.
+        ghost_bytes: Largest pickled ghost snapshot.
+        mailbox_slots: Requests that can wait for the loop at once.
+        slot_bytes: Largest pickled request or reply.
+    """
+
+    n_joints: int = 8
+    ring_slots: int = 32768
+    blob_bytes: int = 16384
+    ghost_bytes: int = 1 << 20
+    mailbox_slots: int = 64
+    slot_bytes: int = 8192
+
+    @property
+    def width(self) -> int:
+        """Float64 words of one ring row (the state; its sequence word is separate)."""
+        return state_width(self.n_joints)
+
+    def sizes(self) -> list[int]:
+        """Bytes of: header, ring sequence words, ring rows, status, ghosts, mailbox,
+        replies."""
+        slot = 16 + self.slot_bytes
+        return [8 * _HEADER_WORDS, 8 * self.ring_slots, 8 * self.ring_slots * self.width,
+                16 + self.blob_bytes, 16 + self.ghost_bytes, 8 + self.mailbox_slots * slot,
+                self.mailbox_slots * slot]
+
+    @property
+    def nbytes(self) -> int:
+        """The segment's size [B]."""
+        return sum(self.sizes())
+
+
+_ATTACH_LOCK = threading.Lock()
+
+
+def _attach(name: str) -> shared_memory.SharedMemory:
+    """Attach to segment ``name`` without registering it with this process's resource
+    tracker: before Python 3.13 an attaching process registers the segment as its own
+    and its tracker may unlink it under the owner. The owner unlinks it."""
+    with _ATTACH_LOCK:
+        register = resource_tracker.register
+        resource_tracker.register = lambda *args, **kwargs: None  # type: ignore[assignment]
+        try:
+            return shared_memory.SharedMemory(name=name)
+        finally:
+            resource_tracker.register = register  # type: ignore[assignment]
+
+
+def _aligned(n: int) -> int:
+    return (n + 7) // 8 * 8
+
+
+class Segment:
+    """One shared-memory segment laid out as :class:`Layout` says.
+
+    Args:
+        layout: The sizes; the creator's, passed to whoever attaches.
+        name: Attach to this existing segment; None: create a new one (the owner, who
+            unlinks it in :meth:`close`).
+    """
+
+    def __init__(self, layout: Layout, name: str | None = None) -> None:
+        check_machine()
+        self.layout = layout
+        self.owner = name is None
+        if name is None:
+            self.shm = shared_memory.SharedMemory(create=True, size=layout.nbytes)
+        else:
+            self.shm = _attach(name)
+        buf = self.shm.buf
+        assert buf is not None  # (None only once closed)
+        offsets = np.cumsum([0, *map(_aligned, layout.sizes())])
+        part = [buf[int(offsets[k]):int(offsets[k + 1])] for k in range(7)]
+        self.header = np.frombuffer(part[0], dtype=np.int64)
+        self.ring = StateRing(np.frombuffer(part[1], dtype=np.int64),
+                              np.frombuffer(part[2], dtype=np.float64).reshape(
+                                  layout.ring_slots, layout.width), layout.n_joints)
+        self.ring.head = self.header[_H_HEAD:_H_HEAD + 1]
+        self.status = Blob(part[3])
+        self.ghosts = Blob(part[4])
+        self.mailbox = Mailbox(part[5], part[6], layout.mailbox_slots, layout.slot_bytes)
+        if self.owner:
+            self.header[:] = 0
+            self.header[_H_VERSION] = LAYOUT_VERSION
+            self.header[_H_MAGIC] = MAGIC
+        elif self.header[_H_MAGIC] != MAGIC or self.header[_H_VERSION] != LAYOUT_VERSION:
+            del part
+            self.owner = False
+            self.close()
+            raise UsageError(f"shared memory {name!r} is not an mmteleop exchange "
+                             f"of layout {LAYOUT_VERSION}")
+
+    @property
+    def name(self) -> str:
+        """The segment's name (to attach from another process)."""
+        return self.shm.name
+
+    @property
+    def loop_pid(self) -> int:
+        """Process id of the loop that attached (0 before)."""
+        return int(self.header[_H_PID])
+
+    @loop_pid.setter
+    def loop_pid(self, pid: int) -> None:
+        self.header[_H_PID] = pid
+
+    @property
+    def stop_requested(self) -> bool:
+        """Set by the page's process to ask the loop to stop (also a mailbox request:
+        this flag also reaches a loop whose mailbox is full)."""
+        return bool(self.header[_H_STOP])
+
+    def request_stop(self) -> None:
+        """See :attr:`stop_requested`."""
+        self.header[_H_STOP] = 1
+
+    @property
+    def held(self) -> int:
+        """The step count at which the loop's dead-man hold engaged (0: never)."""
+        return int(self.header[_H_HOLD])
+
+    @held.setter
+    def held(self, step: int) -> None:
+        self.header[_H_HOLD] = step
+
+    def close(self) -> None:
+        """Detach (and unlink, for the owner). The arrays above must not be used after."""
+        empty = np.zeros(1, dtype=np.int64)
+        self.header = self.ring.seq = self.ring.head = empty
+        self.ring.rows = np.zeros((1, 1))
+        self.status.close()
+        self.ghosts.close()
+        self.mailbox.close()
+        try:
+            self.shm.close()
+        except BufferError:  # pragma: no cover - a view still exported somewhere
+            pass
+        if self.owner:
+            try:
+                self.shm.unlink()
+            except FileNotFoundError:  # pragma: no cover - already gone
+                pass
+
+
+class Blob:
+    """One seqlocked, pickled value: single writer, any number of readers.
+
+    Layout: sequence word, length word, then the bytes.
+    """
+
+    def __init__(self, buf: memoryview) -> None:
+        self._words = np.frombuffer(buf[:16], dtype=np.int64)
+        self._data = buf[16:]
+        self.capacity = len(self._data)
+        self._seen: tuple[int, Any] = (0, None)
+
+    def write(self, value: Any) -> None:
+        """Publish ``value`` (pickled).
+
+        Raises:
+            UsageError: it does not fit.
+        """
+        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        if len(data) > self.capacity:
+            raise UsageError(f"status of {len(data)} B does not fit the exchange's "
+                             f"{self.capacity} B")
+        seq = int(self._words[0])  # even: this is the only writer
+        self._words[0] = seq + 1
+        self._data[:len(data)] = data
+        self._words[1] = len(data)
+        self._words[0] = seq + 2
+
+    @property
+    def version(self) -> int:
+        """The sequence word: grows by 2 per :meth:`write` (0: never written)."""
+        return int(self._words[0])
+
+    def read(self, retries: int = 1000) -> Any:
+        """The last value written (None before the first); unpickled once per version."""
+        for _ in range(retries):
+            seq = int(self._words[0])
+            if seq == self._seen[0]:
+                return self._seen[1]
+            if seq % 2:
+                time.sleep(0)
+                continue
+            n = int(self._words[1])
+            data = bytes(self._data[:n]) if 0 < n <= self.capacity else b""
+            if int(self._words[0]) != seq:
+                continue
+            value = pickle.loads(data) if data else None
+            self._seen = (seq, value)
+            return value
+        return self._seen[1]
+
+    def close(self) -> None:
+        """Drop the views (before the segment closes)."""
+        self._words = np.zeros(2, dtype=np.int64)
+        self._data = memoryview(b"")

@@ -1,0 +1,196 @@
+"""The control loop (and its recorder) in a process of its own (issue 17).
+
+:func:`loop_main` is the entry point of that process. It builds the loop from a
+:class:`~mmteleop.runtime.loop_spec.LoopSpec`, attaches to the page's shared-memory
+:class:`~mmteleop.runtime.exchange.Segment` and installs a :class:`LoopHost` as the
+loop's :attr:`~mmteleop.runtime.loop.ControlLoop.on_tick`, which after every tick, on
+the control thread:
+
+1. checks that the page's process is still its parent; if not, the **dead-man** holds
+   (:meth:`LoopHost.hold`): one more state with every velocity zero (η = 0) is
+   recorded and published, the loop stops and the recording is finalised;
+2. publishes the step just run into the state ring;
+3. takes the mailbox's requests, in order, each once, applies them to the loop and
+   answers each (:meth:`LoopHost.apply`); they take effect at the next step;
+4. republishes the status (and the ghosts) after requests and every
+   :data:`STATUS_PERIOD` seconds.
+
+Nothing in the page's process can delay a step: they share no lock, no GIL and no
+thread. The page's side is :class:`~mmteleop.runtime.remote_loop.RemoteLoop`.
+
+SIGINT is ignored here (Ctrl-C reaches the page's process, which stops this one);
+SIGTERM stops the loop cleanly, finalising the recording.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+from mmteleop.exceptions import UsageError
+from mmteleop.runtime.exchange import Layout, Segment
+from mmteleop.runtime.loop import initial_state
+
+if TYPE_CHECKING:
+    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.runtime.loop_spec import LoopSpec
+
+logger = logging.getLogger(__name__)
+
+STATUS_PERIOD = 0.05
+"""Longest time between two publications of the status (and the ghosts) [s]."""
+
+REQUESTS = frozenset({
+    "set_target", "set_eps", "set_eps_source", "set_slip_noise", "set_v_y", "set_gains",
+    "pause", "resume", "reset", "release_operator", "play_scenario", "stop_scenario",
+    "start_recording", "stop_recording", "reap_failed_recording", "stats",
+    "add_ghost", "remove_ghost", "clear_ghosts",
+})
+"""The loop methods a request may call (anything else is answered by an error)."""
+
+STOP = "__stop__"
+"""The request that stops the loop (answered with the recording's final status)."""
+
+
+def loop_status(loop: ControlLoop, host: LoopHost) -> dict[str, Any]:
+    """What the page reads of the loop between steps (the status blob)."""
+    return {
+        "command": loop.command, "gains": loop.gains, "eps_source": loop.eps_source,
+        "paused": loop.paused, "slip_noise": loop.slip_noise,
+        "scenario_active": loop.scenario_active, "command_revision": loop.command_revision,
+        "scenario_progress": loop.scenario_progress(), "last_error": loop.last_error,
+        "recording": loop.recording, "recording_status": loop.recording_status(),
+        "scheduling": loop.scheduling, "limits": loop.limits, "rate": loop.rate,
+        "history_rate": loop.history_rate, "history_capacity": loop.history.capacity,
+        "decimation": loop._decimation, "history_from": host.history_from,
+        "pid": os.getpid(), "held": host.held, "published": host.published,
+    }
+
+
+class LoopHost:
+    """The loop's side of the exchange (see the module doc).
+
+    Args:
+        loop: The loop (not yet started).
+        segment: The exchange, attached.
+        parent_pid: Process id of the page's process (the dead-man watches it).
+        stop: Set to end the process (by a request, SIGTERM or the dead-man).
+    """
+
+    def __init__(self, loop: ControlLoop, segment: Segment, parent_pid: int,
+                 stop: threading.Event) -> None:
+        self.loop, self.segment, self.parent_pid, self.stop = loop, segment, parent_pid, stop
+        self.published = 0  # steps in the ring
+        self.history_from = 0  # the first step of the history (after the last reset)
+        self.held: str | None = None
+        self.stop_request: int | None = None  # the number of the stop request, if any
+        self._resets = loop.resets
+        self._last_status = -1.0
+        self._had_ghosts = False
+        loop.on_tick = self.on_tick
+
+    def on_tick(self) -> None:
+        """After each tick, on the control thread (see the module doc)."""
+        loop = self.loop
+        if self.held is not None:
+            return
+        if os.getppid() != self.parent_pid:
+            self.hold("the page's process is gone")
+            return
+        if loop.resets != self._resets:
+            self._resets = loop.resets
+            self.history_from = self.published
+        if loop.step_count > self.published:
+            self.segment.ring.write(self.published, loop.latest)
+            self.published += 1
+        requests = self.segment.mailbox.take()
+        replies = [(k, self.apply(k, request)) for k, request in requests]
+        now = time.monotonic()
+        if requests or now - self._last_status >= STATUS_PERIOD:
+            self.publish(now)
+        for k, reply in replies:
+            if reply is not None:
+                self.segment.mailbox.reply(k, reply)
+
+    def apply(self, k: int, request: Any) -> tuple[str, Any] | None:
+        """Run request ``k`` (``(name, args, kwargs)``) on the loop: ``("ok", value)`` or
+        ``("error", exception)``; None for the stop request (answered once stopped)."""
+        try:
+            name, args, kwargs = request
+            if name == STOP:
+                self.stop_request = k
+                self.stop.set()
+                return None
+            if name not in REQUESTS:
+                raise UsageError(f"the control loop has no request {name!r}")
+            value = getattr(self.loop, name)(*args, **kwargs)
+            if name == "add_ghost":
+                value = None  # a ghost holds a simulation: the page reads the ghost blob
+            return ("ok", value)
+        except Exception as exc:
+            return ("error", exc)
+
+    def publish(self, now: float | None = None) -> None:
+        """Rewrite the status blob (and the ghost blob while there are ghosts)."""
+        self._last_status = time.monotonic() if now is None else now
+        try:
+            self.segment.status.write(loop_status(self.loop, self))
+            ghosts = self.loop.ghosts
+            if ghosts.ghosts or self._had_ghosts:
+                self._had_ghosts = bool(ghosts.ghosts)
+                self.segment.ghosts.write((ghosts.status(), ghosts.snapshots()))
+        except Exception:  # never let the exchange stop the loop
+            logger.exception("publishing the loop's status failed")
+
+    def hold(self, why: str) -> None:
+        """Dead-man: record and publish one state at the current pose with every velocity
+        zero (η = 0), then stop stepping; the process then finalises the recording."""
+        loop = self.loop
+        state = initial_state(loop.sim, loop.command)
+        loop.session.write(state)
+        self.segment.ring.write(self.published, state)
+        self.published += 1
+        self.held = why
+        self.segment.held = self.published
+        loop._stop.set()  # no further step
+        self.stop.set()
+        logger.warning("%s: holding (eta = 0) at t = %.3f s after %d steps; finalising "
+                       "the recording", why, state.t, self.published)
+
+
+def loop_main(spec: LoopSpec, segment_name: str, layout: Layout, parent_pid: int,
+              log_level: int = logging.INFO) -> None:
+    """Entry point of the control-loop process (see the module doc)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if not logging.getLogger().handlers:  # the page's process's format (mmteleop.cli)
+        logging.basicConfig(level=log_level, datefmt="%H:%M:%S", format=(
+            "%(asctime)s %(levelname)s %(name)s: %(message)s" if log_level <= logging.INFO
+            else "mmteleop: %(message)s"))
+    segment = Segment(layout, segment_name)
+    try:
+        loop = spec.build()
+        host = LoopHost(loop, segment, parent_pid, stop)
+        segment.loop_pid = os.getpid()
+        host.publish()  # the page waits for this first status
+        loop.start()
+        while not stop.wait(0.1):
+            # (the page's process gone: the control thread holds at its next tick)
+            if segment.stop_requested or not loop.running:
+                break
+        loop._stop.set()
+        final = loop.stop()
+        host.publish()
+        if host.stop_request is not None:
+            segment.mailbox.reply(host.stop_request, ("ok", final))
+        if host.held is None and os.getppid() != parent_pid:  # gone between two ticks
+            logger.warning("the page's process is gone: the loop stopped")
+        if final is not None:
+            logger.info("recording finalised: %s (%d steps)", final.path, final.n_written)
+    finally:
+        segment.close()

@@ -1,0 +1,59 @@
+"""What the served control loop is built from, as a value another process can build it
+from (:mod:`mmteleop.runtime.loop_process`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.sim.simulation import Simulation
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """The served loop (``mmteleop serve``): the robot, the rate, the scheduling.
+
+    The default simulation has the velocity limits of
+    :class:`~mmteleop.control.limits.VelocityLimits` on, so that no target (too far, too
+    high, beyond the arm's reach) can command more than a real robot could do; plots
+    and trails are sampled at ``history_rate``.
+
+    Attributes:
+        rate: Control rate [Hz].
+        realtime: Real-time mode where permitted (``SCHED_FIFO`` and CPUs kept awake;
+            see :class:`~mmteleop.runtime.loop.ControlLoop`).
+        robot: A shipped robot's name or a description file (docs/robots.md); None or
+            ``"embedded"``: the embedded robot. A described robot's velocity limits are
+            its description's.
+        history_rate: Sampling rate of the plots' and trails' history [Hz].
+    """
+
+    rate: float = 200.0
+    realtime: bool = True
+    robot: str | None = None
+    history_rate: float = 20.0
+
+    def build_sim(self) -> Simulation:
+        """The simulation alone (what the page draws the robot from)."""
+        if self.robot is not None and self.robot != "embedded":
+            from mmteleop.robot.shipped import robot_description
+            from mmteleop.sim.robot_simulation import RobotSimulation
+
+            described = RobotSimulation(robot_description(self.robot))
+            described.set_velocity_limits(True)
+            return described  # type: ignore[return-value]
+        from mmteleop.control.limits import VelocityLimits
+        from mmteleop.sim.simulation import Simulation
+
+        sim = Simulation()
+        sim.set_velocity_limits(VelocityLimits())
+        return sim
+
+    def build(self) -> ControlLoop:
+        """The loop, not started."""
+        from mmteleop.runtime.loop import ControlLoop
+
+        return ControlLoop(self.build_sim(), rate=self.rate, history_rate=self.history_rate,
+                           realtime=self.realtime)

@@ -1,0 +1,151 @@
+"""The command mailbox of the exchange (:mod:`~mmteleop.runtime.exchange`): the page's
+requests to the loop, in order and each once, and the loop's replies.
+
+This module must not import viser.
+"""
+
+from __future__ import annotations
+
+import pickle
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from mmteleop.exceptions import UsageError
+
+
+class MailboxFull(UsageError):
+    """The loop has not taken the requests sent before (it is stuck or gone)."""
+
+
+class Mailbox:
+    """Requests from the page's process to the loop, and the loop's replies.
+
+    Requests are numbered from 1 in the order :meth:`post` took them (one lock per
+    process orders its threads). Request ``k`` lives in slot ``k % slots`` until the
+    loop has taken it; the loop takes requests strictly in number order, each once
+    (:meth:`take`), and writes reply ``k`` into the reply slot ``k % slots``.
+
+    Layout of the request part: the count of requests taken (by the loop), then the
+    slots; each slot (and reply slot): its sequence word (the request number once
+    written, 0 or an older number before), its length, its pickled bytes.
+    """
+
+    def __init__(self, requests: memoryview, replies: memoryview, slots: int,
+                 slot_bytes: int) -> None:
+        self.slots, self.slot_bytes = int(slots), int(slot_bytes)
+        self._taken = np.frombuffer(requests[:8], dtype=np.int64)
+        stride = 16 + self.slot_bytes
+        self._req = [self._slot(requests[8 + k * stride:8 + (k + 1) * stride])
+                     for k in range(self.slots)]
+        self._rep = [self._slot(replies[k * stride:(k + 1) * stride])
+                     for k in range(self.slots)]
+        self._lock = threading.Lock()
+        self._posted = 0  # the page's process: the last request number posted
+        self._unread: set[int] = set()  # ... and the replies it still waits for
+
+    @staticmethod
+    def _slot(buf: memoryview) -> tuple[np.ndarray, memoryview]:
+        return np.frombuffer(buf[:16], dtype=np.int64), buf[16:]
+
+    @property
+    def taken(self) -> int:
+        """How many requests the loop has taken so far."""
+        return int(self._taken[0])
+
+    def post(self, request: Any, timeout: float = 2.0, *, reply: bool = True) -> int:
+        """Queue ``request`` (pickled) for the loop. Returns its number.
+
+        With ``reply`` the caller will wait for its answer (:meth:`wait_reply`): request
+        ``k + slots``, whose answer goes to the same reply slot, waits until it has read it.
+
+        Raises:
+            UsageError: the request does not fit a slot.
+            MailboxFull: all slots still hold requests the loop has not taken after
+                ``timeout`` [s].
+        """
+        data = pickle.dumps(request, protocol=pickle.HIGHEST_PROTOCOL)
+        if len(data) > self.slot_bytes:
+            raise UsageError(f"request of {len(data)} B is larger than the exchange's "
+                             f"{self.slot_bytes} B slots")
+        with self._lock:
+            k = self._posted + 1
+            deadline = time.monotonic() + timeout
+            while k - self.taken > self.slots or k - self.slots in self._unread:
+                if time.monotonic() > deadline:
+                    raise MailboxFull("the control loop does not take requests "
+                                      f"({self.slots} waiting)")
+                time.sleep(0.0002)
+            words, body = self._req[k % self.slots]
+            body[:len(data)] = data
+            words[1] = len(data)
+            words[0] = k  # published: the loop may take it from now on
+            self._posted = k
+            if reply:
+                self._unread.add(k)
+        return k
+
+    def take(self) -> list[tuple[int, Any]]:
+        """The loop's side: every request posted since the last call, in order."""
+        out = []
+        k = self.taken + 1
+        while True:
+            words, body = self._req[k % self.slots]
+            if int(words[0]) != k:
+                break
+            n = int(words[1])
+            data = bytes(body[:n])
+            try:
+                out.append((k, pickle.loads(data)))
+            except Exception as exc:  # a request that cannot be read is answered, once
+                out.append((k, ("__unreadable__", repr(exc))))
+            self._taken[0] = k
+            k += 1
+        return out
+
+    def reply(self, k: int, value: Any) -> None:
+        """The loop's side: the answer to request ``k`` (pickled; a value too large or
+        not picklable is answered by an error instead)."""
+        try:
+            data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:
+            data = pickle.dumps(("error", UsageError(f"reply not picklable: {exc}")))
+        if len(data) > self.slot_bytes:
+            data = pickle.dumps(("error", UsageError(
+                f"reply of {len(data)} B is larger than the exchange's slots")))
+        words, body = self._rep[k % self.slots]
+        words[0] = -k  # being written
+        body[:len(data)] = data
+        words[1] = len(data)
+        words[0] = k
+
+    def wait_reply(self, k: int, timeout: float, alive: Any = None) -> Any:
+        """The page's side: block until reply ``k`` arrives (polling; the loop answers
+        within a step). ``alive``: a callable, False once the loop is gone.
+
+        Raises:
+            TimeoutError: no reply within ``timeout`` [s], or the loop is gone.
+        """
+        words, body = self._rep[k % self.slots]
+        deadline = time.monotonic() + timeout
+        pause = 0.00005
+        try:
+            while True:
+                if int(words[0]) == k:
+                    n = int(words[1])
+                    data = bytes(body[:n])
+                    if int(words[0]) == k:
+                        return pickle.loads(data)
+                if time.monotonic() > deadline or (alive is not None and not alive()):
+                    raise TimeoutError(f"no reply from the control loop to request {k}")
+                time.sleep(pause)
+                pause = min(2 * pause, 0.001)
+        finally:
+            self._unread.discard(k)  # read, or given up: its slot may be reused
+
+    def close(self) -> None:
+        """Drop the views (before the segment closes)."""
+        self._req = self._rep = []
+        self._taken = np.zeros(1, dtype=np.int64)

@@ -1,0 +1,359 @@
+"""The page's side of a control loop that runs in a process of its own (issue 17).
+
+:class:`RemoteLoop` has the methods and properties of
+:class:`~mmteleop.runtime.loop.ControlLoop` that the page and the bench use, so the app
+takes either. It starts :func:`~mmteleop.runtime.loop_process.loop_main` in a new
+process and talks to it only through the shared-memory
+:class:`~mmteleop.runtime.exchange.Segment`:
+
+* reads (``latest``, ``history``, ``command``, ``gains``, ``recording_status()``, ...)
+  copy from the state ring and the status blob: no call reaches the loop;
+* each setter and action posts a request to the mailbox and waits for its answer,
+  which comes after the loop's next step (so a setter returns what was applied, raises
+  what the loop's own setter raises, and the status read after it already shows it).
+
+If the loop's process ends without being asked to (killed, crashed), :attr:`gone` says
+so at once (a thread waits on the process), :attr:`last_error` carries it to the page's
+status line, and every request raises :class:`LoopGone`; the recording written so far
+stays readable (``mmteleop export F --csv`` recovers a file without its footer).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing
+import multiprocessing.connection
+import os
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mmteleop.exceptions import UsageError
+from mmteleop.runtime.exchange import Layout, Segment
+from mmteleop.runtime.ghosts import GhostStatus
+from mmteleop.runtime.inputs import InputLimits
+from mmteleop.runtime.loop import ControlLoop, initial_state
+from mmteleop.runtime.loop_process import STOP, loop_main
+from mmteleop.runtime.remote_facade import RemoteFacade
+from mmteleop.runtime.state_ring import history_from_rows, ring_slots_for
+
+if TYPE_CHECKING:
+
+    from mmteleop.runtime.history import HistorySnapshot
+    from mmteleop.runtime.loop_spec import LoopSpec
+    from mmteleop.runtime.session import RecordingStatus
+    from mmteleop.runtime.stats import LoopStats
+    from mmteleop.state import StepState
+
+logger = logging.getLogger(__name__)
+
+REQUEST_TIMEOUT = 10.0
+"""Longest wait for the loop's answer to a request [s] (it comes after one step; a
+recording's start opens a file)."""
+START_TIMEOUT = 120.0
+"""Longest wait for the loop's process to start (imports, a first compile) [s]."""
+
+
+class LoopGone(UsageError, ValueError):
+    """The control loop's process has ended: nothing more can be asked of it (a
+    ``ValueError`` too, so that a control that shows a refused value shows this)."""
+
+
+class RingHistory:
+    """The loop's windowed history, read from the state ring: the same samples as
+    :class:`~mmteleop.runtime.history.History` in the loop (every ``decimation``-th
+    step since the last reset, the newest ``capacity`` of them)."""
+
+    def __init__(self, loop: RemoteLoop) -> None:
+        self._loop = loop
+
+    @property
+    def capacity(self) -> int:
+        """Samples kept."""
+        return int(self._loop._status()["history_capacity"])
+
+    def _steps(self) -> np.ndarray:
+        status = self._loop._status()
+        dec, cap = int(status["decimation"]), int(status["history_capacity"])
+        count = self._loop.step_count
+        first = max(int(status["history_from"]), count - cap * dec, 0)
+        start = math.ceil(first / dec) * dec
+        return np.arange(start, count, dec, dtype=np.int64)[-cap:]
+
+    def __len__(self) -> int:
+        return int(self._steps().shape[0])
+
+    def snapshot(self) -> HistorySnapshot:
+        """Copy of the window in time order (steps being rewritten are left out)."""
+        segment = self._loop.segment
+        n_joints = self._loop.layout.n_joints
+        if segment is None:  # stopped
+            return history_from_rows(np.zeros((0, self._loop.layout.width)), n_joints)
+        rows, ok = segment.ring.read_many(self._steps())
+        return history_from_rows(rows[ok], n_joints)
+
+
+class GhostView:
+    """One ghost as the page sees it: its name and latest state."""
+
+    def __init__(self, name: str, latest: StepState) -> None:
+        self.name, self.latest = name, latest
+
+
+class RemoteGhosts:
+    """The ghosts of the loop's process (:class:`~mmteleop.runtime.ghosts.GhostSet`'s
+    reads), from the ghost blob."""
+
+    def __init__(self, loop: RemoteLoop) -> None:
+        self._loop = loop
+
+    def _read(self) -> tuple[GhostStatus, list[tuple[str, StepState, HistorySnapshot]]]:
+        segment = self._loop.segment
+        value = segment.ghosts.read() if segment is not None else None
+        if value is None:
+            return GhostStatus((), 1, self._loop.rate, ()), []
+        return value
+
+    @property
+    def ghosts(self) -> list[GhostView]:
+        """The ghosts now, in the order they were added."""
+        return [GhostView(name, latest) for name, latest, _ in self._read()[1]]
+
+    def snapshots(self) -> list[tuple[str, StepState, HistorySnapshot]]:
+        """``(name, latest state, history)`` of every ghost."""
+        return self._read()[1]
+
+    def status(self) -> GhostStatus:
+        """Names, stride, rate and step times of the ghosts."""
+        return self._read()[0]
+
+
+class RemoteLoop(RemoteFacade):
+    """A :class:`~mmteleop.runtime.loop.ControlLoop` in its own process (module doc).
+
+    Args:
+        spec: What the loop is built from (in its process).
+        history_seconds: Length of the windowed history [s] (sizes the ring).
+        layout: The exchange's sizes (default: from ``spec``).
+    """
+
+    def __init__(self, spec: LoopSpec, *, history_seconds: float = 20.0,
+                 layout: Layout | None = None) -> None:
+        self.spec = spec
+        self.sim = spec.build_sim()
+        self.rate = float(spec.rate)
+        self.dt = 1.0 / self.rate
+        self.realtime = bool(spec.realtime)
+        self.layout = layout or Layout(n_joints=int(getattr(self.sim, "n_joints", 8)),
+                                       ring_slots=ring_slots_for(spec.rate, history_seconds))
+        self.segment: Segment | None = None
+        self.process: multiprocessing.process.BaseProcess | None = None
+        self.history = RingHistory(self)
+        self.ghosts = RemoteGhosts(self)
+        self.gone: str | None = None
+        """Why the loop's process ended without being asked to (None while it runs or
+        after :meth:`stop`)."""
+        self._stopping = False
+        self._final: dict[str, Any] | None = None
+        self._latest: tuple[int, StepState] | None = None
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def start(self, timeout: float = START_TIMEOUT) -> None:
+        """Start the loop's process and wait for its first status (no-op if running).
+
+        Raises:
+            UsageError: the process ended or did not start within ``timeout`` [s].
+        """
+        if self.process is not None:
+            return
+        segment = Segment(self.layout)
+        ctx = multiprocessing.get_context("spawn")  # this process has threads: no fork
+        process = ctx.Process(target=loop_main, name="mmteleop-loop", daemon=True,
+                              args=(self.spec, segment.name, self.layout, os.getpid(),
+                                    logging.getLogger().getEffectiveLevel()))
+        process.start()
+        self.segment, self.process = segment, process
+        deadline = time.monotonic() + timeout
+        while segment.status.version == 0:
+            if not process.is_alive() or time.monotonic() > deadline:
+                process.kill()
+                process.join(5.0)
+                self.segment, self.process = None, None
+                segment.close()
+                raise UsageError(f"the control loop process did not start (exit code "
+                                 f"{process.exitcode}); see the lines above")
+            time.sleep(0.01)
+        threading.Thread(target=self._watch, name="mmteleop-loop-watch", daemon=True).start()
+        logger.info("control loop in process %d", process.pid)
+
+    def _watch(self) -> None:
+        process = self.process
+        if process is None:  # pragma: no cover - stopped at once
+            return
+        multiprocessing.connection.wait([process.sentinel])
+        if self._stopping:
+            return
+        process.join(1.0)  # its exit code (the sentinel may close a moment before)
+        status = self._status()
+        rec = status.get("recording_status")
+        where = (f"; the recording so far is in {rec.path} (read it with mmteleop "
+                 f"export)" if rec is not None and rec.active else "")
+        self.gone = (f"the control loop process ended (exit code {process.exitcode})"
+                     f"{where}")
+        logger.error("%s", self.gone)
+
+    def stop(self, timeout: float = 10.0) -> RecordingStatus | None:
+        """Stop the loop's process (it finalises any recording) and release the exchange.
+
+        Returns:
+            The final status of the recording that was active, if any.
+        """
+        process, segment = self.process, self.segment
+        if process is None or segment is None:
+            return None
+        self._stopping = True
+        final: RecordingStatus | None = None
+        if process.is_alive():
+            segment.request_stop()
+            try:
+                k = segment.mailbox.post((STOP, (), {}), timeout=1.0)
+                kind, value = segment.mailbox.wait_reply(k, timeout, alive=process.is_alive)
+                final = value if kind == "ok" else None
+            except (TimeoutError, UsageError):
+                logger.error("the control loop process did not answer the stop request")
+        process.join(timeout)
+        if process.is_alive():  # pragma: no cover - a hung loop
+            logger.error("the control loop process did not stop: terminating it")
+            process.terminate()
+            process.join(timeout)
+        self._final = dict(self._status())
+        self.segment, self.process = None, None
+        self._latest = None
+        segment.close()
+        return final
+
+    @property
+    def running(self) -> bool:
+        """True while the loop's process is alive."""
+        return self.process is not None and self.process.is_alive()
+
+    def __enter__(self) -> RemoteLoop:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def yield_to_step(self, need: float = 0.0) -> float:
+        """No-op: the loop runs in another process, so the page never delays it."""
+        return 0.0
+
+    def step_once(self) -> StepState:
+        """Not available: the loop's process steps on its own clock.
+
+        Raises:
+            RuntimeError: always.
+        """
+        raise RuntimeError("step_once() on a loop that runs in its own process")
+
+    # ---------------------------------------------------------------- exchange
+
+    def _status(self) -> dict[str, Any]:
+        segment = self.segment
+        if segment is None:
+            if self._final is not None:
+                return self._final
+            raise UsageError("the control loop process is not started")
+        value = segment.status.read()
+        return value if value is not None else {}
+
+    def _alive(self) -> bool:
+        return self.running
+
+    def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        segment = self.segment
+        if self.gone is not None:
+            raise LoopGone(self.gone)
+        if segment is None or self.process is None:
+            raise LoopGone("the control loop process is not running")
+        k = segment.mailbox.post((name, args, kwargs))
+        try:
+            kind, value = segment.mailbox.wait_reply(k, REQUEST_TIMEOUT, alive=self._alive)
+        except TimeoutError:
+            raise LoopGone(self.gone or f"the control loop did not answer {name}() within "
+                           f"{REQUEST_TIMEOUT:g} s") from None
+        if kind == "error":
+            raise value
+        return value
+
+    # ---------------------------------------------------------------- outputs
+
+    @property
+    def step_count(self) -> int:
+        """Steps published by the loop so far."""
+        segment = self.segment
+        if segment is None:
+            return int(self._final.get("published", 0)) if self._final else 0
+        return segment.ring.count
+
+    @property
+    def latest(self) -> StepState:
+        """The newest step's state (before the first: the robot at rest)."""
+        segment = self.segment
+        if segment is None:
+            if self._latest is not None:  # pragma: no cover - stopped
+                return self._latest[1]
+            return initial_state(self.sim, self._status()["command"])
+        n = segment.ring.count
+        cached = self._latest
+        if cached is not None and cached[0] == n:
+            return cached[1]
+        for k in (n - 1, n - 2):
+            state = segment.ring.read(k)
+            if state is not None:
+                self._latest = (n, state)
+                return state
+        return initial_state(self.sim, self._status()["command"])
+
+    def wait_steps(self, n: int = 1, timeout: float = 5.0) -> bool:
+        """Block until ``n`` more steps are published. Returns False on timeout."""
+        target = self.step_count + n
+        deadline = time.monotonic() + timeout
+        while self.step_count < target:
+            if time.monotonic() > deadline or not self.running:
+                return self.step_count >= target
+            time.sleep(0.0005)
+        return True
+
+    def stats(self) -> LoopStats:
+        """Timing statistics of the loop (asked of the loop: fresh)."""
+        return self._call("stats")
+
+    @property
+    def last_error(self) -> str | None:
+        """Why the loop's process ended, else the last step error, if any."""
+        return self.gone or self._status().get("last_error")
+
+    @property
+    def scheduling(self) -> str:
+        """How the loop's thread is scheduled, and in which process."""
+        status = self._status()
+        return f"{status.get('scheduling', 'not started')}, process {status.get('pid')}"
+
+    @property
+    def limits(self) -> InputLimits:
+        """The input ranges the loop clamps to."""
+        return self._status().get("limits") or InputLimits()
+
+    @property
+    def history_rate(self) -> float:
+        """Sampling rate of the history [Hz]."""
+        return float(self._status()["history_rate"])
+
+
+ServedLoop = ControlLoop | RemoteLoop
+"""Either loop the page can serve: on a thread of its process, or in a process of its own."""

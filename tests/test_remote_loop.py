@@ -1,0 +1,216 @@
+"""The control loop in a process of its own (mmteleop.runtime.remote_loop and
+loop_process): the same answers as the loop in this process, the dead-man when the
+page's process dies, a clear stop when the loop's process dies, clean shutdown."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mmteleop.exceptions import InputError
+from mmteleop.io.recording import read_recording
+from mmteleop.runtime import ControlLoop, LoopGone, LoopSpec, RemoteLoop
+from mmteleop.runtime.exchange import Segment
+
+REPO = Path(__file__).resolve().parents[1]
+RATE = 500.0
+FAR = [3.0, 2.0, 0.9]  # far enough that the robot is still moving seconds later
+
+
+def _wait_until(cond, timeout: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return bool(cond())
+
+
+@pytest.fixture(scope="module")
+def remote() -> Iterator[RemoteLoop]:
+    loop = RemoteLoop(LoopSpec(rate=RATE, realtime=False))
+    loop.start()
+    try:
+        yield loop
+    finally:
+        loop.stop()
+
+
+def test_setters_answer_as_the_loop_in_this_process(remote: RemoteLoop) -> None:
+    here = ControlLoop(LoopSpec(rate=RATE, realtime=False).build_sim(), rate=RATE)
+    for args in ([99.0, -99.0, 5.0], [1.0, 0.5, 0.7]):
+        p_remote, q_remote = remote.set_target(args)
+        p_here, q_here = here.set_target(args)
+        np.testing.assert_array_equal(p_remote, p_here)
+        np.testing.assert_array_equal(q_remote, q_here)
+        np.testing.assert_array_equal(remote.command.p_world_target, p_here)  # read at once
+    assert remote.set_eps(1.7) == here.set_eps(1.7) == 1.0
+    assert remote.command.eps == 1.0
+    assert remote.set_gains(kp=500.0) == here.set_gains(kp=500.0)
+    assert remote.gains == here.gains
+    for bad in (float("nan"), "abc", [1.0, 2.0]):
+        with pytest.raises(InputError) as theirs:
+            here.set_eps(bad)
+        with pytest.raises(InputError) as mine:
+            remote.set_eps(bad)
+        assert str(mine.value) == str(theirs.value)
+    remote.set_eps_source("reach")
+    assert remote.eps_source == "reach"
+    remote.set_eps_source("manual")
+    remote.pause()
+    assert remote.paused
+    n = remote.step_count
+    time.sleep(0.1)
+    assert remote.step_count == n  # paused: no step
+    remote.resume()
+    assert remote.wait_steps(10)
+
+
+def test_history_and_latest_follow_the_ring(remote: RemoteLoop) -> None:
+    remote.reset()
+    remote.set_target(FAR)
+    assert remote.wait_steps(int(3 * RATE), timeout=30.0)
+    snap = remote.history.snapshot()
+    dec = round(RATE / remote.history_rate)
+    assert len(snap) >= 3 * remote.history_rate - 1
+    # the loop's own samples: every dec-th step since the reset, at t = n * dt
+    np.testing.assert_allclose(np.diff(snap.t), dec / RATE, atol=1e-9)
+    assert 0.0 <= snap.t[0] < dec / RATE  # the reset restarted the history
+    latest = remote.latest
+    assert latest.t >= snap.t[-1]
+    assert np.linalg.norm(latest.e_p) < np.linalg.norm(snap.e_p, axis=1).max()  # it moves
+
+
+def test_a_recording_in_the_loops_process_has_every_step(
+        remote: RemoteLoop, tmp_path: Path) -> None:
+    path = remote.start_recording(tmp_path / "r.mcap")
+    assert remote.recording and remote.recording_status().path == path
+    with pytest.raises(RuntimeError, match="already"):
+        remote.start_recording(tmp_path / "again.mcap")
+    assert remote.wait_steps(int(RATE))
+    final = remote.stop_recording()
+    assert final is not None and not final.active
+    rec = read_recording(path)
+    assert not rec.truncated
+    t = np.array([s.t for s in rec.states])
+    assert len(t) == final.n_written > RATE * 0.9
+    np.testing.assert_allclose(np.diff(t), 1.0 / RATE, atol=1e-9)  # no step missing
+    assert remote.recording_status().active is False
+
+
+def test_ghosts_run_in_the_loops_process(remote: RemoteLoop) -> None:
+    remote.add_ghost("exact-pinv")
+    assert _wait_until(lambda: [g.name for g in remote.ghosts.ghosts] == ["exact-pinv"])
+    assert remote.ghost_status().names == ("exact-pinv",)
+    assert _wait_until(lambda: len(remote.ghosts.snapshots()[0][2]) > 3)
+    remote.clear_ghosts()
+    assert _wait_until(lambda: remote.ghosts.ghosts == [])
+
+
+def test_stats_and_scheduling_come_from_the_loop(remote: RemoteLoop) -> None:
+    stats = remote.stats()
+    assert stats.rate_target == RATE and stats.steps > 0
+    assert f"process {remote.process.pid}" in remote.scheduling  # type: ignore[union-attr]
+    assert remote.yield_to_step(1.0) == 0.0
+    with pytest.raises(RuntimeError):
+        remote.step_once()
+
+
+def test_when_the_loops_process_dies_the_page_is_told_and_the_recording_stays(
+        tmp_path: Path) -> None:
+    loop = RemoteLoop(LoopSpec(rate=RATE, realtime=False))
+    loop.start()
+    try:
+        loop.set_target(FAR)
+        path = loop.start_recording(tmp_path / "killed.mcap")
+        assert loop.wait_steps(int(1.5 * RATE), timeout=30.0)
+        published = loop.step_count
+        name = loop.segment.name  # type: ignore[union-attr]
+        os.kill(loop.process.pid, signal.SIGKILL)  # type: ignore[union-attr]
+        assert _wait_until(lambda: loop.gone is not None, timeout=5.0)
+        assert "exit code -9" in loop.gone and str(path) in loop.gone  # type: ignore[operator]
+        assert loop.last_error == loop.gone and not loop.running
+        with pytest.raises(LoopGone, match="exit code -9"):
+            loop.set_eps(0.5)
+        assert loop.latest.t > 0.0  # the last state published stays readable
+    finally:
+        loop.stop()
+    rec = read_recording(path)  # recoverable: every complete chunk (flushed each 0.5 s)
+    assert rec.truncated
+    assert len(rec.states) >= published - RATE  # at most about a second lost
+    assert not os.path.exists(f"/dev/shm/{name}")  # the exchange is released
+
+
+_PAGE = """
+import sys, time
+from pathlib import Path
+from mmteleop.runtime import LoopSpec, RemoteLoop
+if __name__ == "__main__":
+    loop = RemoteLoop(LoopSpec(rate={rate}, realtime=False))
+    loop.start()
+    loop.set_target({far})
+    loop.start_recording(Path(sys.argv[1]))
+    loop.wait_steps(int({rate}))
+    print(loop.segment.name, loop.process.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path) -> None:
+    script = tmp_path / "page.py"
+    script.write_text(_PAGE.format(rate=RATE, far=FAR))
+    record = tmp_path / "orphan.mcap"
+    page = subprocess.Popen([sys.executable, str(script), str(record)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        line = page.stdout.readline().split()  # type: ignore[union-attr]
+        assert len(line) == 2, line
+        name, pid = line[0], int(line[1])
+        seg = _attach(name)
+        before = seg.ring.count
+        page.kill()
+        page.wait(10)  # reaped: its children were handed to init before
+        gone = seg.ring.count
+        # the loop's process notices within a step, holds, finalises, ends
+        assert _wait_until(lambda: not _alive(pid), timeout=30.0)
+        after = seg.ring.count
+        held = seg.held
+        last = seg.ring.read(after - 1)
+        seg.close()
+    finally:
+        if page.poll() is None:
+            page.kill()
+    # held within a step of the death (the step running then, and the hold itself)
+    assert held == after and after - gone <= 2, (before, gone, after, held)
+    assert last is not None and last.v_x == last.omega == 0.0 and not np.any(last.dq)
+    rec = read_recording(record)
+    assert not rec.truncated, rec.warnings  # finalised, footer and all
+    end = rec.states[-1]
+    assert end.v_x == end.omega == 0.0 and not np.any(end.dq)  # eta = 0 recorded
+    moving = rec.states[-2]
+    assert abs(moving.v_x) + abs(moving.omega) + np.abs(moving.dq).sum() > 0  # until then
+    assert end.t == pytest.approx(moving.t + 1.0 / RATE, abs=1e-9)  # the very next step
+
+
+def _attach(name: str) -> Segment:
+    return Segment(RemoteLoop(LoopSpec(rate=RATE, realtime=False)).layout, name)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by init) counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except FileNotFoundError:
+        return False
