@@ -127,7 +127,8 @@ def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:
     text = format_report(bench_json)
     for row in bench_json["rows"].values():
         assert row["label"] in text
-    assert "served loop" in text and "target (issue 5)" in text
+    assert "served loop" in text and "target (issues 5, 17)" in text
+    assert "processes (1 kHz)" in text and "updates/s" in text
     assert "bytes per viewer" in text
     assert "(1), 2 ghosts" in text and "exact-pinv: ghosts at" in text
 

@@ -191,6 +191,8 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
     # held within a step of the death (the step running then, and the hold itself)
     assert held == after and after - gone <= 2, (before, gone, after, held)
     assert last is not None and last.v_x == last.omega == 0.0 and not np.any(last.dq)
+    # multiprocessing's tracker unlinks the page's segment once the loop has let go
+    assert _wait_until(lambda: not os.path.exists(f"/dev/shm/{name}"), timeout=15.0)
     rec = read_recording(record)
     assert not rec.truncated, rec.warnings  # finalised, footer and all
     end = rec.states[-1]

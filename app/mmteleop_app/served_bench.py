@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -29,7 +30,7 @@ import viser
 
 from mmteleop.bench.timing import CLOCK, rss_bytes, summarise_ns
 from mmteleop.bench.viewers import KINDS, VIEWER_CODE
-from mmteleop.runtime import ControlLoop, LoopStats, ServedLoop
+from mmteleop.runtime import ControlLoop, LoopSpec, LoopStats, RemoteLoop, ServedLoop
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
 
@@ -129,16 +130,19 @@ class _Viewers:
     Args:
         app: The served app they connect to.
         n: How many (0: none, every method is a no-op).
+        slow: How many of them read slowly (:data:`~mmteleop.bench.viewers.SLOW_READ_S`).
     """
 
-    def __init__(self, app: TeleopApp, n: int) -> None:
+    def __init__(self, app: TeleopApp, n: int, slow: int = 0) -> None:
         self.app = app
         self.seen = 0
+        self.slow = slow
         self.proc: subprocess.Popen[str] | None = None
         if n <= 0:
             return
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", VIEWER_CODE, str(app.port), str(n), viser.__version__],
+            [sys.executable, "-c", VIEWER_CODE, str(app.port), str(n), viser.__version__,
+             str(slow)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         )
         # Counted by viser, and their controls built by the app (``_on_connect`` runs in
@@ -176,6 +180,51 @@ class _Viewers:
         while len(self.app.server.get_clients()) and time.monotonic() < deadline:
             time.sleep(0.02)
         return received
+
+
+class _RingStamps:
+    """:class:`StampedSimulation`'s ``count`` and ``window`` for a loop in its own
+    process: the stamps of each whole tick, from the exchange
+    (:meth:`RemoteLoop.tick_stamps <mmteleop.runtime.RemoteLoop.tick_stamps>`)."""
+
+    def __init__(self, loop: RemoteLoop) -> None:
+        self._loop = loop
+
+    @property
+    def count(self) -> int:
+        """Steps published so far."""
+        return self._loop.step_count
+
+    def window(self, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
+        """Start and end stamps of steps ``first .. last - 1`` [ns]."""
+        return self._loop.tick_stamps(first, last)
+
+
+Stamps = StampedSimulation | _RingStamps
+
+
+def _cpu_seconds(pid: int | None) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (0 if unknown)."""
+    if pid is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1].split()
+    except (OSError, IndexError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _rss_mb(pid: int | None) -> float:
+    """Resident memory of process ``pid`` [MiB] (0 if unknown)."""
+    if pid is None:
+        return 0.0
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
 
 
 @dataclass(frozen=True)
@@ -243,25 +292,46 @@ def _bytes_by_kind(received: list[list[int]], received0: list[list[int]],
             for k, kind in enumerate(KINDS)}
 
 
-def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
+def _updates(received: list[list[int]], received0: list[list[int]], seconds: float,
+             skip: int) -> list[float]:
+    """Scene updates per second each viewer got during the phase, leaving out the first
+    ``skip`` (the slow ones)."""
+    col = 2 + len(KINDS)
+    return [(c[col] - c0[col]) / seconds
+            for c, c0 in list(zip(received, received0, strict=False))[skip:]]
+
+
+def _processes(app: TeleopApp, viewers: _Viewers) -> dict[str, int | None]:
+    """Process ids of the page, the loop (None: the page's own thread) and the viewers."""
+    proc = getattr(app.loop, "process", None)
+    return {"page": os.getpid(), "loop": None if proc is None else proc.pid,
+            "viewers": None if viewers.proc is None else viewers.proc.pid}
+
+
+def _phase(app: TeleopApp, stamps: Stamps, rate: float, n: int,
            recording: Path | None, seconds: float, fill_history: bool,
-           ghosts: Sequence[str] = ()) -> dict[str, Any]:
-    """One phase: ``n`` viewers connected, optionally ``recording`` to that file, with
-    ``ghosts`` (controller names) running beside the robot."""
+           ghosts: Sequence[str] = (), slow: int = 0) -> dict[str, Any]:
+    """One phase: ``n`` viewers connected (the first ``slow`` of them reading slowly),
+    optionally ``recording`` to that file, with ``ghosts`` (controller names) running
+    beside the robot."""
     loop = app.loop
     for name in ghosts:
         loop.add_ghost(name)
     if recording is not None:
         loop.start_recording(recording)
     rss_before = rss_bytes()
-    viewers = _Viewers(app, n)
+    viewers = _Viewers(app, n, slow)
     if fill_history:
         full = loop.history.capacity
         _wait_for(lambda: len(loop.history) >= full, 60.0)
+    pids = _processes(app, viewers)
     received0 = viewers.received()  # what the viewers have received before the phase
-    s0, c0, f0 = loop.stats(), sim.count, app.frames
+    cpu0 = {k: _cpu_seconds(pid) for k, pid in pids.items()}
+    s0, c0, f0 = loop.stats(), stamps.count, app.frames
     time.sleep(seconds)
-    c1, s1, f1 = sim.count, loop.stats(), app.frames
+    c1, s1, f1 = stamps.count, loop.stats(), app.frames
+    cpu = {f"cpu_{k}": (_cpu_seconds(pid) - cpu0[k]) / seconds for k, pid in pids.items()}
+    loop_rss = _rss_mb(pids["loop"])
     ghost_status = loop.ghost_status()
     loop.clear_ghosts()
     seen_end = _counted(app)
@@ -269,9 +339,12 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
     if recording is not None:
         loop.stop_recording()
     received = viewers.close()
-    starts, ends = sim.window(c0, c1)
+    updates = _updates(received, received0, seconds, slow) if n > slow else []
+    starts, ends = stamps.window(c0, c1)
     return {
         "viewers": n,
+        "slow_viewers": slow,
+        "loop_process": pids["loop"] is not None,
         "recording": recording is not None,
         "ghosts": list(ghost_status.names),
         "ghost_stride": ghost_status.stride,
@@ -279,53 +352,68 @@ def _phase(app: TeleopApp, sim: StampedSimulation, rate: float, n: int,
         "ghost_step_us": list(ghost_status.step_us),
         "viewers_counted": min(viewers.seen, seen_end) if n else 0,
         **_figures(_Window(s0, s1, starts, ends, c1 - c0, seconds), rate),
+        **cpu,
         "rss_before_mb": rss_before / 2**20,
         "rss_after_mb": rss_after / 2**20,
+        "loop_rss_mb": loop_rss,
         "bytes_received_per_viewer_per_s": _bytes_per_viewer_per_s(received, received0,
                                                                    seconds),
         "bytes_per_viewer_per_s_by_kind": _bytes_by_kind(received, received0, seconds),
+        "updates_per_s_min": min(updates) if updates else 0.0,
+        "updates_per_s_median": float(np.median(updates)) if updates else 0.0,
         "display_frames_per_s": (f1 - f0) / seconds,
     }
 
 
 def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                 recording_phase: bool = False, fill_history: bool = True,
-                ghost_sets: Sequence[Sequence[str]] = (),
+                ghost_sets: Sequence[Sequence[str]] = (), *, process: bool = True,
+                recording_counts: Sequence[int] | None = None, slow_phase: bool = False,
                 ) -> list[dict[str, Any]]:
     """The app's control loop served by viser, measured with 0, 1, ... headless viewers.
 
-    One :class:`~mmteleop_app.teleop.TeleopApp` (its display thread running, the control thread
-    scheduled as ``mmteleop serve`` does it) on a free loopback port, the target dragged
-    around all the time (:class:`_Mover`); for each viewer count the robot is reset to
-    its home configuration (the arm drifts in its null space while the target circles,
-    and a step near a joint limit takes the slower general path: every phase sees the
-    same motion), a separate process connects the viewers, the phase starts once
-    ``server.get_clients()`` counts them all and (``fill_history``) the plots' history
-    window has filled again (every chart then carries its full width, as in a long
-    session), and lasts ``seconds``. With ``recording_phase`` a last phase repeats the
-    largest viewer count with the session recorded (to a temporary folder). Then one
-    phase with one viewer per entry of ``ghost_sets``: those ghost robots
-    (:mod:`mmteleop.runtime.ghosts`) running beside the robot.
+    One :class:`~mmteleop_app.teleop.TeleopApp` (its display thread running, the loop
+    as ``mmteleop serve`` runs it: with ``process`` in a process of its own, else on a
+    thread of this one; real-time where permitted) on a free loopback port, the target
+    dragged around all the time (:class:`_Mover`); for each viewer count the robot is
+    reset to its home configuration (the arm drifts in its null space while the target
+    circles, and a step near a joint limit takes the slower general path: every phase
+    sees the same motion), a separate process connects the viewers, the phase starts
+    once ``server.get_clients()`` counts them all and (``fill_history``) the plots'
+    history window has filled again (every chart then carries its full width, as in a
+    long session), and lasts ``seconds``. With ``recording_phase`` more phases repeat
+    ``recording_counts`` viewers (default: the largest count) with the session recorded
+    (to a temporary folder); with ``slow_phase`` one phase has 8 viewers of which one
+    reads slowly (issue 17, item 4). Then one phase with one viewer per entry of
+    ``ghost_sets``: those ghost robots (:mod:`mmteleop.runtime.ghosts`) beside the robot.
 
     Returns:
         One dict per phase: achieved rate, fraction of deadlines met (the loop's own
         rule: started within a quarter period, not dropped), period error percentiles,
-        step times (the robot's ``Simulation.step``) and tick times (the whole tick,
-        ghosts included), RSS before/after, viewers counted and bytes they received,
-        whether it recorded, the ghosts and the rate they stepped at.
+        step times (the robot's ``Simulation.step``; with ``process`` the whole tick)
+        and tick times (the whole tick, ghosts included), CPU of each process, RSS,
+        viewers counted, bytes they received and scene updates per second, whether it
+        recorded, the ghosts and the rate they stepped at.
     """
-    sim = StampedSimulation()
-    # As `mmteleop serve` runs it (mmteleop_app.teleop.default_loop): real-time where permitted.
-    loop = ControlLoop(sim, rate=rate, history_rate=20.0, stats_window=max(1.0, seconds),
-                       realtime=True)
-    with _quiet():
-        app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
+    stamps: Stamps
+    loop: ServedLoop
+    if process:
+        loop = RemoteLoop(LoopSpec(rate=rate, realtime=True, stats_window=max(1.0, seconds)))
+        loop.start()
+        stamps = _RingStamps(loop)
+    else:
+        stamps = StampedSimulation()
+        loop = ControlLoop(stamps, rate=rate, history_rate=20.0,
+                           stats_window=max(1.0, seconds), realtime=True)
+    try:
+        with _quiet():
+            app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
+    except BaseException:
+        loop.stop()
+        raise
     display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
     display.start()
-    plan: list[tuple[int, bool, Sequence[str]]] = [(n, False, ()) for n in viewer_counts]
-    if recording_phase and viewer_counts:
-        plan.append((max(viewer_counts), True, ()))
-    plan += [(1, False, tuple(names)) for names in ghost_sets]
+    plan = _plan(viewer_counts, recording_phase, recording_counts, slow_phase, ghost_sets)
     phases: list[dict[str, Any]] = []
     scratch = tempfile.TemporaryDirectory(prefix="mmteleop-bench-")
     try:
@@ -333,17 +421,32 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
             # The display thread may sync a viewer that just left: viser warns, harmlessly.
             warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
             time.sleep(0.3)  # let the loop settle
-            for n, recording, ghosts in plan:
+            for n, recording, ghosts, slow in plan:
                 loop.reset()
                 if not _wait_for(lambda: loop.latest.t < 0.1, 5.0):
                     raise RuntimeError("the served loop did not reset")
                 with _Mover(loop):
                     path = Path(scratch.name) / "served.mcap" if recording else None
-                    phases.append(_phase(app, sim, rate, n, path, seconds, fill_history,
-                                         ghosts))
+                    phases.append(_phase(app, stamps, rate, n, path, seconds, fill_history,
+                                         ghosts, slow))
     finally:
         with _quiet():
             app.close()
         display.join(2.0)
         scratch.cleanup()
     return phases
+
+
+def _plan(viewer_counts: Sequence[int], recording_phase: bool,
+          recording_counts: Sequence[int] | None, slow_phase: bool,
+          ghost_sets: Sequence[Sequence[str]]) -> list[tuple[int, bool, tuple[str, ...], int]]:
+    """The phases of :func:`served_loop`: ``(viewers, recording, ghosts, slow viewers)``."""
+    plan: list[tuple[int, bool, tuple[str, ...], int]] = [
+        (n, False, (), 0) for n in viewer_counts]
+    if recording_phase and viewer_counts:
+        counts = recording_counts or (max(viewer_counts),)
+        plan += [(n, True, (), 0) for n in counts]
+    if slow_phase:
+        plan.append((8, False, (), 1))
+    plan += [(1, False, tuple(names), 0) for names in ghost_sets]
+    return plan

@@ -39,6 +39,15 @@ from typing import Any
 import numpy as np
 
 from mmteleop.bench.cases import MICRO_LABELS, PINK_LABELS, micro_cases, pink_cases, scenario_run
+from mmteleop.bench.scale import (
+    SCALE_COUNTS,
+    SCALE_RECORDING,
+    THREAD_COUNTS,
+    plot_scale,
+    scale_lines,
+    scale_targets,
+    thread_section,
+)
 from mmteleop.bench.timing import Factory, interleaved, summarise_ns, timer_overhead_ns
 
 RATE_SERVED = 1000.0
@@ -68,6 +77,10 @@ class BenchConfig:
         browser_seconds: Length of each throttled-browser phase [s] (0: skipped).
         browser_throttle: CPU slow-down of the throttled browser (DevTools protocol).
         ghost_sets: The ghosts of the served phases with ghosts (one viewer each).
+        recording_counts: Viewer counts of the served phases that also record.
+        slow_phase: One served phase with a slow viewer among 8 (issue 17).
+        thread_baseline: Also the served phases of :data:`~mmteleop.bench.scale.THREAD_COUNTS`
+            viewers with the loop on the page's thread (``serve --loop-thread``).
     """
 
     reps: int = 2000
@@ -76,18 +89,23 @@ class BenchConfig:
     scenario_seconds: float | None = None
     pink_reps: int = 400
     served_seconds: float = 8.0
-    viewer_counts: tuple[int, ...] = VIEWER_COUNTS
+    viewer_counts: tuple[int, ...] = SCALE_COUNTS
     served_rate: float = RATE_SERVED
     served_fill: bool = True
     browser_seconds: float = 30.0
     browser_throttle: float = 6.0
     ghost_sets: tuple[tuple[str, ...], ...] = GHOST_SETS
+    recording_counts: tuple[int, ...] = SCALE_RECORDING
+    slow_phase: bool = True
+    thread_baseline: bool = True
 
     @classmethod
     def quick(cls) -> BenchConfig:
         """Tiny counts for tests and smoke runs (the figures are noisy)."""
         return cls(reps=60, rounds=2, warmup=20, scenario_seconds=0.3, pink_reps=20,
-                   served_seconds=0.4, served_fill=False, browser_seconds=0.0)
+                   served_seconds=0.4, served_fill=False, browser_seconds=0.0,
+                   viewer_counts=VIEWER_COUNTS, recording_counts=(max(VIEWER_COUNTS),),
+                   slow_phase=False, thread_baseline=False)
 
 
 # ------------------------------------------------------------------------------- driver
@@ -113,7 +131,9 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     sc = next(s for s in report["scenario"] if s["recording"])
     add("scenario 1 kHz with recording, x real time", ">= 20x", sc["realtime_factor"],
         sc["realtime_factor"] >= 20.0)
-    served = [p for p in report["served"] if p["viewers"] == max(VIEWER_COUNTS)]
+    served = [p for p in report["served"] if p["viewers"] == max(VIEWER_COUNTS)
+              and p.get("loop_process", True) and not p.get("slow_viewers")
+              and not p.get("ghosts")]
     for p in served:
         what = f"served {p['rate_target']:.0f} Hz, {p['viewers']} viewers" + (
             ", recording" if p.get("recording") else "")
@@ -121,7 +141,7 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
             p["on_time_fraction"], p["on_time_fraction"] >= 0.99)
         add(f"{what}: period error p99",
             "< 1 ms", p["period_error_p99_ms"], p["period_error_p99_ms"] < 1.0)
-    return out
+    return out + scale_targets(report["served"])
 
 
 def _served_section(cfg: BenchConfig, floor: dict[str, float],
@@ -131,16 +151,21 @@ def _served_section(cfg: BenchConfig, floor: dict[str, float],
     times as ratios to the floor median."""
     from mmteleop_app.served_bench import served_loop
 
-    say(f"served loop at {cfg.served_rate:g} Hz with {list(cfg.viewer_counts)} viewers "
-        f"and {max(cfg.viewer_counts)} recording, {cfg.served_seconds:g} s each"
-        + (" after 20 s to fill the plots (about 2 min)" if cfg.served_fill else ""))
+    say(f"served loop at {cfg.served_rate:g} Hz in its own process with "
+        f"{list(cfg.viewer_counts)} viewers and {list(cfg.recording_counts)} recording, "
+        f"{cfg.served_seconds:g} s each"
+        + (" after 20 s to fill the plots (several minutes)" if cfg.served_fill else ""))
     from mmteleop.control.controllers import pink_available
 
     ghost_sets = [tuple(n if n != "pink" or pink_available() else "unweighted" for n in s)
                   for s in cfg.ghost_sets]
     phases = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds,
                          recording_phase=True, fill_history=cfg.served_fill,
-                         ghost_sets=ghost_sets)
+                         ghost_sets=ghost_sets, recording_counts=cfg.recording_counts,
+                         slow_phase=cfg.slow_phase)
+    if cfg.thread_baseline:
+        say(f"the same with the loop on the page's thread: {list(THREAD_COUNTS)} viewers")
+        phases += thread_section(cfg.served_rate, cfg.served_seconds, cfg.served_fill)
     for p in phases:
         p["ratio_median"] = p["step_median_us"] / floor["median_us"]
         p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
@@ -292,23 +317,18 @@ def format_report(report: dict[str, Any]) -> str:
                   f"{'':<34} {'[Hz]':>8} {'':>8} {'p99 [ms]':>11} {'[us]':>9} {'[us]':>8} "
                   f"{'median':>8} {'[MB]':>11} {'[MB]':>7}"]
         for p in report["served"]:
-            name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers"
-            if p["viewers"]:
-                name += f" ({p['viewers_counted']})"
-            if p.get("recording"):
-                name += ", rec"
-            if p.get("ghosts"):
-                name += f", {len(p['ghosts'])} ghost" + ("s" if len(p["ghosts"]) > 1 else "")
+            name = _served_name(p)
             lines.append(f"{name:<34} {p['rate_achieved']:8.1f} "
                          f"{100 * p['on_time_fraction']:7.2f}% {p['period_error_p99_ms']:11.3f} "
                          f"{p['step_median_us']:9.1f} {p['step_p99_us']:8.1f} "
                          f"{p['ratio_median']:8.1f} {p['rss_before_mb']:11.1f} "
                          f"{p['rss_after_mb']:7.1f}")
         lines += _bytes_lines(report["served"])
+        lines += scale_lines(report["served"])
         lines += [_ghost_line(p) for p in report["served"] if p.get("ghosts")]
     lines += _browser_lines(report.get("browser", []))
     if report["targets"]:
-        lines += ["", f"{'target (issue 5)':<52} {'goal':>20} {'measured':>10}  status"]
+        lines += ["", f"{'target (issues 5, 17)':<52} {'goal':>20} {'measured':>10}  status"]
         for t in report["targets"]:
             value = "-" if t["value"] is None else f"{t['value']:.3g}"
             status = {True: "met", False: "MISSED", None: "n/a"}[t["met"]]
@@ -316,17 +336,33 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _served_name(p: dict[str, Any]) -> str:
+    """A served phase's row name: rate, viewers (counted), recording, ghosts, a slow
+    viewer, the loop on the page's thread."""
+    name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers"
+    if p["viewers"]:
+        name += f" ({p['viewers_counted']})"
+    if p.get("recording"):
+        name += ", rec"
+    if p.get("ghosts"):
+        name += f", {len(p['ghosts'])} ghost" + ("s" if len(p["ghosts"]) > 1 else "")
+    if p.get("slow_viewers"):
+        name += ", 1 slow"
+    if not p.get("loop_process", True):
+        name += ", thread"
+    return name
+
+
 def _bytes_lines(served: Sequence[dict[str, Any]]) -> list[str]:
-    lines = ["", f"{'bytes per viewer':<27} {'total':>8} {'scene':>8} {'plots':>8} "
-             f"{'other':>8} {'display':>8}", f"{'':<27} {'[kB/s]':>8} {'[kB/s]':>8} "
+    lines = ["", f"{'bytes per viewer':<34} {'total':>8} {'scene':>8} {'plots':>8} "
+             f"{'other':>8} {'display':>8}", f"{'':<34} {'[kB/s]':>8} {'[kB/s]':>8} "
              f"{'[kB/s]':>8} {'[kB/s]':>8} {'[fps]':>8}"]
     for p in served:
         if not p["viewers"]:
             continue
         kinds = p.get("bytes_per_viewer_per_s_by_kind", {})
-        name = f"{p['rate_target']:.0f} Hz, {p['viewers']} viewers" + (
-            ", rec" if p.get("recording") else "")
-        lines.append(f"{name:<27} {p['bytes_received_per_viewer_per_s'] / 1e3:8.1f} "
+        name = _served_name(p).replace(f" ({p['viewers_counted']})", "")
+        lines.append(f"{name:<34} {p['bytes_received_per_viewer_per_s'] / 1e3:8.1f} "
                      + " ".join(f"{kinds.get(k, 0.0) / 1e3:8.1f}"
                                 for k in ("scene", "plots", "other"))
                      + f" {p.get('display_frames_per_s', 0.0):8.1f}")
@@ -421,12 +457,16 @@ def main(json_out: bool = False, quick: bool = False, plot: Path | None = None,
         report["sweep"] = sweep(rates, cfg.viewer_counts, min(cfg.served_seconds, 2.0),
                                 progress)
         plot_sweep(report["sweep"], plot)
+        if report["served"]:
+            report["scale_plot"] = str(plot_scale(
+                report["served"], plot.with_name(f"{plot.stem}-scale{plot.suffix}")))
     if json_out:
         print(json.dumps(report, indent=1, default=_json_default))
     else:
         print(format_report(report))
         if plot is not None:
-            print(f"\nplot: {plot}")
+            print(f"\nplot: {plot}" + (f", {report['scale_plot']}"
+                                        if "scale_plot" in report else ""))
     return 0
 
 

@@ -117,7 +117,12 @@ def _binary_refs(obj: object) -> list[int]:
     return []
 
 
-async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> None:
+SLOW_READ_S = 0.25
+"""A slow viewer (issue 17, item 4) sleeps this long [s] after each message it reads."""
+
+
+async def _viewers(port: int, n: int, version: str, counts: list[list[int]],
+                   slow: int = 0) -> None:
     import msgspec
     import websockets
 
@@ -148,27 +153,34 @@ async def _viewers(port: int, n: int, version: str, counts: list[list[int]]) -> 
                 kinds, replies = wire.split(msg if isinstance(msg, bytes) else msg.encode())
                 for k, kind in enumerate(KINDS):
                     counts[i][2 + k] += kinds[kind]
+                counts[i][2 + len(KINDS)] += kinds["scene"] > 0  # a scene update arrived
                 for reply in replies:
                     await ws.send(msgspec.msgpack.encode(reply))
+                if i < slow:
+                    await asyncio.sleep(SLOW_READ_S)
 
     await asyncio.gather(*(one(i) for i in range(n)))
 
 
 def viewer_main(argv: Sequence[str]) -> None:
-    """Entry point of the viewer process: ``PORT N VERSION``; runs until stdin closes.
+    """Entry point of the viewer process: ``PORT N VERSION [SLOW]``; runs until stdin
+    closes.
 
     Opens ``N`` headless websocket clients to viser on ``127.0.0.1:PORT``; each performs
     viser's handshake (subprotocol ``viser-v<VERSION>``, then a camera message, after
     which the server counts it as a client) and receives every scene update. Prints
-    ``[[messages, bytes, scene, plots, other], ...]`` (per viewer, so far; the last three
-    are bytes per :data:`KINDS`) as one JSON line for every line it reads on stdin, and
+    ``[[messages, bytes, scene, plots, other, scene messages], ...]`` (per viewer, so
+    far; the middle three are bytes per :data:`KINDS`, the last the messages that
+    carried a scene update) as one JSON line for every line it reads on stdin, and
     once more at the end. Each answers the server's ``localStorage`` requests as a
-    browser does (:class:`WireSplit`).
+    browser does (:class:`WireSplit`). The first ``SLOW`` viewers (default 0) read
+    slowly: :data:`SLOW_READ_S` of sleep after each message.
     """
     port, n, version = int(argv[0]), int(argv[1]), argv[2]
-    counts = [[0, 0] + [0] * len(KINDS) for _ in range(n)]
+    slow = int(argv[3]) if len(argv) > 3 else 0
+    counts = [[0, 0] + [0] * len(KINDS) + [0] for _ in range(n)]
     try:
-        asyncio.run(_viewers(port, n, version, counts))
+        asyncio.run(_viewers(port, n, version, counts, slow))
     finally:
         print(json.dumps(counts), flush=True)
 

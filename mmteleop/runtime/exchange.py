@@ -9,6 +9,7 @@ One :class:`multiprocessing.shared_memory.SharedMemory` segment holds (issue 17)
 * a **status blob** (:class:`Blob`): the loop's slower-changing status (command, gains,
   flags, recording), pickled, rewritten after requests and every few steps;
 * a **ghost blob**: the ghost robots' latest states and histories (issue 15), likewise;
+* the ticks' start and end times (:attr:`Segment.stamps`, for the bench);
 * a **command mailbox** (:class:`~mmteleop.runtime.mailbox.Mailbox`): the page's
   requests (method name and arguments, pickled), read by the loop after each step,
   applied in order exactly once; and a reply ring the page waits on.
@@ -88,11 +89,11 @@ class Layout:
 
     def sizes(self) -> list[int]:
         """Bytes of: header, ring sequence words, ring rows, status, ghosts, mailbox,
-        replies."""
+        replies, tick stamps."""
         slot = 16 + self.slot_bytes
         return [8 * _HEADER_WORDS, 8 * self.ring_slots, 8 * self.ring_slots * self.width,
                 16 + self.blob_bytes, 16 + self.ghost_bytes, 8 + self.mailbox_slots * slot,
-                self.mailbox_slots * slot]
+                self.mailbox_slots * slot, 16 * self.ring_slots]
 
     @property
     def nbytes(self) -> int:
@@ -137,10 +138,31 @@ class Segment:
             self.shm = shared_memory.SharedMemory(create=True, size=layout.nbytes)
         else:
             self.shm = _attach(name)
+        try:
+            self._map(layout)
+        except BaseException:
+            self._drop_views()
+            self.shm.close()
+            if self.owner:
+                self.shm.unlink()
+            raise
+        if self.owner:
+            self.header[:] = 0
+            self.header[_H_VERSION] = LAYOUT_VERSION
+            self.header[_H_MAGIC] = MAGIC
+        elif self.header[_H_MAGIC] != MAGIC or self.header[_H_VERSION] != LAYOUT_VERSION:
+            self.close()
+            raise UsageError(f"shared memory {name!r} is not an mmteleop exchange "
+                             f"of layout {LAYOUT_VERSION}")
+
+    def _map(self, layout: Layout) -> None:
         buf = self.shm.buf
         assert buf is not None  # (None only once closed)
+        if len(buf) < layout.nbytes:
+            raise UsageError(f"shared memory {self.shm.name!r} has {len(buf)} B, the layout "
+                             f"needs {layout.nbytes} B")
         offsets = np.cumsum([0, *map(_aligned, layout.sizes())])
-        part = [buf[int(offsets[k]):int(offsets[k + 1])] for k in range(7)]
+        part = [buf[int(offsets[k]):int(offsets[k + 1])] for k in range(8)]
         self.header = np.frombuffer(part[0], dtype=np.int64)
         self.ring = StateRing(np.frombuffer(part[1], dtype=np.int64),
                               np.frombuffer(part[2], dtype=np.float64).reshape(
@@ -149,16 +171,9 @@ class Segment:
         self.status = Blob(part[3])
         self.ghosts = Blob(part[4])
         self.mailbox = Mailbox(part[5], part[6], layout.mailbox_slots, layout.slot_bytes)
-        if self.owner:
-            self.header[:] = 0
-            self.header[_H_VERSION] = LAYOUT_VERSION
-            self.header[_H_MAGIC] = MAGIC
-        elif self.header[_H_MAGIC] != MAGIC or self.header[_H_VERSION] != LAYOUT_VERSION:
-            del part
-            self.owner = False
-            self.close()
-            raise UsageError(f"shared memory {name!r} is not an mmteleop exchange "
-                             f"of layout {LAYOUT_VERSION}")
+        self.stamps = np.frombuffer(part[7], dtype=np.int64).reshape(layout.ring_slots, 2)
+        """Start and end of step ``n``'s tick [ns, ``CLOCK_MONOTONIC``, as
+        ``time.perf_counter_ns`` on Linux] in row ``n % ring_slots`` (for the bench)."""
 
     @property
     def name(self) -> str:
@@ -193,14 +208,23 @@ class Segment:
     def held(self, step: int) -> None:
         self.header[_H_HOLD] = step
 
+    def _drop_views(self) -> None:
+        """Let go of every array and view into the segment (before it closes)."""
+        empty = np.zeros(1, dtype=np.int64)
+        self.header = empty
+        self.stamps = np.zeros((1, 2), dtype=np.int64)
+        for name in ("status", "ghosts", "mailbox"):
+            part = self.__dict__.pop(name, None)
+            if part is not None:
+                part.close()
+        ring = self.__dict__.pop("ring", None)
+        if ring is not None:
+            ring.seq = ring.head = empty
+            ring.rows = np.zeros((1, 1))
+
     def close(self) -> None:
         """Detach (and unlink, for the owner). The arrays above must not be used after."""
-        empty = np.zeros(1, dtype=np.int64)
-        self.header = self.ring.seq = self.ring.head = empty
-        self.ring.rows = np.zeros((1, 1))
-        self.status.close()
-        self.ghosts.close()
-        self.mailbox.close()
+        self._drop_views()
         try:
             self.shm.close()
         except BufferError:  # pragma: no cover - a view still exported somewhere

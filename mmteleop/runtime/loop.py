@@ -157,6 +157,8 @@ class ControlLoop(LoopFacade):
         self._scheduling = "not started"
         self._next_deadline = 0.0  # perf_counter time of the next step (control thread)
         self._step_estimate = 1e-4  # a running mean of the step duration [s]
+        self.last_tick = (0.0, 0.0)
+        """``perf_counter`` times [s] of the last tick's start and end (control thread)."""
         self.on_tick: Callable[[], None] | None = None
         """Called by the control thread after each tick (paused ones too), outside the
         step's timing: the loop process's exchange (:mod:`~mmteleop.runtime.loop_process`)."""
@@ -350,6 +352,7 @@ class ControlLoop(LoopFacade):
             self._tick()
             end = clock()
             self._timing.record(start, end - start)
+            self.last_tick = (start, end)
             if self.on_tick is not None:
                 self.on_tick()
             self._step_estimate += 0.05 * (end - start - self._step_estimate)

@@ -105,6 +105,9 @@ class LoopHost:
             self._resets = loop.resets
             self.history_from = self.published
         if loop.step_count > self.published:
+            start, end = loop.last_tick
+            self.segment.stamps[self.published % self.segment.layout.ring_slots] = (
+                int(start * 1e9), int(end * 1e9))
             self.segment.ring.write(self.published, loop.latest)
             self.published += 1
         requests = self.segment.mailbox.take()

@@ -28,12 +28,14 @@ class LoopSpec:
             ``"embedded"``: the embedded robot. A described robot's velocity limits are
             its description's.
         history_rate: Sampling rate of the plots' and trails' history [Hz].
+        stats_window: Window of the loop's timing statistics [s].
     """
 
     rate: float = 200.0
     realtime: bool = True
     robot: str | None = None
     history_rate: float = 20.0
+    stats_window: float = 5.0
 
     def build_sim(self) -> Simulation:
         """The simulation alone (what the page draws the robot from)."""
@@ -56,4 +58,4 @@ class LoopSpec:
         from mmteleop.runtime.loop import ControlLoop
 
         return ControlLoop(self.build_sim(), rate=self.rate, history_rate=self.history_rate,
-                           realtime=self.realtime)
+                           realtime=self.realtime, stats_window=self.stats_window)

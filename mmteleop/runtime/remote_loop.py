@@ -292,6 +292,17 @@ class RemoteLoop(RemoteFacade):
 
     # ---------------------------------------------------------------- outputs
 
+    def tick_stamps(self, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
+        """Start and end [ns, ``time.perf_counter_ns``'s clock] of the ticks of steps
+        ``first .. last - 1`` still in the ring (for the bench's period errors)."""
+        segment = self.segment
+        if segment is None:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        slots = segment.layout.ring_slots
+        idx = np.arange(max(first, last - slots + 1), last) % slots
+        rows = segment.stamps[idx]
+        return rows[:, 0].copy(), rows[:, 1].copy()
+
     @property
     def step_count(self) -> int:
         """Steps published by the loop so far."""
