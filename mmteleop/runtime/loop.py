@@ -145,8 +145,7 @@ class ControlLoop(LoopFacade):
 
         self._latest: StepState = initial_state(self.sim, self.inputs.command)
         self._step_count = 0
-        self.resets = 0
-        """How many times :meth:`reset` has taken effect (the history restarts each time)."""
+        self.resets = 0  # resets that took effect (the history restarts each time)
         self._step_cond = threading.Condition()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -157,11 +156,9 @@ class ControlLoop(LoopFacade):
         self._scheduling = "not started"
         self._next_deadline = 0.0  # perf_counter time of the next step (control thread)
         self._step_estimate = 1e-4  # a running mean of the step duration [s]
-        self.last_tick = (0.0, 0.0)
-        """``perf_counter`` times [s] of the last tick's start and end (control thread)."""
+        self.last_tick = (0.0, 0.0)  # perf_counter [s] at the last tick's start and end
+        # after each tick (paused ones too), outside its timing: runtime.loop_process
         self.on_tick: Callable[[], None] | None = None
-        """Called by the control thread after each tick (paused ones too), outside the
-        step's timing: the loop process's exchange (:mod:`~mmteleop.runtime.loop_process`)."""
 
     # ---------------------------------------------------------------- lifecycle
 

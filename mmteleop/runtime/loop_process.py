@@ -68,6 +68,7 @@ def loop_status(loop: ControlLoop, host: LoopHost) -> dict[str, Any]:
         "history_rate": loop.history_rate, "history_capacity": loop.history.capacity,
         "decimation": loop._decimation, "history_from": host.history_from,
         "pid": os.getpid(), "held": host.held, "published": host.published,
+        "recording_from": host.recording_from,
     }
 
 
@@ -88,6 +89,7 @@ class LoopHost:
         self.history_from = 0  # the first step of the history (after the last reset)
         self.held: str | None = None
         self.stop_request: int | None = None  # the number of the stop request, if any
+        self.recording_from = 0  # the first step of the last recording started
         self._resets = loop.resets
         self._last_status = -1.0
         self._had_ghosts = False
@@ -131,6 +133,8 @@ class LoopHost:
             if name not in REQUESTS:
                 raise UsageError(f"the control loop has no request {name!r}")
             value = getattr(self.loop, name)(*args, **kwargs)
+            if name == "start_recording":
+                self.recording_from = self.published  # the next step is its first
             if name == "add_ghost":
                 value = None  # a ghost holds a simulation: the page reads the ghost blob
             return ("ok", value)

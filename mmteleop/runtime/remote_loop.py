@@ -330,6 +330,12 @@ class RemoteLoop(RemoteFacade):
                 return state
         return initial_state(self.sim, self._status()["command"])
 
+    @property
+    def recording_first_step(self) -> int:
+        """The step count when the last recording started: it holds steps from this one
+        on (so a recording stopped at step count ``m`` holds ``m - this`` states)."""
+        return int(self._status().get("recording_from", 0))
+
     def wait_steps(self, n: int = 1, timeout: float = 5.0) -> bool:
         """Block until ``n`` more steps are published. Returns False on timeout."""
         target = self.step_count + n
