@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from _procs import children, gone, segments_of
 
 from mmteleop import __version__
 from mmteleop.cli import main
@@ -161,36 +162,6 @@ def _steps_in(path: Path) -> int:
         return 0
 
 
-def _children(pid: int) -> list[int]:
-    """Process ids whose parent is ``pid`` (from /proc)."""
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(") ", 1)[1].split()
-        except (OSError, IndexError):
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
-def _segments_of(pid: int) -> set[str]:
-    """The shared-memory segments process ``pid`` has mapped."""
-    try:
-        maps = Path(f"/proc/{pid}/maps").read_text()
-    except OSError:
-        return set()
-    return {line.split()[-1] for line in maps.splitlines() if "/dev/shm/" in line}
-
-
-def _gone(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1][0]
-    except (OSError, IndexError):
-        return True
-    return state == "Z"
-
-
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "Ctrl-C"])
 def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     tmp_path: Path, sig: str
@@ -217,7 +188,7 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
         start_new_session=True,
     )
     loops: list[int] = []
-    children: list[int] = []
+    kids: list[int] = []
     segments: set[str] = set()
     head: list[str] = []
     try:
@@ -231,9 +202,9 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and _steps_in(rec) <= 50:
             time.sleep(0.2)
-        children = _children(proc.pid)  # the loop's process, multiprocessing's tracker
-        loops = [pid for pid in children if _segments_of(pid)]
-        segments = set().union(*map(_segments_of, loops))
+        kids = children(proc.pid)  # the loop's process, multiprocessing's tracker
+        loops = [pid for pid in kids if segments_of(pid)]
+        segments = set().union(*map(segments_of, loops))
         if sig == "Ctrl-C":
             os.killpg(proc.pid, signal.SIGINT)
         else:
@@ -250,9 +221,9 @@ def test_serve_stops_cleanly_on_a_signal_even_when_sigint_was_ignored(
     assert not recording.truncated and len(recording.states) > 50
     assert len(loops) == 1 and len(segments) == 1, (loops, segments)
     deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and not all(map(_gone, children)):
+    while time.monotonic() < deadline and not all(map(gone, kids)):
         time.sleep(0.05)
-    assert all(map(_gone, children)), "a child process outlived the server"
+    assert all(map(gone, kids)), "a child process outlived the server"
     assert not any(Path(seg).exists() for seg in segments), segments
 
 

@@ -5,6 +5,7 @@ read-only inputs and the ε box (issue 16). Helpers and launch flags: test_app_b
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,6 +23,7 @@ from test_app_browser import (
     launch,  # noqa: F401 - the fixture
 )
 
+from mmteleop.sim.scenario import paper_scenario
 from mmteleop_app.camera import View, framing_points, project
 
 SIZES = (SMALL, (1400, 900))
@@ -130,7 +132,8 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     assert _wait_until(lambda: app.seat.operator is not None)
     op = app.server.get_clients()[app.seat.operator]
     assert _wait_until(lambda: _frames(op, _robot_points(app)))
-    app.loop.play_scenario()
+    # The paper's first 8 s (the platform drives about 0.9 m), not all 30 s: CI time.
+    app.loop.play_scenario(dataclasses.replace(paper_scenario(), duration=8.0))
     app.refresh_roles()
     assert _wait_until(lambda: not app.loop.scenario_active, timeout=120.0)
     base = app.loop.latest.base

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _procs import gone
+from _viser_ws import wait_until
 
 from mmteleop.exceptions import InputError
 from mmteleop.io.recording import read_recording
@@ -23,15 +25,6 @@ from mmteleop.runtime.exchange import Segment
 REPO = Path(__file__).resolve().parents[1]
 RATE = 500.0
 FAR = [3.0, 2.0, 0.9]  # far enough that the robot is still moving seconds later
-
-
-def _wait_until(cond, timeout: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return bool(cond())
 
 
 @pytest.fixture(scope="module")
@@ -108,11 +101,11 @@ def test_a_recording_in_the_loops_process_has_every_step(
 
 def test_ghosts_run_in_the_loops_process(remote: RemoteLoop) -> None:
     remote.add_ghost("exact-pinv")
-    assert _wait_until(lambda: [g.name for g in remote.ghosts.ghosts] == ["exact-pinv"])
+    assert wait_until(lambda: [g.name for g in remote.ghosts.ghosts] == ["exact-pinv"])
     assert remote.ghost_status().names == ("exact-pinv",)
-    assert _wait_until(lambda: len(remote.ghosts.snapshots()[0][2]) > 3)
+    assert wait_until(lambda: len(remote.ghosts.snapshots()[0][2]) > 3)
     remote.clear_ghosts()
-    assert _wait_until(lambda: remote.ghosts.ghosts == [])
+    assert wait_until(lambda: remote.ghosts.ghosts == [])
 
 
 def test_stats_and_scheduling_come_from_the_loop(remote: RemoteLoop) -> None:
@@ -135,7 +128,7 @@ def test_when_the_loops_process_dies_the_page_is_told_and_the_recording_stays(
         published = loop.step_count
         name = loop.segment.name  # type: ignore[union-attr]
         os.kill(loop.process.pid, signal.SIGKILL)  # type: ignore[union-attr]
-        assert _wait_until(lambda: loop.gone is not None, timeout=5.0)
+        assert wait_until(lambda: loop.gone is not None, timeout=5.0)
         assert "exit code -9" in loop.gone and str(path) in loop.gone  # type: ignore[operator]
         assert loop.last_error == loop.gone and not loop.running
         with pytest.raises(LoopGone, match="exit code -9"):
@@ -178,9 +171,9 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
         before = seg.ring.count
         page.kill()
         page.wait(10)  # reaped: its children were handed to init before
-        gone = seg.ring.count
+        at_death = seg.ring.count
         # the loop's process notices within a step, holds, finalises, ends
-        assert _wait_until(lambda: not _alive(pid), timeout=30.0)
+        assert wait_until(lambda: gone(pid), timeout=30.0)
         after = seg.ring.count
         held = seg.held
         last = seg.ring.read(after - 1)
@@ -189,10 +182,10 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
         if page.poll() is None:
             page.kill()
     # held within a step of the death (the step running then, and the hold itself)
-    assert held == after and after - gone <= 2, (before, gone, after, held)
+    assert held == after and after - at_death <= 2, (before, at_death, after, held)
     assert last is not None and last.v_x == last.omega == 0.0 and not np.any(last.dq)
     # multiprocessing's tracker unlinks the page's segment once the loop has let go
-    assert _wait_until(lambda: not os.path.exists(f"/dev/shm/{name}"), timeout=15.0)
+    assert wait_until(lambda: not os.path.exists(f"/dev/shm/{name}"), timeout=15.0)
     rec = read_recording(record)
     assert not rec.truncated, rec.warnings  # finalised, footer and all
     end = rec.states[-1]
@@ -204,15 +197,3 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
 
 def _attach(name: str) -> Segment:
     return Segment(RemoteLoop(LoopSpec(rate=RATE, realtime=False)).layout, name)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (exited, not yet reaped by init) counts as gone
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(") ")[1][0] != "Z"
-    except FileNotFoundError:
-        return False

@@ -117,6 +117,9 @@ def _binary_refs(obj: object) -> list[int]:
     return []
 
 
+UPDATE_GAP_S = 0.01
+"""Scene messages closer together than this [s] count as one update: viser may split
+one display frame's flush into several websocket messages."""
 SLOW_READ_S = 0.25
 """A slow viewer (issue 17, item 4) sleeps this long [s] after each message it reads."""
 
@@ -138,6 +141,7 @@ async def _viewers(port: int, n: int, version: str, counts: list[list[int]],
 
     async def one(i: int) -> None:
         wire = WireSplit()
+        last_update = -1.0
         async with websockets.connect(
             f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{version}"],  # type: ignore[list-item]
             max_size=None, open_timeout=20,
@@ -153,7 +157,9 @@ async def _viewers(port: int, n: int, version: str, counts: list[list[int]],
                 kinds, replies = wire.split(msg if isinstance(msg, bytes) else msg.encode())
                 for k, kind in enumerate(KINDS):
                     counts[i][2 + k] += kinds[kind]
-                counts[i][2 + len(KINDS)] += kinds["scene"] > 0  # a scene update arrived
+                if kinds["scene"] and (now := loop.time()) - last_update >= UPDATE_GAP_S:
+                    counts[i][2 + len(KINDS)] += 1  # a new scene update (not its 2nd part)
+                    last_update = now
                 for reply in replies:
                     await ws.send(msgspec.msgpack.encode(reply))
                 if i < slow:
@@ -169,12 +175,12 @@ def viewer_main(argv: Sequence[str]) -> None:
     Opens ``N`` headless websocket clients to viser on ``127.0.0.1:PORT``; each performs
     viser's handshake (subprotocol ``viser-v<VERSION>``, then a camera message, after
     which the server counts it as a client) and receives every scene update. Prints
-    ``[[messages, bytes, scene, plots, other, scene messages], ...]`` (per viewer, so
+    ``[[messages, bytes, scene, plots, other, scene updates], ...]`` (per viewer, so
     far; the middle three are bytes per :data:`KINDS`, the last the messages that
-    carried a scene update) as one JSON line for every line it reads on stdin, and
-    once more at the end. Each answers the server's ``localStorage`` requests as a
-    browser does (:class:`WireSplit`). The first ``SLOW`` viewers (default 0) read
-    slowly: :data:`SLOW_READ_S` of sleep after each message.
+    carried a scene update, at most one per :data:`UPDATE_GAP_S`) as one JSON line for
+    every line it reads on stdin, and once more at the end. Each answers the server's
+    ``localStorage`` requests as a browser does (:class:`WireSplit`). The first ``SLOW``
+    viewers (default 0) read slowly: :data:`SLOW_READ_S` of sleep after each message.
     """
     port, n, version = int(argv[0]), int(argv[1]), argv[2]
     slow = int(argv[3]) if len(argv) > 3 else 0

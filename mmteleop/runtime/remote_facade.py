@@ -8,20 +8,44 @@ process, answered after its next step (:meth:`RemoteFacade._call`).
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from mmteleop.runtime.facade import LoopFacade
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
 
-    import numpy as np
-
-    from mmteleop.control.controller import Gains
     from mmteleop.runtime.ghosts import GhostStatus
     from mmteleop.runtime.remote_loop import RemoteGhosts
     from mmteleop.runtime.session import RecordingStatus
-    from mmteleop.sim.scenario import Scenario
-    from mmteleop.sim.simulation import Command
+
+
+def _request(name: str) -> Callable[..., Any]:
+    """A method that runs ``LoopFacade.<name>`` in the loop's process, with its
+    signature and docstring (:meth:`RemoteFacade._call`)."""
+
+    def method(self: RemoteFacade, *args: Any, **kwargs: Any) -> Any:
+        return self._call(name, *args, **kwargs)
+
+    return functools.wraps(getattr(LoopFacade, name))(method)
+
+
+def _read(name: str) -> Any:
+    """A property that reads ``LoopFacade.<name>`` from the status blob (same docstring)."""
+    return property(lambda self: self._status()[name], doc=getattr(LoopFacade, name).__doc__)
+
+
+def _read_call(name: str) -> Callable[..., Any]:
+    """A method that returns what ``LoopFacade.<name>()`` returned in the loop's process
+    when it last wrote its status (same docstring)."""
+
+    def method(self: RemoteFacade) -> Any:
+        return self._status()[name]
+
+    return functools.wraps(getattr(LoopFacade, name))(method)
 
 
 class RemoteFacade:
@@ -39,54 +63,16 @@ class RemoteFacade:
 
     # ---------------------------------------------------------------- reads of the status
 
-    @property
-    def command(self) -> Command:
-        """The command the next step will use."""
-        return self._status()["command"]
-
-    @property
-    def command_revision(self) -> int:
-        """Incremented whenever the loop itself changes the command (hold, reset,
-        scenario), so a GUI knows when to re-sync its widgets."""
-        return int(self._status()["command_revision"])
-
-    @property
-    def gains(self) -> Gains:
-        """The controller's current gains."""
-        return self._status()["gains"]
-
-    @property
-    def paused(self) -> bool:
-        """True while paused."""
-        return bool(self._status()["paused"])
-
-    @property
-    def eps_source(self) -> str:
-        """The selected source of ``eps``."""
-        return str(self._status()["eps_source"])
-
-    @property
-    def slip_noise(self) -> float:
-        """Intensity of the random-walk slip [m/s per sqrt(s)]."""
-        return float(self._status()["slip_noise"])
-
-    @property
-    def scenario_active(self) -> bool:
-        """True while a scenario drives the robot."""
-        return bool(self._status()["scenario_active"])
-
-    def scenario_progress(self) -> tuple[str, float, float] | None:
-        """``(name, elapsed, duration)`` [s] of the playing scenario, else None."""
-        return self._status()["scenario_progress"]
-
-    @property
-    def recording(self) -> bool:
-        """True while a recording is in progress."""
-        return bool(self._status()["recording"])
-
-    def recording_status(self) -> RecordingStatus | None:
-        """Status of the recording in progress, else of the last finished one."""
-        return self._status()["recording_status"]
+    command = _read("command")
+    command_revision = _read("command_revision")
+    gains = _read("gains")
+    paused = _read("paused")
+    eps_source = _read("eps_source")
+    slip_noise = _read("slip_noise")
+    scenario_active = _read("scenario_active")
+    recording = _read("recording")
+    scenario_progress = _read_call("scenario_progress")
+    recording_status = _read_call("recording_status")
 
     def ghost_status(self) -> GhostStatus:
         """See :meth:`GhostSet.status <mmteleop.runtime.ghosts.GhostSet.status>`."""
@@ -94,53 +80,25 @@ class RemoteFacade:
 
     # ---------------------------------------------------------------- requests
 
-    def set_target(self, p_world: Any, q_world: Any | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """See :meth:`Inputs.set_target <mmteleop.runtime.inputs.Inputs.set_target>`."""
-        return self._call("set_target", p_world, q_world)
+    set_target = _request("set_target")
+    set_eps = _request("set_eps")
+    set_eps_source = _request("set_eps_source")
+    set_slip_noise = _request("set_slip_noise")
+    set_v_y = _request("set_v_y")
+    set_gains = _request("set_gains")
+    pause = _request("pause")
+    resume = _request("resume")
+    reset = _request("reset")
+    release_operator = _request("release_operator")
+    play_scenario = _request("play_scenario")
+    stop_scenario = _request("stop_scenario")
+    remove_ghost = _request("remove_ghost")
+    clear_ghosts = _request("clear_ghosts")
 
-    def set_eps(self, eps: Any) -> float:
-        """See :meth:`Inputs.set_eps <mmteleop.runtime.inputs.Inputs.set_eps>`."""
-        return self._call("set_eps", eps)
-
-    def set_eps_source(self, name: Any) -> str:
-        """See :meth:`Inputs.set_eps_source <mmteleop.runtime.inputs.Inputs.set_eps_source>`."""
-        return self._call("set_eps_source", name)
-
-    def set_slip_noise(self, sigma: Any) -> float:
-        """See :meth:`Inputs.set_slip_noise <mmteleop.runtime.inputs.Inputs.set_slip_noise>`."""
-        return self._call("set_slip_noise", sigma)
-
-    def set_v_y(self, v_y: Any) -> float:
-        """See :meth:`Inputs.set_v_y <mmteleop.runtime.inputs.Inputs.set_v_y>`."""
-        return self._call("set_v_y", v_y)
-
-    def set_gains(self, kp: Any | None = None, ko: Any | None = None) -> tuple[float, float]:
-        """See :meth:`Inputs.set_gains <mmteleop.runtime.inputs.Inputs.set_gains>`."""
-        return self._call("set_gains", kp, ko)
-
-    def pause(self) -> None:
-        """Stop stepping the simulation."""
-        self._call("pause")
-
-    def resume(self) -> None:
-        """Continue stepping after :meth:`pause`."""
-        self._call("resume")
-
-    def reset(self) -> None:
-        """Back to the home configuration at ``t = 0`` (see ``ControlLoop.reset``)."""
-        self._call("reset")
-
-    def release_operator(self) -> None:
-        """Hold the current pose, velocities zero (the operator left)."""
-        self._call("release_operator")
-
-    def play_scenario(self, scenario: Scenario | None = None) -> None:
-        """Drive target and ``eps`` from ``scenario`` (default: the paper's)."""
-        self._call("play_scenario", scenario)
-
-    def stop_scenario(self) -> None:
-        """End playback now; the scenario's current target is held."""
-        self._call("stop_scenario")
+    def add_ghost(self, name: str) -> None:
+        """See :meth:`LoopFacade.add_ghost <mmteleop.runtime.facade.LoopFacade.add_ghost>`
+        (the ghost runs in the loop's process; the page reads it from the ghost blob)."""
+        self._call("add_ghost", name)
 
     def start_recording(self, path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
         """Start recording every step to ``path``; the loop's process writes the file (see
@@ -162,15 +120,3 @@ class RemoteFacade:
         if self.gone is not None:
             return None
         return self._call("reap_failed_recording")
-
-    def add_ghost(self, name: str) -> None:
-        """See :meth:`ControlLoop.add_ghost <mmteleop.runtime.facade.LoopFacade.add_ghost>`."""
-        self._call("add_ghost", name)
-
-    def remove_ghost(self, name: str) -> bool:
-        """See :meth:`GhostSet.remove <mmteleop.runtime.ghosts.GhostSet.remove>`."""
-        return bool(self._call("remove_ghost", name))
-
-    def clear_ghosts(self) -> None:
-        """Remove every ghost."""
-        self._call("clear_ghosts")
