@@ -19,7 +19,6 @@ if TYPE_CHECKING:
     from collections.abc import Mapping
 
     from mmteleop.runtime.ghosts import GhostStatus
-    from mmteleop.runtime.remote_loop import RemoteGhosts
     from mmteleop.runtime.session import RecordingStatus
 
 
@@ -51,7 +50,7 @@ def _read_call(name: str) -> Callable[..., Any]:
 class RemoteFacade:
     """The status reads and the requests of a loop in another process (module doc)."""
 
-    ghosts: RemoteGhosts
+    ghosts: Any  # RemoteLoop's RemoteGhosts
     gone: str | None
     segment: Any
 
