@@ -24,9 +24,11 @@ SIGTERM stops the loop cleanly, finalising the recording.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -51,6 +53,11 @@ REQUESTS = frozenset({
     "add_ghost", "remove_ghost", "clear_ghosts",
 })
 """The loop methods a request may call (anything else is answered by an error)."""
+
+SWITCH_INTERVAL = 2.5e-4
+"""``sys.setswitchinterval`` in the loop's process [s] (Python's default: 5 ms). Its
+threads are the control thread and the recorder's writer: when the control thread
+wakes while the writer holds the GIL, it waits up to this long for its step."""
 
 STOP = "__stop__"
 """The request that stops the loop (answered with the recording's final status)."""
@@ -183,6 +190,12 @@ def loop_main(spec: LoopSpec, segment_name: str, layout: Layout, parent_pid: int
     try:
         loop = spec.build()
         host = LoopHost(loop, segment, parent_pid, stop)
+        # No GIL pauses: what was built is exempt from the cyclic collector (a full
+        # collection of the models held the GIL for tens of ms), and a short switch
+        # interval bounds the control thread's wait for the recorder's writer.
+        gc.collect()
+        gc.freeze()
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         segment.loop_pid = os.getpid()
         host.publish()  # the page waits for this first status
         loop.start()
