@@ -52,6 +52,7 @@ def _rss_of(pid: int) -> int:
 def test_soak(tmp_path: Path, mode: str) -> None:  # noqa: PLR0915 - one session, phase by phase
     from mmteleop.runtime import LoopSpec, RemoteLoop
     from mmteleop_app.teleop import TeleopApp, default_loop
+    from mmteleop_app.trails import CHUNK_SECONDS
 
     loop: Any
     if mode == "process":
@@ -141,7 +142,10 @@ def test_soak(tmp_path: Path, mode: str) -> None:  # noqa: PLR0915 - one session
     assert r_last > 0.6 * r_first  # no drift of the loop rate
     assert rss_last - rss_first < max(30.0, 0.1 * rss_first)  # levels off
     assert loop_last - loop_first < max(20.0, 0.1 * loop_first)  # ... in both processes
-    assert history_len <= loop.history.capacity and trail < loop.history.capacity
+    # The trail's oldest chunk keeps its samples until the whole chunk leaves the window
+    # (mmteleop_app.trails._still_shown): at most one chunk more than the history.
+    assert history_len <= loop.history.capacity
+    assert trail < loop.history.capacity + CHUNK_SECONDS * loop.history_rate + 1
     # The viewer was served throughout: updates arrived in the first and in the last third
     # (the display's 30 Hz is a target; a busy machine renders fewer frames).
     assert msgs[first][-1] > msgs[first][0] and msgs[last][-1] > msgs[last][0], msgs
