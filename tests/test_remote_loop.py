@@ -197,3 +197,14 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
 
 def _attach(name: str) -> Segment:
     return Segment(RemoteLoop(LoopSpec(rate=RATE, realtime=False)).layout, name)
+
+
+def test_a_scenario_plays_in_the_loops_process(remote: RemoteLoop) -> None:
+    remote.play_scenario()  # the paper's, built in the loop's process
+    assert remote.scenario_active
+    assert wait_until(lambda: (remote.scenario_progress() or ("", 0.0, 0.0))[1] > 0.1)
+    name, elapsed, duration = remote.scenario_progress()  # type: ignore[misc]
+    assert name == "paper" and duration == 30.0 and 0.0 < elapsed < duration
+    assert wait_until(lambda: remote.latest.eps_source == "scripted")
+    remote.stop_scenario()  # taken at the next step, as in the loop's own thread
+    assert wait_until(lambda: not remote.scenario_active and remote.scenario_progress() is None)
