@@ -33,14 +33,19 @@ def app(tmp_path: Path) -> Iterator[Any]:
 def _magenta(page: Any, canvas: Any) -> np.ndarray:
     """Which pixels of ``canvas`` have the first ghost's hue (magenta, maybe blended)."""
     from PIL import Image
+    from playwright.sync_api import Error as PlaywrightError
 
-    # A busy machine's longer status lines can push a chart below the fold of the small
-    # window, and a screenshot sees only what is in view.
-    canvas.scroll_into_view_if_needed(timeout=30_000)
-    box = canvas.bounding_box()
-    if box is None:
+    try:
+        # A busy machine's longer status lines can push a chart below the fold of the
+        # small window, and a screenshot sees only what is in view.
+        canvas.scroll_into_view_if_needed(timeout=10_000)
+        box = canvas.bounding_box()
+        if box is None:
+            return np.zeros((1, 1), dtype=bool)
+        shot = page.screenshot(clip=box)
+    except PlaywrightError:  # uPlot replaced its canvas meanwhile: the caller tries again
         return np.zeros((1, 1), dtype=bool)
-    img = np.asarray(Image.open(io.BytesIO(page.screenshot(clip=box))).convert("RGB"), float)
+    img = np.asarray(Image.open(io.BytesIO(shot)).convert("RGB"), float)
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     return (r - g > 60) & (b - g > 50) & (np.abs(r - b) < 90)
 

@@ -75,9 +75,9 @@ def test_eps_record_download_then_the_loop_process_dies(
     _dismiss_notifications(page)
     os.kill(app.loop.process.pid, signal.SIGKILL)
     assert _wait_until(lambda: app.loop.gone is not None, timeout=10.0)
-    note = page.get_by_text("Control loop stopped").first
-    note.wait_for(timeout=30_000)
-    assert "exit code -9" in page.locator(".mantine-Notification-root").first.inner_text()
+    page.get_by_text("Control loop stopped").first.wait_for(timeout=30_000)
+    page.locator(".mantine-Notification-root", has_text="exit code -9").first.wait_for(
+        timeout=30_000)
     assert _wait_until(lambda: app.seat.operator is None)
     thumb = _row(page, EPS_LABEL).locator("[role=slider]").first  # ε's slider disabled
     assert _wait_until(lambda: thumb.get_attribute("aria-disabled") == "true", timeout=30.0)
