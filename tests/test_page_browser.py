@@ -5,7 +5,6 @@ read-only inputs and the ε box (issue 16). Helpers and launch flags: test_app_b
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -132,8 +131,10 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     assert _wait_until(lambda: app.seat.operator is not None)
     op = app.server.get_clients()[app.seat.operator]
     assert _wait_until(lambda: _frames(op, _robot_points(app)))
-    # The paper's first 8 s (the platform drives about 0.9 m), not all 30 s: CI time.
-    app.loop.play_scenario(dataclasses.replace(paper_scenario(), duration=8.0))
+    # The whole paper scenario: it ends with the robot settled. (Cut at 8 s, with the
+    # arm still moving fast, a late echo of the follow camera once counted as the
+    # user's move: see the issue-17 closing note.)
+    app.loop.play_scenario(paper_scenario())
     app.refresh_roles()
     assert _wait_until(lambda: not app.loop.scenario_active, timeout=120.0)
     base = app.loop.latest.base
