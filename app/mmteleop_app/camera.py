@@ -167,6 +167,11 @@ def frame(points: np.ndarray, direction: np.ndarray, fov_y: float, aspect: float
     return look_at + distance * back, look_at
 
 
+SENT_KEPT = 128
+"""Camera poses sent that :class:`FollowCamera` still recognises as echoes (two per
+framing)."""
+
+
 def _same(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> bool:
     return bool(np.max(np.abs(a[0] - b[0])) < SAME_POSE
                 and np.max(np.abs(a[1] - b[1])) < SAME_POSE)
@@ -195,7 +200,10 @@ class FollowCamera:
         self._clock = clock
         self._hold = float(hold)
         self._lock = threading.Lock()
-        self._sent: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=8)
+        # Every pose sent while its echo may still be on its way: a slow browser can be
+        # many framings behind, and an echo older than the ones kept here would count
+        # as the user's own move (follow would pause).
+        self._sent: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=SENT_KEPT)
         self._last: tuple[np.ndarray, np.ndarray] | None = None
         self._user_until = -math.inf
         self._user_chose = False  # the user moved the camera since our last framing
