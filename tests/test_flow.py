@@ -4,17 +4,17 @@ speak viser's protocol and acknowledge like a browser (tests/_viser_ws.py)."""
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from _viser_ws import WsClient, wait_until
+from _viser_ws import WsClient, served_app, wait_until
 
 from mmteleop_app.plots import PLOTS
-from mmteleop_app.served_bench import _Mover, free_port
+from mmteleop_app.served_bench import _Mover
 from mmteleop_app.teleop import TeleopApp, default_loop
 
 BUDGET = 100e3
@@ -24,16 +24,9 @@ MARGIN = 0.8
 
 
 @pytest.fixture()
-def app() -> Iterator[TeleopApp]:
-    application = TeleopApp(host="127.0.0.1", port=free_port(),
-                            loop=default_loop(200.0, realtime=False))
-    thread = threading.Thread(target=application.run_forever, daemon=True)
-    thread.start()
-    try:
+def app(tmp_path: Path) -> Iterator[TeleopApp]:
+    with served_app(tmp_path, loop=default_loop(200.0, realtime=False)) as application:
         yield application
-    finally:
-        application.close()
-        thread.join(5.0)
 
 
 def _id(app: TeleopApp, before: set[int]) -> int:
@@ -108,12 +101,9 @@ def test_a_browser_that_stops_answering_is_held_back_and_catches_up(app: TeleopA
             c.close()
 
 
-def test_flow_control_off_measures_but_never_holds() -> None:
-    application = TeleopApp(host="127.0.0.1", port=free_port(), flow_control=False,
-                            loop=default_loop(200.0, realtime=False))
-    thread = threading.Thread(target=application.run_forever, daemon=True)
-    thread.start()
-    try:
+def test_flow_control_off_measures_but_never_holds(tmp_path: Path) -> None:
+    with served_app(tmp_path, flow_control=False,
+                    loop=default_loop(200.0, realtime=False)) as application:
         viewer, cid = _join(application, ack=True)
         assert wait_until(lambda: bool(application.flow.delays(cid)), timeout=30.0)
         viewer.answering = False
@@ -121,9 +111,6 @@ def test_flow_control_off_measures_but_never_holds() -> None:
         assert wait_until(lambda: viewer.messages - m0 >= 60, timeout=60.0)
         assert not application.flow.lagging(cid)
         viewer.close()
-    finally:
-        application.close()
-        thread.join(5.0)
 
 
 def test_a_paused_robot_costs_next_to_nothing(app: TeleopApp) -> None:
