@@ -25,19 +25,14 @@ __all__ = ["TOKEN_ENV", "build_parser", "main", "make_simulation", "operator_tok
 
 
 def make_simulation(robot: str | None):  # noqa: ANN201
-    """The simulation of ``--robot``: the embedded robot's, or a described robot's.
+    """The simulation of ``--robot`` (a shipped name or a description file).
 
     Raises:
         MmteleopError: the robot cannot be loaded (one line).
     """
     from mmteleop.sim.simulation import Simulation
 
-    if robot is None or robot == "embedded":
-        return Simulation()
-    from mmteleop.robot.shipped import robot_description
-    from mmteleop.sim.robot_simulation import RobotSimulation
-
-    return RobotSimulation(robot_description(robot))
+    return Simulation.for_robot(robot)
 
 
 def _check_port_free(host: str, port: int) -> None:
@@ -66,8 +61,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
     from mmteleop.io import Recorder, read_recording
     from mmteleop.io.foxglove import FoxgloveChannels
-    from mmteleop.sim.reach_scenario import reach_scenario
-    from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
+    from mmteleop.sim.scenario import SCENARIOS, reach_scenario, run_scenario, scenario_settings
 
     sim = make_simulation(args.robot)
     if args.name == "reach":
@@ -86,7 +80,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         raise UsageError(f"--plots {args.plots} is a file, not a folder")
     # The Foxglove channels need the embedded robot's 11 coordinates (docs/robots.md).
     channels = ([FoxgloveChannels(sim.model.urdf_path, sim.model.joint_names)]
-                if hasattr(sim.model, "joint_names") else [])
+                if sim.description.name == "embedded" else [])
     # a bad --out fails here, before any output
     with Recorder(args.out, meta, dt=args.dt, channels=channels) as rec:
         print(f"scenario {scenario.name}: {scenario.description}")

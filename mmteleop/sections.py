@@ -32,10 +32,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mmteleop.weighting import WeightParams, clamp_eps, section_activation
+
+if TYPE_CHECKING:
+    from mmteleop.robot.description import RobotDescription
 
 __all__ = [
     "RULES",
@@ -175,6 +179,25 @@ class SectionWeighting:
             raise ValueError(f"unknown weighting rule {self.rule!r}; expected one of {list(RULES)}")
         if self.tables is not None and len(self.tables) != len(self.sizes):
             raise ValueError("one activation table (or None) per section")
+
+    @classmethod
+    def for_description(
+        cls, description: RobotDescription, params: WeightParams | None = None
+    ) -> SectionWeighting:
+        """A robot's ``W(eps)``: its sections, its rule and its activation tables.
+
+        For the embedded robot (two sections, no tables) this is the paper's rule of
+        :mod:`mmteleop.weighting`, the same floats.
+        """
+        tables = tuple(
+            None if s.activation is None else ActivationTable.from_points(s.activation)
+            for s in description.all_sections
+        )
+        return cls(
+            sizes=description.section_sizes, rule=description.rule,
+            params=params or WeightParams(),
+            tables=tables if any(t is not None for t in tables) else None,
+        )
 
     @property
     def k(self) -> int:

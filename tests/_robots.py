@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mmteleop.model import RobotModel
 from mmteleop.robot.description import RobotDescription, load_description
-from mmteleop.robot_model import RobotModel
 
 
 def _has_erd() -> bool:

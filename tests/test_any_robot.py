@@ -9,19 +9,32 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from _robots import SHIPPED, holonomic_arm_description, random_configuration
 
-from mmteleop.control.any_robot import RobotController
+from mmteleop.control.controller import WeightedController
+from mmteleop.control.limits import VelocityLimits
 from mmteleop.control.reference import solve_reference
 from mmteleop.control.settings import ControllerSettings, Gains
+from mmteleop.model import RobotModel
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.robot.shipped import robot_description
-from mmteleop.robot_model import RobotModel
 
 UNDAMPED = ControllerSettings(damping_p=0.0, damping_o=0.0, damping_null=0.0)
 DT = 0.01
+
+
+def controller(model: RobotModel, gains: Gains | None = None,
+               settings: ControllerSettings | None = None,
+               velocity_limits: bool = True) -> WeightedController:
+    """The weighted controller of ``model``, with its description's velocity limits."""
+    settings = settings or ControllerSettings()
+    if velocity_limits:
+        settings = replace(settings, velocity_limits=VelocityLimits.from_model(model))
+    return WeightedController(gains, settings, model)
 
 
 @pytest.fixture(scope="module", params=[*SHIPPED, "generated"])
@@ -48,7 +61,7 @@ def _near_target(  # noqa: ANN202
     return p, quat_from_matrix(R)
 
 
-def _run(model: RobotModel, ctrl: RobotController, eps: float, p, quat, steps: int):  # noqa: ANN001, ANN202
+def _run(model: RobotModel, ctrl: WeightedController, eps: float, p, quat, steps: int):  # noqa: ANN001, ANN202
     q = model.home_configuration()
     etas, out = [], None
     for _ in range(steps):
@@ -66,7 +79,7 @@ def _slices(model: RobotModel) -> list[slice]:
 
 @pytest.mark.parametrize("eps", [0.0, 1.0])
 def test_extremes_freeze_every_other_section_exactly(model: RobotModel, eps: float) -> None:
-    ctrl = RobotController(model)
+    ctrl = controller(model)
     rng = np.random.default_rng(11)
     parts = _slices(model)
     keep = parts[0] if eps == 0.0 else parts[-1]
@@ -81,7 +94,7 @@ def test_extremes_freeze_every_other_section_exactly(model: RobotModel, eps: flo
 
 def test_position_converges_at_interior_eps(model: RobotModel) -> None:
     """Without velocity limits (PR2's torso is limited to 13 mm/s by its URDF)."""
-    ctrl = RobotController(model, Gains(kp=2.0, ko=1.0), velocity_limits=False)
+    ctrl = controller(model, Gains(kp=2.0, ko=1.0), velocity_limits=False)
     rng = np.random.default_rng(5)
     k = len(model.description.section_sizes)
     eps = 0.6 if k == 2 else 0.8  # k = 3: torso and arm share the work
@@ -96,8 +109,8 @@ def test_position_converges_at_interior_eps(model: RobotModel) -> None:
 
 def test_secondary_never_disturbs_the_primary_undamped(model: RobotModel) -> None:
     rng = np.random.default_rng(3)
-    full = RobotController(model, Gains(kp=1.3, ko=2.0), UNDAMPED, velocity_limits=False)
-    primary = RobotController(model, Gains(kp=1.3, ko=0.0), UNDAMPED, velocity_limits=False)
+    full = controller(model, Gains(kp=1.3, ko=2.0), UNDAMPED, velocity_limits=False)
+    primary = controller(model, Gains(kp=1.3, ko=0.0), UNDAMPED, velocity_limits=False)
     checked = 0
     for eps in (0.3, 0.6, 0.7, 0.9):
         for _ in range(5):
@@ -117,7 +130,7 @@ def test_secondary_never_disturbs_the_primary_undamped(model: RobotModel) -> Non
 
 
 def test_compiled_step_agrees_with_the_numpy_reference(model: RobotModel) -> None:
-    ctrl = RobotController(model, velocity_limits=False)
+    ctrl = controller(model, velocity_limits=False)
     st = ctrl.settings
     rng = np.random.default_rng(9)
     for eps in (0.0, 0.35, 0.8, 1.0):
@@ -133,7 +146,7 @@ def test_compiled_step_agrees_with_the_numpy_reference(model: RobotModel) -> Non
 
 
 def test_velocity_limits_scale_every_input(model: RobotModel) -> None:
-    ctrl = RobotController(model, Gains(kp=50.0, ko=50.0))
+    ctrl = controller(model, Gains(kp=50.0, ko=50.0))
     p, quat = _near_target(model, np.random.default_rng(2), spread=0.5)
     out = ctrl.compute(model.home_configuration(), p + 1.0, quat, 0.7)
     assert out.velocity_scale < 1.0
@@ -141,11 +154,11 @@ def test_velocity_limits_scale_every_input(model: RobotModel) -> None:
 
 
 def test_velocity_limits_can_be_switched(model: RobotModel) -> None:
-    ctrl = RobotController(model, Gains(kp=50.0, ko=50.0))
+    ctrl = controller(model, Gains(kp=50.0, ko=50.0))
     p, quat = _near_target(model, np.random.default_rng(2), spread=0.5)
     q = model.home_configuration()
     limited = ctrl.compute(q, p + 1.0, quat, 0.7)
-    ctrl.use_velocity_limits = False
+    ctrl.settings = replace(ctrl.settings, velocity_limits=None)
     free = ctrl.compute(q, p + 1.0, quat, 0.7)
     assert limited.velocity_scale < 1.0 and free.velocity_scale == 1.0
     np.testing.assert_allclose(free.eta * limited.velocity_scale, limited.eta, rtol=1e-12)
@@ -160,7 +173,7 @@ def test_a_descriptions_activation_table_drives_the_controller(tmp_path) -> None
         'name = "arm"\n', 'name = "arm"\nactivation = [[0, 0.25], [1, 0.25]]\n')
     toml.write_text(text, encoding="utf-8")
     model = RobotModel(robot_description(str(toml)))
-    ctrl = RobotController(model)
+    ctrl = controller(model)
     s = ctrl.activations(0.0)
     assert np.all(s[:3] == 1.0) and np.all(s[3:] == 0.25)  # the arm moves even at eps = 0
     p, quat = _near_target(model, np.random.default_rng(4))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mmteleop.bench.robots import chain_description, format_robot_rows, robot_rows, scaling_rows
-from mmteleop.robot_model import RobotModel
+from mmteleop.model import RobotModel
 
 
 def test_robot_rows_have_ratios_to_their_own_floor() -> None:

@@ -94,10 +94,12 @@ def test_unknown_robot_name() -> None:
 
 
 def test_embedded_description_matches_the_simulation_home() -> None:
-    from mmteleop.sim.simulation import HOME_ARM
+    from mmteleop.sim.simulation import home_configuration
 
-    d = embedded_description()
-    assert tuple(d.home_map[j] for j in d.joints) == HOME_ARM
+    d = embedded_description()  # assets/robots/embedded.toml
+    assert tuple(d.home_map[j] for j in d.joints) == (1.84, 0.7, -0.35, 0.45, -1.55, 0.25,
+                                                     0.75, -0.15)
+    assert tuple(home_configuration()) == (0.0, 0.0, 0.0, *(d.home_map[j] for j in d.joints))
     assert d.input_names[:2] == ("v_x", "omega") and d.section_sizes == (2, 8)
 
 

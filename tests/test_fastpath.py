@@ -62,7 +62,7 @@ def random_configuration(rng: np.random.Generator, mm: MobileManipulator, i: int
     q = home_configuration()
     q[:3] = rng.uniform(-3, 3, 3)
     if i % 3 == 0:
-        q[3:] = rng.uniform(mm.arm_lower, mm.arm_upper)
+        q[3:] = rng.uniform(mm.joint_lower, mm.joint_upper)
     elif i % 3 == 1:
         q[3:] = rng.normal(scale=0.02, size=8)  # near the stretched, singular arm
     return q
@@ -106,9 +106,9 @@ def test_kernel_solve_matches_solve_reference(mm: MobileManipulator, name: str) 
                 kin.J_p, kin.R_world_ee.T @ kin.J_o, gains.kp * e_p, gains.ko * e_v, s,
                 settings.damping_p, settings.damping_o, lam_n, z,
             )
-        prm = np.array((gains.kp, gains.ko, settings.damping_p, settings.damping_o, lam_n,
-                        0.0 if z is None else 1.0))
-        got = solve(kin.J_p, kin.J_o, kin.R_world_ee, e_p, e_v, s,
+        prm = np.array((settings.damping_p, settings.damping_o, lam_n,
+                        0.0 if z is None else 1.0, 0.0))
+        got = solve(kin.J_p, kin.J_o, kin.R_world_ee, gains.kp * e_p, gains.ko * e_v, s,
                     np.zeros(N_INPUTS) if z is None else z, prm)
         if name.startswith("undamped"):  # not the kernel's: the reference's
             assert got[10] == 0.0
@@ -183,7 +183,7 @@ def test_compute_with_every_option_matches_the_reference(mm: MobileManipulator) 
         tertiary=TertiaryObjective(k_centre=0.5, k_manip=0.2),
     )
     rng = np.random.default_rng(10)
-    lo, hi = mm.arm_lower, mm.arm_upper
+    lo, hi = mm.joint_lower, mm.joint_upper
     for tertiary in (True, False):
         s = settings if tertiary else replace(settings, tertiary=TertiaryObjective())
         fast = WeightedController(settings=s, model=mm)

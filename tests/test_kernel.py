@@ -1,9 +1,10 @@
 """The compiled kernel (mmteleop.control._kernel): its entry points, statuses and helpers.
 
 The kernel compiles the library's plain-Python helpers (quaternion, orientation error,
-joint-limit checks and clip, velocity scale, singularity certificate, S mapping,
-platform step): compiled, they give the same bits as run by Python. Its eq. 17 is
-tested against the numpy reference solver in test_fastpath.py.
+joint-limit checks and clip, velocity scale, singularity certificate, platform step):
+compiled, they give the same bits as run by Python; its base map gives the bits of
+``RobotModel.map_inputs``. Its eq. 17 is tested against the numpy reference solver in
+test_fastpath.py, here on the embedded robot (every robot: test_any_robot.py).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from mmteleop.control.limits import (
     velocity_scale,
 )
 from mmteleop.control.settings import certified_regular
-from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator, map_inputs, platform_step
+from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator, platform_step
 from mmteleop.quaternion import (
     orientation_error,
     orientation_error_parts,
@@ -74,7 +75,7 @@ def random_configuration(rng: np.random.Generator, mm: MobileManipulator, i: int
     q = home_configuration()
     q[:3] = rng.uniform(-3, 3, 3)
     if i % 3 == 0:
-        q[3:] = rng.uniform(mm.arm_lower, mm.arm_upper)
+        q[3:] = rng.uniform(mm.joint_lower, mm.joint_upper)
     elif i % 3 == 1:
         q[3:] = rng.normal(scale=0.02, size=8)  # near the stretched, singular arm
     return q
@@ -84,9 +85,10 @@ def kernel_solve(ctrl: WeightedController, kin: EEKinematics, e_p: np.ndarray,
                  e_v: np.ndarray, s: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
     """The kernel's eq. 17 (``kernels().solve``) with ``ctrl``'s gains and dampings."""
     st = ctrl.settings
-    prm = np.array((ctrl.gains.kp, ctrl.gains.ko, st.damping_p, st.damping_o,
-                    st.damping_null, 0.0 if z is None else 1.0))
-    res = kernel.kernels().solve(kin.J_p, kin.J_o, kin.R_world_ee, e_p, e_v, s,
+    prm = np.array((st.damping_p, st.damping_o, st.damping_null, 0.0 if z is None else 1.0,
+                    0.0))
+    res = kernel.kernels().solve(kin.J_p, kin.J_o, kin.R_world_ee, ctrl.gains.kp * e_p,
+                                 ctrl.gains.ko * e_v, s,
                                  np.zeros(N_INPUTS) if z is None else z, prm)
     assert res[10] == 1.0
     return res[:10]
@@ -165,7 +167,7 @@ def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) ->
     for i in range(600):
         q = random_configuration(rng, mm, i)
         if i % 4 == 3:  # close to a limit
-            q[3:] = np.where(rng.random(8) < 0.3, mm.arm_upper - rng.uniform(0, 0.1, 8), q[3:])
+            q[3:] = np.where(rng.random(8) < 0.3, mm.joint_upper - rng.uniform(0, 0.1, 8), q[3:])
         kin = mm.kinematics(q)
         target = kin.p_world_ee + rng.normal(size=3) * 0.3
         out = call_kernel(ctrl, kin, target, np.array([0.0, 1.0, 0.0, 0.0]), q, 0.6)
@@ -177,7 +179,7 @@ def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) ->
             assert status == layout.STATUS_NEAR_SINGULAR
             continue
         assert status != layout.STATUS_NEAR_SINGULAR
-        eta = out[:10]
+        eta = out[layout.OUT_ETA:]
         clear = limits.clear_of_margins(q[3:], eta[2:])
         assert (status == layout.STATUS_NEAR_LIMIT) == (not clear)
     assert seen == {layout.STATUS_OK, layout.STATUS_NEAR_SINGULAR, layout.STATUS_NEAR_LIMIT}
@@ -231,6 +233,7 @@ def test_control_step_reports_what_it_does_not_cover(mm: MobileManipulator) -> N
     assert status(quat=quat[:3]) == layout.STATUS_FALLBACK
     assert status(q=q[:8]) == layout.STATUS_FALLBACK
     assert status(cfg=cfg[:10]) == layout.STATUS_FALLBACK
+    assert status(cfg=cfg[:-1]) == layout.STATUS_FALLBACK
     undamped = WeightedController(settings=ControllerSettings(damping_null=0.0), model=mm)
     assert status(cfg=packed(undamped, 0.5)) == layout.STATUS_FALLBACK
     with pytest.raises(TypeError):
@@ -242,7 +245,7 @@ def test_packed_config_is_cached_and_follows_changes(mm: MobileManipulator) -> N
     ctrl = WeightedController(model=mm)
     cfg = ctrl.packed_config(0.3)
     assert ctrl.packed_config(0.3) is cfg and not cfg.flags.writeable
-    np.testing.assert_array_equal(cfg[layout.CFG_S:layout.CFG_S + 10], activations(0.3))
+    np.testing.assert_array_equal(cfg[layout.CFG_HEAD:layout.CFG_HEAD + 10], activations(0.3))
     assert ctrl.packed_config(0.4) is not cfg
     ctrl.gains = Gains(kp=3.0)
     assert ctrl.packed_config(0.4)[layout.CFG_KP] == 3.0
@@ -255,7 +258,7 @@ def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulat
     limits = sim.joint_limits
     lo, hi = limits.lower_array, limits.upper_array
     advance = kernel.kernels().advance
-    packed_limits = sim._advance_limits()
+    packed_limits = sim._robot
     rng = np.random.default_rng(11)
     clipped = 0
     for i in range(5000):
@@ -280,8 +283,8 @@ def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulat
             assert dq.tobytes() == limits.clip_velocity(q[3:], eta[2:], dt).tobytes()
             expected_eta = np.concatenate([eta[:2], dq])
         got = advance(q, eta, v_y, dt, packed_limits)
-        assert got[:11].tobytes() == mm.integrate(q, expected_eta, v_y, dt).tobytes()
-        assert got[11:22].tobytes() == q.tobytes()
+        assert got[:11].tobytes() == mm.integrate(q, expected_eta, dt, v_y).tobytes()
+        assert got[11:22].tobytes() == q.tobytes()  # the base and the joints before the step
         assert got[22:].tobytes() == expected_eta[2:].tobytes()
     assert clipped > 1000
     assert np.all(np.isnan(advance(q[:5], eta, 0.0, 0.001, packed_limits)))
@@ -346,8 +349,10 @@ def test_compiled_certificate_and_model_helpers_are_the_python_ones() -> None:
         pose = rng.normal(size=8) * rng.choice([0.1, 10.0])
         step = advance_kernel._platform_step
         assert same_bits(step(*pose.tolist()), platform_step(*pose.tolist()))
+    mm = MobileManipulator()
+    cfg = WeightedController(model=mm).packed_config(0.5)
+    for _ in range(500):
         J_q = rng.normal(size=(6, 11))
-        phi, a = float(rng.normal()), float(rng.uniform(0, 1))
-        assert same_bits(kernel._map_inputs(J_q, phi, a), map_inputs(J_q, phi, a))
-    with pytest.raises(ValueError):
-        map_inputs(np.zeros((6, 10)), 0.0, 0.0)
+        q = home_configuration()
+        q[2] = float(rng.normal() * 3.0)
+        assert same_bits(kernel._map(J_q, q, cfg), mm.map_inputs(J_q, q))

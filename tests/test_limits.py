@@ -27,7 +27,6 @@ from mmteleop.sim.scenario import (
     run_scenario,
 )
 from mmteleop.sim.simulation import (
-    HOME_ARM,
     Command,
     Simulation,
     SlipModel,
@@ -66,15 +65,15 @@ def inside(q: np.ndarray) -> np.ndarray:
 
 
 def test_limits_are_the_urdf_ones_and_realistic(mm: MobileManipulator) -> None:
-    np.testing.assert_allclose(mm.arm_lower, [lo for lo, _ in ARM_POSITION_LIMITS])
-    np.testing.assert_allclose(mm.arm_upper, [hi for _, hi in ARM_POSITION_LIMITS])
+    np.testing.assert_allclose(mm.joint_lower, [lo for lo, _ in ARM_POSITION_LIMITS])
+    np.testing.assert_allclose(mm.joint_upper, [hi for _, hi in ARM_POSITION_LIMITS])
     from_urdf = JointLimits.from_model(mm)
     np.testing.assert_allclose(from_urdf.lower, LIMITS.lower, atol=1e-10)
     np.testing.assert_allclose(from_urdf.upper, LIMITS.upper, atol=1e-10)
     assert ARM_POSITION_LIMITS_DEG[0] == (-170.0, 170.0)
     for lo, hi in ARM_POSITION_LIMITS_DEG:
         assert lo == -hi and 120.0 <= hi <= 270.0
-    assert inside(np.array(HOME_ARM)).min() > 1.0
+    assert inside(home_configuration()[3:]).min() > 1.0
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from mmteleop.exceptions import ParamsError
 from mmteleop.model import (
     N_INPUTS,
     EEKinematics,
@@ -128,7 +129,7 @@ def test_integrate_matches_eq4_for_small_steps(mm: MobileManipulator) -> None:
     q = random_q(np.random.default_rng(4))
     eta = np.array([0.4, 0.3, *np.linspace(-1, 1, 8)])
     v_y, dt = 0.05, 1e-4
-    q_next = mm.integrate(q, eta, v_y, dt)
+    q_next = mm.integrate(q, eta, dt, v_y)
     qdot = np.concatenate([platform_matrix_S(q[2], mm.a) @ eta[:2]
                            + platform_matrix_A(q[2]) * v_y, eta[2:]])
     np.testing.assert_allclose((q_next - q) / dt, qdot, atol=1e-4)
@@ -139,7 +140,7 @@ def test_integrate_is_exact_for_a_pure_rotation(mm: MobileManipulator) -> None:
     q = np.zeros(11)
     omega, dt, n = 1.0, 1e-3, 1000
     for _ in range(n):
-        q = mm.integrate(q, np.array([0.0, omega, *np.zeros(8)]), 0.0, dt)
+        q = mm.integrate(q, np.array([0.0, omega, *np.zeros(8)]), dt)
     a = mm.a
     phi = omega * dt * n
     axle = np.array([-a, 0.0])
@@ -151,7 +152,7 @@ def test_integrate_is_exact_for_a_pure_rotation(mm: MobileManipulator) -> None:
 def test_bad_urdf_is_rejected(tmp_path) -> None:
     bad = tmp_path / "bad.urdf"
     bad.write_text('<robot name="x"><link name="a"/></robot>')
-    with pytest.raises(ValueError, match="expected joints"):
+    with pytest.raises(ParamsError, match=r"embedded\.toml: key 'frame'"):
         MobileManipulator(bad)
 
 
@@ -200,7 +201,7 @@ def test_kinematics_and_integrate_match_their_references(mm: MobileManipulator) 
             assert same_bits(getattr(fast, f.name), getattr(ref, f.name))
         eta = rng.normal(size=N_INPUTS)
         v_y, dt = float(rng.normal()), float(rng.choice([1e-3, 0.02, rng.uniform()]))
-        assert same_bits(mm.integrate(q, eta, v_y, dt), integrate_reference(mm, q, eta, v_y, dt))
+        assert same_bits(mm.integrate(q, eta, dt, v_y), integrate_reference(mm, q, eta, v_y, dt))
 
 
 def test_kinematics_never_aliases_an_earlier_result(mm: MobileManipulator) -> None:

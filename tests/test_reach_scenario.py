@@ -20,9 +20,8 @@ from _robots import SHIPPED, write_holonomic_arm
 
 from mmteleop.io import read_recording
 from mmteleop.robot.shipped import robot_description
-from mmteleop.sim.reach_scenario import REACH_SEGMENT, reach_scenario, reach_steps
-from mmteleop.sim.robot_simulation import RobotSimulation
-from mmteleop.sim.scenario import run_scenario
+from mmteleop.sim.scenario import REACH_SEGMENT, reach_scenario, reach_steps, run_scenario
+from mmteleop.sim.simulation import Simulation
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 0.004
@@ -34,12 +33,12 @@ def run(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
         desc = robot_description(str(write_holonomic_arm(tmp_path_factory.mktemp("g"))))
     else:
         desc = robot_description(request.param)
-    sim = RobotSimulation(desc)
+    sim = Simulation.for_robot(desc)
     states = run_scenario(reach_scenario(sim), dt=DT, sim=sim)
     return sim, states
 
 
-def _segments(sim: RobotSimulation, states):  # noqa: ANN001, ANN202
+def _segments(sim: Simulation, states):  # noqa: ANN001, ANN202
     t = np.arange(len(states)) * DT  # the scenario's clock (commands at k dt)
     base = np.array([[s.v_x, s.v_y, s.omega] for s in states])
     dq = np.array([s.dq for s in states])

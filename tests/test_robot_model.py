@@ -8,9 +8,8 @@ import pytest
 from _robots import SHIPPED, holonomic_arm_description, random_configuration
 
 from mmteleop.exceptions import ParamsError
-from mmteleop.model import MobileManipulator
+from mmteleop.model import MobileManipulator, RobotModel, base_matrix
 from mmteleop.robot.shipped import robot_description
-from mmteleop.robot_model import RobotModel, base_matrix
 
 
 @pytest.fixture(scope="module", params=SHIPPED)

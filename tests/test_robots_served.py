@@ -126,14 +126,14 @@ def test_tiago_page_draws_and_has_three_section_bars(launch: Any, tiago: int) ->
 def test_replay_draws_the_recorded_robot(tmp_path: Path) -> None:
     """The metadata carries the description: replay draws that robot, k sections."""
     from mmteleop.io import Recorder
+    from mmteleop.robot.recorded import description_from_metadata
     from mmteleop.robot.shipped import robot_description
-    from mmteleop.sim.reach_scenario import reach_scenario
-    from mmteleop.sim.robot_simulation import RobotSimulation, description_from_metadata
-    from mmteleop.sim.scenario import run_scenario
+    from mmteleop.sim.scenario import reach_scenario, run_scenario
+    from mmteleop.sim.simulation import Simulation
     from mmteleop_app.replay import ReplayApp
     from mmteleop_app.robot_scene import DescribedRobotScene
 
-    sim = RobotSimulation(robot_description(str(write_holonomic_arm(tmp_path))))
+    sim = Simulation.for_robot(robot_description(str(write_holonomic_arm(tmp_path))))
     out = tmp_path / "r.mcap"
     with Recorder(out, sim.metadata()) as rec:
         run_scenario(reach_scenario(sim), dt=0.05, sim=sim, on_step=rec.write)

@@ -20,7 +20,7 @@ def test_every_link_pose_matches_pinocchio() -> None:
     links = {j.child for j in tree.joints}
     for _ in range(20):
         q = np.concatenate([rng.uniform(-2, 2, 2), rng.uniform(-np.pi, np.pi, 1),
-                            rng.uniform(mm.arm_lower, mm.arm_upper)])
+                            rng.uniform(mm.joint_lower, mm.joint_upper)])
         values = dict(zip(mm.joint_names, q.tolist(), strict=True))
         pin.framesForwardKinematics(mm.model, mm.data, q)
         for link in links:

@@ -41,18 +41,17 @@ class PageRobot:
 
 def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
     """The scene and charts of ``sim``'s robot on ``server``."""
-    desc = getattr(sim, "description", None)
-    plots = add_plot_panel(server, "Live plots",
-                           n_joints=getattr(sim, "n_joints", 8))
+    desc = sim.description
+    plots = add_plot_panel(server, "Live plots", n_joints=sim.n_joints)
     weights = sim.controller.settings.weights
-    if desc is None:
+    if desc.name == "embedded":  # its own scene (RobotScene) until the two scenes are one
         scene = RobotScene(server, sim.model.urdf_path, sim.model.joint_names,
                            kinematics=sim.model.model)
         return PageRobot(scene, plots, weights, None, ("platform", "arm"), ("blue", "orange"))
     from .robot_scene import DescribedRobotScene
 
     described = DescribedRobotScene(server, desc)
-    return PageRobot(described, plots, weights, sim.controller.weighting,
+    return PageRobot(described, plots, weights, sim.controller.weighting(),
                      tuple(s.name for s in desc.all_sections), tuple(described.gui_colors))
 
 

@@ -143,10 +143,12 @@ class ReplayApp:
                    label: str) -> None:
         """The recorded robot: the embedded one, or the described robot its metadata
         carries (docs/robots.md), with one activation per section."""
-        from mmteleop.sim.robot_simulation import description_from_metadata
+        from mmteleop.robot.recorded import description_from_metadata
 
         self._sections: Any = None
         desc = description_from_metadata(self.metadata)
+        if desc is not None and desc.name == "embedded":
+            desc = None  # its own scene (RobotScene) until the two scenes are one
         self.scene: Any
         if desc is not None:
             from mmteleop.sections import SectionWeighting

@@ -2,10 +2,11 @@
 
 For a robot (shipped or described): the *floor* (its Pinocchio calls per step:
 ``computeJointJacobians`` + ``updateFramePlacement`` + ``getFrameJacobian``, on the
-reduced model), one controller step (:meth:`RobotController.compute`: Pinocchio, then
-one compiled call) and one loop step (:meth:`RobotSimulation.step`), as medians and
-ratios to the floor of the same run. For the embedded robot also its own controller
-(:class:`~mmteleop.control.controller.WeightedController`, the served path).
+reduced model), one controller step (:meth:`WeightedController.compute`: Pinocchio, then
+one compiled call; velocity limits, joint-limit fading and singularity damping on) and
+one loop step (:meth:`Simulation.step`), as medians and ratios to the floor of the same
+run. For the embedded robot also the default simulation's controller (no velocity
+limits, as in the paper scenario).
 
 The scaling rows time generated chains of ``n`` revolute joints on a holonomic base
 (``n + 3`` inputs, two sections) the same way: how the cost grows as the robot grows.
@@ -60,10 +61,11 @@ def chain_description(n: int, folder: Path) -> Any:
 def _cases(desc: Any, embedded: bool) -> dict[str, Factory]:
     import pinocchio as pin
 
-    from mmteleop.sim.robot_simulation import RobotSimulation
-    from mmteleop.sim.simulation import Command
+    from mmteleop.model import RobotModel
+    from mmteleop.sim.simulation import Command, Simulation
 
-    sim = RobotSimulation(desc)
+    sim = Simulation(RobotModel(desc))
+    sim.set_velocity_limits(True)  # every feature on: limits, fading, damping
     model, ctrl = sim.model, sim.controller
     q = model.home_configuration()
     p0, quat = sim.ee_pose()
@@ -88,8 +90,6 @@ def _cases(desc: Any, embedded: bool) -> dict[str, Factory]:
 
     cases: dict[str, Factory] = {"floor": floor, "controller_step": step, "loop_step": loop}
     if embedded:
-        from mmteleop.sim.simulation import Simulation
-
         esim = Simulation()
         eq = esim.q0.copy()
         ectrl = esim.controller
@@ -137,8 +137,8 @@ def scaling_rows(ns: Sequence[int] = (6, 10, 14, 18, 22, 26, 30), reps: int = 10
 
 _LABELS = {
     "floor": "floor: pin Jacobians + frame placement + frame Jacobian",
-    "controller_step": "controller step: RobotController.compute (one kernel call)",
-    "loop_step": "loop step: RobotSimulation.step",
+    "controller_step": "controller step: WeightedController.compute (one kernel call)",
+    "loop_step": "loop step: Simulation.step",
     "embedded_controller_step": "  the embedded robot's own WeightedController.compute",
 }
 

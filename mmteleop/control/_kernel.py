@@ -1,26 +1,29 @@
 """The controller's compiled hot path: eq. 17 and the errors it feeds on, in numba.
 
-Why compiled: eq. 17 on 3x10 Jacobians is a few hundred flops, but written with numpy
-it is some 35 small-array calls, each dominated by Python's dispatch
-(docs/performance.md). Here the same algebra runs in one compiled call
-(`numba <https://numba.pydata.org>`_, ``nogil``: the GIL is released while it runs, so
-the viewers' threads are not held up).
+One kernel for every robot (any number of inputs ``n``, any base kind). Why compiled:
+eq. 17 on 3 x n Jacobians is a few hundred flops, but written with numpy it is some 35
+small-array calls, each dominated by Python's dispatch (docs/performance.md). Here the
+same algebra runs in one compiled call (`numba <https://numba.pydata.org>`_, ``nogil``:
+the GIL is released while it runs, so the viewers' threads are not held up).
 
 The algebra of eq. 17 is :func:`mmteleop.control._eq17.solve_eq17`'s. The kernel covers
 the damped controller (every ``lambda > 0``) with finite inputs; anything else (an
 undamped pseudo-inverse, which may need the least-squares limit, or a NaN) is reported
-in the status and left to the numpy reference.
+in the status and left to the numpy reference, and so are the singularity damping's SVD
+and the joint-limit fading passes (their status codes).
+
+Velocity limits scale ``eta`` down uniformly (its direction, and so the task's, kept);
+saturation in the null space was tried and chattered (docs/beyond-the-paper.md).
 
 Everything else is not written here but compiled from the library's plain-Python
 helpers (:mod:`mmteleop._jit`), so that the numpy side and the kernel run the same
 operations: the quaternion and its error (:mod:`mmteleop.quaternion`), the joint-limit
-checks, clip and velocity scale (:mod:`mmteleop.control.limits`), the singularity
-certificate (:mod:`mmteleop.control.settings`) and the S mapping (:mod:`mmteleop.model`).
-The simulation's step (:mod:`mmteleop.control._advance`) is compiled with them.
+checks and velocity scale (:mod:`mmteleop.control.limits`), the singularity certificate
+(:mod:`mmteleop.control.settings`). The simulation's step (:mod:`mmteleop.control._advance`)
+is compiled with them.
 
 Arrays are float64. Layouts of the packed vectors are the ``CFG_*`` and ``OUT_*``
-offsets of :mod:`mmteleop.control._layout`; one packed configuration vector keeps the
-number of arguments small.
+offsets of :mod:`mmteleop.control._layout`.
 """
 
 from __future__ import annotations
@@ -32,12 +35,10 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mmteleop import _jit as jit_
-from mmteleop import model as _model
 from mmteleop import quaternion as _quaternion
 from mmteleop._jit import jit
 from mmteleop.control import limits as _limits
@@ -46,19 +47,20 @@ from mmteleop.control._advance import _advance
 from mmteleop.control._eq17 import solve_eq17
 from mmteleop.control._layout import (
     CFG_A,
+    CFG_BASE_V,
     CFG_HAS_VELOCITY_LIMITS,
+    CFG_HEAD,
     CFG_KO,
     CFG_KP,
     CFG_LAMBDA_N,
     CFG_LAMBDA_O,
     CFG_LAMBDA_P,
-    CFG_LOWER,
     CFG_MARGIN,
-    CFG_S,
+    CFG_N,
+    CFG_NB,
+    CFG_NQ,
     CFG_SINGULAR_C,
-    CFG_SIZE,
-    CFG_UPPER,
-    CFG_VELOCITY_LIMITS,
+    CFG_YAW_Q,
     OUT_E_P,
     OUT_E_R,
     OUT_E_V,
@@ -66,16 +68,12 @@ from mmteleop.control._layout import (
     OUT_P_EE,
     OUT_Q_EE,
     OUT_SCALE,
-    OUT_SIZE,
     OUT_STATUS,
     STATUS_FALLBACK,
     STATUS_NEAR_LIMIT,
     STATUS_NEAR_SINGULAR,
     STATUS_OK,
 )
-
-if TYPE_CHECKING:
-    pass
 
 logger = logging.getLogger(__name__)
 
@@ -88,11 +86,11 @@ _quat_from_entries = jit(_quaternion.quat_from_entries)
 _orientation_error = jit(_quaternion.orientation_error_parts)
 _joint_clearance = jit(_limits.joint_clearance)
 _velocity_scale = jit(_limits.velocity_scale)
+
 _certified_regular = jit(_settings.certified_regular)
-_map_inputs = jit(_model.map_inputs)
 
 
-# ------------------------------------------------------------------ the controller step
+# ------------------------------------------------------------------ building blocks
 
 
 @jit
@@ -106,6 +104,34 @@ def _all_finite(x: np.ndarray) -> bool:
 @jit
 def _finite3(v: tuple[float, float, float]) -> bool:
     return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+@jit
+def _map(J_q: np.ndarray, q: np.ndarray, cfg: np.ndarray) -> np.ndarray:
+    """``J_q`` (6, nv) to the inputs (6, n): the base through ``B(phi)``, joints copied.
+
+    The operations of :meth:`mmteleop.model.RobotModel.map_inputs` (the same bits).
+    """
+    n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
+    J = np.empty((6, n))
+    if nb > 0:
+        phi = q[int(cfg[CFG_YAW_Q])]
+        c, sn, a = math.cos(phi), math.sin(phi), cfg[CFG_A]
+        ix, iy, ip = int(cfg[CFG_BASE_V]), int(cfg[CFG_BASE_V + 1]), int(cfg[CFG_BASE_V + 2])
+        for i in range(6):
+            jx, jy, jp = J_q[i, ix], J_q[i, iy], J_q[i, ip]
+            J[i, 0] = c * jx + sn * jy
+            if nb == 2:
+                J[i, 1] = (-a * sn) * jx + (a * c) * jy + jp
+            else:
+                J[i, 1] = -sn * jx + c * jy
+                J[i, 2] = jp
+    jv = CFG_HEAD + 2 * n
+    for k in range(nb, n):
+        col = int(cfg[jv + k - nb])
+        for i in range(6):
+            J[i, k] = J_q[i, col]
+    return J
 
 
 @jit
@@ -123,10 +149,10 @@ def _covered(
     The one check of the kernel's entry points (:func:`_control_core`,
     :func:`_solve_world`); what fails it is the numpy reference's.
     """
+    n = s.shape[0]
     return (
-        J_p.shape[0] == 3 and J_p.shape[1] == 10 and J_o_world.shape[0] == 3
-        and J_o_world.shape[1] == 10 and R_world_ee.shape[0] == 3 and R_world_ee.shape[1] == 3
-        and s.shape[0] == 10
+        J_p.shape[0] == 3 and J_p.shape[1] == n and J_o_world.shape[0] == 3
+        and J_o_world.shape[1] == n and R_world_ee.shape[0] == 3 and R_world_ee.shape[1] == 3
         and lambdas[0] > 0.0 and lambdas[1] > 0.0 and lambdas[2] > 0.0
         and _all_finite(J_p) and _all_finite(J_o_world) and _all_finite(R_world_ee)
         and _finite3(xdot_p) and _finite3(xdot_h) and _all_finite(s)
@@ -134,45 +160,31 @@ def _covered(
 
 
 @jit
-def _certified(J_p: np.ndarray, c: float) -> bool:
-    """:func:`certified_regular` of ``J_a J_a^T``, ``J_a = J_p[:, 2:]``."""
+def _certified(J_p: np.ndarray, nb: int, c: float) -> bool:
+    """:func:`certified_regular` of ``J_a J_a^T``, ``J_a = J_p[:, nb:]`` (the joints)."""
     m = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             acc = 0.0
-            for k in range(2, 10):
+            for k in range(nb, J_p.shape[1]):
                 acc += J_p[i, k] * J_p[j, k]
             m[i, j] = acc
     return _certified_regular(m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2], c)
 
 
 @jit
-def _rotate_and_solve(
-    J_p: np.ndarray,
-    J_o_world: np.ndarray,
-    R_world_ee: np.ndarray,
-    xdot_p: tuple[float, float, float],
-    xdot_h: tuple[float, float, float],
-    s: np.ndarray,
-    lambdas: tuple[float, float, float],
-    z_star: np.ndarray,
-    use_z: bool,
-    eta: np.ndarray,
-) -> None:
-    """:func:`solve_eq17` with ``J_o`` rotated into the end-effector frame (``R^T J_o``).
-
-    ``e_v`` (eq. 20) is in the end-effector frame, so the angular Jacobian is too.
-    """
-    J_o = np.empty((3, 10))
+def _to_ee(J_o_world: np.ndarray, R_world_ee: np.ndarray) -> np.ndarray:
+    """``R^T J_o``: the angular Jacobian in the end-effector frame, the frame of ``e_v``."""
+    n = J_o_world.shape[1]
+    J_o = np.empty((3, n))
     for i in range(3):
-        for k in range(10):
+        for k in range(n):
             J_o[i, k] = (
                 R_world_ee[0, i] * J_o_world[0, k]
                 + R_world_ee[1, i] * J_o_world[1, k]
                 + R_world_ee[2, i] * J_o_world[2, k]
             )
-    solve_eq17(J_p, J_o, xdot_p, xdot_h, s, lambdas[0], lambdas[1], lambdas[2], z_star, use_z,
-               eta)
+    return J_o
 
 
 @jit
@@ -207,27 +219,37 @@ def _errors(
 
 @jit
 def _near_limit(q: np.ndarray, eta: np.ndarray, cfg: np.ndarray) -> bool:
-    """Whether an arm joint is within ``CFG_MARGIN`` of the limit ``eta`` heads it for."""
+    """Whether a joint is within ``CFG_MARGIN`` of the limit ``eta`` heads it for."""
+    n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
+    m = n - nb
+    jq = CFG_HEAD + 2 * n + m
+    lo, hi = jq + m, jq + 2 * m
     margin = cfg[CFG_MARGIN]
-    for i in range(8):
-        d = _joint_clearance(q[3 + i], eta[2 + i], cfg[CFG_LOWER + i], cfg[CFG_UPPER + i])
+    for j in range(m):
+        iq = int(cfg[jq + j])
+        if iq < 0:
+            continue  # continuous: no limits
+        d = _joint_clearance(q[iq], eta[nb + j], cfg[lo + j], cfg[hi + j])
         if not d >= margin:
             return True
     return False
 
 
 @jit
-def _scale_to_limits(out: np.ndarray, cfg: np.ndarray) -> None:
-    """``eta`` scaled to the velocity limits (``OUT_SCALE``; 0: non-finite, stopped)."""
-    scale = _velocity_scale(out[OUT_ETA:OUT_ETA + 10],
-                            cfg[CFG_VELOCITY_LIMITS:CFG_VELOCITY_LIMITS + 10])
-    out[OUT_SCALE] = scale
+def _scale_to_limits(eta: np.ndarray, vmax: np.ndarray) -> float:
+    """``eta`` scaled (in place) into the velocity limits uniformly; the scale (0: a
+    non-finite ``eta``, stopped)."""
+    scale = _velocity_scale(eta, vmax)
     if scale == 0.0:
-        for k in range(10):
-            out[OUT_ETA + k] = 0.0
+        for k in range(eta.shape[0]):
+            eta[k] = 0.0
     elif scale < 1.0:
-        for k in range(10):
-            out[OUT_ETA + k] = out[OUT_ETA + k] * scale
+        for k in range(eta.shape[0]):
+            eta[k] = eta[k] * scale
+    return scale
+
+
+# ------------------------------------------------------------------ the controller step
 
 
 @jit
@@ -242,26 +264,27 @@ def _control_core(
     cfg: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """One controller evaluation: errors (eqs. 18-20), eq. 17, limit checks, scaling.
+    """One controller evaluation: errors (eqs. 18-20), eq. 17, limit checks, saturation.
 
     Args:
-        J_p: Position Jacobian in input space, world frame, shape (3, 10).
-        J_o_world: Angular Jacobian in input space, world frame, shape (3, 10).
+        J_p: Position Jacobian in input space, world frame, shape (3, n).
+        J_o_world: Angular Jacobian in input space, world frame, shape (3, n).
         R_world_ee: Orientation of the operating end, shape (3, 3).
         p_world_ee: Position of the operating end [m], shape (3,).
         p_world_target: Desired position ``x_rd`` [m], shape (3,).
         quat_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
-        q: Configuration ``[x, y, phi, q_1 .. q_8]`` (11,), read for the joint-limit
-            check only.
+        q: Configuration, shape (nq,), read for the joint-limit check only.
         cfg: Packed gains, dampings, activations and limits (``CFG_*``).
         out: The packed result (``OUT_*``), zeros on entry; ``OUT_STATUS`` says whether
             ``eta`` is final.
     """
     out[OUT_SCALE] = 1.0
+    n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
     if not (
-        R_world_ee.shape[0] == 3 and R_world_ee.shape[1] == 3 and p_world_ee.shape[0] == 3
+        (q.shape[0] == 0 or q.shape[0] == int(cfg[CFG_NQ]))
+        and R_world_ee.shape[0] == 3 and R_world_ee.shape[1] == 3 and p_world_ee.shape[0] == 3
         and p_world_target.shape[0] == 3 and quat_world_target.shape[0] == 4
-        and q.shape[0] == 11 and cfg.shape[0] == CFG_SIZE
+        and out.shape[0] == OUT_ETA + n and cfg.shape[0] == CFG_HEAD + 2 * n + 4 * (n - nb)
     ):
         out[OUT_STATUS] = STATUS_FALLBACK
         return
@@ -270,20 +293,21 @@ def _control_core(
     xdot_p = (kp * out[OUT_E_P], kp * out[OUT_E_P + 1], kp * out[OUT_E_P + 2])  # eq. 18
     xdot_h = (ko * out[OUT_E_V], ko * out[OUT_E_V + 1], ko * out[OUT_E_V + 2])  # eq. 19
     lambdas = (cfg[CFG_LAMBDA_P], cfg[CFG_LAMBDA_O], cfg[CFG_LAMBDA_N])
-    s = cfg[CFG_S:CFG_S + 10]
+    s = cfg[CFG_HEAD:CFG_HEAD + n]
     if not _covered(J_p, J_o_world, R_world_ee, xdot_p, xdot_h, s, lambdas):
         out[OUT_STATUS] = STATUS_FALLBACK
         return
-    if cfg[CFG_SINGULAR_C] > 0.0 and not _certified(J_p, cfg[CFG_SINGULAR_C]):
+    if cfg[CFG_SINGULAR_C] > 0.0 and not _certified(J_p, nb, cfg[CFG_SINGULAR_C]):
         out[OUT_STATUS] = STATUS_NEAR_SINGULAR
         return
-    eta = out[OUT_ETA:OUT_ETA + 10]
-    _rotate_and_solve(J_p, J_o_world, R_world_ee, xdot_p, xdot_h, s, lambdas, s, False, eta)
-    if cfg[CFG_MARGIN] >= 0.0 and _near_limit(q, eta, cfg):
+    eta = out[OUT_ETA:OUT_ETA + n]
+    J_o = _to_ee(J_o_world, R_world_ee)
+    solve_eq17(J_p, J_o, xdot_p, xdot_h, s, lambdas[0], lambdas[1], lambdas[2], s, False, eta)
+    if cfg[CFG_MARGIN] >= 0.0 and q.shape[0] > 0 and _near_limit(q, eta, cfg):
         out[OUT_STATUS] = STATUS_NEAR_LIMIT
         return
     if cfg[CFG_HAS_VELOCITY_LIMITS] > 0.0:
-        _scale_to_limits(out, cfg)
+        out[OUT_SCALE] = _scale_to_limits(eta, cfg[CFG_HEAD + n:CFG_HEAD + 2 * n])
     out[OUT_STATUS] = STATUS_OK
 
 
@@ -299,10 +323,16 @@ def _control_step(
 ) -> np.ndarray:
     """One controller evaluation from the input-space Jacobians (see :func:`_control_core`).
 
+    ``q`` of length 0: no joint-limit check.
+
     Returns:
         The packed result (``OUT_*``), fresh.
     """
-    out = np.zeros(OUT_SIZE)
+    if cfg.shape[0] < CFG_HEAD:
+        out = np.zeros(OUT_ETA)
+        out[OUT_STATUS] = STATUS_FALLBACK
+        return out
+    out = np.zeros(OUT_ETA + int(cfg[CFG_N]))
     if p_world_ee.shape[0] == 3:
         out[OUT_P_EE:OUT_P_EE + 3] = p_world_ee
     _control_core(J_p, J_o_world, R_world_ee, p_world_ee, p_world_target, quat_world_target, q,
@@ -320,12 +350,12 @@ def _control_step_q(
 ) -> np.ndarray:
     """One controller evaluation straight from Pinocchio's outputs.
 
-    The S mapping of eq. 5 (``cfg[CFG_A]`` is ``a``), then :func:`_control_core`.
+    The base map ``B(phi)`` of eq. 5 (:func:`_map`), then :func:`_control_core`.
 
     Args:
-        J_q: Frame Jacobian in ``qdot``, ``LOCAL_WORLD_ALIGNED``, shape (6, 11).
+        J_q: Frame Jacobian in ``qdot``, ``LOCAL_WORLD_ALIGNED``, shape (6, nv).
         T_world_ee: Pose of the operating end, homogeneous, shape (4, 4).
-        q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
+        q: Configuration, shape (nq,).
         p_world_target: Desired position [m], shape (3,).
         quat_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
         cfg: Packed configuration (``CFG_*``).
@@ -333,14 +363,30 @@ def _control_step_q(
     Returns:
         The packed result (``OUT_*``, the position at ``OUT_P_EE``), fresh.
     """
-    out = np.zeros(OUT_SIZE)
+    if cfg.shape[0] < CFG_HEAD:
+        out = np.zeros(OUT_ETA)
+        out[OUT_STATUS] = STATUS_FALLBACK
+        return out
+    n = int(cfg[CFG_N])
+    out = np.zeros(OUT_ETA + n)
+    if cfg.shape[0] != CFG_HEAD + 2 * n + 4 * (n - int(cfg[CFG_NB])):
+        out[OUT_STATUS] = STATUS_FALLBACK
+        return out
+    nv_needed = 0
+    for k in range(3):
+        if cfg[CFG_NB] > 0:
+            nv_needed = max(nv_needed, int(cfg[CFG_BASE_V + k]) + 1)
+    jv = CFG_HEAD + 2 * n
+    for k in range(n - int(cfg[CFG_NB])):
+        nv_needed = max(nv_needed, int(cfg[jv + k]) + 1)
     if not (
-        J_q.shape[0] == 6 and J_q.shape[1] == 11 and T_world_ee.shape[0] == 4
-        and T_world_ee.shape[1] == 4 and q.shape[0] == 11 and cfg.shape[0] == CFG_SIZE
+        J_q.shape[0] == 6 and J_q.shape[1] >= nv_needed and T_world_ee.shape[0] == 4
+        and T_world_ee.shape[1] == 4 and q.shape[0] == int(cfg[CFG_NQ])
+        and _all_finite(J_q)
     ):
         out[OUT_STATUS] = STATUS_FALLBACK
         return out
-    J = _map_inputs(J_q, q[2], cfg[CFG_A])
+    J = _map(J_q, q, cfg)
     p_world_ee = T_world_ee[:3, 3]
     out[OUT_P_EE:OUT_P_EE + 3] = p_world_ee
     _control_core(J[:3], J[3:], T_world_ee[:3, :3], p_world_ee, p_world_target, quat_world_target,
@@ -352,47 +398,55 @@ def _solve_world(
     J_p: np.ndarray,
     J_o_world: np.ndarray,
     R_world_ee: np.ndarray,
-    e_p: np.ndarray,
-    e_v: np.ndarray,
+    xdot_p: np.ndarray,
+    xdot_h: np.ndarray,
     s: np.ndarray,
     z_star: np.ndarray,
     prm: np.ndarray,
 ) -> np.ndarray:
-    """Eq. 17 (+ eq. 14's ``z*`` term) for given errors and activations.
+    """Eq. 17 (+ eq. 14's ``z*`` term), then the velocity limits, for given tasks.
 
     Args:
-        J_p: Position Jacobian in input space, world frame, shape (3, 10).
-        J_o_world: Angular Jacobian in input space, world frame, shape (3, 10).
+        J_p: Position Jacobian in input space, world frame, shape (3, n).
+        J_o_world: Angular Jacobian in input space, world frame, shape (3, n).
         R_world_ee: Orientation of the operating end, shape (3, 3).
-        e_p: Position error, world frame [m], shape (3,).
-        e_v: Orientation error (eq. 20), end-effector frame, shape (3,).
-        s: Activations, shape (10,).
-        z_star: Tertiary gradient, shape (10,); used if ``prm[5] > 0``.
-        prm: ``[K_p, K_o, lambda_p, lambda_o, lambda_N, use z*]``, shape (6,).
+        xdot_p: ``K_p e_p`` (eq. 18), shape (3,).
+        xdot_h: ``K_o e_v`` (eq. 19), end-effector frame, shape (3,).
+        s: Activations, shape (n,).
+        z_star: Tertiary gradient, shape (n,); used if ``prm[3] > 0``.
+        prm: ``[lambda_p, lambda_o, lambda_N, use z*, limit]`` then, if ``limit > 0``,
+            the n velocity limits.
 
     Returns:
-        ``[eta (10), ok]``, shape (11,): ``ok`` is 1.0, or 0.0 (``eta`` is not computed)
-        for inputs the kernel does not cover (a damping of 0, a non-finite value, a
-        wrong shape), which are the numpy reference's.
+        ``[eta (n), ok, scale]``: ``ok`` is 1.0, or 0.0 (``eta`` is not computed) for
+        inputs the kernel does not cover (a damping of 0, a non-finite value, a wrong
+        shape), which are the numpy reference's; ``scale`` the velocity limits' final
+        scale (1: none needed).
     """
-    out = np.zeros(11)
+    n = s.shape[0]
+    out = np.zeros(n + 2)
+    out[n + 1] = 1.0
+    limit = prm.shape[0] >= 5 and prm[4] > 0.0
     if not (
-        e_p.shape[0] == 3 and e_v.shape[0] == 3 and z_star.shape[0] == 10 and prm.shape[0] == 6
+        xdot_p.shape[0] == 3 and xdot_h.shape[0] == 3 and z_star.shape[0] == n
+        and prm.shape[0] >= 5 and (not limit or prm.shape[0] == 5 + n)
     ):
         return out
-    use_z = prm[5] > 0.0
-    kp, ko = prm[0], prm[1]
-    xdot_p = (kp * e_p[0], kp * e_p[1], kp * e_p[2])  # eq. 18
-    xdot_h = (ko * e_v[0], ko * e_v[1], ko * e_v[2])  # eq. 19
-    lambdas = (prm[2], prm[3], prm[4])
+    use_z = prm[3] > 0.0
+    xp = (xdot_p[0], xdot_p[1], xdot_p[2])
+    xh = (xdot_h[0], xdot_h[1], xdot_h[2])
+    lambdas = (prm[0], prm[1], prm[2])
     if not (
-        _covered(J_p, J_o_world, R_world_ee, xdot_p, xdot_h, s, lambdas)
+        _covered(J_p, J_o_world, R_world_ee, xp, xh, s, lambdas)
         and (not use_z or _all_finite(z_star))
     ):
         return out
-    _rotate_and_solve(J_p, J_o_world, R_world_ee, xdot_p, xdot_h, s, lambdas, z_star, use_z,
-                      out[:10])
-    out[10] = 1.0
+    eta = out[:n]
+    J_o = _to_ee(J_o_world, R_world_ee)
+    solve_eq17(J_p, J_o, xp, xh, s, lambdas[0], lambdas[1], lambdas[2], z_star, use_z, eta)
+    if limit:
+        out[n + 1] = _scale_to_limits(eta, prm[5:])
+    out[n] = 1.0
     return out
 
 
@@ -411,7 +465,7 @@ class Kernels:
         control_step: :func:`_control_step`.
         control_step_q: :func:`_control_step_q`.
         solve: :func:`_solve_world`.
-        advance: :func:`_advance`.
+        advance: :func:`mmteleop.control._advance._advance`.
         seconds: Time it took to compile them or load them from numba's cache [s].
     """
 
@@ -437,11 +491,10 @@ def _compile() -> Kernels:
     notice.daemon = True
     notice.start()
     F8, A1, R1, R2 = jit_.F8, jit_.A1, jit_.R1, jit_.R2
-    sig_step = A1(R2, R2, R2, R1, R1, R1, R1, R1)
     compiled = Kernels(
-        control_step=jit_.jit(_control_step, sig_step),
+        control_step=jit_.jit(_control_step, A1(R2, R2, R2, R1, R1, R1, R1, R1)),
         control_step_q=jit_.jit(_control_step_q, A1(R2, R2, R1, R1, R1, R1)),
-        solve=jit_.jit(_solve_world, sig_step),
+        solve=jit_.jit(_solve_world, A1(R2, R2, R2, R1, R1, R1, R1, R1)),
         advance=jit_.jit(_advance, A1(R1, R1, F8, F8, R1)),
         seconds=time.perf_counter() - t0,
     )

@@ -1,20 +1,26 @@
 """The layouts of the kernel's packed vectors: its configuration, its output, its status.
 
 One packed configuration vector (``CFG_*`` offsets, built by :func:`pack_config`) and one
-output vector (``OUT_*``) keep the compiled functions' arguments few; this module is the
-one place both sides read the offsets from.
+output vector (``OUT_*``) keep the compiled functions' arguments few, for any number of
+inputs ``n``; this module is the one place both sides read the offsets from.
+
+The configuration is a head of fixed size, then the per-input arrays (activations,
+velocity limits: ``n`` each) and the per-joint arrays (``m = n - n_base`` each: velocity
+index, ``q`` index, lower and upper limit). The output has ``eta`` last.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 if TYPE_CHECKING:
     from mmteleop.control.settings import ControllerSettings, Gains
+    from mmteleop.model import RobotModel
 
-__all__ = ["pack_config"]
+__all__ = ["EMBEDDED_LAYOUT", "KernelLayout", "cfg_offsets", "pack_config"]
 
 
 CFG_KP = 0
@@ -32,36 +38,41 @@ CFG_SINGULAR_C = 5
 CFG_MARGIN = 6
 """Joint-limit margin [rad], or < 0: no joint-limit check."""
 CFG_HAS_VELOCITY_LIMITS = 7
-"""1.0: scale ``eta`` to the velocity limits at ``CFG_VELOCITY_LIMITS``; 0.0: no limits."""
-CFG_S = 8
-"""The 10 activations ``s(eps)`` (diagonal of ``W^{-1}``)."""
-CFG_LOWER = CFG_S + 10
-"""The 8 lower joint limits [rad]."""
-CFG_UPPER = CFG_LOWER + 8
-"""The 8 upper joint limits [rad]."""
-CFG_VELOCITY_LIMITS = CFG_UPPER + 8
-"""The 10 input velocity limits, > 0."""
-CFG_A = CFG_VELOCITY_LIMITS + 10
-"""The platform offset ``a`` of eq. 5 [m] (for :func:`_control_step_q`)."""
-CFG_SIZE = CFG_A + 1
+"""1.0: hold inputs at their velocity limits (saturation in the null space); 0.0: none."""
+CFG_KIND = 8
+"""Base kind: 0 fixed, 1 ``v_x, omega`` (skid-steer, differential), 2 holonomic."""
+CFG_A = 9
+"""The platform offset ``a`` of eq. 5 [m] (for the mapping of :func:`_control_step_q`)."""
+CFG_YAW_Q = 10
+"""Index of the base's yaw in ``q``."""
+CFG_BASE_V = 11
+"""Velocity indices of the base's ``x, y, yaw`` in Pinocchio's ``v`` (3)."""
+CFG_N = 14
+"""Number of inputs ``n``."""
+CFG_NB = 15
+"""Number of base inputs ``n_base``."""
+CFG_NQ = 16
+"""Size of the configuration ``q``."""
+CFG_HEAD = 17
+"""Where the activations ``s`` (n) start; then the velocity limits (n), and per joint
+(m each): velocity index, ``q`` index (-1: continuous, no limits), lower, upper limit."""
 
-OUT_ETA = 0
-"""``eta`` (10): the commanded inputs (scaled to the velocity limits)."""
-OUT_E_P = 10
-"""``e_p`` (3): position error, world frame [m] (eq. 18)."""
-OUT_E_V = 13
-"""``e_v`` (3): vector part of the quaternion error, end-effector frame (eq. 20)."""
-OUT_E_R = 16
-"""``e_r``: scalar part of the quaternion error, in [0, 1] (eq. 20)."""
-OUT_Q_EE = 17
-"""The operating end's orientation, unit quaternion wxyz (4), ``w >= 0``."""
-OUT_SCALE = 21
-"""The velocity-limit scale in (0, 1] (0: non-finite ``eta``, stopped)."""
-OUT_STATUS = 22
+OUT_STATUS = 0
 """One of the ``STATUS_*`` codes."""
-OUT_P_EE = 23
+OUT_SCALE = 1
+"""The velocity-limit scale in (0, 1] (0: non-finite ``eta``, stopped)."""
+OUT_E_R = 2
+"""``e_r``: scalar part of the quaternion error, in [0, 1] (eq. 20)."""
+OUT_E_P = 3
+"""``e_p`` (3): position error, world frame [m] (eq. 18)."""
+OUT_E_V = 6
+"""``e_v`` (3): vector part of the quaternion error, end-effector frame (eq. 20)."""
+OUT_Q_EE = 9
+"""The operating end's orientation, unit quaternion wxyz (4), ``w >= 0``."""
+OUT_P_EE = 13
 """The operating end's position, world frame [m] (3)."""
-OUT_SIZE = 26
+OUT_ETA = 16
+"""``eta`` (n): the commanded inputs (held at their velocity limits)."""
 
 STATUS_OK = 0
 """``eta`` is final."""
@@ -70,42 +81,125 @@ STATUS_FALLBACK = 1
 STATUS_NEAR_SINGULAR = 2
 """The singularity certificate failed: ``lambda_N`` needs the SVD (errors are filled in)."""
 STATUS_NEAR_LIMIT = 3
-"""A joint is within the margin of the limit it heads for: ``eta`` (not yet scaled)
+"""A joint is within the margin of the limit it heads for: ``eta`` (not yet limited)
 needs the joint-limit fading passes."""
 
 
+def cfg_offsets(n: int, nb: int) -> tuple[int, int, int, int, int, int, int]:
+    """``(s, vmax, joint_v, joint_q, lower, upper, size)`` offsets for ``n`` inputs."""
+    m = n - nb
+    s0 = CFG_HEAD
+    v0 = s0 + n
+    jv = v0 + n
+    jq = jv + m
+    lo = jq + m
+    hi = lo + m
+    return s0, v0, jv, jq, lo, hi, hi + m
+
+
+@dataclass(frozen=True)
+class KernelLayout:
+    """What the kernels need to know of a robot's coordinates (no Pinocchio model).
+
+    Attributes:
+        n: Number of inputs.
+        n_base: Number of base inputs (2, 3 or 0).
+        kind: Base code of :data:`mmteleop.model.BASE_CODES`.
+        a: Offset ``a`` of eq. 5 [m].
+        yaw_q: Index of the base's yaw in ``q`` (-1: fixed base).
+        base_v: Velocity indices of the base's ``x, y, yaw`` (or ``()``).
+        joint_v: Velocity index of each section joint, in input order.
+        joint_q: ``q`` index of each section joint (-1: continuous, no position limits).
+        nq: Size of ``q``.
+    """
+
+    n: int
+    n_base: int
+    kind: int
+    a: float
+    yaw_q: int
+    base_v: tuple[int, ...]
+    joint_v: tuple[int, ...]
+    joint_q: tuple[int, ...]
+    nq: int
+
+    @classmethod
+    def from_model(cls, model: RobotModel) -> KernelLayout:
+        """The layout of a robot model."""
+        from mmteleop.model import BASE_CODES
+
+        return cls(
+            n=model.n_inputs, n_base=model.n_base, kind=BASE_CODES[model.kind], a=model.a,
+            yaw_q=model.yaw_q, base_v=tuple(model.base_v),
+            joint_v=tuple(int(v) for v in model.joint_v),
+            joint_q=tuple(int(iq) if nq == 1 else -1
+                          for iq, nq in zip(model.joint_q, model.joint_nq)),
+            nq=model.nq,
+        )
+
+
+EMBEDDED_LAYOUT = KernelLayout(
+    n=10, n_base=2, kind=1, a=0.0, yaw_q=2, base_v=(0, 1, 2), joint_v=tuple(range(3, 11)),
+    joint_q=tuple(range(3, 11)), nq=11,
+)
+"""The embedded robot's layout, for a controller evaluated without a model (``kin`` given:
+no mapping, so no ``a``)."""
+
 
 def pack_config(
-    gains: Gains, settings: ControllerSettings, s: np.ndarray, with_q: bool, a: float
+    gains: Gains,
+    settings: ControllerSettings,
+    s: np.ndarray,
+    with_q: bool,
+    layout: KernelLayout,
 ) -> np.ndarray:
-    """The packed configuration vector (``CFG_*``) of :func:`_control_step` and co.
+    """The packed configuration vector (``CFG_*``) of the kernel's entry points.
 
     Args:
         gains: ``K_p``, ``K_o`` of eqs. 18-19.
         settings: Dampings, singularity damping, joint and velocity limits.
-        s: The activations ``s(eps)``, shape (10,).
+        s: The activations ``s(eps)``, shape (n,).
         with_q: Whether the configuration will be given (else no joint-limit check).
-        a: The platform offset of eq. 5 [m].
+        layout: The robot's coordinates.
 
     Returns:
-        A fresh array, shape (``CFG_SIZE``,).
+        A fresh array.
+
+    Raises:
+        ValueError: ``s``, the joint limits or the velocity limits are not of the
+            robot's size.
     """
-    cfg = np.zeros(CFG_SIZE)
-    cfg[CFG_A] = a
-    cfg[CFG_KP] = gains.kp
-    cfg[CFG_KO] = gains.ko
+    n, nb = layout.n, layout.n_base
+    m = n - nb
+    s0, v0, jv, jq, lo, hi, size = cfg_offsets(n, nb)
+    if s.shape != (n,):
+        raise ValueError(f"expected {n} activations, got shape {s.shape}")
+    cfg = np.zeros(size)
+    cfg[CFG_KP], cfg[CFG_KO] = gains.kp, gains.ko
     cfg[CFG_LAMBDA_P] = settings.damping_p
     cfg[CFG_LAMBDA_O] = settings.damping_o
     cfg[CFG_LAMBDA_N] = settings.damping_null
     sing = settings.singularity
     cfg[CFG_SINGULAR_C] = -1.0 if sing is None else sing.certificate_c
+    cfg[CFG_KIND], cfg[CFG_A], cfg[CFG_YAW_Q] = layout.kind, layout.a, layout.yaw_q
+    cfg[CFG_BASE_V:CFG_BASE_V + len(layout.base_v)] = layout.base_v
+    cfg[CFG_N], cfg[CFG_NB], cfg[CFG_NQ] = n, nb, layout.nq
+    cfg[s0:s0 + n] = s
+    cfg[jv:jv + m] = layout.joint_v
+    cfg[jq:jq + m] = layout.joint_q
+    cfg[lo:lo + m], cfg[hi:hi + m] = -1e300, 1e300
     limits = settings.joint_limits
     cfg[CFG_MARGIN] = -1.0 if limits is None or not with_q else limits.margin
     if limits is not None:
-        cfg[CFG_LOWER:CFG_LOWER + 8] = limits.lower
-        cfg[CFG_UPPER:CFG_UPPER + 8] = limits.upper
+        if limits.n != m:
+            raise ValueError(f"joint limits for {limits.n} joints, the robot has {m}")
+        cfg[lo:lo + m] = np.where(limits.bounded, limits.lower_array, -1e300)
+        cfg[hi:hi + m] = np.where(limits.bounded, limits.upper_array, 1e300)
+    cfg[v0:v0 + n] = 1.0
     if settings.velocity_limits is not None:
+        vmax = settings.velocity_limits.as_array()
+        if vmax.shape != (n,):
+            raise ValueError(f"velocity limits for {vmax.shape[0]} inputs, the robot has {n}")
         cfg[CFG_HAS_VELOCITY_LIMITS] = 1.0
-        cfg[CFG_VELOCITY_LIMITS:CFG_VELOCITY_LIMITS + 10] = settings.velocity_limits.as_array()
-    cfg[CFG_S:CFG_S + 10] = s
+        cfg[v0:v0 + n] = vmax
     return cfg

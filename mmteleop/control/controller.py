@@ -17,10 +17,13 @@ see docs/beyond-the-paper.md):
 * a **tertiary objective** (the ``z*`` term of eq. 14), projected through both null
   spaces: ``eta += (I - J_p^+ J_p)(I - Jt_o^+ Jt_o) diag(s) z*`` with ``z*`` the gradient
   of a cost (:class:`TertiaryObjective`);
-* **joint position limits**: arm joints heading for a limit are faded out in ``W^{-1}``
+* **joint position limits**: joints heading for a limit are faded out in ``W^{-1}``
   (:class:`mmteleop.control.limits.JointLimits`);
 * **velocity limits**: ``eta`` is scaled down uniformly when any input exceeds its
   limit (:class:`mmteleop.control.limits.VelocityLimits`).
+
+For any robot (:class:`mmteleop.model.RobotModel`): ``W(eps)`` comes from its sections
+(:class:`mmteleop.sections.SectionWeighting`), the kernel takes any number of inputs.
 
 :class:`WeightedController` evaluates a step with the compiled
 :mod:`mmteleop.control._kernel` wherever it covers it, and otherwise (tertiary
@@ -45,8 +48,7 @@ from mmteleop.control.settings import (
     SingularityDamping,
     TertiaryObjective,
 )
-from mmteleop.model import EEKinematics, MobileManipulator
-from mmteleop.robot.joints import N_INPUTS, N_Q
+from mmteleop.model import EEKinematics, RobotModel
 from mmteleop.weighting import clamp_eps
 
 __all__ = [
@@ -61,13 +63,11 @@ __all__ = [
     "manipulability_gradient",
 ]
 
-_ZEROS10 = np.zeros(N_INPUTS)
-_ZEROS10.flags.writeable = False
-_NO_Q = np.zeros(N_Q)
+_NO_Q = np.zeros(0)
 _NO_Q.flags.writeable = False
 _FLOAT64 = np.dtype(np.float64)
-_OUT_STATUS = layout.OUT_STATUS
 _STATUS_OK = layout.STATUS_OK
+_ETA = layout.OUT_ETA
 
 
 def _floats(x: object) -> np.ndarray:
@@ -98,7 +98,7 @@ def _kernel_takes(kin: EEKinematics) -> bool:
 
 
 class WeightedController(ReferenceController):
-    """The weighted two-level CLIK controller of eq. 17, on the compiled kernel.
+    """The weighted two-level CLIK controller of eq. 17, on the compiled kernel, any robot.
 
     :meth:`compute` is the one way to evaluate it; it agrees with
     :class:`~mmteleop.control.reference.ReferenceController` (numpy only) to rounding.
@@ -106,29 +106,37 @@ class WeightedController(ReferenceController):
     Args:
         gains: ``K_p``, ``K_o`` of eqs. 18-19.
         settings: Damping and weight constants, tertiary objective and limits.
-        model: The robot model: evaluates the kinematics when :meth:`compute` is not
-            given them (the fast path: Pinocchio, then one kernel call), and the
-            manipulability term of the tertiary objective.
-            :class:`mmteleop.sim.simulation.Simulation` attaches its own.
+        model: The robot model: its sections give ``W(eps)``; it evaluates the
+            kinematics when :meth:`compute` is not given them (the fast path:
+            Pinocchio, then one kernel call), and the manipulability term of the
+            tertiary objective. :class:`mmteleop.sim.simulation.Simulation` attaches
+            its own.
     """
 
     def __init__(
         self,
         gains: Gains | None = None,
         settings: ControllerSettings | None = None,
-        model: MobileManipulator | None = None,
+        model: RobotModel | None = None,
     ) -> None:
-        super().__init__(gains, settings, model)
         self._config_cache: (
-            tuple[float, bool, float, Gains, ControllerSettings, np.ndarray] | None
+            tuple[float, bool, Gains, ControllerSettings, np.ndarray] | None
         ) = None
+        self._layout = layout.EMBEDDED_LAYOUT
+        super().__init__(gains, settings, model)
         compiled = kernel.kernels()
         self._control_step = compiled.control_step
         self._control_step_q = compiled.control_step_q
         self._solve_kernel = compiled.solve
 
-    def packed_config(self, eps: float, with_q: bool = True, a: float = 0.0) -> np.ndarray:
-        """Gains, dampings, ``s(eps)`` and limits packed for the kernel (``kernel.CFG_*``).
+    def _model_changed(self) -> None:
+        model = self.model
+        self._layout = (layout.EMBEDDED_LAYOUT if model is None
+                        else layout.KernelLayout.from_model(model))
+        self._config_cache = None
+
+    def packed_config(self, eps: float, with_q: bool = True) -> np.ndarray:
+        """Gains, dampings, ``s(eps)``, limits and the robot's layout packed for the kernel.
 
         Cached while the arguments are equal and :attr:`gains` and :attr:`settings`
         stay the same objects (they are frozen; changing them means assigning new
@@ -138,18 +146,17 @@ class WeightedController(ReferenceController):
             eps: Weighting variable, already clamped to [0, 1].
             with_q: Whether the configuration will be given (needed for the
                 joint-limit check, which is otherwise off).
-            a: The platform offset of eq. 5 [m] (for the kernel's S mapping).
         """
         gains, settings = self.gains, self.settings
         cache = self._config_cache
         if (
-            cache is not None and cache[0] == eps and cache[1] is with_q and cache[2] == a
-            and cache[3] is gains and cache[4] is settings
+            cache is not None and cache[0] == eps and cache[1] is with_q
+            and cache[2] is gains and cache[3] is settings
         ):
-            return cache[5]
-        cfg = layout.pack_config(gains, settings, self.activations(eps), with_q, a)
+            return cache[4]
+        cfg = layout.pack_config(gains, settings, self.activations(eps), with_q, self._layout)
         cfg.flags.writeable = False
-        self._config_cache = (eps, with_q, a, gains, settings, cfg)
+        self._config_cache = (eps, with_q, gains, settings, cfg)
         return cfg
 
     def compute(
@@ -170,8 +177,8 @@ class WeightedController(ReferenceController):
         does (same arguments, same result to rounding).
 
         Args:
-            q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,); may be None only
-                if ``kin`` is given (then joint limits are not checked).
+            q: Configuration, shape (nq,); may be None only if ``kin`` is given (then
+                joint limits are not checked).
             p_world_target: Desired position ``x_rd`` [m], shape (3,).
             quat_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
             eps: Weighting variable in [0, 1] (clamped).
@@ -194,11 +201,11 @@ class WeightedController(ReferenceController):
                 out = self._kernel_step_q(q_floats, p_floats, quat_floats, eps)
             else:
                 out = self._kernel_step_kin(kin, q_floats, p_floats, quat_floats, eps)
-            if out is not None and out[_OUT_STATUS] == _STATUS_OK:
-                # positional: the fields' order
+            if out is not None and out[0] == _STATUS_OK:
+                # positional: the fields' order (OUT_* of _layout)
                 return ControlOutput(
-                    out[:10], out[10:13], float(out[16]), out[13:16], self.activations(eps),
-                    out[17:21], out[23:26], float(out[21]),
+                    out[_ETA:], out[3:6], float(out[2]), out[6:9], self.activations(eps),
+                    out[9:13], out[13:16], float(out[1]),
                 )
         if kin is None:
             kin = self._kinematics(q_floats)
@@ -217,14 +224,13 @@ class WeightedController(ReferenceController):
         """
         model = self.model
         if (
-            q is None or model is None or q.ndim != 1 or p_world_target.ndim != 1
-            or quat_world_target.ndim != 1
+            q is None or model is None or q.ndim != 1 or q.shape[0] != model.nq
+            or p_world_target.ndim != 1 or quat_world_target.ndim != 1
         ):
             return None
         T_world_ee, J_q = model.frame_jacobian(q)
         return self._control_step_q(  # type: ignore[no-any-return]
-            J_q, T_world_ee, q, p_world_target, quat_world_target,
-            self.packed_config(eps, True, model.a),
+            J_q, T_world_ee, q, p_world_target, quat_world_target, self.packed_config(eps, True),
         )
 
     def _kernel_step_kin(
@@ -238,7 +244,7 @@ class WeightedController(ReferenceController):
         """The kernel's packed result (``OUT_*``) from ``kin``; None if it does not take them."""
         if not (
             _kernel_takes(kin) and p_world_target.ndim == 1 and quat_world_target.ndim == 1
-            and (q is None or q.ndim == 1)
+            and (q is None or (q.ndim == 1 and q.shape[0] == self._layout.nq))
         ):
             return None
         return self._control_step(  # type: ignore[no-any-return]
@@ -249,27 +255,29 @@ class WeightedController(ReferenceController):
     def _solve(
         self,
         kin: EEKinematics,
-        e_p: np.ndarray,
-        e_v: np.ndarray,
+        xdot_p: np.ndarray,
+        xdot_h: np.ndarray,
         s: np.ndarray,
         z_star: np.ndarray | None,
     ) -> np.ndarray:
-        """Eq. 17 by the kernel (:func:`mmteleop.control._kernel.solve_eq17`), else numpy.
+        """Eq. 17 by the kernel (:func:`mmteleop.control._kernel._solve_world`), else numpy.
 
         The kernel's algebra is :func:`~mmteleop.control.reference.solve_reference`'s
-        without the 10x10 projector, equal to it to rounding. What the kernel does not
+        without the n x n projector, equal to it to rounding. What the kernel does not
         cover (a damping of 0, which may need the least-squares limit; a non-finite
         value; arrays that are not float64 vectors and matrices) is the reference's.
         """
-        e_p, e_v, s = _floats(e_p), _floats(e_v), _floats(s)
-        z = _ZEROS10 if z_star is None else _floats(z_star)
-        if _kernel_takes(kin) and e_p.ndim == 1 and e_v.ndim == 1 and s.ndim == 1 and z.ndim == 1:
+        xdot_p, xdot_h, s = _floats(xdot_p), _floats(xdot_h), _floats(s)
+        z = s if z_star is None else _floats(z_star)
+        if (
+            _kernel_takes(kin) and xdot_p.ndim == 1 and xdot_h.ndim == 1 and s.ndim == 1
+            and z.ndim == 1
+        ):
             settings = self.settings
-            prm = np.array((
-                self.gains.kp, self.gains.ko, settings.damping_p, settings.damping_o,
-                self._damping_null(kin.J_p), 0.0 if z_star is None else 1.0,
-            ))
-            res = self._solve_kernel(kin.J_p, kin.J_o, kin.R_world_ee, e_p, e_v, s, z, prm)
-            if res[10] == 1.0:
-                return res[:10]  # type: ignore[no-any-return]
-        return super()._solve(kin, e_p, e_v, s, z_star)
+            prm = np.array((settings.damping_p, settings.damping_o, self._damping_null(kin.J_p),
+                            0.0 if z_star is None else 1.0, 0.0))
+            res = self._solve_kernel(kin.J_p, kin.J_o, kin.R_world_ee, xdot_p, xdot_h, s, z, prm)
+            n = s.shape[0]
+            if res[n] == 1.0:
+                return res[:n]  # type: ignore[no-any-return]
+        return super()._solve(kin, xdot_p, xdot_h, s, z_star)

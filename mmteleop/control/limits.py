@@ -28,11 +28,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmteleop.robot.joints import ARM_INPUTS, N_ARM, N_INPUTS
+from mmteleop.robot.joints import N_ARM, N_INPUTS
 from mmteleop.robot.urdf import ARM_POSITION_LIMITS, ARM_VELOCITY_LIMIT
 
 if TYPE_CHECKING:
-    from mmteleop.model import MobileManipulator
+    from mmteleop.model import RobotModel
 
 __all__ = [
     "DEFAULT_LIMIT_MARGIN",
@@ -123,13 +123,22 @@ def _check_tuple(name: str, values: tuple[float, ...], n: int) -> None:
         raise ValueError(f"{name} must be {n} finite numbers, got {values!r}")
 
 
+def _check_limits(lower: tuple[float, ...], upper: tuple[float, ...]) -> None:
+    if len(lower) != len(upper) or any(math.isnan(v) for v in (*lower, *upper)):
+        raise ValueError(f"lower and upper must be as many numbers (no NaN), got {lower!r}, "
+                         f"{upper!r}")
+
+
 @dataclass(frozen=True)
 class JointLimits:
-    """Position limits of the arm joints and the width of the slow-down zone.
+    """Position limits of a robot's section joints and the width of the slow-down zone.
+
+    The defaults are the embedded robot's 8 arm joints; :meth:`from_model` gives any
+    robot's (a continuous joint has infinite limits: it is never slowed).
 
     Attributes:
-        lower: Lower limits of ``q_1 .. q_8`` [rad], 8 values.
-        upper: Upper limits of ``q_1 .. q_8`` [rad], 8 values, each > its lower one.
+        lower: Lower limits of the section joints in input order [rad or m].
+        upper: Upper limits, as many, each > its lower one (``inf`` for none).
         margin: Width of the zone inside each limit where a joint heading for the
             limit has its activation ramped down to 0 [rad], > 0.
     """
@@ -139,46 +148,55 @@ class JointLimits:
     margin: float = DEFAULT_LIMIT_MARGIN
 
     def __post_init__(self) -> None:
-        _check_tuple("lower", self.lower, N_ARM)
-        _check_tuple("upper", self.upper, N_ARM)
+        _check_limits(self.lower, self.upper)
         if any(hi <= lo for lo, hi in zip(self.lower, self.upper)):
             raise ValueError("every upper limit must exceed its lower limit")
         if not (math.isfinite(self.margin) and self.margin > 0.0):
             raise ValueError(f"margin must be finite and > 0, got {self.margin!r}")
 
     @classmethod
-    def from_model(
-        cls, model: MobileManipulator, margin: float = DEFAULT_LIMIT_MARGIN
-    ) -> JointLimits:
-        """The limits written in the model's URDF (``model.arm_lower``/``arm_upper``)."""
+    def from_model(cls, model: RobotModel, margin: float = DEFAULT_LIMIT_MARGIN) -> JointLimits:
+        """The limits written in the model's URDF (``model.joint_lower``/``joint_upper``)."""
         return cls(
-            lower=tuple(float(v) for v in model.arm_lower),
-            upper=tuple(float(v) for v in model.arm_upper),
+            lower=tuple(float(v) for v in model.joint_lower),
+            upper=tuple(float(v) for v in model.joint_upper),
             margin=margin,
         )
 
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.lower)
+
+    @cached_property
+    def bounded(self) -> np.ndarray:
+        """Which joints have finite limits (the others are continuous), shape (n,) bool."""
+        out = np.isfinite(self.lower_array) & np.isfinite(self.upper_array)
+        out.flags.writeable = False
+        return out
+
     @cached_property
     def lower_array(self) -> np.ndarray:
-        """Lower limits [rad], shape (8,) (read-only)."""
+        """Lower limits [rad], shape (n,) (read-only)."""
         out = np.array(self.lower)
         out.flags.writeable = False
         return out
 
     @cached_property
     def upper_array(self) -> np.ndarray:
-        """Upper limits [rad], shape (8,) (read-only)."""
+        """Upper limits [rad], shape (n,) (read-only)."""
         out = np.array(self.upper)
         out.flags.writeable = False
         return out
 
     @property
     def middle(self) -> np.ndarray:
-        """Middle of each joint's range [rad], shape (8,)."""
+        """Middle of each joint's range [rad], shape (n,) (NaN for a continuous joint)."""
         return 0.5 * (self.lower_array + self.upper_array)
 
     @property
     def half_range(self) -> np.ndarray:
-        """Half of each joint's range [rad], shape (8,)."""
+        """Half of each joint's range [rad], shape (n,) (inf for a continuous joint)."""
         return 0.5 * (self.upper_array - self.lower_array)
 
     def factors(self, q_arm: np.ndarray, dq_arm: np.ndarray) -> np.ndarray:
@@ -255,35 +273,51 @@ class JointLimits:
 
 @dataclass(frozen=True)
 class VelocityLimits:
-    """Largest magnitude of each input of ``eta = [v_x, omega, qdot_1 .. qdot_8]``.
+    """Largest magnitude of each input of ``eta``.
+
+    The embedded robot's by name (``eta = [v_x, omega, qdot_1 .. qdot_8]``), any
+    robot's as ``values`` (:meth:`of`; :meth:`from_model` reads a description's).
 
     Attributes:
         v_x: Forward velocity of the platform [m/s], > 0.
         omega: Yaw rate of the platform [rad/s], > 0.
         arm: Arm joint velocities ``qdot_1 .. qdot_8`` [rad/s], 8 values > 0
             (default: the URDF's ``ARM_VELOCITY_LIMIT``).
+        values: Every input's limit in input order, > 0; if given, it replaces the
+            three fields above (any number of inputs).
     """
 
     v_x: float = 1.0
     omega: float = 1.5
     arm: tuple[float, ...] = (ARM_VELOCITY_LIMIT,) * N_ARM
+    values: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        _check_tuple("arm", self.arm, N_ARM)
-        values = (self.v_x, self.omega, *self.arm)
-        if not all(math.isfinite(v) and v > 0.0 for v in values):
+        if self.values is None:
+            _check_tuple("arm", self.arm, N_ARM)
+        values = self._values
+        if not values or not all(math.isfinite(v) and v > 0.0 for v in values):
             raise ValueError(f"velocity limits must be finite and > 0, got {values!r}")
 
+    @classmethod
+    def of(cls, values: Sequence[float]) -> VelocityLimits:
+        """Limits of any robot, one per input in input order."""
+        return cls(values=tuple(float(v) for v in values))
+
+    @classmethod
+    def from_model(cls, model: RobotModel) -> VelocityLimits:
+        """The limits of the model's description (its URDF's or its own, docs/robots.md)."""
+        return cls.of(model.velocity_limits.tolist())
+
     def as_array(self) -> np.ndarray:
-        """The limits in input order, shape (10,)."""
-        out = np.empty(N_INPUTS)
-        out[0], out[1] = self.v_x, self.omega
-        out[ARM_INPUTS] = self.arm
-        return out
+        """The limits in input order, shape (n_inputs,)."""
+        return np.array(self._values)
 
     @cached_property
     def _values(self) -> tuple[float, ...]:
         """The limits in input order, as floats (built once)."""
+        if self.values is not None:
+            return self.values
         return (self.v_x, self.omega, *self.arm)
 
     def scale(self, eta: np.ndarray) -> float:
@@ -296,43 +330,44 @@ class VelocityLimits:
         return velocity_scale(np.asarray(eta, dtype=float).tolist(), self._values)
 
 
-def manipulability(J_p: np.ndarray) -> float:
-    """Yoshikawa's measure ``sqrt(det(J_a J_a^T))`` of the arm's position Jacobian.
+def manipulability(J_p: np.ndarray, n_base: int | None = None) -> float:
+    """Yoshikawa's measure ``sqrt(det(J_a J_a^T))`` of the joints' position Jacobian.
 
     Args:
-        J_p: Position Jacobian in input space, shape (3, 10); its arm columns
-            ``J_a = J_p[:, 2:]`` (3, 8) are used. An (3, 8) matrix is taken as ``J_a``.
+        J_p: Position Jacobian in input space, shape (3, n); its joint columns
+            ``J_a = J_p[:, n_base:]`` are used.
+        n_base: Number of base inputs before the joints; None: 2 if ``J_p`` has the
+            embedded robot's 10 columns, else ``J_p`` is taken as ``J_a``.
 
     Returns:
-        ``w >= 0`` [m^3 per rad^3]; 0 at a singular configuration of the arm.
+        ``w >= 0`` [m^3 per rad^3]; 0 at a singular configuration of the joints.
     """
-    J_a = J_p[:, ARM_INPUTS] if J_p.shape[1] == N_INPUTS else J_p
+    if n_base is None:
+        n_base = 2 if J_p.shape[1] == N_INPUTS else 0
+    J_a = J_p[:, n_base:]
     return math.sqrt(max(0.0, float(np.linalg.det(J_a @ J_a.T))))
 
 
 def manipulability_gradient(
-    model: MobileManipulator, q: np.ndarray, step: float = 1e-6
+    model: RobotModel, q: np.ndarray, step: float = 1e-6
 ) -> np.ndarray:
-    """Gradient of Yoshikawa's ``w = sqrt(det(J_a J_a^T))`` w.r.t. ``q_1 .. q_8``.
+    """Gradient of Yoshikawa's ``w = sqrt(det(J_a J_a^T))`` w.r.t. the section joints.
 
-    Central differences of :func:`manipulability` (16 evaluations of the Jacobian).
-    ``w`` does not depend on the platform pose.
+    Central differences of :func:`manipulability` (two evaluations of the Jacobian per
+    joint, :meth:`RobotModel.displaced`). ``w`` does not depend on the base's pose.
 
     Args:
         model: The robot model.
-        q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,).
-        step: Difference step [rad].
+        q: Configuration, shape (nq,).
+        step: Difference step [rad or m].
 
     Returns:
-        ``dw/dq_arm`` [m^3/rad], shape (8,).
+        ``dw/dq_joints`` in input order, shape (n_joints,).
     """
-    grad = np.empty(N_ARM)
-    for i in range(N_ARM):
-        q_plus = np.array(q, dtype=float)
-        q_minus = q_plus.copy()
-        q_plus[3 + i] += step
-        q_minus[3 + i] -= step
-        w_plus = manipulability(model.kinematics(q_plus).J_p)
-        w_minus = manipulability(model.kinematics(q_minus).J_p)
+    grad = np.empty(model.n_joints)
+    nb = model.n_base
+    for i in range(model.n_joints):
+        w_plus = manipulability(model.kinematics(model.displaced(q, i, step)).J_p, nb)
+        w_minus = manipulability(model.kinematics(model.displaced(q, i, -step)).J_p, nb)
         grad[i] = (w_plus - w_minus) / (2.0 * step)
     return grad

@@ -57,18 +57,29 @@ class PolicyContext:
     """What a policy may look at to choose ``eps``.
 
     Attributes:
-        q: Configuration ``[x, y, phi, q_1 .. q_8]`` (eq. 2-3), shape (11,); ``q[:2]`` is
-            the position of the arm base ``O_r`` in the world frame [m].
+        q: Configuration (the embedded robot's ``[x, y, phi, q_1 .. q_8]``, eqs. 2-3).
         p_world_target: Desired operating-end position ``x_rd`` [m], shape (3,).
         kin: Pose and input-space Jacobians (``J_p``, ``J_o``) at ``q``.
         eps_command: The ``eps`` the operator or the timeline asks for (policies that
             follow a manual or scripted value may use it).
+        n_base: Number of base inputs before the section joints in ``eta`` (the
+            joints' columns of ``kin.J_p`` follow them).
+        base: The base's pose ``(x, y, phi)``; None: ``q[:3]`` (the embedded robot).
     """
 
     q: np.ndarray
     p_world_target: np.ndarray
     kin: EEKinematics
     eps_command: float = 0.0
+    n_base: int = 2
+    base: tuple[float, float, float] | None = None
+
+    @property
+    def base_xy(self) -> tuple[float, float]:
+        """The base's position ``O_r`` in the world frame [m] (``q[:2]`` if not given)."""
+        if self.base is not None:
+            return self.base[0], self.base[1]
+        return float(self.q[0]), float(self.q[1])
 
 
 class EpsPolicy(ABC):
@@ -248,7 +259,7 @@ class ReachEps(EpsPolicy):
 
     def target(self, t: float, context: PolicyContext) -> float:
         """``1 - smoothstep`` of the held distance."""
-        r = horizontal_reach(context.q, context.p_world_target)
+        r = horizontal_reach(np.array(context.base_xy), context.p_world_target)
         h = self.params.hysteresis
         if self._r_held is None:
             self._r_held = r
@@ -287,8 +298,8 @@ class ManipulabilityEps(EpsPolicy):
     """``eps`` pulled towards the platform as the arm nears a singularity.
 
     ``eps = eps_base * smoothstep((w - w_min) / (w_ok - w_min))`` with
-    ``w = sqrt(det(J_a J_a^T))``, ``J_a = J_p[:, 2:]``, and ``eps_base`` the output of a
-    ``base`` policy (or the context's ``eps_command`` if None).
+    ``w = sqrt(det(J_a J_a^T))``, ``J_a`` the section joints' columns of ``J_p``, and
+    ``eps_base`` the output of a ``base`` policy (or the context's ``eps_command`` if None).
 
     Args:
         params: Thresholds on ``w``.
@@ -328,7 +339,7 @@ class ManipulabilityEps(EpsPolicy):
     def target(self, t: float, context: PolicyContext) -> float:
         """The base ``eps`` times the smoothstep of the manipulability."""
         p = self.params
-        w = manipulability(context.kin.J_p)
+        w = manipulability(context.kin.J_p, context.n_base)
         self.last_w = w
         base = context.eps_command if self._base_eps is None else self._base_eps
         return float(clamp_eps(base) * smoothstep((w - p.w_min) / (p.w_ok - p.w_min)))

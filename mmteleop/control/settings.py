@@ -14,7 +14,6 @@ from typing import NamedTuple
 import numpy as np
 
 from mmteleop.control.limits import JointLimits, VelocityLimits
-from mmteleop.robot.joints import ARM_INPUTS
 from mmteleop.weighting import WeightParams
 
 __all__ = [
@@ -139,15 +138,18 @@ class SingularityDamping:
         """``c = sigma_0^2 (1 + 1e-6)`` of :func:`certified_regular`."""
         return self.sigma_0 * self.sigma_0 * (1.0 + 1e-6)
 
-    def damping(self, J_p: np.ndarray, base: float) -> float:
-        """``lambda_N`` for the position Jacobian ``J_p`` (3, 10) and the usual ``base``.
+    def damping(self, J_p: np.ndarray, base: float, n_base: int = 2) -> float:
+        """``lambda_N`` for the position Jacobian ``J_p`` (3, n) and the usual ``base``.
+
+        ``J_a = J_p[:, n_base:]``: the section joints' columns (for a described robot of
+        ``k`` sections, every section but the base: TIAGo's torso and arm together).
 
         Fast path: if ``J_a J_a^T - c I`` with ``c = sigma_0^2 (1 + 1e-6)`` is positive
         definite (Sylvester's criterion on the 3x3, in floats), then ``sigma_min >
         sigma_0`` for certain (the margin exceeds the rounding errors by orders of
         magnitude) and ``base`` is returned without the SVD; otherwise the SVD decides.
         """
-        J_a = J_p[:, ARM_INPUTS]
+        J_a = J_p[:, n_base:]
         (m00, m01, m02), (_, m11, m12), (_, _, m22) = (J_a @ J_a.T).tolist()
         if certified_regular(m00, m01, m02, m11, m12, m22, self.certificate_c):
             return base

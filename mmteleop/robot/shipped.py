@@ -1,7 +1,7 @@
 """The robots shipped with mmteleop and where their URDFs come from.
 
-* ``embedded``: the paper's Table 1 robot (``assets/mm_robot.urdf``), the default; no
-  extra files, no network.
+* ``embedded``: the paper's Table 1 robot (``assets/robots/embedded.toml`` and
+  ``assets/mm_robot.urdf``), the default; no extra files, no network.
 * ``tiago``, ``pr2``: descriptions in ``assets/robots/``, URDFs (and meshes) from the
   ``example-robot-data`` package, the optional extra ``pip install -e ".[robots]"``.
 
@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from mmteleop.exceptions import ParamsError
@@ -17,8 +18,9 @@ from mmteleop.robot.description import (
     RobotDescription,
     load_description,
     parse_description,
+    read_toml,
 )
-from mmteleop.robot.params import DEFAULT_URDF_PATH, assets_dir, default_params
+from mmteleop.robot.params import RobotParams, assets_dir
 from mmteleop.robot.sources import (
     ERD_PREFIX,
     ROBOTS_EXTRA_HINT,
@@ -27,7 +29,6 @@ from mmteleop.robot.sources import (
 )
 
 __all__ = [
-    "EMBEDDED_HOME_ARM",
     "ERD_PREFIX",
     "ROBOTS_EXTRA_HINT",
     "SHIPPED_ROBOTS",
@@ -39,24 +40,26 @@ __all__ = [
 
 SHIPPED_ROBOTS = ("embedded", "tiago", "pr2")
 """The names :func:`robot_description` knows."""
-EMBEDDED_HOME_ARM = (1.84, 0.7, -0.35, 0.45, -1.55, 0.25, 0.75, -0.15)
-"""The embedded robot's home arm configuration [rad] (``sim.simulation.HOME_ARM``)."""
 
 
-def embedded_description() -> RobotDescription:
-    """The paper's Table 1 robot as a description (skid-steer platform + 8-joint arm)."""
-    arm = [f"joint_{k}" for k in range(1, 9)]
-    data = {
-        "name": "embedded",
-        "urdf": str(DEFAULT_URDF_PATH),
-        "frame": "ee",
-        "base": {"kind": "skid-steer", "a": default_params().a,
-                 "joints": ["base_x", "base_y", "base_yaw"]},
-        "section": [{"name": "arm", "joints": arm}],
-        "home": dict(zip(arm, EMBEDDED_HOME_ARM)),
-    }
-    return parse_description(data, "<embedded robot>", DEFAULT_URDF_PATH,
-                             (str(DEFAULT_URDF_PATH.parent),))
+def embedded_description(
+    urdf_path: str | Path | None = None, params: RobotParams | None = None
+) -> RobotDescription:
+    """The paper's Table 1 robot: ``assets/robots/embedded.toml`` (skid-steer + 8-joint arm).
+
+    Loaded like every other description. Args override what a regenerated robot
+    changes (``mmteleop urdf --params``): ``urdf_path`` the URDF, ``params`` the offset
+    ``a`` of eq. 5.
+    """
+    path = assets_dir() / "robots" / "embedded.toml"
+    if urdf_path is None:
+        desc = load_description(path)
+    else:  # the same keys, checked against the other URDF
+        urdf = Path(urdf_path).resolve()
+        desc = parse_description(read_toml(path), str(path), urdf, (str(urdf.parent),))
+    if params is not None:
+        desc = replace(desc, a=params.a)
+    return desc
 
 
 def robot_description(robot: str | Path | None) -> RobotDescription:
@@ -70,9 +73,7 @@ def robot_description(robot: str | Path | None) -> RobotDescription:
         ParamsError: an unknown name, a missing file, an invalid description, or the
             robots extra is missing.
     """
-    if robot is None or robot == "embedded":
-        return embedded_description()
-    text = str(robot)
+    text = "embedded" if robot is None else str(robot)
     if text in SHIPPED_ROBOTS:
         return load_description(assets_dir() / "robots" / f"{text}.toml")
     if text.endswith(".toml") or Path(text).exists():

@@ -55,7 +55,7 @@ def resolve_urdf(value: object, description: Path) -> tuple[Path, tuple[str, ...
     else:
         path = Path(value)
         if not path.is_absolute():
-            path = description.parent / path
+            path = (description.parent / path).resolve()
         dirs = (str(path.parent),)
     if not path.is_file():
         raise ParamsError(

@@ -13,8 +13,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mmteleop.exceptions import UsageError
-
 if TYPE_CHECKING:
     from collections.abc import Mapping
 
@@ -51,15 +49,7 @@ class LoopFacade:
     # ---------------------------------------------------------------- ghosts
 
     def add_ghost(self, name: str) -> Ghost:
-        """See :meth:`GhostSet.add <mmteleop.runtime.ghosts.GhostSet.add>` (from the robot now).
-
-        Raises:
-            UsageError: the robot is a described one (the ghosts' controllers are the
-                embedded robot's readings of eq. 17).
-        """
-        if hasattr(self.sim, "description"):
-            raise UsageError("ghost controllers compare readings of eq. 17 on the embedded "
-                             "robot only")
+        """See :meth:`GhostSet.add <mmteleop.runtime.ghosts.GhostSet.add>` (from the robot now)."""
         return self.ghosts.add(name, self.sim)
 
     def remove_ghost(self, name: str) -> bool:

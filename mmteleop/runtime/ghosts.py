@@ -26,7 +26,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mmteleop.control.controllers import CONTROLLERS, make_controller
-from mmteleop.model import MobileManipulator
+from mmteleop.model import RobotModel
+from mmteleop.robot.description import RobotDescription
 from mmteleop.runtime.history import History, HistorySnapshot
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
@@ -71,22 +72,24 @@ class Ghost:
 
     Args:
         name: Its controller's name (a key of :data:`CONTROLLERS`).
-        q0: Its initial configuration (11,).
-        home: The configuration a reset brings it back to (11,).
+        q0: Its initial configuration (nq,).
+        home: The configuration a reset brings it back to (nq,).
         t0: Its simulated time at the start [s].
         history_rate: Sampling rate of its history [Hz].
         history_capacity: Samples its history holds.
+        robot: The robot (a model of its own is built from it); default: the embedded one.
     """
 
     def __init__(self, name: str, q0: np.ndarray, home: np.ndarray, t0: float,
-                 history_rate: float, history_capacity: int) -> None:
-        model = MobileManipulator()
+                 history_rate: float, history_capacity: int,
+                 robot: RobotDescription | None = None) -> None:
+        model = RobotModel(robot)
         self.name = name
         self.description = CONTROLLERS[name].description
         self.sim = Simulation(model, make_controller(name, model), q0=np.array(home, float))
         self.sim.q = np.array(q0, dtype=float)
         self.sim.t = float(t0)
-        self.history = History(history_capacity)
+        self.history = History(history_capacity, self.sim.n_joints)
         self._sample_period = 1.0 / history_rate
         self._next_sample = float(t0)
         self.latest: StepState = self._still_state()
@@ -105,8 +108,9 @@ class Ghost:
     def _still_state(self) -> StepState:
         sim = self.sim
         p, quat = sim.ee_pose()
+        base, joints = sim.base_and_joints()
         return StepState(t=sim.t, p_world_target=p, q_world_target=quat, p_world_ee=p,
-                         q_world_ee=quat, base=sim.q[:3].copy(), q=sim.q[3:].copy())
+                         q_world_ee=quat, base=base, q=joints, dq=np.zeros(sim.n_joints))
 
     def reset(self) -> None:
         """Back to its home configuration at ``t = 0``; its history forgotten."""
@@ -181,7 +185,7 @@ class GhostSet:
         if any(g.name == name for g in self._ghosts):
             raise ValueError(f"a {name} ghost already runs")
         ghost = Ghost(name, like.q.copy(), like.q0.copy(), like.t, self.history_rate,
-                      self.history_capacity)
+                      self.history_capacity, like.description)
         with self._lock:
             if len(self._ghosts) >= MAX_GHOSTS:
                 raise ValueError(f"at most {MAX_GHOSTS} ghosts")

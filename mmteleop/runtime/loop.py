@@ -131,16 +131,15 @@ class ControlLoop(LoopFacade):
         # robot's recording has only /mmteleop/state: docs/robots.md).
         self.session = RecordingSession(recorder_factory or functools.partial(
             default_recorder_factory, pace=self.yield_to_step,
-            urdf_path=getattr(sim.model, "urdf_path", None),
-            joint_names=getattr(sim.model, "joint_names", None),
-            foxglove=hasattr(sim.model, "joint_names")))
+            urdf_path=sim.model.urdf_path, joint_names=sim.model.joint_names,
+            foxglove=sim.description.name == "embedded"))
         self._timing = TimingStats(rate, stats_window)
         self._stats_log_period = float(stats_log_period)
 
         self._decimation = max(1, round(rate / max(history_rate, 1e-6)))
         self.history_rate = rate / self._decimation
         self.history = History(max(2, math.ceil(history_seconds * self.history_rate)),
-                               getattr(sim, "n_joints", 8))
+                               sim.n_joints)
         self.ghosts = GhostSet(self.dt, self.history_rate, self.history.capacity)
 
         self._latest: StepState = initial_state(self.sim, self.inputs.command)

@@ -38,19 +38,11 @@ class LoopSpec:
     stats_window: float = 5.0
 
     def build_sim(self) -> Simulation:
-        """The simulation alone (what the page draws the robot from)."""
-        if self.robot is not None and self.robot != "embedded":
-            from mmteleop.robot.shipped import robot_description
-            from mmteleop.sim.robot_simulation import RobotSimulation
-
-            described = RobotSimulation(robot_description(self.robot))
-            described.set_velocity_limits(True)
-            return described  # type: ignore[return-value]
-        from mmteleop.control.limits import VelocityLimits
+        """The simulation alone (what the page draws the robot from), velocity-limited."""
         from mmteleop.sim.simulation import Simulation
 
-        sim = Simulation()
-        sim.set_velocity_limits(VelocityLimits())
+        sim = Simulation.for_robot(self.robot)
+        sim.set_velocity_limits(True)
         return sim
 
     def build(self) -> ControlLoop:

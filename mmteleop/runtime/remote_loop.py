@@ -147,7 +147,7 @@ class RemoteLoop(RemoteFacade):
         self.rate = float(spec.rate)
         self.dt = 1.0 / self.rate
         self.realtime = bool(spec.realtime)
-        self.layout = layout or Layout(n_joints=int(getattr(self.sim, "n_joints", 8)),
+        self.layout = layout or Layout(n_joints=self.sim.n_joints,
                                        ring_slots=ring_slots_for(spec.rate, history_seconds))
         self.segment: Segment | None = None
         self.process: multiprocessing.process.BaseProcess | None = None

@@ -7,6 +7,7 @@ from mmteleop.sim.scenario import (
     Scenario,
     Segment,
     paper_scenario,
+    reach_scenario,
     run_scenario,
     scenario_settings,
 )
@@ -28,6 +29,7 @@ __all__ = [
     "SlipParams",
     "home_configuration",
     "paper_scenario",
+    "reach_scenario",
     "run_scenario",
     "scenario_settings",
 ]

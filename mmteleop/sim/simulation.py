@@ -1,46 +1,59 @@
-"""Simulation of the closed loop: model + weighted controller + integration of eq. 4.
+"""Simulation of the closed loop for any robot: model + weighted controller + eq. 4.
 
-Beyond the paper (docs/beyond-the-paper.md): the arm's joint position limits are
-always enforced (the default controller fades out joints heading for a limit, and
-every step is clipped so that no joint ends beyond one), and the default controller
-adds damping to its null-space projector near singular configurations. Both are inert
-in the paper scenario (it stays 0.69 rad inside every limit, and the smallest singular
-value of the arm's position Jacobian stays above 0.05 > ``sigma_0`` = 0.04), which
-therefore runs exactly as with the plain eq. 17. Velocity limits, an automatic ``eps``
-policy (:mod:`mmteleop.control.policies`) and a random slip ``v_y`` (:class:`SlipModel`) are
+One :class:`Simulation` for every robot (:class:`mmteleop.model.RobotModel`: the embedded
+robot of the paper by default, TIAGo, PR2 or any description). Its states are
+:class:`~mmteleop.state.StepState` with ``base = (x, y, phi)``, ``v_x``, ``omega``, ``v_y``
+(the slip, plus a holonomic base's lateral input), ``q``/``dq`` the section joints'
+positions and velocities in input order.
+
+Beyond the paper (docs/beyond-the-paper.md): the joints' position limits are always
+enforced (the default controller fades out joints heading for a limit, and every step
+is clipped so that no joint ends beyond one), and the default controller adds damping
+to its null-space projector near singular configurations. Both are inert in the paper
+scenario (it stays 0.69 rad inside every limit, and the smallest singular value of the
+arm's position Jacobian stays above 0.05 > ``sigma_0`` = 0.04), which therefore runs
+exactly as with the plain eq. 17. Velocity limits, an automatic ``eps`` policy
+(:mod:`mmteleop.control.policies`) and a random slip ``v_y`` (:class:`SlipModel`) are
 opt-in.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mmteleop._version import __version__
+from mmteleop.control._advance import pack_advance
 from mmteleop.control._kernel import kernels
 from mmteleop.control.controller import WeightedController
 from mmteleop.control.limits import JointLimits, VelocityLimits
 from mmteleop.control.policies import EpsPolicy, PolicyContext
 from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import ControllerSettings, Gains, SingularityDamping
-from mmteleop.model import MobileManipulator
+from mmteleop.model import BASE_CODES, RobotModel
 from mmteleop.quaternion import quat_from_matrix
-from mmteleop.robot.joints import N_Q
+from mmteleop.robot.description import RobotDescription
+from mmteleop.robot.shipped import embedded_description, robot_description
 from mmteleop.state import StepState
 from mmteleop.timebase import TimeGrid
 from mmteleop.weighting import clamp_eps
 
-HOME_ARM = (1.84, 0.7, -0.35, 0.45, -1.55, 0.25, 0.75, -0.15)
-"""Default arm configuration ``q_1 .. q_8`` [rad]: arm forward, elbow bent, away from
-singularities and joint limits."""
+
+@functools.cache
+def _embedded_home() -> tuple[float, ...]:
+    desc = embedded_description()
+    home = desc.home_map
+    return (*desc.base_home, *(home[j] for j in desc.joints))
 
 
 def home_configuration() -> np.ndarray:
-    """Default configuration ``[x, y, phi, q_1 .. q_8]``: platform at the origin, shape (11,)."""
-    return np.concatenate([np.zeros(3), np.array(HOME_ARM)])
+    """The embedded robot's home ``[x, y, phi, q_1 .. q_8]`` (``embedded.toml``), shape (11,)."""
+    return np.array(_embedded_home())
 
 
 @dataclass(frozen=True)
@@ -122,15 +135,15 @@ class SlipModel:
 
 
 class Simulation:
-    """The mobile manipulator under the weighted controller, stepped in time.
+    """A robot under the weighted controller, stepped in time (any robot).
 
-    The arm's joint position limits (the model's URDF limits, :attr:`joint_limits`)
-    are always enforced: as a last resort each step's joint velocities are clipped so
-    that no joint ends the step beyond a limit. The default controller also fades out
+    The joints' position limits (the model's URDF limits, :attr:`joint_limits`) are
+    always enforced: as a last resort each step's joint velocities are clipped so that
+    no joint ends the step beyond a limit. The default controller also fades out
     joints heading for a limit (``ControllerSettings.joint_limits``), which is inert
     while every joint is more than ``margin`` inside its range, and damps its
     null-space projector near singularities (``ControllerSettings.singularity``),
-    inert while the arm's position Jacobian's singular values exceed ``sigma_0``.
+    inert while the joints' position Jacobian's singular values exceed ``sigma_0``.
 
     Args:
         model: Kinematic model; defaults to the embedded robot.
@@ -138,23 +151,27 @@ class Simulation:
             :class:`ReferenceController`); defaults to :class:`WeightedController`
             defaults plus the model's joint limits and :class:`SingularityDamping`. Its
             ``model`` is set to ``model`` if None; it evaluates the kinematics.
-        q0: Initial configuration, shape (11,); defaults to :func:`home_configuration`.
+        q0: Initial configuration, shape (nq,); defaults to the model's home.
         slip: Random lateral slip added to every command's ``v_y``; None for none.
+            Not for a fixed base (ValueError).
         eps_policy: Automatic source of ``eps``; None (default) to use the commands'.
     """
 
     def __init__(
         self,
-        model: MobileManipulator | None = None,
+        model: RobotModel | None = None,
         controller: ReferenceController | None = None,
         q0: np.ndarray | None = None,
         slip: SlipModel | None = None,
         eps_policy: EpsPolicy | None = None,
     ) -> None:
-        self.model = model or MobileManipulator()
-        self.joint_limits = JointLimits.from_model(self.model)
+        self.model = model or RobotModel()
+        m = self.model
+        self.joint_limits = JointLimits.from_model(m)
         self._advance = kernels().advance
-        self._advance_cache: tuple[JointLimits, float, np.ndarray] | None = None
+        self._robot = pack_advance(BASE_CODES[m.kind], m.a, m.nq, m.n_base, m.base_q,
+                                   m.joint_q, m.joint_nq, self.joint_limits.lower_array,
+                                   self.joint_limits.upper_array)
         if controller is None:
             controller = WeightedController(
                 settings=ControllerSettings(
@@ -162,21 +179,52 @@ class Simulation:
                 )
             )
         if controller.model is None:
-            controller.model = self.model
+            controller.model = m
         self.controller: ReferenceController = controller
-        self.q0 = home_configuration() if q0 is None else np.array(q0, dtype=float)
-        if self.q0.shape != (N_Q,) or not np.all(np.isfinite(self.q0)):
-            raise ValueError(f"q0 must be {N_Q} finite numbers")
+        self.q0 = m.home_configuration() if q0 is None else self._checked_q(q0)
         self.q = self.q0.copy()
         self.t = 0.0
         """Simulated time [s]: ``t_base + k dt`` from the step count ``k`` (never summed)."""
         self._restart_clock()
         self.eps = 0.0
         """``eps`` applied at the last step (0 after a reset)."""
-        self.slip = slip
+        self.slip: SlipModel | None = None
+        self.set_slip(slip)
         self.eps_policy: EpsPolicy | None = None
         if eps_policy is not None:
             self.set_eps_policy(eps_policy)
+
+    @classmethod
+    def for_robot(cls, robot: str | Path | RobotDescription | None = None) -> Simulation:
+        """The simulation of a shipped robot by name, a description file or a description."""
+        desc = robot if isinstance(robot, RobotDescription) else robot_description(robot)
+        return cls(RobotModel(desc))
+
+    @property
+    def description(self) -> RobotDescription:
+        """The robot's description (its sections, base, limits: docs/robots.md)."""
+        return self.model.description
+
+    @property
+    def has_slip(self) -> bool:
+        """Whether the robot's base can slip (any base but a fixed one)."""
+        return self.model.n_base > 0
+
+    def _checked_q(self, q0: np.ndarray) -> np.ndarray:
+        q0 = np.array(q0, dtype=float)
+        if q0.shape != (self.model.nq,) or not np.all(np.isfinite(q0)):
+            raise ValueError(f"q0 must be {self.model.nq} finite numbers")
+        return q0
+
+    def set_slip(self, slip: SlipModel | None) -> None:
+        """The random lateral slip from the next step on (None: none).
+
+        Raises:
+            ValueError: a fixed base has no slip.
+        """
+        if slip is not None and not self.has_slip:
+            raise ValueError(f"{self.description.name} has a fixed base: it cannot slip")
+        self.slip = slip
 
     def set_eps_policy(self, policy: EpsPolicy | None, eps0: float | None = None) -> None:
         """Let ``policy`` choose ``eps`` from the next step on (None: the commands' ``eps``).
@@ -188,8 +236,17 @@ class Simulation:
             policy.reset(self.eps if eps0 is None else clamp_eps(eps0))
         self.eps_policy = policy
 
-    def set_velocity_limits(self, limits: VelocityLimits | None) -> None:
-        """Scale ``eta`` down to meet ``limits`` from the next step on (None: no limits)."""
+    def set_velocity_limits(self, limits: VelocityLimits | bool | None) -> None:
+        """Hold ``eta`` within ``limits`` from the next step on.
+
+        Args:
+            limits: The limits; True: the model's own (its description's,
+                :meth:`VelocityLimits.from_model`); None or False: no limits.
+        """
+        if limits is True:
+            limits = VelocityLimits.from_model(self.model)
+        elif limits is False:
+            limits = None
         self.controller.settings = replace(self.controller.settings, velocity_limits=limits)
 
     def set_gains(self, kp: float | None = None, ko: float | None = None) -> None:
@@ -206,12 +263,12 @@ class Simulation:
 
     @property
     def n_joints(self) -> int:
-        """Length of a state's ``q`` and ``dq``: the 8 arm joints."""
-        return N_Q - 3
+        """Length of a state's ``q`` and ``dq``: the section joints."""
+        return self.model.n_joints
 
     def base_and_joints(self) -> tuple[np.ndarray, np.ndarray]:
-        """The platform pose ``(x, y, phi)`` and the arm joints now, fresh copies."""
-        return self.q[:3].copy(), self.q[3:].copy()
+        """The base pose ``(x, y, phi)`` and the section joints' positions now, fresh."""
+        return np.array(self.model.base_pose(self.q)), self.model.joint_positions(self.q)
 
     def hold_command(self, eps: float) -> Command:
         """A command that holds the current pose: zero errors, so ``eta = 0`` (dead-man)."""
@@ -221,10 +278,7 @@ class Simulation:
     def reset(self, q0: np.ndarray | None = None) -> StepState:
         """Back to the initial (or the given) configuration at ``t = 0``; a zero-velocity state."""
         if q0 is not None:
-            q0 = np.array(q0, dtype=float)
-            if q0.shape != (N_Q,) or not np.all(np.isfinite(q0)):
-                raise ValueError(f"q0 must be {N_Q} finite numbers")
-            self.q0 = q0
+            self.q0 = self._checked_q(q0)
         self.q = self.q0.copy()
         self.t = 0.0
         self._restart_clock()
@@ -234,16 +288,17 @@ class Simulation:
         if self.eps_policy is not None:
             self.eps_policy.reset(self.eps)
         p, quat = self.ee_pose()
+        base, joints = self.base_and_joints()
         return StepState(
             t=0.0, p_world_target=p, q_world_target=quat, p_world_ee=p, q_world_ee=quat,
-            base=self.q[:3].copy(), q=self.q[3:].copy(),
+            base=base, q=joints, dq=np.zeros(self.n_joints),
         )
 
     def step(self, dt: float, command: Command) -> StepState:
         """One control step of length ``dt`` [s].
 
         Chooses ``eps`` (the command's, or the policy's), evaluates the controller at
-        the current configuration, clips the arm's velocities at the joint limits,
+        the current configuration, clips the joints' velocities at their limits,
         applies the inputs (and the slip ``v_y``) for ``dt`` and advances time.
 
         Returns:
@@ -254,7 +309,8 @@ class Simulation:
             kin = self.model.kinematics(self.q)
             context = PolicyContext(
                 q=self.q.copy(), p_world_target=p_target, kin=kin,
-                eps_command=clamp_eps(command.eps),
+                eps_command=clamp_eps(command.eps), n_base=self.model.n_base,
+                base=self.model.base_pose(self.q),
             )
             eps = clamp_eps(self.eps_policy.update(self.t, dt, context))
             eps_source = self.eps_policy.name
@@ -266,15 +322,23 @@ class Simulation:
             self.eps = eps
             out = self.controller.compute(self.q, p_target, command.q_world_target, eps)
         eta = out.eta
-        v_y = float(command.v_y)
+        v_y = float(command.v_y) if self.has_slip else 0.0
         if self.slip is not None:
             v_y += self.slip.sample(dt)
-        # clip the arm at its limits as a last resort (stop at the limit), integrate
-        # eq. 4, and copy q, in one kernel call: a fresh array, so the state below
-        # shares nothing that changes later (the command's arrays are the caller's and
-        # the controller's outputs are fresh every step)
-        moved = self._advance(self.q, eta, v_y, dt, self._advance_limits())
-        v_x, omega = eta[:2].tolist()
+        # clip the joints at their limits as a last resort (stop at the limit), integrate
+        # eq. 4, and copy the pose and joints before the step, in one kernel call: a fresh
+        # array, so the state below shares nothing that changes later (the command's
+        # arrays are the caller's and the controller's outputs are fresh every step)
+        moved = self._advance(self.q, eta, v_y, dt, self._robot)
+        m = self.model
+        nq, nj = m.nq, m.n_joints
+        if m.n_base == 3:
+            v_x, v_lat, omega = eta[:3].tolist()
+            v_y += v_lat
+        elif m.n_base == 2:
+            v_x, omega = eta[:2].tolist()
+        else:
+            v_x, omega = 0.0, 0.0
         state = StepState(
             t=self.t,
             eps=eps,
@@ -284,16 +348,16 @@ class Simulation:
             q_world_ee=out.q_world_ee,
             e_p=out.e_p,
             e_o=out.e_v,
-            base=moved[11:14],
+            base=moved[nq:nq + 3],
             v_x=v_x,
             omega=omega,
             v_y=v_y,
-            q=moved[14:22],
-            dq=moved[22:30],
+            q=moved[nq + 3:nq + 3 + nj],
+            dq=moved[nq + 3 + nj:],
             velocity_scale=float(out.velocity_scale),
             eps_source=eps_source,
         )
-        self.q = moved[:11]
+        self.q = moved[:nq]
         self._advance_clock(dt)
         return state
 
@@ -316,27 +380,20 @@ class Simulation:
         self._k += 1
         self.t = self._t_base + grid.time(self._k)
 
-    def _advance_limits(self) -> np.ndarray:
-        """``[a, lower, upper]`` of :attr:`joint_limits` for ``kernel.advance``, cached."""
-        cache = self._advance_cache
-        if cache is not None and cache[0] is self.joint_limits and cache[1] == self.model.a:
-            return cache[2]
-        limits = np.concatenate([[self.model.a], self.joint_limits.lower,
-                                 self.joint_limits.upper])
-        limits.flags.writeable = False
-        self._advance_cache = (self.joint_limits, self.model.a, limits)
-        return limits
-
     def metadata(self) -> dict[str, Any]:
         """Everything needed to interpret a recording of this simulation."""
+        from mmteleop.robot.recorded import description_metadata
+
         settings: ControllerSettings = self.controller.settings
         gains: Gains = self.controller.gains
         w = settings.weights
+        desc = self.description
+        base_names = desc.base_joints or (() if desc.base_kind == "fixed" else ("x", "y", "phi"))
         return {
             "software_version": __version__,
-            "robot": self.model.params.as_dict(),
-            "urdf": self.model.urdf_path.name,
-            "joint_names": list(self.model.joint_names),
+            "robot_description": description_metadata(desc),
+            "urdf": desc.urdf_path.name,
+            "joint_names": [*base_names, *desc.joints],
             "q0": [float(v) for v in self.q0],
             "gains": {"kp": gains.kp, "ko": gains.ko},
             "controller": {
@@ -351,7 +408,9 @@ class Simulation:
                 "k_centre": settings.tertiary.k_centre, "k_manip": settings.tertiary.k_manip,
             },
             "joint_limits": {
-                "lower": list(self.joint_limits.lower), "upper": list(self.joint_limits.upper),
+                # JSON has no infinity: a continuous joint's missing limit is null
+                "lower": [float(v) if math.isfinite(v) else None for v in self.joint_limits.lower],
+                "upper": [float(v) if math.isfinite(v) else None for v in self.joint_limits.upper],
                 "margin": (
                     settings.joint_limits.margin if settings.joint_limits is not None else None
                 ),
@@ -368,7 +427,7 @@ class Simulation:
             },
             "weights": {
                 "b1": w.b1, "b2": w.b2, "a1": w.a1, "a2": w.a2, "a3": w.a3,
-                "platform_inputs": list(w.platform_inputs), "arm_inputs": list(w.arm_inputs),
-                "normalise": w.normalise,
+                "normalise": w.normalise, "rule": desc.rule,
+                "section_sizes": list(desc.section_sizes),
             },
         }

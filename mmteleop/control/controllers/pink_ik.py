@@ -1,23 +1,25 @@
 """Pink's QP differential inverse kinematics on the tasks of eq. 17 (``[bench]`` extra).
 
-Not a prioritised CLIK: one least-squares QP over the configuration velocity
-``qdot = [xdot, ydot, phidot, qdot_1 .. qdot_8]`` (11,) (Pinocchio's tangent space),
-with
+Not a prioritised CLIK: one least-squares QP over Pinocchio's configuration velocity
+``qdot`` (the embedded robot's ``[xdot, ydot, phidot, qdot_1 .. qdot_8]``; any robot's,
+:class:`~mmteleop.model.RobotModel`), with
 
 * a frame task on the operating end (position cost 1, orientation cost
   ``orientation_cost``), its horizon chosen so that the solution makes
   ``J qdot = K_p e`` as eq. 18 does;
-* a posture task on the arm joints (cost ``posture_cost``) towards the first
-  configuration it is given (``posture_arm``), none on the platform;
+* a posture task on the section joints (cost ``posture_cost``) towards the first
+  configuration it is given (``posture_arm``), none on the base;
 * ``W(eps)`` as a cost where it applies: a damping task with per-input cost
   ``damping / sqrt(s_i(eps))`` (``s`` the activations of :mod:`mmteleop.weighting`),
   i.e. ``lambda^2 qdot^T W qdot``; a section with ``s_i = 0`` (an infinite weight) is
   held still by an equality constraint instead (a cost cannot be infinite);
-* the skid-steer's no-slip constraint ``-sin(phi) xdot + cos(phi) ydot - a phidot = 0``
-  (eq. 5: the platform cannot move sideways) and pink's configuration limits.
+* a skid-steer or differential base's no-slip constraint
+  ``-sin(phi) xdot + cos(phi) ydot - a phidot = 0`` (eq. 5: it cannot move sideways)
+  and pink's configuration limits.
 
-``eta = [v_x, omega, qdot_arm]`` is read back through ``S(q_M)`` of eq. 5:
-``v_x = cos(phi) xdot + sin(phi) ydot``, ``omega = phidot``.
+``eta`` is read back through the base map (eq. 5's ``S(q_M)``):
+``v_x = cos(phi) xdot + sin(phi) ydot``, ``omega = phidot`` (a holonomic base's
+``v_y = -sin(phi) xdot + cos(phi) ydot``), the joints' velocities copied.
 """
 
 from __future__ import annotations
@@ -29,9 +31,8 @@ import numpy as np
 from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import ControllerSettings, ControlOutput, Gains
 from mmteleop.exceptions import MmteleopError
-from mmteleop.model import EEKinematics, MobileManipulator
+from mmteleop.model import EEKinematics, RobotModel
 from mmteleop.quaternion import orientation_error_parts, quat_from_matrix
-from mmteleop.robot.joints import EE_FRAME, N_INPUTS, N_Q
 from mmteleop.weighting import clamp_eps
 
 __all__ = ["ExtraMissingError", "PinkController", "pink_available"]
@@ -101,8 +102,9 @@ class PinkController(ReferenceController):
         damping: ``lambda`` of the damping task (cost ``lambda / sqrt(s_i)``).
         orientation_cost: Cost of the orientation error relative to the position's.
         posture_cost: Cost of the arm's posture task.
-        posture_arm: The arm joints the posture task pulls towards (8,) [rad]; None:
-            those of the first configuration :meth:`compute` is given.
+        posture_arm: The section joints the posture task pulls towards, in input
+            order [rad or m]; None: those of the first configuration :meth:`compute`
+            is given.
 
     Raises:
         ExtraMissingError: pink or a QP solver is not installed.
@@ -112,7 +114,7 @@ class PinkController(ReferenceController):
         self,
         gains: Gains | None = None,
         settings: ControllerSettings | None = None,
-        model: MobileManipulator | None = None,
+        model: RobotModel | None = None,
         *,
         damping: float = 0.01,
         orientation_cost: float = 0.1,
@@ -125,9 +127,9 @@ class PinkController(ReferenceController):
         self.orientation_cost = float(orientation_cost)
         self.posture_cost = float(posture_cost)
         self.posture_arm = None if posture_arm is None else np.array(posture_arm, dtype=float)
-        self._built: tuple[MobileManipulator, Any] | None = None
+        self._built: tuple[RobotModel, Any] | None = None
 
-    def _setup(self, model: MobileManipulator) -> Any:
+    def _setup(self, model: RobotModel) -> Any:
         """Pink's configuration, tasks and limits for ``model``, built once."""
         if self._built is not None and self._built[0] is model:
             return self._built[1]
@@ -135,24 +137,25 @@ class PinkController(ReferenceController):
         from pink.tasks import DampingTask, FrameTask, PostureTask
 
         pm = model.model
-        frame = FrameTask(EE_FRAME, position_cost=1.0, orientation_cost=self.orientation_cost,
-                          gain=1.0)
-        posture_cost = np.full(pm.nv, self.posture_cost)
-        posture_cost[:3] = 0.0
+        frame = FrameTask(model.description.frame, position_cost=1.0,
+                          orientation_cost=self.orientation_cost, gain=1.0)
+        posture_cost = np.zeros(pm.nv)
+        posture_cost[model.joint_v] = self.posture_cost
         posture = PostureTask(cost=posture_cost)  # type: ignore[arg-type]
         damping = DampingTask(cost=self.damping)
         equality = _equality_limit(pink)
-        a = model.a
+        a, wheeled = model.a, model.n_base == 2
         frozen: list[np.ndarray] = []
 
         def rows(q: np.ndarray) -> np.ndarray:
-            phi = float(q[2])
-            no_slip = np.zeros((1, pm.nv))
-            no_slip[0, :3] = (-np.sin(phi), np.cos(phi), -a)
+            no_slip = np.zeros((1 if wheeled else 0, pm.nv))
+            if wheeled:
+                phi = float(q[model.yaw_q])
+                no_slip[0, list(model.base_v)] = (-np.sin(phi), np.cos(phi), -a)
             return np.vstack([no_slip, *frozen]) if frozen else no_slip
 
         limits = [equality(rows), pink.limits.ConfigurationLimit(pm)]
-        config = pink.Configuration(pm, pm.createData(), np.zeros(N_Q))
+        config = pink.Configuration(pm, pm.createData(), model.home_configuration())
         setup = (config, frame, posture, damping, frozen, limits)
         self._built = (model, setup)
         return setup
@@ -169,7 +172,7 @@ class PinkController(ReferenceController):
         """Inputs ``eta`` from one pink QP towards the target (see the module docstring).
 
         Args:
-            q: Configuration ``[x, y, phi, q_1 .. q_8]``, shape (11,); required.
+            q: Configuration, shape (nq,); required.
             p_world_target: Desired position [m], shape (3,).
             quat_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
             eps: Weighting variable in [0, 1] (clamped).
@@ -189,14 +192,15 @@ class PinkController(ReferenceController):
         q = np.asarray(q, dtype=float)
         if kin is None:
             kin = self.model.kinematics(q)
-        config, frame, posture, damping, frozen, limits = self._setup(self.model)
+        model = self.model
+        config, frame, posture, damping, frozen, limits = self._setup(model)
         if self.posture_arm is None:
-            self.posture_arm = q[3:].copy()
-        posture.set_target(np.concatenate([q[:3], self.posture_arm]))
+            self.posture_arm = model.joint_positions(q)
+        posture.set_target(model.with_joint_positions(q, self.posture_arm))
         s = self.activations(eps)
-        s_q = np.concatenate([[s[0], s[0], s[1]], s[2:]])  # x, y, phi, arm joints
+        s_q = self._per_velocity(s)
         frozen.clear()
-        eye = np.eye(N_Q)
+        eye = np.eye(model.nv)
         if np.any(s_q == 0.0):
             frozen.append(eye[s_q == 0.0])
         damping.cost = self.damping / np.sqrt(np.maximum(s_q, _MIN_ACTIVATION))
@@ -210,13 +214,37 @@ class PinkController(ReferenceController):
         v = self._pink.solve_ik(config, [frame, posture, damping], horizon,
                                 solver=self._solver, damping=1e-9, limits=limits,
                                 safety_break=False)
-        phi = float(q[2])
-        eta = np.empty(N_INPUTS)
-        eta[0] = np.cos(phi) * v[0] + np.sin(phi) * v[1]
-        eta[1] = v[2]
-        eta[2:] = v[3:]
+        eta = self._inputs(q, v)
         eta[s == 0.0] = 0.0  # the equality constraints hold to the solver's tolerance
         return self._output(kin, p_world_target, quat_world_target, eta, s)
+
+    def _per_velocity(self, s: np.ndarray) -> np.ndarray:
+        """The activations per velocity coordinate of Pinocchio's ``v`` (base, joints)."""
+        model = self.model
+        assert model is not None
+        s_q = np.ones(model.nv)
+        nb = model.n_base
+        if nb:  # the base is one section: its x, y, yaw share one activation
+            s_q[list(model.base_v)] = s[0]
+        s_q[model.joint_v] = s[nb:]
+        return s_q
+
+    def _inputs(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``eta`` from the QP's ``v`` through the base map (eq. 5), joints copied."""
+        model = self.model
+        assert model is not None
+        nb = model.n_base
+        eta = np.empty(model.n_inputs)
+        if nb:
+            phi = float(q[model.yaw_q])
+            ix, iy, ip = model.base_v
+            c, sn = np.cos(phi), np.sin(phi)
+            eta[0] = c * v[ix] + sn * v[iy]
+            if nb == 3:
+                eta[1] = -sn * v[ix] + c * v[iy]
+            eta[nb - 1] = v[ip]
+        eta[nb:] = v[model.joint_v]
+        return eta
 
     def _output(self, kin: EEKinematics, p_world_target: np.ndarray,
                 quat_world_target: np.ndarray, eta: np.ndarray, s: np.ndarray) -> ControlOutput:

@@ -24,7 +24,7 @@ from mmteleop.control.limits import JointLimits
 from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import ControllerSettings, Gains, SingularityDamping
 from mmteleop.exceptions import UsageError
-from mmteleop.model import MobileManipulator
+from mmteleop.model import RobotModel
 
 __all__ = [
     "CONTROLLERS",
@@ -102,7 +102,7 @@ def parse_controller_names(text: str) -> list[str]:
 
 def make_controller(
     name: str,
-    model: MobileManipulator,
+    model: RobotModel,
     gains: Gains | None = None,
     settings: ControllerSettings | None = None,
 ) -> ReferenceController:

@@ -25,8 +25,7 @@ import numpy as np
 
 from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import ControllerSettings, Gains
-from mmteleop.model import MobileManipulator
-from mmteleop.robot.joints import ARM_INPUTS, N_INPUTS, PLATFORM_INPUTS
+from mmteleop.model import RobotModel
 from mmteleop.weighting import clamp_eps
 
 __all__ = [
@@ -57,9 +56,13 @@ class _ExactBase(ReferenceController):
         self,
         gains: Gains | None = None,
         settings: ControllerSettings | None = None,
-        model: MobileManipulator | None = None,
+        model: RobotModel | None = None,
     ) -> None:
         super().__init__(gains, exact_settings(settings), model)
+
+    def _n_inputs(self) -> int:
+        """The robot's number of inputs (the embedded robot's 10 without a model)."""
+        return 10 if self.model is None else self.model.n_inputs
 
 
 class ExactPinvController(_ExactBase):
@@ -79,12 +82,17 @@ class LiteralController(_ExactBase):
     """
 
     def activations(self, eps: float) -> np.ndarray:
-        """``1 / diag(W(eps))`` of eq. 9 read literally, shape (10,), read-only."""
+        """``1 / diag(W(eps))`` of eq. 9 read literally, shape (n,), read-only.
+
+        Eq. 9 splits the robot into the platform (``alpha`` inputs: ``f_1``) and the
+        manipulator (``beta`` inputs: ``f_2``); for a described robot the first section
+        is the platform and every other section the manipulator.
+        """
         eps = clamp_eps(eps)
         w = self.settings.weights
-        s = np.ones(N_INPUTS)
-        s[PLATFORM_INPUTS] = 1.0 / w.f1(eps)
-        s[ARM_INPUTS] = 1.0 / w.f2(eps)
+        first = self.model.description.section_sizes[0] if self.model is not None else 2
+        s = np.full(self._n_inputs(), 1.0 / w.f2(eps))
+        s[:first] = 1.0 / w.f1(eps)
         s.flags.writeable = False
         return s
 
@@ -92,10 +100,9 @@ class LiteralController(_ExactBase):
 class UnweightedController(_ExactBase):
     """Eq. 17 with plain Moore-Penrose pseudo-inverses (``W = I``); ``eps`` is ignored."""
 
-    _ONES = np.ones(N_INPUTS)
-    _ONES.flags.writeable = False
-
     def activations(self, eps: float) -> np.ndarray:
-        """All ones, whatever ``eps``, shape (10,), read-only."""
+        """All ones, whatever ``eps``, shape (n,), read-only."""
         clamp_eps(eps)  # still reject a non-finite eps
-        return self._ONES
+        ones = np.ones(self._n_inputs())
+        ones.flags.writeable = False
+        return ones
