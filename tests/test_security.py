@@ -285,11 +285,18 @@ def test_token_gates_control_and_wrong_tries_are_slowed(
 
 
 def test_w1_served_guessers_never_keep_the_connected_operator_out(tmp_path: Path) -> None:
-    """Issue 11, W1 on the real server: guessers past the global cap, then the operator."""
+    """Issue 11, W1 on the real server: guessers past the global cap, then the operator.
+
+    The access check runs on a fake clock that only this test advances (issue 26, H11):
+    the back-off windows last as long as the test needs them to, however slowly the
+    machine connects the pages, so nothing here depends on a wall-clock window still
+    being open.
+    """
     from mmteleop_app.teleop import TeleopApp
 
-    access = OperatorAccess(TOKEN, base_backoff=0.05, max_backoff=30.0,
-                            global_max_failures=3)
+    clock = FakeClock()
+    access = OperatorAccess(TOKEN, base_backoff=1.0, max_backoff=60.0,
+                            global_max_failures=3, global_window=3600.0, clock=clock)
     app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, access=access)
     app.recordings_dir = tmp_path
     th = _start(app)
@@ -297,19 +304,27 @@ def test_w1_served_guessers_never_keep_the_connected_operator_out(tmp_path: Path
     try:
         op, view_op = connect(app)  # the operator's page, open before the attack
         clients.append(op)
+        clock.now += 1.0
         for i in range(6):
+            if i:  # past the previous guess's window (<= max_backoff), not forgiven yet
+                clock.now += access.max_backoff + 0.01
             guesser, view_g = connect(app)
             clients.append(guesser)
+            said: list[str] = []
+            view_g.notify = lambda title, body, color="red", said=said: said.append(title)
             take_control(guesser, view_g, f"guess-{i}")
-            assert wait_until(lambda i=i: access.total_failures >= i + 1)
-        assert access.total_failures >= 6 and app.seat.free  # past the global cap
-        # A page opened now, from the guessers' address, waits the source's window out:
+            assert wait_until(lambda said=said: said), i
+            assert said == ["Wrong token"], said  # looked at, not throttled
+        assert access.total_failures == 6 and app.seat.free  # past the global cap
+        # A page opened now, from the guessers' address, waits the source's window out,
+        # however long its connect took (the fake clock stood still meanwhile):
         late, view_late = connect(app)
         clients.append(late)
         notes: list[str] = []
         view_late.notify = lambda title, body, color="red": notes.append(title)
         take_control(late, view_late, TOKEN)
-        assert wait_until(lambda: "Too many wrong tokens" in notes)
+        assert wait_until(lambda: notes)
+        assert notes == ["Too many wrong tokens"] and app.seat.free
         # ... but the operator, connected before, is let in with the right token at once.
         take_control(op, view_op, TOKEN)
         assert wait_until(lambda: app.seat.operator == view_op.id)
