@@ -228,9 +228,13 @@ def _start(app: Any) -> threading.Thread:
 def token_app(tmp_path: Path) -> Iterator[Any]:
     from mmteleop_app.teleop import TeleopApp
 
-    access = OperatorAccess(TOKEN, base_backoff=0.3, max_backoff=2.0)
+    # A fake clock that only the tests advance: no back-off window runs out (or is still
+    # open) because the machine was slow or quick (issue 26, H11).
+    clock = FakeClock()
+    access = OperatorAccess(TOKEN, base_backoff=0.3, max_backoff=2.0, clock=clock)
     app = TeleopApp(host="127.0.0.1", port=_free_port(), rate=200.0, access=access)
     app.recordings_dir = tmp_path
+    app.test_clock = clock
     th = _start(app)
     try:
         yield app
@@ -257,6 +261,7 @@ def test_token_gates_control_and_wrong_tries_are_slowed(
     try:
         # With a token nobody is operator on connect; viewers see the token field.
         assert app.seat.free and view_a.token_in.visible
+        app.test_clock.now += 1.0  # both pages were open before b's wrong try
         with caplog.at_level(logging.WARNING, logger="mmteleop_app"):
             take_control(b, view_b, "not-the-token")
             assert wait_until(lambda: "wrong operator token" in caplog.text)
@@ -270,10 +275,9 @@ def test_token_gates_control_and_wrong_tries_are_slowed(
         take_control(a, view_a, TOKEN)
         assert wait_until(lambda: app.seat.operator == view_a.id)
         assert wait_until(lambda: not view_a.token_in.visible)
-        # b, after its window, cannot take an occupied seat even with the token. (The
-        # sleep lets b's back-off window, 0.6 s at most here, run out on the wall clock:
-        # load can only make it longer.)
-        time.sleep(0.7)
+        # b, after its window (0.3 s: its second try was throttled, not counted as
+        # wrong), cannot take an occupied seat even with the token.
+        app.test_clock.now += 0.31
         notes_b: list[str] = []
         view_b.notify = lambda title, body, color="red": notes_b.append(title)
         take_control(b, view_b, TOKEN)
