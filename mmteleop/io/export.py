@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mmteleop.exceptions import RecordingError
+from mmteleop.io.atomic import atomic_output
 from mmteleop.io.recording import Recording
 from mmteleop.state import StepState
 
@@ -94,17 +95,19 @@ def export_csv(recording: Recording, out: str | Path) -> Path:
 
     Args:
         recording: The recording to export.
-        out: The CSV file to write (overwritten); its folder must exist.
+        out: The CSV file to write (replaced, a symbolic link too: never written
+            through; :func:`~mmteleop.io.atomic.atomic_output`); its folder must exist.
 
     Returns:
         The path written.
 
     Raises:
-        RecordingError: the file cannot be written.
+        RecordingError: the file cannot be written (no partial file is left).
     """
     out = Path(out)
     try:
-        with open(out, "w", newline="", encoding="utf-8") as f:
+        with atomic_output(out, "CSV", error=RecordingError) as tmp, \
+                open(tmp, "w", newline="", encoding="utf-8") as f:
             writer = csv.writer(f)
             states = recording.states
             writer.writerow(csv_columns(len(states[0].q)) if states else CSV_COLUMNS)
@@ -315,6 +318,12 @@ def _time_limits(ax: Axes, s: _Series) -> None:
         ax.set_xlim(s.t[0], s.t[-1] + max(dt, 0.0))
 
 
+def _save_png(fig: Any, path: Path, dpi: int) -> None:
+    """``fig`` as a PNG at ``path``, written to a temporary name and renamed over it."""
+    with atomic_output(path, "plot", error=RecordingError) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+
+
 def export_plots(recording: Recording, out_dir: str | Path, *, dpi: int = _DPI) -> list[Path]:
     """Draw the recording as PNG figures like the paper's Figs. 4-7, plus an overview.
 
@@ -325,7 +334,8 @@ def export_plots(recording: Recording, out_dir: str | Path, *, dpi: int = _DPI) 
 
     Args:
         recording: The recording to draw; needs at least one state.
-        out_dir: Folder for the PNG files; created if needed. Existing files are overwritten.
+        out_dir: Folder for the PNG files; created if needed. Existing files (and
+            symbolic links) are replaced, never written through.
         dpi: Resolution; single figures are 9 x 5 in, the overview 10 x 12.5 in.
 
     Returns:
@@ -353,7 +363,7 @@ def export_plots(recording: Recording, out_dir: str | Path, *, dpi: int = _DPI) 
             _time_limits(strip, series)
             _mark_single_step(fig, series)
             path = out_dir / filename
-            fig.savefig(path, dpi=dpi)
+            _save_png(fig, path, dpi)
             written.append(path)
 
         fig = _new_figure(_OVERVIEW_SIZE, dpi)
@@ -370,7 +380,7 @@ def export_plots(recording: Recording, out_dir: str | Path, *, dpi: int = _DPI) 
         _mark_single_step(fig, series)
         fig.suptitle(f"mmteleop run — {name}", fontsize=13)
         path = out_dir / PLOT_FILES[-1]
-        fig.savefig(path, dpi=dpi)
+        _save_png(fig, path, dpi)
         written.append(path)
     except OSError as exc:
         raise RecordingError(f"cannot write plots to {out_dir}: {exc.strerror or exc}") from None

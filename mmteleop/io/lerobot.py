@@ -22,9 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import RecordingError, UsageError, one_line
+from mmteleop.io.atomic import atomic_folder, check_folder_free
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.io.recording import Recording, read_recording
 
@@ -248,8 +246,10 @@ def export_lerobot(source: str | Path, out: str | Path, *, fps: float = 50.0
 
     Args:
         source: A recording, or a folder whose ``*.mcap`` files each become an episode.
-        out: The dataset folder to create; it must not exist (or be empty). Nothing is
-            left behind on error: the files go to a temporary folder first.
+        out: The dataset folder to create; it must not exist (or be empty, or be a
+            symbolic link, which is replaced: never written through). Nothing is left
+            behind on error: the files go to a temporary folder first
+            (:func:`~mmteleop.io.atomic.atomic_folder`).
         fps: Frames per second, positive; an integer is what LeRobot expects.
 
     Returns:
@@ -268,8 +268,7 @@ def export_lerobot(source: str | Path, out: str | Path, *, fps: float = 50.0
     if not (math.isfinite(fps) and fps > 0):
         raise UsageError(f"--fps must be a positive number, got {fps!r}")
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"{out} exists and is not an empty folder")
+    check_folder_free(out)  # before reading any recording
     episodes = [resample_recording(read_recording(p), fps) for p in _recordings(Path(source))]
     names = {e.joint_names for e in episodes}
     if len(names) > 1:
@@ -277,17 +276,8 @@ def export_lerobot(source: str | Path, out: str | Path, *, fps: float = 50.0
                          "export them to separate datasets")
     fps_out: float = int(fps) if float(fps).is_integer() else float(fps)
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        scratch = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
+        with atomic_folder(out, "the dataset", error=RecordingError) as scratch:
+            _write(scratch, episodes, fps_out)
     except OSError as exc:
         raise RecordingError(f"cannot write {out}: {one_line(exc)}") from None
-    try:
-        _write(scratch, episodes, fps_out)
-        if out.exists():
-            out.rmdir()
-        os.replace(scratch, out)
-    except OSError as exc:
-        raise RecordingError(f"cannot write {out}: {one_line(exc)}") from None
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
     return episodes

@@ -1,0 +1,162 @@
+"""Hardening, round two (issue 26): one regression test per row, each seen failing first.
+
+Like ``tests/test_attacks.py``: each test reproduces an attack on a small scale (loopback
+only, bounded in count and time) and checks the defence.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mmteleop.io import Recorder, read_recording
+from mmteleop.io.export import PLOT_FILES, export_csv, export_plots
+from mmteleop.state import StepState
+
+REPO = Path(__file__).resolve().parent.parent
+VICTIM_TEXT = "the victim's own text\n"
+
+
+def _state(i: int, dt: float = 1e-3) -> StepState:
+    t = i * dt
+    return StepState(
+        t=t, eps=0.5, p_world_target=np.array([1.0, 0.0, 0.8]),
+        q_world_target=np.array([1.0, 0.0, 0.0, 0.0]),
+        p_world_ee=np.array([0.9, 0.1 * t, 0.7]), q_world_ee=np.array([1.0, 0.0, 0.0, 0.0]),
+        e_p=np.array([0.1, -0.1 * t, 0.1]), e_o=np.zeros(3), base=np.array([0.1 * t, 0.0, 0.0]),
+        v_x=0.1, omega=0.0, v_y=0.0, q=np.full(8, 0.1 * t), dq=np.full(8, 0.1),
+    )
+
+
+@pytest.fixture(scope="module")
+def recording_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "r.mcap"
+    with Recorder(path, {}, dt=1e-3) as rec:
+        for i in range(200):
+            rec.write(_state(i))
+    return path
+
+
+def _victim(folder: Path, name: str = "victim.txt") -> Path:
+    victim = folder / name
+    victim.write_text(VICTIM_TEXT, encoding="utf-8")
+    return victim
+
+
+def _assert_link_replaced(link: Path, victim: Path) -> None:
+    """The export replaced the link by a file of its own; the link's target is intact."""
+    assert victim.read_text(encoding="utf-8") == VICTIM_TEXT
+    assert not link.is_symlink() and link.is_file() and link.stat().st_size > 0
+    assert not [p for p in link.parent.iterdir() if p.name.endswith(".part")]
+
+
+# ------------------------------------------------------------ H5: writers never follow a link
+
+
+def test_h5_export_csv_replaces_a_link_and_never_writes_through_it(
+    recording_file: Path, tmp_path: Path
+) -> None:
+    """The repro: ``ln -s victim.txt link.csv; mmteleop export R --csv link.csv``."""
+    victim = _victim(tmp_path)
+    link = tmp_path / "link.csv"
+    link.symlink_to(victim.name)
+    run = subprocess.run([sys.executable, "-m", "mmteleop", "export", str(recording_file),
+                          "--csv", str(link)], capture_output=True, text=True, timeout=300,
+                         cwd=REPO, check=False)
+    assert run.returncode == 0, run.stderr
+    _assert_link_replaced(link, victim)
+    assert link.read_text(encoding="utf-8").startswith("t,")
+
+
+def test_h5_export_csv_to_a_dangling_link_creates_no_file_at_its_target(
+    recording_file: Path, tmp_path: Path
+) -> None:
+    target = tmp_path / "elsewhere.csv"
+    link = tmp_path / "out.csv"
+    link.symlink_to(target)
+    export_csv(read_recording(recording_file), link)
+    assert not target.exists() and link.is_file() and not link.is_symlink()
+
+
+def test_h5_export_csv_that_fails_leaves_the_old_file_and_no_part(
+    recording_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mmteleop.exceptions import RecordingError
+    from mmteleop.io import export as export_module
+
+    out = tmp_path / "old.csv"
+    out.write_text("old\n", encoding="utf-8")
+
+    def broken(state: StepState) -> list[float]:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(export_module, "_row", broken)
+    with pytest.raises(RecordingError, match="No space left on device"):
+        export_csv(read_recording(recording_file), out)
+    assert out.read_text(encoding="utf-8") == "old\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["old.csv"]
+
+
+def test_h5_export_plots_replace_links_and_never_write_through_them(
+    recording_file: Path, tmp_path: Path
+) -> None:
+    victims = {name: _victim(tmp_path, f"victim-{name}.txt") for name in PLOT_FILES}
+    out_dir = tmp_path / "figs"
+    out_dir.mkdir()
+    for name, victim in victims.items():
+        (out_dir / name).symlink_to(victim)
+    written = export_plots(read_recording(recording_file), out_dir)
+    assert [p.name for p in written] == list(PLOT_FILES)
+    for name, victim in victims.items():
+        _assert_link_replaced(out_dir / name, victim)
+        assert (out_dir / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_h5_export_lerobot_replaces_a_link_and_never_writes_through_it(
+    recording_file: Path, tmp_path: Path
+) -> None:
+    pytest.importorskip("pyarrow")
+    pytest.importorskip("pandas")
+    from mmteleop.io.lerobot import export_lerobot
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()  # an empty folder the link points to: it must stay empty
+    link = tmp_path / "dataset"
+    link.symlink_to(elsewhere)
+    export_lerobot(recording_file, link, fps=50)
+    assert not link.is_symlink() and (link / "meta" / "info.json").is_file()
+    assert not any(elsewhere.iterdir())
+    assert (link.stat().st_mode & 0o777) == (0o777 & ~_umask())  # not mkdtemp's 0700
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dataset", "elsewhere"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_h5_export_html_already_replaces_a_link(recording_file: Path, tmp_path: Path) -> None:
+    from mmteleop_app.html_export import export_html
+
+    victim = _victim(tmp_path)
+    link = tmp_path / "demo.html"
+    link.symlink_to(victim)
+    export_html(read_recording(recording_file), link, fps=10)
+    _assert_link_replaced(link, victim)
+
+
+def test_h5_export_video_already_replaces_a_link(recording_file: Path, tmp_path: Path) -> None:
+    pytest.importorskip("imageio_ffmpeg")
+    from mmteleop.io.video import export_video
+
+    victim = _victim(tmp_path)
+    link = tmp_path / "demo.mp4"
+    link.symlink_to(victim)
+    export_video(read_recording(recording_file), link, fps=5, size=(160, 96))
+    _assert_link_replaced(link, victim)
