@@ -160,3 +160,119 @@ def test_h5_export_video_already_replaces_a_link(recording_file: Path, tmp_path:
     link.symlink_to(victim)
     export_video(read_recording(recording_file), link, fps=5, size=(160, 96))
     _assert_link_replaced(link, victim)
+
+
+# ------------------------------------------------- H8, H4: the URDF reader, before Pinocchio
+
+
+def _arm_toml(folder: Path, urdf_text: str, n: int) -> Path:
+    """A holonomic-base description of the ``n``-joint arm in ``urdf_text``."""
+    from _robots import write_holonomic_arm
+
+    toml = write_holonomic_arm(folder, n)
+    (folder / "gen_arm.urdf").write_text(urdf_text, encoding="utf-8")
+    return toml
+
+
+def _one_line_exit_1(args: list[str], cwd: Path) -> str:
+    run = subprocess.run([sys.executable, "-m", "mmteleop", *args], capture_output=True,
+                         text=True, timeout=300, cwd=cwd, check=False)
+    assert run.returncode == 1, (run.returncode, run.stderr[-2000:])
+    assert "Traceback" not in run.stderr and "Fatal" not in run.stderr, run.stderr[-2000:]
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1, run.stderr[-2000:]
+    return lines[0]
+
+
+@pytest.mark.parametrize("attribute", ['lower="nan"', 'upper="nan"', 'lower="abc"',
+                                       'lower="3" upper="-3"'])
+def test_h8_a_bad_joint_limit_is_blamed_on_the_urdf_joint(tmp_path: Path, attribute: str) -> None:
+    from _robots import arm_urdf
+
+    from mmteleop.exceptions import ParamsError
+    from mmteleop.robot.description import load_description
+
+    good = 'lower="-2.9" upper="2.9"'
+    text = arm_urdf(3)
+    bad = text.replace(f'<child link="l2"/><origin xyz="0.02 0 0.25" rpy="0 0 0"/>'
+                       f'<axis xyz="0 1 0"/><limit {good}',
+                       f'<child link="l2"/><origin xyz="0.02 0 0.25" rpy="0 0 0"/>'
+                       f'<axis xyz="0 1 0"/><limit {attribute}')
+    assert bad != text
+    toml = _arm_toml(tmp_path, bad, 3)
+    with pytest.raises(ParamsError) as exc:
+        load_description(toml)
+    message = str(exc.value)
+    assert "\n" not in message and "'home" not in message, message
+    assert "gen_arm.urdf" in message and "joint 'j2'" in message, message
+    assert "limit" in message, message
+
+
+def test_h8_the_repro_names_the_joint_on_the_command_line(tmp_path: Path) -> None:
+    from _robots import arm_urdf
+
+    toml = _arm_toml(tmp_path, arm_urdf(3).replace('lower="-2.9"', 'lower="nan"', 1), 3)
+    line = _one_line_exit_1(["scenario", "reach", "--robot", str(toml),
+                             "--out", str(tmp_path / "r.mcap")], REPO)
+    assert "joint 'j1'" in line and "lower" in line and "nan" in line, line
+    assert "'home" not in line, line
+
+
+def test_h4_a_10000_joint_chain_is_refused_before_pinocchio(tmp_path: Path) -> None:
+    """The repro: ``scenario reach --robot big.toml`` on a 10,000-link chain (it used to
+    crash in ``pin.buildModelFromUrdf``: exit 139)."""
+    from _robots import arm_urdf
+
+    toml = _arm_toml(tmp_path, arm_urdf(10_000), 10_000)
+    line = _one_line_exit_1(["scenario", "reach", "--robot", str(toml),
+                             "--out", str(tmp_path / "r.mcap")], REPO)
+    assert "gen_arm.urdf" in line and "joints" in line and "1000" in line, line
+    assert not (tmp_path / "r.mcap").exists()
+
+
+def test_h4_the_caps_on_joints_depth_and_size(tmp_path: Path) -> None:
+    from _robots import arm_urdf
+
+    from mmteleop.exceptions import ParamsError
+    from mmteleop.robot import urdf_joints
+    from mmteleop.robot.urdf_joints import (
+        MAX_URDF_BYTES,
+        MAX_URDF_DEPTH,
+        MAX_URDF_JOINTS,
+        read_urdf_info,
+    )
+
+    path = tmp_path / "x.urdf"
+    # Depth: a chain one link deeper than the cap (fewer joints than that cap).
+    path.write_text(arm_urdf(MAX_URDF_DEPTH + 1), encoding="utf-8")
+    with pytest.raises(ParamsError, match=f"deeper than {MAX_URDF_DEPTH}"):
+        read_urdf_info(path)
+    path.write_text(arm_urdf(MAX_URDF_DEPTH - 1), encoding="utf-8")  # + the tool: at the cap
+    assert len(read_urdf_info(path).movable) == MAX_URDF_DEPTH - 1
+    # Joints: a flat tree (depth 1) of more joints than the cap.
+    star = ['<robot name="star">', '<link name="base_link"/>']
+    for k in range(MAX_URDF_JOINTS + 1):
+        star += [f'<link name="l{k}"/>', f'<joint name="j{k}" type="fixed"><parent '
+                 f'link="base_link"/><child link="l{k}"/></joint>']
+    path.write_text("\n".join([*star, "</robot>"]), encoding="utf-8")
+    with pytest.raises(ParamsError, match=f"more than {MAX_URDF_JOINTS} joints"):
+        read_urdf_info(path)
+    path.write_text("\n".join([*star[:-2], "</robot>"]), encoding="utf-8")
+    assert len(read_urdf_info(path).joints) == MAX_URDF_JOINTS
+    # Size: checked on what is read, so a device or a growing file cannot get past it.
+    path.write_text(arm_urdf(3) + " " * MAX_URDF_BYTES, encoding="utf-8")
+    with pytest.raises(ParamsError, match="larger than"):
+        read_urdf_info(path)
+    assert urdf_joints.MAX_URDF_BYTES >= 16 * 2**20
+
+
+def test_h4_caps_are_far_above_the_shipped_robots() -> None:
+    from _robots import HAS_ERD
+
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.robot.urdf_joints import MAX_URDF_DEPTH, MAX_URDF_JOINTS, read_urdf_info
+
+    for name in ("embedded", "tiago", "pr2") if HAS_ERD else ("embedded",):
+        info = read_urdf_info(robot_description(name).urdf_path)
+        assert 10 * len(info.joints) <= MAX_URDF_JOINTS, name
+        assert 10 * info.depth <= MAX_URDF_DEPTH, (name, info.depth)
