@@ -276,3 +276,56 @@ def test_h4_caps_are_far_above_the_shipped_robots() -> None:
         info = read_urdf_info(robot_description(name).urdf_path)
         assert 10 * len(info.joints) <= MAX_URDF_JOINTS, name
         assert 10 * info.depth <= MAX_URDF_DEPTH, (name, info.depth)
+
+
+# ------------------------------------------------------- H1: mistyped values from a browser
+
+
+def test_h1_mistyped_values_are_one_counted_line_and_the_control_is_reset(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The repro: 500 GUI-update frames with a string for ε over the operator's socket
+    (each used to be an unretrieved-task traceback from viser's cast)."""
+    import gc
+    import logging
+
+    from _viser_ws import connect, served_app, uuid, wait_until
+
+    from mmteleop_app.noise import held
+
+    with served_app(tmp_path) as app, caplog.at_level(logging.INFO):
+        op, view = connect(app)
+        try:
+            assert wait_until(lambda: app.seat.operator == view.id)
+            notes: list[str] = []
+            sent: list[dict[str, object]] = []
+            real_queue = view.client._websock_connection.queue_message
+
+            def watch(message: object) -> None:
+                updates = getattr(message, "updates", None)
+                if getattr(message, "uuid", None) == uuid(view.eps) and updates:
+                    sent.append(dict(updates))
+                if "Notification" in type(message).__name__:
+                    notes.append(str(getattr(getattr(message, "props", None), "title", "")))
+                real_queue(message)
+
+            view.client._websock_connection.queue_message = watch
+            eps_before = app.loop.command.eps
+            for _ in range(500):
+                op.gui_update(uuid(view.eps), "abc")
+            # The sender's frames are handled in order: once a good value after them is
+            # applied, all 500 bad ones have been.
+            op.gui_update(uuid(view.eps), 0.25)
+            assert wait_until(lambda: app.loop.command.eps == pytest.approx(0.25))
+            gc.collect()  # an unretrieved task's traceback is logged when it is freed
+        finally:
+            op.close()
+    assert eps_before != 0.25
+    records = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert not [r for r in records if r.exc_info or "never retrieved" in r.getMessage()]
+    lines = [r for r in records if "mistyped" in r.getMessage() or "abc" in r.getMessage()]
+    assert 1 <= len(lines) <= 3, [r.getMessage() for r in lines]  # one per 10 s, counted
+    assert len(lines) + held("gui-value") >= 500 or any(
+        "more like it" in r.getMessage() for r in lines)
+    assert "Invalid value" in notes  # the sender is told, briefly ...
+    assert {"value": eps_before} in sent  # ... and its control shows the loop's ε again

@@ -358,3 +358,55 @@ def on_ack(server: viser.ViserServer, callback: Callable[[int, str], None]) -> b
     except (AttributeError, ImportError):  # pragma: no cover - another viser
         return False
     return True
+
+
+def guard_gui_updates(owner: viser.ViserServer | viser.ClientHandle,
+                      on_error: Callable[[Any, Exception], None]) -> bool:
+    """Catch what viser's handler of GUI updates raises for ``owner``'s GUI (a client's
+    own, or the server's shared one) and hand it to ``on_error(handle, exc)`` (``handle``
+    the input the message named, or None) instead of letting it become an unretrieved
+    task's traceback (issue 26, H1). Returns False where viser keeps its handlers
+    elsewhere (then nothing is guarded).
+
+    Why private: viser casts a browser's value to the input's type (``float("abc")``)
+    inside its own message handler, before any ``on_update`` callback runs, and offers
+    no hook for a failed cast; the handler is swapped in the connection's (or server's)
+    table of incoming handlers for a wrapper.
+    """
+    from viser._messages import GuiUpdateMessage
+
+    try:
+        gui = owner.gui
+        original = gui._handle_gui_updates  # type: ignore[attr-defined]
+        table = (owner._websock_connection if isinstance(owner, viser.ClientHandle)  # type: ignore[attr-defined]
+                 else owner._websock_server)._incoming_handlers  # type: ignore[attr-defined]
+        handlers = table[GuiUpdateMessage]
+    except (AttributeError, KeyError):  # pragma: no cover - another viser
+        return False
+
+    async def guarded(client_id: int, message: Any) -> None:
+        try:
+            await original(client_id, message)  # type: ignore[arg-type]
+        except Exception as exc:  # noqa: BLE001 - every failure is reported, none raised
+            handles = gui._gui_input_handle_from_uuid  # type: ignore[attr-defined]
+            on_error(handles.get(str(getattr(message, "uuid", ""))), exc)
+
+    for i, cb in enumerate(handlers):
+        if cb == original:
+            handlers[i] = guarded
+            return True
+    return False  # pragma: no cover - not registered: nothing to guard
+
+
+def resend_gui_value(client: viser.ClientHandle, handle: Any) -> None:
+    """Send ``handle``'s current value to ``client`` even though viser believes the
+    browser shows it (the browser shows what it sent, which viser refused).
+
+    Why private: a handle's setter sends nothing when the value is unchanged; the update
+    message is queued on the client's connection directly.
+    """
+    from viser._messages import GuiUpdateMessage
+
+    impl = handle._impl
+    client._websock_connection.queue_message(  # type: ignore[attr-defined]
+        GuiUpdateMessage(impl.uuid, {"value": impl.value}))

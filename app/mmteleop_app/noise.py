@@ -8,6 +8,10 @@
   distinct text is kept forever in the module's ``__warningregistry__``. They are
   turned into rate-limited one-line log messages (``always`` action: nothing is
   remembered per text).
+* **Mistyped GUI values** (``"abc"`` for ε: viser's cast to the input's type fails
+  inside its own handler, issue 26, H1) were an unretrieved-task traceback each; now one
+  line per 10 s with a count, the sender's control is sent its current value again and
+  the sender gets a short notice (at most one per :data:`NOTICE_PERIOD`).
 * **Connection handler failures** (a frame that is not msgpack, a message viser cannot
   build) were logged by ``websockets`` with a full traceback each; now one line per kind
   per 10 s, with a count.
@@ -16,16 +20,23 @@
 from __future__ import annotations
 
 import logging
+import math
 import threading
+import time
 import warnings
 from typing import Any
 
 from mmteleop.runtime import RateLimitedLog
 
+from ._viser_private import resend_gui_value
+
 MAX_FRAME_BYTES = 64 * 1024
 """Largest websocket frame a client may send [bytes]."""
 PERIOD = 10.0
 """Shortest time between two log lines of one kind [s]."""
+
+NOTICE_PERIOD = 2.0
+"""Shortest time between two "Invalid value" notices to one client [s]."""
 
 logger = logging.getLogger("mmteleop_app.clients")
 
@@ -36,6 +47,7 @@ class _State:
     lock = threading.Lock()
     filtered_loggers = False
     original_showwarning: Any = warnings.showwarning
+    next_notice: dict[int, float] = {}
 
 
 def one_line(text: str, limit: int = 160) -> str:
@@ -96,7 +108,36 @@ def install() -> None:
                 logging.getLogger(name).addFilter(_HandlerFailures())
 
 
+def refused_value(client: Any, handle: Any, exc: Exception) -> None:
+    """A value ``client`` sent for ``handle`` (None: an input that is gone) could not
+    be used: one rate-limited line, the control reset to its current value, a notice.
+
+    Never raises: it runs in place of viser's handler, whose errors nobody retrieves.
+    """
+    label = one_line(getattr(handle, "label", None) or "a control", 40)
+    _log.warn_line("gui-value", "client %s sent a mistyped value for %r, refused: %s: %s",
+                   getattr(client, "client_id", "?"), label, type(exc).__name__,
+                   one_line(str(exc), 120))
+    if client is None or handle is None:
+        return
+    try:
+        resend_gui_value(client, handle)
+        now, cid = time.monotonic(), int(client.client_id)
+        with _State.lock:
+            if now < _State.next_notice.get(cid, -math.inf):
+                return
+            if len(_State.next_notice) > 1024:  # clients come and go: keep it bounded
+                _State.next_notice.clear()
+            _State.next_notice[cid] = now + NOTICE_PERIOD
+        client.add_notification("Invalid value", f"{label}: not a value of the right kind; "
+                                "the control shows the current value again.",
+                                auto_close_seconds=4.0, color="red")
+    except Exception:  # noqa: BLE001 - the client left meanwhile
+        logger.debug("could not reset a refused value", exc_info=True)
+
+
 def held(kind: str) -> int:
-    """Lines of ``kind`` ("mistyped", "closed", "handler:<Exception>") held back since
+    """Lines of ``kind`` ("mistyped", "closed", "gui-value", "handler:<Exception>") held
+    back since
     the last one written (for tests)."""
     return _log.held(kind)

@@ -7,7 +7,12 @@ import threading
 import viser
 
 from . import noise, number_boxes
-from ._viser_private import cap_incoming_frames, make_client_thread_safe, make_server_thread_safe
+from ._viser_private import (
+    cap_incoming_frames,
+    guard_gui_updates,
+    make_client_thread_safe,
+    make_server_thread_safe,
+)
 
 BRAND_RGB = (31, 119, 180)
 """The page's brand colour (the platform's blue)."""
@@ -44,6 +49,7 @@ def guard_clients(server: viser.ViserServer) -> None:
     warnings and handler failures as rate-limited one-line logs."""
     noise.install()
     make_server_thread_safe(server)
+    guard_gui_updates(server, lambda handle, exc: noise.refused_value(None, handle, exc))
 
     # Async: viser awaits it on its event loop before any (sync) handler of the page
     # runs on the thread pool, so no control is built before the guards are on.
@@ -51,6 +57,8 @@ def guard_clients(server: viser.ViserServer) -> None:
     async def _(client: viser.ClientHandle) -> None:
         cap_incoming_frames(server, client.client_id, noise.MAX_FRAME_BYTES)
         make_client_thread_safe(client)
+        guard_gui_updates(client, lambda handle, exc: noise.refused_value(client, handle,
+                                                                          exc))
 
 
 def home_direction() -> tuple[float, float, float]:
