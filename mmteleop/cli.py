@@ -65,7 +65,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmteleop.io import Recorder, read_recording
-    from mmteleop.io.foxglove import FoxgloveChannels
+    from mmteleop.io.foxglove import FoxgloveChannels, foxglove_robot
     from mmteleop.sim.reach_scenario import reach_scenario
     from mmteleop.sim.scenario import SCENARIOS, run_scenario, scenario_settings
 
@@ -84,9 +84,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     n_steps = scenario.n_steps(args.dt)
     if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
         raise UsageError(f"--plots {args.plots} is a file, not a folder")
-    # The Foxglove channels need the embedded robot's 11 coordinates (docs/robots.md).
-    channels = ([FoxgloveChannels(sim.model.urdf_path, sim.model.joint_names)]
-                if hasattr(sim.model, "joint_names") else [])
+    channels = [FoxgloveChannels(robot=foxglove_robot(sim))]  # /tf, /scene, ... of any robot
     # a bad --out fails here, before any output
     with Recorder(args.out, meta, dt=args.dt, channels=channels) as rec:
         print(f"scenario {scenario.name}: {scenario.description}")
@@ -285,9 +283,6 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.foxglove_port is not None:
         if args.foxglove_port == args.port:
             raise UsageError(f"--foxglove-port {args.foxglove_port} is the page's --port")
-        if args.robot not in (None, "embedded"):
-            raise UsageError("--foxglove-port streams the embedded robot only (a described "
-                             "robot's Foxglove channels are not written yet)")
         _check_foxglove(args.foxglove_port)
     from mmteleop_app.teleop import serve
 

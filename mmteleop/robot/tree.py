@@ -138,8 +138,10 @@ class RobotTree:
 
 
 def _unit(axis: tuple[float, ...]) -> np.ndarray:
+    """``axis`` normalised; a zero axis (PR2's fixed joints write ``0 0 0``) is x."""
     a = np.array(axis, dtype=float)
-    return a / np.linalg.norm(a)
+    norm = float(np.linalg.norm(a))
+    return a / norm if norm > 0.0 else np.array([1.0, 0.0, 0.0])
 
 
 def _child_attr(element: ET.Element, tag: str, attr: str) -> str:

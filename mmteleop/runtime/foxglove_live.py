@@ -1,5 +1,6 @@
-"""Live Foxglove: the running loop's state, ``/tf``, ``/joint_states`` and ``/scene``
-streamed to the Foxglove app over its WebSocket protocol (``serve --foxglove-port``).
+"""Live Foxglove: the running loop's state, ``/tf``, ``/joint_states``, ``/scene`` and
+the meshes streamed to the Foxglove app over its WebSocket protocol
+(``serve --foxglove-port``), for any robot (the embedded one, TIAGo, PR2, a ``FILE.toml``).
 
 A publisher thread of its own, never the control thread: at :attr:`FoxgloveLive.rate`
 it takes the loop's latest state (a reference read), lets a control step that is due go
@@ -7,7 +8,9 @@ first (:meth:`~mmteleop.runtime.loop.ControlLoop.yield_to_step`) and logs the me
 of :class:`~mmteleop.io.foxglove.FoxgloveChannels` (the recordings' very messages) and
 the state through ``foxglove-sdk``'s WebSocket server (Rust; the ``[foxglove]`` extra),
 bound to 127.0.0.1 like the page. Log times are the wall clock; the state's ``t`` is the
-simulation's clock.
+simulation's clock. The meshes (:data:`~mmteleop.io.foxglove.MESHES_TOPIC`, a URDF with
+meshes only) are sent once when the publisher starts and again whenever a client
+subscribes to them, not every second: a client that subscribes late still gets them.
 """
 
 from __future__ import annotations
@@ -23,9 +26,11 @@ import orjson
 from mmteleop.exceptions import UsageError, one_line
 from mmteleop.io.foxglove import (
     JOINTS_TOPIC,
+    MESHES_TOPIC,
     SCENE_TOPIC,
     TF_TOPIC,
     FoxgloveChannels,
+    foxglove_robot,
     foxglove_schema,
 )
 from mmteleop.state import SCHEMA_NAME, STATE_TOPIC, encode_json_batch, state_json_schema
@@ -59,7 +64,9 @@ class FoxgloveLive:
         self.loop = loop
         self.host, self.rate, self.scene_period = host, float(rate), float(scene_period)
         self._requested_port = int(port)
-        self._messages = FoxgloveChannels(loop.sim.model.urdf_path, loop.sim.model.joint_names)
+        self._messages = FoxgloveChannels(robot=foxglove_robot(loop.sim))
+        self._meshes_due = threading.Event()
+        """Set when the meshes are to be (re)sent: at start, and when a client subscribes."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._server: Any = None
@@ -79,9 +86,19 @@ class FoxgloveLive:
         except ImportError:
             raise UsageError(EXTRA) from None
         context = self._context = foxglove.Context()  # kept: its channels close with it
+        due = self._meshes_due
+
+        from foxglove.websocket import ServerListener
+
+        class _Listener(ServerListener):  # type: ignore[misc]
+            def on_subscribe(self, client: Any, channel: Any) -> None:
+                if channel.topic == MESHES_TOPIC:
+                    due.set()
+
         try:
             self._server = foxglove.start_server(name="mmteleop", host=self.host,
-                                                 port=self._requested_port, context=context)
+                                                 port=self._requested_port, context=context,
+                                                 server_listener=_Listener())
         except Exception as exc:  # the SDK raises its own error types
             raise UsageError(f"cannot serve Foxglove on {self.host}:{self._requested_port}: "
                              f"{one_line(exc)}") from None
@@ -89,6 +106,9 @@ class FoxgloveLive:
                    TF_TOPIC: ("foxglove.FrameTransforms", foxglove_schema("FrameTransforms")),
                    SCENE_TOPIC: ("foxglove.SceneUpdate", foxglove_schema("SceneUpdate")),
                    JOINTS_TOPIC: ("foxglove.JointStates", foxglove_schema("JointStates"))}
+        if self._messages.robot.has_meshes:
+            schemas[MESHES_TOPIC] = ("foxglove.SceneUpdate", foxglove_schema("SceneUpdate"))
+            self._meshes_due.set()
         for topic, (name, schema) in schemas.items():
             self._channels[topic] = foxglove.Channel(
                 topic, message_encoding="json", context=context,
@@ -124,11 +144,17 @@ class FoxgloveLive:
             next_at += period
             state = self.loop.latest
             now = time.monotonic()
-            if state is last and now - last_scene < self.scene_period:
+            meshes = self._meshes_due.is_set()
+            if state is last and now - last_scene < self.scene_period and not meshes:
                 continue
             self.loop.yield_to_step(_NEED)
             try:
                 log_time = time.time_ns()
+                if meshes:
+                    self._meshes_due.clear()
+                    update = self._messages.robot.mesh_update(log_time, self.loop.yield_to_step)
+                    if update is not None:
+                        self._log(MESHES_TOPIC, update, log_time)
                 if now - last_scene >= self.scene_period:
                     last_scene = now
                     self._log(SCENE_TOPIC, self._messages.scene_update(log_time), log_time)

@@ -126,14 +126,14 @@ class ControlLoop(LoopFacade):
         self.dt = 1.0 / rate
         self.limits = limits or InputLimits()
         self.inputs = Inputs(sim, self.limits, eps, on_request=self._apply_if_idle)
-        # The default recorder's writer thread keeps clear of the control steps.
-        # The Foxglove channels need the embedded robot's 11 coordinates (a described
-        # robot's recording has only /mmteleop/state: docs/robots.md).
-        self.session = RecordingSession(recorder_factory or functools.partial(
-            default_recorder_factory, pace=self.yield_to_step,
-            urdf_path=getattr(sim.model, "urdf_path", None),
-            joint_names=getattr(sim.model, "joint_names", None),
-            foxglove=hasattr(sim.model, "joint_names")))
+        # The default recorder's writer thread keeps clear of the control steps; the
+        # Foxglove channels' robot (its frames, joints and scenes) is built once per loop.
+        if recorder_factory is None:
+            from mmteleop.io.foxglove_robot import foxglove_robot
+
+            recorder_factory = functools.partial(
+                default_recorder_factory, pace=self.yield_to_step, robot=foxglove_robot(sim))
+        self.session = RecordingSession(recorder_factory)
         self._timing = TimingStats(rate, stats_window)
         self._stats_log_period = float(stats_log_period)
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
+    from mmteleop.io.foxglove_robot import FoxgloveRobot
     from mmteleop.state import StepState
 
 logger = logging.getLogger(__name__)
@@ -69,7 +70,7 @@ RecorderFactory = Callable[[Path, Mapping[str, Any]], RecorderLike]
 def default_recorder_factory(
     path: Path, metadata: Mapping[str, Any], pace: Callable[[float], object] | None = None,
     urdf_path: Path | None = None, joint_names: Sequence[str] | None = None,
-    foxglove: bool = True,
+    foxglove: bool = True, robot: FoxgloveRobot | None = None,
 ) -> RecorderLike:
     """A :class:`mmteleop.io.recording.Recorder` whose writer thread calls ``pace``.
 
@@ -82,21 +83,23 @@ def default_recorder_factory(
         pace: Called by the writer thread before each piece of work that holds the GIL,
             with its expected duration [s] (e.g.
             :meth:`~mmteleop.runtime.loop.ControlLoop.yield_to_step`).
-        urdf_path: The robot's URDF, for the Foxglove channels
-            (:class:`~mmteleop.io.foxglove.FoxgloveChannels`); the embedded robot's if None.
+        urdf_path: The embedded robot's URDF, for the Foxglove channels
+            (:class:`~mmteleop.io.foxglove.FoxgloveChannels`) if no ``robot``; the
+            shipped one if None.
         joint_names: Its 11 coordinate names; the embedded robot's if None.
-        foxglove: Write the Foxglove channels (only for a robot with those 11
-            coordinates: the embedded robot, or one generated like it).
+        foxglove: Write the Foxglove channels.
+        robot: The robot of the Foxglove channels, any robot
+            (:func:`~mmteleop.io.foxglove.foxglove_robot`: built once per loop).
     """
     from mmteleop.io import Recorder
     from mmteleop.io.foxglove import FoxgloveChannels
 
     loop = metadata.get("loop")
     dt = loop.get("dt") if isinstance(loop, Mapping) else None
+    channels = ([FoxgloveChannels(urdf_path, joint_names, robot=robot)] if foxglove else [])
     # The session chose a name nothing held: O_EXCL, so nothing can take it meanwhile.
     return Recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None,
-                    channels=[FoxgloveChannels(urdf_path, joint_names)] if foxglove else [],
-                    exclusive=True)
+                    channels=channels, exclusive=True)
 
 
 class RecordingSession:
