@@ -72,6 +72,55 @@ def test_a_client_receives_the_loop_as_foxglove_messages() -> None:
         loop.stop()
 
 
+def test_a_described_robot_streams_its_tree_and_meshes_to_a_late_client() -> None:
+    """TIAGo live: /tf reaches its operating frame; the meshes' scene (sent once at start)
+    is sent again to a client that subscribes later."""
+    from _robots import HAS_ERD
+
+    if not HAS_ERD:
+        pytest.skip('needs the robots extra: pip install -e ".[robots]"')
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.sim.robot_simulation import RobotSimulation
+
+    loop = ControlLoop(RobotSimulation(robot_description("tiago")), rate=100.0)
+    loop.start()
+    live = FoxgloveLive(loop, port=0)
+    live._messages.robot.mesh_update(0)  # converted now: the first round goes out at once
+    live.start()
+    try:
+        give_up = time.monotonic() + 20.0
+        while live.n_published < 3 and time.monotonic() < give_up:
+            time.sleep(0.05)  # the meshes' first round has gone out to nobody
+        with sync_client.connect(f"ws://127.0.0.1:{live.port}", max_size=None,
+                                 subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+            channels: dict[str, dict] = {}
+            wanted = {"/tf", "/scene_meshes"}
+
+            def advertised(m: object) -> bool:
+                if isinstance(m, dict) and m.get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in m["channels"]})
+                return wanted <= set(channels)
+
+            _receive_until(ws, advertised)
+            topics = ("/tf", "/scene_meshes")
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": i, "channelId": channels[t]["id"]} for i, t in enumerate(topics)]}))
+            got: dict[int, dict] = {}
+            give_up = time.monotonic() + 30.0
+            while len(got) < len(topics):
+                assert time.monotonic() < give_up, f"only subscriptions {sorted(got)} came"
+                data = _receive_until(ws, lambda m: isinstance(m, bytes) and m[0] == 0x01)
+                got[struct.unpack_from("<I", data, 1)[0]] = json.loads(data[13:])
+        schema = json.loads((SCHEMAS / "SceneUpdate.json").read_text())
+        jsonschema.validators.validator_for(schema)(schema).validate(got[1])
+        assert sum(len(e["models"]) for e in got[1]["entities"]) == 44
+        frames = {t["child_frame_id"] for t in got[0]["transforms"]}
+        assert {"base_footprint", "arm_tool_link", "target"} <= frames
+    finally:
+        live.stop()
+        loop.stop()
+
+
 def test_a_port_in_use_is_a_one_line_error() -> None:
     loop = ControlLoop(rate=200.0)
     first = FoxgloveLive(loop, port=0).start()
