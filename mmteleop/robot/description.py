@@ -8,7 +8,7 @@ the home configuration, the joints locked at home and the velocity limits per in
 
 Numpy-free and Pinocchio-free: the URDF's joints are read with the standard library
 (:mod:`mmteleop.robot.urdf_joints`), so every error is found here, with one line that
-names the file, the key and what was expected. :mod:`mmteleop.robot_model` builds the
+names the file, the key and what was expected. :class:`mmteleop.model.RobotModel` builds the
 Pinocchio model from a :class:`RobotDescription`.
 """
 
