@@ -35,9 +35,7 @@ from mmteleop.io.mesh_glb import glb_from_triangles, read_stl
 from mmteleop.robot.joints import EE_FRAME
 from mmteleop.robot.shipped import robot_description
 from mmteleop.robot.tree import RobotTree
-from mmteleop.sim.reach_scenario import reach_scenario
-from mmteleop.sim.robot_simulation import RobotSimulation
-from mmteleop.sim.scenario import paper_scenario, run_scenario
+from mmteleop.sim.scenario import paper_scenario, reach_scenario, run_scenario
 from mmteleop.sim.simulation import Simulation
 from mmteleop.state import STATE_TOPIC, StepState
 
@@ -233,7 +231,7 @@ def tiago_recorded(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
     states, messages by topic."""
     if not HAS_ERD:
         pytest.skip('needs the robots extra: pip install -e ".[robots]"')
-    sim = RobotSimulation(robot_description("tiago"))
+    sim = Simulation.for_robot(robot_description("tiago"))
     return _record(tmp_path_factory.mktemp("fox") / "tiago.mcap", sim, 1.2)
 
 
@@ -297,7 +295,7 @@ def _generated_robot(folder: Path) -> Path:
 def generated_recorded(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
     """0.6 s of a generated TOML robot's reach scenario at 500 Hz."""
     folder = tmp_path_factory.mktemp("gen")
-    sim = RobotSimulation(robot_description(_generated_robot(folder)))
+    sim = Simulation.for_robot(robot_description(_generated_robot(folder)))
     return _record(folder / "gen.mcap", sim, 0.6, dt=0.002)
 
 

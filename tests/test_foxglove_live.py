@@ -80,9 +80,9 @@ def test_a_described_robot_streams_its_tree_and_meshes_to_a_late_client() -> Non
     if not HAS_ERD:
         pytest.skip('needs the robots extra: pip install -e ".[robots]"')
     from mmteleop.robot.shipped import robot_description
-    from mmteleop.sim.robot_simulation import RobotSimulation
+    from mmteleop.sim.simulation import Simulation
 
-    loop = ControlLoop(RobotSimulation(robot_description("tiago")), rate=100.0)
+    loop = ControlLoop(Simulation.for_robot(robot_description("tiago")), rate=100.0)
     loop.start()
     live = FoxgloveLive(loop, port=0)
     live._messages.robot.mesh_update(0)  # converted now: the first round goes out at once

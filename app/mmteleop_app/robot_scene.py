@@ -2,7 +2,7 @@
 states, with one activation tint per section (``k`` sections).
 
 The same interface as :class:`.scene.RobotScene` (``update``, ``update_trails``,
-``pace``), for :class:`mmteleop.sim.robot_simulation.RobotSimulation`. A URDF without
+``pace``), for :class:`mmteleop.sim.simulation.Simulation`. A URDF without
 base joints hangs under a frame ``/robot`` that carries the base pose; locked joints are
 drawn at their home values; ``package://`` meshes are resolved from the description's
 package folders (for TIAGo and PR2: the example-robot-data package).
