@@ -143,6 +143,17 @@ def activation_shares(activation: Sequence[float]) -> tuple[float, ...]:
     return tuple(a / total for a in activation)
 
 
+def shares_percent(activations: Sequence[float]) -> list[int]:
+    """Each section's share of the motion [%]: its activation over the sum of all,
+    rounded so that they add up to 100 (largest remainders; equal shares if all are 0)."""
+    a = [max(0.0, float(x)) for x in activations]
+    raw = [100.0 * share for share in activation_shares(a)]
+    out = [int(r) for r in raw]
+    for i in sorted(range(len(a)), key=lambda i: out[i] - raw[i])[: 100 - sum(out)]:
+        out[i] += 1
+    return out
+
+
 def section_shares(eps: float, params: WeightParams | None = None) -> tuple[float, float]:
     """Each section's share of the motion, ``(platform, arm)``, summing to 1.
 

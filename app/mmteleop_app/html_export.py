@@ -1,6 +1,8 @@
 """One self-contained HTML file that plays a recording offline: ``mmteleop export --html``.
 
-The recording drives the page's own scene (:class:`~mmteleop_app.scene.RobotScene`: the
+The recording drives the page's own scene (:func:`~mmteleop_app.robot_scene.recorded_scene`,
+as replay: the embedded robot's :class:`~mmteleop_app.scene.RobotScene` or a described
+robot's :class:`~mmteleop_app.robot_scene.DescribedRobotScene` with its URDF meshes; the
 robot, the target, the error line and the activation tints following ε) in a private
 viser server that no browser connects to; viser's scene serializer records every scene
 message with the playback time it belongs to (``insert_sleep`` between frames), and
@@ -22,17 +24,18 @@ import io
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import viser
 
 from mmteleop.io import Recording
-from mmteleop.io.clip import Clip, atomic_output, frame_camera, hud_text, session_time
+from mmteleop.io.clip import Clip, atomic_output, frame_camera, session_time
 from mmteleop.io.metadata import RunMetadata
-from mmteleop.robot.params import DEFAULT_URDF_PATH
-from mmteleop.weighting import WeightParams, section_activation
+from mmteleop.io.recorded_robot import RecordedRobot, recorded_robot
 
-from .scene import ARM_RGB, PLATFORM_RGB, RobotScene
+from .robot_scene import recorded_scene
+from .scene import ARM_RGB, PLATFORM_RGB
 from .trails import BACKGROUND_RGB as _BACKGROUND_RGB
 
 __all__ = ["MAX_FRAMES", "HtmlExport", "build_html", "export_html"]
@@ -149,9 +152,8 @@ def _samples(recording: Recording, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return t[idx], base, ee
 
 
-def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: RobotScene,
-            weights: WeightParams | None, progress: Progress | None
-            ) -> viser.infra.StateSerializer:
+def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: Any,
+            robot: RecordedRobot, progress: Progress | None) -> viser.infra.StateSerializer:
     """Record the clip's frames into a scene serializer of ``server``."""
     run_t = session_time(np.array([s.t for s in recording.states]))
     ts, base, ee = _samples(recording, run_t)
@@ -164,10 +166,10 @@ def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: 
     dt = 1.0 / clip.fps
     for k, (t, i) in enumerate(zip(clip.frame_times, clip.indices, strict=True)):
         state = recording.states[int(i)]
-        scene.update(state, section_activation(state.eps, weights))
+        scene.update(state, robot.activation(state.eps))
         trails[0].update(float(t), np.array([state.base[0], state.base[1], 0.01]))
         trails[1].update(float(t), np.asarray(state.p_world_ee))
-        text = hud_text(float(t - clip.start), state, weights)
+        text = robot.hud_text(float(t - clip.start), state)
         if text != shown_text:
             hud.text = shown_text = text
         if np.max(np.abs(state.base[:2] - shown_at)) > 1e-3:
@@ -184,6 +186,7 @@ def build_html(recording: Recording, clip: Clip, *, title: str = "mmteleop recor
                urdf_path: Path | None = None, progress: Progress | None = None) -> str:
     """The HTML page playing ``clip`` of ``recording`` (a complete, offline document)."""
     run = RunMetadata.from_metadata(recording.metadata)
+    robot = recorded_robot(recording.metadata, run.weights)  # before a server starts
     with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: nobody connects
         server = viser.ViserServer(host="127.0.0.1", port=0, label=title, verbose=False)
     try:
@@ -193,9 +196,9 @@ def build_html(recording: Recording, clip: Clip, *, title: str = "mmteleop recor
         server.initial_camera.look_at = tuple(view.look_at)
         server.initial_camera.up = (0.0, 0.0, 1.0)
         server.initial_camera.fov = view.fov
-        scene = RobotScene(server, urdf_path or DEFAULT_URDF_PATH, list(run.joint_names),
-                           trail_seconds=TRAIL_SECONDS)
-        serializer = _frames(server, recording, clip, scene, run.weights, progress)
+        scene = recorded_scene(server, robot, list(run.joint_names),
+                               trail_seconds=TRAIL_SECONDS, urdf_path=urdf_path)
+        serializer = _frames(server, recording, clip, scene, robot, progress)
         page = serializer.as_html()
     finally:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -221,6 +224,8 @@ def export_html(recording: Recording, out: str | Path, *, fps: float = 30.0,
     Raises:
         mmteleop.exceptions.UsageError: nothing to export, a bad clip, or ``out`` cannot
             be written (no partial file is left).
+        mmteleop.exceptions.ParamsError: the recorded robot cannot be drawn here (its
+            URDF is missing, e.g. without the robots extra).
     """
     clip = Clip.of(recording.states, fps, start, end, max_frames=max_frames)
     with atomic_output(out, "HTML") as tmp:

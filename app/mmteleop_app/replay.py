@@ -21,10 +21,10 @@ import viser
 from mmteleop.io import Recording, read_recording
 from mmteleop.io.clip import session_time
 from mmteleop.io.metadata import RunMetadata
+from mmteleop.io.recorded_robot import recorded_robot
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
-from mmteleop.weighting import WeightParams, section_activation
 
 from .camera import FollowCamera, add_follow_toggle, framing_points
 from .ghost_plots import ghost_overlay
@@ -32,7 +32,7 @@ from .ghost_scene import GhostScene
 from .page import home_direction, start_server, stop_display
 from .plots import add_plot_panel
 from .replay_ghosts import ReplayGhost, load_ghosts
-from .scene import RobotScene
+from .robot_scene import recorded_scene
 from .signals import serve_until_stopped
 
 logger = logging.getLogger(__name__)
@@ -143,25 +143,10 @@ class ReplayApp:
                    label: str) -> None:
         """The recorded robot: the embedded one, or the described robot its metadata
         carries (docs/robots.md), with one activation per section."""
-        from mmteleop.sim.robot_simulation import description_from_metadata
-
-        self._sections: Any = None
-        desc = description_from_metadata(self.metadata)
-        self.scene: Any
-        if desc is not None:
-            from mmteleop.sections import SectionWeighting
-
-            from .robot_scene import DescribedRobotScene
-
-            self.scene = DescribedRobotScene(self.server, desc, trail_seconds=WINDOW)
-            self._sections = SectionWeighting(desc.section_sizes, rule=desc.rule,
-                                              params=self._weights or WeightParams())
-        else:
-            if "robot_description" in self.metadata:
-                logger.warning("%s: the recorded robot's URDF is not here; drawing the "
-                               "embedded robot", label)
-            self.scene = RobotScene(self.server, urdf_path or DEFAULT_URDF_PATH, joint_names,
-                                    trail_seconds=WINDOW)
+        self.robot = recorded_robot(self.metadata, self._weights)
+        self._sections = self.robot.weighting
+        self.scene: Any = recorded_scene(self.server, self.robot, joint_names,
+                                         trail_seconds=WINDOW, urdf_path=urdf_path)
         self.plots = add_plot_panel(self.server, "Plots", window=WINDOW,
                                     n_joints=n_joints)
 
@@ -258,8 +243,7 @@ class ReplayApp:
         if not playing and self.play_btn.label != "Play":
             self.set_playing(False)
         state = self.state_at(t)
-        activation = (section_activation(state.eps, self._weights) if self._sections is None
-                      else tuple(self._sections.sections(state.eps)))
+        activation = self.robot.activation(state.eps)
         plots_due = k % 3 == 0
         snap = self._window(t) if plots_due else None
         with self.server.atomic():
@@ -318,6 +302,8 @@ def replay(path: Path, host: str = "127.0.0.1", port: int = 8080,
     Raises:
         mmteleop.io.recording.RecordingError: a file cannot be read.
         ValueError: a recording holds no states, or too many ghosts.
+        mmteleop.exceptions.ParamsError: the recorded robot cannot be drawn here (its
+            URDF is missing, e.g. without the robots extra).
     """
     path = Path(path)
     rec = read_recording(path)

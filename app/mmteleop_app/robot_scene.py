@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 import trimesh
 import viser
-import yourdfpy
 from viser.extras import ViserUrdf
 
+from mmteleop.io.recorded_robot import RecordedRobot
+from mmteleop.io.urdf_meshes import load_robot_urdf
+from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.robot.description import RobotDescription
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
@@ -30,6 +32,7 @@ from .scene import (
     ARM_RGB,
     PLATFORM_RGB,
     Pace,
+    RobotScene,
     UrdfPoser,
     _add_environment,
     _changed,
@@ -38,7 +41,7 @@ from .scene import (
 )
 from .trails import FadingTrail
 
-__all__ = ["SECTION_GUI_COLORS", "DescribedRobotScene", "section_colors"]
+__all__ = ["SECTION_GUI_COLORS", "DescribedRobotScene", "recorded_scene", "section_colors"]
 
 _MIDDLE_RGB = ((44, 160, 44), (148, 103, 189), (23, 190, 207), (188, 189, 34))
 _MIDDLE_GUI = ("green", "violet", "cyan", "lime")
@@ -52,23 +55,6 @@ def section_colors(k: int) -> tuple[list[tuple[int, int, int]], list[str]]:
     gui = [SECTION_GUI_COLORS[0], *(_MIDDLE_GUI[i % 4] for i in range(k - 2)),
            SECTION_GUI_COLORS[1]]
     return rgb, gui
-
-
-def _load(desc: RobotDescription) -> yourdfpy.URDF:
-    dirs = [Path(d) for d in desc.package_dirs] or [desc.urdf_path.parent]
-
-    def handler(fname: str) -> str:
-        if fname.startswith("package://"):  # package://<pkg>/<path>: under a package folder
-            rest = fname[len("package://"):]
-            tail = rest.split("/", 1)[-1]
-            for d in dirs:
-                for candidate in (d / rest, d / tail):
-                    if candidate.is_file():
-                        return str(candidate)
-        return str(yourdfpy.filename_handler_magic(fname, dir=str(desc.urdf_path.parent)))
-
-    return yourdfpy.URDF.load(desc.urdf_path, build_scene_graph=True, load_meshes=True,
-                              filename_handler=handler)
 
 
 class DescribedRobotScene:
@@ -86,7 +72,7 @@ class DescribedRobotScene:
         self.trail_seconds = trail_seconds
         scene = server.scene
         _add_environment(scene)
-        urdf = _load(description)
+        urdf = load_robot_urdf(description)  # missing meshes: one line, the rest drawn
         self.base_frame = scene.add_frame("/robot", show_axes=False)
         self.urdf = ViserUrdf(server, urdf_or_path=urdf, root_node_name="/robot")
         names = list(self.urdf.get_actuated_joint_names())
@@ -176,3 +162,23 @@ class DescribedRobotScene:
         base = np.column_stack([snap.base[:, :2], np.full(len(snap), 0.01)])
         self.platform_trail.update(base, snap.t)
         self.ee_trail.update(snap.p_world_ee, snap.t)
+
+
+def recorded_scene(server: viser.ViserServer, robot: RecordedRobot, joint_names: Sequence[str],
+                   *, trail_seconds: float, urdf_path: Path | None = None
+                   ) -> RobotScene | DescribedRobotScene:
+    """The scene of a recording's robot (replay, ``export --html``): the embedded robot's
+    :class:`~.scene.RobotScene` (from ``urdf_path``, default its own URDF), or the
+    :class:`DescribedRobotScene` of the described robot the recording carries.
+
+    Args:
+        server: The viser server.
+        robot: The recording's robot (:func:`mmteleop.io.recorded_robot.recorded_robot`).
+        joint_names: The embedded robot's 11 configuration names (recorded).
+        trail_seconds: Age at which trails have faded out [s].
+        urdf_path: The embedded robot's URDF.
+    """
+    if robot.description is None:
+        return RobotScene(server, urdf_path or DEFAULT_URDF_PATH, joint_names,
+                          trail_seconds=trail_seconds)
+    return DescribedRobotScene(server, robot.description, trail_seconds=trail_seconds)

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mmteleop.runtime import LoopStats, ReachCheck, RecordingStatus
-from mmteleop.weighting import activation_shares
+from mmteleop.weighting import activation_shares, shares_percent
 
 _FILE_NAME_RE = re.compile(r"[^A-Za-z0-9._-]+")
 MAX_FILE_NAME = 120
@@ -104,17 +104,6 @@ def activation_text(shares: Sequence[float], activations: Sequence[float],
         f'<div style="opacity:0.6;font-size:0.85em">Share of the motion each section '
         f"takes (activations {activations[0]:.2f} / {activations[1]:.2f}).</div></div>"
     )
-
-
-def shares_percent(activations: Sequence[float]) -> list[int]:
-    """Each section's share of the motion [%]: its activation over the sum of all,
-    rounded so that they add up to 100 (largest remainders; equal shares if all are 0)."""
-    a = [max(0.0, float(x)) for x in activations]
-    raw = [100.0 * share for share in activation_shares(a)]
-    out = [int(r) for r in raw]
-    for i in sorted(range(len(a)), key=lambda i: out[i] - raw[i])[: 100 - sum(out)]:
-        out[i] += 1
-    return out
 
 
 def sections_text(names: Sequence[str], activations: Sequence[float]) -> str:

@@ -1,0 +1,150 @@
+"""The robot a recording shows: the embedded one, or the described robot of its metadata.
+
+What the HTML and the video exports need to draw a recording of any robot
+(docs/robots.md): the description (rebuilt from the ``robot_description`` metadata),
+its sections' names and colours, their activations at an ε, and the line printed over
+the scene. The embedded robot keeps the exports' two-section rule and label
+(:func:`~mmteleop.io.clip.hud_text`) exactly.
+
+A described robot's URDF is looked for where it was recorded; if it is not there (a
+recording from another machine), the description's own ``urdf`` value is resolved on
+this one (``example-robot-data:…``), so a missing robots extra gives its usual line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mmteleop.exceptions import ParamsError
+from mmteleop.io.clip import hud_text
+from mmteleop.robot.description import RobotDescription, parse_description
+from mmteleop.robot.sources import resolve_urdf
+from mmteleop.sections import SectionWeighting
+from mmteleop.state import StepState
+from mmteleop.weighting import WeightParams, section_activation, shares_percent
+
+__all__ = [
+    "ARM_RGB",
+    "FROZEN_RGB",
+    "PLATFORM_RGB",
+    "RecordedRobot",
+    "recorded_description",
+    "recorded_robot",
+    "section_rgb",
+]
+
+PLATFORM_RGB = (31, 119, 180)
+"""Colour of the first section, the platform (as on the page)."""
+ARM_RGB = (255, 127, 14)
+"""Colour of the last section, the arm (as on the page)."""
+FROZEN_RGB = (185, 185, 190)
+"""Colour of a frozen section (as on the page)."""
+_MIDDLE_RGB = ((44, 160, 44), (148, 103, 189), (23, 190, 207), (188, 189, 34))
+
+
+def section_rgb(k: int) -> tuple[tuple[int, int, int], ...]:
+    """The colours of ``k`` sections, base to tip: blue, then green, violet, …, orange
+    (``mmteleop_app.robot_scene.section_colors``; repeated: the library never imports
+    the app)."""
+    return (PLATFORM_RGB, *(_MIDDLE_RGB[i % 4] for i in range(k - 2)), ARM_RGB)
+
+
+def recorded_description(metadata: Mapping[str, Any]) -> RobotDescription | None:
+    """The described robot of a recording's metadata; None for the embedded robot.
+
+    Raises:
+        ParamsError: the recording names a described robot whose URDF is neither where
+            it was recorded nor resolvable here (e.g. the robots extra is missing), or
+            whose description no longer parses (one line).
+    """
+    rd = metadata.get("robot_description")
+    if not isinstance(rd, dict) or not isinstance(rd.get("source"), dict):
+        return None
+    source = dict(rd["source"])
+    where = f"<recorded robot {rd.get('name')!s}>"
+    recorded = Path(str(rd.get("urdf")))
+    if recorded.is_file():
+        urdf, dirs = recorded, tuple(str(d) for d in rd.get("package_dirs", []))
+    else:
+        try:
+            urdf, dirs = resolve_urdf(source.get("urdf"), Path(where))
+        except ParamsError as exc:
+            raise ParamsError(f"the recorded robot {rd.get('name')!s} cannot be drawn "
+                              f"here: {exc}") from None
+    try:
+        return parse_description(source, where, urdf, dirs)
+    except (TypeError, ValueError) as exc:  # ParamsError is a ValueError
+        raise ParamsError(f"the recorded robot {rd.get('name')!s} cannot be drawn: "
+                          f"{exc}") from None
+
+
+@dataclass(frozen=True)
+class RecordedRobot:
+    """The robot of a recording, as the exports draw it.
+
+    Attributes:
+        description: The described robot; None: the embedded one.
+        weights: The recorded weight parameters of eqs. 9-11 (None: the defaults).
+        section_names: One name per section, base to tip.
+        colors: One colour per section.
+    """
+
+    description: RobotDescription | None
+    weights: WeightParams | None
+    section_names: tuple[str, ...]
+    colors: tuple[tuple[int, int, int], ...]
+    _weighting: SectionWeighting | None = field(init=False, default=None, repr=False,
+                                                compare=False)
+
+    def __post_init__(self) -> None:
+        weighting = None
+        if self.description is not None:
+            weighting = SectionWeighting(self.description.section_sizes,
+                                         rule=self.description.rule,
+                                         params=self.weights or WeightParams())
+        object.__setattr__(self, "_weighting", weighting)
+
+    @property
+    def weighting(self) -> SectionWeighting | None:
+        """A described robot's k-section ``W(eps)`` (None: the embedded robot's rule)."""
+        return self._weighting
+
+    def activation(self, eps: float) -> tuple[float, ...]:
+        """Each section's activation at ``eps`` (1 free, 0 frozen), base to tip."""
+        if self._weighting is None:
+            return section_activation(eps, self.weights)
+        return tuple(float(a) for a in self._weighting.sections(eps))
+
+    def hud_text(self, t: float, state: StepState) -> str:
+        """The line over the scene. The embedded robot's: time, ε and each section's
+        activation in percent (:func:`~mmteleop.io.clip.hud_text`, unchanged); a
+        described robot's: time, ε, each section's share of the motion (summing to
+        100 %) and, after them, the activations themselves."""
+        if self.description is None:
+            return hud_text(t, state, self.weights)
+        a = self.activation(state.eps)
+        shares = "   ".join(f"{n} {p:3d} %" for n, p in
+                           zip(self.section_names, shares_percent(a), strict=True))
+        return (f"t = {t:5.1f} s   ε = {state.eps:.2f}   {shares}   (activations "
+                + " / ".join(f"{x:.2f}" for x in a) + ")")
+
+
+def recorded_robot(metadata: Mapping[str, Any], weights: WeightParams | None
+                   ) -> RecordedRobot:
+    """The :class:`RecordedRobot` of a recording's metadata.
+
+    Args:
+        metadata: The recording's metadata.
+        weights: Its weight parameters (``RunMetadata.weights``).
+
+    Raises:
+        ParamsError: see :func:`recorded_description`.
+    """
+    desc = recorded_description(metadata)
+    if desc is None:
+        return RecordedRobot(None, weights, ("platform", "arm"), (PLATFORM_RGB, ARM_RGB))
+    names = tuple(s.name for s in desc.all_sections)
+    return RecordedRobot(desc, weights, names, section_rgb(len(names)))
