@@ -14,7 +14,7 @@ import math
 import os
 import threading
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,12 +23,14 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
-from mmteleop.io.clip import Clip, atomic_output, frame_camera, hud_text, session_time
+from mmteleop.io.clip import Clip, atomic_output, frame_camera, session_time
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.io.raster import Camera, rasterize
+from mmteleop.io.recorded_robot import RecordedRobot, recorded_robot
 from mmteleop.io.recording import Recording
-from mmteleop.io.video_scene import ARM_RGB, PLATFORM_RGB, RobotMesh, tint
-from mmteleop.weighting import WeightParams, section_activation
+from mmteleop.io.video_robot import DescribedRobotMesh
+from mmteleop.io.video_scene import ARM_RGB, PLATFORM_RGB, RobotMesh
+from mmteleop.weighting import shares_percent
 
 __all__ = ["VIDEO_SIZE", "VideoExport", "export_video", "render_frames"]
 
@@ -201,10 +203,15 @@ def _draw_target(draw: Any, cam: Camera, p: np.ndarray, q_wxyz: np.ndarray,
     draw.ellipse([xy[0, 0] - r, xy[0, 1] - r, xy[0, 0] + r, xy[0, 1] + r], fill=(220, 40, 40))
 
 
-def _draw_hud(img: Any, text: str, activation: tuple[float, float], fonts: tuple[Any, Any]
-              ) -> None:
-    """The time/ε line and one bar per section's active share, top left (laid out for a
-    540-px-high frame and scaled to ``img``'s height, as ``fonts`` are)."""
+_Row = tuple[str, float, tuple[int, int, int]]
+"""One bar of the HUD: the section's name, its value in [0, 1] and its colour."""
+
+
+def _draw_hud(img: Any, line: str, rows: Sequence[_Row], fonts: tuple[Any, Any],
+              note: str | None = None) -> None:
+    """The time/ε line, one bar per section and an optional small note under them, top
+    left (laid out for a 540-px-high frame and scaled to ``img``'s height, as ``fonts``
+    are)."""
     from PIL import ImageDraw
 
     u = img.height / 540.0
@@ -214,17 +221,30 @@ def _draw_hud(img: Any, text: str, activation: tuple[float, float], fonts: tuple
 
     draw = ImageDraw.Draw(img, "RGBA")
     big, small = fonts
-    line = text.split("   platform", maxsplit=1)[0]
-    draw.rounded_rectangle(px(10, 10, 330, 104), radius=max(1, round(6 * u)),
+    bottom = 50 + 24 * len(rows) + (22 if note else 0) + 6
+    draw.rounded_rectangle(px(10, 10, 330, bottom), radius=max(1, round(6 * u)),
                            fill=(255, 255, 255, 215))
-    draw.text(px(20, 16), line.strip(), font=big, fill=(30, 30, 30))
-    for row, (name, share, rgb) in enumerate((("platform", activation[0], PLATFORM_RGB),
-                                               ("arm", activation[1], ARM_RGB))):
+    draw.text(px(20, 16), line, font=big, fill=(30, 30, 30))
+    for row, (name, share, rgb) in enumerate(rows):
         y = 50 + 24 * row
         draw.text(px(20, y), name, font=small, fill=(60, 60, 60))
         draw.rectangle(px(100, y + 3, 260, y + 17), outline=(170, 170, 170), width=1)
         draw.rectangle(px(100, y + 3, 100 + 160 * share, y + 17), fill=rgb)
         draw.text(px(268, y), f"{share * 100:3.0f} %", font=small, fill=(60, 60, 60))
+    if note:
+        draw.text(px(20, 50 + 24 * len(rows)), note, font=small, fill=(90, 90, 90))
+
+
+def _hud_rows(robot: RecordedRobot, activation: Sequence[float]
+              ) -> tuple[list[_Row], str | None]:
+    """The HUD's bars: the embedded robot's two activations (as always); a described
+    robot's shares of the motion (summing to 100 %), the activations in the note."""
+    if robot.description is None:
+        return [("platform", activation[0], PLATFORM_RGB), ("arm", activation[1], ARM_RGB)], None
+    shares = shares_percent(activation)
+    rows = [(name, p / 100.0, rgb) for name, p, rgb in
+            zip(robot.section_names, shares, robot.colors, strict=True)]
+    return rows, "activations " + " / ".join(f"{a:.2f}" for a in activation)
 
 
 class _FrameRenderer:
@@ -233,8 +253,11 @@ class _FrameRenderer:
     def __init__(self, recording: Recording, clip: Clip, size: tuple[int, int]) -> None:
         run = RunMetadata.from_metadata(recording.metadata)
         self.recording, self.clip, self.size = recording, clip, size
-        self.weights: WeightParams | None = run.weights
+        self.robot = recorded_robot(recording.metadata, run.weights)
         self.joint_names = list(run.joint_names)
+        # A described robot's decimated meshes, built once and shared by the threads.
+        self.described = (None if self.robot.description is None
+                          else DescribedRobotMesh(self.robot.description))
         self._local = threading.local()  # per thread: a posable mesh and a depth buffer
         shown = [recording.states[int(i)] for i in clip.indices]
         view = frame_camera(shown, aspect=size[0] / size[1])
@@ -252,28 +275,30 @@ class _FrameRenderer:
         from PIL import Image, ImageDraw
 
         if not hasattr(self._local, "mesh"):
-            self._local.mesh = RobotMesh(self.joint_names)
+            self._local.mesh = (self.described if self.described is not None
+                                else RobotMesh(self.joint_names))
             self._local.zbuf = np.zeros((self.camera.height, self.camera.width), np.float32)
         mesh, zbuf = self._local.mesh, self._local.zbuf
 
         cam, t = self.camera, float(self.clip.frame_times[k])
         state = self.recording.states[int(self.clip.indices[k])]
-        activation = section_activation(state.eps, self.weights)
+        activation = self.robot.activation(state.eps)
         img = self.background.copy()
         self.trails.draw(ImageDraw.Draw(img), cam, t)
         pixels = np.array(img)
         zbuf.fill(0.0)
-        tris, colours = mesh.triangles(state, activation, cam, self.light)
+        tris, colours, markers = mesh.draw(state, activation, cam, self.light)
         rasterize(pixels, zbuf, cam, tris, colours)
-        _blend_discs(pixels, cam, mesh.joint_points(), 0.06,
-                     tint(ARM_RGB, activation[1]), 0.45)
+        for centres, rgb, radius in markers:
+            _blend_discs(pixels, cam, centres, radius, rgb, 0.45)
         img = Image.fromarray(pixels)
         overlay = ImageDraw.Draw(img)
         _draw_target(overlay, cam, np.asarray(state.p_world_target),
                      np.asarray(state.q_world_target), np.asarray(state.p_world_ee))
         out = img.reduce(SUPERSAMPLE)  # box filter: the mean of each block of pixels
-        _draw_hud(out, hud_text(t - self.clip.start, state, self.weights), activation,
-                  self.fonts)
+        rows, note = _hud_rows(self.robot, activation)
+        _draw_hud(out, f"t = {t - self.clip.start:5.1f} s   ε = {state.eps:.2f}", rows,
+                  self.fonts, note)
         return np.asarray(out)
 
 

@@ -19,7 +19,7 @@ from mmteleop.io.raster import Camera, shade
 from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.state import StepState
 
-__all__ = ["ARM_RGB", "FROZEN_RGB", "PLATFORM_RGB", "RobotMesh", "tint"]
+__all__ = ["ARM_RGB", "FROZEN_RGB", "PLATFORM_RGB", "Marker", "RobotMesh", "tint"]
 
 PLATFORM_RGB = (31, 119, 180)
 """Colour of the platform's activation (as on the page)."""
@@ -29,6 +29,8 @@ FROZEN_RGB = (185, 185, 190)
 """Colour of a frozen section (as on the page)."""
 MARKER_LINKS = tuple(f"link_{k}" for k in range(2, 9))
 """Links whose origins (arm joints 2..8) carry an activation marker."""
+Marker = tuple[np.ndarray, tuple[int, int, int], float]
+"""Activation markers: sphere centres (n, 3) [m], their colour, their radius [m]."""
 
 
 def tint(rgb: Sequence[int], activation: float) -> tuple[int, int, int]:
@@ -117,6 +119,14 @@ class RobotMesh:
     def joint_points(self) -> np.ndarray:
         """World positions of arm joints 2..8 at the last posed state [m], (7, 3)."""
         return np.array([self._links[link][:3, 3] for link in MARKER_LINKS])
+
+    def draw(self, state: StepState, activation: Sequence[float], camera: Camera,
+             light: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Marker]]:
+        """:meth:`triangles` and the arm's joint markers (0.06 m, tinted by the arm's
+        activation): the surface :class:`~mmteleop.io.video_robot.DescribedRobotMesh`
+        shares."""
+        tris, colours = self.triangles(state, (activation[0], activation[1]), camera, light)
+        return tris, colours, [(self.joint_points(), tint(ARM_RGB, activation[1]), 0.06)]
 
     def triangles(self, state: StepState, activation: tuple[float, float], camera: Camera,
                   light: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
