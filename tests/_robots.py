@@ -74,3 +74,21 @@ def random_configuration(model: RobotModel, rng: np.random.Generator) -> np.ndar
     if model.n_base:
         model.set_base_pose(q, *rng.uniform(-2.0, 2.0, 2), rng.uniform(-math.pi, math.pi))
     return q
+
+
+def record_reach(robot: str | Path, path: Path, seconds: float = 3.5, dt: float = 0.01) -> Path:
+    """A recording of the first ``seconds`` of the ``reach`` scenario on ``robot`` (a
+    shipped name or a TOML file): the base drives 0.3 m ahead (ε = 0) in about 3 s."""
+    import dataclasses
+
+    from mmteleop.io import Recorder
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.sim.reach_scenario import reach_scenario
+    from mmteleop.sim.robot_simulation import RobotSimulation
+    from mmteleop.sim.scenario import run_scenario
+
+    sim = RobotSimulation(robot_description(robot))
+    scenario = dataclasses.replace(reach_scenario(sim), duration=seconds)
+    with Recorder(path, sim.metadata()) as rec:
+        run_scenario(scenario, dt=dt, sim=sim, on_step=rec.write)
+    return path

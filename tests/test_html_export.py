@@ -22,9 +22,14 @@ from test_app_browser import (  # noqa: F401  (launch: the browser fixture)
     launch,
 )
 
+from _robots import HAS_ERD, record_reach
+
 from mmteleop.cli import main
 from mmteleop.io import read_recording
 from mmteleop.io.clip import Clip, frame_camera, session_time
+
+needs_erd = pytest.mark.skipif(not HAS_ERD,
+                               reason='needs the robots extra: pip install -e ".[robots]"')
 
 EE_NODE = "/ee"
 """The end of the robot's node path in viser's scene (the URDF's operating-end link)."""
@@ -203,6 +208,69 @@ def test_bad_input_fails_in_one_line_without_a_file(
         (tmp_path / "locked").chmod(0o700)
 
 
+@pytest.fixture(scope="module")
+def tiago_exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A 3.5-s TIAGo recording (the base drives 0.3 m ahead) exported through the CLI."""
+    if not HAS_ERD:
+        pytest.skip('needs the robots extra: pip install -e ".[robots]"')
+    folder = tmp_path_factory.mktemp("tiago_html")
+    rec = record_reach("tiago", folder / "tiago.mcap")
+    out = folder / "tiago.html"
+    assert main(["export", str(rec), "--html", str(out)]) == 0
+    return rec, out
+
+
+@needs_erd
+def test_tiago_plays_its_meshes_at_the_recorded_pose(tiago_exported: tuple[Path, Path]) -> None:
+    rec_path, html_path = tiago_exported
+    rec = read_recording(rec_path)
+    scene = decode_scene(html_path.read_text(encoding="utf-8"))
+    glb = {m["name"] for _, m in scene["messages"] if m["type"] == "GlbMessage"}
+    # TIAGo's URDF meshes, as the served page sends them (not the embedded robot's boxes)
+    assert any(n.endswith("/base.stl") for n in glb) and len(glb) > 40, sorted(glb)[:5]
+    t = session_time(np.array([s.t for s in rec.states]))
+    for frame in (3, 45, 90):
+        state = rec.states[int(np.searchsorted(t, frame / 30 + 1e-9, side="right")) - 1]
+        T = scene_pose_at(scene, (frame + 0.5) / 30, "/arm_tool_link")
+        np.testing.assert_allclose(T[:3, 3], state.p_world_ee, atol=2e-5)
+        assert np.abs(T[:3, :3] - _rot(state.q_world_ee)).max() < 1e-4
+    assert float(np.linalg.norm(rec.states[-1].base[:2] - rec.states[0].base[:2])) > 0.25
+
+
+@needs_erd
+def test_tiago_label_gives_shares_summing_to_100(tiago_exported: tuple[Path, Path]) -> None:
+    scene = decode_scene(tiago_exported[1].read_text(encoding="utf-8"))
+    texts = [m["updates"]["text"] for _, m in scene["messages"]
+             if m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/hud"
+             and "text" in m.get("updates", {})]
+    assert texts[0] == ("t =   0.0 s   ε = 0.00   platform 100 %   torso   0 %   arm   0 %"
+                        "   (activations 1.00 / 0.00 / 0.00)"), texts[0]
+    for text in texts:
+        shares = [int(x) for x in re.findall(r"(\d+) %", text)]
+        assert len(shares) == 3 and sum(shares) == 100, text
+
+
+@needs_erd
+def test_tint_markers_follow_eps_per_section(tiago_exported: tuple[Path, Path]) -> None:
+    """ε = 0 throughout the clip: the ring is the platform's blue, every joint marker
+    (torso and arm) the frozen grey."""
+    from mmteleop.io.recorded_robot import FROZEN_RGB, PLATFORM_RGB
+
+    scene = decode_scene(tiago_exported[1].read_text(encoding="utf-8"))
+    colours: dict[str, Any] = {}
+    for _, m in scene["messages"]:
+        if str(m.get("name", "")).endswith("/activation"):
+            if "color" in m.get("props", {}):
+                colours[m["name"]] = tuple(m["props"]["color"])
+            if "color" in m.get("updates", {}):
+                colours[m["name"]] = tuple(m["updates"]["color"])
+    ring = [c for n, c in colours.items() if n == "/robot/activation"]
+    spheres = [c for n, c in colours.items() if n != "/robot/activation"]
+    assert ring == [PLATFORM_RGB] and len(spheres) == 8, colours
+    assert set(spheres) == {FROZEN_RGB}, colours
+
+
+
 # ------------------------------------------------------------------ in a real browser
 
 
@@ -246,8 +314,9 @@ def _seek(page: Any, box_input: Any, t: float) -> None:
     assert _wait_until(lambda: box_input.input_value() == f"{t:.1f}", timeout=30.0)
 
 
-def test_page_plays_offline_in_chromium(launch: Any, exported: tuple[Path, Path]) -> None:  # noqa: F811
-    rec_path, html_path = exported
+def _open_offline(launch: Any, html_path: Path) -> tuple[Any, Any, list[str], list[str]]:  # noqa: F811
+    """The page of ``html_path`` from ``file://``, every other request aborted, once it
+    plays (its clock moves on): (page, playback clock, requests made, requests blocked)."""
     page = launch().new_page(viewport={"width": 900, "height": 600})
     page.set_default_timeout(60_000)
     requests: list[str] = []
@@ -271,33 +340,95 @@ def test_page_plays_offline_in_chromium(launch: Any, exported: tuple[Path, Path]
     # It plays: the displayed time moves on.
     first = float(clock.input_value())
     assert _wait_until(lambda: clock.input_value() not in ("", f"{first:.1f}"), timeout=60.0)
+    return page, clock, requests, blocked
 
+
+def _paused_shots(page: Any, clock: Any, times: tuple[float, ...]
+                  ) -> list[np.ndarray]:
+    """Pause, then one steady screenshot of the 3D view at each playback time."""
     page.keyboard.press("Space")  # pause (viser's playback shortcut)
     canvas = page.locator("canvas").nth(page.evaluate(_MAIN_CANVAS_JS))
     box = canvas.bounding_box()
     assert box is not None
-    times = (0.3, 3.6)
     shots = []
     for t in times:
         _seek(page, clock, t)
         shots.append(_steady(page, box))
     assert shots[0].reshape(-1, 3).std(axis=0).max() > 10.0  # the canvas draws something
+    return shots
+
+
+def _boxes(view: Any, points: Any, shape: tuple[int, ...], r: int) -> np.ndarray:
+    """A mask of ``shape`` (h, w): squares of ``2 r`` px around ``points`` projected."""
+    h, w = shape[:2]
+    mask = np.zeros((h, w), bool)
+    for p in points:
+        x, y = _project(view, p, w, h)
+        mask[max(0, int(y) - r):max(0, int(y) + r), max(0, int(x) - r):max(0, int(x) + r)] = True
+    return mask
+
+
+def test_page_plays_offline_in_chromium(launch: Any, exported: tuple[Path, Path]) -> None:  # noqa: F811
+    rec_path, html_path = exported
+    page, clock, requests, blocked = _open_offline(launch, html_path)
+    times = (0.3, 3.6)
+    shots = _paused_shots(page, clock, times)
 
     # Where the robot is (its platform and gripper at either time, projected with the
     # export's camera) the two frames differ; far from it they hardly do.
     rec = read_recording(rec_path)
     clip = Clip.of(rec.states)
     view = frame_camera([rec.states[int(i)] for i in clip.indices])
-    h, w = shots[0].shape[:2]
     diff = np.abs(shots[0] - shots[1]).max(axis=2) > 30.0
-    near = np.zeros_like(diff)
+    points = []
     for t in times:
         s = rec.states[clip.indices[int(t * 30)]]
-        for p in (np.array([s.base[0], s.base[1], 0.3]), s.p_world_ee):
-            x, y = _project(view, p, w, h)
-            near[max(0, int(y) - 60):int(y) + 60, max(0, int(x) - 60):int(x) + 60] = True
+        points += [np.array([s.base[0], s.base[1], 0.3]), s.p_world_ee]
+    near = _boxes(view, points, diff.shape, 60)
     assert diff[near].mean() > 0.05, diff[near].mean()
     assert diff[near].mean() > 5 * diff[~near].mean(), (diff[near].mean(), diff[~near].mean())
+    page.close()
+    assert blocked == [], blocked
+    assert all(u.startswith(("file:", "data:", "blob:")) for u in requests), requests
+
+
+@needs_erd
+def test_tiago_meshes_are_on_screen_offline(launch: Any,  # noqa: F811
+                                            tiago_exported: tuple[Path, Path]) -> None:
+    """TIAGo's meshes are drawn where the robot is: around its head and its base body
+    (mesh only, away from the activation markers) the frames at 0.1 s and 3.0 s differ
+    (the base drove 0.25 m); outside the robot's whole extent they hardly do."""
+    from mmteleop.io.recorded_robot import recorded_description
+    from mmteleop.io.video_robot import DescribedRobotMesh
+
+    rec_path, html_path = tiago_exported
+    page, clock, requests, blocked = _open_offline(launch, html_path)
+    times = (0.1, 3.0)
+    shots = _paused_shots(page, clock, times)
+
+    rec = read_recording(rec_path)
+    robot = DescribedRobotMesh(recorded_description(rec.metadata), budget=100)  # poses only
+    clip = Clip.of(rec.states)
+    view = frame_camera([rec.states[int(i)] for i in clip.indices])
+    diff = np.abs(shots[0] - shots[1]).max(axis=2) > 30.0
+    mesh_points, extent = [], []
+    for t in times:
+        s = rec.states[clip.indices[int(t * 30)]]
+        links = robot.link_poses(s)
+        mesh_points += [links["head_2_link"][:3, 3], links["base_link"][:3, 3] + [0, 0, 0.2]]
+        extent += [T[:3, 3] for T in links.values()]
+        extent += [np.array([s.base[0] + dx, s.base[1] + dy, 0.0])  # the activation ring
+                   for dx in (-0.55, 0.55) for dy in (-0.55, 0.55)]
+        extent += [s.p_world_target]
+    near = _boxes(view, mesh_points, diff.shape, 35)
+    h, w = diff.shape
+    xy = np.array([_project(view, p, w, h) for p in extent])
+    lo, hi = xy.min(axis=0) - 60, xy.max(axis=0) + 60
+    far = np.ones_like(diff)
+    far[max(0, int(lo[1])):max(0, int(hi[1])), max(0, int(lo[0])):max(0, int(hi[0]))] = False
+    assert far.mean() > 0.2  # there is an elsewhere to compare with
+    assert diff[near].mean() > 0.1, diff[near].mean()
+    assert diff[near].mean() > 5 * diff[far].mean(), (diff[near].mean(), diff[far].mean())
     page.close()
     assert blocked == [], blocked
     assert all(u.startswith(("file:", "data:", "blob:")) for u in requests), requests

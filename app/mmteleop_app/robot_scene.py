@@ -37,6 +37,7 @@ from .scene import (
     _add_environment,
     _changed,
     _mix,
+    matte_materials,
     no_pace,
 )
 from .trails import FadingTrail
@@ -72,7 +73,7 @@ class DescribedRobotScene:
         self.trail_seconds = trail_seconds
         scene = server.scene
         _add_environment(scene)
-        urdf = load_robot_urdf(description)  # missing meshes: one line, the rest drawn
+        urdf = matte_materials(load_robot_urdf(description))  # missing meshes: one line
         self.base_frame = scene.add_frame("/robot", show_axes=False)
         self.urdf = ViserUrdf(server, urdf_or_path=urdf, root_node_name="/robot")
         names = list(self.urdf.get_actuated_joint_names())

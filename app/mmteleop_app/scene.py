@@ -78,6 +78,15 @@ def load_urdf(urdf_path: Path) -> yourdfpy.URDF:
         urdf_path, build_scene_graph=True, load_meshes=True,
         filename_handler=partial(yourdfpy.filename_handler_magic, dir=urdf_path.parent),
     )
+    return matte_materials(urdf)
+
+
+def matte_materials(urdf: yourdfpy.URDF) -> yourdfpy.URDF:
+    """``urdf`` with each plainly coloured visual given a matte (non-metallic) material.
+
+    Exported to glTF without a material, a plain colour renders fully metallic, i.e.
+    black without an environment map (the page has none).
+    """
     if urdf.scene is not None:
         for mesh in urdf.scene.geometry.values():
             if isinstance(mesh, trimesh.Trimesh) and isinstance(
