@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _robots import HAS_ERD, record_reach
 from test_html_export import _project, _record
 
 from mmteleop.cli import main
@@ -106,3 +107,45 @@ def test_bad_input_leaves_no_file(case: str, recording: Path, tmp_path: Path,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("mmteleop export: error: "), err
     assert sorted(tmp_path.iterdir()) == before
+
+
+@pytest.mark.skipif(not HAS_ERD, reason='needs the robots extra: pip install -e ".[robots]"')
+def test_tiago_video_shows_its_meshes_moving(tmp_path: Path) -> None:
+    """A TIAGo recording (the base drives 0.25 m between the first and the last frame):
+    the MP4 decodes, and around TIAGo's head and base body (meshes only) the frames
+    differ; outside the robot's whole extent they hardly do."""
+    pytest.importorskip("imageio_ffmpeg")
+    from mmteleop.io.recorded_robot import recorded_description
+    from mmteleop.io.video_robot import DescribedRobotMesh
+
+    rec_path = record_reach("tiago", tmp_path / "tiago.mcap")
+    out = tmp_path / "tiago.mp4"
+    assert main(["export", str(rec_path), "--video", str(out), "--start", "0.1",
+                 "--end", "3.0"]) == 0
+    meta, frames = _decode(out)
+    assert meta["codec"] == "h264" and len(frames) == 88  # 2.9 s at 30 fps, both ends
+    w, h = meta["size"]
+    rec = read_recording(rec_path)
+    clip = Clip.of(rec.states, 30.0, 0.1, 3.0)
+    view = frame_camera([rec.states[int(i)] for i in clip.indices], aspect=w / h)
+    robot = DescribedRobotMesh(recorded_description(rec.metadata), budget=100)  # poses only
+    diff = np.abs(frames[0] - frames[-1]).max(axis=2) > 30.0
+    near = np.zeros_like(diff)
+    extent = []
+    for k in (0, len(frames) - 1):
+        s = rec.states[int(clip.indices[k])]
+        links = robot.link_poses(s)
+        for p in (links["head_2_link"][:3, 3], links["base_link"][:3, 3] + [0, 0, 0.2]):
+            x, y = _project(view, p, w, h)
+            near[max(0, int(y) - 30):int(y) + 30, max(0, int(x) - 30):int(x) + 30] = True
+        extent += [T[:3, 3] for T in links.values()] + [s.p_world_target]
+        extent += [np.array([s.base[0] + dx, s.base[1] + dy, 0.0])
+                   for dx in (-0.55, 0.55) for dy in (-0.55, 0.55)]
+    xy = np.array([_project(view, p, w, h) for p in extent])
+    lo, hi = xy.min(axis=0) - 40, xy.max(axis=0) + 40
+    far = np.ones_like(diff)
+    far[max(0, int(lo[1])):int(hi[1]), max(0, int(lo[0])):int(hi[0])] = False
+    far[:160, :340] = False  # the HUD box: its time and bars change
+    assert far.mean() > 0.2
+    assert diff[near].mean() > 0.1, diff[near].mean()
+    assert diff[near].mean() > 5 * diff[far].mean(), (diff[near].mean(), diff[far].mean())
