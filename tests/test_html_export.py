@@ -15,14 +15,13 @@ import msgspec
 import numpy as np
 import pytest
 import zstandard
+from _robots import HAS_ERD, record_reach
 from test_app_browser import (  # noqa: F401  (launch: the browser fixture)
     _MAIN_CANVAS_JS,
     _dismiss_notifications,
     _wait_until,
     launch,
 )
-
-from _robots import HAS_ERD, record_reach
 
 from mmteleop.cli import main
 from mmteleop.io import read_recording

@@ -22,8 +22,8 @@ from viser.extras import ViserUrdf
 
 from mmteleop.io.recorded_robot import RecordedRobot
 from mmteleop.io.urdf_meshes import load_robot_urdf
-from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.robot.description import RobotDescription
+from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mmteleop.runtime import LoopStats, ReachCheck, RecordingStatus
-from mmteleop.weighting import activation_shares, shares_percent
+from mmteleop.weighting import shares_percent
 
 _FILE_NAME_RE = re.compile(r"[^A-Za-z0-9._-]+")
 MAX_FILE_NAME = 120
