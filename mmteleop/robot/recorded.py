@@ -6,11 +6,13 @@ replay and the exports draw it from the same description the simulation used.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from mmteleop.exceptions import ParamsError
 from mmteleop.robot.description import RobotDescription, parse_description
+from mmteleop.robot.sources import resolve_urdf
 
 __all__ = ["description_from_metadata", "description_metadata"]
 
@@ -38,19 +40,36 @@ def description_metadata(desc: RobotDescription) -> dict[str, Any]:
     }
 
 
-def description_from_metadata(meta: dict[str, Any]) -> RobotDescription | None:
+def description_from_metadata(meta: Mapping[str, Any]) -> RobotDescription | None:
     """The robot a recording was made with, from its ``robot_description`` metadata.
 
-    None for a recording without one (the embedded robot's, before every recording
-    named its robot), or if the recorded URDF is not found on this machine (then the
-    caller draws the embedded robot, with a warning).
+    The URDF is looked for where it was recorded; if it is not there (a recording from
+    another machine), the description's own ``urdf`` value is resolved on this one
+    (``example-robot-data:…``), so a missing robots extra gives its usual line.
+
+    Returns:
+        The description; None for a recording without one (the embedded robot's,
+        before every recording named its robot).
+
+    Raises:
+        ParamsError: the URDF is neither where it was recorded nor resolvable here, or
+            the description no longer parses (one line).
     """
     rd = meta.get("robot_description")
     if not isinstance(rd, dict) or not isinstance(rd.get("source"), dict):
         return None
+    source = dict(rd["source"])
+    name = str(rd.get("name"))
+    where = f"<recorded robot {name}>"
+    recorded = Path(str(rd.get("urdf")))
+    if recorded.is_file():
+        urdf, dirs = recorded, tuple(str(d) for d in rd.get("package_dirs", []))
+    else:
+        try:
+            urdf, dirs = resolve_urdf(source.get("urdf"), Path(where))
+        except ParamsError as exc:
+            raise ParamsError(f"the recorded robot {name} cannot be drawn here: {exc}") from None
     try:
-        return parse_description(dict(rd["source"]), f"<recorded {rd.get('name')}>",
-                                 Path(str(rd.get("urdf"))),
-                                 tuple(str(d) for d in rd.get("package_dirs", [])))
-    except (ParamsError, TypeError, ValueError):
-        return None
+        return parse_description(source, where, urdf, dirs)
+    except (TypeError, ValueError) as exc:  # ParamsError is a ValueError
+        raise ParamsError(f"the recorded robot {name} cannot be drawn: {exc}") from None
