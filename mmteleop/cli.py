@@ -61,16 +61,10 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
     from mmteleop.io import Recorder, read_recording
     from mmteleop.io.foxglove import FoxgloveChannels, foxglove_robot
-    from mmteleop.sim.scenario import SCENARIOS, reach_scenario, run_scenario, scenario_settings
+    from mmteleop.sim.scenario import run_scenario, scenario_for, scenario_settings
 
     sim = make_simulation(args.robot)
-    if args.name == "reach":
-        scenario = reach_scenario(sim)
-    elif args.robot not in (None, "embedded"):
-        raise UsageError(f"scenario {args.name} is the embedded robot's; for --robot "
-                         f"{args.robot} use: scenario reach")
-    else:
-        scenario = SCENARIOS[args.name]()
+    scenario = scenario_for(args.name, sim)
     with scenario_settings(sim, scenario):  # record the settings the run really uses
         meta = sim.metadata()
     meta["scenario"] = {"name": scenario.name, "description": scenario.description,

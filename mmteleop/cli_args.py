@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         add(sub)
     from mmteleop.sim.scenario import SCENARIOS
 
-    _add_compare_parser(sub, sorted(SCENARIOS))
+    _add_compare_parser(sub, sorted([*SCENARIOS, "reach"]))
     return parser
 
 
@@ -218,7 +218,9 @@ def _add_compare_parser(sub: Subparsers, scenarios: list[str]) -> None:
         "and write a per-eps-segment table (compare.md, compare.csv) and an overlay figure "
         "(compare.png). Controllers: " + "; ".join(
             f"{name}: {plugin.description}" for name, plugin in CONTROLLERS.items()))
-    p.add_argument("name", choices=scenarios, help="scenario name")
+    p.add_argument("name", choices=scenarios,
+                   help="scenario name (reach: any robot; the others: the embedded robot)")
+    _robot_argument(p)
     p.add_argument("--controllers", default="weighted,literal,exact-pinv,unweighted",
                    metavar="A,B,...",
                    help="comma-separated controller names (default: weighted,literal,"

@@ -83,11 +83,10 @@ def record_reach(robot: str | Path, path: Path, seconds: float = 3.5, dt: float 
 
     from mmteleop.io import Recorder
     from mmteleop.robot.shipped import robot_description
-    from mmteleop.sim.reach_scenario import reach_scenario
-    from mmteleop.sim.robot_simulation import RobotSimulation
-    from mmteleop.sim.scenario import run_scenario
+    from mmteleop.sim.scenario import reach_scenario, run_scenario
+    from mmteleop.sim.simulation import Simulation
 
-    sim = RobotSimulation(robot_description(robot))
+    sim = Simulation.for_robot(robot_description(robot))
     scenario = dataclasses.replace(reach_scenario(sim), duration=seconds)
     with Recorder(path, sim.metadata()) as rec:
         run_scenario(scenario, dt=dt, sim=sim, on_step=rec.write)

@@ -16,7 +16,7 @@ import pytest
 from _robots import SHIPPED, holonomic_arm_description, random_configuration
 
 from mmteleop.control.controller import WeightedController
-from mmteleop.control.limits import VelocityLimits
+from mmteleop.control.limits import JointLimits, VelocityLimits
 from mmteleop.control.reference import solve_reference
 from mmteleop.control.settings import ControllerSettings, Gains
 from mmteleop.model import RobotModel
@@ -179,3 +179,164 @@ def test_a_descriptions_activation_table_drives_the_controller(tmp_path) -> None
     p, quat = _near_target(model, np.random.default_rng(4))
     etas, _, _ = _run(model, ctrl, 0.0, p, quat, 20)
     assert np.max(np.abs(etas[:, 3:])) > 0.0
+
+
+# ------------------------------------------------ every feature, on every robot (issue 22)
+
+
+def _sim(model: RobotModel, **kw):  # noqa: ANN003, ANN202
+    from mmteleop.sim.simulation import Simulation
+
+    return Simulation(model, **kw)
+
+
+@pytest.mark.parametrize("eps", [0.0, 1.0])
+def test_extremes_stay_exact_with_every_feature_on(model: RobotModel, eps: float) -> None:
+    """Velocity limits, joint-limit fading and singularity damping on (the served
+    configuration): the other sections' inputs are still exactly 0 at eps = 0 and 1."""
+    from mmteleop.sim.simulation import Command
+
+    sim = _sim(model)
+    sim.set_velocity_limits(True)
+    parts = _slices(model)
+    keep = parts[0] if eps == 0.0 else parts[-1]
+    rng = np.random.default_rng(21)
+    for _ in range(3):
+        sim.reset()
+        p, quat = _near_target(model, rng, spread=0.6)
+        states = [sim.step(DT, Command(p, quat, eps)) for _ in range(150)]
+        eta = np.array([[*_base_inputs(model, s), *s.dq] for s in states])
+        moving = np.zeros(model.n_inputs, dtype=bool)
+        moving[keep] = True
+        assert np.all(eta[:, ~moving] == 0.0)
+        assert np.max(np.abs(eta[:, moving])) > 0.0
+        assert np.all(np.abs(eta) <= model.velocity_limits * (1 + 1e-12))
+
+
+def _base_inputs(model: RobotModel, s) -> list[float]:  # noqa: ANN001
+    """The base inputs of a state, in input order."""
+    return [s.v_x, s.v_y, s.omega][:model.n_base] if model.n_base == 3 else (
+        [s.v_x, s.omega] if model.n_base == 2 else [])
+
+
+def test_joint_limit_fading_keeps_every_joint_inside(model: RobotModel) -> None:
+    """A target that a joint could reach only beyond its upper limit (eps = 1): the
+    joint comes into its margin, is slowed down by the fading, and no joint ever ends a
+    step beyond a limit; the other joints do what they can."""
+    from mmteleop.sim.simulation import Command
+
+    home = model.home_configuration()
+    lo, hi = model.joint_lower, model.joint_upper
+    bounded = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi) & (hi - lo > 1.0))
+    j = int(bounded[-1])  # a joint of the last section, the one eps = 1 moves
+    joints = model.joint_positions(home)
+    joints[j] = hi[j] - 0.25  # just outside the 0.2 margin
+    start = model.with_joint_positions(home, joints)
+    joints[j] = hi[j] + 0.3
+    p_goal, R_goal = model.ee_pose(model.with_joint_positions(home, joints))
+    sim = _sim(model, q0=start)
+    margin = sim.joint_limits.margin
+    came_near = False
+    for _ in range(1500):
+        s = sim.step(DT, Command(p_goal, quat_from_matrix(R_goal), 1.0))
+        assert np.all(s.q >= lo - 1e-9) and np.all(s.q <= hi + 1e-9)
+        came_near |= bool(hi[j] - s.q[j] < margin)
+    assert came_near  # the joint reached its margin: the fading was at work
+
+
+def test_tertiary_objective_centres_the_joints_without_disturbing_the_task(
+        model: RobotModel) -> None:
+    """Joint centring (z* of eq. 14): the joints move towards the middle of their
+    ranges in the null space; undamped, the position task is the same to 1e-9."""
+    from mmteleop.control.settings import TertiaryObjective
+
+    jl = JointLimits.from_model(model)
+    plain = controller(model, Gains(kp=1.3, ko=1.0), UNDAMPED, velocity_limits=False)
+    centred = controller(model, Gains(kp=1.3, ko=1.0),
+                         replace(UNDAMPED, tertiary=TertiaryObjective(k_centre=1.0),
+                                 joint_limits=None), velocity_limits=False)
+    rng = np.random.default_rng(8)
+    checked = 0
+    for _ in range(10):
+        q = random_configuration(model, rng)
+        p, quat = _near_target(model, rng)
+        a, b = plain.compute(q, p, quat, 0.7), centred.compute(q, p, quat, 0.7)
+        if np.count_nonzero(a.activation) < 7:  # room for a tertiary task
+            continue
+        checked += 1
+        kin = model.kinematics(q)
+        np.testing.assert_allclose(kin.J_p @ b.eta, kin.J_p @ a.eta, atol=1e-9)
+        z = centred.tertiary_gradient(q)
+        joints = model.joint_positions(q)
+        b_ok = jl.bounded
+        # z* points every bounded joint towards the middle of its range
+        assert np.all(np.sign(z[model.n_base:][b_ok]) == -np.sign(
+            (joints - jl.middle)[b_ok]))
+        # and the tertiary term moves along it (a positive projection)
+        assert float((b.eta - a.eta) @ z) > 0.0
+    assert checked >= 5
+
+
+def test_singularity_damping_engages_only_near_a_singularity(model: RobotModel) -> None:
+    """lambda_N stays the base value at home and rises when the joints' Jacobian loses
+    rank (its columns scaled towards 0); the kernel and numpy agree where it does."""
+    from mmteleop.control.reference import ReferenceController
+    from mmteleop.control.settings import SingularityDamping
+
+    sing = SingularityDamping()
+    kin = model.kinematics(model.home_configuration())
+    nb = model.n_base
+    assert sing.damping(kin.J_p, 1e-3, nb) == 1e-3
+    squeezed = kin.J_p.copy()
+    squeezed[:, nb:] *= 0.01
+    assert sing.damping(squeezed, 1e-3, nb) > 1e-3
+    settings = ControllerSettings(singularity=sing)
+    fast, ref = controller(model, settings=settings), ReferenceController(
+        settings=replace(settings, velocity_limits=VelocityLimits.from_model(model)),
+        model=model)
+    from mmteleop.model import EEKinematics
+
+    near = EEKinematics(kin.p_world_ee, kin.R_world_ee, squeezed, kin.J_o)
+    p, quat = kin.p_world_ee + 0.1, quat_from_matrix(kin.R_world_ee)
+    a = fast.compute(None, p, quat, 0.6, kin=near)
+    b = ref.compute(None, p, quat, 0.6, kin=near)
+    np.testing.assert_allclose(a.eta, b.eta, rtol=1e-9, atol=1e-12)
+
+
+def test_reach_policy_moves_eps_on_every_robot(model: RobotModel) -> None:
+    """The reach policy (radii from the robot's home reach): a far target gives eps -> 0
+    (the first section drives), the home pose eps -> 1 (the last section works)."""
+    from mmteleop.control.policies import make_eps_policy
+    from mmteleop.sim.simulation import Command
+
+    sim = _sim(model)
+    sim.set_eps_policy(make_eps_policy("reach", sim.home_reach), eps0=1.0)
+    p0, quat = sim.ee_pose()
+    x, y, phi = model.base_pose(sim.q0)
+    far = p0 + np.array([3.0 * np.cos(phi), 3.0 * np.sin(phi), 0.0])
+    states = [sim.step(DT, Command(far, quat, 0.5)) for _ in range(100)]
+    assert states[-1].eps == 0.0 and {s.eps_source for s in states} == {"reach"}
+    sim.reset()
+    sim.set_eps_policy(make_eps_policy("reach", sim.home_reach), eps0=0.0)
+    states = [sim.step(DT, Command(p0, quat, 0.5)) for _ in range(100)]
+    assert states[-1].eps == 1.0
+
+
+def test_slip_disturbs_the_base_and_the_controller_rejects_it(model: RobotModel) -> None:
+    """A wheeled or holonomic base slips sideways (eq. 4's v_y); the closed loop brings
+    the tool back to its target. A fixed base cannot slip (a one-line error)."""
+    from mmteleop.sim.simulation import Command, SlipModel, SlipParams
+
+    sim = _sim(model)
+    if not sim.has_slip:
+        with pytest.raises(ValueError, match="fixed base"):
+            sim.set_slip(SlipModel(SlipParams(constant=0.05)))
+        return
+    sim.set_slip(SlipModel(SlipParams(constant=0.05, sigma=0.02, seed=3)))
+    p0, quat = sim.ee_pose()
+    states = [sim.step(DT, Command(p0, quat, 0.0)) for _ in range(800)]
+    assert all(s.v_y != 0.0 for s in states)
+    drift = 800 * DT * 0.05  # where the slip alone would have taken the tool [m]
+    assert max(np.linalg.norm(s.e_p) for s in states[:100]) > 1e-4  # it was disturbed
+    # and rejected by the base's inputs: a proportional loop leaves v_y / K_p (0.033 m)
+    assert np.linalg.norm(states[-1].e_p) < 0.15 * drift

@@ -47,3 +47,31 @@ def test_every_run_reaches_the_last_target(runs: dict[str, ControllerRun]) -> No
     for run in runs.values():
         assert run.rows[-1].final_e_p < 1e-3 and len(run.rows) == 5
         assert run.recording is None and len(run.states) == 30001
+
+
+def test_compare_reach_on_tiago_writes_its_table(tmp_path) -> None:  # noqa: ANN001
+    """``mmteleop compare reach --robot tiago``: the weighted controller keeps every
+    section but the base exactly still at eps = 0; exact-pinv does not."""
+    import csv
+    import subprocess
+    import sys
+
+    from _robots import HAS_ERD
+
+    if not HAS_ERD:
+        pytest.skip('needs the robots extra: pip install -e ".[robots]"')
+    out = tmp_path / "cmp"
+    done = subprocess.run(
+        [sys.executable, "-m", "mmteleop", "compare", "reach", "--robot", "tiago",
+         "--controllers", "weighted,exact-pinv", "--out", str(out), "--dt", "0.01"],
+        capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr
+    assert {p.name for p in out.iterdir()} == {"weighted.mcap", "exact-pinv.mcap",
+                                               "compare.md", "compare.csv", "compare.png"}
+    assert "tiago" in (out / "compare.md").read_text(encoding="utf-8")
+    with (out / "compare.csv").open(encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 8  # 4 segments x 2 controllers
+    first = {r["controller"]: r for r in rows if float(r["eps"]) == 0.0}
+    assert float(first["weighted"]["arm_travel"]) == 0.0
+    assert float(first["exact-pinv"]["arm_travel"]) > 0.0

@@ -17,17 +17,17 @@ def compare_command(args: argparse.Namespace) -> int:
     """
     from mmteleop.compare import run_compare, write_csv, write_figure, write_markdown
     from mmteleop.control.controllers import make_controller, parse_controller_names
-    from mmteleop.model import MobileManipulator
-    from mmteleop.sim.scenario import SCENARIOS
+    from mmteleop.sim.scenario import scenario_for
+    from mmteleop.sim.simulation import Simulation
 
     names = parse_controller_names(args.controllers)
-    scenario = SCENARIOS[args.name]()
+    sim = Simulation.for_robot(args.robot)  # a bad robot fails here, before any output
+    scenario = scenario_for(args.name, sim)
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, not a folder")
-    model = MobileManipulator()
     for name in names:  # a missing extra fails here, before any output
-        make_controller(name, model)
+        make_controller(name, sim.model)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     written = [out / f"{n}.mcap" for n in names] + [
@@ -36,9 +36,10 @@ def compare_command(args: argparse.Namespace) -> int:
           f"of {args.dt:g} s each) -> {out}", flush=True)
     try:
         runs = run_compare(scenario, names, out, args.dt,
-                           say=lambda line: print(line, flush=True))
+                           say=lambda line: print(line, flush=True), robot=sim.description)
         rows = [row for run in runs for row in run.rows]
-        title = f"Controllers compared on the {scenario.name} scenario (dt = {args.dt:g} s)"
+        title = (f"Controllers compared on the {scenario.name} scenario, "
+                 f"{sim.description.name} (dt = {args.dt:g} s)")
         paths = [write_markdown(rows, out / "compare.md", title),
                  write_csv(rows, out / "compare.csv"),
                  write_figure(runs, out / "compare.png",

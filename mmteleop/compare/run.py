@@ -23,7 +23,8 @@ from mmteleop.control.controllers import CONTROLLERS, make_controller
 from mmteleop.control.reference import ReferenceController
 from mmteleop.exceptions import RecordingError
 from mmteleop.io import Recorder
-from mmteleop.model import MobileManipulator
+from mmteleop.model import RobotModel
+from mmteleop.robot.description import RobotDescription
 from mmteleop.sim.scenario import Scenario, run_scenario, scenario_settings
 from mmteleop.sim.simulation import Simulation
 from mmteleop.state import StepState
@@ -58,7 +59,7 @@ def controller_metadata(name: str) -> dict[str, str]:
     return {"name": name, "description": CONTROLLERS[name].description}
 
 
-def _one_run(name: str, controller: ReferenceController, model: MobileManipulator,
+def _one_run(name: str, controller: ReferenceController, model: RobotModel,
              scenario: Scenario, dt: float, out: Path | None,
              say: Callable[[str], None]) -> ControllerRun:
     sim = Simulation(model, controller)
@@ -97,6 +98,7 @@ def run_compare(
     out: Path | None = None,
     dt: float = 0.001,
     say: Callable[[str], None] = lambda line: None,
+    robot: RobotDescription | None = None,
 ) -> list[ControllerRun]:
     """Run each controller of ``names`` on ``scenario``, recording to ``out/<name>.mcap``.
 
@@ -109,13 +111,14 @@ def run_compare(
         out: Folder of the recordings (must exist); None: no recording.
         dt: Control period [s].
         say: Called with each progress line.
+        robot: The robot (default: the embedded one).
 
     Raises:
         UsageError: an unknown controller.
         ExtraMissingError: a controller's extra is not installed.
         RecordingError: a recording cannot be written.
     """
-    model = MobileManipulator()
+    model = RobotModel(robot)
     controllers = [(name, make_controller(name, model)) for name in names]
     runs = []
     for name, controller in controllers:

@@ -201,6 +201,17 @@ class ReachParams:
     r_platform: float = 1.05
     hysteresis: float = 0.03
 
+    @classmethod
+    def around(cls, home_reach: float) -> ReachParams:
+        """Radii for a robot whose tool is ``home_reach`` [m] from its base at home.
+
+        ``r_arm`` is 0.14 m beyond the home reach (rounded to the centimetre),
+        ``r_platform`` 0.30 m beyond ``r_arm``: the defaults for the embedded robot
+        (home reach 0.61 m), 0.74 / 1.04 m for TIAGo, 0.75 / 1.05 m for PR2.
+        """
+        r_arm = round(float(home_reach) + 0.14, 2)
+        return cls(r_arm=r_arm, r_platform=r_arm + 0.30)
+
     def __post_init__(self) -> None:
         values = (self.r_arm, self.r_platform, self.hysteresis)
         if not all(math.isfinite(v) for v in values):
@@ -351,8 +362,13 @@ EPS_SOURCES = ("manual", "reach", "manipulability")
 manipulability)."""
 
 
-def make_eps_policy(name: str) -> EpsPolicy | None:
+def make_eps_policy(name: str, home_reach: float | None = None) -> EpsPolicy | None:
     """The policy behind an entry of :data:`EPS_SOURCES` (None for ``"manual"``).
+
+    Args:
+        name: The entry.
+        home_reach: The robot's tool distance from its base at home [m]: the reach
+            policy's radii (:meth:`ReachParams.around`); None: the defaults.
 
     Raises:
         ValueError: ``name`` is not one of :data:`EPS_SOURCES`.
@@ -360,7 +376,7 @@ def make_eps_policy(name: str) -> EpsPolicy | None:
     if name == "manual":
         return None
     if name == "reach":
-        return ReachEps()
+        return ReachEps(params=None if home_reach is None else ReachParams.around(home_reach))
     if name == "manipulability":
         return ManipulabilityEps()
     raise ValueError(f"unknown eps source {name!r}; choose one of {', '.join(EPS_SOURCES)}")

@@ -254,11 +254,17 @@ class Inputs:
         """Set the injected lateral slip [m/s] (clamped); returns the applied value.
 
         Raises:
-            InputError: not a finite number.
+            InputError: not a finite number, or the robot has a fixed base.
         """
         vmax = self.limits.v_y_max
         value = _clamp(finite_float(v_y, "v_y"), -vmax, vmax)
+        self._check_slip(value)
         return float(self._update_command(v_y=value).v_y)
+
+    def _check_slip(self, value: float) -> None:
+        """A fixed base cannot slip: any slip but 0 is refused with the reason."""
+        if value != 0.0 and not self._sim.has_slip:
+            raise InputError(f"{self._sim.description.name} has a fixed base: it cannot slip")
 
     # ------------------------------------------------------------------ requests
 
@@ -290,9 +296,10 @@ class Inputs:
             The applied ``sigma``.
 
         Raises:
-            InputError: not a finite number.
+            InputError: not a finite number, or the robot has a fixed base.
         """
         value = _clamp(finite_float(sigma, "slip noise"), 0.0, self.limits.slip_noise_max)
+        self._check_slip(value)
         with self._lock:
             self._requests.slip_sigma = value
             self._slip_sigma = value
@@ -417,7 +424,8 @@ class Inputs:
         """Install the chosen eps policy; the revised command when back to manual."""
         if req.eps_source is None:
             return None
-        self._sim.set_eps_policy(make_eps_policy(req.eps_source), eps0=eps_now)
+        self._sim.set_eps_policy(make_eps_policy(req.eps_source, self._sim.home_reach),
+                                 eps0=eps_now)
         if req.eps_source != "manual":
             return None
         return dataclasses.replace(cmd, eps=eps_now)  # carry on from the automatic value

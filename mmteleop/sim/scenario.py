@@ -14,6 +14,7 @@ import numpy as np
 from mmteleop.control.limits import VelocityLimits
 from mmteleop.control.policies import EpsPolicy, ReachEps
 from mmteleop.control.settings import TertiaryObjective
+from mmteleop.exceptions import UsageError
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
@@ -273,6 +274,24 @@ def limits_scenario() -> Scenario:
 
 SCENARIOS["auto-reach"] = auto_reach_scenario
 SCENARIOS["limits"] = limits_scenario
+
+
+def scenario_for(name: str, sim: Simulation) -> Scenario:
+    """The scenario ``name`` for ``sim``'s robot: ``reach`` for any robot (built from its
+    home pose), the others (targets in the embedded robot's workspace) for the embedded
+    robot.
+
+    Raises:
+        UsageError: an unknown name, or a scenario of the embedded robot's for another.
+    """
+    if name == "reach":
+        return reach_scenario(sim)
+    if name not in SCENARIOS:
+        raise UsageError(f"unknown scenario {name!r}; known: reach, {', '.join(SCENARIOS)}")
+    if sim.description.name != "embedded":
+        raise UsageError(f"scenario {name} has targets in the embedded robot's workspace; "
+                         f"for {sim.description.name} use: reach")
+    return SCENARIOS[name]()
 
 
 # ------------------------------------------------------------------ reach (any robot)

@@ -206,6 +206,13 @@ class Simulation:
         return self.model.description
 
     @property
+    def home_reach(self) -> float:
+        """Horizontal distance from the base to the operating end at ``q0`` [m]."""
+        p, _ = self.model.ee_pose(self.q0)
+        x, y, _ = self.model.base_pose(self.q0)
+        return float(math.hypot(p[0] - x, p[1] - y))
+
+    @property
     def has_slip(self) -> bool:
         """Whether the robot's base can slip (any base but a fixed one)."""
         return self.model.n_base > 0
@@ -322,9 +329,11 @@ class Simulation:
             self.eps = eps
             out = self.controller.compute(self.q, p_target, command.q_world_target, eps)
         eta = out.eta
-        v_y = float(command.v_y) if self.has_slip else 0.0
-        if self.slip is not None:
-            v_y += self.slip.sample(dt)
+        v_y = 0.0
+        if self.has_slip:  # a fixed base cannot slip
+            v_y = float(command.v_y)
+            if self.slip is not None:
+                v_y += self.slip.sample(dt)
         # clip the joints at their limits as a last resort (stop at the limit), integrate
         # eq. 4, and copy the pose and joints before the step, in one kernel call: a fresh
         # array, so the state below shares nothing that changes later (the command's

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import viser
 
@@ -85,13 +86,21 @@ def wire_number(
             handle.value = applied
 
 
+def _slip_hint(loop: Any, hint: str) -> str:
+    """``hint``, or why the robot cannot slip (a fixed base: the slider is disabled)."""
+    if loop.sim.has_slip:
+        return hint
+    return f"{loop.sim.description.name} has a fixed base: it cannot slip."
+
+
 def add_slip_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:
     """The lateral slip ``v_y`` [m/s] (a disturbance, eq. 4)."""
     loop = view.app.loop
     lim = loop.limits
     slider = gui.add_slider("Slip v_y [m/s]", min=-lim.v_y_max, max=lim.v_y_max,
                             step=0.01, initial_value=view.shown.v_y,
-                            hint="Lateral slip of the platform (a disturbance, eq. 4).")
+                            hint=_slip_hint(loop, "Lateral slip of the platform (a "
+                                                  "disturbance, eq. 4)."))
 
     def remember(value: float) -> None:
         view.shown.v_y = value
@@ -107,7 +116,7 @@ def add_slip_noise_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandl
     slider = gui.add_slider(
         "Slip noise σ", min=0.0, max=loop.limits.slip_noise_max, step=0.005,
         initial_value=loop.slip_noise,
-        hint="Random walk added to the slip [m/s per √s] (0: none).",
+        hint=_slip_hint(loop, "Random walk added to the slip [m/s per √s] (0: none)."),
     )
     wire_number(view, slider, "slip noise", shown=lambda: loop.slip_noise,
                 current=lambda: loop.slip_noise, apply=loop.set_slip_noise)
