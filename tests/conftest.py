@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mmteleop.control._kernel import kernels
+from mmteleop.control._compile import kernels
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -72,6 +72,12 @@ def test_compare_reach_on_tiago_writes_its_table(tmp_path) -> None:  # noqa: ANN
     with (out / "compare.csv").open(encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 8  # 4 segments x 2 controllers
-    first = {r["controller"]: r for r in rows if float(r["eps"]) == 0.0}
-    assert float(first["weighted"]["arm_travel"]) == 0.0
-    assert float(first["exact-pinv"]["arm_travel"]) > 0.0
+    weighted = [r for r in rows if r["controller"] == "weighted"]
+    for r in weighted:  # the weighted controller reaches every target of the scenario
+        assert float(r["final_e_p"]) < 1e-3, r
+        if r["still"]:  # eps = 0: every joint still; eps = 1: the base (exactly)
+            assert r["still_exact"] == "True" and float(r["still_max_speed"]) == 0.0, r
+    assert float(weighted[0]["arm_travel"]) == 0.0 and float(weighted[0]["platform_travel"]) > 0.25
+    # undamped, the exact weighted pseudo-inverse loses the shared segment (eps = 0.25)
+    shared = {r["controller"]: r for r in rows if float(r["eps"]) == 0.25}
+    assert float(shared["exact-pinv"]["final_e_p"]) > 10 * float(shared["weighted"]["final_e_p"])

@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mmteleop.control import _kernel as kernel
+from mmteleop.control._compile import kernels
 from mmteleop.control.controller import (
     ControllerSettings,
     Gains,
@@ -90,7 +90,7 @@ def damping_null(settings: ControllerSettings, J_p: np.ndarray) -> float:
 def test_kernel_solve_matches_solve_reference(mm: MobileManipulator, name: str) -> None:
     """Random configurations (incl. near-singular arms), errors, activations, z*."""
     gains, settings = Gains(kp=1.5, ko=2.0), SETTINGS[name]
-    solve = kernel.kernels().solve
+    solve = kernels().solve
     rng = np.random.default_rng(1)
     worst = 0.0
     for i in range(300):
@@ -107,7 +107,7 @@ def test_kernel_solve_matches_solve_reference(mm: MobileManipulator, name: str) 
                 settings.damping_p, settings.damping_o, lam_n, z,
             )
         prm = np.array((settings.damping_p, settings.damping_o, lam_n,
-                        0.0 if z is None else 1.0, 0.0))
+                        0.0 if z is None else 1.0))
         got = solve(kin.J_p, kin.J_o, kin.R_world_ee, gains.kp * e_p, gains.ko * e_v, s,
                     np.zeros(N_INPUTS) if z is None else z, prm)
         if name.startswith("undamped"):  # not the kernel's: the reference's

@@ -18,6 +18,7 @@ from _rotations import random_rotations
 from mmteleop.control import _advance as advance_kernel
 from mmteleop.control import _kernel as kernel
 from mmteleop.control import _layout as layout
+from mmteleop.control._compile import kernels
 from mmteleop.control.controller import (
     ControllerSettings,
     Gains,
@@ -85,9 +86,8 @@ def kernel_solve(ctrl: WeightedController, kin: EEKinematics, e_p: np.ndarray,
                  e_v: np.ndarray, s: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
     """The kernel's eq. 17 (``kernels().solve``) with ``ctrl``'s gains and dampings."""
     st = ctrl.settings
-    prm = np.array((st.damping_p, st.damping_o, st.damping_null, 0.0 if z is None else 1.0,
-                    0.0))
-    res = kernel.kernels().solve(kin.J_p, kin.J_o, kin.R_world_ee, ctrl.gains.kp * e_p,
+    prm = np.array((st.damping_p, st.damping_o, st.damping_null, 0.0 if z is None else 1.0))
+    res = kernels().solve(kin.J_p, kin.J_o, kin.R_world_ee, ctrl.gains.kp * e_p,
                                  ctrl.gains.ko * e_v, s,
                                  np.zeros(N_INPUTS) if z is None else z, prm)
     assert res[10] == 1.0
@@ -129,7 +129,7 @@ def packed(ctrl: WeightedController, eps: float) -> np.ndarray:
 
 def call_kernel(ctrl: WeightedController, kin: EEKinematics, target: np.ndarray,
                 quat: np.ndarray, q: np.ndarray, eps: float) -> np.ndarray:
-    return kernel.kernels().control_step(kin.J_p, kin.J_o, kin.R_world_ee, kin.p_world_ee,
+    return kernels().control_step(kin.J_p, kin.J_o, kin.R_world_ee, kin.p_world_ee,
                                          target, quat, q, packed(ctrl, eps))
 
 
@@ -213,7 +213,7 @@ def test_control_step_reports_what_it_does_not_cover(mm: MobileManipulator) -> N
     kin = mm.kinematics(q)
     target = kin.p_world_ee + 0.1
     quat = np.array([0.0, 1.0, 0.0, 0.0])
-    ks = kernel.kernels()
+    ks = kernels()
     cfg = packed(ctrl, 0.5)
 
     def status(**kw: np.ndarray) -> int:
@@ -257,7 +257,7 @@ def test_advance_is_the_numpy_clip_and_integrate_bit_for_bit(mm: MobileManipulat
     sim = Simulation(model=mm)
     limits = sim.joint_limits
     lo, hi = limits.lower_array, limits.upper_array
-    advance = kernel.kernels().advance
+    advance = kernels().advance
     packed_limits = sim._robot
     rng = np.random.default_rng(11)
     clipped = 0

@@ -116,7 +116,7 @@ def test_a_generated_urdf_end_to_end_scenario_record_export(tmp_path: Path) -> N
 def test_cli_errors_are_one_line(tmp_path: Path) -> None:
     res = _cli("scenario", "paper", "--robot", str(write_holonomic_arm(tmp_path)),
                "--out", str(tmp_path / "x.mcap"))
-    assert res.returncode == 1 and "use: scenario reach" in res.stderr
+    assert res.returncode == 1 and "use the reach scenario" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.mcap").exists()
     bad = tmp_path / "bad.toml"
     bad.write_text('urdf = "gen_arm.urdf"\nframe = "tool"\n[base]\nkind = "holonomic"\n'

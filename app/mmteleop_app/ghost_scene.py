@@ -4,16 +4,18 @@ colour and labelled with its controller, posed from the loop's ghosts
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import viser
 from viser.extras import ViserUrdf
 
+from mmteleop.io.urdf_meshes import load_robot_urdf
+from mmteleop.robot.description import RobotDescription
 from mmteleop.state import StepState
 
-from .scene import POSE_TOLERANCE, Pace, UrdfPoser, load_urdf, no_pace
+from .scene import POSE_TOLERANCE, Pace, UrdfPoser, no_pace
 
 GHOST_RGB = ((214, 39, 200), (23, 160, 150))
 """Colour of ghost 1 (magenta) and ghost 2 (teal), also their dashed plot lines."""
@@ -29,23 +31,39 @@ def ghost_hex(slot: int) -> str:
 
 
 class _Slot:
-    """One ghost's robot and label in the scene (built on first use)."""
+    """One ghost's robot and label in the scene (built on first use).
 
-    def __init__(self, server: viser.ViserServer, urdf_path: Path, cfg_index: np.ndarray,
+    Any robot: the section joints take ``state.q``, the URDF's base joints (if it has
+    them) ``state.base``; a URDF without base joints hangs under a frame that carries
+    the base pose; locked joints sit at home (as :class:`.robot_scene.DescribedRobotScene`).
+    """
+
+    def __init__(self, server: viser.ViserServer, description: RobotDescription,
                  slot: int) -> None:
         rgb = GHOST_RGB[slot % len(GHOST_RGB)]
-        urdf = load_urdf(urdf_path)
+        urdf = load_robot_urdf(description)
+        root = f"/ghosts/{slot}"
+        self.description = description
+        self.base_frame = server.scene.add_frame(root, show_axes=False)
         self.robot = ViserUrdf(
-            server, urdf_or_path=urdf, root_node_name=f"/ghosts/{slot}",
+            server, urdf_or_path=urdf, root_node_name=root,
             mesh_color_override=(rgb[0] / 255, rgb[1] / 255, rgb[2] / 255, GHOST_OPACITY),
         )
-        self._cfg_index = cfg_index
-        self.poser = UrdfPoser(self.robot, urdf, np.zeros(len(cfg_index)))
+        names = list(self.robot.get_actuated_joint_names())
+        home = description.home_map
+        self._cfg = np.array([home.get(n, 0.0) for n in names])
+        self._index = [(names.index(j), k) for k, j in enumerate(description.joints)
+                       if j in names]
+        self._base_index = [(names.index(j), k) for k, j in enumerate(description.base_joints)
+                            if j in names]
+        self._moves_frame = not self._base_index and description.base_kind != "fixed"
+        self.poser = UrdfPoser(self.robot, urdf, self._cfg.copy())
         self.label = server.scene.add_label(f"/ghost_labels/{slot}", "ghost",
                                             position=(0.0, 0.0, LABEL_HEIGHT),
                                             font_screen_scale=0.8)
         self.name: str | None = None
         self._label_xy = np.zeros(2)
+        self._base = np.zeros(3)
         self.shown = True
 
     def show(self, name: str | None) -> None:
@@ -61,10 +79,20 @@ class _Slot:
             self.label.visible = visible
 
     def pose(self, state: StepState, pace: Pace) -> None:
-        """Pose it at ``state``'s configuration and put its label above its platform."""
-        cfg = np.concatenate([state.base, state.q])
-        self.poser.update(cfg[self._cfg_index], pace)
-        xy = np.asarray(state.base[:2], dtype=float)
+        """Pose it at ``state``'s configuration and put its label above its base."""
+        cfg = self._cfg
+        for i, k in self._index:
+            cfg[i] = state.q[k]
+        for i, k in self._base_index:
+            cfg[i] = state.base[k]
+        self.poser.update(cfg, pace)
+        base = np.asarray(state.base, dtype=float)
+        if self._moves_frame and float(np.max(np.abs(base - self._base))) > POSE_TOLERANCE:
+            self._base = base.copy()
+            half = 0.5 * float(base[2])
+            self.base_frame.position = (float(base[0]), float(base[1]), 0.0)
+            self.base_frame.wxyz = (math.cos(half), 0.0, 0.0, math.sin(half))
+        xy = base[:2]
         if float(np.max(np.abs(xy - self._label_xy))) > POSE_TOLERANCE:
             self._label_xy = xy.copy()
             self.label.position = (float(xy[0]), float(xy[1]), LABEL_HEIGHT)
@@ -75,17 +103,12 @@ class GhostScene:
 
     Args:
         server: The viser server (scene shared by all clients).
-        urdf_path: URDF of the robot.
-        joint_names: Names of the 11 configuration entries ``[x, y, phi, q1..q8]``.
+        description: The robot (the ghosts run the robot's own description).
     """
 
-    def __init__(self, server: viser.ViserServer, urdf_path: Path,
-                 joint_names: Sequence[str]) -> None:
+    def __init__(self, server: viser.ViserServer, description: RobotDescription) -> None:
         self.server = server
-        self.urdf_path = Path(urdf_path)
-        names = list(joint_names)
-        urdf = load_urdf(self.urdf_path)
-        self._cfg_index = np.array([names.index(n) for n in urdf.actuated_joint_names])
+        self.description = description
         self._slots: list[_Slot] = []
         self.pace: Pace = no_pace
         """Called between the pieces of an update (the live app yields to the loop)."""
@@ -100,8 +123,7 @@ class GhostScene:
         Call inside ``server.atomic()``."""
         while len(self._slots) < min(len(ghosts), len(GHOST_RGB)):
             self.pace()
-            self._slots.append(_Slot(self.server, self.urdf_path, self._cfg_index,
-                                     len(self._slots)))
+            self._slots.append(_Slot(self.server, self.description, len(self._slots)))
         for k, slot in enumerate(self._slots):
             if k < len(ghosts):
                 name, state = ghosts[k]

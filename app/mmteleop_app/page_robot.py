@@ -55,12 +55,10 @@ def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
                      tuple(s.name for s in desc.all_sections), tuple(described.gui_colors))
 
 
-def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> GhostScene | None:
-    """The ghost robots' scene and dashed chart series of ``loop.ghosts`` (issue 15); None
-    for a described robot (the compared controllers are the embedded robot's)."""
+def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> GhostScene:
+    """The ghost robots' scene and dashed chart series of ``loop.ghosts`` (issue 15), for
+    any robot."""
     sim = loop.sim
-    if hasattr(sim, "description"):
-        return None
     plots.overlay = ghost_overlay(
         lambda: [(name, hist) for name, _, hist in loop.ghosts.snapshots()])
-    return GhostScene(server, sim.model.urdf_path, sim.model.joint_names)
+    return GhostScene(server, sim.description)

@@ -22,7 +22,6 @@ from mmteleop.io import Recording, read_recording
 from mmteleop.io.clip import session_time
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.io.recorded_robot import recorded_robot
-from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 
@@ -105,8 +104,11 @@ class ReplayApp:
         self.ghosts = list(ghosts)
         self.ghost_scene: GhostScene | None = None
         if self.ghosts:
-            self.ghost_scene = GhostScene(self.server, urdf_path or DEFAULT_URDF_PATH,
-                                          joint_names)
+            from mmteleop.robot.recorded import description_from_metadata
+            from mmteleop.robot.shipped import embedded_description
+
+            self.ghost_scene = GhostScene(self.server, description_from_metadata(self.metadata)
+                                          or embedded_description(urdf_path))
             self.plots.overlay = ghost_overlay(
                 lambda: [(g.name, g.window(self.time - WINDOW, self.time)) for g in self.ghosts])
 

@@ -4,7 +4,7 @@ Compiled from the library's helpers (:func:`mmteleop.control.limits.joint_step_w
 :func:`~mmteleop.control.limits.clip_joint_velocity`,
 :func:`mmteleop.model.platform_step`), so it gives the bits of
 ``JointLimits.clip_velocity`` and of a plain ``q + dq dt``. Bundled with the
-controller's kernel (:func:`mmteleop.control._kernel.kernels`) so that it is compiled
+controller's kernel (:func:`mmteleop.control._compile.kernels`) so that it is compiled
 or loaded with it.
 
 Layouts: the robot's vector (``ADV_*``, :func:`pack_advance`) and the result

@@ -8,12 +8,9 @@ the GIL is released while it runs, so the viewers' threads are not held up).
 
 The algebra of eq. 17 is :func:`mmteleop.control._eq17.solve_eq17`'s. The kernel covers
 the damped controller (every ``lambda > 0``) with finite inputs; anything else (an
-undamped pseudo-inverse, which may need the least-squares limit, or a NaN) is reported
-in the status and left to the numpy reference, and so are the singularity damping's SVD
-and the joint-limit fading passes (their status codes).
-
-Velocity limits scale ``eta`` down uniformly (its direction, and so the task's, kept);
-saturation in the null space was tried and chattered (docs/beyond-the-paper.md).
+undamped pseudo-inverse, or a NaN) is reported in the status and left to the numpy
+reference, and so are the singularity damping's SVD and the joint-limit fading passes.
+Velocity limits scale ``eta`` down uniformly (docs/beyond-the-paper.md).
 
 Everything else is not written here but compiled from the library's plain-Python
 helpers (:mod:`mmteleop._jit`), so that the numpy side and the kernel run the same
@@ -28,22 +25,14 @@ offsets of :mod:`mmteleop.control._layout`.
 
 from __future__ import annotations
 
-import functools
-import logging
 import math
-import threading
-import time
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
-from mmteleop import _jit as jit_
 from mmteleop import quaternion as _quaternion
 from mmteleop._jit import jit
 from mmteleop.control import limits as _limits
 from mmteleop.control import settings as _settings
-from mmteleop.control._advance import _advance
 from mmteleop.control._eq17 import solve_eq17
 from mmteleop.control._layout import (
     CFG_A,
@@ -59,6 +48,7 @@ from mmteleop.control._layout import (
     CFG_N,
     CFG_NB,
     CFG_NQ,
+    CFG_NV,
     CFG_SINGULAR_C,
     CFG_YAW_Q,
     OUT_E_P,
@@ -75,9 +65,7 @@ from mmteleop.control._layout import (
     STATUS_OK,
 )
 
-logger = logging.getLogger(__name__)
-
-__all__ = ["Kernels", "kernels"]
+__all__: list[str] = []
 
 
 # ------------------------------------------------- the library's helpers, compiled
@@ -99,6 +87,14 @@ def _all_finite(x: np.ndarray) -> bool:
         if not math.isfinite(v):
             return False
     return True
+
+
+@jit
+def _fallback(size: int) -> np.ndarray:
+    """A result of ``size`` zeros with the status :data:`STATUS_FALLBACK`."""
+    out = np.zeros(size)
+    out[OUT_STATUS] = STATUS_FALLBACK
+    return out
 
 
 @jit
@@ -329,9 +325,7 @@ def _control_step(
         The packed result (``OUT_*``), fresh.
     """
     if cfg.shape[0] < CFG_HEAD:
-        out = np.zeros(OUT_ETA)
-        out[OUT_STATUS] = STATUS_FALLBACK
-        return out
+        return _fallback(OUT_ETA)
     out = np.zeros(OUT_ETA + int(cfg[CFG_N]))
     if p_world_ee.shape[0] == 3:
         out[OUT_P_EE:OUT_P_EE + 3] = p_world_ee
@@ -364,23 +358,13 @@ def _control_step_q(
         The packed result (``OUT_*``, the position at ``OUT_P_EE``), fresh.
     """
     if cfg.shape[0] < CFG_HEAD:
-        out = np.zeros(OUT_ETA)
-        out[OUT_STATUS] = STATUS_FALLBACK
-        return out
+        return _fallback(OUT_ETA)
     n = int(cfg[CFG_N])
     out = np.zeros(OUT_ETA + n)
     if cfg.shape[0] != CFG_HEAD + 2 * n + 4 * (n - int(cfg[CFG_NB])):
-        out[OUT_STATUS] = STATUS_FALLBACK
-        return out
-    nv_needed = 0
-    for k in range(3):
-        if cfg[CFG_NB] > 0:
-            nv_needed = max(nv_needed, int(cfg[CFG_BASE_V + k]) + 1)
-    jv = CFG_HEAD + 2 * n
-    for k in range(n - int(cfg[CFG_NB])):
-        nv_needed = max(nv_needed, int(cfg[jv + k]) + 1)
+        return _fallback(OUT_ETA + n)
     if not (
-        J_q.shape[0] == 6 and J_q.shape[1] >= nv_needed and T_world_ee.shape[0] == 4
+        J_q.shape[0] == 6 and J_q.shape[1] == int(cfg[CFG_NV]) and T_world_ee.shape[0] == 4
         and T_world_ee.shape[1] == 4 and q.shape[0] == int(cfg[CFG_NQ])
         and _all_finite(J_q)
     ):
@@ -404,7 +388,7 @@ def _solve_world(
     z_star: np.ndarray,
     prm: np.ndarray,
 ) -> np.ndarray:
-    """Eq. 17 (+ eq. 14's ``z*`` term), then the velocity limits, for given tasks.
+    """Eq. 17 (+ eq. 14's ``z*`` term) for given tasks and activations.
 
     Args:
         J_p: Position Jacobian in input space, world frame, shape (3, n).
@@ -414,23 +398,17 @@ def _solve_world(
         xdot_h: ``K_o e_v`` (eq. 19), end-effector frame, shape (3,).
         s: Activations, shape (n,).
         z_star: Tertiary gradient, shape (n,); used if ``prm[3] > 0``.
-        prm: ``[lambda_p, lambda_o, lambda_N, use z*, limit]`` then, if ``limit > 0``,
-            the n velocity limits.
+        prm: ``[lambda_p, lambda_o, lambda_N, use z*]``.
 
     Returns:
-        ``[eta (n), ok, scale]``: ``ok`` is 1.0, or 0.0 (``eta`` is not computed) for
-        inputs the kernel does not cover (a damping of 0, a non-finite value, a wrong
-        shape), which are the numpy reference's; ``scale`` the velocity limits' final
-        scale (1: none needed).
+        ``[eta (n), ok]``: ``ok`` is 1.0, or 0.0 (``eta`` is not computed) for inputs the
+        kernel does not cover (a damping of 0, a non-finite value, a wrong shape), which
+        are the numpy reference's.
     """
     n = s.shape[0]
-    out = np.zeros(n + 2)
-    out[n + 1] = 1.0
-    limit = prm.shape[0] >= 5 and prm[4] > 0.0
-    if not (
-        xdot_p.shape[0] == 3 and xdot_h.shape[0] == 3 and z_star.shape[0] == n
-        and prm.shape[0] >= 5 and (not limit or prm.shape[0] == 5 + n)
-    ):
+    out = np.zeros(n + 1)
+    if not (xdot_p.shape[0] == 3 and xdot_h.shape[0] == 3 and z_star.shape[0] == n
+            and prm.shape[0] == 4):
         return out
     use_z = prm[3] > 0.0
     xp = (xdot_p[0], xdot_p[1], xdot_p[2])
@@ -444,81 +422,5 @@ def _solve_world(
     eta = out[:n]
     J_o = _to_ee(J_o_world, R_world_ee)
     solve_eq17(J_p, J_o, xp, xh, s, lambdas[0], lambdas[1], lambdas[2], z_star, use_z, eta)
-    if limit:
-        out[n + 1] = _scale_to_limits(eta, prm[5:])
     out[n] = 1.0
     return out
-
-
-# ------------------------------------------------------------------ compilation
-
-
-@dataclass(frozen=True)
-class Kernels:
-    """The compiled entry points (numba dispatchers with one float64 signature each).
-
-    Any float64 array layout is accepted (views, read-only arrays); callers pass
-    float64 arrays of the right rank only (another dtype raises ``TypeError``); wrong
-    lengths are reported in the status (never read out of bounds).
-
-    Attributes:
-        control_step: :func:`_control_step`.
-        control_step_q: :func:`_control_step_q`.
-        solve: :func:`_solve_world`.
-        advance: :func:`mmteleop.control._advance._advance`.
-        seconds: Time it took to compile them or load them from numba's cache [s].
-    """
-
-    control_step: Callable[..., np.ndarray]
-    control_step_q: Callable[..., np.ndarray]
-    solve: Callable[..., np.ndarray]
-    advance: Callable[..., np.ndarray]
-    seconds: float
-
-
-_compile_lock = threading.Lock()
-
-
-@functools.cache
-def _compile() -> Kernels:
-    t0 = time.perf_counter()
-    logger.debug("loading the compiled controller kernel")
-    # a cache hit is quick; say what is going on if it is a compile
-    notice = threading.Timer(1.0, logger.info, args=(
-        "loading the controller kernel (a compile, after an install or a change, takes a "
-        "while)",
-    ))
-    notice.daemon = True
-    notice.start()
-    F8, A1, R1, R2 = jit_.F8, jit_.A1, jit_.R1, jit_.R2
-    compiled = Kernels(
-        control_step=jit_.jit(_control_step, A1(R2, R2, R2, R1, R1, R1, R1, R1)),
-        control_step_q=jit_.jit(_control_step_q, A1(R2, R2, R1, R1, R1, R1)),
-        solve=jit_.jit(_solve_world, A1(R2, R2, R2, R1, R1, R1, R1, R1)),
-        advance=jit_.jit(_advance, A1(R1, R1, F8, F8, R1)),
-        seconds=time.perf_counter() - t0,
-    )
-    notice.cancel()
-    if _cache_misses(compiled) > 0:  # numba's own count: a real compile, not a slow load
-        logger.info(
-            "compiled the controller kernel in %.1f s (cached for later runs)", compiled.seconds
-        )
-    return compiled
-
-
-def _cache_misses(compiled: Kernels) -> int:
-    """Signatures numba compiled instead of loading them from its cache."""
-    dispatchers = (compiled.control_step, compiled.control_step_q, compiled.solve,
-                   compiled.advance)
-    return sum(sum(getattr(d, "stats").cache_misses.values()) for d in dispatchers)
-
-
-def kernels() -> Kernels:
-    """The compiled kernels, compiled on the first call of the process (thread-safe).
-
-    The machine code is cached on disk (numba's ``cache=True``, next to the source
-    files or in numba's user cache directory), so only the first run after an install
-    or a change compiles; later processes load it from the cache.
-    """
-    with _compile_lock:
-        return _compile()

@@ -53,7 +53,9 @@ CFG_NB = 15
 """Number of base inputs ``n_base``."""
 CFG_NQ = 16
 """Size of the configuration ``q``."""
-CFG_HEAD = 17
+CFG_NV = 17
+"""Size of Pinocchio's velocity (the columns of its frame Jacobian)."""
+CFG_HEAD = 18
 """Where the activations ``s`` (n) start; then the velocity limits (n), and per joint
 (m each): velocity index, ``q`` index (-1: continuous, no limits), lower, upper limit."""
 
@@ -111,6 +113,7 @@ class KernelLayout:
         joint_v: Velocity index of each section joint, in input order.
         joint_q: ``q`` index of each section joint (-1: continuous, no position limits).
         nq: Size of ``q``.
+        nv: Size of Pinocchio's velocity ``v``.
     """
 
     n: int
@@ -122,6 +125,7 @@ class KernelLayout:
     joint_v: tuple[int, ...]
     joint_q: tuple[int, ...]
     nq: int
+    nv: int
 
     @classmethod
     def from_model(cls, model: RobotModel) -> KernelLayout:
@@ -134,13 +138,13 @@ class KernelLayout:
             joint_v=tuple(int(v) for v in model.joint_v),
             joint_q=tuple(int(iq) if nq == 1 else -1
                           for iq, nq in zip(model.joint_q, model.joint_nq)),
-            nq=model.nq,
+            nq=model.nq, nv=model.nv,
         )
 
 
 EMBEDDED_LAYOUT = KernelLayout(
     n=10, n_base=2, kind=1, a=0.0, yaw_q=2, base_v=(0, 1, 2), joint_v=tuple(range(3, 11)),
-    joint_q=tuple(range(3, 11)), nq=11,
+    joint_q=tuple(range(3, 11)), nq=11, nv=11,
 )
 """The embedded robot's layout, for a controller evaluated without a model (``kin`` given:
 no mapping, so no ``a``)."""
@@ -183,7 +187,7 @@ def pack_config(
     cfg[CFG_SINGULAR_C] = -1.0 if sing is None else sing.certificate_c
     cfg[CFG_KIND], cfg[CFG_A], cfg[CFG_YAW_Q] = layout.kind, layout.a, layout.yaw_q
     cfg[CFG_BASE_V:CFG_BASE_V + len(layout.base_v)] = layout.base_v
-    cfg[CFG_N], cfg[CFG_NB], cfg[CFG_NQ] = n, nb, layout.nq
+    cfg[CFG_N], cfg[CFG_NB], cfg[CFG_NQ], cfg[CFG_NV] = n, nb, layout.nq, layout.nv
     cfg[s0:s0 + n] = s
     cfg[jv:jv + m] = layout.joint_v
     cfg[jq:jq + m] = layout.joint_q

@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mmteleop.control import _kernel as kernel
 from mmteleop.control import _layout as layout
+from mmteleop.control._compile import kernels
 from mmteleop.control.limits import manipulability_gradient
 from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import (
@@ -124,7 +124,7 @@ class WeightedController(ReferenceController):
         ) = None
         self._layout = layout.EMBEDDED_LAYOUT
         super().__init__(gains, settings, model)
-        compiled = kernel.kernels()
+        compiled = kernels()
         self._control_step = compiled.control_step
         self._control_step_q = compiled.control_step_q
         self._solve_kernel = compiled.solve
@@ -275,7 +275,7 @@ class WeightedController(ReferenceController):
         ):
             settings = self.settings
             prm = np.array((settings.damping_p, settings.damping_o, self._damping_null(kin.J_p),
-                            0.0 if z_star is None else 1.0, 0.0))
+                            0.0 if z_star is None else 1.0))
             res = self._solve_kernel(kin.J_p, kin.J_o, kin.R_world_ee, xdot_p, xdot_h, s, z, prm)
             n = s.shape[0]
             if res[n] == 1.0:

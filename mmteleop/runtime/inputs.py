@@ -149,6 +149,12 @@ class Taken(NamedTuple):
     reset_state: StepState | None
 
 
+def _check_slip(sim: Simulation, value: float) -> None:
+    """A fixed base cannot slip: any slip but 0 is refused with the reason."""
+    if value != 0.0 and not sim.has_slip:
+        raise InputError(f"{sim.description.name} has a fixed base: it cannot slip")
+
+
 class Inputs:
     """The command of the next step, the pending requests and the scenario playback.
 
@@ -258,13 +264,8 @@ class Inputs:
         """
         vmax = self.limits.v_y_max
         value = _clamp(finite_float(v_y, "v_y"), -vmax, vmax)
-        self._check_slip(value)
+        _check_slip(self._sim, value)
         return float(self._update_command(v_y=value).v_y)
-
-    def _check_slip(self, value: float) -> None:
-        """A fixed base cannot slip: any slip but 0 is refused with the reason."""
-        if value != 0.0 and not self._sim.has_slip:
-            raise InputError(f"{self._sim.description.name} has a fixed base: it cannot slip")
 
     # ------------------------------------------------------------------ requests
 
@@ -299,7 +300,7 @@ class Inputs:
             InputError: not a finite number, or the robot has a fixed base.
         """
         value = _clamp(finite_float(sigma, "slip noise"), 0.0, self.limits.slip_noise_max)
-        self._check_slip(value)
+        _check_slip(self._sim, value)
         with self._lock:
             self._requests.slip_sigma = value
             self._slip_sigma = value

@@ -290,7 +290,7 @@ def scenario_for(name: str, sim: Simulation) -> Scenario:
         raise UsageError(f"unknown scenario {name!r}; known: reach, {', '.join(SCENARIOS)}")
     if sim.description.name != "embedded":
         raise UsageError(f"scenario {name} has targets in the embedded robot's workspace; "
-                         f"for {sim.description.name} use: reach")
+                         f"for {sim.description.name} use the reach scenario")
     return SCENARIOS[name]()
 
 

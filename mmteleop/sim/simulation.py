@@ -29,7 +29,7 @@ import numpy as np
 
 from mmteleop._version import __version__
 from mmteleop.control._advance import pack_advance
-from mmteleop.control._kernel import kernels
+from mmteleop.control._compile import kernels
 from mmteleop.control.controller import WeightedController
 from mmteleop.control.limits import JointLimits, VelocityLimits
 from mmteleop.control.policies import EpsPolicy, PolicyContext
@@ -391,52 +391,57 @@ class Simulation:
 
     def metadata(self) -> dict[str, Any]:
         """Everything needed to interpret a recording of this simulation."""
-        from mmteleop.robot.recorded import description_metadata
+        return _metadata(self)
 
-        settings: ControllerSettings = self.controller.settings
-        gains: Gains = self.controller.gains
-        w = settings.weights
-        desc = self.description
-        base_names = desc.base_joints or (() if desc.base_kind == "fixed" else ("x", "y", "phi"))
-        return {
-            "software_version": __version__,
-            "robot_description": description_metadata(desc),
-            "urdf": desc.urdf_path.name,
-            "joint_names": [*base_names, *desc.joints],
-            "q0": [float(v) for v in self.q0],
-            "gains": {"kp": gains.kp, "ko": gains.ko},
-            "controller": {
-                "damping_p": settings.damping_p, "damping_o": settings.damping_o,
-                "damping_null": settings.damping_null,
-            },
-            "singularity": None if settings.singularity is None else {
-                "sigma_0": settings.singularity.sigma_0,
-                "lambda_max": settings.singularity.lambda_max,
-            },
-            "tertiary": {
-                "k_centre": settings.tertiary.k_centre, "k_manip": settings.tertiary.k_manip,
-            },
-            "joint_limits": {
-                # JSON has no infinity: a continuous joint's missing limit is null
-                "lower": [float(v) if math.isfinite(v) else None for v in self.joint_limits.lower],
-                "upper": [float(v) if math.isfinite(v) else None for v in self.joint_limits.upper],
-                "margin": (
-                    settings.joint_limits.margin if settings.joint_limits is not None else None
-                ),
-            },
-            "velocity_limits": (
-                None if settings.velocity_limits is None
-                else [float(v) for v in settings.velocity_limits.as_array()]
+
+def _metadata(sim: Simulation) -> dict[str, Any]:
+    """Everything needed to interpret a recording of ``sim`` (:meth:`Simulation.metadata`)."""
+    from mmteleop.robot.recorded import description_metadata
+
+    settings: ControllerSettings = sim.controller.settings
+    gains: Gains = sim.controller.gains
+    w = settings.weights
+    desc = sim.description
+    base_names = desc.base_joints or (() if desc.base_kind == "fixed" else ("x", "y", "phi"))
+    return {
+        "software_version": __version__,
+        "robot_description": description_metadata(desc),
+        "urdf": desc.urdf_path.name,
+        "joint_names": [*base_names, *desc.joints],
+        "q0": [float(v) for v in sim.q0],
+        "gains": {"kp": gains.kp, "ko": gains.ko},
+        "controller": {
+            "damping_p": settings.damping_p, "damping_o": settings.damping_o,
+            "damping_null": settings.damping_null,
+        },
+        "singularity": None if settings.singularity is None else {
+            "sigma_0": settings.singularity.sigma_0,
+            "lambda_max": settings.singularity.lambda_max,
+        },
+        "tertiary": {
+            "k_centre": settings.tertiary.k_centre, "k_manip": settings.tertiary.k_manip,
+        },
+        "joint_limits": {
+            # JSON has no infinity: a continuous joint's missing limit is null
+            "lower": [float(v) if math.isfinite(v) else None for v in sim.joint_limits.lower],
+            "upper": [float(v) if math.isfinite(v) else None for v in sim.joint_limits.upper],
+            "margin": (
+                settings.joint_limits.margin if settings.joint_limits is not None else None
             ),
-            "eps_policy": None if self.eps_policy is None else self.eps_policy.name,
-            "slip": None if self.slip is None else {
-                "constant": self.slip.params.constant, "sigma": self.slip.params.sigma,
-                "tau": self.slip.params.tau, "v_max": self.slip.params.v_max,
-                "seed": self.slip.params.seed,
-            },
-            "weights": {
-                "b1": w.b1, "b2": w.b2, "a1": w.a1, "a2": w.a2, "a3": w.a3,
-                "normalise": w.normalise, "rule": desc.rule,
-                "section_sizes": list(desc.section_sizes),
-            },
-        }
+        },
+        "velocity_limits": (
+            None if settings.velocity_limits is None
+            else [float(v) for v in settings.velocity_limits.as_array()]
+        ),
+        "eps_policy": None if sim.eps_policy is None else sim.eps_policy.name,
+        "slip": None if sim.slip is None else {
+            "constant": sim.slip.params.constant, "sigma": sim.slip.params.sigma,
+            "tau": sim.slip.params.tau, "v_max": sim.slip.params.v_max,
+            "seed": sim.slip.params.seed,
+        },
+        "weights": {
+            "b1": w.b1, "b2": w.b2, "a1": w.a1, "a2": w.a2, "a3": w.a3,
+            "normalise": w.normalise, "rule": desc.rule,
+            "section_sizes": list(desc.section_sizes),
+        },
+    }
