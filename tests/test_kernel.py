@@ -157,13 +157,15 @@ def test_control_step_errors_are_eqs_18_to_20(mm: MobileManipulator) -> None:
 
 
 def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) -> None:
-    """NEAR_SINGULAR iff the certificate fails, NEAR_LIMIT iff a joint is in its margin."""
+    """NEAR_SINGULAR iff the certificate fails; a joint in its margin is faded by the
+    kernel itself (the activations it returns are below s(eps) there, never above)."""
     limits = JointLimits.from_model(mm)
     sing = SingularityDamping()
     ctrl = WeightedController(settings=ControllerSettings(joint_limits=limits,
                                                           singularity=sing), model=mm)
     rng = np.random.default_rng(5)
-    seen = set()
+    seen, faded = set(), 0
+    s_eps = activations(0.6)
     for i in range(600):
         q = random_configuration(rng, mm, i)
         if i % 4 == 3:  # close to a limit
@@ -178,11 +180,11 @@ def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) ->
         if not regular:
             assert status == layout.STATUS_NEAR_SINGULAR
             continue
-        assert status != layout.STATUS_NEAR_SINGULAR
-        eta = out[layout.OUT_ETA:]
-        clear = limits.clear_of_margins(q[3:], eta[2:])
-        assert (status == layout.STATUS_NEAR_LIMIT) == (not clear)
-    assert seen == {layout.STATUS_OK, layout.STATUS_NEAR_SINGULAR, layout.STATUS_NEAR_LIMIT}
+        assert status == layout.STATUS_OK
+        used = out[layout.OUT_ETA + 10:]
+        assert np.all(used <= s_eps)
+        faded += bool(np.any(used < s_eps))
+    assert seen == {layout.STATUS_OK, layout.STATUS_NEAR_SINGULAR} and faded > 20
 
 
 def test_control_step_velocity_scale_is_velocity_limits_scale(mm: MobileManipulator) -> None:

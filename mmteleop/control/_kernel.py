@@ -60,7 +60,6 @@ from mmteleop.control._layout import (
     OUT_SCALE,
     OUT_STATUS,
     STATUS_FALLBACK,
-    STATUS_NEAR_LIMIT,
     STATUS_NEAR_SINGULAR,
     STATUS_OK,
 )
@@ -76,6 +75,7 @@ _joint_clearance = jit(_limits.joint_clearance)
 _velocity_scale = jit(_limits.velocity_scale)
 
 _certified_regular = jit(_settings.certified_regular)
+MAX_LIMIT_PASSES = _settings.MAX_LIMIT_PASSES
 
 
 # ------------------------------------------------------------------ building blocks
@@ -215,20 +215,73 @@ def _errors(
 
 @jit
 def _near_limit(q: np.ndarray, eta: np.ndarray, cfg: np.ndarray) -> bool:
-    """Whether a joint is within ``CFG_MARGIN`` of the limit ``eta`` heads it for."""
+    """Whether a joint is within its margin of the limit ``eta`` heads it for."""
     n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
     m = n - nb
     jq = CFG_HEAD + 2 * n + m
-    lo, hi = jq + m, jq + 2 * m
-    margin = cfg[CFG_MARGIN]
+    lo, hi, mg = jq + m, jq + 2 * m, jq + 3 * m
     for j in range(m):
         iq = int(cfg[jq + j])
         if iq < 0:
             continue  # continuous: no limits
         d = _joint_clearance(q[iq], eta[nb + j], cfg[lo + j], cfg[hi + j])
-        if not d >= margin:
+        if not d >= cfg[mg + j]:
             return True
     return False
+
+
+@jit
+def _smoothstep(x: float) -> float:
+    """:func:`mmteleop.control.limits.smoothstep` of one float (the same operations)."""
+    x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@jit
+def _fade(
+    J_p: np.ndarray, J_o: np.ndarray, xdot_p: tuple[float, float, float],
+    xdot_h: tuple[float, float, float], lambdas: tuple[float, float, float], q: np.ndarray,
+    cfg: np.ndarray, s_eps: np.ndarray, eta: np.ndarray, s_used: np.ndarray,
+) -> None:
+    """The joint-limit fading passes of ``ReferenceController._fade_joint_limits``, compiled.
+
+    Each pass: ``g_j = smoothstep(d_j / margin_j)`` of every joint moving towards a
+    limit (1 if it does not move, or is clear of every margin), the factors only ever
+    decrease, ``s = s_eps * factor`` and eq. 17 again (``eta`` and ``s_used`` in place).
+    """
+    n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
+    m = n - nb
+    jq = CFG_HEAD + 2 * n + m
+    lo, hi, mg = jq + m, jq + 2 * m, jq + 3 * m
+    factor = np.ones(n)
+    g = np.ones(m)
+    for _ in range(MAX_LIMIT_PASSES - 1):
+        clear = True
+        for j in range(m):
+            iq = int(cfg[jq + j])
+            g[j] = 1.0
+            if iq < 0:
+                continue
+            dq = eta[nb + j]
+            d = cfg[hi + j] - q[iq] if dq > 0.0 else q[iq] - cfg[lo + j]
+            if not d >= cfg[mg + j]:
+                clear = False
+            if dq != 0.0:
+                g[j] = _smoothstep(d / cfg[mg + j])
+        if clear:
+            return
+        lower = False
+        for j in range(m):
+            if g[j] < factor[nb + j]:
+                lower = True
+        if not lower:
+            return
+        for j in range(m):
+            factor[nb + j] = min(factor[nb + j], g[j])
+        for k in range(n):
+            s_used[k] = s_eps[k] * factor[k]
+        solve_eq17(J_p, J_o, xdot_p, xdot_h, s_used, lambdas[0], lambdas[1], lambdas[2],
+                   s_used, False, eta)
 
 
 @jit
@@ -280,7 +333,7 @@ def _control_core(
         (q.shape[0] == 0 or q.shape[0] == int(cfg[CFG_NQ]))
         and R_world_ee.shape[0] == 3 and R_world_ee.shape[1] == 3 and p_world_ee.shape[0] == 3
         and p_world_target.shape[0] == 3 and quat_world_target.shape[0] == 4
-        and out.shape[0] == OUT_ETA + n and cfg.shape[0] == CFG_HEAD + 2 * n + 4 * (n - nb)
+        and out.shape[0] == OUT_ETA + 2 * n and cfg.shape[0] == CFG_HEAD + 2 * n + 5 * (n - nb)
     ):
         out[OUT_STATUS] = STATUS_FALLBACK
         return
@@ -297,11 +350,12 @@ def _control_core(
         out[OUT_STATUS] = STATUS_NEAR_SINGULAR
         return
     eta = out[OUT_ETA:OUT_ETA + n]
+    s_used = out[OUT_ETA + n:OUT_ETA + 2 * n]
+    s_used[:] = s
     J_o = _to_ee(J_o_world, R_world_ee)
     solve_eq17(J_p, J_o, xdot_p, xdot_h, s, lambdas[0], lambdas[1], lambdas[2], s, False, eta)
     if cfg[CFG_MARGIN] >= 0.0 and q.shape[0] > 0 and _near_limit(q, eta, cfg):
-        out[OUT_STATUS] = STATUS_NEAR_LIMIT
-        return
+        _fade(J_p, J_o, xdot_p, xdot_h, lambdas, q, cfg, s, eta, s_used)
     if cfg[CFG_HAS_VELOCITY_LIMITS] > 0.0:
         out[OUT_SCALE] = _scale_to_limits(eta, cfg[CFG_HEAD + n:CFG_HEAD + 2 * n])
     out[OUT_STATUS] = STATUS_OK
@@ -326,7 +380,7 @@ def _control_step(
     """
     if cfg.shape[0] < CFG_HEAD:
         return _fallback(OUT_ETA)
-    out = np.zeros(OUT_ETA + int(cfg[CFG_N]))
+    out = np.zeros(OUT_ETA + 2 * int(cfg[CFG_N]))
     if p_world_ee.shape[0] == 3:
         out[OUT_P_EE:OUT_P_EE + 3] = p_world_ee
     _control_core(J_p, J_o_world, R_world_ee, p_world_ee, p_world_target, quat_world_target, q,
@@ -360,9 +414,9 @@ def _control_step_q(
     if cfg.shape[0] < CFG_HEAD:
         return _fallback(OUT_ETA)
     n = int(cfg[CFG_N])
-    out = np.zeros(OUT_ETA + n)
-    if cfg.shape[0] != CFG_HEAD + 2 * n + 4 * (n - int(cfg[CFG_NB])):
-        return _fallback(OUT_ETA + n)
+    out = np.zeros(OUT_ETA + 2 * n)
+    if cfg.shape[0] != CFG_HEAD + 2 * n + 5 * (n - int(cfg[CFG_NB])):
+        return _fallback(OUT_ETA + 2 * n)
     if not (
         J_q.shape[0] == 6 and J_q.shape[1] == int(cfg[CFG_NV]) and T_world_ee.shape[0] == 4
         and T_world_ee.shape[1] == 4 and q.shape[0] == int(cfg[CFG_NQ])

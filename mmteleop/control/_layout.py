@@ -57,7 +57,8 @@ CFG_NV = 17
 """Size of Pinocchio's velocity (the columns of its frame Jacobian)."""
 CFG_HEAD = 18
 """Where the activations ``s`` (n) start; then the velocity limits (n), and per joint
-(m each): velocity index, ``q`` index (-1: continuous, no limits), lower, upper limit."""
+(m each): velocity index, ``q`` index (-1: continuous, no limits), lower, upper limit,
+margin of the joint-limit fading."""
 
 OUT_STATUS = 0
 """One of the ``STATUS_*`` codes."""
@@ -74,7 +75,8 @@ OUT_Q_EE = 9
 OUT_P_EE = 13
 """The operating end's position, world frame [m] (3)."""
 OUT_ETA = 16
-"""``eta`` (n): the commanded inputs (held at their velocity limits)."""
+"""``eta`` (n): the commanded inputs (scaled to the velocity limits); then the
+activations used (n): ``s(eps)`` times the joint-limit fading's factors."""
 
 STATUS_OK = 0
 """``eta`` is final."""
@@ -83,12 +85,11 @@ STATUS_FALLBACK = 1
 STATUS_NEAR_SINGULAR = 2
 """The singularity certificate failed: ``lambda_N`` needs the SVD (errors are filled in)."""
 STATUS_NEAR_LIMIT = 3
-"""A joint is within the margin of the limit it heads for: ``eta`` (not yet limited)
-needs the joint-limit fading passes."""
+"""Kept for old callers: the kernel now runs the joint-limit fading passes itself."""
 
 
-def cfg_offsets(n: int, nb: int) -> tuple[int, int, int, int, int, int, int]:
-    """``(s, vmax, joint_v, joint_q, lower, upper, size)`` offsets for ``n`` inputs."""
+def cfg_offsets(n: int, nb: int) -> tuple[int, int, int, int, int, int, int, int]:
+    """``(s, vmax, joint_v, joint_q, lower, upper, margin, size)`` offsets for ``n`` inputs."""
     m = n - nb
     s0 = CFG_HEAD
     v0 = s0 + n
@@ -96,7 +97,8 @@ def cfg_offsets(n: int, nb: int) -> tuple[int, int, int, int, int, int, int]:
     jq = jv + m
     lo = jq + m
     hi = lo + m
-    return s0, v0, jv, jq, lo, hi, hi + m
+    mg = hi + m
+    return s0, v0, jv, jq, lo, hi, mg, mg + m
 
 
 @dataclass(frozen=True)
@@ -175,7 +177,7 @@ def pack_config(
     """
     n, nb = layout.n, layout.n_base
     m = n - nb
-    s0, v0, jv, jq, lo, hi, size = cfg_offsets(n, nb)
+    s0, v0, jv, jq, lo, hi, mg, size = cfg_offsets(n, nb)
     if s.shape != (n,):
         raise ValueError(f"expected {n} activations, got shape {s.shape}")
     cfg = np.zeros(size)
@@ -199,6 +201,7 @@ def pack_config(
             raise ValueError(f"joint limits for {limits.n} joints, the robot has {m}")
         cfg[lo:lo + m] = np.where(limits.bounded, limits.lower_array, -1e300)
         cfg[hi:hi + m] = np.where(limits.bounded, limits.upper_array, 1e300)
+        cfg[mg:mg + m] = np.where(limits.bounded, limits.margins, 0.0)
     cfg[v0:v0 + n] = 1.0
     if settings.velocity_limits is not None:
         vmax = settings.velocity_limits.as_array()

@@ -202,9 +202,9 @@ class WeightedController(ReferenceController):
             else:
                 out = self._kernel_step_kin(kin, q_floats, p_floats, quat_floats, eps)
             if out is not None and out[0] == _STATUS_OK:
-                # positional: the fields' order (OUT_* of _layout)
+                n = self._layout.n  # positional: the fields' order (OUT_* of _layout)
                 return ControlOutput(
-                    out[_ETA:], out[3:6], float(out[2]), out[6:9], self.activations(eps),
+                    out[_ETA:_ETA + n], out[3:6], float(out[2]), out[6:9], out[_ETA + n:],
                     out[9:13], out[13:16], float(out[1]),
                 )
         if kin is None:

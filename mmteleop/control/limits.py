@@ -140,7 +140,9 @@ class JointLimits:
         lower: Lower limits of the section joints in input order [rad or m].
         upper: Upper limits, as many, each > its lower one (``inf`` for none).
         margin: Width of the zone inside each limit where a joint heading for the
-            limit has its activation ramped down to 0 [rad], > 0.
+            limit has its activation ramped down to 0 [rad], > 0; a joint whose range
+            is shorter than 4 margins gets a quarter of its range (:attr:`margins`:
+            TIAGo's 0.35-m torso lift 0.0875 m), so that its home is not inside it.
     """
 
     lower: tuple[float, ...] = tuple(lo for lo, _ in ARM_POSITION_LIMITS)
@@ -199,10 +201,21 @@ class JointLimits:
         """Half of each joint's range [rad], shape (n,) (inf for a continuous joint)."""
         return 0.5 * (self.upper_array - self.lower_array)
 
+    @cached_property
+    def margins(self) -> np.ndarray:
+        """Each joint's margin: ``min(margin, range / 4)`` [rad or m], shape (n,) (read-only)."""
+        out = np.minimum(self.margin, 0.25 * (self.upper_array - self.lower_array))
+        out.flags.writeable = False
+        return out
+
+    @cached_property
+    def _margin_list(self) -> tuple[float, ...]:
+        return tuple(float(m) for m in self.margins)
+
     def factors(self, q_arm: np.ndarray, dq_arm: np.ndarray) -> np.ndarray:
         """Activation factors ``g_i`` in [0, 1] for joints moving with ``dq_arm``.
 
-        ``g_i = smoothstep(d_i / margin)`` with ``d_i = upper_i - q_i`` if
+        ``g_i = smoothstep(d_i / margin_i)`` (:attr:`margins`) with ``d_i = upper_i - q_i`` if
         ``dq_i > 0``, ``q_i - lower_i`` if ``dq_i < 0``; ``g_i = 1`` if ``dq_i = 0``.
 
         Args:
@@ -215,20 +228,21 @@ class JointLimits:
         q_arm = np.asarray(q_arm, dtype=float)
         dq_arm = np.asarray(dq_arm, dtype=float)
         d = np.where(dq_arm > 0.0, self.upper_array - q_arm, q_arm - self.lower_array)
-        if float(d.min()) >= self.margin:  # the usual case: nothing near a limit
+        margins = self.margins
+        if bool(np.all(d >= margins)):  # the usual case: nothing near a limit
             return np.ones_like(d)
-        g = smoothstep(d / self.margin)
+        g = smoothstep(d / margins)
         return np.where(dq_arm == 0.0, 1.0, g)
 
     def clear_of_margins(self, q_arm: np.ndarray, dq_arm: np.ndarray) -> bool:
-        """Whether :meth:`factors` would be all 1: no joint within ``margin`` of the limit
-        it is heading for (``min_i d_i >= margin``, the same ``d_i``).
+        """Whether :meth:`factors` would be all 1: no joint within its margin of the limit
+        it is heading for (``d_i >= margin_i``, the same ``d_i``).
 
         The controller's fast path (plain floats, no numpy calls): joint-limit fading
         needs a second pass only when this is False.
         """
-        margin = self.margin
-        for qi, dqi, lo, hi in zip(q_arm.tolist(), dq_arm.tolist(), self.lower, self.upper):
+        for qi, dqi, lo, hi, margin in zip(q_arm.tolist(), dq_arm.tolist(), self.lower,
+                                           self.upper, self._margin_list):
             if not joint_clearance(qi, dqi, lo, hi) >= margin:  # also False for NaN
                 return False
         return True
