@@ -69,3 +69,33 @@ def test_a_ghost_is_drawn_posed_and_plotted(app: Any) -> None:
     app._frame(2 * every)  # a frame that updates the plots
     assert app.ghost_scene.drawn == [] and not slot.robot.show_visual
     assert overlay_labels(handles[0].series) == []
+
+
+def test_a_described_robots_ghost_follows_its_state(tmp_path) -> None:  # noqa: ANN001
+    """A generated arm on a holonomic base (no base joints in its URDF): its ghost hangs
+    under a frame that carries the base pose, its joints take the state's q."""
+    import viser
+    from _robots import holonomic_arm_description
+
+    from mmteleop.sim.simulation import Command, Simulation
+    from mmteleop_app.ghost_scene import GhostScene
+
+    desc = holonomic_arm_description(tmp_path)
+    sim = Simulation.for_robot(desc)
+    p0, quat = sim.ee_pose()
+    state = None
+    for _ in range(200):  # eps = 0: only the base moves, 0.3 m ahead
+        state = sim.step(0.01, Command(p0 + np.array([0.3, 0.1, 0.0]), quat, 0.0))
+    assert state is not None and np.linalg.norm(state.base[:2]) > 0.1
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        scene = GhostScene(server, desc)
+        scene.update([("exact-pinv", state)])
+        assert scene.drawn == ["exact-pinv"]
+        slot = scene._slots[0]
+        np.testing.assert_allclose(slot.base_frame.position, (*state.base[:2], 0.0), atol=1e-6)
+        np.testing.assert_allclose(slot._cfg[[i for i, _ in slot._index]],
+                                   state.q[[k for _, k in slot._index]])
+        assert np.allclose(slot.label.position[:2], state.base[:2], atol=1e-6)
+    finally:
+        server.stop()

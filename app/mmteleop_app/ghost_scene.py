@@ -15,6 +15,7 @@ from mmteleop.io.urdf_meshes import load_robot_urdf
 from mmteleop.robot.description import RobotDescription
 from mmteleop.state import StepState
 
+from .robot_scene import joint_map
 from .scene import POSE_TOLERANCE, Pace, UrdfPoser, no_pace
 
 GHOST_RGB = ((214, 39, 200), (23, 160, 150))
@@ -49,13 +50,8 @@ class _Slot:
             server, urdf_or_path=urdf, root_node_name=root,
             mesh_color_override=(rgb[0] / 255, rgb[1] / 255, rgb[2] / 255, GHOST_OPACITY),
         )
-        names = list(self.robot.get_actuated_joint_names())
-        home = description.home_map
-        self._cfg = np.array([home.get(n, 0.0) for n in names])
-        self._index = [(names.index(j), k) for k, j in enumerate(description.joints)
-                       if j in names]
-        self._base_index = [(names.index(j), k) for k, j in enumerate(description.base_joints)
-                            if j in names]
+        self._cfg, self._index, self._base_index = joint_map(
+            self.robot.get_actuated_joint_names(), description)
         self._moves_frame = not self._base_index and description.base_kind != "fixed"
         self.poser = UrdfPoser(self.robot, urdf, self._cfg.copy())
         self.label = server.scene.add_label(f"/ghost_labels/{slot}", "ghost",

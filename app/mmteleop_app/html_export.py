@@ -30,7 +30,8 @@ import numpy as np
 import viser
 
 from mmteleop.io import Recording
-from mmteleop.io.clip import Clip, atomic_output, frame_camera, session_time
+from mmteleop.io.atomic import atomic_output
+from mmteleop.io.clip import Clip, frame_camera, session_time
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.io.recorded_robot import RecordedRobot, recorded_robot
 

@@ -50,6 +50,19 @@ SECTION_GUI_COLORS = ("blue", "orange")
 """The page's bar colours of a two-section robot (platform blue, arm orange)."""
 
 
+def joint_map(urdf_names: Sequence[str], description: RobotDescription
+              ) -> tuple[np.ndarray, list[tuple[int, int]], list[tuple[int, int]]]:
+    """How a state poses a URDF drawn by viser: its actuated joints' home configuration,
+    and ``(URDF index, state index)`` of the section joints (``state.q``) and of the
+    URDF's own base joints (``state.base``); locked joints stay at home."""
+    names = list(urdf_names)
+    home = description.home_map
+    cfg = np.array([home.get(n, 0.0) for n in names])
+    joints = [(names.index(j), k) for k, j in enumerate(description.joints) if j in names]
+    base = [(names.index(j), k) for k, j in enumerate(description.base_joints) if j in names]
+    return cfg, joints, base
+
+
 def section_colors(k: int) -> tuple[list[tuple[int, int, int]], list[str]]:
     """RGB tints and page colour names of ``k`` sections: first blue, last orange."""
     rgb = [PLATFORM_RGB, *(_MIDDLE_RGB[i % 4] for i in range(k - 2)), ARM_RGB]
@@ -76,13 +89,8 @@ class DescribedRobotScene:
         urdf = matte_materials(load_robot_urdf(description))  # missing meshes: one line
         self.base_frame = scene.add_frame("/robot", show_axes=False)
         self.urdf = ViserUrdf(server, urdf_or_path=urdf, root_node_name="/robot")
-        names = list(self.urdf.get_actuated_joint_names())
-        home = description.home_map
-        self._cfg = np.array([home.get(n, 0.0) for n in names])
-        self._index = [(names.index(j), k) for k, j in enumerate(description.joints)
-                       if j in names]
-        self._base_index = [(names.index(j), k) for k, j in enumerate(description.base_joints)
-                            if j in names]
+        self._cfg, self._index, self._base_index = joint_map(
+            self.urdf.get_actuated_joint_names(), description)
         self.poser = UrdfPoser(self.urdf, urdf, self._cfg.copy())
         self.colors, self.gui_colors = section_colors(len(description.section_sizes))
         self._add_markers(scene, joint_frames(self.urdf, urdf))

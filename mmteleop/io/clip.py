@@ -4,29 +4,24 @@ A :class:`Clip` is the recording seen at a frame rate: the session time of each 
 relative to the first recorded state (so it does not matter whether a recording starts
 at ``t = 0``), and the state each frame shows. :func:`frame_camera` frames the robot and
 the target; :func:`hud_text` is the line both exports print over the scene; and
-:func:`atomic_output` writes an output file so that an error leaves nothing behind.
+:func:`mmteleop.io.atomic.atomic_output` writes the output files (an error leaves nothing).
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from mmteleop.exceptions import UsageError, one_line
+from mmteleop.exceptions import UsageError
 from mmteleop.state import StepState
 from mmteleop.weighting import WeightParams, section_activation
 
 __all__ = [
     "CameraView",
     "Clip",
-    "atomic_output",
     "frame_camera",
     "hud_text",
     "session_time",
@@ -222,35 +217,3 @@ def hud_text(t: float, state: StepState, weights: WeightParams | None = None) ->
             f"platform {platform * 100:3.0f} %   arm {arm * 100:3.0f} %")
 
 
-@contextlib.contextmanager
-def atomic_output(out: str | Path, what: str) -> Iterator[Path]:
-    """A temporary path beside ``out``, renamed to ``out`` when the block succeeds.
-
-    On any error the temporary file is removed, so a failed export leaves no partial
-    file behind (and an existing ``out`` untouched).
-
-    Raises:
-        UsageError: ``out`` is a folder, its folder does not exist or is not writable.
-    """
-    out = Path(out)
-    if out.is_dir():
-        raise UsageError(f"cannot write {what} {out}: it is a folder, give a file name")
-    folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
-        problem = "is not a folder" if folder.exists() else "does not exist"
-        raise UsageError(f"cannot write {what} {out}: {folder} {problem}")
-    try:
-        fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=folder)
-    except OSError as exc:
-        raise UsageError(f"cannot write {what} {out}: {one_line(exc)}") from None
-    os.close(fd)
-    tmp = Path(name)
-    try:
-        yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would hide the file from others
-        os.replace(tmp, out)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()

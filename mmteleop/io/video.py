@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
-from mmteleop.io.clip import Clip, atomic_output, frame_camera, session_time
+from mmteleop.io.atomic import atomic_output
+from mmteleop.io.clip import Clip, frame_camera, session_time
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.io.raster import Camera, rasterize
 from mmteleop.io.recorded_robot import RecordedRobot, recorded_robot
