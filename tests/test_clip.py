@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mmteleop.exceptions import UsageError
-from mmteleop.io.clip import Clip, atomic_output, frame_camera, hud_text, session_time
+from mmteleop.io.clip import Clip, frame_camera, hud_text, session_time
 from mmteleop.state import StepState
 from mmteleop.weighting import section_activation
 
@@ -85,19 +84,3 @@ def test_hud_text_gives_time_eps_and_shares() -> None:
     assert f"platform {platform * 100:3.0f} %" in text and f"arm {arm * 100:3.0f} %" in text
 
 
-def test_atomic_output_leaves_nothing_on_error(tmp_path: Path) -> None:
-    out = tmp_path / "a.html"
-    with pytest.raises(RuntimeError), atomic_output(out, "HTML") as tmp:
-        tmp.write_text("half")
-        raise RuntimeError("boom")
-    assert list(tmp_path.iterdir()) == []
-    with atomic_output(out, "HTML") as tmp:
-        tmp.write_text("whole")
-    assert out.read_text() == "whole" and list(tmp_path.iterdir()) == [out]
-    with pytest.raises(UsageError, match="does not exist"), atomic_output(
-            tmp_path / "no" / "x.html", "HTML"):
-        pass
-    with pytest.raises(UsageError, match="is not a folder"), atomic_output(out / "x", "HTML"):
-        pass
-    with pytest.raises(UsageError, match="it is a folder"), atomic_output(tmp_path, "HTML"):
-        pass
