@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from _robots import SHIPPED, holonomic_arm_description, random_configuration
+from _robots import HAS_ERD, SHIPPED, holonomic_arm_description, random_configuration
 
 from mmteleop.control.controller import WeightedController
 from mmteleop.control.limits import JointLimits, VelocityLimits
@@ -161,7 +161,13 @@ def test_velocity_limits_can_be_switched(model: RobotModel) -> None:
     ctrl.settings = replace(ctrl.settings, velocity_limits=None)
     free = ctrl.compute(q, p + 1.0, quat, 0.7)
     assert limited.velocity_scale < 1.0 and free.velocity_scale == 1.0
-    np.testing.assert_allclose(free.eta * limited.velocity_scale, limited.eta, rtol=1e-12)
+    assert np.all(np.abs(limited.eta) <= model.velocity_limits * (1 + 1e-12))
+    assert np.any(np.abs(limited.eta) >= model.velocity_limits * (1 - 1e-9))  # held
+    kin = model.kinematics(q)
+    v_free, v_lim = kin.J_p @ free.eta, kin.J_p @ limited.eta
+    assert v_free @ v_lim / np.linalg.norm(v_free) / np.linalg.norm(v_lim) > 0.99
+    uniform = VelocityLimits.from_model(model).scale(free.eta)
+    assert np.linalg.norm(v_lim) >= uniform * np.linalg.norm(v_free) * (1 - 1e-9)
 
 
 def test_a_descriptions_activation_table_drives_the_controller(tmp_path) -> None:  # noqa: ANN001
@@ -340,3 +346,30 @@ def test_slip_disturbs_the_base_and_the_controller_rejects_it(model: RobotModel)
     assert max(np.linalg.norm(s.e_p) for s in states[:100]) > 1e-4  # it was disturbed
     # and rejected by the base's inputs: a proportional loop leaves v_y / K_p (0.033 m)
     assert np.linalg.norm(states[-1].e_p) < 0.15 * drift
+
+
+@pytest.mark.skipif(not HAS_ERD, reason='needs the robots extra: pip install -e ".[robots]"')
+def test_pr2_torso_at_its_limit_does_not_set_the_whole_bodys_pace() -> None:
+    """Issue 22, item 3: a target 25 cm up needs the torso (13 mm/s, its URDF's limit).
+
+    With uniform scaling the end effector crawled at the torso's pace (13.5 mm/s at
+    eps = 0.6). Saturation in the null space holds the torso at its limit and lets the
+    arm take up the rest.
+    """
+    from mmteleop.sim.simulation import Command, Simulation
+
+    sim = Simulation.for_robot("pr2")
+    sim.set_velocity_limits(True)
+    start = sim.reset()
+    k_torso = sim.model.description.input_names.index("torso_lift_joint")
+    vmax = sim.model.velocity_limits[k_torso]
+    assert vmax == pytest.approx(0.013)
+    target = np.asarray(start.p_world_ee) + np.array([0.0, 0.0, 0.25])
+    cmd = Command(p_world_target=target, q_world_target=np.asarray(start.q_world_ee), eps=0.6)
+    states = [sim.step(0.002, cmd) for _ in range(500)]
+    p = np.array([s.p_world_ee for s in states])
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.002
+    dz_torso = np.array([s.dq[k_torso - sim.model.n_base] for s in states])
+    assert np.median(speed) > 3.0 * vmax  # well above what the torso alone allows
+    assert np.median(np.abs(dz_torso)) == pytest.approx(vmax, rel=1e-9)  # held at its limit
+    assert np.linalg.norm(target - p[-1]) < 0.2  # it got on (uniform scaling: 237 mm left)

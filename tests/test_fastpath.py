@@ -36,6 +36,8 @@ from mmteleop.weighting import activations
 
 ATOL = 1e-12
 """|eta| is O(1); the kernel and the reference differ by ~2e-14 at worst."""
+ATOL_SATURATED = 1e-10
+"""Where velocity saturation acted (its solve conditions eq. 17's rounding up to ~1e-12)."""
 
 
 @pytest.fixture(scope="module")
@@ -205,8 +207,11 @@ def test_compute_with_every_option_matches_the_reference(mm: MobileManipulator) 
                 if x is None:
                     assert y is None
                     continue
-                np.testing.assert_allclose(x, y, rtol=0, atol=ATOL, err_msg=name)
-                np.testing.assert_allclose(getattr(c, name), y, rtol=0, atol=ATOL, err_msg=name)
+                # saturation's bounded least squares amplifies eq. 17's rounding: the
+                # two agree to ~1e-12 there (tests/test_saturation.py holds its math)
+                atol = ATOL_SATURATED if a.velocity_scale < 1.0 else ATOL
+                np.testing.assert_allclose(x, y, rtol=0, atol=atol, err_msg=name)
+                np.testing.assert_allclose(getattr(c, name), y, rtol=0, atol=atol, err_msg=name)
 
 
 def short(scenario: Scenario, seconds: float) -> Scenario:

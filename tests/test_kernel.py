@@ -33,6 +33,7 @@ from mmteleop.control.limits import (
     joint_step_within,
     velocity_scale,
 )
+from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import certified_regular
 from mmteleop.model import N_INPUTS, EEKinematics, MobileManipulator, platform_step
 from mmteleop.quaternion import (
@@ -187,9 +188,13 @@ def test_control_step_status_follows_the_python_checks(mm: MobileManipulator) ->
     assert seen == {layout.STATUS_OK, layout.STATUS_NEAR_SINGULAR} and faded > 20
 
 
-def test_control_step_velocity_scale_is_velocity_limits_scale(mm: MobileManipulator) -> None:
+def test_control_step_velocity_saturation_is_the_references(mm: MobileManipulator) -> None:
+    """The kernel's saturation in the null space agrees with the numpy reference's, and
+    leaves ``eta`` bit for bit alone wherever it is within the limits."""
     limits = VelocityLimits(v_x=0.2, omega=0.3, arm=(0.5,) * 8)
-    ctrl = WeightedController(settings=ControllerSettings(velocity_limits=limits), model=mm)
+    settings = ControllerSettings(velocity_limits=limits)
+    ctrl = WeightedController(settings=settings, model=mm)
+    ref = ReferenceController(settings=settings, model=mm)
     free = WeightedController(model=mm)
     rng = np.random.default_rng(6)
     scaled = 0
@@ -200,11 +205,15 @@ def test_control_step_velocity_scale_is_velocity_limits_scale(mm: MobileManipula
         quat = np.array([0.0, 1.0, 0.0, 0.0])
         out = ctrl.compute(q, target, quat, 0.5, kin=kin)
         raw = free.compute(q, target, quat, 0.5, kin=kin).eta
-        assert out.velocity_scale == limits.scale(raw)
-        np.testing.assert_array_equal(out.eta, raw * out.velocity_scale
-                                      if out.velocity_scale < 1.0 else raw)
+        if limits.scale(raw) == 1.0:
+            assert out.velocity_scale == 1.0
+            np.testing.assert_array_equal(out.eta, raw)
+        else:
+            expected = ref.compute(q, target, quat, 0.5, kin=kin)
+            np.testing.assert_allclose(out.eta, expected.eta, rtol=0, atol=1e-9)
+            assert out.velocity_scale == pytest.approx(expected.velocity_scale, abs=1e-9)
+            scaled += 1
         assert np.all(np.abs(out.eta) <= limits.as_array() * (1 + 1e-15))
-        scaled += out.velocity_scale < 1.0
     assert 30 < scaled < 270
 
 

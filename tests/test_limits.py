@@ -161,7 +161,11 @@ def test_limits_scenario() -> None:
 # --- velocity limits ----------------------------------------------------------------------
 
 
-def test_velocity_scaling_keeps_the_direction(mm: MobileManipulator) -> None:
+def test_velocity_saturation_keeps_the_direction_and_beats_uniform_scaling(
+    mm: MobileManipulator,
+) -> None:
+    """A far target: held inputs at their limits, the end effector's direction kept, and
+    never slower than scaling every input by one factor (docs/beyond-the-paper.md, 4)."""
     kin = mm.kinematics(home_configuration())
     quat = quat_from_matrix(kin.R_world_ee)
     target = kin.p_world_ee + np.array([2.0, -1.0, 0.3])
@@ -169,8 +173,13 @@ def test_velocity_scaling_keeps_the_direction(mm: MobileManipulator) -> None:
     limited = WeightedController(settings=ControllerSettings(velocity_limits=VEL)).compute(
         None, target, quat, 0.5, kin=kin)
     assert 0.0 < limited.velocity_scale < 1.0
-    np.testing.assert_allclose(limited.eta, limited.velocity_scale * free.eta, rtol=1e-15)
+    assert np.all(np.abs(limited.eta) <= VEL.as_array())
     assert np.max(np.abs(limited.eta) / VEL.as_array()) == pytest.approx(1.0)
+    v_free, v_lim = kin.J_p @ free.eta, kin.J_p @ limited.eta
+    cos = v_free @ v_lim / np.linalg.norm(v_free) / np.linalg.norm(v_lim)
+    assert cos > 0.999
+    uniform = VEL.scale(free.eta) * free.eta
+    assert np.linalg.norm(v_lim) > 1.2 * np.linalg.norm(kin.J_p @ uniform)
     assert VEL.scale(np.full(10, np.nan)) == 0.0
     with pytest.raises(ValueError):
         VelocityLimits(v_x=0.0)

@@ -193,10 +193,13 @@ def test_auto_reach_scenario() -> None:
     assert eps[near].min() > 0.99
     assert np.abs(eta).max() <= 2.0 + 1e-9  # velocity limits on
     # eps changes (rate-limited) never make the inputs jump: away from the target
-    # switches, eta changes by little from one step to the next
+    # switches, eta changes by little from one step to the next. (0.12 at most: where
+    # the platform is held at its limit the arm keeps its share at full speed, and it
+    # hands it back within ~10 ms as eps reaches 0 at its top rate; uniform scaling,
+    # which slowed every input by c ~ 0.19 there, gave 0.07.)
     switch = np.zeros(len(t), dtype=bool)
     for k in range(1, 4):
         switch |= np.abs(t - 10.0 * k) < 0.05
     jumps = np.abs(np.diff(eta, axis=0)).max(axis=1)[~switch[1:]]
     print(f"auto-reach: max |delta eta| per step away from target switches {jumps.max():.4f}")
-    assert jumps.max() < 0.1
+    assert jumps.max() < 0.15

@@ -10,12 +10,13 @@ The algebra of eq. 17 is :func:`mmteleop.control._eq17.solve_eq17`'s. The kernel
 the damped controller (every ``lambda > 0``) with finite inputs; anything else (an
 undamped pseudo-inverse, or a NaN) is reported in the status and left to the numpy
 reference, and so are the singularity damping's SVD and the joint-limit fading passes.
-Velocity limits scale ``eta`` down uniformly (docs/beyond-the-paper.md).
+Velocity limits saturate in the null space (:mod:`mmteleop.control.saturation`).
 
 Everything else is not written here but compiled from the library's plain-Python
 helpers (:mod:`mmteleop._jit`), so that the numpy side and the kernel run the same
 operations: the quaternion and its error (:mod:`mmteleop.quaternion`), the joint-limit
-checks and velocity scale (:mod:`mmteleop.control.limits`), the singularity certificate
+checks (:mod:`mmteleop.control.limits`), the saturation of the velocity limits
+(:mod:`mmteleop.control.saturation`), the singularity certificate
 (:mod:`mmteleop.control.settings`). The simulation's step (:mod:`mmteleop.control._advance`)
 is compiled with them.
 
@@ -32,6 +33,7 @@ import numpy as np
 from mmteleop import quaternion as _quaternion
 from mmteleop._jit import jit
 from mmteleop.control import limits as _limits
+from mmteleop.control import saturation as _saturation
 from mmteleop.control import settings as _settings
 from mmteleop.control._eq17 import solve_eq17
 from mmteleop.control._layout import (
@@ -73,6 +75,8 @@ _quat_from_entries = jit(_quaternion.quat_from_entries)
 _orientation_error = jit(_quaternion.orientation_error_parts)
 _joint_clearance = jit(_limits.joint_clearance)
 _velocity_scale = jit(_limits.velocity_scale)
+_saturate = _saturation.saturate
+_velocity_box = _saturation.velocity_box
 
 _certified_regular = jit(_settings.certified_regular)
 MAX_LIMIT_PASSES = _settings.MAX_LIMIT_PASSES
@@ -285,17 +289,34 @@ def _fade(
 
 
 @jit
-def _scale_to_limits(eta: np.ndarray, vmax: np.ndarray) -> float:
-    """``eta`` scaled (in place) into the velocity limits uniformly; the scale (0: a
-    non-finite ``eta``, stopped)."""
-    scale = _velocity_scale(eta, vmax)
-    if scale == 0.0:
-        for k in range(eta.shape[0]):
-            eta[k] = 0.0
-    elif scale < 1.0:
-        for k in range(eta.shape[0]):
-            eta[k] = eta[k] * scale
-    return scale
+def _saturate_to_limits(
+    J_p: np.ndarray, J_o: np.ndarray, q: np.ndarray, cfg: np.ndarray, s_used: np.ndarray,
+    eta: np.ndarray,
+) -> float:
+    """``eta`` within the velocity limits by saturation in the null space, in place.
+
+    The bounds are :func:`mmteleop.control.saturation.velocity_box`'s (narrowed near
+    joint limits if fading is on); the task scale is returned.
+    """
+    n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
+    m = n - nb
+    jq = CFG_HEAD + 2 * n + m
+    fading = cfg[CFG_MARGIN] >= 0.0 and q.shape[0] > 0
+    qj = np.zeros(m if fading else 0)
+    lower = np.empty(m)
+    upper = np.empty(m)
+    for j in range(m):
+        iq = int(cfg[jq + j])
+        if fading and iq >= 0:
+            qj[j] = q[iq]
+            lower[j], upper[j] = cfg[jq + m + j], cfg[jq + 2 * m + j]
+        else:
+            lower[j], upper[j] = -math.inf, math.inf
+    lo = np.empty(n)
+    hi = np.empty(n)
+    _velocity_box(cfg[CFG_HEAD + n:CFG_HEAD + 2 * n], nb, qj, lower, upper,
+                  cfg[jq + 3 * m:jq + 4 * m], eta, lo, hi)
+    return _saturate(J_p, J_o, s_used, lo, hi, eta)
 
 
 # ------------------------------------------------------------------ the controller step
@@ -313,7 +334,7 @@ def _control_core(
     cfg: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """One controller evaluation: errors (eqs. 18-20), eq. 17, limit checks, saturation.
+    """One controller evaluation: errors (eqs. 18-20), eq. 17, joint limits, saturation.
 
     Args:
         J_p: Position Jacobian in input space, world frame, shape (3, n).
@@ -357,7 +378,7 @@ def _control_core(
     if cfg[CFG_MARGIN] >= 0.0 and q.shape[0] > 0 and _near_limit(q, eta, cfg):
         _fade(J_p, J_o, xdot_p, xdot_h, lambdas, q, cfg, s, eta, s_used)
     if cfg[CFG_HAS_VELOCITY_LIMITS] > 0.0:
-        out[OUT_SCALE] = _scale_to_limits(eta, cfg[CFG_HEAD + n:CFG_HEAD + 2 * n])
+        out[OUT_SCALE] = _saturate_to_limits(J_p, J_o, q, cfg, s_used, eta)
     out[OUT_STATUS] = STATUS_OK
 
 

@@ -12,8 +12,10 @@ the manipulability measure used near singularities.
   joint is frozen exactly (an infinite weight). Moving away from a limit is never
   slowed. As a last resort :meth:`JointLimits.clip_velocity` clips a step so that no
   joint ends it beyond a limit.
-* **Velocity limits**: if any input exceeds its limit the whole ``eta`` is scaled down
-  by one factor, which keeps its direction (and so the task-space direction of motion).
+* **Velocity limits**: :class:`VelocityLimits` holds them; the controller meets them by
+  saturation in the null space (:mod:`mmteleop.control.saturation`). The uniform scale
+  :func:`velocity_scale` (every input slowed by one factor) is that solver's feasible
+  start, and what the pink comparison controller applies.
 * **Manipulability** (Yoshikawa): ``w = sqrt(det(J_a J_a^T))`` of the arm's position
   Jacobian ``J_a = J_p[:, 2:]``, shape (3, 8) [m^3 per rad^3]; 0 at a singularity.
 """

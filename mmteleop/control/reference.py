@@ -7,7 +7,7 @@
 
 with ``Jt_o = J_o (I - J_p^+ J_p)`` (eq. 14). :class:`ReferenceController` evaluates the
 controller around it (errors of eqs. 18-20, tertiary objective, joint-limit fading,
-velocity scaling) in numpy only, for any robot model. It is the documentation of the
+velocity saturation, :mod:`mmteleop.control.saturation`) in numpy, for any robot model. It is the documentation of the
 algebra, the reference the compiled kernel is tested against (tests/test_fastpath.py),
 and the path
 :class:`~mmteleop.control.controller.WeightedController` falls back on for what its
@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from mmteleop.control.limits import JointLimits, manipulability_gradient
+from mmteleop.control.saturation import saturate, velocity_box
 from mmteleop.control.settings import (
     MAX_LIMIT_PASSES,
     ControllerSettings,
@@ -264,12 +265,11 @@ class ReferenceController:
         if settings.joint_limits is not None and q is not None:
             eta, s = self._fade_joint_limits(kin, xdot_p, xdot_h, s, z_star, q, eta)
         scale = 1.0
-        if settings.velocity_limits is not None:
-            scale = settings.velocity_limits.scale(eta)
-            if scale == 0.0:  # non-finite eta: stop (NaN * 0 would still be NaN)
-                eta = np.zeros_like(eta)
-            elif scale < 1.0:
-                eta = eta * scale
+        if settings.velocity_limits is not None:  # saturation in the null space
+            eta = np.array(eta, dtype=float)
+            lo, hi = self._velocity_box(q, eta)
+            scale = saturate(kin.J_p, kin.R_world_ee.T @ kin.J_o, np.asarray(s, dtype=float),
+                             lo, hi, eta)
         return ControlOutput(
             eta=eta, e_p=e_p, e_r=e_r, e_v=e_v, activation=s, q_world_ee=q_world_ee,
             velocity_scale=scale, z_star=z_star, p_world_ee=kin.p_world_ee,
@@ -309,6 +309,22 @@ class ReferenceController:
             s = s_eps * factor
             eta = self._solve(kin, xdot_p, xdot_h, s, z_star)
         return eta, s
+
+    def _velocity_box(
+        self, q: np.ndarray | None, eta: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds of saturation: :func:`~mmteleop.control.saturation.velocity_box`."""
+        settings = self.settings
+        assert settings.velocity_limits is not None
+        vmax = settings.velocity_limits.as_array()
+        lo, hi = np.empty_like(vmax), np.empty_like(vmax)
+        limits = settings.joint_limits
+        if limits is None or q is None:
+            velocity_box(vmax, self.n_base, np.zeros(0), vmax, vmax, vmax, eta, lo, hi)
+        else:
+            velocity_box(vmax, self.n_base, self._joint_positions(np.asarray(q, dtype=float)),
+                         limits.lower_array, limits.upper_array, limits.margins, eta, lo, hi)
+        return lo, hi
 
     def _damping_null(self, J_p: np.ndarray) -> float:
         """``lambda_N``: ``damping_null``, raised near singularities if configured."""
