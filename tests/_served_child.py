@@ -14,6 +14,7 @@ In the test process, :class:`ServedChild` starts the script and follows its repo
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -35,15 +36,21 @@ class ServedChild:
         port: Port on 127.0.0.1.
         record: MCAP file the session records to from its first step.
         rate: Control rate [Hz].
+        new_session: Start it in a session (and process group) of its own, as ``setsid``
+            does, so that :meth:`kill_group` can kill it with every process it started.
+        loop_process: Run the loop in a process of its own, as ``serve`` does by default
+            (the reports then come from the page's process, as the ring publishes them).
     """
 
-    def __init__(self, port: int, record: Path, rate: float) -> None:
+    def __init__(self, port: int, record: Path, rate: float, new_session: bool = False,
+                 loop_process: bool = False) -> None:
         env = dict(os.environ,
                    PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), str(port), str(record), str(rate)],
+            [sys.executable, str(Path(__file__).resolve()), str(port), str(record), str(rate),
+             "process" if loop_process else "thread"],
             cwd=record.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True,
+            text=True, start_new_session=new_session,
         )
         self.other_lines: list[str] = []
         self._count = -1
@@ -85,6 +92,14 @@ class ServedChild:
         self._reader.join(timeout)
         return self._count
 
+    def kill_group(self, timeout: float = 30.0) -> int:
+        """SIGKILL the child's whole process group (``kill -9 -PGID``; needs
+        ``new_session``), read its last reports; returns its last step count."""
+        os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout)
+        self._reader.join(timeout)
+        return self._count
+
     def output(self) -> str:
         """Everything the child printed except its step reports."""
         return "".join(self.other_lines)
@@ -106,11 +121,13 @@ def _report_steps(loop: object) -> None:
 
 
 def main(argv: list[str]) -> None:
-    """Serve until killed: ``PORT RECORD RATE``."""
+    """Serve until killed: ``PORT RECORD RATE [process|thread]``."""
     from mmteleop_app.teleop import TeleopApp
 
     port, record, rate = int(argv[0]), Path(argv[1]), float(argv[2])
-    app = TeleopApp(host="127.0.0.1", port=port, rate=rate, record=record)
+    loop_process = len(argv) > 3 and argv[3] == "process"
+    app = TeleopApp(host="127.0.0.1", port=port, rate=rate, record=record,
+                    loop_process=loop_process)
     threading.Thread(target=_report_steps, args=(app.loop,), daemon=True,
                      name="step-reporter").start()
     print(SERVING_LINE, flush=True)

@@ -4,12 +4,14 @@ page's process dies, a clear stop when the loop's process dies, clean shutdown."
 
 from __future__ import annotations
 
+import mmap
 import os
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from multiprocessing import shared_memory
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +21,7 @@ from _viser_ws import wait_until
 
 from mmteleop.exceptions import InputError
 from mmteleop.io.recording import read_recording
-from mmteleop.runtime import ControlLoop, LoopGone, LoopSpec, RemoteLoop
+from mmteleop.runtime import ControlLoop, LoopGone, LoopSpec, RemoteLoop, exchange
 from mmteleop.runtime.exchange import Segment
 
 REPO = Path(__file__).resolve().parents[1]
@@ -167,7 +169,7 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
         line = page.stdout.readline().split()  # type: ignore[union-attr]
         assert len(line) == 2, line
         name, pid = line[0], int(line[1])
-        seg = _attach(name)
+        seg = _attach(name, pid)
         before = seg.ring.count
         page.kill()
         page.wait(10)  # reaped: its children were handed to init before
@@ -184,8 +186,8 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
     # held within a step of the death (the step running then, and the hold itself)
     assert held == after and after - at_death <= 2, (before, at_death, after, held)
     assert last is not None and last.v_x == last.omega == 0.0 and not np.any(last.dq)
-    # multiprocessing's tracker unlinks the page's segment once the loop has let go
-    assert wait_until(lambda: not os.path.exists(f"/dev/shm/{name}"), timeout=15.0)
+    # no name left to leak: the page unlinked it once the loop had attached (issue 26, H2)
+    assert not os.path.exists(f"/dev/shm/{name}")
     rec = read_recording(record)
     assert not rec.truncated, rec.warnings  # finalised, footer and all
     end = rec.states[-1]
@@ -195,8 +197,31 @@ def test_when_the_pages_process_dies_the_loop_holds_and_finalises(tmp_path: Path
     assert end.t == pytest.approx(moving.t + 1.0 / RATE, abs=1e-9)  # the very next step
 
 
-def _attach(name: str) -> Segment:
-    return Segment(RemoteLoop(LoopSpec(rate=RATE, realtime=False)).layout, name)
+def _attach(name: str, pid: int) -> Segment:
+    """Attach to the exchange that process ``pid`` has mapped. Its name was unlinked once
+    both processes had attached (issue 26, H2), so it is opened through the process's
+    own file descriptor (``/proc/PID/fd``), which still leads to the same memory."""
+    layout = RemoteLoop(LoopSpec(rate=RATE, realtime=False)).layout
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            if os.readlink(f"/proc/{pid}/fd/{fd}") == f"/dev/shm/{name} (deleted)":
+                break
+        except OSError:
+            continue
+    else:
+        raise AssertionError(f"process {pid} has no deleted /dev/shm/{name} open")
+    own = os.open(f"/proc/{pid}/fd/{fd}", os.O_RDWR)
+    shm = shared_memory.SharedMemory.__new__(shared_memory.SharedMemory)
+    shm._name, shm._fd, shm._size = "/" + name, own, os.fstat(own).st_size  # type: ignore[attr-defined]
+    shm._flags, shm._mode, shm._prepend_leading_slash = os.O_RDWR, 0o600, True  # type: ignore[attr-defined]
+    shm._mmap = mmap.mmap(own, shm._size)  # type: ignore[attr-defined]
+    shm._buf = memoryview(shm._mmap)  # type: ignore[attr-defined]
+    real = exchange._attach
+    exchange._attach = lambda _name: shm  # type: ignore[assignment]
+    try:
+        return Segment(layout, name)
+    finally:
+        exchange._attach = real  # type: ignore[assignment]
 
 
 def test_a_scenario_plays_in_the_loops_process(remote: RemoteLoop) -> None:

@@ -28,8 +28,11 @@ This module must not import viser.
 
 from __future__ import annotations
 
+import errno
+import os
 import pickle
 import platform
+import secrets
 import threading
 import time
 from dataclasses import dataclass
@@ -102,6 +105,86 @@ class Layout:
 
 
 _ATTACH_LOCK = threading.Lock()
+NAME_PREFIX = "mmteleop_"
+"""Segments are named ``mmteleop_<creator's pid>_<random>`` (:func:`sweep_stale`)."""
+SHM_DIR = "/dev/shm"
+
+
+def _reserve(fd: int, size: int) -> None:
+    """Allocate every page of the file behind ``fd`` now (issue 26, H10): a merely
+    truncated segment is sparse, and a write to a page that a full ``/dev/shm`` cannot
+    supply kills the writer with SIGBUS. Without ``posix_fallocate`` (not Linux), every
+    page is written instead.
+
+    Raises:
+        OSError: no space (``ENOSPC``), or the file system refused.
+    """
+    if hasattr(os, "posix_fallocate"):
+        os.posix_fallocate(fd, 0, size)
+        return
+    zeros = b"\0" * (1 << 20)  # pragma: no cover - not Linux
+    done = 0  # pragma: no cover
+    while done < size:  # pragma: no cover
+        done += os.pwrite(fd, zeros[:min(len(zeros), size - done)], done)
+
+
+def _create(size: int) -> shared_memory.SharedMemory:
+    """A new segment of ``size`` bytes, every page reserved (:func:`_reserve`).
+
+    Raises:
+        UsageError: no room in shared memory, in one line.
+    """
+    name = f"{NAME_PREFIX}{os.getpid()}_{secrets.token_hex(8)}"
+    shm = shared_memory.SharedMemory(name=name, create=True, size=size)
+    try:
+        _reserve(shm._fd, size)  # noqa: SLF001 - the segment's own file
+    except OSError as exc:
+        shm.close()
+        shm.unlink()
+        why = "no space left" if exc.errno == errno.ENOSPC else exc.strerror or str(exc)
+        raise UsageError(f"shared memory ({SHM_DIR}) has no room for the control loop's "
+                         f"exchange of {size / 1e6:.0f} MB ({why}); free space in {SHM_DIR} "
+                         f"or serve with --loop-thread") from None
+    return shm
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - another user's process
+        return True
+    return True
+
+
+def sweep_stale(folder: str = SHM_DIR) -> list[str]:
+    """Unlink this user's exchanges whose creating process is gone (issue 26, H2).
+
+    A segment's name is unlinked as soon as the loop's process has attached
+    (:meth:`Segment.unlink_name`), so one outlives its processes only if both were killed
+    in the second between creation and attach; this removes such leftovers at start.
+
+    Returns:
+        The names removed.
+    """
+    removed: list[str] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:  # pragma: no cover - no /dev/shm (not Linux)
+        return removed
+    for entry in entries:
+        if not entry.name.startswith(NAME_PREFIX):
+            continue
+        try:
+            pid = int(entry.name[len(NAME_PREFIX):].split("_")[0])
+            if entry.stat(follow_symlinks=False).st_uid != os.getuid() or _alive(pid):
+                continue
+            os.unlink(entry.path)
+        except (ValueError, OSError):
+            continue
+        removed.append(entry.name)
+    return removed
 
 
 def _attach(name: str) -> shared_memory.SharedMemory:
@@ -134,8 +217,9 @@ class Segment:
         check_machine()
         self.layout = layout
         self.owner = name is None
+        self._linked = True
         if name is None:
-            self.shm = shared_memory.SharedMemory(create=True, size=layout.nbytes)
+            self.shm = _create(layout.nbytes)
         else:
             self.shm = _attach(name)
         try:
@@ -143,8 +227,7 @@ class Segment:
         except BaseException:
             self._drop_views()
             self.shm.close()
-            if self.owner:
-                self.shm.unlink()
+            self.unlink_name()
             raise
         if self.owner:
             self.header[:] = 0
@@ -222,6 +305,18 @@ class Segment:
             ring.seq = ring.head = empty
             ring.rows = np.zeros((1, 1))
 
+    def unlink_name(self) -> None:
+        """Remove the segment's name (owner only; idempotent). The memory stays while a
+        process has it mapped and is freed with the last one, however they end (a
+        process-group kill included: issue 26, H2); nobody can attach after this."""
+        if not self.owner or not self._linked:
+            return
+        self._linked = False
+        try:
+            self.shm.unlink()  # (also tells multiprocessing's tracker it is handled)
+        except FileNotFoundError:  # pragma: no cover - removed by someone else
+            pass
+
     def close(self) -> None:
         """Detach (and unlink, for the owner). The arrays above must not be used after."""
         self._drop_views()
@@ -229,11 +324,7 @@ class Segment:
             self.shm.close()
         except BufferError:  # pragma: no cover - a view still exported somewhere
             pass
-        if self.owner:
-            try:
-                self.shm.unlink()
-            except FileNotFoundError:  # pragma: no cover - already gone
-                pass
+        self.unlink_name()
 
 
 class Blob:

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
-from mmteleop.runtime.exchange import Layout, Segment
+from mmteleop.runtime.exchange import Layout, Segment, sweep_stale
 from mmteleop.runtime.ghosts import GhostStatus
 from mmteleop.runtime.inputs import InputLimits
 from mmteleop.runtime.loop import ControlLoop, initial_state
@@ -170,6 +170,10 @@ class RemoteLoop(RemoteFacade):
         """
         if self.process is not None:
             return
+        stale = sweep_stale()
+        if stale:
+            logger.info("removed %d shared-memory segment(s) left by killed runs: %s",
+                        len(stale), ", ".join(stale))
         segment = Segment(self.layout)
         ctx = multiprocessing.get_context("spawn")  # this process has threads: no fork
         process = ctx.Process(target=loop_main, name="mmteleop-loop", daemon=True,
@@ -187,6 +191,9 @@ class RemoteLoop(RemoteFacade):
                 raise UsageError(f"the control loop process did not start (exit code "
                                  f"{process.exitcode}); see the lines above")
             time.sleep(0.01)
+        # Both processes have it mapped: the name can go, so the memory is freed with the
+        # last of them however they end, a kill of the whole group included (issue 26, H2).
+        segment.unlink_name()
         threading.Thread(target=self._watch, name="mmteleop-loop-watch", daemon=True).start()
         logger.info("control loop in process %d", process.pid)
 

@@ -1,0 +1,197 @@
+"""Hardening, round two (issue 26), continued: the rows not in ``tests/test_attacks_2.py``.
+
+Each test reproduces an attack on a small scale (loopback only, bounded in count and
+time) and checks the defence; each was seen failing before its fix.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mmteleop.exceptions import UsageError
+from mmteleop.runtime import exchange
+from mmteleop.runtime.exchange import Layout, Segment
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+# ------------------------------------------------------------ H10: a full /dev/shm
+
+
+_FILL_SEGMENT = """
+import sys
+from mmteleop.exceptions import UsageError
+from mmteleop.runtime.exchange import Layout, Segment
+try:
+    seg = Segment(Layout())
+except UsageError as exc:
+    print("refused:", exc, flush=True)
+    sys.exit(1)
+print("created", seg.layout.nbytes, flush=True)
+seg.ring.rows[:] = 1.0  # what a running loop does, step by step
+seg.stamps[:] = 1
+print("wrote all", flush=True)
+seg.close()
+"""
+
+
+def _can_mount_a_private_tmpfs() -> bool:
+    if shutil.which("unshare") is None or not sys.platform.startswith("linux"):
+        return False
+    probe = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c",
+                            "mount -t tmpfs -o size=64k tmpfs /dev/shm"],
+                           capture_output=True, timeout=30, check=False)
+    return probe.returncode == 0
+
+
+@pytest.mark.skipif(not _can_mount_a_private_tmpfs(),
+                    reason="needs unshare -m and mount (root in a private mount namespace)")
+def test_h10_a_full_dev_shm_refuses_at_start_in_one_line(tmp_path: Path) -> None:
+    """The repro, for real: /dev/shm is a 1 MiB tmpfs (in a private mount namespace, so
+    nothing else sees it) and the exchange needs ~15 MB. Without the reservation the
+    segment is created sparse and the first write past 1 MiB is a SIGBUS (exit -7)."""
+    script = tmp_path / "fill.py"
+    script.write_text(_FILL_SEGMENT, encoding="utf-8")
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    run = subprocess.run(
+        ["unshare", "-m", "--propagation", "private", "sh", "-c",
+         f"mount -t tmpfs -o size=1m tmpfs /dev/shm && exec {sys.executable} {script}"],
+        capture_output=True, text=True, timeout=120, env=env, check=False)
+    assert run.returncode == 1, (run.returncode, run.stdout, run.stderr)
+    lines = run.stdout.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("refused:"), run.stdout
+    assert "/dev/shm" in lines[0] and "MB" in lines[0], lines[0]
+    assert "Traceback" not in run.stderr, run.stderr
+
+
+def test_h10_every_page_of_a_new_segment_is_backed_at_start() -> None:
+    """Independent of the mechanism: the file behind a new segment has its whole size in
+    allocated blocks (a sparse, merely truncated file has none), so no later write can
+    need a page that a full /dev/shm would refuse."""
+    seg = Segment(Layout(ring_slots=1024))
+    try:
+        st = os.fstat(seg.shm._fd)  # noqa: SLF001 - the file the pages come from
+        assert st.st_blocks * 512 >= seg.layout.nbytes, (st.st_blocks, seg.layout.nbytes)
+    finally:
+        seg.close()
+
+
+def test_h10_no_space_is_one_line_and_leaves_no_segment(monkeypatch: pytest.MonkeyPatch) -> None:
+    made: list[str] = []
+    real = exchange._reserve
+
+    def full(fd: int, size: int) -> None:
+        made.append(os.readlink(f"/proc/self/fd/{fd}"))
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(exchange, "_reserve", full)
+    with pytest.raises(UsageError) as caught:
+        Segment(Layout(ring_slots=1024))
+    message = str(caught.value)
+    assert "\n" not in message and "/dev/shm" in message and "MB" in message, message
+    assert made and not os.path.exists(made[0]), made  # unlinked again
+    monkeypatch.setattr(exchange, "_reserve", real)
+
+
+# ------------------------------------------------------------ H2: no segment outlives its processes
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _segment_of(pid: int) -> str:
+    """The /dev/shm entry process ``pid`` holds open, as its fd link reads (a name that
+    was unlinked reads ``... (deleted)``)."""
+    links = []
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            links.append(os.readlink(f"/proc/{pid}/fd/{fd}"))
+        except OSError:
+            continue
+    shm = sorted({link for link in links if link.startswith("/dev/shm/")})
+    assert len(shm) == 1, links
+    return shm[0]
+
+
+def _group_gone(pgid: int) -> bool:
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                if os.getpgid(int(entry)) == pgid:
+                    return False
+            except ProcessLookupError:
+                continue
+    return True
+
+
+@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="POSIX shared memory in /dev/shm")
+def test_h2_a_process_group_kill_leaves_no_segment_and_the_recording(tmp_path: Path) -> None:
+    """The repro: ``setsid mmteleop serve --rate 1000 --record F``, then ``kill -9 -PGID``
+    (the page, the loop's process and multiprocessing's tracker at once)."""
+    from _served_child import ServedChild
+    from _viser_ws import wait_until
+
+    from mmteleop.io import read_recording
+
+    rate = 1000.0
+    record = tmp_path / "group.mcap"
+    child = ServedChild(_free_port(), record, rate, new_session=True, loop_process=True)
+    try:
+        assert child.wait_for_steps(int(3 * rate), timeout=180.0), child.output()
+        link = _segment_of(child.proc.pid)
+        executed = child.kill_group()
+        assert wait_until(lambda: _group_gone(child.proc.pid), timeout=60.0)
+    finally:
+        child.close()
+    name = link.removesuffix(" (deleted)")
+    assert not os.path.exists(name), f"{name} outlived both processes"
+    assert link.endswith(" (deleted)")  # no name left while they ran: nothing to leak
+    rec = read_recording(record)
+    missing = executed - len(rec.states)
+    print(f"\nkill -9 -PGID after {executed} steps: {len(rec.states)} recovered, "
+          f"{missing} missing ({missing / rate:.2f} s of steps)")
+    assert rec.truncated and missing <= 1.0 * rate  # as for a single kill
+
+
+def test_h2_killing_only_the_page_warns_of_no_leaked_segment(tmp_path: Path) -> None:
+    """Killing the page alone: the loop holds and ends, and multiprocessing's tracker has
+    no segment left to "clean up" (it used to print ``resource_tracker: There appear to be
+    1 leaked shared_memory objects``)."""
+    from _served_child import ServedChild
+
+    child = ServedChild(_free_port(), tmp_path / "page.mcap", 200.0, loop_process=True)
+    try:
+        assert child.wait_for_steps(200, timeout=180.0), child.output()
+        child.kill()  # the reader ends when the loop and the tracker have closed the pipe
+    finally:
+        child.close()
+    assert "resource_tracker" not in child.output() and "leaked" not in child.output(), \
+        child.output()
+
+
+def test_h2_stale_segments_of_dead_creators_are_swept(tmp_path: Path) -> None:
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True, timeout=60)
+    dead_pid = int(dead.stdout)
+    folder = tmp_path / "shm"
+    folder.mkdir()
+    names = {"stale": f"{exchange.NAME_PREFIX}{dead_pid}_ab", "live":
+             f"{exchange.NAME_PREFIX}{os.getpid()}_cd", "other": "psm_12345",
+             "odd": f"{exchange.NAME_PREFIX}x_ef"}
+    for name in names.values():
+        (folder / name).write_bytes(b"\0" * 8)
+    assert exchange.sweep_stale(str(folder)) == [names["stale"]]
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        v for k, v in names.items() if k != "stale")
