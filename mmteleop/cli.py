@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mmteleop.exceptions import MmteleopError, UsageError, one_line
+from mmteleop.lifetime import follow_parent_from_env
 
 if TYPE_CHECKING:
     from mmteleop.io import Recording
@@ -354,6 +355,7 @@ _COMMANDS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mmteleop``; returns the exit status."""
+    follow_parent_from_env()  # a page's export child ends with the page (issue 26, H3)
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

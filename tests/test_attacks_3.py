@@ -100,7 +100,7 @@ def test_h10_no_space_is_one_line_and_leaves_no_segment(monkeypatch: pytest.Monk
     monkeypatch.setattr(exchange, "_reserve", real)
 
 
-# ------------------------------------------------------------ H2: no segment outlives its processes
+# ------------------------------------------------- H2: no segment outlives its processes
 
 
 def _free_port() -> int:
@@ -195,3 +195,75 @@ def test_h2_stale_segments_of_dead_creators_are_swept(tmp_path: Path) -> None:
     assert exchange.sweep_stale(str(folder)) == [names["stale"]]
     assert sorted(p.name for p in folder.iterdir()) == sorted(
         v for k, v in names.items() if k != "stale")
+
+
+# ------------------------------------------------- H3: the export child dies with the page
+
+
+_SLOW_EXPORT = """
+import os, sys, time
+import mmteleop.io
+from mmteleop.cli import main
+
+def slow(path):  # the export's first step takes long: the page is killed meanwhile
+    with open(os.environ["TEST_CHILD_PID"] + ".part", "w") as f:
+        f.write(str(os.getpid()))
+    os.replace(os.environ["TEST_CHILD_PID"] + ".part", os.environ["TEST_CHILD_PID"])
+    time.sleep(600)
+
+mmteleop.io.read_recording = slow
+sys.exit(main(sys.argv[1:]))
+"""
+
+_EXPORTING_PAGE = """
+import os, sys, time
+from pathlib import Path
+from mmteleop_app.share import HtmlShare
+
+share = HtmlShare(command=[sys.executable, sys.argv[1]])
+share.request(object(), Path(sys.argv[2]), lambda *a: print(*a, flush=True))
+time.sleep(600)
+"""
+
+
+def test_h3_the_export_child_dies_with_a_killed_page_and_its_folder_is_swept(
+        tmp_path: Path) -> None:
+    """The repro: click Export HTML, SIGKILL the page. The child is the real
+    ``mmteleop`` command line (its export's read made slow), started by the page's
+    :class:`HtmlShare` as *Export HTML* starts it."""
+    from _procs import gone
+    from _viser_ws import wait_until
+
+    (tmp_path / "child.py").write_text(_SLOW_EXPORT, encoding="utf-8")
+    (tmp_path / "page.py").write_text(_EXPORTING_PAGE, encoding="utf-8")
+    recording = tmp_path / "r.mcap"
+    recording.write_bytes(b"x")
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    pid_file = tmp_path / "child.pid"
+    env = dict(os.environ, TMPDIR=str(temp), TEST_CHILD_PID=str(pid_file),
+               PYTHONPATH=os.pathsep.join([str(REPO), str(REPO / "app"),
+                                           os.environ.get("PYTHONPATH", "")]))
+    page = subprocess.Popen([sys.executable, str(tmp_path / "page.py"),
+                             str(tmp_path / "child.py"), str(recording)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_until(pid_file.exists, timeout=120.0)
+        child = int(pid_file.read_text())
+        page.kill()
+        page.wait(30)
+        died = wait_until(lambda: gone(child), timeout=20.0)
+    finally:
+        if page.poll() is None:
+            page.kill()
+        if not gone(child):
+            os.kill(child, 9)
+    assert died, "the export child outlived its page"
+    from mmteleop_app.share import sweep_stale_shares
+
+    left = sorted(p.name for p in temp.iterdir())
+    assert len(left) == 1 and left[0].startswith("mmteleop-share-"), left
+    live = temp / f"mmteleop-share-{os.getpid()}-live"  # a running page's export
+    live.mkdir()
+    assert sweep_stale_shares(str(temp)) == left
+    assert sorted(p.name for p in temp.iterdir()) == [live.name]

@@ -20,14 +20,19 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from mmteleop.lifetime import PARENT_ENV
+
 logger = logging.getLogger(__name__)
 
-__all__ = ["EXPORT_TIMEOUT", "MAX_EXPORTS", "SHARE", "HtmlShare"]
+__all__ = ["EXPORT_TIMEOUT", "MAX_EXPORTS", "SHARE", "HtmlShare", "sweep_stale_shares"]
 
 MAX_EXPORTS = 2
 """Exports running at once, over all browsers."""
 EXPORT_TIMEOUT = 600.0
 """Seconds after which an export is given up [s]."""
+
+FOLDER_PREFIX = "mmteleop-share-"
+"""An export's temporary folder: ``mmteleop-share-<page's pid>-<random>``."""
 
 Notify = Callable[[str, str, str], object]
 """``notify(title, body, color)``: a notification in the requesting browser."""
@@ -92,13 +97,14 @@ class HtmlShare:
     def _run(self, key: int, client: Any, recording: Path, notify: Notify,
              send: Send) -> None:
         try:
-            with tempfile.TemporaryDirectory(prefix="mmteleop-share-") as folder:
+            with tempfile.TemporaryDirectory(prefix=f"{FOLDER_PREFIX}{os.getpid()}-") as folder:
                 out = Path(folder) / f"{recording.stem}.html"
                 proc = subprocess.run(
                     [*self._command, "export", str(recording), "--html", str(out),
                      "--title", recording.stem],
-                    capture_output=True, text=True, timeout=EXPORT_TIMEOUT, env=os.environ,
-                    check=False)
+                    capture_output=True, text=True, timeout=EXPORT_TIMEOUT, check=False,
+                    # it ends with this process, however this one ends (issue 26, H3)
+                    env=dict(os.environ, **{PARENT_ENV: str(os.getpid())}))
                 if proc.returncode != 0:
                     lines = (proc.stderr or proc.stdout or "failed").strip().splitlines()
                     notify("Export failed", lines[-1] if lines else "failed", "red")
@@ -115,6 +121,52 @@ class HtmlShare:
         finally:
             with self._lock:
                 self._busy.discard(key)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - another user's process
+        return True
+    return True
+
+
+def sweep_stale_shares(folder: str | None = None) -> list[str]:
+    """Remove this user's export folders whose page is gone (a killed page leaves its
+    folder; its export child ended with it); called at start. Folders of a page that
+    runs, of another user, or not named ``mmteleop-share-<pid>-...`` are left alone.
+
+    Args:
+        folder: Where to look (default: :func:`tempfile.gettempdir`).
+
+    Returns:
+        The names removed.
+    """
+    folder = folder or tempfile.gettempdir()
+    removed: list[str] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:  # pragma: no cover - no temporary folder
+        return removed
+    for entry in entries:
+        if not entry.name.startswith(FOLDER_PREFIX):
+            continue
+        try:
+            pid = int(entry.name[len(FOLDER_PREFIX):].split("-")[0])
+            st = entry.stat(follow_symlinks=False)
+            if not entry.is_dir(follow_symlinks=False) or st.st_uid != os.getuid():
+                continue
+        except (ValueError, OSError):
+            continue
+        if pid == os.getpid() or _alive(pid):
+            continue
+        shutil.rmtree(entry.path, ignore_errors=True)
+        removed.append(entry.name)
+    if removed:
+        logger.info("removed %d export folder(s) left by killed pages", len(removed))
+    return sorted(removed)
 
 
 SHARE = HtmlShare()

@@ -45,6 +45,7 @@ from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
 from .page_robot import build_ghosts, build_page_robot
+from .share import sweep_stale_shares
 from .signals import serve_until_stopped
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
 
@@ -171,6 +172,7 @@ class TeleopApp:
         self.last_recording: Path | None = None
         self.last_identity: tuple[int, int] | None = None
         self.downloads = Downloads()
+        sweep_stale_shares()  # folders of killed pages' exports (issue 26, H3)
         # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
         self.refusals = RateLimitedLog(logging.getLogger("mmteleop_app.controls.operator"))
         self.display_rate, self.plot_rate = float(display_rate), float(plot_rate)
