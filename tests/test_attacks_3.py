@@ -267,3 +267,76 @@ def test_h3_the_export_child_dies_with_a_killed_page_and_its_folder_is_swept(
     live.mkdir()
     assert sweep_stale_shares(str(temp)) == left
     assert sorted(p.name for p in temp.iterdir()) == [live.name]
+
+
+# ------------------------------------------------- H7: the download after the loop died
+
+
+def _no_traceback(caplog: pytest.LogCaptureFixture, capfd: pytest.CaptureFixture[str]) -> str:
+    out, err = capfd.readouterr()
+    logged = [r for r in caplog.records if r.exc_info or "Traceback" in r.getMessage()]
+    assert not logged, [r.getMessage() for r in logged]
+    assert "Traceback" not in err and "Task failed" not in err, err
+    return err
+
+
+def test_h7_after_the_loop_dies_a_viewer_downloads_the_recovered_part(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture,
+        capfd: pytest.CaptureFixture[str]) -> None:
+    """The repro: SIGKILL the loop's process while it records, then a viewer clicks
+    *Download last recording*: it gets the part the loop wrote (recoverable), and the
+    kill logs no traceback."""
+    import logging
+    import signal
+
+    from _viser_ws import connect, served_app, uuid, wait_until
+
+    from mmteleop.io import read_recording
+
+    with served_app(tmp_path, loop_process=True) as app, caplog.at_level(logging.INFO):
+        op, _ = connect(app)
+        viewer, view = connect(app, keep_files=True)
+        try:
+            assert wait_until(lambda: app.seat.operator is not None)
+            path = app.loop.start_recording(tmp_path / "killed.mcap")
+            assert wait_until(lambda: app.loop.recording_status().n_written > 400,
+                              timeout=60.0)
+            os.kill(app.loop.process.pid, signal.SIGKILL)
+            assert wait_until(lambda: app.loop.gone is not None, timeout=10.0)
+            assert wait_until(lambda: not view.download_btn.disabled, timeout=30.0)
+            viewer.click(uuid(view.download_btn))
+            assert wait_until(lambda: any(f.complete for f in viewer.files.values()),
+                              timeout=60.0)
+            (got,) = [f for f in viewer.files.values() if f.complete]
+        finally:
+            viewer.close()
+            op.close()
+    assert got.filename == path.name and got.content == path.read_bytes()
+    saved = tmp_path / "got.mcap"
+    saved.write_bytes(got.content)
+    rec = read_recording(saved)
+    assert rec.truncated and len(rec.states) > 0
+    _no_traceback(caplog, capfd)
+
+
+def test_issue25_9_stopping_with_a_browser_connected_prints_no_traceback(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture,
+        capfd: pytest.CaptureFixture[str]) -> None:
+    """Issue 25, item 9: stopping ``serve`` with the operator's browser connected printed
+    ``Task failed with exception: ... LoopGone`` (its disconnect asked the stopped loop
+    to hold). A stop is a normal event."""
+    import logging
+
+    from _viser_ws import connect, served_app, wait_until
+
+    with caplog.at_level(logging.INFO):
+        with served_app(tmp_path, loop_process=True) as app:
+            op, _ = connect(app)
+            assert wait_until(lambda: app.seat.operator is not None)
+        try:  # the server stopped with the browser still connected: it is dropped
+            assert wait_until(lambda: not app.views, timeout=30.0)
+            assert wait_until(lambda: app.seat.operator is None, timeout=30.0)
+        finally:
+            if op._thread.is_alive():  # (dropped by the server: its loop has ended)
+                op.close()
+    _no_traceback(caplog, capfd)

@@ -289,8 +289,9 @@ class ClientView:
         self.compare.sync()
         st = loop.recording_status()
         self._set_md("rec", self.rec_md, recording_text(st))
+        running = getattr(loop, "gone", None) is None  # (a dead loop's last word stays)
         self.download_btn.disabled = app.last_recording is None or (
-            st is not None and st.active and app.last_recording == st.path
+            running and st is not None and st.active and app.last_recording == st.path
         )
         latest = loop.latest
         self._set_md("stats", self.stats_md, stats_text(

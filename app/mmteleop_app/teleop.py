@@ -98,6 +98,9 @@ def tell_if_loop_gone(app: TeleopApp) -> bool:
     if operator is not None:
         app.seat.release(operator)
         app.refresh_roles()
+    status = app.loop.recording_status()  # the last one it published
+    if status is not None and status.active:  # what it wrote is recoverable: offer it
+        app.remember_recording(status)
     app.notify_all("Control loop stopped", gone)
     return True
 
@@ -262,7 +265,7 @@ class TeleopApp:
         if gone:
             self.access.forget(cid)
             if self.seat.disconnect(cid):
-                self.loop.release_operator()
+                self.release_hold()
         self.refresh_roles()
 
     def _left(self, cid: int) -> bool:
@@ -284,9 +287,20 @@ class TeleopApp:
         self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.
-            self.loop.release_operator()
+            self.release_hold()
             logger.info("operator %d left: holding, control is free", client.client_id)
         self.refresh_roles()
+
+    def release_hold(self) -> None:
+        """Tell the loop that nobody operates (it holds the pose). Nothing to do, and
+        nothing raised, once the loop has ended or while the app closes: a stop is a
+        normal event (issue 25, item 9; issue 26, H7)."""
+        if self._closed:
+            return
+        try:
+            self.loop.release_operator()
+        except LoopGone:
+            pass
 
     def notify_all(self, title: str, body: str, color: Any = "red") -> None:
         """Pop a notification in every connected browser."""

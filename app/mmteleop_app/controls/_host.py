@@ -49,6 +49,9 @@ class Page(Protocol):
     def refresh_roles(self) -> None:
         """Re-evaluate every client's enabled inputs."""
 
+    def release_hold(self) -> None:
+        """Tell the loop nobody operates; nothing once it has ended."""
+
     def loop_stats(self) -> LoopStats:
         """The loop's statistics (cached)."""
         ...

@@ -5,6 +5,7 @@ from __future__ import annotations
 import viser
 
 from mmteleop.io.recorder import check_default_folder
+from mmteleop.runtime import LoopGone
 
 from ..share import SHARE
 from ..status import default_file_name, format_bytes, sanitize_file_name
@@ -45,7 +46,11 @@ def start_recording(view: Host) -> None:
 def stop_recording(view: Host) -> None:
     """Stop the recording and say what was saved."""
     app = view.app
-    status = app.loop.stop_recording()
+    try:
+        status = app.loop.stop_recording()
+    except LoopGone as exc:  # its last status stays: the recovered part can be downloaded
+        view.notify("Recording not stopped", str(exc))
+        return
     if status is not None:
         app.remember_recording(status)
         view.notify(
