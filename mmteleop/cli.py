@@ -268,20 +268,40 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from mmteleop.robot.shipped import robot_description
 
         robot_description(args.robot)
+    foxglove_host = _foxglove_host(args)
     _check_port_free(args.host, args.port)
     if args.foxglove_port is not None:
         if args.foxglove_port == args.port:
             raise UsageError(f"--foxglove-port {args.foxglove_port} is the page's --port")
-        _check_foxglove(args.foxglove_port)
+        _check_foxglove(args.foxglove_port, foxglove_host)
     from mmteleop_app.teleop import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
-          loop_process=args.loop_process)
+          loop_process=args.loop_process, foxglove_host=foxglove_host)
     return 0
 
 
-def _check_foxglove(port: int) -> None:
+def _foxglove_host(args: argparse.Namespace) -> str:
+    """Where the live Foxglove stream binds (issue 26, H9): 127.0.0.1, or ``--host``
+    with ``--foxglove-public``. foxglove-sdk's WebSocket server has no authentication
+    hook, so off loopback the stream would be open to anybody: refused unless asked for.
+
+    Raises:
+        UsageError: ``--foxglove-port`` with a ``--host`` off loopback, without the flag.
+    """
+    from mmteleop.runtime import is_loopback_host
+
+    if args.foxglove_port is None or not args.foxglove_public:
+        if args.foxglove_port is not None and not is_loopback_host(args.host):
+            raise UsageError(f"--foxglove-port with --host {args.host}: the Foxglove stream "
+                             f"needs no token (its server has no authentication), so it "
+                             f"stays off the network unless you pass --foxglove-public")
+        return "127.0.0.1"
+    return str(args.host)
+
+
+def _check_foxglove(port: int, host: str = "127.0.0.1") -> None:
     """Fail with one line before anything starts if live Foxglove cannot run."""
     import importlib.util
 
@@ -289,7 +309,7 @@ def _check_foxglove(port: int) -> None:
 
     if importlib.util.find_spec("foxglove") is None:
         raise UsageError(EXTRA)
-    _check_port_free("127.0.0.1", port)
+    _check_port_free(host, port)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

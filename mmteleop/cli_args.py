@@ -199,6 +199,11 @@ def _add_foxglove_argument(p: argparse.ArgumentParser) -> None:
                    help="also stream the robot, target and state to the Foxglove app over "
                    "its WebSocket protocol on 127.0.0.1:PORT (e.g. 8765; needs the "
                    "[foxglove] extra)")
+    p.add_argument("--foxglove-public", action="store_true",
+                   help="with a --host off loopback, serve the Foxglove stream on that "
+                   "interface too, to anybody who can reach it: it needs no token (the "
+                   "Foxglove server has no authentication), it is read-only. Without "
+                   "this flag, --foxglove-port off loopback is refused")
 
 
 def _add_lerobot_arguments(p: argparse.ArgumentParser) -> None:

@@ -340,3 +340,35 @@ def test_issue25_9_stopping_with_a_browser_connected_prints_no_traceback(
             if op._thread.is_alive():  # (dropped by the server: its loop has ended)
                 op.close()
     _no_traceback(caplog, capfd)
+
+
+# ------------------------------------------------- H9: the live Foxglove port off loopback
+
+OFF_LOOPBACK = "192.0.2.1"  # TEST-NET-1: not loopback, and never bound by these tests
+
+
+def test_h9_foxglove_off_loopback_is_refused_without_the_opt_in() -> None:
+    """The repro: ``serve --foxglove-port 8765 --host 0.0.0.0`` (here a TEST-NET address,
+    so that nothing is ever served off loopback): one line, before any port is bound."""
+    run = subprocess.run([sys.executable, "-m", "mmteleop", "serve", "--host", OFF_LOOPBACK,
+                          "--port", str(_free_port()), "--foxglove-port", str(_free_port())],
+                         capture_output=True, text=True, timeout=120, cwd=REPO, check=False)
+    assert run.returncode == 1, (run.stdout, run.stderr)
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--foxglove-public" in lines[0] and "token" in lines[0], lines
+
+
+def test_h9_the_opt_in_binds_foxglove_where_the_page_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With ``--foxglove-public`` the stream is served on ``--host``; on loopback it stays
+    on 127.0.0.1 without being asked."""
+    from mmteleop import cli
+    from mmteleop_app import teleop
+
+    calls: list[dict[str, object]] = []
+    monkeypatch.setattr(teleop, "serve", lambda **kw: calls.append(kw))
+    monkeypatch.setattr(cli, "_check_port_free", lambda host, port: None)
+    monkeypatch.setenv("MMTELEOP_TOKEN", "a-token-for-the-page-0123456789")
+    assert cli.main(["serve", "--host", OFF_LOOPBACK, "--port", "18080", "--foxglove-port",
+                     "18765", "--foxglove-public"]) == 0
+    assert cli.main(["serve", "--port", "18080", "--foxglove-port", "18765"]) == 0
+    assert [c["foxglove_host"] for c in calls] == [OFF_LOOPBACK, "127.0.0.1"]

@@ -431,6 +431,7 @@ def serve(
     robot: str | None = None,
     foxglove_port: int | None = None,
     loop_process: bool = True,
+    foxglove_host: str = "127.0.0.1",
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -448,7 +449,8 @@ def serve(
             while it runs, where permitted (``ControlLoop(realtime=True)``).
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
         foxglove_port: Also stream the loop to the Foxglove app on this port of
-            127.0.0.1 (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`).
+            ``foxglove_host`` (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`;
+            no token: the CLI binds it off loopback only with ``--foxglove-public``).
         loop_process: The control loop and its recorder in a process of their own
             (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
     """
@@ -477,14 +479,16 @@ def serve(
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 
             try:
-                lives.append(FoxgloveLive(app.loop, port=foxglove_port).start())
+                lives.append(FoxgloveLive(app.loop, port=foxglove_port,
+                                          host=foxglove_host).start())
             except BaseException:
                 app.close()
                 raise
         return app
 
     def banner_with_foxglove(app: Any) -> list[str]:
-        extra = [f"Foxglove: open ws://127.0.0.1:{live.port} in the Foxglove app"
+        fox = "127.0.0.1" if foxglove_host in ("0.0.0.0", "::", "") else foxglove_host
+        extra = [f"Foxglove: open ws://{fox}:{live.port} in the Foxglove app"
                  for live in lives]
         return [*banner(app), *extra]
 

@@ -7,8 +7,9 @@ it takes the loop's latest state (a reference read), lets a control step that is
 first (:meth:`~mmteleop.runtime.loop.ControlLoop.yield_to_step`) and logs the messages
 of :class:`~mmteleop.io.foxglove.FoxgloveChannels` (the recordings' very messages) and
 the state through ``foxglove-sdk``'s WebSocket server (Rust; the ``[foxglove]`` extra),
-bound to 127.0.0.1 like the page. Log times are the wall clock; the state's ``t`` is the
-simulation's clock. The meshes (:data:`~mmteleop.io.foxglove.MESHES_TOPIC`, a URDF with
+bound to 127.0.0.1 (off loopback only if the user asks: it needs no token, see
+the trust model in docs/reliability.md). Log times are the wall clock; the state's ``t``
+is the simulation's clock. The meshes (:data:`~mmteleop.io.foxglove.MESHES_TOPIC`, a URDF with
 meshes only) are sent once when the publisher starts and again whenever a client
 subscribes to them, not every second: a client that subscribes late still gets them.
 """
