@@ -49,6 +49,14 @@ _values = st.one_of(
 )
 
 
+WRONG_TYPES: list[Any] = ["abc", "", "1e9", "NaN", [1.0, 2.0], [], ["a", None],
+                         {"a": 1}, {}, None, 2**63 - 1, -(2**63), 1e308, -1e308,
+                         float("nan"), float("inf"), float("-inf"), True, b"\x00\xff",
+                         [float("nan")] * 3, [1e308, -1e308, 0.0]]
+"""What each control receives in :func:`test_every_control_takes_every_wrong_type` (and
+the random fuzz, among its values)."""
+
+
 @pytest.fixture(autouse=True)
 def _quiet_viser() -> None:
     """pytest resets the warning hooks for every test: put the page's back on."""
@@ -58,10 +66,11 @@ def _quiet_viser() -> None:
 
 
 @pytest.fixture(scope="module")
-def served() -> Any:
+def served(tmp_path_factory: pytest.TempPathFactory) -> Any:
     from mmteleop_app.teleop import TeleopApp
 
     app = TeleopApp(port=0, rate=200.0, realtime=False)
+    app.recordings_dir = tmp_path_factory.mktemp("fuzz-runs")  # a fuzzed click records
     app.loop.start()
     try:
         yield app
@@ -82,8 +91,20 @@ class _Session:
             self.client, self.view = connect(self.app)
 
     def uuids(self) -> list[str]:
-        handles = self.app.server.gui._gui_input_handle_from_uuid
+        """Every input of this browser's page: its own controls (client-scoped) and the
+        server's shared ones. (The server's alone are none: the fuzz sent no GUI update
+        at all while it drew from them; issue 26.)"""
+        handles = {**self.app.server.gui._gui_input_handle_from_uuid,
+                   **self.view.client.gui._gui_input_handle_from_uuid}
+        assert handles, "no controls to fuzz"
         return sorted(handles)
+
+    def controls(self) -> list[tuple[str, str]]:
+        """``(uuid, label)`` of every input of this browser's page, the buttons last (so
+        that they act on the wrong values left in the other inputs)."""
+        handles = self.view.client.gui._gui_input_handle_from_uuid
+        return [(u, str(h.label)) for u, h in sorted(
+            handles.items(), key=lambda uh: ("Button" in type(uh[1]).__name__, uh[0]))]
 
 
 @pytest.fixture(scope="module")
@@ -97,16 +118,19 @@ def session(served: Any) -> Any:
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(data=st.data())
 def test_random_gui_updates_never_break_the_server(served: Any, session: Any,
+                                                   capfd: pytest.CaptureFixture[str],
                                                    data: st.DataObject) -> None:
     session.ensure()
     client: WsClient = session.client
     kind = data.draw(st.sampled_from(["gui", "gui", "gui", "gizmo", "gizmo", "raw"]))
+    uuids = session.uuids()  # (outside the try: an empty list is the test's failure)
     try:
         if kind == "gui":
-            uuid = data.draw(st.sampled_from(session.uuids()))
+            uuid = data.draw(st.sampled_from(uuids))
             key = data.draw(st.sampled_from(["value", "value", "disabled", "max", "nonsense"]))
+            value = data.draw(st.one_of(st.sampled_from(WRONG_TYPES), _values))
             client.send({"type": "GuiUpdateMessage", "uuid": uuid,
-                         "updates": {key: data.draw(_values)}})
+                         "updates": {key: value}})
         elif kind == "gizmo":
             client.send({"type": "TransformControlsUpdateMessage", "name": "/target",
                          "wxyz": data.draw(_values), "position": data.draw(_values),
@@ -120,6 +144,44 @@ def test_random_gui_updates_never_break_the_server(served: Any, session: Any,
         pass
     steps = served.loop.stats().steps
     assert wait_until(lambda: served.loop.stats().steps > steps + 2, 30.0)
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "Task failed" not in err, err[-3000:]
+
+
+
+
+def test_every_control_takes_every_wrong_type(served: Any, session: Any,
+                                              caplog: pytest.LogCaptureFixture,
+                                              capfd: pytest.CaptureFixture[str]) -> None:
+    """Every input of the operator's page gets each wrong type in turn (strings, lists,
+    dicts, None, huge numbers, NaN, inf): no traceback on stderr or in the log, the loop
+    keeps stepping with a finite command, the page keeps its seat (issue 26)."""
+    session.ensure()
+    assert wait_until(lambda: served.seat.operator == session.view.id, 30.0)
+    controls = session.controls()
+    assert len(controls) >= 10, controls
+    with caplog.at_level(logging.INFO):
+        for uuid, _label in controls:
+            for value in WRONG_TYPES:
+                session.ensure()
+                try:
+                    session.client.gui_update(uuid, value)
+                except Exception:  # the server closed this connection: it reconnects
+                    pass
+            steps = served.loop.stats().steps
+            assert wait_until(lambda: served.loop.stats().steps > steps + 2, 30.0), _label
+            if served.seat.take_control(session.view.id):  # after *Release control*
+                served.refresh_roles()
+    session.ensure()
+    probe, view = connect(served)  # the last frames are handled: a new page is whole
+    probe.close()
+    _, err = capfd.readouterr()
+    assert "Traceback" not in err and "Task failed" not in err, err[-3000:]
+    bad = [r for r in caplog.records if r.exc_info or "never retrieved" in r.getMessage()]
+    assert not bad, [r.getMessage() for r in bad][:5]
+    assert served.loop.running
+    assert np.all(np.isfinite(served.loop.command.p_world_target))
+    assert 0.0 <= served.loop.command.eps <= 1.0
 
 
 def test_after_the_gui_fuzz_the_server_is_whole(served: Any, session: Any,

@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mmteleop.control.controllers import CONTROLLERS, make_controller
+from mmteleop.exceptions import UsageError
 from mmteleop.model import RobotModel
 from mmteleop.robot.description import RobotDescription
 from mmteleop.runtime.history import History, HistorySnapshot
@@ -180,6 +181,10 @@ class GhostSet:
             UsageError: an unknown controller.
             ExtraMissingError: the controller's extra is not installed.
         """
+        if name not in CONTROLLERS:  # (a browser may send any text for the dropdown)
+            shown = name if len(name) <= 40 else name[:40] + "…"
+            raise UsageError(f"unknown controller {shown!r}; choose one of "
+                             f"{', '.join(sorted(CONTROLLERS))}")
         if len(self._ghosts) >= MAX_GHOSTS:
             raise ValueError(f"at most {MAX_GHOSTS} ghosts")
         if any(g.name == name for g in self._ghosts):
