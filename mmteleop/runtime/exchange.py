@@ -137,7 +137,7 @@ def _create(size: int) -> shared_memory.SharedMemory:
     name = f"{NAME_PREFIX}{os.getpid()}_{secrets.token_hex(8)}"
     shm = shared_memory.SharedMemory(name=name, create=True, size=size)
     try:
-        _reserve(shm._fd, size)  # noqa: SLF001 - the segment's own file
+        _reserve(shm._fd, size)  # type: ignore[attr-defined]  # (the segment's own file)
     except OSError as exc:
         shm.close()
         shm.unlink()
