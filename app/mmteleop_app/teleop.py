@@ -41,6 +41,7 @@ from mmteleop.weighting import section_activation
 
 from ._viser_private import remote_address
 from .client_view import ClientView
+from .controls._host import release_hold
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
@@ -188,7 +189,7 @@ class TeleopApp:
         self._build_lock = threading.Lock()
         self._stats_cache: tuple[float, LoopStats] | None = None
         self._stop = threading.Event()
-        self._closed = False
+        self.closed = False
         self._display_thread: threading.Thread | None = None
         self.frames = 0
         """Display frames run so far (the bench relates bytes sent to them)."""
@@ -265,7 +266,7 @@ class TeleopApp:
         if gone:
             self.access.forget(cid)
             if self.seat.disconnect(cid):
-                self.release_hold()
+                release_hold(self)
         self.refresh_roles()
 
     def _left(self, cid: int) -> bool:
@@ -287,20 +288,9 @@ class TeleopApp:
         self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.
-            self.release_hold()
+            release_hold(self)
             logger.info("operator %d left: holding, control is free", client.client_id)
         self.refresh_roles()
-
-    def release_hold(self) -> None:
-        """Tell the loop that nobody operates (it holds the pose). Nothing to do, and
-        nothing raised, once the loop has ended or while the app closes: a stop is a
-        normal event (issue 25, item 9; issue 26, H7)."""
-        if self._closed:
-            return
-        try:
-            self.loop.release_operator()
-        except LoopGone:
-            pass
 
     def notify_all(self, title: str, body: str, color: Any = "red") -> None:
         """Pop a notification in every connected browser."""
@@ -406,9 +396,9 @@ class TeleopApp:
 
     def close(self) -> None:
         """Stop the loop (finalising any recording) and the server; idempotent."""
-        if self._closed:
+        if self.closed:
             return
-        self._closed = True
+        self.closed = True
         stop_display(self._stop, self._display_thread)
         status = self.loop.stop()
         if status is not None:

@@ -17,6 +17,7 @@ import numpy as np
 import viser
 
 from mmteleop.runtime import (
+    LoopGone,
     LoopStats,
     OperatorAccess,
     OperatorSeat,
@@ -46,11 +47,11 @@ class Page(Protocol):
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on."""
 
+    closed: bool
+    """True once the app is closing (its loop stopping or stopped)."""
+
     def refresh_roles(self) -> None:
         """Re-evaluate every client's enabled inputs."""
-
-    def release_hold(self) -> None:
-        """Tell the loop nobody operates; nothing once it has ended."""
 
     def loop_stats(self) -> LoopStats:
         """The loop's statistics (cached)."""
@@ -59,6 +60,18 @@ class Page(Protocol):
     def viewer_count(self) -> int:
         """Browsers connected."""
         ...
+
+
+def release_hold(app: Page) -> None:
+    """Tell the loop that nobody operates (it holds the pose). Nothing to do, and nothing
+    raised, once the loop has ended or while the app closes: a stop is a normal event
+    (issue 25, item 9; issue 26, H7)."""
+    if app.closed:
+        return
+    try:
+        app.loop.release_operator()
+    except LoopGone:
+        pass
 
 
 class Shown:

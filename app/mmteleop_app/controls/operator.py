@@ -10,7 +10,7 @@ import viser
 from mmteleop.runtime.access import TakeOutcome, take_control
 
 from .._viser_private import gui_uuid
-from ._host import Host
+from ._host import Host, release_hold
 
 logger = logging.getLogger(__name__)
 
@@ -81,7 +81,7 @@ def add_release_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
     def _(event: viser.GuiEvent) -> None:
         app = view.app
         if event.client is not None and app.seat.release(event.client.client_id):
-            app.release_hold()
+            release_hold(app)
             app.refresh_roles()
 
     return button
