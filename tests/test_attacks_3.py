@@ -71,6 +71,21 @@ def test_h10_a_full_dev_shm_refuses_at_start_in_one_line(tmp_path: Path) -> None
     assert "Traceback" not in run.stderr, run.stderr
 
 
+@pytest.mark.skipif(not _can_mount_a_private_tmpfs(),
+                    reason="needs unshare -m and mount (root in a private mount namespace)")
+def test_h10_serve_with_a_full_dev_shm_is_one_line(tmp_path: Path) -> None:
+    """``mmteleop serve`` itself with a 1 MiB /dev/shm: exit 1, one line, no traceback."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    run = subprocess.run(
+        ["unshare", "-m", "--propagation", "private", "sh", "-c",
+         f"mount -t tmpfs -o size=1m tmpfs /dev/shm && exec {sys.executable} -m mmteleop "
+         f"serve --port {_free_port()}"],
+        capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path, check=False)
+    assert run.returncode == 1, (run.returncode, run.stdout, run.stderr)
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "has no room" in lines[0] and "/dev/shm" in lines[0], lines
+
+
 def test_h10_every_page_of_a_new_segment_is_backed_at_start() -> None:
     """Independent of the mechanism: the file behind a new segment has its whole size in
     allocated blocks (a sparse, merely truncated file has none), so no later write can
