@@ -41,10 +41,12 @@ from mmteleop.weighting import section_activation
 
 from ._viser_private import remote_address
 from .client_view import ClientView
+from .controls._host import release_hold
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
 from .page_robot import build_ghosts, build_page_robot
+from .share import sweep_stale_shares
 from .signals import serve_until_stopped
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
 
@@ -97,6 +99,9 @@ def tell_if_loop_gone(app: TeleopApp) -> bool:
     if operator is not None:
         app.seat.release(operator)
         app.refresh_roles()
+    status = app.loop.recording_status()  # the last one it published
+    if status is not None and status.active:  # what it wrote is recoverable: offer it
+        app.remember_recording(status)
     app.notify_all("Control loop stopped", gone)
     return True
 
@@ -171,6 +176,7 @@ class TeleopApp:
         self.last_recording: Path | None = None
         self.last_identity: tuple[int, int] | None = None
         self.downloads = Downloads()
+        sweep_stale_shares()  # folders of killed pages' exports (issue 26, H3)
         # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
         self.refusals = RateLimitedLog(logging.getLogger("mmteleop_app.controls.operator"))
         self.display_rate, self.plot_rate = float(display_rate), float(plot_rate)
@@ -183,7 +189,7 @@ class TeleopApp:
         self._build_lock = threading.Lock()
         self._stats_cache: tuple[float, LoopStats] | None = None
         self._stop = threading.Event()
-        self._closed = False
+        self.closed = False
         self._display_thread: threading.Thread | None = None
         self.frames = 0
         """Display frames run so far (the bench relates bytes sent to them)."""
@@ -260,7 +266,7 @@ class TeleopApp:
         if gone:
             self.access.forget(cid)
             if self.seat.disconnect(cid):
-                self.loop.release_operator()
+                release_hold(self)
         self.refresh_roles()
 
     def _left(self, cid: int) -> bool:
@@ -282,7 +288,7 @@ class TeleopApp:
         self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.
-            self.loop.release_operator()
+            release_hold(self)
             logger.info("operator %d left: holding, control is free", client.client_id)
         self.refresh_roles()
 
@@ -390,9 +396,9 @@ class TeleopApp:
 
     def close(self) -> None:
         """Stop the loop (finalising any recording) and the server; idempotent."""
-        if self._closed:
+        if self.closed:
             return
-        self._closed = True
+        self.closed = True
         stop_display(self._stop, self._display_thread)
         status = self.loop.stop()
         if status is not None:
@@ -415,6 +421,7 @@ def serve(
     robot: str | None = None,
     foxglove_port: int | None = None,
     loop_process: bool = True,
+    foxglove_host: str = "127.0.0.1",
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -432,7 +439,8 @@ def serve(
             while it runs, where permitted (``ControlLoop(realtime=True)``).
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
         foxglove_port: Also stream the loop to the Foxglove app on this port of
-            127.0.0.1 (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`).
+            ``foxglove_host`` (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`;
+            no token: the CLI binds it off loopback only with ``--foxglove-public``).
         loop_process: The control loop and its recorder in a process of their own
             (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
     """
@@ -461,14 +469,16 @@ def serve(
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 
             try:
-                lives.append(FoxgloveLive(app.loop, port=foxglove_port).start())
+                lives.append(FoxgloveLive(app.loop, port=foxglove_port,
+                                          host=foxglove_host).start())
             except BaseException:
                 app.close()
                 raise
         return app
 
     def banner_with_foxglove(app: Any) -> list[str]:
-        extra = [f"Foxglove: open ws://127.0.0.1:{live.port} in the Foxglove app"
+        fox = "127.0.0.1" if foxglove_host in ("0.0.0.0", "::", "") else foxglove_host
+        extra = [f"Foxglove: open ws://{fox}:{live.port} in the Foxglove app"
                  for live in lives]
         return [*banner(app), *extra]
 
