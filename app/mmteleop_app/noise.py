@@ -84,7 +84,7 @@ class _HandlerFailures(logging.Filter):
     line each."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if record.exc_info is None or "connection handler failed" not in record.getMessage():
+        if not record.exc_info or "connection handler failed" not in record.getMessage():
             return True
         exc = record.exc_info[1]
         name = type(exc).__name__ if exc is not None else "error"

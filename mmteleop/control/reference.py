@@ -7,7 +7,8 @@
 
 with ``Jt_o = J_o (I - J_p^+ J_p)`` (eq. 14). :class:`ReferenceController` evaluates the
 controller around it (errors of eqs. 18-20, tertiary objective, joint-limit fading,
-velocity saturation, :mod:`mmteleop.control.saturation`) in numpy, for any robot model. It is the documentation of the
+velocity saturation, :mod:`mmteleop.control.saturation`) in numpy, for any robot model.
+It is the documentation of the
 algebra, the reference the compiled kernel is tested against (tests/test_fastpath.py),
 and the path
 :class:`~mmteleop.control.controller.WeightedController` falls back on for what its
