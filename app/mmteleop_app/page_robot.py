@@ -1,8 +1,8 @@
 """What a live page draws of its robot: the scene, the charts and the sections' names.
 
-The embedded robot gets :class:`~mmteleop_app.scene.RobotScene`; a described robot
-(docs/robots.md) gets :class:`~mmteleop_app.robot_scene.DescribedRobotScene`, one tint
-and one share bar per section, and a joint chart with one series per joint.
+Every robot, the embedded one included, is drawn from its description (docs/robots.md)
+by :class:`~mmteleop_app.robot_scene.DescribedRobotScene`: one tint and one share bar
+per section, and a joint chart with one series per joint.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import viser
 from .ghost_plots import ghost_overlay
 from .ghost_scene import GhostScene
 from .plots import PlotPanel, add_plot_panel
-from .scene import RobotScene
+from .robot_scene import DescribedRobotScene
 
 
 @dataclass(frozen=True)
@@ -25,8 +25,8 @@ class PageRobot:
     Attributes:
         scene: Its scene (``update``, ``update_trails``, ...).
         plots: The live charts.
-        weights: The controller's weighting settings (two sections).
-        sections: A described robot's k-section weighting, else None.
+        weights: The controller's weighting settings.
+        sections: The robot's k-section weighting (``sections(eps)``).
         section_names: One name per section, base to tip.
         section_gui_colors: The GUI colour of each section's share bar.
     """
@@ -44,12 +44,6 @@ def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
     desc = sim.description
     plots = add_plot_panel(server, "Live plots", n_joints=sim.n_joints)
     weights = sim.controller.settings.weights
-    if desc.name == "embedded":  # its own scene (RobotScene) until the two scenes are one
-        scene = RobotScene(server, sim.model.urdf_path, sim.model.joint_names,
-                           kinematics=sim.model.model)
-        return PageRobot(scene, plots, weights, None, ("platform", "arm"), ("blue", "orange"))
-    from .robot_scene import DescribedRobotScene
-
     described = DescribedRobotScene(server, desc)
     return PageRobot(described, plots, weights, sim.controller.weighting(),
                      tuple(s.name for s in desc.all_sections), tuple(described.gui_colors))

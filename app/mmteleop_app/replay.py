@@ -32,7 +32,7 @@ from .page import home_direction, start_server, stop_display
 from .plots import add_plot_panel
 from .replay_ghosts import ReplayGhost, load_ghosts
 from .robot_scene import recorded_scene
-from .signals import serve_until_stopped
+from .signals import Stoppable, serve_until_stopped
 
 logger = logging.getLogger(__name__)
 
@@ -50,7 +50,7 @@ def _slice(snap: HistorySnapshot, sl: slice) -> HistorySnapshot:
     )
 
 
-class ReplayApp:
+class ReplayApp(Stoppable):
     """Serves one recording with a timeline.
 
     Args:

@@ -30,6 +30,7 @@ from mmteleop.state import StepState
 from ._viser_private import joint_frames
 from .scene import (
     ARM_RGB,
+    LABEL_OFFSET,
     PLATFORM_RGB,
     Pace,
     RobotScene,
@@ -96,6 +97,9 @@ class DescribedRobotScene:
         self._add_markers(scene, joint_frames(self.urdf, urdf))
         self.target = scene.add_frame("/target", axes_length=0.16, axes_radius=0.009,
                                       origin_radius=0.022, origin_color=(220, 40, 40))
+        # a world node below the target, off the gizmo's handles (+x, +y, +z)
+        self.target_label = scene.add_label("/target_label", "target",
+                                            position=LABEL_OFFSET, font_screen_scale=0.8)
         self.error_line = scene.add_line_segments(
             "/error_line", points=np.zeros((1, 2, 3)), colors=(220, 40, 40), thickness=0.006)
         self.platform_trail = FadingTrail(scene, "/trails/platform", PLATFORM_RGB, 0.018,
@@ -149,6 +153,7 @@ class DescribedRobotScene:
         if _changed(self._shown.get("target"), pose):
             self._shown["target"] = pose
             self.target.position, self.target.wxyz = pose[:3], pose[3:]
+            self.target_label.position = pose[:3] + LABEL_OFFSET
         line = np.concatenate([np.asarray(state.p_world_ee, dtype=float), pose[:3]])
         if _changed(self._shown.get("line"), line):
             self._shown["line"] = line

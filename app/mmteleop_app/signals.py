@@ -12,7 +12,23 @@ from typing import Any, Protocol
 logger = logging.getLogger(__name__)
 
 
+_STOP = threading.Event()
+"""Set by a SIGINT or SIGTERM while :func:`stop_on_signals` is active."""
+_ON_STOP: list[Callable[[], object]] = []
+"""Called (in the handler) on a stop: the served app's ``request_stop``."""
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
+    """Remember the stop, tell the app, then interrupt the main thread.
+
+    The ``KeyboardInterrupt`` alone is not enough: raised where Python ignores
+    exceptions (a weakref callback, a ``__del__``), it is printed and lost, and a serve
+    stopped while it starts then never stopped (seen under load in
+    ``test_robots_served``). The event and the app's own stop flag cannot be lost.
+    """
+    _STOP.set()
+    for hook in tuple(_ON_STOP):
+        hook()
     raise KeyboardInterrupt
 
 
@@ -27,6 +43,7 @@ def stop_on_signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _STOP.clear()
     previous = {sig: signal.signal(sig, _raise_interrupt)
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -34,6 +51,17 @@ def stop_on_signals() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        _ON_STOP.clear()
+
+
+class Stoppable:
+    """An app whose ``run_forever`` loops until its ``_stop`` event is set."""
+
+    _stop: threading.Event
+
+    def request_stop(self) -> None:
+        """Make ``run_forever`` return (safe in a signal handler: it only sets a flag)."""
+        self._stop.set()
 
 
 class _Served(Protocol):
@@ -41,6 +69,8 @@ class _Served(Protocol):
     def port(self) -> int: ...
 
     def run_forever(self) -> None: ...
+
+    def request_stop(self) -> None: ...
 
     def close(self) -> None: ...
 
@@ -65,6 +95,9 @@ def serve_until_stopped(
             print(f"{prog}: stopped", flush=True)
             return
         try:  # from here on a stop closes the app (and finalises its recording)
+            _ON_STOP.append(app.request_stop)
+            if _STOP.is_set():  # stopped while it started, the interrupt lost
+                raise KeyboardInterrupt
             for line in banner(app):
                 print(f"{prog}: {line}", flush=True)
             app.run_forever()

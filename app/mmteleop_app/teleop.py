@@ -47,7 +47,7 @@ from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
 from .page_robot import build_ghosts, build_page_robot
 from .share import sweep_stale_shares
-from .signals import serve_until_stopped
+from .signals import Stoppable, serve_until_stopped
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
 
 logger = logging.getLogger(__name__)
@@ -111,7 +111,7 @@ MAX_GONE = 10_000
 handler drops them (ids only grow; the oldest are forgotten first)."""
 
 
-class TeleopApp:
+class TeleopApp(Stoppable):
     """The live teleoperation server: control loop + viser scene + per-client controls.
 
     Args:
