@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 
-from mmteleop.runtime import ControlLoop, InputLimits, validate_quaternion
+from mmteleop.runtime import ControlLoop, InputLimits, TargetLeash, validate_quaternion
 from mmteleop.sim.simulation import Simulation
 
 
@@ -16,7 +16,9 @@ def _far_target(loop: ControlLoop) -> np.ndarray:
 
 
 def test_setters_validate_clamp_and_return_applied_values() -> None:
-    loop = ControlLoop(Simulation(), limits=InputLimits(v_y_max=0.5, gain_max=10.0))
+    # A leash longer than the box, so that the box's clamp shows (the leash: test_leash).
+    loop = ControlLoop(Simulation(), limits=InputLimits(v_y_max=0.5, gain_max=10.0,
+                                                        leash=TargetLeash(radius=1e3)))
     assert loop.set_eps(1.7) == 1.0
     assert loop.set_eps(-3) == 0.0
     assert loop.set_eps(0.25) == 0.25

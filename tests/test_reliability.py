@@ -8,6 +8,7 @@ the CI machine is small and noisy.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -102,10 +103,15 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
             client.gui_update(uuid(view.target), bad)
             settle(lambda n=n: len(notes) > n)
             np.testing.assert_array_equal(loop.command.p_world_target, p0)
+        # (Out of the box, then on the leash of the end effector: test_leash.)
         client.gui_update(uuid(view.target), [100.0, -100.0, 9.0])
-        settle(lambda: loop.command.p_world_target[2] == 2.0)
-        np.testing.assert_allclose(loop.command.p_world_target, [25.0, -25.0, 2.0])
-        assert wait_until(lambda: tuple(view.target.value) == (25.0, -25.0, 2.0))
+        settle(lambda: not np.array_equal(loop.command.p_world_target, p0))
+        held = loop.command.p_world_target.copy()
+        leash = loop.limits.leash
+        assert held[2] <= leash.z_max
+        assert np.linalg.norm(held - loop.latest.p_world_ee) <= leash.radius + 0.05
+        assert held[0] > p0[0] and held[1] < p0[1]  # towards what was sent
+        assert wait_until(lambda: np.allclose(view.target.value, held))
 
         # Gains and slip: clamped to their ranges, NaN rejected.
         lim = loop.limits
@@ -159,14 +165,19 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
             assert wait_until(lambda: np.allclose(view.gizmo.position, before.p_world_target))
         set_gizmo_mode(view, "Move")
         client.drag(GIZMO, str(view.id), [((1.0, 0.0, 0.0, 0.0), (30.0, 0.2, -1.0))])
-        settle(lambda: loop.command.p_world_target[0] == 25.0)
+        # Out of the box (z < 0) and far: clamped, then on the end effector's leash.
+        settle(lambda: not np.array_equal(loop.command.p_world_target,
+                                          before.p_world_target))
+        held = loop.command.p_world_target.copy()
+        assert held[2] >= 0.0 and held[0] > before.p_world_target[0]
+        assert np.linalg.norm(held - loop.latest.p_world_ee) <= loop.limits.leash.radius + 0.05
         set_gizmo_mode(view, "Rotate")
-        client.drag(GIZMO, str(view.id), [((2.0, 0.0, 0.0, 2.0), (25.0, 0.2, 0.0))])
+        client.drag(GIZMO, str(view.id), [((2.0, 0.0, 0.0, 2.0), tuple(map(float, held)))])
         settle(lambda: abs(loop.command.q_world_target[0] - np.sqrt(0.5)) < 1e-12)
         h = np.sqrt(0.5)
         np.testing.assert_allclose(loop.command.q_world_target, [h, 0.0, 0.0, h])
-        np.testing.assert_allclose(loop.command.p_world_target, [25.0, 0.2, 0.0])
-        assert wait_until(lambda: np.allclose(view.gizmo.position, [25.0, 0.2, 0.0]))
+        np.testing.assert_array_equal(loop.command.p_world_target, held)  # kept
+        assert wait_until(lambda: np.allclose(view.gizmo.position, held))
         assert wait_until(lambda: np.allclose(view.gizmo.wxyz, [h, 0.0, 0.0, h]))
 
         # The session is alive and finite throughout; the client is still connected.
@@ -193,9 +204,13 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
 def test_unreachable_targets_stay_bounded_and_are_flagged(
     name: str, eps: float, offset: Any
 ) -> None:
+    from mmteleop.runtime import TargetLeash
     from mmteleop_app.teleop import default_loop
 
     loop = default_loop(200.0)
+    # No leash (a scenario's targets have none): the velocity limits alone bound it.
+    loop.limits = loop.inputs.limits = dataclasses.replace(
+        loop.limits, leash=TargetLeash(radius=1e3))
     p = loop.latest.p_world_ee
     if offset == "top":
         target = np.array([p[0], p[1], 2.0])

@@ -2,6 +2,7 @@
 
 One concept per module: :mod:`~mmteleop.runtime.loop` (the thread, its clock, the step),
 :mod:`~mmteleop.runtime.inputs` (validated setters and the request mailbox),
+:mod:`~mmteleop.runtime.leash` (the workspace an operator's target is kept in),
 :mod:`~mmteleop.runtime.playback` (scenario playback), :mod:`~mmteleop.runtime.session`
 (recording), :mod:`~mmteleop.runtime.history`, :mod:`~mmteleop.runtime.stats`,
 :mod:`~mmteleop.runtime.reach`, :mod:`~mmteleop.runtime.ghosts` (other controllers on the same
@@ -26,6 +27,7 @@ from mmteleop.runtime.access import (
 from mmteleop.runtime.ghosts import MAX_GHOSTS, Ghost, GhostSet, GhostStatus
 from mmteleop.runtime.history import History, HistorySnapshot
 from mmteleop.runtime.inputs import InputLimits, validate_quaternion
+from mmteleop.runtime.leash import TargetLeash
 from mmteleop.runtime.loop import ControlLoop
 from mmteleop.runtime.loop_spec import LoopSpec
 from mmteleop.runtime.operator import OperatorSeat
@@ -57,6 +59,7 @@ __all__ = [
     "RecordingStatus",
     "RemoteLoop",
     "ServedLoop",
+    "TargetLeash",
     "Verdict",
     "check_token_text",
     "generate_token",

@@ -22,6 +22,7 @@ import numpy as np
 
 from mmteleop.control.policies import EPS_SOURCES, make_eps_policy
 from mmteleop.exceptions import InputError
+from mmteleop.runtime.leash import TargetLeash
 from mmteleop.runtime.playback import Playback
 from mmteleop.sim.simulation import SlipModel, SlipParams
 
@@ -42,6 +43,8 @@ class InputLimits:
         v_y_max: Largest magnitude of the injected lateral slip [m/s].
         slip_noise_max: Largest intensity of the slip's random walk [m/s per sqrt(s)].
         gain_max: Largest ``K_p`` / ``K_o`` [1/s].
+        leash: The workspace around the robot that an operator's target is kept in
+            (:class:`~mmteleop.runtime.leash.TargetLeash`), within the box above.
 
     The page's widgets take their ranges from here too: one source of truth, so that
     no value the loop accepts is outside a widget's range.
@@ -52,6 +55,7 @@ class InputLimits:
     v_y_max: float = 1.0
     slip_noise_max: float = 0.2
     gain_max: float = 20.0
+    leash: TargetLeash = TargetLeash()
 
 
 _SHORT = reprlib.Repr()
@@ -167,11 +171,16 @@ class Inputs:
         eps: Initial weighting variable (clamped to [0, 1]).
         on_request: Called after a request that must take effect even when nobody steps
             (the loop applies it at once when its thread is not running).
+        ee_position: The current end-effector position (3,) [m] (the loop's latest
+            state), which the target's leash is measured from; None: the
+            simulation's, at the time of the call.
     """
 
     def __init__(self, sim: Simulation, limits: InputLimits, eps: float = 0.0,
-                 on_request: Callable[[], None] | None = None) -> None:
+                 on_request: Callable[[], None] | None = None,
+                 ee_position: Callable[[], np.ndarray] | None = None) -> None:
         self._sim = sim
+        self._ee_position = ee_position or (lambda: sim.ee_pose()[0])
         self.limits = limits
         self._on_request = on_request or (lambda: None)
         self._lock = threading.Lock()  # guards _command, _requests, _paused
@@ -232,7 +241,10 @@ class Inputs:
 
         Args:
             p_world: Position, 3 numbers [m]; clamped to the target box of
-                :class:`InputLimits`.
+                :class:`InputLimits`, then kept within its leash around the current
+                end effector (:class:`~mmteleop.runtime.leash.TargetLeash`); the
+                current target's position is kept as it is (a new orientation alone
+                does not move it).
             q_world: Orientation wxyz (normalised here); None keeps the current one.
 
         Returns:
@@ -243,6 +255,8 @@ class Inputs:
         """
         p = finite_vector(p_world, 3, "target position")
         p = np.clip(p, self.limits.target_min, self.limits.target_max)
+        if not np.array_equal(p, self._command.p_world_target):  # (a rotation keeps it)
+            p = self.limits.leash.apply(p, self._ee_position())
         q = {} if q_world is None else {"q_world_target": validate_quaternion(q_world)}
         cmd = self._update_command(p_world_target=p, **q)
         return cmd.p_world_target.copy(), cmd.q_world_target.copy()

@@ -125,7 +125,8 @@ class ControlLoop(LoopFacade):
         self.rate = rate
         self.dt = 1.0 / rate
         self.limits = limits or InputLimits()
-        self.inputs = Inputs(sim, self.limits, eps, on_request=self._apply_if_idle)
+        self.inputs = Inputs(sim, self.limits, eps, on_request=self._apply_if_idle,
+                             ee_position=lambda: self._latest.p_world_ee)
         # The default recorder's writer thread keeps clear of the control steps; the
         # Foxglove channels' robot (its frames, joints and scenes) is built once per loop.
         if recorder_factory is None:

@@ -83,6 +83,8 @@ class Shown:
         """What the enabled inputs were last computed from (None: recompute)."""
         self.dragging = False
         """True between a gizmo drag's start and end."""
+        self.told_leash = False
+        """True once this drag was told that the target was kept within its leash."""
         self.gizmo_mode = "Move"
         """The gizmo's mode (``controls.target.GIZMO_MODES``)."""
 

@@ -111,8 +111,22 @@ def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
         view.force_gizmo_pose(p, q)
         if not same_vector(p, typed):
             box.value = vec3(p)
+            if np.all(np.isfinite(np.asarray(typed, dtype=float))):
+                tell_leash(view, p)
 
     return box
+
+
+LEASH_TITLE = "Target kept within reach"
+"""The title of the notice that a target was moved into its leash."""
+
+
+def tell_leash(view: Host, p: np.ndarray) -> None:
+    """One short notice: the target was kept within its workspace, at ``p`` (3,) [m]."""
+    leash = view.app.loop.limits.leash
+    x, y, z = vec3(p)
+    view.notify(LEASH_TITLE, f"Targets stay {leash.describe()}; set to "
+                f"({x:.2f}, {y:.2f}, {z:.2f}) m.", color="yellow")
 
 
 def _apply_gizmo_pose(view: Host) -> None:
@@ -134,6 +148,9 @@ def _apply_gizmo_pose(view: Host) -> None:
     if not (same_vector(p, sent_p) and same_vector(gizmo_wxyz(shown.gizmo_mode, q), sent_q)):
         # Clamped, normalised or rejected: show the pose actually applied.
         view.force_gizmo_pose(p, q)
+        if not rotate and not shown.told_leash and not same_vector(p, sent_p):
+            shown.told_leash = True  # once per drag
+            tell_leash(view, p)
 
 
 def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControlsHandle:
@@ -153,6 +170,7 @@ def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControls
             return
         if event.phase == "start":  # carries no new pose: nothing to apply yet
             shown.dragging = True
+            shown.told_leash = False
             return
         if not shown.dragging:
             return
