@@ -276,7 +276,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
-          loop_process=args.loop_process)
+          loop_process=args.loop_process, keep_cpus_awake=args.keep_cpus_awake)
     return 0
 
 

@@ -95,10 +95,15 @@ def _add_serve(sub: Subparsers) -> None:
                        help="the operator token itself; other users of this machine can read "
                        "it in the process list, so prefer --token-file or "
                        f"{TOKEN_ENV}")
-    p.add_argument("--no-realtime", dest="realtime", action="store_false",
-                   help="turn off real-time scheduling: no SCHED_FIFO priority for the "
-                   "control thread and no request keeping idle CPUs awake (both are on by "
-                   "default where the system permits them, for steady 1-kHz steps)")
+    rt = p.add_mutually_exclusive_group()
+    rt.add_argument("--realtime", dest="keep_cpus_awake", action="store_true",
+                    help="also keep every CPU out of deep idle states while the loop runs "
+                    "(writes 0 us to /dev/cpu_dma_latency; needs root): steadier steps at "
+                    "high rates, at the cost of power (a laptop's battery); off by default")
+    rt.add_argument("--no-realtime", dest="realtime", action="store_false",
+                    help="no SCHED_FIFO priority for the control thread (by default it "
+                    "gets one where the system permits it: harmless, it only orders this "
+                    "machine's threads, and ends with the loop)")
     p.add_argument("--loop-thread", dest="loop_process", action="store_false",
                    help="run the control loop and the recorder on a thread of the page's "
                    "process, sharing its GIL with viser (default: a process of their own, "

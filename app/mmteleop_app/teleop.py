@@ -58,12 +58,14 @@ def default_loop(rate: float, realtime: bool = True, robot: str | None = None) -
 
 
 def served_loop(rate: float, realtime: bool, robot: str | None,
-                process: bool) -> ServedLoop:
+                process: bool, keep_cpus_awake: bool = False) -> ServedLoop:
     """The served loop: with ``process``, started in a process of its own with its
-    recorder (issue 17: no viewer can delay it); else :func:`default_loop`."""
+    recorder (issue 17: no viewer can delay it); else in this one."""
+    spec = LoopSpec(rate=rate, realtime=realtime, robot=robot,
+                    keep_cpus_awake=keep_cpus_awake)
     if not process:
-        return default_loop(rate, realtime=realtime, robot=robot)
-    loop = RemoteLoop(LoopSpec(rate=rate, realtime=realtime, robot=robot))
+        return spec.build()
+    loop = RemoteLoop(spec)
     loop.start()
     return loop
 
@@ -127,6 +129,8 @@ class TeleopApp:
         realtime: Real-time mode of the control loop where permitted (ignored when
             ``loop`` is given: that loop's own setting applies); see
             :class:`~mmteleop.runtime.loop.ControlLoop`.
+        keep_cpus_awake: With ``realtime``, CPUs kept out of deep idle states while
+            the loop runs (``serve --realtime``).
         flow_control: Hold back a browser's updates while it does not keep up
             (:class:`~mmteleop_app.flow.DisplayFlow`); False: acknowledgements are
             measured only (the bench's comparison).
@@ -153,6 +157,7 @@ class TeleopApp:
         token: str | None = None,
         access: OperatorAccess | None = None,
         realtime: bool = True,
+        keep_cpus_awake: bool = False,
         robot: str | None = None,
         flow_control: bool = True,
         display_clock: bool = False,
@@ -161,7 +166,7 @@ class TeleopApp:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
         self._switch_interval = shorten_switch_interval()
-        self.loop = loop or served_loop(rate, realtime, robot, loop_process)
+        self.loop = loop or served_loop(rate, realtime, robot, loop_process, keep_cpus_awake)
         self._gone_told = False
         self.access = access or OperatorAccess(token)
         self.seat = OperatorSeat(auto_assign=not self.access.required)
@@ -415,6 +420,7 @@ def serve(
     robot: str | None = None,
     foxglove_port: int | None = None,
     loop_process: bool = True,
+    keep_cpus_awake: bool = False,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -428,13 +434,15 @@ def serve(
         rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
         record: Record the session to this MCAP file from the start.
         token: Operator token (see above).
-        realtime: Real-time scheduling of the control thread and CPUs kept awake
-            while it runs, where permitted (``ControlLoop(realtime=True)``).
+        realtime: Real-time scheduling of the control thread where permitted
+            (``ControlLoop(realtime=True)``).
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
         foxglove_port: Also stream the loop to the Foxglove app on this port of
             127.0.0.1 (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`).
         loop_process: The control loop and its recorder in a process of their own
             (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
+        keep_cpus_awake: Also keep CPUs out of deep idle states while the loop runs
+            (``--realtime``; costs power).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -456,7 +464,8 @@ def serve(
 
     def make_app() -> TeleopApp:
         app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
-                        realtime=realtime, robot=robot, loop_process=loop_process)
+                        realtime=realtime, robot=robot, loop_process=loop_process,
+                        keep_cpus_awake=keep_cpus_awake)
         if foxglove_port is not None:
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 

@@ -91,12 +91,14 @@ class ControlLoop(LoopFacade):
             :class:`mmteleop.io.recording.Recorder` with its writer thread paced by
             :meth:`yield_to_step` (it encodes and writes between steps).
         eps: Initial weighting variable.
-        realtime: Ask for real-time scheduling of the control thread and, while the loop
-            runs, for CPUs that wake at once (:mod:`mmteleop.runtime.realtime`). Where
-            either is not permitted or not Linux the loop says so in a log line and goes
-            on without it. A real-time thread whose steps take longer than the period
-            still sleeps one period every :data:`MAX_BUSY` seconds.
+        realtime: Ask for real-time scheduling (``SCHED_FIFO``) of the control thread
+            (:mod:`mmteleop.runtime.realtime`). Where it is not permitted or not Linux
+            the loop says so in a log line and goes on without it. A real-time thread
+            whose steps take longer than the period still sleeps one period every
+            :data:`MAX_BUSY` seconds.
         realtime_priority: Its ``SCHED_FIFO`` priority.
+        keep_cpus_awake: With ``realtime``, also keep every CPU out of deep idle states
+            while the loop runs (PM QoS; costs power): ``serve --realtime``.
     """
 
     def __init__(
@@ -113,6 +115,7 @@ class ControlLoop(LoopFacade):
         eps: float = 0.0,
         realtime: bool = False,
         realtime_priority: int = REALTIME_PRIORITY,
+        keep_cpus_awake: bool = False,
     ) -> None:
         rate = finite_float(rate, "rate")
         if not 1.0 <= rate <= MAX_RATE:
@@ -154,6 +157,7 @@ class ControlLoop(LoopFacade):
         self._error_count = 0
         self.realtime = bool(realtime)
         self.realtime_priority = int(realtime_priority)
+        self.keep_cpus_awake = bool(keep_cpus_awake)
         self._scheduling = "not started"
         self._next_deadline = 0.0  # perf_counter time of the next step (control thread)
         self._step_estimate = 1e-4  # a running mean of the step duration [s]
@@ -315,7 +319,8 @@ class ControlLoop(LoopFacade):
     def _run(self) -> None:
         idle: IdleLatencyRequest | None = None
         if self.realtime:
-            self._scheduling, idle = apply_realtime(self.realtime_priority)
+            self._scheduling, idle = apply_realtime(self.realtime_priority,
+                                                    keep_cpus_awake=self.keep_cpus_awake)
         else:
             self._scheduling = "normal"
         try:

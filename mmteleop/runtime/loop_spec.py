@@ -22,8 +22,10 @@ class LoopSpec:
 
     Attributes:
         rate: Control rate [Hz].
-        realtime: Real-time mode where permitted (``SCHED_FIFO`` and CPUs kept awake;
-            see :class:`~mmteleop.runtime.loop.ControlLoop`).
+        realtime: Real-time scheduling where permitted (``SCHED_FIFO``; see
+            :class:`~mmteleop.runtime.loop.ControlLoop`).
+        keep_cpus_awake: With ``realtime``, also keep CPUs out of deep idle states
+            while the loop runs (``serve --realtime``; costs power; off by default).
         robot: A shipped robot's name or a description file (docs/robots.md); None or
             ``"embedded"``: the embedded robot. A described robot's velocity limits are
             its description's.
@@ -33,6 +35,7 @@ class LoopSpec:
 
     rate: float = 200.0
     realtime: bool = True
+    keep_cpus_awake: bool = False
     robot: str | None = None
     history_rate: float = 20.0
     stats_window: float = 5.0
@@ -50,4 +53,5 @@ class LoopSpec:
         from mmteleop.runtime.loop import ControlLoop
 
         return ControlLoop(self.build_sim(), rate=self.rate, history_rate=self.history_rate,
-                           realtime=self.realtime, stats_window=self.stats_window)
+                           realtime=self.realtime, keep_cpus_awake=self.keep_cpus_awake,
+                           stats_window=self.stats_window)

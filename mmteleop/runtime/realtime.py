@@ -2,6 +2,12 @@
 
 Both are Linux facilities that need privileges (root or ``CAP_SYS_NICE``); everything here
 says why not instead of raising, so the loop can log it and run without.
+
+By default (``mmteleop serve``) only ``SCHED_FIFO`` is asked for: it changes nothing
+but the order in which this machine's threads run, and ends with the loop. The
+idle-latency request (CPUs kept out of deep idle states, which costs power: a
+laptop's battery drains) is opt-in, ``serve --realtime`` (issue 25). Both say on the
+terminal what they changed, and that it ends when the loop stops.
 """
 
 from __future__ import annotations
@@ -95,34 +101,47 @@ def request_realtime(priority: int = REALTIME_PRIORITY) -> str | None:
     return None
 
 
-def apply_realtime(priority: int) -> tuple[str, IdleLatencyRequest]:
-    """Ask for real-time scheduling of the calling thread and CPUs that wake at once.
+def apply_realtime(priority: int, keep_cpus_awake: bool = False,
+                   device: Path = CPU_DMA_LATENCY) -> tuple[str, IdleLatencyRequest | None]:
+    """Ask for real-time scheduling of the calling thread and, with ``keep_cpus_awake``,
+    for CPUs that wake at once.
 
-    Logs one line for the priority (:func:`request_realtime`) and one for the CPU idle
-    latency (:class:`IdleLatencyRequest`); neither raises when refused.
+    Logs one line saying what was changed for the priority (:func:`request_realtime`)
+    and one for the CPU idle states (:class:`IdleLatencyRequest`, or that they were
+    left alone); neither raises when refused.
 
     Args:
         priority: ``SCHED_FIFO`` priority (1-99).
+        keep_cpus_awake: Also write 0 us to the PM QoS ``device`` while the loop runs
+            (``serve --realtime``).
+        device: The PM QoS device (a stand-in file in tests).
 
     Returns:
         How the thread is now scheduled (``"SCHED_FIFO 10"`` or ``"normal (real-time
         refused: why)"``, with ``", CPUs kept awake"`` while the idle-latency request is
-        in force), and that request, to close when the real-time work ends.
+        in force), and that request (None when not asked for), to close when the
+        real-time work ends.
     """
     why = request_realtime(priority)
     if why is None:
         scheduling = f"SCHED_FIFO {priority}"
-        logger.info("control thread: real-time scheduling (SCHED_FIFO, priority %d)",
-                    priority)
+        logger.info("changed: the control thread runs real-time (SCHED_FIFO, priority "
+                    "%d) while the loop runs (--no-realtime: not)", priority)
     else:
         scheduling = f"normal (real-time refused: {why})"
         logger.warning("control thread: real-time scheduling unavailable (%s); running "
                        "at normal priority, expect late steps at high rates", why)
-    idle = IdleLatencyRequest()
+    if not keep_cpus_awake:
+        logger.info("unchanged: CPU idle states are the system's (--realtime keeps CPUs "
+                    "out of deep idle states: steadier steps, more power)")
+        return scheduling, None
+    idle = IdleLatencyRequest(device)
     if idle.active:
         scheduling += ", CPUs kept awake"
-        logger.info("control loop: CPUs kept out of deep idle states while it runs "
-                    "(PM QoS, %s = 0 us)", CPU_DMA_LATENCY)
+        logger.info("changed: CPUs kept out of deep idle states while the loop runs "
+                    "(PM QoS, %s = 0 us; it costs power, ends when the loop stops)",
+                    device)
     else:
-        logger.info("control loop: CPU idle latency left to the system (%s)", idle.why_not)
+        logger.warning("--realtime: CPUs not kept awake (%s); CPU idle states left to "
+                       "the system", idle.why_not)
     return scheduling, idle
