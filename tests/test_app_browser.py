@@ -30,7 +30,7 @@ CHROMIUM_ARGS = [
 ]
 ARTIFACTS = REPO / "test-artifacts"
 
-EPS_LABEL = "ε (0 = platform"
+EPS_LABEL = "ε (0 = "
 TYPED_EPS = 0.35
 TYPED_TARGET = (1.25, 0.45, 0.65)
 SMALL = (1280, 720)  # the smallest window the page is made for

@@ -67,24 +67,32 @@ class View:
     aspect: float
 
 
+BODY = (FOOTPRINT_RADIUS, COLUMN_HEIGHT)
+"""The embedded robot's body as framed: ``(footprint half-width, height)`` [m]."""
+
+
 def framing_points(base: np.ndarray, p_world_ee: np.ndarray,
-                   p_world_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                   p_world_target: np.ndarray,
+                   body: tuple[float, float] = BODY) -> tuple[np.ndarray, np.ndarray]:
     """What the follow mode keeps in view: ``(all, essential)`` points, (N, 3) and
     (M, 3) [m].
 
-    ``all``: the platform's footprint on the ground, the top of its column, the end
-    effector, the target and the tips of the gizmo's world-aligned arrows.
+    ``all``: the platform's footprint on the ground, the top of the robot's body (the
+    embedded robot's column; a described robot's head: issue 25), the end effector,
+    the target and the tips of the gizmo's world-aligned arrows.
     ``essential``: the end effector, the target and the arrow tips.
 
     Args:
         base: Platform pose ``(x, y, phi)`` [m, m, rad].
         p_world_ee: End-effector position (3,) [m].
         p_world_target: Target position (3,) [m].
+        body: ``(footprint half-width, height)`` of the robot's body [m]
+            (:data:`BODY`; a described robot's: ``DescribedRobotScene.body``).
     """
     x, y = float(base[0]), float(base[1])
-    r = FOOTPRINT_RADIUS
+    r, h = float(body[0]), float(body[1])
     ground = np.array([[x - r, y - r, 0.0], [x + r, y - r, 0.0], [x - r, y + r, 0.0],
-                       [x + r, y + r, 0.0], [x, y, COLUMN_HEIGHT]])
+                       [x + r, y + r, 0.0], [x, y, h]])
     t = np.asarray(p_world_target, dtype=float).reshape(3)
     essential = np.vstack([np.asarray(p_world_ee, dtype=float).reshape(1, 3), t,
                            t + GIZMO_REACH * np.eye(3)])

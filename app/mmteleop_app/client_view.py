@@ -15,7 +15,7 @@ import viser
 from mmteleop.weighting import activation_shares
 
 from ._viser_private import force_transform_pose
-from .camera import add_follow_toggle, framing_points
+from .camera import BODY, add_follow_toggle, framing_points
 from .controls import Page, Shown
 from .controls._host import add_operator_button
 from .controls.compare import CompareControls
@@ -239,7 +239,8 @@ class ClientView:
         self.refresh_role()
         self.show_target(cmd.p_world_target, cmd.q_world_target)
         latest = loop.latest
-        self.follow.update(*framing_points(latest.base, latest.p_world_ee, cmd.p_world_target),
+        self.follow.update(*framing_points(latest.base, latest.p_world_ee, cmd.p_world_target,
+                                           getattr(self.app, "body", BODY)),
                            busy=shown.dragging)
         # With an automatic source the slider shows the live (read-only) value.
         eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)

@@ -7,9 +7,11 @@ and one share bar per section, and a joint chart with one series per joint.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import viser
 
 from .ghost_plots import ghost_overlay
@@ -29,6 +31,8 @@ class PageRobot:
         sections: A described robot's k-section weighting, else None.
         section_names: One name per section, base to tip.
         section_gui_colors: The GUI colour of each section's share bar.
+        eps_marks: ``(eps, section name)`` where that section alone does the work
+            (:func:`eps_marks`): the ε slider's label and marks.
     """
 
     scene: Any
@@ -37,6 +41,33 @@ class PageRobot:
     sections: Any
     section_names: tuple[str, ...]
     section_gui_colors: tuple[str, ...]
+    eps_marks: tuple[tuple[float, str], ...] = ((0.0, "platform"), (1.0, "arm"))
+
+
+def eps_marks(names: Sequence[str],
+              activations: Callable[[float], Sequence[float]] | None = None
+              ) -> tuple[tuple[float, str], ...]:
+    """Where on ε's range each of the ``k`` sections ``names`` (base to tip) does the
+    work: ``eps = i / (k - 1)`` for section ``i`` (the nodes of both built-in rules,
+    ``mmteleop.sections``), kept only where ``activations(eps)`` says that section moves
+    most (a description's own tables may put them elsewhere); the first and the last
+    always."""
+    k = len(names)
+    if k < 2:
+        return tuple((0.0, n) for n in names)
+    marks = []
+    for i, name in enumerate(names):
+        eps = i / (k - 1)
+        if 0 < i < k - 1 and activations is not None:
+            if int(np.argmax(np.asarray(activations(eps), dtype=float))) != i:
+                continue
+        marks.append((round(eps, 2), name))
+    return tuple(marks)
+
+
+def eps_label(marks: Sequence[tuple[float, str]]) -> str:
+    """The ε slider's label: ``"ε (0 = platform · 1 = arm)"``, every section named."""
+    return "ε (" + " · ".join(f"{e:g} = {n}" for e, n in marks) + ")"
 
 
 def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
@@ -51,8 +82,10 @@ def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
     from .robot_scene import DescribedRobotScene
 
     described = DescribedRobotScene(server, desc)
-    return PageRobot(described, plots, weights, sim.controller.weighting(),
-                     tuple(s.name for s in desc.all_sections), tuple(described.gui_colors))
+    weighting = sim.controller.weighting()
+    names = tuple(s.name for s in desc.all_sections)
+    return PageRobot(described, plots, weights, weighting, names,
+                     tuple(described.gui_colors), eps_marks(names, weighting.sections))
 
 
 def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> GhostScene:

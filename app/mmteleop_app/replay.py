@@ -25,7 +25,7 @@ from mmteleop.io.recorded_robot import recorded_robot
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 
-from .camera import FollowCamera, add_follow_toggle, framing_points
+from .camera import BODY, FollowCamera, add_follow_toggle, framing_points
 from .ghost_plots import ghost_overlay
 from .ghost_scene import GhostScene
 from .page import home_direction, start_server, stop_display
@@ -163,7 +163,8 @@ class ReplayApp:
 
     def _follow(self, state: StepState) -> None:
         """Each browser's camera keeps the robot and the target in view (:mod:`.camera`)."""
-        points = framing_points(state.base, state.p_world_ee, state.p_world_target)
+        points = framing_points(state.base, state.p_world_ee, state.p_world_target,
+                                getattr(self.scene, "body", BODY))
         with self._follows_lock:
             follows = list(self._follows.values())
         for follow in follows:

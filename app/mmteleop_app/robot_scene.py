@@ -63,6 +63,22 @@ def joint_map(urdf_names: Sequence[str], description: RobotDescription
     return cfg, joints, base
 
 
+def body_extent(urdf: Any, names: Sequence[str], cfg: np.ndarray) -> tuple[float, float]:
+    """The robot's body around its base at configuration ``cfg`` (``names`` order):
+    ``(footprint half-width, height)`` [m] of its visual meshes' bounds (at least the
+    embedded robot's, :data:`~.camera.BODY`), so that the camera frames all of it, head
+    included (issue 25: TIAGo's head was cut off)."""
+    from .camera import BODY
+
+    try:
+        urdf.update_cfg(dict(zip(names, (float(v) for v in cfg))))
+        lo, hi = np.asarray(urdf.scene.bounds, dtype=float)
+    except Exception:  # no meshes, or a URDF yourdfpy cannot pose: the default
+        return BODY
+    half = float(np.max(np.abs(np.concatenate([lo[:2], hi[:2]]))))
+    return max(BODY[0], min(half, 2.0)), max(BODY[1], min(float(hi[2]), 3.0))
+
+
 def section_colors(k: int) -> tuple[list[tuple[int, int, int]], list[str]]:
     """RGB tints and page colour names of ``k`` sections: first blue, last orange."""
     rgb = [PLATFORM_RGB, *(_MIDDLE_RGB[i % 4] for i in range(k - 2)), ARM_RGB]
@@ -92,6 +108,8 @@ class DescribedRobotScene:
         self._cfg, self._index, self._base_index = joint_map(
             self.urdf.get_actuated_joint_names(), description)
         self.poser = UrdfPoser(self.urdf, urdf, self._cfg.copy())
+        self.body = body_extent(urdf, self.urdf.get_actuated_joint_names(), self._cfg)
+        """``(footprint half-width, height)`` [m] at home: what the camera frames."""
         self.colors, self.gui_colors = section_colors(len(description.section_sizes))
         self._add_markers(scene, joint_frames(self.urdf, urdf))
         self.target = scene.add_frame("/target", axes_length=0.16, axes_radius=0.009,

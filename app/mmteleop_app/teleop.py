@@ -40,6 +40,7 @@ from mmteleop.runtime import (
 from mmteleop.weighting import section_activation
 
 from ._viser_private import remote_address
+from .camera import BODY
 from .client_view import ClientView
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
@@ -195,13 +196,16 @@ class TeleopApp:
 
         self.server = record_and_serve(self.loop, record, host, port)
         self.flow = DisplayFlow(self.server, enabled=flow_control)
-        self.server.gui.add_markdown(
-            "**mmteleop** — drag the gizmo; **ε** moves the work from the platform (0) "
-            "to the arm (1).", order=0)
         drawn = build_page_robot(self.server, self.loop.sim)
+        first, last = drawn.section_names[0], drawn.section_names[-1]
+        self.server.gui.add_markdown(  # (seen by viewers too: what the operator does)
+            f"**mmteleop** — the operator drags the gizmo; **ε** moves the work from the "
+            f"{first} (0) to the {last} (1).", order=0)
         self.scene, self.plots, self._weights = drawn.scene, drawn.plots, drawn.weights
         self._sections, self.section_names = drawn.sections, drawn.section_names
         self.section_gui_colors = drawn.section_gui_colors
+        self.eps_marks = drawn.eps_marks
+        self.body = getattr(drawn.scene, "body", BODY)  # what the cameras frame
         self.clock = add_display_clock(self.server) if display_clock else None
         self.ghost_scene = build_ghosts(self.server, self.loop, self.plots)
         # The display thread yields the GIL to the control thread around its steps.

@@ -27,11 +27,17 @@ def gizmo_wxyz(mode: str, q: np.ndarray) -> np.ndarray:
 
 
 def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:
-    """The ε slider (eqs. 9-11): set by the operator while the ε source is manual."""
+    """The ε slider (eqs. 9-11): set by the operator while the ε source is manual. Its
+    label and marks name the robot's sections where each alone does the work
+    (``app.eps_marks``, :func:`mmteleop_app.page_robot.eps_marks`)."""
+    from ..page_robot import eps_label
+
+    named = tuple(getattr(view.app, "eps_marks", ((0.0, "platform"), (1.0, "arm"))))
+    marks = (named[0], (0.5, "0.5"), named[1]) if len(named) == 2 else named
     slider = gui.add_slider(
-        "ε (0 = platform, 1 = arm)", min=0.0, max=1.0, step=0.01,
+        eps_label(named), min=0.0, max=1.0, step=0.01,
         initial_value=view.shown.eps,
-        marks=((0.0, "platform"), (0.5, "0.5"), (1.0, "arm")),
+        marks=marks,
         # No hint: its label says it, and a tooltip here lingered over the Operator
         # folder's buttons just above (issue 16).
     )
