@@ -25,7 +25,8 @@ from test_app_browser import (  # noqa: F401  (launch: the browser fixture)
 
 from mmteleop.cli import main
 from mmteleop.io import read_recording
-from mmteleop.io.clip import Clip, frame_camera, session_time
+from mmteleop.io.clip import Clip, session_time
+from mmteleop_app.html_export import HUD_HEIGHT, export_camera
 
 needs_erd = pytest.mark.skipif(not HAS_ERD,
                                reason='needs the robots extra: pip install -e ".[robots]"')
@@ -142,6 +143,26 @@ def test_hud_label_shows_time_eps_and_shares(exported: tuple[Path, Path]) -> Non
              and "text" in m.get("updates", {})]
     assert texts[0].startswith("t =   0.0 s   ε = 0.50   platform")
     assert any(x.startswith("t =   3.0 s") for x in texts)
+
+
+@pytest.mark.parametrize("size", [(900, 600), (1280, 720)], ids=lambda s: f"{s[0]}x{s[1]}")
+def test_hud_label_of_a_page_recording_is_in_view(exported: tuple[Path, Path],
+                                                  size: tuple[int, int]) -> None:
+    """Issue 25, item 7: a short page recording (the robot framed closely) had its label
+    above the view. Wherever the label is anchored during the clip, it and a line of
+    text above it project inside the view of the camera the export starts with
+    (:func:`export_camera`), with room to spare."""
+    scene = decode_scene(exported[1].read_text(encoding="utf-8"))
+    rec = read_recording(exported[0])
+    clip = Clip.of(rec.states)
+    view = export_camera([rec.states[int(i)] for i in clip.indices])
+    anchors = [np.asarray(m["position"], float) for _, m in scene["messages"]
+               if m["type"] == "SetPositionMessage" and m["name"] == "/hud"]
+    assert anchors and all(a[2] == HUD_HEIGHT for a in anchors)
+    w, h = size
+    for a in anchors:
+        x, y = _project(view, a, w, h)
+        assert 0.1 * w < x < 0.9 * w and 0.12 * h < y < 0.9 * h, (a, x, y)
 
 
 def test_long_recording_is_capped(tmp_path: Path) -> None:
@@ -377,7 +398,7 @@ def test_page_plays_offline_in_chromium(launch: Any, exported: tuple[Path, Path]
     # export's camera) the two frames differ; far from it they hardly do.
     rec = read_recording(rec_path)
     clip = Clip.of(rec.states)
-    view = frame_camera([rec.states[int(i)] for i in clip.indices])
+    view = export_camera([rec.states[int(i)] for i in clip.indices])
     diff = np.abs(shots[0] - shots[1]).max(axis=2) > 30.0
     points = []
     for t in times:
@@ -408,7 +429,7 @@ def test_tiago_meshes_are_on_screen_offline(launch: Any,  # noqa: F811
     rec = read_recording(rec_path)
     robot = DescribedRobotMesh(recorded_description(rec.metadata), budget=100)  # poses only
     clip = Clip.of(rec.states)
-    view = frame_camera([rec.states[int(i)] for i in clip.indices])
+    view = export_camera([rec.states[int(i)] for i in clip.indices])
     diff = np.abs(shots[0] - shots[1]).max(axis=2) > 30.0
     mesh_points, extent = [], []
     for t in times:

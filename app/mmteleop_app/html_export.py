@@ -39,7 +39,8 @@ from .robot_scene import recorded_scene
 from .scene import ARM_RGB, PLATFORM_RGB
 from .trails import BACKGROUND_RGB as _BACKGROUND_RGB
 
-__all__ = ["MAX_FRAMES", "HtmlExport", "build_html", "export_html"]
+__all__ = ["HUD_HEIGHT", "MAX_FRAMES", "HtmlExport", "build_html", "export_camera",
+           "export_html"]
 
 MAX_FRAMES = 9000
 """Cap on the frames of one export (5 min at 30 fps): a longer clip is played at a
@@ -52,6 +53,17 @@ TRAIL_PIECE = 0.5
 """Length of one trail piece [s]: sent once, recoloured as it ages, then removed."""
 _FADE_LEVELS = (0.0, 0.3, 0.55, 0.75)
 """Blend towards the background of a piece aged 0-5, 5-10, 10-15, 15-20 s."""
+
+HUD_HEIGHT = 1.9
+"""Height of the time/ε label over the platform [m] (above the shipped robots' heads)."""
+
+
+def export_camera(states: Any) -> Any:
+    """The export's camera: it sees the robot, the target and the label over the robot
+    throughout ``states`` (issue 25: the label of a short page recording, whose camera
+    framed the robot closely, was above the view)."""
+    return frame_camera(states, top=HUD_HEIGHT + 0.35)
+
 
 Progress = Callable[[int, int], object]
 """Called with (frames done, frames in all) while exporting."""
@@ -158,8 +170,8 @@ def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: 
     """Record the clip's frames into a scene serializer of ``server``."""
     run_t = session_time(np.array([s.t for s in recording.states]))
     ts, base, ee = _samples(recording, run_t)
-    hud = server.scene.add_label("/hud", "", position=(0.0, 0.0, 1.9), font_screen_scale=1.3,
-                                 anchor="bottom-center")
+    hud = server.scene.add_label("/hud", "", position=(0.0, 0.0, HUD_HEIGHT),
+                                 font_screen_scale=1.3, anchor="bottom-center")
     serializer = server.get_scene_serializer()
     trails = (_Trail(server.scene, "/export_trails/platform", ts, base, PLATFORM_RGB, 0.018),
               _Trail(server.scene, "/export_trails/ee", ts, ee, ARM_RGB, 0.012))
@@ -175,7 +187,7 @@ def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: 
             hud.text = shown_text = text
         if np.max(np.abs(state.base[:2] - shown_at)) > 1e-3:
             shown_at = np.array(state.base[:2], float)
-            hud.position = (float(shown_at[0]), float(shown_at[1]), 1.9)
+            hud.position = (float(shown_at[0]), float(shown_at[1]), HUD_HEIGHT)
         if k + 1 < clip.n_frames:
             serializer.insert_sleep(dt)
         if progress is not None:
@@ -192,7 +204,7 @@ def build_html(recording: Recording, clip: Clip, *, title: str = "mmteleop recor
         server = viser.ViserServer(host="127.0.0.1", port=0, label=title, verbose=False)
     try:
         first = [recording.states[int(i)] for i in clip.indices]
-        view = frame_camera(first)
+        view = export_camera(first)
         server.initial_camera.position = tuple(view.position)
         server.initial_camera.look_at = tuple(view.look_at)
         server.initial_camera.up = (0.0, 0.0, 1.0)

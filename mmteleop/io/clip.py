@@ -148,7 +148,7 @@ class CameraView:
 
 
 def frame_camera(states: Sequence[StepState], aspect: float = 16 / 9,
-                 fov: float = math.radians(50.0)) -> CameraView:
+                 fov: float = math.radians(50.0), top: float = 1.2) -> CameraView:
     """A camera that sees the robot and the target throughout ``states``.
 
     The bounding box of the platform (with the robot's height), the end-effector and
@@ -160,10 +160,12 @@ def frame_camera(states: Sequence[StepState], aspect: float = 16 / 9,
         states: The states shown.
         aspect: Width / height of the view.
         fov: Vertical field of view [rad].
+        top: Height above the platform kept in view [m] (the robot's; higher to keep
+            a label over it in view too).
     """
     base = np.array([[s.base[0], s.base[1], 0.0] for s in states])
     pts = np.concatenate([
-        base, base + [0.0, 0.0, 1.2],
+        base, base + [0.0, 0.0, float(top)],
         np.array([s.p_world_ee for s in states]),
         np.array([s.p_world_target for s in states]),
     ])
