@@ -76,11 +76,14 @@ def test_camera_sees_every_point() -> None:
     assert abs(float(d @ right)) / float(d @ forward) > 0.2 * tan_v * 16 / 9
 
 
-def test_hud_text_gives_time_eps_and_shares() -> None:
+def test_hud_text_gives_time_eps_shares_and_activations() -> None:
+    """One vocabulary (issue 25): shares of the motion in percent, summing to 100, then
+    the activations, named so and without a percent sign."""
     state = StepState(eps=0.25)
     platform, arm = section_activation(0.25)
+    p = round(100 * platform / (platform + arm))
     text = hud_text(12.34, state)
-    assert text.startswith("t =  12.3 s   ε = 0.25")
-    assert f"platform {platform * 100:3.0f} %" in text and f"arm {arm * 100:3.0f} %" in text
+    assert text == (f"t =  12.3 s   ε = 0.25   platform {p:3d} %   arm {100 - p:3d} %   "
+                    f"(activations {platform:.2f} / {arm:.2f})")
 
 

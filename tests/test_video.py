@@ -149,3 +149,26 @@ def test_tiago_video_shows_its_meshes_moving(tmp_path: Path) -> None:
     assert far.mean() > 0.2
     assert diff[near].mean() > 0.1, diff[near].mean()
     assert diff[near].mean() > 5 * diff[far].mean(), (diff[near].mean(), diff[far].mean())
+
+
+def test_hud_counts_recording_time_and_shows_shares(recording: Path, monkeypatch: pytest.MonkeyPatch
+                                                    ) -> None:
+    """Issue 25, item 6: with --start 2 the first frame reads t = 2.0 s (the recording's
+    time, not the clip's); the bars are shares of the motion, summing to 100 %, and the
+    activations (no percent sign) are in the note, for the embedded robot too."""
+    from mmteleop.io import video
+    from mmteleop.weighting import section_activation, shares_percent
+
+    drawn: list[tuple[str, list, str | None]] = []
+    monkeypatch.setattr(video, "_draw_hud",
+                        lambda img, line, rows, fonts, note=None: drawn.append((line, rows, note)))
+    rec = read_recording(recording)
+    clip = Clip.of(rec.states, 10.0, start=2.0)
+    video.render_frames(rec, clip, size=(160, 90))(0)
+    ((line, rows, note),) = drawn
+    state = rec.states[int(clip.indices[0])]
+    assert line.startswith("t =   2.0 s"), line
+    a = section_activation(state.eps)
+    assert [round(share * 100) for _, share, _ in rows] == shares_percent(a)
+    assert sum(round(share * 100) for _, share, _ in rows) == 100
+    assert note == f"activations {a[0]:.2f} / {a[1]:.2f}"

@@ -182,7 +182,7 @@ def _frames(server: viser.ViserServer, recording: Recording, clip: Clip, scene: 
         scene.update(state, robot.activation(state.eps))
         trails[0].update(float(t), np.array([state.base[0], state.base[1], 0.01]))
         trails[1].update(float(t), np.asarray(state.p_world_ee))
-        text = robot.hud_text(float(t - clip.start), state)
+        text = robot.hud_text(float(t), state)  # the recording's time
         if text != shown_text:
             hud.text = shown_text = text
         if np.max(np.abs(state.base[:2] - shown_at)) > 1e-3:

@@ -17,7 +17,7 @@ import numpy as np
 
 from mmteleop.exceptions import UsageError
 from mmteleop.state import StepState
-from mmteleop.weighting import WeightParams, section_activation
+from mmteleop.weighting import WeightParams, section_activation, shares_percent
 
 __all__ = [
     "CameraView",
@@ -208,14 +208,26 @@ def _in_view(points: np.ndarray, look_at: np.ndarray, position: np.ndarray, half
                 and np.all(np.abs(d @ up) / z <= math.tan(half_v)))
 
 
-def hud_text(t: float, state: StepState, weights: WeightParams | None = None) -> str:
-    """The line shown over the scene: time [s], ε and the sections' active shares.
+def hud_text(t: float, state: StepState, weights: WeightParams | None = None,
+             names: Sequence[str] = ("platform", "arm"),
+             activations: Sequence[float] | None = None) -> str:
+    """The line shown over the scene, in the page's words (issue 25: one vocabulary):
+    the recording's time ``t`` [s], ε, each section's **share** of the motion in percent
+    (summing to 100, as the page's *Work split*) and, after them, the **activations**
+    (1 free, 0 frozen; no percent sign): ``"t =  12.3 s   ε = 0.40   platform  64 %
+    arm  36 %   (activations 0.72 / 0.40)"``.
 
-    The shares are :func:`~mmteleop.weighting.section_activation` of ε (eqs. 9-11),
-    in percent: 100 % a fully active section, 0 % a frozen one.
+    Args:
+        t: Recording (session) time [s].
+        state: The state shown (its ``eps``).
+        weights: The embedded robot's weight parameters (eqs. 9-11).
+        names: The sections' names, base to tip.
+        activations: Their activations (default: the embedded robot's at ``state.eps``).
     """
-    platform, arm = section_activation(state.eps, weights)
-    return (f"t = {t:5.1f} s   ε = {state.eps:.2f}   "
-            f"platform {platform * 100:3.0f} %   arm {arm * 100:3.0f} %")
+    a = (section_activation(state.eps, weights) if activations is None
+         else tuple(float(x) for x in activations))
+    shares = "   ".join(f"{n} {p:3d} %" for n, p in zip(names, shares_percent(a), strict=True))
+    return (f"t = {t:5.1f} s   ε = {state.eps:.2f}   {shares}   (activations "
+            + " / ".join(f"{x:.2f}" for x in a) + ")")
 
 

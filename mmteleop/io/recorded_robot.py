@@ -22,7 +22,7 @@ from mmteleop.robot.description import RobotDescription
 from mmteleop.robot.recorded import description_from_metadata
 from mmteleop.sections import SectionWeighting
 from mmteleop.state import StepState
-from mmteleop.weighting import WeightParams, section_activation, shares_percent
+from mmteleop.weighting import WeightParams, section_activation
 
 __all__ = [
     "ARM_RGB",
@@ -101,17 +101,11 @@ class RecordedRobot:
         return tuple(float(a) for a in self._weighting.sections(eps))
 
     def hud_text(self, t: float, state: StepState) -> str:
-        """The line over the scene. The embedded robot's: time, ε and each section's
-        activation in percent (:func:`~mmteleop.io.clip.hud_text`, unchanged); a
-        described robot's: time, ε, each section's share of the motion (summing to
-        100 %) and, after them, the activations themselves."""
-        if self.description is None:
-            return hud_text(t, state, self.weights)
-        a = self.activation(state.eps)
-        shares = "   ".join(f"{n} {p:3d} %" for n, p in
-                           zip(self.section_names, shares_percent(a), strict=True))
-        return (f"t = {t:5.1f} s   ε = {state.eps:.2f}   {shares}   (activations "
-                + " / ".join(f"{x:.2f}" for x in a) + ")")
+        """The line over the scene, every robot alike (:func:`~mmteleop.io.clip.hud_text`):
+        the recording's time ``t`` [s], ε, each section's share of the motion (summing
+        to 100 %) and, after them, the activations themselves."""
+        return hud_text(t, state, self.weights, self.section_names,
+                        self.activation(state.eps))
 
 
 def recorded_robot(metadata: Mapping[str, Any], weights: WeightParams | None

@@ -238,10 +238,9 @@ def _draw_hud(img: Any, line: str, rows: Sequence[_Row], fonts: tuple[Any, Any],
 
 def _hud_rows(robot: RecordedRobot, activation: Sequence[float]
               ) -> tuple[list[_Row], str | None]:
-    """The HUD's bars: the embedded robot's two activations (as always); a described
-    robot's shares of the motion (summing to 100 %), the activations in the note."""
-    if robot.description is None:
-        return [("platform", activation[0], PLATFORM_RGB), ("arm", activation[1], ARM_RGB)], None
+    """The HUD's bars, every robot alike (issue 25: one vocabulary): each section's
+    share of the motion (summing to 100 %, as the page's *Work split*), the
+    activations (no percent sign) in the note."""
     shares = shares_percent(activation)
     rows = [(name, p / 100.0, rgb) for name, p, rgb in
             zip(robot.section_names, shares, robot.colors, strict=True)]
@@ -298,7 +297,8 @@ class _FrameRenderer:
                      np.asarray(state.q_world_target), np.asarray(state.p_world_ee))
         out = img.reduce(SUPERSAMPLE)  # box filter: the mean of each block of pixels
         rows, note = _hud_rows(self.robot, activation)
-        _draw_hud(out, f"t = {t - self.clip.start:5.1f} s   ε = {state.eps:.2f}", rows,
+        # The recording's time (with --start 10 the first frame reads 10.0 s).
+        _draw_hud(out, f"t = {t:5.1f} s   ε = {state.eps:.2f}", rows,
                   self.fonts, note)
         return np.asarray(out)
 
