@@ -290,7 +290,7 @@ def test_viewer_number_boxes_are_read_only_and_say_who_operates(
     box.press("Control+a")
     box.press_sequentially("0.9", delay=60)
     box.press("Enter")
-    note = watcher.get_by_text(f"Client {app.seat.operator} is operating").first
+    note = watcher.get_by_text("Another browser is operating").first
     note.wait_for(timeout=60_000)
     assert app.loop.command.eps == 0.0
     op_page.close()

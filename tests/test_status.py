@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from mmteleop_app.status import MAX_FILE_NAME, format_bytes, role_text, sanitize_file_name
 
 
@@ -25,7 +27,8 @@ def test_role_text() -> None:
     assert role_text(True, False, True, 3).startswith("**You are the operator.**")
     assert "operator token" in role_text(False, True, True, None)
     assert "operator token" not in role_text(False, True, False, None)
-    assert "client 4 is operating" in role_text(False, False, False, 4)
+    assert "another browser is operating" in role_text(False, False, False, 4)
+    assert "4" not in role_text(False, False, False, 4)  # a client number means nothing
 
 
 def test_activation_text_splits_the_work_into_shares_that_sum_to_100() -> None:
@@ -49,7 +52,7 @@ def test_activation_text_splits_the_work_into_shares_that_sum_to_100() -> None:
 def test_watching_text_says_who_operates() -> None:
     from mmteleop_app.status import watching_text
 
-    assert watching_text(False, 8) == "Client 8 is operating; you are watching."
+    assert watching_text(False, 8) == "Another browser is operating; you are watching."
     assert "Take control" in watching_text(True, None)
 
 
@@ -80,3 +83,31 @@ def test_k_section_shares_add_up_to_100() -> None:
             assert abs(s - 100 * a / total) < 1.0 or sum(acts) == 0
     text = sections_text(["platform", "torso", "arm"], [0.5, 0.25, 0.25])
     assert "platform 50 %" in text and "torso 25 %" in text and "0.50 / 0.25 / 0.25" in text
+
+
+def test_a_recording_left_with_the_offered_name_is_named_after_its_start(
+    tmp_path: Any, monkeypatch: Any
+) -> None:
+    """Issue 25: the offered name was the page-load time; a recording started an hour
+    later must carry the time it started. A name the user typed is kept."""
+    from types import SimpleNamespace
+
+    from mmteleop_app.controls import record
+    from mmteleop_app.controls.record import start_recording
+    from mmteleop_app.status import is_default_file_name
+
+    monkeypatch.setattr(record, "default_file_name", lambda: "session-20261222-050000.mcap")
+
+    started: list[Any] = []
+    loop = SimpleNamespace(start_recording=lambda p: started.append(p) or p)
+    app = SimpleNamespace(loop=loop, recordings_dir=tmp_path, recordings_dir_explicit=True,
+                          refresh_roles=lambda: None)
+    offered = SimpleNamespace(value="session-20000101-000000.mcap")  # at page load
+    view = SimpleNamespace(app=app, file_name=offered, notify=lambda *a, **k: None)
+    start_recording(view)  # type: ignore[arg-type]
+    (path,) = started
+    assert path.name == "session-20261222-050000.mcap"  # the time it started
+    view.file_name.value = "my-demo.mcap"
+    start_recording(view)  # type: ignore[arg-type]
+    assert started[-1].name == "my-demo.mcap"
+    assert not is_default_file_name("session-1.mcap")

@@ -45,6 +45,13 @@ def default_file_name() -> str:
     return time.strftime("session-%Y%m%d-%H%M%S.mcap")
 
 
+def is_default_file_name(name: str) -> bool:
+    """True for a name :func:`default_file_name` gives (the box was left as offered):
+    a recording started then is named after the time it starts, not the time the page
+    loaded (issue 25)."""
+    return re.fullmatch(r"session-\d{8}-\d{6}\.mcap", name) is not None
+
+
 def role_text(operator: bool, free: bool, token_required: bool, holder: int | None) -> str:
     """What the Operator folder says to a client (``holder``: the operator's id)."""
     if operator:
@@ -54,14 +61,14 @@ def role_text(operator: bool, free: bool, token_required: bool, holder: int | No
                 "*Take control* to drive the robot.")
     if free:
         return "**Nobody is operating.** Press *Take control* to drive the robot."
-    return f"**Watching** (client {holder} is operating)."
+    return "**Watching**: another browser is operating."
 
 
 def watching_text(free: bool, holder: int | None) -> str:
     """What a watcher's input pops up: who operates, or how to take control."""
     if free or holder is None:
         return "Nobody is operating: press “Take control” to operate."
-    return f"Client {holder} is operating; you are watching."
+    return "Another browser is operating; you are watching."
 
 
 def reach_text(reach: ReachCheck) -> str:

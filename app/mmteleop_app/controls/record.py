@@ -7,7 +7,7 @@ import viser
 from mmteleop.io.recorder import check_default_folder
 
 from ..share import SHARE
-from ..status import default_file_name, format_bytes, sanitize_file_name
+from ..status import default_file_name, format_bytes, is_default_file_name, sanitize_file_name
 from ._host import Host
 
 
@@ -29,7 +29,10 @@ def add_file_name(gui: viser.GuiApi) -> viser.GuiTextHandle:
 def start_recording(view: Host) -> None:
     """Start recording to the typed file name in the app's recordings folder."""
     app = view.app
-    name = sanitize_file_name(view.file_name.value, default_file_name())
+    typed = view.file_name.value
+    if is_default_file_name(typed):  # as offered: named after the start, not the page load
+        typed = default_file_name()
+    name = sanitize_file_name(typed, default_file_name())
     view.file_name.value = name
     try:
         if not app.recordings_dir_explicit:
