@@ -240,7 +240,7 @@ class ClientView:
         self.show_target(cmd.p_world_target, cmd.q_world_target)
         latest = loop.latest
         self.follow.update(*framing_points(latest.base, latest.p_world_ee, cmd.p_world_target,
-                                           getattr(self.app, "body", BODY)),
+                                           getattr(getattr(self.app, "scene", None), "body", BODY)),
                            busy=shown.dragging)
         # With an automatic source the slider shows the live (read-only) value.
         eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)

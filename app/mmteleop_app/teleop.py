@@ -40,7 +40,6 @@ from mmteleop.runtime import (
 from mmteleop.weighting import section_activation
 
 from ._viser_private import remote_address
-from .camera import BODY
 from .client_view import ClientView
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
@@ -130,8 +129,7 @@ class TeleopApp:
         realtime: Real-time mode of the control loop where permitted (ignored when
             ``loop`` is given: that loop's own setting applies); see
             :class:`~mmteleop.runtime.loop.ControlLoop`.
-        keep_cpus_awake: With ``realtime``, CPUs kept out of deep idle states while
-            the loop runs (``serve --realtime``).
+        keep_cpus_awake: With ``realtime``, CPUs kept awake (``serve --realtime``).
         flow_control: Hold back a browser's updates while it does not keep up
             (:class:`~mmteleop_app.flow.DisplayFlow`); False: acknowledgements are
             measured only (the bench's comparison).
@@ -197,15 +195,13 @@ class TeleopApp:
         self.server = record_and_serve(self.loop, record, host, port)
         self.flow = DisplayFlow(self.server, enabled=flow_control)
         drawn = build_page_robot(self.server, self.loop.sim)
-        first, last = drawn.section_names[0], drawn.section_names[-1]
-        self.server.gui.add_markdown(  # (seen by viewers too: what the operator does)
-            f"**mmteleop** — the operator drags the gizmo; **ε** moves the work from the "
-            f"{first} (0) to the {last} (1).", order=0)
+        names = drawn.section_names  # (the heading is seen by viewers too)
+        self.server.gui.add_markdown(f"**mmteleop** — the operator drags the gizmo; **ε** moves "
+                                     f"the work from the {names[0]} (0) to the {names[-1]} (1).",
+                                     order=0)
         self.scene, self.plots, self._weights = drawn.scene, drawn.plots, drawn.weights
         self._sections, self.section_names = drawn.sections, drawn.section_names
-        self.section_gui_colors = drawn.section_gui_colors
-        self.eps_marks = drawn.eps_marks
-        self.body = getattr(drawn.scene, "body", BODY)  # what the cameras frame
+        self.section_gui_colors, self.eps_marks = drawn.section_gui_colors, drawn.eps_marks
         self.clock = add_display_clock(self.server) if display_clock else None
         self.ghost_scene = build_ghosts(self.server, self.loop, self.plots)
         # The display thread yields the GIL to the control thread around its steps.

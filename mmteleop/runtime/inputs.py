@@ -153,6 +153,13 @@ class Taken(NamedTuple):
     reset_state: StepState | None
 
 
+def _leashed(leash: TargetLeash, p: np.ndarray, current: np.ndarray,
+             ee_position: Callable[[], np.ndarray]) -> np.ndarray:
+    """``p`` on the ``leash`` around the end effector, unless it is the ``current``
+    target's position (a new orientation alone does not move the target)."""
+    return p if np.array_equal(p, current) else leash.apply(p, ee_position())
+
+
 def _check_slip(sim: Simulation, value: float) -> None:
     """A fixed base cannot slip: any slip but 0 is refused with the reason."""
     if value != 0.0 and not sim.has_slip:
@@ -169,19 +176,15 @@ class Inputs:
         sim: The simulation the requests apply to (in the control thread).
         limits: Input ranges.
         eps: Initial weighting variable (clamped to [0, 1]).
-        on_request: Called after a request that must take effect even when nobody steps
-            (the loop applies it at once when its thread is not running).
-        ee_position: The current end-effector position (3,) [m] (the loop's latest
-            state), which the target's leash is measured from; None: the
-            simulation's, at the time of the call.
+        on_request: Called after a request that must take effect even when nobody steps.
+        ee_position: The end-effector position (3,) [m] the leash is measured from.
     """
 
     def __init__(self, sim: Simulation, limits: InputLimits, eps: float = 0.0,
                  on_request: Callable[[], None] | None = None,
                  ee_position: Callable[[], np.ndarray] | None = None) -> None:
-        self._sim = sim
+        self._sim, self.limits = sim, limits
         self._ee_position = ee_position or (lambda: sim.ee_pose()[0])
-        self.limits = limits
         self._on_request = on_request or (lambda: None)
         self._lock = threading.Lock()  # guards _command, _requests, _paused
         self._command: Command = sim.hold_command(_clamp(float(eps), 0.0, 1.0))
@@ -241,10 +244,8 @@ class Inputs:
 
         Args:
             p_world: Position, 3 numbers [m]; clamped to the target box of
-                :class:`InputLimits`, then kept within its leash around the current
-                end effector (:class:`~mmteleop.runtime.leash.TargetLeash`); the
-                current target's position is kept as it is (a new orientation alone
-                does not move it).
+                :class:`InputLimits`; a new position is then kept on its
+                :class:`~mmteleop.runtime.leash.TargetLeash` around the end effector.
             q_world: Orientation wxyz (normalised here); None keeps the current one.
 
         Returns:
@@ -255,8 +256,7 @@ class Inputs:
         """
         p = finite_vector(p_world, 3, "target position")
         p = np.clip(p, self.limits.target_min, self.limits.target_max)
-        if not np.array_equal(p, self._command.p_world_target):  # (a rotation keeps it)
-            p = self.limits.leash.apply(p, self._ee_position())
+        p = _leashed(self.limits.leash, p, self._command.p_world_target, self._ee_position)
         q = {} if q_world is None else {"q_world_target": validate_quaternion(q_world)}
         cmd = self._update_command(p_world_target=p, **q)
         return cmd.p_world_target.copy(), cmd.q_world_target.copy()

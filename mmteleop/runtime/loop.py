@@ -75,9 +75,7 @@ class ControlLoop(LoopFacade):
     The operator's setters (``set_target``, ``set_eps``, ...) forward to :attr:`inputs`
     (:class:`~mmteleop.runtime.inputs.Inputs`): thread-safe, validated in the calling
     thread, returning what was applied; nothing they accept can raise in the control
-    thread. Recording forwards to :attr:`session`
-    (:class:`~mmteleop.runtime.session.RecordingSession`); see
-    :class:`~mmteleop.runtime.facade.LoopFacade`.
+    thread. Recording forwards to :attr:`session` (:class:`.session.RecordingSession`).
 
     Args:
         sim: The simulation; defaults to the embedded robot at home.
@@ -91,14 +89,11 @@ class ControlLoop(LoopFacade):
             :class:`mmteleop.io.recording.Recorder` with its writer thread paced by
             :meth:`yield_to_step` (it encodes and writes between steps).
         eps: Initial weighting variable.
-        realtime: Ask for real-time scheduling (``SCHED_FIFO``) of the control thread
-            (:mod:`mmteleop.runtime.realtime`). Where it is not permitted or not Linux
-            the loop says so in a log line and goes on without it. A real-time thread
-            whose steps take longer than the period still sleeps one period every
-            :data:`MAX_BUSY` seconds.
+        realtime: Ask for ``SCHED_FIFO`` for the control thread (:mod:`.realtime`; where
+            refused, a log line says so). A real-time thread whose steps overrun still
+            sleeps one period every :data:`MAX_BUSY` seconds.
         realtime_priority: Its ``SCHED_FIFO`` priority.
-        keep_cpus_awake: With ``realtime``, also keep every CPU out of deep idle states
-            while the loop runs (PM QoS; costs power): ``serve --realtime``.
+        keep_cpus_awake: With ``realtime``, CPUs kept out of deep idle states (PM QoS).
     """
 
     def __init__(
@@ -128,8 +123,8 @@ class ControlLoop(LoopFacade):
         self.rate = rate
         self.dt = 1.0 / rate
         self.limits = limits or InputLimits()
-        self.inputs = Inputs(sim, self.limits, eps, on_request=self._apply_if_idle,
-                             ee_position=lambda: self._latest.p_world_ee)
+        self.inputs = Inputs(sim, self.limits, eps, self._apply_if_idle,
+                             lambda: self._latest.p_world_ee)  # (the leash's origin)
         # The default recorder's writer thread keeps clear of the control steps; the
         # Foxglove channels' robot (its frames, joints and scenes) is built once per loop.
         if recorder_factory is None:
@@ -319,8 +314,7 @@ class ControlLoop(LoopFacade):
     def _run(self) -> None:
         idle: IdleLatencyRequest | None = None
         if self.realtime:
-            self._scheduling, idle = apply_realtime(self.realtime_priority,
-                                                    keep_cpus_awake=self.keep_cpus_awake)
+            self._scheduling, idle = apply_realtime(self.realtime_priority, self.keep_cpus_awake)
         else:
             self._scheduling = "normal"
         try:
