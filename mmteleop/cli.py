@@ -278,7 +278,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
-          loop_process=args.loop_process, foxglove_host=foxglove_host)
+          loop_process=args.loop_process, foxglove_host=foxglove_host,
+          keep_cpus_awake=args.keep_cpus_awake)
     return 0
 
 

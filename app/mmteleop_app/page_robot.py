@@ -7,9 +7,11 @@ per section, and a joint chart with one series per joint.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import viser
 
 from .ghost_plots import ghost_overlay
@@ -29,6 +31,8 @@ class PageRobot:
         sections: The robot's k-section weighting (``sections(eps)``).
         section_names: One name per section, base to tip.
         section_gui_colors: The GUI colour of each section's share bar.
+        eps_marks: ``(eps, section name)`` where that section alone does the work
+            (:func:`eps_marks`): the ε slider's label and marks.
     """
 
     scene: Any
@@ -37,6 +41,33 @@ class PageRobot:
     sections: Any
     section_names: tuple[str, ...]
     section_gui_colors: tuple[str, ...]
+    eps_marks: tuple[tuple[float, str], ...] = ((0.0, "platform"), (1.0, "arm"))
+
+
+def eps_marks(names: Sequence[str],
+              activations: Callable[[float], Sequence[float]] | None = None
+              ) -> tuple[tuple[float, str], ...]:
+    """Where on ε's range each of the ``k`` sections ``names`` (base to tip) does the
+    work: ``eps = i / (k - 1)`` for section ``i`` (the nodes of both built-in rules,
+    ``mmteleop.sections``), kept only where ``activations(eps)`` says that section moves
+    most (a description's own tables may put them elsewhere); the first and the last
+    always."""
+    k = len(names)
+    if k < 2:
+        return tuple((0.0, n) for n in names)
+    marks = []
+    for i, name in enumerate(names):
+        eps = i / (k - 1)
+        if 0 < i < k - 1 and activations is not None:
+            if int(np.argmax(np.asarray(activations(eps), dtype=float))) != i:
+                continue
+        marks.append((round(eps, 2), name))
+    return tuple(marks)
+
+
+def eps_label(marks: Sequence[tuple[float, str]]) -> str:
+    """The ε slider's label: ``"ε (0 = platform · 1 = arm)"``, every section named."""
+    return "ε (" + " · ".join(f"{e:g} = {n}" for e, n in marks) + ")"
 
 
 def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
@@ -45,8 +76,10 @@ def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
     plots = add_plot_panel(server, "Live plots", n_joints=sim.n_joints)
     weights = sim.controller.settings.weights
     described = DescribedRobotScene(server, desc)
-    return PageRobot(described, plots, weights, sim.controller.weighting(),
-                     tuple(s.name for s in desc.all_sections), tuple(described.gui_colors))
+    weighting = sim.controller.weighting()
+    names = tuple(s.name for s in desc.all_sections)
+    return PageRobot(described, plots, weights, weighting, names,
+                     tuple(described.gui_colors), eps_marks(names, weighting.sections))
 
 
 def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> GhostScene:
@@ -56,3 +89,10 @@ def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> Ghos
     plots.overlay = ghost_overlay(
         lambda: [(name, hist) for name, _, hist in loop.ghosts.snapshots()])
     return GhostScene(server, sim.description)
+
+
+def add_heading(server: viser.ViserServer, section_names: tuple[str, ...]) -> None:
+    """The page's heading (seen by viewers too): who drags, and what ε moves."""
+    server.gui.add_markdown(
+        f"**mmteleop** — the operator drags the gizmo; **ε** moves the work from the "
+        f"{section_names[0]} (0) to the {section_names[-1]} (1).", order=0)

@@ -45,7 +45,7 @@ from .controls._host import release_hold
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
-from .page_robot import build_ghosts, build_page_robot
+from .page_robot import add_heading, build_ghosts, build_page_robot
 from .share import sweep_stale_shares
 from .signals import Stoppable, serve_until_stopped
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
@@ -60,12 +60,14 @@ def default_loop(rate: float, realtime: bool = True, robot: str | None = None) -
 
 
 def served_loop(rate: float, realtime: bool, robot: str | None,
-                process: bool) -> ServedLoop:
+                process: bool, keep_cpus_awake: bool = False) -> ServedLoop:
     """The served loop: with ``process``, started in a process of its own with its
-    recorder (issue 17: no viewer can delay it); else :func:`default_loop`."""
+    recorder (issue 17: no viewer can delay it); else in this one."""
+    spec = LoopSpec(rate=rate, realtime=realtime, robot=robot,
+                    keep_cpus_awake=keep_cpus_awake)
     if not process:
-        return default_loop(rate, realtime=realtime, robot=robot)
-    loop = RemoteLoop(LoopSpec(rate=rate, realtime=realtime, robot=robot))
+        return spec.build()
+    loop = RemoteLoop(spec)
     loop.start()
     return loop
 
@@ -132,6 +134,7 @@ class TeleopApp(Stoppable):
         realtime: Real-time mode of the control loop where permitted (ignored when
             ``loop`` is given: that loop's own setting applies); see
             :class:`~mmteleop.runtime.loop.ControlLoop`.
+        keep_cpus_awake: With ``realtime``, CPUs kept awake (``serve --realtime``).
         flow_control: Hold back a browser's updates while it does not keep up
             (:class:`~mmteleop_app.flow.DisplayFlow`); False: acknowledgements are
             measured only (the bench's comparison).
@@ -158,6 +161,7 @@ class TeleopApp(Stoppable):
         token: str | None = None,
         access: OperatorAccess | None = None,
         realtime: bool = True,
+        keep_cpus_awake: bool = False,
         robot: str | None = None,
         flow_control: bool = True,
         display_clock: bool = False,
@@ -166,7 +170,7 @@ class TeleopApp(Stoppable):
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
         self._switch_interval = shorten_switch_interval()
-        self.loop = loop or served_loop(rate, realtime, robot, loop_process)
+        self.loop = loop or served_loop(rate, realtime, robot, loop_process, keep_cpus_awake)
         self._gone_told = False
         self.access = access or OperatorAccess(token)
         self.seat = OperatorSeat(auto_assign=not self.access.required)
@@ -196,13 +200,11 @@ class TeleopApp(Stoppable):
 
         self.server = record_and_serve(self.loop, record, host, port)
         self.flow = DisplayFlow(self.server, enabled=flow_control)
-        self.server.gui.add_markdown(
-            "**mmteleop** — drag the gizmo; **ε** moves the work from the platform (0) "
-            "to the arm (1).", order=0)
         drawn = build_page_robot(self.server, self.loop.sim)
+        add_heading(self.server, drawn.section_names)
         self.scene, self.plots, self._weights = drawn.scene, drawn.plots, drawn.weights
         self._sections, self.section_names = drawn.sections, drawn.section_names
-        self.section_gui_colors = drawn.section_gui_colors
+        self.section_gui_colors, self.eps_marks = drawn.section_gui_colors, drawn.eps_marks
         self.clock = add_display_clock(self.server) if display_clock else None
         self.ghost_scene = build_ghosts(self.server, self.loop, self.plots)
         # The display thread yields the GIL to the control thread around its steps.
@@ -422,6 +424,7 @@ def serve(
     foxglove_port: int | None = None,
     loop_process: bool = True,
     foxglove_host: str = "127.0.0.1",
+    keep_cpus_awake: bool = False,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -435,14 +438,16 @@ def serve(
         rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
         record: Record the session to this MCAP file from the start.
         token: Operator token (see above).
-        realtime: Real-time scheduling of the control thread and CPUs kept awake
-            while it runs, where permitted (``ControlLoop(realtime=True)``).
+        realtime: Real-time scheduling of the control thread where permitted
+            (``ControlLoop(realtime=True)``).
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
         foxglove_port: Also stream the loop to the Foxglove app on this port of
             ``foxglove_host`` (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`;
             no token: the CLI binds it off loopback only with ``--foxglove-public``).
         loop_process: The control loop and its recorder in a process of their own
             (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
+        keep_cpus_awake: Also keep CPUs out of deep idle states while the loop runs
+            (``--realtime``; costs power).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -464,7 +469,8 @@ def serve(
 
     def make_app() -> TeleopApp:
         app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
-                        realtime=realtime, robot=robot, loop_process=loop_process)
+                        realtime=realtime, robot=robot, loop_process=loop_process,
+                        keep_cpus_awake=keep_cpus_awake)
         if foxglove_port is not None:
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 

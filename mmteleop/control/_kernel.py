@@ -9,7 +9,7 @@ the GIL is released while it runs, so the viewers' threads are not held up).
 The algebra of eq. 17 is :func:`mmteleop.control._eq17.solve_eq17`'s. The kernel covers
 the damped controller (every ``lambda > 0``) with finite inputs; anything else (an
 undamped pseudo-inverse, or a NaN) is reported in the status and left to the numpy
-reference, and so are the singularity damping's SVD and the joint-limit fading passes.
+reference, and so is the singularity damping's SVD.
 Velocity limits saturate in the null space (:mod:`mmteleop.control.saturation`).
 
 Everything else is not written here but compiled from the library's plain-Python
@@ -75,8 +75,6 @@ _quat_from_entries = jit(_quaternion.quat_from_entries)
 _orientation_error = jit(_quaternion.orientation_error_parts)
 _joint_clearance = jit(_limits.joint_clearance)
 _velocity_scale = jit(_limits.velocity_scale)
-_saturate = _saturation.saturate
-_velocity_box = _saturation.velocity_box
 
 _certified_regular = jit(_settings.certified_regular)
 MAX_LIMIT_PASSES = _settings.MAX_LIMIT_PASSES
@@ -314,9 +312,9 @@ def _saturate_to_limits(
             lower[j], upper[j] = -math.inf, math.inf
     lo = np.empty(n)
     hi = np.empty(n)
-    _velocity_box(cfg[CFG_HEAD + n:CFG_HEAD + 2 * n], nb, qj, lower, upper,
+    _saturation.velocity_box(cfg[CFG_HEAD + n:CFG_HEAD + 2 * n], nb, qj, lower, upper,
                   cfg[jq + 3 * m:jq + 4 * m], eta, lo, hi)
-    return _saturate(J_p, J_o, s_used, lo, hi, eta)
+    return _saturation.saturate(J_p, J_o, s_used, lo, hi, eta)
 
 
 # ------------------------------------------------------------------ the controller step

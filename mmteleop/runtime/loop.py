@@ -75,9 +75,7 @@ class ControlLoop(LoopFacade):
     The operator's setters (``set_target``, ``set_eps``, ...) forward to :attr:`inputs`
     (:class:`~mmteleop.runtime.inputs.Inputs`): thread-safe, validated in the calling
     thread, returning what was applied; nothing they accept can raise in the control
-    thread. Recording forwards to :attr:`session`
-    (:class:`~mmteleop.runtime.session.RecordingSession`); see
-    :class:`~mmteleop.runtime.facade.LoopFacade`.
+    thread. Recording forwards to :attr:`session` (:class:`.session.RecordingSession`).
 
     Args:
         sim: The simulation; defaults to the embedded robot at home.
@@ -91,12 +89,11 @@ class ControlLoop(LoopFacade):
             :class:`mmteleop.io.recording.Recorder` with its writer thread paced by
             :meth:`yield_to_step` (it encodes and writes between steps).
         eps: Initial weighting variable.
-        realtime: Ask for real-time scheduling of the control thread and, while the loop
-            runs, for CPUs that wake at once (:mod:`mmteleop.runtime.realtime`). Where
-            either is not permitted or not Linux the loop says so in a log line and goes
-            on without it. A real-time thread whose steps take longer than the period
-            still sleeps one period every :data:`MAX_BUSY` seconds.
+        realtime: Ask for ``SCHED_FIFO`` for the control thread (:mod:`.realtime`; where
+            refused, a log line says so). A real-time thread whose steps overrun still
+            sleeps one period every :data:`MAX_BUSY` seconds.
         realtime_priority: Its ``SCHED_FIFO`` priority.
+        keep_cpus_awake: With ``realtime``, CPUs kept out of deep idle states (PM QoS).
     """
 
     def __init__(
@@ -113,6 +110,7 @@ class ControlLoop(LoopFacade):
         eps: float = 0.0,
         realtime: bool = False,
         realtime_priority: int = REALTIME_PRIORITY,
+        keep_cpus_awake: bool = False,
     ) -> None:
         rate = finite_float(rate, "rate")
         if not 1.0 <= rate <= MAX_RATE:
@@ -125,7 +123,8 @@ class ControlLoop(LoopFacade):
         self.rate = rate
         self.dt = 1.0 / rate
         self.limits = limits or InputLimits()
-        self.inputs = Inputs(sim, self.limits, eps, on_request=self._apply_if_idle)
+        self.inputs = Inputs(sim, self.limits, eps, self._apply_if_idle,
+                             lambda: self._latest.p_world_ee)  # (the leash's origin)
         # The default recorder's writer thread keeps clear of the control steps; the
         # Foxglove channels' robot (its frames, joints and scenes) is built once per loop.
         if recorder_factory is None:
@@ -153,6 +152,7 @@ class ControlLoop(LoopFacade):
         self._error_count = 0
         self.realtime = bool(realtime)
         self.realtime_priority = int(realtime_priority)
+        self.keep_cpus_awake = bool(keep_cpus_awake)
         self._scheduling = "not started"
         self._next_deadline = 0.0  # perf_counter time of the next step (control thread)
         self._step_estimate = 1e-4  # a running mean of the step duration [s]
@@ -314,7 +314,7 @@ class ControlLoop(LoopFacade):
     def _run(self) -> None:
         idle: IdleLatencyRequest | None = None
         if self.realtime:
-            self._scheduling, idle = apply_realtime(self.realtime_priority)
+            self._scheduling, idle = apply_realtime(self.realtime_priority, self.keep_cpus_awake)
         else:
             self._scheduling = "normal"
         try:

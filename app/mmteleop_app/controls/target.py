@@ -27,11 +27,17 @@ def gizmo_wxyz(mode: str, q: np.ndarray) -> np.ndarray:
 
 
 def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:
-    """The ε slider (eqs. 9-11): set by the operator while the ε source is manual."""
+    """The ε slider (eqs. 9-11): set by the operator while the ε source is manual. Its
+    label and marks name the robot's sections where each alone does the work
+    (``app.eps_marks``, :func:`mmteleop_app.page_robot.eps_marks`)."""
+    from ..page_robot import eps_label
+
+    named = tuple(getattr(view.app, "eps_marks", ((0.0, "platform"), (1.0, "arm"))))
+    marks = (named[0], (0.5, "0.5"), named[1]) if len(named) == 2 else named
     slider = gui.add_slider(
-        "ε (0 = platform, 1 = arm)", min=0.0, max=1.0, step=0.01,
+        eps_label(named), min=0.0, max=1.0, step=0.01,
         initial_value=view.shown.eps,
-        marks=((0.0, "platform"), (0.5, "0.5"), (1.0, "arm")),
+        marks=marks,
         # No hint: its label says it, and a tooltip here lingered over the Operator
         # folder's buttons just above (issue 16).
     )
@@ -111,8 +117,22 @@ def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
         view.force_gizmo_pose(p, q)
         if not same_vector(p, typed):
             box.value = vec3(p)
+            if np.all(np.isfinite(np.asarray(typed, dtype=float))):
+                tell_leash(view, p)
 
     return box
+
+
+LEASH_TITLE = "Target kept within reach"
+"""The title of the notice that a target was moved into its leash."""
+
+
+def tell_leash(view: Host, p: np.ndarray) -> None:
+    """One short notice: the target was kept within its workspace, at ``p`` (3,) [m]."""
+    leash = view.app.loop.limits.leash
+    x, y, z = vec3(p)
+    view.notify(LEASH_TITLE, f"Targets stay {leash.describe()}; set to "
+                f"({x:.2f}, {y:.2f}, {z:.2f}) m.", color="yellow")
 
 
 def _apply_gizmo_pose(view: Host) -> None:
@@ -134,6 +154,9 @@ def _apply_gizmo_pose(view: Host) -> None:
     if not (same_vector(p, sent_p) and same_vector(gizmo_wxyz(shown.gizmo_mode, q), sent_q)):
         # Clamped, normalised or rejected: show the pose actually applied.
         view.force_gizmo_pose(p, q)
+        if not rotate and not shown.told_leash and not same_vector(p, sent_p):
+            shown.told_leash = True  # once per drag
+            tell_leash(view, p)
 
 
 def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControlsHandle:
@@ -153,6 +176,7 @@ def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControls
             return
         if event.phase == "start":  # carries no new pose: nothing to apply yet
             shown.dragging = True
+            shown.told_leash = False
             return
         if not shown.dragging:
             return
