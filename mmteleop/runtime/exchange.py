@@ -7,12 +7,16 @@ One :class:`multiprocessing.shared_memory.SharedMemory` segment holds (issue 17)
   :class:`~mmteleop.state.StepState` as a fixed-width row of float64, written by the
   loop, read by the page;
 * a **status blob** (:class:`Blob`): the loop's slower-changing status (command, gains,
-  flags, recording), pickled, rewritten after requests and every few steps;
+  flags, recording), rewritten after requests and every few steps;
 * a **ghost blob**: the ghost robots' latest states and histories (issue 15), likewise;
 * the ticks' start and end times (:attr:`Segment.stamps`, for the bench);
 * a **command mailbox** (:class:`~mmteleop.runtime.mailbox.Mailbox`): the page's
-  requests (method name and arguments, pickled), read by the loop after each step,
+  requests (a request name and its arguments), read by the loop after each step,
   applied in order exactly once; and a reply ring the page waits on.
+
+Blobs, requests and replies are the JSON of plain types of :mod:`~mmteleop.runtime.wire`,
+never a pickle (issue 26, H6): whoever can write the segment cannot run code in either
+process, and a malformed record is skipped with one rate-limited line.
 
 Every record is guarded by a *seqlock*: the writer sets the record's sequence word odd,
 writes the payload, then sets it to the next even value; a reader copies the payload
@@ -28,7 +32,7 @@ This module must not import viser.
 
 from __future__ import annotations
 
-import pickle
+import logging
 import platform
 import threading
 import time
@@ -40,7 +44,13 @@ import numpy as np
 
 from mmteleop.exceptions import UsageError
 from mmteleop.runtime.mailbox import Mailbox
+from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.state_ring import StateRing, state_width
+from mmteleop.runtime.wire import Malformed, decode, encode
+
+logger = logging.getLogger(__name__)
+MALFORMED = RateLimitedLog(logger)
+"""One line per kind of malformed record per 10 s (issue 26, H6)."""
 
 MAGIC = 0x6D6D74656C656F70  # "mmteleop"
 """First word of a segment: what a reader checks before trusting the layout."""
@@ -69,10 +79,10 @@ class Layout:
     Attributes:
         n_joints: Joints of ``q`` and ``dq`` in a state.
         ring_slots: States kept in the ring (the newest ones).
-        blob_bytes: Largest pickled status.
-        ghost_bytes: Largest pickled ghost snapshot.
+        blob_bytes: Largest encoded status.
+        ghost_bytes: Largest encoded ghost snapshot.
         mailbox_slots: Requests that can wait for the loop at once.
-        slot_bytes: Largest pickled request or reply.
+        slot_bytes: Largest encoded request or reply.
     """
 
     n_joints: int = 8
@@ -237,7 +247,8 @@ class Segment:
 
 
 class Blob:
-    """One seqlocked, pickled value: single writer, any number of readers.
+    """One seqlocked value (:mod:`~mmteleop.runtime.wire`): single writer, any number
+    of readers.
 
     Layout: sequence word, length word, then the bytes.
     """
@@ -249,12 +260,12 @@ class Blob:
         self._seen: tuple[int, Any] = (0, None)
 
     def write(self, value: Any) -> None:
-        """Publish ``value`` (pickled).
+        """Publish ``value`` (encoded by :func:`~mmteleop.runtime.wire.encode`).
 
         Raises:
-            UsageError: it does not fit.
+            UsageError: it does not fit, or cannot be encoded.
         """
-        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        data = encode(value)
         if len(data) > self.capacity:
             raise UsageError(f"status of {len(data)} B does not fit the exchange's "
                              f"{self.capacity} B")
@@ -270,7 +281,9 @@ class Blob:
         return int(self._words[0])
 
     def read(self, retries: int = 1000) -> Any:
-        """The last value written (None before the first); unpickled once per version."""
+        """The last value written (None before the first); decoded once per version. A
+        malformed version (junk bytes or length) is skipped with one rate-limited line:
+        the last good value stays."""
         for _ in range(retries):
             seq = int(self._words[0])
             if seq == self._seen[0]:
@@ -282,7 +295,12 @@ class Blob:
             data = bytes(self._data[:n]) if 0 < n <= self.capacity else b""
             if int(self._words[0]) != seq:
                 continue
-            value = pickle.loads(data) if data else None
+            try:
+                value = decode(data)
+            except Malformed as exc:
+                MALFORMED.warn_line("blob", "skipped a malformed record of the exchange "
+                                    "(%d B): %s", n, exc)
+                value = self._seen[1]
             self._seen = (seq, value)
             return value
         return self._seen[1]

@@ -10,8 +10,11 @@ this class's, each forwarding to one of the loop's collaborators: :attr:`inputs`
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from mmteleop.exceptions import UsageError
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -25,6 +28,16 @@ if TYPE_CHECKING:
     from mmteleop.sim.scenario import Scenario
     from mmteleop.sim.simulation import Command, Simulation
     from mmteleop.state import StepState
+
+
+REQUESTS = frozenset({
+    "set_target", "set_eps", "set_eps_source", "set_slip_noise", "set_v_y", "set_gains",
+    "pause", "resume", "reset", "release_operator", "play_scenario", "stop_scenario",
+    "start_recording", "stop_recording", "reap_failed_recording", "stats",
+    "add_ghost", "remove_ghost", "clear_ghosts",
+})
+"""The loop methods the page may :meth:`~LoopFacade.submit` (and a request of the
+loop's process may call; anything else is answered by an error)."""
 
 
 class LoopFacade:
@@ -45,6 +58,20 @@ class LoopFacade:
     session: RecordingSession
     ghosts: GhostSet
     _latest: StepState
+
+    def submit(self, name: str, *args: Any, **kwargs: Any) -> Future[Any]:
+        """Run ``name(*args, **kwargs)`` (one of :data:`REQUESTS`) and return its future:
+        here, already resolved (the setters take a short lock). The loop in a process
+        of its own answers the same call later
+        (:meth:`RemoteLoop.submit <mmteleop.runtime.remote_loop.RemoteLoop.submit>`)."""
+        fut: Future[Any] = Future()
+        try:
+            if name not in REQUESTS:
+                raise UsageError(f"the control loop has no request {name!r}")
+            fut.set_result(getattr(self, name)(*args, **kwargs))
+        except Exception as exc:
+            fut.set_exception(exc)
+        return fut
 
     # ---------------------------------------------------------------- ghosts
 

@@ -34,8 +34,10 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from mmteleop.exceptions import UsageError
-from mmteleop.runtime.exchange import Layout, Segment
+from mmteleop.runtime.exchange import MALFORMED, Layout, Segment
+from mmteleop.runtime.facade import REQUESTS
 from mmteleop.runtime.loop import initial_state
+from mmteleop.runtime.wire import Malformed
 
 if TYPE_CHECKING:
     from mmteleop.runtime.loop import ControlLoop
@@ -46,13 +48,31 @@ logger = logging.getLogger(__name__)
 STATUS_PERIOD = 0.05
 """Longest time between two publications of the status (and the ghosts) [s]."""
 
-REQUESTS = frozenset({
-    "set_target", "set_eps", "set_eps_source", "set_slip_noise", "set_v_y", "set_gains",
-    "pause", "resume", "reset", "release_operator", "play_scenario", "stop_scenario",
-    "start_recording", "stop_recording", "reap_failed_recording", "stats",
-    "add_ghost", "remove_ghost", "clear_ghosts",
-})
-"""The loop methods a request may call (anything else is answered by an error)."""
+
+
+def request_record(name: str, args: tuple[Any, ...] = (),
+                   kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The mailbox record of request ``name(*args, **kwargs)`` (plain types only:
+    :mod:`~mmteleop.runtime.wire`)."""
+    return {"request": name, "args": list(args), "kwargs": dict(kwargs or {})}
+
+
+def parse_request(record: Any) -> tuple[str, list[Any], dict[str, Any]]:
+    """``(name, args, kwargs)`` of a mailbox record.
+
+    Raises:
+        Malformed: it is not a record of :func:`request_record` naming one of
+            :data:`REQUESTS` (or :data:`STOP`).
+    """
+    if isinstance(record, Malformed):
+        raise record
+    if not (isinstance(record, dict) and set(record) == {"request", "args", "kwargs"}
+            and isinstance(record["args"], list) and isinstance(record["kwargs"], dict)):
+        raise Malformed("not a request record")
+    name = record["request"]
+    if not isinstance(name, str) or (name not in REQUESTS and name != STOP):
+        raise Malformed(f"no request {str(name)[:40]!r}")
+    return name, record["args"], record["kwargs"]
 
 SWITCH_INTERVAL = 2.5e-4
 """``sys.setswitchinterval`` in the loop's process [s] (Python's default: 5 ms). Its
@@ -129,16 +149,20 @@ class LoopHost:
                 self.segment.mailbox.reply(k, reply)
 
     def apply(self, k: int, request: Any) -> tuple[str, Any] | None:
-        """Run request ``k`` (``(name, args, kwargs)``) on the loop: ``("ok", value)`` or
-        ``("error", exception)``; None for the stop request (answered once stopped)."""
+        """Run request ``k`` (a :func:`request_record`) on the loop: ``("ok", value)`` or
+        ``("error", exception)``; None for the stop request (answered once stopped).
+        A malformed record is not run: one rate-limited line, and an error answer."""
         try:
-            name, args, kwargs = request
+            name, args, kwargs = parse_request(request)
+        except Malformed as exc:
+            MALFORMED.warn_line("request", "skipped malformed request %d of the "
+                                "exchange: %s", k, exc)
+            return ("error", UsageError(f"the control loop could not read request {k}"))
+        try:
             if name == STOP:
                 self.stop_request = k
                 self.stop.set()
                 return None
-            if name not in REQUESTS:
-                raise UsageError(f"the control loop has no request {name!r}")
             value = getattr(self.loop, name)(*args, **kwargs)
             if name == "start_recording":
                 self.recording_from = self.published  # the next step is its first

@@ -6,7 +6,6 @@ This module must not import viser.
 
 from __future__ import annotations
 
-import pickle
 import threading
 import time
 from typing import Any
@@ -14,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
+from mmteleop.runtime.wire import Malformed, decode, encode
 
 
 class MailboxFull(UsageError):
@@ -30,7 +30,8 @@ class Mailbox:
 
     Layout of the request part: the count of requests taken (by the loop), then the
     slots; each slot (and reply slot): its sequence word (the request number once
-    written, 0 or an older number before), its length, its pickled bytes.
+    written, 0 or an older number before), its length, its bytes: the exchange's JSON
+    (:mod:`~mmteleop.runtime.wire`, never a pickle: issue 26, H6).
     """
 
     def __init__(self, requests: memoryview, replies: memoryview, slots: int,
@@ -56,17 +57,19 @@ class Mailbox:
         return int(self._taken[0])
 
     def post(self, request: Any, timeout: float = 2.0, *, reply: bool = True) -> int:
-        """Queue ``request`` (pickled) for the loop. Returns its number.
+        """Queue ``request`` (encoded by :func:`~mmteleop.runtime.wire.encode`) for the
+        loop. Returns its number.
 
-        With ``reply`` the caller will wait for its answer (:meth:`wait_reply`): request
-        ``k + slots``, whose answer goes to the same reply slot, waits until it has read it.
+        With ``reply`` the caller will read its answer (:meth:`poll_reply`,
+        :meth:`wait_reply`): request ``k + slots``, whose answer goes to the same reply
+        slot, waits until it has been read. ``timeout`` 0: never wait.
 
         Raises:
-            UsageError: the request does not fit a slot.
+            UsageError: the request does not fit a slot, or cannot be encoded.
             MailboxFull: all slots still hold requests the loop has not taken after
                 ``timeout`` [s].
         """
-        data = pickle.dumps(request, protocol=pickle.HIGHEST_PROTOCOL)
+        data = encode(request)
         if len(data) > self.slot_bytes:
             raise UsageError(f"request of {len(data)} B is larger than the exchange's "
                              f"{self.slot_bytes} B slots")
@@ -74,7 +77,7 @@ class Mailbox:
             k = self._posted + 1
             deadline = time.monotonic() + timeout
             while k - self.taken > self.slots or k - self.slots in self._unread:
-                if time.monotonic() > deadline:
+                if time.monotonic() >= deadline:
                     raise MailboxFull("the control loop does not take requests "
                                       f"({self.slots} waiting)")
                 time.sleep(0.0002)
@@ -88,7 +91,8 @@ class Mailbox:
         return k
 
     def take(self) -> list[tuple[int, Any]]:
-        """The loop's side: every request posted since the last call, in order."""
+        """The loop's side: every request posted since the last call, in order; one that
+        cannot be decoded (or whose length is junk) comes as its :class:`Malformed`."""
         out = []
         k = self.taken + 1
         while True:
@@ -96,30 +100,59 @@ class Mailbox:
             if int(words[0]) != k:
                 break
             n = int(words[1])
-            data = bytes(body[:n])
-            try:
-                out.append((k, pickle.loads(data)))
-            except Exception as exc:  # a request that cannot be read is answered, once
-                out.append((k, ("__unreadable__", repr(exc))))
+            item: Any
+            if not 0 < n <= self.slot_bytes:
+                item = Malformed(f"request {k} has a length of {n} B")
+            else:
+                try:
+                    item = decode(bytes(body[:n]))
+                except Malformed as exc:  # skipped (and answered) by the loop: one line
+                    item = exc
+            out.append((k, item))
             self._taken[0] = k
             k += 1
         return out
 
     def reply(self, k: int, value: Any) -> None:
-        """The loop's side: the answer to request ``k`` (pickled; a value too large or
-        not picklable is answered by an error instead)."""
+        """The loop's side: the answer to request ``k`` (encoded; a value too large or
+        that cannot be encoded is answered by an error instead)."""
         try:
-            data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+            data = encode(value)
         except Exception as exc:
-            data = pickle.dumps(("error", UsageError(f"reply not picklable: {exc}")))
+            data = encode(("error", UsageError(f"reply cannot be encoded: {exc}")))
         if len(data) > self.slot_bytes:
-            data = pickle.dumps(("error", UsageError(
+            data = encode(("error", UsageError(
                 f"reply of {len(data)} B is larger than the exchange's slots")))
         words, body = self._rep[k % self.slots]
         words[0] = -k  # being written
         body[:len(data)] = data
         words[1] = len(data)
         words[0] = k
+
+    def poll_reply(self, k: int) -> tuple[bool, Any]:
+        """The page's side, without waiting: ``(True, reply)`` once reply ``k`` is there
+        (its slot may then be reused), else ``(False, None)``. A reply that cannot be
+        decoded arrives as ``("error", Malformed(...))``."""
+        words, body = self._rep[k % self.slots]
+        if int(words[0]) != k:
+            return False, None
+        n = int(words[1])
+        data = bytes(body[:n]) if 0 < n <= self.slot_bytes else b""
+        if int(words[0]) != k:  # being rewritten (by a reply k + slots: k was given up)
+            return False, None
+        self._unread.discard(k)
+        try:
+            reply = decode(data)
+        except Malformed as exc:
+            return True, ("error", exc)
+        if not (isinstance(reply, tuple) and len(reply) == 2 and reply[0] in ("ok", "error")
+                and (reply[0] == "ok" or isinstance(reply[1], Exception))):
+            return True, ("error", Malformed(f"reply {k} is not an answer"))
+        return True, reply
+
+    def forget(self, k: int) -> None:
+        """The page's side: reply ``k`` will not be read (its slot may be reused)."""
+        self._unread.discard(k)
 
     def wait_reply(self, k: int, timeout: float, alive: Any = None) -> Any:
         """The page's side: block until reply ``k`` arrives (polling; the loop answers
@@ -128,22 +161,19 @@ class Mailbox:
         Raises:
             TimeoutError: no reply within ``timeout`` [s], or the loop is gone.
         """
-        words, body = self._rep[k % self.slots]
         deadline = time.monotonic() + timeout
         pause = 0.00005
         try:
             while True:
-                if int(words[0]) == k:
-                    n = int(words[1])
-                    data = bytes(body[:n])
-                    if int(words[0]) == k:
-                        return pickle.loads(data)
+                done, reply = self.poll_reply(k)
+                if done:
+                    return reply
                 if time.monotonic() > deadline or (alive is not None and not alive()):
                     raise TimeoutError(f"no reply from the control loop to request {k}")
                 time.sleep(pause)
                 pause = min(2 * pause, 0.001)
         finally:
-            self._unread.discard(k)  # read, or given up: its slot may be reused
+            self.forget(k)  # read, or given up: its slot may be reused
 
     def close(self) -> None:
         """Drop the views (before the segment closes)."""

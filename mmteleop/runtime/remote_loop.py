@@ -8,9 +8,17 @@ process and talks to it only through the shared-memory
 
 * reads (``latest``, ``history``, ``command``, ``gains``, ``recording_status()``, ...)
   copy from the state ring and the status blob: no call reaches the loop;
-* each setter and action posts a request to the mailbox and waits for its answer,
-  which comes after the loop's next step (so a setter returns what was applied, raises
-  what the loop's own setter raises, and the status read after it already shows it).
+* :meth:`RemoteLoop.submit` posts a request to the mailbox and returns a future at
+  once, which a :class:`~mmteleop.runtime.replies.ReplyWatcher` resolves with the
+  answer; it comes after the loop's next step (what was applied, or what the loop's own
+  setter raised; the status read after it already shows it). The page's event loop
+  uses only this (issue 23). Each setter and action (``set_eps(...)``, ...) is a
+  submit that waits for its future: for scripts, tests and the bench.
+
+The status blob is rewritten at least every
+:data:`~mmteleop.runtime.loop_process.STATUS_PERIOD` seconds: when it has
+not changed for :data:`STALL_SECONDS`, the loop is *not responding* (stopped, stuck),
+and :attr:`last_error` says so to every viewer.
 
 If the loop's process ends without being asked to (killed, crashed), :attr:`gone` says
 so at once (a thread waits on the process), :attr:`last_error` carries it to the page's
@@ -25,8 +33,11 @@ import math
 import multiprocessing
 import multiprocessing.connection
 import os
+import signal
 import threading
 import time
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -36,8 +47,15 @@ from mmteleop.runtime.exchange import Layout, Segment
 from mmteleop.runtime.ghosts import GhostStatus
 from mmteleop.runtime.inputs import InputLimits
 from mmteleop.runtime.loop import ControlLoop, initial_state
-from mmteleop.runtime.loop_process import STOP, loop_main
+from mmteleop.runtime.loop_process import (
+    REQUESTS,
+    STOP,
+    loop_main,
+    request_record,
+)
+from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.remote_facade import RemoteFacade
+from mmteleop.runtime.replies import LoopGone, ReplyWatcher, failed
 from mmteleop.runtime.state_ring import history_from_rows, ring_slots_for
 
 if TYPE_CHECKING:
@@ -55,11 +73,18 @@ REQUEST_TIMEOUT = 10.0
 recording's start opens a file)."""
 START_TIMEOUT = 120.0
 """Longest wait for the loop's process to start (imports, a first compile) [s]."""
-
-
-class LoopGone(UsageError, ValueError):
-    """The control loop's process has ended: nothing more can be asked of it (a
-    ``ValueError`` too, so that a control that shows a refused value shows this)."""
+STALL_SECONDS = 1.0
+"""The status unchanged for this long (20 of its periods): the loop is not responding."""
+STATUS_KEYS = frozenset({
+    "command", "gains", "eps_source", "paused", "slip_noise", "scenario_active",
+    "command_revision", "scenario_progress", "last_error", "recording",
+    "recording_status", "scheduling", "limits", "rate", "history_rate",
+    "history_capacity", "decimation", "history_from", "pid", "held", "published",
+    "recording_from"})
+"""What a status blob holds (:func:`~mmteleop.runtime.loop_process.loop_status`); one
+that does not is skipped (issue 26, H6)."""
+_MALFORMED = RateLimitedLog(logger)
+__all__ = ["LoopGone", "RemoteLoop", "ServedLoop"]
 
 
 class RingHistory:
@@ -113,7 +138,8 @@ class RemoteGhosts:
     def _read(self) -> tuple[GhostStatus, list[tuple[str, StepState, HistorySnapshot]]]:
         segment = self._loop.segment
         value = segment.ghosts.read() if segment is not None else None
-        if value is None:
+        if not (isinstance(value, tuple) and len(value) == 2
+                and isinstance(value[0], GhostStatus) and isinstance(value[1], list)):
             return GhostStatus((), 1, self._loop.rate, ()), []
         return value
 
@@ -159,6 +185,9 @@ class RemoteLoop(RemoteFacade):
         self._stopping = False
         self._final: dict[str, Any] | None = None
         self._latest: tuple[int, StepState] | None = None
+        self._replies: ReplyWatcher | None = None
+        self._good: dict[str, Any] = {}  # the last well-formed status
+        self._seen = (0, time.monotonic())  # status version, when it was first seen
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -178,7 +207,7 @@ class RemoteLoop(RemoteFacade):
         process.start()
         self.segment, self.process = segment, process
         deadline = time.monotonic() + timeout
-        while segment.status.version == 0:
+        while not self._status():  # its first (well-formed) status
             if not process.is_alive() or time.monotonic() > deadline:
                 process.kill()
                 process.join(5.0)
@@ -187,6 +216,7 @@ class RemoteLoop(RemoteFacade):
                 raise UsageError(f"the control loop process did not start (exit code "
                                  f"{process.exitcode}); see the lines above")
             time.sleep(0.01)
+        self._replies = ReplyWatcher(segment.mailbox, lambda: self.gone)
         threading.Thread(target=self._watch, name="mmteleop-loop-watch", daemon=True).start()
         logger.info("control loop in process %d", process.pid)
 
@@ -217,10 +247,18 @@ class RemoteLoop(RemoteFacade):
             return None
         self._stopping = True
         final: RecordingStatus | None = None
+        if self._replies is not None:
+            self._replies.close()
+            self._replies = None
         if process.is_alive():
             segment.request_stop()
+            if process.pid is not None:  # a stopped loop (SIGSTOP) finalises too
+                try:
+                    os.kill(process.pid, signal.SIGCONT)
+                except OSError:  # pragma: no cover - it just ended
+                    pass
             try:
-                k = segment.mailbox.post((STOP, (), {}), timeout=1.0)
+                k = segment.mailbox.post(request_record(STOP), timeout=1.0)
                 kind, value = segment.mailbox.wait_reply(k, timeout, alive=process.is_alive)
                 final = value if kind == "ok" else None
             except (TimeoutError, UsageError):
@@ -269,26 +307,50 @@ class RemoteLoop(RemoteFacade):
                 return self._final
             raise UsageError("the control loop process is not started")
         value = segment.status.read()
-        return value if value is not None else {}
+        if isinstance(value, dict) and STATUS_KEYS <= value.keys():
+            self._good = value
+        elif value is not None and value is not self._good:
+            _MALFORMED.warn_line("status", "skipped a status of the exchange without "
+                                 "its fields (%s)", type(value).__name__)
+        return self._good
+
+    def not_responding(self) -> float | None:
+        """Seconds since the loop last rewrote its status, once that is longer than
+        :data:`STALL_SECONDS` while its process lives (stopped, stuck); else None."""
+        segment = self.segment
+        if segment is None or self.gone is not None:
+            return None
+        version, now = segment.status.version, time.monotonic()
+        if version != self._seen[0]:
+            self._seen = (version, now)
+            return None
+        quiet = now - self._seen[1]
+        return quiet if quiet > STALL_SECONDS else None
 
     def _alive(self) -> bool:
         return self.running
 
-    def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        segment = self.segment
+    def submit(self, name: str, *args: Any, **kwargs: Any) -> Future[Any]:
+        """Ask the loop's process to run ``name(*args, **kwargs)`` (one of
+        :data:`~mmteleop.runtime.loop_process.REQUESTS`) and return at once: the future
+        resolves with what it returned or raised, after its next step. Never blocks;
+        a full mailbox or a loop that is gone fail the future."""
         if self.gone is not None:
-            raise LoopGone(self.gone)
-        if segment is None or self.process is None:
-            raise LoopGone("the control loop process is not running")
-        k = segment.mailbox.post((name, args, kwargs))
+            return failed(LoopGone(self.gone))
+        replies = self._replies
+        if replies is None or self.segment is None or self.process is None:
+            return failed(LoopGone("the control loop process is not running"))
+        if name not in REQUESTS:
+            return failed(UsageError(f"the control loop has no request {name!r}"))
+        return replies.submit(request_record(name, args, kwargs))
+
+    def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        fut = self.submit(name, *args, **kwargs)
         try:
-            kind, value = segment.mailbox.wait_reply(k, REQUEST_TIMEOUT, alive=self._alive)
-        except TimeoutError:
+            return fut.result(REQUEST_TIMEOUT)
+        except FutureTimeout:
             raise LoopGone(self.gone or f"the control loop did not answer {name}() within "
                            f"{REQUEST_TIMEOUT:g} s") from None
-        if kind == "error":
-            raise value
-        return value
 
     # ---------------------------------------------------------------- outputs
 
@@ -352,8 +414,14 @@ class RemoteLoop(RemoteFacade):
 
     @property
     def last_error(self) -> str | None:
-        """Why the loop's process ended, else the last step error, if any."""
-        return self.gone or self._status().get("last_error")
+        """Why the loop's process ended, else that it is not responding, else the last
+        step error, if any."""
+        if self.gone is not None:
+            return self.gone
+        quiet = self.not_responding()
+        if quiet is not None:
+            return f"control loop not responding (no news for {quiet:.0f} s)"
+        return self._status().get("last_error")
 
     @property
     def scheduling(self) -> str:
