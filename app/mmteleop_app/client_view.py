@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from mmteleop.runtime import LatestOnly
 from mmteleop.weighting import activation_shares
 
 from ._viser_private import force_transform_pose
@@ -31,6 +32,7 @@ from .controls.robot import (
     add_gain_slider,
     add_slip_noise_slider,
     add_slip_slider,
+    ask,
     toggle_pause,
     toggle_scenario,
 )
@@ -73,6 +75,9 @@ class ClientView:
         self.client = client
         self.id = client.client_id
         self.shown = Shown(app.loop)
+        self.requests = LatestOnly(app.loop.submit, logger,
+                                   allowed=lambda: app.seat.is_operator(self.id))
+        """This browser's requests to the loop: never waited for (issue 23)."""
         self.gizmo = add_gizmo(self, client)
         g = client.gui
         self.follow = add_follow_toggle(client, order=0.5, home=home_direction())
@@ -108,15 +113,16 @@ class ClientView:
         self.refresh_role()
 
     def _add_robot_folder(self, g: viser.GuiApi) -> None:
-        loop = self.app.loop
         with g.add_folder("Robot", order=4):
             self.pause_btn = add_operator_button(
-                self, g, "Pause", viser.Icon.PLAYER_PAUSE, lambda: toggle_pause(loop))
+                self, g, "Pause", viser.Icon.PLAYER_PAUSE, lambda: toggle_pause(self),
+                refresh=False)
             self.reset_btn = add_operator_button(
-                self, g, "Reset robot", viser.Icon.REFRESH, loop.reset, refresh=False)
+                self, g, "Reset robot", viser.Icon.REFRESH,
+                lambda: ask(self, "reset", "reset", "Reset"), refresh=False)
             self.scenario_btn = add_operator_button(
                 self, g, "Play paper scenario", viser.Icon.MOVIE,
-                lambda: toggle_scenario(loop), color="violet",
+                lambda: toggle_scenario(self), refresh=False, color="violet",
                 hint="Section 3 of the paper: three targets, five ε segments over 30 s.",
             )
             self.scenario_md = g.add_markdown("", visible=False)

@@ -15,6 +15,7 @@ import logging
 import sys
 import threading
 import time
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ import viser
 from mmteleop.runtime import (
     ControlLoop,
     HistorySnapshot,
-    LoopGone,
+    LatestOnly,
     LoopSpec,
     LoopStats,
     OperatorAccess,
@@ -100,6 +101,9 @@ def tell_if_loop_gone(app: TeleopApp) -> bool:
     app.notify_all("Control loop stopped", gone)
     return True
 
+
+NO_STATS = LoopStats(0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0.0)
+"""Shown until the loop has answered the first request for its statistics."""
 
 MAX_GONE = 10_000
 """Most ids of clients that left before their connect handler ran, kept so that the
@@ -182,6 +186,7 @@ class TeleopApp:
         # calls _on_connect from its thread pool): fewer threads fighting for the GIL.
         self._build_lock = threading.Lock()
         self._stats_cache: tuple[float, LoopStats] | None = None
+        self._asks = LatestOnly(self.loop.submit, logger)  # the display thread's
         self._stop = threading.Event()
         self._closed = False
         self._display_thread: threading.Thread | None = None
@@ -218,17 +223,19 @@ class TeleopApp:
         self.loop.yield_to_step(need)
 
     def loop_stats(self) -> LoopStats:
-        """The loop's statistics for the status panels, computed at most 4 times a
-        second (percentiles over the whole window: not once per browser)."""
+        """The loop's statistics for the status panels, asked for at most 4 times a
+        second (percentiles over the whole window: not once per browser) and never
+        waited for: the last figures stay until the loop answers (issue 23)."""
         now = time.monotonic()
         cached = self._stats_cache
-        if cached is None or now - cached[0] > 0.25:
-            try:
-                cached = self._stats_cache = (now, self.loop.stats())
-            except LoopGone:  # the page says so (_check_status): the last figures stay
-                if cached is None:
-                    raise
-        return cached[1]
+        if (cached is None or now - cached[0] > 0.25) and not self._asks.busy("stats"):
+            def answered(fut: Future[Any], latest: bool) -> None:
+                if fut.exception() is None:  # gone: the page says so (_check_status)
+                    self._stats_cache = (time.monotonic(), fut.result())
+
+            self._asks.send("stats", "stats", answered=answered)
+            cached = self._stats_cache
+        return cached[1] if cached is not None else NO_STATS
 
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on (and its file's
@@ -260,7 +267,7 @@ class TeleopApp:
         if gone:
             self.access.forget(cid)
             if self.seat.disconnect(cid):
-                self.loop.release_operator()
+                self._asks.send("release", "release_operator")
         self.refresh_roles()
 
     def _left(self, cid: int) -> bool:
@@ -281,8 +288,9 @@ class TeleopApp:
         self.access.forget(client.client_id)
         self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
-            # Dead-man: hold the current pose, velocities zero from the next step.
-            self.loop.release_operator()
+            # Dead-man: hold the current pose, velocities zero from the next step
+            # (asked of the loop, never waited for: in order with the operator's values).
+            self._asks.send("release", "release_operator")
             logger.info("operator %d left: holding, control is free", client.client_id)
         self.refresh_roles()
 
@@ -361,12 +369,16 @@ class TeleopApp:
         target is out of reach."""
         if not self._gone_told:
             self._gone_told = tell_if_loop_gone(self)
-        failed = self.loop.reap_failed_recording()
+        if not self._asks.busy("reap"):  # never waited for (issue 23)
+            self._asks.send("reap", "reap_failed_recording", answered=self._reaped)
+        if snap is not None:
+            self.reach = reach_check(snap)
+
+    def _reaped(self, fut: Future[Any], latest: bool) -> None:
+        failed = fut.result() if fut.exception() is None else None
         if failed is not None:
             self.remember_recording(failed)
             self.notify_all("Recording stopped", failed.error or "unknown error")
-        if snap is not None:
-            self.reach = reach_check(snap)
 
     def run_forever(self) -> None:
         """Update the page at the display rate until :meth:`close` (or Ctrl-C)."""

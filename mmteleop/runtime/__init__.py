@@ -33,6 +33,7 @@ from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.reach import ReachCheck, reach_check
 from mmteleop.runtime.realtime import IdleLatencyRequest, request_realtime
 from mmteleop.runtime.remote_loop import LoopGone, RemoteLoop, ServedLoop
+from mmteleop.runtime.replies import LatestOnly
 from mmteleop.runtime.session import RecordingStatus
 from mmteleop.runtime.stats import LoopStats
 
@@ -47,6 +48,7 @@ __all__ = [
     "HistorySnapshot",
     "IdleLatencyRequest",
     "InputLimits",
+    "LatestOnly",
     "LoopGone",
     "LoopSpec",
     "LoopStats",

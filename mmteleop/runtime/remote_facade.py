@@ -102,9 +102,7 @@ class RemoteFacade:
     def start_recording(self, path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
         """Start recording every step to ``path``; the loop's process writes the file (see
         :meth:`LoopFacade.start_recording <mmteleop.runtime.facade.LoopFacade.start_recording>`)."""
-        meta = dict(metadata or {})
-        meta.setdefault("loop_process", True)
-        return self._call("start_recording", Path(path), meta)
+        return self._call("start_recording", path, metadata)
 
     def stop_recording(self) -> RecordingStatus | None:
         """Finalise the recording in progress. Returns its final status (None if none)."""

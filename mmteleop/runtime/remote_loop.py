@@ -38,6 +38,7 @@ import threading
 import time
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -342,6 +343,8 @@ class RemoteLoop(RemoteFacade):
             return failed(LoopGone("the control loop process is not running"))
         if name not in REQUESTS:
             return failed(UsageError(f"the control loop has no request {name!r}"))
+        if name == "start_recording":  # the recording says where its loop ran
+            args, kwargs = _recording_args(*args, **kwargs)
         return replies.submit(request_record(name, args, kwargs))
 
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
@@ -438,6 +441,12 @@ class RemoteLoop(RemoteFacade):
     def history_rate(self) -> float:
         """Sampling rate of the history [Hz]."""
         return float(self._status()["history_rate"])
+
+
+def _recording_args(path: Any, metadata: Any = None) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    meta = dict(metadata or {})
+    meta.setdefault("loop_process", True)
+    return (Path(path), meta), {}
 
 
 ServedLoop = ControlLoop | RemoteLoop

@@ -22,6 +22,7 @@ from typing import Any
 
 from mmteleop.exceptions import UsageError
 from mmteleop.runtime.mailbox import Mailbox, MailboxFull
+from mmteleop.runtime.ratelog import RateLimitedLog
 
 logger = logging.getLogger(__name__)
 
@@ -132,3 +133,87 @@ class ReplyWatcher:
         self._wake.set()
         self._thread.join(2.0)
         self._fail_all(why)
+
+
+Answered = Callable[["Future[Any]", bool], None]
+"""Called with a request's resolved future and whether it is the newest of its key."""
+
+
+class LatestOnly:
+    """One client's requests to the loop, per key (one per control): at most one in
+    flight and one pending, the newest (issue 23).
+
+    A value sent while its key has a request in flight waits, replacing any value that
+    was waiting; when the one in flight is answered, the waiting one is submitted. So
+    the values of one key are applied in the order sent, the last one always, and a
+    flood costs one request per answer, not one per value. ``answered`` runs (on the
+    thread that resolved the future) for every value that was submitted, with
+    ``latest`` True only for the newest of its key: only that one may show its answer
+    in a widget (an older one would overwrite a newer value).
+
+    Args:
+        submit: The loop's :meth:`~mmteleop.runtime.facade.LoopFacade.submit` (or
+            :meth:`RemoteLoop.submit <mmteleop.runtime.remote_loop.RemoteLoop.submit>`).
+        log: Where a failing ``answered`` is told (one line per 10 s).
+        allowed: Checked before each submit: a waiting value whose sender may no
+            longer send (the operator left or released the seat) is dropped, so that
+            nothing of theirs is applied after the dead-man's hold.
+    """
+
+    def __init__(self, submit: Callable[..., Future[Any]],
+                 log: logging.Logger | None = None,
+                 allowed: Callable[[], bool] | None = None) -> None:
+        self._submit, self._allowed = submit, allowed
+        self._lock = threading.Lock()
+        self._busy: set[str] = set()
+        self._waiting: dict[str, tuple[str, tuple[Any, ...], dict[str, Any], Answered | None]] = {}
+        self._log = RateLimitedLog(log or logger)
+        self.superseded = 0
+        """Values replaced by a newer one of their key before they were submitted."""
+
+    def send(self, key: str, name: str, args: tuple[Any, ...] = (),
+             kwargs: dict[str, Any] | None = None, answered: Answered | None = None) -> None:
+        """Submit ``name(*args, **kwargs)`` now, or after the request of ``key`` in
+        flight (replacing a value already waiting). Never blocks."""
+        item = (name, tuple(args), dict(kwargs or {}), answered)
+        with self._lock:
+            if key in self._busy:
+                if key in self._waiting:
+                    self.superseded += 1
+                self._waiting[key] = item
+                return
+            self._busy.add(key)
+        self._start(key, item)
+
+    def busy(self, key: str) -> bool:
+        """True while a request of ``key`` is in flight (or waiting)."""
+        with self._lock:
+            return key in self._busy
+
+    def _start(self, key: str, item: tuple[str, tuple[Any, ...], dict[str, Any],
+                                           Answered | None]) -> None:
+        name, args, kwargs, answered = item
+        if self._allowed is not None and not self._allowed():
+            with self._lock:  # dropped, and whatever waits behind it
+                self._waiting.pop(key, None)
+                self._busy.discard(key)
+            return
+        try:
+            fut = self._submit(name, *args, **kwargs)
+        except Exception as exc:  # a submit never raises; just in case
+            fut = failed(exc)
+        fut.add_done_callback(lambda f: self._finished(key, f, answered))
+
+    def _finished(self, key: str, fut: Future[Any], answered: Answered | None) -> None:
+        with self._lock:
+            nxt = self._waiting.pop(key, None)
+            if nxt is None:
+                self._busy.discard(key)
+        if answered is not None:
+            try:
+                answered(fut, nxt is None)
+            except Exception as exc:  # a client that left, a widget removed
+                self._log.warn_line(key, "showing the answer to %s failed: %s: %s",
+                                    key, type(exc).__name__, exc)
+        if nxt is not None:
+            self._start(key, nxt)

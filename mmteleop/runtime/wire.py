@@ -6,7 +6,8 @@ written as a one-key object whose key says which:
 
 * ``{"__tuple": [...]}``, ``{"__path": "..."}``, ``{"__f": "nan"}`` (or ``"inf"``,
   ``"-inf"``: JSON has no such numbers);
-* ``{"__nd": [dtype, shape, base64 bytes]}``: a numpy array of a numeric dtype;
+* ``{"__nd": [dtype, shape, base64 bytes]}``: a numpy array of a numeric dtype (any
+  other array goes as a list);
 * ``{"__dc": [name, {field: value}]}``: a frozen dataclass of :data:`DATACLASSES`
   (built from its fields, so its own checks run);
 * ``{"__exc": [name, message]}``: an exception of :data:`EXCEPTIONS` (others arrive as
@@ -87,8 +88,8 @@ def _container(value: tuple[Any, ...] | list[Any] | dict[Any, Any], depth: int) 
 def _object(value: Any, depth: int) -> Any:
     if isinstance(value, np.ndarray):
         arr = np.ascontiguousarray(value)
-        if arr.dtype.str not in _DTYPES:
-            raise UsageError(f"array of dtype {arr.dtype} cannot cross the exchange")
+        if arr.dtype.str not in _DTYPES:  # strings (a client's junk): as a list
+            return _plain(arr.tolist(), depth + 1)
         return {"__nd": [arr.dtype.str, list(arr.shape),
                          base64.b64encode(arr.tobytes()).decode("ascii")]}
     if isinstance(value, Path):

@@ -3,8 +3,10 @@
 Every callback acts only if the event comes from the operator
 (:meth:`Host.is_operator`); a watcher's input is pushed back to what the loop runs.
 Values go through the loop's validating setters (which clamp, or raise ValueError to
-keep the previous value), and the value applied is shown back where it differs from
-what was typed.
+keep the previous value) as requests that are never waited for (``Host.requests``, a
+:class:`~mmteleop.runtime.LatestOnly`: at most one waits per control, the newest); the
+value applied is shown back, when its answer comes, where it differs from what was
+typed.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 import viser
 
 from mmteleop.runtime import (
+    LatestOnly,
     LoopStats,
     OperatorAccess,
     OperatorSeat,
@@ -92,6 +95,7 @@ class Host(Protocol):
 
     app: Page
     shown: Shown
+    requests: LatestOnly
     gizmo: viser.TransformControlsHandle
     target: viser.GuiVector3Handle
     token_in: viser.GuiTextHandle

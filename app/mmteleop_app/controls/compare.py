@@ -3,6 +3,9 @@ input (:class:`mmteleop.runtime.GhostSet`); their rate and colours."""
 
 from __future__ import annotations
 
+from concurrent.futures import Future
+from typing import Any
+
 import viser
 
 from mmteleop.control.controllers import CONTROLLERS, DEFAULT_CONTROLLER, available_controllers
@@ -50,15 +53,22 @@ class CompareControls:
             self.add_btn = add_operator_button(view, gui, "Add ghost", viser.Icon.GHOST,
                                                self._add, refresh=False)
             self.clear_btn = add_operator_button(view, gui, "Remove ghosts", viser.Icon.TRASH,
-                                                 loop.clear_ghosts, refresh=False)
+                                                 self._clear, refresh=False)
             self.status_md = gui.add_markdown(ghost_text(loop.ghost_status()))
         self._shown = ""
 
     def _add(self) -> None:
-        try:
-            self.view.app.loop.add_ghost(str(self.choice.value))
-        except (ValueError, MmteleopError) as exc:
-            self.view.notify("Ghost not added", str(exc))
+        def answered(fut: Future[Any], latest: bool) -> None:
+            try:
+                fut.result()
+            except (ValueError, MmteleopError) as exc:
+                self.view.notify("Ghost not added", str(exc))
+
+        self.view.requests.send("ghosts", "add_ghost", (str(self.choice.value),),
+                                answered=answered)
+
+    def _clear(self) -> None:
+        self.view.requests.send("ghosts", "clear_ghosts")
 
     def enable(self, operator: bool) -> None:
         """Only the operator adds and removes ghosts."""

@@ -81,7 +81,7 @@ def add_release_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
     def _(event: viser.GuiEvent) -> None:
         app = view.app
         if event.client is not None and app.seat.release(event.client.client_id):
-            app.loop.release_operator()
+            app.loop.submit("release_operator")  # never waited for; after what was sent
             app.refresh_roles()
 
     return button

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from concurrent.futures import Future
+from typing import Any
+
 import viser
 
 from mmteleop.io.recorder import check_default_folder
@@ -27,35 +30,53 @@ def add_file_name(gui: viser.GuiApi) -> viser.GuiTextHandle:
 
 
 def start_recording(view: Host) -> None:
-    """Start recording to the typed file name in the app's recordings folder."""
+    """Start recording to the typed file name in the app's recordings folder (asked of
+    the loop without waiting; its answer is told when it comes)."""
     app = view.app
     name = sanitize_file_name(view.file_name.value, default_file_name())
     view.file_name.value = name
     try:
         if not app.recordings_dir_explicit:
             check_default_folder(app.recordings_dir)
-        path = app.loop.start_recording(app.recordings_dir / name)
     except Exception as exc:
         view.notify("Recording not started", str(exc))
         return
-    view.notify("Recording", f"Writing {path}", color="green")
-    app.refresh_roles()
+
+    def answered(fut: Future[Any], latest: bool) -> None:
+        try:
+            path = fut.result()
+        except Exception as exc:
+            view.notify("Recording not started", str(exc))
+            return
+        view.notify("Recording", f"Writing {path}", color="green")
+        app.refresh_roles()
+
+    view.requests.send("recording", "start_recording", (app.recordings_dir / name,),
+                       answered=answered)
 
 
 def stop_recording(view: Host) -> None:
-    """Stop the recording and say what was saved."""
+    """Stop the recording and say what was saved (when the loop answers)."""
     app = view.app
-    status = app.loop.stop_recording()
-    if status is not None:
-        app.remember_recording(status)
-        view.notify(
-            "Recording saved",
-            f"{status.path.name}: {status.n_written} states, "
-            f"{format_bytes(status.bytes_written)}",
-            color="green",
-        )
-        view.file_name.value = default_file_name()
-    app.refresh_roles()
+
+    def answered(fut: Future[Any], latest: bool) -> None:
+        try:
+            status = fut.result()
+        except Exception as exc:
+            view.notify("Recording not stopped", str(exc))
+            return
+        if status is not None:
+            app.remember_recording(status)
+            view.notify(
+                "Recording saved",
+                f"{status.path.name}: {status.n_written} states, "
+                f"{format_bytes(status.bytes_written)}",
+                color="green",
+            )
+            view.file_name.value = default_file_name()
+        app.refresh_roles()
+
+    view.requests.send("recording", "stop_recording", answered=answered)
 
 
 def add_download_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:

@@ -3,29 +3,38 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any
 
 import viser
 
-from mmteleop.runtime import ServedLoop
-
 from ._host import Host
 
 
-def toggle_pause(loop: ServedLoop) -> None:
+def ask(view: Host, key: str, name: str, what: str) -> None:
+    """Ask the loop for ``name()`` without waiting; a refusal is told, then every
+    browser's inputs are re-evaluated (paused, scenario)."""
+
+    def answered(fut: Future[Any], latest: bool) -> None:
+        try:
+            fut.result()
+        except Exception as exc:
+            view.notify(f"{what} refused", str(exc))
+        view.app.refresh_roles()
+
+    view.requests.send(key, name, answered=answered)
+
+
+def toggle_pause(view: Host) -> None:
     """Pause a running loop, resume a paused one."""
-    if loop.paused:
-        loop.resume()
-    else:
-        loop.pause()
+    ask(view, "pause", "resume" if view.app.loop.paused else "pause", "Pause")
 
 
-def toggle_scenario(loop: ServedLoop) -> None:
+def toggle_scenario(view: Host) -> None:
     """Play the paper scenario, or stop the one playing."""
-    if loop.scenario_active:
-        loop.stop_scenario()
-    else:
-        loop.play_scenario()
+    loop = view.app.loop
+    ask(view, "scenario", "stop_scenario" if loop.scenario_active else "play_scenario",
+        "Scenario")
 
 
 def add_gain_slider(view: Host, gui: viser.GuiApi, which: str) -> viser.GuiSliderHandle[float]:
@@ -36,19 +45,25 @@ def add_gain_slider(view: Host, gui: viser.GuiApi, which: str) -> viser.GuiSlide
                             initial_value=view.shown.gains[k])
 
     @slider.on_update
-    def _(event: viser.GuiEvent) -> None:
+    async def _(event: viser.GuiEvent) -> None:
         shown = view.shown
         if not view.is_operator(event):
             slider.value = shown.gains[k]
             return
-        try:
-            gains = loop.set_gains(**{which: slider.value})
-        except ValueError as exc:
-            view.rejected(which, exc)
-            gains = (loop.gains.kp, loop.gains.ko)
-        shown.gains = gains
-        if gains[k] != slider.value:
-            slider.value = gains[k]
+
+        def answered(fut: Future[Any], latest: bool) -> None:
+            try:
+                gains = tuple(float(g) for g in fut.result())
+            except Exception as exc:
+                view.rejected(which, exc)
+                gains = (float(loop.gains.kp), float(loop.gains.ko))
+            if latest:  # an older answer would overwrite a newer value
+                shown.gains = (gains[0], gains[1])
+                if gains[k] != slider.value:
+                    slider.value = gains[k]
+
+        view.requests.send(which, "set_gains", kwargs={which: slider.value},
+                           answered=answered)
 
     return slider
 
@@ -60,30 +75,36 @@ def wire_number(
     *,
     shown: Callable[[], float],
     current: Callable[[], float],
-    apply: Callable[[float], float],
+    request: str,
     remember: Callable[[float], None] | None = None,
 ) -> None:
-    """Wire a number input to a validating loop setter.
+    """Wire a number input to a validating loop setter, without waiting for it.
 
-    A watcher's value is pushed back to ``shown()``; the operator's goes through
-    ``apply`` (which clamps, or raises ValueError to keep ``current()``), and the
-    applied value is shown back when it differs from what was typed.
+    A watcher's value is pushed back to ``shown()``; the operator's is sent as request
+    ``request`` (the setter clamps, or raises ValueError to keep ``current()``), and
+    the newest answer is shown back when it differs from the input's value.
     """
 
     @handle.on_update
-    def _(event: viser.GuiEvent) -> None:
+    async def _(event: viser.GuiEvent) -> None:
         if not view.is_operator(event):
             handle.value = shown()
             return
-        try:
-            applied = apply(handle.value)
-        except ValueError as exc:
-            view.rejected(what, exc)
-            applied = current()
-        if remember is not None:
-            remember(applied)
-        if applied != handle.value:
-            handle.value = applied
+
+        def answered(fut: Future[Any], latest: bool) -> None:
+            try:
+                applied = float(fut.result())
+            except Exception as exc:
+                view.rejected(what, exc)
+                applied = current()
+            if not latest:  # an older answer would overwrite a newer value
+                return
+            if remember is not None:
+                remember(applied)
+            if applied != handle.value:
+                handle.value = applied
+
+        view.requests.send(what, request, (handle.value,), answered=answered)
 
 
 def _slip_hint(loop: Any, hint: str) -> str:
@@ -106,7 +127,7 @@ def add_slip_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[floa
         view.shown.v_y = value
 
     wire_number(view, slider, "slip", shown=lambda: view.shown.v_y,
-                current=lambda: loop.command.v_y, apply=loop.set_v_y, remember=remember)
+                current=lambda: loop.command.v_y, request="set_v_y", remember=remember)
     return slider
 
 
@@ -119,5 +140,5 @@ def add_slip_noise_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandl
         hint=_slip_hint(loop, "Random walk added to the slip [m/s per √s] (0: none)."),
     )
     wire_number(view, slider, "slip noise", shown=lambda: loop.slip_noise,
-                current=lambda: loop.slip_noise, apply=loop.set_slip_noise)
+                current=lambda: loop.slip_noise, request="set_slip_noise")
     return slider

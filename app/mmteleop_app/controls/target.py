@@ -8,6 +8,9 @@ so that dragging the red arrow changes only the target's x; the orientation is k
 
 from __future__ import annotations
 
+from concurrent.futures import Future
+from typing import Any
+
 import numpy as np
 import viser
 
@@ -36,8 +39,10 @@ def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float
         # folder's buttons just above (issue 16).
     )
 
+    # Async: run in order on viser's event loop, and return at once (the answer comes
+    # later: the loop never holds up the page, issue 23).
     @slider.on_update
-    def _(event: viser.GuiEvent) -> None:
+    async def _(event: viser.GuiEvent) -> None:
         loop, shown = view.app.loop, view.shown
         if not view.is_operator(event):
             slider.value = shown.eps
@@ -47,14 +52,19 @@ def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float
                         "“manual” to set it.", color="yellow")
             slider.value = shown.eps
             return
-        try:
-            applied = loop.set_eps(slider.value)
-        except ValueError as exc:
-            view.rejected("ε", exc)
-            applied = loop.command.eps
-        shown.eps = applied
-        if applied != slider.value:
-            slider.value = applied
+
+        def answered(fut: Future[Any], latest: bool) -> None:
+            try:
+                applied = float(fut.result())
+            except Exception as exc:
+                view.rejected("ε", exc)
+                applied = float(loop.command.eps)
+            if latest:  # an older answer would overwrite a newer value
+                shown.eps = applied
+                if slider.value != applied:
+                    slider.value = applied
+
+        view.requests.send("eps", "set_eps", (slider.value,), answered=answered)
 
     return slider
 
@@ -69,17 +79,23 @@ def add_eps_source(view: Host, gui: viser.GuiApi) -> viser.GuiDropdownHandle[str
     )
 
     @dropdown.on_update
-    def _(event: viser.GuiEvent) -> None:
+    async def _(event: viser.GuiEvent) -> None:
         if not view.is_operator(event):
             dropdown.value = loop.eps_source
             return
-        try:
-            loop.set_eps_source(dropdown.value)
-        except ValueError as exc:
-            view.rejected("ε source", exc)
-            dropdown.value = loop.eps_source
-        view.shown.role = None  # re-evaluate which inputs are enabled
-        view.refresh_role()
+
+        def answered(fut: Future[Any], latest: bool) -> None:
+            try:
+                fut.result()
+            except Exception as exc:
+                view.rejected("ε source", exc)
+                if latest:
+                    dropdown.value = loop.eps_source
+            view.shown.role = None  # re-evaluate which inputs are enabled
+            view.refresh_role()
+
+        view.requests.send("eps_source", "set_eps_source", (dropdown.value,),
+                           answered=answered)
 
     return dropdown
 
@@ -94,46 +110,63 @@ def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
     )
 
     @box.on_update
-    def _(event: viser.GuiEvent) -> None:
+    async def _(event: viser.GuiEvent) -> None:
         shown = view.shown
         if not view.is_operator(event):
             box.value = tuple(shown.p)
             return
         typed = box.value
-        try:
-            p, q = loop.set_target(typed)
-        except ValueError as exc:
-            view.rejected("target", exc)
-            p, q = loop.command.p_world_target, loop.command.q_world_target
-        # Push back only what differs from what was typed (clamped or rejected):
-        # echoing the typed value would race the user's edit of the next field.
-        shown.p, shown.q = p.copy(), q.copy()
-        view.force_gizmo_pose(p, q)
-        if not same_vector(p, typed):
-            box.value = vec3(p)
+
+        def answered(fut: Future[Any], latest: bool) -> None:
+            p, q = _pose_answer(view, fut, "target")
+            if not latest:
+                return
+            # Push back only what differs from what was typed (clamped or rejected):
+            # echoing the typed value would race the user's edit of the next field.
+            shown.p, shown.q = p.copy(), q.copy()
+            view.force_gizmo_pose(p, q)
+            if not same_vector(p, box.value):
+                box.value = vec3(p)
+
+        view.requests.send("target", "set_target", (typed,), answered=answered)
 
     return box
 
 
+def _pose_answer(view: Host, fut: Future[Any], what: str) -> tuple[np.ndarray, np.ndarray]:
+    """The target pose a ``set_target`` request applied, or (refused: said so) the
+    loop's current one."""
+    try:
+        p, q = fut.result()
+        return np.asarray(p, dtype=float), np.asarray(q, dtype=float)
+    except Exception as exc:
+        view.rejected(what, exc)
+        cmd = view.app.loop.command
+        return np.asarray(cmd.p_world_target, float), np.asarray(cmd.q_world_target, float)
+
+
 def _apply_gizmo_pose(view: Host) -> None:
-    """The operator dragged the gizmo: apply its position (*Move*, clamped) or its
-    orientation (*Rotate*, normalised) to the target."""
+    """The operator dragged the gizmo: ask for its position (*Move*, clamped) or its
+    orientation (*Rotate*, normalised) as the target; the answer is shown when it comes
+    (at most one pose waits: the newest)."""
     loop, shown, gizmo = view.app.loop, view.shown, view.gizmo
     sent_p, sent_q = gizmo.position, gizmo.wxyz  # anything a client sent
-    rotate = shown.gizmo_mode == "Rotate"
-    try:
-        if rotate:
-            p, q = loop.set_target(loop.command.p_world_target, sent_q)
-        else:
-            p, q = loop.set_target(sent_p)
-    except ValueError as exc:
-        view.rejected("target pose", exc)
-        p, q = loop.command.p_world_target, loop.command.q_world_target
-    shown.p, shown.q = p.copy(), q.copy()
-    view.target.value = vec3(p)
-    if not (same_vector(p, sent_p) and same_vector(gizmo_wxyz(shown.gizmo_mode, q), sent_q)):
-        # Clamped, normalised or rejected: show the pose actually applied.
-        view.force_gizmo_pose(p, q)
+    mode = shown.gizmo_mode
+    args: tuple[Any, ...] = ((loop.command.p_world_target, sent_q) if mode == "Rotate"
+                             else (sent_p,))
+
+    def answered(fut: Future[Any], latest: bool) -> None:
+        p, q = _pose_answer(view, fut, "target pose")
+        if not latest:
+            return
+        shown.p, shown.q = p.copy(), q.copy()
+        view.target.value = vec3(p)
+        if not (same_vector(p, gizmo.position)
+                and same_vector(gizmo_wxyz(shown.gizmo_mode, q), gizmo.wxyz)):
+            # Clamped, normalised or rejected: show the pose actually applied.
+            view.force_gizmo_pose(p, q)
+
+    view.requests.send("target", "set_target", args, answered=answered)
 
 
 def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControlsHandle:
@@ -173,10 +206,15 @@ def add_snap_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
     @button.on_click
     def _(event: viser.GuiEvent) -> None:
         if view.is_operator(event):
-            loop = view.app.loop
-            s = loop.latest
-            p, q = loop.set_target(s.p_world_ee, s.q_world_ee)
-            view.show_target(p, q, force=True)
+            s = view.app.loop.latest
+
+            def answered(fut: Future[Any], latest: bool) -> None:
+                p, q = _pose_answer(view, fut, "target")
+                if latest:
+                    view.show_target(p, q, force=True)
+
+            view.requests.send("target", "set_target", (s.p_world_ee, s.q_world_ee),
+                               answered=answered)
 
     return button
 
