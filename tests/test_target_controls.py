@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mmteleop.runtime import ControlLoop
+from mmteleop.runtime import ControlLoop, LatestOnly
 from mmteleop_app.controls import Shown
 from mmteleop_app.controls.target import (
     GIZMO_MODES,
@@ -26,6 +26,7 @@ class _View:
     def __init__(self, loop: ControlLoop) -> None:
         self.app = SimpleNamespace(loop=loop)
         self.shown = Shown(loop)
+        self.requests = LatestOnly(loop.submit)  # the thread loop answers at once
         self.gizmo = SimpleNamespace(position=self.shown.p.copy(), wxyz=IDENTITY.copy(),
                                      disable_rotations=True, disable_axes=False,
                                      disable_sliders=False)

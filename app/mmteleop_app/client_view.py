@@ -76,7 +76,8 @@ class ClientView:
         self.id = client.client_id
         self.shown = Shown(app.loop)
         self.requests = LatestOnly(app.loop.submit, logger,
-                                   allowed=lambda: app.seat.is_operator(self.id))
+                                   allowed=lambda: app.seat.is_operator(self.id),
+                                   dispatch=app.on_loop)
         """This browser's requests to the loop: never waited for (issue 23)."""
         self.gizmo = add_gizmo(self, client)
         g = client.gui
@@ -243,29 +244,49 @@ class ClientView:
         loop, shown = self.app.loop, self.shown
         cmd = loop.command
         self.refresh_role()
-        self.show_target(cmd.p_world_target, cmd.q_world_target)
         latest = loop.latest
         self.follow.update(*framing_points(latest.base, latest.p_world_ee, cmd.p_world_target),
                            busy=shown.dragging)
         # With an automatic source the slider shows the live (read-only) value.
         eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)
-        if eps != shown.eps:
-            shown.eps = float(eps)
-            self.eps.value = shown.eps
-        if self.slip_noise.value != loop.slip_noise:
-            self.slip_noise.value = loop.slip_noise
-        if self.eps_source.value != loop.eps_source:
-            self.eps_source.value = loop.eps_source
-        if cmd.v_y != shown.v_y:
-            shown.v_y = float(cmd.v_y)
-            self.v_y.value = shown.v_y
-        gains = (float(loop.gains.kp), float(loop.gains.ko))
-        if gains != shown.gains and not self.app.seat.is_operator(self.id):
-            shown.gains = gains
-            self.kp.value, self.ko.value = gains
+        values = (cmd, eps, loop.slip_noise, loop.eps_source,
+                  (float(loop.gains.kp), float(loop.gains.ko)))
+        if self._values_differ(*values):  # written where the inputs' handlers run
+            self.app.on_loop(lambda: self._show_values(*values))
         self._sync_activation(activation)
         if status_due:
             self._sync_status()
+
+    def _values_differ(self, cmd: Any, eps: float, slip_noise: float, eps_source: str,
+                       gains: tuple[float, float]) -> bool:
+        shown = self.shown
+        return bool(
+            eps != shown.eps or self.slip_noise.value != slip_noise
+            or self.eps_source.value != eps_source or cmd.v_y != shown.v_y
+            or (gains != shown.gains and not self.app.seat.is_operator(self.id))
+            or float(np.max(np.abs(np.asarray(cmd.p_world_target, float) - shown.p))) > 1e-9
+            or float(np.max(np.abs(np.asarray(cmd.q_world_target, float) - shown.q))) > 1e-9)
+
+    def _show_values(self, cmd: Any, eps: float, slip_noise: float, eps_source: str,
+                     gains: tuple[float, float]) -> None:
+        """Show the loop's values (on viser's event loop; a control whose own request
+        is still out shows its answer when it comes instead)."""
+        shown, busy = self.shown, self.requests.busy
+        if not busy("target"):
+            self.show_target(cmd.p_world_target, cmd.q_world_target)
+        if eps != shown.eps and not busy("eps"):
+            shown.eps = float(eps)
+            self.eps.value = shown.eps
+        if self.slip_noise.value != slip_noise and not busy("slip noise"):
+            self.slip_noise.value = slip_noise
+        if self.eps_source.value != eps_source and not busy("eps_source"):
+            self.eps_source.value = eps_source
+        if cmd.v_y != shown.v_y and not busy("slip"):
+            shown.v_y = float(cmd.v_y)
+            self.v_y.value = shown.v_y
+        if gains != shown.gains and not self.app.seat.is_operator(self.id):
+            shown.gains = gains
+            self.kp.value, self.ko.value = gains
 
     def _sync_activation(self, activation: tuple[float, ...]) -> None:
         if not self.section_bars:

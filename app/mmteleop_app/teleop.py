@@ -10,11 +10,13 @@ watches with disabled inputs that the server ignores anyway.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -209,6 +211,9 @@ class TeleopApp:
         if self.ghost_scene is not None:
             self.ghost_scene.pace = self._pace
 
+        self.event_loop: asyncio.AbstractEventLoop | None = None
+        """viser's event loop (known from the first connection on)."""
+        self.server.on_client_connect(self._learn_event_loop)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         freeze_heap()
@@ -236,6 +241,23 @@ class TeleopApp:
             self._asks.send("stats", "stats", answered=answered)
             cached = self._stats_cache
         return cached[1] if cached is not None else NO_STATS
+
+    async def _learn_event_loop(self, client: viser.ClientHandle) -> None:
+        # Async: awaited on viser's event loop before the client's first message.
+        self.event_loop = asyncio.get_running_loop()
+
+    def on_loop(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on viser's event loop (at once if called there): what writes the
+        value of an input the operator sends never runs between viser's storing a
+        browser's value and the input's handler reading it (issue 23)."""
+        loop = self.event_loop
+        if loop is None or getattr(loop, "_thread_id", None) == threading.get_ident():
+            fn()
+            return
+        try:
+            loop.call_soon_threadsafe(fn)
+        except RuntimeError:  # the server stopped
+            pass
 
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on (and its file's

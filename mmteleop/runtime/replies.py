@@ -147,9 +147,9 @@ class LatestOnly:
     was waiting; when the one in flight is answered, the waiting one is submitted. So
     the values of one key are applied in the order sent, the last one always, and a
     flood costs one request per answer, not one per value. ``answered`` runs (on the
-    thread that resolved the future) for every value that was submitted, with
-    ``latest`` True only for the newest of its key: only that one may show its answer
-    in a widget (an older one would overwrite a newer value).
+    thread that resolved the future, or through ``dispatch``) for every value that was
+    submitted, with ``latest`` True only for the newest of its key: only that one may
+    show its answer in a widget (an older one would overwrite a newer value).
 
     Args:
         submit: The loop's :meth:`~mmteleop.runtime.facade.LoopFacade.submit` (or
@@ -158,12 +158,19 @@ class LatestOnly:
         allowed: Checked before each submit: a waiting value whose sender may no
             longer send (the operator left or released the seat) is dropped, so that
             nothing of theirs is applied after the dead-man's hold.
+        dispatch: Runs each ``answered`` call (default: at once, where the future
+            resolved); the page runs them on viser's event loop, where the controls'
+            handlers run, so that no answer is written into a widget between viser's
+            storing a browser's value and the handler's reading it. ``latest`` is
+            decided there and then: True if no request of its key is in flight.
     """
 
     def __init__(self, submit: Callable[..., Future[Any]],
                  log: logging.Logger | None = None,
-                 allowed: Callable[[], bool] | None = None) -> None:
+                 allowed: Callable[[], bool] | None = None,
+                 dispatch: Callable[[Callable[[], None]], None] | None = None) -> None:
         self._submit, self._allowed = submit, allowed
+        self._dispatch = dispatch
         self._lock = threading.Lock()
         self._busy: set[str] = set()
         self._waiting: dict[str, tuple[str, tuple[Any, ...], dict[str, Any], Answered | None]] = {}
@@ -210,10 +217,16 @@ class LatestOnly:
             if nxt is None:
                 self._busy.discard(key)
         if answered is not None:
-            try:
-                answered(fut, nxt is None)
-            except Exception as exc:  # a client that left, a widget removed
-                self._log.warn_line(key, "showing the answer to %s failed: %s: %s",
-                                    key, type(exc).__name__, exc)
+            if self._dispatch is None:
+                self._answer(key, fut, answered)
+            else:
+                self._dispatch(lambda: self._answer(key, fut, answered))
         if nxt is not None:
             self._start(key, nxt)
+
+    def _answer(self, key: str, fut: Future[Any], answered: Answered) -> None:
+        try:
+            answered(fut, not self.busy(key))
+        except Exception as exc:  # a client that left, a widget removed
+            self._log.warn_line(key, "showing the answer to %s failed: %s: %s",
+                                key, type(exc).__name__, exc)

@@ -49,6 +49,9 @@ class Page(Protocol):
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on."""
 
+    def on_loop(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on viser's event loop (where the controls' handlers run)."""
+
     def refresh_roles(self) -> None:
         """Re-evaluate every client's enabled inputs."""
 
