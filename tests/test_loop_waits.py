@@ -207,7 +207,8 @@ def test_b_a_gizmo_flood_never_stops_the_others(app: Any) -> None:
     print(f"\n(b) {FLOOD} gizmo updates in {sent - start:.1f} s: new page in "
           f"{new_page[0] if new_page else float('nan'):.2f} s, longest gap of a viewer "
           f"{gap:.3f} s, last pose applied {lag * 1e3:.0f} ms after the last update, "
-          f"{op_view.requests.superseded} values superseded")
+          f"{getattr(getattr(op_view, 'requests', None), 'superseded', '?')} values "
+          "superseded")
     assert applied, app.loop.command.p_world_target
     assert new_page and new_page[0] < NEW_PAGE_DEADLINE
     assert gap < VIEWER_GAP

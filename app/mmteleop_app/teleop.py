@@ -10,14 +10,12 @@ watches with disabled inputs that the server ignores anyway.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import logging
 import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +24,6 @@ import viser
 from mmteleop.runtime import (
     ControlLoop,
     HistorySnapshot,
-    LatestOnly,
     LoopSpec,
     LoopStats,
     OperatorAccess,
@@ -47,6 +44,7 @@ from .client_view import ClientView
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
+from .page_asks import PageAsks
 from .page_robot import build_ghosts, build_page_robot
 from .signals import serve_until_stopped
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
@@ -103,9 +101,6 @@ def tell_if_loop_gone(app: TeleopApp) -> bool:
     app.notify_all("Control loop stopped", gone)
     return True
 
-
-NO_STATS = LoopStats(0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0.0)
-"""Shown until the loop has answered the first request for its statistics."""
 
 MAX_GONE = 10_000
 """Most ids of clients that left before their connect handler ran, kept so that the
@@ -187,8 +182,7 @@ class TeleopApp:
         # Browsers connecting together build their controls one after the other (viser
         # calls _on_connect from its thread pool): fewer threads fighting for the GIL.
         self._build_lock = threading.Lock()
-        self._stats_cache: tuple[float, LoopStats] | None = None
-        self._asks = LatestOnly(self.loop.submit, logger)  # the display thread's
+        self.asks = PageAsks(self.loop, self._recording_failed)
         self._stop = threading.Event()
         self._closed = False
         self._display_thread: threading.Thread | None = None
@@ -211,9 +205,7 @@ class TeleopApp:
         if self.ghost_scene is not None:
             self.ghost_scene.pace = self._pace
 
-        self.event_loop: asyncio.AbstractEventLoop | None = None
-        """viser's event loop (known from the first connection on)."""
-        self.server.on_client_connect(self._learn_event_loop)
+        self.server.on_client_connect(self.asks.learn_event_loop)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         freeze_heap()
@@ -228,36 +220,13 @@ class TeleopApp:
         self.loop.yield_to_step(need)
 
     def loop_stats(self) -> LoopStats:
-        """The loop's statistics for the status panels, asked for at most 4 times a
-        second (percentiles over the whole window: not once per browser) and never
-        waited for: the last figures stay until the loop answers (issue 23)."""
-        now = time.monotonic()
-        cached = self._stats_cache
-        if (cached is None or now - cached[0] > 0.25) and not self._asks.busy("stats"):
-            def answered(fut: Future[Any], latest: bool) -> None:
-                if fut.exception() is None:  # gone: the page says so (_check_status)
-                    self._stats_cache = (time.monotonic(), fut.result())
-
-            self._asks.send("stats", "stats", answered=answered)
-            cached = self._stats_cache
-        return cached[1] if cached is not None else NO_STATS
-
-    async def _learn_event_loop(self, client: viser.ClientHandle) -> None:
-        # Async: awaited on viser's event loop before the client's first message.
-        self.event_loop = asyncio.get_running_loop()
+        """The loop's statistics for the status panels, never waited for
+        (:meth:`PageAsks.stats <mmteleop_app.page_asks.PageAsks.stats>`)."""
+        return self.asks.stats()
 
     def on_loop(self, fn: Callable[[], None]) -> None:
-        """Run ``fn`` on viser's event loop (at once if called there): what writes the
-        value of an input the operator sends never runs between viser's storing a
-        browser's value and the input's handler reading it (issue 23)."""
-        loop = self.event_loop
-        if loop is None or getattr(loop, "_thread_id", None) == threading.get_ident():
-            fn()
-            return
-        try:
-            loop.call_soon_threadsafe(fn)
-        except RuntimeError:  # the server stopped
-            pass
+        """See :meth:`PageAsks.on_loop <mmteleop_app.page_asks.PageAsks.on_loop>`."""
+        self.asks.on_loop(fn)
 
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on (and its file's
@@ -289,7 +258,7 @@ class TeleopApp:
         if gone:
             self.access.forget(cid)
             if self.seat.disconnect(cid):
-                self._asks.send("release", "release_operator")
+                self.asks.release_operator()
         self.refresh_roles()
 
     def _left(self, cid: int) -> bool:
@@ -310,9 +279,8 @@ class TeleopApp:
         self.access.forget(client.client_id)
         self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
-            # Dead-man: hold the current pose, velocities zero from the next step
-            # (asked of the loop, never waited for: in order with the operator's values).
-            self._asks.send("release", "release_operator")
+            # Dead-man: hold the current pose, velocities zero from the next step.
+            self.asks.release_operator()
             logger.info("operator %d left: holding, control is free", client.client_id)
         self.refresh_roles()
 
@@ -391,16 +359,13 @@ class TeleopApp:
         target is out of reach."""
         if not self._gone_told:
             self._gone_told = tell_if_loop_gone(self)
-        if not self._asks.busy("reap"):  # never waited for (issue 23)
-            self._asks.send("reap", "reap_failed_recording", answered=self._reaped)
+        self.asks.reap_failed_recording()  # never waited for (issue 23)
         if snap is not None:
             self.reach = reach_check(snap)
 
-    def _reaped(self, fut: Future[Any], latest: bool) -> None:
-        failed = fut.result() if fut.exception() is None else None
-        if failed is not None:
-            self.remember_recording(failed)
-            self.notify_all("Recording stopped", failed.error or "unknown error")
+    def _recording_failed(self, failed: RecordingStatus) -> None:
+        self.remember_recording(failed)
+        self.notify_all("Recording stopped", failed.error or "unknown error")
 
     def run_forever(self) -> None:
         """Update the page at the display rate until :meth:`close` (or Ctrl-C)."""
