@@ -14,6 +14,7 @@ never raced. The figures of one run are in docs/reliability.md.
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import socket
@@ -25,6 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import pytest
 from _procs import children, segments_of
@@ -42,17 +44,19 @@ VIEWER_GAP = 0.5
 
 
 class Watcher(WsClient):
-    """A headless browser that keeps when each frame came and the texts it carried."""
+    """A headless browser that keeps when each frame came and (``texts``) the texts it
+    carried; it acknowledges what it is sent as a browser does."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, texts: bool = True) -> None:
         self.arrivals: list[float] = []
         self.texts: list[tuple[float, str]] = []
+        self._decode = texts
         self._lock = threading.Lock()
-        super().__init__(port, keep_files=True, ack=True)  # acknowledges as a browser does
+        super().__init__(port, keep_files=True, ack=True)
 
     def _keep_files(self, frame: bytes) -> None:
         now = time.monotonic()
-        texts = [str(m) for m in decode_frame(frame)]
+        texts = [str(m) for m in decode_frame(frame)] if self._decode else []
         with self._lock:
             self.arrivals.append(now)
             self.texts.extend((now, t) for t in texts)
@@ -170,24 +174,32 @@ def test_a_serve_stops_soon_after_sigterm_while_its_loop_is_stopped(tmp_path: Pa
 
 
 def _flood(client: WsClient, view: Any, poses: np.ndarray, seconds: float) -> float:
-    """Drag the gizmo through ``poses`` over about ``seconds``; when the last was sent."""
+    """Drag the gizmo through ``poses`` over about ``seconds`` (sent from the client's
+    own event loop, as a browser's tab sends); when the last was sent."""
     owner, rest = str(view.id), (1.0, 0.0, 0.0, 0.0)
-    client.send({"type": "TransformControlsDragStartMessage", "name": GIZMO, "owner": owner})
-    t0 = time.monotonic()
-    per = seconds / len(poses)
-    for i, p in enumerate(poses):
-        client.send({"type": "TransformControlsUpdateMessage", "name": GIZMO, "wxyz": rest,
-                     "position": tuple(float(v) for v in p), "owner": owner})
-        ahead = t0 + (i + 1) * per - time.monotonic()
-        if ahead > 0:
-            time.sleep(ahead)
-    return time.monotonic()
+
+    async def drag() -> float:
+        ws = client._ws
+        await ws.send(msgspec.msgpack.encode({
+            "type": "TransformControlsDragStartMessage", "name": GIZMO, "owner": owner}))
+        t0 = time.monotonic()
+        per = seconds / len(poses)
+        for i, p in enumerate(poses):
+            await ws.send(msgspec.msgpack.encode({
+                "type": "TransformControlsUpdateMessage", "name": GIZMO, "wxyz": rest,
+                "position": tuple(float(v) for v in p), "owner": owner}))
+            ahead = t0 + (i + 1) * per - time.monotonic()
+            if ahead > 0:
+                await asyncio.sleep(ahead)
+        return time.monotonic()
+
+    return asyncio.run_coroutine_threadsafe(drag(), client._loop).result(300.0)
 
 
 def test_b_a_gizmo_flood_never_stops_the_others(app: Any) -> None:
     operator, op_view = connect(app)
     assert wait_until(lambda: app.seat.is_operator(op_view.id))
-    viewer = Watcher(app.port)
+    viewer = Watcher(app.port, texts=False)
     assert wait_until(lambda: len(app.views) == 2)
     k = np.arange(FLOOD)
     poses = np.stack([1.0 + 0.5 * np.sin(k / 300), 0.3 * np.cos(k / 200),

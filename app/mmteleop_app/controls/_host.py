@@ -89,6 +89,8 @@ class Shown:
         """What the enabled inputs were last computed from (None: recompute)."""
         self.dragging = False
         """True between a gizmo drag's start and end."""
+        self.box_at = 0.0
+        """When a drag's answer last wrote the target box (``time.monotonic()``)."""
         self.gizmo_mode = "Move"
         """The gizmo's mode (``controls.target.GIZMO_MODES``)."""
 
@@ -136,7 +138,9 @@ def same_vector(applied: np.ndarray, sent: Any) -> bool:
         arr = np.asarray(sent, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         return False
-    return arr.shape == applied.shape and bool(np.allclose(arr, applied, atol=1e-12))
+    # np.allclose's tolerances, without its generality: this runs for every drag pose.
+    return arr.shape == applied.shape and bool(
+        (np.abs(arr - applied) <= 1e-12 + 1e-5 * np.abs(applied)).all())
 
 
 def add_operator_button(view: Host, gui: viser.GuiApi, label: str, icon: viser.IconName,

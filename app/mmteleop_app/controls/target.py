@@ -8,6 +8,7 @@ so that dragging the red arrow changes only the target's x; the orientation is k
 
 from __future__ import annotations
 
+import time
 from concurrent.futures import Future
 from typing import Any
 
@@ -21,6 +22,9 @@ from ._host import Host, same_vector, vec3
 GIZMO_MODES = ("Move", "Rotate")
 """The gizmo's modes: world-aligned translation, rotation in the target's frame."""
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+BOX_PERIOD = 0.05
+"""During a drag the target box shows the applied position at most this often [s]
+(a flood of poses must not become a flood of box updates); at the drag's end, always."""
 
 
 def gizmo_wxyz(mode: str, q: np.ndarray) -> np.ndarray:
@@ -160,7 +164,10 @@ def _apply_gizmo_pose(view: Host) -> None:
         if not latest:
             return
         shown.p, shown.q = p.copy(), q.copy()
-        view.target.value = vec3(p)
+        now = time.monotonic()
+        if not shown.dragging or now - shown.box_at >= BOX_PERIOD:  # the box follows
+            shown.box_at = now
+            view.target.value = vec3(p)
         if not (same_vector(p, gizmo.position)
                 and same_vector(gizmo_wxyz(shown.gizmo_mode, q), gizmo.wxyz)):
             # Clamped, normalised or rejected: show the pose actually applied.
