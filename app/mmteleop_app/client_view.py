@@ -261,7 +261,7 @@ class ClientView:
                        gains: tuple[float, float]) -> bool:
         shown = self.shown
         return bool(
-            eps != shown.eps or self.slip_noise.value != slip_noise
+            shown.box_stale or eps != shown.eps or self.slip_noise.value != slip_noise
             or self.eps_source.value != eps_source or cmd.v_y != shown.v_y
             or (gains != shown.gains and not self.app.seat.is_operator(self.id))
             or float(np.max(np.abs(np.asarray(cmd.p_world_target, float) - shown.p))) > 1e-9
@@ -273,6 +273,9 @@ class ClientView:
         is still out shows its answer when it comes instead)."""
         shown, busy = self.shown, self.requests.busy
         if not busy("target"):
+            if shown.box_stale:  # a drag's last answer left the box behind
+                shown.box_stale = False
+                self.target.value = vec3(shown.p)
             self.show_target(cmd.p_world_target, cmd.q_world_target)
         if eps != shown.eps and not busy("eps"):
             shown.eps = float(eps)

@@ -91,6 +91,8 @@ class Shown:
         """True between a gizmo drag's start and end."""
         self.box_at = 0.0
         """When a drag's answer last wrote the target box (``time.monotonic()``)."""
+        self.box_stale = False
+        """True if the box does not show :attr:`p` yet (a drag's answer skipped it)."""
         self.gizmo_mode = "Move"
         """The gizmo's mode (``controls.target.GIZMO_MODES``)."""
 

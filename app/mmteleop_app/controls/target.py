@@ -166,8 +166,10 @@ def _apply_gizmo_pose(view: Host) -> None:
         shown.p, shown.q = p.copy(), q.copy()
         now = time.monotonic()
         if not shown.dragging or now - shown.box_at >= BOX_PERIOD:  # the box follows
-            shown.box_at = now
+            shown.box_at, shown.box_stale = now, False
             view.target.value = vec3(p)
+        else:  # the display thread writes it soon (ClientView.sync)
+            shown.box_stale = True
         if not (same_vector(p, gizmo.position)
                 and same_vector(gizmo_wxyz(shown.gizmo_mode, q), gizmo.wxyz)):
             # Clamped, normalised or rejected: show the pose actually applied.
