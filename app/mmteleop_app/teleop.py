@@ -15,6 +15,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,6 @@ import viser
 from mmteleop.runtime import (
     ControlLoop,
     HistorySnapshot,
-    LoopGone,
     LoopSpec,
     LoopStats,
     OperatorAccess,
@@ -41,10 +41,10 @@ from mmteleop.weighting import section_activation
 
 from ._viser_private import remote_address
 from .client_view import ClientView
-from .controls._host import release_hold
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
+from .page_asks import PageAsks
 from .page_robot import add_heading, build_ghosts, build_page_robot
 from .share import sweep_stale_shares
 from .signals import Stoppable, serve_until_stopped
@@ -191,7 +191,7 @@ class TeleopApp(Stoppable):
         # Browsers connecting together build their controls one after the other (viser
         # calls _on_connect from its thread pool): fewer threads fighting for the GIL.
         self._build_lock = threading.Lock()
-        self._stats_cache: tuple[float, LoopStats] | None = None
+        self.asks = PageAsks(self.loop, self._recording_failed)
         self._stop = threading.Event()
         self.closed = False
         self._display_thread: threading.Thread | None = None
@@ -212,6 +212,7 @@ class TeleopApp(Stoppable):
         if self.ghost_scene is not None:
             self.ghost_scene.pace = self._pace
 
+        self.server.on_client_connect(self.asks.learn_event_loop)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         freeze_heap()
@@ -226,17 +227,13 @@ class TeleopApp(Stoppable):
         self.loop.yield_to_step(need)
 
     def loop_stats(self) -> LoopStats:
-        """The loop's statistics for the status panels, computed at most 4 times a
-        second (percentiles over the whole window: not once per browser)."""
-        now = time.monotonic()
-        cached = self._stats_cache
-        if cached is None or now - cached[0] > 0.25:
-            try:
-                cached = self._stats_cache = (now, self.loop.stats())
-            except LoopGone:  # the page says so (_check_status): the last figures stay
-                if cached is None:
-                    raise
-        return cached[1]
+        """The loop's statistics for the status panels, never waited for
+        (:meth:`PageAsks.stats <mmteleop_app.page_asks.PageAsks.stats>`)."""
+        return self.asks.stats()
+
+    def on_loop(self, fn: Callable[[], None]) -> None:
+        """See :meth:`PageAsks.on_loop <mmteleop_app.page_asks.PageAsks.on_loop>`."""
+        self.asks.on_loop(fn)
 
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on (and its file's
@@ -268,7 +265,7 @@ class TeleopApp(Stoppable):
         if gone:
             self.access.forget(cid)
             if self.seat.disconnect(cid):
-                release_hold(self)
+                self.asks.release_operator()
         self.refresh_roles()
 
     def _left(self, cid: int) -> bool:
@@ -290,7 +287,7 @@ class TeleopApp(Stoppable):
         self.flow.forget(client.client_id)
         if self.seat.disconnect(client.client_id):
             # Dead-man: hold the current pose, velocities zero from the next step.
-            release_hold(self)
+            self.asks.release_operator()
             logger.info("operator %d left: holding, control is free", client.client_id)
         self.refresh_roles()
 
@@ -369,12 +366,13 @@ class TeleopApp(Stoppable):
         target is out of reach."""
         if not self._gone_told:
             self._gone_told = tell_if_loop_gone(self)
-        failed = self.loop.reap_failed_recording()
-        if failed is not None:
-            self.remember_recording(failed)
-            self.notify_all("Recording stopped", failed.error or "unknown error")
+        self.asks.reap_failed_recording()  # never waited for (issue 23)
         if snap is not None:
             self.reach = reach_check(snap)
+
+    def _recording_failed(self, failed: RecordingStatus) -> None:
+        self.remember_recording(failed)
+        self.notify_all("Recording stopped", failed.error or "unknown error")
 
     def run_forever(self) -> None:
         """Update the page at the display rate until :meth:`close` (or Ctrl-C)."""

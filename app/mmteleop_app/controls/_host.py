@@ -3,8 +3,10 @@
 Every callback acts only if the event comes from the operator
 (:meth:`Host.is_operator`); a watcher's input is pushed back to what the loop runs.
 Values go through the loop's validating setters (which clamp, or raise ValueError to
-keep the previous value), and the value applied is shown back where it differs from
-what was typed.
+keep the previous value) as requests that are never waited for (``Host.requests``, a
+:class:`~mmteleop.runtime.LatestOnly`: at most one waits per control, the newest); the
+value applied is shown back, when its answer comes, where it differs from what was
+typed.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 import viser
 
 from mmteleop.runtime import (
+    LatestOnly,
     LoopGone,
     LoopStats,
     OperatorAccess,
@@ -50,6 +53,9 @@ class Page(Protocol):
     closed: bool
     """True once the app is closing (its loop stopping or stopped)."""
 
+    def on_loop(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on viser's event loop (where the controls' handlers run)."""
+
     def refresh_roles(self) -> None:
         """Re-evaluate every client's enabled inputs."""
 
@@ -69,7 +75,7 @@ def release_hold(app: Page) -> None:
     if app.closed:
         return
     try:
-        app.loop.release_operator()
+        app.loop.submit("release_operator")  # never waited for; after what was sent
     except LoopGone:
         pass
 
@@ -101,6 +107,10 @@ class Shown:
         """True between a gizmo drag's start and end."""
         self.told_leash = False
         """True once this drag was told that the target was kept within its leash."""
+        self.box_at = 0.0
+        """When a drag's answer last wrote the target box (``time.monotonic()``)."""
+        self.box_stale = False
+        """True if the box does not show :attr:`p` yet (a drag's answer skipped it)."""
         self.gizmo_mode = "Move"
         """The gizmo's mode (``controls.target.GIZMO_MODES``)."""
 
@@ -110,6 +120,7 @@ class Host(Protocol):
 
     app: Page
     shown: Shown
+    requests: LatestOnly
     gizmo: viser.TransformControlsHandle
     target: viser.GuiVector3Handle
     token_in: viser.GuiTextHandle
@@ -147,7 +158,9 @@ def same_vector(applied: np.ndarray, sent: Any) -> bool:
         arr = np.asarray(sent, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         return False
-    return arr.shape == applied.shape and bool(np.allclose(arr, applied, atol=1e-12))
+    # np.allclose's tolerances, without its generality: this runs for every drag pose.
+    return arr.shape == applied.shape and bool(
+        (np.abs(arr - applied) <= 1e-12 + 1e-5 * np.abs(applied)).all())
 
 
 def add_operator_button(view: Host, gui: viser.GuiApi, label: str, icon: viser.IconName,
