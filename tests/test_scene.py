@@ -88,28 +88,32 @@ def _world_position(scene_nodes: dict[str, Any], name: str, local: np.ndarray) -
 
 
 def test_activation_markers_follow_the_robot(server: viser.ViserServer) -> None:
-    """The ring and the joint spheres ride on the URDF's frames (no messages of their
-    own), and sit where Pinocchio puts the platform and joints 2..8."""
+    """The embedded robot drawn from its description like every other: the ring and the
+    joint spheres ride on the URDF's frames (no messages of their own), and sit where
+    Pinocchio puts the platform (on the ground) and every section joint."""
     import pinocchio as pin
 
-    from mmteleop.model import MobileManipulator
-    from mmteleop_app.scene import PIN_ARM_MARKERS, RobotScene
+    from mmteleop.robot.shipped import embedded_description
+    from mmteleop_app.robot_scene import DescribedRobotScene
 
-    model = MobileManipulator()
-    scene = RobotScene(server, DEFAULT_URDF_PATH, model.joint_names)
-    assert scene.markers_attached
+    desc = embedded_description()
+    scene = DescribedRobotScene(server, desc)
     nodes = {f.name: f for f in scene.urdf._joint_frames}
     pm = pin.buildModelFromUrdf(str(DEFAULT_URDF_PATH))
     pd = pm.createData()
+    spheres = [h for i, h in scene.markers if i > 0]
+    assert len(spheres) == len(desc.joints) == 8
+    names = list(scene.urdf.get_actuated_joint_names())
     rng = np.random.default_rng(5)
     for _ in range(3):  # the poser is what update() calls: it moves the URDF's frames
-        q = np.concatenate([rng.uniform(-2, 2, 2), rng.uniform(-3, 3, 1),
-                            rng.uniform(-1.2, 1.2, 8)])
-        scene.poser.update(q[scene._cfg_index])
-        pin.forwardKinematics(pm, pd, q[scene._pin_index])
-        for handle, j in zip(scene.arm_joints, PIN_ARM_MARKERS, strict=True):
+        cfg = rng.uniform(-2, 2, len(names))
+        scene.poser.update(cfg)
+        q = np.array([cfg[names.index(pm.names[j])] for j in range(1, pm.njoints)])
+        pin.forwardKinematics(pm, pd, q)
+        for handle, joint in zip(spheres, desc.joints, strict=True):
             p = _world_position(nodes, handle.name, np.asarray(handle.position, float))
-            assert np.allclose(p, pd.oMi[j].translation, atol=1e-9)
+            assert np.allclose(p, pd.oMi[pm.getJointId(joint)].translation, atol=1e-9)
         halo = _world_position(nodes, scene.platform_halo.name,
                                np.asarray(scene.platform_halo.position, float))
-        assert np.allclose(halo, [q[0], q[1], 0.008], atol=1e-9)
+        x, y = cfg[names.index("base_x")], cfg[names.index("base_y")]
+        assert np.allclose(halo, [x, y, 0.008], atol=1e-9)

@@ -1,8 +1,8 @@
 """One self-contained HTML file that plays a recording offline: ``mmteleop export --html``.
 
 The recording drives the page's own scene (:func:`~mmteleop_app.robot_scene.recorded_scene`,
-as replay: the embedded robot's :class:`~mmteleop_app.scene.RobotScene` or a described
-robot's :class:`~mmteleop_app.robot_scene.DescribedRobotScene` with its URDF meshes; the
+as replay: every robot's :class:`~mmteleop_app.robot_scene.DescribedRobotScene` with its
+URDF meshes; the
 robot, the target, the error line and the activation tints following ε) in a private
 viser server that no browser connects to; viser's scene serializer records every scene
 message with the playback time it belongs to (``insert_sleep`` between frames), and

@@ -1,8 +1,8 @@
 """The 3D scene of a described robot (docs/robots.md): its URDF and meshes, posed from the
 states, with one activation tint per section (``k`` sections).
 
-The same interface as :class:`.scene.RobotScene` (``update``, ``update_trails``,
-``pace``), for :class:`mmteleop.sim.simulation.Simulation`. A URDF without
+Every robot is drawn by it, the embedded one included (from ``assets/robots/embedded.toml``):
+the live page, replay and ``export --html``. A URDF without
 base joints hangs under a frame ``/robot`` that carries the base pose; locked joints are
 drawn at their home values; ``package://`` meshes are resolved from the description's
 package folders (for TIAGo and PR2: the example-robot-data package).
@@ -23,7 +23,6 @@ from viser.extras import ViserUrdf
 from mmteleop.io.recorded_robot import RecordedRobot
 from mmteleop.io.urdf_meshes import load_robot_urdf
 from mmteleop.robot.description import RobotDescription
-from mmteleop.robot.params import DEFAULT_URDF_PATH
 from mmteleop.runtime import HistorySnapshot
 from mmteleop.state import StepState
 
@@ -33,7 +32,6 @@ from .scene import (
     LABEL_OFFSET,
     PLATFORM_RGB,
     Pace,
-    RobotScene,
     UrdfPoser,
     _add_environment,
     _changed,
@@ -112,7 +110,7 @@ class DescribedRobotScene:
         self.body = body_extent(urdf, self.urdf.get_actuated_joint_names(), self._cfg)
         """``(footprint half-width, height)`` [m] at home: what the camera frames."""
         self.colors, self.gui_colors = section_colors(len(description.section_sizes))
-        self._add_markers(scene, joint_frames(self.urdf, urdf))
+        self._add_markers(scene, joint_frames(self.urdf, urdf), urdf)
         self.target = scene.add_frame("/target", axes_length=0.16, axes_radius=0.009,
                                       origin_radius=0.022, origin_color=(220, 40, 40))
         # a world node below the target, off the gizmo's handles (+x, +y, +z)
@@ -128,16 +126,28 @@ class DescribedRobotScene:
         self._last_tint: tuple[tuple[int, int, int], ...] | None = None
         self.pace: Pace = no_pace
 
-    def _add_markers(self, scene: viser.SceneApi, frames: dict[str, Any] | None) -> None:
-        """A ring around the base (if it moves) and a sphere at every section joint."""
+    def _add_markers(self, scene: viser.SceneApi, frames: dict[str, Any] | None,
+                     urdf: Any) -> None:
+        """A ring around the base (if it moves) and a sphere at every section joint.
+
+        The ring rides on the base: on ``/robot``, or, for a URDF with base joints of
+        its own (the embedded robot's), on its yaw joint's frame, lowered to the ground.
+        """
         self.markers: list[tuple[int, Any]] = []
         desc = self.description
         first = 0
         if desc.base_kind != "fixed":
+            parent, z = "/robot", 0.008
+            yaw = desc.base_joints[-1] if self._base_index else None
+            if yaw is not None and frames is not None and yaw in frames:
+                child = urdf.joint_map[yaw].child  # its frame at the URDF's zero pose
+                parent = frames[yaw].name
+                z = 0.008 - float(urdf.get_transform(child)[2, 3])
             ring = trimesh.creation.annulus(r_min=0.45, r_max=0.52, height=0.012, sections=64)
-            halo = scene.add_mesh_simple("/robot/activation", vertices=ring.vertices,
+            halo = scene.add_mesh_simple(f"{parent}/activation", vertices=ring.vertices,
                                          faces=ring.faces, color=PLATFORM_RGB, opacity=0.85,
-                                         position=(0.0, 0.0, 0.008))
+                                         position=(0.0, 0.0, z))
+            self.platform_halo = halo
             self.markers.append((0, halo))
             first = 1
         if frames is None:
@@ -198,19 +208,20 @@ class DescribedRobotScene:
 
 def recorded_scene(server: viser.ViserServer, robot: RecordedRobot, joint_names: Sequence[str],
                    *, trail_seconds: float, urdf_path: Path | None = None
-                   ) -> RobotScene | DescribedRobotScene:
-    """The scene of a recording's robot (replay, ``export --html``): the embedded robot's
-    :class:`~.scene.RobotScene` (from ``urdf_path``, default its own URDF), or the
-    :class:`DescribedRobotScene` of the described robot the recording carries.
+                   ) -> DescribedRobotScene:
+    """The scene of a recording's robot (replay, ``export --html``): the live page's, from
+    the description the recording carries (the embedded robot's: its own, with
+    ``urdf_path`` as its URDF if given).
 
     Args:
         server: The viser server.
         robot: The recording's robot (:func:`mmteleop.io.recorded_robot.recorded_robot`).
-        joint_names: The embedded robot's 11 configuration names (recorded).
+        joint_names: The recorded configuration names (kept for the callers; the
+            description names the joints).
         trail_seconds: Age at which trails have faded out [s].
-        urdf_path: The embedded robot's URDF.
+        urdf_path: The embedded robot's URDF (a regenerated one, ``mmteleop urdf``).
     """
-    if robot.description is None:
-        return RobotScene(server, urdf_path or DEFAULT_URDF_PATH, joint_names,
-                          trail_seconds=trail_seconds)
-    return DescribedRobotScene(server, robot.description, trail_seconds=trail_seconds)
+    from mmteleop.robot.shipped import embedded_description
+
+    desc = robot.description or embedded_description(urdf_path)
+    return DescribedRobotScene(server, desc, trail_seconds=trail_seconds)

@@ -1,5 +1,6 @@
-"""The 3D scene shared by the live and the replay page: the robot posed from its URDF,
-the target, fading trails and the activation tint of the platform and the arm."""
+"""What every robot's 3D scene is built with: the closed-form URDF poser, matte
+materials, lights and ground, the section colours and their tint (the scene itself:
+:class:`~mmteleop_app.robot_scene.DescribedRobotScene`, live page and replay)."""
 
 from __future__ import annotations
 
@@ -11,18 +12,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 import trimesh
 import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
 from mmteleop.quaternion import quat_multiply_floats
-from mmteleop.runtime import HistorySnapshot
-from mmteleop.state import StepState
 
 from ._viser_private import joint_frames, urdf_scale
-from .trails import FadingTrail
 
 logger = logging.getLogger(__name__)
 
@@ -32,11 +29,6 @@ ARM_RGB = (255, 127, 14)
 """Colour of the arm (joint velocities, end-effector trail, activation)."""
 FROZEN_RGB = (185, 185, 190)
 """Colour of a frozen section."""
-
-PIN_BASE_YAW = 3
-"""Pinocchio joint index of the platform's yaw joint (after x and y)."""
-PIN_ARM_MARKERS = tuple(range(5, 12))
-"""Pinocchio joint indices of arm joints 2..8, which carry an activation marker."""
 
 POSE_TOLERANCE = 1e-6
 """Joint and Cartesian changes [rad, m] below which the scene is not updated (far below
@@ -227,175 +219,3 @@ def _add_environment(scene: viser.SceneApi) -> None:
         plane="xy", position=(0.0, 0.0, -0.001), infinite_grid=True, fade_distance=30.0,
     )
     scene.add_frame("/world_axes", axes_length=0.25, axes_radius=0.008)
-
-
-_Node = tuple[str, tuple[float, float, float]]
-"""A scene node's name and position [m]."""
-
-
-def _marker_nodes(
-    frames: dict[str, Any] | None, model: pin.Model, data: pin.Data
-) -> tuple[bool, _Node, list[_Node]]:
-    """Where the activation markers go: (attached, (ring name, ring position), [(joint
-    sphere name, position)]).
-
-    Where the URDF's joint frames are known the markers are children of those frames,
-    at the joint origins, and move with the robot without a message of their own;
-    else they are world nodes that :meth:`RobotScene.update` places every frame.
-    """
-    pin_names = list(model.names)
-    attached = frames is not None and all(
-        pin_names[j] in frames for j in (PIN_BASE_YAW, *PIN_ARM_MARKERS))
-    if not attached:
-        return False, ("/activation/platform", (0.0, 0.0, 0.008)), [
-            (f"/activation/arm/joint_{k}", (0.0, 0.0, 0.0)) for k in range(2, 9)]
-    assert frames is not None
-    pin.forwardKinematics(model, data, pin.neutral(model))
-    z_base = float(data.oMi[PIN_BASE_YAW].translation[2])
-    ring = (f"{frames[pin_names[PIN_BASE_YAW]].name}/activation", (0.0, 0.0, 0.008 - z_base))
-    return True, ring, [(f"{frames[pin_names[j]].name}/activation", (0.0, 0.0, 0.0))
-                        for j in PIN_ARM_MARKERS]
-
-
-class RobotScene:
-    """The 3D scene: ground grid, robot (URDF), target frame, fading trails and the
-    activation tint of the platform and the arm.
-
-    Args:
-        server: The viser server (scene shared by all clients).
-        urdf_path: URDF of the robot.
-        joint_names: Names of the 11 configuration entries ``[x, y, phi, q1..q8]``.
-        trail_seconds: Age at which trails have faded out [s].
-        kinematics: Pinocchio model of the same robot for the activation markers (the
-            live page passes its simulation's ``MobileManipulator.model``); the scene
-            only reads it, with a ``Data`` of its own, so it never touches the control
-            thread's. None: built from ``urdf_path`` (the replay page has no other).
-    """
-
-    def __init__(
-        self,
-        server: viser.ViserServer,
-        urdf_path: Path,
-        joint_names: Sequence[str],
-        trail_seconds: float = 20.0,
-        *,
-        kinematics: pin.Model | None = None,
-    ) -> None:
-        self.server = server
-        self.trail_seconds = trail_seconds
-        scene = server.scene
-        _add_environment(scene)
-        urdf = load_urdf(urdf_path)
-        self.urdf = ViserUrdf(server, urdf_or_path=urdf, root_node_name="/robot")
-        names = list(joint_names)
-        self._cfg_index = np.array([names.index(n) for n in self.urdf.get_actuated_joint_names()])
-        self.poser = UrdfPoser(self.urdf, urdf, np.zeros(len(self._cfg_index)))
-        self._pin_model = (kinematics if kinematics is not None
-                           else pin.buildModelFromUrdf(str(urdf_path)))
-        self._pin_data = self._pin_model.createData()
-        self._pin_index = np.array([names.index(n) for n in self._pin_model.names[1:]])
-        self.target = scene.add_frame(
-            "/target", axes_length=0.16, axes_radius=0.009, origin_radius=0.022,
-            origin_color=(220, 40, 40),
-        )
-        # A world node below the target, off the gizmo's handles (its world-aligned
-        # arrows and planes point to +x, +y, +z).
-        self.target_label = scene.add_label("/target_label", "target",
-                                            position=LABEL_OFFSET, font_screen_scale=0.8)
-        self.error_line = scene.add_line_segments(
-            "/error_line", points=np.zeros((1, 2, 3)), colors=(220, 40, 40), thickness=0.006,
-        )
-        self.platform_trail = FadingTrail(scene, "/trails/platform", PLATFORM_RGB, 0.018,
-                                          window=trail_seconds)
-        self.ee_trail = FadingTrail(scene, "/trails/ee", ARM_RGB, 0.012, window=trail_seconds)
-        self._add_markers(scene, joint_frames(self.urdf, urdf))
-        self._last_tint: tuple[tuple[int, int, int], tuple[int, int, int]] | None = None
-        self._frames_since_tint = 0
-        self._shown_target: np.ndarray | None = None  # (7,) p and wxyz
-        self._shown_line: np.ndarray | None = None  # (6,) ee and target positions
-        self.pace: Pace = no_pace
-        """Called between the pieces of an update (the live app yields to the loop)."""
-
-    def _add_markers(self, scene: viser.SceneApi, frames: dict[str, Any] | None) -> None:
-        """The activation markers: a ring around the platform and one plain sphere per
-        arm joint 2..8 (joint 1's origin is on the ground, under the column).
-
-        Separate nodes, not one batched mesh: a batched mesh's instance positions were
-        seen to stop following the robot in a browser that connected late.
-        """
-        self.markers_attached, (halo_name, halo_pos), joint_nodes = _marker_nodes(
-            frames, self._pin_model, self._pin_data)
-        ring = trimesh.creation.annulus(r_min=0.50, r_max=0.58, height=0.012, sections=64)
-        self.platform_halo = scene.add_mesh_simple(
-            halo_name, vertices=ring.vertices, faces=ring.faces,
-            color=PLATFORM_RGB, opacity=0.85, position=halo_pos,
-        )
-        self.arm_joints = [
-            scene.add_icosphere(
-                name, radius=0.06, color=ARM_RGB, subdivisions=2, opacity=0.55,
-                cast_shadow=False, position=position,
-            )
-            for name, position in joint_nodes
-        ]
-
-    def update(
-        self,
-        state: StepState,
-        activation: tuple[float, float],
-        target: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> None:
-        """Pose the robot, the target and the tint (call inside ``server.atomic()``).
-
-        Only what moved by more than :data:`POSE_TOLERANCE` is sent: an idle robot
-        costs next to nothing, to the display thread and to every viewer.
-        """
-        cfg = np.concatenate([state.base, state.q])
-        moved = self.poser.update(cfg[self._cfg_index], self.pace)
-        p_t, q_t = target if target is not None else (state.p_world_target, state.q_world_target)
-        pose = np.concatenate([np.asarray(p_t, dtype=float), np.asarray(q_t, dtype=float)])
-        if _changed(self._shown_target, pose):
-            self._shown_target = pose
-            self.target.position = pose[:3]
-            self.target.wxyz = pose[3:]
-            self.target_label.position = pose[:3] + LABEL_OFFSET
-        line = np.concatenate([np.asarray(state.p_world_ee, dtype=float), pose[:3]])
-        if _changed(self._shown_line, line):
-            self._shown_line = line
-            self.error_line.points = line.reshape(1, 2, 3).astype(np.float32)
-        if moved and not self.markers_attached:
-            self._place_markers(cfg)
-        self._tint(activation)
-
-    def _place_markers(self, cfg: np.ndarray) -> None:
-        """Put the world-node markers where Pinocchio puts the platform and joints 2..8
-        at ``cfg`` (11,) (only when they are not attached to the URDF's frames)."""
-        pin.forwardKinematics(self._pin_model, self._pin_data, cfg[self._pin_index])
-        for handle, j in zip(self.arm_joints, PIN_ARM_MARKERS, strict=True):
-            self.pace()
-            handle.position = np.array(self._pin_data.oMi[j].translation, dtype=float)
-        self.platform_halo.position = (float(cfg[0]), float(cfg[1]), 0.008)
-
-    def _tint(self, activation: tuple[float, float]) -> None:
-        """Colour the markers by the sections' activation (platform, arm) in [0, 1]."""
-        tint = (_mix(PLATFORM_RGB, activation[0]), _mix(ARM_RGB, activation[1]))
-        self._frames_since_tint += 1
-        # On change, and once a second anyway (a browser that joined late gets it too).
-        if tint != self._last_tint or self._frames_since_tint >= 30:
-            self._frames_since_tint = 0
-            self._last_tint = tint
-            self.platform_halo.color = tint[0]
-            for handle in self.arm_joints:
-                handle.color = tint[1]
-
-    def update_trails(self, snap: HistorySnapshot) -> None:
-        """Redraw the platform and end-effector paths, fading by age (only the chunks
-        that changed are sent: :class:`~mmteleop_app.trails.FadingTrail`)."""
-        if len(snap) < 2:
-            self.platform_trail.hide()
-            self.ee_trail.hide()
-            return
-        base = np.column_stack([snap.base[:, :2], np.full(len(snap), 0.01)])
-        self.pace()
-        self.platform_trail.update(base, snap.t)
-        self.pace()
-        self.ee_trail.update(snap.p_world_ee, snap.t)
