@@ -15,6 +15,7 @@ import pytest
 from mmteleop.exceptions import InputError, UsageError
 from mmteleop.runtime import LoopSpec, RemoteLoop
 from mmteleop.runtime.exchange import MALFORMED, Layout, Segment
+from mmteleop.runtime.inputs import InputLimits
 from mmteleop.runtime.loop_process import LoopHost, request_record
 from mmteleop.runtime.session import RecordingStatus
 from mmteleop.runtime.stats import LoopStats
@@ -63,6 +64,7 @@ def test_values_cross_the_exchange_as_themselves() -> None:
         "stats": LoopStats(200.0, 199.5, 0.1, 0.2, 0, 0, 10, 1.0),
         "pair": (1.5, "x", None, float("nan"), float("-inf")), "state": state,
         "error": InputError("eps must be finite, got nan"),
+        "limits": InputLimits(),  # with its TargetLeash: in every status the loop publishes
     }
     back = decode(encode(value))
     np.testing.assert_array_equal(back["command"].p_world_target, [1.0, 2.0, 0.5])
@@ -71,6 +73,7 @@ def test_values_cross_the_exchange_as_themselves() -> None:
     assert np.isnan(back["pair"][3]) and back["pair"][4] == float("-inf")
     np.testing.assert_array_equal(back["state"].q, state.q)
     assert type(back["error"]) is InputError and str(back["error"]) == str(value["error"])
+    assert back["limits"] == value["limits"] and back["limits"].leash is not None
     with pytest.raises(UsageError, match="cannot cross"):
         encode(object())
 

@@ -41,6 +41,7 @@ from mmteleop.exceptions import (
 from mmteleop.runtime.ghosts import GhostStatus
 from mmteleop.runtime.history import HistorySnapshot
 from mmteleop.runtime.inputs import InputLimits
+from mmteleop.runtime.leash import TargetLeash
 from mmteleop.runtime.session import RecordingStatus
 from mmteleop.runtime.stats import LoopStats
 from mmteleop.sim.simulation import Command
@@ -48,7 +49,7 @@ from mmteleop.state import StepState
 
 DATACLASSES: dict[str, type] = {cls.__name__: cls for cls in (
     Command, Gains, GhostStatus, HistorySnapshot, InputLimits, LoopStats, RecordingStatus,
-    StepState)}
+    StepState, TargetLeash)}
 """The values that cross the exchange as themselves (by class name)."""
 EXCEPTIONS: dict[str, type[Exception]] = {cls.__name__: cls for cls in (
     InputError, UsageError, RecordingError, ParamsError, MmteleopError, ValueError,
