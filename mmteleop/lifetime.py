@@ -44,6 +44,17 @@ def _watch(parent: int, period: float) -> None:  # pragma: no cover - not Linux
     os._exit(1)
 
 
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (another user's counts as alive)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - another user's process
+        return True
+    return True
+
+
 def die_with_parent(parent: int, period: float = POLL_PERIOD) -> None:
     """End this process when process ``parent`` (its parent) ends, or now if it has.
 

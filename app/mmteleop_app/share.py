@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from mmteleop.lifetime import PARENT_ENV
+from mmteleop.lifetime import PARENT_ENV, process_alive
 
 logger = logging.getLogger(__name__)
 
@@ -123,16 +123,6 @@ class HtmlShare:
                 self._busy.discard(key)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # pragma: no cover - another user's process
-        return True
-    return True
-
-
 def sweep_stale_shares(folder: str | None = None) -> list[str]:
     """Remove this user's export folders whose page is gone (a killed page leaves its
     folder; its export child ended with it); called at start. Folders of a page that
@@ -160,7 +150,7 @@ def sweep_stale_shares(folder: str | None = None) -> list[str]:
                 continue
         except (ValueError, OSError):
             continue
-        if pid == os.getpid() or _alive(pid):
+        if pid == os.getpid() or process_alive(pid):
             continue
         shutil.rmtree(entry.path, ignore_errors=True)
         removed.append(entry.name)

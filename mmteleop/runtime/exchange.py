@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
+from mmteleop.lifetime import process_alive
 from mmteleop.runtime.mailbox import Mailbox
 from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.state_ring import StateRing, state_width
@@ -158,16 +159,6 @@ def _create(size: int) -> shared_memory.SharedMemory:
     return shm
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # pragma: no cover - another user's process
-        return True
-    return True
-
-
 def sweep_stale(folder: str = SHM_DIR) -> list[str]:
     """Unlink this user's exchanges whose creating process is gone (issue 26, H2).
 
@@ -188,7 +179,7 @@ def sweep_stale(folder: str = SHM_DIR) -> list[str]:
             continue
         try:
             pid = int(entry.name[len(NAME_PREFIX):].split("_")[0])
-            if entry.stat(follow_symlinks=False).st_uid != os.getuid() or _alive(pid):
+            if entry.stat(follow_symlinks=False).st_uid != os.getuid() or process_alive(pid):
                 continue
             os.unlink(entry.path)
         except (ValueError, OSError):
