@@ -103,7 +103,17 @@ def test_a_recording_left_with_the_offered_name_is_named_after_its_start(
     app = SimpleNamespace(loop=loop, recordings_dir=tmp_path, recordings_dir_explicit=True,
                           refresh_roles=lambda: None)
     offered = SimpleNamespace(value="session-20000101-000000.mcap")  # at page load
-    view = SimpleNamespace(app=app, file_name=offered, notify=lambda *a, **k: None)
+
+    def send(key: str, name: str, args: tuple = (), answered: Any = None) -> None:
+        from concurrent.futures import Future
+
+        fut: Future[Any] = Future()  # the request answered at once, as by the loop
+        fut.set_result(getattr(loop, name)(*args))
+        if answered is not None:
+            answered(fut, True)
+
+    view = SimpleNamespace(app=app, file_name=offered, notify=lambda *a, **k: None,
+                           requests=SimpleNamespace(send=send))
     start_recording(view)  # type: ignore[arg-type]
     (path,) = started
     assert path.name == "session-20261222-050000.mcap"  # the time it started
