@@ -199,3 +199,22 @@ def test_a_resize_is_not_a_camera_move_and_off_or_busy_sends_nothing() -> None:
     follow.enabled = True
     follow.restart()
     assert follow.update(*_scene())
+
+
+def test_an_echo_at_our_position_with_another_look_at_is_not_the_users_move() -> None:
+    """viser moves the look-at point along with the position from wherever the browser's
+    camera is when the message lands: an echo can carry our position with a look-at that
+    is neither of the two we sent (seen as a follow paused for good after the paper
+    scenario, test_page_browser). A move to another position is the user's."""
+    cam, clock = _Camera(), _Clock()
+    cam.reported = True
+    follow = FollowCamera(cam, (-1.0, -2.0, 1.0), clock=clock)
+    follow.on_camera(cam)
+    assert follow.update(*_scene())
+    sent_position = cam.position.copy()
+    cam.user_moves_to(tuple(sent_position), tuple(cam.look_at + [0.3, -0.2, 0.1]))
+    follow.on_camera(cam)
+    assert not follow.user_moved and not follow.user_moving()
+    cam.user_moves_to(tuple(sent_position + [0.0, 0.0, 0.5]), tuple(cam.look_at))
+    follow.on_camera(cam)
+    assert follow.user_moved and follow.user_moving()

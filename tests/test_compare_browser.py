@@ -118,6 +118,6 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
             moved[0] = time.monotonic()
         return _dash_gaps(page) > 0.15
 
-    assert _wait_until(dashed, timeout=90.0), _dash_gaps(page)
+    assert _wait_until(dashed, timeout=180.0), _dash_gaps(page)  # (a loaded CI: 90 s failed once)
     # the folder says at what rate the ghosts step (every step, or fewer on a busy machine)
     assert _wait_until(page.get_by_text("stepped every").first.is_visible)

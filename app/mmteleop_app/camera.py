@@ -185,6 +185,10 @@ def _same(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) ->
                 and np.max(np.abs(a[1] - b[1])) < SAME_POSE)
 
 
+def _same_position(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> bool:
+    return bool(np.max(np.abs(a[0] - b[0])) < SAME_POSE)
+
+
 class FollowCamera:
     """The follow mode of one browser's camera (``client.camera``).
 
@@ -232,8 +236,11 @@ class FollowCamera:
             previous, self._last = self._last, pose
             if previous is None or _same(previous, pose):
                 return  # the first report (the initial camera), a resize, a resend
-            if any(_same(sent, pose) for sent in self._sent):
-                return  # the echo of our own move
+            if any(_same_position(sent, pose) for sent in self._sent):
+                # the echo of our own move: at a position we sent. Its look-at may be
+                # neither of the two we expect: viser moves the look-at along with the
+                # position, from wherever the browser's camera was when it arrived
+                return
             self._user_until = self._clock() + self._hold
             self._user_chose = self._user_ever = True
 
