@@ -291,12 +291,11 @@ def _saturate_to_limits(
     J_p: np.ndarray, J_o: np.ndarray, q: np.ndarray, cfg: np.ndarray, s_used: np.ndarray,
     eta: np.ndarray,
 ) -> float:
-    """``eta`` within the velocity limits by saturation in the null space, in place.
-
-    The bounds are :func:`mmteleop.control.saturation.velocity_box`'s (narrowed near
-    joint limits if fading is on); the task scale is returned.
-    """
+    """``eta`` within the velocity limits by saturation in the null space, in place; the
+    task scale. Bounds: :func:`mmteleop.control.saturation.velocity_box` (with fading)."""
     n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
+    if _velocity_scale(eta, cfg[CFG_HEAD + n:CFG_HEAD + 2 * n]) == 1.0:
+        return 1.0  # within the limits, so within the box (it never holds eta* back)
     m = n - nb
     jq = CFG_HEAD + 2 * n + m
     fading = cfg[CFG_MARGIN] >= 0.0 and q.shape[0] > 0
