@@ -68,8 +68,6 @@ W_EFFORT = 1e-3
 
 _FLOOR_V = 1e-6
 """Added to ``|v*|^2`` [(m/s)^2]: a primary task asking for nothing (1 mm/s)."""
-_FLOOR_H = 1e-4
-"""Added to ``|h*|^2`` [(rad/s)^2]: a secondary task asking for nothing (0.01 rad/s)."""
 _FLOOR_C = 1e-3
 """Floor of ``c0`` in the weights (positive definite even for a zero bound)."""
 
