@@ -55,6 +55,32 @@ def process_alive(pid: int) -> bool:
     return True
 
 
+def stale_entries(folder: str, prefix: str, sep: str) -> list[os.DirEntry[str]]:
+    """This user's entries of ``folder`` named ``<prefix><pid><sep>...`` whose process
+    ``pid`` is gone (never this process's): what a killed process left behind.
+
+    Unreadable entries, other users' and names without a pid are skipped; a missing
+    folder gives none.
+    """
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return []
+    stale = []
+    for entry in entries:
+        if not entry.name.startswith(prefix):
+            continue
+        try:
+            pid = int(entry.name[len(prefix):].split(sep)[0])
+            if entry.stat(follow_symlinks=False).st_uid != os.getuid():
+                continue
+        except (ValueError, OSError):
+            continue
+        if pid != os.getpid() and not process_alive(pid):
+            stale.append(entry)
+    return stale
+
+
 def die_with_parent(parent: int, period: float = POLL_PERIOD) -> None:
     """End this process when process ``parent`` (its parent) ends, or now if it has.
 

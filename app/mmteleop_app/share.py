@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from mmteleop.lifetime import PARENT_ENV, process_alive
+from mmteleop.lifetime import PARENT_ENV, stale_entries
 
 logger = logging.getLogger(__name__)
 
@@ -134,26 +134,11 @@ def sweep_stale_shares(folder: str | None = None) -> list[str]:
     Returns:
         The names removed.
     """
-    folder = folder or tempfile.gettempdir()
     removed: list[str] = []
-    try:
-        entries = list(os.scandir(folder))
-    except OSError:  # pragma: no cover - no temporary folder
-        return removed
-    for entry in entries:
-        if not entry.name.startswith(FOLDER_PREFIX):
-            continue
-        try:
-            pid = int(entry.name[len(FOLDER_PREFIX):].split("-")[0])
-            st = entry.stat(follow_symlinks=False)
-            if not entry.is_dir(follow_symlinks=False) or st.st_uid != os.getuid():
-                continue
-        except (ValueError, OSError):
-            continue
-        if pid == os.getpid() or process_alive(pid):
-            continue
-        shutil.rmtree(entry.path, ignore_errors=True)
-        removed.append(entry.name)
+    for entry in stale_entries(folder or tempfile.gettempdir(), FOLDER_PREFIX, "-"):
+        if entry.is_dir(follow_symlinks=False):
+            shutil.rmtree(entry.path, ignore_errors=True)
+            removed.append(entry.name)
     if removed:
         logger.info("removed %d export folder(s) left by killed pages", len(removed))
     return sorted(removed)

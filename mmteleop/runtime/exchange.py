@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
-from mmteleop.lifetime import process_alive
+from mmteleop.lifetime import stale_entries
 from mmteleop.runtime.mailbox import Mailbox
 from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.state_ring import StateRing, state_width
@@ -170,19 +170,10 @@ def sweep_stale(folder: str = SHM_DIR) -> list[str]:
         The names removed.
     """
     removed: list[str] = []
-    try:
-        entries = list(os.scandir(folder))
-    except OSError:  # pragma: no cover - no /dev/shm (not Linux)
-        return removed
-    for entry in entries:
-        if not entry.name.startswith(NAME_PREFIX):
-            continue
+    for entry in stale_entries(folder, NAME_PREFIX, "_"):
         try:
-            pid = int(entry.name[len(NAME_PREFIX):].split("_")[0])
-            if entry.stat(follow_symlinks=False).st_uid != os.getuid() or process_alive(pid):
-                continue
             os.unlink(entry.path)
-        except (ValueError, OSError):
+        except OSError:
             continue
         removed.append(entry.name)
     return removed
