@@ -27,7 +27,6 @@ class PageRobot:
     Attributes:
         scene: Its scene (``update``, ``update_trails``, ...).
         plots: The live charts.
-        weights: The controller's weighting settings.
         sections: The robot's k-section weighting (``sections(eps)``).
         section_names: One name per section, base to tip.
         section_gui_colors: The GUI colour of each section's share bar.
@@ -37,7 +36,6 @@ class PageRobot:
 
     scene: Any
     plots: PlotPanel
-    weights: Any
     sections: Any
     section_names: tuple[str, ...]
     section_gui_colors: tuple[str, ...]
@@ -74,11 +72,10 @@ def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
     """The scene and charts of ``sim``'s robot on ``server``."""
     desc = sim.description
     plots = add_plot_panel(server, "Live plots", n_joints=sim.n_joints)
-    weights = sim.controller.settings.weights
     described = DescribedRobotScene(server, desc)
     weighting = sim.controller.weighting()
     names = tuple(s.name for s in desc.all_sections)
-    return PageRobot(described, plots, weights, weighting, names,
+    return PageRobot(described, plots, weighting, names,
                      tuple(described.gui_colors), eps_marks(names, weighting.sections))
 
 

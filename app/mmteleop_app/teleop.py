@@ -37,7 +37,6 @@ from mmteleop.runtime import (
     is_loopback_host,
     reach_check,
 )
-from mmteleop.weighting import section_activation
 
 from ._viser_private import remote_address
 from .client_view import ClientView
@@ -202,7 +201,7 @@ class TeleopApp(Stoppable):
         self.flow = DisplayFlow(self.server, enabled=flow_control)
         drawn = build_page_robot(self.server, self.loop.sim)
         add_heading(self.server, drawn.section_names)
-        self.scene, self.plots, self._weights = drawn.scene, drawn.plots, drawn.weights
+        self.scene, self.plots = drawn.scene, drawn.plots
         self._sections, self.section_names = drawn.sections, drawn.section_names
         self.section_gui_colors, self.eps_marks = drawn.section_gui_colors, drawn.eps_marks
         self.clock = add_display_clock(self.server) if display_clock else None
@@ -319,8 +318,7 @@ class TeleopApp(Stoppable):
         loop = self.loop
         state = loop.latest
         cmd = loop.command
-        activation = (section_activation(state.eps, self._weights) if self._sections is None
-                      else tuple(self._sections.sections(state.eps)))
+        activation = tuple(self._sections.sections(state.eps))
         every = max(1, round(self.display_rate / self.plot_rate))
         plots_due = k % every == 0
         trail_every = max(1, round(self.display_rate / self.trail_rate))
