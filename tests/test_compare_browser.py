@@ -55,11 +55,32 @@ def _ghost_pixels(page: Any) -> int:
     return int(_magenta(page, page.locator("canvas").nth(page.evaluate(_MAIN_CANVAS_JS))).sum())
 
 
+_CANVAS_PNG_JS = "c => c.toDataURL('image/png')"
+
+
+def _chart_magenta(page: Any) -> np.ndarray:
+    """Which pixels of the position-error chart's canvas have the ghost's hue, read from
+    the canvas itself (a 2D canvas: no fold, scrolling or toast can hide it)."""
+    import base64
+
+    from PIL import Image
+    from playwright.sync_api import Error as PlaywrightError
+
+    chart = page.locator(".uplot", has=page.get_by_text("Position error")).first
+    try:
+        url = chart.locator("canvas").first.evaluate(_CANVAS_PNG_JS, timeout=10_000)
+    except PlaywrightError:  # uPlot replaced its canvas meanwhile: the caller tries again
+        return np.zeros((1, 1), dtype=bool)
+    png = base64.b64decode(url.split(",", 1)[1])
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), float)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return (r - g > 60) & (b - g > 50) & (np.abs(r - b) < 90)
+
+
 def _dash_gaps(page: Any) -> float:
     """Of the columns the magenta line of the position-error chart spans, the share
     without any magenta pixel: about 0 for a solid line, the gaps' share for a dashed one."""
-    chart = page.locator(".uplot", has=page.get_by_text("Position error")).first
-    mask = _magenta(page, chart.locator("canvas").first)
+    mask = _chart_magenta(page)
     cols = np.flatnonzero(mask.any(axis=0))
     if cols.size < 50:
         return 0.0
@@ -118,6 +139,12 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
             moved[0] = time.monotonic()
         return _dash_gaps(page) > 0.15
 
-    assert _wait_until(dashed, timeout=180.0), _dash_gaps(page)  # (a loaded CI: 90 s failed once)
+    # (a loaded CI: 90 s failed once.) What a failure saw: the gaps, the magenta columns,
+    # the ghosts' status, each ghost's time, |e_p| and history span, the robot's.
+    assert _wait_until(dashed, timeout=180.0), (
+        _dash_gaps(page), int(_chart_magenta(page).any(axis=0).sum()), app.loop.ghosts.status(),
+        [(n, s.t, np.linalg.norm(s.e_p), h.t[[0, -1]] if len(h) else None)
+         for n, s, h in app.loop.ghosts.snapshots()],
+        app.loop.latest.t, np.linalg.norm(app.loop.latest.e_p))
     # the folder says at what rate the ghosts step (every step, or fewer on a busy machine)
     assert _wait_until(page.get_by_text("stepped every").first.is_visible)

@@ -160,6 +160,30 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     page.close()
 
 
+def _newest_client(server: Any) -> Any:
+    clients = server.get_clients()
+    return clients[max(clients)] if clients else None
+
+
+def _frames_newest(app: Any, points: np.ndarray) -> bool:
+    client = _newest_client(app.server)
+    return client is not None and _frames(client, points)
+
+
+def _camera_story(app: Any, points: np.ndarray) -> str:
+    """What a failed framing check saw: the clients, the camera, the follow modes."""
+    lines = [f"clients: {sorted(app.server.get_clients())}"]
+    client = _newest_client(app.server)
+    view = None if client is None else _browser_view(client)
+    if view is not None:
+        lines.append(f"camera {view.position.round(3)} -> {view.look_at.round(3)}, "
+                     f"aspect {view.aspect:.3f}; points' NDC {project(view, points).round(2)}")
+    for cid, f in list(app._follows.items()):
+        lines.append(f"follow {cid}: enabled {f.enabled}, user moved {f.user_moved}, "
+                     f"moving {f.user_moving()}, framed {f._framed}")
+    return "\n".join(lines)
+
+
 def test_replay_frames_the_robot(launch: Any, tmp_path: Path) -> None:  # noqa: F811
     from mmteleop.io.recording import read_recording
     from mmteleop.runtime import ControlLoop
@@ -185,9 +209,9 @@ def test_replay_frames_the_robot(launch: Any, tmp_path: Path) -> None:  # noqa: 
         s = app.state_at(app.duration)
         points = framing_points(s.base, s.p_world_ee, s.p_world_target)[0]
         assert np.hypot(s.base[0], s.base[1]) > 1.0
-        assert _wait_until(lambda: len(app.server.get_clients()) == 1)
-        (client,) = app.server.get_clients().values()
-        assert _wait_until(lambda: _frames(client, points))
+        # The newest client each time: a browser that reconnected (a slow machine's
+        # websocket ping) is a new client, and the old handle's camera no longer moves.
+        assert _wait_until(lambda: _frames_newest(app, points)), _camera_story(app, points)
         # The time box shows its value whole (issue 16: "17.87…" was clipped).
         box = _row(page, "Time [s]").locator(".mantine-NumberInput-root input").first
         app.seek(11.873)
