@@ -62,9 +62,19 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 
     from mmteleop.io import Recorder, read_recording
     from mmteleop.io.foxglove import FoxgloveChannels, foxglove_robot
-    from mmteleop.sim.scenario import run_scenario, scenario_for, scenario_settings
+    from mmteleop.model import RobotModel
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.sim.scenario import (
+        check_scenario,
+        run_scenario,
+        scenario_for,
+        scenario_settings,
+    )
+    from mmteleop.sim.simulation import Simulation
 
-    sim = make_simulation(args.robot)
+    model = RobotModel(robot_description(args.robot))  # quick: no kernel yet
+    check_scenario(args.name, model.description.name)  # a wrong name is told at once
+    sim = Simulation(model)
     scenario = scenario_for(args.name, sim)
     with scenario_settings(sim, scenario):  # record the settings the run really uses
         meta = sim.metadata()

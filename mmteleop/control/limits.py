@@ -196,7 +196,8 @@ class JointLimits:
     @property
     def middle(self) -> np.ndarray:
         """Middle of each joint's range [rad], shape (n,) (NaN for a continuous joint)."""
-        return 0.5 * (self.lower_array + self.upper_array)
+        with np.errstate(invalid="ignore"):  # -inf + inf: the documented NaN
+            return 0.5 * (self.lower_array + self.upper_array)
 
     @property
     def half_range(self) -> np.ndarray:

@@ -153,10 +153,38 @@ def _create(size: int) -> shared_memory.SharedMemory:
         shm.close()
         shm.unlink()
         why = "no space left" if exc.errno == errno.ENOSPC else exc.strerror or str(exc)
-        raise UsageError(f"shared memory ({SHM_DIR}) has no room for the control loop's "
-                         f"exchange of {size / 1e6:.0f} MB ({why}); free space in {SHM_DIR} "
-                         f"or serve with --loop-thread") from None
+        raise _no_room(size, why) from None
     return shm
+
+
+def _no_room(size: int, why: str) -> UsageError:
+    return UsageError(f"shared memory ({SHM_DIR}) has no room for the control loop's "
+                      f"exchange of {size / 1e6:.0f} MB ({why}); free space in {SHM_DIR} "
+                      f"or serve with --loop-thread")
+
+
+def check_room(size: int, folder: str = SHM_DIR) -> None:
+    """Fail at once, in one line, if ``folder`` has less than ``size`` bytes free: the
+    check ``mmteleop serve`` makes before the slow part of its start (loading the
+    kernel), so that a full ``/dev/shm`` is told first. Leftovers of killed runs are
+    swept (:func:`sweep_stale`) before giving up. Creating the segment
+    (:func:`_create`) still reserves every page: this is only the early warning.
+
+    Raises:
+        UsageError: not enough room.
+    """
+    def free() -> int:
+        try:
+            st = os.statvfs(folder)
+        except OSError:  # no such folder (not Linux): the creation will tell
+            return size
+        return st.f_bavail * st.f_frsize
+
+    if free() >= size:
+        return
+    sweep_stale(folder)
+    if free() < size:
+        raise _no_room(size, "no space left")
 
 
 def sweep_stale(folder: str = SHM_DIR) -> list[str]:

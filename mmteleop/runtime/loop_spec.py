@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from mmteleop.model import RobotModel
     from mmteleop.runtime.loop import ControlLoop
     from mmteleop.sim.simulation import Simulation
 
@@ -40,11 +41,23 @@ class LoopSpec:
     history_rate: float = 20.0
     stats_window: float = 5.0
 
-    def build_sim(self) -> Simulation:
-        """The simulation alone (what the page draws the robot from), velocity-limited."""
+    def build_model(self) -> RobotModel:
+        """The robot's model alone: quick, no compiled kernel (:meth:`build_sim` loads it).
+
+        Raises:
+            MmteleopError: the robot cannot be loaded (one line).
+        """
+        from mmteleop.model import RobotModel
+        from mmteleop.robot.shipped import robot_description
+
+        return RobotModel(robot_description(self.robot))
+
+    def build_sim(self, model: RobotModel | None = None) -> Simulation:
+        """The simulation alone (what the page draws the robot from), velocity-limited
+        (of ``model``, from :meth:`build_model`, if given)."""
         from mmteleop.sim.simulation import Simulation
 
-        sim = Simulation.for_robot(self.robot)
+        sim = Simulation(model) if model is not None else Simulation.for_robot(self.robot)
         sim.set_velocity_limits(True)
         return sim
 

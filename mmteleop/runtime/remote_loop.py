@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
-from mmteleop.runtime.exchange import Layout, Segment, sweep_stale
+from mmteleop.runtime.exchange import Layout, Segment, check_room, sweep_stale
 from mmteleop.runtime.ghosts import GhostStatus
 from mmteleop.runtime.inputs import InputLimits
 from mmteleop.runtime.loop import ControlLoop, initial_state
@@ -170,12 +170,14 @@ class RemoteLoop(RemoteFacade):
     def __init__(self, spec: LoopSpec, *, history_seconds: float = 20.0,
                  layout: Layout | None = None) -> None:
         self.spec = spec
-        self.sim = spec.build_sim()
+        model = spec.build_model()  # quick: what is wrong is told before the kernel loads
+        self.layout = layout or Layout(n_joints=model.n_joints,
+                                       ring_slots=ring_slots_for(spec.rate, history_seconds))
+        check_room(self.layout.nbytes)
+        self.sim = spec.build_sim(model)
         self.rate = float(spec.rate)
         self.dt = 1.0 / self.rate
         self.realtime = bool(spec.realtime)
-        self.layout = layout or Layout(n_joints=self.sim.n_joints,
-                                       ring_slots=ring_slots_for(spec.rate, history_seconds))
         self.segment: Segment | None = None
         self.process: multiprocessing.process.BaseProcess | None = None
         self.history = RingHistory(self)

@@ -284,14 +284,26 @@ def scenario_for(name: str, sim: Simulation) -> Scenario:
     Raises:
         UsageError: an unknown name, or a scenario of the embedded robot's for another.
     """
+    check_scenario(name, sim.description.name)
     if name == "reach":
         return reach_scenario(sim)
+    return SCENARIOS[name]()
+
+
+def check_scenario(name: str, robot_name: str) -> None:
+    """Whether scenario ``name`` is one for robot ``robot_name`` (see :func:`scenario_for`;
+    quick: the command line asks before it builds the simulation).
+
+    Raises:
+        UsageError: an unknown name, or a scenario of the embedded robot's for another.
+    """
+    if name == "reach":
+        return
     if name not in SCENARIOS:
         raise UsageError(f"unknown scenario {name!r}; known: reach, {', '.join(SCENARIOS)}")
-    if sim.description.name != "embedded":
+    if robot_name != "embedded":
         raise UsageError(f"scenario {name} has targets in the embedded robot's workspace; "
-                         f"for {sim.description.name} use the reach scenario")
-    return SCENARIOS[name]()
+                         f"for {robot_name} use the reach scenario")
 
 
 # ------------------------------------------------------------------ reach (any robot)
