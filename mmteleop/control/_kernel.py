@@ -292,16 +292,20 @@ def _saturate_to_limits(
     eta: np.ndarray,
 ) -> float:
     """``eta`` within the velocity limits by saturation in the null space, in place; the
-    task scale. Bounds: :func:`mmteleop.control.saturation.velocity_box` (with fading)."""
+    task scale. Bounds: :func:`mmteleop.control.saturation.velocity_box` (with fading);
+    the box, the joints' limits and the solver's scratch in two allocations."""
     n, nb = int(cfg[CFG_N]), int(cfg[CFG_NB])
     if _velocity_scale(eta, cfg[CFG_HEAD + n:CFG_HEAD + 2 * n]) == 1.0:
         return 1.0  # within the limits, so within the box (it never holds eta* back)
     m = n - nb
     jq = CFG_HEAD + 2 * n + m
     fading = cfg[CFG_MARGIN] >= 0.0 and q.shape[0] > 0
-    qj = np.zeros(m if fading else 0)
-    lower = np.empty(m)
-    upper = np.empty(m)
+    nw, ni = _saturation.work_sizes(n)
+    work, iwork = np.empty(2 * n + 3 * m + nw), np.empty(ni, dtype=np.int64)
+    lo, hi = work[0:n], work[n:2 * n]
+    lower, upper = work[2 * n:2 * n + m], work[2 * n + m:2 * n + 2 * m]
+    qj = work[2 * n + 2 * m:2 * n + (3 * m if fading else 2 * m)]
+    qj[:] = 0.0
     for j in range(m):
         iq = int(cfg[jq + j])
         if fading and iq >= 0:
@@ -309,11 +313,9 @@ def _saturate_to_limits(
             lower[j], upper[j] = cfg[jq + m + j], cfg[jq + 2 * m + j]
         else:
             lower[j], upper[j] = -math.inf, math.inf
-    lo = np.empty(n)
-    hi = np.empty(n)
     _saturation.velocity_box(cfg[CFG_HEAD + n:CFG_HEAD + 2 * n], nb, qj, lower, upper,
-                  cfg[jq + 3 * m:jq + 4 * m], eta, lo, hi)
-    return _saturation.saturate(J_p, J_o, s_used, lo, hi, eta)
+                             cfg[jq + 3 * m:jq + 4 * m], eta, lo, hi)
+    return _saturation.saturate_in(J_p, J_o, s_used, lo, hi, eta, work[2 * n + 3 * m:], iwork)
 
 
 # ------------------------------------------------------------------ the controller step

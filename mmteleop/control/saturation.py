@@ -55,7 +55,9 @@ __all__ = [
     "W_SCALE",
     "W_SECONDARY",
     "saturate",
+    "saturate_in",
     "velocity_box",
+    "work_sizes",
 ]
 
 W_SCALE = 3e-2
@@ -94,18 +96,20 @@ def _worst_ratio(eta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
 @jit
 def _normal_matrix(
     J_p: np.ndarray, J_o: np.ndarray, s: np.ndarray, idx: np.ndarray, eta: np.ndarray,
-    c0: float, H: np.ndarray,
+    c0: float, H: np.ndarray, work: np.ndarray,
 ) -> float:
     """``H = M^T M`` of the problem in the module docstring, in place; returns ``rho``.
 
     The unknowns are ``eta`` at ``idx`` (the active inputs), then ``c``: ``H`` is
     ``(d, d)`` with ``d = len(idx) + 1``. Rows of ``M``: ``sqrt(a_p) [J_p, -v*]``,
     ``sqrt(a_o) [J_o, -h*]``, ``sqrt(a_w / s_k) [e_k, -eta*_k]`` and ``sqrt(rho) e_c``
-    (``b = sqrt(rho) e_c``).
+    (``b = sqrt(rho) e_c``). ``work``: scratch of at least ``6 d + 6`` floats.
     """
     n, d = eta.shape[0], H.shape[0]
-    vp = np.zeros(3)
-    vh = np.zeros(3)
+    vp = work[0:3]
+    vh = work[3:6]
+    vp[:] = 0.0
+    vh[:] = 0.0
     for i in range(3):
         for k in range(n):
             vp[i] += J_p[i, k] * eta[k]
@@ -116,7 +120,7 @@ def _normal_matrix(
                                + a_o * (vh[0] * vh[0] + vh[1] * vh[1] + vh[2] * vh[2]))
     rho += _FLOOR_V
     a_w = W_EFFORT * cw * cw
-    P = np.empty((6, d))
+    P = work[6:6 + 6 * d].reshape((6, d))
     for i in range(3):
         for j in range(d - 1):
             P[i, j] = J_p[i, idx[j]]
@@ -261,18 +265,21 @@ def _to_release(H: np.ndarray, rho: float, x: np.ndarray, bound: np.ndarray) -> 
 @jit
 def _box_least_squares(
     H: np.ndarray, rho: float, xlo: np.ndarray, xhi: np.ndarray, x: np.ndarray,
+    work: np.ndarray, iwork: np.ndarray,
 ) -> None:
     """``min x^T H x - 2 rho x_c`` on the box, by a primal active set, from a feasible ``x``.
 
     Every iterate is feasible and no worse than the one before; at most ``4 d + 8``
-    iterations (finite for a strictly convex problem; the cap is a guard).
+    iterations (finite for a strictly convex problem; the cap is a guard). ``work``,
+    ``iwork``: scratch of at least ``d^2 + 2 d`` floats and ``2 d`` integers.
     """
     d = H.shape[0]
-    bound = np.zeros(d, dtype=np.int64)  # 0 free, -1 at xlo, +1 at xhi
-    A = np.empty((d, d))
-    rhs = np.empty(d)
-    z = np.empty(d)
-    free = np.empty(d, dtype=np.int64)
+    bound = iwork[0:d]  # 0 free, -1 at xlo, +1 at xhi
+    bound[:] = 0
+    A = work[0:d * d].reshape((d, d))
+    rhs = work[d * d:d * d + d]
+    z = work[d * d + d:d * d + 2 * d]
+    free = iwork[d:2 * d]
     for _ in range(4 * d + 8):
         nf = _free_optimum(H, rho, x, bound, free, A, rhs, z)
         if nf < 0:  # not numerically positive definite: keep the feasible iterate
@@ -286,6 +293,13 @@ def _box_least_squares(
 
 
 @jit
+def work_sizes(n: int) -> tuple[int, int]:
+    """The scratch :func:`saturate_in` needs for ``n`` inputs: ``(floats, integers)``."""
+    d = n + 1
+    return 2 * d * d + 11 * d + 6, n + 2 * d
+
+
+@jit
 def saturate(
     J_p: np.ndarray, J_o: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     eta: np.ndarray,
@@ -293,7 +307,7 @@ def saturate(
     """``eta`` brought within ``lo_k <= eta_k <= hi_k`` by saturation in the null space.
 
     In place. Compiled (numba, ``nogil``); the numpy reference and the kernel call the
-    same function.
+    same solver, :func:`saturate_in`, which this calls with fresh scratch.
 
     Args:
         J_p: Position Jacobian in input space, shape (3, n) [m/s per input].
@@ -310,6 +324,25 @@ def saturate(
         then left untouched) or the other inputs took up everything; 0 if ``eta*`` was
         not finite (``eta`` is then set to 0: stop rather than send garbage).
     """
+    nw, ni = work_sizes(eta.shape[0])
+    return saturate_in(J_p, J_o, s, lo, hi, eta, np.empty(nw), np.empty(ni, dtype=np.int64))
+
+
+@jit
+def saturate_in(
+    J_p: np.ndarray, J_o: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    eta: np.ndarray, work: np.ndarray, iwork: np.ndarray,
+) -> float:
+    """:func:`saturate` in the caller's scratch: no allocation (the kernel's hot path).
+
+    Args:
+        J_p, J_o, s, lo, hi, eta: As for :func:`saturate`.
+        work: Float scratch, at least :func:`work_sizes`'s first size; overwritten.
+        iwork: int64 scratch, at least its second size; overwritten.
+
+    Returns:
+        The task scale ``c``, as :func:`saturate`.
+    """
     n = eta.shape[0]
     worst = _worst_ratio(eta, lo, hi)
     if worst < 0.0:
@@ -317,7 +350,7 @@ def saturate(
         return 0.0
     if worst <= 1.0:
         return 1.0
-    idx = np.empty(n, dtype=np.int64)  # the unknowns: the active inputs, then c
+    idx = iwork[0:n]  # the unknowns: the active inputs, then c
     d = 0
     for k in range(n):
         if s[k] > 0.0:
@@ -325,15 +358,17 @@ def saturate(
             d += 1
     d += 1
     c0 = 1.0 / worst  # the uniform scaling: the feasible start
-    H = np.zeros((d, d))
-    rho = _normal_matrix(J_p, J_o, s, idx[:d - 1], eta, c0, H)
-    xlo, xhi, x = np.empty(d), np.empty(d), np.empty(d)
+    H = work[0:d * d].reshape((d, d))
+    xlo, xhi, x = work[d * d:d * d + d], work[d * d + d:d * d + 2 * d], work[
+        d * d + 2 * d:d * d + 3 * d]
+    scratch = work[d * d + 3 * d:]  # 6 d + 6 for the normal matrix, d^2 + 2 d after
+    rho = _normal_matrix(J_p, J_o, s, idx[:d - 1], eta, c0, H, scratch)
     for j in range(d - 1):
         k = idx[j]
         xlo[j], xhi[j] = lo[k], hi[k]
         x[j] = min(max(eta[k] * c0, lo[k]), hi[k])
     xlo[d - 1], xhi[d - 1], x[d - 1] = 0.0, 1.0, c0
-    _box_least_squares(H, rho, xlo, xhi, x)
+    _box_least_squares(H, rho, xlo, xhi, x, scratch, iwork[n:n + 2 * d])
     eta[:] = 0.0
     for j in range(d - 1):
         k = idx[j]
