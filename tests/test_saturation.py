@@ -202,3 +202,29 @@ def test_the_compiled_functions_are_the_python_ones() -> None:
         _box_python(*args, *out_a)
         velocity_box(*args, *out_b)
         assert all(x.tobytes() == y.tobytes() for x, y in zip(out_a, out_b))
+
+
+def test_the_scratch_of_work_sizes_suffices_and_its_contents_do_not_matter(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The whole solver run as Python (numpy checks every index, numba does not) on
+    scratch of exactly :func:`work_sizes`, poisoned: the same bits as fresh scratch."""
+    rng = np.random.default_rng(6)
+    cases = []
+    for n in (1, 2, 3, 5, 8, 13, 21, 34):
+        for _ in range(5):
+            J_p, J_o, s, lo, hi, eta0 = problem(rng, n)
+            s[:] = np.where(rng.random(n) < 0.1, s, np.maximum(s, 0.05))  # mostly active
+            fresh = eta0.copy()
+            c = saturate(J_p, J_o, s, lo, hi, fresh)  # compiled, before the patches below
+            cases.append(((J_p, J_o, s, lo, hi, eta0), fresh, c))
+    assert sum(c < 1.0 for _, _, c in cases) > 20  # the solver really ran
+    for name in ("_worst_ratio", "_normal_matrix", "_cholesky_solve", "_free_optimum",
+                 "_step_towards", "_to_release", "_box_least_squares", "saturate_in"):
+        monkeypatch.setattr(saturation, name, getattr(saturation, name).py_func)
+    for (J_p, J_o, s, lo, hi, eta0), fresh, c in cases:
+        nw, ni = saturation.work_sizes.py_func(eta0.shape[0])
+        work, iwork = np.full(nw, np.nan), rng.integers(-5, 5, ni)
+        ours = eta0.copy()
+        assert saturation.saturate_in(J_p, J_o, s, lo, hi, ours, work, iwork) == c
+        assert ours.tobytes() == fresh.tobytes()

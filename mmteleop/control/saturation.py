@@ -37,9 +37,11 @@ The problem is solved by a primal active-set method on the ``(d, d)`` normal equ
 (``d`` = active inputs + 1), started from the uniform scaling ``c = min_k vmax_k /
 |eta*_k|`` (feasible): every iterate is feasible and never worse, so even the cap on
 iterations returns a command within the limits. Compiled with numba
-(:mod:`mmteleop._jit`): the kernel and the numpy reference call the same function, so
+(:mod:`mmteleop._jit`): the kernel and the numpy reference call the same function
+(:func:`saturate_in`; the kernel passes its scratch, :func:`saturate` allocates it), so
 tests/test_saturation.py checks it against an independent solver, SciPy's bounded
-least squares ``lsq_linear``, and against its KKT conditions.
+least squares ``lsq_linear``, and against its KKT conditions. Nothing is allocated
+inside the solve: every array is a slice of the caller's two scratch arrays.
 """
 
 from __future__ import annotations
