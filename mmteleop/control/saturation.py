@@ -265,23 +265,54 @@ def _to_release(H: np.ndarray, rho: float, x: np.ndarray, bound: np.ndarray) -> 
 
 
 @jit
+def _hold_the_worst(
+    eta: np.ndarray, idx: np.ndarray, c0: float, xlo: np.ndarray, xhi: np.ndarray,
+    x: np.ndarray, bound: np.ndarray,
+) -> None:
+    """The start's held set: the active input the uniform scaling puts on its bound.
+
+    The uniform scaling ``c0 eta*`` brings the input of the largest ratio (the first
+    of a tie) exactly to its bound (to rounding: it is set to the bound). Holding it
+    from the start saves the active set the solve that would only find that bound: on
+    a robot with one slow joint (TIAGo's and PR2's torso) the first solve is then
+    the last. The optimum is the same (unique); only the path to it, and so the last
+    bits, can differ.
+    """
+    best, arg = 0.0, -1
+    for j in range(idx.shape[0]):
+        e = eta[idx[j]]
+        r = 0.0
+        if e > 0.0:
+            r = e / xhi[j] if xhi[j] > 0.0 else math.inf
+        elif e < 0.0:
+            r = e / xlo[j] if xlo[j] < 0.0 else math.inf
+        if r > best:
+            best, arg = r, j
+    if arg < 0 or c0 * best < 1.0 - 1e-9:  # the worst is no unknown (an inactive input)
+        return
+    if eta[idx[arg]] > 0.0:
+        x[arg], bound[arg] = xhi[arg], 1
+    else:
+        x[arg], bound[arg] = xlo[arg], -1
+
+
+@jit
 def _box_least_squares(
     H: np.ndarray, rho: float, xlo: np.ndarray, xhi: np.ndarray, x: np.ndarray,
-    work: np.ndarray, iwork: np.ndarray,
+    bound: np.ndarray, work: np.ndarray, free: np.ndarray,
 ) -> None:
     """``min x^T H x - 2 rho x_c`` on the box, by a primal active set, from a feasible ``x``.
 
-    Every iterate is feasible and no worse than the one before; at most ``4 d + 8``
+    ``bound`` (``d`` integers: 0 free, -1 held at ``xlo``, +1 at ``xhi``) is the
+    starting held set, of unknowns ``x`` puts on those bounds; updated in place. Every
+    iterate is feasible and no worse than the one before; at most ``4 d + 8``
     iterations (finite for a strictly convex problem; the cap is a guard). ``work``,
-    ``iwork``: scratch of at least ``d^2 + 2 d`` floats and ``2 d`` integers.
+    ``free``: scratch of at least ``d^2 + 2 d`` floats and ``d`` integers.
     """
     d = H.shape[0]
-    bound = iwork[0:d]  # 0 free, -1 at xlo, +1 at xhi
-    bound[:] = 0
     A = work[0:d * d].reshape((d, d))
     rhs = work[d * d:d * d + d]
     z = work[d * d + d:d * d + 2 * d]
-    free = iwork[d:2 * d]
     for _ in range(4 * d + 8):
         nf = _free_optimum(H, rho, x, bound, free, A, rhs, z)
         if nf < 0:  # not numerically positive definite: keep the feasible iterate
@@ -370,7 +401,10 @@ def saturate_in(
         xlo[j], xhi[j] = lo[k], hi[k]
         x[j] = min(max(eta[k] * c0, lo[k]), hi[k])
     xlo[d - 1], xhi[d - 1], x[d - 1] = 0.0, 1.0, c0
-    _box_least_squares(H, rho, xlo, xhi, x, scratch, iwork[n:n + 2 * d])
+    bound = iwork[n:n + d]
+    bound[:] = 0
+    _hold_the_worst(eta, idx[:d - 1], c0, xlo, xhi, x, bound)
+    _box_least_squares(H, rho, xlo, xhi, x, bound, scratch, iwork[n + d:n + 2 * d])
     eta[:] = 0.0
     for j in range(d - 1):
         k = idx[j]
