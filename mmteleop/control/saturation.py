@@ -37,9 +37,11 @@ The problem is solved by a primal active-set method on the ``(d, d)`` normal equ
 (``d`` = active inputs + 1), started from the uniform scaling ``c = min_k vmax_k /
 |eta*_k|`` (feasible): every iterate is feasible and never worse, so even the cap on
 iterations returns a command within the limits. Compiled with numba
-(:mod:`mmteleop._jit`): the kernel and the numpy reference call the same function, so
+(:mod:`mmteleop._jit`): the kernel and the numpy reference call the same function
+(:func:`saturate_in`; the kernel passes its scratch, :func:`saturate` allocates it), so
 tests/test_saturation.py checks it against an independent solver, SciPy's bounded
-least squares ``lsq_linear``, and against its KKT conditions.
+least squares ``lsq_linear``, and against its KKT conditions. Nothing is allocated
+inside the solve: every array is a slice of the caller's two scratch arrays.
 """
 
 from __future__ import annotations
@@ -55,7 +57,9 @@ __all__ = [
     "W_SCALE",
     "W_SECONDARY",
     "saturate",
+    "saturate_in",
     "velocity_box",
+    "work_sizes",
 ]
 
 W_SCALE = 3e-2
@@ -94,18 +98,20 @@ def _worst_ratio(eta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
 @jit
 def _normal_matrix(
     J_p: np.ndarray, J_o: np.ndarray, s: np.ndarray, idx: np.ndarray, eta: np.ndarray,
-    c0: float, H: np.ndarray,
+    c0: float, H: np.ndarray, work: np.ndarray,
 ) -> float:
     """``H = M^T M`` of the problem in the module docstring, in place; returns ``rho``.
 
     The unknowns are ``eta`` at ``idx`` (the active inputs), then ``c``: ``H`` is
     ``(d, d)`` with ``d = len(idx) + 1``. Rows of ``M``: ``sqrt(a_p) [J_p, -v*]``,
     ``sqrt(a_o) [J_o, -h*]``, ``sqrt(a_w / s_k) [e_k, -eta*_k]`` and ``sqrt(rho) e_c``
-    (``b = sqrt(rho) e_c``).
+    (``b = sqrt(rho) e_c``). ``work``: scratch of at least ``6 d + 6`` floats.
     """
     n, d = eta.shape[0], H.shape[0]
-    vp = np.zeros(3)
-    vh = np.zeros(3)
+    vp = work[0:3]
+    vh = work[3:6]
+    vp[:] = 0.0
+    vh[:] = 0.0
     for i in range(3):
         for k in range(n):
             vp[i] += J_p[i, k] * eta[k]
@@ -116,7 +122,7 @@ def _normal_matrix(
                                + a_o * (vh[0] * vh[0] + vh[1] * vh[1] + vh[2] * vh[2]))
     rho += _FLOOR_V
     a_w = W_EFFORT * cw * cw
-    P = np.empty((6, d))
+    P = work[6:6 + 6 * d].reshape((6, d))
     for i in range(3):
         for j in range(d - 1):
             P[i, j] = J_p[i, idx[j]]
@@ -259,20 +265,54 @@ def _to_release(H: np.ndarray, rho: float, x: np.ndarray, bound: np.ndarray) -> 
 
 
 @jit
+def _hold_the_worst(
+    eta: np.ndarray, idx: np.ndarray, c0: float, xlo: np.ndarray, xhi: np.ndarray,
+    x: np.ndarray, bound: np.ndarray,
+) -> None:
+    """The start's held set: the active input the uniform scaling puts on its bound.
+
+    The uniform scaling ``c0 eta*`` brings the input of the largest ratio (the first
+    of a tie) exactly to its bound (to rounding: it is set to the bound). Holding it
+    from the start saves the active set the solve that would only find that bound: on
+    a robot with one slow joint (TIAGo's and PR2's torso) the first solve is then
+    the last. The optimum is the same (unique); only the path to it, and so the last
+    bits, can differ.
+    """
+    best, arg = 0.0, -1
+    for j in range(idx.shape[0]):
+        e = eta[idx[j]]
+        r = 0.0
+        if e > 0.0:
+            r = e / xhi[j] if xhi[j] > 0.0 else math.inf
+        elif e < 0.0:
+            r = e / xlo[j] if xlo[j] < 0.0 else math.inf
+        if r > best:
+            best, arg = r, j
+    if arg < 0 or c0 * best < 1.0 - 1e-9:  # the worst is no unknown (an inactive input)
+        return
+    if eta[idx[arg]] > 0.0:
+        x[arg], bound[arg] = xhi[arg], 1
+    else:
+        x[arg], bound[arg] = xlo[arg], -1
+
+
+@jit
 def _box_least_squares(
     H: np.ndarray, rho: float, xlo: np.ndarray, xhi: np.ndarray, x: np.ndarray,
+    bound: np.ndarray, work: np.ndarray, free: np.ndarray,
 ) -> None:
     """``min x^T H x - 2 rho x_c`` on the box, by a primal active set, from a feasible ``x``.
 
-    Every iterate is feasible and no worse than the one before; at most ``4 d + 8``
-    iterations (finite for a strictly convex problem; the cap is a guard).
+    ``bound`` (``d`` integers: 0 free, -1 held at ``xlo``, +1 at ``xhi``) is the
+    starting held set, of unknowns ``x`` puts on those bounds; updated in place. Every
+    iterate is feasible and no worse than the one before; at most ``4 d + 8``
+    iterations (finite for a strictly convex problem; the cap is a guard). ``work``,
+    ``free``: scratch of at least ``d^2 + 2 d`` floats and ``d`` integers.
     """
     d = H.shape[0]
-    bound = np.zeros(d, dtype=np.int64)  # 0 free, -1 at xlo, +1 at xhi
-    A = np.empty((d, d))
-    rhs = np.empty(d)
-    z = np.empty(d)
-    free = np.empty(d, dtype=np.int64)
+    A = work[0:d * d].reshape((d, d))
+    rhs = work[d * d:d * d + d]
+    z = work[d * d + d:d * d + 2 * d]
     for _ in range(4 * d + 8):
         nf = _free_optimum(H, rho, x, bound, free, A, rhs, z)
         if nf < 0:  # not numerically positive definite: keep the feasible iterate
@@ -286,6 +326,13 @@ def _box_least_squares(
 
 
 @jit
+def work_sizes(n: int) -> tuple[int, int]:
+    """The scratch :func:`saturate_in` needs for ``n`` inputs: ``(floats, integers)``."""
+    d = n + 1
+    return 2 * d * d + 11 * d + 6, n + 2 * d
+
+
+@jit
 def saturate(
     J_p: np.ndarray, J_o: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     eta: np.ndarray,
@@ -293,7 +340,7 @@ def saturate(
     """``eta`` brought within ``lo_k <= eta_k <= hi_k`` by saturation in the null space.
 
     In place. Compiled (numba, ``nogil``); the numpy reference and the kernel call the
-    same function.
+    same solver, :func:`saturate_in`, which this calls with fresh scratch.
 
     Args:
         J_p: Position Jacobian in input space, shape (3, n) [m/s per input].
@@ -310,6 +357,25 @@ def saturate(
         then left untouched) or the other inputs took up everything; 0 if ``eta*`` was
         not finite (``eta`` is then set to 0: stop rather than send garbage).
     """
+    nw, ni = work_sizes(eta.shape[0])
+    return saturate_in(J_p, J_o, s, lo, hi, eta, np.empty(nw), np.empty(ni, dtype=np.int64))
+
+
+@jit
+def saturate_in(
+    J_p: np.ndarray, J_o: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    eta: np.ndarray, work: np.ndarray, iwork: np.ndarray,
+) -> float:
+    """:func:`saturate` in the caller's scratch: no allocation (the kernel's hot path).
+
+    Args:
+        J_p, J_o, s, lo, hi, eta: As for :func:`saturate`.
+        work: Float scratch, at least :func:`work_sizes`'s first size; overwritten.
+        iwork: int64 scratch, at least its second size; overwritten.
+
+    Returns:
+        The task scale ``c``, as :func:`saturate`.
+    """
     n = eta.shape[0]
     worst = _worst_ratio(eta, lo, hi)
     if worst < 0.0:
@@ -317,7 +383,7 @@ def saturate(
         return 0.0
     if worst <= 1.0:
         return 1.0
-    idx = np.empty(n, dtype=np.int64)  # the unknowns: the active inputs, then c
+    idx = iwork[0:n]  # the unknowns: the active inputs, then c
     d = 0
     for k in range(n):
         if s[k] > 0.0:
@@ -325,15 +391,20 @@ def saturate(
             d += 1
     d += 1
     c0 = 1.0 / worst  # the uniform scaling: the feasible start
-    H = np.zeros((d, d))
-    rho = _normal_matrix(J_p, J_o, s, idx[:d - 1], eta, c0, H)
-    xlo, xhi, x = np.empty(d), np.empty(d), np.empty(d)
+    H = work[0:d * d].reshape((d, d))
+    xlo, xhi, x = work[d * d:d * d + d], work[d * d + d:d * d + 2 * d], work[
+        d * d + 2 * d:d * d + 3 * d]
+    scratch = work[d * d + 3 * d:]  # 6 d + 6 for the normal matrix, d^2 + 2 d after
+    rho = _normal_matrix(J_p, J_o, s, idx[:d - 1], eta, c0, H, scratch)
     for j in range(d - 1):
         k = idx[j]
         xlo[j], xhi[j] = lo[k], hi[k]
         x[j] = min(max(eta[k] * c0, lo[k]), hi[k])
     xlo[d - 1], xhi[d - 1], x[d - 1] = 0.0, 1.0, c0
-    _box_least_squares(H, rho, xlo, xhi, x)
+    bound = iwork[n:n + d]
+    bound[:] = 0
+    _hold_the_worst(eta, idx[:d - 1], c0, xlo, xhi, x, bound)
+    _box_least_squares(H, rho, xlo, xhi, x, bound, scratch, iwork[n + d:n + 2 * d])
     eta[:] = 0.0
     for j in range(d - 1):
         k = idx[j]
