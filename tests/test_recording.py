@@ -187,7 +187,8 @@ def test_write_is_cheap_and_encodes_in_background_thread(tmp_path: Path) -> None
 
     states = [SpyState(t=i * 1e-3) for i in range(5000)]
     busy = 0.0
-    with Recorder(tmp_path / "spy.mcap", {}) as rec:
+    # a recorder given a pace (a control loop's): its writer thread does all the work
+    with Recorder(tmp_path / "spy.mcap", {}, pace=lambda need: None) as rec:
         for start in range(0, len(states), 250):  # bursts below MAX_BACKLOG, as a paced loop
             # The caller's own CPU time: what write() costs the control thread, without the
             # time other processes of a busy machine run meanwhile (wall time counts that).
@@ -201,6 +202,71 @@ def test_write_is_cheap_and_encodes_in_background_thread(tmp_path: Path) -> None
     assert per_call < 50e-6, f"write() took {per_call * 1e6:.1f} us per call"
     assert callers and threading.current_thread().name not in callers
     assert len(read_recording(tmp_path / "spy.mcap").states) == len(states)
+
+
+def test_without_pace_the_caller_encodes_full_batches_and_loses_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A headless caller (no pace) encodes each full batch in its own thread: the
+    writer thread never holds a batch's work while the caller waits on the GIL; the
+    writer thread writes the rest. Every state is in the file, in order."""
+    callers: list[str] = []
+
+    @dataclass(frozen=True)
+    class SpyState(StepState):
+        def to_json_dict(self) -> dict[str, Any]:
+            callers.append(threading.current_thread().name)
+            return super().to_json_dict()
+
+    monkeypatch.setattr(recording_module, "_BATCH_PERIOD", 30.0)  # the writer sleeps on
+    batch = recording_module._BATCH_MAX
+    n = 10 * batch + 7
+    states = [SpyState(t=i * 1e-3, eps=i / n) for i in range(n)]
+    with Recorder(tmp_path / "inline.mcap", {}, dt=1e-3, flush_period=60.0) as rec:
+        for s in states:
+            rec.write(s)
+            assert rec.backlog < batch  # a full batch never waits for the writer
+    main = threading.current_thread().name
+    assert callers.count(main) == 10 * batch  # the full batches
+    assert len(callers) == n and main not in callers[10 * batch:]  # the rest: at close
+    assert rec.error is None and rec.n_written == n
+    recording = read_recording(tmp_path / "inline.mcap")
+    assert not recording.truncated and len(recording.states) == n
+    np.testing.assert_array_equal([s.eps for s in recording.states], [s.eps for s in states])
+
+
+def test_without_pace_a_failing_write_in_the_caller_stops_the_recorder(tmp_path: Path) -> None:
+    """A disk that fills while the caller itself writes a chunk (no pace): write() keeps
+    returning, error says why, what was flushed before stays readable."""
+    path = tmp_path / "inline_full.mcap"
+    states = [make_state(i) for i in range(6000)]
+    rec = Recorder(path, METADATA, flush_period=60.0)
+    for s in states[:300]:
+        rec.write(s)
+    rec._work.acquire()  # the writer thread flushes nothing until the failure is armed
+    try:
+        rec._writer.flush()
+        rec._n_written, rec._n_pending = rec._n_pending, 0
+        size_before = path.stat().st_size
+
+        def no_space(data: bytes) -> int:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        rec._file.write = no_space  # type: ignore[method-assign]
+    finally:
+        rec._work.release()
+    for s in states[300:]:  # enough to finish a chunk in write() (CHUNK_SIZE)
+        rec.write(s)
+    assert rec.error is not None and "No space left on device" in rec.error
+    rec.write(states[0])
+    rec.close()
+    assert path.stat().st_size == size_before
+    recording = read_recording(path)
+    assert recording.truncated
+    flushed = len(recording.states)
+    assert 256 <= flushed <= 300, flushed
+    for a, b in zip(states, recording.states, strict=False):
+        assert_states_equal(a, b)
 
 
 def test_backlog_stays_bounded_with_a_flat_out_caller(tmp_path: Path) -> None:
@@ -863,3 +929,35 @@ def test_control_loop_paces_the_recorders_it_makes(tmp_path: Path) -> None:
         loop.stop()
     assert status is not None and status.error is None and status.n_written > 10
     assert len(read_recording(tmp_path / "loop.mcap").states) == status.n_written
+
+
+@pytest.mark.parametrize("flush_every", [0, 3, 7])
+def test_mcap_writer_overlap_writes_the_same_bytes(tmp_path: Path, flush_every: int) -> None:
+    """Compressing chunks on the pool (``overlap``, headless recorders) changes when a
+    chunk reaches the file, never its bytes: the same file, record for record, and
+    ``mcap``'s own reader reads every message back."""
+    from mmteleop.io.mcap_writer import CountingFile, McapWriter
+
+    rng = random.Random(5)
+    batches = [[bytes(rng.randrange(256) for _ in range(rng.randrange(20, 400)))
+                for _ in range(rng.randrange(1, 60))] for _ in range(40)]
+    files = []
+    for overlap in (False, True):
+        path = tmp_path / f"overlap-{overlap}.mcap"
+        with open(path, "wb") as raw:
+            writer = McapWriter(CountingFile(raw), chunk_size=4096, overlap=overlap)
+            writer.start(library="test")
+            schema = writer.register_schema("s", "jsonschema", b"{}")
+            channel = writer.register_channel("/x", "json", schema)
+            t = 0
+            for k, datas in enumerate(batches):
+                writer.add_messages(channel, list(range(t, t + len(datas))), datas)
+                t += len(datas)
+                if flush_every and k % flush_every == 0:
+                    writer.flush()
+            writer.finish()
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
+    with open(tmp_path / "overlap-True.mcap", "rb") as f:
+        got = [m.data for _, _, m in make_reader(f).iter_messages()]
+    assert got == [d for datas in batches for d in datas]

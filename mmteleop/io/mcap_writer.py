@@ -12,6 +12,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from itertools import chain, repeat
 from typing import IO
 
@@ -127,12 +128,21 @@ class McapWriter:
         out: Binary file-like object, written sequentially from its current position 0.
         chunk_size: Uncompressed message bytes [bytes] above which a chunk is finished.
         pace: Called before each piece of a chunk's finishing that holds the GIL.
+        overlap: Compress (and checksum) each full chunk on a thread of its own, which
+            lets go of the GIL meanwhile, while the caller goes on adding messages; the
+            chunk is written when the next one is finished, or at :meth:`flush` or
+            :meth:`finish`. For a caller that runs flat out (a headless recording encodes
+            in its own thread): the compression then runs on the other core.
     """
 
     def __init__(
-        self, out: CountingFile, chunk_size: int = CHUNK_SIZE, pace: Pace = no_pace
+        self, out: CountingFile, chunk_size: int = CHUNK_SIZE, pace: Pace = no_pace,
+        overlap: bool = False,
     ) -> None:
         self._out = out
+        self._pool = ThreadPoolExecutor(1, "mmteleop-zstd") if overlap else None
+        self._compressing: tuple[Future[tuple[bytes, int]], tuple[int, int, int],
+                                 dict[int, list[tuple[np.ndarray, np.ndarray]]]] | None = None
         self._pace = pace
         self._position = 0
         self._chunk_size = chunk_size
@@ -229,25 +239,56 @@ class McapWriter:
             self._channel_message_counts.get(channel_id, 0) + n
         )
         if self._chunk_bytes > self._chunk_size:
-            self._finish_chunk()
+            self._finish_chunk(wait=False)
 
-    def _finish_chunk(self) -> None:
-        """Compress and write the chunk in progress and its message index (if it has any)."""
+    def _finish_chunk(self, wait: bool = True) -> None:
+        """Compress and write the chunk in progress and its message index (if it has any).
+
+        With ``overlap``, the chunk is compressed on the pool; ``wait`` (a flush, the end)
+        writes it now, else the next chunk's finishing does.
+        """
+        self._write_compressed()
         if not self._parts:
             return
         pace, need = self._pace, _gil_seconds(self._chunk_bytes)
         pace(need)
         data = b"".join(self._parts)
+        times = (self._chunk_start_time, self._chunk_end_time, len(data))
+        index = self._chunk_index
+        self._new_chunk()
+        if self._pool is not None:
+            self._compressing = (self._pool.submit(self._compress, data), times, index)
+            if wait:
+                self._write_compressed()
+            return
         compressed = self._compressor.compress(data)  # zstandard lets go of the GIL
         pace(need)
         crc = zlib.crc32(data)
-        pace(_gil_seconds(len(compressed)))
+        self._write_chunk(compressed, crc, times, index)
+
+    def _compress(self, data: bytes) -> tuple[bytes, int]:
+        """The chunk's zstd bytes and CRC (both let go of the GIL for a chunk's size)."""
+        return self._compressor.compress(data), zlib.crc32(data)
+
+    def _write_compressed(self) -> None:
+        """Write the chunk the pool compresses (``overlap``), if any, once it is done."""
+        if self._compressing is None:
+            return
+        future, times, index = self._compressing
+        self._compressing = None
+        compressed, crc = future.result()
+        self._write_chunk(compressed, crc, times, index)
+
+    def _write_chunk(self, compressed: bytes, crc: int, times: tuple[int, int, int],
+                     chunk_index: dict[int, list[tuple[np.ndarray, np.ndarray]]]) -> None:
+        """Write a Chunk record and its message indexes; ``times``: start, end, size."""
+        start_time, end_time, size = times
+        self._pace(_gil_seconds(len(compressed)))
         chunk = _record_bytes(
             Chunk(
                 compression="zstd", data=compressed,
-                message_start_time=self._chunk_start_time,
-                message_end_time=self._chunk_end_time,
-                uncompressed_crc=crc, uncompressed_size=len(data),
+                message_start_time=start_time, message_end_time=end_time,
+                uncompressed_crc=crc, uncompressed_size=size,
             )
         )
         chunk_start = self._position
@@ -255,7 +296,7 @@ class McapWriter:
         index_start = self._position
         indexes: list[bytes] = []
         index_offsets: dict[int, int] = {}
-        for channel_id, batches in sorted(self._chunk_index.items()):
+        for channel_id, batches in sorted(chunk_index.items()):
             entries = np.empty((sum(len(t) for t, _ in batches), 2), dtype="<u8")
             entries[:, 0] = np.concatenate([t for t, _ in batches])
             entries[:, 1] = np.concatenate([o for _, o in batches])
@@ -269,15 +310,13 @@ class McapWriter:
         self._emit(index)
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=self._chunk_start_time,
-                message_end_time=self._chunk_end_time,
+                message_start_time=start_time, message_end_time=end_time,
                 chunk_start_offset=chunk_start, chunk_length=len(chunk),
                 message_index_offsets=index_offsets, message_index_length=len(index),
                 compression="zstd", compressed_size=len(compressed),
-                uncompressed_size=len(data),
+                uncompressed_size=size,
             )
         )
-        self._new_chunk()
 
     def flush(self) -> None:
         """Finish the chunk in progress (if any) and flush ``out``."""
@@ -290,6 +329,8 @@ class McapWriter:
         Does not flush or close ``out``.
         """
         self._finish_chunk()
+        if self._pool is not None:
+            self._pool.shutdown(wait=False)
         self._emit(_record_bytes(DataEnd(data_section_crc=0)))
         summary_start = self._position
         statistics = Statistics(

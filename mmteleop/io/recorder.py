@@ -7,6 +7,16 @@ states (:func:`~mmteleop.state.encode_json_batch`), writes them with
 :func:`~mmteleop.io.recording.read_recording` recovers the rest. The file layout is
 described in :mod:`mmteleop.io.recording`.
 
+Threads: given a ``pace`` (a paced control loop, which sleeps between steps), the writer
+thread does all the work, in pieces of :data:`PIECE_STATES` states. Without one (a
+headless run, flat out), :meth:`Recorder.write` encodes and writes each full batch of
+:data:`_BATCH_MAX` states in the caller's thread (the chunks are compressed on a thread
+of their own: :class:`~mmteleop.io.mcap_writer.McapWriter`'s ``overlap``), and the writer
+thread only writes the rest and flushes on its periods. The GIL would serialise the two
+threads' work anyway, and a writer thread busy with a batch takes the GIL at each release
+of the caller's (the compiled kernel, numpy) and gives it back only at the next switch
+interval: the caller then waits on it at every step (docs/performance.md).
+
 Times: given the control period ``dt``, the recorder writes the ``n``-th state it is
 handed with ``t = n dt`` (:class:`~mmteleop.timebase.TimeGrid`: exact, from the index)
 whatever the simulation's clock said (a page's loop has run since the server started,
@@ -25,13 +35,10 @@ import queue
 import threading
 import time
 import weakref
-from collections.abc import Iterable, Mapping, Sequence
-from operator import attrgetter
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Protocol
-
-import numpy as np
+from typing import IO, Any
 
 from mmteleop._version import __version__
 from mmteleop.exceptions import RecordingError, one_line
@@ -42,11 +49,11 @@ from mmteleop.io.metadata import (
     encode_metadata,
     time_base_metadata,
 )
+from mmteleop.io.record_batch import ExtraChannels, encode_batch, forward_sum
 from mmteleop.state import (
     SCHEMA_NAME,
     STATE_TOPIC,
     StepState,
-    encode_json_batch,
     state_json_schema,
 )
 from mmteleop.timebase import TimeGrid
@@ -57,8 +64,10 @@ _BATCH_MAX = 256
 """Most states the writer thread takes from the queue at a time."""
 PIECE_STATES = 16
 """Most states encoded in one piece of the writer's work (:func:`encode_json_batch`):
-one :data:`Pace` call per piece."""
-_get_t = attrgetter("t")
+one :data:`Pace` call per piece, for a recorder given a ``pace`` (a paced control loop:
+each piece then holds the GIL well under a control period). Without a ``pace`` a piece
+is a whole batch (:data:`_BATCH_MAX`): the work per state is a third less
+(docs/performance.md)."""
 MAX_BACKLOG = 500
 """States queued but not yet written above which :meth:`Recorder.write` yields to the writer.
 
@@ -69,25 +78,6 @@ A paced (real-time) control loop never gets here while the writer keeps up.
 _THROTTLE_SLEEP = 0.001
 _THROTTLE_MAX_WAIT = 0.1
 """Longest time [s] one :meth:`Recorder.write` waits for a backlogged writer."""
-
-
-class ExtraChannels(Protocol):
-    """Channels a :class:`Recorder` writes beside the states, from its writer thread."""
-
-    def register(self, writer: McapWriter, pace: Pace) -> None:
-        """Register the schemas and channels (before any message); call ``pace`` before
-        each piece of work that holds the GIL (see :data:`~mmteleop.io.mcap_writer.Pace`)."""
-
-    def messages(self, states: Sequence[StepState], t: np.ndarray, log_times: Sequence[int]
-                 ) -> Iterable[tuple[int, list[int], list[bytes]]]:
-        """``(channel id, log times, messages)`` for a batch of states.
-
-        Args:
-            states: The states, in order.
-            t: Their times since the recording started [s], as written.
-            log_times: Their MCAP log times [ns].
-        """
-        return ()
 
 
 def _check_target(path: Path) -> None:
@@ -129,15 +119,28 @@ def _create(path: Path, exclusive: bool) -> IO[bytes]:
     return os.fdopen(fd, "wb")
 
 
+def _open_target(path: Path, exclusive: bool) -> IO[bytes]:
+    """:func:`_create` a new recording file at ``path``.
+
+    Raises:
+        RecordingError: it cannot be a recording file, or it cannot be created.
+    """
+    _check_target(path)
+    try:
+        return _create(path, exclusive)
+    except OSError as exc:
+        raise RecordingError(f"cannot record to {path}: {one_line(exc)}") from None
+
+
 def _start_file(file: CountingFile, pace: Pace, metadata: dict[str, str],
-                extras: Sequence[ExtraChannels]) -> tuple[McapWriter, int]:
+                extras: Sequence[ExtraChannels], overlap: bool) -> tuple[McapWriter, int]:
     """Write a recording's header, metadata and channels: the writer and the state
     channel's id.
 
     Raises:
         OSError: the file cannot be written.
     """
-    writer = McapWriter(file, pace=pace)
+    writer = McapWriter(file, pace=pace, overlap=overlap)
     writer.start(library=f"mmteleop {__version__}")
     writer.add_metadata(METADATA_NAME, metadata)
     schema_id = writer.register_schema(name=SCHEMA_NAME, encoding="jsonschema",
@@ -166,7 +169,7 @@ class Recorder:
             ``software_version`` are always added and override keys of the same name.
         flush_period: Longest time [s] between finalising a chunk and flushing it to the OS.
         pace: Called by the writer thread before each piece of its work (see
-            :data:`Pace`); the default never waits.
+            :data:`Pace`). None: no waits, and the caller's thread encodes full batches.
         exclusive: Fail if ``path`` exists at all (``O_EXCL``): the caller chose a new name
             and nothing may have taken it in between.
         dt: The control period [s]: the ``n``-th state written gets ``t = n dt`` (exact,
@@ -195,18 +198,17 @@ class Recorder:
         self._extras = tuple(channels)
         encoded = encode_metadata(metadata)
         encoded[TIME_BASE_KEY] = json.dumps(time_base_metadata(self._start_ns, dt))
-        _check_target(self._path)
-        try:
-            raw = _create(self._path, exclusive)  # closed by the writer thread
-        except OSError as exc:
-            raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
+        raw = _open_target(self._path, exclusive)  # closed by the writer thread
         st = os.fstat(raw.fileno())
         self._identity = (st.st_dev, st.st_ino)
         self._file = CountingFile(raw)
         self._pace: Pace = pace or no_pace
+        self._inline = pace is None  # write() encodes each full batch itself
+        self._piece = _BATCH_MAX if pace is None else PIECE_STATES
+        self._work = threading.Lock()  # held to encode or write: writer thread or write()
         try:
             self._writer, self._channel_id = _start_file(self._file, self._pace, encoded,
-                                                         self._extras)
+                                                         self._extras, self._inline)
         except OSError as exc:
             raw.close()
             raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
@@ -243,12 +245,17 @@ class Recorder:
         Cheap (a queue put) and non-blocking while the writer thread keeps up; only if more than
         :data:`MAX_BACKLOG` states wait does it wait (at most 0.1 s) for the writer to catch up
         (this bounds memory and what a killed process loses when the caller runs flat out).
+        Without a ``pace``, the caller's thread encodes each full batch (:data:`_BATCH_MAX`
+        states) itself (see the module doc).
         """
         if self._closed or self._error is not None:
             return
         self._queue.put(state)
         backlog = self._queue.qsize()
         if backlog < _BATCH_MAX:
+            return
+        if self._inline:
+            self._encode_here()
             return
         # A caller faster than real time (a headless scenario) fills a batch well within
         # the writer's period: wake it now rather than let the backlog reach MAX_BACKLOG
@@ -286,12 +293,8 @@ class Recorder:
     def __enter__(self) -> Recorder:
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
         self.close()
 
     @property
@@ -350,36 +353,60 @@ class Recorder:
         """Writer-thread main loop: wake every ``_BATCH_PERIOD`` (or as soon as :meth:`write`
         has queued a batch of :data:`_BATCH_MAX`) to encode and write what is queued, flush
         every ``flush_period``, finish the file when :meth:`close` says so.
-
-        Waking in batches rather than per message keeps GIL hand-overs with the control thread
-        rare.
         """
         batch_period = min(_BATCH_PERIOD, self._flush_period)
-        next_flush = time.monotonic() + self._flush_period
+        next_flush: float | None = time.monotonic() + self._flush_period
         try:
-            while True:
+            while next_flush is not None:
                 self._wake.wait(timeout=max(0.0, min(batch_period, next_flush - time.monotonic())))
                 self._wake.clear()  # before draining: a write() after this wakes the next wait
                 stopping = self._stop.is_set()
-                self._drain(deadline=None if stopping else next_flush)
-                if stopping:
-                    self._writer.finish()
-                    self._file.flush()
-                    self._mark_flushed()
-                    return
-                if time.monotonic() >= next_flush:
-                    if self._n_pending:
-                        self._writer.flush()
-                        self._mark_flushed()
-                    next_flush = time.monotonic() + self._flush_period
-        except Exception as exc:  # any failure stops the recorder, never the caller
-            self._error = f"recording to {self._path} stopped: {one_line(exc)}"
+                with self._work:
+                    if self._error is not None:  # write() failed (no pace)
+                        return
+                    try:
+                        next_flush = self._work_once(stopping, next_flush)
+                    except Exception as exc:  # any failure stops the recorder, never the caller
+                        self._fail(exc)
+                        return
         finally:
             try:
                 self._file.close()
             except OSError as exc:
                 if self._error is None:
                     self._error = f"recording to {self._path} stopped: {one_line(exc)}"
+
+    def _work_once(self, stopping: bool, next_flush: float) -> float | None:
+        """One wake of the writer thread: the next flush time, None once the file is finished."""
+        self._drain(deadline=None if stopping else next_flush)
+        if stopping:
+            self._writer.finish()
+            self._file.flush()
+            self._mark_flushed()
+            return None
+        if time.monotonic() >= next_flush:
+            if self._n_pending:
+                self._writer.flush()
+                self._mark_flushed()
+            next_flush = time.monotonic() + self._flush_period
+        return next_flush
+
+    def _encode_here(self) -> None:
+        """Encode and write the queued states in the caller's thread (no pace)."""
+        with self._work:
+            if self._error is not None or self._stop.is_set():
+                return
+            try:
+                self._drain(deadline=None)
+            except Exception as exc:  # any failure stops the recorder, never the caller
+                self._fail(exc)
+        if self._error is not None:
+            self._wake.set()
+
+    def _fail(self, exc: Exception) -> None:
+        """Stop the recorder: :attr:`error` says why (the first failure)."""
+        if self._error is None:
+            self._error = f"recording to {self._path} stopped: {one_line(exc)}"
 
     def _drain(self, deadline: float | None) -> None:
         """Encode and write queued states until the queue is empty or ``deadline`` passed."""
@@ -391,9 +418,10 @@ class Recorder:
                     batch.append(get())
             except queue.Empty:
                 pass
-            for i in range(0, len(batch), PIECE_STATES):
-                self._pace(PIECE_STATES * 8e-6)
-                self._add(batch[i:i + PIECE_STATES])
+            piece = self._piece
+            for i in range(0, len(batch), piece):
+                self._pace(piece * 8e-6)
+                self._add(batch[i:i + piece])
             if len(batch) < _BATCH_MAX:
                 return
             if deadline is not None and time.monotonic() >= deadline:
@@ -403,38 +431,16 @@ class Recorder:
         """Encode states (and the extra channels' messages) and hand them to the writer.
 
         Raises:
-            ValueError: without ``dt``, ``t * 1e9`` of a state is not a log time (NaN,
-                negative, beyond 2**63 ns from the start); a ``t`` that is no number
-                raises numpy's TypeError or ValueError.
+            ValueError: see :func:`~mmteleop.io.record_batch.encode_batch`.
         """
-        if self._grid is not None:
-            k = np.arange(self._n_added, self._n_added + len(batch), dtype=np.int64)
-            t = self._grid.times(k)
-            offsets = self._grid.ns(k)
-            encoded = encode_json_batch(batch, t)
-        else:
-            t = np.array(list(map(_get_t, batch)), dtype=float)
-            stamps = np.rint(t * 1e9)
-            valid = (stamps >= 0.0) & (stamps < 2.0**63 - self._start_ns)
-            if not valid.all():
-                bad = float(t[np.flatnonzero(~valid)[0]])
-                raise ValueError(f"a state's time t = {bad!r} s is not a valid MCAP log time")
-            offsets = stamps.astype(np.int64)
-            encoded = encode_json_batch(batch)
-        log_times = (offsets + np.int64(self._start_ns)).tolist()
+        t, log_times, encoded = encode_batch(batch, self._grid, self._n_added, self._start_ns)
         self._writer.add_messages(self._channel_id, log_times, encoded)
         for extra in self._extras:
             for channel_id, times, datas in extra.messages(batch, t, log_times):
                 self._writer.add_messages(channel_id, times, datas)
         self._n_added += len(batch)
         self._n_pending += len(batch)
-        # elapsed: the sum of the forward steps of t, in order (as one step at a time)
-        previous = t[0] if self._t_pending is None else self._t_pending
-        before = np.concatenate(([previous], t[:-1]))
-        forward = np.where(t > before, t - before, 0.0)
-        self._elapsed_pending = float(
-            np.add.accumulate(np.concatenate(([self._elapsed_pending], forward)))[-1]
-        )
+        self._elapsed_pending = forward_sum(self._elapsed_pending, self._t_pending, t)
         self._t_pending = float(t[-1])
 
     def _mark_flushed(self) -> None:
