@@ -206,6 +206,7 @@ class Recorder:
         self._inline = pace is None  # write() encodes each full batch itself
         self._piece = _BATCH_MAX if pace is None else PIECE_STATES
         self._work = threading.Lock()  # held to encode or write: writer thread or write()
+        self._drained_at = 0.0  # when write() last encoded a batch
         try:
             self._writer, self._channel_id = _start_file(self._file, self._pace, encoded,
                                                          self._extras, self._inline)
@@ -245,8 +246,7 @@ class Recorder:
         Cheap (a queue put) and non-blocking while the writer thread keeps up; only if more than
         :data:`MAX_BACKLOG` states wait does it wait (at most 0.1 s) for the writer to catch up
         (this bounds memory and what a killed process loses when the caller runs flat out).
-        Without a ``pace``, the caller's thread encodes each full batch (:data:`_BATCH_MAX`
-        states) itself (see the module doc).
+        Without a ``pace`` it encodes each full batch itself (see the module doc).
         """
         if self._closed or self._error is not None:
             return
@@ -364,8 +364,9 @@ class Recorder:
                 with self._work:
                     if self._error is not None:  # write() failed (no pace)
                         return
+                    busy = self._inline and time.monotonic() - self._drained_at < batch_period
                     try:
-                        next_flush = self._work_once(stopping, next_flush)
+                        next_flush = self._work_once(stopping, next_flush, busy)
                     except Exception as exc:  # any failure stops the recorder, never the caller
                         self._fail(exc)
                         return
@@ -376,9 +377,11 @@ class Recorder:
                 if self._error is None:
                     self._error = f"recording to {self._path} stopped: {one_line(exc)}"
 
-    def _work_once(self, stopping: bool, next_flush: float) -> float | None:
-        """One wake of the writer thread: the next flush time, None once the file is finished."""
-        self._drain(deadline=None if stopping else next_flush)
+    def _work_once(self, stopping: bool, next_flush: float, busy: bool) -> float | None:
+        """One wake of the writer thread: the next flush time, None once the file is finished.
+        ``busy``: a caller that encodes its own batches is running: leave them to it."""
+        if stopping or not busy or time.monotonic() >= next_flush:
+            self._drain(deadline=None if stopping else next_flush)
         if stopping:
             self._writer.finish()
             self._file.flush()
@@ -398,15 +401,15 @@ class Recorder:
                 return
             try:
                 self._drain(deadline=None)
+                self._drained_at = time.monotonic()
             except Exception as exc:  # any failure stops the recorder, never the caller
                 self._fail(exc)
-        if self._error is not None:
-            self._wake.set()
 
     def _fail(self, exc: Exception) -> None:
         """Stop the recorder: :attr:`error` says why (the first failure)."""
         if self._error is None:
             self._error = f"recording to {self._path} stopped: {one_line(exc)}"
+        self._wake.set()  # (from write()) the writer thread ends and closes the file
 
     def _drain(self, deadline: float | None) -> None:
         """Encode and write queued states until the queue is empty or ``deadline`` passed."""
