@@ -961,3 +961,30 @@ def test_mcap_writer_overlap_writes_the_same_bytes(tmp_path: Path, flush_every: 
     with open(tmp_path / "overlap-True.mcap", "rb") as f:
         got = [m.data for _, _, m in make_reader(f).iter_messages()]
     assert got == [d for datas in batches for d in datas]
+
+
+EXITING_CHILD = r"""
+import sys
+import numpy as np
+from mmteleop.io import Recorder
+from mmteleop.state import StepState
+
+rec = Recorder(sys.argv[1], {"child": True}, flush_period=60.0)
+for i in range(5000):  # several chunks, compressed on the writer's pool (no pace)
+    rec.write(StepState(t=i * 1e-3, eps=0.5, q=np.full(8, float(i))))
+"""
+
+
+def test_a_program_that_exits_without_closing_keeps_every_state(tmp_path: Path) -> None:
+    """The exit hook finishes the file even though the chunk pool takes no work at
+    interpreter exit: every state, and the summary (not truncated)."""
+    path = tmp_path / "exited.mcap"
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])
+    )
+    done = subprocess.run([sys.executable, "-c", EXITING_CHILD, str(path)], env=env,
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr
+    recording = read_recording(path)
+    assert not recording.truncated and len(recording.states) == 5000
+    assert [s.q[0] for s in recording.states] == [float(i) for i in range(5000)]

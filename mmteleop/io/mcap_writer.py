@@ -257,10 +257,15 @@ class McapWriter:
         index = self._chunk_index
         self._new_chunk()
         if self._pool is not None:
-            self._compressing = (self._pool.submit(self._compress, data), times, index)
-            if wait:
-                self._write_compressed()
-            return
+            try:
+                future = self._pool.submit(self._compress, data)
+            except RuntimeError:  # the interpreter exits (an atexit close): compress here
+                self._pool = None
+            else:
+                self._compressing = (future, times, index)
+                if wait:
+                    self._write_compressed()
+                return
         compressed = self._compressor.compress(data)  # zstandard lets go of the GIL
         pace(need)
         crc = zlib.crc32(data)
