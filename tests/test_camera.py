@@ -4,6 +4,7 @@ moved the camera."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from mmteleop_app.camera import (
     MARGIN,
     FollowCamera,
     View,
+    add_follow_toggle,
     frame,
     framing_points,
     in_view,
@@ -218,3 +220,183 @@ def test_an_echo_at_our_position_with_another_look_at_is_not_the_users_move() ->
     cam.user_moves_to(tuple(sent_position + [0.0, 0.0, 0.5]), tuple(cam.look_at))
     follow.on_camera(cam)
     assert follow.user_moved and follow.user_moving()
+
+
+def _fill(cam: _Camera, points: np.ndarray) -> float:
+    """How much of the fake browser's view ``points`` fill: half their NDC span on the
+    axis they fill most (by the independent pinhole)."""
+    ndc = _pinhole(cam.position, cam.look_at, cam.fov, cam.image_width / cam.image_height,
+                   points)
+    return float(np.max(0.5 * (ndc.max(axis=0) - ndc.min(axis=0))))
+
+
+def _reach(target: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The robot at home with its tool at (0.5, 0, 0.6) and the target at ``target``."""
+    return framing_points(np.zeros(3), np.array([0.5, 0.0, 0.6]), np.array(target))
+
+
+def _framed_follow() -> tuple[_Camera, _Clock, FollowCamera]:
+    cam, clock = _Camera(), _Clock()
+    cam.reported = True
+    follow = FollowCamera(cam, (-1.0, -2.0, 1.0), clock=clock)
+    follow.on_camera(cam)
+    assert follow.update(*_reach((0.7, 0.1, 0.5)))
+    follow.on_camera(cam)  # the echo
+    return cam, clock, follow
+
+
+def test_follow_zooms_back_in_when_a_far_target_comes_back() -> None:
+    """Issue 25, item 3: after a far target the robot stayed small for good."""
+    cam, clock, follow = _framed_follow()
+    far = _reach((1.4, -0.9, 1.1))  # 1.37 m from the tool: within the leash
+    assert follow.update(*far)  # the target left the view: zoomed out
+    follow.on_camera(cam)
+    assert _fill(cam, far[0]) == pytest.approx(1.0 / MARGIN, abs=0.01)
+    near = _reach((0.7, 0.1, 0.5))
+    assert _fill(cam, near[0]) < 0.45  # back: the robot fills less than half the view
+    assert follow.update(*near)  # ... so the camera zooms back in
+    follow.on_camera(cam)
+    assert _fill(cam, near[0]) == pytest.approx(1.0 / MARGIN, abs=0.01)
+    assert not follow.user_moved
+    assert not follow.update(*near)  # and stays
+
+
+def test_follow_does_not_pump_around_either_trigger() -> None:
+    """Content that grows and shrinks a little at each step, around the zoom-in or the
+    zoom-out trigger, is framed once, not at every step."""
+    cam, clock, follow = _framed_follow()
+    pts, essential = _reach((0.7, 0.1, 0.5))
+    centre = cam.look_at.copy()
+    assert _fill(cam, pts) == pytest.approx(1.0 / MARGIN, abs=0.01)
+    for scales in ((0.6, 0.66), (1.3, 1.2)):  # around 0.5 of the view, around 0.95
+        framed = 0
+        for k in range(20):
+            s = scales[k % 2]
+            framed += follow.update(centre + s * (pts - centre),
+                                    centre + s * (essential - centre))
+            follow.on_camera(cam)
+        assert framed == 1, scales
+        assert not follow.user_moved
+
+
+def test_follow_never_zooms_in_on_the_users_own_zoom() -> None:
+    cam, clock, follow = _framed_follow()
+    pts, essential = _reach((0.7, 0.1, 0.5))
+    # The user zooms out to see the room: the robot is small, but what they chose.
+    cam.user_moves_to(tuple(3.0 * (cam.position - cam.look_at) + cam.look_at),
+                      tuple(cam.look_at))
+    follow.on_camera(cam)
+    clock.t += 2.5
+    assert _fill(cam, pts) < 0.3
+    sent = cam.sent
+    assert not follow.update(pts, essential)
+    assert cam.sent == sent
+
+
+def _orbit(cam: _Camera, angle: float) -> None:
+    """The user orbits the fake browser's camera about its look-at point (z axis)."""
+    c, s = math.cos(angle), math.sin(angle)
+    rel = cam.position - cam.look_at
+    rel = np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1], rel[2]])
+    cam.user_moves_to(tuple(cam.look_at + rel), tuple(cam.look_at))
+
+
+def test_a_click_is_not_the_users_camera_move_but_a_drag_or_a_wheel_notch_is() -> None:
+    """Measured in Chromium (viser 1.1.1): a click without motion sends no report; one
+    with a pixel of jitter orbits the camera by 2 pi / 720 rad on a 720-px canvas."""
+    cam, clock, follow = _framed_follow()
+    # The browser reports the same pose again, in float32 ...
+    cam.user_moves_to(tuple(cam.position.astype(np.float32)),
+                      tuple(cam.look_at.astype(np.float32)))
+    follow.on_camera(cam)
+    # ... and a click with a pixel of jitter, either way.
+    for angle in (2 * math.pi / 720, -2 * math.pi / 720, 2 * math.pi / 600):
+        _orbit(cam, angle)
+        follow.on_camera(cam)
+        assert not follow.user_moved and not follow.user_moving(), angle
+    # Back where it was: a slow drag, a pixel per report, adds up to a move.
+    _orbit(cam, -2 * math.pi / 600)
+    follow.on_camera(cam)
+    for _ in range(3):
+        _orbit(cam, 2 * math.pi / 720)
+        follow.on_camera(cam)
+    assert follow.user_moved and follow.user_moving()
+    # A wheel notch (5 % of the distance) is a move on its own.
+    cam2, clock2, follow2 = _framed_follow()
+    cam2.user_moves_to(tuple(cam2.look_at + 0.95 * (cam2.position - cam2.look_at)),
+                       tuple(cam2.look_at))
+    follow2.on_camera(cam2)
+    assert follow2.user_moved
+
+
+def test_frame_robot_frames_everything_now_even_after_the_users_move_or_with_follow_off(
+) -> None:
+    cam, clock, follow = _framed_follow()
+    pts, essential = _reach((0.7, 0.1, 0.5))
+    tool = np.array([0.5, 0.0, 0.6])
+    cam.user_moves_to(tuple(tool + 1.2 * np.array([0.3, -0.5, 0.3])), tuple(tool))
+    follow.on_camera(cam)  # the user zoomed in on the tool, and is still at it
+    assert follow.user_moving()
+    assert not follow.update(pts, essential)
+    follow.request_frame()
+    assert follow.update(pts, essential)  # at once
+    follow.on_camera(cam)
+    assert _fill(cam, pts) == pytest.approx(1.0 / MARGIN, abs=0.01)
+    d = (cam.position - cam.look_at) / np.linalg.norm(cam.position - cam.look_at)
+    np.testing.assert_allclose(d, np.array([0.3, -0.5, 0.3]) / math.sqrt(0.43), atol=1e-9)
+    assert not follow.update(pts, essential)  # once
+    # With follow off: one framing, and nothing more after it.
+    follow.enabled = False
+    clock.t += 2.5
+    cam.user_moves_to(tuple(cam.position + [0.0, -2.0, 1.0]), tuple(cam.look_at))
+    follow.on_camera(cam)
+    follow.request_frame()
+    assert follow.update(pts, essential)
+    assert not follow.update(*_reach((0.7, 3.0, 0.5)))
+
+
+class _Handle:
+    def __init__(self) -> None:
+        self.value = True
+        self.callbacks: list[Any] = []
+
+    def on_update(self, fn: Any) -> Any:
+        self.callbacks.append(fn)
+        return fn
+
+    on_click = on_update
+
+
+class _Gui:
+    def __init__(self) -> None:
+        self.added: dict[str, _Handle] = {}
+
+    def add_checkbox(self, label: str, *args: Any, **kw: Any) -> _Handle:
+        return self.added.setdefault(label, _Handle())
+
+    add_button = add_checkbox
+
+
+class _Client:
+    def __init__(self, camera: _Camera) -> None:
+        self.camera, self.gui = camera, _Gui()
+        camera.on_update = lambda fn: fn  # type: ignore[attr-defined]
+
+
+def test_the_frame_robot_button_only_marks_a_request_that_the_next_update_honours() -> None:
+    cam = _Camera()
+    cam.reported = True
+    client = _Client(cam)
+    follow = add_follow_toggle(client, order=0.5, home=(-1.0, -2.0, 1.0))
+    follow.on_camera(cam)
+    assert follow.update(*_reach((0.7, 0.1, 0.5)))
+    follow.on_camera(cam)
+    client.gui.added["Follow robot"].value = False
+    for fn in client.gui.added["Follow robot"].callbacks:
+        fn(None)
+    sent = cam.sent
+    for fn in client.gui.added["Frame robot"].callbacks:
+        fn(None)  # on viser's event loop: sends nothing itself
+    assert cam.sent == sent
+    assert follow.update(*_reach((0.7, 2.0, 0.5)))
+    assert cam.sent > sent

@@ -5,14 +5,38 @@ The canvas is the part of the page no panel covers (both panels are docked, see
 :func:`.page.start_server`), so framing the points in the canvas frames them where the
 user can see them. The framing keeps the user's own viewing direction (azimuth, and the
 elevation within :data:`ELEVATION_DEG`) and only chooses the look-at point and the
-distance. It acts when something it keeps in view leaves the view, not continuously:
-an idle camera sends nothing.
+distance: the framed points then span ``1 / MARGIN`` (0.77) of the view on the axis
+they fill most. It acts on two events, not continuously (an idle camera sends nothing):
+
+* *zoom out*: a kept point leaves :data:`TRIGGER` (0.95) of the view;
+* *zoom in* (issue 25: after a far target came back the robot stayed small): the whole
+  robot and target have shrunk below :data:`ZOOM_IN` (0.5) of the view on both axes,
+  and framing them again makes them at least :data:`ZOOM_GAIN` times larger (not so
+  when :data:`MIN_DISTANCE` is what holds the camera back).
+
+Between the two triggers lies a dead band around the framed size (0.5 < 0.77 < 0.95):
+content that grows or shrinks a little, back and forth, is never framed again at each
+step; the camera moves only after the content has shrunk by a third or left the view.
 
 Who moved the camera: the browser reports its camera after every change, the user's
-and ours alike. A report that matches none of the poses this module sent recently
-(and differs from the previous report: a resize moves nothing) is the user's; the
-follow mode then waits :data:`HOLD_SECONDS`, and from then on only insists on the end
-effector and the target (the user may have zoomed in on them) until it frames again.
+and ours alike. A report that matches none of the poses this module sent recently is
+the user's, unless it lies within :data:`CLICK_SLOP` of where the camera last settled:
+a resize or a resend changes nothing, and a click jitters by a pixel at most (a click
+without any motion sends no report at all; one pixel of orbit moves the camera by
+0.9 % of its distance on a 720-px canvas; a wheel notch zooms by 5 %). Small moves
+add up: a slow drag counts once it has gone further than that. After a move of the
+user's the follow mode waits :data:`HOLD_SECONDS`, and from then on:
+
+* it only insists on the end effector and the target (the user may have zoomed in on
+  them, or out to see the room) until one of them leaves the view: then it frames the
+  whole robot again, with the user's direction;
+* it never zooms in by itself: the size the user chose is theirs. Shrinking it to
+  "the whole robot" or enlarging it to "the robot fills the view" uninvited would undo
+  what they just did. The zoom-in acts on the follow mode's own framings only.
+
+*Frame robot* (:meth:`FollowCamera.request_frame`) frames the whole robot and the
+target at the next update, with the user's direction, whatever the user did before
+and whether or not follow is on; with follow on, both triggers act again from there.
 """
 
 from __future__ import annotations
@@ -26,6 +50,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import viser
 
 FOOTPRINT_RADIUS = 0.6
 """Half-width of the square around the platform's centre that is kept in view [m]
@@ -38,6 +63,12 @@ MARGIN = 1.3
 """The framed points span at most ``1 / MARGIN`` of the view (half-widths, NDC)."""
 TRIGGER = 0.95
 """Frame again when a kept point leaves this fraction of the view (NDC)."""
+ZOOM_IN = 0.5
+"""Frame again when the framed points shrink below this fraction of the view on both
+axes (half-widths, NDC; :func:`extent`): between it and :data:`TRIGGER` lies the
+framed size ``1 / MARGIN`` (the dead band that keeps the camera from pumping)."""
+ZOOM_GAIN = 1.25
+"""... and only if the new framing shows them at least this many times larger."""
 MIN_DISTANCE = 0.8
 """Closest the framing puts the camera to its look-at point [m]."""
 ELEVATION_DEG = (12.0, 70.0)
@@ -47,6 +78,11 @@ HOLD_SECONDS = 2.0
 SAME_POSE = 2e-3
 """Distance below which two camera positions (or look-at points) are the same [m] (the
 browser reports them in float32, after its own transforms)."""
+CLICK_SLOP = 0.012
+"""A reported camera within this fraction of its distance to the look-at point (in
+position and look-at) from where it last settled has not been moved by the user: one
+pixel of a click's jitter orbits it by 0.83-0.87 % on a 720-px canvas (measured in
+Chromium), 1.05 % on a 600-px one; two pixels or a wheel notch (5 %) are moves."""
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -127,6 +163,16 @@ def in_view(view: View, points: np.ndarray, limit: float = TRIGGER) -> bool:
     return bool(np.all(np.abs(project(view, points)) <= limit))
 
 
+def extent(view: View, points: np.ndarray) -> float:
+    """How much of the view ``points`` (N, 3) fill: half their NDC span on the axis
+    they fill most (``1 / MARGIN`` right after :func:`frame`); ``inf`` if a point is
+    behind the camera."""
+    ndc = project(view, points)
+    if not np.all(np.isfinite(ndc)):
+        return math.inf
+    return float(np.max(0.5 * (ndc.max(axis=0) - ndc.min(axis=0))))
+
+
 def view_direction(view: View) -> np.ndarray:
     """The view's direction from its look-at point to the camera (unit), its
     elevation clamped to :data:`ELEVATION_DEG`."""
@@ -180,9 +226,11 @@ SENT_KEPT = 128
 framing)."""
 
 
-def _same(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> bool:
-    return bool(np.max(np.abs(a[0] - b[0])) < SAME_POSE
-                and np.max(np.abs(a[1] - b[1])) < SAME_POSE)
+def _unmoved(settled: tuple[np.ndarray, np.ndarray], pose: tuple[np.ndarray, np.ndarray]) -> bool:
+    """True if ``pose`` is within :data:`CLICK_SLOP` of the ``settled`` one."""
+    slop = max(SAME_POSE, CLICK_SLOP * float(np.linalg.norm(settled[0] - settled[1])))
+    return bool(np.linalg.norm(pose[0] - settled[0]) < slop
+                and np.linalg.norm(pose[1] - settled[1]) < slop)
 
 
 def _same_position(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> bool:
@@ -216,11 +264,12 @@ class FollowCamera:
         # many framings behind, and an echo older than the ones kept here would count
         # as the user's own move (follow would pause).
         self._sent: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=SENT_KEPT)
-        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self._settled: tuple[np.ndarray, np.ndarray] | None = None  # see on_camera
         self._user_until = -math.inf
         self._user_chose = False  # the user moved the camera since our last framing
         self._user_ever = False  # ... at all: then the framing keeps their direction
         self._framed = False
+        self._requested = False  # Frame robot was pressed
 
     def restart(self) -> None:
         """Frame at the next :meth:`update` (the follow mode was just turned on)."""
@@ -229,18 +278,28 @@ class FollowCamera:
             self._user_chose = False
             self._user_until = -math.inf
 
+    def request_frame(self) -> None:
+        """Frame the whole robot and the target at the next :meth:`update`, even if the
+        user moved the camera or follow is off (*Frame robot*; never blocks)."""
+        with self._lock:
+            self._requested = True
+
     def on_camera(self, camera: Any) -> None:
         """The browser reported its camera (viser's ``camera.on_update``)."""
         pose = (np.array(camera.position, dtype=float), np.array(camera.look_at, dtype=float))
         with self._lock:
-            previous, self._last = self._last, pose
-            if previous is None or _same(previous, pose):
-                return  # the first report (the initial camera), a resize, a resend
-            if any(_same_position(sent, pose) for sent in self._sent):
-                # the echo of our own move: at a position we sent. Its look-at may be
-                # neither of the two we expect: viser moves the look-at along with the
-                # position, from wherever the browser's camera was when it arrived
+            settled = self._settled
+            if settled is None or any(_same_position(sent, pose) for sent in self._sent):
+                # the first report (the initial camera), or the echo of our own move: at
+                # a position we sent. Its look-at may be neither of the two we expect:
+                # viser moves the look-at along with the position, from wherever the
+                # browser's camera was when it arrived
+                self._settled = pose
                 return
+            if _unmoved(settled, pose):
+                return  # a resize, a resend, a click's jitter (compared with where the
+                # camera settled, not with the previous report: a slow drag adds up)
+            self._settled = pose
             self._user_until = self._clock() + self._hold
             self._user_chose = self._user_ever = True
 
@@ -266,29 +325,46 @@ class FollowCamera:
         return View(position, look_at, fov, width / height)
 
     def update(self, points: np.ndarray, essential: np.ndarray, *, busy: bool = False) -> bool:
-        """Frame ``points`` (N, 3) if a kept point left the view; True if it did.
+        """Frame ``points`` (N, 3) if due (see the module docstring); True if it did.
 
         Kept in view are all ``points`` until the user moves the camera, from then on
         the ``essential`` ones (M, 3). Nothing happens while follow is off, while
-        ``busy`` (the user drags the gizmo) or while the user moves the camera.
+        ``busy`` (the user drags the gizmo) or while the user moves the camera, except
+        for a :meth:`request_frame`.
         """
-        if not self.enabled or busy or self.user_moving():
+        with self._lock:
+            requested = self._requested
+        if not requested and (not self.enabled or busy or self.user_moving()):
             return False
         view = self.view()
         if view is None:
             return False
         with self._lock:
-            keep = essential if self._user_chose else points
-            if self._framed and in_view(view, keep):
+            due = self._due(view, points, essential)
+            if due is None:
                 return False
             direction = view_direction(view) if self._user_ever else self.home
             position, look_at = frame(points, direction, view.fov_y, view.aspect)
+            if due == "in" and (extent(View(position, look_at, view.fov_y, view.aspect),
+                                       points) < ZOOM_GAIN * extent(view, points)):
+                return False  # no closer than MIN_DISTANCE: already as large as it gets
             # viser's position setter moves the look-at point along (sent first).
             self._sent.append((position, view.look_at + (position - view.position)))
             self._sent.append((position, look_at))
-            self._framed, self._user_chose = True, False
+            self._framed, self._user_chose, self._requested = True, False, False
         self._send(position, look_at)
         return True
+
+    def _due(self, view: View, points: np.ndarray, essential: np.ndarray) -> str | None:
+        """Why to frame now: ``"now"`` (first, restarted or requested), ``"out"`` (a kept
+        point left the view), ``"in"`` (the content shrank), or None."""
+        if self._requested or not self._framed:
+            return "now"
+        if not in_view(view, essential if self._user_chose else points):
+            return "out"
+        if not self._user_chose and extent(view, points) < ZOOM_IN:
+            return "in"
+        return None
 
     def _send(self, position: np.ndarray, look_at: np.ndarray) -> None:
         cam = self.camera
@@ -297,13 +373,20 @@ class FollowCamera:
 
 
 def add_follow_toggle(client: Any, order: float, home: Any) -> FollowCamera:
-    """The *Follow robot* checkbox of one browser (on), wired to a :class:`FollowCamera`
-    of its camera (``home``: its first viewing direction, see there)."""
+    """The *Follow robot* checkbox (on) and the *Frame robot* button of one browser,
+    wired to a :class:`FollowCamera` of its camera (``home``: its first viewing
+    direction, see there)."""
     follow = FollowCamera(client.camera, home)
     box = client.gui.add_checkbox(
         "Follow robot", True, order=order,
-        hint="Keep the robot and the target in view. Orbit, pan or zoom at will: the "
-        "camera waits while you do, and then keeps what you look at in view.",
+        hint="Keep the robot and the target in view, zooming out and back in as they "
+        "move. Orbit, pan or zoom at will: the camera waits while you do, and then keeps "
+        "what you look at in view.",
+    )
+    button = client.gui.add_button(
+        "Frame robot", icon=viser.Icon.FOCUS_CENTERED, order=order + 0.01,
+        hint="Show the whole robot and the target now, from your viewing direction "
+        "(also with Follow robot off).",
     )
 
     @box.on_update
@@ -311,6 +394,10 @@ def add_follow_toggle(client: Any, order: float, home: Any) -> FollowCamera:
         follow.enabled = bool(box.value)
         if follow.enabled:
             follow.restart()
+
+    @button.on_click
+    def _(event: Any) -> None:  # only marks the request: the next update frames
+        follow.request_frame()
 
     @client.camera.on_update
     async def _(camera: Any) -> None:  # on the event loop, in order
