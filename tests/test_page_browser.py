@@ -23,7 +23,7 @@ from test_app_browser import (
 )
 
 from mmteleop.sim.scenario import paper_scenario
-from mmteleop_app.camera import View, framing_points, project
+from mmteleop_app.camera import BODY, View, framing_points, project
 
 SIZES = (SMALL, (1400, 900))
 
@@ -119,9 +119,26 @@ def _frames(client: Any, points: np.ndarray) -> bool:
     return bool(np.max(ndc.max(axis=0) - ndc.min(axis=0)) >= 0.66)
 
 
-def _robot_points(app: Any) -> np.ndarray:
+def _fill(client: Any, points: np.ndarray) -> float:
+    """How much of the browser's view ``points`` fill: half their NDC span on the axis
+    they fill most (0 before a report or with a point behind the camera; a framing
+    makes it ``1 / MARGIN``, 0.77)."""
+    view = _browser_view(client)
+    if view is None:
+        return 0.0
+    ndc = project(view, points)
+    if not np.all(np.isfinite(ndc)):
+        return 0.0
+    return float(np.max(0.5 * (ndc.max(axis=0) - ndc.min(axis=0))))
+
+
+def _robot_points(app: Any, target: np.ndarray | None = None) -> np.ndarray:
+    """What the page frames: the robot's body, tool, target (``target``, or the one
+    commanded) and gizmo."""
     s, cmd = app.loop.latest, app.loop.command
-    return framing_points(s.base, s.p_world_ee, cmd.p_world_target)[0]
+    return framing_points(s.base, s.p_world_ee,
+                          cmd.p_world_target if target is None else target,
+                          getattr(app.scene, "body", BODY))[0]
 
 
 def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
@@ -131,6 +148,17 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     assert _wait_until(lambda: app.seat.operator is not None)
     op = app.server.get_clients()[app.seat.operator]
     assert _wait_until(lambda: _frames(op, _robot_points(app)))
+    # Issue 25, item 3: a far target (1.4 m from the tool, within the leash) zooms the
+    # camera out, the robot shrinks; once the target is back, the camera zooms in again
+    # (it stayed small for good).
+    app.loop.pause()  # the robot stays where it is
+    home = app.loop.latest.p_world_ee.copy()
+    robot = _robot_points(app, home)
+    app.loop.set_target(home + [0.9, -0.9, 0.5])
+    assert _wait_until(lambda: _frames(op, _robot_points(app)) and _fill(op, robot) < 0.5)
+    app.loop.set_target(home)
+    assert _wait_until(lambda: _fill(op, robot) >= 0.7 and _frames(op, robot))
+    app.loop.resume()
     # The whole paper scenario: it ends with the robot settled. (Cut at 8 s, with the
     # arm still moving fast, a late echo of the follow camera once counted as the
     # user's move: see the issue-17 closing note.)
@@ -157,6 +185,14 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     page.mouse.up()
     assert _wait_until(lambda: view.follow.user_moved, timeout=30.0)
     viewer.close()
+    # The user zooms out (the wheel): the follow mode keeps that size ...
+    for _ in range(15):
+        page.mouse.wheel(0, 100)
+    assert _wait_until(lambda: _fill(op, _robot_points(app)) < 0.5, timeout=30.0)
+    # ... until they press Frame robot.
+    page.get_by_role("button", name="Frame robot").click()
+    assert _wait_until(lambda: _fill(op, _robot_points(app)) >= 0.7
+                       and _frames(op, _robot_points(app)), timeout=30.0)
     page.close()
 
 
