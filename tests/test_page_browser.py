@@ -148,17 +148,6 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     assert _wait_until(lambda: app.seat.operator is not None)
     op = app.server.get_clients()[app.seat.operator]
     assert _wait_until(lambda: _frames(op, _robot_points(app)))
-    # Issue 25, item 3: a far target (1.4 m from the tool, within the leash) zooms the
-    # camera out, the robot shrinks; once the target is back, the camera zooms in again
-    # (it stayed small for good).
-    app.loop.pause()  # the robot stays where it is
-    home = app.loop.latest.p_world_ee.copy()
-    robot = _robot_points(app, home)
-    app.loop.set_target(home + [0.9, -0.9, 0.5])
-    assert _wait_until(lambda: _frames(op, _robot_points(app)) and _fill(op, robot) < 0.5)
-    app.loop.set_target(home)
-    assert _wait_until(lambda: _fill(op, robot) >= 0.7 and _frames(op, robot))
-    app.loop.resume()
     # The whole paper scenario: it ends with the robot settled. (Cut at 8 s, with the
     # arm still moving fast, a late echo of the follow camera once counted as the
     # user's move: see the issue-17 closing note.)
@@ -171,6 +160,20 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     assert _wait_until(lambda: _frames(op, _robot_points(app)), timeout=30.0)
     view = app.views[op.client_id]
     assert not view.follow.user_moved  # the echoes of its moves are not the user's
+    # Issue 25, item 3: a far target (1.4 m from the tool, within the leash) zooms the
+    # camera out, the robot shrinks; once the target is back, the camera zooms in again
+    # (it stayed small for good). (After the scenario: the page has long settled, no
+    # late resize reframes it.)
+    app.loop.pause()  # the robot stays where it is
+    held = app.loop.command.p_world_target.copy()
+    robot = _robot_points(app)
+    assert _wait_until(lambda: _fill(op, robot) >= 0.5)  # (in the dead band, maybe)
+    app.loop.set_target(app.loop.latest.p_world_ee + [0.9, -0.9, 0.5])
+    assert _wait_until(lambda: _frames(op, _robot_points(app)) and _fill(op, robot) < 0.5)
+    app.loop.set_target(held)
+    assert _wait_until(lambda: _fill(op, robot) >= 0.7 and _frames(op, robot))
+    app.loop.resume()
+    assert not view.follow.user_moved
     # ... and so does a viewer who joins now.
     viewer = _open(launch(), app.port, SMALL)
     assert _wait_until(lambda: len(app.views) == 2)
