@@ -359,6 +359,7 @@ class _Handle:
     def __init__(self) -> None:
         self.value = True
         self.callbacks: list[Any] = []
+        self._impl = type("Impl", (), {"uuid": "uuid-of-a-handle"})()
 
     def on_update(self, fn: Any) -> Any:
         self.callbacks.append(fn)
@@ -375,6 +376,9 @@ class _Gui:
         return self.added.setdefault(label, _Handle())
 
     add_button = add_checkbox
+
+    def add_html(self, content: str, **kw: Any) -> _Handle:
+        return self.added.setdefault("html", _Handle())
 
 
 class _Client:

@@ -52,6 +52,8 @@ from typing import Any
 import numpy as np
 import viser
 
+from ._viser_private import gui_uuid
+
 FOOTPRINT_RADIUS = 0.6
 """Half-width of the square around the platform's centre that is kept in view [m]
 (the activation ring's outer radius is 0.58 m)."""
@@ -389,6 +391,8 @@ def add_follow_toggle(client: Any, order: float, home: Any) -> FollowCamera:
         "(also with Follow robot off).",
     )
 
+    client.gui.add_html(_same_row_css(gui_uuid(button)), order=1e9)
+
     @box.on_update
     def _(event: Any) -> None:
         follow.enabled = bool(box.value)
@@ -404,3 +408,18 @@ def add_follow_toggle(client: Any, order: float, home: Any) -> FollowCamera:
         follow.on_camera(camera)
 
     return follow
+
+
+def _same_row_css(button_id: str) -> str:
+    """The *Frame robot* button beside the *Follow robot* checkbox, in one row: the
+    checkbox's row floats left, the button's box takes the rest, no taller than that
+    row (a row of its own pushed the recording controls out of a 1280 x 720 window by
+    31 px: test_page_browser). The style element sits at the end of the panel
+    (``order``), where it takes no room that matters."""
+    b = f'[id="{button_id}"]'
+    return ("<style>"
+            f"div:has(+ div > {b}){{float:left;width:52%}}"
+            f"div:has(> {b}){{margin-left:52% !important;padding-bottom:0.3em !important}}"
+            f"div:has(> {b}) + *{{clear:both}}"
+            "</style>")
+
