@@ -22,7 +22,6 @@ from test_app_browser import (
     launch,  # noqa: F401 - the fixture
 )
 
-from mmteleop.sim.scenario import paper_scenario
 from mmteleop_app.camera import BODY, View, framing_points, project
 
 SIZES = (SMALL, (1400, 900))
@@ -141,6 +140,14 @@ def _robot_points(app: Any, target: np.ndarray | None = None) -> np.ndarray:
                           getattr(app.scene, "body", BODY))[0]
 
 
+def _settled(app: Any, target: np.ndarray) -> bool:
+    """The loop steps towards ``target``, the tool is on it (1 mm) and every input has
+    (nearly) stopped."""
+    s = app.loop.latest
+    return bool(np.allclose(s.p_world_target, target) and np.linalg.norm(s.e_p) < 1e-3 and np.max(np.abs(s.dq), initial=0.0) < 1e-2
+                and abs(s.v_x) < 1e-2 and abs(s.omega) < 1e-2)
+
+
 def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     launch: Any, app: Any  # noqa: F811
 ) -> None:
@@ -148,12 +155,13 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     assert _wait_until(lambda: app.seat.operator is not None)
     op = app.server.get_clients()[app.seat.operator]
     assert _wait_until(lambda: _frames(op, _robot_points(app)))
-    # The whole paper scenario: it ends with the robot settled. (Cut at 8 s, with the
-    # arm still moving fast, a late echo of the follow camera once counted as the
-    # user's move: see the issue-17 closing note.)
-    app.loop.play_scenario(paper_scenario())
-    app.refresh_roles()
-    assert _wait_until(lambda: not app.loop.scenario_active, timeout=120.0)
+    # The platform drives away (at eps = 0 it does all the work) until the robot has
+    # settled. (Stopped with the arm still moving fast, a late echo of the follow
+    # camera once counted as the user's move: see the issue-17 closing note.)
+    app.loop.set_eps(0.0)
+    far = app.loop.latest.p_world_ee + np.array([1.2, 0.6, 0.0])
+    app.loop.set_target(far)
+    assert _wait_until(lambda: _settled(app, far), timeout=120.0)
     base = app.loop.latest.base
     assert np.hypot(base[0], base[1]) > 0.5  # the platform drove away from home
     # The operator sees robot, target and gizmo after the scenario ...
