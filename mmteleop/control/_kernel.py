@@ -12,13 +12,11 @@ undamped pseudo-inverse, or a NaN) is reported in the status and left to the num
 reference, and so is the singularity damping's SVD.
 Velocity limits saturate in the null space (:mod:`mmteleop.control.saturation`).
 
-Everything else is not written here but compiled from the library's plain-Python
-helpers (:mod:`mmteleop._jit`), so that the numpy side and the kernel run the same
-operations: the quaternion and its error (:mod:`mmteleop.quaternion`), the joint-limit
-checks (:mod:`mmteleop.control.limits`), the saturation of the velocity limits
-(:mod:`mmteleop.control.saturation`), the singularity certificate
-(:mod:`mmteleop.control.settings`). The simulation's step (:mod:`mmteleop.control._advance`)
-is compiled with them.
+The rest is compiled from the library's plain-Python helpers (:mod:`mmteleop._jit`), so
+the numpy side and the kernel run the same operations: the quaternion and its error,
+the joint-limit checks, the saturation, the singularity certificate. Each helper is
+compiled for one set of argument types: the entry points pass the Jacobians on as the
+C-ordered arrays :func:`_control_step_q` makes (two sets took 47 s to compile, not 28).
 
 Arrays are float64. Layouts of the packed vectors are the ``CFG_*`` and ``OUT_*``
 offsets of :mod:`mmteleop.control._layout`.
@@ -373,7 +371,8 @@ def _control_core(
     s_used = out[OUT_ETA + n:OUT_ETA + 2 * n]
     s_used[:] = s
     J_o = _to_ee(J_o_world, R_world_ee)
-    solve_eq17(J_p, J_o, xdot_p, xdot_h, s, lambdas[0], lambdas[1], lambdas[2], s, False, eta)
+    solve_eq17(J_p, J_o, xdot_p, xdot_h, s_used, lambdas[0], lambdas[1], lambdas[2], s_used,
+               False, eta)  # (s_used, equal to s: as _fade passes it)
     if cfg[CFG_MARGIN] >= 0.0 and q.shape[0] > 0 and _near_limit(q, eta, cfg):
         _fade(J_p, J_o, xdot_p, xdot_h, lambdas, q, cfg, s, eta, s_used)
     if cfg[CFG_HAS_VELOCITY_LIMITS] > 0.0:
@@ -393,18 +392,15 @@ def _control_step(
 ) -> np.ndarray:
     """One controller evaluation from the input-space Jacobians (see :func:`_control_core`).
 
-    ``q`` of length 0: no joint-limit check.
-
-    Returns:
-        The packed result (``OUT_*``), fresh.
+    ``q`` of length 0: no joint-limit check. Returns the packed result (``OUT_*``), fresh.
     """
     if cfg.shape[0] < CFG_HEAD:
         return _fallback(OUT_ETA)
     out = np.zeros(OUT_ETA + 2 * int(cfg[CFG_N]))
     if p_world_ee.shape[0] == 3:
         out[OUT_P_EE:OUT_P_EE + 3] = p_world_ee
-    _control_core(J_p, J_o_world, R_world_ee, p_world_ee, p_world_target, quat_world_target, q,
-                  cfg, out)
+    _control_core(J_p.copy(), J_o_world.copy(), R_world_ee, p_world_ee, p_world_target,
+                  quat_world_target, q, cfg, out)
     return out
 
 
@@ -485,6 +481,7 @@ def _solve_world(
             and prm.shape[0] == 4):
         return out
     use_z = prm[3] > 0.0
+    J_p, J_o_world = J_p.copy(), J_o_world.copy()  # (one compile of each helper: doc)
     xp = (xdot_p[0], xdot_p[1], xdot_p[2])
     xh = (xdot_h[0], xdot_h[1], xdot_h[2])
     lambdas = (prm[0], prm[1], prm[2])
@@ -495,6 +492,7 @@ def _solve_world(
         return out
     eta = out[:n]
     J_o = _to_ee(J_o_world, R_world_ee)
-    solve_eq17(J_p, J_o, xp, xh, s, lambdas[0], lambdas[1], lambdas[2], z_star, use_z, eta)
+    solve_eq17(J_p, J_o, xp, xh, s.copy(), lambdas[0], lambdas[1], lambdas[2], z_star.copy(),
+               use_z, eta)
     out[n] = 1.0
     return out
