@@ -144,7 +144,8 @@ def _settled(app: Any, target: np.ndarray) -> bool:
     """The loop steps towards ``target``, the tool is on it (1 mm) and every input has
     (nearly) stopped."""
     s = app.loop.latest
-    return bool(np.allclose(s.p_world_target, target) and np.linalg.norm(s.e_p) < 1e-3 and np.max(np.abs(s.dq), initial=0.0) < 1e-2
+    return bool(np.allclose(s.p_world_target, target) and np.linalg.norm(s.e_p) < 1e-3
+                and np.max(np.abs(s.dq), initial=0.0) < 1e-2
                 and abs(s.v_x) < 1e-2 and abs(s.omega) < 1e-2)
 
 
