@@ -404,3 +404,32 @@ def test_the_frame_robot_button_only_marks_a_request_that_the_next_update_honour
     assert cam.sent == sent
     assert follow.update(*_reach((0.7, 2.0, 0.5)))
     assert cam.sent > sent
+
+
+def test_the_browser_putting_its_first_view_back_is_no_user_move_and_frames_again() -> None:
+    """viser's client puts the page's initial camera back when its camera controls
+    remount (and on *Reset View*): after our framing, a report at that pose is not the
+    user's orbit (follow would then keep only the tool in view), and framing resumes."""
+    cam, clock = _Camera(), _Clock()
+    cam.reported = True
+    initial = (cam.position.copy(), cam.look_at.copy())
+    follow = FollowCamera(cam, (-1.0, -2.0, 1.0), clock=clock, initial=initial)
+    follow.on_camera(cam)  # the first report: the initial camera
+    assert follow.update(*_scene())
+    follow.on_camera(cam)  # the echo of our framing
+    framed = (cam.position.copy(), cam.look_at.copy())
+    cam.user_moves_to(tuple(initial[0]), tuple(initial[1]))  # the browser's reset
+    follow.on_camera(cam)
+    assert not follow.user_moved and not follow.user_moving() and follow.user_moves == 0
+    assert follow.update(*_scene())  # framed again, at once
+    np.testing.assert_allclose(cam.position, framed[0], atol=1e-9)
+    # Without the initial pose known, the same report is taken for the user's move.
+    cam2, clock2 = _Camera(), _Clock()
+    cam2.reported = True
+    other = FollowCamera(cam2, (-1.0, -2.0, 1.0), clock=clock2)
+    other.on_camera(cam2)
+    assert other.update(*_scene())
+    other.on_camera(cam2)
+    cam2.user_moves_to(tuple(initial[0]), tuple(initial[1]))
+    other.on_camera(cam2)
+    assert other.user_moved and other.user_moves == 1

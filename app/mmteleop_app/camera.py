@@ -250,13 +250,19 @@ class FollowCamera:
             still be its own default); from then on the user's.
         clock: Monotonic time [s] (tests pass their own).
         hold: Seconds to wait after the user's last camera move.
+        initial: The page's first camera ``(position, look_at)`` [m] (viser's
+            ``initial_camera``), or None. A report at its position is the browser
+            putting it back (its camera controls remounted, or *Reset View*), never
+            the user's move; the follow mode frames again from there.
     """
 
     def __init__(self, camera: Any, home: Any = (-0.6, -2.1, 0.73), *,
                  clock: Callable[[], float] = time.monotonic,
-                 hold: float = HOLD_SECONDS) -> None:
+                 hold: float = HOLD_SECONDS, initial: Any = None) -> None:
         self.camera = camera
         self.home = np.asarray(home, dtype=float) / np.linalg.norm(home)
+        self._initial = None if initial is None else (
+            np.asarray(initial[0], dtype=float), np.asarray(initial[1], dtype=float))
         self.enabled = True
         """False: the camera is the user's alone."""
         self._clock = clock
@@ -272,6 +278,8 @@ class FollowCamera:
         self._user_ever = False  # ... at all: then the framing keeps their direction
         self._framed = False
         self._requested = False  # Frame robot was pressed
+        self.user_moves = 0
+        """How many of the browser's reports were taken for the user's camera moves."""
 
     def restart(self) -> None:
         """Frame at the next :meth:`update` (the follow mode was just turned on)."""
@@ -291,6 +299,11 @@ class FollowCamera:
         pose = (np.array(camera.position, dtype=float), np.array(camera.look_at, dtype=float))
         with self._lock:
             settled = self._settled
+            if self._initial is not None and _same_position(self._initial, pose):
+                # the page's first view: the browser (re)applied it (a remount of its
+                # camera controls, or its Reset View), not the user's orbit: frame again
+                self._settled, self._framed = pose, False
+                return
             if settled is None or any(_same_position(sent, pose) for sent in self._sent):
                 # the first report (the initial camera), or the echo of our own move: at
                 # a position we sent. Its look-at may be neither of the two we expect:
@@ -304,6 +317,7 @@ class FollowCamera:
             self._settled = pose
             self._user_until = self._clock() + self._hold
             self._user_chose = self._user_ever = True
+            self.user_moves += 1
 
     @property
     def user_moved(self) -> bool:
@@ -374,11 +388,13 @@ class FollowCamera:
         cam.look_at = look_at
 
 
-def add_follow_toggle(client: Any, order: float, home: Any) -> FollowCamera:
+def add_follow_toggle(client: Any, order: float, home: Any,
+                      initial: Any = None) -> FollowCamera:
     """The *Follow robot* checkbox (on) and the *Frame robot* button of one browser,
     wired to a :class:`FollowCamera` of its camera (``home``: its first viewing
-    direction, see there)."""
-    follow = FollowCamera(client.camera, home)
+    direction; ``initial``: the page's first camera ``(position, look_at)``, see
+    there)."""
+    follow = FollowCamera(client.camera, home, initial=initial)
     box = client.gui.add_checkbox(
         "Follow robot", True, order=order,
         hint="Keep the robot and the target in view, zooming out and back in as they "

@@ -46,7 +46,7 @@ from .controls.target import (
     gizmo_wxyz,
     vec3,
 )
-from .page import home_direction
+from .page import HOME_CAMERA, home_direction
 from .status import (
     activation_text,
     reach_text,
@@ -81,7 +81,8 @@ class ClientView:
         """This browser's requests to the loop: never waited for (issue 23)."""
         self.gizmo = add_gizmo(self, client)
         g = client.gui
-        self.follow = add_follow_toggle(client, order=0.5, home=home_direction())
+        self.follow = add_follow_toggle(client, order=0.5, home=home_direction(),
+                                        initial=HOME_CAMERA)
         with g.add_folder("Operator", order=1):
             self.role_md = g.add_markdown("…")
             self.token_in = add_token_input(g, app.access.required)

@@ -28,7 +28,7 @@ from mmteleop.state import StepState
 from .camera import BODY, FollowCamera, add_follow_toggle, framing_points
 from .ghost_plots import ghost_overlay
 from .ghost_scene import GhostScene
-from .page import home_direction, start_server, stop_display
+from .page import HOME_CAMERA, home_direction, start_server, stop_display
 from .plots import add_plot_panel
 from .replay_ghosts import ReplayGhost, load_ghosts
 from .robot_scene import recorded_scene
@@ -153,7 +153,8 @@ class ReplayApp(Stoppable):
                                     n_joints=n_joints)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        follow = add_follow_toggle(client, order=0.5, home=home_direction())
+        follow = add_follow_toggle(client, order=0.5, home=home_direction(),
+                                   initial=HOME_CAMERA)
         with self._follows_lock:
             self._follows[client.client_id] = follow
 
