@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 
 import viser
@@ -13,6 +14,9 @@ from ._viser_private import (
     make_client_thread_safe,
     make_server_thread_safe,
 )
+from .viser_hooks import TESTED_VISER, check_hooks
+
+logger = logging.getLogger(__name__)
 
 BRAND_RGB = (31, 119, 180)
 """The page's brand colour (the platform's blue)."""
@@ -30,6 +34,11 @@ def start_server(host: str, port: int, label: str) -> viser.ViserServer:
     (:mod:`.camera`) is never hidden behind a panel, and each panel scrolls on its own.
     """
     server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    try:
+        check_hooks(server, host)  # off loopback: no page without its guards
+    except BaseException:
+        server.stop()
+        raise
     server.gui.configure_theme(
         control_width="large", show_share_button=False, brand_color=BRAND_RGB,
     )
@@ -48,17 +57,31 @@ def guard_clients(server: viser.ViserServer) -> None:
     :data:`~mmteleop_app.noise.MAX_FRAME_BYTES`, thread-safe message events, viser's
     warnings and handler failures as rate-limited one-line logs."""
     noise.install()
-    make_server_thread_safe(server)
-    guard_gui_updates(server, lambda handle, exc: noise.refused_value(None, handle, exc))
+    _installed("make_server_thread_safe", make_server_thread_safe(server))
+    _installed("guard_gui_updates", guard_gui_updates(
+        server, lambda handle, exc: noise.refused_value(None, handle, exc)))
 
     # Async: viser awaits it on its event loop before any (sync) handler of the page
     # runs on the thread pool, so no control is built before the guards are on.
     @server.on_client_connect
     async def _(client: viser.ClientHandle) -> None:
-        cap_incoming_frames(server, client.client_id, noise.MAX_FRAME_BYTES)
-        make_client_thread_safe(client)
-        guard_gui_updates(client, lambda handle, exc: noise.refused_value(client, handle,
-                                                                          exc))
+        _installed("cap_incoming_frames",
+                   cap_incoming_frames(server, client.client_id, noise.MAX_FRAME_BYTES))
+        _installed("make_client_thread_safe", make_client_thread_safe(client))
+        _installed("guard_gui_updates", guard_gui_updates(
+            client, lambda handle, exc: noise.refused_value(client, handle, exc)))
+
+
+_NOT_INSTALLED: set[str] = set()
+
+
+def _installed(hook: str, ok: bool) -> None:
+    """Say once per process, in one line, that a guard did not install (the start-up
+    check, :func:`.viser_hooks.check_hooks`, found its names, so this is a surprise)."""
+    if not ok and hook not in _NOT_INSTALLED:
+        _NOT_INSTALLED.add(hook)
+        logger.warning("viser guard %s did not install (is viser outside %s?)", hook,
+                       TESTED_VISER)
 
 
 def home_direction() -> tuple[float, float, float]:
