@@ -187,7 +187,7 @@ def _progress(label: str):  # noqa: ANN202
 
 
 def _export_html(args: argparse.Namespace, recording: Recording) -> None:
-    from mmteleop_app.html_export import export_html
+    from mmteleop_app.entries import export_html
 
     start = time.perf_counter()
     fps = CLIP_FPS if args.fps is None else args.fps
@@ -284,7 +284,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         if args.foxglove_port == args.port:
             raise UsageError(f"--foxglove-port {args.foxglove_port} is the page's --port")
         _check_foxglove(args.foxglove_port, foxglove_host)
-    from mmteleop_app.teleop import serve
+    from mmteleop_app.entries import serve
 
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
@@ -328,7 +328,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return _bench_robot(args)
     from mmteleop.bench import main as bench_main
 
-    return bench_main(json_out=args.json, quick=args.quick, plot=args.plot, served=args.served)
+    phases = None
+    if args.served or args.plot is not None:
+        from mmteleop_app.entries import served_phases
+
+        phases = served_phases()
+
+    return bench_main(json_out=args.json, quick=args.quick, plot=args.plot, served=args.served,
+                      phases=phases)
 
 
 def _bench_robot(args: argparse.Namespace) -> int:
@@ -361,7 +368,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         if not read_recording(ghost).states:
             raise UsageError(f"nothing to replay: {ghost} has no steps")
     _check_port_free(args.host, args.port)
-    from mmteleop_app.replay import replay
+    from mmteleop_app.entries import replay
 
     replay(args.recording, host=args.host, port=args.port, ghosts=args.ghost)
     return 0

@@ -49,6 +49,7 @@ from mmteleop.bench.scale import (
     thread_section,
 )
 from mmteleop.bench.timing import Factory, interleaved, summarise_ns, timer_overhead_ns
+from mmteleop.exceptions import UsageError
 
 RATE_SERVED = 1000.0
 """Control rate of the served-loop measurement [Hz]."""
@@ -144,13 +145,25 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     return out + scale_targets(report["served"])
 
 
-def _served_section(cfg: BenchConfig, floor: dict[str, float],
-                    say: Callable[[str], None]) -> list[dict[str, Any]]:
-    """Section 6: the served phases (:func:`app.served_bench.served_loop`, imported
-    here so that this module imports neither viser nor the app), with their step
-    times as ratios to the floor median."""
-    from mmteleop_app.served_bench import served_loop
+@dataclasses.dataclass(frozen=True)
+class ServedPhases:
+    """The bench's phases that serve a page (viser: the app's, handed in by the command
+    line, ``mmteleop_app.entries.served_phases``, so that the library never imports it).
 
+    Attributes:
+        served_loop: ``mmteleop_app.served_bench.served_loop`` (section 6).
+        throttled_browser: ``mmteleop_app.browser_bench.throttled_browser`` (section 7).
+    """
+
+    served_loop: Callable[..., list[dict[str, Any]]]
+    throttled_browser: Callable[..., dict[str, Any]]
+
+
+def _served_section(cfg: BenchConfig, floor: dict[str, float],
+                    say: Callable[[str], None], app: ServedPhases) -> list[dict[str, Any]]:
+    """Section 6: the served phases, with their step times as ratios to the floor
+    median."""
+    served_loop = app.served_loop
     say(f"served loop at {cfg.served_rate:g} Hz in its own process with "
         f"{list(cfg.viewer_counts)} viewers and {list(cfg.recording_counts)} recording, "
         f"{cfg.served_seconds:g} s each"
@@ -165,19 +178,20 @@ def _served_section(cfg: BenchConfig, floor: dict[str, float],
                          slow_phase=cfg.slow_phase)
     if cfg.thread_baseline:
         say(f"the same with the loop on the page's thread: {list(THREAD_COUNTS)} viewers")
-        phases += thread_section(cfg.served_rate, cfg.served_seconds, cfg.served_fill)
+        phases += thread_section(cfg.served_rate, cfg.served_seconds, cfg.served_fill,
+                                 served_loop)
     for p in phases:
         p["ratio_median"] = p["step_median_us"] / floor["median_us"]
         p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
     return phases
 
 
-def _browser_section(cfg: BenchConfig, say: Callable[[str], None]) -> list[dict[str, Any]]:
-    """Section 7: one throttled browser with and without display flow control
-    (:func:`app.browser_bench.throttled_browser`, imported here: see section 6)."""
+def _browser_section(cfg: BenchConfig, say: Callable[[str], None],
+                     phases: ServedPhases) -> list[dict[str, Any]]:
+    """Section 7: one throttled browser with and without display flow control."""
     if cfg.browser_seconds <= 0:
         return []
-    from mmteleop_app.browser_bench import throttled_browser
+    throttled_browser = phases.throttled_browser
 
     out = []
     for flow in (True, False):
@@ -189,13 +203,15 @@ def _browser_section(cfg: BenchConfig, say: Callable[[str], None]) -> list[dict[
 
 
 def run_bench(config: BenchConfig | None = None, *, served: bool = True,
-              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+              progress: Callable[[str], None] | None = None,
+              phases: ServedPhases | None = None) -> dict[str, Any]:
     """Run every measurement once and return the report (JSON-serialisable).
 
     Args:
         config: Repetition counts; defaults to the full run.
         served: Include the served-loop measurement (section 6).
         progress: Called with a short line before each section (e.g. ``print``).
+        phases: The served phases (needed with ``served``).
 
     Returns:
         ``{"machine", "config", "rows", "scenario", "pink", "served", "browser", "targets"}``;
@@ -208,6 +224,9 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
     from mmteleop.io import Recorder
     from mmteleop.sim.simulation import Simulation
 
+    if served and phases is None:
+        raise UsageError("the served phases need the app: pass "
+                         "phases=mmteleop_app.entries.served_phases(), or served=False")
     cfg = config or BenchConfig()
     say = progress or (lambda _line: None)
     report: dict[str, Any] = {
@@ -264,8 +283,8 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
             s["ratio_p99"] = s["p99_us"] / floor["median_us"]
         report["scenario"] = scen
 
-    report["served"] = _served_section(cfg, floor, say) if served else []
-    report["browser"] = _browser_section(cfg, say) if served else []
+    report["served"] = _served_section(cfg, floor, say, phases) if phases and served else []
+    report["browser"] = _browser_section(cfg, say, phases) if phases and served else []
     report["targets"] = _targets(report) if served else []
     return report
 
@@ -398,10 +417,10 @@ def _browser_lines(browser: Sequence[dict[str, Any]]) -> list[str]:
 
 
 def sweep(rates: Sequence[float], viewer_counts: Sequence[int], seconds: float,
-          progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+          progress: Callable[[str], None] | None = None, *,
+          phases: ServedPhases) -> list[dict[str, Any]]:
     """Served-loop phases at several control rates (for the plot of docs/performance.md)."""
-    from mmteleop_app.served_bench import served_loop
-
+    served_loop = phases.served_loop
     out: list[dict[str, Any]] = []
     for rate in rates:
         if progress is not None:
@@ -447,15 +466,18 @@ def plot_sweep(phases: Sequence[dict[str, Any]], path: Path) -> Path:
 
 
 def main(json_out: bool = False, quick: bool = False, plot: Path | None = None,
-         served: bool = True) -> int:
-    """What ``mmteleop bench`` does; returns the exit status."""
+         served: bool = True, phases: ServedPhases | None = None) -> int:
+    """What ``mmteleop bench`` does; returns the exit status (``phases``: needed with
+    ``served`` or ``plot``)."""
     cfg = BenchConfig.quick() if quick else BenchConfig()
     progress = None if json_out else (lambda line: print(f"... {line}", flush=True))
-    report = run_bench(cfg, served=served, progress=progress)
+    report = run_bench(cfg, served=served, progress=progress, phases=phases)
     if plot is not None:
+        if phases is None:
+            raise UsageError("the sweep of --plot needs the served phases")
         rates = (250.0, 500.0, 1000.0) if quick else (250.0, 500.0, 1000.0, 2000.0)
         report["sweep"] = sweep(rates, cfg.viewer_counts, min(cfg.served_seconds, 2.0),
-                                progress)
+                                progress, phases=phases)
         plot_sweep(report["sweep"], plot)
         if report["served"]:
             report["scale_plot"] = str(plot_scale(

@@ -11,7 +11,7 @@ is imported where it runs).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +23,11 @@ THREAD_COUNTS = (8,)
 """Viewer counts of the comparison with the loop on the page's thread (full run)."""
 
 
-def thread_section(rate: float, seconds: float, fill: bool) -> list[dict[str, Any]]:
+def thread_section(rate: float, seconds: float, fill: bool,
+                   served_loop: Callable[..., list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """The comparison phases: the loop on a thread of the page's process (``mmteleop
-    serve --loop-thread``), :data:`THREAD_COUNTS` viewers, with and without recording."""
-    from mmteleop_app.served_bench import served_loop
-
+    serve --loop-thread``), :data:`THREAD_COUNTS` viewers, with and without recording
+    (``served_loop``: the app's, :class:`~mmteleop.bench.report.ServedPhases`)."""
     return served_loop(rate, THREAD_COUNTS, seconds, recording_phase=True,
                        fill_history=fill, process=False, recording_counts=THREAD_COUNTS)
 

@@ -1,0 +1,25 @@
+"""What the command line runs of the app: the library's one import of it (lazily, in
+the commands that serve a page or draw with viser; issue 23, item 7).
+
+``mmteleop serve``, ``replay``, ``export --html`` and the served phases of ``mmteleop
+bench`` need viser; every other command never loads it. The import-linter contract of
+``pyproject.toml`` allows ``mmteleop.cli -> mmteleop_app.entries`` and nothing else.
+"""
+
+from __future__ import annotations
+
+from mmteleop.bench import ServedPhases
+
+from .browser_bench import throttled_browser
+from .html_export import export_html
+from .replay import replay
+from .served_bench import served_loop
+from .teleop import serve
+
+__all__ = ["export_html", "replay", "serve", "served_phases"]
+
+
+def served_phases() -> ServedPhases:
+    """The bench's served phases (a viser server with headless viewers, a throttled
+    browser), handed to :func:`mmteleop.bench.main`."""
+    return ServedPhases(served_loop=served_loop, throttled_browser=throttled_browser)
