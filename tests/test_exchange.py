@@ -1,5 +1,6 @@
 """The shared-memory exchange (mmteleop.runtime.exchange, with its state_ring and
-mailbox): no torn state, requests in order and exactly once, across real processes."""
+mailbox): no torn state, requests in order and exactly once, across real processes;
+each both as on x86 (no fences) and fenced as on every other machine (issue 23, item 5)."""
 
 from __future__ import annotations
 
@@ -11,13 +12,16 @@ import numpy as np
 import pytest
 
 from mmteleop.exceptions import UsageError
+from mmteleop.runtime import _fence_jit
 from mmteleop.runtime.exchange import Layout, Segment
+from mmteleop.runtime.fence import fences_needed, load_fence
 from mmteleop.runtime.history import History
 from mmteleop.runtime.mailbox import MailboxFull
 from mmteleop.runtime.state_ring import history_from_rows, pack_state, state_width, unpack_state
 from mmteleop.state import StepState
 
 SPAWN = multiprocessing.get_context("spawn")
+BOTH = pytest.mark.parametrize("fences", [False, True], ids=["in-order", "fenced"])
 
 
 def _state(n: float, joints: int = 8) -> StepState:
@@ -65,8 +69,9 @@ def test_history_from_rows_equals_the_loops_history() -> None:
         np.testing.assert_array_equal(getattr(mine, name), getattr(theirs, name), name)
 
 
-def test_a_row_being_written_or_rewritten_is_never_read() -> None:
-    seg = Segment(Layout(ring_slots=4))
+@BOTH
+def test_a_row_being_written_or_rewritten_is_never_read(fences: bool) -> None:
+    seg = Segment(Layout(ring_slots=4), fences=fences)
     try:
         ring = seg.ring
         ring.write(0, _state(0.0))
@@ -83,8 +88,8 @@ def test_a_row_being_written_or_rewritten_is_never_read() -> None:
         seg.close()
 
 
-def _writer(name: str, layout: Layout, seconds: float) -> None:
-    seg = Segment(layout, name)
+def _writer(name: str, layout: Layout, seconds: float, fences: bool) -> None:
+    seg = Segment(layout, name, fences=fences)
     row_states = [_state(float(k)) for k in range(64)]
     n = 0
     end = time.monotonic() + seconds
@@ -96,12 +101,13 @@ def _writer(name: str, layout: Layout, seconds: float) -> None:
     seg.close()
 
 
-def test_a_reader_never_keeps_a_torn_state() -> None:
+@BOTH
+def test_a_reader_never_keeps_a_torn_state(fences: bool) -> None:
     """A writer process rewrites a small ring as fast as it can (every number of step n is
     n); the reader keeps only whole rows, every one of them a single step's."""
     layout = Layout(ring_slots=8)
-    seg = Segment(layout)
-    proc = SPAWN.Process(target=_writer, args=(seg.name, layout, 3.0))
+    seg = Segment(layout, fences=fences)
+    proc = SPAWN.Process(target=_writer, args=(seg.name, layout, 3.0, fences))
     proc.start()
     kept = rejected = raw_torn = 0
     try:
@@ -135,10 +141,10 @@ def test_a_reader_never_keeps_a_torn_state() -> None:
     print(f"written {written}, kept {kept}, rejected {rejected}, raw copies torn {raw_torn}")
 
 
-def _taker(name: str, layout: Layout, expected: int) -> None:
+def _taker(name: str, layout: Layout, expected: int, fences: bool) -> None:
     """The loop's side: take requests in a loop (as the control thread does after each
     step), answer each with its number, then publish what it applied in order."""
-    seg = Segment(layout, name)
+    seg = Segment(layout, name, fences=fences)
     applied: list[tuple[int, int, int]] = []
     end = time.monotonic() + 60.0
     while len(applied) < expected and time.monotonic() < end:
@@ -150,11 +156,13 @@ def _taker(name: str, layout: Layout, expected: int) -> None:
     seg.close()
 
 
-def test_requests_are_taken_in_order_exactly_once() -> None:
+@BOTH
+def test_requests_are_taken_in_order_exactly_once(fences: bool) -> None:
     threads, per_thread = 3, 1500
     layout = Layout(ring_slots=8, mailbox_slots=16, slot_bytes=256, blob_bytes=1 << 20)
-    seg = Segment(layout)
-    proc = SPAWN.Process(target=_taker, args=(seg.name, layout, threads * per_thread))
+    seg = Segment(layout, fences=fences)
+    proc = SPAWN.Process(target=_taker, args=(seg.name, layout, threads * per_thread,
+                                              fences))
     proc.start()
     posted: dict[int, tuple[int, int]] = {}
     lock = threading.Lock()
@@ -207,10 +215,11 @@ def test_a_full_mailbox_and_an_oversize_request_are_one_line_errors() -> None:
         seg.close()
 
 
-def test_status_blob_versions_and_limits() -> None:
-    seg = Segment(Layout(ring_slots=8, blob_bytes=256))
+@BOTH
+def test_status_blob_versions_and_limits(fences: bool) -> None:
+    seg = Segment(Layout(ring_slots=8, blob_bytes=256), fences=fences)
     try:
-        other = Segment(seg.layout, seg.name)
+        other = Segment(seg.layout, seg.name, fences=fences)
         assert other.status.read() is None and other.status.version == 0
         seg.status.write({"a": 1})
         assert other.status.read() == {"a": 1} and other.status.version == 2
@@ -225,3 +234,48 @@ def test_status_blob_versions_and_limits() -> None:
             Segment(seg.layout, seg.name)
     finally:
         seg.close()
+
+
+def test_fences_are_needed_off_x86_only_unless_forced() -> None:
+    for machine in ("x86_64", "AMD64", "i686"):
+        assert not fences_needed(machine, env={})
+    for machine in ("arm64", "aarch64", "armv7l", "ppc64le", "riscv64"):
+        assert fences_needed(machine, env={})
+    assert fences_needed("x86_64", env={"MMTELEOP_EXCHANGE_FENCES": "1"})
+    assert not fences_needed("arm64", env={"MMTELEOP_EXCHANGE_FENCES": "0"})
+
+
+def test_the_fenced_path_calls_a_real_fence_at_every_seqlock_step() -> None:
+    """The compiled fence is LLVM's ``fence seq_cst`` (compiled afresh here: numba does
+    not show the code of a cached function), and a fenced segment calls it between the
+    steps of each seqlock."""
+    import numba
+
+    fresh = numba.njit(numba.types.void())(_fence_jit.fence_py)
+    assert "fence seq_cst" in next(iter(fresh.inspect_llvm().values()))
+    calls = []
+    real = load_fence()
+
+    def counting() -> None:
+        calls.append(1)
+        real()
+
+    seg = Segment(Layout(ring_slots=8), fences=True)
+    try:
+        assert seg.ring._fence is real
+        for part in (seg.ring, seg.status, seg.mailbox):
+            part._fence = counting
+        seg.ring.write(0, _state(0.0))
+        assert len(calls) == 3  # odd | row | even | head
+        assert seg.ring.read(0) is not None and len(calls) == 6
+        seg.status.write({"a": 1})
+        assert len(calls) == 8
+        seg.mailbox.post(1, reply=False)
+        assert len(calls) == 10
+    finally:
+        seg.close()
+    plain = Segment(Layout(ring_slots=8), fences=False)
+    try:
+        assert plain.ring._fence is None
+    finally:
+        plain.close()

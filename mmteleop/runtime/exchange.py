@@ -22,10 +22,12 @@ Every record is guarded by a *seqlock*: the writer sets the record's sequence wo
 writes the payload, then sets it to the next even value; a reader copies the payload
 between two reads of the word and keeps the copy only if both reads are the same even
 value. So a reader never keeps a half-written record, and nobody ever waits on a lock
-held by the other process (a dead writer cannot block a reader). This relies on stores
-becoming visible in program order, which x86-64 (total store order) guarantees for
-these 8-byte aligned words; the module refuses other machines rather than risk torn
-reads (:func:`check_machine`).
+held by the other process (a dead writer cannot block a reader). This relies on each
+side's stores and loads becoming visible in program order: x86-64 (total store order)
+guarantees it for these 8-byte aligned words; on every other machine (ARM, POWER) the
+steps of each seqlock are separated by full memory fences (:mod:`~mmteleop.runtime.fence`,
+issue 23, item 5), so the exchange is correct there too. The loop never waits on the
+page: a fence orders the loop's own stores, it does not wait for a reader.
 
 This module must not import viser.
 """
@@ -35,7 +37,6 @@ from __future__ import annotations
 import errno
 import logging
 import os
-import platform
 import secrets
 import threading
 import time
@@ -47,6 +48,7 @@ import numpy as np
 
 from mmteleop.exceptions import UsageError
 from mmteleop.lifetime import stale_entries
+from mmteleop.runtime.fence import FENCES_NEEDED, load_fence
 from mmteleop.runtime.mailbox import Mailbox
 from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.state_ring import StateRing, state_width
@@ -63,18 +65,6 @@ LAYOUT_VERSION = 1
 
 _H_MAGIC, _H_VERSION, _H_HEAD, _H_PID, _H_STOP, _H_HOLD = range(6)
 _HEADER_WORDS = 16
-
-def check_machine() -> None:
-    """Refuse machines whose memory model this exchange does not rely on.
-
-    Raises:
-        UsageError: not x86-64 (see the module doc).
-    """
-    machine = platform.machine().lower()
-    if machine not in ("x86_64", "amd64"):
-        raise UsageError(f"the control-loop process needs an x86-64 machine (this is "
-                         f"{machine}); serve with --loop-thread")
-
 
 @dataclass(frozen=True)
 class Layout:
@@ -124,19 +114,17 @@ SHM_DIR = "/dev/shm"
 def _reserve(fd: int, size: int) -> None:
     """Allocate every page of the file behind ``fd`` now (issue 26, H10): a merely
     truncated segment is sparse, and a write to a page that a full ``/dev/shm`` cannot
-    supply kills the writer with SIGBUS. Without ``posix_fallocate`` (not Linux), every
-    page is written instead.
+    supply kills the writer with SIGBUS. Without ``posix_fallocate`` (not Linux), the
+    owner touches every page once it is mapped instead.
 
     Raises:
         OSError: no space (``ENOSPC``), or the file system refused.
     """
     if hasattr(os, "posix_fallocate"):
         os.posix_fallocate(fd, 0, size)
-        return
-    zeros = b"\0" * (1 << 20)  # pragma: no cover - not Linux
-    done = 0  # pragma: no cover
-    while done < size:  # pragma: no cover
-        done += os.pwrite(fd, zeros[:min(len(zeros), size - done)], done)
+    # Elsewhere (macOS: POSIX shared memory is not a file one can write, and is backed
+    # by virtual memory, not a size-limited tmpfs): the pages are touched once mapped
+    # (Segment._map).
 
 
 def _create(size: int) -> shared_memory.SharedMemory:
@@ -145,7 +133,8 @@ def _create(size: int) -> shared_memory.SharedMemory:
     Raises:
         UsageError: no room in shared memory, in one line.
     """
-    name = f"{NAME_PREFIX}{os.getpid()}_{secrets.token_hex(8)}"
+    # 8 random hex digits keep the name within macOS's 31 characters (PSHMNAMLEN).
+    name = f"{NAME_PREFIX}{os.getpid()}_{secrets.token_hex(4)}"
     shm = shared_memory.SharedMemory(name=name, create=True, size=size)
     try:
         _reserve(shm._fd, size)  # type: ignore[attr-defined]  # (the segment's own file)
@@ -233,8 +222,10 @@ class Segment:
             unlinks it in :meth:`close`).
     """
 
-    def __init__(self, layout: Layout, name: str | None = None) -> None:
-        check_machine()
+    def __init__(self, layout: Layout, name: str | None = None, *,
+                 fences: bool = FENCES_NEEDED) -> None:
+        self.fences = bool(fences)
+        """Whether this side fences its seqlocks (:mod:`~mmteleop.runtime.fence`)."""
         self.layout = layout
         self.owner = name is None
         self._linked = True
@@ -264,16 +255,20 @@ class Segment:
         if len(buf) < layout.nbytes:
             raise UsageError(f"shared memory {self.shm.name!r} has {len(buf)} B, the layout "
                              f"needs {layout.nbytes} B")
+        if self.owner and not hasattr(os, "posix_fallocate"):  # pragma: no cover - not Linux
+            np.frombuffer(buf, dtype=np.uint8)[::4096] = 0  # every page backed now
         offsets = np.cumsum([0, *map(_aligned, layout.sizes())])
         part = [buf[int(offsets[k]):int(offsets[k + 1])] for k in range(8)]
         self.header = np.frombuffer(part[0], dtype=np.int64)
         self.ring = StateRing(np.frombuffer(part[1], dtype=np.int64),
                               np.frombuffer(part[2], dtype=np.float64).reshape(
-                                  layout.ring_slots, layout.width), layout.n_joints)
+                                  layout.ring_slots, layout.width), layout.n_joints,
+                              fences=self.fences)
         self.ring.head = self.header[_H_HEAD:_H_HEAD + 1]
-        self.status = Blob(part[3])
-        self.ghosts = Blob(part[4])
-        self.mailbox = Mailbox(part[5], part[6], layout.mailbox_slots, layout.slot_bytes)
+        self.status = Blob(part[3], fences=self.fences)
+        self.ghosts = Blob(part[4], fences=self.fences)
+        self.mailbox = Mailbox(part[5], part[6], layout.mailbox_slots, layout.slot_bytes,
+                               fences=self.fences)
         self.stamps = np.frombuffer(part[7], dtype=np.int64).reshape(layout.ring_slots, 2)
         """Start and end of step ``n``'s tick [ns, ``CLOCK_MONOTONIC``, as
         ``time.perf_counter_ns`` on Linux] in row ``n % ring_slots`` (for the bench)."""
@@ -354,7 +349,8 @@ class Blob:
     Layout: sequence word, length word, then the bytes.
     """
 
-    def __init__(self, buf: memoryview) -> None:
+    def __init__(self, buf: memoryview, fences: bool = FENCES_NEEDED) -> None:
+        self._fence = load_fence() if fences else None
         self._words = np.frombuffer(buf[:16], dtype=np.int64)
         self._data = buf[16:]
         self.capacity = len(self._data)
@@ -372,8 +368,12 @@ class Blob:
                              f"{self.capacity} B")
         seq = int(self._words[0])  # even: this is the only writer
         self._words[0] = seq + 1
+        if self._fence is not None:
+            self._fence()
         self._data[:len(data)] = data
         self._words[1] = len(data)
+        if self._fence is not None:
+            self._fence()
         self._words[0] = seq + 2
 
     @property
@@ -392,8 +392,12 @@ class Blob:
             if seq % 2:
                 time.sleep(0)
                 continue
+            if self._fence is not None:
+                self._fence()
             n = int(self._words[1])
             data = bytes(self._data[:n]) if 0 < n <= self.capacity else b""
+            if self._fence is not None:
+                self._fence()
             if int(self._words[0]) != seq:
                 continue
             try:

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError
+from mmteleop.runtime.fence import FENCES_NEEDED, load_fence
 from mmteleop.runtime.wire import Malformed, decode, encode
 
 
@@ -35,8 +36,9 @@ class Mailbox:
     """
 
     def __init__(self, requests: memoryview, replies: memoryview, slots: int,
-                 slot_bytes: int) -> None:
+                 slot_bytes: int, fences: bool = FENCES_NEEDED) -> None:
         self.slots, self.slot_bytes = int(slots), int(slot_bytes)
+        self._fence = load_fence() if fences else None  # (:mod:`~mmteleop.runtime.fence`)
         self._taken = np.frombuffer(requests[:8], dtype=np.int64)
         stride = 16 + self.slot_bytes
         self._req = [self._slot(requests[8 + k * stride:8 + (k + 1) * stride])
@@ -82,8 +84,13 @@ class Mailbox:
                                       f"({self.slots} waiting)")
                 time.sleep(0.0002)
             words, body = self._req[k % self.slots]
+            # The loop's reads of the slot's last request come first.
+            if self._fence is not None:
+                self._fence()
             body[:len(data)] = data
             words[1] = len(data)
+            if self._fence is not None:
+                self._fence()
             words[0] = k  # published: the loop may take it from now on
             self._posted = k
             if reply:
@@ -99,6 +106,8 @@ class Mailbox:
             words, body = self._req[k % self.slots]
             if int(words[0]) != k:
                 break
+            if self._fence is not None:
+                self._fence()
             n = int(words[1])
             item: Any
             if not 0 < n <= self.slot_bytes:
@@ -109,6 +118,9 @@ class Mailbox:
                 except Malformed as exc:  # skipped (and answered) by the loop: one line
                     item = exc
             out.append((k, item))
+            # The slot is read before the page may reuse it.
+            if self._fence is not None:
+                self._fence()
             self._taken[0] = k
             k += 1
         return out
@@ -125,8 +137,12 @@ class Mailbox:
                 f"reply of {len(data)} B is larger than the exchange's slots")))
         words, body = self._rep[k % self.slots]
         words[0] = -k  # being written
+        if self._fence is not None:
+            self._fence()
         body[:len(data)] = data
         words[1] = len(data)
+        if self._fence is not None:
+            self._fence()
         words[0] = k
 
     def poll_reply(self, k: int) -> tuple[bool, Any]:
@@ -136,8 +152,12 @@ class Mailbox:
         words, body = self._rep[k % self.slots]
         if int(words[0]) != k:
             return False, None
+        if self._fence is not None:
+            self._fence()
         n = int(words[1])
         data = bytes(body[:n]) if 0 < n <= self.slot_bytes else b""
+        if self._fence is not None:
+            self._fence()
         if int(words[0]) != k:  # being rewritten (by a reply k + slots: k was given up)
             return False, None
         self._unread.discard(k)

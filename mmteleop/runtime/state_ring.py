@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from mmteleop.runtime.fence import FENCES_NEEDED, load_fence
 from mmteleop.runtime.history import HistorySnapshot
 from mmteleop.state import StepState
 
@@ -103,10 +104,14 @@ class StateRing:
         n_joints: Joints per state.
     """
 
-    def __init__(self, seq: np.ndarray, rows: np.ndarray, n_joints: int) -> None:
+    def __init__(self, seq: np.ndarray, rows: np.ndarray, n_joints: int,
+                 fences: bool = FENCES_NEEDED) -> None:
         self.seq, self.rows, self.n_joints = seq, rows, int(n_joints)
         self.slots = int(seq.shape[0])
         self.head = np.zeros(1, dtype=np.int64)  # the segment puts its header word here
+        self._fence = load_fence() if fences else None
+        """Called between a seqlock's steps where the machine may reorder them
+        (:mod:`~mmteleop.runtime.fence`); None on x86."""
 
     @property
     def count(self) -> int:
@@ -116,9 +121,16 @@ class StateRing:
     def write(self, n: int, state: StepState) -> None:
         """Publish step ``n`` (the writer's count, from 0; one call per step)."""
         i = n % self.slots
+        f = self._fence
         self.seq[i] = 2 * n + 1
+        if f is not None:
+            f()
         pack_state(state, self.rows[i])
+        if f is not None:
+            f()
         self.seq[i] = 2 * n + 2
+        if f is not None:
+            f()
         self.head[0] = n + 1
 
     def read_row(self, n: int) -> np.ndarray | None:
@@ -128,9 +140,16 @@ class StateRing:
             return None
         i = n % self.slots
         want = 2 * n + 2
+        f = self._fence
+        if f is not None:
+            f()  # after the caller's read of the head
         if self.seq[i] != want:
             return None
+        if f is not None:
+            f()
         row = self.rows[i].copy()
+        if f is not None:
+            f()
         return row if self.seq[i] == want else None
 
     def read(self, n: int) -> StepState | None:
@@ -144,8 +163,15 @@ class StateRing:
         steps = np.asarray(steps, dtype=np.int64)
         idx = steps % self.slots
         want = 2 * steps + 2
+        f = self._fence
+        if f is not None:
+            f()
         before = self.seq[idx] == want
+        if f is not None:
+            f()
         rows = self.rows[idx]  # fancy indexing: a copy
+        if f is not None:
+            f()
         ok = before & (self.seq[idx] == want) & (steps >= 0)
         return rows, ok
 
