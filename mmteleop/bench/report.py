@@ -42,12 +42,11 @@ from mmteleop.bench.cases import MICRO_LABELS, PINK_LABELS, micro_cases, pink_ca
 from mmteleop.bench.scale import (
     SCALE_COUNTS,
     SCALE_RECORDING,
-    THREAD_COUNTS,
     plot_scale,
     scale_lines,
     scale_targets,
-    thread_section,
 )
+from mmteleop.bench.served import ServedPhases, browser_section, served_section, sweep
 from mmteleop.bench.timing import Factory, interleaved, summarise_ns, timer_overhead_ns
 from mmteleop.exceptions import UsageError
 
@@ -145,61 +144,15 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     return out + scale_targets(report["served"])
 
 
-@dataclasses.dataclass(frozen=True)
-class ServedPhases:
-    """The bench's phases that serve a page (viser: the app's, handed in by the command
-    line, ``mmteleop_app.entries.served_phases``, so that the library never imports it).
+def _machine() -> dict[str, Any]:
+    """What the report says of the machine and the versions."""
+    import pinocchio as pin
 
-    Attributes:
-        served_loop: ``mmteleop_app.served_bench.served_loop`` (section 6).
-        throttled_browser: ``mmteleop_app.browser_bench.throttled_browser`` (section 7).
-    """
+    from mmteleop._version import __version__
 
-    served_loop: Callable[..., list[dict[str, Any]]]
-    throttled_browser: Callable[..., dict[str, Any]]
-
-
-def _served_section(cfg: BenchConfig, floor: dict[str, float],
-                    say: Callable[[str], None], app: ServedPhases) -> list[dict[str, Any]]:
-    """Section 6: the served phases, with their step times as ratios to the floor
-    median."""
-    served_loop = app.served_loop
-    say(f"served loop at {cfg.served_rate:g} Hz in its own process with "
-        f"{list(cfg.viewer_counts)} viewers and {list(cfg.recording_counts)} recording, "
-        f"{cfg.served_seconds:g} s each"
-        + (" after 20 s to fill the plots (several minutes)" if cfg.served_fill else ""))
-    from mmteleop.control.controllers import pink_available
-
-    ghost_sets = [tuple(n if n != "pink" or pink_available() else "unweighted" for n in s)
-                  for s in cfg.ghost_sets]
-    phases = served_loop(cfg.served_rate, cfg.viewer_counts, cfg.served_seconds,
-                         recording_phase=True, fill_history=cfg.served_fill,
-                         ghost_sets=ghost_sets, recording_counts=cfg.recording_counts,
-                         slow_phase=cfg.slow_phase)
-    if cfg.thread_baseline:
-        say(f"the same with the loop on the page's thread: {list(THREAD_COUNTS)} viewers")
-        phases += thread_section(cfg.served_rate, cfg.served_seconds, cfg.served_fill,
-                                 served_loop)
-    for p in phases:
-        p["ratio_median"] = p["step_median_us"] / floor["median_us"]
-        p["ratio_p99"] = p["step_p99_us"] / floor["median_us"]
-    return phases
-
-
-def _browser_section(cfg: BenchConfig, say: Callable[[str], None],
-                     phases: ServedPhases) -> list[dict[str, Any]]:
-    """Section 7: one throttled browser with and without display flow control."""
-    if cfg.browser_seconds <= 0:
-        return []
-    throttled_browser = phases.throttled_browser
-
-    out = []
-    for flow in (True, False):
-        say(f"throttled browser ({cfg.browser_throttle:g}x CPU), flow control "
-            f"{'on' if flow else 'off'}, {cfg.browser_seconds:g} s after it settles")
-        out.append(throttled_browser(cfg.browser_seconds, cfg.browser_throttle,
-                                     flow_control=flow, rate=cfg.served_rate))
-    return out
+    return {"python": platform.python_version(), "platform": platform.platform(),
+            "cpus": os.cpu_count(), "numpy": np.__version__, "pinocchio": pin.__version__,
+            "mmteleop": __version__, "timer_overhead_ns": timer_overhead_ns()}
 
 
 def run_bench(config: BenchConfig | None = None, *, served: bool = True,
@@ -218,27 +171,15 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
         every row has ``median_us``, ``p99_us`` and ``ratio_median`` / ``ratio_p99``
         (figure / floor median).
     """
-    import pinocchio as pin
-
-    from mmteleop._version import __version__
     from mmteleop.io import Recorder
     from mmteleop.sim.simulation import Simulation
 
     if served and phases is None:
-        raise UsageError("the served phases need the app: pass "
-                         "phases=mmteleop_app.entries.served_phases(), or served=False")
+        raise UsageError("served phases need phases=mmteleop_app.entries.served_phases()")
     cfg = config or BenchConfig()
     say = progress or (lambda _line: None)
     report: dict[str, Any] = {
-        "machine": {
-            "python": platform.python_version(),
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "numpy": np.__version__,
-            "pinocchio": pin.__version__,
-            "mmteleop": __version__,
-            "timer_overhead_ns": timer_overhead_ns(),
-        },
+        "machine": _machine(),
         "config": dataclasses.asdict(cfg),
     }
     with tempfile.TemporaryDirectory(prefix="mmteleop-bench-") as tmp:
@@ -283,8 +224,8 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
             s["ratio_p99"] = s["p99_us"] / floor["median_us"]
         report["scenario"] = scen
 
-    report["served"] = _served_section(cfg, floor, say, phases) if phases and served else []
-    report["browser"] = _browser_section(cfg, say, phases) if phases and served else []
+    report["served"] = served_section(cfg, floor, say, phases) if phases and served else []
+    report["browser"] = browser_section(cfg, say, phases) if phases and served else []
     report["targets"] = _targets(report) if served else []
     return report
 
@@ -414,19 +355,6 @@ def _browser_lines(browser: Sequence[dict[str, Any]]) -> list[str]:
 
 
 # ------------------------------------------------------------------------ rate sweep
-
-
-def sweep(rates: Sequence[float], viewer_counts: Sequence[int], seconds: float,
-          progress: Callable[[str], None] | None = None, *,
-          phases: ServedPhases) -> list[dict[str, Any]]:
-    """Served-loop phases at several control rates (for the plot of docs/performance.md)."""
-    served_loop = phases.served_loop
-    out: list[dict[str, Any]] = []
-    for rate in rates:
-        if progress is not None:
-            progress(f"sweep: {rate:g} Hz")
-        out.extend(served_loop(rate, viewer_counts, seconds, fill_history=False))
-    return out
 
 
 def plot_sweep(phases: Sequence[dict[str, Any]], path: Path) -> Path:

@@ -27,7 +27,7 @@ def thread_section(rate: float, seconds: float, fill: bool,
                    served_loop: Callable[..., list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """The comparison phases: the loop on a thread of the page's process (``mmteleop
     serve --loop-thread``), :data:`THREAD_COUNTS` viewers, with and without recording
-    (``served_loop``: the app's, :class:`~mmteleop.bench.report.ServedPhases`)."""
+    (``served_loop``: the app's, :class:`~mmteleop.bench.served.ServedPhases`)."""
     return served_loop(rate, THREAD_COUNTS, seconds, recording_phase=True,
                        fill_history=fill, process=False, recording_counts=THREAD_COUNTS)
 
