@@ -115,6 +115,23 @@ def test_served_loop(bench_json: dict[str, Any]) -> None:
     assert bench_json["browser"] == []  # the throttled browser is not part of --quick
 
 
+def test_drag_phases_drive_the_target_over_the_websocket(bench_json: dict[str, Any]) -> None:
+    """The drag phases (issue 23, item 2): the operator's process sends its poses as a
+    browser does, the loop's target moves only while it drags, and the event loop's lag
+    was sampled in each phase (the figures themselves are not asserted)."""
+    drag = bench_json["drag"]
+    assert [(p["viewers"], p["drag"]) for p in drag] == [(1, False), (1, True)]
+    still, moving = drag
+    assert not still["target_moved"] and still["drag_updates_sent"] == 0
+    assert moving["target_moved"] and moving["drag_updates_sent"] >= 25  # 60 Hz for 0.5 s
+    for p in drag:
+        assert p["probes"] > 0 and 0 <= p["lag_p50_ms"] <= p["lag_p99_ms"] <= p["lag_max_ms"]
+        assert p["loop_steps"] > 0
+    names = [t["name"] for t in bench_json["targets"]]
+    assert "event-loop lag p99, drag, 1 viewers [ms]" in names
+    assert "updates kept during a drag, 1 viewers" in names
+
+
 def test_targets_listed_not_asserted(bench_json: dict[str, Any]) -> None:
     names = [t["name"] for t in bench_json["targets"]]
     assert any("controller step" in n for n in names)
@@ -127,7 +144,8 @@ def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:
     text = format_report(bench_json)
     for row in bench_json["rows"].values():
         assert row["label"] in text
-    assert "served loop" in text and "target (issues 5, 17)" in text
+    assert "served loop" in text and "target (issues 5, 17, 23)" in text
+    assert "event loop during a 60-Hz drag" in text
     assert "processes (1 kHz)" in text and "updates/s" in text
     assert "bytes per viewer" in text
     assert "(1), 2 ghosts" in text and "exact-pinv: ghosts at" in text

@@ -11,6 +11,7 @@ from __future__ import annotations
 from mmteleop.bench import ServedPhases
 
 from .browser_bench import throttled_browser
+from .drag_bench import drag_lag
 from .html_export import export_html
 from .replay import replay
 from .served_bench import served_loop
@@ -21,5 +22,6 @@ __all__ = ["export_html", "replay", "serve", "served_phases"]
 
 def served_phases() -> ServedPhases:
     """The bench's served phases (a viser server with headless viewers, a throttled
-    browser), handed to :func:`mmteleop.bench.main`."""
-    return ServedPhases(served_loop=served_loop, throttled_browser=throttled_browser)
+    browser, an operator's drag), handed to :func:`mmteleop.bench.main`."""
+    return ServedPhases(served_loop=served_loop, throttled_browser=throttled_browser,
+                        drag_lag=drag_lag)

@@ -131,9 +131,10 @@ class _Viewers:
         app: The served app they connect to.
         n: How many (0: none, every method is a no-op).
         slow: How many of them read slowly (:data:`~mmteleop.bench.viewers.SLOW_READ_S`).
+        others: Clients already connected (not counted as these viewers).
     """
 
-    def __init__(self, app: TeleopApp, n: int, slow: int = 0) -> None:
+    def __init__(self, app: TeleopApp, n: int, slow: int = 0, others: int = 0) -> None:
         self.app = app
         self.seen = 0
         self.slow = slow
@@ -150,7 +151,7 @@ class _Viewers:
         # their arrival.
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and self.proc.poll() is None:
-            self.seen = _counted(app)
+            self.seen = _counted(app) - others  # (others: clients connected before)
             if self.seen >= n:
                 break
             time.sleep(0.02)

@@ -18,7 +18,9 @@ Sections of the report (:func:`run_bench`):
    bytes each viewer receives, split into scene, plots and other; and with one viewer
    and one or two ghost robots (:mod:`mmteleop.runtime.ghosts`);
 7. a throttled browser: how old what a headless Chromium slowed 6x shows is, with and
-   without display flow control (needs Playwright and a Chromium; not in ``--quick``).
+   without display flow control (needs Playwright and a Chromium; not in ``--quick``);
+8. viser's event-loop lag while the operator drags the gizmo at 60 Hz over the
+   websocket, with 8 and 50 viewers, and their updates with and without the drag.
 
 The targets of issue 5 are shown next to the figures, never asserted.
 """
@@ -46,7 +48,15 @@ from mmteleop.bench.scale import (
     scale_lines,
     scale_targets,
 )
-from mmteleop.bench.served import ServedPhases, browser_section, served_section, sweep
+from mmteleop.bench.served import (
+    ServedPhases,
+    browser_section,
+    drag_lines,
+    drag_section,
+    drag_targets,
+    served_section,
+    sweep,
+)
 from mmteleop.bench.timing import Factory, interleaved, summarise_ns, timer_overhead_ns
 from mmteleop.exceptions import UsageError
 
@@ -81,6 +91,8 @@ class BenchConfig:
         slow_phase: One served phase with a slow viewer among 8 (issue 17).
         thread_baseline: Also the served phases of :data:`~mmteleop.bench.scale.THREAD_COUNTS`
             viewers with the loop on the page's thread (``serve --loop-thread``).
+        drag_seconds: Length of each drag phase [s] (0: skipped; issue 23).
+        drag_counts: Viewer counts of the drag phases.
     """
 
     reps: int = 2000
@@ -98,6 +110,8 @@ class BenchConfig:
     recording_counts: tuple[int, ...] = SCALE_RECORDING
     slow_phase: bool = True
     thread_baseline: bool = True
+    drag_seconds: float = 10.0
+    drag_counts: tuple[int, ...] = (8, 50)
 
     @classmethod
     def quick(cls) -> BenchConfig:
@@ -105,7 +119,8 @@ class BenchConfig:
         return cls(reps=60, rounds=2, warmup=20, scenario_seconds=0.3, pink_reps=20,
                    served_seconds=0.4, served_fill=False, browser_seconds=0.0,
                    viewer_counts=VIEWER_COUNTS, recording_counts=(max(VIEWER_COUNTS),),
-                   slow_phase=False, thread_baseline=False)
+                   slow_phase=False, thread_baseline=False, drag_seconds=0.5,
+                   drag_counts=(1,))
 
 
 # ------------------------------------------------------------------------------- driver
@@ -141,7 +156,7 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
             p["on_time_fraction"], p["on_time_fraction"] >= 0.99)
         add(f"{what}: period error p99",
             "< 1 ms", p["period_error_p99_ms"], p["period_error_p99_ms"] < 1.0)
-    return out + scale_targets(report["served"])
+    return out + scale_targets(report["served"]) + drag_targets(report.get("drag", []))
 
 
 def _machine() -> dict[str, Any]:
@@ -226,6 +241,7 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
 
     report["served"] = served_section(cfg, floor, say, phases) if phases and served else []
     report["browser"] = browser_section(cfg, say, phases) if phases and served else []
+    report["drag"] = drag_section(cfg, say, phases) if phases and served else []
     report["targets"] = _targets(report) if served else []
     return report
 
@@ -287,8 +303,9 @@ def format_report(report: dict[str, Any]) -> str:
         lines += scale_lines(report["served"])
         lines += [_ghost_line(p) for p in report["served"] if p.get("ghosts")]
     lines += _browser_lines(report.get("browser", []))
+    lines += drag_lines(report.get("drag", []))
     if report["targets"]:
-        lines += ["", f"{'target (issues 5, 17)':<52} {'goal':>20} {'measured':>10}  status"]
+        lines += ["", f"{'target (issues 5, 17, 23)':<52} {'goal':>20} {'measured':>10}  status"]
         for t in report["targets"]:
             value = "-" if t["value"] is None else f"{t['value']:.3g}"
             status = {True: "met", False: "MISSED", None: "n/a"}[t["met"]]

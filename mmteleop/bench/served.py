@@ -14,7 +14,8 @@ from typing import Any
 
 from mmteleop.bench.scale import THREAD_COUNTS, thread_section
 
-__all__ = ["ServedPhases", "browser_section", "served_section", "sweep"]
+__all__ = ["ServedPhases", "browser_section", "drag_lines", "drag_section", "drag_targets",
+           "served_section", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -25,10 +26,12 @@ class ServedPhases:
     Attributes:
         served_loop: ``mmteleop_app.served_bench.served_loop`` (section 6).
         throttled_browser: ``mmteleop_app.browser_bench.throttled_browser`` (section 7).
+        drag_lag: ``mmteleop_app.drag_bench.drag_lag`` (section 8; None: skipped).
     """
 
     served_loop: Callable[..., list[dict[str, Any]]]
     throttled_browser: Callable[..., dict[str, Any]]
+    drag_lag: Callable[..., list[dict[str, Any]]] | None = None
 
 
 def served_section(cfg: Any, floor: dict[str, float],
@@ -84,4 +87,50 @@ def sweep(rates: Sequence[float], viewer_counts: Sequence[int], seconds: float,
         if progress is not None:
             progress(f"sweep: {rate:g} Hz")
         out.extend(served_loop(rate, viewer_counts, seconds, fill_history=False))
+    return out
+
+
+def drag_section(cfg: Any, say: Callable[[str], None], app: ServedPhases
+                 ) -> list[dict[str, Any]]:
+    """Section 8 (``cfg`` as :func:`served_section`): viser's event-loop lag while the
+    operator drags the gizmo at 60 Hz over the websocket, with ``cfg.drag_counts``
+    viewers, and the viewers' updates with and without the drag (issue 23, item 2)."""
+    if cfg.drag_seconds <= 0 or app.drag_lag is None:
+        return []
+    say(f"event-loop lag during a 60-Hz gizmo drag: {list(cfg.drag_counts)} viewers, "
+        f"{cfg.drag_seconds:g} s without and with the drag")
+    return app.drag_lag(cfg.served_rate, cfg.drag_counts, cfg.drag_seconds)
+
+
+def drag_lines(drag: Sequence[dict[str, Any]]) -> list[str]:
+    """The drag section's rows for the text report."""
+    if not drag:
+        return []
+    lines = ["", f"{'event loop during a 60-Hz drag':<34} {'lag p50':>8} {'p99':>8} "
+             f"{'max':>8} {'updates/viewer/s':>17} {'drag sent':>10} {'on time':>8}",
+             f"{'':<34} {'[ms]':>8} {'[ms]':>8} {'[ms]':>8} {'min / median':>17}"]
+    for p in drag:
+        name = f"{p['viewers']} viewers, " + ("dragging" if p["drag"] else "no drag")
+        lines.append(f"{name:<34} {p['lag_p50_ms']:8.2f} {p['lag_p99_ms']:8.2f} "
+                     f"{p['lag_max_ms']:8.2f} {p['updates_per_s_min']:8.1f} / "
+                     f"{p['updates_per_s_median']:6.1f} {p['drag_updates_sent']:10d} "
+                     f"{100 * p['on_time_fraction']:7.2f}%")
+    return lines
+
+
+def drag_targets(drag: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Issue 23's targets: event-loop lag p99 < 2 ms while dragging, and with the most
+    viewers the drag costs them < 10 % of their updates (min over viewers)."""
+    out: list[dict[str, Any]] = []
+    for p in drag:
+        if p["drag"]:
+            out.append({"name": f"event-loop lag p99, drag, {p['viewers']} viewers [ms]",
+                        "target": "< 2 ms", "value": p["lag_p99_ms"],
+                        "met": p["lag_p99_ms"] < 2.0})
+    most = max((p["viewers"] for p in drag), default=0)
+    pair = {p["drag"]: p for p in drag if p["viewers"] == most}
+    if len(pair) == 2 and pair[False]["updates_per_s_min"] > 0:
+        kept = pair[True]["updates_per_s_min"] / pair[False]["updates_per_s_min"]
+        out.append({"name": f"updates kept during a drag, {most} viewers", "target": ">= 90 %",
+                    "value": kept, "met": kept >= 0.9})
     return out

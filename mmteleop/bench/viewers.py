@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import sys
 import threading
 from collections.abc import Sequence
@@ -196,3 +197,78 @@ VIEWER_CODE = (
 )
 """``python -c`` code of the viewer process (:func:`viewer_main`), as the served phase
 (:mod:`mmteleop_app.served_bench`) starts it."""
+
+
+# ------------------------------------------------------------ the operator's gizmo drag
+
+DRAG_GIZMO = "/target_gizmo"
+"""The scene name of the operator's target gizmo (``mmteleop_app.controls.target``)."""
+
+
+async def _drag(port: int, version: str, hz: float) -> None:
+    import msgspec
+    import websockets
+
+    loop = asyncio.get_running_loop()
+    commands: asyncio.Queue[str] = asyncio.Queue()
+
+    def read_commands() -> None:  # "drag SECONDS OWNER X Y Z R" per phase; EOF: stop
+        for line in sys.stdin:
+            loop.call_soon_threadsafe(commands.put_nowait, line)
+        loop.call_soon_threadsafe(commands.put_nowait, "")
+
+    threading.Thread(target=read_commands, daemon=True).start()
+    async with websockets.connect(
+        f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{version}"],  # type: ignore[list-item]
+        max_size=None, open_timeout=20,
+    ) as ws:
+        await ws.send(msgspec.msgpack.encode(VIEWER_CAMERA_MESSAGE))
+
+        async def drain() -> None:  # read everything, answer as a browser does
+            wire = WireSplit()
+            async for msg in ws:
+                _, replies = wire.split(msg if isinstance(msg, bytes) else msg.encode())
+                for reply in replies:
+                    await ws.send(msgspec.msgpack.encode(reply))
+
+        reader = asyncio.ensure_future(drain())
+        print(json.dumps({"connected": True}), flush=True)
+        while line := await commands.get():
+            _, seconds, owner, *xyzr = line.split()
+            x, y, z, r = map(float, xyzr)
+            base = {"name": DRAG_GIZMO, "owner": owner}
+            await ws.send(msgspec.msgpack.encode({"type": "TransformControlsDragStartMessage",
+                                                  **base}))
+            start, sent, late = loop.time(), 0, 0.0
+            while (t := sent / hz) < float(seconds):
+                late = max(late, loop.time() - (start + t))
+                a = 2 * math.pi * t / 4.0  # once round in 4 s
+                pose = {"wxyz": [1.0, 0.0, 0.0, 0.0],
+                        "position": [x + r * math.cos(a), y + r * math.sin(a), z]}
+                await ws.send(msgspec.msgpack.encode(
+                    {"type": "TransformControlsUpdateMessage", **base, **pose}))
+                sent += 1
+                await asyncio.sleep(max(0.0, start + sent / hz - loop.time()))
+            await ws.send(msgspec.msgpack.encode({"type": "TransformControlsDragEndMessage",
+                                                  **base}))
+            print(json.dumps({"sent": sent, "late_max_s": late}), flush=True)
+        reader.cancel()
+
+
+def dragger_main(argv: Sequence[str]) -> None:
+    """Entry point of the dragging operator: ``PORT VERSION HZ``; runs until stdin closes.
+
+    One websocket client that drags the target gizmo as a browser does: for every line
+    ``drag SECONDS OWNER X Y Z R`` on stdin it sends a drag start, then ``HZ`` pose
+    updates a second for ``SECONDS`` (a circle of radius ``R`` [m] about ``X Y Z``,
+    ``OWNER`` the client id the server gave it), then a drag end, and prints one JSON
+    line: the updates sent and how late the latest was. Meanwhile it reads whatever the
+    server sends and answers its ``localStorage`` requests (:class:`WireSplit`).
+    """
+    asyncio.run(_drag(int(argv[0]), argv[1], float(argv[2])))
+
+
+DRAGGER_CODE = (
+    "import sys; from mmteleop.bench.viewers import dragger_main; dragger_main(sys.argv[1:])"
+)
+"""``python -c`` code of the dragging operator (:func:`dragger_main`)."""
