@@ -92,6 +92,43 @@ def matrix_from_quat(quat: np.ndarray) -> np.ndarray:
     )
 
 
+def quat_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Unit quaternion ``(w, x, y, z)`` of roll, pitch, yaw [rad], shape (4,), ``w >= 0``.
+
+    The convention (the page's *Roll, pitch, yaw* boxes): ZYX intrinsic, in the world
+    frame, ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` — turn by ``yaw`` about the world's z,
+    then by ``pitch`` about the new y, then by ``roll`` about the newest x (the same as
+    roll, pitch, yaw about the world's fixed x, y, z in that order).
+    """
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    q = np.array([
+        cy * cp * cr + sy * sp * sr,
+        cy * cp * sr - sy * sp * cr,
+        cy * sp * cr + sy * cp * sr,
+        sy * cp * cr - cy * sp * sr,
+    ])
+    return -q if q[0] < 0.0 else q
+
+
+GIMBAL_LOCK = 1e-9
+"""Below this ``cos(pitch)``, :func:`rpy_from_quat` puts the whole turn about z in yaw
+(roll 0): at pitch ±90° roll and yaw turn about the same axis."""
+
+
+def rpy_from_quat(quat: np.ndarray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw [rad] of a quaternion ``(w, x, y, z)`` (normalised first), the
+    inverse of :func:`quat_from_rpy`: roll and yaw in [-pi, pi], pitch in [-pi/2, pi/2];
+    at pitch ±90° (:data:`GIMBAL_LOCK`) roll is 0."""
+    R = matrix_from_quat(quat)
+    cos_pitch = math.hypot(R[0, 0], R[1, 0])
+    pitch = math.atan2(-R[2, 0], cos_pitch)
+    if cos_pitch < GIMBAL_LOCK:
+        return 0.0, pitch, math.atan2(-R[0, 1], R[1, 1])
+    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
+
+
 def quat_multiply(quat_1: np.ndarray, quat_2: np.ndarray) -> np.ndarray:
     """Hamilton product ``quat_1 * quat_2`` of quaternions ``(w, x, y, z)``, shape (4,)."""
     w1, v1 = quat_1[0], np.asarray(quat_1[1:])

@@ -10,8 +10,10 @@ from mmteleop.quaternion import (
     matrix_from_quat,
     orientation_error,
     quat_from_matrix,
+    quat_from_rpy,
     quat_multiply,
     quat_multiply_floats,
+    rpy_from_quat,
     skew,
 )
 
@@ -131,3 +133,47 @@ def test_orientation_error_is_the_numpy_formula() -> None:
             assert e_v.tobytes() == e_v_np.tobytes()
         else:  # e_r is ~0: the two sums round to opposite signs
             assert abs(e_r) <= 4e-16
+
+
+def _scipy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Independent truth: scipy's intrinsic ZYX (yaw about z, then pitch about the new y,
+    then roll about the newest x)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+
+
+def test_roll_pitch_yaw_is_intrinsic_zyx() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        rpy = (rng.uniform(-np.pi, np.pi), rng.uniform(-np.pi / 2, np.pi / 2),
+               rng.uniform(-np.pi, np.pi))
+        q = quat_from_rpy(*rpy)
+        assert q[0] >= 0.0 and abs(np.linalg.norm(q) - 1.0) < 1e-12
+        np.testing.assert_allclose(matrix_from_quat(q), _scipy_matrix(*rpy), atol=1e-12)
+        # And back: the same angles (away from pitch = ±90°, where they are not unique).
+        np.testing.assert_allclose(rpy_from_quat(q), rpy, atol=1e-9)
+    # A plain turn about each world axis is that angle alone.
+    np.testing.assert_allclose(quat_from_rpy(0.3, 0.0, 0.0),
+                               [np.cos(0.15), np.sin(0.15), 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(rpy_from_quat(quat_from_rpy(0.0, 0.0, -2.0)), (0.0, 0.0, -2.0),
+                               atol=1e-12)
+
+
+def test_roll_pitch_yaw_of_any_rotation_gives_it_back() -> None:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    # The half-turns and random rotations (some not quite orthonormal), and gimbal lock:
+    # pitch exactly ±90° with roll and yaw mixed.
+    rotations = random_rotations(rng)[:1000]
+    rotations += [_scipy_matrix(0.7, s * np.pi / 2, -1.1) for s in (1, -1)]
+    for R in rotations:
+        roll, pitch, yaw = rpy_from_quat(quat_from_matrix(R))
+        assert -np.pi <= roll <= np.pi and -np.pi / 2 <= pitch <= np.pi / 2
+        assert -np.pi <= yaw <= np.pi
+        np.testing.assert_allclose(_scipy_matrix(roll, pitch, yaw), R, atol=1e-7)
+        if abs(abs(pitch) - np.pi / 2) > 1e-3:  # scipy's angles where they are unique
+            want = Rotation.from_matrix(R).as_euler("ZYX")
+            turns = np.array((yaw, pitch, roll)) - want  # ±pi and -pi are one angle
+            np.testing.assert_allclose(np.angle(np.exp(1j * turns)), 0.0, atol=1e-7)
