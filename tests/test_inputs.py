@@ -42,6 +42,14 @@ def test_setters_validate_clamp_and_return_applied_values() -> None:
     with pytest.raises(ValueError):
         loop.set_target([0.0, 0.0])
     np.testing.assert_allclose(loop.command.p_world_target, [25.0, -25.0, 2.0])
+    # No position: the orientation alone (the page's roll/pitch/yaw boxes).
+    half = np.sqrt(0.5)
+    p, q = loop.set_target(None, [half, 0.0, 0.0, half])
+    np.testing.assert_allclose(p, [25.0, -25.0, 2.0])
+    np.testing.assert_allclose(q, [half, 0.0, 0.0, half])
+    with pytest.raises(ValueError):
+        loop.set_target(None, [0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(loop.command.q_world_target, [half, 0.0, 0.0, half])
 
     assert loop.set_gains(kp=50.0) == (10.0, loop.gains.ko)
     with pytest.raises(ValueError):

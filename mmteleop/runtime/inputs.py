@@ -246,6 +246,9 @@ class Inputs:
             p_world: Position, 3 numbers [m]; clamped to the target box of
                 :class:`InputLimits`; a new position is then kept on its
                 :class:`~mmteleop.runtime.leash.TargetLeash` around the end effector.
+                None keeps the current one (a new orientation alone: the page's
+                *Roll, pitch, yaw* boxes, which must not undo a position sent just
+                before).
             q_world: Orientation wxyz (normalised here); None keeps the current one.
 
         Returns:
@@ -254,11 +257,16 @@ class Inputs:
         Raises:
             InputError: non-finite numbers, wrong length, or a zero quaternion.
         """
-        p = finite_vector(p_world, 3, "target position")
-        p = np.clip(p, self.limits.target_min, self.limits.target_max)
-        p = _leashed(self.limits.leash, p, self._command.p_world_target, self._ee_position)
-        q = {} if q_world is None else {"q_world_target": validate_quaternion(q_world)}
-        cmd = self._update_command(p_world_target=p, **q)
+        changes: dict[str, np.ndarray] = {}
+        if p_world is not None:
+            p = finite_vector(p_world, 3, "target position")
+            p = np.clip(p, self.limits.target_min, self.limits.target_max)
+            changes["p_world_target"] = _leashed(self.limits.leash, p,
+                                                 self._command.p_world_target,
+                                                 self._ee_position)
+        if q_world is not None:
+            changes["q_world_target"] = validate_quaternion(q_world)
+        cmd = self._update_command(**changes)
         return cmd.p_world_target.copy(), cmd.q_world_target.copy()
 
     def set_eps(self, eps: Any) -> float:
