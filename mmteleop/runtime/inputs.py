@@ -160,6 +160,15 @@ def _leashed(leash: TargetLeash, p: np.ndarray, current: np.ndarray,
     return p if np.array_equal(p, current) else leash.apply(p, ee_position())
 
 
+def _target_position(limits: InputLimits, p_world: Any, current: np.ndarray,
+                     ee_position: Callable[[], np.ndarray]) -> np.ndarray:
+    """A target position as set: 3 finite numbers [m], clamped to the target box of
+    ``limits``, then on its leash (:func:`_leashed`)."""
+    p = np.clip(finite_vector(p_world, 3, "target position"), limits.target_min,
+                limits.target_max)
+    return _leashed(limits.leash, p, current, ee_position)
+
+
 def _check_slip(sim: Simulation, value: float) -> None:
     """A fixed base cannot slip: any slip but 0 is refused with the reason."""
     if value != 0.0 and not sim.has_slip:
@@ -243,12 +252,9 @@ class Inputs:
         """Set the desired operating-end pose: ``x_rd`` of eq. 18, ``(r_d, v_d)`` of eq. 20.
 
         Args:
-            p_world: Position, 3 numbers [m]; clamped to the target box of
-                :class:`InputLimits`; a new position is then kept on its
+            p_world: Position, 3 numbers [m] (None: kept); clamped to the target box
+                of :class:`InputLimits`; a new position is then kept on its
                 :class:`~mmteleop.runtime.leash.TargetLeash` around the end effector.
-                None keeps the current one (a new orientation alone: the page's
-                *Roll, pitch, yaw* boxes, which must not undo a position sent just
-                before).
             q_world: Orientation wxyz (normalised here); None keeps the current one.
 
         Returns:
@@ -257,13 +263,8 @@ class Inputs:
         Raises:
             InputError: non-finite numbers, wrong length, or a zero quaternion.
         """
-        changes: dict[str, np.ndarray] = {}
-        if p_world is not None:
-            p = finite_vector(p_world, 3, "target position")
-            p = np.clip(p, self.limits.target_min, self.limits.target_max)
-            changes["p_world_target"] = _leashed(self.limits.leash, p,
-                                                 self._command.p_world_target,
-                                                 self._ee_position)
+        changes = {} if p_world is None else {"p_world_target": _target_position(
+            self.limits, p_world, self._command.p_world_target, self._ee_position)}
         if q_world is not None:
             changes["q_world_target"] = validate_quaternion(q_world)
         cmd = self._update_command(**changes)
