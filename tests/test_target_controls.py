@@ -31,6 +31,7 @@ class _View:
                                      disable_rotations=True, disable_axes=False,
                                      disable_sliders=False)
         self.target = SimpleNamespace(value=(0.0, 0.0, 0.0))
+        self.rpy = SimpleNamespace(value=(0.0, 0.0, 0.0), visible=False)
         self.forced: list[tuple[np.ndarray, np.ndarray]] = []
 
     def force_gizmo_pose(self, p: np.ndarray, q: np.ndarray) -> None:
@@ -67,15 +68,24 @@ def test_rotate_applies_the_orientation_and_keeps_the_position(view: Any) -> Non
     set_gizmo_mode(view, "Rotate")
     assert view.gizmo.disable_axes and view.gizmo.disable_sliders
     assert not view.gizmo.disable_rotations
+    assert view.rpy.visible  # the numeric entry of Rotate mode
     np.testing.assert_allclose(view.gizmo.wxyz, loop.command.q_world_target)  # tool frame
     p0 = loop.command.p_world_target.copy()
-    q = np.array([np.cos(0.3), 0.0, 0.0, np.sin(0.3)])
+    q = np.array([np.cos(0.3), 0.1, -0.2, np.sin(0.3)])
+    q /= np.linalg.norm(q)
     view.gizmo.wxyz = q
     view.gizmo.position = p0 + 1.0  # a crafted client: ignored in Rotate
     _apply_gizmo_pose(view)
     np.testing.assert_allclose(loop.command.q_world_target, q)
     np.testing.assert_allclose(loop.command.p_world_target, p0)
     np.testing.assert_allclose(view.gizmo.position, p0)  # pushed back
+    # The roll/pitch/yaw boxes follow the gizmo: scipy's ZYX angles of q, in degrees.
+    from scipy.spatial.transform import Rotation
+
+    yaw, pitch, roll = Rotation.from_quat([*q[1:], q[0]]).as_euler("ZYX", degrees=True)
+    assert view.rpy.value == pytest.approx((roll, pitch, yaw), abs=0.051)
+    set_gizmo_mode(view, "Move")
+    assert not view.rpy.visible
 
 
 def test_unknown_modes_fall_back_to_move(view: Any) -> None:

@@ -41,9 +41,11 @@ from .controls.target import (
     add_eps_source,
     add_gizmo,
     add_gizmo_mode,
+    add_rpy_input,
     add_snap_button,
     add_target_input,
     gizmo_wxyz,
+    show_orientation,
     vec3,
 )
 from .page import HOME_CAMERA, home_direction
@@ -105,6 +107,7 @@ class ClientView:
                     for i, c in enumerate(colors)]
             self.target = add_target_input(self, g)
             self.gizmo_mode = add_gizmo_mode(self, g)
+            self.rpy = add_rpy_input(self, g)  # shown in Rotate mode
             self.snap_btn = add_snap_button(self, g)
             self.reach_md = g.add_markdown("", visible=False)
         self._add_robot_folder(g)
@@ -191,6 +194,7 @@ class ClientView:
             return
         shown.p, shown.q = np.array(p, float), np.array(q, float)
         self.target.value = vec3(np.round(np.asarray(p, dtype=float), 4))
+        show_orientation(self, q)
         self.force_gizmo_pose(p, q)
 
     def _set_md(self, key: str, handle: viser.GuiMarkdownHandle | viser.GuiHtmlHandle,
@@ -224,7 +228,8 @@ class ClientView:
     def _enable_inputs(self, op: bool, scen: bool, recording: bool, paused: bool,
                        eps_source: str) -> None:
         h: Any
-        for h in (self.target, self.snap_btn, self.v_y, self.eps_source, self.slip_noise):
+        for h in (self.target, self.rpy, self.snap_btn, self.v_y, self.eps_source,
+                  self.slip_noise):
             h.disabled = (not op) or scen
         if not self.app.loop.sim.has_slip:  # a fixed base: the hint says why
             self.v_y.disabled = self.slip_noise.disabled = True
@@ -274,10 +279,11 @@ class ClientView:
         """Show the loop's values (on viser's event loop; a control whose own request
         is still out shows its answer when it comes instead)."""
         shown, busy = self.shown, self.requests.busy
-        if not busy("target"):
+        if not busy("target") and not busy("orientation"):
             if shown.box_stale:  # a drag's last answer left the box behind
                 shown.box_stale = False
                 self.target.value = vec3(shown.p)
+                show_orientation(self, shown.q)
             self.show_target(cmd.p_world_target, cmd.q_world_target)
         if eps != shown.eps and not busy("eps"):
             shown.eps = float(eps)

@@ -123,6 +123,7 @@ class Host(Protocol):
     requests: LatestOnly
     gizmo: viser.TransformControlsHandle
     target: viser.GuiVector3Handle
+    rpy: viser.GuiVector3Handle
     token_in: viser.GuiTextHandle
     file_name: viser.GuiTextHandle
 

@@ -3,11 +3,15 @@
 
 The gizmo has two modes. *Move* (the default): arrows and planes along the world axes,
 so that dragging the red arrow changes only the target's x; the orientation is kept.
-*Rotate*: rings in the target's own frame; the position is kept.
+*Rotate*: rings in the target's own frame; the position is kept. In *Rotate* mode the
+*Roll, pitch, yaw [°]* boxes show the target's orientation (as the gizmo turns it) and
+set it numerically: ZYX intrinsic angles in the world frame,
+``R = Rz(yaw) Ry(pitch) Rx(roll)`` (:func:`mmteleop.quaternion.quat_from_rpy`).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from concurrent.futures import Future
 from typing import Any
@@ -15,6 +19,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from mmteleop.quaternion import quat_from_rpy, rpy_from_quat
 from mmteleop.runtime import EPS_SOURCES
 
 from ._host import Host, same_vector, vec3
@@ -31,6 +36,37 @@ def gizmo_wxyz(mode: str, q: np.ndarray) -> np.ndarray:
     """The gizmo's orientation for target orientation ``q`` (4,) wxyz: the world's in
     *Move* (world-aligned arrows), the target's in *Rotate*."""
     return np.asarray(q, dtype=float) if mode == "Rotate" else IDENTITY
+
+
+RPY_LIMITS = (180.0, 90.0, 180.0)
+"""The *Roll, pitch, yaw* boxes' ranges [°]: roll and yaw within ±180, pitch within ±90
+(every orientation has angles there); a typed value beyond is clamped, with a notice."""
+RPY_TITLE = "Orientation kept within range"
+"""The title of the notice that typed angles were clamped to :data:`RPY_LIMITS`."""
+
+
+def rpy_degrees(q: np.ndarray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw [°] of orientation ``q`` (4,) wxyz, to 0.1° (what the boxes show;
+    -0 shown as 0)."""
+    r, p, y = (round(math.degrees(a), 1) + 0.0 for a in rpy_from_quat(q))
+    return (r, p, y)
+
+
+def same_angles(a: Any, b: Any, tol: float = 0.05) -> bool:
+    """True if the angle triples ``a`` and ``b`` [°] agree within ``tol`` (a full turn
+    apart counts as the same: 180 and -180)."""
+    try:
+        d = np.asarray(a, dtype=float).reshape(3) - np.asarray(b, dtype=float).reshape(3)
+    except (TypeError, ValueError):
+        return False
+    return bool(np.all(np.abs((d + 180.0) % 360.0 - 180.0) <= tol))
+
+
+def show_orientation(view: Host, q: np.ndarray) -> None:
+    """Show orientation ``q`` (4,) wxyz in the *Roll, pitch, yaw* boxes (if it differs)."""
+    rpy = rpy_degrees(q)
+    if not same_angles(rpy, view.rpy.value):
+        view.rpy.value = rpy
 
 
 def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:
@@ -145,6 +181,55 @@ def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
     return box
 
 
+def add_rpy_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
+    """The *Roll, pitch, yaw [°]* boxes (shown in *Rotate* mode): the target orientation
+    as ZYX intrinsic angles in the world frame (the module's docstring). What is typed is
+    clamped to :data:`RPY_LIMITS` (one notice) and sent as the orientation alone (the
+    position stays what it is)."""
+    box = gui.add_vector3(
+        "Roll, pitch, yaw [°]", initial_value=rpy_degrees(view.shown.q), step=0.1,
+        visible=False,
+        hint="Target orientation in degrees, world frame: turn by yaw about z, then by "
+        "pitch about the new y, then by roll about the newest x (ZYX). Roll and yaw "
+        "within ±180°, pitch within ±90°.",
+    )
+
+    @box.on_update
+    async def _(event: viser.GuiEvent) -> None:
+        shown = view.shown
+        if not view.is_operator(event):
+            box.value = rpy_degrees(shown.q)
+            return
+        try:
+            typed = np.asarray(box.value, dtype=float).reshape(3)
+            if not np.all(np.isfinite(typed)):
+                raise ValueError("angles must be finite numbers")
+        except (TypeError, ValueError) as exc:
+            view.rejected("orientation", exc)
+            box.value = rpy_degrees(shown.q)
+            return
+        lim = np.array(RPY_LIMITS)
+        angles = np.clip(typed, -lim, lim)
+        if not np.array_equal(angles, typed):
+            r, p, y = (float(a) for a in angles)
+            view.notify(RPY_TITLE, f"Roll and yaw stay within ±180°, pitch within ±90°; "
+                        f"set to ({r:g}, {p:g}, {y:g})°.", color="yellow")
+        q_new = quat_from_rpy(*(float(a) for a in np.radians(angles)))
+
+        def answered(fut: Future[Any], latest: bool) -> None:
+            p, q = _pose_answer(view, fut, "orientation")
+            if not latest:
+                return
+            shown.p, shown.q = p.copy(), q.copy()
+            view.force_gizmo_pose(p, q)
+            if not same_angles(rpy_degrees(q), box.value):  # clamped, or angles of gimbal lock
+                box.value = rpy_degrees(q)
+
+        view.requests.send("orientation", "set_target", (None, q_new), answered=answered)
+
+    return box
+
+
 LEASH_TITLE = "Target kept within reach"
 """The title of the notice that a target was moved into its leash."""
 
@@ -188,6 +273,7 @@ def _apply_gizmo_pose(view: Host) -> None:
         if not shown.dragging or now - shown.box_at >= BOX_PERIOD:  # the box follows
             shown.box_at, shown.box_stale = now, False
             view.target.value = vec3(p)
+            show_orientation(view, q)
         else:  # the display thread writes it soon (ClientView.sync)
             shown.box_stale = True
         if not (same_vector(p, gizmo.position)
@@ -259,6 +345,7 @@ def set_gizmo_mode(view: Host, mode: str) -> None:
     gizmo = view.gizmo
     gizmo.disable_rotations = mode != "Rotate"
     gizmo.disable_axes = gizmo.disable_sliders = mode == "Rotate"
+    view.rpy.visible = mode == "Rotate"
     view.force_gizmo_pose(view.shown.p, view.shown.q)
 
 
