@@ -21,6 +21,36 @@ HOME_CAMERA = ((0.35, -1.85, 1.15), (0.95, 0.25, 0.42))
 robot's home, looking at the arm's workspace."""
 
 
+CONTROL_PANEL_PX = 384
+"""Width of the control panel docked right [CSS px] (viser's ``control_width="large"``:
+24 em of 16 px)."""
+LAYOUT_CSS = (
+    # The charts' legends: uPlot shows "--" for every value while no point is under the
+    # cursor, which reads as missing data; the values (and their colons) show only
+    # while the cursor is on the plot area, the names and colours always.
+    ".uplot:not(:has(.u-over:hover)) .u-legend .u-value{display:none}"
+    ".uplot:not(:has(.u-over:hover)) .u-legend th::after{content:none}"
+    # The toasts sit at the top left of the 3D view (viser: right of the plots); they
+    # stop short of the control panel docked right, so that a narrow window (1024 px)
+    # keeps the controls readable under a toast. Not on a phone's layout (viser's
+    # breakpoint: 36 em), which docks nothing right.
+    "@media (min-width:36.01em){.mantine-Notifications-root{width:auto!important;"
+    f"right:{CONTROL_PANEL_PX + 16}px!important}}}}"
+    # The label of the slider with marks (ε, which names the robot's sections: "ε (0 =
+    # platform · 0.5 = torso · 1 = arm)") gets 8.5 em instead of viser's 6.6: two lines,
+    # not three.
+    ".mantine-Flex-root:has(> div > .mantine-Flex-root > .mantine-Slider-root "
+    ".mantine-Slider-markLabel) > div:first-child{width:8.5em!important}"
+    # The boxes of a vector (Target [m], Roll, pitch, yaw): less padding than viser's
+    # (0.5 em left, 1.75 em right for 0.83-em arrows), so that the widest value a box
+    # shows ("-24.999") fits with room to spare in any font.
+    ".mantine-NumberInput-root:has(+ .mantine-NumberInput-root) input,"
+    ".mantine-NumberInput-root + .mantine-NumberInput-root input"
+    "{padding-left:0.3em!important;padding-right:1.2em!important}"
+)
+"""The pages' own layout rules (issue 25, item 10), installed by :func:`start_server`."""
+
+
 def start_server(host: str, port: int, label: str) -> viser.ViserServer:
     """A viser server on ``host:port`` with the pages' theme and first camera view:
     behind and left of the robot's home, looking at the arm's workspace [m].
@@ -35,6 +65,7 @@ def start_server(host: str, port: int, label: str) -> viser.ViserServer:
     )
     server.gui.main_panel.dock_right()
     number_boxes.install(server.gui)
+    server.gui.add_html(f"<style>{LAYOUT_CSS}</style>", order=1e6)
     server.initial_camera.position = HOME_CAMERA[0]
     server.initial_camera.look_at = HOME_CAMERA[1]
     server.initial_camera.up = (0.0, 0.0, 1.0)
