@@ -113,6 +113,24 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
         assert held[0] > p0[0] and held[1] < p0[1]  # towards what was sent
         assert wait_until(lambda: np.allclose(view.target.value, held))
 
+        # Roll, pitch, yaw [°]: non-finite / wrong length rejected (orientation kept),
+        # beyond ±180 / ±90 / ±180 clamped with a notice; the position never moves.
+        q0 = loop.command.q_world_target.copy()
+        for bad in ([float("nan"), 0.0, 0.0], [0.0, float("-inf"), 0.0], [1.0, 2.0]):
+            n = len(notes)
+            client.gui_update(uuid(view.rpy), bad)
+            settle(lambda n=n: len(notes) > n)
+            np.testing.assert_array_equal(loop.command.q_world_target, q0)
+        client.gui_update(uuid(view.rpy), [500.0, -120.0, 30.0])
+        settle(lambda: "Orientation kept within range" in notes
+               and not np.array_equal(loop.command.q_world_target, q0))
+        from scipy.spatial.transform import Rotation
+
+        w, x, y, z = loop.command.q_world_target
+        want = Rotation.from_euler("ZYX", [30.0, -90.0, 180.0], degrees=True)
+        assert (Rotation.from_quat([x, y, z, w]) * want.inv()).magnitude() < 1e-9
+        np.testing.assert_array_equal(loop.command.p_world_target, held)
+
         # Gains and slip: clamped to their ranges, NaN rejected.
         lim = loop.limits
         client.gui_update(uuid(view.kp), 1e9)
