@@ -368,6 +368,7 @@ def test_non_operator_inputs_are_ignored_server_side(token_app: Any) -> None:
         # Everything a crafted client could send from the watcher's page.
         watcher.gui_update(uuid(view_w.eps), 0.9)
         watcher.gui_update(uuid(view_w.target), far)
+        watcher.gui_update(uuid(view_w.rpy), [10.0, 20.0, 30.0])
         watcher.gui_update(uuid(view_w.kp), 7.0)
         watcher.gui_update(uuid(view_w.ko), 7.0)
         watcher.gui_update(uuid(view_w.v_y), 0.4)
@@ -380,8 +381,8 @@ def test_non_operator_inputs_are_ignored_server_side(token_app: Any) -> None:
         assert wait_until(lambda: view_w.eps.value == before["eps"], timeout=30.0)
         assert wait_until(lambda: view_w.kp.value == before["gains"][0], timeout=30.0)
         # Each refused input and button (all but "release", which a watcher may press
-        # harmlessly) tells the watcher so: the server has handled all eleven.
-        assert wait_until(lambda: refused.count("Watching only") >= 11), refused
+        # harmlessly) tells the watcher so: the server has handled all twelve.
+        assert wait_until(lambda: refused.count("Watching only") >= 12), refused
         # The gizmo's refusals say nothing; its messages came last: a grace period for them
         # (this can only let a wrongly applied drag go unseen, never fail a correct server).
         time.sleep(0.5)
