@@ -258,11 +258,11 @@ def _apply_gizmo_pose(view: Host) -> None:
     """The operator dragged the gizmo: ask for its position (*Move*, clamped) or its
     orientation (*Rotate*, normalised) as the target; the answer is shown when it comes
     (at most one pose waits: the newest)."""
-    loop, shown, gizmo = view.app.loop, view.shown, view.gizmo
+    shown, gizmo = view.shown, view.gizmo
     sent_p, sent_q = gizmo.position, gizmo.wxyz  # anything a client sent
     mode = shown.gizmo_mode
-    args: tuple[Any, ...] = ((loop.command.p_world_target, sent_q) if mode == "Rotate"
-                             else (sent_p,))
+    # Rotate sends no position: a position typed just before is never undone by it.
+    args: tuple[Any, ...] = (None, sent_q) if mode == "Rotate" else (sent_p,)
 
     def answered(fut: Future[Any], latest: bool) -> None:
         p, q = _pose_answer(view, fut, "target pose")
