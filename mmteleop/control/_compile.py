@@ -22,7 +22,10 @@ from mmteleop.control._kernel import _control_step, _control_step_q, _solve_worl
 
 logger = logging.getLogger("mmteleop.control._kernel")
 
-__all__ = ["Kernels", "kernels"]
+__all__ = ["Kernels", "cache_cold", "kernels"]
+
+ENTRY_POINTS = (_control_step, _control_step_q, _solve_world, _advance)
+"""The plain-Python functions :func:`kernels` compiles (numba caches each on its own)."""
 
 
 @dataclass(frozen=True)
@@ -93,3 +96,21 @@ def kernels() -> Kernels:
     """
     with _compile_lock:
         return _compile()
+
+
+def cache_cold() -> bool:
+    """True if numba's cache lacks some entry point for this source and numba version:
+    :func:`kernels` will then compile (some 30 s), not load (under a second).
+
+    numba has no public API for it: this reads each entry point's cache index as numba
+    itself does (``numba.core.caching``: the ``.nbi`` file next to the module, or under
+    ``NUMBA_CACHE_DIR``; a source changed since makes it stale). Anything unexpected
+    (another numba) counts as cold. A cache of another CPU is not detected: that start
+    compiles while the page says it loads.
+    """
+    try:
+        from numba.core.caching import FunctionCache
+
+        return any(not FunctionCache(fn)._cache_file._load_index() for fn in ENTRY_POINTS)
+    except Exception:  # numba's internals changed: assume the worst
+        return True
