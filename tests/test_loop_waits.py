@@ -146,8 +146,8 @@ def test_a_serve_stops_soon_after_sigterm_while_its_loop_is_stopped(tmp_path: Pa
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert proc.stdout is not None
-        for line in proc.stdout:
-            if "open http://" in line:
+        for line in proc.stdout:  # the page serves at once; the loop runs from "ready"
+            if "mmteleop: ready" in line:
                 break
         client = WsClient(port)
         (loop_pid,) = [pid for pid in children(proc.pid) if segments_of(pid)]

@@ -85,7 +85,8 @@ def serve_until_stopped(
 
     Args:
         make_app: Builds the app (e.g. ``TeleopApp(...)``).
-        banner: Lines to print once the app serves (address, token).
+        banner: Lines to print once the app is built (``serve`` prints its address
+            and token earlier, as soon as the page is served: :mod:`.starting`).
         prog: Prefix of the printed lines (``"mmteleop"``, ``"mmteleop replay"``).
     """
     with stop_on_signals():

@@ -47,6 +47,7 @@ from .page_asks import PageAsks
 from .page_robot import add_heading, build_ghosts, build_page_robot
 from .share import sweep_stale_shares
 from .signals import Stoppable, serve_until_stopped
+from .starting import READY, go_live
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
 
 logger = logging.getLogger(__name__)
@@ -71,11 +72,12 @@ def served_loop(rate: float, realtime: bool, robot: str | None,
     return loop
 
 
-def record_and_serve(loop: ServedLoop, record: Path | None, host: str,
-                     port: int) -> viser.ViserServer:
-    """Start recording to ``record`` (if given), then the server. The recording opens
-    before anything is served: a file that cannot be written is an error at start, not
-    a server left running; on any failure the loop stops (a loop process ends)."""
+def record_and_serve(loop: ServedLoop, record: Path | None, host: str, port: int,
+                     server: viser.ViserServer | None = None) -> viser.ViserServer:
+    """Start recording to ``record`` (if given), then the server (or use ``server``,
+    serving already: :func:`serve`). A file that cannot be written is an error at start,
+    not a server left running (the caller stops a ``server`` it gave); on any failure
+    the loop stops (a loop process ends)."""
     try:
         if record is not None:
             path = loop.start_recording(Path(record))
@@ -83,7 +85,7 @@ def record_and_serve(loop: ServedLoop, record: Path | None, host: str,
             # An existing file is never overwritten: say where the session really goes.
             print(f"mmteleop: recording to {path}", flush=True)
         warm_icons()
-        return start_server(host, port, "mmteleop")
+        return server if server is not None else start_server(host, port, "mmteleop")
     except BaseException:
         loop.stop()
         raise
@@ -143,6 +145,8 @@ class TeleopApp(Stoppable):
             shows is.
         loop_process: The loop and its recorder in a process of their own (ignored
             when ``loop`` is given): :func:`served_loop`.
+        server: Serve on this server (serving already, its starting page shown:
+            :func:`serve`); None: start one.
     """
 
     def __init__(
@@ -165,6 +169,7 @@ class TeleopApp(Stoppable):
         flow_control: bool = True,
         display_clock: bool = False,
         loop_process: bool = False,
+        server: viser.ViserServer | None = None,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
@@ -197,7 +202,7 @@ class TeleopApp(Stoppable):
         self.frames = 0
         """Display frames run so far (the bench relates bytes sent to them)."""
 
-        self.server = record_and_serve(self.loop, record, host, port)
+        self.server = record_and_serve(self.loop, record, host, port, server)
         self.flow = DisplayFlow(self.server, enabled=flow_control)
         drawn = build_page_robot(self.server, self.loop.sim)
         add_heading(self.server, drawn.section_names)
@@ -457,16 +462,15 @@ def serve(
         )
     shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
 
-    def banner(app: Any) -> list[str]:
-        lines = [f"operator token: {token}"] if generated else []
-        return [*lines, f"open http://{shown}:{app.port}  (Ctrl-C or SIGTERM to stop)"]
-
     lives: list[Any] = []
 
     def make_app() -> TeleopApp:
-        app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
-                        realtime=realtime, robot=robot, loop_process=loop_process,
-                        keep_cpus_awake=keep_cpus_awake)
+        server = start_server(host, port, "mmteleop")  # at once: the loop comes later
+        app = go_live(server, shown, [f"operator token: {token}"] if generated else [],
+                      lambda: TeleopApp(host=host, port=port, rate=rate, record=record,
+                                        token=token, realtime=realtime, robot=robot,
+                                        loop_process=loop_process, server=server,
+                                        keep_cpus_awake=keep_cpus_awake))
         if foxglove_port is not None:
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 
@@ -478,14 +482,14 @@ def serve(
                 raise
         return app
 
-    def banner_with_foxglove(app: Any) -> list[str]:
+    def banner(app: Any) -> list[str]:
         fox = "127.0.0.1" if foxglove_host in ("0.0.0.0", "::", "") else foxglove_host
         extra = [f"Foxglove: open ws://{fox}:{live.port} in the Foxglove app"
                  for live in lives]
-        return [*banner(app), *extra]
+        return [READY, *extra]
 
     try:
-        serve_until_stopped(make_app, banner_with_foxglove, "mmteleop")
+        serve_until_stopped(make_app, banner, "mmteleop")
     finally:
         for live in lives:
             live.stop()
