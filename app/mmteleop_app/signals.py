@@ -29,7 +29,26 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     _STOP.set()
     for hook in tuple(_ON_STOP):
         hook()
+    if _POLLED:  # the block running polls the flag instead (stops_polled)
+        return
     raise KeyboardInterrupt
+
+
+_POLLED: list[bool] = []
+"""Non-empty while a :func:`stops_polled` block runs."""
+
+
+@contextmanager
+def stops_polled() -> Iterator[Callable[[], bool]]:
+    """While the block runs, a stop (SIGINT, SIGTERM under :func:`stop_on_signals`)
+    raises nothing: it sets the flag the block polls (the callable given) and acts on
+    where it is safe. An interrupt raised anywhere could land in a call into viser or
+    multiprocessing and leave it half done (a lock held: a stop that then hangs)."""
+    _POLLED.append(True)
+    try:
+        yield _STOP.is_set
+    finally:
+        _POLLED.pop()
 
 
 @contextmanager

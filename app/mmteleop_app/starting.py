@@ -21,6 +21,8 @@ import viser
 from mmteleop.exceptions import MmteleopError, UsageError
 from mmteleop.runtime.warmup import KernelWarmup
 
+from .signals import stops_polled
+
 COMPILING = "compiling the controller (first start only) …"
 """What the page and the terminal say while the kernel compiles (a cold cache)."""
 LOADING = "loading the controller …"
@@ -29,6 +31,8 @@ READY = "ready: the page shows the live robot"
 """What the terminal says when the loop runs."""
 PROGRESS_PERIOD = 10.0
 """Seconds between two lines of progress on the terminal during a compile."""
+POLL_PERIOD = 0.1
+"""Seconds between two looks at the compile and at a stop [s]."""
 
 
 class StartingPage:
@@ -76,20 +80,26 @@ def make_ready(server: viser.ViserServer, prog: str = "mmteleop") -> StartingPag
         UsageError: the compile failed (one line, on the page too).
         KeyboardInterrupt: stopped (the compile ended first).
     """
-    warmup = KernelWarmup()
-    page = StartingPage(server, COMPILING if warmup.cold else LOADING)
-    try:
-        if warmup.cold:
-            print(f"{prog}: {COMPILING} (some 30 s; the page says so meanwhile)", flush=True)
-        next_line = PROGRESS_PERIOD
-        while not warmup.wait(1.0):
-            page.show(COMPILING, warmup.elapsed)
-            if warmup.elapsed >= next_line:
-                print(f"{prog}: still {COMPILING.rstrip(' …')} ({warmup.elapsed:.0f} s)",
+    with stops_polled() as stopped:
+        warmup = KernelWarmup()
+        try:
+            page = StartingPage(server, COMPILING if warmup.cold else LOADING)
+            if warmup.cold:
+                print(f"{prog}: {COMPILING} (some 30 s; the page says so meanwhile)",
                       flush=True)
-                next_line += PROGRESS_PERIOD
-    finally:
-        warmup.stop()
+            next_line, shown = PROGRESS_PERIOD, 0
+            while not stopped() and not warmup.wait(POLL_PERIOD):
+                if int(warmup.elapsed) != shown:  # the page's count, once a second
+                    shown = int(warmup.elapsed)
+                    page.show(COMPILING, warmup.elapsed)
+                if warmup.elapsed >= next_line:
+                    print(f"{prog}: still {COMPILING.rstrip(' …')} "
+                          f"({warmup.elapsed:.0f} s)", flush=True)
+                    next_line += PROGRESS_PERIOD
+        finally:
+            warmup.stop()
+        if stopped():
+            raise KeyboardInterrupt
     if warmup.error is not None:
         message = f"the controller did not compile: {warmup.error}"
         page.fail(message)

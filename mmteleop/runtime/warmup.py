@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import multiprocessing
 import multiprocessing.connection
+import os
 import signal
 import sys
 import time
@@ -22,6 +23,7 @@ from typing import Any
 
 from mmteleop.control._compile import cache_cold
 from mmteleop.exceptions import one_line
+from mmteleop.lifetime import die_with_parent
 
 __all__ = ["KernelWarmup", "cache_cold", "compile_kernels"]
 
@@ -37,8 +39,10 @@ def compile_kernels() -> float:
     return kernels().seconds
 
 
-def _compile_child(conn: Any, compile_fn: Callable[[], float]) -> None:
-    """Entry point of the compile process: compile, say how long or why not, exit."""
+def _compile_child(conn: Any, compile_fn: Callable[[], float], parent: int) -> None:
+    """Entry point of the compile process: compile, say how long or why not, exit (at
+    once if the page's process ends: no orphan compiling on)."""
+    die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the page, which ends us
     try:
         conn.send(("ok", compile_fn()))
@@ -71,7 +75,7 @@ class KernelWarmup:
         if self.cold:
             ctx = multiprocessing.get_context("spawn")  # the page has threads: no fork
             recv, send = ctx.Pipe(duplex=False)
-            self.process = ctx.Process(target=_compile_child, args=(send, compile_fn),
+            self.process = ctx.Process(target=_compile_child, args=(send, compile_fn, os.getpid()),
                                        name="mmteleop-compile", daemon=True)
             self.process.start()
             send.close()
