@@ -56,14 +56,11 @@ _compile_lock = threading.Lock()
 @functools.cache
 def _compile() -> Kernels:
     t0 = time.perf_counter()
-    logger.debug("loading the compiled controller kernel")
-    # a cache hit is quick; say what is going on if it is a compile
-    notice = threading.Timer(1.0, logger.info, args=(
-        "loading the controller kernel (a compile, after an install or a change, takes a "
-        "while)",
-    ))
-    notice.daemon = True
-    notice.start()
+    if cache_cold():  # a cache hit is quick (a busy machine can make it seconds: no notice)
+        logger.info("loading the controller kernel: a compile, after an install or a "
+                    "change (some 30 s)")
+    else:
+        logger.debug("loading the controller kernel from numba's cache")
     F8, A1, R1, R2 = jit_.F8, jit_.A1, jit_.R1, jit_.R2
     compiled = Kernels(
         control_step=jit_.jit(_control_step, A1(R2, R2, R2, R1, R1, R1, R1, R1)),
@@ -72,7 +69,6 @@ def _compile() -> Kernels:
         advance=jit_.jit(_advance, A1(R1, R1, F8, F8, R1)),
         seconds=time.perf_counter() - t0,
     )
-    notice.cancel()
     if _cache_misses(compiled) > 0:  # numba's own count: a real compile, not a slow load
         logger.info(
             "compiled the controller kernel in %.1f s (cached for later runs)", compiled.seconds
