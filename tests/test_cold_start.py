@@ -18,6 +18,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import pytest
 from _procs import children, gone
 from _viser_ws import WsClient, decode_frame, wait_until
 from test_app_browser import _free_port
@@ -197,13 +198,28 @@ def _compile_fails() -> float:
     raise ValueError("no such\n  instruction set")
 
 
-def test_a_failed_compile_is_one_line() -> None:
-    """What the compile's process raises comes back as one line (the page and the
-    terminal show it: :func:`mmteleop_app.starting.make_ready`), with its exit code."""
+def test_a_failed_compile_is_one_line_on_the_page_and_the_terminal(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """What the compile's process raises comes back as one line: the page a viewer
+    has open says it, and :func:`~mmteleop_app.starting.make_ready` raises it (the
+    command line prints it as its one error line)."""
+    from mmteleop.exceptions import UsageError
     from mmteleop.runtime.warmup import KernelWarmup
+    from mmteleop_app.page import start_server
+    from mmteleop_app.starting import make_ready
 
-    warmup = KernelWarmup(cold=True, compile_fn=_compile_fails)
-    assert wait_until(lambda: warmup.wait(0.5), timeout=60.0)
-    assert warmup.error == "ValueError: no such instruction set"
-    assert warmup.seconds is None and warmup.process is None
-    assert KernelWarmup(cold=False).wait(0.0)  # a warm cache: nothing to compile
+    server = start_server("127.0.0.1", _free_port(), "test")
+    viewer = GuiWatcher(server.get_port())
+    try:
+        warmup = KernelWarmup(cold=True, compile_fn=_compile_fails)
+        with pytest.raises(UsageError) as info:
+            make_ready(server, warmup=warmup)
+        line = "the controller did not compile: ValueError: no such instruction set"
+        assert str(info.value) == line
+        assert wait_until(lambda: viewer.seen(re.escape(f"error: {line}")), timeout=30.0)
+        assert warmup.process is None and warmup.seconds is None
+        out = capsys.readouterr().out
+        assert COMPILING in out and "compiled the controller" not in out
+    finally:
+        viewer.close()
+        server.stop()

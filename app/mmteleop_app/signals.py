@@ -71,6 +71,7 @@ def stop_on_signals() -> Iterator[None]:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         _ON_STOP.clear()
+        _STOP.clear()  # a stop of this block is no stop of the next (stops_polled)
 
 
 class Stoppable:

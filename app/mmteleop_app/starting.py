@@ -71,17 +71,23 @@ class StartingPage:
         self.button.remove()
 
 
-def make_ready(server: viser.ViserServer, prog: str = "mmteleop") -> StartingPage:
+def make_ready(server: viser.ViserServer, prog: str = "mmteleop",
+               warmup: KernelWarmup | None = None) -> StartingPage:
     """Show :class:`StartingPage` on ``server`` and compile the kernel if its cache is
     cold, saying so on the page and the terminal; returns once it is ready to load
     (the page then says :data:`LOADING` until the caller removes it).
+
+    Args:
+        server: The page's server, serving already.
+        prog: Prefix of the printed lines.
+        warmup: The compile, started (default: :class:`KernelWarmup`'s).
 
     Raises:
         UsageError: the compile failed (one line, on the page too).
         KeyboardInterrupt: stopped (the compile ended first).
     """
     with stops_polled() as stopped:
-        warmup = KernelWarmup()
+        warmup = warmup or KernelWarmup()
         try:
             page = StartingPage(server, COMPILING if warmup.cold else LOADING)
             if warmup.cold:
