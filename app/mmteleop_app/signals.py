@@ -29,7 +29,26 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     _STOP.set()
     for hook in tuple(_ON_STOP):
         hook()
+    if _POLLED:  # the block running polls the flag instead (stops_polled)
+        return
     raise KeyboardInterrupt
+
+
+_POLLED: list[bool] = []
+"""Non-empty while a :func:`stops_polled` block runs."""
+
+
+@contextmanager
+def stops_polled() -> Iterator[Callable[[], bool]]:
+    """While the block runs, a stop (SIGINT, SIGTERM under :func:`stop_on_signals`)
+    raises nothing: it sets the flag the block polls (the callable given) and acts on
+    where it is safe. An interrupt raised anywhere could land in a call into viser or
+    multiprocessing and leave it half done (a lock held: a stop that then hangs)."""
+    _POLLED.append(True)
+    try:
+        yield _STOP.is_set
+    finally:
+        _POLLED.pop()
 
 
 @contextmanager
@@ -52,6 +71,7 @@ def stop_on_signals() -> Iterator[None]:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         _ON_STOP.clear()
+        _STOP.clear()  # a stop of this block is no stop of the next (stops_polled)
 
 
 class Stoppable:
@@ -85,7 +105,8 @@ def serve_until_stopped(
 
     Args:
         make_app: Builds the app (e.g. ``TeleopApp(...)``).
-        banner: Lines to print once the app serves (address, token).
+        banner: Lines to print once the app is built (``serve`` prints its address
+            and token earlier, as soon as the page is served: :mod:`.starting`).
         prog: Prefix of the printed lines (``"mmteleop"``, ``"mmteleop replay"``).
     """
     with stop_on_signals():

@@ -22,7 +22,10 @@ from mmteleop.control._kernel import _control_step, _control_step_q, _solve_worl
 
 logger = logging.getLogger("mmteleop.control._kernel")
 
-__all__ = ["Kernels", "kernels"]
+__all__ = ["Kernels", "cache_cold", "kernels"]
+
+ENTRY_POINTS = (_control_step, _control_step_q, _solve_world, _advance)
+"""The plain-Python functions :func:`kernels` compiles (numba caches each on its own)."""
 
 
 @dataclass(frozen=True)
@@ -53,14 +56,11 @@ _compile_lock = threading.Lock()
 @functools.cache
 def _compile() -> Kernels:
     t0 = time.perf_counter()
-    logger.debug("loading the compiled controller kernel")
-    # a cache hit is quick; say what is going on if it is a compile
-    notice = threading.Timer(1.0, logger.info, args=(
-        "loading the controller kernel (a compile, after an install or a change, takes a "
-        "while)",
-    ))
-    notice.daemon = True
-    notice.start()
+    if cache_cold():  # a cache hit is quick (a busy machine can make it seconds: no notice)
+        logger.info("loading the controller kernel: a compile, after an install or a "
+                    "change (some 30 s)")
+    else:
+        logger.debug("loading the controller kernel from numba's cache")
     F8, A1, R1, R2 = jit_.F8, jit_.A1, jit_.R1, jit_.R2
     compiled = Kernels(
         control_step=jit_.jit(_control_step, A1(R2, R2, R2, R1, R1, R1, R1, R1)),
@@ -69,7 +69,6 @@ def _compile() -> Kernels:
         advance=jit_.jit(_advance, A1(R1, R1, F8, F8, R1)),
         seconds=time.perf_counter() - t0,
     )
-    notice.cancel()
     if _cache_misses(compiled) > 0:  # numba's own count: a real compile, not a slow load
         logger.info(
             "compiled the controller kernel in %.1f s (cached for later runs)", compiled.seconds
@@ -93,3 +92,21 @@ def kernels() -> Kernels:
     """
     with _compile_lock:
         return _compile()
+
+
+def cache_cold() -> bool:
+    """True if numba's cache lacks some entry point for this source and numba version:
+    :func:`kernels` will then compile (some 30 s), not load (under a second).
+
+    numba has no public API for it: this reads each entry point's cache index as numba
+    itself does (``numba.core.caching``: the ``.nbi`` file next to the module, or under
+    ``NUMBA_CACHE_DIR``; a source changed since makes it stale). Anything unexpected
+    (another numba) counts as cold. A cache of another CPU is not detected: that start
+    compiles while the page says it loads.
+    """
+    try:
+        from numba.core.caching import FunctionCache
+
+        return any(not FunctionCache(fn)._cache_file._load_index() for fn in ENTRY_POINTS)
+    except Exception:  # numba's internals changed: assume the worst
+        return True
