@@ -30,17 +30,22 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import RecordingError, UsageError, one_line
-from mmteleop.io.atomic import atomic_folder, check_folder_free
+from mmteleop.io.atomic import atomic_folder, atomic_output, check_folder_free
+from mmteleop.io.lerobot_state import (
+    CHUNKS_SIZE,
+    DATA_PATH,
+    EPISODES_PATH,
+    TASKS_PATH,
+    DatasetState,
+    recover,
+)
 from mmteleop.io.metadata import RunMetadata
 from mmteleop.io.recording import Recording, read_recording
 
-__all__ = ["CODEBASE_VERSION", "FEATURES", "LeRobotEpisode", "export_lerobot",
-           "resample_recording"]
+__all__ = ["CODEBASE_VERSION", "FEATURES", "LeRobotEpisode", "append_episodes",
+           "export_lerobot", "repair", "resample_recording"]
 
 CODEBASE_VERSION = "v3.0"
-DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-TASKS_PATH = "meta/tasks.parquet"
 _POSE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz"]
 _ACTION_NAMES = ["v_x", "omega", *(f"qdot_{k}" for k in range(1, 9))]
 _INDEX = {"dtype": "int64", "shape": [1], "names": None}
@@ -86,6 +91,9 @@ class LeRobotEpisode:
 
 
 def _task(recording: Recording) -> str:
+    episode = recording.metadata.get("episode")
+    if isinstance(episode, dict) and isinstance(episode.get("task"), str):
+        return str(episode["task"])
     scenario = recording.metadata.get("scenario")
     if isinstance(scenario, dict) and isinstance(scenario.get("description"), str):
         return f"{scenario.get('name', 'scenario')}: {scenario['description']}"
@@ -144,16 +152,18 @@ def feature_stats(values: np.ndarray) -> dict[str, list[float]]:
     return {k: v.tolist() for k, v in out.items()}
 
 
-def _columns(episodes: Sequence[LeRobotEpisode], tasks: dict[str, int]
-             ) -> dict[str, np.ndarray]:
-    """Every episode's frames stacked, with the index columns."""
+def _columns(episodes: Sequence[LeRobotEpisode], tasks: dict[str, int], first_episode: int,
+             first_index: int) -> dict[str, np.ndarray]:
+    """Every episode's frames stacked, with the index columns (episodes numbered from
+    ``first_episode``, frames from ``first_index``: what the dataset holds before them)."""
     cols: dict[str, np.ndarray] = {
         key: np.concatenate([e.frames[key] for e in episodes]) for key in episodes[0].frames
     }
     lengths = [e.length for e in episodes]
     cols["frame_index"] = np.concatenate([np.arange(n) for n in lengths]).astype(np.int64)
-    cols["episode_index"] = np.repeat(np.arange(len(episodes)), lengths).astype(np.int64)
-    cols["index"] = np.arange(sum(lengths), dtype=np.int64)
+    cols["episode_index"] = np.repeat(first_episode + np.arange(len(episodes)),
+                                      lengths).astype(np.int64)
+    cols["index"] = first_index + np.arange(sum(lengths), dtype=np.int64)
     cols["task_index"] = np.repeat([tasks[e.task] for e in episodes], lengths).astype(
         np.int64)
     return cols
@@ -171,64 +181,131 @@ def _arrow_table(columns: dict[str, np.ndarray]) -> Any:
     return pa.table(arrays)
 
 
-def _episodes_table(episodes: Sequence[LeRobotEpisode], columns: dict[str, np.ndarray]
-                    ) -> Any:
-    """One row per episode, with its statistics (of its rows of the dataset's columns)."""
+def _episodes_table(episodes: Sequence[LeRobotEpisode], columns: dict[str, np.ndarray],
+                    where: tuple[int, int]) -> Any:
+    """One row per episode, with its statistics (of its rows of the dataset's columns);
+    ``where``: the chunk and file index of the data file and of this table (the same)."""
     import pyarrow as pa
 
     lengths = np.array([e.length for e in episodes])
     ends = np.cumsum(lengths)
+    first = int(columns["index"][0])
+    n = len(episodes)
     rows: dict[str, Any] = {
-        "episode_index": list(range(len(episodes))),
+        "episode_index": (int(columns["episode_index"][0]) + np.arange(n)).tolist(),
         "tasks": [[e.task] for e in episodes],
         "length": lengths.tolist(),
-        "data/chunk_index": [0] * len(episodes),
-        "data/file_index": [0] * len(episodes),
-        "dataset_from_index": (ends - lengths).tolist(),
-        "dataset_to_index": ends.tolist(),
-        "meta/episodes/chunk_index": [0] * len(episodes),
-        "meta/episodes/file_index": [0] * len(episodes),
+        "data/chunk_index": [where[0]] * n,
+        "data/file_index": [where[1]] * n,
+        "dataset_from_index": (first + ends - lengths).tolist(),
+        "dataset_to_index": (first + ends).tolist(),
+        "meta/episodes/chunk_index": [where[0]] * n,
+        "meta/episodes/file_index": [where[1]] * n,
     }
-    for lo, hi in zip(rows["dataset_from_index"], rows["dataset_to_index"], strict=True):
+    for lo, hi in zip((ends - lengths).tolist(), ends.tolist(), strict=True):
         for key, values in columns.items():
             for stat, value in feature_stats(values[lo:hi]).items():
                 rows.setdefault(f"stats/{key}/{stat}", []).append(value)
     return pa.table(rows)
 
 
-def _info(episodes: Sequence[LeRobotEpisode], fps: float, n_tasks: int) -> dict[str, Any]:
+def _info(episode: LeRobotEpisode, fps: float, totals: tuple[int, int, int],
+          extra: dict[str, Any]) -> dict[str, Any]:
+    """``meta/info.json``: the features (shapes of ``episode``'s frames), ``totals`` =
+    (episodes, frames, tasks), and ``extra`` keys (e.g. the collection's counts)."""
     features = json.loads(json.dumps(FEATURES))
-    features["observation.state"]["names"] = list(episodes[0].joint_names)
-    total = sum(e.length for e in episodes)
+    features["observation.state"]["names"] = list(episode.joint_names)
+    for key, values in episode.frames.items():  # any robot: its own numbers of joints
+        if values.ndim == 2:
+            features[key]["shape"] = [int(values.shape[1])]
+    n_episodes, n_frames, n_tasks = totals
     return {
         "codebase_version": CODEBASE_VERSION, "robot_type": "mmteleop_mobile_manipulator",
-        "total_episodes": len(episodes), "total_frames": total, "total_tasks": n_tasks,
-        "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
-        "fps": fps, "splits": {"train": f"0:{len(episodes)}"}, "data_path": DATA_PATH,
-        "video_path": None, "features": features,
+        "total_episodes": n_episodes, "total_frames": n_frames, "total_tasks": n_tasks,
+        "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200, "fps": fps, "splits": {"train": f"0:{n_episodes}"},
+        "data_path": DATA_PATH, "video_path": None, "features": features, **extra,
     }
 
 
-def _write(root: Path, episodes: Sequence[LeRobotEpisode], fps: float) -> None:
-    """The dataset's files under ``root`` (an empty folder)."""
-    import pandas as pd
+def _write_json(path: Path, payload: Any) -> None:
+    with atomic_output(path, path.name, error=RecordingError) as tmp:
+        tmp.write_text(json.dumps(payload, indent=4) + "\n", encoding="utf-8")
+
+
+def _write_parquet(path: Path, table: Any) -> None:
     import pyarrow.parquet as pq
 
-    tasks = {task: i for i, task in enumerate(dict.fromkeys(e.task for e in episodes))}
-    columns = _columns(episodes, tasks)
-    data = root / DATA_PATH.format(chunk_index=0, file_index=0)
-    meta = root / EPISODES_PATH.format(chunk_index=0, file_index=0)
-    for folder in (data.parent, meta.parent):
-        folder.mkdir(parents=True)
-    pq.write_table(_arrow_table(columns), data)
-    pq.write_table(_episodes_table(episodes, columns), meta)
-    pd.DataFrame({"task_index": list(tasks.values())},
-                 index=pd.Index(list(tasks), name="task")).to_parquet(root / TASKS_PATH)
-    stats = {key: feature_stats(values) for key, values in columns.items()}
-    for name, payload in (("info.json", _info(episodes, fps, len(tasks))),
-                          ("stats.json", stats)):
-        (root / "meta" / name).write_text(json.dumps(payload, indent=4) + "\n",
-                                          encoding="utf-8")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(path, "parquet", error=RecordingError) as tmp:
+        pq.write_table(table, tmp)
+
+
+def _write_tasks(root: Path, tasks: dict[str, int]) -> None:
+    import pandas as pd
+
+    frame = pd.DataFrame({"task_index": list(tasks.values())},
+                         index=pd.Index(list(tasks), name="task"))
+    path = root / TASKS_PATH
+    with atomic_output(path, "parquet", error=RecordingError) as tmp:
+        frame.to_parquet(tmp)
+
+
+def append_episodes(root: Path, episodes: Sequence[LeRobotEpisode], fps: float, *,
+                    extra_info: dict[str, Any] | None = None) -> None:
+    """Add ``episodes`` to the dataset at ``root`` (a new one if it has no ``info.json``).
+
+    The episodes go to one new data file and one new ``meta/episodes`` file (the next
+    file index of :data:`DATA_PATH`, :data:`CHUNKS_SIZE` files a chunk): the earlier
+    files are never opened for writing. Then ``tasks.parquet``, ``stats.json`` (over
+    every frame of the dataset: the earlier data files are read) and, last,
+    ``info.json``, which commits the episodes: each file goes to a temporary name and
+    is renamed (:func:`~mmteleop.io.atomic.atomic_output`), and files a crash left
+    beyond what ``info.json`` counts are removed by :func:`~mmteleop.io.lerobot_state.
+    recover` first. An empty ``episodes`` only rewrites ``info.json`` (``extra_info``).
+
+    Raises:
+        UsageError: the episodes' fps or joints are not the dataset's.
+        RecordingError: a file cannot be written.
+    """
+    state = recover(root)
+    if state.info is not None and not episodes:
+        _write_json(root / "meta" / "info.json", {**state.info, **(extra_info or {})})
+        return
+    if not episodes:
+        raise UsageError("no episode to add to the dataset")
+    state.check({e.joint_names for e in episodes}, fps)
+    tasks = dict(state.tasks)
+    for e in episodes:
+        tasks.setdefault(e.task, len(tasks))
+    columns = _columns(episodes, tasks, state.n_episodes, state.n_frames)
+    where = divmod(state.n_files, CHUNKS_SIZE)
+    _write_parquet(root / DATA_PATH.format(chunk_index=where[0], file_index=where[1]),
+                   _arrow_table(columns))
+    _write_parquet(root / EPISODES_PATH.format(chunk_index=where[0], file_index=where[1]),
+                   _episodes_table(episodes, columns, where))
+    _write_tasks(root, tasks)
+    earlier = state.data_columns(list(columns))
+    everything = {k: np.concatenate([*earlier[k], v]) for k, v in columns.items()}
+    _write_json(root / "meta" / "stats.json",
+                {key: feature_stats(values) for key, values in everything.items()})
+    totals = (state.n_episodes + len(episodes), state.n_frames + len(columns["index"]),
+              len(tasks))
+    extra = {k: v for k, v in (state.info or {}).items() if k.startswith("mmteleop")}
+    _write_json(root / "meta" / "info.json",
+                _info(episodes[0], fps, totals, {**extra, **(extra_info or {})}))
+
+
+def repair(root: str | Path) -> DatasetState:
+    """:func:`~mmteleop.io.lerobot_state.recover` the dataset at ``root`` and, if a crash
+    had left files, rewrite its ``stats.json`` over the committed frames."""
+    state = recover(root)
+    if state.removed and state.info is not None and state.episodes:
+        keys = list(state.info["features"])
+        columns = {k: np.concatenate(v) for k, v in state.data_columns(keys).items()}
+        _write_json(Path(root) / "meta" / "stats.json",
+                    {key: feature_stats(values) for key, values in columns.items()})
+    return state
 
 
 def _recordings(source: Path) -> list[Path]:
@@ -270,14 +347,10 @@ def export_lerobot(source: str | Path, out: str | Path, *, fps: float = 50.0
     out = Path(out)
     check_folder_free(out)  # before reading any recording
     episodes = [resample_recording(read_recording(p), fps) for p in _recordings(Path(source))]
-    names = {e.joint_names for e in episodes}
-    if len(names) > 1:
-        raise UsageError("the recordings are of robots with different joints; "
-                         "export them to separate datasets")
     fps_out: float = int(fps) if float(fps).is_integer() else float(fps)
     try:
         with atomic_folder(out, "the dataset", error=RecordingError) as scratch:
-            _write(scratch, episodes, fps_out)
+            append_episodes(scratch, episodes, fps_out)
     except OSError as exc:
         raise RecordingError(f"cannot write {out}: {one_line(exc)}") from None
     return episodes
