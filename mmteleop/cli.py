@@ -1,4 +1,5 @@
-"""The ``mmteleop`` command line: scenario, compare, export, urdf, serve, replay, bench."""
+"""The ``mmteleop`` command line: scenario, compare, export, urdf, serve, replay, bench,
+collect, dataset."""
 
 from __future__ import annotations
 
@@ -72,6 +73,10 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     )
     from mmteleop.sim.simulation import Simulation
 
+    if args.name == "demo":
+        from mmteleop.collect.command import demo_scenario
+
+        return demo_scenario(args)
     model = RobotModel(robot_description(args.robot))  # quick: no kernel yet
     check_scenario(args.name, model.description.name)  # a wrong name is told at once
     sim = Simulation(model)
@@ -373,7 +378,21 @@ def _compare_command(args: argparse.Namespace) -> int:
     return compare_command(args)
 
 
+def _collect_command(args: argparse.Namespace) -> int:
+    from mmteleop.collect.command import collect_command
+
+    return collect_command(args)
+
+
+def _dataset_command(args: argparse.Namespace) -> int:
+    from mmteleop.collect.command import dataset_command
+
+    return dataset_command(args)
+
+
 _COMMANDS = {
+    "collect": _collect_command,
+    "dataset": _dataset_command,
     "scenario": _cmd_scenario,
     "compare": _compare_command,
     "export": _cmd_export,

@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"mmteleop {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for add in (_add_serve, _add_scenario, _add_export, _add_replay, _add_urdf, _add_bench):
+    for add in (_add_serve, _add_scenario, _add_export, _add_replay, _add_urdf, _add_bench,
+                _add_collect, _add_dataset):
         add(sub)
     from mmteleop.sim.scenario import SCENARIOS
 
@@ -117,11 +118,14 @@ def _add_scenario(sub: Subparsers) -> None:
 
     p = sub.add_parser("scenario", help="run a scripted scenario headless and record it",
                        description="Run a scenario headless (e.g. the paper's Section 3).")
-    p.add_argument("name", choices=sorted([*SCENARIOS, "reach"]),
-                   help="scenario name (reach: any robot; the others: the embedded robot)")
+    p.add_argument("name", choices=sorted([*SCENARIOS, "reach", "demo"]),
+                   help="scenario name (reach, demo: any robot; the others: the embedded "
+                   "robot)")
     p.add_argument("--out", type=Path, required=True, metavar="RUN.mcap",
                    help="MCAP file to write")
     _robot_argument(p)
+    p.add_argument("--seed", type=int, default=0,
+                   help="demo only: the seed of its random pose (default 0; docs/lerobot.md)")
     p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
                    help="control period in seconds (default 0.001, i.e. 1 kHz)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the figures to DIR")
@@ -149,6 +153,61 @@ def _add_replay(sub: Subparsers) -> None:
                    "(up to twice; e.g. another controller of a `mmteleop compare` run)")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
     p.add_argument("--port", type=_port, default=8080, help="TCP port (default 8080)")
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--episodes must be an integer, got {text!r}"
+                                         ) from None
+    if not 1 <= value <= 100_000:
+        raise argparse.ArgumentTypeError(f"--episodes must be in [1, 100000], got {text!r}")
+    return value
+
+
+def _add_collect(sub: Subparsers) -> None:
+    p = sub.add_parser("collect", help="generate demonstrations into a growing LeRobot "
+                       "dataset", description="Generate episodes (docs/lerobot.md) into the "
+                       "collection DIR: DIR/episodes/*.mcap, DIR/lerobot/ (LeRobot v3.0, "
+                       "grown by one data file per saved episode).")
+    p.add_argument("--scenario", required=True, choices=["demo"],
+                   help="the generator: demo (random reachable poses, any robot)")
+    p.add_argument("--episodes", type=_count, required=True, metavar="N",
+                   help="how many episodes to add")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="the collection folder (created, or grown: numbering goes on)")
+    _robot_argument(p)
+    p.add_argument("--seed", type=int, default=0,
+                   help="episode i draws from (seed, i) (default 0)")
+    p.add_argument("--task", default=None,
+                   help='the task text (default "move the tool to the target pose")')
+    p.add_argument("--duration", type=_positive_float(0.5, 600.0, "--duration"),
+                   default=8.0, help="seconds per episode (default 8)")
+    p.add_argument("--dt", type=_positive_float(1e-5, 0.1, "--dt"), default=0.001,
+                   help="control period in seconds (default 0.001, i.e. 1 kHz)")
+    p.add_argument("--fps", type=_positive_float(1.0, 1000.0, "--fps"), default=50.0,
+                   help="frames per second of a new dataset (default 50)")
+    p.add_argument("--include-failed", action="store_true",
+                   help="failed episodes go into the dataset too (discarded ones never)")
+
+
+def _add_dataset(sub: Subparsers) -> None:
+    p = sub.add_parser("dataset", help="inspect a collection's dataset",
+                       description="Inspect a collection's LeRobot dataset.")
+    actions = p.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser,
+                               required=True)
+    c = actions.add_parser("check", help="the quality report: per episode and overall",
+                           description="Episodes, frames, duration, success rate; constant "
+                           "dimensions, action jumps, dropped steps; eps coverage.")
+    c.add_argument("dir", type=Path, metavar="DIR",
+                   help="a collection (DIR/lerobot) or a LeRobot dataset folder")
+    c.add_argument("--k", type=_positive_float(0.5, 1000.0, "--k"), default=8.0,
+                   help="an action jump: a frame-to-frame change of the action whose mean "
+                   "over its dimensions is above k sigma of the changes (default 8, "
+                   "lerobot-doctor's)")
+    c.add_argument("--card", action="store_true",
+                   help="also (re)write the dataset's README.md card with the report")
 
 
 def _add_urdf(sub: Subparsers) -> None:
