@@ -188,8 +188,9 @@ def _add_collect(sub: Subparsers) -> None:
                    help="control period in seconds (default 0.001, i.e. 1 kHz)")
     p.add_argument("--fps", type=_positive_float(1.0, 1000.0, "--fps"), default=50.0,
                    help="frames per second of a new dataset (default 50)")
-    p.add_argument("--include-failed", action="store_true",
-                   help="failed episodes go into the dataset too (discarded ones never)")
+    p.add_argument("--include-failed", action="store_true", default=None,
+                   help="failed episodes go into the dataset too (discarded ones never); "
+                   "the collection remembers it")
 
 
 def _add_dataset(sub: Subparsers) -> None:

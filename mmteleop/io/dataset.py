@@ -130,7 +130,8 @@ class Collection:
     Args:
         root: The collection folder.
         fps: Frames per second of the dataset (a new one; an existing one keeps its own).
-        include_failed: Failed episodes go into the dataset too (discarded ones never).
+        include_failed: Failed episodes go into the dataset too (discarded ones never),
+            from now on; None: as the ledger says (False for a new collection).
 
     Raises:
         UsageError: ``root`` is a file, or a dataset of another fps.
@@ -138,11 +139,10 @@ class Collection:
     """
 
     def __init__(self, root: str | Path, *, fps: float = 50.0,
-                 include_failed: bool = False) -> None:
+                 include_failed: bool | None = None) -> None:
         self.root = Path(root)
         if self.root.exists() and not self.root.is_dir():
             raise UsageError(f"{self.root} is a file, not a collection folder")
-        self.include_failed = include_failed
         try:
             self.episodes_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -150,7 +150,8 @@ class Collection:
                                  ) from None
         state = repair(self.dataset_dir)
         self.fps = float(state.info["fps"]) if state.info is not None else float(fps)
-        self._entries = self._read_ledger()
+        self._entries, remembered = self._read_ledger()
+        self.include_failed = remembered if include_failed is None else include_failed
         for path in self._unlisted():
             self._add_file(path, committed_ahead=state.n_episodes > self._in_dataset())
             state = repair(self.dataset_dir)
@@ -252,13 +253,14 @@ class Collection:
         return sorted(p for p in self.episodes_dir.glob("episode-*.mcap")
                       if p.name not in listed)
 
-    def _read_ledger(self) -> list[EpisodeEntry]:
+    def _read_ledger(self) -> tuple[list[EpisodeEntry], bool]:
         path = self.root / LEDGER
         if not path.exists():
-            return []
+            return [], False
         try:
             value = json.loads(path.read_text(encoding="utf-8"))
-            return [EpisodeEntry.from_json(e) for e in value["episodes"]]
+            return ([EpisodeEntry.from_json(e) for e in value["episodes"]],
+                    bool(value["include_failed"]))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise RecordingError(f"cannot read {path}: {one_line(exc)}") from None
 
