@@ -1,8 +1,9 @@
 """``mmteleop dataset check DIR``: a dataset's quality report, and its README card.
 
 Per episode and overall: frames, duration, outcome and success rate (from the
-collection's ledger), and three checks of the kind lerobot-doctor (0.2, Jash Shah)
-makes, on the same definitions so that the two agree:
+collection's ledger), and three checks of the kind lerobot-doctor
+(github.com/jashshah999/lerobot-doctor) makes, on the same definitions, so that the
+two agree:
 
 * **constant dimensions**: an observation dimension whose population std over every
   frame of every episode is 0 (lerobot-doctor's *Anomaly Detection*,
