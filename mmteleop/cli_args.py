@@ -111,6 +111,17 @@ def _add_serve(sub: Subparsers) -> None:
                    "which no viewer can delay; docs/performance.md)")
     _robot_argument(p)
     _add_foxglove_argument(p)
+    p.add_argument("--collect", type=Path, metavar="DIR",
+                   help="collect demonstrations into the collection DIR from the page's "
+                   "Demonstrations folder: DIR/episodes/*.mcap and a LeRobot dataset "
+                   "DIR/lerobot/ that grows (docs/lerobot.md)")
+    p.add_argument("--task", default="teleoperation",
+                   help='with --collect: the task text of the episodes (default '
+                   '"teleoperation"; changeable on the page)')
+    p.add_argument("--time-limit", type=_positive_float(0.0, 3600.0, "--time-limit"),
+                   default=None, metavar="SECONDS",
+                   help="with --collect: an episode over this is marked failed (default: "
+                   "none)")
 
 
 def _add_scenario(sub: Subparsers) -> None:

@@ -20,6 +20,7 @@ from .camera import BODY, add_follow_toggle, framing_points
 from .controls import Page, Shown
 from .controls._host import add_operator_button
 from .controls.compare import CompareControls
+from .controls.demos import add_demos_folder, refresh_demos
 from .controls.operator import add_release_button, add_take_button, add_token_input
 from .controls.record import (
     add_download_button,
@@ -109,6 +110,7 @@ class ClientView:
             self.reach_md = g.add_markdown("", visible=False)
         self._add_robot_folder(g)
         self._add_record_folder(g)
+        self.demos = add_demos_folder(self, g) if app.demos is not None else None
         self.compare = CompareControls(self, g, order=4.5)
         with g.add_folder("Loop", order=5, expand_by_default=True):
             self.stats_md = g.add_markdown("")
@@ -321,6 +323,10 @@ class ClientView:
         self.compare.sync()
         st = loop.recording_status()
         self._set_md("rec", self.rec_md, recording_text(st))
+        if self.demos is not None and app.demos is not None:
+            live = st is not None and st.active and app.demos.recording
+            refresh_demos(self, self.demos, app.seat.is_operator(self.id),
+                          st.elapsed if live and st is not None else None)
         running = getattr(loop, "gone", None) is None  # (a dead loop's last word stays)
         self.download_btn.disabled = app.last_recording is None or (
             running and st is not None and st.active and app.last_recording == st.path

@@ -15,9 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mmteleop.exceptions import RecordingError
-from mmteleop.io.dataset import EPISODE_KEY, Collection, EpisodeEntry, EpisodeInfo
-from mmteleop.io.recorder import Recorder
+from mmteleop.io.dataset import Collection, EpisodeEntry, EpisodeInfo
 from mmteleop.sim.demo import DemoParams, demo_episode, run_demo_episode
 from mmteleop.sim.simulation import Simulation
 from mmteleop.state import StepState
@@ -28,20 +26,9 @@ DEMO_TASK = "move the tool to the target pose"
 
 def record_episode(collection: Collection, states: Sequence[StepState], info: EpisodeInfo,
                    metadata: dict[str, Any], dt: float) -> EpisodeEntry:
-    """Write ``states`` as episode ``info.index`` of ``collection`` and add it.
-
-    Raises:
-        RecordingError: the recording cannot be written, or the collection updated.
-    """
-    part = collection.part_path(info.index)
-    meta = {**metadata, EPISODE_KEY: info.as_metadata()}
-    with Recorder(part, meta, dt=dt, exclusive=True) as rec:
-        for state in states:
-            rec.write(state)
-    if rec.error:
-        part.unlink(missing_ok=True)
-        raise RecordingError(f"episode {info.index}: recording failed: {rec.error}")
-    return collection.add(part)
+    """Write ``states`` as episode ``info.index`` of ``collection`` and add it
+    (:meth:`Collection.record <mmteleop.io.dataset.Collection.record>`)."""
+    return collection.record(states, info, metadata, dt)
 
 
 @dataclass(frozen=True)

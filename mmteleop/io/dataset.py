@@ -3,7 +3,8 @@
 ::
 
     DIR/episodes/episode-000000.mcap     one recording per episode, every outcome
-    DIR/episodes/.episode-000001.mcap.part   the one being recorded (never read)
+    DIR/episodes/.episode-000001.mcap.part   the one being written (never read)
+    DIR/episodes/.episode-000001.raw.mcap.part   a live loop's, before its outcome
     DIR/collection.json                  the ledger: one entry per episode (outcome, ...)
     DIR/lerobot/                         LeRobot v3.0: the saved episodes only
     DIR/lerobot/README.md                the dataset card (mmteleop.io.dataset_check)
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +35,9 @@ from typing import Any
 from mmteleop.exceptions import RecordingError, UsageError, one_line
 from mmteleop.io.atomic import atomic_output
 from mmteleop.io.lerobot import append_episodes, repair, resample_recording
+from mmteleop.io.recorder import Recorder
 from mmteleop.io.recording import read_recording
+from mmteleop.state import StepState
 
 __all__ = ["EPISODE_KEY", "OUTCOMES", "Collection", "EpisodeInfo", "EpisodeEntry"]
 
@@ -41,7 +45,7 @@ EPISODE_KEY = "episode"
 """The recording metadata key of :class:`EpisodeInfo`."""
 OUTCOMES = ("success", "failed", "discarded")
 LEDGER = "collection.json"
-_NAME = re.compile(r"^\.?episode-(\d{6})\.mcap(\.part)?$")
+_NAME = re.compile(r"^\.?episode-(\d{6})(\.raw)?\.mcap(\.part)?$")
 
 
 @dataclass(frozen=True)
@@ -184,8 +188,13 @@ class Collection:
         return self.episodes_dir / f"episode-{index:06d}.mcap"
 
     def part_path(self, index: int) -> Path:
-        """Where episode ``index`` is recorded until it is added (hidden, ``.part``)."""
+        """Where episode ``index`` is written until it is added (hidden, ``.part``)."""
         return self.episodes_dir / f".episode-{index:06d}.mcap.part"
+
+    def raw_path(self, index: int) -> Path:
+        """Where a live loop records episode ``index`` before its outcome is known
+        (:meth:`add_raw` then writes it with its outcome)."""
+        return self.episodes_dir / f".episode-{index:06d}.raw.mcap.part"
 
     # ------------------------------------------------------------------ what
 
@@ -206,6 +215,43 @@ class Collection:
         return sum(e.dataset_episode is not None for e in self._entries)
 
     # ------------------------------------------------------------------ adding
+
+    def record(self, states: Sequence[StepState], info: EpisodeInfo,
+               metadata: Mapping[str, Any], dt: float | None) -> EpisodeEntry:
+        """Write ``states`` as episode ``info.index`` (its :class:`EpisodeInfo` in the
+        metadata) to its ``.part`` file and :meth:`add` it.
+
+        Raises:
+            RecordingError: the recording cannot be written, or the collection updated.
+        """
+        part = self.part_path(info.index)
+        meta = {**metadata, EPISODE_KEY: info.as_metadata()}
+        with Recorder(part, meta, dt=dt, exclusive=True) as rec:
+            for state in states:
+                rec.write(state)
+        if rec.error:
+            part.unlink(missing_ok=True)
+            raise RecordingError(f"episode {info.index}: recording failed: {rec.error}")
+        return self.add(part)
+
+    def add_raw(self, raw: str | Path, info: EpisodeInfo) -> EpisodeEntry:
+        """Add a live loop's recording of an episode (:meth:`raw_path`) with its outcome
+        now known: written again with ``info`` in its metadata (its states and the
+        loop's metadata as they were), added, and the raw file removed.
+
+        Raises:
+            RecordingError: it cannot be read, or the episode not written.
+        """
+        raw = Path(raw)
+        rec = read_recording(raw)
+        if not rec.states:
+            raise RecordingError(f"episode {info.index} has no steps")
+        keep = {k: v for k, v in rec.metadata.items()
+                if k not in ("schema_version", "software_version", "time_base")}
+        period = rec.states[1].t - rec.states[0].t if len(rec.states) > 1 else None
+        entry = self.record(rec.states, info, keep, period)
+        raw.unlink(missing_ok=True)
+        return entry
 
     def add(self, recording: str | Path) -> EpisodeEntry:
         """Add a finished recording (with :class:`EpisodeInfo` metadata) as the next

@@ -1,0 +1,166 @@
+"""Demonstrations collected from a live loop (``serve --collect DIR``): the episode in
+progress, the task, the time limit, and what the page shows of the collection.
+
+The page asks the loop to record episode ``N`` to the collection's raw file
+(:meth:`DemoSession.begin`: the path and metadata to pass to ``start_recording``); when
+the operator saves, marks failed or discards it, the page stops the recording and
+:meth:`DemoSession.finish` writes it with its outcome and adds it to the collection
+(:class:`~mmteleop.io.dataset.Collection`: ``episodes/``, the LeRobot dataset). The
+loop itself knows nothing of episodes; a killed server loses at most the raw file of
+the episode in progress.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+from typing import Any
+
+from mmteleop.exceptions import UsageError
+from mmteleop.io.dataset import Collection, EpisodeEntry, EpisodeInfo
+
+__all__ = ["DemoSession"]
+
+
+class DemoSession:
+    """The page's collection of demonstrations.
+
+    Args:
+        root: The collection folder (created if needed).
+        task: The task text of the next episodes.
+        robot: The robot's name (each episode's metadata).
+        controller: The controller's name.
+        input_device: What the operator drives with.
+        time_limit: Longest episode [s]; None: no limit.
+        include_failed: See :class:`~mmteleop.io.dataset.Collection`.
+
+    Raises:
+        UsageError: an empty task, a bad time limit, or a bad folder.
+    """
+
+    def __init__(self, root: str | Path, task: str, *, robot: str,
+                 controller: str = "weighted", input_device: str = "page",
+                 time_limit: float | None = None, include_failed: bool | None = None) -> None:
+        self.collection = Collection(root, include_failed=include_failed)
+        self.robot, self.controller, self.input_device = robot, controller, input_device
+        self.task = ""
+        self.set_task(task)
+        self.time_limit: float | None = None
+        self.set_time_limit(time_limit)
+        self._lock = threading.Lock()
+        self._current: int | None = None
+        self._busy = False
+        self._stopping = False
+        self.last: EpisodeEntry | None = None
+
+    def set_task(self, text: str) -> None:
+        """The task text of the next episodes (and of the one in progress).
+
+        Raises:
+            UsageError: it is empty.
+        """
+        if not text.strip():
+            raise UsageError("the task text is empty")
+        self.task = text.strip()
+
+    def set_time_limit(self, seconds: float | None) -> None:
+        """The longest episode [s]; None or 0: no limit.
+
+        Raises:
+            UsageError: negative or not finite.
+        """
+        if seconds is not None and not (math.isfinite(seconds) and seconds >= 0):
+            raise UsageError(f"the time limit must be >= 0 s, got {seconds!r}")
+        self.time_limit = float(seconds) if seconds else None
+
+    @property
+    def recording(self) -> bool:
+        """An episode is in progress (started, not finished)."""
+        return self._current is not None
+
+    @property
+    def busy(self) -> bool:
+        """An episode is being written to the collection."""
+        return self._busy
+
+    def begin(self) -> tuple[Path, dict[str, Any]]:
+        """A new episode: the file and the metadata to record it with.
+
+        Raises:
+            UsageError: an episode is in progress or being written.
+        """
+        with self._lock:
+            if self._current is not None or self._busy:
+                raise UsageError("an episode is in progress: save, mark failed or discard "
+                                 "it first")
+            index = self.collection.next_index()
+            self._current = index
+        meta = {"demonstration": {"index": index, "task": self.task, "robot": self.robot}}
+        return self.collection.raw_path(index), meta
+
+    def abandon(self) -> None:
+        """The loop refused to start the episode: none is in progress."""
+        with self._lock:
+            self._current = None
+
+    def claim_stop(self) -> bool:
+        """Whether the caller may stop the episode in progress (once: a second save, or
+        the time limit meanwhile, is refused until :meth:`finish` or
+        :meth:`release_stop`)."""
+        with self._lock:
+            if self._current is None or self._stopping:
+                return False
+            self._stopping = True
+            return True
+
+    def release_stop(self) -> None:
+        """The loop refused to stop: the episode goes on."""
+        with self._lock:
+            self._stopping = False
+
+    def timed_out(self, elapsed: float) -> bool:
+        """Whether an episode of ``elapsed`` seconds [s] is over the time limit."""
+        return (self.time_limit is not None and self.recording and not self._stopping
+                and elapsed >= self.time_limit)
+
+    def finish(self, outcome: str) -> EpisodeEntry:
+        """Write the episode in progress (its recording stopped) with ``outcome`` and add
+        it to the collection.
+
+        Raises:
+            UsageError: no episode is in progress, or a bad outcome.
+            RecordingError: it cannot be read or written.
+        """
+        with self._lock:
+            index = self._current
+            if index is None:
+                raise UsageError("no episode in progress")
+            info = EpisodeInfo(index=index, task=self.task, outcome=outcome, robot=self.robot,
+                               controller=self.controller, input_device=self.input_device)
+            self._current, self._busy, self._stopping = None, True, False
+        try:
+            entry = self.collection.add_raw(self.collection.raw_path(index), info)
+        finally:
+            self._busy = False
+        self.last = entry
+        return entry
+
+    def status_text(self, elapsed: float | None) -> str:
+        """Markdown for the page: the episode counter, the dataset's frames and
+        duration, the current episode's time (``elapsed`` [s], None if unknown)."""
+        c = self.collection.counts()
+        fps = self.collection.fps
+        lines = [f"**Episodes:** {c['success'] + c['failed'] + c['discarded']} "
+                 f"({c['success']} saved, {c['failed']} failed, {c['discarded']} discarded)",
+                 f"**Dataset:** {c['in_dataset']} episodes, {c['frames']} frames, "
+                 f"{c['frames'] / fps:.1f} s"]
+        if self.recording:
+            limit = f" / {self.time_limit:g} s" if self.time_limit is not None else ""
+            shown = "…" if elapsed is None else f"{elapsed:.1f} s"
+            lines.append(f"**Episode {self._current}:** recording, {shown}{limit}")
+        elif self._busy:
+            lines.append("**Writing the episode…**")
+        else:
+            lines.append("No episode in progress.")
+        return "  \n".join(lines)

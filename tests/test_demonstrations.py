@@ -1,0 +1,59 @@
+"""Tests of :class:`mmteleop.runtime.demonstrations.DemoSession` on a loop stepped by hand
+(the page's Demonstrations folder without a browser: tests/test_demos_browser.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pyarrow")
+pytest.importorskip("pandas")
+
+from mmteleop.exceptions import UsageError  # noqa: E402
+from mmteleop.io.recording import read_recording  # noqa: E402
+from mmteleop.runtime.demonstrations import DemoSession  # noqa: E402
+from mmteleop.runtime.loop import ControlLoop  # noqa: E402
+
+
+def _record(loop: ControlLoop, demos: DemoSession, steps: int) -> None:
+    path, meta = demos.begin()
+    loop.start_recording(path, meta)
+    for _ in range(steps):
+        loop.step_once()
+    loop.stop_recording()
+
+
+def test_episodes_of_a_live_loop_go_to_the_collection(tmp_path: Path) -> None:
+    loop = ControlLoop(rate=200.0)
+    demos = DemoSession(tmp_path / "c", "push", robot="embedded", time_limit=2.0)
+    loop.set_target([1.2, 0.3, 0.6])
+    _record(loop, demos, 100)
+    with pytest.raises(UsageError, match="in progress"):
+        demos.begin()  # the first one is not finished yet
+    assert demos.claim_stop() and not demos.claim_stop()  # one stop at a time
+    assert not demos.timed_out(5.0)  # being stopped: the time limit does not fire again
+    entry = demos.finish("success")
+    # 100 steps of 5 ms: t = 0 .. 0.495 s, frames at 0, 20, .. 480 ms
+    assert entry.frames == 25 and entry.dataset_episode == 0 and entry.steps == 100
+    assert not demos.recording and demos.timed_out(5.0) is False
+    _record(loop, demos, 40)
+    assert demos.timed_out(2.0) and not demos.timed_out(1.9)
+    demos.set_task("push harder")
+    demos.finish("failed")
+    rec = read_recording(tmp_path / "c" / "episodes" / "episode-000001.mcap")
+    assert rec.metadata["episode"]["outcome"] == "failed"
+    assert rec.metadata["episode"]["task"] == "push harder"
+    assert rec.metadata["loop"]["dt"] == pytest.approx(0.005)  # the loop's own metadata
+    assert len(rec.states) == 40 and rec.states[1].t == pytest.approx(0.005)
+    assert not list((tmp_path / "c" / "episodes").glob(".*"))  # no raw file left
+    info = json.loads((tmp_path / "c" / "lerobot" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 1 and info["mmteleop_collection"]["failed"] == 1
+    assert "**Episodes:** 2 (1 saved, 1 failed, 0 discarded)" in demos.status_text(None)
+    with pytest.raises(UsageError):
+        demos.set_task("  ")
+    with pytest.raises(UsageError):
+        demos.set_time_limit(-1.0)
+    with pytest.raises(UsageError, match="no episode"):
+        demos.finish("success")
