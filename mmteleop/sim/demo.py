@@ -105,10 +105,10 @@ def _goal(sim: Simulation, rng: np.random.Generator, params: DemoParams
     home = sim.q0
     x0, y0, phi0 = m.base_pose(home)
     centre = m.joint_positions(home)
-    half = np.where(np.isfinite(m.joint_upper - m.joint_lower),
-                    0.5 * params.joint_fraction * (m.joint_upper - m.joint_lower), 1.5)
-    mid = np.where(np.isfinite(m.joint_upper - m.joint_lower),
-                   0.5 * (m.joint_upper + m.joint_lower), centre)
+    bounded = np.isfinite(m.joint_lower) & np.isfinite(m.joint_upper)
+    lo, hi = np.where(bounded, m.joint_lower, 0.0), np.where(bounded, m.joint_upper, 0.0)
+    half = np.where(bounded, 0.5 * params.joint_fraction * (hi - lo), 1.5)
+    mid = np.where(bounded, 0.5 * (hi + lo), centre)
     for _ in range(200):
         r = params.base_radius * math.sqrt(rng.uniform())
         a = rng.uniform(-math.pi, math.pi)
