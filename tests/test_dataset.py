@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from tests._robots import HAS_ERD
+from _robots import HAS_ERD
 
 pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
@@ -151,6 +150,19 @@ print(json.dumps({"episodes": ds.num_episodes, "frames": ds.num_frames, "len": l
 """
 
 
+def load_with_lerobot(root: Path, item: int) -> dict[str, object] | None:
+    """LeRobot's ``LeRobotDataset`` of ``root`` (offline) in a subprocess: its counts and
+    frame ``item``; None where lerobot cannot be imported (see the module doc)."""
+    python = _lerobot_python()
+    if python is None:
+        return None
+    proc = subprocess.run([python, "-c", _LOAD, str(root), str(item)], capture_output=True,
+                          text=True, timeout=600, check=False,
+                          env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.splitlines()[-1])  # type: ignore[no-any-return]
+
+
 @pytest.mark.skipif(_lerobot_python() is None,
                     reason="lerobot is not importable (set LEROBOT_PYTHON to a python "
                     "with lerobot 0.4 to run this)")
@@ -158,11 +170,8 @@ def test_lerobot_loads_a_dataset_of_one_data_file_per_episode(grown) -> None:  #
     root: Path = grown["root"]  # type: ignore[assignment]
     frames = _all_frames(root / "lerobot")
     first_of_last = int(np.flatnonzero(frames["episode_index"] == 2)[0])
-    proc = subprocess.run([_lerobot_python(), "-c", _LOAD, str(root / "lerobot"),
-                           str(first_of_last)], capture_output=True, text=True, timeout=600,
-                          env={**os.environ, "HF_HUB_OFFLINE": "1"}, check=False)
-    assert proc.returncode == 0, proc.stderr
-    got = json.loads(proc.stdout.splitlines()[-1])
+    got = load_with_lerobot(root / "lerobot", first_of_last)
+    assert got is not None
     assert got["episodes"] == 3 and got["frames"] == got["len"] == len(frames["index"])
     assert got["episode_index"] == 2 and got["frame_index"] == 0
     assert np.array_equal(np.float32(got["state"]), frames["observation.state"][first_of_last])

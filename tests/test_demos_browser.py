@@ -25,6 +25,8 @@ from test_app_browser import (  # noqa: F401 (launch: a fixture)
 pq = pytest.importorskip("pyarrow.parquet")
 pytest.importorskip("pandas")
 
+from test_dataset import load_with_lerobot  # noqa: E402
+
 from mmteleop.io.export import export_csv  # noqa: E402
 from mmteleop.io.recording import read_recording  # noqa: E402
 
@@ -86,3 +88,7 @@ def test_three_episodes_from_the_page(launch: Any, app: Any, tmp_path: Path) -> 
         row = rows[f * steps_per_frame]
         assert (state[f] == np.float32([float(row[k]) for k in names])).all(), f
     page.close()
+    loaded = load_with_lerobot(root / "lerobot", len(state) - 1)  # None: no lerobot here
+    if loaded is not None:  # LeRobot's own loader: 1 episode, its frames, the same values
+        assert loaded["episodes"] == 1 and loaded["frames"] == len(state)
+        assert (np.float32(loaded["state"]) == state[-1]).all()

@@ -22,6 +22,8 @@ def collect_command(args: argparse.Namespace) -> int:
     task = DEMO_TASK if args.task is None else args.task
     if not task.strip():
         raise UsageError("--task is empty")
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out} is a file, not a collection folder")
     sim = Simulation.for_robot(args.robot)  # a bad robot fails here, before any output
     collection = Collection(args.out, fps=args.fps, include_failed=args.include_failed)
     params = DemoParams(duration=args.duration, ramp=min(2.5, args.duration / 3))
