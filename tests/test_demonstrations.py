@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -57,3 +58,62 @@ def test_episodes_of_a_live_loop_go_to_the_collection(tmp_path: Path) -> None:
         demos.set_time_limit(-1.0)
     with pytest.raises(UsageError, match="no episode"):
         demos.finish("success")
+
+
+_SERVER = """
+import sys, time
+from mmteleop.runtime.demonstrations import DemoSession
+from mmteleop.runtime.loop import ControlLoop
+loop = ControlLoop(rate=200.0)
+demos = DemoSession(sys.argv[1], "push", robot="embedded")
+loop.start()
+for n in range(3):
+    path, meta = demos.begin()
+    loop.start_recording(path, meta)
+    if n == 2:
+        print("recording", path, flush=True)
+        time.sleep(600)  # killed in the middle of this episode
+    while loop.recording_status().n_written < 60:
+        time.sleep(0.01)
+    loop.stop_recording()
+    demos.finish("success")
+    print("saved", n, flush=True)
+"""
+
+
+def test_a_server_killed_in_an_episode_keeps_the_earlier_ones(tmp_path: Path) -> None:
+    """The page's path (a running loop recording the raw episode, DemoSession adding it)
+    SIGKILLed in the middle of episode 2: episodes 0 and 1 and the dataset are intact,
+    no parquet file is partial, and the collection goes on at episode 3."""
+    import signal
+    import subprocess
+    import sys
+
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "c"
+    proc = subprocess.Popen([sys.executable, "-c", _SERVER, str(root)], text=True,
+                            stdout=subprocess.PIPE, cwd=Path(__file__).resolve().parents[1])
+    try:
+        assert proc.stdout is not None
+        lines = [proc.stdout.readline() for _ in range(3)]  # saved 0, saved 1, recording
+        raw = Path(lines[2].split()[1])
+        deadline = time.monotonic() + 60
+        while not (raw.exists() and raw.stat().st_size > 0):
+            assert time.monotonic() < deadline, "the episode never started recording"
+            time.sleep(0.02)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    assert lines[:2] == ["saved 0\n", "saved 1\n"]
+    for path in root.rglob("*.parquet"):
+        pq.read_table(path)  # whole
+    demos = DemoSession(root, "push", robot="embedded")
+    assert [e.file for e in demos.collection.entries] == ["episode-000000.mcap",
+                                                         "episode-000001.mcap"]
+    info = json.loads((root / "lerobot" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 2
+    for entry in demos.collection.entries:
+        assert len(read_recording(root / "episodes" / entry.file).states) == entry.steps
+    path, _ = demos.begin()  # the killed episode's raw file is not reused
+    assert path.name == ".episode-000003.raw.mcap.part" and raw.exists()
