@@ -283,7 +283,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from mmteleop.robot.shipped import robot_description
 
         robot_description(args.robot)
+    collect = None
     if args.collect is not None:
+        from mmteleop.runtime.demonstrations import CollectOptions
+
+        collect = CollectOptions(args.collect, args.task, args.time_limit)
         if args.collect.exists() and not args.collect.is_dir():
             raise UsageError(f"--collect {args.collect} is a file, not a folder")
         if not args.task.strip():
@@ -299,8 +303,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
           loop_process=args.loop_process, foxglove_host=foxglove_host,
-          keep_cpus_awake=args.keep_cpus_awake, collect=args.collect, task=args.task,
-          time_limit=args.time_limit)
+          keep_cpus_awake=args.keep_cpus_awake, collect=collect)
     return 0
 
 

@@ -29,11 +29,13 @@ from test_dataset import load_with_lerobot  # noqa: E402
 
 from mmteleop.io.export import export_csv  # noqa: E402
 from mmteleop.io.recording import read_recording  # noqa: E402
+from mmteleop.runtime.demonstrations import CollectOptions  # noqa: E402
 
 
 @pytest.fixture()
 def app(tmp_path: Path) -> Iterator[Any]:
-    with served_app(tmp_path, collect=tmp_path / "demos", task="reach the box") as app:
+    options = CollectOptions(tmp_path / "demos", "reach the box")
+    with served_app(tmp_path, collect=options) as app:
         yield app
 
 

@@ -14,13 +14,33 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mmteleop.exceptions import UsageError
 from mmteleop.io.dataset import Collection, EpisodeEntry, EpisodeInfo
 
-__all__ = ["DemoSession"]
+__all__ = ["CollectOptions", "DemoSession"]
+
+
+@dataclass(frozen=True)
+class CollectOptions:
+    """``serve --collect DIR --task T --time-limit S``: where and what to collect.
+
+    Attributes:
+        root: The collection folder.
+        task: The first task text.
+        time_limit: The episode time limit [s]; None: none.
+    """
+
+    root: Path
+    task: str = "teleoperation"
+    time_limit: float | None = None
+
+    def session(self, robot: str) -> DemoSession:
+        """The :class:`DemoSession` of these options for ``robot`` (its name)."""
+        return DemoSession(self.root, self.task, robot=robot, time_limit=self.time_limit)
 
 
 class DemoSession:
