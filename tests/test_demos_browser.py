@@ -35,7 +35,7 @@ from mmteleop.runtime.demonstrations import CollectOptions  # noqa: E402
 @pytest.fixture()
 def app(tmp_path: Path) -> Iterator[Any]:
     options = CollectOptions(tmp_path / "demos", "reach the box")
-    with served_app(tmp_path, collect=options) as app:
+    with served_app(tmp_path, collect=options, loop_process=True) as app:  # as serve does
         yield app
 
 
