@@ -1,4 +1,4 @@
-"""Tests of ``mmteleop dataset check`` (:mod:`mmteleop.collect.check`) and of the crash
+"""Tests of ``mmteleop dataset check`` (:mod:`mmteleop.io.dataset_check`) and of the crash
 recovery of a dataset (:mod:`mmteleop.io.lerobot_state`), on datasets built by hand:
 the constant dimensions, jumps, gaps and eps values are put there, so the expected
 report is known without running the checks' own arithmetic.
@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("pyarrow")
 pytest.importorskip("pandas")
 
-from mmteleop.collect.check import check_dataset, write_card  # noqa: E402
+from mmteleop.io.dataset_check import check_dataset, write_card  # noqa: E402
 from mmteleop.io.lerobot import LeRobotEpisode, append_episodes, repair  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]

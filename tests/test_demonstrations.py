@@ -52,6 +52,8 @@ def test_episodes_of_a_live_loop_go_to_the_collection(tmp_path: Path) -> None:
     info = json.loads((tmp_path / "c" / "lerobot" / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 1 and info["mmteleop_collection"]["failed"] == 1
     assert "**Episodes:** 2 (1 saved, 1 failed, 0 discarded)" in demos.status_text(None)
+    card = (tmp_path / "c" / "lerobot" / "README.md").read_text()
+    assert "episodes: 1 in the dataset of 1 success, 1 failed, 0 discarded recorded" in card
     with pytest.raises(UsageError):
         demos.set_task("  ")
     with pytest.raises(UsageError):

@@ -1,9 +1,9 @@
 """Demonstrations to a growing dataset: ``mmteleop collect`` and ``mmteleop dataset check``
 (issue 28).
 
-:func:`~mmteleop.collect.episodes.record_episode` writes one episode's states to its
-recording and adds it to a :class:`~mmteleop.io.dataset.Collection`;
-:mod:`.command` runs the commands.
+:func:`~mmteleop.collect.episodes.collect_demo` adds generated episodes to a
+:class:`~mmteleop.io.dataset.Collection`; :mod:`.command` runs the commands (the
+report itself: :mod:`mmteleop.io.dataset_check`).
 """
 
 from __future__ import annotations

@@ -11,9 +11,9 @@ from mmteleop.exceptions import UsageError
 def collect_command(args: argparse.Namespace) -> int:
     """``mmteleop collect --scenario demo --episodes N --out DIR``: generated episodes
     added to the collection at ``DIR`` (created, or grown)."""
-    from mmteleop.collect.check import write_card
     from mmteleop.collect.episodes import DEMO_TASK, DemoRun, collect_demo
     from mmteleop.io.dataset import Collection
+    from mmteleop.io.dataset_check import write_card
     from mmteleop.sim.demo import DemoParams
     from mmteleop.sim.simulation import Simulation
 
@@ -53,10 +53,13 @@ def collect_command(args: argparse.Namespace) -> int:
 
 
 def dataset_command(args: argparse.Namespace) -> int:
-    """``mmteleop dataset check DIR``: the quality report."""
-    from mmteleop.collect.check import check_command
+    """``mmteleop dataset check DIR [--k K] [--card]``: the quality report."""
+    from mmteleop.io.dataset_check import check_dataset, format_report, write_card
 
-    return check_command(args)
+    print(format_report(check_dataset(args.dir, args.k)))
+    if args.card:
+        print(f"wrote {write_card(args.dir, args.k)}")
+    return 0
 
 
 def demo_scenario(args: argparse.Namespace) -> int:

@@ -20,6 +20,7 @@ from typing import Any
 
 from mmteleop.exceptions import UsageError
 from mmteleop.io.dataset import Collection, EpisodeEntry, EpisodeInfo
+from mmteleop.io.dataset_check import write_card
 
 __all__ = ["CollectOptions", "DemoSession"]
 
@@ -161,6 +162,7 @@ class DemoSession:
             self._current, self._busy, self._stopping = None, True, False
         try:
             entry = self.collection.add_raw(self.collection.raw_path(index), info)
+            write_card(self.collection)  # the dataset's README: dataset check's numbers
         finally:
             self._busy = False
         self.last = entry

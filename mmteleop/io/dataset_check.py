@@ -23,7 +23,6 @@ counterpart: eps is mmteleop's own).
 
 from __future__ import annotations
 
-import argparse
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -235,12 +234,3 @@ def write_card(where: Collection | str | Path, k: float = DEFAULT_K) -> Path | N
     with atomic_output(out, "the dataset card") as tmp:
         tmp.write_text(card_markdown(report), encoding="utf-8")
     return out
-
-
-def check_command(args: argparse.Namespace) -> int:
-    """``mmteleop dataset check DIR [--k K] [--card]``."""
-    report = check_dataset(args.dir, args.k)
-    print(format_report(report))
-    if args.card:
-        print(f"wrote {write_card(args.dir, args.k)}")
-    return 0
