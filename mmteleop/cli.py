@@ -1,4 +1,5 @@
-"""The ``mmteleop`` command line: scenario, compare, export, urdf, serve, replay, bench."""
+"""The ``mmteleop`` command line: scenario, compare, export, urdf, serve, replay, bench,
+collect, dataset."""
 
 from __future__ import annotations
 
@@ -72,6 +73,10 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     )
     from mmteleop.sim.simulation import Simulation
 
+    if args.name == "demo":
+        from mmteleop.collect.command import demo_scenario
+
+        return demo_scenario(args)
     model = RobotModel(robot_description(args.robot))  # quick: no kernel yet
     check_scenario(args.name, model.description.name)  # a wrong name is told at once
     sim = Simulation(model)
@@ -278,6 +283,15 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from mmteleop.robot.shipped import robot_description
 
         robot_description(args.robot)
+    collect = None
+    if args.collect is not None:
+        from mmteleop.runtime.demonstrations import CollectOptions
+
+        collect = CollectOptions(args.collect, args.task, args.time_limit)
+        if args.collect.exists() and not args.collect.is_dir():
+            raise UsageError(f"--collect {args.collect} is a file, not a folder")
+        if not args.task.strip():
+            raise UsageError("--task is empty")
     foxglove_host = _foxglove_host(args)
     _check_port_free(args.host, args.port)
     if args.foxglove_port is not None:
@@ -289,7 +303,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
           loop_process=args.loop_process, foxglove_host=foxglove_host,
-          keep_cpus_awake=args.keep_cpus_awake)
+          keep_cpus_awake=args.keep_cpus_awake, collect=collect)
     return 0
 
 
@@ -380,7 +394,21 @@ def _compare_command(args: argparse.Namespace) -> int:
     return compare_command(args)
 
 
+def _collect_command(args: argparse.Namespace) -> int:
+    from mmteleop.collect.command import collect_command
+
+    return collect_command(args)
+
+
+def _dataset_command(args: argparse.Namespace) -> int:
+    from mmteleop.collect.command import dataset_command
+
+    return dataset_command(args)
+
+
 _COMMANDS = {
+    "collect": _collect_command,
+    "dataset": _dataset_command,
     "scenario": _cmd_scenario,
     "compare": _compare_command,
     "export": _cmd_export,

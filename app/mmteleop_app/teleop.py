@@ -37,6 +37,7 @@ from mmteleop.runtime import (
     is_loopback_host,
     reach_check,
 )
+from mmteleop.runtime.demonstrations import CollectOptions
 
 from ._viser_private import remote_address
 from .client_view import ClientView
@@ -147,6 +148,8 @@ class TeleopApp(Stoppable):
             when ``loop`` is given): :func:`served_loop`.
         server: Serve on this server (serving already, its starting page shown:
             :func:`serve`); None: start one.
+        collect: Collect demonstrations (the Demonstrations folder:
+            :class:`~mmteleop.runtime.demonstrations.DemoSession`); None: no folder.
     """
 
     def __init__(
@@ -170,6 +173,7 @@ class TeleopApp(Stoppable):
         display_clock: bool = False,
         loop_process: bool = False,
         server: viser.ViserServer | None = None,
+        collect: CollectOptions | None = None,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
@@ -183,6 +187,7 @@ class TeleopApp(Stoppable):
         self.recordings_dir_explicit = record is not None
         self.last_recording: Path | None = None
         self.last_identity: tuple[int, int] | None = None
+        self.demos = None if collect is None else collect.session(self.loop.sim.description.name)
         self.downloads = Downloads()
         sweep_stale_shares()  # folders of killed pages' exports (issue 26, H3)
         # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
@@ -426,6 +431,7 @@ def serve(
     loop_process: bool = True,
     foxglove_host: str = "127.0.0.1",
     keep_cpus_awake: bool = False,
+    collect: CollectOptions | None = None,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -439,16 +445,15 @@ def serve(
         rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
         record: Record the session to this MCAP file from the start.
         token: Operator token (see above).
-        realtime: Real-time scheduling of the control thread where permitted
-            (``ControlLoop(realtime=True)``).
+        realtime: Real-time scheduling of the control thread where permitted.
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
         foxglove_port: Also stream the loop to the Foxglove app on this port of
             ``foxglove_host`` (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`;
             no token: the CLI binds it off loopback only with ``--foxglove-public``).
         loop_process: The control loop and its recorder in a process of their own
             (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
-        keep_cpus_awake: Also keep CPUs out of deep idle states while the loop runs
-            (``--realtime``; costs power).
+        keep_cpus_awake: Keep CPUs out of deep idle states (``--realtime``; costs power).
+        collect: Collect demonstrations (see :class:`TeleopApp`).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
@@ -470,7 +475,8 @@ def serve(
                       lambda: TeleopApp(host=host, port=port, rate=rate, record=record,
                                         token=token, realtime=realtime, robot=robot,
                                         loop_process=loop_process, server=server,
-                                        keep_cpus_awake=keep_cpus_awake))
+                                        keep_cpus_awake=keep_cpus_awake,
+                                        collect=collect))
         if foxglove_port is not None:
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 
