@@ -138,12 +138,10 @@ class TeleopApp(Stoppable):
             :class:`~mmteleop.runtime.loop.ControlLoop`.
         keep_cpus_awake: With ``realtime``, CPUs kept awake (``serve --realtime``).
         flow_control: Hold back a browser's updates while it does not keep up
-            (:class:`~mmteleop_app.flow.DisplayFlow`); False: acknowledgements are
-            measured only (the bench's comparison).
+            (:class:`~mmteleop_app.flow.DisplayFlow`); False: only measured (bench).
         display_clock: Put the server's clock (``time.monotonic()``) in the page with
-            every frame, in a hidden element ``#mmteleop-display-clock`` (its
-            ``data-t``), so that a test or the bench can read how old what a browser
-            shows is.
+            every frame (hidden ``#mmteleop-display-clock``, its ``data-t``): how old
+            what a browser shows is, for tests and the bench.
         loop_process: The loop and its recorder in a process of their own (ignored
             when ``loop`` is given): :func:`served_loop`.
         server: Serve on this server (serving already, its starting page shown:
