@@ -20,6 +20,8 @@ from test_app_browser import (  # noqa: F401 (launch: a fixture)
     _wait_until,
     launch,
 )
+from test_page_browser import _frames, _robot_points
+from test_robot_look_browser import _canvas
 
 from mmteleop.sim.scenario import PAPER_TARGET_1
 
@@ -148,3 +150,138 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
         app.loop.latest.t, np.linalg.norm(app.loop.latest.e_p))
     # the folder says at what rate the ghosts step (every step, or fewer on a busy machine)
     assert _wait_until(page.get_by_text("stepped every").first.is_visible)
+
+
+TINT_KEPT = 0.8
+"""Issue 25, item 5: of the pixels the robot's activation tints cover, at least this
+share must look as without the ghost when the ghost sits in the robot's pose (after
+*Reset robot*) ..."""
+TINT_DOMINANCE = 4.0
+"""... and the tints' pixels must outnumber the pixels in the ghost's colour in the
+robot's projected region this many times. Measured at 1280 x 720 (the embedded robot,
+3753 tint pixels): 0 magenta pixels with the ghost drawn behind the robot; 19 570 (15.5 %
+of the region, the robot's whole body tinted) with viser's default material (front
+faces, 40 % opaque), where the tints themselves still showed (99.6 % kept)."""
+
+
+def _still_canvas(page: Any) -> np.ndarray:
+    """The main canvas once two shots in a row are alike (the scene has settled)."""
+    shots = [_canvas(page)]
+
+    def still() -> bool:
+        shots.append(_canvas(page))
+        return int((np.abs(shots[-1] - shots[-2]).max(axis=2) > 12.0).sum()) < 50
+
+    assert _wait_until(still, timeout=120.0)
+    return shots[-1]
+
+
+def _robot_region(app: Any, client: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """Independent truth: the pixels (boolean mask of ``shape``) of the robot's box (its
+    footprint half-width around the base, from the ground to its height or 0.1 m above
+    its end effector, and 0.1 m around the end effector) projected with the browser's
+    camera: a rectangle around the robot."""
+    from mmteleop_app.camera import View, project
+
+    cam = client.camera
+    view = View(np.array(cam.position), np.array(cam.look_at), float(cam.fov),
+                cam.image_width / cam.image_height)
+    s, (r, h) = app.loop.latest, app.scene.body
+    ee = np.asarray(s.p_world_ee, dtype=float)
+    top = max(h, float(ee[2]) + 0.1)
+    corners = np.array([[*(c + sx * d), z] for c, d in ((s.base[:2], r), (ee[:2], 0.1))
+                        for sx in (np.array([1, 1]), np.array([1, -1]), np.array([-1, 1]),
+                                   np.array([-1, -1]))
+                        for z in (0.0, top)])
+    ndc = project(view, corners)
+    assert np.all(np.isfinite(ndc))
+    rows, cols = shape[:2]
+    u = np.clip((0.5 * (ndc[:, 0] + 1.0) * cols).astype(int), 0, cols)
+    v = np.clip((0.5 * (1.0 - ndc[:, 1]) * rows).astype(int), 0, rows)
+    mask = np.zeros(shape[:2], dtype=bool)
+    mask[v.min():v.max(), u.min():u.max()] = True
+    return mask
+
+
+def _magenta_mask(img: np.ndarray) -> np.ndarray:
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return (r - g > 60) & (b - g > 50) & (np.abs(r - b) < 90)
+
+
+def _changed(a: np.ndarray, b: np.ndarray, level: float = 24.0) -> np.ndarray:
+    """Which pixels differ between two shots by more than ``level`` in some channel."""
+    return np.abs(a - b).max(axis=2) > level
+
+
+def test_a_ghost_in_the_robots_pose_leaves_the_robot_and_its_tints_readable(
+        launch: Any, app: Any) -> None:  # noqa: F811
+    """Issue 25, item 5: after *Reset robot* a ghost sits in the robot's pose; it is
+    drawn behind the robot, so the robot's activation tints look as without it. The
+    Compare folder says what the chosen controller is."""
+    from mmteleop.control.controllers import CONTROLLERS
+
+    page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    client = app.server.get_clients()[app.seat.operator]
+    # The Compare folder: the chosen controller's own one-line description, and the
+    # next one's once chosen.
+    page.get_by_text("Compare", exact=True).first.click(force=True)
+    for name in ("exact-pinv", "literal"):
+        if name != "exact-pinv":
+            page.get_by_role("combobox", name="Ghost controller").click()
+            page.locator(f'[role=option][value="{name}"]').click()
+        assert _wait_until(page.get_by_text(CONTROLLERS[name].description).first.is_visible)
+    page.get_by_text("Compare", exact=True).first.click(force=True)  # fold it again
+    # One still camera from here on: every shot sees the robot from one viewpoint.
+    assert _wait_until(lambda: _frames(client, _robot_points(app)))
+    app.views[client.client_id].follow.enabled = False
+    app.loop.reset()
+
+    def home() -> bool:  # the robot (and the ghost, if any) at home, holding its pose
+        s, ghosts = app.loop.latest, app.loop.ghosts.ghosts
+        return bool(np.allclose(s.p_world_ee, s.p_world_target, atol=1e-4) and all(
+            np.allclose(s.q, g.latest.q, atol=1e-6)
+            and np.allclose(s.base, g.latest.base, atol=1e-6) for g in ghosts))
+
+    assert _wait_until(home)
+    # Without a ghost: the robot, then without its tints (independent truth of where
+    # they are drawn).
+    alone = _still_canvas(page)
+    region = _robot_region(app, client, alone.shape)
+    for _, marker in app.scene.markers:
+        marker.visible = False
+    try:
+        assert _wait_until(lambda: int(_changed(_canvas(page), alone).sum()) > 300)
+        tints = _changed(_still_canvas(page), alone)
+    finally:
+        for _, marker in app.scene.markers:
+            marker.visible = True
+    assert int(tints.sum()) > 300 and float(tints[region].sum()) / tints.sum() > 0.99
+    # A ghost, then Reset robot: the ghost in the robot's pose. It is drawn (with the
+    # robot hidden its colour shows) ...
+    app.loop.add_ghost("exact-pinv")
+    assert _wait_until(lambda: app.ghost_scene.drawn == ["exact-pinv"])
+    app.loop.reset()
+    assert _wait_until(home)
+    app.scene.urdf.show_visual = False
+    try:
+        assert _wait_until(lambda: int(_magenta_mask(_canvas(page))[region].sum()) > 200)
+    finally:
+        app.scene.urdf.show_visual = True
+    # ... and with the robot shown, the tints outnumber the ghost's colour in the
+    # robot's region, and look as without the ghost.
+    shots = [_canvas(page)]
+
+    def ghost_pixels() -> int:
+        return int(_magenta_mask(shots[-1])[region].sum())
+
+    def tints_dominate() -> bool:
+        shots.append(_canvas(page))
+        return TINT_DOMINANCE * ghost_pixels() <= tints.sum()
+
+    assert _wait_until(tints_dominate), (ghost_pixels(), int(tints.sum()))
+    kept = float((~_changed(shots[-1], alone, 30.0))[tints].mean())
+    print(f"\ntints {int(tints.sum())} px, kept {kept:.3f}; region {int(region.sum())} px, "
+          f"ghost-coloured {ghost_pixels()} px")
+    assert kept >= TINT_KEPT, kept
+    page.close()

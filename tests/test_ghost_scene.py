@@ -48,6 +48,12 @@ def test_a_ghost_is_drawn_posed_and_plotted(app: Any) -> None:
     assert app.ghost_scene.drawn == ["exact-pinv"]
     slot = app.ghost_scene._slots[0]
     assert slot.label.text == "ghost: exact-pinv" and slot.robot.show_visual
+    # drawn behind the robot: back faces only, no shadows (each of the ghost's meshes)
+    from mmteleop_app._viser_private import urdf_meshes
+
+    meshes = urdf_meshes(slot.robot)
+    assert len(meshes) >= 5 and all(
+        m.side == "back" and not m.cast_shadow and not m.receive_shadow for m in meshes)
     handles = app.plots.handles
     assert overlay_labels(handles[0].series) == ["|e_p| exact-pinv"]
     assert overlay_labels(handles[1].series) == ["|e_v| exact-pinv"]
@@ -96,6 +102,10 @@ def test_a_described_robots_ghost_follows_its_state(tmp_path) -> None:  # noqa: 
         np.testing.assert_allclose(slot.base_frame.position, (*state.base[:2], 0.0), atol=1e-6)
         np.testing.assert_allclose(slot._cfg[[i for i, _ in slot._index]],
                                    state.q[[k for _, k in slot._index]])
-        assert np.allclose(slot.label.position[:2], state.base[:2], atol=1e-6)
+        # its label just above its own end effector, the next ghost's above that
+        from mmteleop_app.ghost_scene import LABEL_LIFT
+
+        np.testing.assert_allclose(slot.label.position,
+                                   state.p_world_ee + [0.0, 0.0, LABEL_LIFT], atol=1e-6)
     finally:
         server.stop()

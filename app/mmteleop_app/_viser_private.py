@@ -44,6 +44,21 @@ def urdf_scale(viser_urdf: ViserUrdf) -> float:
     return float(getattr(viser_urdf, "_scale", 1.0))
 
 
+def urdf_meshes(viser_urdf: ViserUrdf) -> list[Any]:
+    """The mesh handles ``ViserUrdf`` added for the robot's visual (and collision)
+    geometry, or ``[]`` where it does not expose them as expected.
+
+    Why private: ``ViserUrdf`` keeps them in ``_meshes`` and offers no way to set their
+    material's properties (side, shadows) beyond one colour. The ghost robots are drawn
+    by their back faces only, without shadows (:mod:`.ghost_scene`); with ``[]`` they
+    keep viser's look (both the ghost and the robot still drawn, the ghost over it).
+    """
+    meshes = getattr(viser_urdf, "_meshes", None)
+    if not isinstance(meshes, list):
+        return []
+    return [m for m in meshes if isinstance(m, viser.MeshHandle)]
+
+
 def warm_icons(icons: Iterable[viser.IconName]) -> None:
     """Load ``icons`` into viser's per-name icon cache now.
 

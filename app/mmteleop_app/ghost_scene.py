@@ -1,6 +1,15 @@
 """The ghost robots in the 3D scene: translucent copies of the robot, each its own
 colour and labelled with its controller, posed from the loop's ghosts
-(:class:`mmteleop.runtime.GhostSet`)."""
+(:class:`mmteleop.runtime.GhostSet`).
+
+A ghost is drawn *behind* the robot (issue 25: after *Reset robot* the ghost, in the
+robot's own pose, made the whole robot look magenta): only its meshes' back faces are
+drawn, translucent and without shadows. Where a ghost coincides with the robot, its
+back faces lie behind the robot's front faces and the depth test hides them: the robot
+and its activation tints look as without the ghost. Where the ghost has moved away, one
+translucent layer (its far side, seen from inside) shows it, over the robot only where
+it is in front of it. Its label sits just above its own end effector and moves with it.
+"""
 
 from __future__ import annotations
 
@@ -15,14 +24,20 @@ from mmteleop.io.urdf_meshes import load_robot_urdf
 from mmteleop.robot.description import RobotDescription
 from mmteleop.state import StepState
 
+from ._viser_private import urdf_meshes
 from .robot_scene import joint_map
 from .scene import POSE_TOLERANCE, Pace, UrdfPoser, no_pace
 
 GHOST_RGB = ((214, 39, 200), (23, 160, 150))
 """Colour of ghost 1 (magenta) and ghost 2 (teal), also their dashed plot lines."""
 GHOST_OPACITY = 0.4
-LABEL_HEIGHT = 1.35
-"""Height of a ghost's label above the ground [m]."""
+"""Opacity of a ghost's (back-face) meshes: the one layer drawn."""
+LABEL_LIFT = 0.12
+"""Height of ghost 1's label above its end effector [m] (the robot's "target" label
+sits below the target, so the two do not cover each other when both have reached it)."""
+LABEL_STEP = 0.08
+"""... and of each next ghost's above the previous one's [m] (ghosts that reached the
+same target keep readable labels)."""
 
 
 def ghost_hex(slot: int) -> str:
@@ -50,15 +65,19 @@ class _Slot:
             server, urdf_or_path=urdf, root_node_name=root,
             mesh_color_override=(rgb[0] / 255, rgb[1] / 255, rgb[2] / 255, GHOST_OPACITY),
         )
+        for mesh in urdf_meshes(self.robot):  # drawn behind the robot: module docstring
+            mesh.side = "back"
+            mesh.cast_shadow = False
+            mesh.receive_shadow = False
         self._cfg, self._index, self._base_index = joint_map(
             self.robot.get_actuated_joint_names(), description)
         self._moves_frame = not self._base_index and description.base_kind != "fixed"
         self.poser = UrdfPoser(self.robot, urdf, self._cfg.copy())
+        self._lift = np.array([0.0, 0.0, LABEL_LIFT + slot * LABEL_STEP])
         self.label = server.scene.add_label(f"/ghost_labels/{slot}", "ghost",
-                                            position=(0.0, 0.0, LABEL_HEIGHT),
-                                            font_screen_scale=0.8)
+                                            position=self._lift, font_screen_scale=0.8)
         self.name: str | None = None
-        self._label_xy = np.zeros(2)
+        self._label_at = np.zeros(3)
         self._base = np.zeros(3)
         self.shown = True
 
@@ -75,7 +94,8 @@ class _Slot:
             self.label.visible = visible
 
     def pose(self, state: StepState, pace: Pace) -> None:
-        """Pose it at ``state``'s configuration and put its label above its base."""
+        """Pose it at ``state``'s configuration and put its label above its end
+        effector."""
         cfg = self._cfg
         for i, k in self._index:
             cfg[i] = state.q[k]
@@ -88,10 +108,10 @@ class _Slot:
             half = 0.5 * float(base[2])
             self.base_frame.position = (float(base[0]), float(base[1]), 0.0)
             self.base_frame.wxyz = (math.cos(half), 0.0, 0.0, math.sin(half))
-        xy = base[:2]
-        if float(np.max(np.abs(xy - self._label_xy))) > POSE_TOLERANCE:
-            self._label_xy = xy.copy()
-            self.label.position = (float(xy[0]), float(xy[1]), LABEL_HEIGHT)
+        at = np.asarray(state.p_world_ee, dtype=float) + self._lift
+        if float(np.max(np.abs(at - self._label_at))) > POSE_TOLERANCE:
+            self._label_at = at
+            self.label.position = (float(at[0]), float(at[1]), float(at[2]))
 
 
 class GhostScene:

@@ -1,5 +1,6 @@
 """The Compare folder: up to two ghost robots running other controllers on the same
-input (:class:`mmteleop.runtime.GhostSet`); their rate and colours."""
+input (:class:`mmteleop.runtime.GhostSet`); the chosen controller's one-line
+description, the ghosts' rate and colours."""
 
 from __future__ import annotations
 
@@ -17,6 +18,14 @@ from ._host import Host, add_operator_button
 
 FIRST_GHOST = "exact-pinv"
 """The controller the dropdown offers first: the departure the page shows best."""
+
+
+def controller_text(name: object) -> str:
+    """The line under the dropdown: what controller ``name`` is (its one-line
+    description in :data:`~mmteleop.control.controllers.CONTROLLERS`); a name that is
+    none of them (a crafted browser's value) gets a blank line."""
+    plugin = CONTROLLERS.get(name) if isinstance(name, str) else None
+    return "" if plugin is None else f"*{plugin.name}*: {plugin.description}."
 
 
 def ghost_text(status: GhostStatus) -> str:
@@ -50,12 +59,17 @@ class CompareControls:
                 "Ghost controller", tuple(names),
                 initial_value=FIRST_GHOST if FIRST_GHOST in names else names[0],
                 hint="; ".join(f"{n}: {CONTROLLERS[n].description}" for n in names))
+            self.about_md = gui.add_markdown(controller_text(self.choice.value))
             self.add_btn = add_operator_button(view, gui, "Add ghost", viser.Icon.GHOST,
                                                self._add, refresh=False)
             self.clear_btn = add_operator_button(view, gui, "Remove ghosts", viser.Icon.TRASH,
                                                  self._clear, refresh=False)
             self.status_md = gui.add_markdown(ghost_text(loop.ghost_status()))
         self._shown = ""
+
+        @self.choice.on_update
+        def _(event: viser.GuiEvent) -> None:
+            self.about_md.content = controller_text(self.choice.value)
 
     def _add(self) -> None:
         def answered(fut: Future[Any], latest: bool) -> None:
