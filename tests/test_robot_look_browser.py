@@ -4,6 +4,7 @@ Helpers and launch flags: test_app_browser."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from collections.abc import Iterator
 from pathlib import Path
@@ -48,15 +49,19 @@ def _canvas(page: Any) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
 
 
-def _head_points(app: Any) -> np.ndarray:
+def _head_points(app: Any, moved: dict[str, float] | None = None) -> np.ndarray:
     """Independent truth: the head links' positions at the robot's home configuration
-    (yourdfpy's forward kinematics of the URDF), world frame [m]."""
+    with the joints of ``moved`` at their values (yourdfpy's forward kinematics of the
+    URDF), world frame [m]; the base at the origin."""
     from mmteleop.io.urdf_meshes import load_robot_urdf
     from mmteleop_app.robot_scene import joint_map
 
     desc = app.loop.sim.description
     urdf = load_robot_urdf(desc)
-    cfg, _, _ = joint_map(urdf.actuated_joint_names, desc)
+    names = list(urdf.actuated_joint_names)
+    cfg, _, _ = joint_map(names, desc)
+    for name, q in (moved or {}).items():
+        cfg[names.index(name)] = q
     urdf.update_cfg(dict(zip(urdf.actuated_joint_names, cfg)))
     heads = [name for name in urdf.link_map if "head" in name]
     assert heads
@@ -107,4 +112,63 @@ def test_tiago_is_lit_and_framed_head_included(launch: Any, tiago_app: Any) -> N
     brightness = float(lit.mean(axis=2)[mask].mean())
     print(f"\nTIAGo: {int(mask.sum())} robot pixels, mean brightness {brightness:.0f}")
     assert brightness > BRIGHTNESS_BOUND
+    # The torso lifts the head 0.2 m (eps = 0.5: the torso's share; a target above the
+    # tool): the head stays in view (the framed body rises with it).
+    k = list(app.loop.sim.description.joints).index("torso_lift_joint")
+    app.loop.set_eps(0.5)
+    app.loop.set_target(app.loop.latest.p_world_ee + np.array([0.0, 0.0, 0.2]))
+    assert _wait_until(lambda: app.loop.latest.q[k] > 0.3, timeout=120.0), app.loop.latest.q[k]
+    assert np.hypot(*app.loop.latest.base[:2]) < 0.05  # (the base stayed home)
+    lifted = _head_points(app, {"torso_lift_joint": float(app.loop.latest.q[k])})
+    assert lifted[:, 2].max() > heads[:, 2].max() + 0.14
+    assert _wait_until(lambda: _shows(client, lifted), timeout=120.0)
     page.close()
+
+
+def _top(desc: Any, cfg_of: dict[str, float]) -> float:
+    """Independent truth: the highest point of the robot's visual meshes [m] with the
+    joints of ``cfg_of`` moved from home (yourdfpy's forward kinematics of the URDF)."""
+    from mmteleop.io.urdf_meshes import load_robot_urdf
+    from mmteleop_app.robot_scene import joint_map
+
+    urdf = load_robot_urdf(desc)
+    names = list(urdf.actuated_joint_names)
+    cfg, _, _ = joint_map(names, desc)
+    for name, q in cfg_of.items():
+        cfg[names.index(name)] = q
+    urdf.update_cfg(dict(zip(names, cfg)))
+    return float(urdf.scene.bounds[1][2])
+
+
+@pytest.mark.parametrize("robot", ["pr2", "tiago"])
+def test_the_framed_body_rises_with_the_torso(robot: str, tmp_path: Path) -> None:
+    """Issue 25, item 4: at the end of the paper scenario PR2's torso is 0.16 m above
+    home and its head left the view: the camera framed the body's height at home. The
+    framed height follows the torso lift (no browser: what the follow camera keeps in
+    view, :func:`~mmteleop_app.camera.framing_points`)."""
+    import viser
+
+    from mmteleop.robot.shipped import robot_description
+    from mmteleop.sim.simulation import Simulation
+    from mmteleop_app.camera import framing_points
+    from mmteleop_app.robot_scene import DescribedRobotScene
+
+    desc = robot_description(robot)
+    lift = "torso_lift_joint"
+    k = list(desc.joints).index(lift)
+    state = Simulation.for_robot(desc).reset()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = DescribedRobotScene(server, desc)
+        for q in (0.0, float(desc.home_map[lift]), 0.31):  # PR2's limit, within TIAGo's
+            cfg = state.q.copy()
+            cfg[k] = q
+            moved = dataclasses.replace(state, q=cfg)
+            scene.update(moved, [0.5] * len(desc.section_sizes))
+            top = _top(desc, {lift: q})
+            assert abs(scene.body[1] - top) < 1e-6, (q, scene.body, top)
+            points = framing_points(moved.base, moved.p_world_ee, moved.p_world_target,
+                                    scene.body)[0]
+            assert points[:, 2].max() >= top - 1e-6
+    finally:
+        server.stop()

@@ -78,6 +78,31 @@ def body_extent(urdf: Any, names: Sequence[str], cfg: np.ndarray) -> tuple[float
     return max(BODY[0], min(half, 2.0)), max(BODY[1], min(float(hi[2]), 3.0))
 
 
+def body_lifts(urdf: Any, names: Sequence[str], cfg: np.ndarray,
+               joints: Sequence[tuple[int, int]]) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """How the body's height follows each prismatic section joint (a torso lift):
+    ``(index in names, q samples, body heights)`` at the joint's lower limit, home and
+    upper limit, the others at ``cfg`` [m]; :func:`body_extent` each (issue 25: at the
+    end of the paper scenario PR2's torso is 0.16 m up and the head left the view)."""
+    lifts = []
+    for i, _ in joints:
+        joint = urdf.joint_map.get(names[i])
+        limit = getattr(joint, "limit", None)
+        if joint is None or joint.type != "prismatic" or limit is None:
+            continue
+        lo, hi = float(limit.lower), float(limit.upper)
+        home = min(hi, max(lo, float(cfg[i])))
+        qs = np.array(sorted({lo, home, hi}))
+        heights = []
+        for q in qs:
+            probe = np.array(cfg, dtype=float)
+            probe[i] = q
+            heights.append(body_extent(urdf, names, probe)[1])
+        lifts.append((i, qs, np.array(heights)))
+    body_extent(urdf, names, cfg)  # leave the URDF posed at cfg
+    return lifts
+
+
 def section_colors(k: int) -> tuple[list[tuple[int, int, int]], list[str]]:
     """RGB tints and page colour names of ``k`` sections: first blue, last orange."""
     rgb = [PLATFORM_RGB, *(_MIDDLE_RGB[i % 4] for i in range(k - 2)), ARM_RGB]
@@ -107,8 +132,12 @@ class DescribedRobotScene:
         self._cfg, self._index, self._base_index = joint_map(
             self.urdf.get_actuated_joint_names(), description)
         self.poser = UrdfPoser(self.urdf, urdf, self._cfg.copy())
-        self.body = body_extent(urdf, self.urdf.get_actuated_joint_names(), self._cfg)
-        """``(footprint half-width, height)`` [m] at home: what the camera frames."""
+        names = self.urdf.get_actuated_joint_names()
+        self._home_body = body_extent(urdf, names, self._cfg)
+        self._lifts = body_lifts(urdf, names, self._cfg, self._index)
+        self.body = self._home_body
+        """``(footprint half-width, height)`` [m] at the latest state (the height follows
+        a torso lift, :func:`body_lifts`): what the camera frames."""
         self.colors, self.gui_colors = section_colors(len(description.section_sizes))
         self._add_markers(scene, joint_frames(self.urdf, urdf), urdf)
         self.target = scene.add_frame("/target", axes_length=0.16, axes_radius=0.009,
@@ -169,6 +198,11 @@ class DescribedRobotScene:
         for i, k in self._base_index:
             cfg[i] = state.base[k]
         self.poser.update(cfg, self.pace)
+        if self._lifts:
+            half, height = self._home_body
+            for i, qs, heights in self._lifts:
+                height += float(np.interp(cfg[i], qs, heights)) - self._home_body[1]
+            self.body = (half, height)
         if not self._base_index and self.description.base_kind != "fixed":
             base = np.asarray(state.base, dtype=float)
             if _changed(self._shown.get("base"), base):
