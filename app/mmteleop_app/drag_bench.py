@@ -28,7 +28,7 @@ import viser
 from mmteleop.bench.viewers import DRAGGER_CODE
 from mmteleop.runtime import LoopSpec, RemoteLoop
 
-from .served_bench import _quiet, _updates, _Viewers, _wait_for, free_port
+from .served_bench import _quiet, _updates, _Viewers, _wait_for, serve_loop
 from .teleop import TeleopApp
 
 PROBE_S = 0.005
@@ -141,14 +141,7 @@ def drag_lag(rate: float = 1000.0, viewer_counts: Sequence[int] = (8, 50),
     """
     loop = RemoteLoop(LoopSpec(rate=rate, realtime=True, stats_window=max(1.0, seconds)))
     loop.start()
-    try:
-        with _quiet():
-            app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
-    except BaseException:
-        loop.stop()
-        raise
-    display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
-    display.start()
+    app, display = serve_loop(loop, rate)
     phases: list[dict[str, Any]] = []
     try:
         with warnings.catch_warnings():

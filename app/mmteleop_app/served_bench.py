@@ -366,6 +366,20 @@ def _phase(app: TeleopApp, stamps: Stamps, rate: float, n: int,
     }
 
 
+def serve_loop(loop: ServedLoop, rate: float) -> tuple[TeleopApp, threading.Thread]:
+    """A :class:`TeleopApp` serving ``loop`` on a free loopback port, its display thread
+    running (the loop is stopped if the app cannot start)."""
+    try:
+        with _quiet():
+            app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
+    except BaseException:
+        loop.stop()
+        raise
+    display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
+    display.start()
+    return app, display
+
+
 def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
                 recording_phase: bool = False, fill_history: bool = True,
                 ghost_sets: Sequence[Sequence[str]] = (), *, process: bool = True,
@@ -406,14 +420,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
         stamps = StampedSimulation()
         loop = ControlLoop(stamps, rate=rate, history_rate=20.0,
                            stats_window=max(1.0, seconds), realtime=True)
-    try:
-        with _quiet():
-            app = TeleopApp(host="127.0.0.1", port=free_port(), rate=rate, loop=loop)
-    except BaseException:
-        loop.stop()
-        raise
-    display = threading.Thread(target=app.run_forever, name="bench-display", daemon=True)
-    display.start()
+    app, display = serve_loop(loop, rate)
     plan = _plan(viewer_counts, recording_phase, recording_counts, slow_phase, ghost_sets)
     phases: list[dict[str, Any]] = []
     scratch = tempfile.TemporaryDirectory(prefix="mmteleop-bench-")
