@@ -68,6 +68,11 @@ _EXPORTS = {
     "section_activations": "mmteleop.sections",
     "RobotModel": "mmteleop.model",
     "reach_scenario": "mmteleop.sim.scenario",
+    # master devices (velocity mode; docs/devices.md)
+    "MasterInput": "mmteleop.runtime.master",
+    "MasterSample": "mmteleop.runtime.master",
+    "MasterSettings": "mmteleop.runtime.master",
+    "MasterIntegrator": "mmteleop.runtime.master",
     # errors
     "MmteleopError": "mmteleop.exceptions",
     "InputError": "mmteleop.exceptions",
@@ -87,6 +92,10 @@ __all__ = [
     "JointLimits",
     "ManipulabilityEps",
     "ManualEps",
+    "MasterInput",
+    "MasterIntegrator",
+    "MasterSample",
+    "MasterSettings",
     "MmteleopError",
     "MobileManipulator",
     "ParamsError",

@@ -279,6 +279,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
         robot_description(args.robot)
     foxglove_host = _foxglove_host(args)
+    from mmteleop.runtime import InputMap, load_input_map, load_master
+
+    input_map = InputMap() if args.input_map is None else load_input_map(args.input_map)
+    master = None if args.master is None else load_master(args.master)
     _check_port_free(args.host, args.port)
     if args.foxglove_port is not None:
         if args.foxglove_port == args.port:
@@ -289,7 +293,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     serve(host=args.host, port=args.port, rate=args.rate, record=args.record, token=token,
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
           loop_process=args.loop_process, foxglove_host=foxglove_host,
-          keep_cpus_awake=args.keep_cpus_awake)
+          keep_cpus_awake=args.keep_cpus_awake, input_map=input_map, master=master)
     return 0
 
 

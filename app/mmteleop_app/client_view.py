@@ -46,6 +46,7 @@ from .controls.target import (
     gizmo_wxyz,
     vec3,
 )
+from .devices import DeviceChannel
 from .page import HOME_CAMERA, home_direction
 from .status import (
     activation_text,
@@ -107,6 +108,7 @@ class ClientView:
             self.gizmo_mode = add_gizmo_mode(self, g)
             self.snap_btn = add_snap_button(self, g)
             self.reach_md = g.add_markdown("", visible=False)
+        self.devices = DeviceChannel(self, client, g, app.input_map)
         self._add_robot_folder(g)
         self._add_record_folder(g)
         self.compare = CompareControls(self, g, order=4.5)

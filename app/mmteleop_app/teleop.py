@@ -24,8 +24,10 @@ import viser
 from mmteleop.runtime import (
     ControlLoop,
     HistorySnapshot,
+    InputMap,
     LoopSpec,
     LoopStats,
+    MasterInput,
     OperatorAccess,
     OperatorSeat,
     RateLimitedLog,
@@ -40,6 +42,7 @@ from mmteleop.runtime import (
 
 from ._viser_private import remote_address
 from .client_view import ClientView
+from .devices import start_master
 from .downloads import Downloads
 from .flow import DisplayFlow, add_display_clock, clock_html
 from .page import start_server, stop_display
@@ -143,6 +146,7 @@ class TeleopApp(Stoppable):
             shows is.
         loop_process: The loop and its recorder in a process of their own (ignored
             when ``loop`` is given): :func:`served_loop`.
+        input_map: The devices' mapping (``serve --input-map``; :mod:`.devices`).
     """
 
     def __init__(
@@ -165,6 +169,7 @@ class TeleopApp(Stoppable):
         flow_control: bool = True,
         display_clock: bool = False,
         loop_process: bool = False,
+        input_map: InputMap | None = None,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
@@ -182,6 +187,7 @@ class TeleopApp(Stoppable):
         sweep_stale_shares()  # folders of killed pages' exports (issue 26, H3)
         # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
         self.refusals = RateLimitedLog(logging.getLogger("mmteleop_app.controls.operator"))
+        self.input_map = input_map or InputMap()
         self.display_rate, self.plot_rate = float(display_rate), float(plot_rate)
         self.trail_rate, self.client_rate = float(trail_rate), float(client_rate)
         self.views: dict[int, ClientView] = {}
@@ -421,6 +427,8 @@ def serve(
     loop_process: bool = True,
     foxglove_host: str = "127.0.0.1",
     keep_cpus_awake: bool = False,
+    input_map: InputMap | None = None,
+    master: MasterInput | None = None,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -429,32 +437,27 @@ def serve(
     token: ``token``, or a random one generated and printed here.
 
     Args:
-        host: Interface to listen on.
-        port: TCP port.
+        host, port: Interface and TCP port to listen on.
         rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
         record: Record the session to this MCAP file from the start.
         token: Operator token (see above).
-        realtime: Real-time scheduling of the control thread where permitted
-            (``ControlLoop(realtime=True)``).
+        realtime: Real-time scheduling of the control thread where permitted.
         robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
         foxglove_port: Also stream the loop to the Foxglove app on this port of
             ``foxglove_host`` (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`;
             no token: the CLI binds it off loopback only with ``--foxglove-public``).
-        loop_process: The control loop and its recorder in a process of their own
-            (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
-        keep_cpus_awake: Also keep CPUs out of deep idle states while the loop runs
-            (``--realtime``; costs power).
+        loop_process: The loop and its recorder in a process of their own (RemoteLoop).
+        keep_cpus_awake: Keep CPUs out of deep idle states (``--realtime``; costs power).
+        input_map, master: ``--input-map`` and ``--master`` (:mod:`mmteleop_app.devices`).
     """
     generated = token is None and not is_loopback_host(host)
     if generated:
         token = generate_token()
     if not is_loopback_host(host):
-        print(
-            f"mmteleop: warning: listening on {host}, reachable from the network; anybody "
-            "can watch, taking control needs the operator token (the connection is plain "
-            "HTTP, not encrypted: use a trusted network or a tunnel)",
-            file=sys.stderr, flush=True,
-        )
+        print(f"mmteleop: warning: listening on {host}, reachable from the network; anybody "
+              "can watch, taking control needs the operator token (the connection is plain "
+              "HTTP, not encrypted: use a trusted network or a tunnel)", file=sys.stderr,
+              flush=True)
     shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
 
     def banner(app: Any) -> list[str]:
@@ -466,7 +469,9 @@ def serve(
     def make_app() -> TeleopApp:
         app = TeleopApp(host=host, port=port, rate=rate, record=record, token=token,
                         realtime=realtime, robot=robot, loop_process=loop_process,
-                        keep_cpus_awake=keep_cpus_awake)
+                        keep_cpus_awake=keep_cpus_awake, input_map=input_map)
+        if master is not None:
+            lives.append(start_master(app, master))
         if foxglove_port is not None:
             from mmteleop.runtime.foxglove_live import FoxgloveLive
 
@@ -481,7 +486,7 @@ def serve(
     def banner_with_foxglove(app: Any) -> list[str]:
         fox = "127.0.0.1" if foxglove_host in ("0.0.0.0", "::", "") else foxglove_host
         extra = [f"Foxglove: open ws://{fox}:{live.port} in the Foxglove app"
-                 for live in lives]
+                 for live in lives if hasattr(live, "port")]
         return [*banner(app), *extra]
 
     try:

@@ -26,10 +26,13 @@ from mmteleop.runtime.access import (
 )
 from mmteleop.runtime.ghosts import MAX_GHOSTS, Ghost, GhostSet, GhostStatus
 from mmteleop.runtime.history import History, HistorySnapshot
+from mmteleop.runtime.input_map import InputMap, load_input_map
 from mmteleop.runtime.inputs import InputLimits, validate_quaternion
 from mmteleop.runtime.leash import TargetLeash
 from mmteleop.runtime.loop import ControlLoop
 from mmteleop.runtime.loop_spec import LoopSpec
+from mmteleop.runtime.master import MasterInput, MasterSample, MasterSettings
+from mmteleop.runtime.master_feed import MasterFeed, load_master
 from mmteleop.runtime.operator import OperatorSeat
 from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.reach import ReachCheck, reach_check
@@ -50,10 +53,15 @@ __all__ = [
     "HistorySnapshot",
     "IdleLatencyRequest",
     "InputLimits",
+    "InputMap",
     "LatestOnly",
     "LoopGone",
     "LoopSpec",
     "LoopStats",
+    "MasterFeed",
+    "MasterInput",
+    "MasterSample",
+    "MasterSettings",
     "OperatorAccess",
     "OperatorSeat",
     "RateLimitedLog",
@@ -66,6 +74,8 @@ __all__ = [
     "check_token_text",
     "generate_token",
     "is_loopback_host",
+    "load_input_map",
+    "load_master",
     "reach_check",
     "request_realtime",
     "validate_quaternion",

@@ -29,6 +29,7 @@ from mmteleop.runtime import (
     RecordingStatus,
     ServedLoop,
 )
+from mmteleop.runtime.input_map import InputMap
 
 from ..downloads import Downloads
 
@@ -46,6 +47,8 @@ class Page(Protocol):
     last_identity: tuple[int, int] | None
     downloads: Downloads
     refusals: RateLimitedLog
+    input_map: InputMap
+    """The devices' mapping (``serve --input-map``)."""
 
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on."""

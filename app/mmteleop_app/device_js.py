@@ -1,0 +1,66 @@
+"""The browser side of the page's devices: a script that reads the gamepad and keys.
+
+Standard web APIs only: ``navigator.getGamepads()`` (the W3C Gamepad API; gamepads with
+``mapping == "standard"``), ``keydown`` / ``keyup`` (``KeyboardEvent.code``), and
+``visibilitychange``. The page runs no ``<script>`` (viser renders HTML with
+``innerHTML``): like :mod:`mmteleop_app.number_boxes`, the script is the ``onerror``
+handler of an image that cannot load.
+
+Every 25 ms the script reads the devices; it writes the state (the JSON of
+:mod:`mmteleop.runtime.device_state`) into the page's hidden *device channel* — a viser
+text input in a 3-D GUI container of its own, so that its messages go through viser's
+normal GUI path but never share a throttle with the panel's inputs (viser keeps only
+the newest GUI message of each 50-ms window per container) — at most every 50 ms,
+and only while something is held or has just changed: an idle device sends nothing.
+A hidden tab sends ``"h": 1`` once, at once (the server's dead-man), and its keys are
+dropped (a hidden tab gets no ``keyup``); so does a lost focus (``blur``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+PERIOD_MS = 50
+"""Shortest time between two messages of a device script [ms] (viser's own GUI throttle)."""
+
+
+def device_js(channel_uuid: str, keys: Sequence[str]) -> str:
+    """The script for the channel ``channel_uuid``, watching the mapped ``keys``
+    (single quotes only: it sits in an HTML attribute)."""
+    key_list = json.dumps(sorted(set(keys))).replace('"', "'")
+    return (
+        "if(!window.mmteleopDevices){window.mmteleopDevices=1;"
+        f"const UUID='{channel_uuid}',KEYS=new Set({key_list}),PERIOD={PERIOD_MS};"
+        "const st={k:new Set(),last:'',at:0,n:0};"
+        "const box=()=>{for(const l of document.querySelectorAll('label')){"
+        "if(l.htmlFor===UUID){const r=l.closest('.mantine-Flex-root');"
+        "return r&&r.querySelector('input');}}return null;};"
+        "const field=t=>t&&(t.tagName==='INPUT'||t.tagName==='TEXTAREA'||"
+        "t.tagName==='SELECT'||t.isContentEditable);"
+        "addEventListener('keydown',e=>{if(!field(e.target)&&KEYS.has(e.code)){"
+        "st.k.add(e.code);tick(1);}},true);"
+        "addEventListener('keyup',e=>{if(st.k.delete(e.code))tick(1);},true);"
+        "addEventListener('blur',()=>{st.k.clear();tick(1);});"
+        "document.addEventListener('visibilitychange',()=>{st.k.clear();tick(2);});"
+        "addEventListener('gamepaddisconnected',()=>tick(1));"
+        "const pad=()=>{const ps=navigator.getGamepads?navigator.getGamepads():[];"
+        "for(const p of ps||[]){if(p&&p.connected&&p.mapping==='standard')return p;}"
+        "return null;};"
+        "const r3=x=>Math.round(x*1000)/1000;"
+        "const tick=force=>{const el=box();if(!el)return;const h=document.hidden?1:0;"
+        "const p=h?null:pad();"
+        "const g=p?{id:String(p.id).slice(0,60),ax:Array.from(p.axes).slice(0,16).map(r3),"
+        "bt:Array.from(p.buttons).slice(0,32).map(b=>r3(b.value))}:null;"
+        "const k=h?[]:Array.from(st.k);"
+        "const body=JSON.stringify({g:g,k:k,h:h});"
+        "const busy=k.length>0||(g&&(g.ax.some(x=>Math.abs(x)>0.05)||g.bt.some(x=>x>0.05)));"
+        "const now=performance.now();"
+        "if(body===st.last&&!busy)return;"
+        "if(force!==2&&now-st.at<PERIOD)return;"
+        "st.last=body;st.at=now;st.n++;"
+        "const msg=JSON.stringify({g:g,k:k,h:h,t:Date.now(),n:st.n});"
+        "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(el,msg);"
+        "el.dispatchEvent(new Event('input',{bubbles:true}));};"
+        "setInterval(()=>tick(0),PERIOD/2);}"
+    )

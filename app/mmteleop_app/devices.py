@@ -1,0 +1,273 @@
+"""The page's master devices: the browser's gamepad and keyboard drive the target.
+
+Each browser gets a hidden *device channel* (a viser text input in a 3-D GUI container
+of its own) that its device script (:mod:`mmteleop_app.device_js`) writes the raw
+device state into. Its handler, on viser's event loop, never waits for the loop:
+
+1. parses the state (:func:`~mmteleop.runtime.device_state.parse_device_state`; bad
+   input is one rate-limited log line);
+2. ignores it unless this browser operates — a viewer's device is ignored and the
+   viewer told why (once per :data:`TELL_EVERY` seconds);
+3. maps it (:class:`~mmteleop.runtime.input_map.InputMap`, ``serve --input-map``) to a
+   :class:`~mmteleop.runtime.master.MasterSample` and integrates it
+   (:class:`~mmteleop.runtime.master.MasterIntegrator`) in the frame of this browser's
+   camera, on the loop's own leash;
+4. posts the new target and ε (``Host.requests``, a LatestOnly: one out per key, the
+   newest waiting) and returns.
+
+The gizmo and the boxes show the moving target: the display thread shows the loop's
+command as for any other change. A *Device* folder says which device is active, and
+its *Device help* button opens the mapping.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from concurrent.futures import Future
+from typing import Any
+
+import numpy as np
+import viser
+
+from mmteleop.exceptions import InputError
+from mmteleop.quaternion import matrix_from_quat
+from mmteleop.runtime.device_state import DeviceState, device_sample, parse_device_state
+from mmteleop.runtime.input_map import InputMap
+from mmteleop.runtime.master import MasterInput, MasterIntegrator, MasterStep
+from mmteleop.runtime.master_feed import MasterFeed
+from mmteleop.runtime.ratelog import RateLimitedLog
+
+from .controls import Host
+from .device_js import device_js
+
+logger = logging.getLogger(__name__)
+
+TELL_EVERY = 10.0
+"""A viewer whose device is ignored is told so at most this often [s]."""
+LATENCIES = 2000
+"""Device-to-loop latencies kept per browser (for the bench and the tests)."""
+CHANNEL_LABEL = "mmteleop device channel"
+"""The hidden text input's label (the script finds it by its viser id)."""
+
+
+def camera_axes(client: viser.ClientHandle) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The browser's view direction and screen-up (3,) each, world frame (viser's camera
+    is OpenCV's: looks along +z, up is -y); ``(None, None)`` before it is known."""
+    try:
+        rot = matrix_from_quat(np.asarray(client.camera.wxyz, dtype=float))
+    except Exception:  # no camera message yet (viser asserts), or a client gone
+        return None, None
+    return rot[:, 2], -rot[:, 1]
+
+
+def help_markdown(input_map: InputMap) -> str:
+    """The help overlay: both devices' mappings, and the rules."""
+    s = input_map.settings
+    lines = ["Velocity mode: what you hold moves the target, in the view of **your "
+             "camera** (forward = where the camera looks, on the floor). Release the "
+             "dead-man and the target holds.", "",
+             "| | gamepad (standard mapping) | keyboard |", "|---|---|---|"]
+    pad = dict(input_map.gamepad.help_rows())
+    keys = dict(input_map.keyboard.help_rows())
+    for what in dict.fromkeys([*pad, *keys]):
+        lines.append(f"| {what} | {pad.get(what, '–')} | {keys.get(what, '–')} |")
+    lines += ["", f"Full deflection: {s.speed:g} m/s, {s.rotation_rate:g} rad/s, ε "
+              f"{s.eps_rate:g}/s; dead zone {s.dead_zone:g}. The target stays within "
+              "reach (its leash). Only the operator's devices count; a hidden tab "
+              f"releases the dead-man. Mapping: {input_map.source}."]
+    return "\n".join(lines)
+
+
+def status_line(device: str | None, state: DeviceState | None, engaged: bool,
+                input_map: InputMap) -> str:
+    """The *Device* folder's line: which device is active and what it does."""
+    keys = " ".join(k for _, k in input_map.keyboard.help_rows()[1:4])
+    if state is not None and state.hidden:
+        return "**Device:** tab hidden — dead-man released, the target holds."
+    if device == "gamepad" and state is not None and state.gamepad_id is not None:
+        dead = dict(input_map.gamepad.help_rows()).get("dead-man (hold to drive)", "–")
+        return (f"**Device:** gamepad *{state.gamepad_id}* — "
+                f"{'driving' if engaged else f'hold {dead} to drive'}.")
+    if device == "keyboard":
+        return f"**Device:** keyboard — {'driving' if engaged else 'keys released'}."
+    return (f"**Device:** none yet. Keyboard: {keys} … (click the scene first); "
+            "gamepad: press a button.")
+
+
+class DeviceChannel:
+    """One browser's devices (see the module docstring).
+
+    Args:
+        view: The browser's controls.
+        client: The browser.
+        gui: Where the *Device* folder goes.
+        input_map: The mapping and the integrator's settings.
+    """
+
+    def __init__(self, view: Host, client: viser.ClientHandle, gui: viser.GuiApi,
+                 input_map: InputMap, order: float = 2.5) -> None:
+        self.view, self.client, self.map = view, client, input_map
+        limits = view.app.loop.limits
+        self.integrator = MasterIntegrator(input_map.settings, limits.leash,
+                                           (limits.target_min, limits.target_max))
+        self.active: str | None = None
+        """The device that drove last (``"gamepad"``, ``"keyboard"``), or None."""
+        self.state: DeviceState | None = None
+        self.latencies: deque[float] = deque(maxlen=LATENCIES)
+        """Device read (the browser's ``Date.now()``) to the loop's answer [ms]."""
+        self.ignored = 0
+        """Messages of this browser ignored because it did not operate."""
+        self._told = -TELL_EVERY
+        self._applied: tuple[np.ndarray, np.ndarray] | None = None
+        self._log = RateLimitedLog(logger)
+        container = client.scene.add_3d_gui_container("/mmteleop_device_channel",
+                                                      position=(0.0, 0.0, -100.0))
+        with container:
+            self.channel = client.gui.add_text(CHANNEL_LABEL, initial_value="")
+        uuid = self.channel._impl.uuid
+        with gui.add_folder("Device", order=order, expand_by_default=False):
+            self.status_md = gui.add_markdown(status_line(None, None, False, input_map))
+            help_btn = gui.add_button("Device help", icon=viser.Icon.HELP)
+            gui.add_html(
+                f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"]){{display:none}}"
+                "</style>"
+                f'<img src="data:," alt="" style="display:none" '
+                f'onerror="{device_js(uuid, input_map.keyboard.sources())}">')
+        self._status = ""
+
+        @help_btn.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                self.show_help(event.client)
+
+        @self.channel.on_update
+        async def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                self.receive(str(self.channel.value), time.monotonic())
+
+    def show_help(self, client: viser.ClientHandle) -> None:
+        """The help overlay: a modal with the mapping."""
+        with client.gui.add_modal("Drive with a gamepad or the keyboard") as modal:
+            client.gui.add_markdown(help_markdown(self.map))
+            client.gui.add_button("Close").on_click(lambda _: modal.close())
+
+    # ------------------------------------------------------------------ messages
+
+    def receive(self, text: str, now: float) -> None:
+        """One message of the device script, received at ``now`` [s] (monotonic)."""
+        try:
+            state = parse_device_state(text)
+        except InputError as exc:
+            self._log.line(logging.WARNING, "bad state", "client %s: %s",
+                           getattr(self.view, "id", "?"), exc)
+            return
+        app = self.view.app
+        if not app.seat.is_operator(getattr(self.view, "id", -1)):
+            self.integrator.release()
+            self.ignored += 1
+            if (state.keys or state.gamepad_id) and now - self._told >= TELL_EVERY:
+                self._told = now
+                self.view.notify("Your device is ignored", "Only the operator's gamepad "
+                                 "and keyboard drive the target; you are watching. Take "
+                                 "control to drive.", color="yellow")
+            return
+        self.state = state
+        device, sample = device_sample(state, self.map, self.active)
+        self.active = device
+        loop = app.loop
+        if loop.scenario_active:
+            sample = type(sample)()  # a scenario drives: the dead-man is off
+        cmd = loop.command
+        self._resync_if_moved(cmd)
+        forward, up = camera_axes(self.client)
+        step = self.integrator.step(
+            sample, now, target=(cmd.p_world_target, cmd.q_world_target),
+            ee_position=loop.latest.p_world_ee, eps_now=float(cmd.eps),
+            forward=forward, screen_up=up)
+        self._show_status(self.integrator.engaged)
+        if step is not None:
+            self._send(step, state.t_ms, loop.eps_source == "manual")
+
+    def _resync_if_moved(self, cmd: Any) -> None:
+        """Another control (the gizmo, the box, a hold or reset) moved the target: the
+        integrator carries on from there."""
+        if self._applied is None or self.view.requests.busy("master"):
+            return
+        p, q = self._applied
+        if (np.max(np.abs(np.asarray(cmd.p_world_target) - p)) > 1e-9
+                or np.max(np.abs(np.asarray(cmd.q_world_target) - q)) > 1e-9):
+            self.integrator.resync(cmd.p_world_target, cmd.q_world_target)
+            self._applied = None
+
+    def _send(self, step: MasterStep, t_ms: float | None, manual: bool) -> None:
+        requests = self.view.requests
+        if step.moved:
+            def answered(fut: Future[Any], latest: bool) -> None:
+                self._answered(fut, latest, step, t_ms)
+
+            requests.send("master", "set_target", (step.p, step.q), answered=answered)
+        if step.eps is not None and manual:
+            requests.send("master eps", "set_eps", (step.eps,),
+                          answered=lambda fut, latest: self._eps_answered(fut, latest, t_ms))
+
+    def _answered(self, fut: Future[Any], latest: bool, step: MasterStep,
+                  t_ms: float | None) -> None:
+        try:
+            p, q = fut.result()
+        except Exception as exc:  # the loop refused (it is gone, ...): hold
+            self.integrator.release()
+            self._log.line(logging.WARNING, "refused", "device target refused: %s", exc)
+            return
+        self._latency(t_ms)
+        p, q = np.asarray(p, dtype=float), np.asarray(q, dtype=float)
+        if latest:
+            self._applied = (p, q)
+            if not (np.allclose(p, step.p, atol=1e-9) and np.allclose(q, step.q, atol=1e-9)):
+                self.integrator.resync(p, q)  # clamped by the loop: no wind-up
+
+    def _eps_answered(self, fut: Future[Any], latest: bool, t_ms: float | None) -> None:
+        try:
+            eps = float(fut.result())
+        except Exception:
+            return
+        self._latency(t_ms)
+        if latest:
+            self.integrator.resync(self.integrator.pose[0], None, eps)
+
+    def _latency(self, t_ms: float | None) -> None:
+        if t_ms is not None:
+            self.latencies.append(time.time() * 1000.0 - t_ms)
+
+    def _show_status(self, engaged: bool) -> None:
+        text = status_line(self.active, self.state, engaged, self.map)
+        if text != self._status:
+            self._status = text
+            self.status_md.content = text
+
+
+def device_metadata(input_map: InputMap, channels: list[DeviceChannel],
+                    script: str | None = None) -> dict[str, Any]:
+    """A recording's ``master`` metadata: the devices in use and the mapping."""
+    active = sorted({c.active for c in channels if c.active is not None})
+    ids = sorted({c.state.gamepad_id for c in channels
+                  if c.state is not None and c.state.gamepad_id is not None})
+    return {"master": {"browser_devices": active, "gamepads": ids, "script": script,
+                       "mapping": input_map.describe()}}
+
+
+def operator_camera(app: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The operator's browser's view direction and screen-up (or None, None)."""
+    view = getattr(app, "views", {}).get(app.seat.operator)
+    return (None, None) if view is None else camera_axes(view.client)
+
+
+def start_master(app: Any, device: MasterInput) -> MasterFeed:
+    """Drive ``app``'s loop with a Python ``device`` (``serve --master``), in the frame of
+    the operator's camera (when nobody operates: the world's +y is forward)."""
+    feed = MasterFeed(app.loop, device, app.input_map.settings,
+                      view=lambda: operator_camera(app))
+    app.master_feed = feed
+    logger.info("master device %s at %.0f Hz", feed.name, 1.0 / feed.period)
+    return feed.start()

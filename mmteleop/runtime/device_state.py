@@ -1,0 +1,124 @@
+"""What a browser's device script sends: the raw state of its gamepad and keys.
+
+The page's script (``mmteleop_app.devices``) writes a compact JSON object into a hidden
+text input at most every 50 ms while a device is in use::
+
+    {"g": {"id": "Xbox 360 Controller", "ax": [0.0, -0.8, 0.0, 0.0],
+           "bt": [0, 0, 0, 0, 0, 0, 1, 0.4, ...]} | null,   # navigator.getGamepads()
+     "k": ["KeyW"],          # keys held (KeyboardEvent.code), only the mapped ones
+     "h": 0,                 # 1: the tab is hidden (visibilitychange): dead-man
+     "t": 1766628000123.5}   # Date.now() when the state was read [ms] (latency only)
+
+:func:`parse_device_state` checks it (anything a client sends: bounded, finite, one
+line on error) and :func:`device_sample` turns it into a
+:class:`~mmteleop.runtime.master.MasterSample` through an
+:class:`~mmteleop.runtime.input_map.InputMap`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from mmteleop.exceptions import InputError
+from mmteleop.runtime.input_map import MAX_AXES, MAX_BUTTONS, InputMap, gamepad_source
+from mmteleop.runtime.master import MasterSample
+
+MAX_PAYLOAD = 2048
+"""Longest accepted message [characters]."""
+MAX_KEYS = 16
+"""Most keys held at once that are read."""
+
+
+@dataclass(frozen=True)
+class DeviceState:
+    """One message of a browser's device script (see the module docstring).
+
+    Attributes:
+        gamepad_id: The gamepad's name (at most 60 characters), or None: none connected.
+        axes: Its axes, each in [-1, 1].
+        buttons: Its buttons' values, each in [0, 1].
+        keys: The mapped keys held.
+        hidden: True if the tab is hidden.
+        t_ms: The browser's ``Date.now()`` when read [ms], or None.
+    """
+
+    gamepad_id: str | None = None
+    axes: tuple[float, ...] = ()
+    buttons: tuple[float, ...] = ()
+    keys: frozenset[str] = frozenset()
+    hidden: bool = False
+    t_ms: float | None = None
+
+
+def _numbers(value: Any, n: int, lo: float, name: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) > n:
+        raise InputError(f"device state: {name} must be a list of at most {n} numbers")
+    out = []
+    for x in value:
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise InputError(f"device state: {name} must be finite numbers")
+        out.append(min(1.0, max(lo, float(x))))
+    return tuple(out)
+
+
+def parse_device_state(text: Any) -> DeviceState:
+    """The :class:`DeviceState` in ``text``.
+
+    Raises:
+        InputError: not such a message (too long, not JSON, wrong types), one line.
+    """
+    if not isinstance(text, str) or len(text) > MAX_PAYLOAD:
+        raise InputError("device state: not a string of at most 2048 characters")
+    try:
+        data = json.loads(text)
+    except ValueError:
+        raise InputError("device state: not JSON") from None
+    if not isinstance(data, dict):
+        raise InputError("device state: not a JSON object")
+    pad = data.get("g")
+    gid: str | None = None
+    axes: tuple[float, ...] = ()
+    buttons: tuple[float, ...] = ()
+    if pad is not None:
+        if not isinstance(pad, dict):
+            raise InputError("device state: g must be an object or null")
+        gid = str(pad.get("id", "gamepad"))[:60] or "gamepad"
+        axes = _numbers(pad.get("ax", []), MAX_AXES, -1.0, "ax")
+        buttons = _numbers(pad.get("bt", []), MAX_BUTTONS, 0.0, "bt")
+    keys = data.get("k", [])
+    if not isinstance(keys, list) or len(keys) > MAX_KEYS or not all(
+            isinstance(k, str) and len(k) <= 24 for k in keys):
+        raise InputError(f"device state: k must be at most {MAX_KEYS} key names")
+    t = data.get("t")
+    t_ms = float(t) if isinstance(t, (int, float)) and math.isfinite(t) else None
+    return DeviceState(gid, axes, buttons, frozenset(keys), bool(data.get("h")), t_ms)
+
+
+def device_sample(state: DeviceState, input_map: InputMap,
+                  prefer: str | None = None) -> tuple[str | None, MasterSample]:
+    """The device that drives and its sample: the gamepad while its dead-man is held,
+    else the keyboard while a mapped key is held, else (nothing held) ``prefer`` or
+    whichever is there, with the dead-man released. A hidden tab drives nothing.
+
+    Returns:
+        ``(device, sample)``: device ``"gamepad"``, ``"keyboard"`` or None (none present).
+    """
+    if state.hidden:
+        return prefer, MasterSample()
+    pad = None
+    if state.gamepad_id is not None:
+        raw = state.axes + state.buttons
+        pad = input_map.gamepad.sample(gamepad_source(state.axes, state.buttons), raw)
+        if pad.deadman:
+            return "gamepad", pad
+    held = {k: 1.0 for k in state.keys}
+    keys = input_map.keyboard.sample(held, tuple(float(k in held) for k in
+                                                 input_map.keyboard.sources()))
+    if keys.deadman:
+        return "keyboard", keys
+    if pad is not None and prefer != "keyboard":
+        return "gamepad", pad
+    return prefer, MasterSample()
