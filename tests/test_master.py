@@ -224,3 +224,14 @@ def test_load_master_errors_are_one_line(tmp_path: Path) -> None:
             load_master(f)
     with pytest.raises(UsageError, match="not found"):
         load_master(tmp_path / "none.py")
+
+
+def test_serve_refuses_a_bad_input_map_or_master_in_one_line(tmp_path: Path) -> None:
+    from test_cli import assert_one_line_error, run_cli
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[gamepad]\ndeadman = "b99"\n')
+    assert_one_line_error(run_cli("serve", "--input-map", str(bad)), "gamepad.deadman")
+    script = tmp_path / "dev.py"
+    script.write_text("x = 1\n")
+    assert_one_line_error(run_cli("serve", "--master", str(script)), "no make_master")

@@ -117,8 +117,10 @@ class DeviceChannel:
         self.state: DeviceState | None = None
         self.latencies: deque[float] = deque(maxlen=LATENCIES)
         """Device read (the browser's ``Date.now()``) to the loop's answer [ms]."""
+        self.received = 0
+        """Messages of this browser's device script received (valid ones)."""
         self.ignored = 0
-        """Messages of this browser ignored because it did not operate."""
+        """Of them, ignored because this browser did not operate."""
         self._told = -TELL_EVERY
         self._applied: tuple[np.ndarray, np.ndarray] | None = None
         self._log = RateLimitedLog(logger)
@@ -163,6 +165,7 @@ class DeviceChannel:
             self._log.line(logging.WARNING, "bad state", "client %s: %s",
                            getattr(self.view, "id", "?"), exc)
             return
+        self.received += 1
         app = self.view.app
         if not app.seat.is_operator(getattr(self.view, "id", -1)):
             self.integrator.release()
@@ -247,14 +250,18 @@ class DeviceChannel:
             self.status_md.content = text
 
 
-def device_metadata(input_map: InputMap, channels: list[DeviceChannel],
-                    script: str | None = None) -> dict[str, Any]:
-    """A recording's ``master`` metadata: the devices in use and the mapping."""
-    active = sorted({c.active for c in channels if c.active is not None})
-    ids = sorted({c.state.gamepad_id for c in channels
-                  if c.state is not None and c.state.gamepad_id is not None})
-    return {"master": {"browser_devices": active, "gamepads": ids, "script": script,
-                       "mapping": input_map.describe()}}
+def device_metadata(app: Any) -> dict[str, Any]:
+    """A recording's ``master`` metadata: the devices in use when it starts (the
+    operator's browser's, and a ``--master`` script's) and the mapping."""
+    view = getattr(app, "views", {}).get(app.seat.operator)
+    channel: DeviceChannel | None = getattr(view, "devices", None)
+    state = None if channel is None else channel.state
+    feed = getattr(app, "master_feed", None)
+    return {"master": {
+        "browser_device": None if channel is None else channel.active,
+        "gamepad": None if state is None else state.gamepad_id,
+        "script": None if feed is None else feed.name,
+        "mapping": app.input_map.describe()}}
 
 
 def operator_camera(app: Any) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -74,14 +74,14 @@ def served_loop(rate: float, realtime: bool, robot: str | None,
     return loop
 
 
-def record_and_serve(loop: ServedLoop, record: Path | None, host: str,
-                     port: int) -> viser.ViserServer:
+def record_and_serve(loop: ServedLoop, record: Path | None, host: str, port: int,
+                     metadata: dict[str, Any] | None = None) -> viser.ViserServer:
     """Start recording to ``record`` (if given), then the server. The recording opens
     before anything is served: a file that cannot be written is an error at start, not
     a server left running; on any failure the loop stops (a loop process ends)."""
     try:
         if record is not None:
-            path = loop.start_recording(Path(record))
+            path = loop.start_recording(Path(record), metadata)
             logger.info("recording to %s", path)
             # An existing file is never overwritten: say where the session really goes.
             print(f"mmteleop: recording to {path}", flush=True)
@@ -203,7 +203,8 @@ class TeleopApp(Stoppable):
         self.frames = 0
         """Display frames run so far (the bench relates bytes sent to them)."""
 
-        self.server = record_and_serve(self.loop, record, host, port)
+        self.server = record_and_serve(self.loop, record, host, port,
+                                       {"master": {"mapping": self.input_map.describe()}})
         self.flow = DisplayFlow(self.server, enabled=flow_control)
         drawn = build_page_robot(self.server, self.loop.sim)
         add_heading(self.server, drawn.section_names)

@@ -54,8 +54,10 @@ def start_recording(view: Host) -> None:
         view.notify("Recording", f"Writing {path}", color="green")
         app.refresh_roles()
 
-    view.requests.send("recording", "start_recording", (app.recordings_dir / name,),
-                       answered=answered)
+    from ..devices import device_metadata  # (the devices import the controls)
+
+    view.requests.send("recording", "start_recording",
+                       (app.recordings_dir / name, device_metadata(app)), answered=answered)
 
 
 def stop_recording(view: Host) -> None:
