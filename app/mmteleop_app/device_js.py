@@ -4,13 +4,16 @@ Standard web APIs only: ``navigator.getGamepads()`` (the W3C Gamepad API; gamepa
 ``mapping == "standard"``), ``keydown`` / ``keyup`` (``KeyboardEvent.code``), and
 ``visibilitychange``. The page runs no ``<script>`` (viser renders HTML with
 ``innerHTML``): like :mod:`mmteleop_app.number_boxes`, the script is the ``onerror``
-handler of an image that cannot load.
+handler of an image that cannot load (whose scope is the image's, then the
+document's: hence ``window.addEventListener``).
 
 Every 25 ms the script reads the devices; it writes the state (the JSON of
 :mod:`mmteleop.runtime.device_state`) into the page's hidden *device channel* — a viser
-text input in a 3-D GUI container of its own, so that its messages go through viser's
-normal GUI path but never share a throttle with the panel's inputs (viser keeps only
-the newest GUI message of each 50-ms window per container) — at most every 50 ms,
+text input in a floating panel of its own, hidden by CSS, so that its messages go through
+viser's normal GUI path but never share a throttle with the control panel's inputs
+(viser sends only the newest GUI message of each 50-ms window per panel: a device
+streaming through the control panel would drop a click or a slider's last value; a
+3-D GUI container would do too, but viser 1.1.1 fails to render one) — at most every 50 ms,
 and only while something is held or has just changed: an idle device sends nothing.
 A hidden tab sends ``"h": 1`` once, at once (the server's dead-man), and its keys are
 dropped (a hidden tab gets no ``keyup``); so does a lost focus (``blur``).
@@ -38,12 +41,12 @@ def device_js(channel_uuid: str, keys: Sequence[str]) -> str:
         "return r&&r.querySelector('input');}}return null;};"
         "const field=t=>t&&(t.tagName==='INPUT'||t.tagName==='TEXTAREA'||"
         "t.tagName==='SELECT'||t.isContentEditable);"
-        "addEventListener('keydown',e=>{if(!field(e.target)&&KEYS.has(e.code)){"
+        "window.addEventListener('keydown',e=>{if(!field(e.target)&&KEYS.has(e.code)){"
         "st.k.add(e.code);tick(1);}},true);"
-        "addEventListener('keyup',e=>{if(st.k.delete(e.code))tick(1);},true);"
-        "addEventListener('blur',()=>{st.k.clear();tick(1);});"
+        "window.addEventListener('keyup',e=>{if(st.k.delete(e.code))tick(1);},true);"
+        "window.addEventListener('blur',()=>{st.k.clear();tick(1);});"
         "document.addEventListener('visibilitychange',()=>{st.k.clear();tick(2);});"
-        "addEventListener('gamepaddisconnected',()=>tick(1));"
+        "window.addEventListener('gamepaddisconnected',()=>tick(1));"
         "const pad=()=>{const ps=navigator.getGamepads?navigator.getGamepads():[];"
         "for(const p of ps||[]){if(p&&p.connected&&p.mapping==='standard')return p;}"
         "return null;};"

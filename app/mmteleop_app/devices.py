@@ -1,7 +1,7 @@
 """The page's master devices: the browser's gamepad and keyboard drive the target.
 
-Each browser gets a hidden *device channel* (a viser text input in a 3-D GUI container
-of its own) that its device script (:mod:`mmteleop_app.device_js`) writes the raw
+Each browser gets a hidden *device channel* (a viser text input in a floating panel of
+its own, hidden by CSS) that its device script (:mod:`mmteleop_app.device_js`) writes the raw
 device state into. Its handler, on viser's event loop, never waits for the loop:
 
 1. parses the state (:func:`~mmteleop.runtime.device_state.parse_device_state`; bad
@@ -107,7 +107,7 @@ class DeviceChannel:
     """
 
     def __init__(self, view: Host, client: viser.ClientHandle, gui: viser.GuiApi,
-                 input_map: InputMap, order: float = 2.5) -> None:
+                 input_map: InputMap, order: float = 3.5) -> None:
         self.view, self.client, self.map = view, client, input_map
         limits = view.app.loop.limits
         self.integrator = MasterIntegrator(input_map.settings, limits.leash,
@@ -124,17 +124,18 @@ class DeviceChannel:
         self._told = -TELL_EVERY
         self._applied: tuple[np.ndarray, np.ndarray] | None = None
         self._log = RateLimitedLog(logger)
-        container = client.scene.add_3d_gui_container("/mmteleop_device_channel",
-                                                      position=(0.0, 0.0, -100.0))
-        with container:
+        panel = client.gui.add_panel()
+        with panel.add_tab("device channel"):
             self.channel = client.gui.add_text(CHANNEL_LABEL, initial_value="")
+        panel.float(x=-1, y=-1, width=10, height=10)
         uuid = self.channel._impl.uuid
-        with gui.add_folder("Device", order=order, expand_by_default=False):
+        # After Record (which must stay in view at 1280 x 720), before Robot.
+        with gui.add_folder("Device", order=order):
             self.status_md = gui.add_markdown(status_line(None, None, False, input_map))
             help_btn = gui.add_button("Device help", icon=viser.Icon.HELP)
             gui.add_html(
-                f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"]){{display:none}}"
-                "</style>"
+                f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"])"
+                "{display:none !important}</style>"
                 f'<img src="data:," alt="" style="display:none" '
                 f'onerror="{device_js(uuid, input_map.keyboard.sources())}">')
         self._status = ""
