@@ -20,6 +20,8 @@ import pytest
 from _viser_ws import served_app
 from test_app_browser import _MAIN_CANVAS_JS, EPS_LABEL, _wait_until, launch  # noqa: F401
 
+from mmteleop.quaternion import matrix_from_quat
+
 STUB_JS = """
 (() => {
   const pad = {id: 'Stub standard gamepad', index: 0, connected: true, mapping: 'standard',
@@ -185,8 +187,14 @@ def test_gamepad_and_keyboard_drive_the_target_only_for_the_operator(
     view.follow.enabled = False
     cam_pos, look_at = np.array([-1.5, -2.0, 1.6]), np.array([0.6, 0.1, 0.7])
     view.client.camera.position, view.client.camera.look_at = cam_pos, look_at
-    assert _wait_until(lambda: np.allclose(view.client.camera.look_at, look_at, atol=1e-3)
-                       and np.allclose(view.client.camera.position, cam_pos, atol=1e-3))
+    view_dir = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
+
+    def reported() -> bool:  # the browser's own camera (its wxyz: OpenCV's, z the view)
+        cam = view.client.camera
+        return bool(np.allclose(cam.look_at, look_at, atol=1e-3)
+                    and matrix_from_quat(np.asarray(cam.wxyz))[:, 2] @ view_dir > 0.99999)
+
+    assert _wait_until(reported)
     floor = (look_at - cam_pos)[:2] / np.linalg.norm((look_at - cam_pos)[:2])
     app.loop.set_eps(0.5)
     _stick_and_trigger(page, app, view, floor)

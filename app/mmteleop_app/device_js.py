@@ -7,13 +7,13 @@ Standard web APIs only: ``navigator.getGamepads()`` (the W3C Gamepad API; gamepa
 handler of an image that cannot load (whose scope is the image's, then the
 document's: hence ``window.addEventListener``).
 
-Every 25 ms the script reads the devices; it writes the state (the JSON of
+Every 10 ms the script reads the devices; it writes the state (the JSON of
 :mod:`mmteleop.runtime.device_state`) into the page's hidden *device channel* — a viser
 text input in a floating panel of its own, hidden by CSS, so that its messages go through
 viser's normal GUI path but never share a throttle with the control panel's inputs
 (viser sends only the newest GUI message of each 50-ms window per panel: a device
 streaming through the control panel would drop a click or a slider's last value; a
-3-D GUI container would do too, but viser 1.1.1 fails to render one) — at most every 50 ms,
+3-D GUI container would do too, but viser 1.1.1 fails to render one) — at most every 60 ms,
 and only while something is held or has just changed: an idle device sends nothing.
 A hidden tab sends ``"h": 1`` once, at once (the server's dead-man), and its keys are
 dropped (a hidden tab gets no ``keyup``); so does a lost focus (``blur``).
@@ -24,8 +24,11 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 
-PERIOD_MS = 50
-"""Shortest time between two messages of a device script [ms] (viser's own GUI throttle)."""
+PERIOD_MS = 60
+"""Shortest time between two messages of a device script [ms]: just over viser's own GUI
+throttle (50 ms), so that viser never holds a message back for the rest of its window."""
+POLL_MS = 10
+"""How often the script reads the devices [ms]."""
 
 
 def device_js(channel_uuid: str, keys: Sequence[str]) -> str:
@@ -65,5 +68,5 @@ def device_js(channel_uuid: str, keys: Sequence[str]) -> str:
         "const msg=JSON.stringify({g:g,k:k,h:h,t:Date.now(),n:st.n});"
         "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(el,msg);"
         "el.dispatchEvent(new Event('input',{bubbles:true}));};"
-        "setInterval(()=>tick(0),PERIOD/2);}"
+        f"setInterval(()=>tick(0),{POLL_MS});}}"
     )

@@ -1,7 +1,7 @@
 """What a browser's device script sends: the raw state of its gamepad and keys.
 
 The page's script (``mmteleop_app.devices``) writes a compact JSON object into a hidden
-text input at most every 50 ms while a device is in use::
+text input at most every 60 ms while a device is in use::
 
     {"g": {"id": "Xbox 360 Controller", "ax": [0.0, -0.8, 0.0, 0.0],
            "bt": [0, 0, 0, 0, 0, 0, 1, 0.4, ...]} | null,   # navigator.getGamepads()
