@@ -68,7 +68,7 @@ def help_markdown(input_map: InputMap) -> str:
     lines = ["Velocity mode: what you hold moves the target, in the view of **your "
              "camera** (forward = where the camera looks, on the floor). Release the "
              "dead-man and the target holds.", "",
-             "| | gamepad (standard mapping) | keyboard |", "|---|---|---|"]
+             "| | gamepad | keyboard |", "|---|---|---|"]
     pad = dict(input_map.gamepad.help_rows())
     keys = dict(input_map.keyboard.help_rows())
     for what in dict.fromkeys([*pad, *keys]):
@@ -83,7 +83,7 @@ def help_markdown(input_map: InputMap) -> str:
 def status_line(device: str | None, state: DeviceState | None, engaged: bool,
                 input_map: InputMap) -> str:
     """The *Device* folder's line: which device is active and what it does."""
-    keys = " ".join(k for _, k in input_map.keyboard.help_rows()[1:4])
+    keys = " ".join(k for _, k in input_map.keyboard.help_rows()[1:4])  # (0: the dead-man)
     if state is not None and state.hidden:
         return "**Device:** tab hidden — dead-man released, the target holds."
     if device == "gamepad" and state is not None and state.gamepad_id is not None:

@@ -152,7 +152,7 @@ class DeviceMap:
         """``(what, how)`` for the help overlay, one row per bound input: what makes the
         motion positive, then (after " / ") what makes it negative."""
         rows = []
-        for name in BINDINGS:
+        for name in ("deadman", *MOTIONS, "eps", "eps_up", "eps_down"):
             terms = self.bindings.get(name, ())
             if not terms:
                 continue
@@ -163,7 +163,7 @@ class DeviceMap:
                 how = " / ".join(x for x in (how, " + ".join(neg)) if x)
             rows.append((_WHAT[name], how))
         if not self.bindings.get("deadman"):
-            rows.insert(0, ("dead-man", "hold any key below; all released: the target holds"))
+            rows.insert(0, (_WHAT["deadman"], "any key below held"))
         return rows
 
 
@@ -185,7 +185,8 @@ def _label(src: str, sign: float = 1.0) -> str:
     """A source's name for the help: a stick's axis with the way it is pushed."""
     if src in _STICK_WAYS:
         ways = _STICK_WAYS[src]
-        return f"{PAD_NAMES[src][:-2]} {ways[0] if sign > 0 else ways[1]}"
+        stick = "L" if src in ("a0", "a1") else "R"
+        return f"{stick} stick {ways[0] if sign > 0 else ways[1]}"
     if src in PAD_NAMES:
         return PAD_NAMES[src]
     for prefix in ("Key", "Digit"):
