@@ -109,3 +109,33 @@ def test_the_operators_pad_drives_a_viewers_and_junk_do_not(app: Any) -> None:
     finally:
         op.close()
         watcher.close()
+
+
+def test_recordings_name_the_device_and_the_mapping(tmp_path: Path) -> None:
+    from mmteleop.io.recording import read_recording
+    from mmteleop.runtime.input_map import parse_input_map
+    from mmteleop_app.controls.record import start_recording, stop_recording
+
+    imap = parse_input_map({"gamepad": {"deadman": "b4"}, "settings": {"speed": 0.3}}, "m.toml")
+    with served_app(tmp_path, realtime=False, record=tmp_path / "start.mcap",
+                    input_map=imap) as app:
+        op, view = connect(app)
+        try:
+            assert wait_until(lambda: app.seat.operator == view.id)
+            _send(op, view, _state([0.0, 0.0, 0.0, 0.0]))
+            assert wait_until(lambda: view.devices.active == "gamepad")
+            app.loop.stop_recording()
+            view.file_name.value = "page.mcap"
+            app.on_loop(lambda: start_recording(view))
+            assert wait_until(lambda: app.loop.recording)
+            app.on_loop(lambda: stop_recording(view))
+            assert wait_until(lambda: not app.loop.recording)
+        finally:
+            op.close()
+    first = read_recording(tmp_path / "start.mcap").metadata["master"]
+    assert first["mapping"]["source"] == "m.toml"
+    assert first["mapping"]["gamepad"]["deadman"] == "+b4"
+    assert first["mapping"]["settings"]["speed"] == 0.3
+    page = read_recording(tmp_path / "page.mcap").metadata["master"]
+    assert page["browser_device"] == "gamepad" and page["gamepad"] == "ws pad"
+    assert page["mapping"]["source"] == "m.toml"
