@@ -4,8 +4,8 @@ synthetic key events drive the target; everything is read back from the loop.
 
 One served page for all the operator's checks: the stick moves the target along the
 camera's view on the floor, the trigger sets ε, releasing the dead-man holds the target,
-a hidden tab releases it, the keyboard drives too; then a viewer's gamepad changes
-nothing and the viewer is told why.
+so do a disconnected gamepad and a hidden tab, the keyboard drives too; then a viewer's
+gamepad changes nothing and the viewer is told why.
 """
 
 from __future__ import annotations
@@ -138,9 +138,18 @@ def _dead_man_and_hidden_tab(page: Any, app: Any, view: Any) -> None:
     assert _messages_after(channel, 5)  # the stick keeps sending
     assert _steps_after(app, 100)
     assert np.array_equal(_target(app), held)
-    # Dead-man again, then the tab is hidden: the dead-man fires, the target holds.
+    # Dead-man again, then the gamepad disconnects: the dead-man fires, the target holds.
     _pad(page, [0, -1, 0, 0], lt=1.0, rt=0.1)
     assert _wait_until(lambda: np.linalg.norm(_target(app) - held) > 0.02)
+    page.evaluate("() => { window.__padOn = false; }")
+    assert _wait_until(lambda: channel.state.gamepad_id is None
+                       and not channel.integrator.engaged)
+    gone_at = _settled(app, view)
+    assert _steps_after(app, 100)
+    assert np.array_equal(_target(app), gone_at)
+    # Back, the dead-man held, then the tab is hidden: the dead-man fires, the target holds.
+    page.evaluate("() => { window.__padOn = true; }")
+    assert _wait_until(lambda: np.linalg.norm(_target(app) - gone_at) > 0.02)
     page.evaluate(HIDE_JS, True)
     assert _wait_until(lambda: channel.state is not None and channel.state.hidden
                        and not channel.integrator.engaged)
