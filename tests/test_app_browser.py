@@ -216,7 +216,7 @@ def served(tmp_path: Path) -> Iterator[tuple[int, Path, subprocess.Popen]]:
     port = _free_port()
     record = tmp_path / "session.mcap"
     code = (
-        "from pathlib import Path; from mmteleop_app.teleop import serve; "
+        "from pathlib import Path; from mmteleop_app.serving import serve; "
         f"serve(host='127.0.0.1', port={port}, rate=200.0, record=Path({str(record)!r}))"
     )
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))

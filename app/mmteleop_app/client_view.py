@@ -49,6 +49,7 @@ from .controls.target import (
     show_orientation,
     vec3,
 )
+from .devices import DeviceChannel
 from .page import HOME_CAMERA, home_direction
 from .status import (
     activation_text,
@@ -111,6 +112,7 @@ class ClientView:
             self.rpy = add_rpy_input(self, g)  # shown in Rotate mode
             self.snap_btn = add_snap_button(self, g)
             self.reach_md = g.add_markdown("", visible=False)
+        self.devices = DeviceChannel(self, client, g, app.input_map)
         self._add_robot_folder(g)
         self._add_record_folder(g)
         self.demos = add_demos_folder(self, g) if app.demos is not None else None

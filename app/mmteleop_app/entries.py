@@ -15,7 +15,7 @@ from .drag_bench import drag_lag
 from .html_export import export_html
 from .replay import replay
 from .served_bench import served_loop
-from .teleop import serve
+from .serving import serve
 
 __all__ = ["export_html", "replay", "serve", "served_phases"]
 

@@ -24,6 +24,7 @@ import viser
 from mmteleop.runtime import (
     ControlLoop,
     HistorySnapshot,
+    InputMap,
     LoopSpec,
     LoopStats,
     OperatorAccess,
@@ -33,8 +34,6 @@ from mmteleop.runtime import (
     RecordingStatus,
     RemoteLoop,
     ServedLoop,
-    generate_token,
-    is_loopback_host,
     reach_check,
 )
 from mmteleop.runtime.demonstrations import CollectOptions
@@ -47,8 +46,7 @@ from .page import start_server, stop_display
 from .page_asks import PageAsks
 from .page_robot import add_heading, build_ghosts, build_page_robot
 from .share import sweep_stale_shares
-from .signals import Stoppable, serve_until_stopped
-from .starting import READY, go_live
+from .signals import Stoppable
 from .tuning import FLUSH_SECONDS, PIECE_SECONDS, freeze_heap, shorten_switch_interval, warm_icons
 
 logger = logging.getLogger(__name__)
@@ -74,14 +72,16 @@ def served_loop(rate: float, realtime: bool, robot: str | None,
 
 
 def record_and_serve(loop: ServedLoop, record: Path | None, host: str, port: int,
-                     server: viser.ViserServer | None = None) -> viser.ViserServer:
-    """Start recording to ``record`` (if given), then the server (or use ``server``,
-    serving already: :func:`serve`). A file that cannot be written is an error at start,
-    not a server left running (the caller stops a ``server`` it gave); on any failure
-    the loop stops (a loop process ends)."""
+                     server: viser.ViserServer | None = None,
+                     metadata: dict[str, Any] | None = None) -> viser.ViserServer:
+    """Start recording to ``record`` (if given; ``metadata`` added to the file's), then
+    the server (or use ``server``, serving already:
+    :func:`~mmteleop_app.serving.serve`). A file that cannot be written is an error at
+    start, not a server left running (the caller stops a ``server`` it gave); on any
+    failure the loop stops (a loop process ends)."""
     try:
         if record is not None:
-            path = loop.start_recording(Path(record))
+            path = loop.start_recording(Path(record), metadata)
             logger.info("recording to %s", path)
             # An existing file is never overwritten: say where the session really goes.
             print(f"mmteleop: recording to {path}", flush=True)
@@ -119,35 +119,32 @@ class TeleopApp(Stoppable):
     """The live teleoperation server: control loop + viser scene + per-client controls.
 
     Args:
-        host: Interface to listen on.
-        port: TCP port.
+        host, port: Interface and TCP port to listen on.
         rate: Control rate [Hz].
         record: Start recording to this file at once (its folder also receives the
             recordings started from the page); None: recordings go to ``./runs``.
-        display_rate: Scene update rate [Hz].
-        plot_rate: Plot update rate [Hz] (each update sends every chart's whole window).
-        trail_rate: Trail update rate [Hz] (each sends only the trails' newest chunk).
-        client_rate: Rate at which each browser's own controls are brought up to date
-            [Hz] (the browsers take turns, a few per display frame).
+        display_rate, plot_rate, trail_rate: Rates [Hz] of the scene, the plots (each
+            sends every chart's whole window) and the trails (their newest chunk).
+        client_rate: Rate [Hz] of each browser's own controls' updates (in turns).
         loop: Use this loop instead of building one (tests).
         token: Operator token needed to take control (None: anybody may, and the first
             client to connect becomes the operator). See :mod:`mmteleop.runtime.access`.
         access: Use this access check instead of building one from ``token`` (tests).
-        realtime: Real-time mode of the control loop where permitted (ignored when
-            ``loop`` is given: that loop's own setting applies); see
-            :class:`~mmteleop.runtime.loop.ControlLoop`.
+        realtime: Real-time mode of the control loop where permitted (not with ``loop``:
+            its own applies); see :class:`~mmteleop.runtime.loop.ControlLoop`.
         keep_cpus_awake: With ``realtime``, CPUs kept awake (``serve --realtime``).
         flow_control: Hold back a browser's updates while it does not keep up
             (:class:`~mmteleop_app.flow.DisplayFlow`); False: only measured (bench).
         display_clock: Put the server's clock (``time.monotonic()``) in the page with
             every frame (hidden ``#mmteleop-display-clock``, its ``data-t``): how old
             what a browser shows is, for tests and the bench.
-        loop_process: The loop and its recorder in a process of their own (ignored
-            when ``loop`` is given): :func:`served_loop`.
+        loop_process: The loop and its recorder in a process of their own (not with
+            ``loop``): :func:`served_loop`.
         server: Serve on this server (serving already, its starting page shown:
-            :func:`serve`); None: start one.
+            :func:`~mmteleop_app.serving.serve`); None: start one.
         collect: Collect demonstrations (the Demonstrations folder:
             :class:`~mmteleop.runtime.demonstrations.DemoSession`); None: no folder.
+        input_map: The devices' mapping (``serve --input-map``; :mod:`.devices`).
     """
 
     def __init__(
@@ -172,6 +169,7 @@ class TeleopApp(Stoppable):
         loop_process: bool = False,
         server: viser.ViserServer | None = None,
         collect: CollectOptions | None = None,
+        input_map: InputMap | None = None,
     ) -> None:
         # The control thread shares the GIL with viser and the display thread: a short
         # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
@@ -190,6 +188,7 @@ class TeleopApp(Stoppable):
         sweep_stale_shares()  # folders of killed pages' exports (issue 26, H3)
         # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
         self.refusals = RateLimitedLog(logging.getLogger("mmteleop_app.controls.operator"))
+        self.input_map = input_map or InputMap()
         self.display_rate, self.plot_rate = float(display_rate), float(plot_rate)
         self.trail_rate, self.client_rate = float(trail_rate), float(client_rate)
         self.views: dict[int, ClientView] = {}
@@ -205,7 +204,8 @@ class TeleopApp(Stoppable):
         self.frames = 0
         """Display frames run so far (the bench relates bytes sent to them)."""
 
-        self.server = record_and_serve(self.loop, record, host, port, server)
+        self.server = record_and_serve(self.loop, record, host, port, server,
+                                       {"master": {"mapping": self.input_map.describe()}})
         self.flow = DisplayFlow(self.server, enabled=flow_control)
         drawn = build_page_robot(self.server, self.loop.sim)
         add_heading(self.server, drawn.section_names)
@@ -416,84 +416,3 @@ class TeleopApp(Stoppable):
         self.server.stop()
         sys.setswitchinterval(self._switch_interval)
 
-
-def serve(
-    host: str = "127.0.0.1",
-    port: int = 8080,
-    rate: float = 200.0,
-    record: Path | None = None,
-    token: str | None = None,
-    realtime: bool = True,
-    robot: str | None = None,
-    foxglove_port: int | None = None,
-    loop_process: bool = True,
-    foxglove_host: str = "127.0.0.1",
-    keep_cpus_awake: bool = False,
-    collect: CollectOptions | None = None,
-) -> None:
-    """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
-
-    On a loopback ``host`` anybody who opens the page may take control (unless a
-    ``token`` is given). On any other interface taking control needs the operator
-    token: ``token``, or a random one generated and printed here.
-
-    Args:
-        host: Interface to listen on.
-        port: TCP port.
-        rate: Control rate [Hz] (up to 1 kHz and beyond on a quiet machine).
-        record: Record the session to this MCAP file from the start.
-        token: Operator token (see above).
-        realtime: Real-time scheduling of the control thread where permitted.
-        robot: A shipped robot or a description (docs/robots.md); None: the embedded one.
-        foxglove_port: Also stream the loop to the Foxglove app on this port of
-            ``foxglove_host`` (:class:`~mmteleop.runtime.foxglove_live.FoxgloveLive`;
-            no token: the CLI binds it off loopback only with ``--foxglove-public``).
-        loop_process: The control loop and its recorder in a process of their own
-            (:class:`~mmteleop.runtime.RemoteLoop`); False: a thread of this one.
-        keep_cpus_awake: Keep CPUs out of deep idle states (``--realtime``; costs power).
-        collect: Collect demonstrations (see :class:`TeleopApp`).
-    """
-    generated = token is None and not is_loopback_host(host)
-    if generated:
-        token = generate_token()
-    if not is_loopback_host(host):
-        print(
-            f"mmteleop: warning: listening on {host}, reachable from the network; anybody "
-            "can watch, taking control needs the operator token (the connection is plain "
-            "HTTP, not encrypted: use a trusted network or a tunnel)",
-            file=sys.stderr, flush=True,
-        )
-    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
-
-    lives: list[Any] = []
-
-    def make_app() -> TeleopApp:
-        server = start_server(host, port, "mmteleop")  # at once: the loop comes later
-        app = go_live(server, shown, [f"operator token: {token}"] if generated else [],
-                      lambda: TeleopApp(host=host, port=port, rate=rate, record=record,
-                                        token=token, realtime=realtime, robot=robot,
-                                        loop_process=loop_process, server=server,
-                                        keep_cpus_awake=keep_cpus_awake,
-                                        collect=collect))
-        if foxglove_port is not None:
-            from mmteleop.runtime.foxglove_live import FoxgloveLive
-
-            try:
-                lives.append(FoxgloveLive(app.loop, port=foxglove_port,
-                                          host=foxglove_host).start())
-            except BaseException:
-                app.close()
-                raise
-        return app
-
-    def banner(app: Any) -> list[str]:
-        fox = "127.0.0.1" if foxglove_host in ("0.0.0.0", "::", "") else foxglove_host
-        extra = [f"Foxglove: open ws://{fox}:{live.port} in the Foxglove app"
-                 for live in lives]
-        return [READY, *extra]
-
-    try:
-        serve_until_stopped(make_app, banner, "mmteleop")
-    finally:
-        for live in lives:
-            live.stop()

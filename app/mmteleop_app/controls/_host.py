@@ -30,6 +30,7 @@ from mmteleop.runtime import (
     ServedLoop,
 )
 from mmteleop.runtime.demonstrations import DemoSession
+from mmteleop.runtime.input_map import InputMap
 
 from ..downloads import Downloads
 
@@ -49,6 +50,8 @@ class Page(Protocol):
     refusals: RateLimitedLog
     demos: DemoSession | None
     """The demonstrations being collected (``serve --collect``), else None."""
+    input_map: InputMap
+    """The devices' mapping (``serve --input-map``)."""
 
     def remember_recording(self, status: RecordingStatus) -> None:
         """The recording *Download last recording* sends from now on."""
