@@ -3,25 +3,32 @@
 Episode ``i`` of seed ``S`` draws from ``numpy.random.default_rng([S, i])`` (so one
 episode can be re-run alone, and the episodes do not depend on how many are asked):
 
-* **the goal pose**: the operating frame's pose at a random configuration of the
-  robot: the base moved from home by a distance uniform in ``[0, base_radius]`` in a
-  uniform direction and turned by a yaw uniform in ``±base_yaw``; each section joint
-  uniform in the middle ``joint_fraction`` of its range (a continuous joint: home
-  ``± 1.5 rad``). A pose of a configuration is reachable by construction, and its
-  orientation is as varied as the joints make it. Goals below ``min_height`` are
-  drawn again (at most 200 times).
+* **the final eps** ``eps_end``: uniform in the last hand-over interval of the robot's
+  ``k`` sections from its local ``end_from`` (0.4) on, ``[1 - 0.6 / (k - 1), 1]``
+  (:func:`eps_end_range`: [0.4, 1] for the embedded robot, [0.7, 1] for TIAGo and PR2):
+  the tool's section (the only one that turns the tool freely) is active at the end;
+  1 for the ``reach`` source (which holds 1 within its ``r_arm``).
+* **the goal pose**: the operating frame's pose at a random configuration that differs
+  from home only in the inputs ``eps_end`` leaves active (activation ``>= active``,
+  0.2): the base (if active) moved from home by a distance uniform in ``[0,
+  base_radius]`` in a uniform direction and turned by a yaw uniform in ``±base_yaw``;
+  each active section joint uniform in the middle ``joint_fraction`` of its range (a
+  continuous joint: home ``± 1.5 rad``), the others at home. So the sections active
+  at the end can reach it. Goals below ``min_height`` (and for ``reach`` beyond
+  ``r_arm`` less its play from the base) are drawn again (at most 200 times).
 * **the target's path**: from the tool's home pose to the goal over ``ramp`` seconds
   (a minimum-jerk profile ``10 s^3 - 15 s^4 + 6 s^5`` of the position, the same
   fraction of a slerp of the orientation), then held: no step in the target, so the
   actions do not jump.
 * **eps**: one of :data:`EPS_SOURCES`, uniform: ``schedule`` (piecewise-constant
-  values uniform in [0, 1], each held 1-3 s, rate-limited like every policy:
+  values uniform in [0, 1], each held 1-3 s, until ``duration - settle`` (settle 4 s, at
+  most half the episode); then ``eps_end`` to the end; rate-limited like every policy:
   :class:`~mmteleop.control.policies.ScriptedEps`), ``reach`` (from the distance to the
   target) or ``manipulability`` (from the arm's manipulability, below a base value
-  uniform in [0.5, 1] held for the episode).
+  ``eps_end`` held for the episode).
 * **the outcome**: ``success`` if at the end ``|e_p| <= tolerance_p`` and ``|e_v| <=
-  tolerance_o``, else ``failed`` (an eps schedule that leaves the arm still, a
-  joint limit in the way).
+  tolerance_o``, else ``failed`` (a joint limit in the way, an orientation still
+  converging).
 
 Velocity limits (the robot's own) are on. docs/lerobot.md documents the same.
 """
@@ -34,12 +41,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mmteleop.control.policies import EpsPolicy, ScriptedEps, make_eps_policy
+from mmteleop.control.policies import EpsPolicy, ReachParams, ScriptedEps, make_eps_policy
 from mmteleop.quaternion import quat_from_matrix
+from mmteleop.sections import SectionWeighting
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
 
-__all__ = ["EPS_SOURCES", "DemoEpisode", "DemoParams", "demo_episode", "run_demo_episode"]
+__all__ = ["EPS_SOURCES", "DemoEpisode", "DemoParams", "demo_episode", "eps_end_range",
+           "run_demo_episode"]
 
 EPS_SOURCES = ("schedule", "reach", "manipulability")
 
@@ -57,6 +66,10 @@ class DemoParams:
         min_height: Lowest goal height [m].
         tolerance_p: Largest final position error of a success [m].
         tolerance_o: Largest final orientation error ``|e_v|`` of a success.
+        end_from: Where in the last hand-over interval the final ``eps`` may start
+            (local ``t`` of :mod:`mmteleop.sections`, in [0, 1]).
+        active: Least activation at the final ``eps`` of an input the goal varies.
+        settle: Time the ``schedule`` source holds its final value, at least [s].
     """
 
     duration: float = 8.0
@@ -67,6 +80,9 @@ class DemoParams:
     min_height: float = 0.15
     tolerance_p: float = 0.02
     tolerance_o: float = 0.05
+    end_from: float = 0.4
+    active: float = 0.2
+    settle: float = 4.0
 
 
 @dataclass(frozen=True)
@@ -99,12 +115,27 @@ class DemoEpisode:
                 "schedule": [list(s) for s in self.schedule]}
 
 
-def _goal(sim: Simulation, rng: np.random.Generator, params: DemoParams
-          ) -> tuple[np.ndarray, np.ndarray]:
+def eps_end_range(k: int, params: DemoParams) -> tuple[float, float]:
+    """The ``eps`` an episode of a robot of ``k`` sections ends at is drawn from: the
+    last hand-over interval of the sequential rule from its local ``end_from`` on (the
+    tool's section active: the only one that turns the tool freely), to 1."""
+    span = 1.0 / max(1, k - 1)
+    return 1.0 - (1.0 - params.end_from) * span, 1.0
+
+
+def _goal(sim: Simulation, rng: np.random.Generator, params: DemoParams, eps_end: float,
+          reach: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+    """The tool's pose at a random configuration that differs from home only in what
+    ``eps_end`` leaves active (an input of activation >= ``params.active``), at most
+    ``reach`` [m] from the base's home position horizontally."""
     m = sim.model
     home = sim.q0
     x0, y0, phi0 = m.base_pose(home)
     centre = m.joint_positions(home)
+    active = SectionWeighting.for_description(sim.description).inputs(eps_end)
+    moves = active >= params.active
+    base_moves = bool(m.n_base and moves[:m.n_base].any())
+    joint_moves = moves[m.n_base:]
     bounded = np.isfinite(m.joint_lower) & np.isfinite(m.joint_upper)
     lo, hi = np.where(bounded, m.joint_lower, 0.0), np.where(bounded, m.joint_upper, 0.0)
     half = np.where(bounded, 0.5 * params.joint_fraction * (hi - lo), 1.5)
@@ -112,13 +143,16 @@ def _goal(sim: Simulation, rng: np.random.Generator, params: DemoParams
     for _ in range(200):
         r = params.base_radius * math.sqrt(rng.uniform())
         a = rng.uniform(-math.pi, math.pi)
-        q = m.with_joint_positions(home, rng.uniform(mid - half, mid + half))
-        m.set_base_pose(q, x0 + r * math.cos(a), y0 + r * math.sin(a),
-                        phi0 + rng.uniform(-params.base_yaw, params.base_yaw))
+        yaw = rng.uniform(-params.base_yaw, params.base_yaw)
+        joints = np.where(joint_moves, rng.uniform(mid - half, mid + half), centre)
+        q = m.with_joint_positions(home, joints)
+        if base_moves:
+            m.set_base_pose(q, x0 + r * math.cos(a), y0 + r * math.sin(a), phi0 + yaw)
         p, R = m.ee_pose(q)
-        if p[2] >= params.min_height:
+        if p[2] >= params.min_height and math.hypot(p[0] - x0, p[1] - y0) <= reach:
             return np.array(p, dtype=float), quat_from_matrix(R)
-    raise RuntimeError(f"no goal above {params.min_height} m in 200 draws")
+    raise RuntimeError(f"no goal above {params.min_height} m (within {reach:g} m) in 200 "
+                       "draws")
 
 
 def demo_episode(sim: Simulation, seed: int, index: int,
@@ -126,15 +160,22 @@ def demo_episode(sim: Simulation, seed: int, index: int,
     """Draw episode ``index`` of ``seed`` for ``sim``'s robot (see the module doc)."""
     params = params or DemoParams()
     rng = np.random.default_rng([seed, index])
-    p, q = _goal(sim, rng, params)
     source = EPS_SOURCES[int(rng.integers(len(EPS_SOURCES)))]
+    lo, hi = eps_end_range(len(sim.description.all_sections), params)
+    eps_end = round(float(rng.uniform(lo, hi)), 3) if source != "reach" else 1.0
     schedule: list[tuple[float, float]] = []
     if source == "schedule":
+        last = max(0.0, params.duration - min(params.settle, params.duration / 2))
         t = 0.0
-        while t < params.duration:
+        while t < last:
             schedule.append((round(t, 3), round(float(rng.uniform()), 3)))
             t += float(rng.uniform(1.0, 3.0))
-    base = round(float(rng.uniform(0.5, 1.0)), 3) if source == "manipulability" else 1.0
+        schedule.append((round(min(t, last), 3), eps_end))
+    base = eps_end if source == "manipulability" else 1.0
+    # the reach policy holds eps at 1 only within r_arm (less its play) of O_r
+    radii = ReachParams.around(sim.home_reach)
+    reach = radii.r_arm - radii.hysteresis if source == "reach" else math.inf
+    p, q = _goal(sim, rng, params, eps_end, reach)
     return DemoEpisode(seed, index, tuple(float(v) for v in p),  # type: ignore[arg-type]
                        tuple(float(v) for v in q), source,  # type: ignore[arg-type]
                        tuple(schedule), base)
