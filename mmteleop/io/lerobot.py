@@ -12,10 +12,15 @@ one from any number of recordings (docs/lerobot.md has the mapping)::
 Each recording is resampled to ``fps`` frames per second on its own time base (``t``
 since the recording started): frame ``f`` is at ``f / fps``; its observation is the
 state recorded at that time (the last one at or before it), its ``action`` the mean of
-the applied inputs ``eta = [v_x, omega, qdot_1 .. qdot_8]`` over the states of the
-frame's interval ``[f / fps, (f + 1) / fps)`` (so that an action times the frame
-period is the motion it commands, eqs. 4-5). Written with pyarrow (and pandas, for
-``tasks.parquet``, whose index LeRobot reads back as the task): the ``[lerobot]`` extra.
+the applied inputs ``eta`` over the states of the frame's interval ``[f / fps, (f + 1)
+/ fps)`` (so that an action times the frame period is the motion it commands, eqs.
+4-5). ``eta`` is the recorded robot's whole input vector, in its description's order
+(``input_names``: the base's ``v_x, [v_y,] omega``, none for a fixed base, then the
+section joints), and ``observation.state`` its whole configuration (the base pose, if
+it has one, then the section joints); :func:`recorded_layout` reads both from the
+metadata, the embedded robot's where a recording names no robot. Written with pyarrow
+(and pandas, for ``tasks.parquet``, whose index LeRobot reads back as the task): the
+``[lerobot]`` extra.
 """
 
 from __future__ import annotations
@@ -39,15 +44,17 @@ from mmteleop.io.lerobot_state import (
     DatasetState,
     recover,
 )
-from mmteleop.io.metadata import RunMetadata
 from mmteleop.io.recording import Recording, read_recording
+from mmteleop.robot.joints import ARM_JOINTS, BASE_JOINTS
 
-__all__ = ["CODEBASE_VERSION", "FEATURES", "LeRobotEpisode", "append_episodes",
-           "export_lerobot", "repair", "resample_recording"]
+__all__ = ["CODEBASE_VERSION", "FEATURES", "LeRobotEpisode", "RecordedLayout",
+           "append_episodes", "export_lerobot", "recorded_layout", "repair",
+           "resample_recording"]
 
 CODEBASE_VERSION = "v3.0"
 _POSE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz"]
-_ACTION_NAMES = ["v_x", "omega", *(f"qdot_{k}" for k in range(1, 9))]
+_ACTION_NAMES = ["v_x", "omega", *ARM_JOINTS]
+_BASE_INPUTS = {"v_x": "v_x", "v_y": "v_y", "omega": "omega"}  # input -> StepState field
 _INDEX = {"dtype": "int64", "shape": [1], "names": None}
 FEATURES: dict[str, dict[str, Any]] = {
     "observation.state": {"dtype": "float32", "shape": [11], "names": None},
@@ -61,8 +68,9 @@ FEATURES: dict[str, dict[str, Any]] = {
     "index": _INDEX,
     "task_index": _INDEX,
 }
-"""The dataset's features (``observation.state``'s names are the recording's joint
-names: ``base_x, base_y, base_yaw, joint_1 .. joint_8``)."""
+"""The dataset's features, as for the embedded robot (``observation.state``'s names are
+the recording's configuration names, ``action``'s its input names: shapes and names
+follow the recorded robot, :func:`recorded_layout`)."""
 _QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 _EXTRA = 'LeRobot export needs pyarrow and pandas: pip install -e ".[lerobot]"'
 
@@ -74,15 +82,18 @@ class LeRobotEpisode:
     Attributes:
         source: The recording.
         task: The task string (the scenario's description, or ``"teleoperation"``).
-        joint_names: Names of ``observation.state``'s 11 entries.
+        joint_names: Names of ``observation.state``'s entries.
         frames: One array per feature of :data:`FEATURES` but the indices, one row per
             frame: float32, shape ``(n_frames, *shape)`` (``(n_frames,)`` for shape [1]).
+        action_names: Names of ``action``'s entries (the robot's inputs; the embedded
+            robot's by default).
     """
 
     source: Path
     task: str
     joint_names: tuple[str, ...]
     frames: dict[str, np.ndarray]
+    action_names: tuple[str, ...] = tuple(_ACTION_NAMES)
 
     @property
     def length(self) -> int:
@@ -98,6 +109,54 @@ def _task(recording: Recording) -> str:
     if isinstance(scenario, dict) and isinstance(scenario.get("description"), str):
         return f"{scenario.get('name', 'scenario')}: {scenario['description']}"
     return "teleoperation"
+
+
+@dataclass(frozen=True)
+class RecordedLayout:
+    """What a recording's states hold, by name.
+
+    Attributes:
+        state_names: The configuration's names: the base pose's (none for a fixed
+            base), then the section joints'.
+        input_names: The inputs ``eta`` in order: the base's, then the section joints'.
+        n_base: Number of base inputs (0 fixed, 2 ``v_x, omega``, 3 ``v_x, v_y, omega``).
+    """
+
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    n_base: int
+
+
+def _strings(value: Any) -> tuple[str, ...] | None:
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    return None
+
+
+def recorded_layout(recording: Recording) -> RecordedLayout:
+    """The recorded robot's configuration and input names, from its metadata
+    (``robot_description.input_names``, ``joint_names``); the embedded robot's for a
+    recording that names no robot (made before recordings did).
+
+    Raises:
+        RecordingError: the names do not fit the recorded states.
+    """
+    meta = recording.metadata
+    n_joints = len(recording.states[0].dq)
+    rd = meta.get("robot_description")
+    inputs = _strings(rd.get("input_names")) if isinstance(rd, dict) else None
+    if inputs is None:  # no robot named: the embedded robot's inputs
+        inputs = ("v_x", "omega", *(ARM_JOINTS if n_joints == len(ARM_JOINTS)
+                                    else (f"joint_{k}" for k in range(1, n_joints + 1))))
+    n_base = len(inputs) - n_joints
+    if n_base not in (0, 2, 3) or not set(inputs[:n_base]) <= set(_BASE_INPUTS):
+        raise RecordingError(f"{recording.path}: the recorded inputs {list(inputs)} do not "
+                             f"fit its states ({n_joints} joints)")
+    names = _strings(meta.get("joint_names"))
+    n_state = (3 if n_base else 0) + n_joints
+    if names is None or len(names) != n_state:
+        names = (BASE_JOINTS if n_base else ()) + tuple(inputs[n_base:])
+    return RecordedLayout(names, inputs, n_base)
 
 
 def resample_recording(recording: Recording, fps: float) -> LeRobotEpisode:
@@ -118,7 +177,9 @@ def resample_recording(recording: Recording, fps: float) -> LeRobotEpisode:
     end = np.append(start[1:], len(states))
     end = np.maximum(end, start + 1)  # a frame shorter than a step: its own state
     start = np.minimum(start, len(states) - 1)
-    eta = np.array([[s.v_x, s.omega, *s.dq] for s in states])
+    layout = recorded_layout(recording)
+    base = [_BASE_INPUTS[name] for name in layout.input_names[:layout.n_base]]
+    eta = np.array([[*(getattr(s, b) for b in base), *s.dq] for s in states])
     sums = np.vstack([np.zeros(eta.shape[1]), np.cumsum(eta, axis=0)])
     action = (sums[end] - sums[start]) / (end - start)[:, None]
 
@@ -126,16 +187,16 @@ def resample_recording(recording: Recording, fps: float) -> LeRobotEpisode:
         return np.array([get(states[i]) for i in at.tolist()], dtype=np.float64)
 
     frames = {
-        "observation.state": pick(lambda s: [*s.base, *s.q]),
+        "observation.state": pick(lambda s: [*s.base, *s.q] if layout.n_base else s.q),
         "action": action,
         "observation.ee_pose": pick(lambda s: [*s.p_world_ee, *s.q_world_ee]),
         "observation.target_pose": pick(lambda s: [*s.p_world_target, *s.q_world_target]),
         "observation.eps": pick(lambda s: s.eps),
         "timestamp": np.arange(n_frames) / fps,
     }
-    joint_names = RunMetadata.from_metadata(recording.metadata).joint_names
-    return LeRobotEpisode(recording.path, _task(recording), joint_names,
-                          {k: v.astype(np.float32) for k, v in frames.items()})
+    return LeRobotEpisode(recording.path, _task(recording), layout.state_names,
+                          {k: v.astype(np.float32) for k, v in frames.items()},
+                          layout.input_names)
 
 
 def feature_stats(values: np.ndarray) -> dict[str, list[float]]:
@@ -215,6 +276,7 @@ def _info(episode: LeRobotEpisode, fps: float, totals: tuple[int, int, int],
     (episodes, frames, tasks), and ``extra`` keys (e.g. the collection's counts)."""
     features = json.loads(json.dumps(FEATURES))
     features["observation.state"]["names"] = list(episode.joint_names)
+    features["action"]["names"] = list(episode.action_names)
     for key, values in episode.frames.items():  # any robot: its own numbers of joints
         if values.ndim == 2:
             features[key]["shape"] = [int(values.shape[1])]
@@ -274,7 +336,7 @@ def append_episodes(root: Path, episodes: Sequence[LeRobotEpisode], fps: float, 
         return
     if not episodes:
         raise UsageError("no episode to add to the dataset")
-    state.check({e.joint_names for e in episodes}, fps)
+    state.check({(e.joint_names, e.action_names) for e in episodes}, fps)
     tasks = dict(state.tasks)
     for e in episodes:
         tasks.setdefault(e.task, len(tasks))

@@ -73,18 +73,31 @@ class DatasetState:
         files = sorted({(e["data/chunk_index"], e["data/file_index"]) for e in self.episodes})
         return [self.root / DATA_PATH.format(chunk_index=c, file_index=f) for c, f in files]
 
-    def check(self, joint_names: set[tuple[str, ...]], fps: float) -> None:
-        """Raise UsageError unless episodes of these ``joint_names`` (one tuple of names
-        per robot) at ``fps`` fit this dataset (one robot, its fps)."""
-        names = set(joint_names)
+    def check(self, layouts: set[tuple[tuple[str, ...], tuple[str, ...]]], fps: float
+              ) -> None:
+        """Raise UsageError unless episodes of these ``layouts`` (one ``(state names,
+        action names)`` per robot) at ``fps`` fit this dataset (one robot, its fps, as
+        many inputs in ``action``: a dataset written before ``action`` held a holonomic
+        base's ``v_y`` has one fewer)."""
+        states = {names for names, _ in layouts}
+        sizes = {len(inputs) for _, inputs in layouts}
+        held = sizes
         if self.info is not None:
-            names.add(tuple(self.info["features"]["observation.state"]["names"]))
+            features = self.info["features"]
+            states.add(tuple(features["observation.state"]["names"]))
+            held = {int(features["action"]["shape"][0])}
+            sizes |= held
             if float(self.info["fps"]) != float(fps):
                 raise UsageError(f"the dataset {self.root} is at {self.info['fps']} fps, "
                                  f"not {fps:g}")
-        if len(names) > 1:
+        if len(states) > 1:
             raise UsageError("the recordings are of robots with different joints; "
                              "export them to separate datasets")
+        if len(sizes) > 1:
+            new = sorted(sizes - held) or sorted(sizes)
+            raise UsageError(f"the dataset {self.root}'s action has {min(held)} inputs, "
+                             f"these episodes' {new[-1]} (a dataset made before action "
+                             "held every input?): add them to a new dataset")
 
     def data_columns(self, keys: Sequence[str]) -> dict[str, list[np.ndarray]]:
         """Each column of every committed data file: ``key -> [array per file]``."""
