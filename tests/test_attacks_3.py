@@ -377,10 +377,11 @@ def test_h9_the_opt_in_binds_foxglove_where_the_page_is(monkeypatch: pytest.Monk
     """With ``--foxglove-public`` the stream is served on ``--host``; on loopback it stays
     on 127.0.0.1 without being asked."""
     from mmteleop import cli
-    from mmteleop_app import teleop
+    from mmteleop_app import entries
 
     calls: list[dict[str, object]] = []
-    monkeypatch.setattr(teleop, "serve", lambda **kw: calls.append(kw))
+    # Where the command line looks it up (at each call): nothing else keeps the stub.
+    monkeypatch.setattr(entries, "serve", lambda **kw: calls.append(kw))
     monkeypatch.setattr(cli, "_check_port_free", lambda host, port: None)
     monkeypatch.setenv("MMTELEOP_TOKEN", "a-token-for-the-page-0123456789")
     assert cli.main(["serve", "--host", OFF_LOOPBACK, "--port", "18080", "--foxglove-port",
