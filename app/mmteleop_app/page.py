@@ -46,11 +46,12 @@ LAYOUT_CSS = (
     ".mantine-Flex-root:has(> div > .mantine-Flex-root > .mantine-Slider-root "
     ".mantine-Slider-markLabel) > div:first-child{width:8.5em!important}"
     # The boxes of a vector (Target [m], Roll, pitch, yaw): less padding than viser's
-    # (0.5 em left, 1.75 em right for 0.83-em arrows), so that the widest value a box
-    # shows ("-24.999") fits with room to spare in any font.
+    # (0.5 em left, 1.75 em right for 0.83-em arrows) and a slightly smaller font, so
+    # that the widest value a box shows ("-24.999") fits in any font, also when the
+    # panel's scroll bar takes its width (TIAGo's page at 1280 x 720).
     ".mantine-NumberInput-root:has(+ .mantine-NumberInput-root) input,"
     ".mantine-NumberInput-root + .mantine-NumberInput-root input"
-    "{padding-left:0.3em!important;padding-right:1.2em!important}"
+    "{padding-left:0.25em!important;padding-right:1.1em!important;font-size:0.9em!important}"
 )
 """The pages' own layout rules (issue 25, item 10), installed by :func:`start_server`."""
 
