@@ -116,14 +116,15 @@ def test_served_loop(bench_json: dict[str, Any]) -> None:
 
 
 def test_drag_phases_drive_the_target_over_the_websocket(bench_json: dict[str, Any]) -> None:
-    """The drag phases (issue 23, item 2): the operator's process sends its poses as a
-    browser does, the loop's target moves only while it drags, and the event loop's lag
-    was sampled in each phase (the figures themselves are not asserted)."""
+    """The drag phases (issue 23, item 2): in the baseline the page's own thread moves
+    the target; in the drag phase nothing but the operator's process does, sending its
+    poses as a browser does, and the target moves; the event loop's lag was sampled in
+    each phase (the figures themselves are not asserted)."""
     drag = bench_json["drag"]
     assert [(p["viewers"], p["drag"]) for p in drag] == [(1, False), (1, True)]
-    still, moving = drag
-    assert not still["target_moved"] and still["drag_updates_sent"] == 0
-    assert moving["target_moved"] and moving["drag_updates_sent"] >= 25  # 60 Hz for 0.5 s
+    baseline, dragged = drag
+    assert baseline["drag_updates_sent"] == 0 and baseline["target_moved"]
+    assert dragged["target_moved"] and dragged["drag_updates_sent"] >= 25  # 60 Hz, 0.5 s
     for p in drag:
         assert p["probes"] > 0 and 0 <= p["lag_p50_ms"] <= p["lag_p99_ms"] <= p["lag_max_ms"]
         assert p["loop_steps"] > 0

@@ -6,8 +6,10 @@ hold every browser's websocket while it waits. This measures what a drag costs t
 an asyncio task on viser's event loop sleeps :data:`PROBE_S` again and again and keeps
 how much later than asked it woke up (the event loop's *lag*), while the operator (a
 separate process, :func:`mmteleop.bench.viewers.dragger_main`) drags and ``n`` headless
-viewers watch; the same phase without the drag is the baseline of the viewers'
-updates. The loop runs in a process of its own, as ``mmteleop serve`` runs it.
+viewers watch. The baseline phase moves the target along the same circle from a thread
+of the page (the loop's API, no websocket, no GUI handler), so that the viewers get a
+moving scene in both and their updates compare like with like. The loop runs in a
+process of its own, as ``mmteleop serve`` runs it.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import viser
 from mmteleop.bench.viewers import DRAGGER_CODE
 from mmteleop.runtime import LoopSpec, RemoteLoop
 
-from .served_bench import _quiet, _updates, _Viewers, _wait_for, serve_loop
+from .served_bench import _Mover, _quiet, _updates, _Viewers, _wait_for, serve_loop
 from .teleop import TeleopApp
 
 PROBE_S = 0.005
@@ -111,8 +113,9 @@ def _phase(app: TeleopApp, viewers: _Viewers, dragger: _Dragger | None,
     if dragger is not None:
         dragger.drag(seconds, cmd0, 0.05)
         sent = dragger.result()
-    else:
-        time.sleep(seconds)
+    else:  # the same circle, set from a thread of the page: the viewers' baseline
+        with _Mover(loop, radius=0.05, period=4.0):
+            time.sleep(seconds)
         sent = {"sent": 0, "late_max_s": 0.0}
     lag = probe.stop()
     s1 = loop.stats()
@@ -130,8 +133,9 @@ def _phase(app: TeleopApp, viewers: _Viewers, dragger: _Dragger | None,
 
 def drag_lag(rate: float = 1000.0, viewer_counts: Sequence[int] = (8, 50),
              seconds: float = 10.0) -> list[dict[str, Any]]:
-    """For each viewer count: a phase without a drag, then one with the operator's
-    60-Hz drag; viser's event-loop lag and the viewers' scene updates in each.
+    """For each viewer count: a phase with the target moved from the page's own thread,
+    then one with the operator's 60-Hz drag over the websocket; viser's event-loop lag
+    and the viewers' scene updates in each.
 
     Returns:
         One dict per phase: ``viewers``, ``drag``, ``lag_p50_ms`` / ``lag_p99_ms`` /

@@ -94,11 +94,12 @@ def drag_section(cfg: Any, say: Callable[[str], None], app: ServedPhases
                  ) -> list[dict[str, Any]]:
     """Section 8 (``cfg`` as :func:`served_section`): viser's event-loop lag while the
     operator drags the gizmo at 60 Hz over the websocket, with ``cfg.drag_counts``
-    viewers, and the viewers' updates with and without the drag (issue 23, item 2)."""
+    viewers, and the viewers' updates, against the same motion set by the page's own
+    thread (issue 23, item 2)."""
     if cfg.drag_seconds <= 0 or app.drag_lag is None:
         return []
     say(f"event-loop lag during a 60-Hz gizmo drag: {list(cfg.drag_counts)} viewers, "
-        f"{cfg.drag_seconds:g} s without and with the drag")
+        f"{cfg.drag_seconds:g} s moved by the page, then dragged")
     return app.drag_lag(cfg.served_rate, cfg.drag_counts, cfg.drag_seconds)
 
 
@@ -110,7 +111,8 @@ def drag_lines(drag: Sequence[dict[str, Any]]) -> list[str]:
              f"{'max':>8} {'updates/viewer/s':>17} {'drag sent':>10} {'on time':>8}",
              f"{'':<34} {'[ms]':>8} {'[ms]':>8} {'[ms]':>8} {'min / median':>17}"]
     for p in drag:
-        name = f"{p['viewers']} viewers, " + ("dragging" if p["drag"] else "no drag")
+        name = f"{p['viewers']} viewers, " + ("operator drags" if p["drag"]
+                                              else "page moves target")
         lines.append(f"{name:<34} {p['lag_p50_ms']:8.2f} {p['lag_p99_ms']:8.2f} "
                      f"{p['lag_max_ms']:8.2f} {p['updates_per_s_min']:8.1f} / "
                      f"{p['updates_per_s_median']:6.1f} {p['drag_updates_sent']:10d} "
