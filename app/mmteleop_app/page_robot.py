@@ -91,5 +91,5 @@ def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> Ghos
 def add_heading(server: viser.ViserServer, section_names: tuple[str, ...]) -> None:
     """The page's heading (seen by viewers too): who drags, and what ε moves."""
     server.gui.add_markdown(
-        f"**mmteleop** — the operator drags the gizmo; **ε** moves the work from the "
-        f"{section_names[0]} (0) to the {section_names[-1]} (1).", order=0)
+        f"**mmteleop** — the operator drags the gizmo; **ε** moves the work from "
+        f"{section_names[0]} (0) to {section_names[-1]} (1).", order=0)  # two lines
