@@ -178,15 +178,16 @@ def _still_canvas(page: Any) -> np.ndarray:
 
 def _robot_region(app: Any, client: Any, shape: tuple[int, ...]) -> np.ndarray:
     """Independent truth: the pixels (boolean mask of ``shape``) of the robot's box (its
-    footprint half-width around the base, from the ground to its height or 0.1 m above
-    its end effector, and 0.1 m around the end effector) projected with the browser's
-    camera: a rectangle around the robot."""
+    footprint half-width, or its activation ring's radius, around the base, from the
+    ground to its height or 0.1 m above its end effector, and 0.1 m around the end
+    effector) projected with the browser's camera: a rectangle around the robot."""
     from mmteleop_app.camera import View, project
 
     cam = client.camera
     view = View(np.array(cam.position), np.array(cam.look_at), float(cam.fov),
                 cam.image_width / cam.image_height)
     s, (r, h) = app.loop.latest, app.scene.body
+    r = max(r, 0.52)  # the platform's activation ring (robot_scene: outer radius 0.52 m)
     ee = np.asarray(s.p_world_ee, dtype=float)
     top = max(h, float(ee[2]) + 0.1)
     corners = np.array([[*(c + sx * d), z] for c, d in ((s.base[:2], r), (ee[:2], 0.1))

@@ -420,8 +420,8 @@ def test_serve_on_a_network_host_prints_a_warning_and_a_token(tmp_path: Path) ->
     test still only listens on 127.0.0.1)."""
     port = _free_port()
     code = (
-        "import mmteleop_app.teleop as t; t.is_loopback_host = lambda host: False; "
-        f"t.serve(host='127.0.0.1', port={port}, rate=100.0)"
+        "import mmteleop_app.serving as s; s.is_loopback_host = lambda host: False; "
+        f"s.serve(host='127.0.0.1', port={port}, rate=100.0)"
     )
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path, env=env,

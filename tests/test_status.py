@@ -99,9 +99,12 @@ def test_a_recording_left_with_the_offered_name_is_named_after_its_start(
     monkeypatch.setattr(record, "default_file_name", lambda: "session-20261222-050000.mcap")
 
     started: list[Any] = []
-    loop = SimpleNamespace(start_recording=lambda p: started.append(p) or p)
+    loop = SimpleNamespace(start_recording=lambda p, metadata=None: started.append(p) or p)
+    # The page as the Record folder sees it (nobody operates, no device: the recording's
+    # device metadata is empty).
     app = SimpleNamespace(loop=loop, recordings_dir=tmp_path, recordings_dir_explicit=True,
-                          refresh_roles=lambda: None)
+                          refresh_roles=lambda: None, seat=SimpleNamespace(operator=None),
+                          views={}, input_map=SimpleNamespace(describe=lambda: {}))
     offered = SimpleNamespace(value="session-20000101-000000.mcap")  # at page load
 
     def send(key: str, name: str, args: tuple = (), answered: Any = None) -> None:
