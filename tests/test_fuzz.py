@@ -126,7 +126,9 @@ def test_random_gui_updates_never_break_the_server(served: Any, session: Any,
     uuids = session.uuids()  # (outside the try: an empty list is the test's failure)
     try:
         if kind == "gui":
-            uuid = data.draw(st.sampled_from(uuids))
+            # An index, not sampled_from(uuids): the page's inputs may change between
+            # examples (a modal's button), and hypothesis needs the same draws.
+            uuid = uuids[data.draw(st.integers(0, 10_000)) % len(uuids)]
             key = data.draw(st.sampled_from(["value", "value", "disabled", "max", "nonsense"]))
             value = data.draw(st.one_of(st.sampled_from(WRONG_TYPES), _values))
             client.send({"type": "GuiUpdateMessage", "uuid": uuid,
