@@ -276,25 +276,48 @@ def make_client_thread_safe(client: viser.ClientHandle) -> bool:
     return make_buffer_thread_safe(buffer)
 
 
-def set_uplot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) -> None:
+def set_uplot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...],
+                   series: tuple[viser.uplot.Series, ...] | None = None) -> None:
     """Show ``data`` (x, then each series; 1-D arrays of one length) in ``handle``'s
-    chart, in the arrays' own dtype (float32: half the bytes of float64).
+    chart, in the arrays' own dtype (float32: half the bytes of float64), and with
+    ``series`` (one per array) as its series where given.
 
-    Why private: the public ``handle.data`` setter casts every array to float64; the
-    browser's chart takes any typed array. Here the handle's stored props (what a
-    browser that connects later is sent) and the update message carry ``data`` as
-    given. A viser without ``_impl.props`` or ``_queue_update`` gets the public
-    setter (float64).
+    New series go in the same update message as their data. Sent apart, a browser
+    can get the series before the data (a slow client's share of the broadcast is
+    held back, and a newer data message replaces an older one at the end of the
+    queue): uPlot then reads a missing data array, throws (``Cannot read properties
+    of undefined (reading 'length')``), and the chart never draws again, although
+    its legend lists the new series.
+
+    Why private: the public ``handle.data`` setter casts every array to float64, and
+    each public setter sends a message of its own; the browser's chart takes any
+    typed array. Here the handle's stored props (what a browser that connects later
+    is sent) and the one update message carry ``data`` as given. A viser without
+    ``_impl.props`` or ``_queue_update`` gets the public setters (float64, series
+    first only when they shrink).
     """
+    from viser._messages import GuiUpdateMessage
+
     arrays = tuple(np.ascontiguousarray(a) for a in data)
+    if series is not None and len(series) != len(arrays):
+        raise ValueError(f"{len(series)} series for {len(arrays)} data arrays")
     try:
         props: Any = handle._impl.props
-        props.data = arrays
-        queue = handle._queue_update
+        uuid = handle._impl.uuid
+        send = handle._impl.gui_api._websock_interface.queue_message
     except AttributeError:  # pragma: no cover - another viser
+        if series is not None and len(series) < len(handle.series):
+            handle.series = series
         handle.data = arrays
+        if series is not None:
+            handle.series = series
         return
-    queue("data", arrays)
+    updates: dict[str, Any] = {"data": arrays}
+    if series is not None:
+        props.series = series
+        updates["series"] = series
+    props.data = arrays
+    send(GuiUpdateMessage(uuid, updates))
 
 
 ACK_KEY = "mmteleop-display-ack"

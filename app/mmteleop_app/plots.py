@@ -166,9 +166,10 @@ class PlotPanel:
             self.pace()
             ys = (*spec.extract(snap), *(y for _, y in extras[k]))
             labels = tuple(str(s.get("label", "")) for s, _ in extras[k])
+            series = None  # unchanged: only the data is sent
             if labels != self._extra_labels[k]:
                 self._extra_labels[k] = labels
-                handle.series = (*self._series[k], *(s for s, _ in extras[k]))
+                series = (*self._series[k], *(s for s, _ in extras[k]))
             if spec.fixed is None:
                 peak = max(float(np.max(np.abs(y))) for y in ys)
                 half = max(spec.floor, _nice_ceil(1.1 * peak))
@@ -180,7 +181,7 @@ class PlotPanel:
                 self._scales[k] = scales
                 handle.scales = scales
             x, ys_out = envelope(snap.t, ys, self.bucket, starts=starts)
-            set_uplot_data(handle, (x, *ys_out))
+            set_uplot_data(handle, (x, *ys_out), series)  # new series with their data
 
     @property
     def handles(self) -> list[viser.GuiUplotHandle]:

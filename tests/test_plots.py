@@ -1,0 +1,94 @@
+"""The live charts' messages (:mod:`mmteleop_app.plots`): a chart's series never reach
+a browser without the data they need.
+
+Independent truth: uPlot (the browser's chart) throws on a series without a data array
+and then never draws again (seen in Chromium: the legend listed the ghost, its line never
+appeared). viser's broadcast keeps only the newest message of each kind and moves it to
+the end of the queue, so a slow browser can miss the data sent just before new series.
+The only safe message is one that carries the new series with their data.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import viser
+from test_app_browser import _free_port
+
+from mmteleop.runtime import ControlLoop
+from mmteleop.sim.scenario import PAPER_TARGET_1
+
+
+@pytest.fixture()
+def server() -> Any:
+    srv = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    yield srv
+    srv.stop()
+
+
+def _capture(server: viser.ViserServer) -> list[Any]:
+    """Every GUI update message the server queues from now on."""
+    from viser._messages import GuiUpdateMessage
+
+    sent: list[Any] = []
+    iface = server.gui._websock_interface
+    queue = iface.queue_message
+
+    def watch(message: Any) -> None:
+        if isinstance(message, GuiUpdateMessage):
+            sent.append(message)
+        queue(message)
+
+    iface.queue_message = watch  # type: ignore[method-assign]
+    return sent
+
+
+def test_new_series_travel_with_their_data(server: viser.ViserServer) -> None:
+    from mmteleop_app.ghost_plots import ghost_overlay
+    from mmteleop_app.plots import PlotPanel
+
+    loop = ControlLoop(rate=200.0)
+    loop.set_target(np.array(PAPER_TARGET_1))
+    loop.ghosts.budget = 1e9
+    panel = PlotPanel(server.gui, window=2.0)
+    panel.overlay = ghost_overlay(
+        lambda: [(name, hist) for name, _, hist in loop.ghosts.snapshots()])
+    sent = _capture(server)
+    uuids = {h._impl.uuid for h in panel.handles}
+
+    def run(steps: int) -> None:
+        for _ in range(steps):
+            loop.step_once()
+            if loop.history.snapshot().t.size % 5 == 0:
+                panel.update(loop.history.snapshot())
+
+    run(50)
+    loop.add_ghost("exact-pinv")
+    run(50)
+    loop.add_ghost("weighted")
+    run(50)
+    assert loop.ghosts.remove("exact-pinv")
+    run(50)
+
+    mine = [m for m in sent if m.uuid in uuids]
+    with_series = [m for m in mine if "series" in m.updates]
+    # Five charts, four with ghost series: added, a second, then fewer.
+    assert len(with_series) >= 3 * 4
+    counts = set()
+    for m in with_series:
+        assert "data" in m.updates, "series sent without their data"
+        assert len(m.updates["series"]) == len(m.updates["data"])
+        counts.add(len(m.updates["series"]))
+    assert len(counts) >= 3  # the series really changed in number
+    # Each chart's stored props (what a browser that connects later gets) agree too.
+    for h in panel.handles:
+        assert len(h._impl.props.series) == len(h._impl.props.data)
+    # Data-only messages match the series last sent with them.
+    last: dict[str, int] = {}
+    for m in mine:
+        if "series" in m.updates:
+            last[m.uuid] = len(m.updates["series"])
+        if "data" in m.updates and m.uuid in last:
+            assert len(m.updates["data"]) == last[m.uuid]
