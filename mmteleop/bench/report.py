@@ -144,8 +144,11 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     rec = rows["loop_step_recording"]["ratio_median"]
     add("loop step with recording / floor", "<= 25x", rec, rec <= 25.0)
     sc = next(s for s in report["scenario"] if s["recording"])
-    add("scenario 1 kHz with recording, x real time", ">= 20x", sc["realtime_factor"],
-        sc["realtime_factor"] >= 20.0)
+    add("scenario 1 kHz with recording, x real time", ">= 30x", sc["realtime_factor"],
+        sc["realtime_factor"] >= 30.0)
+    bare = next(s for s in report["scenario"] if not s["recording"])
+    cost = sc["wall_seconds"] / bare["wall_seconds"]  # issue 24: recording costs the loop little
+    add("scenario 1 kHz, recording / not, wall time", "<= 1.3x", cost, cost <= 1.3)
     served = [p for p in report["served"] if p["viewers"] == max(VIEWER_COUNTS)
               and p.get("loop_process", True) and not p.get("slow_viewers")
               and not p.get("ghosts")]

@@ -64,35 +64,38 @@ def _assemble(text: np.ndarray, starts: np.ndarray, vector: np.ndarray,
     """
     n_fields = vector.shape[0]
     n = codes.shape[0]
-    cut = np.empty((n_fields, n), np.int64)  # value k of field f: cut[f, k] .. its end
-    ends = np.empty((n_fields, n), np.int64)
+    cursor = np.empty(n_fields, np.int64)  # where each field's next value starts
     for f in range(n_fields):
-        i = starts[f] + 1 + vector[f]  # after "[" or "[["
-        stop = starts[f + 1] - 1 - vector[f]  # the closing "]" or "]]"
-        sep = 93 if vector[f] else 44  # "]" ends a row of a vector, "," a scalar
-        for k in range(n):
-            cut[f, k] = i
-            while i < stop and text[i] != sep:
-                i += 1
-            ends[f, k] = i
-            i += 3 if vector[f] else 1  # past "],[" or ","
+        cursor[f] = starts[f] + 1 + vector[f]  # after "[" or "[["
     pos = 0
     for k in range(n):
         record = pos
         pos += 31
         p0 = 0
         for f in range(n_fields):
-            p1 = prefix_ends[f]
-            out[pos:pos + p1 - p0] = prefixes[p0:p1]
-            pos += p1 - p0
-            p0 = p1
-            a, b = cut[f, k], ends[f, k]
-            out[pos:pos + b - a] = text[a:b]
-            pos += b - a
+            for j in range(p0, prefix_ends[f]):
+                out[pos] = prefixes[j]
+                pos += 1
+            p0 = prefix_ends[f]
+            # copy the value up to its end: "]" ends a row of a vector, "," or the
+            # closing "]" a scalar (a number holds neither)
+            i = cursor[f]
+            if vector[f]:
+                while text[i] != 93:
+                    out[pos] = text[i]
+                    pos += 1
+                    i += 1
+                cursor[f] = i + 3  # past "],["
+            else:
+                while text[i] != 44 and text[i] != 93:
+                    out[pos] = text[i]
+                    pos += 1
+                    i += 1
+                cursor[f] = i + 1  # past ","
         c = codes[k]
-        t0 = 0 if c == 0 else tail_ends[c - 1]
-        out[pos:pos + tail_ends[c] - t0] = tails[t0:tail_ends[c]]
-        pos += tail_ends[c] - t0
+        for j in range(0 if c == 0 else tail_ends[c - 1], tail_ends[c]):
+            out[pos] = tails[j]
+            pos += 1
         out[record] = _OPCODE_MESSAGE
         length = pos - record - 9  # the record's length counts what follows it
         stamp = log_times[k]
