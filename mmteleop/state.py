@@ -266,39 +266,6 @@ def _encode_fast(states: Sequence[StepState], t: np.ndarray | None) -> list[byte
     return messages
 
 
-def json_field_texts(states: Sequence[StepState], t: np.ndarray | None = None
-                     ) -> tuple[list[bytes], list[str]] | None:
-    """The values of a batch's messages as :func:`encode_json_batch` writes them, per field.
-
-    For the recorder's compiled framing (:mod:`mmteleop.io.state_frames`): one ``orjson``
-    array per numeric field, in the messages' order (``t .. v_y``, the vectors,
-    ``velocity_scale``): ``b"[a,b,...]"`` for a scalar (one number per state),
-    ``b"[[a,b],[c,d],...]"`` for a vector (one list per state); and the ``eps_source`` of
-    each state.
-
-    Args:
-        states: The states (at least one).
-        t: The time [s] to write for each state instead of its own (shape ``(n,)``).
-
-    Returns:
-        The texts and the sources, or None for a batch that :func:`encode_json_batch`
-        encodes (some of) state by state: odd types or shapes, a non-finite value.
-    """
-    try:
-        numbers, vectors, strings = _stacked(states)
-    except _NotFast:
-        return None
-    if t is not None:
-        numbers[:, 0] = t
-    number_json = [_json_numbers(column) for column in np.ascontiguousarray(numbers.T)]
-    n_scalars = len(_SCALAR_FIELDS)
-    texts = [*number_json[:n_scalars], *map(_json_numbers, vectors), *number_json[n_scalars:]]
-    if any(b"n" in text for text in texts):  # null: a NaN or an infinity
-        return None
-    (sources,) = strings
-    return texts, sources
-
-
 def _retimed(state: StepState, t: np.ndarray | None, i: int) -> StepState:
     """``state`` with ``t[i]`` as its time (itself if ``t`` is None)."""
     return state if t is None else dataclasses.replace(state, t=float(t[i]))

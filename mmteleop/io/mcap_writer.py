@@ -218,34 +218,11 @@ class McapWriter:
             repeat(channel_id, n), repeat(0, n), log_times, log_times,
         )
         self._parts += chain.from_iterable(zip(headers, datas))
-        self._account(channel_id, log_times, lengths + _MESSAGE_HEADER.size)
-
-    def add_records(self, channel_id: int, log_times: Sequence[int], records: bytes,
-                    sizes: np.ndarray) -> None:
-        """Add Message records laid out already (:mod:`mmteleop.io.state_frames`): the same
-        bytes as :meth:`add_messages` of their data.
-
-        Args:
-            channel_id: The registered channel the records name.
-            log_times: Their log times [ns], each in ``[0, 2**63)``.
-            records: The records, one after the other.
-            sizes: Each record's size [bytes] (int64), adding up to ``len(records)``.
-        """
-        if len(sizes) == 0:
-            return
-        self._parts.append(records)
-        self._account(channel_id, log_times, sizes)
-
-    def _account(self, channel_id: int, log_times: Sequence[int] | np.ndarray,
-                 sizes: np.ndarray) -> None:
-        """Index records of ``sizes`` bytes [int64] just added to the chunk; finish the
-        chunk when it holds more than ``chunk_size`` bytes."""
-        n = len(sizes)
-        ends = np.cumsum(sizes) + self._chunk_bytes
-        offsets = ends - sizes
+        ends = np.cumsum(lengths + _MESSAGE_HEADER.size) + self._chunk_bytes
+        offsets = ends - (lengths + _MESSAGE_HEADER.size)
         times = np.array(log_times, dtype=np.uint64)
         self._chunk_index.setdefault(channel_id, []).append((times, offsets))
-        lo, hi = int(times.min()), int(times.max())
+        lo, hi = min(log_times), max(log_times)
         if self._chunk_bytes == 0:
             self._chunk_start_time, self._chunk_end_time = lo, hi
         else:

@@ -14,7 +14,6 @@ from typing import Protocol
 import numpy as np
 
 from mmteleop.io.mcap_writer import McapWriter, Pace
-from mmteleop.io.state_frames import frame_states
 from mmteleop.state import StepState, encode_json_batch
 from mmteleop.timebase import TimeGrid
 
@@ -40,15 +39,9 @@ class ExtraChannels(Protocol):
         return ()
 
 
-Encoded = tuple[bytes, np.ndarray] | list[bytes]
-"""A batch's state messages: as MCAP records laid out already and their sizes
-(:func:`~mmteleop.io.state_frames.frame_states`), or one JSON text per state."""
-
-
 def encode_batch(batch: Sequence[StepState], grid: TimeGrid | None, first: int,
-                 start_ns: int, channel_id: int | None = None
-                 ) -> tuple[np.ndarray, list[int], Encoded]:
-    """The times [s], log times [ns] and messages of a batch of states.
+                 start_ns: int) -> tuple[np.ndarray, list[int], list[bytes]]:
+    """The times [s], log times [ns] and JSON messages of a batch of states.
 
     Args:
         batch: The states.
@@ -56,23 +49,17 @@ def encode_batch(batch: Sequence[StepState], grid: TimeGrid | None, first: int,
             exact times. None: each state keeps its own ``t``.
         first: How many states the recording holds before the batch.
         start_ns: The recording's start [ns since the Unix epoch], added to the log times.
-        channel_id: The state channel's id: lay the messages out as its MCAP records
-            where :func:`~mmteleop.io.state_frames.frame_states` can (for
-            ``McapWriter.add_records``). None: the JSON texts (``add_messages``).
-
-    Returns:
-        The times, the log times and the messages.
 
     Raises:
         ValueError: without ``grid``, ``t * 1e9`` of a state is not a log time (NaN,
             negative, beyond 2**63 ns from the start); a ``t`` that is no number
             raises numpy's TypeError or ValueError.
     """
-    written: np.ndarray | None
     if grid is not None:
         k = np.arange(first, first + len(batch), dtype=np.int64)
-        t = written = grid.times(k)
+        t = grid.times(k)
         offsets = grid.ns(k)
+        encoded = encode_json_batch(batch, t)
     else:
         t = np.array(list(map(_get_t, batch)), dtype=float)
         stamps = np.rint(t * 1e9)
@@ -81,29 +68,8 @@ def encode_batch(batch: Sequence[StepState], grid: TimeGrid | None, first: int,
             bad = float(t[np.flatnonzero(~valid)[0]])
             raise ValueError(f"a state's time t = {bad!r} s is not a valid MCAP log time")
         offsets = stamps.astype(np.int64)
-        written = None
-    log_times = offsets + np.int64(start_ns)
-    if channel_id is not None:
-        framed = frame_states(batch, written, channel_id, log_times)
-        if framed is not None:
-            return t, log_times.tolist(), framed
-    return t, log_times.tolist(), encode_json_batch(batch, written)
-
-
-def write_batch(writer: McapWriter, channel_id: int, batch: Sequence[StepState],
-                grid: TimeGrid | None, first: int, start_ns: int) -> tuple[np.ndarray, list[int]]:
-    """:func:`encode_batch` the states and hand their messages to ``writer`` on the state
-    channel ``channel_id``; their times and log times.
-
-    Raises:
-        ValueError: see :func:`encode_batch`.
-    """
-    t, log_times, encoded = encode_batch(batch, grid, first, start_ns, channel_id)
-    if isinstance(encoded, tuple):  # laid out as records already
-        writer.add_records(channel_id, log_times, *encoded)
-    else:
-        writer.add_messages(channel_id, log_times, encoded)
-    return t, log_times
+        encoded = encode_json_batch(batch)
+    return t, (offsets + np.int64(start_ns)).tolist(), encoded
 
 
 def forward_sum(total: float, previous: float | None, t: np.ndarray) -> float:

@@ -49,8 +49,7 @@ from mmteleop.io.metadata import (
     encode_metadata,
     time_base_metadata,
 )
-from mmteleop.io.record_batch import ExtraChannels, forward_sum, write_batch
-from mmteleop.io.state_frames import framer
+from mmteleop.io.record_batch import ExtraChannels, encode_batch, forward_sum
 from mmteleop.state import (
     SCHEMA_NAME,
     STATE_TOPIC,
@@ -141,7 +140,6 @@ def _start_file(file: CountingFile, pace: Pace, metadata: dict[str, str],
     Raises:
         OSError: the file cannot be written.
     """
-    framer()  # compiled or loaded now, not in the middle of a run
     writer = McapWriter(file, pace=pace, overlap=overlap)
     writer.start(library=f"mmteleop {__version__}")
     writer.add_metadata(METADATA_NAME, metadata)
@@ -438,8 +436,8 @@ class Recorder:
         Raises:
             ValueError: see :func:`~mmteleop.io.record_batch.encode_batch`.
         """
-        t, log_times = write_batch(self._writer, self._channel_id, batch, self._grid,
-                                   self._n_added, self._start_ns)
+        t, log_times, encoded = encode_batch(batch, self._grid, self._n_added, self._start_ns)
+        self._writer.add_messages(self._channel_id, log_times, encoded)
         for extra in self._extras:
             for channel_id, times, datas in extra.messages(batch, t, log_times):
                 self._writer.add_messages(channel_id, times, datas)

@@ -112,9 +112,6 @@ class RecordingSession:
     """
 
     def __init__(self, factory: RecorderFactory) -> None:
-        from mmteleop.io.state_frames import framer
-
-        framer()  # the recorders' compiled framing: loaded now, not as a recording starts
         self._factory = factory
         self._lock = threading.Lock()
         self._recorder: RecorderLike | None = None
