@@ -139,6 +139,12 @@ def test_targets_listed_not_asserted(bench_json: dict[str, Any]) -> None:
     assert any("8 viewers" in n for n in names)
     for t in bench_json["targets"]:
         assert t["met"] in (True, False, None)
+    # issue 24: what recording costs the headless scenario, from the two runs' wall times
+    scen = {s["recording"]: s for s in bench_json["scenario"]}
+    (cost,) = [t for t in bench_json["targets"] if t["name"].startswith("scenario 1 kHz, rec")
+               and "/ not" in t["name"]]
+    assert cost["value"] == pytest.approx(scen[True]["wall_seconds"] / scen[False]["wall_seconds"])
+    assert cost["met"] == (cost["value"] <= 1.3)
 
 
 def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:

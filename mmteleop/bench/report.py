@@ -127,7 +127,7 @@ class BenchConfig:
 
 
 def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
-    """The targets of issue 5 against the measured figures (medians)."""
+    """The targets (issues 5, 17, 23, 24) against the measured figures (medians)."""
     rows = report["rows"]
     out: list[dict[str, Any]] = []
 
