@@ -101,8 +101,26 @@ _LEGEND_JS = """label => {
 }"""
 
 
+_UPLOTS_JS = """() => {
+  const reg = (window.__viserTestpoints || {}).uplots || {};
+  return Object.values(reg).map(({chart, createCount}) => ({
+    title: chart.root.querySelector('.u-title')?.textContent,
+    created: createCount,
+    series: chart.series.map(s => [s.label, s.show]),
+    data: chart.data.map(a => a ? a.length : null),
+    x: [chart.scales.x?.min, chart.scales.x?.max, chart.data[0]?.[0],
+        chart.data[0]?.[chart.data[0].length - 1]],
+    y: [chart.scales.y?.min, chart.scales.y?.max],
+  })).filter(c => (c.title || '').startsWith('Position'));
+}"""
+"""What viser's own test point (``window.__viserTestpoints.uplots``) says of the
+position-error chart: its series, data lengths and scales (for a failure's message)."""
+
+
 def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any) -> None:  # noqa: F811
     page = _open(launch(), app.port, SMALL)
+    errors: list[str] = []  # the page's uncaught errors (a chart that throws stops drawing)
+    page.on("pageerror", lambda e: errors.append(str(e)))
     assert _wait_until(lambda: app.seat.operator is not None)
     app.loop.set_eps(0.0)
     app.loop.set_target(np.array(PAPER_TARGET_1))
@@ -145,10 +163,22 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
     # (a loaded CI: 90 s failed once.) What a failure saw: the gaps, the magenta columns,
     # the ghosts' status, each ghost's time, |e_p| and history span, the robot's.
     assert _wait_until(dashed, timeout=180.0), (
-        _dash_gaps(page), int(_chart_magenta(page).any(axis=0).sum()), app.loop.ghosts.status(),
+        errors[-3:], page.evaluate(_UPLOTS_JS), _dash_gaps(page),
+        int(_chart_magenta(page).any(axis=0).sum()), app.loop.ghosts.status(),
         [(n, s.t, np.linalg.norm(s.e_p), h.t[[0, -1]] if len(h) else None)
          for n, s, h in app.loop.ghosts.snapshots()],
         app.loop.latest.t, np.linalg.norm(app.loop.latest.e_p))
+    # The x axis follows the data (viser's own test point): it once froze on a second
+    # of past time when the chart's y range changed, every line out of view.
+    def follows() -> bool:
+        charts = page.evaluate(_UPLOTS_JS)
+        if len(charts) != 1:
+            return False
+        x_min, x_max, first, last = charts[0]["x"]
+        return (x_min is not None and x_max is not None and abs(x_max - last) < 0.5
+                and abs(x_min - first) < 0.5)
+
+    assert _wait_until(follows, timeout=30.0), page.evaluate(_UPLOTS_JS)
     # the folder says at what rate the ghosts step (every step, or fewer on a busy machine)
     assert _wait_until(page.get_by_text("stepped every").first.is_visible)
 

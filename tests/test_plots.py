@@ -1,11 +1,14 @@
 """The live charts' messages (:mod:`mmteleop_app.plots`): a chart's series never reach
-a browser without the data they need.
+a browser without the data they need, and its x axis is always an explicit range.
 
 Independent truth: uPlot (the browser's chart) throws on a series without a data array
 and then never draws again (seen in Chromium: the legend listed the ghost, its line never
 appeared). viser's broadcast keeps only the newest message of each kind and moves it to
 the end of the queue, so a slow browser can miss the data sent just before new series.
-The only safe message is one that carries the new series with their data.
+The only safe message is one that carries the new series with their data. And a chart
+whose x scale is automatic loses it at its next change of scales (seen in Chromium on viser
+1.1.1: the axis froze on a second of past time), so every message carries an explicit x
+range around its data.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ def test_new_series_travel_with_their_data(server: viser.ViserServer) -> None:
     loop = ControlLoop(rate=200.0)
     loop.set_target(np.array(PAPER_TARGET_1))
     loop.ghosts.budget = 1e9
-    panel = PlotPanel(server.gui, window=2.0)
+    panel = PlotPanel(server.gui, window=0.5)
     panel.overlay = ghost_overlay(
         lambda: [(name, hist) for name, _, hist in loop.ghosts.snapshots()])
     sent = _capture(server)
@@ -92,3 +95,22 @@ def test_new_series_travel_with_their_data(server: viser.ViserServer) -> None:
             last[m.uuid] = len(m.updates["series"])
         if "data" in m.updates and m.uuid in last:
             assert len(m.updates["data"]) == last[m.uuid]
+    # Every data message carries its scales, the x one an explicit range: [0, window]
+    # until the window (0.5 s here, 100 steps at 200 Hz) has filled, then the data's span
+    # (the loop's history: at least the window).
+    scrolled = 0
+    for m in mine:
+        if "data" not in m.updates:
+            continue
+        x_scale = m.updates["scales"]["x"]
+        assert x_scale.get("auto") is False
+        lo, hi = x_scale["range"]
+        x = np.asarray(m.updates["data"][0], dtype=float)
+        if hi == panel.window and lo == 0.0:
+            assert x[-1] <= panel.window + 1e-6
+        else:
+            scrolled += 1
+            assert hi > panel.window  # the window has filled: the data's span
+            assert lo <= x[0] + 1e-6 and x[-1] <= hi + 1e-6
+            assert x[0] - lo < 0.05 and hi - x[-1] < 0.05
+    assert scrolled > 0

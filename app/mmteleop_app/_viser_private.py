@@ -277,24 +277,27 @@ def make_client_thread_safe(client: viser.ClientHandle) -> bool:
 
 
 def set_uplot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...],
-                   series: tuple[viser.uplot.Series, ...] | None = None) -> None:
+                   series: tuple[viser.uplot.Series, ...] | None = None,
+                   scales: dict[str, viser.uplot.Scale] | None = None) -> None:
     """Show ``data`` (x, then each series; 1-D arrays of one length) in ``handle``'s
-    chart, in the arrays' own dtype (float32: half the bytes of float64), and with
-    ``series`` (one per array) as its series where given.
+    chart, in the arrays' own dtype (float32: half the bytes of float64), with
+    ``series`` (one per array) and ``scales`` where given, all in one message.
 
-    New series go in the same update message as their data. Sent apart, a browser
-    can get the series before the data (a slow client's share of the broadcast is
-    held back, and a newer data message replaces an older one at the end of the
-    queue): uPlot then reads a missing data array, throws (``Cannot read properties
-    of undefined (reading 'length')``), and the chart never draws again, although
-    its legend lists the new series.
+    One message, because apart they break the browser's chart (both seen in Chromium
+    on viser 1.1.1):
+
+    - a browser can get new series before data with as many arrays (a slow client's
+      share of the broadcast is held back, and a newer data message replaces an
+      older one at the end of the queue): uPlot reads a missing array, throws
+      (``Cannot read properties of undefined (reading 'length')``), and the chart
+      never draws again, although its legend lists the new series;
+    - (with the scales) see :meth:`mmteleop_app.plots.PlotPanel.update`.
 
     Why private: the public ``handle.data`` setter casts every array to float64, and
     each public setter sends a message of its own; the browser's chart takes any
     typed array. Here the handle's stored props (what a browser that connects later
-    is sent) and the one update message carry ``data`` as given. A viser without
-    ``_impl.props`` or ``_queue_update`` gets the public setters (float64, series
-    first only when they shrink).
+    is sent) and the one update message carry the values as given. A viser without
+    ``_impl.props`` or ``_queue_update`` gets the public setters (float64).
     """
     from viser._messages import GuiUpdateMessage
 
@@ -311,11 +314,16 @@ def set_uplot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...],
         handle.data = arrays
         if series is not None:
             handle.series = series
+        if scales is not None:
+            handle.scales = scales
         return
     updates: dict[str, Any] = {"data": arrays}
     if series is not None:
         props.series = series
         updates["series"] = series
+    if scales is not None:
+        props.scales = scales
+        updates["scales"] = scales
     props.data = arrays
     send(GuiUpdateMessage(uuid, updates))
 

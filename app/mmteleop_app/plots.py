@@ -106,7 +106,6 @@ class PlotPanel:
         self.window = float(window)
         self.bucket = float(bucket)
         self.specs = _plots(n_joints)
-        self._scales: list[dict[str, viser.uplot.Scale] | None] = [None] * len(self.specs)
         self._shown: tuple[int, float, float] | None = None  # the window sent last
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
@@ -147,9 +146,14 @@ class PlotPanel:
         """Show ``snap`` (oldest first), decimated to :data:`BUCKET_SECONDS` buckets
         (:func:`~mmteleop_app.decimate.envelope`).
 
-        Only what changed is sent: the data of each chart (float32), its scales only
-        when they change (the x axis follows the data once the window has filled, so
-        a scrolling chart needs no new scales: new scales make uPlot rebuild it).
+        Each chart gets one message: its data (float32) with its scales, and its series
+        when they changed (a ghost added or removed). The x axis is sent as an explicit
+        range, ``[0, window]`` until the window has filled, then the data's first and
+        last times. Not uPlot's automatic x range: on viser 1.1.1 a chart whose x scale
+        is automatic loses it at the next change of its scales (a new y range): the x
+        axis froze on a second of past time, the lines out of view, for good (seen in
+        Chromium; ``tests/test_compare_browser.py`` checks the range in the browser).
+        New scales do not rebuild the chart (viser's test point counts one creation).
         """
         if len(snap) == 0:
             return
@@ -158,15 +162,16 @@ class PlotPanel:
         if shown == self._shown:
             return  # paused or idle: the same window, nothing to send
         self._shown = shown
-        x_scale = (viser.uplot.Scale(time=False, auto=True) if t_end > self.window else
-                   viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)))
+        x_range = ((float(snap.t[0]), t_end) if t_end > self.window and snap.t[0] < t_end
+                   else (0.0, self.window))
+        x_scale = viser.uplot.Scale(time=False, auto=False, range=x_range)
         starts = bucket_starts(snap.t, self.bucket)
         extras = self.overlay(snap) if self.overlay is not None else [()] * len(self.specs)
         for k, (spec, handle) in enumerate(zip(self.specs, self._handles)):
             self.pace()
             ys = (*spec.extract(snap), *(y for _, y in extras[k]))
             labels = tuple(str(s.get("label", "")) for s, _ in extras[k])
-            series = None  # unchanged: only the data is sent
+            series = None  # unchanged: not sent
             if labels != self._extra_labels[k]:
                 self._extra_labels[k] = labels
                 series = (*self._series[k], *(s for s, _ in extras[k]))
@@ -177,11 +182,8 @@ class PlotPanel:
             else:
                 y_range = spec.fixed
             scales = {"x": x_scale, "y": viser.uplot.Scale(auto=False, range=y_range)}
-            if scales != self._scales[k]:
-                self._scales[k] = scales
-                handle.scales = scales
             x, ys_out = envelope(snap.t, ys, self.bucket, starts=starts)
-            set_uplot_data(handle, (x, *ys_out), series)  # new series with their data
+            set_uplot_data(handle, (x, *ys_out), series, scales)
 
     @property
     def handles(self) -> list[viser.GuiUplotHandle]:
