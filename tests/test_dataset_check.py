@@ -104,3 +104,36 @@ def test_a_crash_between_renames_is_undone_on_the_next_open(dataset: Path) -> No
 
 def test_write_card_without_a_dataset_writes_nothing(tmp_path: Path) -> None:
     assert write_card(tmp_path) is None and not list(tmp_path.iterdir())
+
+
+def test_an_append_reads_no_earlier_data_file(dataset: Path, tmp_path: Path) -> None:
+    """``stats.json`` is merged from the episodes' statistics in ``meta/episodes``: with
+    the earlier data files moved away during the append, the stats are still those of
+    every frame (min, max, count, mean, std; the quantiles as LeRobot merges them: the
+    count-weighted mean of each episode's)."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    data = dataset / "data" / "chunk-000"
+    away = tmp_path / "away"
+    away.mkdir()
+    for path in sorted(data.iterdir()):
+        path.rename(away / path.name)
+    append_episodes(dataset, [_episode(120, np.linspace(0.0, 1.0, 120), 5)], FPS)
+    for path in sorted(away.iterdir()):
+        path.rename(data / path.name)
+    assert sorted(p.name for p in data.iterdir()) == [f"file-00{i}.parquet" for i in range(3)]
+    tables = [pq.read_table(p).to_pydict() for p in sorted(data.iterdir())]
+    stats = json.loads((dataset / "meta" / "stats.json").read_text())
+    for key in ("observation.state", "action", "observation.eps", "timestamp"):
+        x = [np.array(t[key], dtype=np.float64).reshape(len(t[key]), -1) for t in tables]
+        every = np.concatenate(x)
+        got = {k: np.array(v) for k, v in stats[key].items()}
+        assert (got["min"] == every.min(axis=0)).all() and (got["max"] == every.max(axis=0)).all()
+        assert got["count"].tolist() == [len(every)] == [520]
+        assert np.allclose(got["mean"], every.mean(axis=0), rtol=1e-12, atol=1e-15), key
+        assert np.allclose(got["std"], every.std(axis=0), rtol=1e-9, atol=1e-15), key
+        weighted = sum(len(e) * np.quantile(e, 0.5, axis=0) for e in x) / len(every)
+        assert np.allclose(got["q50"], weighted, rtol=1e-12, atol=1e-15), key
+    assert check_dataset(dataset).frames == 520

@@ -48,7 +48,7 @@ from mmteleop.io.recording import Recording, read_recording
 from mmteleop.robot.joints import ARM_JOINTS, BASE_JOINTS
 
 __all__ = ["CODEBASE_VERSION", "FEATURES", "LeRobotEpisode", "RecordedLayout",
-           "append_episodes", "export_lerobot", "recorded_layout", "repair",
+           "aggregate_stats", "append_episodes", "export_lerobot", "recorded_layout", "repair",
            "resample_recording"]
 
 CODEBASE_VERSION = "v3.0"
@@ -213,6 +213,42 @@ def feature_stats(values: np.ndarray) -> dict[str, list[float]]:
     return {k: v.tolist() for k, v in out.items()}
 
 
+_STATS = ("min", "max", "mean", "std", "count", *_QUANTILES)
+
+
+def aggregate_stats(per_episode: dict[str, np.ndarray]) -> dict[str, list[float]]:
+    """One feature's statistics over several episodes from theirs (``stat -> (n, d)``,
+    as :func:`feature_stats` gives them, one row per episode), as LeRobot's own
+    ``aggregate_feature_stats`` merges them: ``min``, ``max``, ``count`` and ``mean``
+    exact, ``std`` by the parallel algorithm (exact up to rounding), the quantiles the
+    count-weighted mean of the episodes' (an approximation)."""
+    counts = per_episode["count"][:, :1]
+    total = counts.sum()
+    mean = (per_episode["mean"] * counts).sum(axis=0) / total
+    var = ((per_episode["std"] ** 2 + (per_episode["mean"] - mean) ** 2) * counts
+           ).sum(axis=0) / total
+    out = {"min": per_episode["min"].min(axis=0), "max": per_episode["max"].max(axis=0),
+           "mean": mean, "std": np.sqrt(var), "count": np.array([total])}
+    for name in _QUANTILES:
+        out[name] = (per_episode[name] * counts).sum(axis=0) / total
+    return {k: np.asarray(v, dtype=np.float64).tolist() for k, v in out.items()}
+
+
+def _dataset_stats(state: DatasetState, columns: dict[str, np.ndarray],
+                   new: dict[str, dict[str, list[list[float]]]]) -> dict[str, Any]:
+    """``stats.json`` after an append of ``columns`` (whose episodes' statistics are
+    ``new``: key -> stat -> one list per episode): over the new frames for a new
+    dataset, else merged (:func:`aggregate_stats`) from every episode's statistics —
+    the earlier ones from ``meta/episodes``: no earlier data file is read."""
+    if state.n_episodes == 0:
+        return {key: feature_stats(values) for key, values in columns.items()}
+    earlier = state.episode_stats(list(columns), _STATS)
+    return {key: aggregate_stats({
+        stat: np.vstack([earlier[key][stat], np.array(new[key][stat], dtype=np.float64)
+                         .reshape(len(new[key][stat]), -1)]) for stat in _STATS})
+        for key in columns}
+
+
 def _columns(episodes: Sequence[LeRobotEpisode], tasks: dict[str, int], first_episode: int,
              first_index: int) -> dict[str, np.ndarray]:
     """Every episode's frames stacked, with the index columns (episodes numbered from
@@ -242,12 +278,11 @@ def _arrow_table(columns: dict[str, np.ndarray]) -> Any:
     return pa.table(arrays)
 
 
-def _episodes_table(episodes: Sequence[LeRobotEpisode], columns: dict[str, np.ndarray],
-                    where: tuple[int, int]) -> Any:
-    """One row per episode, with its statistics (of its rows of the dataset's columns);
-    ``where``: the chunk and file index of the data file and of this table (the same)."""
-    import pyarrow as pa
-
+def _episode_rows(episodes: Sequence[LeRobotEpisode], columns: dict[str, np.ndarray],
+                  where: tuple[int, int]) -> dict[str, Any]:
+    """One row per episode, with its statistics (of its rows of the dataset's columns):
+    the ``meta/episodes`` table's columns; ``where``: the chunk and file index of the
+    data file and of this table (the same)."""
     lengths = np.array([e.length for e in episodes])
     ends = np.cumsum(lengths)
     first = int(columns["index"][0])
@@ -267,7 +302,7 @@ def _episodes_table(episodes: Sequence[LeRobotEpisode], columns: dict[str, np.nd
         for key, values in columns.items():
             for stat, value in feature_stats(values[lo:hi]).items():
                 rows.setdefault(f"stats/{key}/{stat}", []).append(value)
-    return pa.table(rows)
+    return rows
 
 
 def _info(episode: LeRobotEpisode, fps: float, totals: tuple[int, int, int],
@@ -319,8 +354,8 @@ def append_episodes(root: Path, episodes: Sequence[LeRobotEpisode], fps: float, 
 
     The episodes go to one new data file and one new ``meta/episodes`` file (the next
     file index of :data:`DATA_PATH`, :data:`CHUNKS_SIZE` files a chunk): the earlier
-    files are never opened for writing. Then ``tasks.parquet``, ``stats.json`` (over
-    every frame of the dataset: the earlier data files are read) and, last,
+    files are never opened nor read. Then ``tasks.parquet``, ``stats.json`` (merged
+    from every episode's statistics: :func:`_dataset_stats`) and, last,
     ``info.json``, which commits the episodes: each file goes to a temporary name and
     is renamed (:func:`~mmteleop.io.atomic.atomic_output`), and files a crash left
     beyond what ``info.json`` counts are removed by :func:`~mmteleop.io.lerobot_state.
@@ -344,13 +379,14 @@ def append_episodes(root: Path, episodes: Sequence[LeRobotEpisode], fps: float, 
     where = divmod(state.n_files, CHUNKS_SIZE)
     _write_parquet(root / DATA_PATH.format(chunk_index=where[0], file_index=where[1]),
                    _arrow_table(columns))
+    import pyarrow as pa
+
+    rows = _episode_rows(episodes, columns, where)
     _write_parquet(root / EPISODES_PATH.format(chunk_index=where[0], file_index=where[1]),
-                   _episodes_table(episodes, columns, where))
+                   pa.table(rows))
     _write_tasks(root, tasks)
-    earlier = state.data_columns(list(columns))
-    everything = {k: np.concatenate([*earlier[k], v]) for k, v in columns.items()}
-    _write_json(root / "meta" / "stats.json",
-                {key: feature_stats(values) for key, values in everything.items()})
+    new = {key: {stat: rows[f"stats/{key}/{stat}"] for stat in _STATS} for key in columns}
+    _write_json(root / "meta" / "stats.json", _dataset_stats(state, columns, new))
     totals = (state.n_episodes + len(episodes), state.n_frames + len(columns["index"]),
               len(tasks))
     extra = {k: v for k, v in (state.info or {}).items() if k.startswith("mmteleop")}
@@ -360,13 +396,19 @@ def append_episodes(root: Path, episodes: Sequence[LeRobotEpisode], fps: float, 
 
 def repair(root: str | Path) -> DatasetState:
     """:func:`~mmteleop.io.lerobot_state.recover` the dataset at ``root`` and, if a crash
-    had left files, rewrite its ``stats.json`` over the committed frames."""
+    had left files, rewrite its ``stats.json`` for the committed episodes as the appends
+    wrote it: over the frames of a dataset of one data file, else merged from the
+    episodes' statistics (:func:`aggregate_stats`)."""
     state = recover(root)
     if state.removed and state.info is not None and state.episodes:
         keys = list(state.info["features"])
-        columns = {k: np.concatenate(v) for k, v in state.data_columns(keys).items()}
-        _write_json(Path(root) / "meta" / "stats.json",
-                    {key: feature_stats(values) for key, values in columns.items()})
+        if state.n_files == 1:
+            columns = {k: np.concatenate(v) for k, v in state.data_columns(keys).items()}
+            stats = {key: feature_stats(values) for key, values in columns.items()}
+        else:
+            per_episode = state.episode_stats(keys, _STATS)
+            stats = {key: aggregate_stats(per_episode[key]) for key in keys}
+        _write_json(Path(root) / "meta" / "stats.json", stats)
     return state
 
 

@@ -108,6 +108,25 @@ class DatasetState:
         return out
 
 
+    def episode_stats(self, keys: Sequence[str], stats: Sequence[str]
+                      ) -> dict[str, dict[str, np.ndarray]]:
+        """The committed episodes' statistics, from their ``meta/episodes`` rows (the
+        data files are not read): ``key -> stat -> (n_episodes, d)`` float64 arrays."""
+        import pyarrow.parquet as pq
+
+        columns = [f"stats/{k}/{s}" for k in keys for s in stats]
+        files = sorted({(e["meta/episodes/chunk_index"], e["meta/episodes/file_index"])
+                        for e in self.episodes})
+        rows: list[dict[str, Any]] = []
+        for chunk, file in files:
+            path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
+            rows += pq.read_table(path, columns=["episode_index", *columns]).to_pylist()
+        rows = sorted((r for r in rows if r["episode_index"] < self.n_episodes),
+                      key=lambda r: r["episode_index"])
+        return {k: {s: np.array([r[f"stats/{k}/{s}"] for r in rows], dtype=np.float64)
+                    .reshape(len(rows), -1) for s in stats} for k in keys}
+
+
 def read_columns(path: Path, keys: Sequence[str]) -> dict[str, np.ndarray]:
     """Columns of a data file as arrays: ``(n,)`` for scalars, ``(n, d)`` for vectors,
     in the stored dtype."""
@@ -138,7 +157,8 @@ def _load_json(path: Path) -> dict[str, Any] | None:
 
 
 _ROW_KEYS = ("episode_index", "tasks", "length", "data/chunk_index", "data/file_index",
-             "dataset_from_index", "dataset_to_index")
+             "dataset_from_index", "dataset_to_index", "meta/episodes/chunk_index",
+             "meta/episodes/file_index")
 
 
 def _episode_rows(root: Path, committed: int) -> tuple[list[dict[str, Any]], list[Path]]:
