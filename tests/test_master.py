@@ -15,8 +15,17 @@ import numpy as np
 import pytest
 
 from mmteleop.exceptions import InputError, UsageError
-from mmteleop.runtime.device_state import device_sample, parse_device_state
-from mmteleop.runtime.input_map import InputMap, load_input_map
+from mmteleop.runtime.device_state import device_sample, new_presses, parse_device_state
+from mmteleop.runtime.input_map import (
+    DEFAULT_GAMEPAD,
+    DEFAULT_KEYBOARD,
+    EPISODE_BUTTONS,
+    EPISODE_HOLD,
+    EPISODE_KEYS,
+    InputMap,
+    load_input_map,
+    parse_input_map,
+)
 from mmteleop.runtime.leash import TargetLeash
 from mmteleop.runtime.master import (
     MasterIntegrator,
@@ -184,6 +193,35 @@ def test_device_state_is_checked_and_a_hidden_tab_releases() -> None:
     assert device == "keyboard" and s.deadman and s.linear[1] == 1.0
     held["h"] = 1
     assert not device_sample(parse_device_state(json.dumps(held)), InputMap())[1].deadman
+
+
+def test_episode_presses_are_checked_and_counted_once() -> None:
+    for bad in ['{"e": [1, 2, 3, 4, 5]}', '{"e": [-1]}', '{"e": [1.5]}', '{"e": [true]}',
+                '{"e": "1"}', '{"e": [1e12]}']:
+        with pytest.raises(InputError, match="press counts"):
+            parse_device_state(bad)
+    assert parse_device_state('{"k": []}').presses == ()
+    assert parse_device_state('{"e": [2, 0, 1, 0]}').presses == (2, 0, 1, 0)
+    assert new_presses((), (1, 0, 0, 0)) == ["start"]  # the page's first message
+    assert new_presses((1, 0, 0, 0), (1, 0, 0, 0)) == []  # the same press sent again
+    assert new_presses((1, 0, 0, 0), (2, 3, 0, 1)) == ["start", "success", "discarded"]
+    assert new_presses((5, 5, 5, 5), (0, 0, 0, 0)) == []  # a reloaded page counts anew
+
+
+def test_episode_keys_and_buttons_are_apart_from_driving() -> None:
+    driving = {src for d in (DEFAULT_GAMEPAD, DEFAULT_KEYBOARD) for src in d.sources()}
+    assert not driving & {*EPISODE_KEYS, *EPISODE_BUTTONS, EPISODE_HOLD}
+    held = {"g": {"id": "pad", "ax": [0, 0, 0, 0], "bt": [1.0] * 3 + [0.0] * 5 + [1.0] * 2},
+            "k": [], "e": [0, 0, 0, 0]}  # Back + A, B, X, Start held: no dead-man, no motion
+    s = device_sample(parse_device_state(json.dumps(held)), InputMap())[1]
+    assert not s.deadman and s.linear == (0.0, 0.0, 0.0) and s.angular == (0.0, 0.0, 0.0)
+    for table, words in [({"keyboard": {"up": "KeyN - KeyF"}}, "keyboard.up: 'KeyN'"),
+                         ({"keyboard": {"eps_up": "Backspace"}}, "'Backspace' is kept"),
+                         ({"gamepad": {"deadman": "b8"}}, "gamepad.deadman: 'b8'"),
+                         ({"gamepad": {"roll": "b5 - b0"}}, "'b0' is kept")]:
+        with pytest.raises(UsageError, match=words) as err:
+            parse_input_map(table, "m.toml")
+        assert "\n" not in str(err.value) and "m.toml" in str(err.value)
 
 
 def test_a_python_device_drives_a_real_loop_and_holds_on_release() -> None:

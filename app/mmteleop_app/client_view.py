@@ -20,7 +20,7 @@ from .camera import BODY, add_follow_toggle, framing_points
 from .controls import Page, Shown
 from .controls._host import add_operator_button
 from .controls.compare import CompareControls
-from .controls.demos import add_demos_folder, refresh_demos
+from .controls.demos import add_demos_folder, episode_key, refresh_demos
 from .controls.operator import add_release_button, add_take_button, add_token_input
 from .controls.record import (
     add_download_button,
@@ -112,7 +112,9 @@ class ClientView:
             self.rpy = add_rpy_input(self, g)  # shown in Rotate mode
             self.snap_btn = add_snap_button(self, g)
             self.reach_md = g.add_markdown("", visible=False)
-        self.devices = DeviceChannel(self, client, g, app.input_map)
+        self.devices = DeviceChannel(
+            self, client, g, app.input_map,
+            episode_action=None if app.demos is None else lambda a: episode_key(self, a))
         self._add_robot_folder(g)
         self._add_record_folder(g)
         self.demos = add_demos_folder(self, g) if app.demos is not None else None

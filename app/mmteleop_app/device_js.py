@@ -17,12 +17,20 @@ streaming through the control panel would drop a click or a slider's last value;
 and only while something is held or has just changed: an idle device sends nothing.
 A hidden tab sends ``"h": 1`` once, at once (the server's dead-man), and its keys are
 dropped (a hidden tab gets no ``keyup``); so does a lost focus (``blur``).
+
+With ``episodes`` (``serve --collect``) the script also counts the presses of the
+episode actions (:data:`~mmteleop.runtime.input_map.EPISODE_KEYS` with Shift,
+:data:`~mmteleop.runtime.input_map.EPISODE_BUTTONS` with Back held: each rising edge of
+a 10-ms read) and sends the counts (``"e"``): a press is never lost between two
+messages, and one message per press is enough (the server acts on a count that grew).
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+
+from mmteleop.runtime.input_map import EPISODE_BUTTONS, EPISODE_HOLD, EPISODE_KEYS
 
 PERIOD_MS = 60
 """Shortest time between two messages of a device script [ms]: just over viser's own GUI
@@ -31,21 +39,32 @@ POLL_MS = 10
 """How often the script reads the devices [ms]."""
 
 
-def device_js(channel_uuid: str, keys: Sequence[str]) -> str:
-    """The script for the channel ``channel_uuid``, watching the mapped ``keys``
-    (single quotes only: it sits in an HTML attribute)."""
-    key_list = json.dumps(sorted(set(keys))).replace('"', "'")
+def _quoted(value: object) -> str:
+    return json.dumps(value).replace('"', "'")
+
+
+def device_js(channel_uuid: str, keys: Sequence[str], episodes: bool = False) -> str:
+    """The script for the channel ``channel_uuid``, watching the mapped ``keys`` (and,
+    with ``episodes``, the episode actions' keys and buttons; single quotes only: it
+    sits in an HTML attribute)."""
+    key_list = _quoted(sorted(set(keys)))
+    ep_keys = _quoted({k: i for i, k in enumerate(EPISODE_KEYS)} if episodes else {})
+    ep_pad = _quoted([int(b[1:]) for b in EPISODE_BUTTONS] if episodes else [])
     return (
         "if(!window.mmteleopDevices){window.mmteleopDevices=1;"
         f"const UUID='{channel_uuid}',KEYS=new Set({key_list}),PERIOD={PERIOD_MS};"
-        "const st={k:new Set(),last:'',at:0,n:0};"
+        f"const EK={ep_keys},EB={ep_pad},HOLD={int(EPISODE_HOLD[1:])};"
+        "const st={k:new Set(),last:'',at:0,n:0,e:EB.map(()=>0),eb:EB.map(()=>false)};"
+        "const btn=(p,i)=>!!(p&&p.buttons[i]&&p.buttons[i].value>=0.5);"
         "const box=()=>{for(const l of document.querySelectorAll('label')){"
         "if(l.htmlFor===UUID){const r=l.closest('.mantine-Flex-root');"
         "return r&&r.querySelector('input');}}return null;};"
         "const field=t=>t&&(t.tagName==='INPUT'||t.tagName==='TEXTAREA'||"
         "t.tagName==='SELECT'||t.isContentEditable);"
-        "window.addEventListener('keydown',e=>{if(!field(e.target)&&KEYS.has(e.code)){"
-        "st.k.add(e.code);tick(1);}},true);"
+        "window.addEventListener('keydown',e=>{if(field(e.target))return;"
+        "if(KEYS.has(e.code)){st.k.add(e.code);tick(1);}"
+        "if(e.code in EK&&e.shiftKey&&!e.ctrlKey&&!e.altKey&&!e.metaKey&&!e.repeat){"
+        "st.e[EK[e.code]]++;tick(1);}},true);"
         "window.addEventListener('keyup',e=>{if(st.k.delete(e.code))tick(1);},true);"
         "window.addEventListener('blur',()=>{st.k.clear();tick(1);});"
         "document.addEventListener('visibilitychange',()=>{st.k.clear();tick(2);});"
@@ -56,16 +75,18 @@ def device_js(channel_uuid: str, keys: Sequence[str]) -> str:
         "const r3=x=>Math.round(x*1000)/1000;"
         "const tick=force=>{const el=box();if(!el)return;const h=document.hidden?1:0;"
         "const p=h?null:pad();"
+        "EB.forEach((b,i)=>{const on=btn(p,HOLD)&&btn(p,b);if(on&&!st.eb[i])st.e[i]++;"
+        "st.eb[i]=on;});"
         "const g=p?{id:String(p.id).slice(0,60),ax:Array.from(p.axes).slice(0,16).map(r3),"
         "bt:Array.from(p.buttons).slice(0,32).map(b=>r3(b.value))}:null;"
         "const k=h?[]:Array.from(st.k);"
-        "const body=JSON.stringify({g:g,k:k,h:h});"
+        "const body=JSON.stringify({g:g,k:k,h:h,e:st.e});"
         "const busy=k.length>0||(g&&(g.ax.some(x=>Math.abs(x)>0.05)||g.bt.some(x=>x>0.05)));"
         "const now=performance.now();"
         "if(body===st.last&&!busy)return;"
         "if(force!==2&&now-st.at<PERIOD)return;"
         "st.last=body;st.at=now;st.n++;"
-        "const msg=JSON.stringify({g:g,k:k,h:h,t:Date.now(),n:st.n});"
+        "const msg=JSON.stringify({g:g,k:k,h:h,e:st.e,t:Date.now(),n:st.n});"
         "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(el,msg);"
         "el.dispatchEvent(new Event('input',{bubbles:true}));};"
         f"setInterval(()=>tick(0),{POLL_MS});}}"

@@ -15,6 +15,11 @@ device state into. Its handler, on viser's event loop, never waits for the loop:
 4. posts the new target and ε (``Host.requests``, a LatestOnly: one out per key, the
    newest waiting) and returns.
 
+With ``serve --collect`` it also takes the episode actions' presses (their counts in
+the state: :func:`~mmteleop.runtime.device_state.new_presses`) and hands each to
+``episode_action`` (which posts it and returns), the operator's only: a viewer's
+presses are counted and dropped.
+
 The gizmo and the boxes show the moving target: the display thread shows the loop's
 command as for any other change. A *Device* folder says which device is active, and
 its *Device help* button opens the mapping.
@@ -25,6 +30,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
@@ -33,8 +39,13 @@ import viser
 
 from mmteleop.exceptions import InputError
 from mmteleop.quaternion import matrix_from_quat
-from mmteleop.runtime.device_state import DeviceState, device_sample, parse_device_state
-from mmteleop.runtime.input_map import InputMap
+from mmteleop.runtime.device_state import (
+    DeviceState,
+    device_sample,
+    new_presses,
+    parse_device_state,
+)
+from mmteleop.runtime.input_map import InputMap, episode_help_rows
 from mmteleop.runtime.master import MasterInput, MasterIntegrator, MasterStep
 from mmteleop.runtime.master_feed import MasterFeed
 from mmteleop.runtime.ratelog import RateLimitedLog
@@ -62,8 +73,9 @@ def camera_axes(client: viser.ClientHandle) -> tuple[np.ndarray | None, np.ndarr
     return rot[:, 2], -rot[:, 1]
 
 
-def help_markdown(input_map: InputMap) -> str:
-    """The help overlay: both devices' mappings, and the rules."""
+def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
+    """The help overlay: both devices' mappings, and the rules (with ``episodes``, the
+    episode actions' keys too)."""
     s = input_map.settings
     lines = ["Velocity mode: what you hold moves the target, in the view of **your "
              "camera** (forward = where the camera looks, on the floor). Release the "
@@ -77,6 +89,11 @@ def help_markdown(input_map: InputMap) -> str:
               f"{s.eps_rate:g}/s; dead zone {s.dead_zone:g}. The target stays within "
               "reach (its leash). Only the operator's devices count; a hidden tab "
               f"releases the dead-man. Mapping: {input_map.source}."]
+    if episodes:
+        lines += ["", "Demonstrations (Shift: a key alone does nothing):", "",
+                  "| episode | gamepad | keyboard |", "|---|---|---|"]
+        lines += [f"| {w} | {pad_how} | {key_how} |" for w, pad_how, key_how in
+                  episode_help_rows()]
     return "\n".join(lines)
 
 
@@ -104,11 +121,18 @@ class DeviceChannel:
         client: The browser.
         gui: Where the *Device* folder goes.
         input_map: The mapping and the integrator's settings.
+        episode_action: With ``serve --collect``: called with each episode action the
+            operator presses (``"start"``, ``"success"``, ...), on viser's event loop;
+            it must not wait.
     """
 
     def __init__(self, view: Host, client: viser.ClientHandle, gui: viser.GuiApi,
-                 input_map: InputMap, order: float = 3.5) -> None:
+                 input_map: InputMap, order: float = 3.5,
+                 episode_action: Callable[[str], None] | None = None) -> None:
         self.view, self.client, self.map = view, client, input_map
+        self.episode_action = episode_action
+        self.presses: tuple[int, ...] = ()
+        """The episode actions' press counts last received."""
         limits = view.app.loop.limits
         self.integrator = MasterIntegrator(input_map.settings, limits.leash,
                                            (limits.target_min, limits.target_max))
@@ -129,6 +153,7 @@ class DeviceChannel:
             self.channel = client.gui.add_text(CHANNEL_LABEL, initial_value="")
         panel.float(x=-1, y=-1, width=10, height=10)
         uuid = self.channel._impl.uuid
+        episodes = episode_action is not None
         # After Record (which must stay in view at 1280 x 720), before Robot.
         with gui.add_folder("Device", order=order):
             self.status_md = gui.add_markdown(status_line(None, None, False, input_map))
@@ -137,7 +162,7 @@ class DeviceChannel:
                 f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"])"
                 "{display:none !important}</style>"
                 f'<img src="data:," alt="" style="display:none" '
-                f'onerror="{device_js(uuid, input_map.keyboard.sources())}">')
+                f'onerror="{device_js(uuid, input_map.keyboard.sources(), episodes)}">')
         self._status = ""
 
         @help_btn.on_click
@@ -153,7 +178,7 @@ class DeviceChannel:
     def show_help(self, client: viser.ClientHandle) -> None:
         """The help overlay: a modal with the mapping."""
         with client.gui.add_modal("Drive with a gamepad or the keyboard") as modal:
-            client.gui.add_markdown(help_markdown(self.map))
+            client.gui.add_markdown(help_markdown(self.map, self.episode_action is not None))
             client.gui.add_button("Close").on_click(lambda _: modal.close())
 
     # ------------------------------------------------------------------ messages
@@ -168,16 +193,21 @@ class DeviceChannel:
             return
         self.received += 1
         app = self.view.app
+        pressed = new_presses(self.presses, state.presses)
+        self.presses = state.presses
         if not app.seat.is_operator(getattr(self.view, "id", -1)):
             self.integrator.release()
             self.ignored += 1
-            if (state.keys or state.gamepad_id) and now - self._told >= TELL_EVERY:
+            if (state.keys or state.gamepad_id or pressed) and now - self._told >= TELL_EVERY:
                 self._told = now
                 self.view.notify("Your device is ignored", "Only the operator's gamepad "
                                  "and keyboard drive the target; you are watching. Take "
                                  "control to drive.", color="yellow")
             return
         self.state = state
+        if self.episode_action is not None:
+            for action in pressed:
+                self.episode_action(action)
         device, sample = device_sample(state, self.map, self.active)
         self.active = device
         loop = app.loop

@@ -7,6 +7,8 @@ text input at most every 60 ms while a device is in use::
            "bt": [0, 0, 0, 0, 0, 0, 1, 0.4, ...]} | null,   # navigator.getGamepads()
      "k": ["KeyW"],          # keys held (KeyboardEvent.code), only the mapped ones
      "h": 0,                 # 1: the tab is hidden (visibilitychange): dead-man
+     "e": [1, 0, 0, 0],      # serve --collect: episode actions pressed since the page
+                             # loaded (start, success, failed, discarded): counts
      "t": 1766628000123.5}   # Date.now() when the state was read [ms] (latency only)
 
 :func:`parse_device_state` checks it (anything a client sends: bounded, finite, one
@@ -23,13 +25,21 @@ from dataclasses import dataclass
 from typing import Any
 
 from mmteleop.exceptions import InputError
-from mmteleop.runtime.input_map import MAX_AXES, MAX_BUTTONS, InputMap, gamepad_source
+from mmteleop.runtime.input_map import (
+    EPISODE_ACTIONS,
+    MAX_AXES,
+    MAX_BUTTONS,
+    InputMap,
+    gamepad_source,
+)
 from mmteleop.runtime.master import MasterSample
 
 MAX_PAYLOAD = 2048
 """Longest accepted message [characters]."""
 MAX_KEYS = 16
 """Most keys held at once that are read."""
+MAX_PRESSES = 10**9
+"""Largest press count accepted."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +53,8 @@ class DeviceState:
         keys: The mapped keys held.
         hidden: True if the tab is hidden.
         t_ms: The browser's ``Date.now()`` when read [ms], or None.
+        presses: The episode actions' press counts since the page loaded, in the order
+            of :data:`~mmteleop.runtime.input_map.EPISODE_ACTIONS` (``()``: none sent).
     """
 
     gamepad_id: str | None = None
@@ -51,6 +63,7 @@ class DeviceState:
     keys: frozenset[str] = frozenset()
     hidden: bool = False
     t_ms: float | None = None
+    presses: tuple[int, ...] = ()
 
 
 def _numbers(value: Any, n: int, lo: float, name: str) -> tuple[float, ...]:
@@ -94,7 +107,21 @@ def parse_device_state(text: Any) -> DeviceState:
         raise InputError(f"device state: k must be at most {MAX_KEYS} key names")
     t = data.get("t")
     t_ms = float(t) if isinstance(t, (int, float)) and math.isfinite(t) else None
-    return DeviceState(gid, axes, buttons, frozenset(keys), bool(data.get("h")), t_ms)
+    presses = data.get("e", [])
+    if not isinstance(presses, list) or len(presses) > len(EPISODE_ACTIONS) or not all(
+            type(n) is int and 0 <= n <= MAX_PRESSES for n in presses):
+        raise InputError(f"device state: e must be at most {len(EPISODE_ACTIONS)} press "
+                         "counts")
+    return DeviceState(gid, axes, buttons, frozenset(keys), bool(data.get("h")), t_ms,
+                       tuple(presses))
+
+
+def new_presses(before: tuple[int, ...], now: tuple[int, ...]) -> list[str]:
+    """The episode actions pressed between two states' press counts (each once, in the
+    order of :data:`~mmteleop.runtime.input_map.EPISODE_ACTIONS`; a count that went
+    down, a reloaded script's, is no press)."""
+    return [a for i, a in enumerate(EPISODE_ACTIONS)
+            if i < len(now) and now[i] > (before[i] if i < len(before) else 0)]
 
 
 def device_sample(state: DeviceState, input_map: InputMap,

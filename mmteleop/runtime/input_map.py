@@ -30,6 +30,11 @@ Forward is the camera's view direction on the floor (the ``"view"`` frame of
     up = "Space - ShiftLeft"
 
 Every error is one line naming the file and the key.
+
+The episode actions of ``serve --collect`` (:data:`EPISODE_ACTIONS`) have keys and
+buttons of their own, fixed and kept out of the driving map (:data:`EPISODE_KEYS`:
+Shift + N / Y / M / Backspace; :data:`EPISODE_BUTTONS`: Back held + Start / A / B / X);
+a map that binds one of them is refused.
 """
 
 from __future__ import annotations
@@ -72,6 +77,28 @@ PAD_NAMES = {
     "b14": "D-pad left", "b15": "D-pad right", "b16": "Home",
 }
 """The standard mapping's names of axes and buttons (Xbox layout)."""
+
+EPISODE_ACTIONS = ("start", "success", "failed", "discarded")
+"""The episode actions of ``serve --collect``: start, save (success), mark failed,
+discard (the order of :data:`EPISODE_KEYS`, :data:`EPISODE_BUTTONS` and of a device
+state's press counts)."""
+EPISODE_KEYS = ("KeyN", "KeyY", "KeyM", "Backspace")
+"""Their keys (``KeyboardEvent.code``), each with Shift held (no Ctrl, Alt or Meta):
+N(ew), Y(es: success), M(ark failed), Backspace (discard); none is a driving key."""
+EPISODE_HOLD = "b8"
+"""The gamepad button held for an episode action (Back / View / Select / Share)."""
+EPISODE_BUTTONS = ("b9", "b0", "b1", "b2")
+"""Their gamepad buttons, pressed while :data:`EPISODE_HOLD` is held: Start, A (Xbox
+green: success), B (red: failed), X."""
+_RESERVED = {True: {EPISODE_HOLD, *EPISODE_BUTTONS}, False: set(EPISODE_KEYS)}
+
+
+def episode_help_rows() -> list[tuple[str, str, str]]:
+    """``(action, gamepad, keyboard)`` of the episode actions, for the page's help."""
+    what = ("start an episode", "save it (success)", "mark it failed", "discard it")
+    hold = PAD_NAMES[EPISODE_HOLD]
+    return [(w, f"hold {hold} + {PAD_NAMES[b]}", f"Shift + {_label(k)}")
+            for w, b, k in zip(what, EPISODE_BUTTONS, EPISODE_KEYS)]
 
 
 def parse_binding(text: Any, gamepad: bool, where: str) -> tuple[Term, ...]:
@@ -245,6 +272,11 @@ def _merge(base: DeviceMap, table: Any, gamepad: bool, where: str) -> DeviceMap:
                          f"{', '.join(BINDINGS)}")
     merged = dict(base.bindings)
     merged.update({k: parse_binding(v, gamepad, f"{where}.{k}") for k, v in table.items()})
+    for k in table:
+        taken = [src for _, src in merged[k] if src in _RESERVED[gamepad]]
+        if taken:
+            raise UsageError(f"{where}.{k}: {taken[0]!r} is kept for the episode actions "
+                             "(docs/devices.md#episode-actions)")
     if "eps" in table and merged.get("eps") and ("eps_up" in table or "eps_down" in table):
         raise UsageError(f"{where}: give eps (absolute) or eps_up / eps_down (a rate), "
                          "not both")

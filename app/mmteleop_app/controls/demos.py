@@ -1,16 +1,18 @@
 """The Demonstrations folder (``serve --collect DIR``): task, time limit, start, save,
-mark failed, discard; the logic is :class:`mmteleop.runtime.demonstrations.DemoSession`."""
+mark failed, discard, and their keys and gamepad buttons (:func:`episode_key`); the logic
+is :class:`mmteleop.runtime.demonstrations.DemoSession`."""
 
 from __future__ import annotations
 
 import threading
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import viser
 
 from mmteleop.exceptions import MmteleopError
 from mmteleop.runtime.demonstrations import DemoSession
+from mmteleop.runtime.input_map import EPISODE_ACTIONS, episode_help_rows
 
 from ._host import Host, add_operator_button
 
@@ -24,6 +26,10 @@ def _demos(view: Host) -> DemoSession:
 
 OUTCOME_TITLES = {"success": "Episode saved", "failed": "Episode marked failed",
                   "discarded": "Episode discarded"}
+_HOW = {a: (pad, key) for a, (_, pad, key) in zip(EPISODE_ACTIONS, episode_help_rows())}
+"""Each action's gamepad and keyboard way (``("hold Back + Start", "Shift + N")``)."""
+_KEY_ACTIONS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mmteleop-episode-key")
+"""Where the keys' actions run (in order, off viser's event loop)."""
 
 
 def start_episode(view: Host) -> None:
@@ -76,6 +82,35 @@ def finish_episode(view: Host, outcome: str) -> None:
     view.requests.send("recording", "stop_recording", answered=answered)
 
 
+def episode_key(view: Host, action: str) -> None:
+    """The operator pressed the key or button of ``action`` (one of
+    :data:`~mmteleop.runtime.input_map.EPISODE_ACTIONS`): posted, never waited for (the
+    device channel calls this on viser's event loop)."""
+    _KEY_ACTIONS.submit(_key_action, view, action)
+
+
+def _key_action(view: Host, action: str) -> None:
+    demos = _demos(view)
+    if action == "start":
+        start_episode(view)  # refused in one notice while one is in progress
+    elif not demos.recording:
+        pad, key = _HOW["start"]
+        view.notify("No episode in progress", f"Start one first ({key}, or {pad} on a "
+                    "gamepad).", color="yellow")
+    else:
+        finish_episode(view, action)  # nothing if it is already being stopped
+
+
+def keys_markdown() -> str:
+    """The folder's line on the keys and buttons."""
+    keys = ", ".join(f"{_HOW[a][1].replace('Shift + ', '')} {w}" for a, w in zip(
+        EPISODE_ACTIONS, ("start", "save", "failed", "discard")))
+    pad = _HOW["start"][0].split(" + ")[0]
+    buttons = " / ".join(_HOW[a][0].split(" + ")[1] for a in EPISODE_ACTIONS)
+    return (f"**Keys:** Shift + ({keys}); gamepad: {pad} + {buttons} "
+            "(click the 3D view first).")
+
+
 def add_demos_folder(view: Host, gui: viser.GuiApi) -> dict[str, Any]:
     """The folder's inputs and buttons (by name)."""
     demos = _demos(view)
@@ -86,15 +121,17 @@ def add_demos_folder(view: Host, gui: viser.GuiApi) -> dict[str, Any]:
         handles: dict[str, Any] = {"task": task, "limit": limit}
         handles["start"] = add_operator_button(
             view, gui, "Start episode", viser.Icon.PLAYER_RECORD,
-            lambda: start_episode(view), refresh=False, color="red")
+            lambda: start_episode(view), refresh=False, color="red",
+            hint="{1}, or {0} on a gamepad".format(*_HOW["start"]))
         for key, label, icon, color in (
                 ("success", "Save (success)", viser.Icon.CHECK, "green"),
                 ("failed", "Mark failed", viser.Icon.X, "orange"),
                 ("discarded", "Discard", viser.Icon.TRASH, None)):
             handles[key] = add_operator_button(
                 view, gui, label, icon, lambda o=key: finish_episode(view, o),
-                refresh=False, color=color)
+                refresh=False, color=color, hint="{1}, or {0} on a gamepad".format(*_HOW[key]))
         handles["status"] = gui.add_markdown(demos.status_text(None))
+        handles["keys"] = gui.add_markdown(keys_markdown())
 
     @task.on_update
     def _(event: viser.GuiEvent) -> None:
