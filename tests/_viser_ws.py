@@ -64,13 +64,19 @@ class WsClient:
             the server's display acknowledgements as a browser does
             (:class:`mmteleop.bench.viewers.WireSplit`); :attr:`answering` can stop
             the answers later (a browser that stops keeping up).
+        keep_gui: Decode every frame and keep the GUI's inputs (:attr:`gui`: label ->
+            uuid; :attr:`props`: uuid -> props and value, updates applied), to drive a
+            server in another process by its labels.
     """
 
     def __init__(self, port: int, read_delay: float | None = 0.0,
-                 keep_files: bool = False, ack: bool = False) -> None:
+                 keep_files: bool = False, ack: bool = False, keep_gui: bool = False) -> None:
         self.port = port
         self.read_delay = read_delay
         self.keep_files = keep_files
+        self.keep_gui = keep_gui
+        self.gui: dict[str, str] = {}
+        self.props: dict[str, dict[str, Any]] = {}
         self.files: dict[str, Download] = {}
         self.messages = 0
         self.bytes = 0
@@ -118,6 +124,8 @@ class WsClient:
                 self.bytes += len(msg)
                 if self.keep_files and isinstance(msg, bytes):
                     self._keep_files(msg)
+                if self.keep_gui and isinstance(msg, bytes):
+                    self._keep_gui(msg)
                 if self._wire is not None:
                     kinds, replies = self._wire.split(msg)
                     for kind, n in kinds.items():
@@ -139,6 +147,18 @@ class WsClient:
                                                           m["size_bytes"])
             elif m.get("type") == "FileTransferPart" and m["transfer_uuid"] in self.files:
                 self.files[m["transfer_uuid"]].parts[m["part_index"]] = bytes(m["content"])
+
+    def _keep_gui(self, frame: bytes) -> None:
+        for m in decode_frame(frame):
+            kind, uid = m.get("type", ""), m.get("uuid")
+            if not isinstance(uid, str) or not kind.startswith("Gui"):
+                continue
+            if kind == "GuiUpdateMessage" and uid in self.props:
+                self.props[uid].update(m.get("updates", {}))
+            elif isinstance(m.get("props"), dict):
+                self.props[uid] = {**m["props"], "value": m.get("value")}
+                if isinstance(m["props"].get("label"), str):
+                    self.gui[m["props"]["label"]] = uid
 
     def send(self, message: dict[str, Any], timeout: float = 10.0) -> None:
         """Send one message (a dict with ``"type"``), msgpack-encoded as viser expects."""
