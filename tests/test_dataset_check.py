@@ -137,3 +137,24 @@ def test_an_append_reads_no_earlier_data_file(dataset: Path, tmp_path: Path) -> 
         weighted = sum(len(e) * np.quantile(e, 0.5, axis=0) for e in x) / len(every)
         assert np.allclose(got["q50"], weighted, rtol=1e-12, atol=1e-15), key
     assert check_dataset(dataset).frames == 520
+
+
+def test_an_append_after_a_crash_does_not_merge_the_lost_episodes_stats(dataset: Path) -> None:
+    """Killed after ``stats.json`` was renamed, before ``info.json``: its stats count the
+    lost episode. The next append (without a repair) sees the count is not the committed
+    frames' and merges the committed episodes' own statistics instead."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    info = (dataset / "meta" / "info.json").read_text()
+    append_episodes(dataset, [_episode(30, np.full(30, 0.5), 7)], FPS)
+    (dataset / "meta" / "info.json").write_text(info)  # killed before its rename
+    append_episodes(dataset, [_episode(10, np.full(10, 0.25), 2)], FPS)
+    files = sorted((dataset / "data" / "chunk-000").iterdir())
+    eps = np.concatenate([np.array(pq.read_table(p).column("observation.eps").to_pylist())
+                          for p in files])
+    stats = json.loads((dataset / "meta" / "stats.json").read_text())["observation.eps"]
+    assert len(files) == 3 and stats["count"] == [len(eps)] == [410]
+    assert np.allclose(stats["mean"], [eps.mean()], rtol=1e-12, atol=0.0)
+    assert stats["min"] == [eps.min()] and stats["max"] == [eps.max()]

@@ -238,15 +238,31 @@ def _dataset_stats(state: DatasetState, columns: dict[str, np.ndarray],
                    new: dict[str, dict[str, list[list[float]]]]) -> dict[str, Any]:
     """``stats.json`` after an append of ``columns`` (whose episodes' statistics are
     ``new``: key -> stat -> one list per episode): over the new frames for a new
-    dataset, else merged (:func:`aggregate_stats`) from every episode's statistics —
-    the earlier ones from ``meta/episodes``: no earlier data file is read."""
+    dataset, else merged (:func:`aggregate_stats`) with the dataset's ``stats.json`` if
+    it covers exactly the committed frames (its ``count``), else (a crash left it
+    stale) with every committed episode's statistics from ``meta/episodes``. No earlier
+    data file is read."""
     if state.n_episodes == 0:
         return {key: feature_stats(values) for key, values in columns.items()}
-    earlier = state.episode_stats(list(columns), _STATS)
+    earlier = _committed_stats(state, list(columns))
     return {key: aggregate_stats({
         stat: np.vstack([earlier[key][stat], np.array(new[key][stat], dtype=np.float64)
                          .reshape(len(new[key][stat]), -1)]) for stat in _STATS})
         for key in columns}
+
+
+def _committed_stats(state: DatasetState, keys: list[str]) -> dict[str, dict[str, np.ndarray]]:
+    """Statistics of the committed frames to merge with: ``key -> stat -> (n, d)``, one
+    row (``stats.json``) or one per episode."""
+    try:
+        saved = json.loads((state.root / "meta" / "stats.json").read_text(encoding="utf-8"))
+        rows = {key: {stat: np.array(saved[key][stat], dtype=np.float64).reshape(1, -1)
+                      for stat in _STATS} for key in keys}
+        if all(rows[key]["count"].tolist() == [[state.n_frames]] for key in keys):
+            return rows
+    except (OSError, ValueError, KeyError, TypeError):
+        pass  # missing, unreadable or not ours: from the episodes' own
+    return state.episode_stats(keys, _STATS)
 
 
 def _columns(episodes: Sequence[LeRobotEpisode], tasks: dict[str, int], first_episode: int,
@@ -354,8 +370,8 @@ def append_episodes(root: Path, episodes: Sequence[LeRobotEpisode], fps: float, 
 
     The episodes go to one new data file and one new ``meta/episodes`` file (the next
     file index of :data:`DATA_PATH`, :data:`CHUNKS_SIZE` files a chunk): the earlier
-    files are never opened nor read. Then ``tasks.parquet``, ``stats.json`` (merged
-    from every episode's statistics: :func:`_dataset_stats`) and, last,
+    files are never opened nor read. Then ``tasks.parquet``, ``stats.json`` (the new
+    episodes' statistics merged with the earlier ones: :func:`_dataset_stats`) and, last,
     ``info.json``, which commits the episodes: each file goes to a temporary name and
     is renamed (:func:`~mmteleop.io.atomic.atomic_output`), and files a crash left
     beyond what ``info.json`` counts are removed by :func:`~mmteleop.io.lerobot_state.

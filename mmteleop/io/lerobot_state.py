@@ -112,19 +112,23 @@ class DatasetState:
                       ) -> dict[str, dict[str, np.ndarray]]:
         """The committed episodes' statistics, from their ``meta/episodes`` rows (the
         data files are not read): ``key -> stat -> (n_episodes, d)`` float64 arrays."""
-        import pyarrow.parquet as pq
-
         columns = [f"stats/{k}/{s}" for k in keys for s in stats]
         files = sorted({(e["meta/episodes/chunk_index"], e["meta/episodes/file_index"])
                         for e in self.episodes})
-        rows: list[dict[str, Any]] = []
+        parts: dict[str, list[np.ndarray]] = {c: [] for c in ["episode_index", *columns]}
         for chunk, file in files:
             path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
-            rows += pq.read_table(path, columns=["episode_index", *columns]).to_pylist()
-        rows = sorted((r for r in rows if r["episode_index"] < self.n_episodes),
-                      key=lambda r: r["episode_index"])
-        return {k: {s: np.array([r[f"stats/{k}/{s}"] for r in rows], dtype=np.float64)
-                    .reshape(len(rows), -1) for s in stats} for k in keys}
+            for name, values in read_columns(path, list(parts)).items():
+                parts[name].append(values)
+        index = np.concatenate(parts.pop("episode_index"))
+        order = np.argsort(index, kind="stable")
+        order = order[index[order] < self.n_episodes]
+        out: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
+        for k in keys:
+            for s in stats:
+                values = np.concatenate(parts[f"stats/{k}/{s}"]).astype(np.float64)
+                out[k][s] = values.reshape(len(index), -1)[order]
+        return out
 
 
 def read_columns(path: Path, keys: Sequence[str]) -> dict[str, np.ndarray]:
