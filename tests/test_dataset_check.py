@@ -104,3 +104,57 @@ def test_a_crash_between_renames_is_undone_on_the_next_open(dataset: Path) -> No
 
 def test_write_card_without_a_dataset_writes_nothing(tmp_path: Path) -> None:
     assert write_card(tmp_path) is None and not list(tmp_path.iterdir())
+
+
+def test_an_append_reads_no_earlier_data_file(dataset: Path, tmp_path: Path) -> None:
+    """``stats.json`` is merged from the episodes' statistics in ``meta/episodes``: with
+    the earlier data files moved away during the append, the stats are still those of
+    every frame (min, max, count, mean, std; the quantiles as LeRobot merges them: the
+    count-weighted mean of each episode's)."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    data = dataset / "data" / "chunk-000"
+    away = tmp_path / "away"
+    away.mkdir()
+    for path in sorted(data.iterdir()):
+        path.rename(away / path.name)
+    append_episodes(dataset, [_episode(120, np.linspace(0.0, 1.0, 120), 5)], FPS)
+    for path in sorted(away.iterdir()):
+        path.rename(data / path.name)
+    assert sorted(p.name for p in data.iterdir()) == [f"file-00{i}.parquet" for i in range(3)]
+    tables = [pq.read_table(p).to_pydict() for p in sorted(data.iterdir())]
+    stats = json.loads((dataset / "meta" / "stats.json").read_text())
+    for key in ("observation.state", "action", "observation.eps", "timestamp"):
+        x = [np.array(t[key], dtype=np.float64).reshape(len(t[key]), -1) for t in tables]
+        every = np.concatenate(x)
+        got = {k: np.array(v) for k, v in stats[key].items()}
+        assert (got["min"] == every.min(axis=0)).all() and (got["max"] == every.max(axis=0)).all()
+        assert got["count"].tolist() == [len(every)] == [520]
+        assert np.allclose(got["mean"], every.mean(axis=0), rtol=1e-12, atol=1e-15), key
+        assert np.allclose(got["std"], every.std(axis=0), rtol=1e-9, atol=1e-15), key
+        weighted = sum(len(e) * np.quantile(e, 0.5, axis=0) for e in x) / len(every)
+        assert np.allclose(got["q50"], weighted, rtol=1e-12, atol=1e-15), key
+    assert check_dataset(dataset).frames == 520
+
+
+def test_an_append_after_a_crash_does_not_merge_the_lost_episodes_stats(dataset: Path) -> None:
+    """Killed after ``stats.json`` was renamed, before ``info.json``: its stats count the
+    lost episode. The next append (without a repair) sees the count is not the committed
+    frames' and merges the committed episodes' own statistics instead."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    info = (dataset / "meta" / "info.json").read_text()
+    append_episodes(dataset, [_episode(30, np.full(30, 0.5), 7)], FPS)
+    (dataset / "meta" / "info.json").write_text(info)  # killed before its rename
+    append_episodes(dataset, [_episode(10, np.full(10, 0.25), 2)], FPS)
+    files = sorted((dataset / "data" / "chunk-000").iterdir())
+    eps = np.concatenate([np.array(pq.read_table(p).column("observation.eps").to_pylist())
+                          for p in files])
+    stats = json.loads((dataset / "meta" / "stats.json").read_text())["observation.eps"]
+    assert len(files) == 3 and stats["count"] == [len(eps)] == [410]
+    assert np.allclose(stats["mean"], [eps.mean()], rtol=1e-12, atol=0.0)
+    assert stats["min"] == [eps.min()] and stats["max"] == [eps.max()]

@@ -108,6 +108,29 @@ class DatasetState:
         return out
 
 
+    def episode_stats(self, keys: Sequence[str], stats: Sequence[str]
+                      ) -> dict[str, dict[str, np.ndarray]]:
+        """The committed episodes' statistics, from their ``meta/episodes`` rows (the
+        data files are not read): ``key -> stat -> (n_episodes, d)`` float64 arrays."""
+        columns = [f"stats/{k}/{s}" for k in keys for s in stats]
+        files = sorted({(e["meta/episodes/chunk_index"], e["meta/episodes/file_index"])
+                        for e in self.episodes})
+        parts: dict[str, list[np.ndarray]] = {c: [] for c in ["episode_index", *columns]}
+        for chunk, file in files:
+            path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
+            for name, values in read_columns(path, list(parts)).items():
+                parts[name].append(values)
+        index = np.concatenate(parts.pop("episode_index"))
+        order = np.argsort(index, kind="stable")
+        order = order[index[order] < self.n_episodes]
+        out: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
+        for k in keys:
+            for s in stats:
+                values = np.concatenate(parts[f"stats/{k}/{s}"]).astype(np.float64)
+                out[k][s] = values.reshape(len(index), -1)[order]
+        return out
+
+
 def read_columns(path: Path, keys: Sequence[str]) -> dict[str, np.ndarray]:
     """Columns of a data file as arrays: ``(n,)`` for scalars, ``(n, d)`` for vectors,
     in the stored dtype."""
@@ -138,7 +161,8 @@ def _load_json(path: Path) -> dict[str, Any] | None:
 
 
 _ROW_KEYS = ("episode_index", "tasks", "length", "data/chunk_index", "data/file_index",
-             "dataset_from_index", "dataset_to_index")
+             "dataset_from_index", "dataset_to_index", "meta/episodes/chunk_index",
+             "meta/episodes/file_index")
 
 
 def _episode_rows(root: Path, committed: int) -> tuple[list[dict[str, Any]], list[Path]]:
