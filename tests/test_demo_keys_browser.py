@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from _viser_ws import connect, served_app, uuid
 from test_app_browser import _wait_until, launch  # noqa: F401 (launch: a fixture)
@@ -24,7 +25,7 @@ from mmteleop.io.recording import read_recording  # noqa: E402
 from mmteleop.runtime.demonstrations import CollectOptions  # noqa: E402
 from mmteleop_app.controls.demos import _KEY_ACTIONS  # noqa: E402
 
-BACK, START, X = 8, 9, 2
+BACK, START, X, LT = 8, 9, 2, 6
 
 
 @pytest.fixture()
@@ -34,9 +35,9 @@ def app(tmp_path: Path) -> Iterator[Any]:
         yield app
 
 
-def _pad(page: Any, *held: int) -> None:
+def _pad(page: Any, *held: int, axes: tuple[float, ...] = (0, 0, 0, 0)) -> None:
     buttons = [1.0 if i in held else 0.0 for i in range(17)]
-    page.evaluate(f"() => window.__setPad([0, 0, 0, 0], {buttons})")
+    page.evaluate(f"() => window.__setPad({list(axes)}, {buttons})")
 
 
 def _recording(app: Any, steps: int = 40) -> None:
@@ -74,6 +75,10 @@ def test_episode_keys_and_buttons_collect_and_only_the_operators_count(
 
     _pad(page, BACK, START)  # the gamepad: hold Back, press Start ...
     _recording(app)
+    held = app.loop.command.p_world_target.copy()
+    _pad(page, LT, axes=(0, -1, 0, 0))  # ... drive (dead-man, stick forward) ...
+    assert _wait_until(lambda: np.linalg.norm(app.loop.command.p_world_target - held) > 0.01)
+    _pad(page)
     _pad(page, BACK)
     _pad(page, BACK, X)  # ... Back + X: discarded
     _finished(app, 2)
@@ -98,12 +103,20 @@ def test_episode_keys_and_buttons_collect_and_only_the_operators_count(
     finally:
         watcher.close()
 
-    root = tmp_path / "demos"
+    _on_disk(tmp_path / "demos")
+
+
+def _on_disk(root: Path) -> None:
+    """The three episodes' outcomes and devices, the ledger and the dataset."""
     names = [f"episode-00000{i}.mcap" for i in range(3)]
     assert sorted(p.name for p in (root / "episodes").iterdir()) == names  # no raw left
     outcomes = [read_recording(root / "episodes" / n).metadata["episode"]["outcome"]
                 for n in names]
     assert outcomes == ["success", "discarded", "failed"]
+    # what drove each: the episode keys are no driving; the second one's stick is
+    devices = [read_recording(root / "episodes" / n).metadata["episode"]["input_device"]
+               for n in names]
+    assert devices == ["page", "page+gamepad", "page"]
     ledger = json.loads((root / "collection.json").read_text())
     assert [e["dataset_episode"] for e in ledger["episodes"]] == [0, None, None]
     info = json.loads((root / "lerobot" / "meta" / "info.json").read_text())

@@ -62,6 +62,54 @@ def test_episodes_of_a_live_loop_go_to_the_collection(tmp_path: Path) -> None:
         demos.finish("success")
 
 
+def test_the_devices_that_moved_the_target_go_in_the_episodes_metadata(tmp_path: Path) -> None:
+    from mmteleop.runtime.master import MasterSample
+    from mmteleop.runtime.master_feed import MasterFeed
+
+    class Stick:
+        name, rate = "stick", 50.0
+        sample = MasterSample()
+
+        def read(self) -> MasterSample:
+            return self.sample
+
+    loop = ControlLoop(rate=200.0)
+    demos = DemoSession(tmp_path / "c", "push", robot="embedded")
+    feed = MasterFeed(loop, Stick())
+    feed.on_move = lambda name: demos.note_device(f"script:{name}")  # as serve --master
+    feed.poll(0.0)  # (between episodes: nothing is noted)
+    _record(loop, demos, 20)  # only the page
+    assert demos.finish("success").info.input_device == "page"
+
+    path, meta = demos.begin()
+    loop.start_recording(path, meta)
+    demos.note_device("gamepad")  # the page's gamepad moved the target
+    held = loop.command.p_world_target.copy()
+    Stick.sample = MasterSample(linear=(1.0, 0.0, 0.0), deadman=True, frame="world")
+    for k in range(1, 6):
+        feed.poll(0.02 * k)
+    # the script drove (its requests are applied at the loop's steps)
+    assert _wait(lambda: loop.step_once() is not None
+                 and loop.command.p_world_target[0] > held[0] + 1e-3)
+    loop.stop_recording()
+    entry = demos.finish("success")
+    assert entry.info.input_device == "page+gamepad+script:stick"
+    rec = read_recording(tmp_path / "c" / "episodes" / "episode-000001.mcap")
+    assert rec.metadata["episode"]["input_device"] == "page+gamepad+script:stick"
+
+    _record(loop, demos, 20)  # the next episode starts afresh
+    assert demos.finish("failed").info.input_device == "page"
+
+
+def _wait(cond: object, timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():  # type: ignore[operator]
+            return True
+        time.sleep(0.01)
+    return False
+
+
 _SERVER = """
 import sys, time
 from mmteleop.runtime.demonstrations import DemoSession

@@ -238,6 +238,10 @@ class DeviceChannel:
     def _send(self, step: MasterStep, t_ms: float | None, manual: bool) -> None:
         requests = self.view.requests
         if step.moved:
+            demos = getattr(self.view.app, "demos", None)
+            if demos is not None and self.active:
+                demos.note_device(self.active)  # the episode's input_device
+
             def answered(fut: Future[Any], latest: bool) -> None:
                 self._answered(fut, latest, step, t_ms)
 
@@ -307,5 +311,8 @@ def start_master(app: Any, device: MasterInput) -> MasterFeed:
     feed = MasterFeed(app.loop, device, app.input_map.settings,
                       view=lambda: operator_camera(app))
     app.master_feed = feed
+    demos = getattr(app, "demos", None)
+    if demos is not None:
+        feed.on_move = lambda name: demos.note_device(f"script:{name}")
     logger.info("master device %s at %.0f Hz", feed.name, 1.0 / feed.period)
     return feed.start()

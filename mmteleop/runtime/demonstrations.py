@@ -52,7 +52,9 @@ class DemoSession:
         task: The task text of the next episodes.
         robot: The robot's name (each episode's metadata).
         controller: The controller's name.
-        input_device: What the operator drives with.
+        input_device: What the operator drives with (the page: its gizmo and boxes);
+            each device that moves the target during an episode is added to it
+            (:meth:`note_device`: ``"page+gamepad"``).
         time_limit: Longest episode [s]; None: no limit.
         include_failed: See :class:`~mmteleop.io.dataset.Collection`.
 
@@ -73,6 +75,7 @@ class DemoSession:
         self._current: int | None = None
         self._busy = False
         self._stopping = False
+        self._devices: set[str] = set()  # what moved the target in this episode
         self.last: EpisodeEntry | None = None
 
     def set_task(self, text: str) -> None:
@@ -117,8 +120,16 @@ class DemoSession:
                                  "it first")
             index = self.collection.next_index()
             self._current = index
+            self._devices = set()
         meta = {"demonstration": {"index": index, "task": self.task, "robot": self.robot}}
         return self.collection.raw_path(index), meta
+
+    def note_device(self, name: str) -> None:
+        """``name`` (``"gamepad"``, ``"keyboard"``, a ``--master`` script's) moved the
+        target: it goes in the episode's ``input_device`` (nothing between episodes)."""
+        with self._lock:
+            if self._current is not None and name and name != self.input_device:
+                self._devices.add(str(name)[:60])
 
     def abandon(self) -> None:
         """The loop refused to start the episode: none is in progress."""
@@ -157,8 +168,9 @@ class DemoSession:
             index = self._current
             if index is None:
                 raise UsageError("no episode in progress")
+            device = "+".join([self.input_device, *sorted(self._devices)])
             info = EpisodeInfo(index=index, task=self.task, outcome=outcome, robot=self.robot,
-                               controller=self.controller, input_device=self.input_device)
+                               controller=self.controller, input_device=device)
             self._current, self._busy, self._stopping = None, True, False
         try:
             entry = self.collection.add_raw(self.collection.raw_path(index), info)

@@ -71,6 +71,9 @@ class MasterFeed:
         self.latencies: deque[float] = deque(maxlen=2000)
         """Device read to the loop's answer [ms]."""
         self.samples = 0
+        self.on_move: Callable[[str], None] | None = None
+        """Called with :attr:`name` each time the device moves the target (the
+        demonstrations' ``input_device``); None: nothing."""
         self._log = RateLimitedLog(logger)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -127,6 +130,8 @@ class MasterFeed:
         if step is None:
             return
         if step.moved:
+            if self.on_move is not None:
+                self.on_move(self.name)
             self.requests.send("master", "set_target", (step.p, step.q),
                                answered=lambda f, latest: self._answered(f, latest, t_wall))
         if step.eps is not None and getattr(loop, "eps_source", "manual") == "manual":
