@@ -20,7 +20,7 @@ from test_app_browser import (  # noqa: F401 (launch: a fixture)
     _wait_until,
     launch,
 )
-from test_layout_browser import ORDER_ONLY
+from test_layout_browser import NOT_BINDING
 from test_page_browser import _frames, _robot_points
 from test_robot_look_browser import _canvas
 
@@ -168,8 +168,8 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
         [(n, s.t, np.linalg.norm(s.e_p), h.t[[0, -1]] if len(h) else None)
          for n, s, h in app.loop.ghosts.snapshots()],
         app.loop.latest.t, np.linalg.norm(app.loop.latest.e_p))
-    # The x axis follows the data (viser's own test point): it once froze on a second
-    # of past time when the chart's y range changed, every line out of view.
+    # The x axis spans the data (viser's own test point): an automatic one once froze on
+    # a second of past time when the chart's y range changed, every line out of view.
     def follows() -> bool:
         charts = page.evaluate(_UPLOTS_JS)
         if len(charts) != 1:
@@ -245,7 +245,7 @@ def _changed(a: np.ndarray, b: np.ndarray, level: float = 24.0) -> np.ndarray:
     return np.abs(a - b).max(axis=2) > level
 
 
-@pytest.mark.xfail(reason=ORDER_ONLY, strict=False)
+@pytest.mark.xfail(reason=NOT_BINDING, strict=False)
 def test_a_ghost_in_the_robots_pose_leaves_the_robot_and_its_tints_readable(
         launch: Any, app: Any) -> None:  # noqa: F811
     """Issue 25, item 5: after *Reset robot* a ghost sits in the robot's pose; it is

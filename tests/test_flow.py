@@ -67,7 +67,8 @@ def test_a_viewer_costs_less_than_100_kb_per_second(app: TeleopApp) -> None:
             x = np.asarray(sent[0], dtype=float)
             assert x.size <= 2 * 42  # 40 buckets of 0.5 s (+ the partial ones)
             assert x[-1] - x[0] >= app.plots.window - 1.0  # the whole window is drawn
-            assert x[-1] == pytest.approx(float(snap.t[-1]), abs=1.0)
+            assert x[-1] == 0.0  # the time before the newest sample: it ends now
+            assert -x[0] == pytest.approx(float(snap.t[-1] - snap.t[0]), abs=1.0)
         assert len(app.plots.handles) == len(PLOTS)
     finally:
         viewer.close()

@@ -1,5 +1,5 @@
 """The live charts' messages (:mod:`mmteleop_app.plots`): a chart's series never reach
-a browser without the data they need, and its x axis is always an explicit range.
+a browser without the data they need, and its x axis never needs new scales.
 
 Independent truth: uPlot (the browser's chart) throws on a series without a data array
 and then never draws again (seen in Chromium: the legend listed the ghost, its line never
@@ -7,8 +7,8 @@ appeared). viser's broadcast keeps only the newest message of each kind and move
 the end of the queue, so a slow browser can miss the data sent just before new series.
 The only safe message is one that carries the new series with their data. And a chart
 whose x scale is automatic loses it at its next change of scales (seen in Chromium on viser
-1.1.1: the axis froze on a second of past time), so every message carries an explicit x
-range around its data.
+1.1.1: the axis froze on a second of past time), while new scales rebuild the chart; so the
+x axis is the time before the newest sample, on a fixed range.
 """
 
 from __future__ import annotations
@@ -95,22 +95,18 @@ def test_new_series_travel_with_their_data(server: viser.ViserServer) -> None:
             last[m.uuid] = len(m.updates["series"])
         if "data" in m.updates and m.uuid in last:
             assert len(m.updates["data"]) == last[m.uuid]
-    # Every data message carries its scales, the x one an explicit range: [0, window]
-    # until the window (0.5 s here, 100 steps at 200 Hz) has filled, then the data's span
-    # (the loop's history: at least the window).
-    scrolled = 0
-    for m in mine:
-        if "data" not in m.updates:
-            continue
-        x_scale = m.updates["scales"]["x"]
-        assert x_scale.get("auto") is False
-        lo, hi = x_scale["range"]
+    # The x axis is the time before the newest sample, on a fixed range: every data
+    # message ends at 0 and spans the loop's history; scales (x fixed at [-window, 0],
+    # never uPlot's automatic range) go only with a new y range, not with every update.
+    datas = [m for m in mine if "data" in m.updates]
+    with_scales = [m for m in datas if "scales" in m.updates]
+    for m in datas:
         x = np.asarray(m.updates["data"][0], dtype=float)
-        if hi == panel.window and lo == 0.0:
-            assert x[-1] <= panel.window + 1e-6
-        else:
-            scrolled += 1
-            assert hi > panel.window  # the window has filled: the data's span
-            assert lo <= x[0] + 1e-6 and x[-1] <= hi + 1e-6
-            assert x[0] - lo < 0.05 and hi - x[-1] < 0.05
-    assert scrolled > 0
+        assert x[-1] == 0.0 and np.all(np.diff(x) >= 0.0) and x[0] <= 0.0
+    for m in with_scales:
+        x_scale = m.updates["scales"]["x"]
+        assert x_scale.get("auto") is False and tuple(x_scale["range"]) == (-panel.window, 0.0)
+    assert 0 < len(with_scales) < len(datas) / 2
+    # A chart's messages span at least the window once it has filled (0.5 s here).
+    spans = [-float(np.asarray(m.updates["data"][0])[0]) for m in datas]
+    assert max(spans) >= panel.window

@@ -107,6 +107,7 @@ class PlotPanel:
         self.bucket = float(bucket)
         self.specs = _plots(n_joints)
         self._shown: tuple[int, float, float] | None = None  # the window sent last
+        self._y_ranges: list[tuple[float, float] | None] = [None] * len(self.specs)
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
@@ -117,7 +118,7 @@ class PlotPanel:
         empty = np.zeros(1)
         for spec in self.specs:
             series: list[viser.uplot.Series] = [
-                viser.uplot.Series(label=f"t [s], last {self.window:g} s")]
+                viser.uplot.Series(label=f"t [s], 0 = now, last {self.window:g} s")]
             series += [
                 viser.uplot.Series(label=lab, stroke=col, width=1.5)
                 for lab, col in zip(spec.labels, spec.colors)
@@ -128,7 +129,7 @@ class PlotPanel:
                 series=tuple(series),
                 title=spec.title,
                 scales={
-                    "x": viser.uplot.Scale(time=False, auto=False, range=(0.0, self.window)),
+                    "x": viser.uplot.Scale(time=False, auto=False, range=(-self.window, 0.0)),
                     "y": viser.uplot.Scale(auto=False, range=rng),
                 },
                 # Short charts: ticks closer together than uPlot's default 30 px (else
@@ -146,14 +147,16 @@ class PlotPanel:
         """Show ``snap`` (oldest first), decimated to :data:`BUCKET_SECONDS` buckets
         (:func:`~mmteleop_app.decimate.envelope`).
 
-        Each chart gets one message: its data (float32) with its scales, and its series
-        when they changed (a ghost added or removed). The x axis is sent as an explicit
-        range, ``[0, window]`` until the window has filled, then the data's first and
-        last times. Not uPlot's automatic x range: on viser 1.1.1 a chart whose x scale
-        is automatic loses it at the next change of its scales (a new y range): the x
-        axis froze on a second of past time, the lines out of view, for good (seen in
-        Chromium; ``tests/test_compare_browser.py`` checks the range in the browser).
-        New scales do not rebuild the chart (viser's test point counts one creation).
+        The x axis is the time before the newest sample (``t - t_end`` [s]), on a fixed
+        range ``[-window, 0]``: the chart scrolls with no change of its scales. Not the
+        absolute time on uPlot's automatic x range: on viser 1.1.1 a chart whose x scale
+        is automatic loses it for good at the next change of its scales (a new y range):
+        the axis froze on a second of past time, every line out of view (seen in
+        Chromium); and an explicit absolute range in every update rebuilds the chart
+        each time (the cursor's legend is lost).
+
+        Each chart gets one message: its data (float32), with its scales when its y
+        range changed and its series when they changed (a ghost added or removed).
         """
         if len(snap) == 0:
             return
@@ -162,9 +165,7 @@ class PlotPanel:
         if shown == self._shown:
             return  # paused or idle: the same window, nothing to send
         self._shown = shown
-        x_range = ((float(snap.t[0]), t_end) if t_end > self.window and snap.t[0] < t_end
-                   else (0.0, self.window))
-        x_scale = viser.uplot.Scale(time=False, auto=False, range=x_range)
+        x_scale = viser.uplot.Scale(time=False, auto=False, range=(-self.window, 0.0))
         starts = bucket_starts(snap.t, self.bucket)
         extras = self.overlay(snap) if self.overlay is not None else [()] * len(self.specs)
         for k, (spec, handle) in enumerate(zip(self.specs, self._handles)):
@@ -181,9 +182,14 @@ class PlotPanel:
                 y_range = (-half, half)
             else:
                 y_range = spec.fixed
-            scales = {"x": x_scale, "y": viser.uplot.Scale(auto=False, range=y_range)}
-            x, ys_out = envelope(snap.t, ys, self.bucket, starts=starts)
-            set_uplot_data(handle, (x, *ys_out), series, scales)
+            scales = None  # unchanged: not sent (new scales rebuild the chart)
+            if y_range != self._y_ranges[k]:
+                self._y_ranges[k] = y_range
+                scales = {"x": x_scale, "y": viser.uplot.Scale(auto=False, range=y_range)}
+            # buckets of the absolute time (no shimmer as the window scrolls), drawn at
+            # the time before the newest sample
+            x_ago, ys_out = envelope(snap.t - t_end, ys, self.bucket, starts=starts)
+            set_uplot_data(handle, (x_ago, *ys_out), series, scales)
 
     @property
     def handles(self) -> list[viser.GuiUplotHandle]:
