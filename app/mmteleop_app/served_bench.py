@@ -138,6 +138,7 @@ class _Viewers:
         self.app = app
         self.seen = 0
         self.slow = slow
+        self.others = others
         self.proc: subprocess.Popen[str] | None = None
         if n <= 0:
             return
@@ -167,7 +168,8 @@ class _Viewers:
         return list(json.loads(proc.stdout.readline()))
 
     def close(self) -> list[list[int]]:
-        """Disconnect them (and wait until viser has let them go); what they received."""
+        """Disconnect them (and wait until viser has let them go: only the clients
+        connected before are left); what they received."""
         received: list[list[int]] = []
         if self.proc is None:
             return received
@@ -178,7 +180,8 @@ class _Viewers:
             self.proc.kill()
             self.proc.wait(5.0)
         deadline = time.monotonic() + 10.0
-        while len(self.app.server.get_clients()) and time.monotonic() < deadline:
+        while (len(self.app.server.get_clients()) > self.others
+               and time.monotonic() < deadline):
             time.sleep(0.02)
         return received
 
