@@ -29,10 +29,10 @@ from test_app_browser import (
 from mmteleop.quaternion import matrix_from_quat
 
 SIZES = (SMALL, (1024, 600))
-ORDER_ONLY = (
-    "fails only late in the full suite (CI order: text about 25 % wider, the canvas off "
-    "its computed region); passes alone and in smaller runs; cause not found "
-    "(stop note of 2026-12-25)")
+NOT_BINDING = (
+    "fails in some runs, never understood: late in full local suites (text about 25 % "
+    "wider, the canvas off its computed region) and, the tints check, alone at load "
+    "average ~7; both passed in CI's clean clone of 2026-12-25 (stop notes of 2026-12-25)")
 """Why a check is not yet binding (it still runs, and its result is reported)."""
 RPY_LABEL = "Roll, pitch, yaw [°]"
 
@@ -199,7 +199,7 @@ def test_layout_and_the_roll_pitch_yaw_boxes(launch: Any, app: Any) -> None:  # 
 
 
 @pytest.mark.skipif(not HAS_ERD, reason='needs the robots extra: pip install -e ".[robots]"')
-@pytest.mark.xfail(reason=ORDER_ONLY, strict=False)
+@pytest.mark.xfail(reason=NOT_BINDING, strict=False)
 def test_tiago_layout(launch: Any, tmp_path: Path) -> None:  # noqa: F811
     with served_app(tmp_path, robot="tiago") as app:
         page = _open(launch(), app.port, SMALL)
