@@ -93,11 +93,13 @@ def launch() -> Iterator[Any]:
                 b.close()
 
 
-def _open(browser: Any, port: int, size: tuple[int, int] = (1600, 1000)) -> Any:
+def _open(browser: Any, port: int, size: tuple[int, int] = (1600, 1000),
+          query: str = "") -> Any:
+    """A page of the app at ``port`` (``query``: URL parameters, e.g. ``"fixedDpr=1"``)."""
     # Software WebGL on a shared machine is slow: a second page can take half a minute.
     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
     page.set_default_timeout(60_000)
-    page.goto(f"http://127.0.0.1:{port}/", timeout=120_000)
+    page.goto(f"http://127.0.0.1:{port}/" + (f"?{query}" if query else ""), timeout=120_000)
     page.wait_for_function(_MAIN_CANVAS_JS + " >= 0", timeout=120_000)
     page.get_by_text(EPS_LABEL).first.wait_for(timeout=120_000)
     return page

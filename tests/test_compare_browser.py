@@ -20,7 +20,6 @@ from test_app_browser import (  # noqa: F401 (launch: a fixture)
     _wait_until,
     launch,
 )
-from test_layout_browser import NOT_BINDING
 from test_page_browser import _frames, _robot_points
 from test_robot_look_browser import _canvas
 
@@ -245,7 +244,6 @@ def _changed(a: np.ndarray, b: np.ndarray, level: float = 24.0) -> np.ndarray:
     return np.abs(a - b).max(axis=2) > level
 
 
-@pytest.mark.xfail(reason=NOT_BINDING, strict=False)
 def test_a_ghost_in_the_robots_pose_leaves_the_robot_and_its_tints_readable(
         launch: Any, app: Any) -> None:  # noqa: F811
     """Issue 25, item 5: after *Reset robot* a ghost sits in the robot's pose; it is
@@ -253,7 +251,10 @@ def test_a_ghost_in_the_robots_pose_leaves_the_robot_and_its_tints_readable(
     Compare folder says what the chosen controller is."""
     from mmteleop.control.controllers import CONTROLLERS
 
-    page = _open(launch(), app.port, SMALL)
+    # One pixel ratio: viser lowers the canvas's resolution when frames come slowly
+    # (its AdaptiveDpr), and a shot before and one after that differ all over the grid,
+    # which once read as tints outside the robot (71 % inside, at load average ~7).
+    page = _open(launch(), app.port, SMALL, query="fixedDpr=1")
     assert _wait_until(lambda: app.seat.operator is not None)
     client = app.server.get_clients()[app.seat.operator]
     # The Compare folder: the chosen controller's own one-line description, and the

@@ -30,9 +30,9 @@ from mmteleop.quaternion import matrix_from_quat
 
 SIZES = (SMALL, (1024, 600))
 NOT_BINDING = (
-    "fails in some runs, never understood: late in full local suites (text about 25 % "
-    "wider, the canvas off its computed region) and, the tints check, alone at load "
-    "average ~7; both passed in CI's clean clone of 2026-12-25 (stop notes of 2026-12-25)")
+    "fails in some runs, not understood: late in full local suites the target boxes' text "
+    "measured about 25 % wider; passed in CI's clean clones of 2026-12-25 (stop note of "
+    "2026-12-25)")
 """Why a check is not yet binding (it still runs, and its result is reported)."""
 RPY_LABEL = "Roll, pitch, yaw [°]"
 
