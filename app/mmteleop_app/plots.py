@@ -107,7 +107,7 @@ class PlotPanel:
         self.bucket = float(bucket)
         self.specs = _plots(n_joints)
         self._shown: tuple[int, float, float] | None = None  # the window sent last
-        self._y_ranges: list[tuple[float, float] | None] = [None] * len(self.specs)
+        self._y_ranges: list[tuple[float, float]] = []  # each chart's, as last sent
         self.pace: Pace = no_pace
         """Called before each chart's update (the live app yields to the loop)."""
         self._handles: list[viser.GuiUplotHandle] = []
@@ -142,6 +142,7 @@ class PlotPanel:
             )
             self._handles.append(handle)
             self._series.append(tuple(series))
+            self._y_ranges.append(rng)
 
     def update(self, snap: HistorySnapshot) -> None:
         """Show ``snap`` (oldest first), decimated to :data:`BUCKET_SECONDS` buckets
