@@ -322,6 +322,11 @@ def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) ->
     box = _eps_input(page)
     _type(box, 0.6)
     assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.6))
+    # The page's controls are settled on 0.6 (the server records what it shows there
+    # and sends only changes): an echo arriving while "-0.2" is typed would rewrite the
+    # text under the keys (a guess: two CI runs timed out on the clamp below).
+    view = app.views[app.seat.operator]
+    assert _wait_until(lambda: view.shown.eps == pytest.approx(0.6) and _reads(box, 0.6))
     # "-0.2": out of range, clamps to 0 (viser's box alone dropped the minus: 0.2).
     box.focus()  # (a click may land elsewhere while the page shifts under load)
     box.press("Control+a")
@@ -331,6 +336,8 @@ def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) ->
     assert _wait_until(lambda: _reads(box, 0.0))
     _type(box, 0.45)
     assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.45))
+    assert _wait_until(lambda: view.shown.eps == pytest.approx(0.45)
+                       and _reads(box, 0.45))  # (settled, as above)
     # "abc": no number; the box shows the current value again (it was left empty).
     box.focus()  # (a click may land elsewhere while the page shifts under load)
     box.press("Control+a")
