@@ -27,13 +27,9 @@ from test_app_browser import (
 )
 
 from mmteleop.quaternion import matrix_from_quat
+from mmteleop_app.page import CONTROL_PANEL_PX
 
 SIZES = (SMALL, (1024, 600))
-NOT_BINDING = (
-    "fails in some runs, not understood: late in full local suites the target boxes' text "
-    "measured about 25 % wider; passed in CI's clean clones of 2026-12-25 (stop note of "
-    "2026-12-25)")
-"""Why a check is not yet binding (it still runs, and its result is reported)."""
 RPY_LABEL = "Roll, pitch, yaw [°]"
 
 WIDEST = {"Target [m]": "-24.999", "Roll, pitch, yaw": "-179.9"}
@@ -67,6 +63,7 @@ _LAYOUT_JS = """widest => {
     eps: [text.getBoundingClientRect().height, parseFloat(getComputedStyle(text).lineHeight)],
     legends: [...document.querySelectorAll('.uplot .u-legend')].map(l => l.innerText),
     panel: rect(panel),
+    viewport: start.closest('.mantine-ScrollArea-viewport').getBoundingClientRect().width,
     toasts: [...document.querySelectorAll('.mantine-Notification-root')].map(
         n => [n.innerText, ...rect(n), n.getAnimations({subtree: true}).length]),
   };
@@ -82,6 +79,8 @@ def _layout_faults(m: dict[str, Any], rows: int) -> list[str]:
     rows of boxes show (the angles' only in Rotate mode)."""
     faults = []
     shown = [row for row in m["boxes"].values() if row]
+    if abs(m["viewport"] - CONTROL_PANEL_PX) > 0.5:  # viser's race, see page.start_server
+        faults.append(f"control panel {m['viewport']:.1f} px wide, not {CONTROL_PANEL_PX}")
     if len(shown) != rows or any(len(row) != 6 for row in shown):
         faults.append(f"boxes: {m['boxes']}")
     for row in shown:
@@ -199,7 +198,6 @@ def test_layout_and_the_roll_pitch_yaw_boxes(launch: Any, app: Any) -> None:  # 
 
 
 @pytest.mark.skipif(not HAS_ERD, reason='needs the robots extra: pip install -e ".[robots]"')
-@pytest.mark.xfail(reason=NOT_BINDING, strict=False)
 def test_tiago_layout(launch: Any, tmp_path: Path) -> None:  # noqa: F811
     with served_app(tmp_path, robot="tiago") as app:
         page = _open(launch(), app.port, SMALL)

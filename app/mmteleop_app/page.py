@@ -74,6 +74,11 @@ def start_server(host: str, port: int, label: str) -> viser.ViserServer:
         control_width="large", show_share_button=False, brand_color=BRAND_RGB,
     )
     server.gui.main_panel.dock_right()
+    # The docked region's width, stated: viser sizes a docked region from the theme's
+    # control_width only if the theme reaches the browser before the placement, and
+    # a late joiner's replay does not keep that order (measured: 320 px instead of
+    # 384 in some page loads, which clipped TIAGo's target boxes; issue 25).
+    server.gui.main_panel.set_width(CONTROL_PANEL_PX)
     number_boxes.install(server.gui)
     server.gui.add_html(f"<style>{LAYOUT_CSS}</style>", order=1e6)
     server.initial_camera.position = HOME_CAMERA[0]
