@@ -314,6 +314,13 @@ def test_the_gizmo_moves_the_target_along_world_axes(launch: Any, app: Any) -> N
     page.close()
 
 
+def _box_state(box: Any) -> Any:
+    """What a number box holds and what the page's box script knows of it (for a
+    failure's message)."""
+    return box.evaluate("e => [e.value, {...e.dataset}, document.activeElement === e, "
+                        "!!window.mmteleopBoxes]")
+
+
 def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) -> None:  # noqa: F811
     from test_app_browser import _eps_input, _reads, _type
 
@@ -332,7 +339,8 @@ def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) ->
     box.press("Control+a")
     box.press_sequentially("-0.2", delay=60)
     box.press("Enter")
-    assert _wait_until(lambda: app.loop.command.eps == 0.0)
+    assert _wait_until(lambda: app.loop.command.eps == 0.0), (
+        app.loop.command.eps, view.shown.eps, _box_state(box))
     assert _wait_until(lambda: _reads(box, 0.0))
     _type(box, 0.45)
     assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.45))
