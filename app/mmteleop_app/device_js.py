@@ -18,6 +18,13 @@ and only while something is held or has just changed: an idle device sends nothi
 A hidden tab sends ``"h": 1`` once, at once (the server's dead-man), and its keys are
 dropped (a hidden tab gets no ``keyup``); so does a lost focus (``blur``).
 
+A 3Dconnexion SpaceMouse is read through the Gamepad API too (no driver, no permission
+prompt; WebHID would need one per device): the first connected pad that is *not*
+standard-mapped, has at least six axes and whose id names 3Dconnexion (vendor ``256f``,
+or ``046d`` with a ``c6xx`` product, or "3Dconnexion" / "SpaceMouse" / "SpaceNavigator"
+/ ...: :data:`SPACE_ID`) is sent as ``"s"`` (its first six axes, its buttons), next to a
+standard gamepad's ``"g"``: both may be plugged in at once.
+
 With ``episodes`` (``serve --collect``) the script also counts the presses of the
 episode actions (:data:`~mmteleop.runtime.input_map.EPISODE_KEYS` with Shift,
 :data:`~mmteleop.runtime.input_map.EPISODE_BUTTONS` with Back held: each rising edge of
@@ -37,6 +44,12 @@ PERIOD_MS = 60
 throttle (50 ms), so that viser never holds a message back for the rest of its window."""
 POLL_MS = 10
 """How often the script reads the devices [ms]."""
+SPACE_ID = (r"3dconnexion|space ?(mouse|navigator|explorer|pilot|traveller|ball)|"
+            r"cadman|vendor: ?256f|256f-|vendor: ?046d product: ?c6|046d-c6")
+"""A JavaScript regular expression (case-insensitive) matched against a non-standard
+gamepad's id: a SpaceMouse's name or vendor (Chromium's ids read "3Dconnexion
+SpaceMouse Compact (Vendor: 256f Product: c635)" on Linux and Windows, "256f-c635-..."
+on macOS)."""
 
 
 def _quoted(value: object) -> str:
@@ -72,6 +85,10 @@ def device_js(channel_uuid: str, keys: Sequence[str], episodes: bool = False) ->
         "const pad=()=>{const ps=navigator.getGamepads?navigator.getGamepads():[];"
         "for(const p of ps||[]){if(p&&p.connected&&p.mapping==='standard')return p;}"
         "return null;};"
+        f"const SPACE=/{SPACE_ID}/i;"
+        "const space=()=>{const ps=navigator.getGamepads?navigator.getGamepads():[];"
+        "for(const p of ps||[]){if(p&&p.connected&&p.mapping!=='standard'&&"
+        "p.axes.length>=6&&SPACE.test(String(p.id)))return p;}return null;};"
         "const r3=x=>Math.round(x*1000)/1000;"
         "const tick=force=>{const el=box();if(!el)return;const h=document.hidden?1:0;"
         "const p=h?null:pad();"
@@ -80,13 +97,17 @@ def device_js(channel_uuid: str, keys: Sequence[str], episodes: bool = False) ->
         "const g=p?{id:String(p.id).slice(0,60),ax:Array.from(p.axes).slice(0,16).map(r3),"
         "bt:Array.from(p.buttons).slice(0,32).map(b=>r3(b.value))}:null;"
         "const k=h?[]:Array.from(st.k);"
-        "const body=JSON.stringify({g:g,k:k,h:h,e:st.e});"
-        "const busy=k.length>0||(g&&(g.ax.some(x=>Math.abs(x)>0.05)||g.bt.some(x=>x>0.05)));"
+        "const q=h?null:space();"
+        "const s=q?{id:String(q.id).slice(0,60),ax:Array.from(q.axes).slice(0,6).map(r3),"
+        "bt:Array.from(q.buttons).slice(0,8).map(b=>r3(b.value))}:null;"
+        "const act=d=>!!d&&(d.ax.some(x=>Math.abs(x)>0.05)||d.bt.some(x=>x>0.05));"
+        "const body=JSON.stringify({g:g,s:s,k:k,h:h,e:st.e});"
+        "const busy=k.length>0||act(g)||act(s);"
         "const now=performance.now();"
         "if(body===st.last&&!busy)return;"
         "if(force!==2&&now-st.at<PERIOD)return;"
         "st.last=body;st.at=now;st.n++;"
-        "const msg=JSON.stringify({g:g,k:k,h:h,e:st.e,t:Date.now(),n:st.n});"
+        "const msg=JSON.stringify({g:g,s:s,k:k,h:h,e:st.e,t:Date.now(),n:st.n});"
         "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(el,msg);"
         "el.dispatchEvent(new Event('input',{bubbles:true}));};"
         f"setInterval(()=>tick(0),{POLL_MS});}}"

@@ -46,12 +46,13 @@ from mmteleop.runtime.device_state import (
     parse_device_state,
 )
 from mmteleop.runtime.input_map import InputMap, episode_help_rows
-from mmteleop.runtime.master import MasterInput, MasterIntegrator, MasterStep
+from mmteleop.runtime.master import MasterInput, MasterIntegrator, MasterSettings, MasterStep
 from mmteleop.runtime.master_feed import MasterFeed
 from mmteleop.runtime.ratelog import RateLimitedLog
 
 from .controls import Host
 from .device_js import device_js
+from .device_settings import SpeedBoxes
 
 logger = logging.getLogger(__name__)
 
@@ -61,6 +62,9 @@ LATENCIES = 2000
 """Device-to-loop latencies kept per browser (for the bench and the tests)."""
 CHANNEL_LABEL = "mmteleop device channel"
 """The hidden text input's label (the script finds it by its viser id)."""
+OTHER_TARGET_KEYS = ("target", "orientation", "reset")
+"""The page's other controls' request keys that move the target (the box, the gizmo,
+*Snap*, the angles, a reset): while one is on its way, the device waits for it."""
 
 
 def camera_axes(client: viser.ClientHandle) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -73,10 +77,11 @@ def camera_axes(client: viser.ClientHandle) -> tuple[np.ndarray | None, np.ndarr
     return rot[:, 2], -rot[:, 1]
 
 
-def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
-    """The help overlay: both devices' mappings, and the rules (with ``episodes``, the
-    episode actions' keys too)."""
-    s = input_map.settings
+def help_markdown(input_map: InputMap, episodes: bool = False,
+                  settings: MasterSettings | None = None) -> str:
+    """The help overlay: the devices' mappings, and the rules (with ``episodes``, the
+    episode actions' keys too; ``settings``: the speeds in force, default the map's)."""
+    s = settings or input_map.settings
     lines = ["Velocity mode: what you hold moves the target, in the view of **your "
              "camera** (forward = where the camera looks, on the floor). Release the "
              "dead-man and the target holds.", "",
@@ -85,6 +90,7 @@ def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
     keys = dict(input_map.keyboard.help_rows())
     for what in dict.fromkeys([*pad, *keys]):
         lines.append(f"| {what} | {pad.get(what, '–')} | {keys.get(what, '–')} |")
+    lines += space_help_rows(input_map)
     lines += ["", f"Full deflection: {s.speed:g} m/s, {s.rotation_rate:g} rad/s, ε "
               f"{s.eps_rate:g}/s; dead zone {s.dead_zone:g}. The target stays within "
               "reach (its leash). Only the operator's devices count; a hidden tab "
@@ -97,6 +103,13 @@ def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
     return "\n".join(lines)
 
 
+def space_help_rows(input_map: InputMap) -> list[str]:
+    """The help's SpaceMouse table (Gamepad API, non-standard mapping)."""
+    rows = ["", "SpaceMouse (3Dconnexion, through the Gamepad API; not tried on "
+            "hardware):", "", "| | SpaceMouse |", "|---|---|"]
+    return rows + [f"| {what} | {how} |" for what, how in input_map.spacemouse.help_rows()]
+
+
 def status_line(device: str | None, state: DeviceState | None, engaged: bool,
                 input_map: InputMap) -> str:
     """The *Device* folder's line: which device is active and what it does."""
@@ -107,6 +120,9 @@ def status_line(device: str | None, state: DeviceState | None, engaged: bool,
         dead = dict(input_map.gamepad.help_rows()).get("dead-man (hold to drive)", "–")
         return (f"**Device:** gamepad *{state.gamepad_id}* — "
                 f"{'driving' if engaged else f'hold {dead} to drive'}.")
+    if device == "spacemouse" and state is not None and state.space_id is not None:
+        return (f"**Device:** SpaceMouse *{state.space_id}* — "
+                f"{'driving' if engaged else 'push or turn the cap to drive'}.")
     if device == "keyboard":
         return f"**Device:** keyboard — {'driving' if engaged else 'keys released'}."
     return (f"**Device:** none yet. Keyboard: {keys} … (click the scene first); "
@@ -158,6 +174,7 @@ class DeviceChannel:
         with gui.add_folder("Device", order=order):
             self.status_md = gui.add_markdown(status_line(None, None, False, input_map))
             help_btn = gui.add_button("Device help", icon=viser.Icon.HELP)
+            self.speed_boxes = SpeedBoxes(view, gui, self.integrator)
             gui.add_html(
                 f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"])"
                 "{display:none !important}</style>"
@@ -177,8 +194,9 @@ class DeviceChannel:
 
     def show_help(self, client: viser.ClientHandle) -> None:
         """The help overlay: a modal with the mapping."""
-        with client.gui.add_modal("Drive with a gamepad or the keyboard") as modal:
-            client.gui.add_markdown(help_markdown(self.map, self.episode_action is not None))
+        with client.gui.add_modal("Drive with a gamepad, a SpaceMouse or the keyboard") as modal:
+            client.gui.add_markdown(help_markdown(self.map, self.episode_action is not None,
+                                                  self.integrator.settings))
             client.gui.add_button("Close").on_click(lambda _: modal.close())
 
     # ------------------------------------------------------------------ messages
@@ -198,21 +216,25 @@ class DeviceChannel:
         if not app.seat.is_operator(getattr(self.view, "id", -1)):
             self.integrator.release()
             self.ignored += 1
-            if (state.keys or state.gamepad_id or pressed) and now - self._told >= TELL_EVERY:
+            used = state.keys or state.gamepad_id or state.space_id or pressed
+            if used and now - self._told >= TELL_EVERY:
                 self._told = now
-                self.view.notify("Your device is ignored", "Only the operator's gamepad "
-                                 "and keyboard drive the target; you are watching. Take "
-                                 "control to drive.", color="yellow")
+                self.view.notify("Your device is ignored", "Only the operator's devices "
+                                 "(gamepad, SpaceMouse, keyboard) drive the target; you "
+                                 "are watching. Take control to drive.", color="yellow")
             return
         self.state = state
         if self.episode_action is not None:
             for action in pressed:
                 self.episode_action(action)
-        device, sample = device_sample(state, self.map, self.active)
+        device, sample = device_sample(state, self.map, self.active,
+                                       self.integrator.settings.dead_zone)
         self.active = device
         loop = app.loop
         if loop.scenario_active:
             sample = type(sample)()  # a scenario drives: the dead-man is off
+        if self._other_target_on_its_way():
+            return
         cmd = loop.command
         self._resync_if_moved(cmd)
         forward, up = camera_axes(self.client)
@@ -223,6 +245,18 @@ class DeviceChannel:
         self._show_status(self.integrator.engaged)
         if step is not None:
             self._send(step, state.t_ms, loop.eps_source == "manual")
+
+    def _other_target_on_its_way(self) -> bool:
+        """True (and the integration restarts, as a new press) while a target of another
+        control of this page (the box, the gizmo, ...) is on its way to the loop: a device
+        message integrated now would start from the target before it, land after it
+        (the loop in a process of its own answers later) and put the old track back.
+        The next message after it seeds from the loop's target: the newest."""
+        if not any(self.view.requests.busy(k) for k in OTHER_TARGET_KEYS):
+            return False
+        self.integrator.release()
+        self._applied = None
+        return True
 
     def _resync_if_moved(self, cmd: Any) -> None:
         """Another control (the gizmo, the box, a hold or reset) moved the target: the
@@ -295,6 +329,7 @@ def device_metadata(app: Any) -> dict[str, Any]:
     return {"master": {
         "browser_device": None if channel is None else channel.active,
         "gamepad": None if state is None else state.gamepad_id,
+        "spacemouse": None if state is None else state.space_id,
         "script": None if feed is None else feed.name,
         "mapping": app.input_map.describe()}}
 

@@ -5,6 +5,8 @@ text input at most every 60 ms while a device is in use::
 
     {"g": {"id": "Xbox 360 Controller", "ax": [0.0, -0.8, 0.0, 0.0],
            "bt": [0, 0, 0, 0, 0, 0, 1, 0.4, ...]} | null,   # navigator.getGamepads()
+     "s": {"id": "3Dconnexion SpaceMouse ...", "ax": [0, -0.5, 0, 0, 0, 0],
+           "bt": [0, 0]} | null,                      # a SpaceMouse (non-standard)
      "k": ["KeyW"],          # keys held (KeyboardEvent.code), only the mapped ones
      "h": 0,                 # 1: the tab is hidden (visibilitychange): dead-man
      "e": [1, 0, 0, 0],      # serve --collect: episode actions pressed since the page
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from mmteleop.exceptions import InputError
@@ -29,6 +31,7 @@ from mmteleop.runtime.input_map import (
     EPISODE_ACTIONS,
     MAX_AXES,
     MAX_BUTTONS,
+    PRESSED,
     InputMap,
     gamepad_source,
 )
@@ -64,6 +67,23 @@ class DeviceState:
     hidden: bool = False
     t_ms: float | None = None
     presses: tuple[int, ...] = ()
+    space_id: str | None = None
+    """The SpaceMouse's name (at most 60 characters), or None: none connected."""
+    space_axes: tuple[float, ...] = ()
+    """Its six axes (tx, ty, tz, rx, ry, rz, as Chromium gives them), each in [-1, 1]."""
+    space_buttons: tuple[float, ...] = ()
+    """Its buttons' values, each in [0, 1]."""
+
+
+def _pad(pad: Any, name: str) -> tuple[str | None, tuple[float, ...], tuple[float, ...]]:
+    """A device object ``{"id", "ax", "bt"}`` (or None) as its id, axes and buttons."""
+    if pad is None:
+        return None, (), ()
+    if not isinstance(pad, dict):
+        raise InputError(f"device state: {name} must be an object or null")
+    return (str(pad.get("id", "gamepad"))[:60] or "gamepad",
+            _numbers(pad.get("ax", []), MAX_AXES, -1.0, "ax"),
+            _numbers(pad.get("bt", []), MAX_BUTTONS, 0.0, "bt"))
 
 
 def _numbers(value: Any, n: int, lo: float, name: str) -> tuple[float, ...]:
@@ -112,8 +132,9 @@ def parse_device_state(text: Any) -> DeviceState:
             type(n) is int and 0 <= n <= MAX_PRESSES for n in presses):
         raise InputError(f"device state: e must be at most {len(EPISODE_ACTIONS)} press "
                          "counts")
+    space = _pad(data.get("s"), "s")
     return DeviceState(gid, axes, buttons, frozenset(keys), bool(data.get("h")), t_ms,
-                       tuple(presses))
+                       tuple(presses), *space)
 
 
 def new_presses(before: tuple[int, ...], now: tuple[int, ...]) -> list[str]:
@@ -124,14 +145,37 @@ def new_presses(before: tuple[int, ...], now: tuple[int, ...]) -> list[str]:
             if i < len(now) and now[i] > (before[i] if i < len(before) else 0)]
 
 
+def spacemouse_sample(state: DeviceState, input_map: InputMap,
+                      dead_zone: float | None = None) -> MasterSample | None:
+    """The SpaceMouse's sample (None: no SpaceMouse). A SpaceMouse springs back to
+    the centre and has no button to spare, so, unless ``[spacemouse]`` binds a
+    ``deadman``, the dead-man is held while any bound motion is deflected beyond the
+    dead zone (``dead_zone``, default ``settings.dead_zone``) or an ε button is held:
+    let go of the cap, and the target holds."""
+    if state.space_id is None:
+        return None
+    smap = input_map.spacemouse
+    source = gamepad_source(state.space_axes, state.space_buttons)
+    sample = smap.sample(source, state.space_axes + state.space_buttons)
+    if smap.bindings.get("deadman"):
+        return sample
+    dz = input_map.settings.dead_zone if dead_zone is None else dead_zone
+    moved = any(abs(x) > dz for x in (*sample.linear, *sample.angular))
+    eps = any(smap.value(k, source) >= PRESSED for k in ("eps_up", "eps_down"))
+    return replace(sample, deadman=moved or eps)
+
+
 def device_sample(state: DeviceState, input_map: InputMap,
-                  prefer: str | None = None) -> tuple[str | None, MasterSample]:
+                  prefer: str | None = None,
+                  dead_zone: float | None = None) -> tuple[str | None, MasterSample]:
     """The device that drives and its sample: the gamepad while its dead-man is held,
-    else the keyboard while a mapped key is held, else (nothing held) ``prefer`` or
-    whichever is there, with the dead-man released. A hidden tab drives nothing.
+    else the SpaceMouse while it is deflected (:func:`spacemouse_sample`), else the
+    keyboard while a mapped key is held, else (nothing held) ``prefer`` or whichever is
+    there, with the dead-man released. A hidden tab drives nothing.
 
     Returns:
-        ``(device, sample)``: device ``"gamepad"``, ``"keyboard"`` or None (none present).
+        ``(device, sample)``: device ``"gamepad"``, ``"spacemouse"``, ``"keyboard"`` or
+        None (none present).
     """
     if state.hidden:
         return prefer, MasterSample()
@@ -141,11 +185,23 @@ def device_sample(state: DeviceState, input_map: InputMap,
         pad = input_map.gamepad.sample(gamepad_source(state.axes, state.buttons), raw)
         if pad.deadman:
             return "gamepad", pad
+    space = spacemouse_sample(state, input_map, dead_zone)
+    if space is not None and space.deadman:
+        return "spacemouse", space
     held = {k: 1.0 for k in state.keys}
     keys = input_map.keyboard.sample(held, tuple(float(k in held) for k in
                                                  input_map.keyboard.sources()))
     if keys.deadman:
         return "keyboard", keys
+    return _idle(pad, space, prefer)
+
+
+def _idle(pad: MasterSample | None, space: MasterSample | None,
+          prefer: str | None) -> tuple[str | None, MasterSample]:
+    """Nothing held: ``prefer`` if it is there, else the gamepad, else the SpaceMouse
+    (their samples, the dead-man released)."""
+    if space is not None and (prefer == "spacemouse" or pad is None and prefer != "keyboard"):
+        return "spacemouse", space
     if pad is not None and prefer != "keyboard":
         return "gamepad", pad
     return prefer, MasterSample()

@@ -31,6 +31,12 @@ Forward is the camera's view direction on the floor (the ``"view"`` frame of
 
 Every error is one line naming the file and the key.
 
+A 3Dconnexion SpaceMouse (the Gamepad API's non-standard mapping, six axes and two
+buttons) has a ``[spacemouse]`` table of its own, with the same terms
+(:data:`DEFAULT_SPACEMOUSE`: the cap moves and turns the target the way it is pushed
+and turned; no dead-man button: a deflection beyond the dead zone is the dead-man; the
+two buttons move ε down / up as a rate).
+
 The episode actions of ``serve --collect`` (:data:`EPISODE_ACTIONS`) have keys and
 buttons of their own, fixed and kept out of the driving map (:data:`EPISODE_KEYS`:
 Shift + N / Y / M / Backspace; :data:`EPISODE_BUTTONS`: Back held + Start / A / B / X);
@@ -91,6 +97,16 @@ EPISODE_BUTTONS = ("b9", "b0", "b1", "b2")
 """Their gamepad buttons, pressed while :data:`EPISODE_HOLD` is held: Start, A (Xbox
 green: success), B (red: failed), X."""
 _RESERVED = {True: {EPISODE_HOLD, *EPISODE_BUTTONS}, False: set(EPISODE_KEYS)}
+SPACE_NAMES = {
+    "a0": ("cap right", "cap left"), "a1": ("cap pulled", "cap pushed away"),
+    "a2": ("cap pushed down", "cap lifted"), "a3": ("cap tilted back", "cap tilted forward"),
+    "a4": ("cap tilted left", "cap tilted right"),
+    "a5": ("cap twisted clockwise", "cap twisted counter-clockwise"),
+    "b0": ("left button", "left button"), "b1": ("right button", "right button"),
+}
+"""The SpaceMouse's axes and buttons as Chromium reports them (HID order: tx, ty, tz,
+rx, ry, rz; x right, y towards the operator, z down, rotations right-handed about
+them), each with what makes it positive and negative (for the help)."""
 
 
 def episode_help_rows() -> list[tuple[str, str, str]]:
@@ -138,7 +154,7 @@ class DeviceMap:
     """One device's bindings: each a tuple of :data:`Term` s, summed and clipped.
 
     Attributes:
-        device: ``"gamepad"`` or ``"keyboard"``.
+        device: ``"gamepad"``, ``"keyboard"`` or ``"spacemouse"``.
         bindings: By name (:data:`BINDINGS`); a missing or empty one is unbound.
     """
 
@@ -179,18 +195,21 @@ class DeviceMap:
         """``(what, how)`` for the help overlay, one row per bound input: what makes the
         motion positive, then (after " / ") what makes it negative."""
         rows = []
+        label = _space_label if self.device == "spacemouse" else _label
         for name in ("deadman", *MOTIONS, "eps", "eps_up", "eps_down"):
             terms = self.bindings.get(name, ())
             if not terms:
                 continue
-            pos = [_label(src, sign) for sign, src in terms if sign > 0 or src[0] == "a"]
-            neg = [_label(src, -sign) for sign, src in terms if sign < 0 or src[0] == "a"]
+            pos = [label(src, sign) for sign, src in terms if sign > 0 or src[0] == "a"]
+            neg = [label(src, -sign) for sign, src in terms if sign < 0 or src[0] == "a"]
             how = " + ".join(pos)
             if name in MOTIONS or name in ("eps_up", "eps_down"):
                 how = " / ".join(x for x in (how, " + ".join(neg)) if x)
             rows.append((_WHAT[name], how))
         if not self.bindings.get("deadman"):
-            rows.insert(0, (_WHAT["deadman"], "any key below held"))
+            rows.insert(0, (_WHAT["deadman"], "cap pushed past the dead zone, or a "
+                            "button held" if self.device == "spacemouse"
+                            else "any key below held"))
         return rows
 
 
@@ -222,6 +241,12 @@ def _label(src: str, sign: float = 1.0) -> str:
     return src
 
 
+def _space_label(src: str, sign: float = 1.0) -> str:
+    """A SpaceMouse source's name for the help (the way it is pushed)."""
+    ways = SPACE_NAMES.get(src)
+    return src if ways is None else ways[0 if sign > 0 else 1]
+
+
 def _bindings(table: Mapping[str, str], gamepad: bool) -> dict[str, tuple[Term, ...]]:
     return {k: parse_binding(v, gamepad, k) for k, v in table.items()}
 
@@ -233,6 +258,14 @@ DEFAULT_KEYBOARD = DeviceMap("keyboard", _bindings({
     "right": "KeyD - KeyA", "forward": "KeyW - KeyS", "up": "KeyR - KeyF",
     "yaw": "KeyQ - KeyE", "pitch": "KeyI - KeyK", "roll": "KeyL - KeyJ",
     "eps_up": "KeyX", "eps_down": "KeyZ"}, False))
+DEFAULT_SPACEMOUSE = DeviceMap("spacemouse", _bindings({
+    "right": "a0", "forward": "-a1", "up": "-a2", "pitch": "a3", "roll": "-a4",
+    "yaw": "-a5", "eps_up": "b1", "eps_down": "b0"}, True))
+"""The SpaceMouse's default: push the cap away and the target moves forward (the
+view's direction), lift it and the target goes up, tilt it forward (away) and the target
+pitches down, twist it counter-clockwise (seen from above) and the target yaws left; the
+right button raises ε, the left one lowers it (a rate). No dead-man button: see
+:func:`~mmteleop.runtime.device_state.spacemouse_sample`."""
 
 
 @dataclass(frozen=True)
@@ -244,12 +277,14 @@ class InputMap:
         keyboard: The keyboard's bindings.
         settings: Speeds, dead zone, rate cap (:class:`MasterSettings`).
         source: ``"default"`` or the file it was read from.
+        spacemouse: The SpaceMouse's bindings (:data:`DEFAULT_SPACEMOUSE`).
     """
 
     gamepad: DeviceMap = DEFAULT_GAMEPAD
     keyboard: DeviceMap = DEFAULT_KEYBOARD
     settings: MasterSettings = MasterSettings()
     source: str = "default"
+    spacemouse: DeviceMap = DEFAULT_SPACEMOUSE
 
     def describe(self) -> dict[str, Any]:
         """Plain values for a recording's metadata (the mapping in use)."""
@@ -259,11 +294,13 @@ class InputMap:
 
         return {"source": self.source, "gamepad": table(self.gamepad),
                 "keyboard": table(self.keyboard),
+                "spacemouse": table(self.spacemouse),
                 "settings": {f.name: getattr(self.settings, f.name)
                              for f in fields(self.settings)}}
 
 
-def _merge(base: DeviceMap, table: Any, gamepad: bool, where: str) -> DeviceMap:
+def _merge(base: DeviceMap, table: Any, gamepad: bool, where: str,
+           reserved: bool = True) -> DeviceMap:
     if not isinstance(table, Mapping):
         raise UsageError(f"{where} must be a table")
     unknown = sorted(set(table) - set(BINDINGS))
@@ -273,7 +310,7 @@ def _merge(base: DeviceMap, table: Any, gamepad: bool, where: str) -> DeviceMap:
     merged = dict(base.bindings)
     merged.update({k: parse_binding(v, gamepad, f"{where}.{k}") for k, v in table.items()})
     for k in table:
-        taken = [src for _, src in merged[k] if src in _RESERVED[gamepad]]
+        taken = [src for _, src in merged[k] if reserved and src in _RESERVED[gamepad]]
         if taken:
             raise UsageError(f"{where}.{k}: {taken[0]!r} is kept for the episode actions "
                              "(docs/devices.md#episode-actions)")
@@ -304,16 +341,18 @@ def parse_input_map(data: Mapping[str, Any], source: str = "default") -> InputMa
     Raises:
         UsageError: an unknown table or key, or a value that does not parse (one line).
     """
-    unknown = sorted(set(data) - {"settings", "gamepad", "keyboard"})
+    unknown = sorted(set(data) - {"settings", "gamepad", "keyboard", "spacemouse"})
     if unknown:
         raise UsageError(f"input map {source}: unknown table {unknown[0]!r}; use "
-                         "settings, gamepad, keyboard")
+                         "settings, gamepad, keyboard, spacemouse")
     pre = f"input map {source}: "
     return InputMap(
         gamepad=_merge(DEFAULT_GAMEPAD, data.get("gamepad", {}), True, pre + "gamepad"),
         keyboard=_merge(DEFAULT_KEYBOARD, data.get("keyboard", {}), False, pre + "keyboard"),
         settings=_settings(data.get("settings", {}), pre + "settings"),
-        source=source)
+        source=source,
+        spacemouse=_merge(DEFAULT_SPACEMOUSE, data.get("spacemouse", {}), True,
+                          pre + "spacemouse", reserved=False))
 
 
 def load_input_map(path: str | Path) -> InputMap:
