@@ -87,7 +87,7 @@ def test_the_operators_pad_drives_a_viewers_and_junk_do_not(app: Any) -> None:
         assert wait_until(lambda: abs(app.loop.command.eps - 0.4) < 1e-9)
         # the dead-man released: holds
         _send(op, view, _state([0.0, -1.0, 0.0, 0.0], lt=0.0, rt=0.4))
-        assert wait_until(lambda: not view.requests.busy("master"))
+        assert wait_until(lambda: not view.requests.busy("target"))
         held = np.array(app.loop.command.p_world_target, float)
         # a viewer's pad and junk change nothing
         for _ in range(5):

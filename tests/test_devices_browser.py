@@ -106,7 +106,7 @@ def _along(moved: np.ndarray, floor: np.ndarray) -> bool:
 
 def _settled(app: Any, view: Any) -> np.ndarray:
     """The target once no request of the devices is out."""
-    assert _wait_until(lambda: not view.requests.busy("master"))
+    assert _wait_until(lambda: not view.requests.busy("target"))
     return _target(app)
 
 

@@ -62,9 +62,14 @@ LATENCIES = 2000
 """Device-to-loop latencies kept per browser (for the bench and the tests)."""
 CHANNEL_LABEL = "mmteleop device channel"
 """The hidden text input's label (the script finds it by its viser id)."""
-OTHER_TARGET_KEYS = ("target", "orientation", "reset")
-"""The page's other controls' request keys that move the target (the box, the gizmo,
-*Snap*, the angles, a reset): while one is on its way, the device waits for it."""
+DEVICE_KEY = "target"
+"""The devices' target requests go out on the key of the page's target box, gizmo and
+*Snap*: one queue, applied in the order sent, so that a device's value never lands after
+a box or gizmo value sent later; and a device sends only while that key is idle, so that
+it never replaces a box or gizmo value waiting there."""
+OTHER_TARGET_KEYS = ("orientation", "reset")
+"""The page's other request keys that move the target (the angles, a reset): while one
+is on its way, the device waits for it too."""
 
 
 def camera_axes(client: viser.ClientHandle) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -163,6 +168,8 @@ class DeviceChannel:
         """Of them, ignored because this browser did not operate."""
         self._told = -TELL_EVERY
         self._applied: tuple[np.ndarray, np.ndarray] | None = None
+        self._own = False
+        """True while this channel's own target request is on its way."""
         self._log = RateLimitedLog(logger)
         panel = client.gui.add_panel()
         with panel.add_tab("device channel"):
@@ -233,8 +240,8 @@ class DeviceChannel:
         loop = app.loop
         if loop.scenario_active:
             sample = type(sample)()  # a scenario drives: the dead-man is off
-        if self._other_target_on_its_way():
-            return
+        if self._other_target_on_its_way() or (sample.deadman and self._own):
+            return  # (its own request on its way: the next message integrates the time)
         cmd = loop.command
         self._resync_if_moved(cmd)
         forward, up = camera_axes(self.client)
@@ -252,7 +259,10 @@ class DeviceChannel:
         message integrated now would start from the target before it, land after it
         (the loop in a process of its own answers later) and put the old track back.
         The next message after it seeds from the loop's target: the newest."""
-        if not any(self.view.requests.busy(k) for k in OTHER_TARGET_KEYS):
+        requests = self.view.requests
+        self._own = self._own and requests.busy(DEVICE_KEY)
+        if not (requests.busy(DEVICE_KEY) and not self._own
+                or any(requests.busy(k) for k in OTHER_TARGET_KEYS)):
             return False
         self.integrator.release()
         self._applied = None
@@ -261,7 +271,7 @@ class DeviceChannel:
     def _resync_if_moved(self, cmd: Any) -> None:
         """Another control (the gizmo, the box, a hold or reset) moved the target: the
         integrator carries on from there."""
-        if self._applied is None or self.view.requests.busy("master"):
+        if self._applied is None or self.view.requests.busy(DEVICE_KEY):
             return
         p, q = self._applied
         if (np.max(np.abs(np.asarray(cmd.p_world_target) - p)) > 1e-9
@@ -279,7 +289,8 @@ class DeviceChannel:
             def answered(fut: Future[Any], latest: bool) -> None:
                 self._answered(fut, latest, step, t_ms)
 
-            requests.send("master", "set_target", (step.p, step.q), answered=answered)
+            self._own = True
+            requests.send(DEVICE_KEY, "set_target", (step.p, step.q), answered=answered)
         if step.eps is not None and manual:
             requests.send("master eps", "set_eps", (step.eps,),
                           answered=lambda fut, latest: self._eps_answered(fut, latest, t_ms))
@@ -287,6 +298,7 @@ class DeviceChannel:
     def _answered(self, fut: Future[Any], latest: bool, step: MasterStep,
                   t_ms: float | None) -> None:
         try:
+            self._own = False
             p, q = fut.result()
         except Exception as exc:  # the loop refused (it is gone, ...): hold
             self.integrator.release()
