@@ -34,6 +34,11 @@ def test_speed_boxes_set_only_the_operators_integrator(app: Any) -> None:
     told, other_told = _notices(view), _notices(other)
     settings = view.devices.integrator.settings
     boxes = view.devices.speed_boxes.boxes
+    # NaN keeps the value in force exactly (the box shows it rounded: 45.8 °/s).
+    op.gui_update(uuid(boxes["rotation_rate"]), float("nan"))
+    assert wait_until(lambda: len(told) == 1 and boxes["rotation_rate"].value == 45.8)
+    assert view.devices.integrator.settings == settings
+    told.clear()
     op.gui_update(uuid(boxes["speed"]), 0.6)
     op.gui_update(uuid(boxes["rotation_rate"]), 180.0)
     op.gui_update(uuid(boxes["dead_zone"]), 0.2)

@@ -39,6 +39,7 @@ class SpeedField:
         lo: Smallest value shown (and accepted) in the box's unit.
         hi: Largest value shown (and accepted) in the box's unit.
         step: The box's spinner step.
+        digits: Decimals shown.
     """
 
     name: str
@@ -47,11 +48,12 @@ class SpeedField:
     lo: float
     hi: float
     step: float
+    digits: int = 3
 
 
 FIELDS = (
     SpeedField("speed", "Speed [m/s]", 1.0, 0.01, 2.0, 0.05),
-    SpeedField("rotation_rate", "Rotation rate [°/s]", math.degrees(1.0), 1.0, 340.0, 5.0),
+    SpeedField("rotation_rate", "Rotation rate [°/s]", math.degrees(1.0), 1.0, 340.0, 5.0, 1),
     SpeedField("dead_zone", "Dead zone", 1.0, 0.0, 0.9, 0.05),
 )
 """The boxes: speed [m/s] and rotation rate [°/s] at full deflection, the dead zone (a
@@ -97,7 +99,7 @@ class SpeedBoxes:
 
     def shown(self, f: SpeedField) -> float:
         """The value in force of ``f``, in the box's unit (rounded for display)."""
-        return round(getattr(self.integrator.settings, f.name) * f.scale, 4)
+        return round(getattr(self.integrator.settings, f.name) * f.scale, f.digits)
 
     def _handler(self, f: SpeedField) -> Any:
         async def changed(event: viser.GuiEvent) -> None:
@@ -108,10 +110,9 @@ class SpeedBoxes:
             value, notice = clamp_setting(box.value, f, self.shown(f))
             if notice is not None:
                 self.view.notify(NOTICE, notice, color="yellow")
-            settings = self.integrator.settings
-            new = value / f.scale
-            if new != getattr(settings, f.name):
-                self.integrator.settings = replace(settings, **{f.name: new})
+            if value != self.shown(f):  # (the value in force as shown: kept exactly)
+                self.integrator.settings = replace(self.integrator.settings,
+                                                   **{f.name: value / f.scale})
             self._show(f)
 
         return changed

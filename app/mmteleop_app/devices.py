@@ -13,7 +13,8 @@ device state into. Its handler, on viser's event loop, never waits for the loop:
    (:class:`~mmteleop.runtime.master.MasterIntegrator`) in the frame of this browser's
    camera, on the loop's own leash;
 4. posts the new target and ε (``Host.requests``, a LatestOnly: one out per key, the
-   newest waiting) and returns.
+   newest waiting; the target on the box's and gizmo's key, only while it is idle:
+   :data:`DEVICE_KEY`) and returns.
 
 With ``serve --collect`` it also takes the episode actions' presses (their counts in
 the state: :func:`~mmteleop.runtime.device_state.new_presses`) and hands each to
