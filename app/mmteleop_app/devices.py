@@ -159,7 +159,8 @@ class DeviceChannel:
         self.integrator = MasterIntegrator(input_map.settings, limits.leash,
                                            (limits.target_min, limits.target_max))
         self.active: str | None = None
-        """The device that drove last (``"gamepad"``, ``"keyboard"``), or None."""
+        """The device that drove last (``"gamepad"``, ``"spacemouse"``, ``"keyboard"``), or
+        None."""
         self.state: DeviceState | None = None
         self.latencies: deque[float] = deque(maxlen=LATENCIES)
         """Device read (the browser's ``Date.now()``) to the loop's answer [ms]."""
