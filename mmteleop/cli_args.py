@@ -110,8 +110,8 @@ def _add_serve(sub: Subparsers) -> None:
                    "process, sharing its GIL with viser (default: a process of their own, "
                    "which no viewer can delay; docs/performance.md)")
     p.add_argument("--input-map", type=Path, metavar="FILE.toml",
-                   help="the gamepad's and keyboard's mapping and speeds (docs/devices.md; "
-                   "default: the mapping the page's Device help shows)")
+                   help="the gamepad's, SpaceMouse's and keyboard's mapping and speeds "
+                   "(docs/devices.md; default: the mapping the page's Device help shows)")
     p.add_argument("--master", type=Path, metavar="SCRIPT.py",
                    help="also drive the target with a Python device: SCRIPT.py defines "
                    "make_master() returning an mmteleop.MasterInput (examples/)")
