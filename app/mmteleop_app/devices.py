@@ -13,7 +13,8 @@ device state into. Its handler, on viser's event loop, never waits for the loop:
    (:class:`~mmteleop.runtime.master.MasterIntegrator`) in the frame of this browser's
    camera, on the loop's own leash;
 4. posts the new target and ε (``Host.requests``, a LatestOnly: one out per key, the
-   newest waiting) and returns.
+   newest waiting; the target on the box's and gizmo's key, only while it is idle:
+   :data:`DEVICE_KEY`) and returns.
 
 With ``serve --collect`` it also takes the episode actions' presses (their counts in
 the state: :func:`~mmteleop.runtime.device_state.new_presses`) and hands each to
@@ -46,12 +47,13 @@ from mmteleop.runtime.device_state import (
     parse_device_state,
 )
 from mmteleop.runtime.input_map import InputMap, episode_help_rows
-from mmteleop.runtime.master import MasterInput, MasterIntegrator, MasterStep
+from mmteleop.runtime.master import MasterInput, MasterIntegrator, MasterSettings, MasterStep
 from mmteleop.runtime.master_feed import MasterFeed
 from mmteleop.runtime.ratelog import RateLimitedLog
 
 from .controls import Host
 from .device_js import device_js
+from .device_settings import SpeedBoxes
 
 logger = logging.getLogger(__name__)
 
@@ -61,6 +63,14 @@ LATENCIES = 2000
 """Device-to-loop latencies kept per browser (for the bench and the tests)."""
 CHANNEL_LABEL = "mmteleop device channel"
 """The hidden text input's label (the script finds it by its viser id)."""
+DEVICE_KEY = "target"
+"""The devices' target requests go out on the key of the page's target box, gizmo and
+*Snap*: one queue, applied in the order sent, so that a device's value never lands after
+a box or gizmo value sent later; and a device sends only while that key is idle, so that
+it never replaces a box or gizmo value waiting there."""
+OTHER_TARGET_KEYS = ("orientation", "reset")
+"""The page's other request keys that move the target (the angles, a reset): while one
+is on its way, the device waits for it too."""
 
 
 def camera_axes(client: viser.ClientHandle) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -73,10 +83,11 @@ def camera_axes(client: viser.ClientHandle) -> tuple[np.ndarray | None, np.ndarr
     return rot[:, 2], -rot[:, 1]
 
 
-def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
-    """The help overlay: both devices' mappings, and the rules (with ``episodes``, the
-    episode actions' keys too)."""
-    s = input_map.settings
+def help_markdown(input_map: InputMap, episodes: bool = False,
+                  settings: MasterSettings | None = None) -> str:
+    """The help overlay: the devices' mappings, and the rules (with ``episodes``, the
+    episode actions' keys too; ``settings``: the speeds in force, default the map's)."""
+    s = settings or input_map.settings
     lines = ["Velocity mode: what you hold moves the target, in the view of **your "
              "camera** (forward = where the camera looks, on the floor). Release the "
              "dead-man and the target holds.", "",
@@ -85,6 +96,7 @@ def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
     keys = dict(input_map.keyboard.help_rows())
     for what in dict.fromkeys([*pad, *keys]):
         lines.append(f"| {what} | {pad.get(what, '–')} | {keys.get(what, '–')} |")
+    lines += space_help_rows(input_map)
     lines += ["", f"Full deflection: {s.speed:g} m/s, {s.rotation_rate:g} rad/s, ε "
               f"{s.eps_rate:g}/s; dead zone {s.dead_zone:g}. The target stays within "
               "reach (its leash). Only the operator's devices count; a hidden tab "
@@ -97,6 +109,13 @@ def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
     return "\n".join(lines)
 
 
+def space_help_rows(input_map: InputMap) -> list[str]:
+    """The help's SpaceMouse table (Gamepad API, non-standard mapping)."""
+    rows = ["", "SpaceMouse (3Dconnexion, through the Gamepad API; not tried on "
+            "hardware):", "", "| | SpaceMouse |", "|---|---|"]
+    return rows + [f"| {what} | {how} |" for what, how in input_map.spacemouse.help_rows()]
+
+
 def status_line(device: str | None, state: DeviceState | None, engaged: bool,
                 input_map: InputMap) -> str:
     """The *Device* folder's line: which device is active and what it does."""
@@ -107,6 +126,9 @@ def status_line(device: str | None, state: DeviceState | None, engaged: bool,
         dead = dict(input_map.gamepad.help_rows()).get("dead-man (hold to drive)", "–")
         return (f"**Device:** gamepad *{state.gamepad_id}* — "
                 f"{'driving' if engaged else f'hold {dead} to drive'}.")
+    if device == "spacemouse" and state is not None and state.space_id is not None:
+        return (f"**Device:** SpaceMouse *{state.space_id}* — "
+                f"{'driving' if engaged else 'push or turn the cap to drive'}.")
     if device == "keyboard":
         return f"**Device:** keyboard — {'driving' if engaged else 'keys released'}."
     return (f"**Device:** none yet. Keyboard: {keys} … (click the scene first); "
@@ -137,7 +159,8 @@ class DeviceChannel:
         self.integrator = MasterIntegrator(input_map.settings, limits.leash,
                                            (limits.target_min, limits.target_max))
         self.active: str | None = None
-        """The device that drove last (``"gamepad"``, ``"keyboard"``), or None."""
+        """The device that drove last (``"gamepad"``, ``"spacemouse"``, ``"keyboard"``), or
+        None."""
         self.state: DeviceState | None = None
         self.latencies: deque[float] = deque(maxlen=LATENCIES)
         """Device read (the browser's ``Date.now()``) to the loop's answer [ms]."""
@@ -147,6 +170,8 @@ class DeviceChannel:
         """Of them, ignored because this browser did not operate."""
         self._told = -TELL_EVERY
         self._applied: tuple[np.ndarray, np.ndarray] | None = None
+        self._own = False
+        """True while this channel's own target request is on its way."""
         self._log = RateLimitedLog(logger)
         panel = client.gui.add_panel()
         with panel.add_tab("device channel"):
@@ -158,6 +183,7 @@ class DeviceChannel:
         with gui.add_folder("Device", order=order):
             self.status_md = gui.add_markdown(status_line(None, None, False, input_map))
             help_btn = gui.add_button("Device help", icon=viser.Icon.HELP)
+            self.speed_boxes = SpeedBoxes(view, gui, self.integrator)
             gui.add_html(
                 f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"])"
                 "{display:none !important}</style>"
@@ -177,8 +203,9 @@ class DeviceChannel:
 
     def show_help(self, client: viser.ClientHandle) -> None:
         """The help overlay: a modal with the mapping."""
-        with client.gui.add_modal("Drive with a gamepad or the keyboard") as modal:
-            client.gui.add_markdown(help_markdown(self.map, self.episode_action is not None))
+        with client.gui.add_modal("Drive with a gamepad, a SpaceMouse or the keyboard") as modal:
+            client.gui.add_markdown(help_markdown(self.map, self.episode_action is not None,
+                                                  self.integrator.settings))
             client.gui.add_button("Close").on_click(lambda _: modal.close())
 
     # ------------------------------------------------------------------ messages
@@ -198,21 +225,25 @@ class DeviceChannel:
         if not app.seat.is_operator(getattr(self.view, "id", -1)):
             self.integrator.release()
             self.ignored += 1
-            if (state.keys or state.gamepad_id or pressed) and now - self._told >= TELL_EVERY:
+            used = state.keys or state.gamepad_id or state.space_id or pressed
+            if used and now - self._told >= TELL_EVERY:
                 self._told = now
-                self.view.notify("Your device is ignored", "Only the operator's gamepad "
-                                 "and keyboard drive the target; you are watching. Take "
-                                 "control to drive.", color="yellow")
+                self.view.notify("Your device is ignored", "Only the operator's devices "
+                                 "(gamepad, SpaceMouse, keyboard) drive the target; you "
+                                 "are watching. Take control to drive.", color="yellow")
             return
         self.state = state
         if self.episode_action is not None:
             for action in pressed:
                 self.episode_action(action)
-        device, sample = device_sample(state, self.map, self.active)
+        device, sample = device_sample(state, self.map, self.active,
+                                       self.integrator.settings.dead_zone)
         self.active = device
         loop = app.loop
         if loop.scenario_active:
             sample = type(sample)()  # a scenario drives: the dead-man is off
+        if self._other_target_on_its_way() or (sample.deadman and self._own):
+            return  # (its own request on its way: the next message integrates the time)
         cmd = loop.command
         self._resync_if_moved(cmd)
         forward, up = camera_axes(self.client)
@@ -224,10 +255,25 @@ class DeviceChannel:
         if step is not None:
             self._send(step, state.t_ms, loop.eps_source == "manual")
 
+    def _other_target_on_its_way(self) -> bool:
+        """True (and the integration restarts, as a new press) while a target of another
+        control of this page (the box, the gizmo, ...) is on its way to the loop: a device
+        message integrated now would start from the target before it, land after it
+        (the loop in a process of its own answers later) and put the old track back.
+        The next message after it seeds from the loop's target: the newest."""
+        requests = self.view.requests
+        self._own = self._own and requests.busy(DEVICE_KEY)
+        if not (requests.busy(DEVICE_KEY) and not self._own
+                or any(requests.busy(k) for k in OTHER_TARGET_KEYS)):
+            return False
+        self.integrator.release()
+        self._applied = None
+        return True
+
     def _resync_if_moved(self, cmd: Any) -> None:
         """Another control (the gizmo, the box, a hold or reset) moved the target: the
         integrator carries on from there."""
-        if self._applied is None or self.view.requests.busy("master"):
+        if self._applied is None or self.view.requests.busy(DEVICE_KEY):
             return
         p, q = self._applied
         if (np.max(np.abs(np.asarray(cmd.p_world_target) - p)) > 1e-9
@@ -245,7 +291,8 @@ class DeviceChannel:
             def answered(fut: Future[Any], latest: bool) -> None:
                 self._answered(fut, latest, step, t_ms)
 
-            requests.send("master", "set_target", (step.p, step.q), answered=answered)
+            self._own = True
+            requests.send(DEVICE_KEY, "set_target", (step.p, step.q), answered=answered)
         if step.eps is not None and manual:
             requests.send("master eps", "set_eps", (step.eps,),
                           answered=lambda fut, latest: self._eps_answered(fut, latest, t_ms))
@@ -253,6 +300,7 @@ class DeviceChannel:
     def _answered(self, fut: Future[Any], latest: bool, step: MasterStep,
                   t_ms: float | None) -> None:
         try:
+            self._own = False
             p, q = fut.result()
         except Exception as exc:  # the loop refused (it is gone, ...): hold
             self.integrator.release()
@@ -295,6 +343,7 @@ def device_metadata(app: Any) -> dict[str, Any]:
     return {"master": {
         "browser_device": None if channel is None else channel.active,
         "gamepad": None if state is None else state.gamepad_id,
+        "spacemouse": None if state is None else state.space_id,
         "script": None if feed is None else feed.name,
         "mapping": app.input_map.describe()}}
 
