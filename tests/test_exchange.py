@@ -19,6 +19,7 @@ from mmteleop.runtime.history import History
 from mmteleop.runtime.mailbox import MailboxFull
 from mmteleop.runtime.state_ring import history_from_rows, pack_state, state_width, unpack_state
 from mmteleop.state import StepState
+from mmteleop.state_fields import layout
 
 SPAWN = multiprocessing.get_context("spawn")
 BOTH = pytest.mark.parametrize("fences", [False, True], ids=["in-order", "fenced"])
@@ -34,8 +35,8 @@ def _state(n: float, joints: int = 8) -> StepState:
 
 
 def _numbers(row: np.ndarray) -> np.ndarray:
-    """A row without its eps-source code (column 6)."""
-    return np.delete(row, 6)
+    """A row without its eps-source code (where the field table puts it)."""
+    return np.delete(row, layout(StepState).row(8).column("eps_source").start)
 
 
 def test_pack_unpack_round_trip_keeps_every_field() -> None:
@@ -65,7 +66,8 @@ def test_history_from_rows_equals_the_loops_history() -> None:
     for s in states:
         hist.push(s)
     mine, theirs = history_from_rows(rows, 8), hist.snapshot()
-    for name in theirs.__dataclass_fields__:
+    assert list(mine.columns) == list(theirs.columns)
+    for name in theirs.columns:
         np.testing.assert_array_equal(getattr(mine, name), getattr(theirs, name), name)
 
 

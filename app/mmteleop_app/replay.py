@@ -7,7 +7,6 @@ pause, speed and scrubbing shared by all viewers.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import threading
 import time
@@ -45,9 +44,7 @@ WINDOW = 20.0
 
 
 def _slice(snap: HistorySnapshot, sl: slice) -> HistorySnapshot:
-    return HistorySnapshot(
-        **{f.name: getattr(snap, f.name)[sl] for f in dataclasses.fields(HistorySnapshot)}
-    )
+    return snap.sliced(sl)
 
 
 class ReplayApp(Stoppable):
@@ -89,7 +86,7 @@ class ReplayApp(Stoppable):
         rate = (len(states) - 1) / self.duration if self.duration > 0 else 1.0
         self._dec = max(1, round(rate / 20.0))
         full = HistorySnapshot.from_states(states[:: self._dec])
-        self._snap = dataclasses.replace(full, t=self.t[:: self._dec])
+        self._snap = full.replaced(t=self.t[:: self._dec])
         self.display_rate = float(display_rate)
         self.playing = False
         self.speed = 1.0

@@ -62,7 +62,7 @@ class ReplayGhost:
         duration = float(t[-1])
         rate = (len(states) - 1) / duration if duration > 0 else 1.0
         dec = max(1, round(rate / _PLOT_RATE))
-        snap = dataclasses.replace(HistorySnapshot.from_states(states[::dec]), t=t[::dec])
+        snap = HistorySnapshot.from_states(states[::dec]).replaced(t=t[::dec])
         return cls(name, states, t, snap)
 
     def state_at(self, t: float) -> StepState:
@@ -75,8 +75,7 @@ class ReplayGhost:
         ts = self.snap.t
         lo = int(np.searchsorted(ts, t0, side="left"))
         hi = max(lo + 1, int(np.searchsorted(ts, t1, side="right")))
-        return HistorySnapshot(**{f.name: getattr(self.snap, f.name)[lo:hi]
-                                  for f in dataclasses.fields(HistorySnapshot)})
+        return self.snap.sliced(slice(lo, hi))
 
 
 def load_ghosts(recordings: Sequence[tuple[str, Recording]]) -> list[ReplayGhost]:

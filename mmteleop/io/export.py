@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,52 +16,22 @@ from mmteleop.exceptions import RecordingError
 from mmteleop.io.atomic import atomic_output
 from mmteleop.io.recording import Recording
 from mmteleop.state import StepState
+from mmteleop.state_fields import StateColumns, columns_of, layout
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-CSV_COLUMNS: tuple[str, ...] = (
-    "t",
-    "eps",
-    "target_x",
-    "target_y",
-    "target_z",
-    "target_qw",
-    "target_qx",
-    "target_qy",
-    "target_qz",
-    "ee_x",
-    "ee_y",
-    "ee_z",
-    "ee_qw",
-    "ee_qx",
-    "ee_qy",
-    "ee_qz",
-    "ep_x",
-    "ep_y",
-    "ep_z",
-    "eo_x",
-    "eo_y",
-    "eo_z",
-    "base_x",
-    "base_y",
-    "base_phi",
-    "v_x",
-    "omega",
-    "v_y",
-    *(f"q{i}" for i in range(1, 9)),
-    *(f"dq{i}" for i in range(1, 9)),
-)
+def csv_columns(n_joints: int = 8, state_class: type[StepState] = StepState
+                ) -> tuple[str, ...]:
+    """The CSV header for a robot of ``n_joints`` section joints (8: :data:`CSV_COLUMNS`):
+    the CSV columns of the state's field table (:mod:`mmteleop.state_fields`)."""
+    return layout(state_class).csv_columns(n_joints)
+
+
+CSV_COLUMNS: tuple[str, ...] = csv_columns(8)
 """Header of :func:`export_csv` for the embedded robot (8 joints); quaternions are
 ``(w, x, y, z)`` as in :class:`StepState`."""
-
-
-def csv_columns(n_joints: int = 8) -> tuple[str, ...]:
-    """The CSV header for a robot of ``n_joints`` section joints (8: :data:`CSV_COLUMNS`)."""
-    head = CSV_COLUMNS[:CSV_COLUMNS.index("q1")]
-    return (*head, *(f"q{i}" for i in range(1, n_joints + 1)),
-            *(f"dq{i}" for i in range(1, n_joints + 1)))
 
 PLOT_FILES: tuple[str, ...] = (
     "position_errors.png",
@@ -72,20 +41,6 @@ PLOT_FILES: tuple[str, ...] = (
     "overview.png",
 )
 """File names written by :func:`export_plots`, in order."""
-
-
-def _row(state: StepState) -> list[float]:
-    """The numbers of one CSV row, in :data:`CSV_COLUMNS` order."""
-    values: list[float] = [state.t, state.eps]
-    for vec in (state.p_world_target, state.q_world_target, state.p_world_ee, state.q_world_ee):
-        values.extend(vec)
-    values.extend(state.e_p)
-    values.extend(state.e_o)
-    values.extend(state.base)
-    values.extend((state.v_x, state.omega, state.v_y))
-    values.extend(state.q)
-    values.extend(state.dq)
-    return values
 
 
 def export_csv(recording: Recording, out: str | Path) -> Path:
@@ -110,9 +65,11 @@ def export_csv(recording: Recording, out: str | Path) -> Path:
                 open(tmp, "w", newline="", encoding="utf-8") as f:
             writer = csv.writer(f)
             states = recording.states
-            writer.writerow(csv_columns(len(states[0].q)) if states else CSV_COLUMNS)
+            table = layout(type(states[0]) if states else StepState)
+            writer.writerow(csv_columns(len(states[0].q), type(states[0])) if states
+                            else CSV_COLUMNS)
             for state in states:
-                writer.writerow([repr(float(v)) for v in _row(state)])
+                writer.writerow([repr(float(v)) for v in table.csv_row(state)])
     except OSError as exc:
         raise RecordingError(f"cannot write {out}: {exc.strerror or exc}") from None
     return out
@@ -133,36 +90,13 @@ _EPS_SHADE_LABEL = "shade: ε (dark = 1)"
 _AXIS_COLORS = ("tab:red", "tab:green", "tab:blue")
 
 
-@dataclass(frozen=True)
-class _Series:
-    """The recorded signals as arrays, one row per step."""
-
-    t: np.ndarray
-    eps: np.ndarray
-    e_p: np.ndarray
-    e_o: np.ndarray
-    v_x: np.ndarray
-    omega: np.ndarray
-    v_y: np.ndarray
-    dq: np.ndarray
-    velocity_scale: np.ndarray
+class _Series(StateColumns):
+    """The recorded signals as arrays, one row per step: every number and vector field
+    of the state's table (``s.e_p``: (n, 3))."""
 
     @classmethod
     def of(cls, states: Sequence[StepState]) -> _Series:
-        def stack(name: str) -> np.ndarray:
-            return np.array([getattr(s, name) for s in states], dtype=float)
-
-        return cls(
-            t=stack("t"),
-            eps=stack("eps"),
-            e_p=stack("e_p"),
-            e_o=stack("e_o"),
-            v_x=stack("v_x"),
-            omega=stack("omega"),
-            v_y=stack("v_y"),
-            dq=stack("dq"),
-            velocity_scale=stack("velocity_scale"),
-        )
+        return cls(columns_of(states, layout(type(states[0])).numeric()))
 
 
 def _shade_eps(ax: Axes, t: np.ndarray, eps: np.ndarray) -> None:

@@ -133,7 +133,8 @@ def _open_target(path: Path, exclusive: bool) -> IO[bytes]:
 
 
 def _start_file(file: CountingFile, pace: Pace, metadata: dict[str, str],
-                extras: Sequence[ExtraChannels], overlap: bool) -> tuple[McapWriter, int]:
+                extras: Sequence[ExtraChannels], overlap: bool,
+                state_class: type[StepState]) -> tuple[McapWriter, int]:
     """Write a recording's header, metadata and channels: the writer and the state
     channel's id.
 
@@ -144,7 +145,7 @@ def _start_file(file: CountingFile, pace: Pace, metadata: dict[str, str],
     writer.start(library=f"mmteleop {__version__}")
     writer.add_metadata(METADATA_NAME, metadata)
     schema_id = writer.register_schema(name=SCHEMA_NAME, encoding="jsonschema",
-                                       data=json.dumps(state_json_schema()).encode())
+                                       data=json.dumps(state_json_schema(state_class)).encode())
     channel_id = writer.register_channel(topic=STATE_TOPIC, message_encoding="json",
                                          schema_id=schema_id)
     for extra in extras:
@@ -179,6 +180,7 @@ class Recorder:
             origin of the MCAP log times; defaults to now.
         channels: More channels to write beside the states (e.g.
             :class:`~mmteleop.io.foxglove.FoxgloveChannels`), fed from the writer thread.
+        state_class: The states' class: its field table gives the schema record.
 
     Raises:
         RecordingError: the file cannot be created, or the metadata cannot be stored.
@@ -188,6 +190,7 @@ class Recorder:
         self, path: str | Path, metadata: Mapping[str, Any], *, flush_period: float = 0.5,
         pace: Pace | None = None, exclusive: bool = False, dt: float | None = None,
         start_ns: int | None = None, channels: Sequence[ExtraChannels] = (),
+        state_class: type[StepState] = StepState,
     ) -> None:
         if not flush_period > 0 or not math.isfinite(flush_period):
             raise ValueError(f"flush_period must be a positive number of seconds: {flush_period}")
@@ -208,8 +211,8 @@ class Recorder:
         self._work = threading.Lock()  # held to encode or write: writer thread or write()
         self._drained_at = 0.0  # when write() last encoded a batch
         try:
-            self._writer, self._channel_id = _start_file(self._file, self._pace, encoded,
-                                                         self._extras, self._inline)
+            self._writer, self._channel_id = _start_file(
+                self._file, self._pace, encoded, self._extras, self._inline, state_class)
         except OSError as exc:
             raw.close()
             raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
@@ -219,8 +222,7 @@ class Recorder:
         self._closed = False
         self._stop = threading.Event()
         self._wake = threading.Event()
-        """Set by :meth:`write` when a full batch waits, and by :meth:`close`: the writer
-        thread starts at once instead of at the end of its period."""
+        """Set by :meth:`write` (a full batch waits) and :meth:`close`: the writer starts."""
         self._error: str | None = None
         self._n_pending = 0
         self._n_throttled = 0
@@ -230,9 +232,8 @@ class Recorder:
         self._t_pending: float | None = None
         self._elapsed_pending = 0.0
         self._elapsed = 0.0
-        self._thread = threading.Thread(
-            target=self._run, name=f"mmteleop-recorder:{self._path.name}", daemon=True
-        )
+        self._thread = threading.Thread(target=self._run, daemon=True,
+                                        name=f"mmteleop-recorder:{self._path.name}")
         self._thread.start()
         # Finish the file if the program exits without closing the recorder.
         self._atexit = _make_atexit_closer(self)

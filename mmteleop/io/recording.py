@@ -90,7 +90,8 @@ def _is_valid(state: StepState) -> bool:
     return math.isfinite(state.t) and 0.0 <= state.eps <= 1.0
 
 
-def read_recording(path: str | Path, *, validate: bool = True) -> Recording:
+def read_recording(path: str | Path, *, validate: bool = True,
+                   state_class: type[StepState] = StepState) -> Recording:
     """Read a recording written by :class:`~mmteleop.io.recorder.Recorder`.
 
     A file without a valid end (killed recorder, copy cut short) is read up to the damage; the
@@ -99,7 +100,8 @@ def read_recording(path: str | Path, *, validate: bool = True) -> Recording:
     can cost). With ``validate`` (the default, for readers that show or export the
     states) a state whose ``t`` is not finite or whose ``eps`` is outside [0, 1] is
     skipped; without it every state comes back exactly as written. Each of these is said
-    once in :attr:`Recording.warnings`.
+    once in :attr:`Recording.warnings`. ``state_class``: the class the messages decode
+    into (its field table, :mod:`mmteleop.state_fields`; a subclass that records more).
 
     Raises:
         RecordingError: the file is missing, empty, not MCAP, not an mmteleop recording, of
@@ -109,7 +111,8 @@ def read_recording(path: str | Path, *, validate: bool = True) -> Recording:
     raw = _scan(path)
     warnings: list[str] = []
     metadata = _metadata(raw, path, warnings)
-    states, n_other, invalid = _states(raw, _state_channels(raw, path), path, validate)
+    states, n_other, invalid = _states(raw, _state_channels(raw, path), path, validate,
+                                       state_class)
     base = TimeBase.from_metadata(metadata)
     retimed = validate and not base.since_start and bool(states)
     if retimed:
@@ -196,8 +199,8 @@ def _state_channels(raw: McapContents, path: Path) -> set[int]:
     return ids
 
 
-def _states(raw: McapContents, channels: set[int], path: Path, validate: bool
-            ) -> tuple[list[StepState], int, list[int]]:
+def _states(raw: McapContents, channels: set[int], path: Path, validate: bool,
+            state_class: type[StepState]) -> tuple[list[StepState], int, list[int]]:
     """The valid states, the count of messages on other channels (Foxglove's own not
     counted: the recorder writes them), the invalid ones' numbers."""
     states: list[StepState] = []
@@ -212,7 +215,7 @@ def _states(raw: McapContents, channels: set[int], path: Path, validate: bool
             data = json.loads(message.data)
             if not isinstance(data, dict):
                 raise ValueError("not a JSON object")
-            state = StepState.from_json_dict(data)
+            state = state_class.from_json_dict(data)
         except (ValueError, RecursionError) as exc:  # RecursionError: absurdly nested JSON
             raise RecordingError(
                 f"{path}: state message {len(states) + len(invalid) + 1} "

@@ -8,87 +8,55 @@ This module must not import viser.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
 from mmteleop.runtime.fence import FENCES_NEEDED, load_fence
 from mmteleop.runtime.history import HistorySnapshot
 from mmteleop.state import StepState
-
-EPS_SOURCE_CODES = ("manual", "scripted", "reach", "manipulability")
-"""``StepState.eps_source`` as a number in the ring (its index here; -1: another name,
-read back as ``"manual"``)."""
-
-_SCALARS = ("t", "eps", "v_x", "omega", "v_y", "velocity_scale")
-_VECTORS = (("p_world_target", 3), ("q_world_target", 4), ("p_world_ee", 3),
-            ("q_world_ee", 4), ("e_p", 3), ("e_o", 3), ("base", 3))
+from mmteleop.state_fields import RowLayout, layout
 
 
-def state_width(n_joints: int) -> int:
-    """Float64 words of one packed state: 6 scalars, the source code, 23 vector
-    entries, ``q`` and ``dq``."""
-    return len(_SCALARS) + 1 + sum(n for _, n in _VECTORS) + 2 * int(n_joints)
+def state_width(n_joints: int, state_class: type[StepState] = StepState) -> int:
+    """Float64 words of one packed state: one per number (a string field's code too),
+    each vector's entries (``q``, ``dq``: ``n_joints`` each); from the field table
+    (:mod:`mmteleop.state_fields`)."""
+    return layout(state_class).row(int(n_joints)).width
+
+
+def _row_layout(width: int, state_class: type[StepState]) -> RowLayout:
+    """The row layout of a row of ``width`` words (the joints follow from it)."""
+    fields = layout(state_class).fields
+    fixed = sum(f.width(0) for f in fields if f.kind == "vector") + sum(
+        1 for f in fields if f.kind != "vector")
+    per_joint = sum(1 for f in fields if f.kind == "vector" and f.size is None)
+    return layout(state_class).row((width - fixed) // max(1, per_joint))
 
 
 def pack_state(s: StepState, out: np.ndarray) -> None:
-    """Write ``s`` into the row ``out`` (shape ``(state_width(n),)``)."""
-    out[0] = s.t
-    out[1] = s.eps
-    out[2] = s.v_x
-    out[3] = s.omega
-    out[4] = s.v_y
-    out[5] = s.velocity_scale
-    try:
-        out[6] = EPS_SOURCE_CODES.index(s.eps_source)
-    except ValueError:
-        out[6] = -1.0
-    i = 7
-    for name, n in _VECTORS:
-        out[i:i + n] = getattr(s, name)
-        i += n
-    m = len(s.q)
-    out[i:i + m] = s.q
-    out[i + m:i + 2 * m] = s.dq
+    """Write ``s`` into the row ``out`` (shape ``(state_width(n),)``; a string field as
+    its index in the field's codes, -1 for another value)."""
+    _row_layout(out.shape[0], type(s)).pack(s, out)
 
 
-def unpack_state(row: np.ndarray, n_joints: int) -> StepState:
-    """Inverse of :func:`pack_state` (a copy: ``row`` may be reused at once)."""
-    row = np.array(row, dtype=float)
-    code = int(row[6])
-    kwargs: dict[str, Any] = {name: float(row[k]) for k, name in enumerate(_SCALARS)}
-    kwargs["eps_source"] = EPS_SOURCE_CODES[code] if 0 <= code < len(EPS_SOURCE_CODES) \
-        else "manual"
-    i = 7
-    for name, n in _VECTORS:
-        kwargs[name] = row[i:i + n]
-        i += n
-    kwargs["q"] = row[i:i + n_joints]
-    kwargs["dq"] = row[i + n_joints:i + 2 * n_joints]
-    return StepState(**kwargs)
+def unpack_state(row: np.ndarray, n_joints: int,
+                 state_class: type[StepState] = StepState) -> StepState:
+    """Inverse of :func:`pack_state` (a copy: ``row`` may be reused at once; a string
+    field's unknown code reads back as its default)."""
+    return state_class(**layout(state_class).row(int(n_joints)).unpack(row))
 
 
-def history_from_rows(rows: np.ndarray, n_joints: int) -> HistorySnapshot:
-    """The :class:`~mmteleop.runtime.history.HistorySnapshot` of packed rows (n, width)."""
-    col: dict[str, slice] = {name: slice(k, k + 1) for k, name in enumerate(_SCALARS)}
-    i = 7
-    for name, n in _VECTORS:
-        col[name] = slice(i, i + n)
-        i += n
-    col["dq"] = slice(i + n_joints, i + 2 * n_joints)
-    rows = np.asarray(rows, dtype=float).reshape(-1, state_width(n_joints))
-
-    def vec(name: str) -> np.ndarray:
-        return rows[:, col[name]].copy()
-
-    def scalar(name: str) -> np.ndarray:
-        return rows[:, col[name].start].copy()
-
-    return HistorySnapshot(
-        t=scalar("t"), eps=scalar("eps"), e_p=vec("e_p"), e_o=vec("e_o"),
-        v_x=scalar("v_x"), omega=scalar("omega"), v_y=scalar("v_y"), dq=vec("dq"),
-        base=vec("base"), p_world_ee=vec("p_world_ee"),
-        p_world_target=vec("p_world_target"))
+def history_from_rows(rows: np.ndarray, n_joints: int,
+                      state_class: type[StepState] = StepState) -> HistorySnapshot:
+    """The :class:`~mmteleop.runtime.history.HistorySnapshot` of packed rows (n, width):
+    the fields the table marks for the history."""
+    row = layout(state_class).row(int(n_joints))
+    rows = np.asarray(rows, dtype=float).reshape(-1, row.width)
+    columns = {}
+    for f, sl in row.slots:
+        if f.history:
+            columns[f.name] = rows[:, sl].copy() if f.kind == "vector" else rows[:, sl.start].copy()
+    return HistorySnapshot(columns)
 
 
 class StateRing:
@@ -102,11 +70,16 @@ class StateRing:
         seq: Sequence words, (slots,).
         rows: Packed states, (slots, width).
         n_joints: Joints per state.
+        fences: Fence the seqlock's steps (:mod:`~mmteleop.runtime.fence`).
+        state_class: The class of the states (its field table gives the row).
     """
 
     def __init__(self, seq: np.ndarray, rows: np.ndarray, n_joints: int,
-                 fences: bool = FENCES_NEEDED) -> None:
+                 fences: bool = FENCES_NEEDED,
+                 state_class: type[StepState] = StepState) -> None:
         self.seq, self.rows, self.n_joints = seq, rows, int(n_joints)
+        self.state_class = state_class
+        self.layout = layout(state_class).row(self.n_joints)
         self.slots = int(seq.shape[0])
         self.head = np.zeros(1, dtype=np.int64)  # the segment puts its header word here
         self._fence = load_fence() if fences else None
@@ -125,7 +98,7 @@ class StateRing:
         self.seq[i] = 2 * n + 1
         if f is not None:
             f()
-        pack_state(state, self.rows[i])
+        self.layout.pack(state, self.rows[i])
         if f is not None:
             f()
         self.seq[i] = 2 * n + 2
@@ -155,7 +128,7 @@ class StateRing:
     def read(self, n: int) -> StepState | None:
         """Step ``n``'s state (see :meth:`read_row`)."""
         row = self.read_row(n)
-        return None if row is None else unpack_state(row, self.n_joints)
+        return None if row is None else self.state_class(**self.layout.unpack(row))
 
     def read_many(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the rows of ``steps`` (ints): ``(rows, ok)``, ``ok[k]`` False where
