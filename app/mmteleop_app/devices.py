@@ -211,6 +211,10 @@ class DeviceChannel:
         device, sample = device_sample(state, self.map, self.active)
         self.active = device
         loop = app.loop
+        if loop.recording:  # the raw axes, for /master/raw (mmteleop.io.master_raw)
+            self.view.requests.send("master raw", "note_master_raw", (
+                device or "none", state.gamepad_id, state.axes, state.buttons,
+                tuple(sorted(state.keys))))
         if loop.scenario_active:
             sample = type(sample)()  # a scenario drives: the dead-man is off
         cmd = loop.command

@@ -198,7 +198,7 @@ class Recorder:
         self._flush_period = float(flush_period)
         self._grid = None if dt is None else TimeGrid.of(dt)
         self._start_ns = time.time_ns() if start_ns is None else int(start_ns)
-        self._extras = tuple(channels)
+        self.extras = tuple(channels)  # public: a session feeds its /master/raw
         encoded = encode_metadata(metadata)
         encoded[TIME_BASE_KEY] = json.dumps(time_base_metadata(self._start_ns, dt))
         raw = _open_target(self._path, exclusive)  # closed by the writer thread
@@ -212,7 +212,7 @@ class Recorder:
         self._drained_at = 0.0  # when write() last encoded a batch
         try:
             self._writer, self._channel_id = _start_file(
-                self._file, self._pace, encoded, self._extras, self._inline, state_class)
+                self._file, self._pace, encoded, self.extras, self._inline, state_class)
         except OSError as exc:
             raw.close()
             raise RecordingError(f"cannot record to {self._path}: {one_line(exc)}") from None
@@ -439,7 +439,7 @@ class Recorder:
         """
         t, log_times, encoded = encode_batch(batch, self._grid, self._n_added, self._start_ns)
         self._writer.add_messages(self._channel_id, log_times, encoded)
-        for extra in self._extras:
+        for extra in self.extras:
             for channel_id, times, datas in extra.messages(batch, t, log_times):
                 self._writer.add_messages(channel_id, times, datas)
         self._n_added += len(batch)

@@ -37,6 +37,7 @@ import numpy as np
 
 from mmteleop.exceptions import RecordingError, one_line
 from mmteleop.io.foxglove import FOXGLOVE_TOPICS
+from mmteleop.io.master_raw import MASTER_RAW_TOPIC
 from mmteleop.io.mcap_reader import McapContents, scan_mcap
 from mmteleop.io.metadata import METADATA_NAME, TimeBase, decode_metadata
 from mmteleop.state import (
@@ -206,7 +207,8 @@ def _states(raw: McapContents, channels: set[int], path: Path, validate: bool,
     states: list[StepState] = []
     n_other = 0
     invalid: list[int] = []
-    companions = {c.id for c in raw.channels.values() if c.topic in FOXGLOVE_TOPICS}
+    companions = {c.id for c in raw.channels.values()
+                  if c.topic in FOXGLOVE_TOPICS or c.topic == MASTER_RAW_TOPIC}
     for message in raw.messages:
         if message.channel_id not in channels:
             n_other += message.channel_id not in companions

@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 REQUESTS = frozenset({
     "set_target", "set_eps", "set_eps_source", "set_slip_noise", "set_v_y", "set_gains",
     "pause", "resume", "reset", "release_operator", "play_scenario", "stop_scenario",
-    "start_recording", "stop_recording", "reap_failed_recording", "stats",
+    "start_recording", "stop_recording", "reap_failed_recording", "note_master_raw", "stats",
     "add_ghost", "remove_ghost", "clear_ghosts",
 })
 """The loop methods the page may :meth:`~LoopFacade.submit` (and a request of the
@@ -233,6 +233,27 @@ class LoopFacade:
         <mmteleop.runtime.session.RecordingSession.reap_failed>`.
         """
         return self.session.reap_failed()
+
+    def note_master_raw(self, device: Any, gamepad_id: Any, axes: Any, buttons: Any,
+                        keys: Any) -> bool:
+        """Record the operator's raw device sample (``/master/raw``,
+        :mod:`mmteleop.io.master_raw`) at the next recorded step; nothing if no recording
+        is in progress. The values are the checked ones of
+        :class:`~mmteleop.runtime.device_state.DeviceState` (the page's side).
+
+        Returns:
+            True if the recording in progress took it.
+        """
+        from mmteleop.io.master_raw import MasterRawSample
+        from mmteleop.runtime.device_state import MAX_KEYS
+        from mmteleop.runtime.input_map import MAX_AXES, MAX_BUTTONS
+
+        sample = MasterRawSample(0.0, str(device)[:16], None if gamepad_id is None
+                                 else str(gamepad_id)[:60],
+                                 tuple(float(v) for v in axes)[:MAX_AXES],
+                                 tuple(float(v) for v in buttons)[:MAX_BUTTONS],
+                                 tuple(sorted(str(k)[:24] for k in keys))[:MAX_KEYS])
+        return self.session.note_master_raw(sample)
 
     @property
     def recording(self) -> bool:

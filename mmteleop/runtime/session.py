@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
     from mmteleop.io.foxglove_robot import FoxgloveRobot
+    from mmteleop.io.master_raw import MasterRawSample
+    from mmteleop.io.record_batch import ExtraChannels
     from mmteleop.state import StepState
 
 logger = logging.getLogger(__name__)
@@ -93,10 +95,13 @@ def default_recorder_factory(
     """
     from mmteleop.io import Recorder
     from mmteleop.io.foxglove import FoxgloveChannels
+    from mmteleop.io.master_raw import MasterRawChannel
 
     loop = metadata.get("loop")
     dt = loop.get("dt") if isinstance(loop, Mapping) else None
-    channels = ([FoxgloveChannels(urdf_path, joint_names, robot=robot)] if foxglove else [])
+    channels: list[ExtraChannels] = [MasterRawChannel()]  # /master/raw: written if fed
+    if foxglove:
+        channels.append(FoxgloveChannels(urdf_path, joint_names, robot=robot))
     # The session chose a name nothing held: O_EXCL, so nothing can take it meanwhile.
     return Recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None,
                     channels=channels, exclusive=True)
@@ -117,6 +122,7 @@ class RecordingSession:
         self._recorder: RecorderLike | None = None
         self._last: RecordingStatus | None = None
         self._write_errors = 0
+        self._n_states = 0  # states handed to the recorder in progress
 
     @property
     def recorder(self) -> RecorderLike | None:
@@ -149,6 +155,7 @@ class RecordingSession:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._recorder = self._factory(path, metadata)
             self._last = None
+            self._n_states = 0
         logger.info("recording to %s", path)
         return path
 
@@ -157,12 +164,30 @@ class RecordingSession:
         with self._lock:
             rec = self._recorder
             if rec is not None:
+                self._n_states += 1
                 try:
                     rec.write(state)
                 except Exception as exc:  # the recorder reports via .error; keep going
                     if self._write_errors < 5:
                         logger.warning("recording write failed: %s", exc)
                     self._write_errors += 1
+
+    def note_master_raw(self, sample: MasterRawSample) -> bool:
+        """Hand a raw device sample to the recording in progress, stamped with the next
+        state's index (:mod:`mmteleop.io.master_raw`; any thread, never raises).
+
+        Returns:
+            True if a recording with a ``/master/raw`` channel took it.
+        """
+        from mmteleop.io.master_raw import MasterRawChannel
+
+        with self._lock:
+            rec = self._recorder
+            for channel in getattr(rec, "extras", ()):
+                if isinstance(channel, MasterRawChannel):
+                    channel.note(self._n_states, sample)
+                    return True
+        return False
 
     def stop(self) -> RecordingStatus | None:
         """Finalise the recording in progress. Returns its final status (None if none)."""
