@@ -240,6 +240,10 @@ class DeviceChannel:
                                        self.integrator.settings.dead_zone)
         self.active = device
         loop = app.loop
+        if loop.recording:  # the raw axes, for /master/raw (mmteleop.io.master_raw)
+            self.view.requests.send("master raw", "note_master_raw", (
+                device or "none", state.gamepad_id, state.axes, state.buttons,
+                tuple(sorted(state.keys))))
         if loop.scenario_active:
             sample = type(sample)()  # a scenario drives: the dead-man is off
         if self._other_target_on_its_way() or (sample.deadman and self._own):
