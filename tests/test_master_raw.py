@@ -118,3 +118,19 @@ def test_the_sent_axes_are_recorded_at_their_step(tmp_path: Path, loop_process: 
     for (_, rt_prev), t_next in zip(sent[:-1], firsts[1:], strict=True):
         first_prev = t[np.flatnonzero(np.abs(eps - rt_prev) < 1e-9)[0]]
         assert first_prev <= t_next + 1e-12
+
+
+def test_the_raw_axes_are_those_of_the_pad_that_drives() -> None:
+    from mmteleop.runtime.device_state import device_sample, parse_device_state
+    from mmteleop.runtime.input_map import InputMap
+    from mmteleop_app.devices import _raw_pad
+
+    space = "3Dconnexion SpaceMouse Compact (Vendor: 256f Product: c635)"
+    pad = {"id": "Xbox", "ax": [0.0, 0.0, 0.0, 0.0], "bt": [0.0] * 17}
+    state = parse_device_state(json.dumps(
+        {"g": pad, "s": {"id": space, "ax": [0.0, -0.8, 0.0, 0.0, 0.0, 0.3], "bt": [0, 0]},
+         "k": [], "h": 0}))
+    device, _ = device_sample(state, InputMap())
+    assert device == "spacemouse"  # deflected: it drives (the gamepad's LT is released)
+    assert _raw_pad(state, device) == (space, (0.0, -0.8, 0.0, 0.0, 0.0, 0.3), (0.0, 0.0))
+    assert _raw_pad(state, "gamepad") == ("Xbox", (0.0,) * 4, (0.0,) * 17)

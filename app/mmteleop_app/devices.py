@@ -135,6 +135,14 @@ def status_line(device: str | None, state: DeviceState | None, engaged: bool,
             "gamepad: press a button.")
 
 
+def _raw_pad(state: DeviceState, device: str | None) -> tuple[Any, ...]:
+    """``(id, axes, buttons)`` of the pad that ``device`` names, for ``/master/raw``:
+    the SpaceMouse's when it drives, else the gamepad's."""
+    if device == "spacemouse":
+        return state.space_id, state.space_axes, state.space_buttons
+    return state.gamepad_id, state.axes, state.buttons
+
+
 class DeviceChannel:
     """One browser's devices (see the module docstring).
 
@@ -242,8 +250,7 @@ class DeviceChannel:
         loop = app.loop
         if loop.recording:  # the raw axes, for /master/raw (mmteleop.io.master_raw)
             self.view.requests.send("master raw", "note_master_raw", (
-                device or "none", state.gamepad_id, state.axes, state.buttons,
-                tuple(sorted(state.keys))))
+                device or "none", *_raw_pad(state, device), tuple(sorted(state.keys))))
         if loop.scenario_active:
             sample = type(sample)()  # a scenario drives: the dead-man is off
         if self._other_target_on_its_way() or (sample.deadman and self._own):
