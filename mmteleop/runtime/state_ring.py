@@ -52,10 +52,11 @@ def history_from_rows(rows: np.ndarray, n_joints: int,
     the fields the table marks for the history."""
     row = layout(state_class).row(int(n_joints))
     rows = np.asarray(rows, dtype=float).reshape(-1, row.width)
+    slots = {f.name: sl for f, sl in row.slots}  # (the row's order is not the table's)
     columns = {}
-    for f, sl in row.slots:
-        if f.history:
-            columns[f.name] = rows[:, sl].copy() if f.kind == "vector" else rows[:, sl.start].copy()
+    for f in layout(state_class).history:
+        sl = slots[f.name]
+        columns[f.name] = rows[:, sl].copy() if f.kind == "vector" else rows[:, sl.start].copy()
     return HistorySnapshot(columns)
 
 
