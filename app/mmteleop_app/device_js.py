@@ -17,6 +17,8 @@ streaming through the control panel would drop a click or a slider's last value;
 and only while something is held or has just changed: an idle device sends nothing.
 A hidden tab sends ``"h": 1`` once, at once (the server's dead-man), and its keys are
 dropped (a hidden tab gets no ``keyup``); so does a lost focus (``blur``).
+The phone page's controls (:mod:`mmteleop_app.phone_js`, ``window.mmteleopPhone``) go
+into the same message (``"p"``), sent like a gamepad's while its dead-man is held.
 
 With ``episodes`` (``serve --collect``) the script also counts the presses of the
 episode actions (:data:`~mmteleop.runtime.input_map.EPISODE_KEYS` with Shift,
@@ -80,14 +82,16 @@ def device_js(channel_uuid: str, keys: Sequence[str], episodes: bool = False) ->
         "const g=p?{id:String(p.id).slice(0,60),ax:Array.from(p.axes).slice(0,16).map(r3),"
         "bt:Array.from(p.buttons).slice(0,32).map(b=>r3(b.value))}:null;"
         "const k=h?[]:Array.from(st.k);"
-        "const body=JSON.stringify({g:g,k:k,h:h,e:st.e});"
-        "const busy=k.length>0||(g&&(g.ax.some(x=>Math.abs(x)>0.05)||g.bt.some(x=>x>0.05)));"
+        "const P=window.mmteleopPhone?window.mmteleopPhone():undefined;"
+        "const body=JSON.stringify({g:g,k:k,h:h,e:st.e,p:P});"
+        "const busy=k.length>0||(P&&P.d)||"
+        "(g&&(g.ax.some(x=>Math.abs(x)>0.05)||g.bt.some(x=>x>0.05)));"
         "const now=performance.now();"
         "if(body===st.last&&!busy)return;"
         "if(force!==2&&now-st.at<PERIOD)return;"
         "st.last=body;st.at=now;st.n++;"
-        "const msg=JSON.stringify({g:g,k:k,h:h,e:st.e,t:Date.now(),n:st.n});"
+        "const msg=JSON.stringify({g:g,k:k,h:h,e:st.e,p:P,t:Date.now(),n:st.n});"
         "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(el,msg);"
         "el.dispatchEvent(new Event('input',{bubbles:true}));};"
-        f"setInterval(()=>tick(0),{POLL_MS});}}"
+        f"window.mmteleopTick=tick;setInterval(()=>tick(0),{POLL_MS});}}"
     )

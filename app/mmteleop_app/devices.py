@@ -1,4 +1,5 @@
-"""The page's master devices: the browser's gamepad and keyboard drive the target.
+"""The page's master devices: the browser's gamepad, keyboard or phone page drive the
+target.
 
 Each browser gets a hidden *device channel* (a viser text input in a floating panel of
 its own, hidden by CSS) that its device script (:mod:`mmteleop_app.device_js`) writes the raw
@@ -52,6 +53,7 @@ from mmteleop.runtime.ratelog import RateLimitedLog
 
 from .controls import Host
 from .device_js import device_js
+from .phone_js import phone_js
 
 logger = logging.getLogger(__name__)
 
@@ -88,7 +90,11 @@ def help_markdown(input_map: InputMap, episodes: bool = False) -> str:
     lines += ["", f"Full deflection: {s.speed:g} m/s, {s.rotation_rate:g} rad/s, ε "
               f"{s.eps_rate:g}/s; dead zone {s.dead_zone:g}. The target stays within "
               "reach (its leash). Only the operator's devices count; a hidden tab "
-              f"releases the dead-man. Mapping: {input_map.source}."]
+              f"releases the dead-man. Mapping: {input_map.source}.", "",
+              "**Phone:** open this page as `/?phone=1` (https or localhost). Hold "
+              "*DRIVE*; the pad moves on the floor as you look, the strip up and down, "
+              "tilting and turning the phone turns the target (relative to the press), "
+              "the slider sets ε."]
     if episodes:
         lines += ["", "Demonstrations (Shift: a key alone does nothing):", "",
                   "| episode | gamepad | keyboard |", "|---|---|---|"]
@@ -109,6 +115,8 @@ def status_line(device: str | None, state: DeviceState | None, engaged: bool,
                 f"{'driving' if engaged else f'hold {dead} to drive'}.")
     if device == "keyboard":
         return f"**Device:** keyboard — {'driving' if engaged else 'keys released'}."
+    if device == "phone":
+        return f"**Device:** phone — {'driving' if engaged else 'hold DRIVE to drive'}."
     return (f"**Device:** none yet. Keyboard: {keys} … (click the scene first); "
             "gamepad: press a button.")
 
@@ -162,7 +170,8 @@ class DeviceChannel:
                 f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"])"
                 "{display:none !important}</style>"
                 f'<img src="data:," alt="" style="display:none" '
-                f'onerror="{device_js(uuid, input_map.keyboard.sources(), episodes)}">')
+                f'onerror="{device_js(uuid, input_map.keyboard.sources(), episodes)}">'
+                f'<img src="data:," alt="" style="display:none" onerror="{phone_js()}">')
         self._status = ""
 
         @help_btn.on_click
@@ -198,11 +207,13 @@ class DeviceChannel:
         if not app.seat.is_operator(getattr(self.view, "id", -1)):
             self.integrator.release()
             self.ignored += 1
-            if (state.keys or state.gamepad_id or pressed) and now - self._told >= TELL_EVERY:
+            phone = state.phone is not None and state.phone.deadman
+            if (state.keys or state.gamepad_id or pressed or phone) and (
+                    now - self._told >= TELL_EVERY):
                 self._told = now
-                self.view.notify("Your device is ignored", "Only the operator's gamepad "
-                                 "and keyboard drive the target; you are watching. Take "
-                                 "control to drive.", color="yellow")
+                self.view.notify("Your device is ignored", "Only the operator's gamepad, "
+                                 "keyboard and phone drive the target; you are watching. "
+                                 "Take control to drive.", color="yellow")
             return
         self.state = state
         if self.episode_action is not None:
@@ -262,8 +273,11 @@ class DeviceChannel:
         p, q = np.asarray(p, dtype=float), np.asarray(q, dtype=float)
         if latest:
             self._applied = (p, q)
-            if not (np.allclose(p, step.p, atol=1e-9) and np.allclose(q, step.q, atol=1e-9)):
-                self.integrator.resync(p, q)  # clamped by the loop: no wind-up
+            same_q = np.allclose(q, step.q, atol=1e-9)
+            if not (np.allclose(p, step.p, atol=1e-9) and same_q):
+                # Clamped by the loop: no wind-up (an orientation the loop kept as sent
+                # does not re-anchor a phone's attitude mapping).
+                self.integrator.resync(p, None if same_q else q)
 
     def _eps_answered(self, fut: Future[Any], latest: bool, t_ms: float | None) -> None:
         try:

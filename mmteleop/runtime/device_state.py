@@ -6,6 +6,10 @@ text input at most every 60 ms while a device is in use::
     {"g": {"id": "Xbox 360 Controller", "ax": [0.0, -0.8, 0.0, 0.0],
            "bt": [0, 0, 0, 0, 0, 0, 1, 0.4, ...]} | null,   # navigator.getGamepads()
      "k": ["KeyW"],          # keys held (KeyboardEvent.code), only the mapped ones
+     "p": {"d": 1,           # the phone page (/?phone=1), or absent: dead-man held,
+           "o": [30.0, 45.0, -5.0] | null,  # DeviceOrientation alpha, beta, gamma [deg]
+           "v": [0.2, 0.9, 0.0],            # touch pad right, forward; strip up: [-1, 1]
+           "e": 0.4 | null},                # the ε slider (null: not touched yet)
      "h": 0,                 # 1: the tab is hidden (visibilitychange): dead-man
      "e": [1, 0, 0, 0],      # serve --collect: episode actions pressed since the page
                              # loaded (start, success, failed, discarded): counts
@@ -25,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mmteleop.exceptions import InputError
+from mmteleop.runtime.attitude import orientation_quat
 from mmteleop.runtime.input_map import (
     EPISODE_ACTIONS,
     MAX_AXES,
@@ -43,6 +48,53 @@ MAX_PRESSES = 10**9
 
 
 @dataclass(frozen=True)
+class PhoneState:
+    """What the phone page sends (see the module docstring and ``docs/devices.md``).
+
+    Attributes:
+        deadman: True while its dead-man area is held.
+        angles: DeviceOrientation ``(alpha, beta, gamma)`` [deg], or None (no event yet,
+            or no secure context).
+        velocity: Touch pad and strip (3,): right, forward (the view's), up, in [-1, 1].
+        eps: The ε slider in [0, 1], or None (not touched since the page loaded).
+    """
+
+    deadman: bool = False
+    angles: tuple[float, float, float] | None = None
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    eps: float | None = None
+
+    def sample(self) -> MasterSample:
+        """The phone as a master: the pad's velocity in the view frame, the attitude
+        (absolute-relative: :mod:`mmteleop.runtime.attitude`), ε absolute."""
+        att = None if self.angles is None else tuple(float(x) for x in
+                                                    orientation_quat(*self.angles))
+        axes = self.velocity + (() if self.angles is None else self.angles)
+        return MasterSample(linear=self.velocity, eps=self.eps, deadman=self.deadman,
+                            attitude=att, axes=axes)  # type: ignore[arg-type]
+
+
+def _phone(value: Any) -> PhoneState | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise InputError("device state: p must be an object or null")
+    angles = value.get("o")
+    if angles is not None:
+        a = _numbers(angles, 3, -360.0, "p.o", hi=360.0)
+        if len(a) != 3:
+            raise InputError("device state: p.o must be 3 angles [deg] or null")
+        angles = a
+    v = _numbers(value.get("v", [0, 0, 0]), 3, -1.0, "p.v")
+    if len(v) != 3:
+        raise InputError("device state: p.v must be 3 numbers")
+    eps = value.get("e")
+    if eps is not None:
+        eps = _numbers([eps], 1, 0.0, "p.e")[0]
+    return PhoneState(bool(value.get("d")), angles, v, eps)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
 class DeviceState:
     """One message of a browser's device script (see the module docstring).
 
@@ -55,6 +107,7 @@ class DeviceState:
         t_ms: The browser's ``Date.now()`` when read [ms], or None.
         presses: The episode actions' press counts since the page loaded, in the order
             of :data:`~mmteleop.runtime.input_map.EPISODE_ACTIONS` (``()``: none sent).
+        phone: The phone page's controls, or None (not the phone page).
     """
 
     gamepad_id: str | None = None
@@ -64,16 +117,18 @@ class DeviceState:
     hidden: bool = False
     t_ms: float | None = None
     presses: tuple[int, ...] = ()
+    phone: PhoneState | None = None
 
 
-def _numbers(value: Any, n: int, lo: float, name: str) -> tuple[float, ...]:
+def _numbers(value: Any, n: int, lo: float, name: str,
+             hi: float = 1.0) -> tuple[float, ...]:
     if not isinstance(value, list) or len(value) > n:
         raise InputError(f"device state: {name} must be a list of at most {n} numbers")
     out = []
     for x in value:
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
             raise InputError(f"device state: {name} must be finite numbers")
-        out.append(min(1.0, max(lo, float(x))))
+        out.append(min(hi, max(lo, float(x))))
     return tuple(out)
 
 
@@ -113,7 +168,7 @@ def parse_device_state(text: Any) -> DeviceState:
         raise InputError(f"device state: e must be at most {len(EPISODE_ACTIONS)} press "
                          "counts")
     return DeviceState(gid, axes, buttons, frozenset(keys), bool(data.get("h")), t_ms,
-                       tuple(presses))
+                       tuple(presses), _phone(data.get("p")))
 
 
 def new_presses(before: tuple[int, ...], now: tuple[int, ...]) -> list[str]:
@@ -126,15 +181,21 @@ def new_presses(before: tuple[int, ...], now: tuple[int, ...]) -> list[str]:
 
 def device_sample(state: DeviceState, input_map: InputMap,
                   prefer: str | None = None) -> tuple[str | None, MasterSample]:
-    """The device that drives and its sample: the gamepad while its dead-man is held,
-    else the keyboard while a mapped key is held, else (nothing held) ``prefer`` or
-    whichever is there, with the dead-man released. A hidden tab drives nothing.
+    """The device that drives and its sample: the phone page's while its dead-man is
+    held, else the gamepad while its dead-man is held, else the keyboard while a mapped
+    key is held, else (nothing held) ``prefer`` or whichever is there, with the dead-man
+    released. A hidden tab drives nothing.
 
     Returns:
-        ``(device, sample)``: device ``"gamepad"``, ``"keyboard"`` or None (none present).
+        ``(device, sample)``: device ``"phone"``, ``"gamepad"``, ``"keyboard"`` or None
+        (none present).
     """
     if state.hidden:
         return prefer, MasterSample()
+    if state.phone is not None:
+        phone = state.phone.sample()
+        if phone.deadman:
+            return "phone", phone
     pad = None
     if state.gamepad_id is not None:
         raw = state.axes + state.buttons
@@ -148,4 +209,6 @@ def device_sample(state: DeviceState, input_map: InputMap,
         return "keyboard", keys
     if pad is not None and prefer != "keyboard":
         return "gamepad", pad
+    if prefer is None and state.phone is not None:
+        prefer = "phone"
     return prefer, MasterSample()

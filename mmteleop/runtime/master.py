@@ -33,6 +33,7 @@ import numpy as np
 
 from mmteleop.exceptions import InputError
 from mmteleop.quaternion import quat_multiply
+from mmteleop.runtime.attitude import AttitudeAnchor
 from mmteleop.runtime.leash import TargetLeash
 
 FRAMES = ("view", "world")
@@ -56,6 +57,11 @@ class MasterSample:
         deadman: True while the operator holds the dead-man: False, the target holds.
         frame: ``"view"`` or ``"world"`` (:data:`FRAMES`).
         axes: The device's raw values, for the record (any length, not interpreted).
+        attitude: The device's absolute attitude (4,) wxyz in a fixed frame of its own
+            whose z is up (a phone), or None. While given, it sets the target's
+            orientation (absolute-relative to the press of the dead-man:
+            :class:`~mmteleop.runtime.attitude.AttitudeAnchor`) and ``angular`` is
+            ignored.
     """
 
     linear: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -65,6 +71,7 @@ class MasterSample:
     deadman: bool = False
     frame: str = "view"
     axes: tuple[float, ...] = field(default=(), compare=False)
+    attitude: tuple[float, float, float, float] | None = None
 
 
 @runtime_checkable
@@ -173,6 +180,19 @@ def rotation_quat(omega: np.ndarray) -> np.ndarray:
     return np.array([math.cos(0.5 * angle), *(s * omega)])
 
 
+def unit_attitude(attitude: Any) -> np.ndarray | None:
+    """``attitude`` (4,) wxyz normalised, or None if it is none, not finite or far from
+    unit length (a device's junk never turns the target)."""
+    if attitude is None:
+        return None
+    try:
+        a = np.asarray(attitude, dtype=float).reshape(4)
+    except (TypeError, ValueError):
+        return None
+    n = float(np.linalg.norm(a))
+    return a / n if math.isfinite(n) and 0.5 < n < 2.0 else None
+
+
 @dataclass(frozen=True)
 class MasterStep:
     """What one integration gives (a value).
@@ -215,6 +235,8 @@ class MasterIntegrator:
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
         self._eps = 0.0
         self._t = 0.0
+        self._anchor: AttitudeAnchor | None = None
+        self._attitude: np.ndarray | None = None
 
     @property
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -223,16 +245,20 @@ class MasterIntegrator:
 
     def resync(self, p: Any, q: Any | None = None, eps: float | None = None) -> None:
         """Carry on from ``p`` (3,) [m], ``q`` (4,) and ``eps`` (what the loop applied,
-        when it differs: clamped, or set by another control)."""
+        when it differs: clamped, or set by another control). A new ``q`` re-anchors an
+        attitude device's mapping there (at the attitude last seen)."""
         self._p = np.array(p, dtype=float).reshape(3)
         if q is not None:
             self._q = np.array(q, dtype=float).reshape(4)
+            if self._anchor is not None and self._attitude is not None:
+                self._anchor = self._anchor.rebase(self._attitude, self._q)
         if eps is not None:
             self._eps = float(eps)
 
     def release(self) -> None:
         """The dead-man is released (or the device is gone): the target holds."""
         self.engaged = False
+        self._anchor = None
 
     def step(self, sample: MasterSample, t: float, *, target: tuple[Any, Any],
              ee_position: Any, eps_now: float, forward: Any = None,
@@ -255,19 +281,21 @@ class MasterIntegrator:
         """
         s = self.settings
         if not sample.deadman:
-            self.engaged = False
+            self.release()
             return None
+        axes = np.eye(3) if sample.frame == "world" else view_axes(forward, screen_up)
         if not self.engaged:  # a new press: start from where the loop is
             self.engaged = True
+            self._anchor = None
             self.resync(target[0], target[1], eps_now)
             self._t = t
+            self._anchor_at(sample, axes)
             return self._absolute_eps_only(sample)
         elapsed = t - self._t
         if elapsed < 1.0 / s.max_rate:
             return None
         self._t = t
         dt = min(elapsed, s.max_dt)
-        axes = np.eye(3) if sample.frame == "world" else view_axes(forward, screen_up)
         lin = dead_zoned(sample.linear, s.dead_zone).reshape(-1)[:3]
         ang = dead_zoned(sample.angular, s.dead_zone).reshape(-1)[:3]
         p0, q0 = self._p, self._q
@@ -277,13 +305,28 @@ class MasterIntegrator:
             p = np.clip(p, self.box[0], self.box[1])
         p = self.leash.apply(p, ee_position) if np.any(p != p0) else p
         q = q0
-        if np.any(ang != 0.0):
+        if sample.attitude is not None:
+            att = unit_attitude(sample.attitude)
+            if self._anchor is None:  # the attitude came after the press
+                self._anchor_at(sample, axes)
+            elif att is not None:
+                self._attitude = att
+                q = self._anchor.target_for(att)
+        elif np.any(ang != 0.0):
             q = quat_multiply(rotation_quat(axes @ (ang * (s.rotation_rate * dt))), q0)
             q = q / float(np.linalg.norm(q))
         self._p, self._q = p, q
         eps = self._eps_after(sample, dt)
         moved = bool(np.any(p != p0) or np.any(q != q0))
         return MasterStep(p.copy(), q.copy(), eps, moved, bool(np.any(free != p)))
+
+    def _anchor_at(self, sample: MasterSample, axes: np.ndarray) -> None:
+        """Anchor an attitude device's mapping at the current target (if it has one)."""
+        att = unit_attitude(sample.attitude)
+        if att is None:
+            return
+        self._attitude = att
+        self._anchor = AttitudeAnchor.press(self._attitude, self._q, axes[:, 1])
 
     def _absolute_eps_only(self, sample: MasterSample) -> MasterStep | None:
         eps = self._eps_after(sample, 0.0)

@@ -147,7 +147,8 @@ class MasterFeed:
         if latest:
             mine = self.integrator.pose
             if not np.allclose(np.asarray(p, float), mine[0], atol=1e-9):
-                self.integrator.resync(p, q)
+                same_q = np.allclose(np.asarray(q, float), mine[1], atol=1e-9)
+                self.integrator.resync(p, None if same_q else q)
 
 
 def load_master(path: str | Path) -> MasterInput:
