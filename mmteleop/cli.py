@@ -297,6 +297,13 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     input_map = InputMap() if args.input_map is None else load_input_map(args.input_map)
     master = None if args.master is None else load_master(args.master)
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise UsageError("--tls-cert and --tls-key go together (a certificate and its key)")
+    tls = None if args.tls_cert is None else (args.tls_cert, args.tls_key)
+    if tls is not None:
+        from mmteleop_app.entries import tls_context
+
+        tls_context(*tls)  # bad files: one line, before the port is taken
     _check_port_free(args.host, args.port)
     if args.foxglove_port is not None:
         if args.foxglove_port == args.port:
@@ -308,7 +315,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
           realtime=args.realtime, robot=args.robot, foxglove_port=args.foxglove_port,
           loop_process=args.loop_process, foxglove_host=foxglove_host,
           keep_cpus_awake=args.keep_cpus_awake, collect=collect, input_map=input_map,
-          master=master)
+          master=master, tls=tls)
     return 0
 
 

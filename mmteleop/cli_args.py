@@ -115,6 +115,12 @@ def _add_serve(sub: Subparsers) -> None:
     p.add_argument("--master", type=Path, metavar="SCRIPT.py",
                    help="also drive the target with a Python device: SCRIPT.py defines "
                    "make_master() returning an mmteleop.MasterInput (examples/)")
+    p.add_argument("--tls-cert", type=Path, metavar="FILE.pem",
+                   help="serve https with this PEM certificate (chain), with --tls-key: a "
+                   "secure context, which a phone's orientation needs off localhost "
+                   "(docs/devices.md)")
+    p.add_argument("--tls-key", type=Path, metavar="FILE.pem",
+                   help="the private key of --tls-cert (PEM)")
     _robot_argument(p)
     _add_foxglove_argument(p)
     p.add_argument("--collect", type=Path, metavar="DIR",

@@ -7,9 +7,11 @@ to (or why it cannot).
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import ssl
 import threading
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -456,3 +458,35 @@ def resend_gui_value(client: viser.ClientHandle, handle: Any) -> None:
     impl = handle._impl
     client._websock_connection.queue_message(  # type: ignore[attr-defined]
         GuiUpdateMessage(impl.uuid, {"value": impl.value}))
+
+
+@contextlib.contextmanager
+def serving_tls(context: ssl.SSLContext) -> Iterator[list[bool]]:
+    """While the block runs, viser's server starts with TLS: ``ssl=context`` added to
+    its ``websockets.asyncio.server.serve`` call (``serve --tls-cert/--tls-key``). The
+    list it yields gets one entry per call taken: empty after the block, the hook did
+    not install (a viser that serves otherwise) and the server is plain HTTP.
+
+    Why private: viser 1.1.1 has no TLS option; ``viser.infra.WebsockServer`` calls
+    ``websockets.asyncio.server.serve`` (by that module path) on its thread while
+    ``ViserServer()`` waits for it to listen, so wrapping that name around the
+    construction reaches exactly that call. The HTTP page and the websocket share it.
+    """
+    import websockets.asyncio.server as ws_server
+
+    original, taken = ws_server.serve, []
+
+    def serve(*args: Any, **kwargs: Any) -> Any:
+        kwargs.setdefault("ssl", context)
+        taken.append(kwargs["ssl"] is context)
+        return original(*args, **kwargs)
+
+    with _TLS_LOCK:
+        ws_server.serve = serve  # type: ignore[misc, assignment]
+        try:
+            yield taken
+        finally:
+            ws_server.serve = original  # type: ignore[misc]
+
+
+_TLS_LOCK = threading.Lock()

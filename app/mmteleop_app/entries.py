@@ -13,11 +13,12 @@ from mmteleop.bench import ServedPhases
 from .browser_bench import throttled_browser
 from .drag_bench import drag_lag
 from .html_export import export_html
+from .page import tls_context
 from .replay import replay
 from .served_bench import served_loop
 from .serving import serve
 
-__all__ = ["export_html", "replay", "serve", "served_phases"]
+__all__ = ["export_html", "replay", "serve", "served_phases", "tls_context"]
 
 
 def served_phases() -> ServedPhases:

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import logging
+import ssl
 import threading
+from pathlib import Path
 
 import viser
+
+from mmteleop.exceptions import UsageError
 
 from . import noise, number_boxes
 from ._viser_private import (
@@ -13,6 +17,7 @@ from ._viser_private import (
     guard_gui_updates,
     make_client_thread_safe,
     make_server_thread_safe,
+    serving_tls,
 )
 from .viser_hooks import TESTED_VISER, check_hooks
 
@@ -56,15 +61,52 @@ LAYOUT_CSS = (
 """The pages' own layout rules (issue 25, item 10), installed by :func:`start_server`."""
 
 
-def start_server(host: str, port: int, label: str) -> viser.ViserServer:
+def tls_context(cert: Path | str, key: Path | str) -> ssl.SSLContext:
+    """The server's TLS context from a PEM certificate (chain) and its private key
+    (``serve --tls-cert FILE --tls-key FILE``).
+
+    Raises:
+        UsageError: a file is missing, unreadable, not PEM, or the key does not match
+            the certificate (one line).
+    """
+    for what, path in (("--tls-cert", cert), ("--tls-key", key)):
+        if not Path(path).is_file():
+            raise UsageError(f"{what} {path}: no such file")
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:
+        context.load_cert_chain(str(cert), str(key))
+    except ssl.SSLError as exc:
+        raise UsageError(f"--tls-cert {cert} / --tls-key {key}: not a PEM certificate "
+                         f"and its matching private key ({exc.reason or exc})") from None
+    except OSError as exc:
+        raise UsageError(f"--tls-cert {cert} / --tls-key {key}: {exc.strerror}") from None
+    return context
+
+
+def start_server(host: str, port: int, label: str,
+                 tls: ssl.SSLContext | None = None) -> viser.ViserServer:
     """A viser server on ``host:port`` with the pages' theme and first camera view:
-    behind and left of the robot's home, looking at the arm's workspace [m].
+    behind and left of the robot's home, looking at the arm's workspace [m]; with
+    ``tls``, served over https (and wss) only.
 
     The control panel is docked right (and the plots, see :mod:`.plots`, left), so the
     3D canvas is exactly the part of the page no panel covers: what the camera frames
     (:mod:`.camera`) is never hidden behind a panel, and each panel scrolls on its own.
+
+    Raises:
+        UsageError: ``tls`` is given but this viser did not take it (never plain HTTP
+            when https was asked for).
     """
-    server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    if tls is None:
+        server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    else:
+        with serving_tls(tls) as taken:
+            server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+        if not (taken and all(taken)):
+            server.stop()
+            raise UsageError(f"this viser ({getattr(viser, '__version__', '?')}) did not "
+                             f"take the TLS hook (serving_tls); the tested viser is "
+                             f"{TESTED_VISER}: refusing to serve plain HTTP")
     try:
         check_hooks(server, host)  # off loopback: no page without its guards
     except BaseException:

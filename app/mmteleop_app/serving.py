@@ -12,12 +12,20 @@ from mmteleop.runtime import InputMap, MasterInput, generate_token, is_loopback_
 from mmteleop.runtime.demonstrations import CollectOptions
 
 from .devices import start_master
-from .page import start_server
+from .page import start_server, tls_context
 from .signals import serve_until_stopped
 from .starting import READY, go_live
 from .teleop import TeleopApp
 
 __all__ = ["serve"]
+
+
+def _warn_network(host: str, tls: bool) -> None:
+    plain = ("the connection is plain HTTP, not encrypted: use a trusted network or a "
+             "tunnel, or --tls-cert" if not tls else "served over TLS")
+    print(f"mmteleop: warning: listening on {host}, reachable from the network; anybody "
+          f"can watch, taking control needs the operator token ({plain})",
+          file=sys.stderr, flush=True)
 
 
 def serve(
@@ -35,6 +43,7 @@ def serve(
     collect: CollectOptions | None = None,
     input_map: InputMap | None = None,
     master: MasterInput | None = None,
+    tls: tuple[Path, Path] | None = None,
 ) -> None:
     """Serve the live teleoperation page; blocks until Ctrl-C (or SIGTERM).
 
@@ -55,27 +64,26 @@ def serve(
         keep_cpus_awake: Keep CPUs out of deep idle states (``--realtime``; costs power).
         collect: Collect demonstrations (see :class:`TeleopApp`).
         input_map, master: ``--input-map`` and ``--master`` (:mod:`mmteleop_app.devices`).
+        tls: ``(cert, key)`` PEM files: https (``--tls-cert/--tls-key``, docs/devices.md).
     """
-    generated = token is None and not is_loopback_host(host)
-    if generated:
+    context = None if tls is None else tls_context(*tls)  # bad files: one line, no port
+    if generated := token is None and not is_loopback_host(host):
         token = generate_token()
     if not is_loopback_host(host):
-        print(f"mmteleop: warning: listening on {host}, reachable from the network; anybody "
-              "can watch, taking control needs the operator token (the connection is plain "
-              "HTTP, not encrypted: use a trusted network or a tunnel)", file=sys.stderr,
-              flush=True)
+        _warn_network(host, context is not None)
     shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
 
     lives: list[Any] = []
 
     def make_app() -> TeleopApp:
-        server = start_server(host, port, "mmteleop")  # at once: the loop comes later
+        server = start_server(host, port, "mmteleop", tls=context)  # the loop comes later
         app = go_live(server, shown, [f"operator token: {token}"] if generated else [],
                       lambda: TeleopApp(host=host, port=port, rate=rate, record=record,
                                         token=token, realtime=realtime, robot=robot,
                                         loop_process=loop_process, server=server,
                                         keep_cpus_awake=keep_cpus_awake,
-                                        collect=collect, input_map=input_map))
+                                        collect=collect, input_map=input_map),
+                      scheme="http" if context is None else "https")
         if master is not None:
             lives.append(start_master(app, master))
         if foxglove_port is not None:

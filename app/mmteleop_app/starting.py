@@ -121,7 +121,7 @@ App = TypeVar("App")
 
 
 def go_live(server: viser.ViserServer, host: str, first_lines: Sequence[str],
-            build: Callable[[], App], prog: str = "mmteleop") -> App:
+            build: Callable[[], App], prog: str = "mmteleop", scheme: str = "http") -> App:
     """Print the page's address (after ``first_lines``), make the kernel ready
     (:func:`make_ready`), then ``build()`` the live app on ``server``, which replaces the
     starting page. On a failure the page and the terminal say why and ``server`` stops.
@@ -132,9 +132,11 @@ def go_live(server: viser.ViserServer, host: str, first_lines: Sequence[str],
         first_lines: Lines printed before the address (the operator token).
         build: Builds the live app on ``server`` (its loop started).
         prog: Prefix of the printed lines.
+        scheme: ``"http"``, or ``"https"`` (``serve --tls-cert``).
     """
-    for line in [*first_lines, f"open http://{host}:{server.get_port()}  (Ctrl-C or "
-                 f"SIGTERM to stop)"]:
+    url = f"{scheme}://{host}:{server.get_port()}"
+    for line in [*first_lines, f"open {url}  (Ctrl-C or SIGTERM to stop; a phone: "
+                 f"{url}/?phone=1)"]:
         print(f"{prog}: {line}", flush=True)
     try:
         starting = make_ready(server, prog)
