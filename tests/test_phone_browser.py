@@ -14,7 +14,6 @@ nothing and the viewer is told why.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -45,10 +44,17 @@ class Phone:
                                        has_touch=True)
         self.page = context.new_page()
         self.page.set_default_timeout(60_000)
-        self.page.goto(f"http://127.0.0.1:{port}/?phone=1", timeout=120_000)
-        self.page.locator("#mmteleop-phone-deadman").wait_for(timeout=120_000)
+        # Emulated before the page loads (Chromium warns that orientation sensors made
+        # before an override keep the real, here absent, one until a reload).
         self.cdp = context.new_cdp_session(self.page)
+        self.tilt(0.0, 0.0, 0.0)
+        self.page.goto(f"http://127.0.0.1:{port}/?phone=1", timeout=120_000)
         self.fingers: dict[int, tuple[float, float]] = {}
+
+    def ready(self) -> Phone:
+        """Wait until the phone UI is up (returns self)."""
+        self.page.locator("#mmteleop-phone-deadman").wait_for(timeout=120_000)
+        return self
 
     def tilt(self, alpha: float, beta: float, gamma: float) -> None:
         self.cdp.send("DeviceOrientation.setDeviceOrientationOverride",
@@ -170,9 +176,7 @@ def _drive(phone: Phone, app: Any, view: Any, floor: np.ndarray) -> None:
 
 
 def test_a_phone_drives_the_target_only_for_the_operator(launch: Any, app: Any) -> None:  # noqa: F811
-    t0 = time.monotonic()
-    phone = Phone(launch(), app.port)
-    print(f"\nphone page open in {time.monotonic() - t0:.1f} s")
+    phone = Phone(launch(), app.port).ready()
     assert _wait_until(lambda: app.seat.operator is not None and app.views)
     view = app.views[app.seat.operator]
     assert phone.page.evaluate("window.isSecureContext")  # 127.0.0.1 is one
@@ -184,9 +188,8 @@ def test_a_phone_drives_the_target_only_for_the_operator(launch: Any, app: Any) 
         np.asarray(view.client.camera.wxyz))[:, 2] @ view_dir > 0.99999)
     floor = view_dir[:2] / np.linalg.norm(view_dir[:2])
     _drive(phone, app, view, floor)
-    print(f"\nphone drive checks done in {time.monotonic() - t0:.1f} s")
     # A viewer's phone: ignored, told why.
-    viewer = Phone(launch(), app.port)  # a browser of its own (its own GPU process)
+    viewer = Phone(launch(), app.port).ready()  # a browser of its own (GPU process)
     assert _wait_until(lambda: len(app.views) == 2)
     other = next(v for cid, v in app.views.items() if cid != app.seat.operator)
     still = _target(app)

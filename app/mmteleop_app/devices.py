@@ -186,7 +186,7 @@ class DeviceChannel:
 
     def show_help(self, client: viser.ClientHandle) -> None:
         """The help overlay: a modal with the mapping."""
-        with client.gui.add_modal("Drive with a gamepad or the keyboard") as modal:
+        with client.gui.add_modal("Drive with a gamepad, the keyboard or a phone") as modal:
             client.gui.add_markdown(help_markdown(self.map, self.episode_action is not None))
             client.gui.add_button("Close").on_click(lambda _: modal.close())
 

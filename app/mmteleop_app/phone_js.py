@@ -17,9 +17,11 @@ as ``"p"`` (:class:`~mmteleop.runtime.device_state.PhoneState`):
 * **the phone's attitude** — ``deviceorientation`` (alpha, beta, gamma), sent while
   the dead-man is held; the server maps it absolute-relative to the press
   (:mod:`mmteleop.runtime.attitude`). Where ``DeviceOrientationEvent.requestPermission``
-  exists (iOS Safari) it is asked on a user gesture (*Enable tilt*, or the first press of
-  the dead-man). Outside a secure context (https or localhost) browsers send no
-  orientation: the bar says so and the pads still work.
+  exists (iOS Safari; Chromium 156 has it too) it is asked on a user gesture: a click of
+  *Enable tilt* (what iOS needs: a touch's ``pointerdown`` is no user activation there),
+  or the first press of the dead-man (enough for Chromium). Outside a secure context
+  (https or localhost) browsers send no orientation: the bar says so and the pads still
+  work.
 
 Pointer events (``pointerId`` per control, captured) let two thumbs work at once: one on
 the dead-man, one on the pad, the strip or the slider. *Controls* hides the pads (and
