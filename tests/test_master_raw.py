@@ -134,3 +134,9 @@ def test_the_raw_axes_are_those_of_the_pad_that_drives() -> None:
     assert device == "spacemouse"  # deflected: it drives (the gamepad's LT is released)
     assert _raw_pad(state, device) == (space, (0.0, -0.8, 0.0, 0.0, 0.0, 0.3), (0.0, 0.0))
     assert _raw_pad(state, "gamepad") == ("Xbox", (0.0,) * 4, (0.0,) * 17)
+    phone = parse_device_state(json.dumps(
+        {"g": None, "k": [], "h": 0, "p": {"d": 1, "o": [30.0, 45.0, -5.0], "v": [0.2, 0.9, 0.0],
+                                           "e": 0.4}}))
+    device, _ = device_sample(phone, InputMap())
+    assert device == "phone"
+    assert _raw_pad(phone, device) == ("phone", (0.2, 0.9, 0.0, 30.0, 45.0, -5.0), (1.0,))

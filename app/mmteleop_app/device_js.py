@@ -17,6 +17,8 @@ streaming through the control panel would drop a click or a slider's last value;
 and only while something is held or has just changed: an idle device sends nothing.
 A hidden tab sends ``"h": 1`` once, at once (the server's dead-man), and its keys are
 dropped (a hidden tab gets no ``keyup``); so does a lost focus (``blur``).
+The phone page's controls (:mod:`mmteleop_app.phone_js`, ``window.mmteleopPhone``) go
+into the same message (``"p"``), sent like a gamepad's while its dead-man is held.
 
 A 3Dconnexion SpaceMouse is read through the Gamepad API too (no driver, no permission
 prompt; WebHID would need one per device): the first connected pad that is *not*
@@ -101,14 +103,15 @@ def device_js(channel_uuid: str, keys: Sequence[str], episodes: bool = False) ->
         "const s=q?{id:String(q.id).slice(0,60),ax:Array.from(q.axes).slice(0,6).map(r3),"
         "bt:Array.from(q.buttons).slice(0,8).map(b=>r3(b.value))}:null;"
         "const act=d=>!!d&&(d.ax.some(x=>Math.abs(x)>0.05)||d.bt.some(x=>x>0.05));"
-        "const body=JSON.stringify({g:g,s:s,k:k,h:h,e:st.e});"
-        "const busy=k.length>0||act(g)||act(s);"
+        "const P=window.mmteleopPhone?window.mmteleopPhone():undefined;"
+        "const body=JSON.stringify({g:g,s:s,k:k,h:h,e:st.e,p:P});"
+        "const busy=k.length>0||act(g)||act(s)||!!(P&&P.d);"
         "const now=performance.now();"
         "if(body===st.last&&!busy)return;"
         "if(force!==2&&now-st.at<PERIOD)return;"
         "st.last=body;st.at=now;st.n++;"
-        "const msg=JSON.stringify({g:g,s:s,k:k,h:h,e:st.e,t:Date.now(),n:st.n});"
+        "const msg=JSON.stringify({g:g,s:s,k:k,h:h,e:st.e,p:P,t:Date.now(),n:st.n});"
         "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(el,msg);"
         "el.dispatchEvent(new Event('input',{bubbles:true}));};"
-        f"setInterval(()=>tick(0),{POLL_MS});}}"
+        f"window.mmteleopTick=tick;setInterval(()=>tick(0),{POLL_MS});}}"
     )

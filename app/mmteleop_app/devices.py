@@ -1,4 +1,5 @@
-"""The page's master devices: the browser's gamepad and keyboard drive the target.
+"""The page's master devices: the browser's gamepad, keyboard or phone page drive the
+target.
 
 Each browser gets a hidden *device channel* (a viser text input in a floating panel of
 its own, hidden by CSS) that its device script (:mod:`mmteleop_app.device_js`) writes the raw
@@ -54,6 +55,7 @@ from mmteleop.runtime.ratelog import RateLimitedLog
 from .controls import Host
 from .device_js import device_js
 from .device_settings import SpeedBoxes
+from .phone_js import phone_js
 
 logger = logging.getLogger(__name__)
 
@@ -100,7 +102,11 @@ def help_markdown(input_map: InputMap, episodes: bool = False,
     lines += ["", f"Full deflection: {s.speed:g} m/s, {s.rotation_rate:g} rad/s, ε "
               f"{s.eps_rate:g}/s; dead zone {s.dead_zone:g}. The target stays within "
               "reach (its leash). Only the operator's devices count; a hidden tab "
-              f"releases the dead-man. Mapping: {input_map.source}."]
+              f"releases the dead-man. Mapping: {input_map.source}.", "",
+              "**Phone:** open this page as `/?phone=1` (https or localhost). Hold "
+              "*DRIVE*; the pad moves on the floor as you look, the strip up and down, "
+              "tilting and turning the phone turns the target (relative to the press), "
+              "the slider sets ε."]
     if episodes:
         lines += ["", "Demonstrations (Shift: a key alone does nothing):", "",
                   "| episode | gamepad | keyboard |", "|---|---|---|"]
@@ -131,15 +137,21 @@ def status_line(device: str | None, state: DeviceState | None, engaged: bool,
                 f"{'driving' if engaged else 'push or turn the cap to drive'}.")
     if device == "keyboard":
         return f"**Device:** keyboard — {'driving' if engaged else 'keys released'}."
+    if device == "phone":
+        return f"**Device:** phone — {'driving' if engaged else 'hold DRIVE to drive'}."
     return (f"**Device:** none yet. Keyboard: {keys} … (click the scene first); "
             "gamepad: press a button.")
 
 
 def _raw_pad(state: DeviceState, device: str | None) -> tuple[Any, ...]:
-    """``(id, axes, buttons)`` of the pad that ``device`` names, for ``/master/raw``:
-    the SpaceMouse's when it drives, else the gamepad's."""
+    """``(id, axes, buttons)`` of the device that ``device`` names, for ``/master/raw``:
+    the SpaceMouse's or the phone's when it drives (the phone: its pad and strip, then its
+    orientation angles [deg]; its dead-man as the one button), else the gamepad's."""
     if device == "spacemouse":
         return state.space_id, state.space_axes, state.space_buttons
+    if device == "phone" and state.phone is not None:
+        ph = state.phone
+        return "phone", ph.velocity + (ph.angles or ()), (float(ph.deadman),)
     return state.gamepad_id, state.axes, state.buttons
 
 
@@ -196,7 +208,8 @@ class DeviceChannel:
                 f"<style>.mantine-Paper-root:has(label[for=\"{uuid}\"])"
                 "{display:none !important}</style>"
                 f'<img src="data:," alt="" style="display:none" '
-                f'onerror="{device_js(uuid, input_map.keyboard.sources(), episodes)}">')
+                f'onerror="{device_js(uuid, input_map.keyboard.sources(), episodes)}">'
+                f'<img src="data:," alt="" style="display:none" onerror="{phone_js()}">')
         self._status = ""
 
         @help_btn.on_click
@@ -211,7 +224,8 @@ class DeviceChannel:
 
     def show_help(self, client: viser.ClientHandle) -> None:
         """The help overlay: a modal with the mapping."""
-        with client.gui.add_modal("Drive with a gamepad, a SpaceMouse or the keyboard") as modal:
+        with client.gui.add_modal("Drive with a gamepad, a SpaceMouse, the keyboard or a phone"
+                                  ) as modal:
             client.gui.add_markdown(help_markdown(self.map, self.episode_action is not None,
                                                   self.integrator.settings))
             client.gui.add_button("Close").on_click(lambda _: modal.close())
@@ -233,12 +247,13 @@ class DeviceChannel:
         if not app.seat.is_operator(getattr(self.view, "id", -1)):
             self.integrator.release()
             self.ignored += 1
-            used = state.keys or state.gamepad_id or state.space_id or pressed
+            phone = state.phone is not None and state.phone.deadman
+            used = state.keys or state.gamepad_id or state.space_id or pressed or phone
             if used and now - self._told >= TELL_EVERY:
                 self._told = now
                 self.view.notify("Your device is ignored", "Only the operator's devices "
-                                 "(gamepad, SpaceMouse, keyboard) drive the target; you "
-                                 "are watching. Take control to drive.", color="yellow")
+                                 "(gamepad, SpaceMouse, keyboard, phone) drive the target; "
+                                 "you are watching. Take control to drive.", color="yellow")
             return
         self.state = state
         if self.episode_action is not None:
@@ -321,8 +336,11 @@ class DeviceChannel:
         p, q = np.asarray(p, dtype=float), np.asarray(q, dtype=float)
         if latest:
             self._applied = (p, q)
-            if not (np.allclose(p, step.p, atol=1e-9) and np.allclose(q, step.q, atol=1e-9)):
-                self.integrator.resync(p, q)  # clamped by the loop: no wind-up
+            same_q = np.allclose(q, step.q, atol=1e-9)
+            if not (np.allclose(p, step.p, atol=1e-9) and same_q):
+                # Clamped by the loop: no wind-up (an orientation the loop kept as sent
+                # does not re-anchor a phone's attitude mapping).
+                self.integrator.resync(p, None if same_q else q)
 
     def _eps_answered(self, fut: Future[Any], latest: bool, t_ms: float | None) -> None:
         try:

@@ -8,6 +8,10 @@ text input at most every 60 ms while a device is in use::
      "s": {"id": "3Dconnexion SpaceMouse ...", "ax": [0, -0.5, 0, 0, 0, 0],
            "bt": [0, 0]} | null,                      # a SpaceMouse (non-standard)
      "k": ["KeyW"],          # keys held (KeyboardEvent.code), only the mapped ones
+     "p": {"d": 1,           # the phone page (/?phone=1), or absent: dead-man held,
+           "o": [30.0, 45.0, -5.0] | null,  # DeviceOrientation alpha, beta, gamma [deg]
+           "v": [0.2, 0.9, 0.0],            # touch pad right, forward; strip up: [-1, 1]
+           "e": 0.4 | null},                # the ε slider (null: not touched yet)
      "h": 0,                 # 1: the tab is hidden (visibilitychange): dead-man
      "e": [1, 0, 0, 0],      # serve --collect: episode actions pressed since the page
                              # loaded (start, success, failed, discarded): counts
@@ -27,6 +31,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from mmteleop.exceptions import InputError
+from mmteleop.runtime.attitude import orientation_quat
 from mmteleop.runtime.input_map import (
     EPISODE_ACTIONS,
     MAX_AXES,
@@ -46,6 +51,53 @@ MAX_PRESSES = 10**9
 
 
 @dataclass(frozen=True)
+class PhoneState:
+    """What the phone page sends (see the module docstring and ``docs/devices.md``).
+
+    Attributes:
+        deadman: True while its dead-man area is held.
+        angles: DeviceOrientation ``(alpha, beta, gamma)`` [deg], or None (no event yet,
+            or no secure context).
+        velocity: Touch pad and strip (3,): right, forward (the view's), up, in [-1, 1].
+        eps: The ε slider in [0, 1], or None (not touched since the page loaded).
+    """
+
+    deadman: bool = False
+    angles: tuple[float, float, float] | None = None
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    eps: float | None = None
+
+    def sample(self) -> MasterSample:
+        """The phone as a master: the pad's velocity in the view frame, the attitude
+        (absolute-relative: :mod:`mmteleop.runtime.attitude`), ε absolute."""
+        att = None if self.angles is None else tuple(float(x) for x in
+                                                    orientation_quat(*self.angles))
+        axes = self.velocity + (() if self.angles is None else self.angles)
+        return MasterSample(linear=self.velocity, eps=self.eps, deadman=self.deadman,
+                            attitude=att, axes=axes)  # type: ignore[arg-type]
+
+
+def _phone(value: Any) -> PhoneState | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise InputError("device state: p must be an object or null")
+    angles = value.get("o")
+    if angles is not None:
+        a = _numbers(angles, 3, -360.0, "p.o", hi=360.0)
+        if len(a) != 3:
+            raise InputError("device state: p.o must be 3 angles [deg] or null")
+        angles = a
+    v = _numbers(value.get("v", [0, 0, 0]), 3, -1.0, "p.v")
+    if len(v) != 3:
+        raise InputError("device state: p.v must be 3 numbers")
+    eps = value.get("e")
+    if eps is not None:
+        eps = _numbers([eps], 1, 0.0, "p.e")[0]
+    return PhoneState(bool(value.get("d")), angles, v, eps)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
 class DeviceState:
     """One message of a browser's device script (see the module docstring).
 
@@ -58,6 +110,7 @@ class DeviceState:
         t_ms: The browser's ``Date.now()`` when read [ms], or None.
         presses: The episode actions' press counts since the page loaded, in the order
             of :data:`~mmteleop.runtime.input_map.EPISODE_ACTIONS` (``()``: none sent).
+        phone: The phone page's controls, or None (not the phone page).
     """
 
     gamepad_id: str | None = None
@@ -73,6 +126,8 @@ class DeviceState:
     """Its six axes (tx, ty, tz, rx, ry, rz, as Chromium gives them), each in [-1, 1]."""
     space_buttons: tuple[float, ...] = ()
     """Its buttons' values, each in [0, 1]."""
+    phone: PhoneState | None = None
+    """The phone page's controls (``/?phone=1``), or None: not a phone page."""
 
 
 def _pad(pad: Any, name: str) -> tuple[str | None, tuple[float, ...], tuple[float, ...]]:
@@ -86,14 +141,15 @@ def _pad(pad: Any, name: str) -> tuple[str | None, tuple[float, ...], tuple[floa
             _numbers(pad.get("bt", []), MAX_BUTTONS, 0.0, "bt"))
 
 
-def _numbers(value: Any, n: int, lo: float, name: str) -> tuple[float, ...]:
+def _numbers(value: Any, n: int, lo: float, name: str,
+             hi: float = 1.0) -> tuple[float, ...]:
     if not isinstance(value, list) or len(value) > n:
         raise InputError(f"device state: {name} must be a list of at most {n} numbers")
     out = []
     for x in value:
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
             raise InputError(f"device state: {name} must be finite numbers")
-        out.append(min(1.0, max(lo, float(x))))
+        out.append(min(hi, max(lo, float(x))))
     return tuple(out)
 
 
@@ -134,7 +190,7 @@ def parse_device_state(text: Any) -> DeviceState:
                          "counts")
     space = _pad(data.get("s"), "s")
     return DeviceState(gid, axes, buttons, frozenset(keys), bool(data.get("h")), t_ms,
-                       tuple(presses), *space)
+                       tuple(presses), *space, phone=_phone(data.get("p")))
 
 
 def new_presses(before: tuple[int, ...], now: tuple[int, ...]) -> list[str]:
@@ -168,17 +224,22 @@ def spacemouse_sample(state: DeviceState, input_map: InputMap,
 def device_sample(state: DeviceState, input_map: InputMap,
                   prefer: str | None = None,
                   dead_zone: float | None = None) -> tuple[str | None, MasterSample]:
-    """The device that drives and its sample: the gamepad while its dead-man is held,
-    else the SpaceMouse while it is deflected (:func:`spacemouse_sample`), else the
-    keyboard while a mapped key is held, else (nothing held) ``prefer`` or whichever is
-    there, with the dead-man released. A hidden tab drives nothing.
+    """The device that drives and its sample: the phone page's while its dead-man is
+    held, else the gamepad while its dead-man is held, else the SpaceMouse while it is
+    deflected (:func:`spacemouse_sample`), else the keyboard while a mapped key is held,
+    else (nothing held) ``prefer`` or whichever is there, with the dead-man released. A
+    hidden tab drives nothing.
 
     Returns:
-        ``(device, sample)``: device ``"gamepad"``, ``"spacemouse"``, ``"keyboard"`` or
-        None (none present).
+        ``(device, sample)``: device ``"phone"``, ``"gamepad"``, ``"spacemouse"``,
+        ``"keyboard"`` or None (none present).
     """
     if state.hidden:
         return prefer, MasterSample()
+    if state.phone is not None:
+        phone = state.phone.sample()
+        if phone.deadman:
+            return "phone", phone
     pad = None
     if state.gamepad_id is not None:
         raw = state.axes + state.buttons
@@ -193,15 +254,18 @@ def device_sample(state: DeviceState, input_map: InputMap,
                                                  input_map.keyboard.sources()))
     if keys.deadman:
         return "keyboard", keys
-    return _idle(pad, space, prefer)
+    return _idle(pad, space, prefer, state.phone is not None)
 
 
-def _idle(pad: MasterSample | None, space: MasterSample | None,
-          prefer: str | None) -> tuple[str | None, MasterSample]:
+def _idle(pad: MasterSample | None, space: MasterSample | None, prefer: str | None,
+          phone: bool) -> tuple[str | None, MasterSample]:
     """Nothing held: ``prefer`` if it is there, else the gamepad, else the SpaceMouse
-    (their samples, the dead-man released)."""
+    (their samples, the dead-man released), else the phone page (``phone``: this is
+    one)."""
     if space is not None and (prefer == "spacemouse" or pad is None and prefer != "keyboard"):
         return "spacemouse", space
     if pad is not None and prefer != "keyboard":
         return "gamepad", pad
+    if prefer is None and phone:
+        prefer = "phone"
     return prefer, MasterSample()
