@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -92,10 +93,17 @@ def test_h5_export_csv_that_fails_leaves_the_old_file_and_no_part(
     out = tmp_path / "old.csv"
     out.write_text("old\n", encoding="utf-8")
 
-    def broken(state: StepState) -> list[float]:
-        raise OSError(28, "No space left on device")
+    class Full:  # a disk that fills up after the header and two rows
+        def __init__(self, f: Any) -> None:
+            self.f, self.rows = f, 0
 
-    monkeypatch.setattr(export_module, "_row", broken)
+        def writerow(self, row: Any) -> None:
+            if self.rows == 3:
+                raise OSError(28, "No space left on device")
+            self.f.write(",".join(map(str, row)) + "\n")
+            self.rows += 1
+
+    monkeypatch.setattr(export_module.csv, "writer", Full)
     with pytest.raises(RecordingError, match="No space left on device"):
         export_csv(read_recording(recording_file), out)
     assert out.read_text(encoding="utf-8") == "old\n"
