@@ -207,7 +207,10 @@ def test_after_the_gui_fuzz_the_server_is_whole(served: Any, session: Any,
     finally:
         new.close()
     assert _rss_mb() - rss < 150.0
-    assert not [r for r in caplog.records if r.name.startswith("mmteleop")]
+    # (a mistyped value's rate-limited WARNING may come after the block, when viser's
+    # handlers get to the messages: only errors count)
+    assert not [r for r in caplog.records
+                if r.name.startswith("mmteleop") and r.levelno >= logging.ERROR]
 
 
 # ------------------------------------------------------------------ recordings
