@@ -116,8 +116,28 @@ def _deg_between(a: Any, b: Any) -> float:
     return float(np.degrees((a * b.inv()).magnitude()))
 
 
+CAM_POS, LOOK_AT = np.array([-1.5, -2.0, 1.6]), np.array([0.6, 0.1, 0.7])
+"""The operator's camera during the test [m]."""
+
+
+def _aim(view: Any, cam_pos: np.ndarray, look_at: np.ndarray) -> None:
+    """The operator's camera at ``cam_pos`` looking at ``look_at`` [m], as the browser
+    reports it (set again if the page put its first view back meanwhile: a SpaceMouse
+    test once drove along the home camera's axes)."""
+    view_dir = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
+
+    def aimed() -> bool:
+        return bool(matrix_from_quat(np.asarray(view.client.camera.wxyz))[:, 2]
+                    @ view_dir > 0.99999)
+
+    if not aimed():
+        view.client.camera.position, view.client.camera.look_at = cam_pos, look_at
+    assert _wait_until(aimed)
+
+
 def _drive(phone: Phone, app: Any, view: Any, floor: np.ndarray) -> None:
     channel = view.devices
+    _aim(view, CAM_POS, LOOK_AT)
     phone.tilt(40.0, 10.0, 0.0)
     phone.down(1, phone.centre("deadman"))
     assert _wait_until(lambda: channel.integrator.engaged and channel.active == "phone")
@@ -181,11 +201,9 @@ def test_a_phone_drives_the_target_only_for_the_operator(launch: Any, app: Any) 
     view = app.views[app.seat.operator]
     assert phone.page.evaluate("window.isSecureContext")  # 127.0.0.1 is one
     view.follow.enabled = False
-    cam_pos, look_at = np.array([-1.5, -2.0, 1.6]), np.array([0.6, 0.1, 0.7])
-    view.client.camera.position, view.client.camera.look_at = cam_pos, look_at
-    view_dir = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
-    assert _wait_until(lambda: matrix_from_quat(
-        np.asarray(view.client.camera.wxyz))[:, 2] @ view_dir > 0.99999)
+    view.client.camera.position, view.client.camera.look_at = CAM_POS, LOOK_AT
+    _aim(view, CAM_POS, LOOK_AT)
+    view_dir = (LOOK_AT - CAM_POS) / np.linalg.norm(LOOK_AT - CAM_POS)
     floor = view_dir[:2] / np.linalg.norm(view_dir[:2])
     _drive(phone, app, view, floor)
     # A viewer's phone: ignored, told why.

@@ -65,8 +65,30 @@ def _pad(page: Any, axes: list[float], lt: float = 0.0) -> None:
     page.evaluate(f"() => window.__setPad({axes}, {[0] * LT + [lt]})")
 
 
+CAM_POS, LOOK_AT = np.array([-1.5, -2.0, 1.6]), np.array([0.6, 0.1, 0.7])
+"""The operator's camera during the test [m]: the device's frame is its view."""
+
+
+def _aim(view: Any) -> None:
+    """Put the operator's camera at :data:`CAM_POS`, looking at :data:`LOOK_AT`, and wait
+    until the browser reports it (a page still loading may put its first view back:
+    a CI run drove "right" along the home camera's right, 28° off)."""
+    view_dir = (LOOK_AT - CAM_POS) / np.linalg.norm(LOOK_AT - CAM_POS)
+
+    def aimed() -> bool:
+        return bool(matrix_from_quat(np.asarray(view.client.camera.wxyz))[:, 2]
+                    @ view_dir > 0.99999)
+
+    if not aimed():
+        view.client.camera.position, view.client.camera.look_at = CAM_POS, LOOK_AT
+        assert _wait_until(aimed)
+
+
 def _released(view: Any) -> np.ndarray:
+    """The settled target once the device is released, the camera aimed for the next
+    move."""
     assert _wait_until(lambda: not view.devices.integrator.engaged)
+    _aim(view)
     return _settled(view.app, view)
 
 
@@ -204,12 +226,9 @@ def test_spacemouse_speeds_and_box_while_driving(launch: Any, app: Any) -> None:
     assert _wait_until(lambda: app.seat.operator is not None and app.views)
     view = app.views[app.seat.operator]
     view.follow.enabled = False
-    cam_pos, look_at = np.array([-1.5, -2.0, 1.6]), np.array([0.6, 0.1, 0.7])
-    view.client.camera.position, view.client.camera.look_at = cam_pos, look_at
-    view_dir = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
-    assert _wait_until(lambda: matrix_from_quat(np.asarray(view.client.camera.wxyz))[:, 2]
-                       @ view_dir > 0.99999)
-    floor = (look_at - cam_pos)[:2] / np.linalg.norm((look_at - cam_pos)[:2])
+    view.client.camera.position, view.client.camera.look_at = CAM_POS, LOOK_AT
+    _aim(view)
+    floor = (LOOK_AT - CAM_POS)[:2] / np.linalg.norm((LOOK_AT - CAM_POS)[:2])
     _each_axis(page, app, view, floor)
     from mmteleop_app.devices import device_metadata
 
