@@ -170,7 +170,8 @@ def test_a_cold_start_serves_the_page_at_once_then_the_loop_runs(tmp_path: Path)
         assert wait_until(lambda: viewer.seen(
             r"'label': 'Take control'.*'disabled': True|'disabled': True.*'label': 'Take "
             r"control'"), timeout=30.0), viewer.texts
-        assert served.when(COMPILING) is not None, served.output()
+        assert wait_until(lambda: served.when(COMPILING) is not None,  # the terminal's
+                          timeout=30.0), served.output()  # line: its own pipe, own pace
         assert wait_until(lambda: served.when("mmteleop: ready") is not None
                           or served.proc.poll() is not None, timeout=600.0), served.output()
         ready = served.when("mmteleop: ready")
