@@ -196,27 +196,33 @@ def _speed_box(page: Any, app: Any, view: Any, floor: np.ndarray) -> None:
 
 def _box_while_driving(page: Any, app: Any, view: Any, floor: np.ndarray) -> None:
     """The target box set while the gamepad drives: the device carries on from the
-    typed target, never back on the old track."""
+    typed target, never back on the old track. Judged from the loop's own history of
+    targets (every step), not from polls that a loaded machine may space out: after the
+    first step that ran the typed target, no step's target jumps forward by more than
+    one device integration can move it (speed x ``max_dt`` = 0.25 m), where a jump back
+    to the old track would be >= 0.3 m."""
     start = _released(view)
     _pad(page, [0, -1, 0, 0], lt=1.0)
     assert _wait_until(lambda: np.linalg.norm(_target(app) - start) > 0.03)
     typed_x = round(float(_target(app)[0]) - 0.3, 2)  # back against the motion (+x)
     assert floor[0] > 0.5
     _type(_row(page, "Target [m]").locator("input").first, typed_x)
-    assert _wait_until(lambda: _target(app)[0] < typed_x + 0.1)
-    # It carries on from there: forward again, past the typed x, never back up by 0.3.
-    highest = [float(_target(app)[0])]
 
-    def carried_on() -> bool:
-        x = float(_target(app)[0])
-        highest.append(x)
-        return x > typed_x + 0.06
+    def ran_typed() -> bool:
+        x = app.loop.history.snapshot().p_world_target[:, 0]
+        return bool(np.any(np.abs(x - typed_x) < 1e-9))
 
-    assert _wait_until(carried_on)
+    assert _wait_until(ran_typed)
+    # It carries on from there: forward again, past the typed x.
+    assert _wait_until(lambda: float(_target(app)[0]) > typed_x + 0.06)
     _pad(page, [0, 0, 0, 0], lt=0.0)
     _released(view)
-    assert max(highest) < typed_x + 0.2, highest  # no jump back to the old track
-    assert _target(app)[0] < typed_x + 0.2
+    x = app.loop.history.snapshot().p_world_target[:, 0]
+    first = int(np.flatnonzero(np.abs(x - typed_x) < 1e-9)[0])
+    after = x[first:]
+    jump = float(np.max(np.diff(after))) if after.size > 1 else 0.0
+    assert jump < 0.27, (jump, typed_x)  # no jump back to the old track
+    assert after[-1] > typed_x + 0.06
 
 
 def test_spacemouse_speeds_and_box_while_driving(launch: Any, app: Any) -> None:  # noqa: F811
