@@ -20,7 +20,8 @@ by :func:`install`. A number box on these pages **commits, it does not stream**:
   ``change`` events are stopped before React sees them), until Enter or leaving the
   box; the spinner arrows (and the keyboard's arrow keys on a box not being edited)
   still step at once;
-* on commit the text is read as JavaScript reads a number, exponents included
+* on commit the text *as typed* is read (the server may have pushed a new value into
+  the box meanwhile: a target that a device moves), as JavaScript reads a number, exponents included
   ("1e9", "2.5e-1"), clamped to the slider's range in a slider's box ("-0.2" gives 0),
   and handed to the box as a plain decimal, which sends it once;
 * a commit with no number in the box (empty, "abc", "-") puts back the number the box
@@ -53,13 +54,15 @@ NUMBER_BOX_JS = (
     "const put=(el,v)=>{Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,"
     "'value').set.call(el,v);el.dispatchEvent(new Event('input',{bubbles:true}));};"
     "const commit=el=>{if(!el.dataset.mmDirty)return;el.dataset.mmDirty='';"
-    "const v=el.value.trim(),r=range(el);"
+    "const t=el.dataset.mmText;delete el.dataset.mmText;"
+    "const v=(t!==undefined?t:el.value).trim(),r=range(el);"
     "if(ok(v)){const x=Number(v);put(el,fmt(r?Math.min(r[1],Math.max(r[0],x)):x));return;}"
     "if(el.dataset.mmLast!==undefined)put(el,el.dataset.mmLast);};"
     "document.addEventListener('beforeinput',e=>{const el=e.target;"
     "if(isNum(el)&&!el.dataset.mmDirty)el.dataset.mmLast=el.value;},true);"
     "const hold=e=>{const el=e.target;if(!isNum(el)||!e.isTrusted)return;"
-    "e.stopImmediatePropagation();if(e.type==='input')el.dataset.mmDirty='1';"
+    "e.stopImmediatePropagation();"
+    "if(e.type==='input'){el.dataset.mmDirty='1';el.dataset.mmText=el.value;}"
     "else commit(el);};"
     "document.addEventListener('input',hold,true);"
     "document.addEventListener('change',hold,true);"
