@@ -104,6 +104,21 @@ def _along(moved: np.ndarray, floor: np.ndarray) -> bool:
         np.linalg.norm(moved[:2])) > np.cos(np.radians(2.0))
 
 
+def _aim(view: Any, cam_pos: np.ndarray, look_at: np.ndarray) -> None:
+    """The operator's camera at ``cam_pos`` looking at ``look_at`` [m], as the browser
+    reports it (set again if the page put its first view back meanwhile: a CI run of the
+    SpaceMouse test drove "right" along the home camera's right, 28° off)."""
+    view_dir = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
+
+    def aimed() -> bool:
+        return bool(matrix_from_quat(np.asarray(view.client.camera.wxyz))[:, 2]
+                    @ view_dir > 0.99999)
+
+    if not aimed():
+        view.client.camera.position, view.client.camera.look_at = cam_pos, look_at
+    assert _wait_until(aimed)
+
+
 def _settled(app: Any, view: Any) -> np.ndarray:
     """The target once no request of the devices is out."""
     assert _wait_until(lambda: not view.requests.busy("target"))

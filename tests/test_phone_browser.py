@@ -22,9 +22,7 @@ import numpy as np
 import pytest
 from _viser_ws import served_app
 from test_app_browser import _wait_until, launch  # noqa: F401
-from test_devices_browser import _along, _steps_after
-
-from mmteleop.quaternion import matrix_from_quat
+from test_devices_browser import _aim, _along, _steps_after
 
 Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
 
@@ -118,21 +116,6 @@ def _deg_between(a: Any, b: Any) -> float:
 
 CAM_POS, LOOK_AT = np.array([-1.5, -2.0, 1.6]), np.array([0.6, 0.1, 0.7])
 """The operator's camera during the test [m]."""
-
-
-def _aim(view: Any, cam_pos: np.ndarray, look_at: np.ndarray) -> None:
-    """The operator's camera at ``cam_pos`` looking at ``look_at`` [m], as the browser
-    reports it (set again if the page put its first view back meanwhile: a SpaceMouse
-    test once drove along the home camera's axes)."""
-    view_dir = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
-
-    def aimed() -> bool:
-        return bool(matrix_from_quat(np.asarray(view.client.camera.wxyz))[:, 2]
-                    @ view_dir > 0.99999)
-
-    if not aimed():
-        view.client.camera.position, view.client.camera.look_at = cam_pos, look_at
-    assert _wait_until(aimed)
 
 
 def _drive(phone: Phone, app: Any, view: Any, floor: np.ndarray) -> None:

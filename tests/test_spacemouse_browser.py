@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from _viser_ws import served_app
 from test_app_browser import _row, _type, _wait_until, launch  # noqa: F401
-from test_devices_browser import _along, _open_in, _settled, _target
+from test_devices_browser import _aim, _along, _open_in, _settled, _target
 
 from mmteleop.quaternion import matrix_from_quat
 from mmteleop.runtime.input_map import InputMap
@@ -69,26 +69,11 @@ CAM_POS, LOOK_AT = np.array([-1.5, -2.0, 1.6]), np.array([0.6, 0.1, 0.7])
 """The operator's camera during the test [m]: the device's frame is its view."""
 
 
-def _aim(view: Any) -> None:
-    """Put the operator's camera at :data:`CAM_POS`, looking at :data:`LOOK_AT`, and wait
-    until the browser reports it (a page still loading may put its first view back:
-    a CI run drove "right" along the home camera's right, 28° off)."""
-    view_dir = (LOOK_AT - CAM_POS) / np.linalg.norm(LOOK_AT - CAM_POS)
-
-    def aimed() -> bool:
-        return bool(matrix_from_quat(np.asarray(view.client.camera.wxyz))[:, 2]
-                    @ view_dir > 0.99999)
-
-    if not aimed():
-        view.client.camera.position, view.client.camera.look_at = CAM_POS, LOOK_AT
-        assert _wait_until(aimed)
-
-
 def _released(view: Any) -> np.ndarray:
     """The settled target once the device is released, the camera aimed for the next
     move."""
     assert _wait_until(lambda: not view.devices.integrator.engaged)
-    _aim(view)
+    _aim(view, CAM_POS, LOOK_AT)
     return _settled(view.app, view)
 
 
@@ -233,7 +218,7 @@ def test_spacemouse_speeds_and_box_while_driving(launch: Any, app: Any) -> None:
     view = app.views[app.seat.operator]
     view.follow.enabled = False
     view.client.camera.position, view.client.camera.look_at = CAM_POS, LOOK_AT
-    _aim(view)
+    _aim(view, CAM_POS, LOOK_AT)
     floor = (LOOK_AT - CAM_POS)[:2] / np.linalg.norm((LOOK_AT - CAM_POS)[:2])
     _each_axis(page, app, view, floor)
     from mmteleop_app.devices import device_metadata
