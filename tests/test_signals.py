@@ -75,6 +75,30 @@ def test_a_sigterm_swallowed_during_start_up_still_stops() -> None:
     assert app.closed == 1 and not app.served
 
 
+def test_a_sigterm_a_library_turns_into_its_own_error_during_start_up_still_stops(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """trimesh's cache catches BaseException and raises ValueError: a SIGTERM while the
+    page's robot is built (seen in test_cli under load) is a stop, not a traceback; the
+    same error without a stop still propagates."""
+
+    def make_app() -> _Stoppable:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # the handler raises KeyboardInterrupt here
+        except BaseException:
+            raise ValueError("unhashable `radius:<class 'float'>`") from None
+        raise AssertionError("the signal did not come")
+
+    serve_until_stopped(make_app, lambda a: ["serving"], "prog")
+    assert capsys.readouterr().out.strip().endswith("prog: stopped")
+
+    def broken() -> _Stoppable:
+        raise ValueError("a real bug")
+
+    with pytest.raises(ValueError, match="a real bug"):
+        serve_until_stopped(broken, lambda a: ["serving"], "prog")
+
+
 def test_a_sigterm_while_serving_makes_run_forever_return() -> None:
     app = _Stoppable()
 

@@ -115,6 +115,13 @@ def serve_until_stopped(
         except KeyboardInterrupt:
             print(f"{prog}: stopped", flush=True)
             return
+        except Exception:
+            # The interrupt landed in a library that turns any exception into its own
+            # (trimesh's cache catches BaseException and raises ValueError): still a stop.
+            if not _STOP.is_set():
+                raise
+            print(f"{prog}: stopped", flush=True)
+            return
         try:  # from here on a stop closes the app (and finalises its recording)
             _ON_STOP.append(app.request_stop)
             if _STOP.is_set():  # stopped while it started, the interrupt lost
