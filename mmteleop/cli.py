@@ -61,7 +61,7 @@ def _check_port_free(host: str, port: int) -> None:
 def _cmd_scenario(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mmteleop.io import Recorder, read_recording
+    from mmteleop.io import open_recorder, read_recording
     from mmteleop.io.foxglove import FoxgloveChannels, foxglove_robot
     from mmteleop.model import RobotModel
     from mmteleop.robot.shipped import robot_description
@@ -90,7 +90,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         raise UsageError(f"--plots {args.plots} is a file, not a folder")
     channels = [FoxgloveChannels(robot=foxglove_robot(sim))]  # /tf, /scene, ... of any robot
     # a bad --out fails here, before any output
-    with Recorder(args.out, meta, dt=args.dt, channels=channels) as rec:
+    with open_recorder(args.out, meta, dt=args.dt, channels=channels) as rec:
         print(f"scenario {scenario.name}: {scenario.description}")
         print(f"  {n_steps} steps of {args.dt:g} s -> {args.out}")
         start = time.perf_counter()

@@ -14,6 +14,7 @@ import numpy as np
 import orjson
 
 from mmteleop.state_fields import Field, layout, number, table, table_doc, text, vector
+from mmteleop.state_rows import RowBlock
 
 SCHEMA_NAME = "mmteleop.State"
 """MCAP schema name of :class:`StepState` messages."""
@@ -246,6 +247,21 @@ def _stacked(states: Sequence[StepState]
     return enc, numbers, vectors, strings
 
 
+def _stacked_rows(block: RowBlock
+                  ) -> tuple[_Encoding, np.ndarray, list[np.ndarray], list[list[str]]]:
+    """:func:`_stacked` of states that are rows (:class:`~mmteleop.state_rows.RowBlock`):
+    the columns are the rows' own (the same float64 values the states would give)."""
+    enc = _Encoding.of(block.state_class)
+    rows, column = block.rows, block.row.column
+    numbers = rows[:, [column(f.name).start for f in enc.numbers]]
+    vectors = [np.ascontiguousarray(rows[:, column(f.name)]) for f in enc.vectors]
+    strings = []
+    for f in enc.strings:
+        codes = rows[:, column(f.name).start].astype(np.int64).tolist()
+        strings.append([f.codes[c] if 0 <= c < len(f.codes) else f.default for c in codes])
+    return enc, numbers, vectors, strings
+
+
 def _encode_fast(states: Sequence[StepState], t: np.ndarray | None) -> list[bytes]:
     """:func:`encode_json_batch` field by field, in a few calls per batch.
 
@@ -253,7 +269,12 @@ def _encode_fast(states: Sequence[StepState], t: np.ndarray | None) -> list[byte
         _NotFast: see :func:`_stacked`.
     """
     n = len(states)
-    enc, numbers, vectors, strings = _stacked(states)
+    if isinstance(states, RowBlock):
+        enc, numbers, vectors, strings = _stacked_rows(states)
+        state_at: Any = states.state
+    else:
+        enc, numbers, vectors, strings = _stacked(states)
+        state_at = states.__getitem__
     if t is not None:
         numbers[:, enc.t_column] = t
     # One orjson call per field: "[a,b,...]" for a scalar column, "[[a,b],[c,d],...]" for
@@ -279,7 +300,7 @@ def _encode_fast(states: Sequence[StepState], t: np.ndarray | None) -> list[byte
         for values in vectors:
             finite &= np.isfinite(values).all(axis=1)
         for i in np.flatnonzero(~finite).tolist():
-            messages[i] = _retimed(states[i], t, i).to_json_bytes()
+            messages[i] = _retimed(state_at(i), t, i).to_json_bytes()
     return messages
 
 

@@ -304,9 +304,10 @@ def test_h7_after_the_loop_dies_a_viewer_downloads_the_recovered_part(
     import logging
     import signal
 
+    from _recordings import wait_complete
     from _viser_ws import connect, served_app, uuid, wait_until
 
-    from mmteleop.io import read_recording
+    from mmteleop.io import read_recording, recorder_process
 
     with served_app(tmp_path, loop_process=True) as app, caplog.at_level(logging.INFO):
         op, _ = connect(app)
@@ -318,6 +319,7 @@ def test_h7_after_the_loop_dies_a_viewer_downloads_the_recovered_part(
                               timeout=60.0)
             os.kill(app.loop.process.pid, signal.SIGKILL)
             assert wait_until(lambda: app.loop.gone is not None, timeout=10.0)
+            wait_complete(path)  # the recorder's own process finishes the file
             assert wait_until(lambda: not view.download_btn.disabled, timeout=30.0)
             viewer.click(uuid(view.download_btn))
             assert wait_until(lambda: any(f.complete for f in viewer.files.values()),
@@ -330,7 +332,8 @@ def test_h7_after_the_loop_dies_a_viewer_downloads_the_recovered_part(
     saved = tmp_path / "got.mcap"
     saved.write_bytes(got.content)
     rec = read_recording(saved)
-    assert rec.truncated and len(rec.states) > 0
+    # complete where the recorder has a process of its own (it outlived the loop's)
+    assert rec.truncated != recorder_process.available() and len(rec.states) > 400
     _no_traceback(caplog, capfd)
 
 

@@ -912,17 +912,27 @@ def test_writer_paces_its_pieces_and_loses_nothing(tmp_path: Path) -> None:
     assert len(calls) >= len(states) / recording_module.PIECE_STATES
 
 
-def test_control_loop_paces_the_recorders_it_makes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", ["process", "thread"])
+def test_control_loop_records_in_a_process_of_its_own_or_paces_its_recorder(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, kind: str) -> None:
+    """The loop's recorder runs in a process of its own where it can (Linux); the
+    thread recorder (``MMTELEOP_RECORDER=thread``, other platforms) is paced by the loop."""
+    from mmteleop.io import ProcessRecorder
+    from mmteleop.io.recorder_process import RECORDER_ENV, available
     from mmteleop.runtime import ControlLoop
     from mmteleop.sim.simulation import Simulation
 
+    monkeypatch.setenv(RECORDER_ENV, kind)
     loop = ControlLoop(Simulation(), rate=200.0)
     loop.start()
     try:
         loop.start_recording(tmp_path / "loop.mcap")
         rec = loop.session.recorder
-        assert isinstance(rec, Recorder)
-        assert rec._pace == loop.yield_to_step
+        if kind == "process" and available():
+            assert isinstance(rec, ProcessRecorder)
+        else:
+            assert isinstance(rec, Recorder)
+            assert rec._pace == loop.yield_to_step
         assert loop.wait_steps(60, timeout=60.0)
         status = loop.stop_recording()
     finally:

@@ -23,11 +23,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _recordings import wait_complete
 from _served_child import ServedChild
 from _viser_ws import WsClient, connect, served_app, uuid, wait_until
 
 from mmteleop.bench import VIEWER_CODE, rss_bytes
 from mmteleop.cli import main
+from mmteleop.io import recorder_process
 from mmteleop.io.recording import read_recording
 from mmteleop.runtime import ControlLoop, reach_check
 
@@ -289,17 +291,21 @@ def test_sigkill_keeps_the_recording_up_to_about_a_second(tmp_path: Path) -> Non
     finally:
         child.close()
     assert "mmteleop: recording to" in child.output(), child.output()
-    rec = read_recording(record)
-    assert rec.truncated and rec.warnings
+    # The recorder's own process outlives the kill: it sees its pipe close and finishes
+    # the file (the thread recorder's file is cut: every chunk flushed is recovered).
+    own_process = recorder_process.available()
+    rec = wait_complete(record) if own_process else read_recording(record)
+    assert rec.truncated != own_process and bool(rec.warnings) != own_process
     assert float(rec.metadata["loop"]["rate"]) == rate
     missing = executed - len(rec.states)
     print(f"\nSIGKILL after {executed} steps: {len(rec.states)} recovered, "
           f"{missing} missing ({missing / rate:.2f} s of steps)")
     assert len(rec.states) > 200
     # The report follows each step, so ``executed`` may miss the last few steps before the
-    # kill (too few to matter against the 1 s budget); the budget itself is the 0.5 s flush
-    # period plus the writer's encode lag, with room for a loaded machine.
-    assert missing <= 1.0 * rate
+    # kill (too few to matter against the budget). The budget: the states not yet down the
+    # pipe (a block waits <= 20 ms), or the thread recorder's 0.5 s flush period plus the
+    # writer's encode lag; with room for a loaded machine.
+    assert missing <= (0.5 if own_process else 1.0) * rate
     ts = np.array([s.t for s in rec.states])
     # Complete steps in order, none missing inside: one fixed dt per step the loop ran.
     np.testing.assert_allclose(np.diff(ts), 1.0 / rate, rtol=1e-6)
@@ -309,7 +315,7 @@ def test_sigkill_keeps_the_recording_up_to_about_a_second(tmp_path: Path) -> Non
         env=_env(), capture_output=True, text=True, timeout=120, check=False,
     )
     assert proc2.returncode == 0, proc2.stderr
-    assert "warning: recording is truncated" in proc2.stderr
+    assert ("warning: recording is truncated" in proc2.stderr) != own_process
     assert len(csv.read_text().splitlines()) == len(rec.states) + 1
 
 
@@ -317,20 +323,29 @@ def _rec_text(view: Any) -> str:
     return str(view.rec_md.content)
 
 
-def test_disk_full_mid_recording_stops_recording_not_the_session(app: Any) -> None:
+def test_disk_full_mid_recording_stops_recording_not_the_session(
+        app: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mmteleop.io.mcap_writer import CountingFile
+
     client, view = connect(app)
     notes: list[str] = []
     view.notify = lambda title, body, color="red": notes.append(f"{title}: {body}")
     loop = app.loop
+    # The disk fills up when the flag file appears: a flag on disk, not in memory, so
+    # that the recorder's own process (forked with this patch) sees it too.
+    full = app.recordings_dir / "disk-is-full"
+    real_write = CountingFile.write
+
+    def write(self: CountingFile, data: bytes) -> int:
+        if full.exists():
+            raise OSError(28, "No space left on device")
+        return real_write(self, data)
+
+    monkeypatch.setattr(CountingFile, "write", write)
     try:
         path = loop.start_recording(app.recordings_dir / "full.mcap")
         assert wait_until(lambda: loop.recording_status().n_written > 50, timeout=30.0)
-        rec = loop.session.recorder
-
-        def enospc(data: bytes) -> int:
-            raise OSError(28, "No space left on device")
-
-        rec._file.write = enospc  # the next chunk flush fails
+        full.touch()  # the next chunk flush fails
         assert wait_until(lambda: not loop.recording, timeout=30.0)
         st = loop.recording_status()
         assert st is not None and not st.active and "No space left" in (st.error or "")

@@ -17,9 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _procs import gone
+from _recordings import wait_complete
 from _viser_ws import wait_until
 
 from mmteleop.exceptions import InputError
+from mmteleop.io import recorder_process
 from mmteleop.io.recording import read_recording
 from mmteleop.runtime import ControlLoop, LoopGone, LoopSpec, RemoteLoop, exchange
 from mmteleop.runtime.exchange import Segment
@@ -138,9 +140,16 @@ def test_when_the_loops_process_dies_the_page_is_told_and_the_recording_stays(
         assert loop.latest.t > 0.0  # the last state published stays readable
     finally:
         loop.stop()
-    rec = read_recording(path)  # recoverable: every complete chunk (flushed each 0.5 s)
-    assert rec.truncated
-    assert len(rec.states) >= published - RATE  # at most about a second lost
+    # The recorder's own process saw its pipe close and finished the file: complete,
+    # with every step the loop handed it (the thread recorder: every chunk flushed).
+    rec = wait_complete(path)
+    if recorder_process.available():
+        assert not rec.truncated
+        # lost: at most the states not yet sent down the pipe (a block waits <= 20 ms)
+        assert len(rec.states) >= published - 0.5 * RATE
+    else:  # pragma: no cover - the thread recorder, on other platforms
+        assert rec.truncated
+        assert len(rec.states) >= published - RATE  # at most about a second lost
     assert not os.path.exists(f"/dev/shm/{name}")  # the exchange is released
 
 

@@ -122,7 +122,7 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
     Returns:
         Per-step times, the real-time factor overall and over 1 s chunks.
     """
-    from mmteleop.io import Recorder
+    from mmteleop.io import open_recorder
     from mmteleop.sim.scenario import paper_scenario, run_scenario
     from mmteleop.sim.simulation import Simulation
 
@@ -136,7 +136,7 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
     sim = Simulation()
     sim.reset()
     path = folder / f"scenario-{int(recording)}.mcap"
-    rec = Recorder(path, sim.metadata()) if recording else None
+    rec = open_recorder(path, sim.metadata()) if recording else None
 
     def on_step(state: Any) -> None:
         if rec is not None:

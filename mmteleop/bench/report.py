@@ -189,7 +189,7 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
         every row has ``median_us``, ``p99_us`` and ``ratio_median`` / ``ratio_p99``
         (figure / floor median).
     """
-    from mmteleop.io import Recorder
+    from mmteleop.io import open_recorder
     from mmteleop.sim.simulation import Simulation
 
     if served and phases is None:
@@ -203,7 +203,7 @@ def run_bench(config: BenchConfig | None = None, *, served: bool = True,
     with tempfile.TemporaryDirectory(prefix="mmteleop-bench-") as tmp:
         folder = Path(tmp)
         say("micro-benchmarks (floor, controller, loop step)")
-        with Recorder(folder / "micro.mcap", Simulation().metadata()) as rec:
+        with open_recorder(folder / "micro.mcap", Simulation().metadata()) as rec:
             cases: dict[str, Factory] = micro_cases(rec)
             pink, pink_note = pink_cases()
             if pink is not None:

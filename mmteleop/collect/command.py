@@ -65,7 +65,7 @@ def dataset_command(args: argparse.Namespace) -> int:
 def demo_scenario(args: argparse.Namespace) -> int:
     """``mmteleop scenario demo --out RUN.mcap [--seed S]``: episode 0 of the seed as a
     plain recording."""
-    from mmteleop.io import Recorder
+    from mmteleop.io import open_recorder
     from mmteleop.sim.demo import DemoParams, demo_episode, run_demo_episode
     from mmteleop.sim.simulation import Simulation
 
@@ -77,7 +77,7 @@ def demo_scenario(args: argparse.Namespace) -> int:
     meta["scenario"] = {"name": "demo", "description": "a random reachable pose",
                         "dt": args.dt, "duration": params.duration,
                         **dataclasses.asdict(episode)}
-    with Recorder(args.out, meta, dt=args.dt) as rec:
+    with open_recorder(args.out, meta, dt=args.dt) as rec:
         for state in states:
             rec.write(state)
     if rec.error:

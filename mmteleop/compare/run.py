@@ -22,7 +22,7 @@ from mmteleop.compare.metrics import SegmentMetrics, segment_metrics
 from mmteleop.control.controllers import CONTROLLERS, make_controller
 from mmteleop.control.reference import ReferenceController
 from mmteleop.exceptions import RecordingError
-from mmteleop.io import Recorder
+from mmteleop.io import open_recorder
 from mmteleop.model import RobotModel
 from mmteleop.robot.description import RobotDescription
 from mmteleop.sim.scenario import Scenario, run_scenario, scenario_settings
@@ -71,7 +71,7 @@ def _one_run(name: str, controller: ReferenceController, model: RobotModel,
     path = None if out is None else out / f"{name}.mcap"
     next_report = [PROGRESS_EVERY]
     start = time.perf_counter()
-    rec = None if path is None else Recorder(path, meta)
+    rec = None if path is None else open_recorder(path, meta)
 
     def on_step(state: StepState) -> None:
         if rec is not None:

@@ -35,7 +35,7 @@ from typing import Any
 from mmteleop.exceptions import RecordingError, UsageError, one_line
 from mmteleop.io.atomic import atomic_output
 from mmteleop.io.lerobot import append_episodes, repair, resample_recording
-from mmteleop.io.recorder import Recorder
+from mmteleop.io.recorder_process import open_recorder
 from mmteleop.io.recording import read_recording
 from mmteleop.state import StepState
 
@@ -226,7 +226,7 @@ class Collection:
         """
         part = self.part_path(info.index)
         meta = {**metadata, EPISODE_KEY: info.as_metadata()}
-        with Recorder(part, meta, dt=dt, exclusive=True) as rec:
+        with open_recorder(part, meta, dt=dt, exclusive=True) as rec:
             for state in states:
                 rec.write(state)
         if rec.error:

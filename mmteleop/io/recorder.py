@@ -56,6 +56,7 @@ from mmteleop.state import (
     StepState,
     state_json_schema,
 )
+from mmteleop.state_rows import RowBlock
 from mmteleop.timebase import TimeGrid
 
 _BATCH_PERIOD = 0.02
@@ -244,10 +245,9 @@ class Recorder:
     def write(self, state: StepState) -> None:
         """Queue one state for writing; ignored after close or error. Never raises.
 
-        Cheap (a queue put) and non-blocking while the writer thread keeps up; only if more than
-        :data:`MAX_BACKLOG` states wait does it wait (at most 0.1 s) for the writer to catch up
-        (this bounds memory and what a killed process loses when the caller runs flat out).
-        Without a ``pace`` it encodes each full batch itself (see the module doc).
+        A queue put, non-blocking while the writer keeps up; if more than :data:`MAX_BACKLOG`
+        states wait, it waits (at most 0.1 s) for the writer (this bounds memory and what a
+        killed process loses). Without a ``pace`` it encodes each full batch itself.
         """
         if self._closed or self._error is not None:
             return
@@ -258,24 +258,26 @@ class Recorder:
         if self._inline:
             self._encode_here()
             return
-        # A caller faster than real time (a headless scenario) fills a batch well within
-        # the writer's period: wake it now rather than let the backlog reach MAX_BACKLOG
-        # while it sleeps (the caller would then sleep too, waiting for it).
+        # A caller faster than real time fills a batch well within the writer's period:
+        # wake it now, not once the backlog reached MAX_BACKLOG (the caller would wait).
         if not self._wake.is_set():
             self._wake.set()
         if backlog > MAX_BACKLOG:
-            # Wait (in short sleeps that release the GIL) until the writer has caught up, so
-            # the backlog stays bounded even on a loaded machine; give up after a while so a
-            # stalled writer can never stall the caller for long.
+            # Wait in short sleeps (they release the GIL) for the writer to catch up, so the
+            # backlog stays bounded; give up soon, so a stalled writer never stalls the caller.
             self._n_throttled += 1
             give_up = time.monotonic() + _THROTTLE_MAX_WAIT
-            while (
-                self._queue.qsize() > MAX_BACKLOG
-                and self._error is None
-                and self._thread.is_alive()
-                and time.monotonic() < give_up
-            ):
+            while (self._queue.qsize() > MAX_BACKLOG and self._error is None
+                   and self._thread.is_alive() and time.monotonic() < give_up):
                 time.sleep(_THROTTLE_SLEEP)
+
+    def write_block(self, block: RowBlock) -> None:
+        """Write many states, as rows (:class:`~mmteleop.state_rows.RowBlock`: from
+        :mod:`~mmteleop.io.recorder_process`), after those queued. Only without ``pace``."""
+        if not self._inline:
+            raise ValueError("write_block needs a recorder without a pace")
+        if not (self._closed or self._error is not None):
+            self._encode_here(block)
 
     def close(self) -> None:
         """Write everything queued, finish the MCAP file (summary, footer) and close it.
@@ -300,8 +302,8 @@ class Recorder:
 
     @property
     def identity(self) -> tuple[int, int]:
-        """``(st_dev, st_ino)`` of the file this recorder created: a download checks the
-        file it sends is still this one (a finished file swapped for a link is not)."""
+        """``(st_dev, st_ino)`` of the file it created: a download checks that it sends
+        that file (not a finished file swapped for a link)."""
         return self._identity
 
     @property
@@ -331,11 +333,8 @@ class Recorder:
 
     @property
     def elapsed(self) -> float:
-        """Simulated time [s] covered by the states flushed to the file so far.
-
-        The sum of the forward steps of ``t``: a reset of the simulation (``t`` back to 0)
-        does not count backwards.
-        """
+        """Simulated time [s] covered by the states flushed so far: the sum of the forward
+        steps of ``t`` (a reset of the simulation, ``t`` back to 0, does not count back)."""
         return self._elapsed
 
     @property
@@ -395,13 +394,15 @@ class Recorder:
             next_flush = time.monotonic() + self._flush_period
         return next_flush
 
-    def _encode_here(self) -> None:
-        """Encode and write the queued states in the caller's thread (no pace)."""
+    def _encode_here(self, block: RowBlock | None = None) -> None:
+        """Encode and write the queued states (then ``block``) in the caller's thread."""
         with self._work:
             if self._error is not None or self._stop.is_set():
                 return
             try:
                 self._drain(deadline=None)
+                for i in range(0, 0 if block is None else len(block), _BATCH_MAX):
+                    self._add(block[i:i + _BATCH_MAX])  # type: ignore[index]
                 self._drained_at = time.monotonic()
             except Exception as exc:  # any failure stops the recorder, never the caller
                 self._fail(exc)
@@ -431,7 +432,7 @@ class Recorder:
             if deadline is not None and time.monotonic() >= deadline:
                 return
 
-    def _add(self, batch: list[StepState]) -> None:
+    def _add(self, batch: Sequence[StepState]) -> None:
         """Encode states (and the extra channels' messages) and hand them to the writer.
 
         Raises:

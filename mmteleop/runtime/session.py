@@ -93,7 +93,7 @@ def default_recorder_factory(
         robot: The robot of the Foxglove channels, any robot
             (:func:`~mmteleop.io.foxglove.foxglove_robot`: built once per loop).
     """
-    from mmteleop.io import Recorder
+    from mmteleop.io import open_recorder
     from mmteleop.io.foxglove import FoxgloveChannels
     from mmteleop.io.master_raw import MasterRawChannel
 
@@ -103,7 +103,7 @@ def default_recorder_factory(
     if foxglove:
         channels.append(FoxgloveChannels(urdf_path, joint_names, robot=robot))
     # The session chose a name nothing held: O_EXCL, so nothing can take it meanwhile.
-    return Recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None,
+    return open_recorder(path, metadata, pace=pace, dt=dt if isinstance(dt, float) else None,
                     channels=channels, exclusive=True)
 
 
