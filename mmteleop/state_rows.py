@@ -60,7 +60,7 @@ class RowPacker:
     _numbers: Any
     _strings: tuple[tuple[Any, tuple[str, ...]], ...]
     _vectors: Any
-    _sizes: tuple[int, ...]
+    _shapes: tuple[tuple[int], ...]
     _head: struct.Struct
 
     @classmethod
@@ -73,7 +73,7 @@ class RowPacker:
         vectors = [(f.name, sl.stop - sl.start) for f, sl in row.slots if f.kind == "vector"]
         return cls(row, _tuple_getter(numbers), strings,
                    _tuple_getter([name for name, _ in vectors]),
-                   tuple(size for _, size in vectors),
+                   tuple((size,) for _, size in vectors),
                    struct.Struct(f"={len(numbers) + len(strings)}d"))
 
     def pack(self, state: Any) -> bytes | None:
@@ -87,14 +87,15 @@ class RowPacker:
                 if type(value) is not str or value not in known:
                     return None
                 codes.append(known.index(value))
-            parts = [self._head.pack(*self._numbers(state), *codes)]
-            for value, size in zip(self._vectors(state), self._sizes, strict=True):
-                if type(value) is not np.ndarray or value.dtype != _F8 or value.shape != (size,):
+            vectors = self._vectors(state)
+            for value, shape in zip(vectors, self._shapes, strict=True):
+                if value.dtype != _F8 or value.shape != shape:  # a list has no dtype
                     return None
-                parts.append(value.tobytes())
-        except (TypeError, ValueError, struct.error, AttributeError, OverflowError):
+            # the arrays' own buffers, joined (a non-contiguous one: BufferError)
+            return b"".join((self._head.pack(*self._numbers(state), *codes), *vectors))
+        except (TypeError, ValueError, struct.error, AttributeError, OverflowError,
+                BufferError):
             return None
-        return b"".join(parts)
 
 
 class RowBlock(Sequence[Any]):

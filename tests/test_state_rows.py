@@ -68,3 +68,13 @@ def test_what_a_row_cannot_hold_is_refused(states: list[StepState]) -> None:
     assert packer.pack(dataclasses.replace(s, eps="0.5")) is None  # type: ignore[arg-type]
     assert joints_of(s, StepState) == 8
     assert joints_of(dataclasses.replace(s, q=s.q[:6], dq=s.dq[:6]), StepState) == 6
+
+
+def test_a_vector_that_is_not_contiguous_is_packed_or_refused_never_misread(
+        states: list[StepState]) -> None:
+    packer = RowPacker.of(StepState, 8)
+    s = states[1]
+    strided = np.repeat(s.q, 2)[::2]  # the same values, every other element of a buffer
+    assert not strided.flags.c_contiguous
+    assert packer.pack(dataclasses.replace(s, q=strided)) is None
+    assert packer.pack(dataclasses.replace(s, q=s.q.reshape(8, 1))) is None
