@@ -2,10 +2,10 @@
 
 The public API, for scripts and notebooks (no private module path needed)::
 
-    from mmteleop import Recorder, Simulation, paper_scenario, run_scenario
+    from mmteleop import Simulation, open_recorder, paper_scenario, run_scenario
 
     sim = Simulation()
-    with Recorder("paper.mcap", sim.metadata()) as rec:
+    with open_recorder("paper.mcap", sim.metadata()) as rec:  # in a process of its own
         states = run_scenario(paper_scenario(), dt=0.001, sim=sim, on_step=rec.write)
 
 Names are loaded when first used, so ``import mmteleop`` (and any light submodule,
@@ -56,6 +56,8 @@ _EXPORTS = {
     # states and recordings
     "StepState": "mmteleop.state",
     "Recorder": "mmteleop.io.recorder",
+    "ProcessRecorder": "mmteleop.io.recorder_process",
+    "open_recorder": "mmteleop.io.recorder_process",
     "Recording": "mmteleop.io.recording",
     "read_recording": "mmteleop.io.recording",
     "export_csv": "mmteleop.io.export",
@@ -99,6 +101,7 @@ __all__ = [
     "MmteleopError",
     "MobileManipulator",
     "ParamsError",
+    "ProcessRecorder",
     "ReachEps",
     "Recorder",
     "Recording",
@@ -126,6 +129,7 @@ __all__ = [
     "load_description",
     "make_controller",
     "make_eps_policy",
+    "open_recorder",
     "paper_scenario",
     "reach_scenario",
     "read_recording",
@@ -165,6 +169,7 @@ if TYPE_CHECKING:  # what the type checker sees: the same names, imported eagerl
     from mmteleop.exceptions import InputError, MmteleopError, ParamsError, RecordingError
     from mmteleop.io.export import export_csv, export_plots
     from mmteleop.io.recorder import Recorder
+    from mmteleop.io.recorder_process import ProcessRecorder, open_recorder
     from mmteleop.io.recording import Recording, read_recording
     from mmteleop.model import EEKinematics, MobileManipulator
     from mmteleop.robot.params import RobotParams, default_params
