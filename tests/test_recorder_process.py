@@ -234,6 +234,12 @@ def test_the_child_holds_none_of_the_callers_sockets(tmp_path: Path) -> None:
     server.listen()
     port = server.getsockname()[1]
     with ProcessRecorder(tmp_path / "s.mcap", {}) as rec:
+        # stdin and stdout too (a shell waiting for the end of serve's output would wait
+        # for the recorder); stderr is kept for a crash's last words
+        links = {fd: os.readlink(f"/proc/{rec._pid}/fd/{fd}")
+                 for fd in map(int, os.listdir(f"/proc/{rec._pid}/fd"))}
+        assert links[0] == links[1] == "/dev/null"
+        assert not any(link.startswith("socket:") for link in links.values()), links
         server.close()
         with pytest.raises(ConnectionRefusedError):
             socket.create_connection(("127.0.0.1", port), timeout=10.0)

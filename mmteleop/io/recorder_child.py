@@ -75,13 +75,19 @@ def fork_child(shared: mmap.mmap, path: Path, metadata: Mapping[str, Any],
 
 
 def _quiet_inherited_fds(keep: set[int]) -> None:
-    """Point every inherited descriptor but ``keep`` and stdio at ``/dev/null``."""
+    """Point every inherited descriptor but ``keep`` and stderr at ``/dev/null``: the
+    child holds no socket, pipe or file of its caller's open (a test or a shell waiting
+    for the end of ``serve``'s output would otherwise wait for the recorder too)."""
+    try:
+        fds = [int(name) for name in os.listdir("/proc/self/fd")]
+    except OSError:  # no /proc: every possible number
+        fds = list(range(min(int(os.sysconf("SC_OPEN_MAX")), 65536)))
     null = os.open(os.devnull, os.O_RDWR)
     try:
-        for name in os.listdir("/proc/self/fd"):
-            fd = int(name)
-            if fd > 2 and fd != null and fd not in keep:
+        for fd in fds:
+            if fd not in keep and fd not in (2, null):
                 with contextlib.suppress(OSError):
+                    os.fstat(fd)  # open (else OSError: skipped)
                     os.dup2(null, fd)
     finally:
         os.close(null)
