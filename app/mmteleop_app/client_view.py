@@ -237,7 +237,7 @@ class ClientView:
         for h in (self.target, self.rpy, self.snap_btn, self.v_y, self.eps_source,
                   self.slip_noise):
             h.disabled = (not op) or scen
-        if not self.app.loop.sim.has_slip:  # a fixed base: the hint says why
+        if not self.app.loop.robot.has_slip:  # a fixed base: the hint says why
             self.v_y.disabled = self.slip_noise.disabled = True
         self.eps.disabled = (not op) or scen or eps_source != "manual"
         for h in (self.pause_btn, self.reset_btn, self.scenario_btn, self.kp, self.ko,

@@ -2,22 +2,30 @@
 
 Every robot, the embedded one included, is drawn from its description (docs/robots.md)
 by :class:`~mmteleop_app.robot_scene.DescribedRobotScene`: one tint and one share bar
-per section, and a joint chart with one series per joint.
+per section, and a joint chart with one series per joint. The description comes from
+the metadata the loop publishes (the loop's :attr:`robot`, built by the builder replay
+uses: :func:`~mmteleop.io.recorded_robot.published_robot`), not from a simulation of
+the page's own (issue 23).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
+
+from mmteleop.exceptions import ParamsError
 
 from .ghost_plots import ghost_overlay
 from .ghost_scene import GhostScene
 from .plots import PlotPanel, add_plot_panel
 from .robot_scene import DescribedRobotScene
+
+if TYPE_CHECKING:
+    from mmteleop.io.recorded_robot import RecordedRobot
 
 
 @dataclass(frozen=True)
@@ -43,7 +51,7 @@ class PageRobot:
 
 
 def eps_marks(names: Sequence[str],
-              activations: Callable[[float], Sequence[float]] | None = None
+              activations: Callable[[float], Sequence[float] | np.ndarray] | None = None
               ) -> tuple[tuple[float, str], ...]:
     """Where on ε's range each of the ``k`` sections ``names`` (base to tip) does the
     work: ``eps = i / (k - 1)`` for section ``i`` (the nodes of both built-in rules,
@@ -68,12 +76,17 @@ def eps_label(marks: Sequence[tuple[float, str]]) -> str:
     return "ε (" + " · ".join(f"{e:g} = {n}" for e, n in marks) + ")"
 
 
-def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
-    """The scene and charts of ``sim``'s robot on ``server``."""
-    desc = sim.description
-    plots = add_plot_panel(server, "Live plots", n_joints=sim.n_joints)
+def build_page_robot(server: viser.ViserServer, robot: RecordedRobot) -> PageRobot:
+    """The scene and charts of ``robot`` (a loop's :attr:`robot`) on ``server``.
+
+    Raises:
+        ParamsError: ``robot`` has no description.
+    """
+    desc, weighting = robot.description, robot.weighting
+    if desc is None or weighting is None:
+        raise ParamsError("the page draws a robot from its description: none was given")
+    plots = add_plot_panel(server, "Live plots", n_joints=len(desc.joints))
     described = DescribedRobotScene(server, desc)
-    weighting = sim.controller.weighting()
     names = tuple(s.name for s in desc.all_sections)
     return PageRobot(described, plots, weighting, names,
                      tuple(described.gui_colors), eps_marks(names, weighting.sections))
@@ -82,10 +95,9 @@ def build_page_robot(server: viser.ViserServer, sim: Any) -> PageRobot:
 def build_ghosts(server: viser.ViserServer, loop: Any, plots: PlotPanel) -> GhostScene:
     """The ghost robots' scene and dashed chart series of ``loop.ghosts`` (issue 15), for
     any robot."""
-    sim = loop.sim
     plots.overlay = ghost_overlay(
         lambda: [(name, hist) for name, _, hist in loop.ghosts.snapshots()])
-    return GhostScene(server, sim.description)
+    return GhostScene(server, loop.robot.description)
 
 
 def add_heading(server: viser.ViserServer, section_names: tuple[str, ...]) -> None:

@@ -90,11 +90,17 @@ def make_ready(server: viser.ViserServer, prog: str = "mmteleop",
         warmup = warmup or KernelWarmup()
         try:
             page = StartingPage(server, COMPILING if warmup.cold else LOADING)
-            if warmup.cold:
-                print(f"{prog}: {COMPILING} (some 30 s; the page says so meanwhile)",
-                      flush=True)
+            told = False  # (whether it compiles: known at once, or once the child says)
             next_line, shown = PROGRESS_PERIOD, 0
-            while not stopped() and not warmup.wait(POLL_PERIOD):
+            while True:
+                if warmup.cold and not told:
+                    told = True
+                    print(f"{prog}: {COMPILING} (some 30 s; the page says so meanwhile)",
+                          flush=True)
+                if stopped() or warmup.wait(POLL_PERIOD):
+                    break
+                if not warmup.cold:
+                    continue
                 if int(warmup.elapsed) != shown:  # the page's count, once a second
                     shown = int(warmup.elapsed)
                     page.show(COMPILING, warmup.elapsed)

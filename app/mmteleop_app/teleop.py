@@ -17,12 +17,11 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import viser
 
 from mmteleop.runtime import (
-    ControlLoop,
     HistorySnapshot,
     InputMap,
     LoopSpec,
@@ -37,6 +36,9 @@ from mmteleop.runtime import (
     reach_check,
 )
 from mmteleop.runtime.demonstrations import CollectOptions
+
+if TYPE_CHECKING:  # the page's process imports no loop (issue 23): --loop-thread builds one
+    from mmteleop.runtime import ControlLoop
 
 from ._viser_private import remote_address
 from .client_view import ClientView
@@ -183,7 +185,7 @@ class TeleopApp(Stoppable):
         self.recordings_dir_explicit = record is not None
         self.last_recording: Path | None = None
         self.last_identity: tuple[int, int] | None = None
-        self.demos = None if collect is None else collect.session(self.loop.sim.description.name)
+        self.demos = None if collect is None else collect.session(self.loop.robot.name)
         self.downloads = Downloads()
         sweep_stale_shares()  # folders of killed pages' exports (issue 26, H3)
         # Refused token tries: one line per kind per 10 s, with a count (issue 11, W13).
@@ -207,7 +209,7 @@ class TeleopApp(Stoppable):
         self.server = record_and_serve(self.loop, record, host, port, server,
                                        {"master": {"mapping": self.input_map.describe()}})
         self.flow = DisplayFlow(self.server, enabled=flow_control)
-        drawn = build_page_robot(self.server, self.loop.sim)
+        drawn = build_page_robot(self.server, self.loop.robot)
         add_heading(self.server, drawn.section_names)
         self.scene, self.plots = drawn.scene, drawn.plots
         self._sections, self.section_names = drawn.sections, drawn.section_names

@@ -24,13 +24,15 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from mmteleop.control.limits import manipulability, smoothstep
-from mmteleop.model import EEKinematics
 from mmteleop.weighting import clamp_eps
+
+if TYPE_CHECKING:
+    from mmteleop.model import EEKinematics
 
 
 class _HasEps(Protocol):

@@ -234,5 +234,6 @@ def finite(state: StepState) -> bool:
 
 
 def foxglove_robot(sim: Any) -> FoxgloveRobot:
-    """The :class:`FoxgloveRobot` of a simulation's robot (``sim.description``)."""
+    """The :class:`FoxgloveRobot` of a simulation's robot (``sim.description``), or of
+    a loop's :attr:`robot` (which a loop in its own process publishes: issue 23)."""
     return FoxgloveRobot.from_description(sim.description)

@@ -6,6 +6,10 @@ its sections' names and colours, their activations at an ε, and the line printe
 the scene. The embedded robot keeps the exports' two-section rule and label
 (:func:`~mmteleop.io.clip.hud_text`) exactly.
 
+The live page draws its robot through the same builder (:func:`published_robot`),
+from the metadata the loop publishes at start, the embedded robot included as a
+described one (issue 23): its process then needs neither Pinocchio nor the kernels.
+
 A described robot's URDF is looked for where it was recorded; if it is not there (a
 recording from another machine), the description's own ``urdf`` value is resolved on
 this one (``example-robot-data:…``), so a missing robots extra gives its usual line.
@@ -17,7 +21,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from mmteleop.exceptions import ParamsError
 from mmteleop.io.clip import hud_text
+from mmteleop.io.metadata import RunMetadata
 from mmteleop.robot.description import RobotDescription
 from mmteleop.robot.recorded import description_from_metadata
 from mmteleop.sections import SectionWeighting
@@ -26,6 +32,7 @@ from mmteleop.weighting import WeightParams, section_activation
 
 __all__ = [
     "ARM_RGB",
+    "published_robot",
     "FROZEN_RGB",
     "PLATFORM_RGB",
     "RecordedRobot",
@@ -83,16 +90,31 @@ class RecordedRobot:
 
     def __post_init__(self) -> None:
         weighting = None
-        if self.description is not None:
-            weighting = SectionWeighting(self.description.section_sizes,
-                                         rule=self.description.rule,
-                                         params=self.weights or WeightParams())
+        if self.description is not None:  # its rule and activation tables, as simulated
+            weighting = SectionWeighting.for_description(self.description,
+                                                         self.weights or WeightParams())
         object.__setattr__(self, "_weighting", weighting)
 
     @property
     def weighting(self) -> SectionWeighting | None:
         """A described robot's k-section ``W(eps)`` (None: the embedded robot's rule)."""
         return self._weighting
+
+    @property
+    def name(self) -> str:
+        """The robot's name (its description's; ``"embedded"`` for the embedded one)."""
+        return "embedded" if self.description is None else self.description.name
+
+    @property
+    def has_slip(self) -> bool:
+        """Whether the robot's base can slip (any base but a fixed one)."""
+        return self.description is None or bool(self.description.base_inputs)
+
+    @property
+    def n_joints(self) -> int | None:
+        """Length of a state's ``q``: the section joints (None: the embedded robot's,
+        whose description was not kept)."""
+        return None if self.description is None else len(self.description.joints)
 
     def activation(self, eps: float) -> tuple[float, ...]:
         """Each section's activation at ``eps`` (1 free, 0 frozen), base to tip."""
@@ -108,19 +130,37 @@ class RecordedRobot:
                         self.activation(state.eps))
 
 
-def recorded_robot(metadata: Mapping[str, Any], weights: WeightParams | None
-                   ) -> RecordedRobot:
+def recorded_robot(metadata: Mapping[str, Any], weights: WeightParams | None, *,
+                   keep_embedded: bool = False) -> RecordedRobot:
     """The :class:`RecordedRobot` of a recording's metadata.
 
     Args:
         metadata: The recording's metadata.
         weights: Its weight parameters (``RunMetadata.weights``).
+        keep_embedded: Keep the embedded robot's description too (the live page draws
+            every robot from its description); default: the exports' own scene.
 
     Raises:
         ParamsError: see :func:`recorded_description`.
     """
-    desc = recorded_description(metadata)
+    desc = (description_from_metadata(metadata) if keep_embedded
+            else recorded_description(metadata))
     if desc is None:
         return RecordedRobot(None, weights, ("platform", "arm"), (PLATFORM_RGB, ARM_RGB))
     names = tuple(s.name for s in desc.all_sections)
     return RecordedRobot(desc, weights, names, section_rgb(len(names)))
+
+
+def published_robot(metadata: Mapping[str, Any]) -> RecordedRobot:
+    """The robot a live page draws, from the metadata its loop publishes (the same dict
+    a recording of it starts with: :meth:`~mmteleop.sim.simulation.Simulation.metadata`),
+    the embedded robot included as a described one.
+
+    Raises:
+        ParamsError: the metadata names no robot, or it cannot be drawn here.
+    """
+    robot = recorded_robot(metadata, RunMetadata.from_metadata(metadata).weights,
+                           keep_embedded=True)
+    if robot.description is None:
+        raise ParamsError("the control loop published no robot description")
+    return robot

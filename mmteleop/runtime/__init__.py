@@ -16,31 +16,75 @@ own: :mod:`~mmteleop.runtime.loop_spec` (what it is built from),
 
 from __future__ import annotations
 
-from mmteleop.control.policies import EPS_SOURCES
-from mmteleop.runtime.access import (
-    OperatorAccess,
-    Verdict,
-    check_token_text,
-    generate_token,
-    is_loopback_host,
-)
-from mmteleop.runtime.ghosts import MAX_GHOSTS, Ghost, GhostSet, GhostStatus
-from mmteleop.runtime.history import History, HistorySnapshot
-from mmteleop.runtime.input_map import InputMap, load_input_map
-from mmteleop.runtime.inputs import InputLimits, validate_quaternion
-from mmteleop.runtime.leash import TargetLeash
-from mmteleop.runtime.loop import ControlLoop
-from mmteleop.runtime.loop_spec import LoopSpec
-from mmteleop.runtime.master import MasterInput, MasterSample, MasterSettings
-from mmteleop.runtime.master_feed import MasterFeed, load_master
-from mmteleop.runtime.operator import OperatorSeat
-from mmteleop.runtime.ratelog import RateLimitedLog
-from mmteleop.runtime.reach import ReachCheck, reach_check
-from mmteleop.runtime.realtime import IdleLatencyRequest, request_realtime
-from mmteleop.runtime.remote_loop import LoopGone, RemoteLoop, ServedLoop
-from mmteleop.runtime.replies import LatestOnly
-from mmteleop.runtime.session import RecordingStatus
-from mmteleop.runtime.stats import LoopStats
+from typing import TYPE_CHECKING
+
+from mmteleop._lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from mmteleop.control.policies import EPS_SOURCES
+    from mmteleop.runtime.access import (
+        OperatorAccess,
+        Verdict,
+        check_token_text,
+        generate_token,
+        is_loopback_host,
+    )
+    from mmteleop.runtime.ghosts import MAX_GHOSTS, Ghost, GhostSet, GhostStatus
+    from mmteleop.runtime.history import History, HistorySnapshot
+    from mmteleop.runtime.input_map import InputMap, load_input_map
+    from mmteleop.runtime.inputs import InputLimits, validate_quaternion
+    from mmteleop.runtime.leash import TargetLeash
+    from mmteleop.runtime.loop import ControlLoop
+    from mmteleop.runtime.loop_spec import LoopSpec
+    from mmteleop.runtime.master import MasterInput, MasterSample, MasterSettings
+    from mmteleop.runtime.master_feed import MasterFeed, load_master
+    from mmteleop.runtime.operator import OperatorSeat
+    from mmteleop.runtime.ratelog import RateLimitedLog
+    from mmteleop.runtime.reach import ReachCheck, reach_check
+    from mmteleop.runtime.realtime import IdleLatencyRequest, request_realtime
+    from mmteleop.runtime.remote_loop import LoopGone, RemoteLoop, ServedLoop
+    from mmteleop.runtime.replies import LatestOnly
+    from mmteleop.runtime.session import RecordingStatus
+    from mmteleop.runtime.stats import LoopStats
+
+_EXPORTS = {
+    "EPS_SOURCES": "mmteleop.control.policies",
+    "OperatorAccess": "mmteleop.runtime.access",
+    "Verdict": "mmteleop.runtime.access",
+    "check_token_text": "mmteleop.runtime.access",
+    "generate_token": "mmteleop.runtime.access",
+    "is_loopback_host": "mmteleop.runtime.access",
+    "MAX_GHOSTS": "mmteleop.runtime.ghosts",
+    "Ghost": "mmteleop.runtime.ghosts",
+    "GhostSet": "mmteleop.runtime.ghosts",
+    "GhostStatus": "mmteleop.runtime.ghosts",
+    "History": "mmteleop.runtime.history",
+    "HistorySnapshot": "mmteleop.runtime.history",
+    "InputMap": "mmteleop.runtime.input_map",
+    "load_input_map": "mmteleop.runtime.input_map",
+    "InputLimits": "mmteleop.runtime.inputs",
+    "validate_quaternion": "mmteleop.runtime.inputs",
+    "TargetLeash": "mmteleop.runtime.leash",
+    "ControlLoop": "mmteleop.runtime.loop",
+    "LoopSpec": "mmteleop.runtime.loop_spec",
+    "MasterInput": "mmteleop.runtime.master",
+    "MasterSample": "mmteleop.runtime.master",
+    "MasterSettings": "mmteleop.runtime.master",
+    "MasterFeed": "mmteleop.runtime.master_feed",
+    "load_master": "mmteleop.runtime.master_feed",
+    "OperatorSeat": "mmteleop.runtime.operator",
+    "RateLimitedLog": "mmteleop.runtime.ratelog",
+    "ReachCheck": "mmteleop.runtime.reach",
+    "reach_check": "mmteleop.runtime.reach",
+    "IdleLatencyRequest": "mmteleop.runtime.realtime",
+    "request_realtime": "mmteleop.runtime.realtime",
+    "LoopGone": "mmteleop.runtime.remote_loop",
+    "RemoteLoop": "mmteleop.runtime.remote_loop",
+    "ServedLoop": "mmteleop.runtime.remote_loop",
+    "LatestOnly": "mmteleop.runtime.replies",
+    "RecordingStatus": "mmteleop.runtime.session",
+    "LoopStats": "mmteleop.runtime.stats",
+}
 
 __all__ = [
     "EPS_SOURCES",
@@ -80,3 +124,5 @@ __all__ = [
     "request_realtime",
     "validate_quaternion",
 ]
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -65,7 +65,7 @@ class FoxgloveLive:
         self.loop = loop
         self.host, self.rate, self.scene_period = host, float(rate), float(scene_period)
         self._requested_port = int(port)
-        self._messages = FoxgloveChannels(robot=foxglove_robot(loop.sim))
+        self._messages = FoxgloveChannels(robot=foxglove_robot(loop.robot))
         self._meshes_due = threading.Event()
         """Set when the meshes are to be (re)sent: at start, and when a client subscribes."""
         self._stop = threading.Event()

@@ -22,16 +22,19 @@ import math
 import threading
 import time
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mmteleop.control.controllers import CONTROLLERS, make_controller
 from mmteleop.exceptions import UsageError
-from mmteleop.model import RobotModel
-from mmteleop.robot.description import RobotDescription
 from mmteleop.runtime.history import History, HistorySnapshot
-from mmteleop.sim.simulation import Command, Simulation
+from mmteleop.sim.command import Command
 from mmteleop.state import StepState
+
+if TYPE_CHECKING:  # a ghost's model and simulation: loaded by the loop, not the page
+    from mmteleop.robot.description import RobotDescription
+    from mmteleop.sim.simulation import Simulation
 
 __all__ = ["GHOST_BUDGET", "MAX_GHOSTS", "Ghost", "GhostSet", "GhostStatus"]
 
@@ -84,6 +87,9 @@ class Ghost:
     def __init__(self, name: str, q0: np.ndarray, home: np.ndarray, t0: float,
                  history_rate: float, history_capacity: int,
                  robot: RobotDescription | None = None) -> None:
+        from mmteleop.model import RobotModel
+        from mmteleop.sim.simulation import Simulation
+
         model = RobotModel(robot)
         self.name = name
         self.description = CONTROLLERS[name].description

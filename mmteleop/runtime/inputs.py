@@ -24,7 +24,6 @@ from mmteleop.control.policies import EPS_SOURCES, make_eps_policy
 from mmteleop.exceptions import InputError
 from mmteleop.runtime.leash import TargetLeash
 from mmteleop.runtime.playback import Playback
-from mmteleop.sim.simulation import SlipModel, SlipParams
 
 if TYPE_CHECKING:
     from mmteleop.control.controller import Gains
@@ -438,6 +437,8 @@ class Inputs:
         if req.gains is not None:
             sim.set_gains(kp=req.gains[0], ko=req.gains[1])
         if req.slip_sigma is not None:
+            from mmteleop.sim.simulation import SlipModel, SlipParams
+
             sim.slip = SlipModel(SlipParams(sigma=req.slip_sigma)) if req.slip_sigma > 0 else None
         if req.reset or req.hold:  # nothing may keep pushing a held or reset robot
             sim.slip = None

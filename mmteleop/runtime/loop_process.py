@@ -15,6 +15,11 @@ the control thread:
 4. republishes the status (and the ghosts) after requests and every
    :data:`STATUS_PERIOD` seconds.
 
+Once built, before its first status, it sends the page what the page draws from
+(:func:`robot_info`: the metadata a recording of it starts with, and its state at rest)
+over a pipe, or the one line saying why it could not be built (issue 23: the page's
+process builds no model of its own).
+
 Nothing in the page's process can delay a step: they share no lock, no GIL and no
 thread. The page's side is :class:`~mmteleop.runtime.remote_loop.RemoteLoop`.
 
@@ -33,15 +38,20 @@ import threading
 import time
 from typing import TYPE_CHECKING, Any
 
-from mmteleop.exceptions import UsageError
+from mmteleop.exceptions import MmteleopError, UsageError, one_line
 from mmteleop.runtime.exchange import MALFORMED, Layout, Segment
 from mmteleop.runtime.facade import REQUESTS
 from mmteleop.runtime.loop import initial_state
-from mmteleop.runtime.wire import Malformed
+from mmteleop.runtime.wire import Malformed, decode, encode
 
 if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+    from multiprocessing.process import BaseProcess
+
+    from mmteleop.io.recorded_robot import RecordedRobot
     from mmteleop.runtime.loop import ControlLoop
     from mmteleop.runtime.loop_spec import LoopSpec
+    from mmteleop.state import StepState
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +91,60 @@ wakes while the writer holds the GIL, it waits up to this long for its step."""
 
 STOP = "__stop__"
 """The request that stops the loop (answered with the recording's final status)."""
+
+
+def robot_info(loop: ControlLoop) -> dict[str, Any]:
+    """What the page draws its robot from, published once at start: ``metadata`` (the
+    simulation's, as a recording of it starts with:
+    :func:`~mmteleop.io.recorded_robot.published_robot` builds the robot from it) and
+    ``initial``, the state shown before the first step."""
+    return {"metadata": loop.sim.metadata(), "initial": initial_state(loop.sim, loop.command)}
+
+
+def _build(spec: LoopSpec, ready: Connection | None) -> ControlLoop:
+    """The loop, built; if it cannot be, the page is sent why (one line) and this
+    process ends (exit code 1; the traceback only with ``-v``)."""
+    try:
+        return spec.build()
+    except Exception as exc:
+        line = one_line(exc) if isinstance(exc, MmteleopError) else (
+            f"{type(exc).__name__}: {one_line(exc)}")
+        logger.debug("building the control loop failed", exc_info=True)
+        if ready is not None:
+            ready.send_bytes(encode(("error", line)))
+        raise SystemExit(1) from None
+
+
+def receive_robot(conn: Connection, process: BaseProcess, deadline: float
+                  ) -> tuple[RecordedRobot, StepState]:
+    """On the page's side: wait for the loop's process to send :func:`robot_info` and
+    return the robot (:func:`~mmteleop.io.recorded_robot.published_robot`) and its state
+    at rest.
+
+    Raises:
+        UsageError: the one line the loop's process sent instead, or it ended, sent
+            something else or nothing before ``deadline`` (``time.monotonic``).
+    """
+    from mmteleop.io.recorded_robot import published_robot
+    from mmteleop.state import StepState
+
+    while not conn.poll(0.05):
+        if not process.is_alive() and not conn.poll(0.05):
+            process.join(1.0)
+            raise UsageError(f"the control loop process did not start (exit code "
+                             f"{process.exitcode}); see the lines above")
+        if time.monotonic() > deadline:
+            raise UsageError("the control loop process did not start in time")
+    try:
+        kind, value = decode(conn.recv_bytes())
+    except (EOFError, OSError, Malformed, TypeError, ValueError):
+        raise UsageError("the control loop process sent no robot") from None
+    if kind == "error":
+        raise UsageError(str(value))
+    if not (kind == "ready" and isinstance(value, dict)
+            and isinstance(value.get("initial"), StepState)):
+        raise UsageError("the control loop process sent a malformed robot")
+    return published_robot(value["metadata"]), value["initial"]
 
 
 def loop_status(loop: ControlLoop, host: LoopHost) -> dict[str, Any]:
@@ -201,8 +265,9 @@ class LoopHost:
 
 
 def loop_main(spec: LoopSpec, segment_name: str, layout: Layout, parent_pid: int,
-              log_level: int = logging.INFO) -> None:
-    """Entry point of the control-loop process (see the module doc)."""
+              log_level: int = logging.INFO, ready: Connection | None = None) -> None:
+    """Entry point of the control-loop process (see the module doc); ``ready`` is the
+    pipe the robot (:func:`robot_info`) or the error is sent on."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -212,7 +277,7 @@ def loop_main(spec: LoopSpec, segment_name: str, layout: Layout, parent_pid: int
             else "mmteleop: %(message)s"))
     segment = Segment(layout, segment_name)
     try:
-        loop = spec.build()
+        loop = _build(spec, ready)
         host = LoopHost(loop, segment, parent_pid, stop)
         # No GIL pauses: what was built is exempt from the cyclic collector (a full
         # collection of the models held the GIL for tens of ms), and a short switch
@@ -221,6 +286,9 @@ def loop_main(spec: LoopSpec, segment_name: str, layout: Layout, parent_pid: int
         gc.freeze()
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         segment.loop_pid = os.getpid()
+        if ready is not None:
+            ready.send_bytes(encode(("ready", robot_info(loop))))
+            ready.close()
         host.publish()  # the page waits for this first status
         loop.start()
         while not stop.wait(0.1):

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from mmteleop.model import RobotModel
+    from mmteleop.robot.description import RobotDescription
     from mmteleop.runtime.loop import ControlLoop
     from mmteleop.sim.simulation import Simulation
 
@@ -41,20 +42,19 @@ class LoopSpec:
     history_rate: float = 20.0
     stats_window: float = 5.0
 
-    def build_model(self) -> RobotModel:
-        """The robot's model alone: quick, no compiled kernel (:meth:`build_sim` loads it).
+    def describe(self) -> RobotDescription:
+        """The robot's description alone: quick, neither Pinocchio nor a kernel (the
+        page's process checks it before it starts the loop's: issue 23).
 
         Raises:
-            MmteleopError: the robot cannot be loaded (one line).
+            MmteleopError: the robot's description cannot be read (one line).
         """
-        from mmteleop.model import RobotModel
         from mmteleop.robot.shipped import robot_description
 
-        return RobotModel(robot_description(self.robot))
+        return robot_description(self.robot)
 
     def build_sim(self, model: RobotModel | None = None) -> Simulation:
-        """The simulation alone (what the page draws the robot from), velocity-limited
-        (of ``model``, from :meth:`build_model`, if given)."""
+        """The simulation alone, velocity-limited (of ``model``, if given)."""
         from mmteleop.sim.simulation import Simulation
 
         sim = Simulation(model) if model is not None else Simulation.for_robot(self.robot)

@@ -20,6 +20,11 @@ The status blob is rewritten at least every
 not changed for :data:`STALL_SECONDS`, the loop is *not responding* (stopped, stuck),
 and :attr:`last_error` says so to every viewer.
 
+The page's process builds no model of its own, so it loads neither Pinocchio nor the
+kernels (issue 23): it checks the description (:meth:`~mmteleop.runtime.loop_spec.
+LoopSpec.describe`); the loop's process sends :attr:`robot` (its metadata, drawn by the
+builder replay uses) and the state at rest, or the one line why it could not start.
+
 If the loop's process ends without being asked to (killed, crashed), :attr:`gone` says
 so at once (a thread waits on the process), :attr:`last_error` carries it to the page's
 status line, and every request raises :class:`LoopGone`; the recording written so far
@@ -38,8 +43,9 @@ import threading
 import time
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
@@ -47,11 +53,11 @@ from mmteleop.exceptions import UsageError
 from mmteleop.runtime.exchange import Layout, Segment, check_room, sweep_stale
 from mmteleop.runtime.ghosts import GhostStatus
 from mmteleop.runtime.inputs import InputLimits
-from mmteleop.runtime.loop import ControlLoop, initial_state
 from mmteleop.runtime.loop_process import (
     REQUESTS,
     STOP,
     loop_main,
+    receive_robot,
     request_record,
 )
 from mmteleop.runtime.ratelog import RateLimitedLog
@@ -60,8 +66,9 @@ from mmteleop.runtime.replies import LoopGone, ReplyWatcher, failed
 from mmteleop.runtime.state_ring import history_from_rows, ring_slots_for
 
 if TYPE_CHECKING:
-
+    from mmteleop.io.recorded_robot import RecordedRobot
     from mmteleop.runtime.history import HistorySnapshot
+    from mmteleop.runtime.loop import ControlLoop
     from mmteleop.runtime.loop_spec import LoopSpec
     from mmteleop.runtime.session import RecordingStatus
     from mmteleop.runtime.stats import LoopStats
@@ -170,11 +177,12 @@ class RemoteLoop(RemoteFacade):
     def __init__(self, spec: LoopSpec, *, history_seconds: float = 20.0,
                  layout: Layout | None = None) -> None:
         self.spec = spec
-        model = spec.build_model()  # quick: what is wrong is told before the kernel loads
-        self.layout = layout or Layout(n_joints=model.n_joints,
+        desc = spec.describe()  # quick: what is wrong is told before the loop's process
+        self.layout = layout or Layout(n_joints=len(desc.joints),
                                        ring_slots=ring_slots_for(spec.rate, history_seconds))
         check_room(self.layout.nbytes)
-        self.sim = spec.build_sim(model)
+        self._robot: RecordedRobot | None = None
+        self._initial: StepState | None = None  # the robot at rest
         self.rate = float(spec.rate)
         self.dt = 1.0 / self.rate
         self.realtime = bool(spec.realtime)
@@ -208,27 +216,57 @@ class RemoteLoop(RemoteFacade):
                         len(stale), ", ".join(stale))
         segment = Segment(self.layout)
         ctx = multiprocessing.get_context("spawn")  # this process has threads: no fork
+        recv, send = ctx.Pipe(duplex=False)
         process = ctx.Process(target=loop_main, name="mmteleop-loop", daemon=True,
                               args=(self.spec, segment.name, self.layout, os.getpid(),
-                                    logging.getLogger().getEffectiveLevel()))
+                                    logging.getLogger().getEffectiveLevel(), send))
         process.start()
+        send.close()
         self.segment, self.process = segment, process
         deadline = time.monotonic() + timeout
-        while not self._status():  # its first (well-formed) status
-            if not process.is_alive() or time.monotonic() > deadline:
-                process.kill()
-                process.join(5.0)
-                self.segment, self.process = None, None
-                segment.close()
-                raise UsageError(f"the control loop process did not start (exit code "
-                                 f"{process.exitcode}); see the lines above")
-            time.sleep(0.01)
+        try:
+            self._robot, self._initial = receive_robot(recv, process, deadline)
+            while not self._status():  # its first (well-formed) status
+                if not process.is_alive() or time.monotonic() > deadline:
+                    raise UsageError(f"the control loop process did not start (exit code "
+                                     f"{process.exitcode}); see the lines above")
+                time.sleep(0.01)
+        except BaseException:
+            process.kill()
+            process.join(5.0)
+            self.segment, self.process = None, None
+            segment.close()
+            raise
+        finally:
+            recv.close()
         # Both processes have it mapped: the name can go, so the memory is freed with the
         # last of them however they end, a kill of the whole group included (issue 26, H2).
         segment.unlink_name()
         self._replies = ReplyWatcher(segment.mailbox, lambda: self.gone)
         threading.Thread(target=self._watch, name="mmteleop-loop-watch", daemon=True).start()
         logger.info("control loop in process %d", process.pid)
+
+    @property
+    def robot(self) -> RecordedRobot:
+        """The robot as the page draws it (from the metadata the loop's process sent at
+        start, through the builder replay uses).
+
+        Raises:
+            UsageError: the loop's process was never started.
+        """
+        if self._robot is None:
+            raise UsageError("the control loop process is not started")
+        return self._robot
+
+    def _at_rest(self) -> StepState:
+        """The state before the first step: the robot at rest, the current target."""
+        initial = self._initial
+        if initial is None:
+            raise UsageError("the control loop process is not started")
+        if (cmd := self._status().get("command")) is None:
+            return initial
+        return replace(initial, eps=float(cmd.eps), p_world_target=cmd.p_world_target.copy(),
+                       q_world_target=cmd.q_world_target.copy())
 
     def _watch(self) -> None:
         process = self.process
@@ -392,7 +430,7 @@ class RemoteLoop(RemoteFacade):
         if segment is None:
             if self._latest is not None:  # pragma: no cover - stopped
                 return self._latest[1]
-            return initial_state(self.sim, self._status()["command"])
+            return self._at_rest()
         n = segment.ring.count
         cached = self._latest
         if cached is not None and cached[0] == n:
@@ -402,7 +440,7 @@ class RemoteLoop(RemoteFacade):
             if state is not None:
                 self._latest = (n, state)
                 return state
-        return initial_state(self.sim, self._status()["command"])
+        return self._at_rest()
 
     @property
     def recording_first_step(self) -> int:
@@ -458,5 +496,5 @@ def _recording_args(path: Any, metadata: Any = None) -> tuple[tuple[Any, ...], d
     return (Path(path), meta), {}
 
 
-ServedLoop = ControlLoop | RemoteLoop
+ServedLoop: TypeAlias = "ControlLoop | RemoteLoop"
 """Either loop the page can serve: on a thread of its process, or in a process of its own."""

@@ -4,10 +4,12 @@ item 8), so that ``serve`` can answer browsers while it compiles.
 After an install or a change the kernel (:func:`mmteleop.control._compile.kernels`) is a
 real compile of some 30 s, which holds the GIL of the process doing it and cannot be
 interrupted (LLVM runs in C). :class:`KernelWarmup` does it in a short-lived child that
-writes numba's on-disk cache and exits; the page's process and the loop's then load the
-kernel from that cache in under a second. A warm cache (:func:`cache_cold` False) starts
-no child at all. A stop (Ctrl-C, SIGTERM) ends the child at once: numba writes its cache
-files atomically, so a killed compile leaves no half-written entry.
+writes numba's on-disk cache and exits; the loop's process (or the page's, with
+``--loop-thread``) then loads the kernel from that cache in under a second. Whether the
+cache is cold (:func:`cache_cold`) is asked in that child too, which exits at once if it
+is warm: the page's process never imports the kernels (issue 23). A stop (Ctrl-C,
+SIGTERM) ends the child at once: numba writes its cache files atomically, so a killed
+compile leaves no half-written entry.
 """
 
 from __future__ import annotations
@@ -21,7 +23,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from mmteleop.control._compile import cache_cold
 from mmteleop.exceptions import one_line
 from mmteleop.lifetime import die_with_parent
 
@@ -32,6 +33,14 @@ MAX_ERROR = 300
 """Longest error line the compile process reports [characters]."""
 
 
+def cache_cold() -> bool:
+    """:func:`mmteleop.control._compile.cache_cold` (imported here: it loads the kernels'
+    modules)."""
+    from mmteleop.control._compile import cache_cold as cold
+
+    return cold()
+
+
 def compile_kernels() -> float:
     """Compile (or load) the kernel; seconds it took."""
     from mmteleop.control._compile import kernels
@@ -39,12 +48,20 @@ def compile_kernels() -> float:
     return kernels().seconds
 
 
-def _compile_child(conn: Any, compile_fn: Callable[[], float], parent: int) -> None:
-    """Entry point of the compile process: compile, say how long or why not, exit (at
-    once if the page's process ends: no orphan compiling on)."""
+def _compile_child(conn: Any, compile_fn: Callable[[], float], parent: int,
+                   check: bool = False) -> None:
+    """Entry point of the compile process: with ``check``, say whether the cache is cold
+    and exit if not; compile, say how long or why not, exit (at once if the page's
+    process ends: no orphan compiling on)."""
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the page, which ends us
     try:
+        if check:
+            cold = cache_cold()
+            conn.send(("cold", cold))
+            if not cold:
+                conn.send(("ok", 0.0))
+                return
         conn.send(("ok", compile_fn()))
     except BaseException as exc:  # one line for the page and the terminal
         line = f"{type(exc).__name__}: {one_line(exc)}"
@@ -56,15 +73,18 @@ class KernelWarmup:
     """Compiles the kernel in a child process if numba's cache is cold (module doc).
 
     Args:
-        cold: Whether the cache is cold (default: :func:`cache_cold`); False starts no
-            child, and :meth:`wait` is done at once.
+        cold: Whether the cache is cold; None (the default): the child asks
+            :func:`cache_cold` first, and :attr:`cold` turns True once it says so;
+            False starts no child, and :meth:`wait` is done at once.
         compile_fn: What the child runs (a module-level function, for pickling):
             :func:`compile_kernels`, or a test's.
     """
 
     def __init__(self, cold: bool | None = None,
                  compile_fn: Callable[[], float] = compile_kernels) -> None:
-        self.cold = cache_cold() if cold is None else bool(cold)
+        self.cold = bool(cold)
+        """Whether the cache is cold (the kernel compiles): False until the child says
+        so, when it asks."""
         self.started = time.monotonic()
         self.error: str | None = None
         """Why the compile failed (one line), once :meth:`wait` returned True."""
@@ -72,11 +92,13 @@ class KernelWarmup:
         """How long the child's compile took [s], once done."""
         self.process: multiprocessing.process.BaseProcess | None = None
         self._conn: multiprocessing.connection.Connection | None = None
-        if self.cold:
+        self._answer: Any = None
+        if cold is None or cold:
             ctx = multiprocessing.get_context("spawn")  # the page has threads: no fork
             recv, send = ctx.Pipe(duplex=False)
-            self.process = ctx.Process(target=_compile_child, args=(send, compile_fn, os.getpid()),
-                                       name="mmteleop-compile", daemon=True)
+            self.process = ctx.Process(target=_compile_child, name="mmteleop-compile",
+                                       args=(send, compile_fn, os.getpid(), cold is None),
+                                       daemon=True)
             self.process.start()
             send.close()
             self._conn = recv
@@ -93,14 +115,10 @@ class KernelWarmup:
         if process is None or conn is None:
             return True
         process.join(timeout)
+        self._receive(conn)
         if process.is_alive():
             return False
-        answer: Any = None
-        try:
-            if conn.poll():
-                answer = conn.recv()
-        except (EOFError, OSError):
-            answer = None
+        answer = self._answer
         conn.close()
         self.process, self._conn = None, None
         if isinstance(answer, tuple) and answer[0] == "ok" and process.exitcode == 0:
@@ -110,6 +128,18 @@ class KernelWarmup:
         else:
             self.error = f"the compile process ended (exit code {process.exitcode})"
         return True
+
+    def _receive(self, conn: multiprocessing.connection.Connection) -> None:
+        """Read what the child sent so far: whether the cache is cold, the answer."""
+        try:
+            while conn.poll():
+                message = conn.recv()
+                if isinstance(message, tuple) and message[0] == "cold":
+                    self.cold = bool(message[1])
+                else:
+                    self._answer = message
+        except (EOFError, OSError):
+            pass
 
     def stop(self, timeout: float = 1.0) -> None:
         """End the child now if it still compiles (SIGTERM, then SIGKILL after

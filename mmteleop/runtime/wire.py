@@ -44,7 +44,7 @@ from mmteleop.runtime.inputs import InputLimits
 from mmteleop.runtime.leash import TargetLeash
 from mmteleop.runtime.session import RecordingStatus
 from mmteleop.runtime.stats import LoopStats
-from mmteleop.sim.simulation import Command
+from mmteleop.sim.command import Command
 from mmteleop.state import StepState
 
 DATACLASSES: dict[str, type] = {cls.__name__: cls for cls in (

@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,8 +17,11 @@ from mmteleop.control.policies import EpsPolicy, ReachEps
 from mmteleop.control.settings import TertiaryObjective
 from mmteleop.exceptions import UsageError
 from mmteleop.quaternion import quat_from_matrix
-from mmteleop.sim.simulation import Command, Simulation
+from mmteleop.sim.command import Command
 from mmteleop.state import StepState
+
+if TYPE_CHECKING:  # the names and scripts of the scenarios load no kernel (issue 23)
+    from mmteleop.sim.simulation import Simulation
 
 
 @dataclass(frozen=True)
@@ -192,7 +196,10 @@ def run_scenario(
     Returns:
         One state per control step, ``t`` from 0 to ``duration`` inclusive.
     """
-    sim = sim or Simulation()
+    if sim is None:
+        from mmteleop.sim.simulation import Simulation
+
+        sim = Simulation()
     sim.reset()
     n_steps = scenario.n_steps(dt)
     states: list[StepState] = []

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ from mmteleop.model import BASE_CODES, RobotModel
 from mmteleop.quaternion import quat_from_matrix
 from mmteleop.robot.description import RobotDescription
 from mmteleop.robot.shipped import embedded_description, robot_description
+from mmteleop.sim.command import Command
 from mmteleop.state import StepState
 from mmteleop.timebase import TimeGrid
 from mmteleop.weighting import clamp_eps
@@ -54,27 +55,6 @@ def _embedded_home() -> tuple[float, ...]:
 def home_configuration() -> np.ndarray:
     """The embedded robot's home ``[x, y, phi, q_1 .. q_8]`` (``embedded.toml``), shape (11,)."""
     return np.array(_embedded_home())
-
-
-@dataclass(frozen=True)
-class Command:
-    """What the operator (or a scenario) asks of the robot for one control step.
-
-    Attributes:
-        p_world_target: Desired operating-end position ``x_rd`` [m], shape (3,).
-        q_world_target: Desired orientation, unit quaternion wxyz, shape (4,).
-        eps: Weighting variable in [0, 1]: 0 platform, 1 arm. Ignored while the
-            simulation has an ``eps`` policy (which may read it as ``eps_command``).
-        v_y: Lateral slip velocity to inject this step (a disturbance, eq. 4) [m/s];
-            added to the simulation's :class:`SlipModel`, if any.
-        eps_source: Where ``eps`` came from (recorded as ``StepState.eps_source``).
-    """
-
-    p_world_target: np.ndarray
-    q_world_target: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
-    eps: float = 0.0
-    v_y: float = 0.0
-    eps_source: str = "manual"
 
 
 @dataclass(frozen=True)

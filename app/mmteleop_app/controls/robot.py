@@ -109,9 +109,9 @@ def wire_number(
 
 def _slip_hint(loop: Any, hint: str) -> str:
     """``hint``, or why the robot cannot slip (a fixed base: the slider is disabled)."""
-    if loop.sim.has_slip:
+    if loop.robot.has_slip:
         return hint
-    return f"{loop.sim.description.name} has a fixed base: it cannot slip."
+    return f"{loop.robot.name} has a fixed base: it cannot slip."
 
 
 def add_slip_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:

@@ -10,21 +10,18 @@ command (target and ``eps``) to ``eta`` and the task errors (eqs. 18-20).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import importlib
+import importlib.util
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from mmteleop.control.controller import WeightedController
-from mmteleop.control.controllers.pink_ik import PinkController, pink_available
-from mmteleop.control.controllers.variants import (
-    ExactPinvController,
-    LiteralController,
-    UnweightedController,
-)
 from mmteleop.control.limits import JointLimits
-from mmteleop.control.reference import ReferenceController
 from mmteleop.control.settings import ControllerSettings, Gains, SingularityDamping
 from mmteleop.exceptions import UsageError
-from mmteleop.model import RobotModel
+
+if TYPE_CHECKING:
+    from mmteleop.control.reference import ReferenceController
+    from mmteleop.model import RobotModel
 
 __all__ = [
     "CONTROLLERS",
@@ -46,33 +43,60 @@ class ControllerPlugin:
     Attributes:
         name: Short name (``--controllers``, recordings' metadata, the ghosts' labels).
         description: One line: what it is and what it shows.
-        cls: Its class; built as ``cls(gains, settings, model)``.
+        target: Its class, as ``"module:Class"``; imported at first use (:attr:`cls`),
+            so that the names and descriptions load no kernel (the page's process
+            lists them: issue 23).
         needs: The optional extra it needs (``"bench"``), or None.
     """
 
     name: str
     description: str
-    cls: Callable[..., ReferenceController]
+    target: str
     needs: str | None = None
 
+    @property
+    def cls(self) -> type[ReferenceController]:
+        """Its class; built as ``cls(gains, settings, model)``."""
+        module, name = self.target.split(":")
+        cls: type[ReferenceController] = getattr(importlib.import_module(module), name)
+        return cls
+
     def available(self) -> bool:
-        """Whether it can be built here (its extra, if any, is installed)."""
-        return self.needs is None or pink_available()
+        """Whether it can be built here: its extra, if any, is installed (found, not
+        imported: pink imports Pinocchio; :func:`~.pink_ik.pink_available` imports it)."""
+        return self.needs is None or _bench_installed()
+
+
+_WEIGHTED = "mmteleop.control.controller"
+_VARIANTS = "mmteleop.control.controllers.variants"
+_PINK = "mmteleop.control.controllers.pink_ik"
+_QP_SOLVERS = ("daqp", "proxsuite", "quadprog", "osqp")
+"""The modules of the QP solvers pink is run with (``pink_ik``'s solvers)."""
+
+
+def _bench_installed() -> bool:
+    find = importlib.util.find_spec
+    return (find("pink") is not None and find("qpsolvers") is not None
+            and any(find(m) is not None for m in _QP_SOLVERS))
 
 
 CONTROLLERS: dict[str, ControllerPlugin] = {
     p.name: p
     for p in (
         ControllerPlugin("weighted", "eq. 17 with the normalised activations of W(eps) and "
-                         "damping (the default; docs/paper-departures.md)", WeightedController),
+                         "damping (the default; docs/paper-departures.md)",
+                         f"{_WEIGHTED}:WeightedController"),
         ControllerPlugin("literal", "eq. 17 as printed: eq. 9's f_1 on the platform, exact "
-                         "weighted pseudo-inverse, no activation rescaling", LiteralController),
+                         "weighted pseudo-inverse, no activation rescaling",
+                         f"{_VARIANTS}:LiteralController"),
         ControllerPlugin("exact-pinv", "the paper's weighting (Section-3 assignment) with the "
-                         "exact weighted pseudo-inverse of eq. 15", ExactPinvController),
+                         "exact weighted pseudo-inverse of eq. 15",
+                         f"{_VARIANTS}:ExactPinvController"),
         ControllerPlugin("unweighted", "plain Moore-Penrose pseudo-inverses, eps ignored",
-                         UnweightedController),
+                         f"{_VARIANTS}:UnweightedController"),
         ControllerPlugin("pink", "pink's QP differential IK: frame + posture tasks, W(eps) as "
-                         "a damping cost (needs the [bench] extra)", PinkController, "bench"),
+                         "a damping cost (needs the [bench] extra)",
+                         f"{_PINK}:PinkController", "bench"),
     )
 }
 """Every controller, by name, in the order they are listed."""
