@@ -19,7 +19,7 @@ import pytest
 from _procs import gone
 from _viser_ws import wait_until
 
-from mmteleop.exceptions import InputError
+from mmteleop.exceptions import InputError, UsageError
 from mmteleop.io.recording import read_recording
 from mmteleop.runtime import ControlLoop, LoopGone, LoopSpec, RemoteLoop, exchange
 from mmteleop.runtime.exchange import Segment
@@ -67,6 +67,35 @@ def test_setters_answer_as_the_loop_in_this_process(remote: RemoteLoop) -> None:
     assert remote.step_count == n  # paused: no step
     remote.resume()
     assert remote.wait_steps(10)
+
+
+def test_the_page_draws_the_robot_the_loop_published(remote: RemoteLoop) -> None:
+    """The robot and the state at rest the loop's process sent at start (issue 23) are
+    what this process computes from its own simulation of the same spec."""
+    from mmteleop.runtime.loop import initial_state
+
+    sim = LoopSpec(rate=RATE, realtime=False).build_sim()
+    here = ControlLoop(sim, rate=RATE)
+    mine, theirs = remote.robot, here.robot
+    assert mine.description == theirs.description == sim.description
+    assert mine.section_names == ("platform", "arm") and mine.has_slip == sim.has_slip
+    assert mine.weighting is not None
+    for eps in (0.0, 0.3, 1.0):
+        np.testing.assert_array_equal(mine.weighting.sections(eps),
+                                      sim.controller.weighting().sections(eps))
+    assert remote.published is not None
+    rest, truth = remote.published.initial, initial_state(sim, here.command)
+    for name in ("p_world_ee", "q_world_ee", "base", "q", "dq"):
+        np.testing.assert_allclose(getattr(rest, name), getattr(truth, name), atol=1e-12)
+
+
+def test_a_loop_that_cannot_be_built_says_why_in_one_line() -> None:
+    """An error building the loop in its process reaches the page as its one line."""
+    loop = RemoteLoop(LoopSpec(rate=0.5, realtime=False))  # the description is fine
+    with pytest.raises(UsageError) as err:
+        loop.start()
+    assert "rate must be in [1," in str(err.value) and "\n" not in str(err.value)
+    assert loop.process is None and not loop.running
 
 
 def test_history_and_latest_follow_the_ring(remote: RemoteLoop) -> None:

@@ -9,6 +9,7 @@ this class's, each forwarding to one of the loop's collaborators: :attr:`inputs`
 
 from __future__ import annotations
 
+import functools
 import time
 from concurrent.futures import Future
 from pathlib import Path
@@ -22,6 +23,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from mmteleop.control.controller import Gains
+    from mmteleop.io.recorded_robot import RecordedRobot
     from mmteleop.runtime.ghosts import Ghost, GhostSet, GhostStatus
     from mmteleop.runtime.inputs import Inputs
     from mmteleop.runtime.session import RecordingSession, RecordingStatus
@@ -58,6 +60,15 @@ class LoopFacade:
     session: RecordingSession
     ghosts: GhostSet
     _latest: StepState
+
+    @functools.cached_property
+    def robot(self) -> RecordedRobot:
+        """The robot as the page draws it: from the simulation's metadata, through the
+        builder replay uses (:func:`~mmteleop.io.recorded_robot.published_robot`), as a
+        loop in its own process publishes it (issue 23)."""
+        from mmteleop.io.recorded_robot import published_robot
+
+        return published_robot(self.sim.metadata())
 
     def submit(self, name: str, *args: Any, **kwargs: Any) -> Future[Any]:
         """Run ``name(*args, **kwargs)`` (one of :data:`REQUESTS`) and return its future:

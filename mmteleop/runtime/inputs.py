@@ -28,7 +28,7 @@ from mmteleop.runtime.playback import Playback
 if TYPE_CHECKING:
     from mmteleop.control.controller import Gains
     from mmteleop.sim.scenario import Scenario
-    from mmteleop.sim.simulation import Command, Simulation
+    from mmteleop.sim.simulation import Command, Simulation, SlipModel
     from mmteleop.state import StepState
 
 
@@ -166,6 +166,16 @@ def _target_position(limits: InputLimits, p_world: Any, current: np.ndarray,
     p = np.clip(finite_vector(p_world, 3, "target position"), limits.target_min,
                 limits.target_max)
     return _leashed(limits.leash, p, current, ee_position)
+
+
+def _slip_model(sigma: float) -> SlipModel | None:
+    """A random walk of intensity ``sigma`` added to the slip (None for 0); imported here,
+    in the loop's process: the page's never loads the simulation (issue 23)."""
+    if sigma <= 0:
+        return None
+    from mmteleop.sim.simulation import SlipModel, SlipParams
+
+    return SlipModel(SlipParams(sigma=sigma))
 
 
 def _check_slip(sim: Simulation, value: float) -> None:
@@ -437,9 +447,7 @@ class Inputs:
         if req.gains is not None:
             sim.set_gains(kp=req.gains[0], ko=req.gains[1])
         if req.slip_sigma is not None:
-            from mmteleop.sim.simulation import SlipModel, SlipParams
-
-            sim.slip = SlipModel(SlipParams(sigma=req.slip_sigma)) if req.slip_sigma > 0 else None
+            sim.slip = _slip_model(req.slip_sigma)
         if req.reset or req.hold:  # nothing may keep pushing a held or reset robot
             sim.slip = None
             with self._lock:

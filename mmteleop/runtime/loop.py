@@ -34,7 +34,6 @@ from mmteleop.state import StepState
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from mmteleop.io.recorded_robot import RecordedRobot
     from mmteleop.runtime.realtime import IdleLatencyRequest
     from mmteleop.runtime.session import RecorderFactory, RecordingStatus
     from mmteleop.runtime.stats import LoopStats
@@ -231,15 +230,6 @@ class ControlLoop(LoopFacade):
         return done - now
 
     # ---------------------------------------------------------------- outputs
-
-    @functools.cached_property
-    def robot(self) -> RecordedRobot:
-        """The robot as the page draws it: from its simulation's metadata, through the
-        builder replay uses (:func:`~mmteleop.io.recorded_robot.published_robot`), as a
-        loop in its own process publishes it (issue 23)."""
-        from mmteleop.io.recorded_robot import published_robot
-
-        return published_robot(self.sim.metadata())
 
     @property
     def latest(self) -> StepState:

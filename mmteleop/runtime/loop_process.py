@@ -31,11 +31,13 @@ from __future__ import annotations
 
 import gc
 import logging
+import multiprocessing
 import os
 import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from mmteleop.exceptions import MmteleopError, UsageError, one_line
@@ -51,6 +53,7 @@ if TYPE_CHECKING:
     from mmteleop.io.recorded_robot import RecordedRobot
     from mmteleop.runtime.loop import ControlLoop
     from mmteleop.runtime.loop_spec import LoopSpec
+    from mmteleop.sim.command import Command
     from mmteleop.state import StepState
 
 logger = logging.getLogger(__name__)
@@ -115,11 +118,46 @@ def _build(spec: LoopSpec, ready: Connection | None) -> ControlLoop:
         raise SystemExit(1) from None
 
 
-def receive_robot(conn: Connection, process: BaseProcess, deadline: float
-                  ) -> tuple[RecordedRobot, StepState]:
+@dataclass(frozen=True)
+class Published:
+    """What the loop's process sends the page at start (:func:`robot_info`), as the page
+    keeps it.
+
+    Attributes:
+        robot: The robot, built from the metadata by the builder replay uses
+            (:func:`~mmteleop.io.recorded_robot.published_robot`).
+        initial: The state before the first step (the robot at rest).
+    """
+
+    robot: RecordedRobot
+    initial: StepState
+
+    def at_rest(self, command: Command | None) -> StepState:
+        """The state at rest with ``command``'s target and ε (None: as sent)."""
+        if command is None:
+            return self.initial
+        return replace(self.initial, eps=float(command.eps),
+                       p_world_target=command.p_world_target.copy(),
+                       q_world_target=command.q_world_target.copy())
+
+
+def spawn_loop(spec: LoopSpec, segment_name: str, layout: Layout
+               ) -> tuple[BaseProcess, Connection]:
+    """Start :func:`loop_main` in a new process (*spawn*: the page's process has
+    threads, so no fork); returns it and the end of the pipe it sends the robot on."""
+    ctx = multiprocessing.get_context("spawn")
+    recv, send = ctx.Pipe(duplex=False)
+    process = ctx.Process(target=loop_main, name="mmteleop-loop", daemon=True,
+                          args=(spec, segment_name, layout, os.getpid(),
+                                logging.getLogger().getEffectiveLevel(), send))
+    process.start()
+    send.close()
+    return process, recv
+
+
+def receive_robot(conn: Connection, process: BaseProcess, deadline: float) -> Published:
     """On the page's side: wait for the loop's process to send :func:`robot_info` and
-    return the robot (:func:`~mmteleop.io.recorded_robot.published_robot`) and its state
-    at rest.
+    return it as :class:`Published` (``conn`` is closed).
 
     Raises:
         UsageError: the one line the loop's process sent instead, or it ended, sent
@@ -128,23 +166,25 @@ def receive_robot(conn: Connection, process: BaseProcess, deadline: float
     from mmteleop.io.recorded_robot import published_robot
     from mmteleop.state import StepState
 
-    while not conn.poll(0.05):
-        if not process.is_alive() and not conn.poll(0.05):
-            process.join(1.0)
-            raise UsageError(f"the control loop process did not start (exit code "
-                             f"{process.exitcode}); see the lines above")
-        if time.monotonic() > deadline:
-            raise UsageError("the control loop process did not start in time")
     try:
+        while not conn.poll(0.05):
+            if not process.is_alive() and not conn.poll(0.05):
+                process.join(1.0)
+                raise UsageError(f"the control loop process did not start (exit code "
+                                 f"{process.exitcode}); see the lines above")
+            if time.monotonic() > deadline:
+                raise UsageError("the control loop process did not start in time")
         kind, value = decode(conn.recv_bytes())
     except (EOFError, OSError, Malformed, TypeError, ValueError):
         raise UsageError("the control loop process sent no robot") from None
+    finally:
+        conn.close()
     if kind == "error":
         raise UsageError(str(value))
     if not (kind == "ready" and isinstance(value, dict)
             and isinstance(value.get("initial"), StepState)):
         raise UsageError("the control loop process sent a malformed robot")
-    return published_robot(value["metadata"]), value["initial"]
+    return Published(published_robot(value["metadata"]), value["initial"])
 
 
 def loop_status(loop: ControlLoop, host: LoopHost) -> dict[str, Any]:

@@ -43,7 +43,6 @@ import threading
 import time
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
 
@@ -56,9 +55,10 @@ from mmteleop.runtime.inputs import InputLimits
 from mmteleop.runtime.loop_process import (
     REQUESTS,
     STOP,
-    loop_main,
+    Published,
     receive_robot,
     request_record,
+    spawn_loop,
 )
 from mmteleop.runtime.ratelog import RateLimitedLog
 from mmteleop.runtime.remote_facade import RemoteFacade
@@ -181,10 +181,8 @@ class RemoteLoop(RemoteFacade):
         self.layout = layout or Layout(n_joints=len(desc.joints),
                                        ring_slots=ring_slots_for(spec.rate, history_seconds))
         check_room(self.layout.nbytes)
-        self._robot: RecordedRobot | None = None
-        self._initial: StepState | None = None  # the robot at rest
-        self.rate = float(spec.rate)
-        self.dt = 1.0 / self.rate
+        self.published: Published | None = None  # sent at start: the robot, at rest
+        self.rate, self.dt = float(spec.rate), 1.0 / float(spec.rate)
         self.realtime = bool(spec.realtime)
         self.segment: Segment | None = None
         self.process: multiprocessing.process.BaseProcess | None = None
@@ -210,22 +208,15 @@ class RemoteLoop(RemoteFacade):
         """
         if self.process is not None:
             return
-        stale = sweep_stale()
-        if stale:
+        if stale := sweep_stale():
             logger.info("removed %d shared-memory segment(s) left by killed runs: %s",
                         len(stale), ", ".join(stale))
         segment = Segment(self.layout)
-        ctx = multiprocessing.get_context("spawn")  # this process has threads: no fork
-        recv, send = ctx.Pipe(duplex=False)
-        process = ctx.Process(target=loop_main, name="mmteleop-loop", daemon=True,
-                              args=(self.spec, segment.name, self.layout, os.getpid(),
-                                    logging.getLogger().getEffectiveLevel(), send))
-        process.start()
-        send.close()
+        process, recv = spawn_loop(self.spec, segment.name, self.layout)
         self.segment, self.process = segment, process
         deadline = time.monotonic() + timeout
         try:
-            self._robot, self._initial = receive_robot(recv, process, deadline)
+            self.published = receive_robot(recv, process, deadline)
             while not self._status():  # its first (well-formed) status
                 if not process.is_alive() or time.monotonic() > deadline:
                     raise UsageError(f"the control loop process did not start (exit code "
@@ -237,8 +228,6 @@ class RemoteLoop(RemoteFacade):
             self.segment, self.process = None, None
             segment.close()
             raise
-        finally:
-            recv.close()
         # Both processes have it mapped: the name can go, so the memory is freed with the
         # last of them however they end, a kill of the whole group included (issue 26, H2).
         segment.unlink_name()
@@ -248,25 +237,13 @@ class RemoteLoop(RemoteFacade):
 
     @property
     def robot(self) -> RecordedRobot:
-        """The robot as the page draws it (from the metadata the loop's process sent at
-        start, through the builder replay uses).
+        """The robot as the page draws it (:attr:`published`)."""
+        return self._published().robot
 
-        Raises:
-            UsageError: the loop's process was never started.
-        """
-        if self._robot is None:
+    def _published(self) -> Published:
+        if self.published is None:
             raise UsageError("the control loop process is not started")
-        return self._robot
-
-    def _at_rest(self) -> StepState:
-        """The state before the first step: the robot at rest, the current target."""
-        initial = self._initial
-        if initial is None:
-            raise UsageError("the control loop process is not started")
-        if (cmd := self._status().get("command")) is None:
-            return initial
-        return replace(initial, eps=float(cmd.eps), p_world_target=cmd.p_world_target.copy(),
-                       q_world_target=cmd.q_world_target.copy())
+        return self.published
 
     def _watch(self) -> None:
         process = self.process
@@ -430,7 +407,7 @@ class RemoteLoop(RemoteFacade):
         if segment is None:
             if self._latest is not None:  # pragma: no cover - stopped
                 return self._latest[1]
-            return self._at_rest()
+            return self._published().at_rest(self._status().get("command"))
         n = segment.ring.count
         cached = self._latest
         if cached is not None and cached[0] == n:
@@ -440,7 +417,7 @@ class RemoteLoop(RemoteFacade):
             if state is not None:
                 self._latest = (n, state)
                 return state
-        return self._at_rest()
+        return self._published().at_rest(self._status().get("command"))
 
     @property
     def recording_first_step(self) -> int:
