@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import importlib
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 import mmteleop
 
@@ -19,6 +22,18 @@ def test_every_public_name_resolves_to_its_module_s_object() -> None:
         obj = getattr(mmteleop, name)
         assert obj is getattr(sys.modules[module], name), name
     assert set(mmteleop.__all__) <= set(dir(mmteleop))
+
+
+@pytest.mark.parametrize("package", ["mmteleop.control", "mmteleop.control.controllers",
+                                     "mmteleop.sim", "mmteleop.runtime"])
+def test_every_lazily_re_exported_name_resolves(package: str) -> None:
+    """The packages that re-export their names at first use (mmteleop._lazy, issue 23)."""
+    pkg = importlib.import_module(package)
+    assert set(pkg.__all__) == set(pkg._EXPORTS) and set(pkg.__all__) <= set(dir(pkg))
+    for name, module in pkg._EXPORTS.items():
+        assert getattr(pkg, name) is getattr(importlib.import_module(module), name), name
+    with pytest.raises(AttributeError, match="no_such_name"):
+        pkg.no_such_name  # noqa: B018
 
 
 def test_an_unknown_name_is_an_attribute_error() -> None:

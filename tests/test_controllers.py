@@ -110,6 +110,14 @@ def test_registry_names_and_descriptions(model: MobileManipulator) -> None:
         assert plugin.name == name and "\n" not in plugin.description and plugin.description
     assert type(make_controller("weighted", model)) is WeightedController
     assert make_controller("literal", model).model is model
+    for cls, name in ((LiteralController, "literal"), (ExactPinvController, "exact-pinv"),
+                      (UnweightedController, "unweighted")):  # named, imported at first use
+        assert CONTROLLERS[name].cls is cls
+    # Found without importing pink (which imports Pinocchio): what importing it says.
+    from mmteleop.control.controllers.pink_ik import PinkController, pink_available
+
+    assert CONTROLLERS["pink"].available() == pink_available()
+    assert CONTROLLERS["pink"].cls is PinkController
     assert parse_controller_names(" weighted, literal ") == ["weighted", "literal"]
     with pytest.raises(UsageError, match="unknown controller 'nope'"):
         parse_controller_names("weighted,nope")

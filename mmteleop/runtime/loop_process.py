@@ -181,7 +181,8 @@ def receive_robot(conn: Connection, process: BaseProcess, deadline: float) -> Pu
         conn.close()
     if kind == "error":
         raise UsageError(str(value))
-    if not (kind == "ready" and isinstance(value, dict)
+    if not (kind == "ready" and isinstance(value, dict) and isinstance(value.get("metadata"),
+                                                                      dict)
             and isinstance(value.get("initial"), StepState)):
         raise UsageError("the control loop process sent a malformed robot")
     return Published(published_robot(value["metadata"]), value["initial"])
