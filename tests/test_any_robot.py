@@ -185,6 +185,14 @@ def test_a_descriptions_activation_table_drives_the_controller(tmp_path) -> None
     p, quat = _near_target(model, np.random.default_rng(4))
     etas, _, _ = _run(model, ctrl, 0.0, p, quat, 20)
     assert np.max(np.abs(etas[:, 3:])) > 0.0
+    # The page draws the same activations, from the metadata alone (issue 23).
+    from mmteleop.io.recorded_robot import published_robot
+
+    drawn = published_robot(_sim(model).metadata())
+    assert drawn.weighting is not None and drawn.section_names == ("platform", "arm")
+    for eps in (0.0, 0.4, 1.0):
+        np.testing.assert_array_equal(drawn.weighting.sections(eps),
+                                      ctrl.weighting().sections(eps))
 
 
 # ------------------------------------------------ every feature, on every robot (issue 22)

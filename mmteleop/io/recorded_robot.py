@@ -32,10 +32,10 @@ from mmteleop.weighting import WeightParams, section_activation
 
 __all__ = [
     "ARM_RGB",
-    "published_robot",
     "FROZEN_RGB",
     "PLATFORM_RGB",
     "RecordedRobot",
+    "published_robot",
     "recorded_description",
     "recorded_robot",
     "section_rgb",
@@ -109,12 +109,6 @@ class RecordedRobot:
     def has_slip(self) -> bool:
         """Whether the robot's base can slip (any base but a fixed one)."""
         return self.description is None or bool(self.description.base_inputs)
-
-    @property
-    def n_joints(self) -> int | None:
-        """Length of a state's ``q``: the section joints (None: the embedded robot's,
-        whose description was not kept)."""
-        return None if self.description is None else len(self.description.joints)
 
     def activation(self, eps: float) -> tuple[float, ...]:
         """Each section's activation at ``eps`` (1 free, 0 frozen), base to tip."""
