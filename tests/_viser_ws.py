@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import re
 import socket
 import threading
 import time
@@ -229,6 +230,21 @@ def connect(app: Any, **kw: Any) -> tuple[WsClient, Any]:
 def uuid(handle: Any) -> str:
     """The id viser's messages use for a GUI handle."""
     return str(handle._impl.uuid)
+
+
+class GuiWatcher(WsClient):
+    """A headless viser client that keeps the text of every message it receives."""
+
+    def __init__(self, port: int) -> None:
+        self.texts: list[str] = []
+        super().__init__(port, keep_files=True)
+
+    def _keep_files(self, frame: bytes) -> None:
+        self.texts.extend(repr(m) for m in decode_frame(frame))
+
+    def seen(self, pattern: str) -> bool:
+        """True if a message received so far matches the regular expression."""
+        return any(re.search(pattern, t) for t in list(self.texts))
 
 
 @contextlib.contextmanager

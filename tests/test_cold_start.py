@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 from _procs import children, gone
-from _viser_ws import WsClient, decode_frame, wait_until
+from _viser_ws import GuiWatcher, wait_until
 from test_app_browser import _free_port
 
 from mmteleop.io import read_recording
@@ -84,21 +84,6 @@ class Served:
         took = time.monotonic() - t0
         self._reader.join(10)
         return took
-
-
-class GuiWatcher(WsClient):
-    """A headless viser client that keeps the text of every message it receives."""
-
-    def __init__(self, port: int) -> None:
-        self.texts: list[str] = []
-        super().__init__(port, keep_files=True)
-
-    def _keep_files(self, frame: bytes) -> None:
-        self.texts.extend(repr(m) for m in decode_frame(frame))
-
-    def seen(self, pattern: str) -> bool:
-        """True if a message received so far matches the regular expression."""
-        return any(re.search(pattern, t) for t in list(self.texts))
 
 
 def _recorded(record: Path) -> int:

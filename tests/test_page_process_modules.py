@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from _procs import children
-from _viser_ws import WsClient, decode_frame, wait_until
+from _viser_ws import GuiWatcher, wait_until
 from test_robots_served import _serve, _stop
 
 HEAVY = re.compile(r"pinocchio|numba|llvmlite", re.IGNORECASE)
@@ -36,24 +36,10 @@ def heavy_libraries(pid: int) -> set[str]:
     return found
 
 
-class _Watcher(WsClient):
-    """A headless viewer that keeps the text of every message it receives."""
-
-    def __init__(self, port: int) -> None:
-        self.texts: list[str] = []
-        super().__init__(port, keep_files=True)
-
-    def _keep_files(self, frame: bytes) -> None:
-        self.texts.extend(repr(m) for m in decode_frame(frame))
-
-    def seen(self, pattern: str) -> bool:
-        return any(re.search(pattern, t) for t in list(self.texts))
-
-
 def test_the_pages_process_maps_neither_pinocchio_nor_numba(tmp_path: Path) -> None:
     port, proc = _serve("embedded", tmp_path)
     try:
-        viewer = _Watcher(port)
+        viewer = GuiWatcher(port)
         try:  # the live page's controls: the robot drawn, this browser's folders built
             assert wait_until(lambda: viewer.seen("'label': 'Start recording'"),
                               timeout=600.0), viewer.texts[-3:]
