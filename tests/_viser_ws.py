@@ -67,11 +67,15 @@ class WsClient:
         keep_gui: Decode every frame and keep the GUI's inputs (:attr:`gui`: label ->
             uuid; :attr:`props`: uuid -> props and value, updates applied), to drive a
             server in another process by its labels.
+        keep_frames: Keep every frame's bytes as received (:attr:`frames`).
     """
 
     def __init__(self, port: int, read_delay: float | None = 0.0,
-                 keep_files: bool = False, ack: bool = False, keep_gui: bool = False) -> None:
+                 keep_files: bool = False, ack: bool = False, keep_gui: bool = False,
+                 keep_frames: bool = False) -> None:
         self.port = port
+        self.keep_frames = keep_frames
+        self.frames: list[bytes] = []
         self.read_delay = read_delay
         self.keep_files = keep_files
         self.keep_gui = keep_gui
@@ -122,10 +126,8 @@ class WsClient:
                 msg = await self._ws.recv()
                 self.messages += 1
                 self.bytes += len(msg)
-                if self.keep_files and isinstance(msg, bytes):
-                    self._keep_files(msg)
-                if self.keep_gui and isinstance(msg, bytes):
-                    self._keep_gui(msg)
+                if isinstance(msg, bytes):
+                    self._keep(msg)
                 if self._wire is not None:
                     kinds, replies = self._wire.split(msg)
                     for kind, n in kinds.items():
@@ -139,6 +141,14 @@ class WsClient:
                     await asyncio.sleep(self.read_delay)
         except (websockets.ConnectionClosed, asyncio.CancelledError, OSError):
             return
+
+    def _keep(self, frame: bytes) -> None:
+        if self.keep_frames:
+            self.frames.append(frame)
+        if self.keep_files:
+            self._keep_files(frame)
+        if self.keep_gui:
+            self._keep_gui(frame)
 
     def _keep_files(self, frame: bytes) -> None:
         for m in decode_frame(frame):

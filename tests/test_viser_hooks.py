@@ -13,8 +13,10 @@ import viser
 from _viser_ws import WsClient, wait_until
 from packaging.specifiers import SpecifierSet
 from viser._messages import GuiUpdateMessage
+from viser.infra import _infra
 
 from mmteleop.exceptions import UsageError
+from mmteleop_app import _viser_fanout as fanout
 from mmteleop_app import _viser_private as private
 from mmteleop_app import noise, viser_hooks
 from mmteleop_app.page import start_server
@@ -45,6 +47,9 @@ def test_every_guard_installs_on_the_pinned_viser_for_a_real_client(
         assert type(ws._broadcast_buffer.message_event).__name__.startswith("ThreadSafe")
         assert all(cb != server.gui._handle_gui_updates
                    for cb in ws._incoming_handlers[GuiUpdateMessage])
+        # Each broadcast window encoded once for every viewer (issue 24).
+        assert fanout.broadcast_frames(server) is not None
+        assert _infra._message_producer is fanout._shared_producer
         client = WsClient(server.get_port())
         try:
             assert wait_until(lambda: len(server.get_clients()) == 1)

@@ -77,24 +77,6 @@ def warm_icons(icons: Iterable[viser.IconName]) -> None:
         logger.debug("icon warm-up skipped", exc_info=True)
 
 
-def force_transform_pose(
-    gizmo: viser.TransformControlsHandle, position: np.ndarray, wxyz: np.ndarray
-) -> None:
-    """Put ``gizmo`` at ``(position, wxyz)`` and send it even if viser believes it is
-    there already.
-
-    Why private: a handle's setter sends nothing when the new value equals the stored
-    one, but a client may have stored junk there (wrong length, strings) that the
-    browser never showed. Invalidating the stored pose in ``gizmo._impl`` makes the
-    public setters send.
-    """
-    impl = gizmo._impl
-    impl.position = np.full(3, np.nan)
-    impl.wxyz = np.full(4, np.nan)
-    gizmo.position = np.asarray(position, dtype=float)
-    gizmo.wxyz = np.asarray(wxyz, dtype=float)
-
-
 def gui_uuid(handle: Any) -> str:
     """The DOM id viser gives a GUI input (its ``for=`` label target).
 
@@ -207,6 +189,7 @@ def cap_incoming_frames(server: viser.ViserServer, client_id: int, max_bytes: in
 
 def _wake_waiters(event: Any) -> None:
     """What ``asyncio.Event.set`` does, on the event's own loop thread."""
+    event._mmteleop_pending = False  # a set() from now on schedules its own wake-up
     event._value = True
     for fut in list(event._waiters):
         if not fut.done():
@@ -222,10 +205,13 @@ class _ThreadSafeEvent:
             super().set()  # type: ignore[misc]
             return
         self._value = True  # type: ignore[attr-defined]  # read at once by is_set()
+        if getattr(self, "_mmteleop_pending", False):
+            return  # the wake-up on its way wakes every waiter there is when it runs
+        self._mmteleop_pending = True  # one loop wake-up (a syscall) per burst (issue 24)
         try:
             loop.call_soon_threadsafe(_wake_waiters, self)
         except RuntimeError:  # loop closed: nobody left to wake
-            pass
+            self._mmteleop_pending = False
 
 
 _SAFE_EVENT_CLASSES: dict[type, type] = {}

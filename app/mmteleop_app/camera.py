@@ -138,12 +138,22 @@ def framing_points(base: np.ndarray, p_world_ee: np.ndarray,
 
 
 def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Right, up and backward unit vectors of a camera looking along ``-direction``."""
-    back = direction / np.linalg.norm(direction)
-    right = np.cross(UP, back)
-    norm = np.linalg.norm(right)
-    right = np.array([1.0, 0.0, 0.0]) if norm < 1e-9 else right / norm
-    return right, np.cross(back, right), back
+    """Right, up and backward unit vectors of a camera looking along ``-direction``.
+
+    Plain floats, not ``np.cross``/``np.linalg.norm``: this runs for every browser in
+    every sync, on 3-vectors, where numpy's per-call overhead is the whole cost."""
+    dx, dy, dz = (float(v) for v in direction)
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+    bx, by, bz = dx / n, dy / n, dz / n
+    ux, uy, uz = (float(v) for v in UP)
+    rx, ry, rz = uy * bz - uz * by, uz * bx - ux * bz, ux * by - uy * bx
+    norm = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if norm < 1e-9:
+        rx, ry, rz = 1.0, 0.0, 0.0
+    else:
+        rx, ry, rz = rx / norm, ry / norm, rz / norm
+    up = (by * rz - bz * ry, bz * rx - bx * rz, bx * ry - by * rx)
+    return np.array((rx, ry, rz)), np.array(up), np.array((bx, by, bz))
 
 
 def project(view: View, points: np.ndarray) -> np.ndarray:
@@ -151,13 +161,22 @@ def project(view: View, points: np.ndarray) -> np.ndarray:
     [-1, 1] on both axes; a point behind the camera gets ``inf``."""
     right, up, back = _basis(view.position - view.look_at)
     rel = np.asarray(points, dtype=float) - view.position
-    depth = -(rel @ back)
+    cam = rel @ np.column_stack((right, up, back))  # (N, 3): right, up, back
+    depth = -cam[:, 2]
     ty = math.tan(0.5 * view.fov_y)
     tx = ty * view.aspect
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ndc = np.column_stack([(rel @ right) / (depth * tx), (rel @ up) / (depth * ty)])
-    ndc[depth <= 1e-6] = np.inf
+    behind = depth <= 1e-6
+    safe = np.where(behind, 1.0, depth)
+    ndc = cam[:, :2] / (safe[:, None] * np.array((tx, ty)))
+    ndc[behind] = np.inf
     return ndc
+
+
+def _extent_ndc(ndc: np.ndarray) -> float:
+    """:func:`extent` of points already projected (N, 2)."""
+    if not np.all(np.isfinite(ndc)):
+        return math.inf
+    return float(np.max(0.5 * (ndc.max(axis=0) - ndc.min(axis=0))))
 
 
 def in_view(view: View, points: np.ndarray, limit: float = TRIGGER) -> bool:
@@ -169,10 +188,7 @@ def extent(view: View, points: np.ndarray) -> float:
     """How much of the view ``points`` (N, 3) fill: half their NDC span on the axis
     they fill most (``1 / MARGIN`` right after :func:`frame`); ``inf`` if a point is
     behind the camera."""
-    ndc = project(view, points)
-    if not np.all(np.isfinite(ndc)):
-        return math.inf
-    return float(np.max(0.5 * (ndc.max(axis=0) - ndc.min(axis=0))))
+    return _extent_ndc(project(view, points))
 
 
 def view_direction(view: View) -> np.ndarray:
@@ -376,9 +392,10 @@ class FollowCamera:
         point left the view), ``"in"`` (the content shrank), or None."""
         if self._requested or not self._framed:
             return "now"
-        if not in_view(view, essential if self._user_chose else points):
+        ndc = project(view, essential if self._user_chose else points)  # once for both
+        if not bool(np.all(np.abs(ndc) <= TRIGGER)):  # in_view
             return "out"
-        if not self._user_chose and extent(view, points) < ZOOM_IN:
+        if not self._user_chose and _extent_ndc(ndc) < ZOOM_IN:
             return "in"
         return None
 

@@ -15,7 +15,7 @@ import viser
 from mmteleop.runtime import LatestOnly
 from mmteleop.weighting import activation_shares
 
-from ._viser_private import force_transform_pose
+from ._viser_fanout import force_transform_pose, set_quietly
 from .camera import BODY, add_follow_toggle, framing_points
 from .controls import Page, Shown
 from .controls._host import add_operator_button
@@ -199,7 +199,9 @@ class ClientView:
         ):
             return
         shown.p, shown.q = np.array(p, float), np.array(q, float)
-        self.target.value = vec3(np.round(np.asarray(p, dtype=float), 4))
+        # Quietly: the box's echo of a change no browser made was a message and a task
+        # per viewer for nothing (issue 24).
+        set_quietly(self.target, vec3(np.round(np.asarray(p, dtype=float), 4)))
         show_orientation(self, q)
         self.force_gizmo_pose(p, q)
 

@@ -12,6 +12,7 @@ import viser
 from mmteleop.exceptions import UsageError
 
 from . import noise, number_boxes
+from ._viser_fanout import share_broadcast_frames
 from ._viser_private import (
     cap_incoming_frames,
     guard_gui_updates,
@@ -137,6 +138,8 @@ def guard_clients(server: viser.ViserServer) -> None:
     warnings and handler failures as rate-limited one-line logs."""
     noise.install()
     _installed("make_server_thread_safe", make_server_thread_safe(server))
+    # Not a guard: each broadcast window encoded once for all viewers (issue 24).
+    _installed("share_broadcast_frames", share_broadcast_frames(server))
     _installed("guard_gui_updates", guard_gui_updates(
         server, lambda handle, exc: noise.refused_value(None, handle, exc)))
 

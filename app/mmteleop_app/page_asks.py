@@ -10,10 +10,11 @@ leaves the last figures on the page, and the page goes on.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from typing import Any
 
@@ -44,6 +45,7 @@ class PageAsks:
         self._stats: tuple[float, LoopStats] | None = None
         self.event_loop: asyncio.AbstractEventLoop | None = None
         """viser's event loop (known from the first connection on)."""
+        self._batch: list[Callable[[], None]] | None = None
 
     def stats(self) -> LoopStats:
         """The loop's last statistics, asked for again at most every
@@ -88,7 +90,36 @@ class PageAsks:
         if loop is None or getattr(loop, "_thread_id", None) == threading.get_ident():
             fn()
             return
+        if self._batch is not None:  # in :meth:`batched`, on the thread that opened it
+            self._batch.append(fn)
+            return
         try:
             loop.call_soon_threadsafe(fn)
         except RuntimeError:  # the server stopped
             pass
+
+    @contextlib.contextmanager
+    def batched(self) -> Iterator[None]:
+        """While the block runs (on the display thread), :meth:`on_loop` collects its
+        functions; at the end they run on viser's event loop in order, in one call:
+        one wake-up of the loop per display frame, not one per browser (issue 24)."""
+        batch: list[Callable[[], None]] = []
+        self._batch = batch
+        try:
+            yield
+        finally:
+            self._batch = None
+            if batch and (loop := self.event_loop) is not None:
+                try:
+                    loop.call_soon_threadsafe(_run_all, batch)
+                except RuntimeError:  # the server stopped
+                    pass
+
+
+def _run_all(fns: list[Callable[[], None]]) -> None:
+    """Run each of ``fns`` (one failing does not stop the rest)."""
+    for fn in fns:
+        try:
+            fn()
+        except Exception:  # as a lone call_soon_threadsafe callback: logged
+            logger.exception("a display update on the event loop failed")

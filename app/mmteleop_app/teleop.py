@@ -318,11 +318,10 @@ class TeleopApp(Stoppable):
     # ------------------------------------------------------------ display loop
 
     def _frame(self, k: int) -> None:
-        """One display frame. The work is spread over frames (plots and trails on
-        different frames, each browser's controls on every ``display/client_rate``-th
-        frame, browsers staggered) so that no frame holds the GIL for long; every part
-        is sent as one atomic batch (one wake-up of viser's event loop, not one per
-        value)."""
+        """One display frame. The work is spread over frames (plots and trails on different
+        frames, each browser's controls on every ``display/client_rate``-th frame, browsers
+        staggered) so that no frame holds the GIL for long; every part is sent as one
+        atomic batch (one wake-up of viser's event loop, not one per value)."""
         loop = self.loop
         state = loop.latest
         cmd = loop.command
@@ -342,10 +341,11 @@ class TeleopApp(Stoppable):
         status_n = max(1, round(self.client_rate / 2.0))  # the status text at ~2 Hz
         due = [(v, ((k + i) // sync_every) % status_n == 0)
                for i, v in enumerate(views) if (k + i) % sync_every == 0]
-        # Everything (shared scene and plots, each browser's controls) is released
-        # together, right after a step (the last pace): one burst of viser's event loop.
+        # Everything (shared scene and plots, each browser's controls, its values set on
+        # the event loop in one call) is released together, right after a step: one burst.
         with contextlib.ExitStack() as batch:
             batch.enter_context(self.server.atomic())
+            batch.enter_context(self.asks.batched())
             self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
             if self.ghost_scene is not None:
                 self.ghost_scene.update([(g.name, g.latest) for g in loop.ghosts.ghosts])

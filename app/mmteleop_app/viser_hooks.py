@@ -22,6 +22,8 @@ import viser
 from mmteleop.exceptions import UsageError
 from mmteleop.runtime import is_loopback_host
 
+from ._viser_fanout import frames_available
+
 logger = logging.getLogger(__name__)
 
 TESTED_VISER = ">=1.1.1,<1.2"
@@ -36,11 +38,14 @@ class Hook:
         name: The hook's function(s) in :mod:`._viser_private`.
         guards: What the page loses without it (one short phrase).
         probe: True if a server has what the hook needs (no browser required).
+        guard: False for a hook that only saves work (its absence is said, never a
+            reason to refuse serving).
     """
 
     name: str
     guards: str
     probe: Callable[[viser.ViserServer], bool]
+    guard: bool = True
 
 
 def _ws(server: viser.ViserServer) -> Any:
@@ -92,6 +97,8 @@ HOOKS: tuple[Hook, ...] = (
     Hook("queue_file_start, queue_file_part, transfer_pending", "paced downloads",
          lambda s: _client_buffers()
          and _messages("FileTransferStartDownload", "FileTransferPart")),
+    Hook("share_broadcast_frames", "each broadcast encoded once for all viewers (CPU only)",
+         frames_available, guard=False),
 )
 """Every guard of :mod:`._viser_private` and its probe."""
 
@@ -121,8 +128,8 @@ def check_hooks(server: viser.ViserServer, host: str) -> None:
     what = "; ".join(f"{h.name} ({h.guards})" for h in missing)
     line = (f"viser {getattr(viser, '__version__', '?')} lacks the private names of: "
             f"{what}; the tested viser is {TESTED_VISER}")
-    if not is_loopback_host(host):
+    if not is_loopback_host(host) and any(h.guard for h in missing):
         raise UsageError(f"{line}: refusing to serve on {host} without these guards "
                          f"(pip install 'viser{TESTED_VISER}', or serve on 127.0.0.1)")
-    logger.warning("%s (served on loopback only, so the page starts without them)", line)
+    logger.warning("%s (the page starts without them)", line)
     print(f"mmteleop: warning: {line}", flush=True)

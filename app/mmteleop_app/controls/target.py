@@ -22,6 +22,7 @@ import viser
 from mmteleop.quaternion import quat_from_rpy, rpy_from_quat
 from mmteleop.runtime import EPS_SOURCES
 
+from .._viser_fanout import set_quietly
 from ._host import Host, same_vector, vec3
 
 GIZMO_MODES = ("Move", "Rotate")
@@ -66,7 +67,7 @@ def show_orientation(view: Host, q: np.ndarray) -> None:
     """Show orientation ``q`` (4,) wxyz in the *Roll, pitch, yaw* boxes (if it differs)."""
     rpy = rpy_degrees(q)
     if not same_angles(rpy, view.rpy.value):
-        view.rpy.value = rpy
+        set_quietly(view.rpy, rpy)  # no echo of our own change (issue 24)
 
 
 def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float]:
