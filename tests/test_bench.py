@@ -151,7 +151,7 @@ def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:
     text = format_report(bench_json)
     for row in bench_json["rows"].values():
         assert row["label"] in text
-    assert "served loop" in text and "target (issues 5, 17, 23)" in text
+    assert "served loop" in text and "target (issues 5, 17, 23, 24)" in text
     assert "event loop during a 60-Hz drag" in text
     assert "processes (1 kHz)" in text and "updates/s" in text
     assert "bytes per viewer" in text

@@ -1,5 +1,5 @@
-"""The lecture-hall figures of ``mmteleop bench`` (issue 17): the served loop with 0 to
-50 viewers, the loop in a process of its own as ``mmteleop serve`` runs it, against the
+"""The lecture-hall figures of ``mmteleop bench`` (issues 17, 24): the served loop with 0
+to 100 viewers, the loop in a process of its own as ``mmteleop serve`` runs it, against the
 loop on a thread of the page's process, in one run.
 
 Adds to section 6 of :mod:`mmteleop.bench.report`: the CPU of each process (page, loop,
@@ -15,8 +15,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-SCALE_COUNTS = (0, 1, 8, 25, 50)
+SCALE_COUNTS = (0, 1, 8, 25, 50, 100)
 """Viewer counts of the full run's served phases."""
+UPDATE_TARGETS = {50: 15.0, 100: 8.0}
+"""Issue 24's scene updates per viewer and second (min over viewers), by viewer count
+(issue 17 asked 10 of 50 viewers)."""
 SCALE_RECORDING = (8, 50)
 """Viewer counts repeated with the session recorded (full run)."""
 THREAD_COUNTS = (8,)
@@ -43,13 +46,27 @@ def _name(p: dict[str, Any]) -> str:
     return name + ("" if p.get("loop_process", False) else ", loop thread")
 
 
+def cpu_per_update_ms(p: dict[str, Any]) -> float:
+    """The page's CPU per viewer per scene update of a served phase [ms of a core]:
+    its CPU over the updates all its (fast) viewers got (0 without viewers); the
+    figure issue 24 halves, less dependent on what else the machine runs than the
+    updates themselves."""
+    fast = p["viewers"] - p.get("slow_viewers", 0)
+    updates = fast * p.get("updates_per_s_median", 0.0)
+    return 1e3 * p.get("cpu_page", 0.0) / updates if updates > 0 else 0.0
+
+
 def scale_lines(served: Sequence[dict[str, Any]]) -> list[str]:
     """The processes' table: on time, period error, CPU of each process [% of a core],
-    the loop process's RSS and the scene updates per viewer and second."""
+    the loop process's RSS, the scene updates per viewer and second and the page's CPU
+    per viewer update (:func:`cpu_per_update_ms`)."""
     lines = ["", f"{'processes (1 kHz)':<32} {'on time':>8} {'p99 err':>8} {'CPU page':>9} "
-             f"{'loop':>6} {'viewers':>8} {'loop RSS':>9} {'updates/s':>10} {'':>6}",
+             f"{'loop':>6} {'viewers':>8} {'loop RSS':>9} {'updates/s':>10} {'':>6} "
+             f"{'page CPU':>9}",
              f"{'':<32} {'':>8} {'[ms]':>8} {'[%]':>9} {'[%]':>6} {'[%]':>8} {'[MB]':>9} "
-             f"{'min':>10} {'median':>6}"]
+             f"{'min':>10} {'median':>6} {'/update':>9}",
+             f"{'':<32} {'':>8} {'':>8} {'':>9} {'':>6} {'':>8} {'':>9} {'':>10} {'':>6} "
+             f"{'[ms]':>9}"]
     for p in served:
         if p.get("ghosts"):
             continue
@@ -58,7 +75,7 @@ def scale_lines(served: Sequence[dict[str, Any]]) -> list[str]:
             f"{p['period_error_p99_ms']:8.3f} {100 * p.get('cpu_page', 0.0):9.0f} "
             f"{100 * p.get('cpu_loop', 0.0):6.0f} {100 * p.get('cpu_viewers', 0.0):8.0f} "
             f"{p.get('loop_rss_mb', 0.0):9.1f} {p.get('updates_per_s_min', 0.0):10.1f} "
-            f"{p.get('updates_per_s_median', 0.0):6.1f}")
+            f"{p.get('updates_per_s_median', 0.0):6.1f} {cpu_per_update_ms(p):9.3f}")
     return lines
 
 
@@ -74,7 +91,7 @@ def scale_targets(served: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     def add(name: str, target: str, value: float | None, met: bool | None) -> None:
         out.append({"name": name, "target": target, "value": value, "met": met})
 
-    for n, on_time, p99 in ((8, 0.999, 0.1), (50, 0.995, None)):
+    for n, on_time, p99 in ((8, 0.999, 0.1), (50, 0.995, None), (100, 0.995, None)):
         for rec in (False, True):
             p = phase(n, rec)
             if p is None:
@@ -85,9 +102,10 @@ def scale_targets(served: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             if p99 is not None:
                 add(f"{what}: period error p99", f"< {p99:g} ms", p["period_error_p99_ms"],
                     p["period_error_p99_ms"] < p99)
-            if n == 50:
-                add(f"{what}: updates per viewer", ">= 10 /s", p["updates_per_s_min"],
-                    p["updates_per_s_min"] >= 10.0)
+            if n in UPDATE_TARGETS:
+                goal = UPDATE_TARGETS[n]
+                add(f"{what}: updates per viewer", f">= {goal:g} /s", p["updates_per_s_min"],
+                    p["updates_per_s_min"] >= goal)
     for p in served:
         if p["viewers"] and not p.get("ghosts"):
             add(f"{_name(p)}: bytes per viewer", "<= 100 kB/s",
