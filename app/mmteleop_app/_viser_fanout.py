@@ -225,7 +225,7 @@ def force_transform_pose(
         impl.position, impl.wxyz = np.full(3, np.nan), np.full(4, np.nan)
         gizmo.position, gizmo.wxyz = np.asarray(p), np.asarray(q)
         return
-    impl.position[:] = p
-    impl.wxyz[:] = q
+    # New arrays: a client may have stored one of another length there.
+    impl.position, impl.wxyz = np.array(p, dtype=float), np.array(q, dtype=float)
     queue(_messages.SetPositionMessage(name, p))
     queue(_messages.SetOrientationMessage(name, q))

@@ -308,7 +308,8 @@ def format_report(report: dict[str, Any]) -> str:
     lines += _browser_lines(report.get("browser", []))
     lines += drag_lines(report.get("drag", []))
     if report["targets"]:
-        lines += ["", f"{'target (issues 5, 17, 23, 24)':<52} {'goal':>20} {'measured':>10}  status"]
+        lines += ["", f"{'target (issues 5, 17, 23, 24)':<52} {'goal':>20} "
+                  f"{'measured':>10}  status"]
         for t in report["targets"]:
             value = "-" if t["value"] is None else f"{t['value']:.3g}"
             status = {True: "met", False: "MISSED", None: "n/a"}[t["met"]]
