@@ -161,3 +161,26 @@ def test_text_report_has_every_row(bench_json: dict[str, Any]) -> None:
 def test_summarise_ns() -> None:
     s = summarise_ns(np.array([1000, 2000, 3000]))
     assert s["median_us"] == 2.0 and s["n"] == 3
+
+
+def _phase(n: int, updates_min: float, updates_median: float, cpu_page: float) -> dict[str, Any]:
+    return {"viewers": n, "loop_process": True, "recording": False, "ghosts": [],
+            "slow_viewers": 0, "on_time_fraction": 0.999, "period_error_p99_ms": 0.01,
+            "updates_per_s_min": updates_min, "updates_per_s_median": updates_median,
+            "cpu_page": cpu_page, "bytes_received_per_viewer_per_s": 5e4}
+
+
+def test_issue_24_update_targets_and_the_cpu_per_viewer_update() -> None:
+    from mmteleop.bench.scale import SCALE_COUNTS, cpu_per_update_ms, scale_targets
+
+    assert 100 in SCALE_COUNTS
+    phases = [_phase(50, 14.9, 16.0, 0.8), _phase(100, 8.0, 9.0, 0.9)]
+    by_name = {t["name"]: t for t in scale_targets(phases)}
+    fifty = by_name["loop process, 50 viewers: updates per viewer"]
+    hundred = by_name["loop process, 100 viewers: updates per viewer"]
+    assert (fifty["target"], fifty["met"]) == (">= 15 /s", False)
+    assert (hundred["target"], hundred["met"]) == (">= 8 /s", True)
+    assert "loop process, 100 viewers: on time" in by_name
+    # 0.8 of a core over 50 viewers x 16 updates/s: 1 ms per viewer update.
+    assert cpu_per_update_ms(phases[0]) == pytest.approx(1.0)
+    assert cpu_per_update_ms(_phase(0, 0.0, 0.0, 0.1)) == 0.0
