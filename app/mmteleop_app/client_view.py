@@ -286,26 +286,27 @@ class ClientView:
                      gains: tuple[float, float]) -> None:
         """Show the loop's values (on viser's event loop; a control whose own request
         is still out shows its answer when it comes instead)."""
-        shown, busy = self.shown, self.requests.busy
-        if not busy("target") and not busy("orientation"):
-            if shown.box_stale:  # a drag's last answer left the box behind
-                shown.box_stale = False
-                self.target.value = vec3(shown.p)
-                show_orientation(self, shown.q)
-            self.show_target(cmd.p_world_target, cmd.q_world_target)
-        if eps != shown.eps and not busy("eps"):
-            shown.eps = float(eps)
-            self.eps.value = shown.eps
-        if self.slip_noise.value != slip_noise and not busy("slip noise"):
-            self.slip_noise.value = slip_noise
-        if self.eps_source.value != eps_source and not busy("eps_source"):
-            self.eps_source.value = eps_source
-        if cmd.v_y != shown.v_y and not busy("slip"):
-            shown.v_y = float(cmd.v_y)
-            self.v_y.value = shown.v_y
-        if gains != shown.gains and not self.app.seat.is_operator(self.id):
-            shown.gains = gains
-            self.kp.value, self.ko.value = gains
+        with self.client.atomic():  # one wake-up of viser's loop, not one per value
+            shown, busy = self.shown, self.requests.busy
+            if not busy("target") and not busy("orientation"):
+                if shown.box_stale:  # a drag's last answer left the box behind
+                    shown.box_stale = False
+                    self.target.value = vec3(shown.p)
+                    show_orientation(self, shown.q)
+                self.show_target(cmd.p_world_target, cmd.q_world_target)
+            if eps != shown.eps and not busy("eps"):
+                shown.eps = float(eps)
+                self.eps.value = shown.eps
+            if self.slip_noise.value != slip_noise and not busy("slip noise"):
+                self.slip_noise.value = slip_noise
+            if self.eps_source.value != eps_source and not busy("eps_source"):
+                self.eps_source.value = eps_source
+            if cmd.v_y != shown.v_y and not busy("slip"):
+                shown.v_y = float(cmd.v_y)
+                self.v_y.value = shown.v_y
+            if gains != shown.gains and not self.app.seat.is_operator(self.id):
+                shown.gains = gains
+                self.kp.value, self.ko.value = gains
 
     def _sync_activation(self, activation: tuple[float, ...]) -> None:
         if not self.section_bars:
