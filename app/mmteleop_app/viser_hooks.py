@@ -100,7 +100,9 @@ HOOKS: tuple[Hook, ...] = (
     Hook("share_broadcast_frames", "each broadcast encoded once for all viewers (CPU only)",
          frames_available, guard=False),
 )
-"""Every guard of :mod:`._viser_private` and its probe."""
+"""Every guard of :mod:`._viser_private` and its probe, and the one hook of
+:mod:`._viser_fanout` that only saves CPU (``guard=False``: said when missing, never a
+reason to refuse serving; the page then takes viser's own path)."""
 
 
 def missing_hooks(server: viser.ViserServer) -> list[Hook]:
