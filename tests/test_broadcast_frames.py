@@ -1,7 +1,8 @@
 """Each broadcast window is encoded once and the same bytes go to every viewer that is up
 to date (``mmteleop_app._viser_fanout``, issue 24 item 3); what each viewer decodes is
 what the page set, a client's own messages reach only it, a late joiner gets the current
-scene, and a viser without the names falls back to its own path."""
+scene, and a viser without the names falls back to its own path; a browser's box set
+without viser's echo, its gizmo's pose sent every time."""
 
 from __future__ import annotations
 
@@ -135,4 +136,47 @@ def test_without_its_names_the_page_takes_viser_s_path(
         out = capsys.readouterr().out.strip().splitlines()
         assert len(out) == 1 and "share_broadcast_frames" in out[0]
     finally:
+        server.stop()
+
+
+def test_a_quiet_set_sends_the_value_once_without_the_echo_and_a_forced_pose_always() -> None:
+    server = start_server("127.0.0.1", _free_port(), "quiet")
+    client: WsClient | None = None
+    try:
+        client = WsClient(server.get_port(), keep_frames=True)
+        assert wait_until(lambda: len(server.get_clients()) == 1, 60.0)
+        handle = next(iter(server.get_clients().values()))
+        box = handle.gui.add_vector3("box", initial_value=(0.0, 0.0, 0.0))
+        gizmo = handle.scene.add_transform_controls("/g")
+        echoes: list[Any] = []
+
+        @box.on_update
+        async def _(event: Any) -> None:
+            echoes.append(event)
+
+        uid = str(box._impl.uuid)
+
+        def updates() -> list[Any]:
+            return [m["updates"]["value"] for m in _messages(client)
+                    if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == uid]
+
+        fanout.set_quietly(box, (1.0, 2.0, 3.0))
+        assert wait_until(lambda: len(updates()) == 1, 60.0)
+        # (viser would merge a second update of the box queued before this one left)
+        queued = handle._websock_connection.get_message_buffer().message_from_id
+        fanout.set_quietly(box, (1.0, 2.0, 3.0))  # unchanged: nothing queued
+        assert not any(getattr(m, "uuid", None) == uid for m in list(queued.values()))
+        box.value = (4.0, 5.0, 6.0)  # the public setter: sent, and its callback runs
+        assert wait_until(lambda: len(updates()) == 2 and len(echoes) == 1, 60.0)
+        assert [tuple(v) for v in updates()] == [(1.0, 2.0, 3.0), (4.0, 5.0, 6.0)]
+        assert box.value == (4.0, 5.0, 6.0)
+        # The gizmo's pose goes out every time, even where viser believes it is.
+        for n in (1, 2):
+            fanout.force_transform_pose(gizmo, (0.1, 0.2, 0.3), (1.0, 0.0, 0.0, 0.0))
+            assert wait_until(lambda n=n: _positions(client, "/g").count((0.1, 0.2, 0.3)) == n,
+                              60.0)
+        assert tuple(gizmo.position) == (0.1, 0.2, 0.3)
+    finally:
+        if client is not None:
+            client.close()
         server.stop()
