@@ -15,7 +15,7 @@ import viser
 from mmteleop.runtime import LatestOnly
 from mmteleop.weighting import activation_shares
 
-from ._viser_private import force_transform_pose
+from ._viser_fanout import force_transform_pose, set_quietly
 from .camera import BODY, add_follow_toggle, framing_points
 from .controls import Page, Shown
 from .controls._host import add_operator_button
@@ -199,7 +199,9 @@ class ClientView:
         ):
             return
         shown.p, shown.q = np.array(p, float), np.array(q, float)
-        self.target.value = vec3(np.round(np.asarray(p, dtype=float), 4))
+        # Quietly: the box's echo of a change no browser made was a message and a task
+        # per viewer for nothing (issue 24).
+        set_quietly(self.target, vec3(np.round(np.asarray(p, dtype=float), 4)))
         show_orientation(self, q)
         self.force_gizmo_pose(p, q)
 
@@ -284,26 +286,27 @@ class ClientView:
                      gains: tuple[float, float]) -> None:
         """Show the loop's values (on viser's event loop; a control whose own request
         is still out shows its answer when it comes instead)."""
-        shown, busy = self.shown, self.requests.busy
-        if not busy("target") and not busy("orientation"):
-            if shown.box_stale:  # a drag's last answer left the box behind
-                shown.box_stale = False
-                self.target.value = vec3(shown.p)
-                show_orientation(self, shown.q)
-            self.show_target(cmd.p_world_target, cmd.q_world_target)
-        if eps != shown.eps and not busy("eps"):
-            shown.eps = float(eps)
-            self.eps.value = shown.eps
-        if self.slip_noise.value != slip_noise and not busy("slip noise"):
-            self.slip_noise.value = slip_noise
-        if self.eps_source.value != eps_source and not busy("eps_source"):
-            self.eps_source.value = eps_source
-        if cmd.v_y != shown.v_y and not busy("slip"):
-            shown.v_y = float(cmd.v_y)
-            self.v_y.value = shown.v_y
-        if gains != shown.gains and not self.app.seat.is_operator(self.id):
-            shown.gains = gains
-            self.kp.value, self.ko.value = gains
+        with self.client.atomic():  # one wake-up of viser's loop, not one per value
+            shown, busy = self.shown, self.requests.busy
+            if not busy("target") and not busy("orientation"):
+                if shown.box_stale:  # a drag's last answer left the box behind
+                    shown.box_stale = False
+                    self.target.value = vec3(shown.p)
+                    show_orientation(self, shown.q)
+                self.show_target(cmd.p_world_target, cmd.q_world_target)
+            if eps != shown.eps and not busy("eps"):
+                shown.eps = float(eps)
+                self.eps.value = shown.eps
+            if self.slip_noise.value != slip_noise and not busy("slip noise"):
+                self.slip_noise.value = slip_noise
+            if self.eps_source.value != eps_source and not busy("eps_source"):
+                self.eps_source.value = eps_source
+            if cmd.v_y != shown.v_y and not busy("slip"):
+                shown.v_y = float(cmd.v_y)
+                self.v_y.value = shown.v_y
+            if gains != shown.gains and not self.app.seat.is_operator(self.id):
+                shown.gains = gains
+                self.kp.value, self.ko.value = gains
 
     def _sync_activation(self, activation: tuple[float, ...]) -> None:
         if not self.section_bars:
