@@ -5,7 +5,7 @@ The public API, for scripts and notebooks (no private module path needed)::
     from mmteleop import Simulation, open_recorder, paper_scenario, run_scenario
 
     sim = Simulation()
-    with open_recorder("paper.mcap", sim.metadata()) as rec:  # in a process of its own
+    with open_recorder("paper.mcap", sim.metadata()) as rec:
         states = run_scenario(paper_scenario(), dt=0.001, sim=sim, on_step=rec.write)
 
 Names are loaded when first used, so ``import mmteleop`` (and any light submodule,

@@ -156,15 +156,22 @@ def test_a_file_that_cannot_be_created_is_the_same_one_line_error(tmp_path: Path
 
 def test_the_recorder_choice_follows_the_environment(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """By default a paced caller (a real-time loop) records in a process of its own and
+    a flat-out one in a thread; the variable forces either."""
+    monkeypatch.delenv(RECORDER_ENV, raising=False)
+    with open_recorder(tmp_path / "a.mcap", {}, pace=lambda need: None) as rec:
+        assert type(rec) is ProcessRecorder
+    with open_recorder(tmp_path / "b.mcap", {}) as rec:
+        assert type(rec) is Recorder
     monkeypatch.setenv(RECORDER_ENV, "thread")
-    with open_recorder(tmp_path / "a.mcap", {}) as rec:
+    with open_recorder(tmp_path / "c.mcap", {}, pace=lambda need: None) as rec:
         assert type(rec) is Recorder
     monkeypatch.setenv(RECORDER_ENV, "process")
-    with open_recorder(tmp_path / "b.mcap", {}) as rec:
+    with open_recorder(tmp_path / "d.mcap", {}) as rec:
         assert type(rec) is ProcessRecorder
     monkeypatch.setenv(RECORDER_ENV, "fast")
     with pytest.raises(RecordingError, match="MMTELEOP_RECORDER='fast'"):
-        open_recorder(tmp_path / "c.mcap", {})
+        open_recorder(tmp_path / "e.mcap", {})
 
 
 def test_a_killed_child_is_an_error_and_what_it_flushed_reads(

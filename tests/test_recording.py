@@ -912,7 +912,7 @@ def test_writer_paces_its_pieces_and_loses_nothing(tmp_path: Path) -> None:
     assert len(calls) >= len(states) / recording_module.PIECE_STATES
 
 
-@pytest.mark.parametrize("kind", ["process", "thread"])
+@pytest.mark.parametrize("kind", ["auto", "thread"])
 def test_control_loop_records_in_a_process_of_its_own_or_paces_its_recorder(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, kind: str) -> None:
     """The loop's recorder runs in a process of its own where it can (Linux); the
@@ -928,7 +928,7 @@ def test_control_loop_records_in_a_process_of_its_own_or_paces_its_recorder(
     try:
         loop.start_recording(tmp_path / "loop.mcap")
         rec = loop.session.recorder
-        if kind == "process" and available():
+        if kind == "auto" and available():
             assert isinstance(rec, ProcessRecorder)
         else:
             assert isinstance(rec, Recorder)

@@ -19,8 +19,8 @@ The child is forked (:func:`available`: Linux): it inherits the metadata and the
 (the Foxglove robot) without pickling, and starts in milliseconds. If the caller's
 process dies, the child sees the pipe close, finishes the file and exits; if the child
 dies, :attr:`ProcessRecorder.error` says so, and what it flushed stays readable.
-:func:`open_recorder` is what the library records with (``MMTELEOP_RECORDER=thread``:
-the thread recorder).
+:func:`open_recorder` is what the library records with: this recorder for a paced
+caller (the served control loop), the thread recorder for a flat-out one.
 """
 
 from __future__ import annotations
@@ -366,22 +366,33 @@ class ProcessRecorder:
 
 
 RECORDER_ENV = "MMTELEOP_RECORDER"
-"""Environment variable: ``thread`` records in the caller's process (:class:`Recorder`)
-even where a process of its own is available; ``process`` (the default) does not."""
+"""Environment variable: ``process`` or ``thread`` forces the recorder
+:func:`open_recorder` gives; ``auto`` (the default) chooses by the caller."""
 
 
 def open_recorder(path: str | Path, metadata: Mapping[str, Any],
                   **kwargs: Any) -> Recorder | ProcessRecorder:
-    """The recorder the library records with: a :class:`ProcessRecorder` where
-    :func:`available` (unless :data:`RECORDER_ENV` is ``thread``), else a
-    :class:`~mmteleop.io.recorder.Recorder`; both take the same arguments.
+    """The recorder the library records with; both kinds take the same arguments.
+
+    By default (:data:`RECORDER_ENV` unset or ``auto``): a paced caller (a ``pace``
+    given: a real-time control loop, which sleeps between steps) gets a
+    :class:`ProcessRecorder` where :func:`available` (the loop's process never runs the
+    encoder, and a killed loop leaves a complete file); a caller running flat out (no
+    ``pace``: ``mmteleop scenario``, the bench, ``compare``, ``collect``) gets the thread
+    :class:`~mmteleop.io.recorder.Recorder`, which encodes each full batch in the
+    caller's thread. Measured on this project's 2-core machine (docs/performance.md,
+    "Fourth round"): packing a state for the pipe costs a flat-out caller 5-8 us, and
+    the headless scenario with recording was no faster with the child (median wall
+    ratio 1.70 against 1.68, 6 interleaved pairs).
 
     Raises:
-        RecordingError: see either class.
+        RecordingError: :data:`RECORDER_ENV` is none of ``auto``, ``process``,
+            ``thread``; or see either class.
     """
-    choice = os.environ.get(RECORDER_ENV, "process").strip().lower()
-    if choice not in ("process", "thread"):
-        raise RecordingError(f"{RECORDER_ENV}={choice!r}: use 'process' or 'thread'")
-    if choice == "process" and available():
+    choice = os.environ.get(RECORDER_ENV, "auto").strip().lower() or "auto"
+    if choice not in ("auto", "process", "thread"):
+        raise RecordingError(f"{RECORDER_ENV}={choice!r}: use 'auto', 'process' or 'thread'")
+    wanted = choice == "process" or (choice == "auto" and kwargs.get("pace") is not None)
+    if wanted and available():
         return ProcessRecorder(path, metadata, **kwargs)
     return Recorder(path, metadata, **kwargs)
