@@ -142,6 +142,28 @@ def test_a_state_that_cannot_be_sent_stops_the_recording_with_one_line(
     assert len(read_recording(tmp_path / "local.mcap").states) == 5
 
 
+@dataclasses.dataclass(frozen=True)
+class Unreadable(StepState):
+    """A state that pickles but cannot be read back (in the recorder's child)."""
+
+    def __setstate__(self, state: object) -> None:
+        raise ValueError("this state cannot be read back")
+
+
+def test_a_message_the_child_cannot_take_stops_it_and_the_caller_is_told(
+        states: list[StepState], tmp_path: Path) -> None:
+    """The child's own failure reaches the caller, also after close (the child's last
+    status must not report the recording as well)."""
+    rec = ProcessRecorder(tmp_path / "unreadable.mcap", {})
+    for s in states[:300]:
+        rec.write(s)
+    rec.write(Unreadable(t=1.0))
+    rec.close()
+    assert rec.error is not None and "cannot be read back" in rec.error
+    assert "\n" not in rec.error
+    assert len(read_recording(tmp_path / "unreadable.mcap").states) == 300
+
+
 def test_a_file_that_cannot_be_created_is_the_same_one_line_error(tmp_path: Path) -> None:
     for target in (tmp_path / "missing" / "x.mcap", tmp_path):
         with pytest.raises(RecordingError) as thread:

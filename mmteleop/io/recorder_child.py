@@ -112,38 +112,35 @@ def _child_main(rows_fd: int, status_fd: int, shared: mmap.mmap, path: Path,
     status.send(("ready", rec.identity))
     state_class = kwargs["state_class"]
     raw = [c for c in rec.extras if isinstance(c, MasterRawChannel)]
-    encoded = 0
+    failure: str | None = None
 
     def publish(n_encoded: int) -> None:
         counters[:] = (rec.n_written, rec.bytes_written, rec.elapsed, n_encoded)
-        if rec.error is not None:
-            _write_error(shared, rec.error)
+        error = failure or rec.error
+        if error is not None:
+            _write_error(shared, error)
 
-    try:
-        encoded = serve(rec, rows, publish, state_class, raw)
-    except Exception as exc:  # a message it cannot take: stop, and say why
-        _write_error(shared, f"recording to {path} stopped: {one_line(exc)}")
-    finally:
-        rec.close()
-        publish(encoded)
-        with contextlib.suppress(OSError):
-            status.send(("closed", {"n_written": rec.n_written,
-                                    "bytes_written": rec.bytes_written,
-                                    "elapsed": rec.elapsed, "n_encoded": encoded,
-                                    "error": rec.error}))
+    encoded, failure = serve(rec, rows, publish, state_class, raw)
+    rec.close()
+    publish(encoded)
+    with contextlib.suppress(OSError):
+        status.send(("closed", {"n_written": rec.n_written, "bytes_written": rec.bytes_written,
+                                "elapsed": rec.elapsed, "n_encoded": encoded,
+                                "error": failure or rec.error}))
     return 0
 
 
 def serve(rec: Recorder, rows: Connection, publish: Any, state_class: type,
-           raw: Sequence[MasterRawChannel]) -> int:
-    """Feed ``rec`` from the pipe until the caller closes it or goes; the states handed."""
+          raw: Sequence[MasterRawChannel]) -> tuple[int, str | None]:
+    """Feed ``rec`` from the pipe until the caller closes it or goes: the states handed
+    to it, and why it stopped early (a message it could not take), else None."""
     encoded = 0
     last = 0.0
     while True:
         try:
             message = rows.recv() if rows.poll(0.05) else None
         except (EOFError, OSError):  # the caller's process is gone: finish the file
-            return encoded
+            return encoded, None
         now = time.monotonic()
         if message is None or now - last > 0.05:
             publish(encoded)
@@ -151,15 +148,18 @@ def serve(rec: Recorder, rows: Connection, publish: Any, state_class: type,
         if message is None:
             continue
         kind = message[0]
-        if kind == "rows":
-            block = RowBlock.from_bytes(message[2], state_class, message[1])
-            rec.write_block(block)
-            encoded += len(block)
-        elif kind == "state":
-            rec.write(pickle.loads(message[1]))
-            encoded += 1
-        elif kind == "raw":
-            for channel in raw:
-                channel.note(message[1], message[2])
-        elif kind == "close":
-            return encoded
+        try:
+            if kind == "rows":
+                block = RowBlock.from_bytes(message[2], state_class, message[1])
+                rec.write_block(block)
+                encoded += len(block)
+            elif kind == "state":
+                rec.write(pickle.loads(message[1]))
+                encoded += 1
+            elif kind == "raw":
+                for channel in raw:
+                    channel.note(message[1], message[2])
+            elif kind == "close":
+                return encoded, None
+        except Exception as exc:  # stop, and say why (the caller reads it)
+            return encoded, f"recording to {rec.path} stopped: {one_line(exc)}"
