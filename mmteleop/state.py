@@ -258,7 +258,7 @@ def _stacked_rows(block: RowBlock
     strings = []
     for f in enc.strings:
         codes = rows[:, column(f.name).start].astype(np.int64).tolist()
-        strings.append([f.codes[c] if 0 <= c < len(f.codes) else f.default for c in codes])
+        strings.append(list(map(f.text_of, codes)))
     return enc, numbers, vectors, strings
 
 

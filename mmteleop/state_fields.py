@@ -69,6 +69,10 @@ class Field:
         """Entries of this field for a robot of ``n_joints`` section joints."""
         return int(n_joints) if self.size is None else self.size
 
+    def text_of(self, code: int) -> str:
+        """A string field's value for its ring number ``code`` (another: ``default``)."""
+        return self.codes[code] if 0 <= code < len(self.codes) else self.default
+
     def csv_columns(self, n_joints: int) -> tuple[str, ...]:
         """This field's CSV columns (empty if it has none)."""
         if self.csv is None:
@@ -193,7 +197,7 @@ class RowLayout:
                 out[f.name] = float(row[sl.start])
             else:
                 code = int(row[sl.start])
-                out[f.name] = f.codes[code] if 0 <= code < len(f.codes) else f.default
+                out[f.name] = f.text_of(code)
         return out
 
 

@@ -152,8 +152,7 @@ class RowBlock(Sequence[Any]):
         value = float(self.rows[i, sl.start])
         if f.kind == "number":
             return value
-        code = int(value)
-        return f.codes[code] if 0 <= code < len(f.codes) else f.default
+        return f.text_of(int(value))
 
 
 class RowState:

@@ -159,10 +159,8 @@ class ProcessRecorder:
         if row is None and type(state) is cls:  # first state, or other joints: look
             joints = joints_of(state, cls)
             if joints is not None and (packer is None or packer.row.n_joints != joints):
-                packer = self._packers.get(joints)
-                if packer is None:
-                    packer = self._packers.setdefault(joints, RowPacker.of(cls, joints))
-                self._packer = packer
+                packer = self._packers.get(joints) or RowPacker.of(cls, joints)
+                self._packers[joints] = self._packer = packer
                 row = packer.pack(state)
         with self._lock:
             self._n_handed += 1
