@@ -15,12 +15,13 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _procs import gone
+from _viser_ws import wait_until
 from mcap.reader import make_reader
 
 from mmteleop.exceptions import RecordingError
@@ -202,13 +203,10 @@ def test_a_killed_child_is_an_error_and_what_it_flushed_reads(
     rec = ProcessRecorder(path, {}, flush_period=0.05)
     for s in states[:1000]:
         rec.write(s)
-    deadline = time.monotonic() + 60.0
-    while rec.n_written < 1000 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert wait_until(lambda: rec.n_written >= 1000, timeout=60.0)
     assert rec.n_written == 1000
     os.kill(rec._pid, signal.SIGKILL)
-    while rec.error is None and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert wait_until(lambda: rec.error is not None, timeout=60.0)
     assert rec.error is not None and "recorder process ended" in rec.error
     rec.write(states[1000])  # ignored, no exception
     rec.close()
@@ -237,22 +235,10 @@ def test_the_child_finishes_the_file_when_the_callers_process_dies(tmp_path: Pat
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           env=env, timeout=120, check=True)
     child = int(done.stdout.split()[-1])
-    deadline = time.monotonic() + 60.0
-    while _alive(child) and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert not _alive(child)
+    assert wait_until(lambda: gone(child), timeout=60.0)
     back = read_recording(path)
     assert not back.truncated and len(back.states) == 700
     assert back.states[-1].t == pytest.approx(0.699)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
-        return f.read().split(")")[-1].split()[0] != "Z"
 
 
 def test_the_child_holds_none_of_the_callers_sockets(tmp_path: Path) -> None:
