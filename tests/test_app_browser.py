@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 from _viser_ws import served_app
 
+from mmteleop.runtime.commands import SetEps, SetTarget, StartRecording, StopRecording
+
 REPO = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -332,8 +334,8 @@ def test_non_operator_inputs_are_ignored(launch: Any, app_in_process: Any) -> No
     assert _wait_until(lambda: w_thumb.get_attribute("aria-disabled") == "true")
     assert _wait_until(lambda: _target_inputs(watcher).nth(0).is_disabled())
     assert watcher.get_by_text("Watching").first.is_visible()
-    eps_before = app.loop.command.eps
-    p_before = app.loop.command.p_world_target.copy()
+    eps_before = app.loop.status().command.eps
+    p_before = app.loop.status().command.p_world_target.copy()
 
     # ... and even when typed anyway (viser leaves a disabled slider's number box
     # editable; a crafted client could send anything), the server ignores them.
@@ -354,15 +356,15 @@ def test_non_operator_inputs_are_ignored(launch: Any, app_in_process: Any) -> No
             if _wait_until(lambda b=box, v=shown, e=tol: _reads(b, v, e), timeout=20.0):
                 break
         assert _reads(box, shown, tol), (box.input_value(), shown)
-    assert app.loop.command.eps == eps_before
-    np.testing.assert_allclose(app.loop.command.p_world_target, p_before)
+    assert app.loop.status().command.eps == eps_before
+    np.testing.assert_allclose(app.loop.status().command.p_world_target, p_before)
 
     # The operator's inputs work.
     _type(_eps_input(op_page), 0.6)
-    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.6))
+    assert _wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.6))
 
     # Operator leaves: dead-man hold, seat free, the watcher may take control.
-    app.loop.set_target(app.loop.latest.p_world_ee + np.array([0.4, 0.2, 0.0]))
+    app.loop.call(SetTarget(app.loop.latest.p_world_ee + np.array([0.4, 0.2, 0.0])))
     op_page.close()
     assert _wait_until(lambda: app.seat.free, timeout=15.0)
     assert app.loop.wait_steps(3)
@@ -378,7 +380,7 @@ def test_non_operator_inputs_are_ignored(launch: Any, app_in_process: Any) -> No
     w_thumb = _row(watcher, EPS_LABEL).locator("[role=slider]").first
     assert _wait_until(lambda: w_thumb.get_attribute("aria-disabled") != "true")
     _type(_eps_input(watcher), 0.8)
-    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.8))
+    assert _wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.8))
 
 
 def test_invalid_browser_values_are_rejected_or_clamped(launch: Any, app_in_process: Any) -> None:
@@ -387,13 +389,13 @@ def test_invalid_browser_values_are_rejected_or_clamped(launch: Any, app_in_proc
     assert _wait_until(lambda: app.seat.operator is not None)
     boxes = _target_inputs(page)
     _type(boxes.nth(2), 7.5)  # above the 2 m ceiling of the target box
-    assert _wait_until(lambda: app.loop.command.p_world_target[2] == pytest.approx(2.0))
+    assert _wait_until(lambda: app.loop.status().command.p_world_target[2] == pytest.approx(2.0))
     assert _wait_until(lambda: float(boxes.nth(2).input_value()) == pytest.approx(2.0))
     # A NaN never reaches the loop (ValueError in the setter; the widget keeps its value).
     view = next(iter(app.views.values()))
     with pytest.raises(ValueError):
-        app.loop.set_eps(float("nan"))
-    assert view is not None and np.isfinite(app.loop.command.eps)
+        app.loop.call(SetEps(float("nan")))
+    assert view is not None and np.isfinite(app.loop.status().command.eps)
 
 
 # --------------------------------------------------------------------------------------
@@ -413,12 +415,12 @@ def recorded(tmp_path: Path) -> Path:
     from mmteleop.runtime import ControlLoop
 
     loop = ControlLoop(rate=100.0)
-    path = loop.start_recording(tmp_path / "replay.mcap")
-    loop.set_eps(0.5)
-    loop.set_target(loop.latest.p_world_ee + np.array([0.4, 0.2, 0.0]))
+    path = loop.call(StartRecording(tmp_path / "replay.mcap"))
+    loop.call(SetEps(0.5))
+    loop.call(SetTarget(loop.latest.p_world_ee + np.array([0.4, 0.2, 0.0])))
     for _ in range(300):  # 3 s of simulated time
         loop.step_once()
-    loop.stop_recording()
+    loop.call(StopRecording())
     return path
 
 

@@ -31,6 +31,7 @@ from mmteleop.cli import TOKEN_ENV, _check_port_free, build_parser, operator_tok
 from mmteleop.exceptions import InputError, RecordingError, UsageError
 from mmteleop.io import Recorder, read_recording
 from mmteleop.io.mcap_writer import MCAP_MAGIC
+from mmteleop.runtime.commands import SetSlipNoise, StopRecording
 from mmteleop.runtime.inputs import finite_float, finite_vector, validate_quaternion
 from mmteleop.state import SCHEMA_NAME, SCHEMA_VERSION, STATE_TOPIC, StepState, state_json_schema
 
@@ -296,12 +297,12 @@ def served() -> Any:
 
 
 def test_w6_a_value_the_loop_accepts_never_breaks_a_widget(served: Any) -> None:
-    applied = served.loop.set_slip_noise(0.5)  # as an operator could send it
-    assert applied == served.loop.limits.slip_noise_max
+    applied = served.loop.call(SetSlipNoise(0.5))  # as an operator could send it
+    assert applied == served.loop.status().limits.slip_noise_max
     client, view = connect(served)  # a browser arriving afterwards gets all its controls
     try:
-        assert view.slip_noise.max == served.loop.limits.slip_noise_max
-        assert view.slip_noise.value == applied
+        assert view.robot.slip_noise.max == served.loop.status().limits.slip_noise_max
+        assert view.robot.slip_noise.value == applied
     finally:
         client.close()
 
@@ -428,12 +429,12 @@ def test_w5_a_default_recordings_folder_that_is_a_link_is_refused(
     try:
         start_recording(view)
         assert notes and notes[0][0] == "Recording not started"
-        assert "symbolic link" in notes[0][1] and not served.loop.recording
+        assert "symbolic link" in notes[0][1] and not served.loop.status().recording
         assert list(elsewhere.iterdir()) == []
         served.recordings_dir_explicit = True  # given with --record: the user chose it
         start_recording(view)
-        assert served.loop.recording
-        served.loop.stop_recording()
+        assert served.loop.status().recording
+        served.loop.call(StopRecording())
         assert len(list(elsewhere.iterdir())) == 1
     finally:
         client.close()

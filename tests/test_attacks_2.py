@@ -318,13 +318,13 @@ def test_h1_mistyped_values_are_one_counted_line_and_the_control_is_reset(
                 real_queue(message)
 
             view.client._websock_connection.queue_message = watch
-            eps_before = app.loop.command.eps
+            eps_before = app.loop.status().command.eps
             for _ in range(500):
                 op.gui_update(uuid(view.eps), "abc")
             # The sender's frames are handled in order: once a good value after them is
             # applied, all 500 bad ones have been.
             op.gui_update(uuid(view.eps), 0.25)
-            assert wait_until(lambda: app.loop.command.eps == pytest.approx(0.25))
+            assert wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.25))
             gc.collect()  # an unretrieved task's traceback is logged when it is freed
         finally:
             op.close()

@@ -17,6 +17,7 @@ import pytest
 
 from mmteleop.exceptions import UsageError
 from mmteleop.runtime import exchange
+from mmteleop.runtime.commands import StartRecording
 from mmteleop.runtime.exchange import Layout, Segment
 
 REPO = Path(__file__).resolve().parent.parent
@@ -314,8 +315,8 @@ def test_h7_after_the_loop_dies_a_viewer_downloads_the_recovered_part(
         viewer, view = connect(app, keep_files=True)
         try:
             assert wait_until(lambda: app.seat.operator is not None)
-            path = app.loop.start_recording(tmp_path / "killed.mcap")
-            assert wait_until(lambda: app.loop.recording_status().n_written > 400,
+            path = app.loop.call(StartRecording(tmp_path / "killed.mcap"))
+            assert wait_until(lambda: app.loop.status().recording_status.n_written > 400,
                               timeout=60.0)
             os.kill(app.loop.process.pid, signal.SIGKILL)
             assert wait_until(lambda: app.loop.gone is not None, timeout=10.0)

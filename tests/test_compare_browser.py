@@ -23,6 +23,7 @@ from test_app_browser import (  # noqa: F401 (launch: a fixture)
 from test_page_browser import _frames, _robot_points
 from test_robot_look_browser import _canvas
 
+from mmteleop.runtime.commands import AddGhost, Reset, SetEps, SetTarget
 from mmteleop.sim.scenario import PAPER_TARGET_1
 
 
@@ -121,8 +122,8 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
     errors: list[str] = []  # the page's uncaught errors (a chart that throws stops drawing)
     page.on("pageerror", lambda e: errors.append(str(e)))
     assert _wait_until(lambda: app.seat.operator is not None)
-    app.loop.set_eps(0.0)
-    app.loop.set_target(np.array(PAPER_TARGET_1))
+    app.loop.call(SetEps(0.0))
+    app.loop.call(SetTarget(np.array(PAPER_TARGET_1)))
     before = _ghost_pixels(page)
     assert page.evaluate(_LEGEND_JS, "|e_p| exact-pinv") is None
 
@@ -154,7 +155,7 @@ def test_a_ghost_is_drawn_and_the_plots_gain_dashed_series(launch: Any, app: Any
 
     def dashed() -> bool:
         if time.monotonic() - moved[0] > 6.0:
-            app.loop.set_target(targets[0])
+            app.loop.call(SetTarget(targets[0]))
             targets.reverse()
             moved[0] = time.monotonic()
         return _dash_gaps(page) > 0.15
@@ -269,7 +270,7 @@ def test_a_ghost_in_the_robots_pose_leaves_the_robot_and_its_tints_readable(
     # One still camera from here on: every shot sees the robot from one viewpoint.
     assert _wait_until(lambda: _frames(client, _robot_points(app)))
     app.views[client.client_id].follow.enabled = False
-    app.loop.reset()
+    app.loop.call(Reset())
 
     def home() -> bool:  # the robot (and the ghost, if any) at home, holding its pose
         s, ghosts = app.loop.latest, app.loop.ghosts.ghosts
@@ -293,9 +294,9 @@ def test_a_ghost_in_the_robots_pose_leaves_the_robot_and_its_tints_readable(
     assert int(tints.sum()) > 300 and float(tints[region].sum()) / tints.sum() > 0.99
     # A ghost, then Reset robot: the ghost in the robot's pose. It is drawn (with the
     # robot hidden its colour shows) ...
-    app.loop.add_ghost("exact-pinv")
+    app.loop.call(AddGhost("exact-pinv"))
     assert _wait_until(lambda: app.ghost_scene.drawn == ["exact-pinv"])
-    app.loop.reset()
+    app.loop.call(Reset())
     assert _wait_until(home)
     app.scene.urdf.show_visual = False
     try:

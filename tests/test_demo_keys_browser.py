@@ -42,14 +42,14 @@ def _pad(page: Any, *held: int, axes: tuple[float, ...] = (0, 0, 0, 0)) -> None:
 
 def _recording(app: Any, steps: int = 40) -> None:
     """Wait until an episode records and has ``steps`` steps written."""
-    assert _wait_until(lambda: app.demos.recording and app.loop.recording, 60.0)
-    assert _wait_until(lambda: app.loop.recording_status().n_written > steps, 60.0)
+    assert _wait_until(lambda: app.demos.recording and app.loop.status().recording, 60.0)
+    assert _wait_until(lambda: app.loop.status().recording_status.n_written > steps, 60.0)
 
 
 def _finished(app: Any, n: int) -> None:
     """Wait until ``n`` episodes are written and the next may start."""
     assert _wait_until(lambda: len(app.demos.collection.entries) == n
-                       and not app.demos.busy and not app.loop.recording, 60.0)
+                       and not app.demos.busy and not app.loop.status().recording, 60.0)
 
 
 def test_episode_keys_and_buttons_collect_and_only_the_operators_count(
@@ -75,9 +75,10 @@ def test_episode_keys_and_buttons_collect_and_only_the_operators_count(
 
     _pad(page, BACK, START)  # the gamepad: hold Back, press Start ...
     _recording(app)
-    held = app.loop.command.p_world_target.copy()
+    held = app.loop.status().command.p_world_target.copy()
     _pad(page, LT, axes=(0, -1, 0, 0))  # ... drive (dead-man, stick forward) ...
-    assert _wait_until(lambda: np.linalg.norm(app.loop.command.p_world_target - held) > 0.01)
+    assert _wait_until(
+        lambda: np.linalg.norm(app.loop.status().command.p_world_target - held) > 0.01)
     _pad(page)
     _pad(page, BACK)
     _pad(page, BACK, X)  # ... Back + X: discarded

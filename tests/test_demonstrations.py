@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from mmteleop.runtime.commands import SetTarget, StartRecording, StopRecording
+
 pytest.importorskip("pyarrow")
 pytest.importorskip("pandas")
 
@@ -20,16 +22,16 @@ from mmteleop.runtime.loop import ControlLoop  # noqa: E402
 
 def _record(loop: ControlLoop, demos: DemoSession, steps: int) -> None:
     path, meta = demos.begin()
-    loop.start_recording(path, meta)
+    loop.call(StartRecording(path, meta))
     for _ in range(steps):
         loop.step_once()
-    loop.stop_recording()
+    loop.call(StopRecording())
 
 
 def test_episodes_of_a_live_loop_go_to_the_collection(tmp_path: Path) -> None:
     loop = ControlLoop(rate=200.0)
     demos = DemoSession(tmp_path / "c", "push", robot="embedded", time_limit=2.0)
-    loop.set_target([1.2, 0.3, 0.6])
+    loop.call(SetTarget([1.2, 0.3, 0.6]))
     _record(loop, demos, 100)
     with pytest.raises(UsageError, match="in progress"):
         demos.begin()  # the first one is not finished yet
@@ -82,16 +84,16 @@ def test_the_devices_that_moved_the_target_go_in_the_episodes_metadata(tmp_path:
     assert demos.finish("success").info.input_device == "page"
 
     path, meta = demos.begin()
-    loop.start_recording(path, meta)
+    loop.call(StartRecording(path, meta))
     demos.note_device("gamepad")  # the page's gamepad moved the target
-    held = loop.command.p_world_target.copy()
+    held = loop.status().command.p_world_target.copy()
     Stick.sample = MasterSample(linear=(1.0, 0.0, 0.0), deadman=True, frame="world")
     for k in range(1, 6):
         feed.poll(0.02 * k)
     # the script drove (its requests are applied at the loop's steps)
     assert _wait(lambda: loop.step_once() is not None
-                 and loop.command.p_world_target[0] > held[0] + 1e-3)
-    loop.stop_recording()
+                 and loop.status().command.p_world_target[0] > held[0] + 1e-3)
+    loop.call(StopRecording())
     entry = demos.finish("success")
     assert entry.info.input_device == "page+gamepad+script:stick"
     rec = read_recording(tmp_path / "c" / "episodes" / "episode-000001.mcap")
@@ -112,6 +114,7 @@ def _wait(cond: object, timeout: float = 30.0) -> bool:
 
 _SERVER = """
 import sys, time
+from mmteleop.runtime.commands import StartRecording, StopRecording
 from mmteleop.runtime.demonstrations import DemoSession
 from mmteleop.runtime.loop import ControlLoop
 loop = ControlLoop(rate=200.0)
@@ -119,13 +122,13 @@ demos = DemoSession(sys.argv[1], "push", robot="embedded")
 loop.start()
 for n in range(3):
     path, meta = demos.begin()
-    loop.start_recording(path, meta)
+    loop.call(StartRecording(path, meta))
     if n == 2:
         print("recording", path, flush=True)
         time.sleep(600)  # killed in the middle of this episode
-    while loop.recording_status().n_written < 60:
+    while loop.status().recording_status.n_written < 60:
         time.sleep(0.01)
-    loop.stop_recording()
+    loop.call(StopRecording())
     demos.finish("success")
     print("saved", n, flush=True)
 """

@@ -22,6 +22,8 @@ from test_app_browser import (  # noqa: F401 (launch: a fixture)
     launch,
 )
 
+from mmteleop.runtime.commands import SetTarget
+
 pq = pytest.importorskip("pyarrow.parquet")
 pytest.importorskip("pandas")
 
@@ -42,10 +44,10 @@ def app(tmp_path: Path) -> Iterator[Any]:
 def _episode(page: Any, app: Any, outcome_button: str, n: int, steps: int,
              target: Any = None) -> None:
     page.get_by_role("button", name="Start episode").click()
-    assert _wait_until(lambda: app.loop.recording and app.demos.recording, timeout=30.0)
+    assert _wait_until(lambda: app.loop.status().recording and app.demos.recording, timeout=30.0)
     if target is not None:  # as the operator's drag would
-        app.loop.set_target(target)
-    assert _wait_until(lambda: app.loop.recording_status().n_written > steps, timeout=60.0)
+        app.loop.call(SetTarget(target))
+    assert _wait_until(lambda: app.loop.status().recording_status.n_written > steps, timeout=60.0)
     button = page.get_by_role("button", name=outcome_button)
     assert _wait_until(button.is_enabled, timeout=30.0)
     button.click()

@@ -36,16 +36,16 @@ class LateLoop:
         self.thread = threading.Thread(target=self._work, daemon=True)
         self.thread.start()
 
-    def __call__(self, name: str, *args: Any, **kwargs: Any) -> Future[Any]:
+    def __call__(self, request: Any) -> Future[Any]:
         fut: Future[Any] = Future()
-        self.queue.put((time.monotonic() + LATENCY, name, args, kwargs, fut))
+        self.queue.put((time.monotonic() + LATENCY, request, fut))
         return fut
 
     def _work(self) -> None:
         while (item := self.queue.get()) is not None:
-            due, name, args, kwargs, fut = item
+            due, request, fut = item
             time.sleep(max(0.0, due - time.monotonic()))  # the loop's own delay
-            inner = self.submit(name, *args, **kwargs)
+            inner = self.submit(request)
             exc = inner.exception()
             if exc is None:
                 fut.set_result(inner.result())
@@ -74,7 +74,7 @@ def test_the_box_set_while_driving_is_where_the_device_carries_on(app: Any) -> N
         view.requests._submit = late
 
         def target() -> np.ndarray:
-            return np.array(app.loop.command.p_world_target, float)
+            return np.array(app.loop.status().command.p_world_target, float)
 
         push = _state([0.0, -1.0, 0.0, 0.0], lt=1.0)
         start = target()

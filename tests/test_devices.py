@@ -17,6 +17,7 @@ from _robots import HAS_ERD
 from _viser_ws import CAMERA_MESSAGE, connect, served_app, uuid, wait_until
 
 from mmteleop.quaternion import quat_from_matrix
+from mmteleop.runtime.commands import SetTarget, StopRecording
 
 LT, RT = 6, 7
 
@@ -75,20 +76,20 @@ def test_the_operators_pad_drives_a_viewers_and_junk_do_not(app: Any) -> None:
         assert wait_until(lambda: app.seat.operator == view.id)
         view.follow.enabled = False  # the camera stays where this client puts it
         floor = _look(op, view, position=(-1.2, 0.4, 1.5), look_at=(0.7, -0.5, 0.6))
-        start = np.array(app.loop.command.p_world_target, float)
+        start = np.array(app.loop.status().command.p_world_target, float)
         push = _state([0.0, -1.0, 0.0, 0.0], lt=1.0, rt=0.4)
 
         def moved() -> np.ndarray:
-            return np.array(app.loop.command.p_world_target, float) - start
+            return np.array(app.loop.status().command.p_world_target, float) - start
 
         assert _drive_until(op, view, push, lambda: np.linalg.norm(moved()) > 0.05)
         d = moved()
         assert abs(d[2]) < 1e-6 and d[:2] @ floor / np.linalg.norm(d[:2]) > np.cos(0.035)
-        assert wait_until(lambda: abs(app.loop.command.eps - 0.4) < 1e-9)
+        assert wait_until(lambda: abs(app.loop.status().command.eps - 0.4) < 1e-9)
         # the dead-man released: holds
         _send(op, view, _state([0.0, -1.0, 0.0, 0.0], lt=0.0, rt=0.4))
         assert wait_until(lambda: not view.requests.busy("target"))
-        held = np.array(app.loop.command.p_world_target, float)
+        held = np.array(app.loop.status().command.p_world_target, float)
         # a viewer's pad and junk change nothing
         for _ in range(5):
             _send(watcher, other, _state([1.0, -1.0, 0.0, 0.0], lt=1.0, rt=1.0))
@@ -97,15 +98,15 @@ def test_the_operators_pad_drives_a_viewers_and_junk_do_not(app: Any) -> None:
             op.gui_update(uuid(view.devices.channel), junk)
         start_steps = app.loop.step_count
         assert wait_until(lambda: app.loop.step_count > start_steps + 50)
-        assert np.array_equal(np.array(app.loop.command.p_world_target, float), held)
-        assert abs(app.loop.command.eps - 0.4) < 1e-9
+        assert np.array_equal(np.array(app.loop.status().command.p_world_target, float), held)
+        assert abs(app.loop.status().command.eps - 0.4) < 1e-9
         # the box moves the target: the next press starts from there
         typed = held + np.array([0.0, 0.0, -0.1])
-        app.loop.set_target(typed)
-        assert wait_until(lambda: np.allclose(app.loop.command.p_world_target, typed))
+        app.loop.call(SetTarget(typed))
+        assert wait_until(lambda: np.allclose(app.loop.status().command.p_world_target, typed))
         assert _drive_until(op, view, push, lambda: np.linalg.norm(
-            np.array(app.loop.command.p_world_target) - typed) > 0.02)
-        assert abs(app.loop.command.p_world_target[2] - typed[2]) < 1e-6
+            np.array(app.loop.status().command.p_world_target) - typed) > 0.02)
+        assert abs(app.loop.status().command.p_world_target[2] - typed[2]) < 1e-6
     finally:
         op.close()
         watcher.close()
@@ -124,12 +125,12 @@ def test_recordings_name_the_device_and_the_mapping(tmp_path: Path) -> None:
             assert wait_until(lambda: app.seat.operator == view.id)
             _send(op, view, _state([0.0, 0.0, 0.0, 0.0]))
             assert wait_until(lambda: view.devices.active == "gamepad")
-            app.loop.stop_recording()
+            app.loop.call(StopRecording())
             view.file_name.value = "page.mcap"
             app.on_loop(lambda: start_recording(view))
-            assert wait_until(lambda: app.loop.recording)
+            assert wait_until(lambda: app.loop.status().recording)
             app.on_loop(lambda: stop_recording(view))
-            assert wait_until(lambda: not app.loop.recording)
+            assert wait_until(lambda: not app.loop.status().recording)
         finally:
             op.close()
     first = read_recording(tmp_path / "start.mcap").metadata["master"]

@@ -21,6 +21,7 @@ from _viser_ws import served_app
 from test_app_browser import _MAIN_CANVAS_JS, EPS_LABEL, _wait_until, launch  # noqa: F401
 
 from mmteleop.quaternion import matrix_from_quat
+from mmteleop.runtime.commands import SetEps
 
 STUB_JS = """
 (() => {
@@ -80,7 +81,7 @@ def _open_in(page: Any, port: int) -> Any:
 
 
 def _target(app: Any) -> np.ndarray:
-    return np.array(app.loop.command.p_world_target, dtype=float)
+    return np.array(app.loop.status().command.p_world_target, dtype=float)
 
 
 def _messages_after(channel: Any, n: int, timeout: float = 60.0) -> bool:
@@ -199,7 +200,7 @@ def _viewer(launch: Any, app: Any) -> None:  # noqa: F811
     viewer.get_by_text("Your device is ignored").first.wait_for(timeout=60_000)
     assert other.devices.ignored >= 5
     assert _steps_after(app, 100)
-    assert np.array_equal(_target(app), still) and abs(app.loop.command.eps - 0.1) < 1e-9
+    assert np.array_equal(_target(app), still) and abs(app.loop.status().command.eps - 0.1) < 1e-9
 
 
 def test_gamepad_and_keyboard_drive_the_target_only_for_the_operator(
@@ -220,7 +221,7 @@ def test_gamepad_and_keyboard_drive_the_target_only_for_the_operator(
 
     assert _wait_until(reported)
     floor = (look_at - cam_pos)[:2] / np.linalg.norm((look_at - cam_pos)[:2])
-    app.loop.set_eps(0.5)
+    app.loop.call(SetEps(0.5))
     _stick_and_trigger(page, app, view, floor)
     _dead_man_and_hidden_tab(page, app, view)
     _keyboard(page, app, view, floor)

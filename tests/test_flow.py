@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from _viser_ws import WsClient, served_app, wait_until
 
+from mmteleop.runtime.commands import Pause
 from mmteleop_app.plots import PLOTS
 from mmteleop_app.served_bench import _Mover
 from mmteleop_app.teleop import TeleopApp, default_loop
@@ -119,7 +120,7 @@ def test_a_paused_robot_costs_next_to_nothing(app: TeleopApp) -> None:
     viewer, cid = _join(app, ack=True)
     try:
         assert wait_until(lambda: bool(app.flow.delays(cid)), timeout=30.0)
-        app.loop.pause()
+        app.loop.call(Pause())
         f0 = app.frames
         assert wait_until(lambda: app.frames - f0 >= 20, timeout=60.0)  # settled
         k0, f1 = dict(viewer.by_kind), app.frames

@@ -12,6 +12,7 @@ import jsonschema
 import pytest
 
 from mmteleop.exceptions import UsageError
+from mmteleop.runtime.commands import SetTarget
 from mmteleop.runtime.loop import ControlLoop
 
 foxglove = pytest.importorskip("foxglove")
@@ -35,7 +36,7 @@ def _receive_until(ws, predicate, timeout: float = 20.0):  # noqa: ANN001, ANN20
 
 def test_a_client_receives_the_loop_as_foxglove_messages() -> None:
     loop = ControlLoop(rate=200.0)
-    loop.set_target([1.3, 0.4, 0.6])
+    loop.call(SetTarget([1.3, 0.4, 0.6]))
     loop.start()
     live = FoxgloveLive(loop, port=0).start()
     try:

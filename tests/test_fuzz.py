@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 from mmteleop.exceptions import MmteleopError
 from mmteleop.io import Recorder, read_recording
 from mmteleop.io.export import export_csv
+from mmteleop.runtime.commands import GetStats
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -144,8 +145,8 @@ def test_random_gui_updates_never_break_the_server(served: Any, session: Any,
             asyncio.run_coroutine_threadsafe(client._ws.send(raw), client._loop).result(10)
     except Exception:  # the server closed this connection: allowed, it reconnects
         pass
-    steps = served.loop.stats().steps
-    assert wait_until(lambda: served.loop.stats().steps > steps + 2, 30.0)
+    steps = served.loop.call(GetStats()).steps
+    assert wait_until(lambda: served.loop.call(GetStats()).steps > steps + 2, 30.0)
     err = capfd.readouterr().err
     assert "Traceback" not in err and "Task failed" not in err, err[-3000:]
 
@@ -170,8 +171,8 @@ def test_every_control_takes_every_wrong_type(served: Any, session: Any,
                     session.client.gui_update(uuid, value)
                 except Exception:  # the server closed this connection: it reconnects
                     pass
-            steps = served.loop.stats().steps
-            assert wait_until(lambda: served.loop.stats().steps > steps + 2, 30.0), _label
+            steps = served.loop.call(GetStats()).steps
+            assert wait_until(lambda: served.loop.call(GetStats()).steps > steps + 2, 30.0), _label
             if served.seat.take_control(session.view.id):  # after *Release control*
                 served.refresh_roles()
     session.ensure()
@@ -182,8 +183,8 @@ def test_every_control_takes_every_wrong_type(served: Any, session: Any,
     bad = [r for r in caplog.records if r.exc_info or "never retrieved" in r.getMessage()]
     assert not bad, [r.getMessage() for r in bad][:5]
     assert served.loop.running
-    assert np.all(np.isfinite(served.loop.command.p_world_target))
-    assert 0.0 <= served.loop.command.eps <= 1.0
+    assert np.all(np.isfinite(served.loop.status().command.p_world_target))
+    assert 0.0 <= served.loop.status().command.eps <= 1.0
 
 
 def test_after_the_gui_fuzz_the_server_is_whole(served: Any, session: Any,
@@ -201,8 +202,8 @@ def test_after_the_gui_fuzz_the_server_is_whole(served: Any, session: Any,
     new, view = connect(served)  # a browser arriving now gets the whole page
     try:
         assert view.download_btn is not None and served.loop.running
-        assert np.all(np.isfinite(served.loop.command.p_world_target))
-        q = served.loop.command.q_world_target
+        assert np.all(np.isfinite(served.loop.status().command.p_world_target))
+        q = served.loop.status().command.q_world_target
         assert abs(float(np.linalg.norm(q)) - 1.0) < 1e-9
     finally:
         new.close()

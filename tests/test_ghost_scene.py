@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from mmteleop.runtime.commands import AddGhost, ClearGhosts, SetEps, SetTarget
+
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -39,9 +41,9 @@ def test_a_ghost_is_drawn_posed_and_plotted(app: Any) -> None:
     from mmteleop_app.ghost_scene import ghost_hex
 
     loop = app.loop
-    loop.set_eps(0.0)
-    loop.set_target(np.array([1.45, 0.55, 0.50]))
-    loop.add_ghost("exact-pinv")
+    loop.call(SetEps(0.0))
+    loop.call(SetTarget(np.array([1.45, 0.55, 0.50])))
+    loop.call(AddGhost("exact-pinv"))
     assert _wait(lambda: len(loop.history) > 5 and len(loop.ghosts.ghosts[0].history) > 5)
     for k in range(4):
         app._frame(k)
@@ -69,7 +71,7 @@ def test_a_ghost_is_drawn_posed_and_plotted(app: Any) -> None:
     snap = loop.ghosts.ghosts[0].history.snapshot()
     recent = np.linalg.norm(snap.e_p[snap.t >= snap.t[-1] - 1.0], axis=1)
     assert recent.min() - 1e-3 <= ghost_ep[-1] <= recent.max() + 1e-3
-    loop.clear_ghosts()
+    loop.call(ClearGhosts())
     every = max(1, round(app.display_rate / app.plot_rate))
     assert _wait(lambda: len(loop.history) > 6)  # the window moved on: the charts resend
     app._frame(2 * every)  # a frame that updates the plots

@@ -26,6 +26,7 @@ from test_app_browser import (  # noqa: F401  (launch: the browser fixture)
 from mmteleop.cli import main
 from mmteleop.io import read_recording
 from mmteleop.io.clip import Clip, session_time
+from mmteleop.runtime.commands import SetEps, SetTarget, StartRecording, StopRecording
 from mmteleop_app.html_export import HUD_HEIGHT, export_camera
 
 needs_erd = pytest.mark.skipif(not HAS_ERD,
@@ -41,12 +42,12 @@ def _record(path: Path, seconds: float = 4.0, rate: float = 100.0) -> Path:
     from mmteleop.runtime import ControlLoop
 
     loop = ControlLoop(rate=rate)
-    out = loop.start_recording(path)
-    loop.set_eps(0.5)
-    loop.set_target(loop.latest.p_world_ee + np.array([0.5, 0.35, -0.1]))
+    out = loop.call(StartRecording(path))
+    loop.call(SetEps(0.5))
+    loop.call(SetTarget(loop.latest.p_world_ee + np.array([0.5, 0.35, -0.1])))
     for _ in range(int(seconds * rate)):
         loop.step_once()
-    loop.stop_recording()
+    loop.call(StopRecording())
     return out
 
 

@@ -8,6 +8,15 @@ import numpy as np
 import pytest
 
 from mmteleop.runtime import ControlLoop, InputLimits, TargetLeash, validate_quaternion
+from mmteleop.runtime.commands import (
+    ReleaseOperator,
+    SetEps,
+    SetEpsSource,
+    SetGains,
+    SetSlipNoise,
+    SetTarget,
+    SetVy,
+)
 from mmteleop.sim.simulation import Simulation
 
 
@@ -19,41 +28,41 @@ def test_setters_validate_clamp_and_return_applied_values() -> None:
     # A leash longer than the box, so that the box's clamp shows (the leash: test_leash).
     loop = ControlLoop(Simulation(), limits=InputLimits(v_y_max=0.5, gain_max=10.0,
                                                         leash=TargetLeash(radius=1e3)))
-    assert loop.set_eps(1.7) == 1.0
-    assert loop.set_eps(-3) == 0.0
-    assert loop.set_eps(0.25) == 0.25
+    assert loop.call(SetEps(1.7)) == 1.0
+    assert loop.call(SetEps(-3)) == 0.0
+    assert loop.call(SetEps(0.25)) == 0.25
     with pytest.raises(ValueError):
-        loop.set_eps(float("nan"))
+        loop.call(SetEps(float("nan")))
     with pytest.raises(ValueError):
-        loop.set_eps("abc")
-    assert loop.command.eps == 0.25  # previous value kept after the rejected ones
+        loop.call(SetEps("abc"))
+    assert loop.status().command.eps == 0.25  # previous value kept after the rejected ones
 
-    assert loop.set_v_y(3.0) == 0.5
+    assert loop.call(SetVy(3.0)) == 0.5
     with pytest.raises(ValueError):
-        loop.set_v_y(float("inf"))
+        loop.call(SetVy(float("inf")))
 
-    p, q = loop.set_target([100.0, -100.0, 5.0], [2.0, 0.0, 0.0, 0.0])
+    p, q = loop.call(SetTarget([100.0, -100.0, 5.0], [2.0, 0.0, 0.0, 0.0]))
     np.testing.assert_allclose(p, [25.0, -25.0, 2.0])
     np.testing.assert_allclose(q, [1.0, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError):
-        loop.set_target([0.0, float("nan"), 0.0])
+        loop.call(SetTarget([0.0, float("nan"), 0.0]))
     with pytest.raises(ValueError):
-        loop.set_target([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])
+        loop.call(SetTarget([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]))
     with pytest.raises(ValueError):
-        loop.set_target([0.0, 0.0])
-    np.testing.assert_allclose(loop.command.p_world_target, [25.0, -25.0, 2.0])
+        loop.call(SetTarget([0.0, 0.0]))
+    np.testing.assert_allclose(loop.status().command.p_world_target, [25.0, -25.0, 2.0])
     # No position: the orientation alone (the page's roll/pitch/yaw boxes).
     half = np.sqrt(0.5)
-    p, q = loop.set_target(None, [half, 0.0, 0.0, half])
+    p, q = loop.call(SetTarget(None, [half, 0.0, 0.0, half]))
     np.testing.assert_allclose(p, [25.0, -25.0, 2.0])
     np.testing.assert_allclose(q, [half, 0.0, 0.0, half])
     with pytest.raises(ValueError):
-        loop.set_target(None, [0.0, 0.0, 0.0, 0.0])
-    np.testing.assert_allclose(loop.command.q_world_target, [half, 0.0, 0.0, half])
+        loop.call(SetTarget(None, [0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(loop.status().command.q_world_target, [half, 0.0, 0.0, half])
 
-    assert loop.set_gains(kp=50.0) == (10.0, loop.gains.ko)
+    assert loop.call(SetGains(kp=50.0)) == (10.0, loop.status().gains.ko)
     with pytest.raises(ValueError):
-        loop.set_gains(ko=float("nan"))
+        loop.call(SetGains(ko=float("nan")))
 
 
 def test_validate_quaternion_normalises() -> None:
@@ -68,9 +77,9 @@ def test_input_handoff_from_another_thread_reaches_the_control_thread() -> None:
         target = _far_target(loop)
 
         def gui() -> None:
-            loop.set_eps(0.6)
-            loop.set_target(target)
-            loop.set_gains(kp=2.5, ko=1.0)
+            loop.call(SetEps(0.6))
+            loop.call(SetTarget(target))
+            loop.call(SetGains(kp=2.5, ko=1.0))
 
         th = threading.Thread(target=gui)
         th.start()
@@ -79,8 +88,8 @@ def test_input_handoff_from_another_thread_reaches_the_control_thread() -> None:
         s = loop.latest
         assert s.eps == pytest.approx(0.6)
         np.testing.assert_allclose(s.p_world_target, target)
-        assert loop.gains.kp == pytest.approx(2.5)
-        assert loop.gains.ko == pytest.approx(1.0)
+        assert loop.status().gains.kp == pytest.approx(2.5)
+        assert loop.status().gains.ko == pytest.approx(1.0)
         assert np.linalg.norm(s.dq) > 0.0 or abs(s.v_x) > 0.0
     finally:
         loop.stop()
@@ -89,34 +98,34 @@ def test_input_handoff_from_another_thread_reaches_the_control_thread() -> None:
 
 def test_dead_man_zeroes_velocities_within_one_step() -> None:
     loop = ControlLoop(Simulation(), rate=200.0)
-    loop.set_eps(0.5)
-    loop.set_target(_far_target(loop))
-    loop.set_v_y(0.2)
+    loop.call(SetEps(0.5))
+    loop.call(SetTarget(_far_target(loop)))
+    loop.call(SetVy(0.2))
     for _ in range(20):
         moving = loop.step_once()
     assert np.linalg.norm(moving.dq) > 1e-3 or abs(moving.v_x) > 1e-3
-    loop.release_operator()
+    loop.call(ReleaseOperator())
     held = loop.step_once()  # the very next step
     assert held.v_x == 0.0 and held.omega == 0.0 and held.v_y == 0.0
     np.testing.assert_allclose(held.dq, 0.0, atol=1e-12)
     np.testing.assert_allclose(held.p_world_target, moving.p_world_ee, atol=0.05)
-    np.testing.assert_allclose(loop.command.p_world_target, held.p_world_target)
+    np.testing.assert_allclose(loop.status().command.p_world_target, held.p_world_target)
 
 
 def test_dead_man_while_running() -> None:
     loop = ControlLoop(Simulation(), rate=200.0)
-    loop.set_eps(0.5)
-    loop.set_target(_far_target(loop))
+    loop.call(SetEps(0.5))
+    loop.call(SetTarget(_far_target(loop)))
     loop.start()
     try:
         assert loop.wait_steps(20)
-        rev = loop.command_revision
-        loop.release_operator()
+        rev = loop.status().command_revision
+        loop.call(ReleaseOperator())
         # The request is consumed at the start of the next step; the one after that is
         # certainly one that started after the call.
         assert loop.wait_steps(2)
         s = loop.latest
-        assert loop.command_revision > rev
+        assert loop.status().command_revision > rev
     finally:
         loop.stop()
     assert s.v_x == 0.0 and s.omega == 0.0
@@ -131,24 +140,25 @@ def test_eps_source_switches_to_a_policy_and_back_without_a_jump() -> None:
 
     loop = ControlLoop(rate=200.0)
     try:
-        assert loop.eps_source == "manual" and set(EPS_SOURCES) >= {"reach", "manipulability"}
-        loop.set_eps(0.0)
+        assert loop.status().eps_source == "manual"
+        assert set(EPS_SOURCES) >= {"reach", "manipulability"}
+        loop.call(SetEps(0.0))
         p, _ = loop.sim.ee_pose()
-        loop.set_target(p + np.array([0.05, 0.0, 0.0]))  # a near target: reach -> arm
-        loop.set_eps_source("reach")
+        loop.call(SetTarget(p + np.array([0.05, 0.0, 0.0])))  # a near target: reach -> arm
+        loop.call(SetEpsSource("reach"))
         states = [loop.step_once() for _ in range(200)]
         eps = np.array([s.eps for s in states])
         assert states[-1].eps_source == "reach"
         assert eps[-1] > 0.5  # moved towards the arm
         assert np.max(np.abs(np.diff(eps))) <= 2.0 * loop.dt + 1e-12  # rate-limited
         live = float(eps[-1])
-        loop.set_eps_source("manual")
+        loop.call(SetEpsSource("manual"))
         after = loop.step_once()
         assert after.eps_source == "manual"
         assert after.eps == _pytest.approx(live, abs=2.0 * loop.dt + 1e-12)
-        assert loop.command.eps == _pytest.approx(after.eps)
+        assert loop.status().command.eps == _pytest.approx(after.eps)
         with _pytest.raises(ValueError, match="unknown eps source"):
-            loop.set_eps_source("telepathy")
+            loop.call(SetEpsSource("telepathy"))
     finally:
         loop.stop()
 
@@ -159,18 +169,18 @@ def test_random_walk_slip_and_the_dead_man_switches_it_off() -> None:
 
     loop = ControlLoop(rate=200.0)
     try:
-        assert loop.slip_noise == 0.0
-        assert loop.set_slip_noise(5.0) == loop.limits.slip_noise_max  # clamped
-        assert loop.set_slip_noise(0.1) == 0.1
+        assert loop.status().slip_noise == 0.0
+        assert loop.call(SetSlipNoise(5.0)) == loop.status().limits.slip_noise_max  # clamped
+        assert loop.call(SetSlipNoise(0.1)) == 0.1
         with pytest.raises(ValueError):
-            loop.set_slip_noise(float("nan"))
-        assert loop.slip_noise == 0.1
+            loop.call(SetSlipNoise(float("nan")))
+        assert loop.status().slip_noise == 0.1
         v_y = np.array([loop.step_once().v_y for _ in range(200)])
-        assert loop.command.v_y == 0.0  # the commanded slip is zero: the noise is extra
+        assert loop.status().command.v_y == 0.0  # the commanded slip is zero: the noise is extra
         assert np.std(v_y) > 1e-3 and np.all(np.isfinite(v_y))
-        loop.release_operator()
+        loop.call(ReleaseOperator())
         after = [loop.step_once() for _ in range(3)]
-        assert loop.slip_noise == 0.0
+        assert loop.status().slip_noise == 0.0
         assert all(s.v_y == 0.0 for s in after)
         assert np.allclose([after[-1].v_x, after[-1].omega, *after[-1].dq], 0.0, atol=1e-9)
     finally:

@@ -27,6 +27,7 @@ from test_app_browser import (
 )
 
 from mmteleop.quaternion import matrix_from_quat
+from mmteleop.runtime.commands import SetTarget
 from mmteleop_app.page import CONTROL_PANEL_PX
 
 SIZES = (SMALL, (1024, 600))
@@ -148,7 +149,7 @@ def test_layout_and_the_roll_pitch_yaw_boxes(launch: Any, app: Any) -> None:  # 
     page = _open(launch(), app.port, SMALL)
     assert _wait_until(lambda: app.seat.operator is not None)
     view = app.views[app.seat.operator]
-    p0 = np.array(app.loop.command.p_world_target, float)
+    p0 = np.array(app.loop.status().command.p_world_target, float)
 
     # Rotate mode shows the boxes, with the orientation the loop runs.
     assert not page.get_by_text(RPY_LABEL).first.is_visible()
@@ -165,17 +166,17 @@ def test_layout_and_the_roll_pitch_yaw_boxes(launch: Any, app: Any) -> None:  # 
             return False
         return bool(np.allclose(_rotation(*angles), R, atol=2e-3))  # boxes: 0.1°
 
-    q0 = np.asarray(app.loop.command.q_world_target)
+    q0 = np.asarray(app.loop.status().command.q_world_target)
     assert _wait_until(lambda: shows(matrix_from_quat(q0)))
 
     # Typed angles: the loop runs that orientation, the position untouched.
     for k, text in enumerate(("20", "-30", "45")):
         _retype(rpy.nth(k), text)
     assert _wait_until(lambda: _runs(app, _rotation(20.0, -30.0, 45.0)))
-    np.testing.assert_array_equal(app.loop.command.p_world_target, p0)
+    np.testing.assert_array_equal(app.loop.status().command.p_world_target, p0)
 
     # An orientation set elsewhere (the gizmo's rings, a hold) shows in the boxes.
-    app.loop.set_target(None, [np.cos(0.4), 0.0, np.sin(0.4), 0.0])  # pitch 45.8°
+    app.loop.call(SetTarget(None, [np.cos(0.4), 0.0, np.sin(0.4), 0.0]))  # pitch 45.8°
     assert _wait_until(lambda: shows(_rotation(0.0, np.degrees(0.8), 0.0)))
 
     # The layout at both sizes; a pitch beyond ±90° is clamped (the loop runs 90°),
@@ -185,7 +186,7 @@ def test_layout_and_the_roll_pitch_yaw_boxes(launch: Any, app: Any) -> None:  # 
 
     _check_sizes(page, provoke, "Orientation kept within range", rows=2)
     assert _wait_until(lambda: _runs(app, _rotation(0.0, 90.0, 0.0)))
-    np.testing.assert_array_equal(app.loop.command.p_world_target, p0)
+    np.testing.assert_array_equal(app.loop.status().command.p_world_target, p0)
 
     # On a chart, its legend shows the values under the cursor.
     over = page.locator(".uplot .u-over").first

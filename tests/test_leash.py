@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from mmteleop.runtime import ControlLoop, InputLimits, TargetLeash
+from mmteleop.runtime.commands import PlayScenario, SetTarget
 from mmteleop.sim.simulation import Simulation
 
 
@@ -39,17 +40,17 @@ def test_a_leash_without_room_is_refused(bad: dict[str, float]) -> None:
 
 def test_the_loop_keeps_an_operator_target_on_the_leash_of_the_current_end_effector() -> None:
     loop = ControlLoop(Simulation(), rate=200.0, limits=InputLimits())
-    leash = loop.limits.leash
+    leash = loop.status().limits.leash
     ee = np.array(loop.latest.p_world_ee, float)
-    p, _ = loop.set_target(ee + [1e9, 0.0, 0.0])  # "1e9" typed into x
+    p, _ = loop.call(SetTarget(ee + [1e9, 0.0, 0.0]))  # "1e9" typed into x
     np.testing.assert_allclose(p, ee + [leash.radius, 0.0, 0.0])
-    np.testing.assert_allclose(loop.command.p_world_target, p)
+    np.testing.assert_allclose(loop.status().command.p_world_target, p)
     # The robot moves towards it; the leash moves with the end effector.
     for _ in range(100):
         loop.step_once()
     ee2 = np.array(loop.latest.p_world_ee, float)
     assert ee2[0] > ee[0] + 0.05
-    p2, _ = loop.set_target(ee2 + [0.0, 100.0, 0.0])
+    p2, _ = loop.call(SetTarget(ee2 + [0.0, 100.0, 0.0]))
     np.testing.assert_allclose(p2, ee2 + [0.0, leash.radius, 0.0])
 
 
@@ -58,7 +59,7 @@ def test_the_paper_scenario_is_not_leashed() -> None:
 
     loop = ControlLoop(Simulation(), rate=200.0, limits=InputLimits(leash=TargetLeash(0.01)))
     scenario = paper_scenario()
-    loop.play_scenario(scenario)
+    loop.call(PlayScenario(scenario))
     loop.step_once()
     loop.step_once()
     want = scenario.command_at(0.0).p_world_target  # its first target, metres away

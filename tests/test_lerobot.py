@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from mmteleop.io import Recorder, read_recording
+from mmteleop.runtime.commands import SetTarget, StartRecording, StopRecording
 from mmteleop.runtime.loop import ControlLoop
 from mmteleop.sim.scenario import paper_scenario, run_scenario
 from mmteleop.sim.simulation import Simulation
@@ -39,13 +40,13 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with Recorder(folder / "a_paper.mcap", meta, dt=0.001) as rec:
         run_scenario(scenario, dt=0.001, sim=sim, on_step=rec.write)
     loop = ControlLoop(rate=200.0)
-    loop.set_target([1.3, 0.4, 0.6])
+    loop.call(SetTarget([1.3, 0.4, 0.6]))
     for _ in range(13):
         loop.step_once()
-    loop.start_recording(folder / "b_page.mcap")
+    loop.call(StartRecording(folder / "b_page.mcap"))
     for _ in range(100):
         loop.step_once()
-    loop.stop_recording()
+    loop.call(StopRecording())
     return folder
 
 

@@ -10,6 +10,7 @@ import pytest
 from _viser_ws import wait_until
 
 from mmteleop.runtime import ControlLoop, LoopStats
+from mmteleop.runtime.commands import Pause, Reset, Resume, SetEps, SetTarget
 from mmteleop.sim.simulation import Simulation
 
 
@@ -22,7 +23,7 @@ def test_step_once_and_pause_resume() -> None:
     s0 = loop.step_once()
     s1 = loop.step_once()
     assert s1.t == pytest.approx(s0.t + 0.01)
-    loop.pause()
+    loop.call(Pause())
     loop.start()
     try:
         n = loop.step_count
@@ -30,7 +31,7 @@ def test_step_once_and_pause_resume() -> None:
         time.sleep(0.1)  # a step that is not taken can only be watched for a while
         assert loop.step_count == n  # paused: no simulation steps
         assert loop.stats().steps > 0  # but the schedule keeps ticking
-        loop.resume()
+        loop.call(Resume())
         assert loop.wait_steps(3)
     finally:
         loop.stop()
@@ -38,8 +39,8 @@ def test_step_once_and_pause_resume() -> None:
 
 def test_achieved_rate_at_200_hz() -> None:
     loop = ControlLoop(Simulation(), rate=200.0, stats_window=1.0)
-    loop.set_target(_far_target(loop))
-    loop.set_eps(0.5)
+    loop.call(SetTarget(_far_target(loop)))
+    loop.call(SetEps(0.5))
     loop.start()
     try:
         time.sleep(1.5)
@@ -138,14 +139,14 @@ def test_clean_stop_joins_thread_quickly() -> None:
 def test_reset_returns_home_and_clears_history() -> None:
     loop = ControlLoop(Simulation(), rate=100.0, history_rate=100.0)
     home = loop.latest.p_world_ee.copy()
-    loop.set_target(_far_target(loop))
+    loop.call(SetTarget(_far_target(loop)))
     for _ in range(50):
         loop.step_once()
     assert len(loop.history) == 50
-    loop.reset()
+    loop.call(Reset())
     assert len(loop.history) == 0
     assert loop.latest.t == 0.0
-    np.testing.assert_allclose(loop.command.p_world_target, home, atol=1e-9)
+    np.testing.assert_allclose(loop.status().command.p_world_target, home, atol=1e-9)
 
 
 def test_history_is_decimated_and_windowed() -> None:

@@ -33,6 +33,7 @@ from _procs import children, segments_of
 from _viser_ws import WsClient, connect, decode_frame, served_app, uuid, wait_until
 
 from mmteleop.io.recording import read_recording
+from mmteleop.runtime.commands import SetEps, StartRecording, StopRecording
 
 REPO = Path(__file__).resolve().parent.parent
 GIZMO = "/target_gizmo"
@@ -103,7 +104,7 @@ def test_a_stopped_loop_never_stops_the_page(tmp_path: Path) -> None:
         assert wait_until(lambda: len(app.views) == 2)
         op_eps = uuid(op_view.eps)
         operator.gui_update(op_eps, 0.3)
-        assert wait_until(lambda: loop.command.eps == pytest.approx(0.3))
+        assert wait_until(lambda: loop.status().command.eps == pytest.approx(0.3))
         pid = loop.process.pid
         os.kill(pid, signal.SIGSTOP)
         stopped = time.monotonic()
@@ -124,7 +125,7 @@ def test_a_stopped_loop_never_stops_the_page(tmp_path: Path) -> None:
         assert told and new_page < NEW_PAGE_DEADLINE
         assert gap < 1.5  # the text changes each second it lasts
         # Continued: the newest value is applied, nothing was called invalid.
-        assert wait_until(lambda: loop.command.eps == pytest.approx(0.8), timeout=30.0)
+        assert wait_until(lambda: loop.status().command.eps == pytest.approx(0.8), timeout=30.0)
         assert wait_until(lambda: op_view.eps.value == pytest.approx(0.8))
         assert not operator.seen("Invalid")
         assert wait_until(lambda: loop.last_error is None, timeout=10.0)
@@ -212,7 +213,7 @@ def test_b_a_gizmo_flood_never_stops_the_others(app: Any) -> None:
     sent = _flood(operator, op_view, poses, 10.0)
     opener.join(60.0)
     last = poses[-1]
-    applied = wait_until(lambda: np.allclose(app.loop.command.p_world_target, last),
+    applied = wait_until(lambda: np.allclose(app.loop.status().command.p_world_target, last),
                          timeout=30.0, period=0.002)
     lag = time.monotonic() - sent
     gap = viewer.longest_gap(start, sent)
@@ -221,7 +222,7 @@ def test_b_a_gizmo_flood_never_stops_the_others(app: Any) -> None:
           f"{gap:.3f} s, last pose applied {lag * 1e3:.0f} ms after the last update, "
           f"{getattr(getattr(op_view, 'requests', None), 'superseded', '?')} values "
           "superseded")
-    assert applied, app.loop.command.p_world_target
+    assert applied, app.loop.status().command.p_world_target
     assert new_page and new_page[0] < NEW_PAGE_DEADLINE
     assert gap < VIEWER_GAP
     assert wait_until(lambda: np.allclose(op_view.target.value, last, atol=1e-9))
@@ -238,16 +239,16 @@ def test_c_eps_values_are_applied_in_order_and_the_last_one_is(app: Any,
     assert wait_until(lambda: app.seat.is_operator(view.id))
     other, other_view = connect(app)
     loop = app.loop
-    loop.set_eps(0.0)
-    path = loop.start_recording(tmp_path / "eps.mcap")
+    loop.call(SetEps(0.0))
+    path = loop.call(StartRecording(tmp_path / "eps.mcap"))
     values = np.linspace(0.77 / FLOOD, 0.77, FLOOD)  # increasing: an order shows
     t0 = time.monotonic()
     for v in values:
         client.gui_update(uuid(view.eps), float(v))
     sent = time.monotonic()
-    assert wait_until(lambda: loop.command.eps == 0.77, timeout=60.0)
+    assert wait_until(lambda: loop.status().command.eps == 0.77, timeout=60.0)
     assert loop.wait_steps(5, timeout=30.0)
-    loop.stop_recording()
+    loop.call(StopRecording())
     took = time.monotonic() - sent
     eps = np.array([s.eps for s in read_recording(path).states])
     seen = eps[np.r_[True, np.diff(eps) != 0]]  # each value applied, in step order

@@ -237,18 +237,18 @@ def test_a_python_device_drives_a_real_loop_and_holds_on_release() -> None:
     loop = ControlLoop(rate=200.0)  # not started: submit answers at once, we step it
     device = Pushing()
     feed = MasterFeed(loop, device, MasterSettings(speed=0.2, dead_zone=0.0))
-    p0, ee0 = loop.command.p_world_target.copy(), loop.latest.p_world_ee.copy()
+    p0, ee0 = loop.status().command.p_world_target.copy(), loop.latest.p_world_ee.copy()
     for k in range(51):  # 1 s at 50 Hz
         feed.poll(k / 50.0)
         loop.step_once()
-    moved = loop.command.p_world_target - p0
+    moved = loop.status().command.p_world_target - p0
     assert np.allclose(moved, (0.2, 0.0, 0.0), atol=1e-9)
     assert loop.latest.p_world_ee[0] > ee0[0] + 0.01  # the robot follows
     device.held = False
     for k in range(51, 80):
         feed.poll(k / 50.0)
         loop.step_once()
-    assert np.allclose(loop.command.p_world_target - p0, (0.2, 0.0, 0.0), atol=1e-9)
+    assert np.allclose(loop.status().command.p_world_target - p0, (0.2, 0.0, 0.0), atol=1e-9)
     assert len(feed.latencies) > 0
 
 

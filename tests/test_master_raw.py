@@ -23,6 +23,7 @@ from mmteleop.io.master_raw import (
     read_master_raw,
 )
 from mmteleop.io.mcap_reader import scan_mcap
+from mmteleop.runtime.commands import StopRecording
 from mmteleop.state import StepState
 
 LT, RT = 6, 7
@@ -77,22 +78,23 @@ def test_the_sent_axes_are_recorded_at_their_step(tmp_path: Path, loop_process: 
         op, view = connect(app)
         try:
             assert wait_until(lambda: app.seat.operator == view.id)
-            assert wait_until(lambda: app.loop.recording)
+            assert wait_until(lambda: app.loop.status().recording)
             for axes, rt in sent:
                 # sent (as a browser does, again while held) until ε follows the trigger
                 deadline = time.monotonic() + 60.0
-                while abs(app.loop.command.eps - rt) > 1e-9 and time.monotonic() < deadline:
+                while (abs(app.loop.status().command.eps - rt) > 1e-9
+                       and time.monotonic() < deadline):
                     seen = view.devices.received
                     op.gui_update(uuid(view.devices.channel), _pad(axes, rt))
                     assert wait_until(lambda: view.devices.received > seen)
                     assert wait_until(lambda: not view.requests.busy("master raw"))
                     assert wait_until(lambda: not view.requests.busy("master eps"))
-                assert abs(app.loop.command.eps - rt) < 1e-9
+                assert abs(app.loop.status().command.eps - rt) < 1e-9
                 # a step with it has run, and two more: the next sample comes after it
                 assert wait_until(lambda: abs(app.loop.latest.eps - rt) < 1e-9)
                 steps = app.loop.step_count
                 assert wait_until(lambda: app.loop.step_count > steps + 2)
-            app.loop.stop_recording()
+            app.loop.call(StopRecording())
         finally:
             op.close()
     raw = read_master_raw(path)

@@ -22,6 +22,8 @@ from test_app_browser import (
     launch,  # noqa: F401 - the fixture
 )
 
+from mmteleop.runtime.commands import SetEps, SetTarget
+
 
 @pytest.fixture()
 def app(tmp_path: Path) -> Iterator[Any]:
@@ -30,12 +32,14 @@ def app(tmp_path: Path) -> Iterator[Any]:
 
 
 def _spy(loop: Any, name: str) -> list[Any]:
-    """Record every value the page hands to ``loop.<name>`` (what the loop received)."""
+    """Record the first value of every call of the loop's setter ``inputs.<name>`` (what
+    the loop received from the page)."""
     calls: list[Any] = []
+    loop = loop.inputs
     setter = getattr(loop, name)
 
     def spy(*args: Any, **kwargs: Any) -> Any:
-        calls.append(args[0] if len(args) == 1 else args)
+        calls.append(args[0])
         return setter(*args, **kwargs)
 
     setattr(loop, name, spy)
@@ -54,18 +58,18 @@ def test_eps_box_commits_on_enter_and_blur_only(launch: Any, app: Any) -> None: 
     page = _open(launch(), app.port, SMALL)
     assert _wait_until(lambda: app.seat.operator is not None)
     box = _eps_input(page)
-    app.loop.set_eps(0.7)
+    app.loop.call(SetEps(0.7))
     assert _wait_until(lambda: _reads(box, 0.7))  # the page shows the loop's value
     calls = _spy(app.loop, "set_eps")
     _retype(box, "0.8")  # on the way: "", "0", "0." — none of them is sent
     # Typing alone sends nothing, however long one waits: the loop still runs 0.7.
-    assert _reads(box, 0.8) and calls == [] and app.loop.command.eps == 0.7
+    assert _reads(box, 0.8) and calls == [] and app.loop.status().command.eps == 0.7
     box.press("Enter")
-    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.8))
+    assert _wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.8))
     # Leaving the box commits too.
     _retype(box, "0.25")
     box.press("Tab")
-    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.25))
+    assert _wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.25))
     assert calls == [pytest.approx(0.8), pytest.approx(0.25)], calls
     assert 0.0 not in calls
     page.close()
@@ -80,23 +84,23 @@ def test_target_box_commits_whole_numbers_and_keeps_the_leash(
     ee = np.array(app.loop.latest.p_world_ee, float)
     start = ee.copy()
     start[0] += 0.4
-    app.loop.set_target(start)
+    app.loop.call(SetTarget(start))
     assert _wait_until(lambda: _reads(x_box, float(start[0]), 1e-3))
     calls = _spy(app.loop, "set_target")
     want = round(float(ee[0]) + 0.2, 2)
     _retype(x_box, f"{want:.2f}")  # "", then the digits one by one: none sent
     assert calls == []
     x_box.press("Enter")
-    assert _wait_until(lambda: app.loop.command.p_world_target[0] == pytest.approx(want))
+    assert _wait_until(lambda: app.loop.status().command.p_world_target[0] == pytest.approx(want))
     assert len(calls) == 1 and np.asarray(calls[0], float)[0] == pytest.approx(want)
     # "1e9" is a billion metres, not 19: the leash keeps it within its radius of the
     # end effector, and the operator is told once.
-    leash = app.loop.limits.leash
+    leash = app.loop.status().limits.leash
     _retype(x_box, "1e9")
     x_box.press("Enter")
     assert _wait_until(lambda: len(calls) == 2)
     assert np.asarray(calls[1], float)[0] == 1e9
-    held = np.array(app.loop.command.p_world_target, float)
+    held = np.array(app.loop.status().command.p_world_target, float)
     ee_now = np.array(app.loop.latest.p_world_ee, float)
     assert np.linalg.norm(held - ee_now) <= leash.radius + 0.1  # (the robot moves on)
     assert held[0] < 19.0

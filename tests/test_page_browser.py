@@ -22,6 +22,14 @@ from test_app_browser import (
     launch,  # noqa: F401 - the fixture
 )
 
+from mmteleop.runtime.commands import (
+    Pause,
+    Resume,
+    SetEps,
+    SetTarget,
+    StartRecording,
+    StopRecording,
+)
 from mmteleop_app.camera import BODY, View, framing_points, project
 
 SIZES = (SMALL, (1400, 900))
@@ -134,7 +142,7 @@ def _fill(client: Any, points: np.ndarray) -> float:
 def _robot_points(app: Any, target: np.ndarray | None = None) -> np.ndarray:
     """What the page frames: the robot's body, tool, target (``target``, or the one
     commanded) and gizmo."""
-    s, cmd = app.loop.latest, app.loop.command
+    s, cmd = app.loop.latest, app.loop.status().command
     return framing_points(s.base, s.p_world_ee,
                           cmd.p_world_target if target is None else target,
                           getattr(app.scene, "body", BODY))[0]
@@ -160,9 +168,9 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     # The platform drives away (at eps = 0 it does all the work) until the robot has
     # settled. (Stopped with the arm still moving fast, a late echo of the follow
     # camera once counted as the user's move: see the issue-17 closing note.)
-    app.loop.set_eps(0.0)
+    app.loop.call(SetEps(0.0))
     far = app.loop.latest.p_world_ee + np.array([1.2, 0.6, 0.0])
-    app.loop.set_target(far)
+    app.loop.call(SetTarget(far))
     assert _wait_until(lambda: _settled(app, far), timeout=120.0)
     base = app.loop.latest.base
     assert np.hypot(base[0], base[1]) > 0.5  # the platform drove away from home
@@ -176,15 +184,15 @@ def test_camera_follows_the_robot_for_the_operator_and_a_late_viewer(
     # camera out, the robot shrinks; once the target is back, the camera zooms in again
     # (it stayed small for good). (After the scenario: the page has long settled, no
     # late resize reframes it.)
-    app.loop.pause()  # the robot stays where it is
-    held = app.loop.command.p_world_target.copy()
+    app.loop.call(Pause())  # the robot stays where it is
+    held = app.loop.status().command.p_world_target.copy()
     robot = _robot_points(app)
     assert _wait_until(lambda: _fill(op, robot) >= 0.5)  # (in the dead band, maybe)
-    app.loop.set_target(app.loop.latest.p_world_ee + [0.9, -0.9, 0.5])
+    app.loop.call(SetTarget(app.loop.latest.p_world_ee + [0.9, -0.9, 0.5]))
     assert _wait_until(lambda: _frames(op, _robot_points(app)) and _fill(op, robot) < 0.5)
-    app.loop.set_target(held)
+    app.loop.call(SetTarget(held))
     assert _wait_until(lambda: _fill(op, robot) >= 0.7 and _frames(op, robot))
-    app.loop.resume()
+    app.loop.call(Resume())
     # ... and so does a viewer who joins now.
     viewer = _open(launch(), app.port, SMALL)
     assert _wait_until(lambda: len(app.views) == 2)
@@ -243,12 +251,12 @@ def test_replay_frames_the_robot(launch: Any, tmp_path: Path) -> None:  # noqa: 
     from mmteleop_app.replay import ReplayApp
 
     loop = ControlLoop(rate=100.0)
-    path = loop.start_recording(tmp_path / "far.mcap")
-    loop.set_eps(0.0)  # the platform does the work: it drives 2 m away
-    loop.set_target(loop.latest.p_world_ee + np.array([2.0, 1.0, 0.0]))
+    path = loop.call(StartRecording(tmp_path / "far.mcap"))
+    loop.call(SetEps(0.0))  # the platform does the work: it drives 2 m away
+    loop.call(SetTarget(loop.latest.p_world_ee + np.array([2.0, 1.0, 0.0])))
     for _ in range(1200):  # 12 s: times of five and more digits
         loop.step_once()
-    loop.stop_recording()
+    loop.call(StopRecording())
     rec = read_recording(path)
     app = ReplayApp(rec, host="127.0.0.1", port=_free_port(), label=path.name)
     th = threading.Thread(target=app.run_forever, daemon=True)
@@ -293,8 +301,8 @@ def test_the_gizmo_moves_the_target_along_world_axes(launch: Any, app: Any) -> N
     assert _wait_until(lambda: _frames(client, _robot_points(app))), _camera_story(
         app, _robot_points(app))
     _dismiss_notifications(page, wait=5.0)  # a toast may cover the canvas
-    p0 = app.loop.command.p_world_target.copy()
-    q0 = app.loop.command.q_world_target.copy()
+    p0 = app.loop.status().command.p_world_target.copy()
+    q0 = app.loop.status().command.q_world_target.copy()
     # The label is off the handles (below the target), not on its centre.
     label = np.asarray(app.scene.target_label.position)
     assert label[2] < p0[2] - 0.05
@@ -307,10 +315,11 @@ def test_the_gizmo_moves_the_target_along_world_axes(launch: Any, app: Any) -> N
     page.mouse.down()
     page.mouse.move(*pull, steps=10)
     page.mouse.up()
-    assert _wait_until(lambda: app.loop.command.p_world_target[0] > p0[0] + 0.02, timeout=30.0)
-    p1 = app.loop.command.p_world_target
+    assert _wait_until(lambda: app.loop.status().command.p_world_target[0] > p0[0] + 0.02,
+                       timeout=30.0)
+    p1 = app.loop.status().command.p_world_target
     assert p1[1] == pytest.approx(p0[1], abs=1e-9) and p1[2] == pytest.approx(p0[2], abs=1e-9)
-    np.testing.assert_allclose(app.loop.command.q_world_target, q0)  # Move keeps it
+    np.testing.assert_allclose(app.loop.status().command.q_world_target, q0)  # Move keeps it
     page.close()
 
 
@@ -328,7 +337,7 @@ def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) ->
     assert _wait_until(lambda: app.seat.operator is not None)
     box = _eps_input(page)
     _type(box, 0.6)
-    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.6))
+    assert _wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.6))
     # The page's controls are settled on 0.6 (the server records what it shows there
     # and sends only changes): an echo arriving while "-0.2" is typed would rewrite the
     # text under the keys (a guess: two CI runs timed out on the clamp below).
@@ -339,11 +348,11 @@ def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) ->
     box.press("Control+a")
     box.press_sequentially("-0.2", delay=60)
     box.press("Enter")
-    assert _wait_until(lambda: app.loop.command.eps == 0.0), (
-        app.loop.command.eps, view.shown.eps, _box_state(box))
+    assert _wait_until(lambda: app.loop.status().command.eps == 0.0), (
+        app.loop.status().command.eps, view.shown.eps, _box_state(box))
     assert _wait_until(lambda: _reads(box, 0.0))
     _type(box, 0.45)
-    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.45))
+    assert _wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.45))
     assert _wait_until(lambda: view.shown.eps == pytest.approx(0.45)
                        and _reads(box, 0.45))  # (settled, as above)
     # "abc": no number; the box shows the current value again (it was left empty).
@@ -353,7 +362,7 @@ def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) ->
     box.press("Enter")
     assert _wait_until(lambda: _reads(box, 0.45))
     box.press("Tab")
-    assert _reads(box, 0.45) and app.loop.command.eps == pytest.approx(0.45)
+    assert _reads(box, 0.45) and app.loop.status().command.eps == pytest.approx(0.45)
     page.close()
 
 
@@ -385,6 +394,6 @@ def test_viewer_number_boxes_are_read_only_and_say_who_operates(
     box.press("Enter")
     note = watcher.get_by_text("Another browser is operating").first
     note.wait_for(timeout=60_000)
-    assert app.loop.command.eps == 0.0
+    assert app.loop.status().command.eps == 0.0
     op_page.close()
     watcher.close()

@@ -85,7 +85,7 @@ class Phone:
 
 
 def _target(app: Any) -> tuple[np.ndarray, np.ndarray]:
-    cmd = app.loop.command
+    cmd = app.loop.status().command
     return np.array(cmd.p_world_target, dtype=float), np.array(cmd.q_world_target, float)
 
 
@@ -204,4 +204,4 @@ def test_a_phone_drives_the_target_only_for_the_operator(launch: Any, app: Any) 
     assert _steps_after(app, 100)
     now = _target(app)
     assert np.array_equal(now[0], still[0]) and np.array_equal(now[1], still[1])
-    assert abs(app.loop.command.eps - 0.75) < 0.005
+    assert abs(app.loop.status().command.eps - 0.75) < 0.005

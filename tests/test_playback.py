@@ -8,6 +8,13 @@ import numpy as np
 import pytest
 
 from mmteleop.runtime import ControlLoop
+from mmteleop.runtime.commands import (
+    PlayScenario,
+    SetEps,
+    SetEpsSource,
+    SetSlipNoise,
+    StopScenario,
+)
 from mmteleop.runtime.playback import Playback
 from mmteleop.sim.simulation import Command, Simulation
 
@@ -31,20 +38,20 @@ def test_scenario_playback_hands_control_back() -> None:
     loop = ControlLoop(Simulation(), rate=100.0)
     p0 = loop.latest.p_world_ee
     sc = _TwoPointScenario(p1=p0 + [0.3, 0.0, 0.0], p2=p0 + [0.0, 0.2, 0.05])
-    loop.play_scenario(sc)  # type: ignore[arg-type]
-    assert loop.scenario_active
+    loop.call(PlayScenario(sc))  # type: ignore[arg-type]
+    assert loop.status().scenario_active
     first = loop.step_once()
     np.testing.assert_allclose(first.p_world_target, sc.p1)
     assert first.eps == 0.0
     # Operator inputs are ignored during playback (the scenario's values come back).
-    assert loop.set_eps(0.7) == 0.0
+    assert loop.call(SetEps(0.7)) == 0.0
     for _ in range(30):
         last = loop.step_once()
-    assert not loop.scenario_active
+    assert not loop.status().scenario_active
     np.testing.assert_allclose(last.p_world_target, sc.p2)  # last target held
     assert last.eps == 1.0 and last.v_y == 0.0
     # Control is back: the operator can command again.
-    assert loop.set_eps(0.3) == 0.3
+    assert loop.call(SetEps(0.3)) == 0.3
     assert loop.step_once().eps == 0.3
 
 
@@ -52,11 +59,11 @@ def test_stop_scenario_holds_current_target() -> None:
     loop = ControlLoop(Simulation(), rate=100.0)
     p0 = loop.latest.p_world_ee
     sc = _TwoPointScenario(p1=p0 + [0.3, 0.0, 0.0], p2=p0, duration=10.0)
-    loop.play_scenario(sc)  # type: ignore[arg-type]
+    loop.call(PlayScenario(sc))  # type: ignore[arg-type]
     loop.step_once()
-    loop.stop_scenario()
+    loop.call(StopScenario())
     s = loop.step_once()
-    assert not loop.scenario_active
+    assert not loop.status().scenario_active
     np.testing.assert_allclose(s.p_world_target, sc.p1)
     assert s.v_y == 0.0
 
@@ -65,10 +72,10 @@ def test_paper_scenario_plays() -> None:
     scenario = pytest.importorskip("mmteleop.sim.scenario")
     sc = scenario.paper_scenario()
     loop = ControlLoop(Simulation(), rate=100.0)
-    loop.play_scenario()
+    loop.call(PlayScenario())
     loop.step_once()
-    assert loop.scenario_active
-    progress = loop.scenario_progress()
+    assert loop.status().scenario_active
+    progress = loop.status().scenario_progress
     assert progress is not None and progress[2] == pytest.approx(sc.duration)
 
 
@@ -79,11 +86,11 @@ def test_playing_a_scenario_runs_it_as_written() -> None:
 
     loop = ControlLoop(rate=200.0)
     try:
-        loop.set_eps_source("reach")
-        loop.set_slip_noise(0.1)
-        loop.play_scenario()
+        loop.call(SetEpsSource("reach"))
+        loop.call(SetSlipNoise(0.1))
+        loop.call(PlayScenario())
         states = [loop.step_once() for _ in range(50)]
-        assert loop.eps_source == "manual" and loop.slip_noise == 0.0
+        assert loop.status().eps_source == "manual" and loop.status().slip_noise == 0.0
         assert all(s.v_y == 0.0 and s.eps == 0.0 for s in states)  # Section 3 starts at 0
         assert all(s.eps_source == "scripted" for s in states)
     finally:

@@ -21,6 +21,7 @@ import viser
 from test_app_browser import _free_port
 
 from mmteleop.runtime import ControlLoop
+from mmteleop.runtime.commands import AddGhost, SetTarget
 from mmteleop.sim.scenario import PAPER_TARGET_1
 
 
@@ -53,7 +54,7 @@ def test_new_series_travel_with_their_data(server: viser.ViserServer) -> None:
     from mmteleop_app.plots import PlotPanel
 
     loop = ControlLoop(rate=200.0)
-    loop.set_target(np.array(PAPER_TARGET_1))
+    loop.call(SetTarget(np.array(PAPER_TARGET_1)))
     loop.ghosts.budget = 1e9
     panel = PlotPanel(server.gui, window=0.5)
     panel.overlay = ghost_overlay(
@@ -68,9 +69,9 @@ def test_new_series_travel_with_their_data(server: viser.ViserServer) -> None:
                 panel.update(loop.history.snapshot())
 
     run(50)
-    loop.add_ghost("exact-pinv")
+    loop.call(AddGhost("exact-pinv"))
     run(50)
-    loop.add_ghost("weighted")
+    loop.call(AddGhost("weighted"))
     run(50)
     assert loop.ghosts.remove("exact-pinv")
     run(50)

@@ -31,6 +31,7 @@ from mmteleop.exceptions import RecordingError
 from mmteleop.io import Recorder, Recording, read_recording
 from mmteleop.io import recorder as recording_module
 from mmteleop.io.recorder import MAX_BACKLOG
+from mmteleop.runtime.commands import StartRecording, StopRecording
 from mmteleop.state import SCHEMA_NAME, SCHEMA_VERSION, STATE_TOPIC, StepState, state_json_schema
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -926,7 +927,7 @@ def test_control_loop_records_in_a_process_of_its_own_or_paces_its_recorder(
     loop = ControlLoop(Simulation(), rate=200.0)
     loop.start()
     try:
-        loop.start_recording(tmp_path / "loop.mcap")
+        loop.call(StartRecording(tmp_path / "loop.mcap"))
         rec = loop.session.recorder
         if kind == "auto" and available():
             assert isinstance(rec, ProcessRecorder)
@@ -934,7 +935,7 @@ def test_control_loop_records_in_a_process_of_its_own_or_paces_its_recorder(
             assert isinstance(rec, Recorder)
             assert rec._pace == loop.yield_to_step
         assert loop.wait_steps(60, timeout=60.0)
-        status = loop.stop_recording()
+        status = loop.call(StopRecording())
     finally:
         loop.stop()
     assert status is not None and status.error is None and status.n_written > 10

@@ -16,6 +16,7 @@ from mcap.reader import make_reader
 from mmteleop.io import Recorder, read_recording
 from mmteleop.io.export import export_csv
 from mmteleop.io.metadata import TimeBase
+from mmteleop.runtime.commands import Reset, StartRecording, StopRecording
 from mmteleop.runtime.loop import ControlLoop
 from mmteleop.sim.scenario import paper_scenario, run_scenario
 from mmteleop.sim.simulation import Simulation
@@ -62,13 +63,13 @@ def test_a_page_recording_starts_at_0_whatever_the_loop_clock(tmp_path: Path) ->
     loop = ControlLoop(rate=200.0)
     for _ in range(7):  # the server has run for 35 ms already
         loop.step_once()
-    path = loop.start_recording(tmp_path / "page.mcap")
+    path = loop.call(StartRecording(tmp_path / "page.mcap"))
     for _ in range(30):
         loop.step_once()
-    loop.reset()  # the simulation's clock goes back to 0; the recording's does not
+    loop.call(Reset())  # the simulation's clock goes back to 0; the recording's does not
     for _ in range(10):
         loop.step_once()
-    loop.stop_recording()
+    loop.call(StopRecording())
     rec = read_recording(path)
     assert [s.t for s in rec.states] == [k / 200 for k in range(40)]
     with open(path, "rb") as f:

@@ -32,6 +32,7 @@ from mmteleop.cli import main
 from mmteleop.io import recorder_process
 from mmteleop.io.recording import read_recording
 from mmteleop.runtime import ControlLoop, reach_check
+from mmteleop.runtime.commands import SetEps, SetTarget, StartRecording
 
 REPO = Path(__file__).resolve().parent.parent
 GIZMO = "/target_gizmo"
@@ -76,7 +77,7 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
     loop = app.loop
     try:
         assert wait_until(lambda: app.seat.is_operator(view.id))
-        loop.set_eps(0.5)
+        loop.call(SetEps(0.5))
 
         def settle(cond: Any) -> None:
             assert wait_until(cond, timeout=30.0)
@@ -88,28 +89,28 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
             n = len(notes)
             client.gui_update(uuid(view.eps), bad)
             settle(lambda n=n: len(notes) > n)
-            assert loop.command.eps == 0.5 and view.eps.value == 0.5
+            assert loop.status().command.eps == 0.5 and view.eps.value == 0.5
         for junk in ("abc", [0.1, 0.2], {"x": 1}, None):  # viser's cast refuses these
             client.gui_update(uuid(view.eps), junk)
         client.gui_update(uuid(view.eps), 7.0)
-        settle(lambda: loop.command.eps == 1.0 and view.eps.value == 1.0)
+        settle(lambda: loop.status().command.eps == 1.0 and view.eps.value == 1.0)
         client.gui_update(uuid(view.eps), -3)
-        settle(lambda: loop.command.eps == 0.0 and view.eps.value == 0.0)
+        settle(lambda: loop.status().command.eps == 0.0 and view.eps.value == 0.0)
         assert "Invalid ε" in notes
 
         # Target: non-finite / wrong length rejected, out of the box clamped and shown.
-        p0 = loop.command.p_world_target.copy()
+        p0 = loop.status().command.p_world_target.copy()
         for bad in ([float("nan"), 0.0, 0.5], [0.0, float("inf"), 0.5], [1.0, 2.0],
                     [1.0, 2.0, 3.0, 4.0]):
             n = len(notes)
             client.gui_update(uuid(view.target), bad)
             settle(lambda n=n: len(notes) > n)
-            np.testing.assert_array_equal(loop.command.p_world_target, p0)
+            np.testing.assert_array_equal(loop.status().command.p_world_target, p0)
         # (Out of the box, then on the leash of the end effector: test_leash.)
         client.gui_update(uuid(view.target), [100.0, -100.0, 9.0])
-        settle(lambda: not np.array_equal(loop.command.p_world_target, p0))
-        held = loop.command.p_world_target.copy()
-        leash = loop.limits.leash
+        settle(lambda: not np.array_equal(loop.status().command.p_world_target, p0))
+        held = loop.status().command.p_world_target.copy()
+        leash = loop.status().limits.leash
         assert held[2] <= leash.z_max
         assert np.linalg.norm(held - loop.latest.p_world_ee) <= leash.radius + 0.05
         assert held[0] > p0[0] and held[1] < p0[1]  # towards what was sent
@@ -117,44 +118,46 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
 
         # Roll, pitch, yaw [°]: non-finite / wrong length rejected (orientation kept),
         # beyond ±180 / ±90 / ±180 clamped with a notice; the position never moves.
-        q0 = loop.command.q_world_target.copy()
+        q0 = loop.status().command.q_world_target.copy()
         for bad in ([float("nan"), 0.0, 0.0], [0.0, float("-inf"), 0.0], [1.0, 2.0]):
             n = len(notes)
             client.gui_update(uuid(view.rpy), bad)
             settle(lambda n=n: len(notes) > n)
-            np.testing.assert_array_equal(loop.command.q_world_target, q0)
+            np.testing.assert_array_equal(loop.status().command.q_world_target, q0)
         client.gui_update(uuid(view.rpy), [500.0, -120.0, 30.0])
         settle(lambda: "Orientation kept within range" in notes
-               and not np.array_equal(loop.command.q_world_target, q0))
+               and not np.array_equal(loop.status().command.q_world_target, q0))
         from scipy.spatial.transform import Rotation
 
-        w, x, y, z = loop.command.q_world_target
+        w, x, y, z = loop.status().command.q_world_target
         want = Rotation.from_euler("ZYX", [30.0, -90.0, 180.0], degrees=True)
         assert (Rotation.from_quat([x, y, z, w]) * want.inv()).magnitude() < 1e-9
-        np.testing.assert_array_equal(loop.command.p_world_target, held)
+        np.testing.assert_array_equal(loop.status().command.p_world_target, held)
 
         # Gains and slip: clamped to their ranges, NaN rejected.
-        lim = loop.limits
-        client.gui_update(uuid(view.kp), 1e9)
-        settle(lambda: loop.gains.kp == lim.gain_max and view.kp.value == lim.gain_max)
-        client.gui_update(uuid(view.ko), -5.0)
-        settle(lambda: loop.gains.ko == 0.0 and view.ko.value == 0.0)
+        lim = loop.status().limits
+        client.gui_update(uuid(view.robot.kp), 1e9)
+        settle(lambda: loop.status().gains.kp == lim.gain_max
+               and view.robot.kp.value == lim.gain_max)
+        client.gui_update(uuid(view.robot.ko), -5.0)
+        settle(lambda: loop.status().gains.ko == 0.0 and view.robot.ko.value == 0.0)
         n = len(notes)
-        client.gui_update(uuid(view.ko), float("nan"))
+        client.gui_update(uuid(view.robot.ko), float("nan"))
         settle(lambda: len(notes) > n)
-        assert loop.gains.ko == 0.0
-        client.gui_update(uuid(view.v_y), 50.0)
-        settle(lambda: loop.command.v_y == lim.v_y_max and view.v_y.value == lim.v_y_max)
-        client.gui_update(uuid(view.v_y), float("-inf"))
-        settle(lambda: view.v_y.value == lim.v_y_max)
-        client.gui_update(uuid(view.v_y), 0.0)
-        client.gui_update(uuid(view.kp), 1.0)
-        client.gui_update(uuid(view.ko), 1.0)
+        assert loop.status().gains.ko == 0.0
+        client.gui_update(uuid(view.robot.v_y), 50.0)
+        settle(lambda: loop.status().command.v_y == lim.v_y_max
+               and view.robot.v_y.value == lim.v_y_max)
+        client.gui_update(uuid(view.robot.v_y), float("-inf"))
+        settle(lambda: view.robot.v_y.value == lim.v_y_max)
+        client.gui_update(uuid(view.robot.v_y), 0.0)
+        client.gui_update(uuid(view.robot.kp), 1.0)
+        client.gui_update(uuid(view.robot.ko), 1.0)
 
         # eps source: only the offered choices.
         client.gui_update(uuid(view.eps_source), "__import__('os')")
         settle(lambda: view.eps_source.value == "manual")
-        assert loop.eps_source == "manual"
+        assert loop.status().eps_source == "manual"
 
         # File name: no directories, safe characters, bounded length.
         client.gui_update(uuid(view.file_name), "../../etc/" + "x" * 5000)
@@ -163,8 +166,8 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
 
         # Gizmo: zero / junk quaternions and positions rejected; non-unit normalised;
         # out-of-box clamped; the applied pose is pushed back to the gizmo.
-        loop.set_target([1.0, 0.2, 0.6], [1.0, 0.0, 0.0, 0.0])
-        before = loop.command
+        loop.call(SetTarget([1.0, 0.2, 0.6], [1.0, 0.0, 0.0, 0.0]))
+        before = loop.status().command
         assert wait_until(lambda: np.allclose(view.gizmo.position, before.p_world_target))
         # (The gizmo's Move mode applies only positions, its Rotate mode only
         # orientations: each junk value is sent in the mode that applies it.)
@@ -180,23 +183,25 @@ def test_bad_values_from_a_client_are_rejected_or_clamped(app: Any) -> None:  # 
             n = len(notes)
             client.drag(GIZMO, str(view.id), [(wxyz, pos)])
             settle(lambda n=n: len(notes) > n)
-            np.testing.assert_array_equal(loop.command.p_world_target, before.p_world_target)
-            np.testing.assert_array_equal(loop.command.q_world_target, before.q_world_target)
+            now = loop.status().command
+            np.testing.assert_array_equal(now.p_world_target, before.p_world_target)
+            np.testing.assert_array_equal(now.q_world_target, before.q_world_target)
             assert wait_until(lambda: np.allclose(view.gizmo.position, before.p_world_target))
         set_gizmo_mode(view, "Move")
         client.drag(GIZMO, str(view.id), [((1.0, 0.0, 0.0, 0.0), (30.0, 0.2, -1.0))])
         # Out of the box (z < 0) and far: clamped, then on the end effector's leash.
-        settle(lambda: not np.array_equal(loop.command.p_world_target,
+        settle(lambda: not np.array_equal(loop.status().command.p_world_target,
                                           before.p_world_target))
-        held = loop.command.p_world_target.copy()
+        held = loop.status().command.p_world_target.copy()
         assert held[2] >= 0.0 and held[0] > before.p_world_target[0]
-        assert np.linalg.norm(held - loop.latest.p_world_ee) <= loop.limits.leash.radius + 0.05
+        radius = loop.status().limits.leash.radius
+        assert np.linalg.norm(held - loop.latest.p_world_ee) <= radius + 0.05
         set_gizmo_mode(view, "Rotate")
         client.drag(GIZMO, str(view.id), [((2.0, 0.0, 0.0, 2.0), tuple(map(float, held)))])
-        settle(lambda: abs(loop.command.q_world_target[0] - np.sqrt(0.5)) < 1e-12)
+        settle(lambda: abs(loop.status().command.q_world_target[0] - np.sqrt(0.5)) < 1e-12)
         h = np.sqrt(0.5)
-        np.testing.assert_allclose(loop.command.q_world_target, [h, 0.0, 0.0, h])
-        np.testing.assert_array_equal(loop.command.p_world_target, held)  # kept
+        np.testing.assert_allclose(loop.status().command.q_world_target, [h, 0.0, 0.0, h])
+        np.testing.assert_array_equal(loop.status().command.p_world_target, held)  # kept
         assert wait_until(lambda: np.allclose(view.gizmo.position, held))
         assert wait_until(lambda: np.allclose(view.gizmo.wxyz, [h, 0.0, 0.0, h]))
 
@@ -230,7 +235,7 @@ def test_unreachable_targets_stay_bounded_and_are_flagged(
     loop = default_loop(200.0)
     # No leash (a scenario's targets have none): the velocity limits alone bound it.
     loop.limits = loop.inputs.limits = dataclasses.replace(
-        loop.limits, leash=TargetLeash(radius=1e3))
+        loop.status().limits, leash=TargetLeash(radius=1e3))
     p = loop.latest.p_world_ee
     if offset == "top":
         target = np.array([p[0], p[1], 2.0])
@@ -238,8 +243,8 @@ def test_unreachable_targets_stay_bounded_and_are_flagged(
         target = np.array([0.0, 0.0, 0.15])  # the platform's own body
     else:
         target = p + np.asarray(offset)
-    loop.set_eps(eps)
-    loop.set_target(target)
+    loop.call(SetEps(eps))
+    loop.call(SetTarget(target))
     limit = np.array([1.0, 1.5] + [2.0] * 8) * (1 + 1e-9)
     for _ in range(1200):  # 6 s
         s = loop.step_once()
@@ -259,12 +264,12 @@ def test_the_page_says_when_the_target_is_out_of_reach(app: Any) -> None:
     client, view = connect(app)
     try:
         assert wait_until(lambda: app.seat.is_operator(view.id))
-        app.loop.set_eps(0.5)
+        app.loop.call(SetEps(0.5))
         p = app.loop.latest.p_world_ee
-        app.loop.set_target([p[0], p[1], 2.0])  # above what the arm can reach
+        app.loop.call(SetTarget([p[0], p[1], 2.0]))  # above what the arm can reach
         assert wait_until(lambda: view.reach_md.visible, timeout=30.0)
         assert "out of reach" in view.reach_md.content
-        app.loop.set_target(p)  # back within reach: the message goes
+        app.loop.call(SetTarget(p))  # back within reach: the message goes
         assert wait_until(lambda: not view.reach_md.visible, timeout=30.0)
     finally:
         client.close()
@@ -343,11 +348,11 @@ def test_disk_full_mid_recording_stops_recording_not_the_session(
 
     monkeypatch.setattr(CountingFile, "write", write)
     try:
-        path = loop.start_recording(app.recordings_dir / "full.mcap")
-        assert wait_until(lambda: loop.recording_status().n_written > 50, timeout=30.0)
+        path = loop.call(StartRecording(app.recordings_dir / "full.mcap"))
+        assert wait_until(lambda: loop.status().recording_status.n_written > 50, timeout=30.0)
         full.touch()  # the next chunk flush fails
-        assert wait_until(lambda: not loop.recording, timeout=30.0)
-        st = loop.recording_status()
+        assert wait_until(lambda: not loop.status().recording, timeout=30.0)
+        st = loop.status().recording_status
         assert st is not None and not st.active and "No space left" in (st.error or "")
         assert wait_until(lambda: "Recording failed" in _rec_text(view))
         assert "No space left" in _rec_text(view)
@@ -367,11 +372,11 @@ def test_recording_folder_removed_mid_run(app: Any, tmp_path: Path) -> None:
     try:
         folder = tmp_path / "vanishing"
         folder.mkdir()
-        loop.start_recording(folder / "gone.mcap")
+        loop.call(StartRecording(folder / "gone.mcap"))
         assert loop.wait_steps(100)
         shutil.rmtree(folder)
-        assert wait_until(lambda: not loop.recording, timeout=30.0)
-        st = loop.recording_status()
+        assert wait_until(lambda: not loop.status().recording, timeout=30.0)
+        st = loop.status().recording_status
         assert st is not None and "disappeared" in (st.error or "")
         assert wait_until(lambda: "Recording failed" in _rec_text(view))
         assert loop.wait_steps(50) and loop.last_error is None
@@ -382,8 +387,8 @@ def test_recording_folder_removed_mid_run(app: Any, tmp_path: Path) -> None:
 def test_recording_into_an_unwritable_place() -> None:
     loop = ControlLoop(rate=100.0)
     with pytest.raises(Exception, match="cannot record"):
-        loop.start_recording(Path("/proc/mmteleop-test.mcap"))
-    assert not loop.recording
+        loop.call(StartRecording(Path("/proc/mmteleop-test.mcap")))
+    assert not loop.status().recording
     loop.step_once()
 
 
@@ -391,11 +396,11 @@ def test_client_vanishing_mid_drag_holds_the_robot(app: Any) -> None:
     client, view = connect(app)
     loop = app.loop
     assert wait_until(lambda: app.seat.is_operator(view.id))
-    loop.set_eps(0.5)
+    loop.call(SetEps(0.5))
     p = loop.latest.p_world_ee
     poses = [((1.0, 0.0, 0.0, 0.0), (p + [0.05 * k, 0.03 * k, 0.0]).tolist()) for k in range(8)]
     client.drag(GIZMO, str(view.id), poses, end=False)  # no drag end: the tab dies
-    assert wait_until(lambda: np.allclose(loop.command.p_world_target, poses[-1][1]))
+    assert wait_until(lambda: np.allclose(loop.status().command.p_world_target, poses[-1][1]))
     assert wait_until(lambda: abs(loop.latest.v_x) + float(np.abs(loop.latest.dq).sum()) > 0)
     client.close(abort=True)  # TCP reset, no close frame
     assert wait_until(lambda: app.seat.free, timeout=30.0)
@@ -403,7 +408,7 @@ def test_client_vanishing_mid_drag_holds_the_robot(app: Any) -> None:
     s = loop.latest
     assert s.v_x == 0.0 and s.omega == 0.0
     np.testing.assert_allclose(s.dq, 0.0, atol=1e-12)
-    np.testing.assert_allclose(loop.command.p_world_target, s.p_world_ee, atol=1e-3)
+    np.testing.assert_allclose(loop.status().command.p_world_target, s.p_world_ee, atol=1e-3)
     # The seat is free: the next client takes control at once.
     other, view2 = connect(app)
     try:

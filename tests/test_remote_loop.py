@@ -24,6 +24,22 @@ from mmteleop.exceptions import InputError, UsageError
 from mmteleop.io import recorder_process
 from mmteleop.io.recording import read_recording
 from mmteleop.runtime import ControlLoop, LoopGone, LoopSpec, RemoteLoop, exchange
+from mmteleop.runtime.commands import (
+    AddGhost,
+    ClearGhosts,
+    GetStats,
+    Pause,
+    PlayScenario,
+    Reset,
+    Resume,
+    SetEps,
+    SetEpsSource,
+    SetGains,
+    SetTarget,
+    StartRecording,
+    StopRecording,
+    StopScenario,
+)
 from mmteleop.runtime.exchange import Segment
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,30 +60,31 @@ def remote() -> Iterator[RemoteLoop]:
 def test_setters_answer_as_the_loop_in_this_process(remote: RemoteLoop) -> None:
     here = ControlLoop(LoopSpec(rate=RATE, realtime=False).build_sim(), rate=RATE)
     for args in ([99.0, -99.0, 5.0], [1.0, 0.5, 0.7]):
-        p_remote, q_remote = remote.set_target(args)
-        p_here, q_here = here.set_target(args)
+        p_remote, q_remote = remote.call(SetTarget(args))
+        p_here, q_here = here.call(SetTarget(args))
         np.testing.assert_array_equal(p_remote, p_here)
         np.testing.assert_array_equal(q_remote, q_here)
-        np.testing.assert_array_equal(remote.command.p_world_target, p_here)  # read at once
-    assert remote.set_eps(1.7) == here.set_eps(1.7) == 1.0
-    assert remote.command.eps == 1.0
-    assert remote.set_gains(kp=500.0) == here.set_gains(kp=500.0)
-    assert remote.gains == here.gains
+        # read at once:
+        np.testing.assert_array_equal(remote.status().command.p_world_target, p_here)
+    assert remote.call(SetEps(1.7)) == here.call(SetEps(1.7)) == 1.0
+    assert remote.status().command.eps == 1.0
+    assert remote.call(SetGains(kp=500.0)) == here.call(SetGains(kp=500.0))
+    assert remote.status().gains == here.status().gains
     for bad in (float("nan"), "abc", [1.0, 2.0]):
         with pytest.raises(InputError) as theirs:
-            here.set_eps(bad)
+            here.call(SetEps(bad))
         with pytest.raises(InputError) as mine:
-            remote.set_eps(bad)
+            remote.call(SetEps(bad))
         assert str(mine.value) == str(theirs.value)
-    remote.set_eps_source("reach")
-    assert remote.eps_source == "reach"
-    remote.set_eps_source("manual")
-    remote.pause()
-    assert remote.paused
+    remote.call(SetEpsSource("reach"))
+    assert remote.status().eps_source == "reach"
+    remote.call(SetEpsSource("manual"))
+    remote.call(Pause())
+    assert remote.status().paused
     n = remote.step_count
     time.sleep(0.1)
     assert remote.step_count == n  # paused: no step
-    remote.resume()
+    remote.call(Resume())
     assert remote.wait_steps(10)
 
 
@@ -86,7 +103,7 @@ def test_the_page_draws_the_robot_the_loop_published(remote: RemoteLoop) -> None
         np.testing.assert_array_equal(mine.weighting.sections(eps),
                                       sim.controller.weighting().sections(eps))
     assert remote.published is not None
-    rest, truth = remote.published.initial, initial_state(sim, here.command)
+    rest, truth = remote.published.initial, initial_state(sim, here.status().command)
     for name in ("p_world_ee", "q_world_ee", "base", "q", "dq"):
         np.testing.assert_allclose(getattr(rest, name), getattr(truth, name), atol=1e-12)
 
@@ -101,12 +118,12 @@ def test_a_loop_that_cannot_be_built_says_why_in_one_line() -> None:
 
 
 def test_history_and_latest_follow_the_ring(remote: RemoteLoop) -> None:
-    remote.reset()
-    remote.set_target(FAR)
+    remote.call(Reset())
+    remote.call(SetTarget(FAR))
     assert remote.wait_steps(int(3 * RATE), timeout=30.0)
     snap = remote.history.snapshot()
-    dec = round(RATE / remote.history_rate)
-    assert len(snap) >= 3 * remote.history_rate - 1
+    dec = round(RATE / remote.status().history_rate)
+    assert len(snap) >= 3 * remote.status().history_rate - 1
     # the loop's own samples: every dec-th step since the reset, at t = n * dt
     np.testing.assert_allclose(np.diff(snap.t), dec / RATE, atol=1e-9)
     assert 0.0 <= snap.t[0] < dec / RATE  # the reset restarted the history
@@ -117,32 +134,32 @@ def test_history_and_latest_follow_the_ring(remote: RemoteLoop) -> None:
 
 def test_a_recording_in_the_loops_process_has_every_step(
         remote: RemoteLoop, tmp_path: Path) -> None:
-    path = remote.start_recording(tmp_path / "r.mcap")
-    assert remote.recording and remote.recording_status().path == path
+    path = remote.call(StartRecording(tmp_path / "r.mcap"))
+    assert remote.status().recording and remote.status().recording_status.path == path
     with pytest.raises(RuntimeError, match="already"):
-        remote.start_recording(tmp_path / "again.mcap")
+        remote.call(StartRecording(tmp_path / "again.mcap"))
     assert remote.wait_steps(int(RATE))
-    final = remote.stop_recording()
+    final = remote.call(StopRecording())
     assert final is not None and not final.active
     rec = read_recording(path)
     assert not rec.truncated
     t = np.array([s.t for s in rec.states])
     assert len(t) == final.n_written > RATE * 0.9
     np.testing.assert_allclose(np.diff(t), 1.0 / RATE, atol=1e-9)  # no step missing
-    assert remote.recording_status().active is False
+    assert remote.status().recording_status.active is False
 
 
 def test_ghosts_run_in_the_loops_process(remote: RemoteLoop) -> None:
-    remote.add_ghost("exact-pinv")
+    remote.call(AddGhost("exact-pinv"))
     assert wait_until(lambda: [g.name for g in remote.ghosts.ghosts] == ["exact-pinv"])
-    assert remote.ghost_status().names == ("exact-pinv",)
+    assert remote.ghosts.status().names == ("exact-pinv",)
     assert wait_until(lambda: len(remote.ghosts.snapshots()[0][2]) > 3)
-    remote.clear_ghosts()
+    remote.call(ClearGhosts())
     assert wait_until(lambda: remote.ghosts.ghosts == [])
 
 
 def test_stats_and_scheduling_come_from_the_loop(remote: RemoteLoop) -> None:
-    stats = remote.stats()
+    stats = remote.call(GetStats())
     assert stats.rate_target == RATE and stats.steps > 0
     assert f"process {remote.process.pid}" in remote.scheduling  # type: ignore[union-attr]
     assert remote.yield_to_step(1.0) == 0.0
@@ -155,8 +172,8 @@ def test_when_the_loops_process_dies_the_page_is_told_and_the_recording_stays(
     loop = RemoteLoop(LoopSpec(rate=RATE, realtime=False))
     loop.start()
     try:
-        loop.set_target(FAR)
-        path = loop.start_recording(tmp_path / "killed.mcap")
+        loop.call(SetTarget(FAR))
+        path = loop.call(StartRecording(tmp_path / "killed.mcap"))
         assert loop.wait_steps(int(1.5 * RATE), timeout=30.0)
         published = loop.step_count
         name = loop.segment.name  # type: ignore[union-attr]
@@ -165,7 +182,7 @@ def test_when_the_loops_process_dies_the_page_is_told_and_the_recording_stays(
         assert "exit code -9" in loop.gone and str(path) in loop.gone  # type: ignore[operator]
         assert loop.last_error == loop.gone and not loop.running
         with pytest.raises(LoopGone, match="exit code -9"):
-            loop.set_eps(0.5)
+            loop.call(SetEps(0.5))
         assert loop.latest.t > 0.0  # the last state published stays readable
     finally:
         loop.stop()
@@ -185,12 +202,12 @@ def test_when_the_loops_process_dies_the_page_is_told_and_the_recording_stays(
 _PAGE = """
 import sys, time
 from pathlib import Path
-from mmteleop.runtime import LoopSpec, RemoteLoop
+from mmteleop.runtime import LoopSpec, RemoteLoop, SetTarget, StartRecording
 if __name__ == "__main__":
     loop = RemoteLoop(LoopSpec(rate={rate}, realtime=False))
     loop.start()
-    loop.set_target({far})
-    loop.start_recording(Path(sys.argv[1]))
+    loop.call(SetTarget({far}))
+    loop.call(StartRecording(Path(sys.argv[1])))
     loop.wait_steps(int({rate}))
     print(loop.segment.name, loop.process.pid, flush=True)
     time.sleep(600)
@@ -263,11 +280,12 @@ def _attach(name: str, pid: int) -> Segment:
 
 
 def test_a_scenario_plays_in_the_loops_process(remote: RemoteLoop) -> None:
-    remote.play_scenario()  # the paper's, built in the loop's process
-    assert remote.scenario_active
-    assert wait_until(lambda: (remote.scenario_progress() or ("", 0.0, 0.0))[1] > 0.1)
-    name, elapsed, duration = remote.scenario_progress()  # type: ignore[misc]
+    remote.call(PlayScenario())  # the paper's, built in the loop's process
+    assert remote.status().scenario_active
+    assert wait_until(lambda: (remote.status().scenario_progress or ("", 0.0, 0.0))[1] > 0.1)
+    name, elapsed, duration = remote.status().scenario_progress  # type: ignore[misc]
     assert name == "paper" and duration == 30.0 and 0.0 < elapsed < duration
     assert wait_until(lambda: remote.latest.eps_source == "scripted")
-    remote.stop_scenario()  # taken at the next step, as in the loop's own thread
-    assert wait_until(lambda: not remote.scenario_active and remote.scenario_progress() is None)
+    remote.call(StopScenario())  # taken at the next step, as in the loop's own thread
+    assert wait_until(lambda: not remote.status().scenario_active
+                      and remote.status().scenario_progress is None)

@@ -22,6 +22,7 @@ from test_app_browser import (
     launch,  # noqa: F401 - the fixture
 )
 
+from mmteleop.runtime.commands import SetEps, SetTarget
 from mmteleop_app.camera import View, project
 
 pytestmark = pytest.mark.skipif(
@@ -115,8 +116,8 @@ def test_tiago_is_lit_and_framed_head_included(launch: Any, tiago_app: Any) -> N
     # The torso lifts the head 0.2 m (eps = 0.5: the torso's share; a target above the
     # tool): the head stays in view (the framed body rises with it).
     k = list(app.loop.sim.description.joints).index("torso_lift_joint")
-    app.loop.set_eps(0.5)
-    app.loop.set_target(app.loop.latest.p_world_ee + np.array([0.0, 0.0, 0.2]))
+    app.loop.call(SetEps(0.5))
+    app.loop.call(SetTarget(app.loop.latest.p_world_ee + np.array([0.0, 0.0, 0.2])))
     assert _wait_until(lambda: app.loop.latest.q[k] > 0.3, timeout=120.0), app.loop.latest.q[k]
     assert np.hypot(*app.loop.latest.base[:2]) < 0.05  # (the base stayed home)
     lifted = _head_points(app, {"torso_lift_joint": float(app.loop.latest.q[k])})

@@ -340,12 +340,13 @@ def test_w1_served_guessers_never_keep_the_connected_operator_out(tmp_path: Path
 
 
 def _snapshot(app: Any) -> dict[str, Any]:
-    loop = app.loop
-    cmd = loop.command
+    status = app.loop.status()
+    cmd = status.command
     return {
         "eps": cmd.eps, "p": cmd.p_world_target.copy(), "q": cmd.q_world_target.copy(),
-        "v_y": cmd.v_y, "gains": (loop.gains.kp, loop.gains.ko), "source": loop.eps_source,
-        "paused": loop.paused, "recording": loop.recording, "scenario": loop.scenario_active,
+        "v_y": cmd.v_y, "gains": (status.gains.kp, status.gains.ko),
+        "source": status.eps_source, "paused": status.paused, "recording": status.recording,
+        "scenario": status.scenario_active,
     }
 
 
@@ -369,17 +370,17 @@ def test_non_operator_inputs_are_ignored_server_side(token_app: Any) -> None:
         watcher.gui_update(uuid(view_w.eps), 0.9)
         watcher.gui_update(uuid(view_w.target), far)
         watcher.gui_update(uuid(view_w.rpy), [10.0, 20.0, 30.0])
-        watcher.gui_update(uuid(view_w.kp), 7.0)
-        watcher.gui_update(uuid(view_w.ko), 7.0)
-        watcher.gui_update(uuid(view_w.v_y), 0.4)
+        watcher.gui_update(uuid(view_w.robot.kp), 7.0)
+        watcher.gui_update(uuid(view_w.robot.ko), 7.0)
+        watcher.gui_update(uuid(view_w.robot.v_y), 0.4)
         watcher.gui_update(uuid(view_w.eps_source), "reach")
-        for btn in ("pause_btn", "reset_btn", "scenario_btn", "rec_start", "release_btn",
-                    "snap_btn"):
-            watcher.click(uuid(getattr(view_w, btn)))
+        for btn in (view_w.robot.pause_btn, view_w.robot.reset_btn, view_w.robot.scenario_btn,
+                    view_w.rec_start, view_w.release_btn, view_w.snap_btn):
+            watcher.click(uuid(btn))
         watcher.drag("/target_gizmo", str(view_w.id), [((1.0, 0.0, 0.0, 0.0), far)] * 3)
         # The server pushes the watcher's widgets back to the loop's values.
         assert wait_until(lambda: view_w.eps.value == before["eps"], timeout=30.0)
-        assert wait_until(lambda: view_w.kp.value == before["gains"][0], timeout=30.0)
+        assert wait_until(lambda: view_w.robot.kp.value == before["gains"][0], timeout=30.0)
         # Each refused input and button (all but "release", which a watcher may press
         # harmlessly) tells the watcher so: the server has handled all twelve.
         assert wait_until(lambda: refused.count("Watching only") >= 12), refused
@@ -390,9 +391,9 @@ def test_non_operator_inputs_are_ignored_server_side(token_app: Any) -> None:
         assert app.seat.operator == view_op.id
         # The operator's inputs do arrive (the same messages, the other client).
         op.gui_update(uuid(view_op.eps), 0.7)
-        op.gui_update(uuid(view_op.kp), 3.0)
-        assert wait_until(lambda: app.loop.command.eps == pytest.approx(0.7))
-        assert wait_until(lambda: app.loop.gains.kp == pytest.approx(3.0))
+        op.gui_update(uuid(view_op.robot.kp), 3.0)
+        assert wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.7))
+        assert wait_until(lambda: app.loop.status().gains.kp == pytest.approx(3.0))
     finally:
         op.close()
         watcher.close()

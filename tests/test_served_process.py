@@ -46,16 +46,16 @@ def test_eps_record_download_then_the_loop_process_dies(
     assert _wait_until(lambda: app.seat.operator is not None)
     _dismiss_notifications(page, wait=5.0)
     _type(_eps_input(page), 0.7)
-    assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.7))
+    assert _wait_until(lambda: app.loop.status().command.eps == pytest.approx(0.7))
     assert _wait_until(lambda: app.loop.latest.eps == pytest.approx(0.7))  # stepped with it
 
     # Record from the page: the file is written by the loop's process.
     page.get_by_role("button", name="Start recording").click()
-    assert _wait_until(lambda: app.loop.recording, timeout=30.0)
-    path = app.loop.recording_status().path
-    assert _wait_until(lambda: app.loop.recording_status().n_written > 400, timeout=60.0)
+    assert _wait_until(lambda: app.loop.status().recording, timeout=30.0)
+    path = app.loop.status().recording_status.path
+    assert _wait_until(lambda: app.loop.status().recording_status.n_written > 400, timeout=60.0)
     page.get_by_role("button", name="Stop recording").click()
-    assert _wait_until(lambda: not app.loop.recording, timeout=30.0)
+    assert _wait_until(lambda: not app.loop.status().recording, timeout=30.0)
     rec = read_recording(path)
     assert not rec.truncated and len(rec.states) > 400
     t = np.array([s.t for s in rec.states])

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from mmteleop.runtime import ControlLoop
+from mmteleop.runtime.commands import SetEps, SetTarget, StartRecording, StopRecording
 from mmteleop.runtime.session import RecordingSession
 from mmteleop.sim.simulation import Simulation
 from mmteleop.state import StepState
@@ -56,42 +57,42 @@ def test_recording_start_stop_never_loses_a_recording(tmp_path: Path) -> None:
         return made[-1]
 
     loop = ControlLoop(Simulation(), rate=200.0, recorder_factory=factory)
-    path = loop.start_recording(tmp_path / "a.mcap")
+    path = loop.call(StartRecording(tmp_path / "a.mcap"))
     assert path == tmp_path / "a.mcap"
     assert made[0].metadata["loop"]["rate"] == 200.0
     with pytest.raises(RuntimeError):
-        loop.start_recording(tmp_path / "b.mcap")  # never replaces one in progress
+        loop.call(StartRecording(tmp_path / "b.mcap"))  # never replaces one in progress
     loop.start()
     assert loop.wait_steps(10)
-    st = loop.recording_status()
+    st = loop.status().recording_status
     assert st is not None and st.active
     final = loop.stop()  # stop() finalises the recording
     assert final is not None and not final.active and final.n_written >= 10
     assert made[0].closed and len(made) == 1
-    assert loop.recording_status() == final
-    assert loop.stop_recording() is None
+    assert loop.status().recording_status == final
+    assert loop.call(StopRecording()) is None
 
 
 def test_recording_never_overwrites(tmp_path: Path) -> None:
     (tmp_path / "run.mcap").write_bytes(b"precious")
     loop = ControlLoop(Simulation(), recorder_factory=_FakeRecorder)
-    path = loop.start_recording(tmp_path / "run.mcap")
+    path = loop.call(StartRecording(tmp_path / "run.mcap"))
     assert path == tmp_path / "run-1.mcap"
-    loop.stop_recording()
+    loop.call(StopRecording())
     assert (tmp_path / "run.mcap").read_bytes() == b"precious"
 
 
 def test_recording_produces_a_readable_file(tmp_path: Path) -> None:
     recording = pytest.importorskip("mmteleop.io.recording")
     loop = ControlLoop(Simulation(), rate=200.0)
-    loop.set_eps(0.4)
+    loop.call(SetEps(0.4))
     target = _far_target(loop)
-    loop.set_target(target)
+    loop.call(SetTarget(target))
     loop.start()
     try:
-        path = loop.start_recording(tmp_path / "session.mcap")
+        path = loop.call(StartRecording(tmp_path / "session.mcap"))
         assert loop.wait_steps(40)
-        status = loop.stop_recording()
+        status = loop.call(StopRecording())
         assert loop.wait_steps(5)
     finally:
         loop.stop()

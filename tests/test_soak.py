@@ -28,6 +28,7 @@ from _viser_ws import WsClient, wait_until
 
 from mmteleop.bench import rss_bytes
 from mmteleop.io.recording import read_recording
+from mmteleop.runtime.commands import GetStats, SetEps, SetTarget
 
 SECONDS = float(os.environ.get("MMTELEOP_SOAK_SECONDS", "15"))
 RATE = float(os.environ.get("MMTELEOP_SOAK_RATE", "1000"))
@@ -74,7 +75,7 @@ def test_soak(tmp_path: Path, mode: str) -> None:  # noqa: PLR0915 - one session
     samples: list[tuple[float, int, int, int, int]] = []
     try:
         assert wait_until(lambda: len(app.views) == VIEWERS, timeout=30.0)
-        loop.set_eps(0.5)
+        loop.call(SetEps(0.5))
         home = loop.latest.p_world_ee.copy()
         t0 = time.perf_counter()
         k = 0
@@ -83,7 +84,7 @@ def test_soak(tmp_path: Path, mode: str) -> None:  # noqa: PLR0915 - one session
             if now - t0 >= 2.0 * k:
                 k += 1
                 angle = 0.7 * k
-                loop.set_target(home + 0.25 * np.array([np.cos(angle), np.sin(angle), 0.2]))
+                loop.call(SetTarget(home + 0.25 * np.array([np.cos(angle), np.sin(angle), 0.2])))
             samples.append((now, loop.step_count, rss_bytes(), min(v.messages for v in viewers),
                             loop_rss()))
             time.sleep(0.5)
@@ -92,7 +93,7 @@ def test_soak(tmp_path: Path, mode: str) -> None:  # noqa: PLR0915 - one session
         history_len = len(loop.history)
         trail = app.scene.ee_trail.segment_count
         viewer_msgs = min(v.messages for v in viewers)
-        stats = loop.stats()
+        stats = loop.call(GetStats())
     finally:
         for v in viewers:
             v.close()
@@ -100,7 +101,7 @@ def test_soak(tmp_path: Path, mode: str) -> None:  # noqa: PLR0915 - one session
         th.join(timeout=5)
     steps_run = loop.step_count
     if mode == "process":  # it recorded from the step it was asked to on
-        steps_run -= loop.recording_first_step
+        steps_run -= loop.status().recording_from
 
     t = np.array([s[0] for s in samples]) - samples[0][0]
     steps = np.array([s[1] for s in samples], dtype=float)
@@ -145,7 +146,7 @@ def test_soak(tmp_path: Path, mode: str) -> None:  # noqa: PLR0915 - one session
     # The trail's oldest chunk keeps its samples until the whole chunk leaves the window
     # (mmteleop_app.trails._still_shown): at most one chunk more than the history.
     assert history_len <= loop.history.capacity
-    assert trail < loop.history.capacity + CHUNK_SECONDS * loop.history_rate + 1
+    assert trail < loop.history.capacity + CHUNK_SECONDS * loop.status().history_rate + 1
     # The viewer was served throughout: updates arrived in the first and in the last third
     # (the display's 30 Hz is a target; a busy machine renders fewer frames).
     assert msgs[first][-1] > msgs[first][0] and msgs[last][-1] > msgs[last][0], msgs

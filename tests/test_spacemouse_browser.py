@@ -109,15 +109,15 @@ def _each_axis(page: Any, app: Any, view: Any, floor: np.ndarray) -> None:
     turns = [(3, 0.8, right), (4, -0.8, fwd), (5, -0.8, up)]
     for axis, value, direction in turns:
         _released(view)
-        q0 = np.array(app.loop.command.q_world_target)
+        q0 = np.array(app.loop.status().command.q_world_target)
         ax = [0.0] * 6
         ax[axis] = value
         _space(page, ax)
         assert _wait_until(lambda: np.linalg.norm(_rotation_vector(
-            q0, app.loop.command.q_world_target)) > 0.1)
+            q0, app.loop.status().command.q_world_target)) > 0.1)
         _space(page, [0.0] * 6)
         _released(view)
-        rot = _rotation_vector(q0, app.loop.command.q_world_target)
+        rot = _rotation_vector(q0, app.loop.status().command.q_world_target)
         assert rot @ direction / np.linalg.norm(rot) > np.cos(np.radians(2.0)), (axis, rot)
 
 

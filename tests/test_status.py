@@ -98,8 +98,10 @@ def test_a_recording_left_with_the_offered_name_is_named_after_its_start(
 
     monkeypatch.setattr(record, "default_file_name", lambda: "session-20261222-050000.mcap")
 
+    from mmteleop.runtime.commands import StartRecording
+
     started: list[Any] = []
-    loop = SimpleNamespace(start_recording=lambda p, metadata=None: started.append(p) or p)
+    loop = SimpleNamespace()
     # The page as the Record folder sees it (nobody operates, no device: the recording's
     # device metadata is empty).
     app = SimpleNamespace(loop=loop, recordings_dir=tmp_path, recordings_dir_explicit=True,
@@ -107,11 +109,13 @@ def test_a_recording_left_with_the_offered_name_is_named_after_its_start(
                           views={}, input_map=SimpleNamespace(describe=lambda: {}))
     offered = SimpleNamespace(value="session-20000101-000000.mcap")  # at page load
 
-    def send(key: str, name: str, args: tuple = (), answered: Any = None) -> None:
+    def send(key: str, request: Any, answered: Any = None) -> None:
         from concurrent.futures import Future
 
+        assert isinstance(request, StartRecording)
+        started.append(request.path)
         fut: Future[Any] = Future()  # the request answered at once, as by the loop
-        fut.set_result(getattr(loop, name)(*args))
+        fut.set_result(request.path)
         if answered is not None:
             answered(fut, True)
 

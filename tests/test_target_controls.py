@@ -52,13 +52,13 @@ def view() -> Any:
 
 def test_move_applies_the_position_and_keeps_the_orientation(view: Any) -> None:
     loop = view.app.loop
-    q0 = loop.command.q_world_target.copy()
+    q0 = loop.status().command.q_world_target.copy()
     assert not np.allclose(q0, IDENTITY)  # else "kept" could not be told from "identity"
-    p = loop.command.p_world_target + np.array([0.2, 0.0, 0.0])
+    p = loop.status().command.p_world_target + np.array([0.2, 0.0, 0.0])
     view.gizmo.position = p  # the red arrow dragged: x only
     _apply_gizmo_pose(view)
-    np.testing.assert_allclose(loop.command.p_world_target, p)
-    np.testing.assert_allclose(loop.command.q_world_target, q0)
+    np.testing.assert_allclose(loop.status().command.p_world_target, p)
+    np.testing.assert_allclose(loop.status().command.q_world_target, q0)
     assert view.target.value == pytest.approx(tuple(p))
     assert view.forced == []  # nothing to correct: the gizmo shows what was applied
 
@@ -69,15 +69,15 @@ def test_rotate_applies_the_orientation_and_keeps_the_position(view: Any) -> Non
     assert view.gizmo.disable_axes and view.gizmo.disable_sliders
     assert not view.gizmo.disable_rotations
     assert view.rpy.visible  # the numeric entry of Rotate mode
-    np.testing.assert_allclose(view.gizmo.wxyz, loop.command.q_world_target)  # tool frame
-    p0 = loop.command.p_world_target.copy()
+    np.testing.assert_allclose(view.gizmo.wxyz, loop.status().command.q_world_target)  # tool frame
+    p0 = loop.status().command.p_world_target.copy()
     q = np.array([np.cos(0.3), 0.1, -0.2, np.sin(0.3)])
     q /= np.linalg.norm(q)
     view.gizmo.wxyz = q
     view.gizmo.position = p0 + 1.0  # a crafted client: ignored in Rotate
     _apply_gizmo_pose(view)
-    np.testing.assert_allclose(loop.command.q_world_target, q)
-    np.testing.assert_allclose(loop.command.p_world_target, p0)
+    np.testing.assert_allclose(loop.status().command.q_world_target, q)
+    np.testing.assert_allclose(loop.status().command.p_world_target, p0)
     np.testing.assert_allclose(view.gizmo.position, p0)  # pushed back
     # The roll/pitch/yaw boxes follow the gizmo: scipy's ZYX angles of q, in degrees.
     from scipy.spatial.transform import Rotation

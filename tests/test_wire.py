@@ -14,9 +14,10 @@ import pytest
 
 from mmteleop.exceptions import InputError, UsageError
 from mmteleop.runtime import LoopSpec, RemoteLoop
+from mmteleop.runtime.commands import SetEps
 from mmteleop.runtime.exchange import MALFORMED, Layout, Segment
 from mmteleop.runtime.inputs import InputLimits
-from mmteleop.runtime.loop_process import LoopHost, request_record
+from mmteleop.runtime.loop_process import LoopHost
 from mmteleop.runtime.session import RecordingStatus
 from mmteleop.runtime.stats import LoopStats
 from mmteleop.runtime.wire import Malformed, decode, encode
@@ -99,7 +100,7 @@ def test_h6_a_crafted_pickle_in_a_mailbox_slot_runs_nothing_and_is_one_line(
         caplog.set_level(logging.WARNING)
         for _ in range(3):
             _write_slot(seg, pickle.dumps(_Creates(victim)))
-        k_good = seg.mailbox.post(request_record("set_eps", (0.4,)))
+        k_good = seg.mailbox.post(SetEps(0.4))
         answers = {k: host.apply(k, item) for k, item in seg.mailbox.take()}
         assert not victim.exists()
         assert answers[k_good] == ("ok", 0.4)
@@ -122,7 +123,7 @@ def test_h6_the_loops_process_skips_a_crafted_pickle(
     try:
         assert loop.segment is not None
         _write_slot(loop.segment, pickle.dumps(_Creates(victim)))
-        assert loop.set_eps(0.6) == 0.6  # taken after the pickle: the pickle was seen
+        assert loop.call(SetEps(0.6)) == 0.6  # taken after the pickle: the pickle was seen
     finally:
         loop.stop()
     err = capfd.readouterr().err
@@ -142,37 +143,29 @@ def test_h6_junk_in_the_status_is_skipped_and_the_last_status_stays(
     remote = RemoteLoop(LoopSpec(rate=200.0, realtime=False))
     remote.segment = seg
     try:
-        here.set_eps(0.7)
-        seg.status.write(_status_of(here, seg))
-        assert remote.command.eps == 0.7
+        here.call(SetEps(0.7))
+        seg.status.write(here.status())
+        assert remote.status().command.eps == 0.7
         caplog.set_level(logging.WARNING)
         words = seg.status._words
         for length in (1 << 40, -5, 0):  # junk lengths, each a new version
             words[0] += 2
             words[1] = length
-            assert remote.command.eps == 0.7 and remote.gains == here.gains
+            assert remote.status().command.eps == 0.7
+            assert remote.status().gains == here.status().gains
         data = pickle.dumps({"command": _Creates(victim)})
         seg.status._data[:len(data)] = data
         words[1] = len(data)
         words[0] += 2
-        assert remote.command.eps == 0.7
+        assert remote.status().command.eps == 0.7
         seg.status.write({"command": 1})
-        assert remote.command.eps == 0.7 and remote.paused is False
+        assert remote.status().command.eps == 0.7 and remote.status().paused is False
         assert not victim.exists()
         assert len(_lines(caplog, "malformed record")) == 1  # junk and the pickle
-        assert len(_lines(caplog, "without its fields")) == 1
+        assert len(_lines(caplog, "that is not a LoopStatus")) == 1
         assert not [r for r in caplog.records if r.exc_info]
     finally:
         remote.segment = None
         words = None  # no view may outlive the segment
         seg.close()
 
-
-def _status_of(loop: Any, seg: Segment) -> dict[str, Any]:
-    from mmteleop.runtime.loop_process import loop_status
-
-    class _Host:
-        history_from = published = recording_from = 0
-        held = None
-
-    return loop_status(loop, _Host())  # type: ignore[arg-type]

@@ -12,12 +12,12 @@ from typing import Any
 import numpy as np
 import viser
 
-from mmteleop.runtime import LatestOnly
+from mmteleop.runtime import LatestOnly, LoopStatus
 from mmteleop.weighting import activation_shares
 
 from ._viser_fanout import force_transform_pose, set_quietly
 from .camera import BODY, add_follow_toggle, framing_points
-from .controls import Page, Shown
+from .controls import Bound, Page, Role, Shown
 from .controls._host import add_operator_button
 from .controls.compare import CompareControls
 from .controls.demos import add_demos_folder, episode_key, refresh_demos
@@ -29,14 +29,7 @@ from .controls.record import (
     start_recording,
     stop_recording,
 )
-from .controls.robot import (
-    add_gain_slider,
-    add_slip_noise_slider,
-    add_slip_slider,
-    ask,
-    toggle_pause,
-    toggle_scenario,
-)
+from .controls.robot import add_robot_folder
 from .controls.target import (
     add_eps_slider,
     add_eps_source,
@@ -79,6 +72,8 @@ class ClientView:
         self.client = client
         self.id = client.client_id
         self.shown = Shown(app.loop)
+        self.bound: list[Bound] = []
+        """The controls that show a loop value, or are enabled by a rule of their own."""
         self.requests = LatestOnly(app.loop.submit, logger,
                                    allowed=lambda: app.seat.is_operator(self.id),
                                    dispatch=app.on_loop)
@@ -115,34 +110,13 @@ class ClientView:
         self.devices = DeviceChannel(
             self, client, g, app.input_map,
             episode_action=None if app.demos is None else lambda a: episode_key(self, a))
-        self._add_robot_folder(g)
+        self.robot = add_robot_folder(self, g)
         self._add_record_folder(g)
         self.demos = add_demos_folder(self, g) if app.demos is not None else None
         self.compare = CompareControls(self, g, order=4.5)
         with g.add_folder("Loop", order=5, expand_by_default=True):
             self.stats_md = g.add_markdown("")
         self.refresh_role()
-
-    def _add_robot_folder(self, g: viser.GuiApi) -> None:
-        with g.add_folder("Robot", order=4):
-            self.pause_btn = add_operator_button(
-                self, g, "Pause", viser.Icon.PLAYER_PAUSE, lambda: toggle_pause(self),
-                refresh=False)
-            self.reset_btn = add_operator_button(
-                self, g, "Reset robot", viser.Icon.REFRESH,
-                lambda: ask(self, "reset", "reset", "Reset"), refresh=False)
-            self.scenario_btn = add_operator_button(
-                self, g, "Play paper scenario", viser.Icon.MOVIE,
-                lambda: toggle_scenario(self), refresh=False, color="violet",
-                hint="Section 3 of the paper: three targets, five ε segments over 30 s.",
-            )
-            self.scenario_md = g.add_markdown("", visible=False)
-            # Rarely changed: folded away, so that Record fits a 720-px-high window.
-            with g.add_folder("Gains and slip", expand_by_default=False):
-                self.kp = add_gain_slider(self, g, "kp")
-                self.ko = add_gain_slider(self, g, "ko")
-                self.v_y = add_slip_slider(self, g)
-                self.slip_noise = add_slip_noise_slider(self, g)
 
     def _add_record_folder(self, g: viser.GuiApi) -> None:
         # Right under Target and ε: start, stop, status and download stay in view
@@ -177,6 +151,10 @@ class ClientView:
             self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
         except Exception:  # pragma: no cover - the client left
             logger.debug("notification to client %s failed", self.id)
+
+    def bind(self, control: Bound) -> None:
+        """Keep ``control``'s widget showing its loop value, enabled by its rule."""
+        self.bound.append(control)
 
     def rejected(self, what: str, exc: Exception) -> None:
         """Say that ``what`` was invalid and the previous value is kept."""
@@ -213,12 +191,14 @@ class ClientView:
 
     # ------------------------------------------------------------ display-thread updates
 
-    def refresh_role(self) -> None:
-        """Enable or disable inputs after a change of operator, pause or scenario."""
-        loop, seat = self.app.loop, self.app.seat
+    def refresh_role(self, status: LoopStatus | None = None) -> None:
+        """Enable or disable inputs after a change of operator, pause or scenario
+        (``status``: the loop's, if just read)."""
+        seat = self.app.seat
         op = seat.is_operator(self.id)
+        status = status or self.app.loop.status()
         scen, recording, paused, eps_source = (
-            loop.scenario_active, loop.recording, loop.paused, loop.eps_source)
+            status.scenario_active, status.recording, status.paused, status.eps_source)
         role: tuple[Any, ...] = (op, scen, recording, paused, seat.free, eps_source,
                                  seat.operator)
         if role == self.shown.role:
@@ -235,54 +215,54 @@ class ClientView:
 
     def _enable_inputs(self, op: bool, scen: bool, recording: bool, paused: bool,
                        eps_source: str) -> None:
+        role = Role(op, scen, recording, paused, eps_source)
+        for control in self.bound:
+            control.handle.disabled = not control.enabled(role)
         h: Any
-        for h in (self.target, self.rpy, self.snap_btn, self.v_y, self.eps_source,
-                  self.slip_noise):
+        for h in (self.target, self.rpy, self.snap_btn):
             h.disabled = (not op) or scen
-        if not self.app.loop.robot.has_slip:  # a fixed base: the hint says why
-            self.v_y.disabled = self.slip_noise.disabled = True
         self.eps.disabled = (not op) or scen or eps_source != "manual"
-        for h in (self.pause_btn, self.reset_btn, self.scenario_btn, self.kp, self.ko,
-                  self.file_name):
-            h.disabled = not op
+        self.file_name.disabled = not op
         self.compare.enable(op)
         self.rec_start.disabled = (not op) or recording
         self.rec_stop.disabled = (not op) or not recording
         self.gizmo.visible = op and not scen
-        self.pause_btn.label = "Resume" if paused else "Pause"
-        self.pause_btn.icon = viser.Icon.PLAYER_PLAY if paused else viser.Icon.PLAYER_PAUSE
-        self.scenario_btn.label = "Stop scenario" if scen else "Play paper scenario"
+        self.robot.show_role(role)
 
-    def sync(self, activation: tuple[float, ...], status_due: bool) -> None:
-        """Show the loop's current values (the loop may change them: hold, scenario)."""
+    def sync(self, activation: tuple[float, ...], status_due: bool,
+             status: LoopStatus | None = None) -> None:
+        """Show the loop's current values (the loop may change them: hold, scenario);
+        ``status``: the loop's, as the frame read it."""
         loop, shown = self.app.loop, self.shown
-        cmd = loop.command
-        self.refresh_role()
+        status = status or loop.status()
+        cmd = status.command
+        self.refresh_role(status)
         latest = loop.latest
         self.follow.update(*framing_points(latest.base, latest.p_world_ee, cmd.p_world_target,
                                            getattr(getattr(self.app, "scene", None), "body", BODY)),
                            busy=shown.dragging)
         # With an automatic source the slider shows the live (read-only) value.
-        eps = cmd.eps if loop.eps_source == "manual" else round(float(loop.latest.eps), 2)
-        values = (cmd, eps, loop.slip_noise, loop.eps_source,
-                  (float(loop.gains.kp), float(loop.gains.ko)))
+        eps = cmd.eps if status.eps_source == "manual" else round(float(latest.eps), 2)
+        followed = tuple((f, f.read(status)) for f in self.bound if f.read is not None)
+        values = (cmd, eps, followed, (float(status.gains.kp), float(status.gains.ko)))
         if self._values_differ(*values):  # written where the inputs' handlers run
             self.app.on_loop(lambda: self._show_values(*values))
         self._sync_activation(activation)
         if status_due:
-            self._sync_status()
+            self._sync_status(status)
 
-    def _values_differ(self, cmd: Any, eps: float, slip_noise: float, eps_source: str,
+    def _values_differ(self, cmd: Any, eps: float, followed: tuple[tuple[Bound, Any], ...],
                        gains: tuple[float, float]) -> bool:
         shown = self.shown
         return bool(
-            shown.box_stale or eps != shown.eps or self.slip_noise.value != slip_noise
-            or self.eps_source.value != eps_source or cmd.v_y != shown.v_y
+            shown.box_stale or eps != shown.eps
+            or any(f.handle.value != value for f, value in followed)
+            or cmd.v_y != shown.v_y
             or (gains != shown.gains and not self.app.seat.is_operator(self.id))
             or float(np.max(np.abs(np.asarray(cmd.p_world_target, float) - shown.p))) > 1e-9
             or float(np.max(np.abs(np.asarray(cmd.q_world_target, float) - shown.q))) > 1e-9)
 
-    def _show_values(self, cmd: Any, eps: float, slip_noise: float, eps_source: str,
+    def _show_values(self, cmd: Any, eps: float, followed: tuple[tuple[Bound, Any], ...],
                      gains: tuple[float, float]) -> None:
         """Show the loop's values (on viser's event loop; a control whose own request
         is still out shows its answer when it comes instead)."""
@@ -297,16 +277,15 @@ class ClientView:
             if eps != shown.eps and not busy("eps"):
                 shown.eps = float(eps)
                 self.eps.value = shown.eps
-            if self.slip_noise.value != slip_noise and not busy("slip noise"):
-                self.slip_noise.value = slip_noise
-            if self.eps_source.value != eps_source and not busy("eps_source"):
-                self.eps_source.value = eps_source
+            for control, value in followed:
+                if control.handle.value != value and not busy(control.key):
+                    control.handle.value = value
             if cmd.v_y != shown.v_y and not busy("slip"):
                 shown.v_y = float(cmd.v_y)
-                self.v_y.value = shown.v_y
+                self.robot.v_y.value = shown.v_y
             if gains != shown.gains and not self.app.seat.is_operator(self.id):
                 shown.gains = gains
-                self.kp.value, self.ko.value = gains
+                self.robot.kp.value, self.robot.ko.value = gains
 
     def _sync_activation(self, activation: tuple[float, ...]) -> None:
         if not self.section_bars:
@@ -321,20 +300,20 @@ class ClientView:
             for bar, p in zip(self.section_bars, percents):
                 bar.value = float(p)
 
-    def _sync_status(self) -> None:
+    def _sync_status(self, status: LoopStatus) -> None:
         """The slower status lines: reach, scenario, recording, loop statistics."""
         loop, app = self.app.loop, self.app
         reach = app.reach
-        show = reach is not None and reach.out_of_reach and not loop.paused
+        show = reach is not None and reach.out_of_reach and not status.paused
         self.reach_md.visible = show
         if show and reach is not None:
             self._set_md("reach", self.reach_md, reach_text(reach))
-        prog = loop.scenario_progress()
-        self.scenario_md.visible = prog is not None
+        prog = status.scenario_progress
+        self.robot.scenario_md.visible = prog is not None
         if prog is not None:
-            self._set_md("scen", self.scenario_md, scenario_text(*prog))
+            self._set_md("scen", self.robot.scenario_md, scenario_text(*prog))
         self.compare.sync()
-        st = loop.recording_status()
+        st = status.recording_status
         self._set_md("rec", self.rec_md, recording_text(st))
         if self.demos is not None and app.demos is not None:
             live = st is not None and st.active and app.demos.recording
@@ -346,5 +325,5 @@ class ClientView:
         )
         latest = loop.latest
         self._set_md("stats", self.stats_md, stats_text(
-            app.loop_stats(), latest.t, loop.paused, app.viewer_count(), loop.scheduling,
+            app.loop_stats(), latest.t, status.paused, app.viewer_count(), loop.scheduling,
             loop.last_error))

@@ -41,6 +41,7 @@ import viser
 
 from mmteleop.exceptions import InputError
 from mmteleop.quaternion import matrix_from_quat
+from mmteleop.runtime.commands import NoteMasterRaw, SetEps, SetTarget
 from mmteleop.runtime.device_state import (
     DeviceState,
     device_sample,
@@ -175,7 +176,7 @@ class DeviceChannel:
         self.episode_action = episode_action
         self.presses: tuple[int, ...] = ()
         """The episode actions' press counts last received."""
-        limits = view.app.loop.limits
+        limits = view.app.loop.status().limits
         self.integrator = MasterIntegrator(input_map.settings, limits.leash,
                                            (limits.target_min, limits.target_max))
         self.active: str | None = None
@@ -263,14 +264,16 @@ class DeviceChannel:
                                        self.integrator.settings.dead_zone)
         self.active = device
         loop = app.loop
-        if loop.recording:  # the raw axes, for /master/raw (mmteleop.io.master_raw)
-            self.view.requests.send("master raw", "note_master_raw", (
-                device or "none", *_raw_pad(state, device), tuple(sorted(state.keys))))
-        if loop.scenario_active:
+        status = loop.status()
+        if status.recording:  # the raw axes, for /master/raw (mmteleop.io.master_raw)
+            pad_id, axes, buttons = _raw_pad(state, device)
+            self.view.requests.send("master raw", NoteMasterRaw(
+                device or "none", pad_id, axes, buttons, tuple(sorted(state.keys))))
+        if status.scenario_active:
             sample = type(sample)()  # a scenario drives: the dead-man is off
         if self._other_target_on_its_way() or (sample.deadman and self._own):
             return  # (its own request on its way: the next message integrates the time)
-        cmd = loop.command
+        cmd = status.command
         self._resync_if_moved(cmd)
         forward, up = camera_axes(self.client)
         step = self.integrator.step(
@@ -279,7 +282,7 @@ class DeviceChannel:
             forward=forward, screen_up=up)
         self._show_status(self.integrator.engaged)
         if step is not None:
-            self._send(step, state.t_ms, loop.eps_source == "manual")
+            self._send(step, state.t_ms, status.eps_source == "manual")
 
     def _other_target_on_its_way(self) -> bool:
         """True (and the integration restarts, as a new press) while a target of another
@@ -318,9 +321,9 @@ class DeviceChannel:
                 self._answered(fut, latest, step, t_ms)
 
             self._own = True
-            requests.send(DEVICE_KEY, "set_target", (step.p, step.q), answered=answered)
+            requests.send(DEVICE_KEY, SetTarget(step.p, step.q), answered=answered)
         if step.eps is not None and manual:
-            requests.send("master eps", "set_eps", (step.eps,),
+            requests.send("master eps", SetEps(step.eps),
                           answered=lambda fut, latest: self._eps_answered(fut, latest, t_ms))
 
     def _answered(self, fut: Future[Any], latest: bool, step: MasterStep,

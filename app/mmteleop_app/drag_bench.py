@@ -28,7 +28,7 @@ import numpy as np
 import viser
 
 from mmteleop.bench.viewers import DRAGGER_CODE
-from mmteleop.runtime import LoopSpec, RemoteLoop
+from mmteleop.runtime import GetStats, LoopSpec, RemoteLoop
 
 from .served_bench import _Mover, _quiet, _updates, _Viewers, _wait_for, serve_loop
 from .teleop import TeleopApp
@@ -107,8 +107,8 @@ def _phase(app: TeleopApp, viewers: _Viewers, dragger: _Dragger | None,
     event_loop = app.asks.event_loop
     assert event_loop is not None  # learnt from the first client
     received0 = viewers.received()
-    s0 = loop.stats()
-    cmd0 = loop.command.p_world_target.copy()
+    s0 = loop.call(GetStats())
+    cmd0 = loop.status().command.p_world_target.copy()
     probe = _LagProbe(event_loop)
     if dragger is not None:
         dragger.drag(seconds, cmd0, 0.05)
@@ -118,14 +118,14 @@ def _phase(app: TeleopApp, viewers: _Viewers, dragger: _Dragger | None,
             time.sleep(seconds)
         sent = {"sent": 0, "late_max_s": 0.0}
     lag = probe.stop()
-    s1 = loop.stats()
+    s1 = loop.call(GetStats())
     steps = max(1, s1.steps - s0.steps)
     missed = s1.late_steps - s0.late_steps + s1.dropped_steps - s0.dropped_steps
     updates = _updates(viewers.received(), received0, seconds, 0)
     return {"viewers": viewers.seen, "drag": dragger is not None, **lag,
             "drag_updates_sent": int(sent["sent"]),
             "drag_late_max_ms": 1e3 * float(sent["late_max_s"]),
-            "target_moved": bool(not np.array_equal(loop.command.p_world_target, cmd0)),
+            "target_moved": bool(not np.array_equal(loop.status().command.p_world_target, cmd0)),
             "updates_per_s_min": min(updates) if updates else 0.0,
             "updates_per_s_median": float(np.median(updates)) if updates else 0.0,
             "on_time_fraction": 1.0 - missed / steps, "loop_steps": steps}

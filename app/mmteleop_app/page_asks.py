@@ -20,7 +20,8 @@ from typing import Any
 
 import viser
 
-from mmteleop.runtime import LatestOnly, LoopStats, RecordingStatus, ServedLoop
+from mmteleop.runtime import LatestOnly, LoopClient, LoopStats, RecordingStatus
+from mmteleop.runtime.commands import GetStats, ReapFailedRecording, ReleaseOperator
 
 logger = logging.getLogger(__name__)
 
@@ -39,7 +40,7 @@ class PageAsks:
             recording the loop stopped because it failed.
     """
 
-    def __init__(self, loop: ServedLoop, failed: Callable[[RecordingStatus], None]) -> None:
+    def __init__(self, loop: LoopClient, failed: Callable[[RecordingStatus], None]) -> None:
         self.requests = LatestOnly(loop.submit, logger)
         self._failed = failed
         self._stats: tuple[float, LoopStats] | None = None
@@ -54,7 +55,7 @@ class PageAsks:
         cached = self._stats
         if ((cached is None or time.monotonic() - cached[0] > STATS_PERIOD)
                 and not self.requests.busy("stats")):
-            self.requests.send("stats", "stats", answered=self._got_stats)
+            self.requests.send("stats", GetStats(), answered=self._got_stats)
             cached = self._stats
         return cached[1] if cached is not None else NO_STATS
 
@@ -65,7 +66,7 @@ class PageAsks:
     def reap_failed_recording(self) -> None:
         """Ask whether the recording failed (then ``failed`` is called with it)."""
         if not self.requests.busy("reap"):
-            self.requests.send("reap", "reap_failed_recording", answered=self._reaped)
+            self.requests.send("reap", ReapFailedRecording(), answered=self._reaped)
 
     def _reaped(self, fut: Future[Any], latest: bool) -> None:
         status = fut.result() if fut.exception() is None else None
@@ -75,7 +76,7 @@ class PageAsks:
     def release_operator(self) -> None:
         """Dead-man: hold the current pose, velocities zero from the next step (after
         whatever the operator's requests already out)."""
-        self.requests.send("release", "release_operator")
+        self.requests.send("release", ReleaseOperator())
 
     async def learn_event_loop(self, client: viser.ClientHandle) -> None:
         """A connect handler: async, so awaited on viser's event loop before the

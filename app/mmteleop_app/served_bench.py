@@ -30,7 +30,17 @@ import viser
 
 from mmteleop.bench.timing import CLOCK, rss_bytes, summarise_ns
 from mmteleop.bench.viewers import KINDS, VIEWER_CODE
-from mmteleop.runtime import ControlLoop, LoopSpec, LoopStats, RemoteLoop, ServedLoop
+from mmteleop.runtime import ControlLoop, LoopClient, LoopSpec, LoopStats, RemoteLoop
+from mmteleop.runtime.commands import (
+    AddGhost,
+    ClearGhosts,
+    GetStats,
+    Reset,
+    SetEps,
+    SetTarget,
+    StartRecording,
+    StopRecording,
+)
 from mmteleop.sim.simulation import Command, Simulation
 from mmteleop.state import StepState
 
@@ -83,7 +93,7 @@ class _Mover:
     :meth:`ControlLoop.set_target`, as the gizmo's callback does), with ``eps = 0.5`` so
     that the platform and the arm both move and every viewer gets a moving robot."""
 
-    def __init__(self, loop: ServedLoop, radius: float = 0.2, period: float = 6.0) -> None:
+    def __init__(self, loop: LoopClient, radius: float = 0.2, period: float = 6.0) -> None:
         self._loop = loop
         self._radius = radius
         self._period = period
@@ -91,7 +101,7 @@ class _Mover:
         self._thread = threading.Thread(target=self._run, name="bench-mover", daemon=True)
 
     def __enter__(self) -> _Mover:
-        self._loop.set_eps(0.5)
+        self._loop.call(SetEps(0.5))
         self._home = np.array(self._loop.latest.p_world_ee, dtype=float)
         self._thread.start()
         return self
@@ -107,7 +117,7 @@ class _Mover:
             a = 2.0 * math.pi * (time.monotonic() - t0) / self._period
             offset = self._radius * np.array([math.cos(a) - 1.0, math.sin(a),
                                               0.3 * math.sin(2.0 * a)])
-            self._loop.set_target(home + offset)
+            self._loop.call(SetTarget(home + offset))
 
 
 def _wait_for(cond: Callable[[], bool], timeout: float) -> bool:
@@ -320,9 +330,9 @@ def _phase(app: TeleopApp, stamps: Stamps, rate: float, n: int,
     beside the robot."""
     loop = app.loop
     for name in ghosts:
-        loop.add_ghost(name)
+        loop.call(AddGhost(name))
     if recording is not None:
-        loop.start_recording(recording)
+        loop.call(StartRecording(recording))
     rss_before = rss_bytes()
     viewers = _Viewers(app, n, slow)
     if fill_history:
@@ -331,17 +341,17 @@ def _phase(app: TeleopApp, stamps: Stamps, rate: float, n: int,
     pids = _processes(app, viewers)
     received0 = viewers.received()  # what the viewers have received before the phase
     cpu0 = {k: _cpu_seconds(pid) for k, pid in pids.items()}
-    s0, c0, f0 = loop.stats(), stamps.count, app.frames
+    s0, c0, f0 = loop.call(GetStats()), stamps.count, app.frames
     time.sleep(seconds)
-    c1, s1, f1 = stamps.count, loop.stats(), app.frames
+    c1, s1, f1 = stamps.count, loop.call(GetStats()), app.frames
     cpu = {f"cpu_{k}": (_cpu_seconds(pid) - cpu0[k]) / seconds for k, pid in pids.items()}
     loop_rss = _rss_mb(pids["loop"])
-    ghost_status = loop.ghost_status()
-    loop.clear_ghosts()
+    ghost_status = loop.ghosts.status()
+    loop.call(ClearGhosts())
     seen_end = _counted(app)
     rss_after = rss_bytes()
     if recording is not None:
-        loop.stop_recording()
+        loop.call(StopRecording())
     received = viewers.close()
     updates = _updates(received, received0, seconds, slow) if n > slow else []
     starts, ends = stamps.window(c0, c1)
@@ -369,7 +379,7 @@ def _phase(app: TeleopApp, stamps: Stamps, rate: float, n: int,
     }
 
 
-def serve_loop(loop: ServedLoop, rate: float) -> tuple[TeleopApp, threading.Thread]:
+def serve_loop(loop: LoopClient, rate: float) -> tuple[TeleopApp, threading.Thread]:
     """A :class:`TeleopApp` serving ``loop`` on a free loopback port, its display thread
     running (the loop is stopped if the app cannot start)."""
     try:
@@ -414,11 +424,11 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
         recorded, the ghosts and the rate they stepped at.
     """
     stamps: Stamps
-    loop: ServedLoop
+    loop: LoopClient
     if process:
-        loop = RemoteLoop(LoopSpec(rate=rate, realtime=True, stats_window=max(1.0, seconds)))
-        loop.start()
-        stamps = _RingStamps(loop)
+        remote = RemoteLoop(LoopSpec(rate=rate, realtime=True, stats_window=max(1.0, seconds)))
+        remote.start()
+        stamps, loop = _RingStamps(remote), remote
     else:
         stamps = StampedSimulation()
         loop = ControlLoop(stamps, rate=rate, history_rate=20.0,
@@ -433,7 +443,7 @@ def served_loop(rate: float, viewer_counts: Sequence[int], seconds: float,
             warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
             time.sleep(0.3)  # let the loop settle
             for n, recording, ghosts, slow in plan:
-                loop.reset()
+                loop.call(Reset())
                 if not _wait_for(lambda: loop.latest.t < 0.1, 5.0):
                     raise RuntimeError("the served loop did not reset")
                 with _Mover(loop):

@@ -24,6 +24,7 @@ import viser
 from mmteleop.runtime import (
     HistorySnapshot,
     InputMap,
+    LoopClient,
     LoopSpec,
     LoopStats,
     OperatorAccess,
@@ -32,9 +33,9 @@ from mmteleop.runtime import (
     ReachCheck,
     RecordingStatus,
     RemoteLoop,
-    ServedLoop,
     reach_check,
 )
+from mmteleop.runtime.commands import StartRecording
 from mmteleop.runtime.demonstrations import CollectOptions
 
 if TYPE_CHECKING:  # the page's process imports no loop (issue 23): --loop-thread builds one
@@ -61,7 +62,7 @@ def default_loop(rate: float, realtime: bool = True, robot: str | None = None) -
 
 
 def served_loop(rate: float, realtime: bool, robot: str | None,
-                process: bool, keep_cpus_awake: bool = False) -> ServedLoop:
+                process: bool, keep_cpus_awake: bool = False) -> LoopClient:
     """The served loop: with ``process``, started in a process of its own with its
     recorder (issue 17: no viewer can delay it); else in this one."""
     spec = LoopSpec(rate=rate, realtime=realtime, robot=robot,
@@ -73,7 +74,7 @@ def served_loop(rate: float, realtime: bool, robot: str | None,
     return loop
 
 
-def record_and_serve(loop: ServedLoop, record: Path | None, host: str, port: int,
+def record_and_serve(loop: LoopClient, record: Path | None, host: str, port: int,
                      server: viser.ViserServer | None = None,
                      metadata: dict[str, Any] | None = None) -> viser.ViserServer:
     """Start recording to ``record`` (if given; ``metadata`` added to the file's), then
@@ -83,7 +84,7 @@ def record_and_serve(loop: ServedLoop, record: Path | None, host: str, port: int
     failure the loop stops (a loop process ends)."""
     try:
         if record is not None:
-            path = loop.start_recording(Path(record), metadata)
+            path = loop.call(StartRecording(Path(record), metadata))
             logger.info("recording to %s", path)
             # An existing file is never overwritten: say where the session really goes.
             print(f"mmteleop: recording to {path}", flush=True)
@@ -105,7 +106,7 @@ def tell_if_loop_gone(app: TeleopApp) -> bool:
     if operator is not None:
         app.seat.release(operator)
         app.refresh_roles()
-    status = app.loop.recording_status()  # the last one it published
+    status = app.loop.status().recording_status  # the last one it published
     if status is not None and status.active:  # what it wrote is recoverable: offer it
         app.remember_recording(status)
     app.notify_all("Control loop stopped", gone)
@@ -132,14 +133,12 @@ class TeleopApp(Stoppable):
         token: Operator token needed to take control (None: anybody may, and the first
             client to connect becomes the operator). See :mod:`mmteleop.runtime.access`.
         access: Use this access check instead of building one from ``token`` (tests).
-        realtime: Real-time mode of the control loop where permitted (not with ``loop``:
-            its own applies); see :class:`~mmteleop.runtime.loop.ControlLoop`.
+        realtime: Real-time mode of the loop where permitted (not with ``loop``).
         keep_cpus_awake: With ``realtime``, CPUs kept awake (``serve --realtime``).
         flow_control: Hold back a browser's updates while it does not keep up
             (:class:`~mmteleop_app.flow.DisplayFlow`); False: only measured (bench).
-        display_clock: Put the server's clock (``time.monotonic()``) in the page with
-            every frame (hidden ``#mmteleop-display-clock``, its ``data-t``): how old
-            what a browser shows is, for tests and the bench.
+        display_clock: Put ``time.monotonic()`` in the page with every frame (hidden
+            ``#mmteleop-display-clock``, ``data-t``): how old a view is (tests, bench).
         loop_process: The loop and its recorder in a process of their own (not with
             ``loop``): :func:`served_loop`.
         server: Serve on this server (serving already, its starting page shown:
@@ -160,7 +159,7 @@ class TeleopApp(Stoppable):
         plot_rate: float = 4.0,
         trail_rate: float = 5.0,
         client_rate: float = 10.0,
-        loop: ServedLoop | None = None,
+        loop: LoopClient | None = None,
         token: str | None = None,
         access: OperatorAccess | None = None,
         realtime: bool = True,
@@ -173,8 +172,7 @@ class TeleopApp(Stoppable):
         collect: CollectOptions | None = None,
         input_map: InputMap | None = None,
     ) -> None:
-        # The control thread shares the GIL with viser and the display thread: a short
-        # switch interval bounds how long it waits for the GIL (tuning.SWITCH_INTERVAL).
+        # A short switch interval bounds the control thread's wait for the GIL (tuning).
         self._switch_interval = shorten_switch_interval()
         self.loop = loop or served_loop(rate, realtime, robot, loop_process, keep_cpus_awake)
         self._gone_told = False
@@ -311,9 +309,10 @@ class TeleopApp(Stoppable):
         """Re-evaluate every client's enabled inputs."""
         with self._views_lock:
             views = list(self.views.values())
+        status = self.loop.status()
         for v in views:
             try:
-                v.refresh_role()
+                v.refresh_role(status)
             except Exception:  # a client racing its disconnect
                 logger.debug("refresh of client %d failed", v.id, exc_info=True)
 
@@ -326,7 +325,7 @@ class TeleopApp(Stoppable):
         atomic batch (one wake-up of viser's event loop, not one per value)."""
         loop = self.loop
         state = loop.latest
-        cmd = loop.command
+        now = loop.status()  # one read of the loop's status for every browser this frame
         activation = tuple(self._sections.sections(state.eps))
         every = max(1, round(self.display_rate / self.plot_rate))
         plots_due = k % every == 0
@@ -348,7 +347,8 @@ class TeleopApp(Stoppable):
         with contextlib.ExitStack() as batch:
             batch.enter_context(self.server.atomic())
             batch.enter_context(self.asks.batched())
-            self.scene.update(state, activation, (cmd.p_world_target, cmd.q_world_target))
+            self.scene.update(state, activation,
+                              (now.command.p_world_target, now.command.q_world_target))
             if self.ghost_scene is not None:
                 self.ghost_scene.update([(g.name, g.latest) for g in loop.ghosts.ghosts])
             if snap is not None and trails_due:
@@ -357,13 +357,13 @@ class TeleopApp(Stoppable):
                 self.plots.update(snap)
             if self.clock is not None:
                 self.clock.content = clock_html(time.monotonic())
-            for v, status in due:
+            for v, status_due in due:
                 if self.flow.lagging(v.id):
                     continue  # it has not shown what it got: nothing new until it has
                 self._pace()
                 try:
                     batch.enter_context(v.client.atomic())
-                    v.sync(activation, status)
+                    v.sync(activation, status_due, now)
                     self.flow.request(v.client)
                 except Exception:
                     logger.debug("sync of client %d failed", v.id, exc_info=True)

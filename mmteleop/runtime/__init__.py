@@ -8,8 +8,10 @@ One concept per module: :mod:`~mmteleop.runtime.loop` (the thread, its clock, th
 :mod:`~mmteleop.runtime.reach`, :mod:`~mmteleop.runtime.ghosts` (other controllers on the same
 input), :mod:`~mmteleop.runtime.realtime` (``SCHED_FIFO``, PM QoS),
 :mod:`~mmteleop.runtime.operator` (the seat), :mod:`~mmteleop.runtime.access`,
-:mod:`~mmteleop.runtime.ratelog` (rate-limited log lines); the loop in a process of its
-own: :mod:`~mmteleop.runtime.loop_spec` (what it is built from),
+:mod:`~mmteleop.runtime.ratelog` (rate-limited log lines); the one API of either loop:
+:mod:`~mmteleop.runtime.client` (:class:`LoopClient`) and
+:mod:`~mmteleop.runtime.commands` (the requests, :class:`LoopStatus`); the loop in a
+process of its own: :mod:`~mmteleop.runtime.loop_spec` (what it is built from),
 :mod:`~mmteleop.runtime.exchange` (the shared memory), :mod:`~mmteleop.runtime.loop_process`
 (its side) and :mod:`~mmteleop.runtime.remote_loop` (the page's side).
 """
@@ -29,6 +31,31 @@ if TYPE_CHECKING:
         generate_token,
         is_loopback_host,
     )
+    from mmteleop.runtime.client import REQUEST_TIMEOUT, LoopClient
+    from mmteleop.runtime.commands import (
+        AddGhost,
+        ClearGhosts,
+        GetStats,
+        LoopStatus,
+        NoteMasterRaw,
+        Pause,
+        PlayScenario,
+        ReapFailedRecording,
+        ReleaseOperator,
+        RemoveGhost,
+        Request,
+        Reset,
+        Resume,
+        SetEps,
+        SetEpsSource,
+        SetGains,
+        SetSlipNoise,
+        SetTarget,
+        SetVy,
+        StartRecording,
+        StopRecording,
+        StopScenario,
+    )
     from mmteleop.runtime.ghosts import MAX_GHOSTS, Ghost, GhostSet, GhostStatus
     from mmteleop.runtime.history import History, HistorySnapshot
     from mmteleop.runtime.input_map import InputMap, load_input_map
@@ -42,12 +69,36 @@ if TYPE_CHECKING:
     from mmteleop.runtime.ratelog import RateLimitedLog
     from mmteleop.runtime.reach import ReachCheck, reach_check
     from mmteleop.runtime.realtime import IdleLatencyRequest, request_realtime
-    from mmteleop.runtime.remote_loop import LoopGone, RemoteLoop, ServedLoop
+    from mmteleop.runtime.remote_loop import LoopGone, RemoteLoop
     from mmteleop.runtime.replies import LatestOnly
     from mmteleop.runtime.session import RecordingStatus
     from mmteleop.runtime.stats import LoopStats
 
 _EXPORTS = {
+    "REQUEST_TIMEOUT": "mmteleop.runtime.client",
+    "LoopClient": "mmteleop.runtime.client",
+    "AddGhost": "mmteleop.runtime.commands",
+    "ClearGhosts": "mmteleop.runtime.commands",
+    "GetStats": "mmteleop.runtime.commands",
+    "LoopStatus": "mmteleop.runtime.commands",
+    "NoteMasterRaw": "mmteleop.runtime.commands",
+    "Pause": "mmteleop.runtime.commands",
+    "PlayScenario": "mmteleop.runtime.commands",
+    "ReapFailedRecording": "mmteleop.runtime.commands",
+    "ReleaseOperator": "mmteleop.runtime.commands",
+    "RemoveGhost": "mmteleop.runtime.commands",
+    "Request": "mmteleop.runtime.commands",
+    "Reset": "mmteleop.runtime.commands",
+    "Resume": "mmteleop.runtime.commands",
+    "SetEps": "mmteleop.runtime.commands",
+    "SetEpsSource": "mmteleop.runtime.commands",
+    "SetGains": "mmteleop.runtime.commands",
+    "SetSlipNoise": "mmteleop.runtime.commands",
+    "SetTarget": "mmteleop.runtime.commands",
+    "SetVy": "mmteleop.runtime.commands",
+    "StartRecording": "mmteleop.runtime.commands",
+    "StopRecording": "mmteleop.runtime.commands",
+    "StopScenario": "mmteleop.runtime.commands",
     "EPS_SOURCES": "mmteleop.control.policies",
     "OperatorAccess": "mmteleop.runtime.access",
     "Verdict": "mmteleop.runtime.access",
@@ -80,7 +131,6 @@ _EXPORTS = {
     "request_realtime": "mmteleop.runtime.realtime",
     "LoopGone": "mmteleop.runtime.remote_loop",
     "RemoteLoop": "mmteleop.runtime.remote_loop",
-    "ServedLoop": "mmteleop.runtime.remote_loop",
     "LatestOnly": "mmteleop.runtime.replies",
     "RecordingStatus": "mmteleop.runtime.session",
     "LoopStats": "mmteleop.runtime.stats",
@@ -89,7 +139,11 @@ _EXPORTS = {
 __all__ = [
     "EPS_SOURCES",
     "MAX_GHOSTS",
+    "REQUEST_TIMEOUT",
+    "AddGhost",
+    "ClearGhosts",
     "ControlLoop",
+    "GetStats",
     "Ghost",
     "GhostSet",
     "GhostStatus",
@@ -99,20 +153,39 @@ __all__ = [
     "InputLimits",
     "InputMap",
     "LatestOnly",
+    "LoopClient",
     "LoopGone",
     "LoopSpec",
     "LoopStats",
+    "LoopStatus",
     "MasterFeed",
     "MasterInput",
     "MasterSample",
     "MasterSettings",
+    "NoteMasterRaw",
     "OperatorAccess",
     "OperatorSeat",
+    "Pause",
+    "PlayScenario",
     "RateLimitedLog",
     "ReachCheck",
+    "ReapFailedRecording",
     "RecordingStatus",
+    "ReleaseOperator",
     "RemoteLoop",
-    "ServedLoop",
+    "RemoveGhost",
+    "Request",
+    "Reset",
+    "Resume",
+    "SetEps",
+    "SetEpsSource",
+    "SetGains",
+    "SetSlipNoise",
+    "SetTarget",
+    "SetVy",
+    "StartRecording",
+    "StopRecording",
+    "StopScenario",
     "TargetLeash",
     "Verdict",
     "check_token_text",

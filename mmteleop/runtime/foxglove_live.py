@@ -37,7 +37,7 @@ from mmteleop.io.foxglove import (
 from mmteleop.state import SCHEMA_NAME, STATE_TOPIC, encode_json_batch, state_json_schema
 
 if TYPE_CHECKING:
-    from mmteleop.runtime.remote_loop import ServedLoop
+    from mmteleop.runtime.client import LoopClient
 
 logger = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ class FoxgloveLive:
         scene_period: Period of ``/scene`` [s].
     """
 
-    def __init__(self, loop: ServedLoop, port: int = 8765, host: str = "127.0.0.1",
+    def __init__(self, loop: LoopClient, port: int = 8765, host: str = "127.0.0.1",
                  rate: float = 50.0, scene_period: float = 1.0) -> None:
         if not 0 < rate <= 1000:
             raise ValueError(f"rate must be in (0, 1000] Hz, got {rate!r}")

@@ -18,11 +18,13 @@ import logging
 import math
 import threading
 import time
+from concurrent.futures import Future
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmteleop.runtime.facade import LoopFacade
+from mmteleop.runtime.client import Calls
+from mmteleop.runtime.commands import LoopStatus, Request
 from mmteleop.runtime.ghosts import GhostSet
 from mmteleop.runtime.history import History
 from mmteleop.runtime.inputs import InputLimits, Inputs, finite_float
@@ -33,7 +35,9 @@ from mmteleop.state import StepState
 
 if TYPE_CHECKING:
     from collections.abc import Callable
+    from typing import Any
 
+    from mmteleop.io.recorded_robot import RecordedRobot
     from mmteleop.runtime.realtime import IdleLatencyRequest
     from mmteleop.runtime.session import RecorderFactory, RecordingStatus
     from mmteleop.runtime.stats import LoopStats
@@ -63,7 +67,7 @@ def initial_state(sim: Simulation, cmd: Command) -> StepState:
     )
 
 
-class ControlLoop(LoopFacade):
+class ControlLoop(Calls):
     """Runs :meth:`Simulation.step` on a dedicated thread at a fixed rate.
 
     Scheduling uses absolute deadlines on :func:`time.perf_counter`: each period the
@@ -72,10 +76,12 @@ class ControlLoop(LoopFacade):
     whole period behind, the missed deadlines are *dropped* (not caught up in a burst)
     and simulated time advances by one fixed ``dt`` per step actually run.
 
-    The operator's setters (``set_target``, ``set_eps``, ...) forward to :attr:`inputs`
-    (:class:`~mmteleop.runtime.inputs.Inputs`): thread-safe, validated in the calling
-    thread, returning what was applied; nothing they accept can raise in the control
-    thread. Recording forwards to :attr:`session` (:class:`.session.RecordingSession`).
+    It is a :class:`~mmteleop.runtime.client.LoopClient`: requests
+    (:mod:`~mmteleop.runtime.commands`) go to :meth:`submit` (or :meth:`call`) and are
+    applied at once, in the calling thread, to :attr:`inputs`
+    (:class:`~mmteleop.runtime.inputs.Inputs`: thread-safe and validating; nothing they
+    accept can raise in the control thread) or to :attr:`session`
+    (:class:`.session.RecordingSession`); :meth:`status` reads them back.
 
     Args:
         sim: The simulation; defaults to the embedded robot at home.
@@ -86,7 +92,7 @@ class ControlLoop(LoopFacade):
         stats_log_period: Period of the statistics log line [s].
         limits: Input ranges.
         recorder_factory: Builds a recorder for :meth:`start_recording`; defaults to
-            :class:`mmteleop.io.recording.Recorder` with its writer thread paced by
+            :func:`mmteleop.io.open_recorder` with its writer paced by
             :meth:`yield_to_step` (it encodes and writes between steps).
         eps: Initial weighting variable.
         realtime: Ask for ``SCHED_FIFO`` for the control thread (:mod:`.realtime`; where
@@ -145,6 +151,8 @@ class ControlLoop(LoopFacade):
         self._latest: StepState = initial_state(self.sim, self.inputs.command)
         self._step_count = 0
         self.resets = 0  # resets that took effect (the history restarts each time)
+        self.history_from = 0  # the step count at the last reset (the history's start)
+        self.recording_from = 0  # the step count when the last recording started
         self._step_cond = threading.Condition()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -183,7 +191,7 @@ class ControlLoop(LoopFacade):
             if thread.is_alive():  # pragma: no cover - a hung step
                 logger.error("control thread did not stop within %.1f s", timeout)
         self._thread = None
-        return self.stop_recording()
+        return self.session.stop()
 
     @property
     def running(self) -> bool:
@@ -228,6 +236,38 @@ class ControlLoop(LoopFacade):
             return 0.0
         time.sleep(done - now)
         return done - now
+
+    # ---------------------------------------------------------------- requests, status
+
+    def submit(self, request: Request) -> Future[Any]:
+        """Apply ``request`` now (the setters take a short lock) and return its future,
+        already resolved with what was applied, or with what was refused."""
+        fut: Future[Any] = Future()
+        try:
+            if not isinstance(request, Request):
+                raise TypeError(f"not a request of the control loop: {request!r:.60}")
+            fut.set_result(request.apply(self))
+        except Exception as exc:
+            fut.set_exception(exc)
+        return fut
+
+    def status(self) -> LoopStatus:
+        """The loop's inputs, recording and settings now (one value)."""
+        return LoopStatus.of(self)
+
+    @functools.cached_property
+    def robot(self) -> RecordedRobot:
+        """The robot as the page draws it: from the simulation's metadata, through the
+        builder replay uses (:func:`~mmteleop.io.recorded_robot.published_robot`), as a
+        loop in its own process publishes it."""
+        from mmteleop.io.recorded_robot import published_robot
+
+        return published_robot(self.sim.metadata())
+
+    @property
+    def decimation(self) -> int:
+        """Steps per history sample."""
+        return self._decimation
 
     # ---------------------------------------------------------------- outputs
 
@@ -281,6 +321,7 @@ class ControlLoop(LoopFacade):
         if taken.reset_state is not None:
             self._latest = taken.reset_state
             self.resets += 1
+            self.history_from = self._step_count
             self.history.clear()
             self.ghosts.reset()
         return taken.command, taken.paused
@@ -318,48 +359,51 @@ class ControlLoop(LoopFacade):
         else:
             self._scheduling = "normal"
         try:
-            self._loop()
+            _keep_schedule(self)
         finally:
             if idle is not None:
                 idle.close()
 
-    def _loop(self) -> None:
-        realtime = self._scheduling.startswith("SCHED_FIFO")
-        period = self.dt
-        late_tolerance = 0.25 * period
-        clock = time.perf_counter
-        deadline = clock()
-        last_log = deadline
-        last_sleep = deadline
-        logger.info("control loop started at %.0f Hz", self.rate)
-        while not self._stop.is_set():
-            self._next_deadline = deadline
-            remaining = deadline - clock()
-            if remaining > SPIN_WINDOW:
-                time.sleep(remaining - SPIN_WINDOW)
-                last_sleep = deadline
-            elif realtime and deadline - last_sleep > MAX_BUSY:
-                time.sleep(period)  # overloaded: never hold the CPU for good
-                last_sleep = deadline
-            while clock() < deadline:
-                pass
-            start = clock()
-            if start - deadline > late_tolerance:
-                self._timing.count_late()
-            self._tick()
-            end = clock()
-            self._timing.record(start, end - start)
-            self.last_tick = (start, end)
-            if self.on_tick is not None:
-                self.on_tick()
-            self._step_estimate += 0.05 * (end - start - self._step_estimate)
-            deadline += period
-            behind = end - deadline
-            if behind >= period:
-                missed = int(behind // period)
-                self._timing.count_dropped(missed)
-                deadline += missed * period
-            if end - last_log >= self._stats_log_period:
-                last_log = end
-                logger.info("control loop: %s", self.stats().summary())
-        logger.info("control loop stopped: %s", self.stats().summary())
+
+def _keep_schedule(loop: ControlLoop) -> None:
+    """The control thread's clock (see :class:`ControlLoop`): sleep, spin, tick, count
+    late and dropped deadlines, until ``loop._stop`` is set."""
+    realtime = loop._scheduling.startswith("SCHED_FIFO")
+    period = loop.dt
+    late_tolerance = 0.25 * period
+    clock = time.perf_counter
+    deadline = clock()
+    last_log = deadline
+    last_sleep = deadline
+    logger.info("control loop started at %.0f Hz", loop.rate)
+    while not loop._stop.is_set():
+        loop._next_deadline = deadline
+        remaining = deadline - clock()
+        if remaining > SPIN_WINDOW:
+            time.sleep(remaining - SPIN_WINDOW)
+            last_sleep = deadline
+        elif realtime and deadline - last_sleep > MAX_BUSY:
+            time.sleep(period)  # overloaded: never hold the CPU for good
+            last_sleep = deadline
+        while clock() < deadline:
+            pass
+        start = clock()
+        if start - deadline > late_tolerance:
+            loop._timing.count_late()
+        loop._tick()
+        end = clock()
+        loop._timing.record(start, end - start)
+        loop.last_tick = (start, end)
+        if loop.on_tick is not None:
+            loop.on_tick()
+        loop._step_estimate += 0.05 * (end - start - loop._step_estimate)
+        deadline += period
+        behind = end - deadline
+        if behind >= period:
+            missed = int(behind // period)
+            loop._timing.count_dropped(missed)
+            deadline += missed * period
+        if end - last_log >= loop._stats_log_period:
+            last_log = end
+            logger.info("control loop: %s", loop.stats().summary())
+    logger.info("control loop stopped: %s", loop.stats().summary())

@@ -10,9 +10,11 @@ the control thread:
    (:meth:`LoopHost.hold`): one more state with every velocity zero (η = 0) is
    recorded and published, the loop stops and the recording is finalised;
 2. publishes the step just run into the state ring;
-3. takes the mailbox's requests, in order, each once, applies them to the loop and
-   answers each (:meth:`LoopHost.apply`); they take effect at the next step;
-4. republishes the status (and the ghosts) after requests and every
+3. takes the mailbox's requests (:mod:`~mmteleop.runtime.commands`), in order, each
+   once, applies them to the loop and answers each (:meth:`LoopHost.apply`); they take
+   effect at the next step;
+4. republishes the status (a :class:`~mmteleop.runtime.commands.LoopStatus`, and the
+   ghosts) after requests and every
    :data:`STATUS_PERIOD` seconds.
 
 Once built, before its first status, it sends the page what the page draws from
@@ -41,8 +43,8 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from mmteleop.exceptions import MmteleopError, UsageError, one_line
+from mmteleop.runtime.commands import LoopStatus, Request, StopLoop
 from mmteleop.runtime.exchange import MALFORMED, Layout, Segment
-from mmteleop.runtime.facade import REQUESTS
 from mmteleop.runtime.loop import initial_state
 from mmteleop.runtime.wire import Malformed, decode, encode
 
@@ -61,39 +63,10 @@ logger = logging.getLogger(__name__)
 STATUS_PERIOD = 0.05
 """Longest time between two publications of the status (and the ghosts) [s]."""
 
-
-
-def request_record(name: str, args: tuple[Any, ...] = (),
-                   kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The mailbox record of request ``name(*args, **kwargs)`` (plain types only:
-    :mod:`~mmteleop.runtime.wire`)."""
-    return {"request": name, "args": list(args), "kwargs": dict(kwargs or {})}
-
-
-def parse_request(record: Any) -> tuple[str, list[Any], dict[str, Any]]:
-    """``(name, args, kwargs)`` of a mailbox record.
-
-    Raises:
-        Malformed: it is not a record of :func:`request_record` naming one of
-            :data:`REQUESTS` (or :data:`STOP`).
-    """
-    if isinstance(record, Malformed):
-        raise record
-    if not (isinstance(record, dict) and set(record) == {"request", "args", "kwargs"}
-            and isinstance(record["args"], list) and isinstance(record["kwargs"], dict)):
-        raise Malformed("not a request record")
-    name = record["request"]
-    if not isinstance(name, str) or (name not in REQUESTS and name != STOP):
-        raise Malformed(f"no request {str(name)[:40]!r}")
-    return name, record["args"], record["kwargs"]
-
 SWITCH_INTERVAL = 2.5e-4
 """``sys.setswitchinterval`` in the loop's process [s] (Python's default: 5 ms). Its
 threads are the control thread and the recorder's writer: when the control thread
 wakes while the writer holds the GIL, it waits up to this long for its step."""
-
-STOP = "__stop__"
-"""The request that stops the loop (answered with the recording's final status)."""
 
 
 def robot_info(loop: ControlLoop) -> dict[str, Any]:
@@ -101,7 +74,8 @@ def robot_info(loop: ControlLoop) -> dict[str, Any]:
     simulation's, as a recording of it starts with:
     :func:`~mmteleop.io.recorded_robot.published_robot` builds the robot from it) and
     ``initial``, the state shown before the first step."""
-    return {"metadata": loop.sim.metadata(), "initial": initial_state(loop.sim, loop.command)}
+    return {"metadata": loop.sim.metadata(),
+            "initial": initial_state(loop.sim, loop.inputs.command)}
 
 
 def _build(spec: LoopSpec, ready: Connection | None) -> ControlLoop:
@@ -188,22 +162,6 @@ def receive_robot(conn: Connection, process: BaseProcess, deadline: float) -> Pu
     return Published(published_robot(value["metadata"]), value["initial"])
 
 
-def loop_status(loop: ControlLoop, host: LoopHost) -> dict[str, Any]:
-    """What the page reads of the loop between steps (the status blob)."""
-    return {
-        "command": loop.command, "gains": loop.gains, "eps_source": loop.eps_source,
-        "paused": loop.paused, "slip_noise": loop.slip_noise,
-        "scenario_active": loop.scenario_active, "command_revision": loop.command_revision,
-        "scenario_progress": loop.scenario_progress(), "last_error": loop.last_error,
-        "recording": loop.recording, "recording_status": loop.recording_status(),
-        "scheduling": loop.scheduling, "limits": loop.limits, "rate": loop.rate,
-        "history_rate": loop.history_rate, "history_capacity": loop.history.capacity,
-        "decimation": loop._decimation, "history_from": host.history_from,
-        "pid": os.getpid(), "held": host.held, "published": host.published,
-        "recording_from": host.recording_from,
-    }
-
-
 class LoopHost:
     """The loop's side of the exchange (see the module doc).
 
@@ -218,11 +176,8 @@ class LoopHost:
                  stop: threading.Event) -> None:
         self.loop, self.segment, self.parent_pid, self.stop = loop, segment, parent_pid, stop
         self.published = 0  # steps in the ring
-        self.history_from = 0  # the first step of the history (after the last reset)
         self.held: str | None = None
         self.stop_request: int | None = None  # the number of the stop request, if any
-        self.recording_from = 0  # the first step of the last recording started
-        self._resets = loop.resets
         self._last_status = -1.0
         self._had_ghosts = False
         loop.on_tick = self.on_tick
@@ -235,9 +190,6 @@ class LoopHost:
         if os.getppid() != self.parent_pid:
             self.hold("the page's process is gone")
             return
-        if loop.resets != self._resets:
-            self._resets = loop.resets
-            self.history_from = self.published
         if loop.step_count > self.published:
             start, end = loop.last_tick
             self.segment.stamps[self.published % self.segment.layout.ring_slots] = (
@@ -254,26 +206,22 @@ class LoopHost:
                 self.segment.mailbox.reply(k, reply)
 
     def apply(self, k: int, request: Any) -> tuple[str, Any] | None:
-        """Run request ``k`` (a :func:`request_record`) on the loop: ``("ok", value)`` or
-        ``("error", exception)``; None for the stop request (answered once stopped).
-        A malformed record is not run: one rate-limited line, and an error answer."""
-        try:
-            name, args, kwargs = parse_request(request)
-        except Malformed as exc:
+        """Run request ``k`` (a :class:`~mmteleop.runtime.commands.Request`) on the
+        loop: ``("ok", value)`` or ``("error", exception)``; None for
+        :class:`~mmteleop.runtime.commands.StopLoop` (answered once stopped). A record
+        that is not a request is not run: one rate-limited line, and an error answer."""
+        if not isinstance(request, Request):
+            why = request if isinstance(request, Malformed) else (
+                f"not a request ({type(request).__name__})")
             MALFORMED.warn_line("request", "skipped malformed request %d of the "
-                                "exchange: %s", k, exc)
+                                "exchange: %s", k, why)
             return ("error", UsageError(f"the control loop could not read request {k}"))
+        if isinstance(request, StopLoop):
+            self.stop_request = k
+            self.stop.set()
+            return None
         try:
-            if name == STOP:
-                self.stop_request = k
-                self.stop.set()
-                return None
-            value = getattr(self.loop, name)(*args, **kwargs)
-            if name == "start_recording":
-                self.recording_from = self.published  # the next step is its first
-            if name == "add_ghost":
-                value = None  # a ghost holds a simulation: the page reads the ghost blob
-            return ("ok", value)
+            return ("ok", request.apply(self.loop))
         except Exception as exc:
             return ("error", exc)
 
@@ -281,7 +229,8 @@ class LoopHost:
         """Rewrite the status blob (and the ghost blob while there are ghosts)."""
         self._last_status = time.monotonic() if now is None else now
         try:
-            self.segment.status.write(loop_status(self.loop, self))
+            self.segment.status.write(LoopStatus.of(self.loop, published=self.published,
+                                                    held=self.held))
             ghosts = self.loop.ghosts
             if ghosts.ghosts or self._had_ghosts:
                 self._had_ghosts = bool(ghosts.ghosts)
@@ -293,7 +242,7 @@ class LoopHost:
         """Dead-man: record and publish one state at the current pose with every velocity
         zero (η = 0), then stop stepping; the process then finalises the recording."""
         loop = self.loop
-        state = initial_state(loop.sim, loop.command)
+        state = initial_state(loop.sim, loop.inputs.command)
         loop.session.write(state)
         self.segment.ring.write(self.published, state)
         self.published += 1

@@ -219,7 +219,7 @@ class MasterIntegrator:
     Args:
         settings: Speeds, dead zone, rate cap.
         leash: The target's leash around the end effector (the loop's,
-            ``loop.limits.leash``: one definition for typed and driven targets).
+            ``loop.status().limits.leash``: one definition for typed and driven targets).
         box: ``(lower, upper)`` corners (3,) of the target box [m], or None.
     """
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.exceptions import UsageError, one_line
+from mmteleop.runtime.commands import SetEps, SetTarget
 from mmteleop.runtime.master import (
     MAX_DEVICE_RATE,
     MasterInput,
@@ -60,7 +61,7 @@ class MasterFeed:
                  settings: MasterSettings | None = None, view: View | None = None) -> None:
         self.loop, self.device = loop, device
         self.settings = settings or MasterSettings()
-        limits = loop.limits
+        limits = loop.status().limits
         self.integrator = MasterIntegrator(self.settings, limits.leash,
                                            (limits.target_min, limits.target_max))
         self.view = view or (lambda: (None, None))
@@ -118,9 +119,10 @@ class MasterFeed:
             sample = MasterSample()
         self.samples += 1
         loop = self.loop
-        if getattr(loop, "scenario_active", False):
+        status = loop.status()
+        if status.scenario_active:
             sample = MasterSample()
-        cmd = loop.command
+        cmd = status.command
         forward, up = self.view()
         t_wall = time.time()
         step = self.integrator.step(
@@ -132,10 +134,10 @@ class MasterFeed:
         if step.moved:
             if self.on_move is not None:
                 self.on_move(self.name)
-            self.requests.send("master", "set_target", (step.p, step.q),
+            self.requests.send("master", SetTarget(step.p, step.q),
                                answered=lambda f, latest: self._answered(f, latest, t_wall))
-        if step.eps is not None and getattr(loop, "eps_source", "manual") == "manual":
-            self.requests.send("master eps", "set_eps", (step.eps,))
+        if step.eps is not None and status.eps_source == "manual":
+            self.requests.send("master eps", SetEps(step.eps))
 
     def _answered(self, fut: Future[Any], latest: bool, t_wall: float) -> None:
         try:

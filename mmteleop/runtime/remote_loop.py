@@ -6,14 +6,16 @@ takes either. It starts :func:`~mmteleop.runtime.loop_process.loop_main` in a ne
 process and talks to it only through the shared-memory
 :class:`~mmteleop.runtime.exchange.Segment`:
 
-* reads (``latest``, ``history``, ``command``, ``gains``, ``recording_status()``, ...)
-  copy from the state ring and the status blob: no call reaches the loop;
-* :meth:`RemoteLoop.submit` posts a request to the mailbox and returns a future at
-  once, which a :class:`~mmteleop.runtime.replies.ReplyWatcher` resolves with the
-  answer; it comes after the loop's next step (what was applied, or what the loop's own
-  setter raised; the status read after it already shows it). The page's event loop
-  uses only this (issue 23). Each setter and action (``set_eps(...)``, ...) is a
-  submit that waits for its future: for scripts, tests and the bench.
+* reads (``latest``, ``history``, :meth:`~RemoteLoop.status`) copy from the state ring
+  and the status blob (a :class:`~mmteleop.runtime.commands.LoopStatus`): no call
+  reaches the loop;
+* :meth:`RemoteLoop.submit` posts a request (:mod:`~mmteleop.runtime.commands`) to the
+  mailbox and returns a future at once, which a
+  :class:`~mmteleop.runtime.replies.ReplyWatcher` resolves with the answer; it comes
+  after the loop's next step (what was applied, or what the loop's own setter raised;
+  the status read after it already shows it). The page's event loop uses only this
+  (issue 23); :meth:`~mmteleop.runtime.client.Calls.call` waits for it (scripts, tests,
+  the bench).
 
 The status blob is rewritten at least every
 :data:`~mmteleop.runtime.loop_process.STATUS_PERIOD` seconds: when it has
@@ -42,57 +44,36 @@ import signal
 import threading
 import time
 from concurrent.futures import Future
-from concurrent.futures import TimeoutError as FutureTimeout
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeAlias
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mmteleop.exceptions import UsageError
+from mmteleop.runtime.client import Calls
+from mmteleop.runtime.commands import LoopStatus, Request, StartRecording, StopLoop
 from mmteleop.runtime.exchange import Layout, Segment, check_room, sweep_stale
 from mmteleop.runtime.ghosts import GhostStatus
-from mmteleop.runtime.inputs import InputLimits
-from mmteleop.runtime.loop_process import (
-    REQUESTS,
-    STOP,
-    Published,
-    receive_robot,
-    request_record,
-    spawn_loop,
-)
+from mmteleop.runtime.loop_process import Published, receive_robot, spawn_loop
 from mmteleop.runtime.ratelog import RateLimitedLog
-from mmteleop.runtime.remote_facade import RemoteFacade
 from mmteleop.runtime.replies import LoopGone, ReplyWatcher, failed
 from mmteleop.runtime.state_ring import history_from_rows, ring_slots_for
 
 if TYPE_CHECKING:
     from mmteleop.io.recorded_robot import RecordedRobot
     from mmteleop.runtime.history import HistorySnapshot
-    from mmteleop.runtime.loop import ControlLoop
     from mmteleop.runtime.loop_spec import LoopSpec
     from mmteleop.runtime.session import RecordingStatus
-    from mmteleop.runtime.stats import LoopStats
     from mmteleop.state import StepState
 
 logger = logging.getLogger(__name__)
 
-REQUEST_TIMEOUT = 10.0
-"""Longest wait for the loop's answer to a request [s] (it comes after one step; a
-recording's start opens a file)."""
 START_TIMEOUT = 120.0
 """Longest wait for the loop's process to start (imports, a first compile) [s]."""
 STALL_SECONDS = 1.0
 """The status unchanged for this long (20 of its periods): the loop is not responding."""
-STATUS_KEYS = frozenset({
-    "command", "gains", "eps_source", "paused", "slip_noise", "scenario_active",
-    "command_revision", "scenario_progress", "last_error", "recording",
-    "recording_status", "scheduling", "limits", "rate", "history_rate",
-    "history_capacity", "decimation", "history_from", "pid", "held", "published",
-    "recording_from"})
-"""What a status blob holds (:func:`~mmteleop.runtime.loop_process.loop_status`); one
-that does not is skipped (issue 26, H6)."""
 _MALFORMED = RateLimitedLog(logger)
-__all__ = ["LoopGone", "RemoteLoop", "ServedLoop"]
+__all__ = ["LoopGone", "RemoteLoop"]
 
 
 class RingHistory:
@@ -106,13 +87,13 @@ class RingHistory:
     @property
     def capacity(self) -> int:
         """Samples kept."""
-        return int(self._loop._status()["history_capacity"])
+        return self._loop.status().history_capacity
 
     def _steps(self) -> np.ndarray:
-        status = self._loop._status()
-        dec, cap = int(status["decimation"]), int(status["history_capacity"])
+        status = self._loop.status()
+        dec, cap = status.decimation, status.history_capacity
         count = self._loop.step_count
-        first = max(int(status["history_from"]), count - cap * dec, 0)
+        first = max(status.history_from, count - cap * dec, 0)
         start = math.ceil(first / dec) * dec
         return np.arange(start, count, dec, dtype=np.int64)[-cap:]
 
@@ -165,7 +146,7 @@ class RemoteGhosts:
         return self._read()[0]
 
 
-class RemoteLoop(RemoteFacade):
+class RemoteLoop(Calls):
     """A :class:`~mmteleop.runtime.loop.ControlLoop` in its own process (module doc).
 
     Args:
@@ -192,10 +173,10 @@ class RemoteLoop(RemoteFacade):
         """Why the loop's process ended without being asked to (None while it runs or
         after :meth:`stop`)."""
         self._stopping = False
-        self._final: dict[str, Any] | None = None
+        self._final: LoopStatus | None = None
         self._latest: tuple[int, StepState] | None = None
         self._replies: ReplyWatcher | None = None
-        self._good: dict[str, Any] = {}  # the last well-formed status
+        self._good: LoopStatus | None = None  # the last well-formed status
         self._seen = (0, time.monotonic())  # status version, when it was first seen
 
     # ---------------------------------------------------------------- lifecycle
@@ -217,7 +198,7 @@ class RemoteLoop(RemoteFacade):
         deadline = time.monotonic() + timeout
         try:
             self.published = receive_robot(recv, process, deadline)
-            while not self._status():  # its first (well-formed) status
+            while self._read_status() is None:  # its first (well-formed) status
                 if not process.is_alive() or time.monotonic() > deadline:
                     raise UsageError(f"the control loop process did not start (exit code "
                                      f"{process.exitcode}); see the lines above")
@@ -253,8 +234,8 @@ class RemoteLoop(RemoteFacade):
         if self._stopping:
             return
         process.join(1.0)  # its exit code (the sentinel may close a moment before)
-        status = self._status()
-        rec = status.get("recording_status")
+        status = self._read_status()
+        rec = status.recording_status if status is not None else None
         where = (f"; the recording so far is in {rec.path} (read it with mmteleop "
                  f"export)" if rec is not None and rec.active else "")
         self.gone = (f"the control loop process ended (exit code {process.exitcode})"
@@ -283,7 +264,7 @@ class RemoteLoop(RemoteFacade):
                 except OSError:  # pragma: no cover - it just ended
                     pass
             try:
-                k = segment.mailbox.post(request_record(STOP), timeout=1.0)
+                k = segment.mailbox.post(StopLoop(), timeout=1.0)
                 kind, value = segment.mailbox.wait_reply(k, timeout, alive=process.is_alive)
                 final = value if kind == "ok" else None
             except (TimeoutError, UsageError):
@@ -293,7 +274,7 @@ class RemoteLoop(RemoteFacade):
             logger.error("the control loop process did not stop: terminating it")
             process.terminate()
             process.join(timeout)
-        self._final = dict(self._status())
+        self._final = self._read_status()
         self.segment, self.process = None, None
         self._latest = None
         segment.close()
@@ -325,19 +306,30 @@ class RemoteLoop(RemoteFacade):
 
     # ---------------------------------------------------------------- exchange
 
-    def _status(self) -> dict[str, Any]:
+    def _read_status(self) -> LoopStatus | None:
         segment = self.segment
         if segment is None:
-            if self._final is not None:
-                return self._final
-            raise UsageError("the control loop process is not started")
+            return self._final
         value = segment.status.read()
-        if isinstance(value, dict) and STATUS_KEYS <= value.keys():
+        if isinstance(value, LoopStatus):
             self._good = value
         elif value is not None and value is not self._good:
-            _MALFORMED.warn_line("status", "skipped a status of the exchange without "
-                                 "its fields (%s)", type(value).__name__)
+            _MALFORMED.warn_line("status", "skipped a status of the exchange that is not "
+                                 "a LoopStatus (%s)", type(value).__name__)
         return self._good
+
+    def status(self) -> LoopStatus:
+        """What the loop's process published last (after every request and at least
+        every :data:`~mmteleop.runtime.loop_process.STATUS_PERIOD`; after :meth:`stop`,
+        its last).
+
+        Raises:
+            UsageError: the loop's process is not started.
+        """
+        status = self._read_status()
+        if status is None:
+            raise UsageError("the control loop process is not started")
+        return status
 
     def not_responding(self) -> float | None:
         """Seconds since the loop last rewrote its status, once that is longer than
@@ -355,29 +347,21 @@ class RemoteLoop(RemoteFacade):
     def _alive(self) -> bool:
         return self.running
 
-    def submit(self, name: str, *args: Any, **kwargs: Any) -> Future[Any]:
-        """Ask the loop's process to run ``name(*args, **kwargs)`` (one of
-        :data:`~mmteleop.runtime.loop_process.REQUESTS`) and return at once: the future
-        resolves with what it returned or raised, after its next step. Never blocks;
-        a full mailbox or a loop that is gone fail the future."""
+    def submit(self, request: Request) -> Future[Any]:
+        """Post ``request`` to the loop's process and return at once: the future
+        resolves with what it applied or raised, after its next step. Never blocks; a
+        full mailbox or a loop that is gone fail the future."""
         if self.gone is not None:
             return failed(LoopGone(self.gone))
         replies = self._replies
         if replies is None or self.segment is None or self.process is None:
             return failed(LoopGone("the control loop process is not running"))
-        if name not in REQUESTS:
-            return failed(UsageError(f"the control loop has no request {name!r}"))
-        if name == "start_recording":  # the recording says where its loop ran
-            args, kwargs = _recording_args(*args, **kwargs)
-        return replies.submit(request_record(name, args, kwargs))
-
-    def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        fut = self.submit(name, *args, **kwargs)
-        try:
-            return fut.result(REQUEST_TIMEOUT)
-        except FutureTimeout:
-            raise LoopGone(self.gone or f"the control loop did not answer {name}() within "
-                           f"{REQUEST_TIMEOUT:g} s") from None
+        if not isinstance(request, Request) or isinstance(request, StopLoop):
+            return failed(TypeError(f"not a request of the control loop: {request!r:.60}"))
+        if isinstance(request, StartRecording):  # the recording says where its loop ran
+            request = replace(request, metadata={**dict(request.metadata or {}),
+                                                 "loop_process": True})
+        return replies.submit(request)
 
     # ---------------------------------------------------------------- outputs
 
@@ -397,7 +381,7 @@ class RemoteLoop(RemoteFacade):
         """Steps published by the loop so far."""
         segment = self.segment
         if segment is None:
-            return int(self._final.get("published", 0)) if self._final else 0
+            return self._final.published if self._final is not None else 0
         return segment.ring.count
 
     @property
@@ -407,7 +391,7 @@ class RemoteLoop(RemoteFacade):
         if segment is None:
             if self._latest is not None:  # pragma: no cover - stopped
                 return self._latest[1]
-            return self._published().at_rest(self._status().get("command"))
+            return self._published().at_rest(self._command())
         n = segment.ring.count
         cached = self._latest
         if cached is not None and cached[0] == n:
@@ -417,13 +401,11 @@ class RemoteLoop(RemoteFacade):
             if state is not None:
                 self._latest = (n, state)
                 return state
-        return self._published().at_rest(self._status().get("command"))
+        return self._published().at_rest(self._command())
 
-    @property
-    def recording_first_step(self) -> int:
-        """The step count when the last recording started: it holds steps from this one
-        on (so a recording stopped at step count ``m`` holds ``m - this`` states)."""
-        return int(self._status().get("recording_from", 0))
+    def _command(self) -> Any:
+        status = self._read_status()
+        return None if status is None else status.command
 
     def wait_steps(self, n: int = 1, timeout: float = 5.0) -> bool:
         """Block until ``n`` more steps are published. Returns False on timeout."""
@@ -435,10 +417,6 @@ class RemoteLoop(RemoteFacade):
             time.sleep(0.0005)
         return True
 
-    def stats(self) -> LoopStats:
-        """Timing statistics of the loop (asked of the loop: fresh)."""
-        return self._call("stats")
-
     @property
     def last_error(self) -> str | None:
         """Why the loop's process ended, else that it is not responding, else the last
@@ -448,30 +426,13 @@ class RemoteLoop(RemoteFacade):
         quiet = self.not_responding()
         if quiet is not None:
             return f"control loop not responding (no news for {quiet:.0f} s)"
-        return self._status().get("last_error")
+        status = self._read_status()
+        return None if status is None else status.last_error
 
     @property
     def scheduling(self) -> str:
         """How the loop's thread is scheduled, and in which process."""
-        status = self._status()
-        return f"{status.get('scheduling', 'not started')}, process {status.get('pid')}"
-
-    @property
-    def limits(self) -> InputLimits:
-        """The input ranges the loop clamps to."""
-        return self._status().get("limits") or InputLimits()
-
-    @property
-    def history_rate(self) -> float:
-        """Sampling rate of the history [Hz]."""
-        return float(self._status()["history_rate"])
-
-
-def _recording_args(path: Any, metadata: Any = None) -> tuple[tuple[Any, ...], dict[str, Any]]:
-    meta = dict(metadata or {})
-    meta.setdefault("loop_process", True)
-    return (Path(path), meta), {}
-
-
-ServedLoop: TypeAlias = "ControlLoop | RemoteLoop"
-"""Either loop the page can serve: on a thread of its process, or in a process of its own."""
+        status = self._read_status()
+        if status is None:
+            return "not started"
+        return f"{status.scheduling}, process {status.pid}"

@@ -152,8 +152,8 @@ class LatestOnly:
     show its answer in a widget (an older one would overwrite a newer value).
 
     Args:
-        submit: The loop's :meth:`~mmteleop.runtime.facade.LoopFacade.submit` (or
-            :meth:`RemoteLoop.submit <mmteleop.runtime.remote_loop.RemoteLoop.submit>`).
+        submit: The loop's :meth:`LoopClient.submit
+            <mmteleop.runtime.client.LoopClient.submit>`.
         log: Where a failing ``answered`` is told (one line per 10 s).
         allowed: Checked before each submit: a waiting value whose sender may no
             longer send (the operator left or released the seat) is dropped, so that
@@ -165,7 +165,7 @@ class LatestOnly:
             decided there and then: True if no request of its key is in flight.
     """
 
-    def __init__(self, submit: Callable[..., Future[Any]],
+    def __init__(self, submit: Callable[[Any], Future[Any]],
                  log: logging.Logger | None = None,
                  allowed: Callable[[], bool] | None = None,
                  dispatch: Callable[[Callable[[], None]], None] | None = None) -> None:
@@ -173,16 +173,15 @@ class LatestOnly:
         self._dispatch = dispatch
         self._lock = threading.Lock()
         self._busy: set[str] = set()
-        self._waiting: dict[str, tuple[str, tuple[Any, ...], dict[str, Any], Answered | None]] = {}
+        self._waiting: dict[str, tuple[Any, Answered | None]] = {}
         self._log = RateLimitedLog(log or logger)
         self.superseded = 0
         """Values replaced by a newer one of their key before they were submitted."""
 
-    def send(self, key: str, name: str, args: tuple[Any, ...] = (),
-             kwargs: dict[str, Any] | None = None, answered: Answered | None = None) -> None:
-        """Submit ``name(*args, **kwargs)`` now, or after the request of ``key`` in
-        flight (replacing a value already waiting). Never blocks."""
-        item = (name, tuple(args), dict(kwargs or {}), answered)
+    def send(self, key: str, request: Any, answered: Answered | None = None) -> None:
+        """Submit ``request`` (:mod:`~mmteleop.runtime.commands`) now, or after the
+        request of ``key`` in flight (replacing a value already waiting). Never blocks."""
+        item = (request, answered)
         with self._lock:
             if key in self._busy:
                 if key in self._waiting:
@@ -197,16 +196,15 @@ class LatestOnly:
         with self._lock:
             return key in self._busy
 
-    def _start(self, key: str, item: tuple[str, tuple[Any, ...], dict[str, Any],
-                                           Answered | None]) -> None:
-        name, args, kwargs, answered = item
+    def _start(self, key: str, item: tuple[Any, Answered | None]) -> None:
+        request, answered = item
         if self._allowed is not None and not self._allowed():
             with self._lock:  # dropped, and whatever waits behind it
                 self._waiting.pop(key, None)
                 self._busy.discard(key)
             return
         try:
-            fut = self._submit(name, *args, **kwargs)
+            fut = self._submit(request)
         except Exception as exc:  # a submit never raises; just in case
             fut = failed(exc)
         fut.add_done_callback(lambda f: self._finished(key, f, answered))

@@ -38,6 +38,7 @@ from mmteleop.exceptions import (
     RecordingError,
     UsageError,
 )
+from mmteleop.runtime.commands import REQUEST_TYPES, LoopStatus
 from mmteleop.runtime.ghosts import GhostStatus
 from mmteleop.runtime.history import HistorySnapshot
 from mmteleop.runtime.inputs import InputLimits
@@ -48,9 +49,10 @@ from mmteleop.sim.command import Command
 from mmteleop.state import StepState
 
 DATACLASSES: dict[str, type] = {cls.__name__: cls for cls in (
-    Command, Gains, GhostStatus, HistorySnapshot, InputLimits, LoopStats, RecordingStatus,
-    StepState, TargetLeash)}
-"""The values that cross the exchange as themselves (by class name)."""
+    Command, Gains, GhostStatus, HistorySnapshot, InputLimits, LoopStats, LoopStatus,
+    RecordingStatus, StepState, TargetLeash, *REQUEST_TYPES)}
+"""The values that cross the exchange as themselves (by class name): the requests
+(:mod:`~mmteleop.runtime.commands`) too."""
 EXCEPTIONS: dict[str, type[Exception]] = {cls.__name__: cls for cls in (
     InputError, UsageError, RecordingError, ParamsError, MmteleopError, ValueError,
     TypeError, RuntimeError, KeyError, OSError, FileExistsError, FileNotFoundError,

@@ -4,6 +4,6 @@ control, building it and wiring its callback."""
 
 from __future__ import annotations
 
-from ._host import Host, Page, Shown
+from ._host import Bound, Host, Page, Role, Shown
 
-__all__ = ["Host", "Page", "Shown"]
+__all__ = ["Bound", "Host", "Page", "Role", "Shown"]

@@ -12,6 +12,7 @@ typed.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -20,15 +21,17 @@ import viser
 
 from mmteleop.runtime import (
     LatestOnly,
+    LoopClient,
     LoopGone,
     LoopStats,
+    LoopStatus,
     OperatorAccess,
     OperatorSeat,
     RateLimitedLog,
     ReachCheck,
     RecordingStatus,
-    ServedLoop,
 )
+from mmteleop.runtime.commands import ReleaseOperator
 from mmteleop.runtime.demonstrations import DemoSession
 from mmteleop.runtime.input_map import InputMap
 
@@ -38,7 +41,7 @@ from ..downloads import Downloads
 class Page(Protocol):
     """The live app as its controls see it (:class:`mmteleop_app.teleop.TeleopApp`)."""
 
-    loop: ServedLoop
+    loop: LoopClient
     seat: OperatorSeat
     access: OperatorAccess
     reach: ReachCheck | None
@@ -81,7 +84,7 @@ def release_hold(app: Page) -> None:
     if app.closed:
         return
     try:
-        app.loop.submit("release_operator")  # never waited for; after what was sent
+        app.loop.submit(ReleaseOperator())  # never waited for; after what was sent
     except LoopGone:
         pass
 
@@ -94,8 +97,8 @@ class Shown:
         loop: The loop whose current command and gains are shown first.
     """
 
-    def __init__(self, loop: ServedLoop) -> None:
-        cmd = loop.command
+    def __init__(self, loop: LoopClient) -> None:
+        cmd = loop.status().command
         self.p = np.array(cmd.p_world_target, float)
         """Target position (3,) [m]."""
         self.q = np.array(cmd.q_world_target, float)
@@ -103,7 +106,8 @@ class Shown:
         self.eps = float(cmd.eps)
         self.v_y = float(cmd.v_y)
         """Slip [m/s]."""
-        self.gains = (float(loop.gains.kp), float(loop.gains.ko))
+        gains = loop.status().gains
+        self.gains = (float(gains.kp), float(gains.ko))
         """``(K_p, K_o)`` [1/s]."""
         self.text: dict[str, str] = {}
         """Markdown shown, by key."""
@@ -119,6 +123,52 @@ class Shown:
         """True if the box does not show :attr:`p` yet (a drag's answer skipped it)."""
         self.gizmo_mode = "Move"
         """The gizmo's mode (``controls.target.GIZMO_MODES``)."""
+
+
+@dataclass(frozen=True)
+class Role:
+    """What decides which of a browser's inputs are enabled.
+
+    Attributes:
+        operator: This browser operates.
+        scenario: A scenario drives the robot.
+        recording: A recording is in progress.
+        paused: The loop is paused.
+        eps_source: Where ε comes from.
+    """
+
+    operator: bool
+    scenario: bool
+    recording: bool
+    paused: bool
+    eps_source: str
+
+    @property
+    def drives(self) -> bool:
+        """The operator's inputs of the robot's motion act: it operates, and no
+        scenario drives."""
+        return self.operator and not self.scenario
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A control that shows one value of the loop's status, and when it is enabled
+    (:meth:`Host.bind`): the view pushes the loop's value into its widget whenever
+    they differ (the loop or another browser changed it), but while a request of
+    ``key`` is out (its own answer shows then).
+
+    Attributes:
+        key: The key of its requests (:class:`~mmteleop.runtime.LatestOnly`).
+        handle: The widget.
+        read: Its value in the loop's status (None: it shows none, it is only enabled
+            or disabled).
+        enabled: When the widget is enabled, for this browser's role.
+    """
+
+    key: str
+    handle: Any
+    read: Callable[[LoopStatus], Any] | None
+    enabled: Callable[[Role], bool]
 
 
 class Host(Protocol):
@@ -143,14 +193,19 @@ class Host(Protocol):
     def rejected(self, what: str, exc: Exception) -> None:
         """Say that ``what`` was invalid and the previous value kept."""
 
-    def refresh_role(self) -> None:
-        """Enable or disable inputs for the current role."""
+    def refresh_role(self, status: LoopStatus | None = None) -> None:
+        """Enable or disable inputs for the current role (``status``: the loop's, if
+        just read)."""
 
     def force_gizmo_pose(self, p: np.ndarray, q: np.ndarray) -> None:
         """Put the gizmo at ``(p, q)`` (sent even if viser believes it is there)."""
 
     def show_target(self, p: np.ndarray, q: np.ndarray, *, force: bool = False) -> None:
         """Show the target pose in the box and the gizmo."""
+
+    def bind(self, control: Bound) -> None:
+        """Keep ``control``'s widget showing its value of the loop, and enable it by
+        its rule (the controls' own, so that a new one is added in its module alone)."""
 
 
 def vec3(p: Any) -> tuple[float, float, float]:

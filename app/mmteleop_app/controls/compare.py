@@ -12,6 +12,7 @@ import viser
 from mmteleop.control.controllers import CONTROLLERS, DEFAULT_CONTROLLER, available_controllers
 from mmteleop.exceptions import MmteleopError
 from mmteleop.runtime import MAX_GHOSTS, GhostStatus
+from mmteleop.runtime.commands import AddGhost, ClearGhosts
 
 from ..ghost_scene import ghost_hex
 from ._host import Host, add_operator_button
@@ -64,7 +65,7 @@ class CompareControls:
                                                self._add, refresh=False)
             self.clear_btn = add_operator_button(view, gui, "Remove ghosts", viser.Icon.TRASH,
                                                  self._clear, refresh=False)
-            self.status_md = gui.add_markdown(ghost_text(loop.ghost_status()))
+            self.status_md = gui.add_markdown(ghost_text(loop.ghosts.status()))
         self._shown = ""
 
         @self.choice.on_update
@@ -78,11 +79,10 @@ class CompareControls:
             except (ValueError, MmteleopError) as exc:
                 self.view.notify("Ghost not added", str(exc))
 
-        self.view.requests.send("ghosts", "add_ghost", (str(self.choice.value),),
-                                answered=answered)
+        self.view.requests.send("ghosts", AddGhost(str(self.choice.value)), answered=answered)
 
     def _clear(self) -> None:
-        self.view.requests.send("ghosts", "clear_ghosts")
+        self.view.requests.send("ghosts", ClearGhosts())
 
     def enable(self, operator: bool) -> None:
         """Only the operator adds and removes ghosts."""
@@ -92,7 +92,7 @@ class CompareControls:
 
     def sync(self) -> None:
         """Bring the status line up to date (only what changed is sent)."""
-        text = ghost_text(self.view.app.loop.ghost_status())
+        text = ghost_text(self.view.app.loop.ghosts.status())
         if text != self._shown:
             self._shown = text
             self.status_md.content = text

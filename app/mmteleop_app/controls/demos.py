@@ -11,6 +11,7 @@ from typing import Any
 import viser
 
 from mmteleop.exceptions import MmteleopError
+from mmteleop.runtime.commands import Reset, StartRecording, StopRecording
 from mmteleop.runtime.demonstrations import DemoSession
 from mmteleop.runtime.input_map import EPISODE_ACTIONS, episode_help_rows
 
@@ -49,7 +50,7 @@ def start_episode(view: Host) -> None:
             view.notify("Episode not started", str(exc))
         view.app.refresh_roles()
 
-    view.requests.send("recording", "start_recording", (path, meta), answered=answered)
+    view.requests.send("recording", StartRecording(path, meta), answered=answered)
 
 
 def finish_episode(view: Host, outcome: str) -> None:
@@ -67,7 +68,7 @@ def finish_episode(view: Host, outcome: str) -> None:
         else:
             view.notify(OUTCOME_TITLES[outcome], f"{entry.file}: {entry.frames} frames, "
                         f"{entry.duration:.1f} s", color="green")
-        view.requests.send("reset", "reset")  # robot home, target at its home pose
+        view.requests.send("reset", Reset())  # robot home, target at its home pose
         view.app.refresh_roles()
 
     def answered(fut: Future[Any], latest: bool) -> None:
@@ -79,7 +80,7 @@ def finish_episode(view: Host, outcome: str) -> None:
             return
         threading.Thread(target=write, name="mmteleop-episode", daemon=True).start()
 
-    view.requests.send("recording", "stop_recording", answered=answered)
+    view.requests.send("recording", StopRecording(), answered=answered)
 
 
 def episode_key(view: Host, action: str) -> None:

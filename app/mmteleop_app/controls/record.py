@@ -8,6 +8,7 @@ from typing import Any
 import viser
 
 from mmteleop.io.recorder import check_default_folder
+from mmteleop.runtime.commands import StartRecording, StopRecording
 
 from ..share import SHARE
 from ..status import default_file_name, format_bytes, is_default_file_name, sanitize_file_name
@@ -56,8 +57,8 @@ def start_recording(view: Host) -> None:
 
     from ..devices import device_metadata  # (the devices import the controls)
 
-    view.requests.send("recording", "start_recording",
-                       (app.recordings_dir / name, device_metadata(app)), answered=answered)
+    view.requests.send("recording", StartRecording(app.recordings_dir / name,
+                                                   device_metadata(app)), answered=answered)
 
 
 def stop_recording(view: Host) -> None:
@@ -81,7 +82,7 @@ def stop_recording(view: Host) -> None:
             view.file_name.value = default_file_name()
         app.refresh_roles()
 
-    view.requests.send("recording", "stop_recording", answered=answered)
+    view.requests.send("recording", StopRecording(), answered=answered)
 
 
 def add_download_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:

@@ -21,9 +21,10 @@ import viser
 
 from mmteleop.quaternion import quat_from_rpy, rpy_from_quat
 from mmteleop.runtime import EPS_SOURCES
+from mmteleop.runtime.commands import SetEps, SetEpsSource, SetTarget
 
 from .._viser_fanout import set_quietly
-from ._host import Host, same_vector, vec3
+from ._host import Bound, Host, same_vector, vec3
 
 GIZMO_MODES = ("Move", "Rotate")
 """The gizmo's modes: world-aligned translation, rotation in the target's frame."""
@@ -94,8 +95,9 @@ def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float
         if not view.is_operator(event):
             slider.value = shown.eps
             return
-        if loop.eps_source != "manual":  # the policy sets eps; the box only shows it
-            view.notify("ε is automatic", f"ε source is “{loop.eps_source}”; choose "
+        source = loop.status().eps_source
+        if source != "manual":  # the policy sets eps; the box only shows it
+            view.notify("ε is automatic", f"ε source is “{source}”; choose "
                         "“manual” to set it.", color="yellow")
             slider.value = shown.eps
             return
@@ -105,13 +107,13 @@ def add_eps_slider(view: Host, gui: viser.GuiApi) -> viser.GuiSliderHandle[float
                 applied = float(fut.result())
             except Exception as exc:
                 view.rejected("ε", exc)
-                applied = float(loop.command.eps)
+                applied = float(loop.status().command.eps)
             if latest:  # an older answer would overwrite a newer value
                 shown.eps = applied
                 if slider.value != applied:
                     slider.value = applied
 
-        view.requests.send("eps", "set_eps", (slider.value,), answered=answered)
+        view.requests.send("eps", SetEps(slider.value), answered=answered)
 
     return slider
 
@@ -120,7 +122,7 @@ def add_eps_source(view: Host, gui: viser.GuiApi) -> viser.GuiDropdownHandle[str
     """Who sets ε: the slider, or one of the loop's policies."""
     loop = view.app.loop
     dropdown = gui.add_dropdown(
-        "ε source", options=EPS_SOURCES, initial_value=loop.eps_source,
+        "ε source", options=EPS_SOURCES, initial_value=loop.status().eps_source,
         hint="manual: the slider; reach: far targets to the platform, near ones to "
         "the arm; manipulability: towards the platform as the arm nears a singularity.",
     )
@@ -128,7 +130,7 @@ def add_eps_source(view: Host, gui: viser.GuiApi) -> viser.GuiDropdownHandle[str
     @dropdown.on_update
     async def _(event: viser.GuiEvent) -> None:
         if not view.is_operator(event):
-            dropdown.value = loop.eps_source
+            dropdown.value = loop.status().eps_source
             return
 
         def answered(fut: Future[Any], latest: bool) -> None:
@@ -137,22 +139,23 @@ def add_eps_source(view: Host, gui: viser.GuiApi) -> viser.GuiDropdownHandle[str
             except Exception as exc:
                 view.rejected("ε source", exc)
                 if latest:
-                    dropdown.value = loop.eps_source
+                    dropdown.value = loop.status().eps_source
             view.shown.role = None  # re-evaluate which inputs are enabled
             view.refresh_role()
 
-        view.requests.send("eps_source", "set_eps_source", (dropdown.value,),
-                           answered=answered)
+        view.requests.send("eps_source", SetEpsSource(dropdown.value), answered=answered)
 
+    view.bind(Bound("eps_source", dropdown, lambda status: status.eps_source,
+                       lambda role: role.drives))
     return dropdown
 
 
 def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
     """The *Target [m]* box: the desired end-effector position ``x_rd`` (world)."""
-    loop = view.app.loop
+    limits = view.app.loop.status().limits
     box = gui.add_vector3(
         "Target [m]", initial_value=np.round(view.shown.p, 3),
-        min=loop.limits.target_min, max=loop.limits.target_max, step=0.01,
+        min=limits.target_min, max=limits.target_max, step=0.01,
         hint="Desired end-effector position x_rd (world). Drag the gizmo for pose.",
     )
 
@@ -177,7 +180,7 @@ def add_target_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
             if not same_vector(p, typed) and np.all(np.isfinite(np.asarray(typed, float))):
                 tell_leash(view, p)
 
-        view.requests.send("target", "set_target", (typed,), answered=answered)
+        view.requests.send("target", SetTarget(typed), answered=answered)
 
     return box
 
@@ -226,7 +229,7 @@ def add_rpy_input(view: Host, gui: viser.GuiApi) -> viser.GuiVector3Handle:
             if not same_angles(rpy_degrees(q), box.value):  # clamped, or angles of gimbal lock
                 box.value = rpy_degrees(q)
 
-        view.requests.send("orientation", "set_target", (None, q_new), answered=answered)
+        view.requests.send("orientation", SetTarget(None, q_new), answered=answered)
 
     return box
 
@@ -237,7 +240,7 @@ LEASH_TITLE = "Target kept within reach"
 
 def tell_leash(view: Host, p: np.ndarray) -> None:
     """One short notice: the target was kept within its workspace, at ``p`` (3,) [m]."""
-    leash = view.app.loop.limits.leash
+    leash = view.app.loop.status().limits.leash
     x, y, z = vec3(p)
     view.notify(LEASH_TITLE, f"Targets stay {leash.describe()}; set to "
                 f"({x:.2f}, {y:.2f}, {z:.2f}) m.", color="yellow")
@@ -251,7 +254,7 @@ def _pose_answer(view: Host, fut: Future[Any], what: str) -> tuple[np.ndarray, n
         return np.asarray(p, dtype=float), np.asarray(q, dtype=float)
     except Exception as exc:
         view.rejected(what, exc)
-        cmd = view.app.loop.command
+        cmd = view.app.loop.status().command
         return np.asarray(cmd.p_world_target, float), np.asarray(cmd.q_world_target, float)
 
 
@@ -285,7 +288,7 @@ def _apply_gizmo_pose(view: Host) -> None:
             shown.told_leash = True  # once per drag
             tell_leash(view, p)
 
-    view.requests.send("target", "set_target", args, answered=answered)
+    view.requests.send("target", SetTarget(*args), answered=answered)
 
 
 def add_gizmo(view: Host, client: viser.ClientHandle) -> viser.TransformControlsHandle:
@@ -333,8 +336,7 @@ def add_snap_button(view: Host, gui: viser.GuiApi) -> viser.GuiButtonHandle:
                 if latest:
                     view.show_target(p, q, force=True)
 
-            view.requests.send("target", "set_target", (s.p_world_ee, s.q_world_ee),
-                               answered=answered)
+            view.requests.send("target", SetTarget(s.p_world_ee, s.q_world_ee), answered=answered)
 
     return button
 
