@@ -4,6 +4,7 @@ scenario, and pink solving the same step."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -120,7 +121,8 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
         folder: Where to put the recording.
 
     Returns:
-        Per-step times, the real-time factor overall and over 1 s chunks.
+        Per-step times, the real-time factor overall and over 1 s chunks, and the
+        garbage collections per generation during the run (``gc_collections``).
     """
     from mmteleop.io import open_recorder
     from mmteleop.sim.scenario import paper_scenario, run_scenario
@@ -136,6 +138,10 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
     sim = Simulation()
     sim.reset()
     path = folder / f"scenario-{int(recording)}.mcap"
+    # A full collection now, not inside the run: the process's older objects (the bench's
+    # rows, an imported app: 130-190k) make one take 90-220 ms, and where it would fall
+    # depends on what ran before, not on recording (docs/performance.md, fifth round)
+    gc.collect()
     rec = open_recorder(path, sim.metadata()) if recording else None
 
     def on_step(state: Any) -> None:
@@ -145,6 +151,7 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
         stamps[i] = CLOCK()
         idx[0] = i + 1
 
+    gc_before = [g["collections"] for g in gc.get_stats()]
     stamps[0] = CLOCK()
     run_scenario(scenario, dt=dt, sim=sim, on_step=on_step)
     end_steps = CLOCK()
@@ -153,6 +160,7 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
         rec.close()
         throttled = rec.n_throttled
     end = CLOCK()
+    gc_runs = [g["collections"] - n for g, n in zip(gc.get_stats(), gc_before, strict=True)]
     per_step = np.diff(stamps[: idx[0]])
     wall = (end - stamps[0]) / 1e9
     chunk = int(round(1.0 / dt))
@@ -169,6 +177,7 @@ def scenario_run(seconds: float | None, recording: bool, folder: Path) -> dict[s
         "realtime_factor_chunk_median": float(np.median(factors)) if factors.size else None,
         "realtime_factor_chunk_p1": float(np.percentile(factors, 1)) if factors.size else None,
         "throttled_writes": throttled,
+        "gc_collections": gc_runs,
         **summarise_ns(per_step),
     }
 
