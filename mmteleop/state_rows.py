@@ -15,6 +15,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from itertools import chain
 from operator import attrgetter
 from typing import Any, overload
 
@@ -23,6 +24,8 @@ import numpy as np
 from mmteleop.state_fields import RowLayout, layout
 
 _F8 = np.dtype(np.float64)
+_SHAPE = attrgetter("shape")
+_DTYPE = attrgetter("dtype")
 
 
 def _tuple_getter(names: Sequence[str]) -> Any:
@@ -93,6 +96,37 @@ class RowPacker:
                     return None
             # the arrays' own buffers, joined (a non-contiguous one: BufferError)
             return b"".join((self._head.pack(*self._numbers(state), *codes), *vectors))
+        except (TypeError, ValueError, struct.error, AttributeError, OverflowError,
+                BufferError):
+            return None
+
+    def pack_many(self, states: Sequence[Any]) -> bytes | None:
+        """The rows of ``states`` joined: ``b"".join(map(pack, states))``, at about half
+        the cost a state (the checks and copies done once for the block); None if any
+        state's row is (then pack them one by one)."""
+        n = len(states)
+        try:
+            codes = []
+            for get, known in self._strings:
+                column = [known.index(v) if type(v) is str and v in known else None
+                          for v in map(get, states)]
+                if None in column:
+                    return None
+                codes.append(column)
+            vectors = list(chain.from_iterable(map(self._vectors, states)))
+            if (tuple(map(_SHAPE, vectors)) != self._shapes * n
+                    or any(d != _F8 for d in set(map(_DTYPE, vectors)))):
+                return None
+            heads = self._head.size // 8  # the numbers, then the strings' codes
+            numbers = heads - len(codes)
+            rows = np.empty((n, self.row.width), dtype=_F8)
+            flat = struct.pack(f"={n * numbers}d",
+                               *chain.from_iterable(map(self._numbers, states)))
+            rows[:, :numbers] = np.frombuffer(flat, dtype=_F8).reshape(n, numbers)
+            for k, column in enumerate(codes):
+                rows[:, numbers + k] = column
+            rows[:, heads:] = np.frombuffer(b"".join(vectors), dtype=_F8).reshape(n, -1)
+            return rows.tobytes()
         except (TypeError, ValueError, struct.error, AttributeError, OverflowError,
                 BufferError):
             return None

@@ -78,3 +78,22 @@ def test_a_vector_that_is_not_contiguous_is_packed_or_refused_never_misread(
     assert not strided.flags.c_contiguous
     assert packer.pack(dataclasses.replace(s, q=strided)) is None
     assert packer.pack(dataclasses.replace(s, q=s.q.reshape(8, 1))) is None
+
+
+def test_a_block_packed_at_once_is_its_rows_joined_or_refused(
+        states: list[StepState]) -> None:
+    packer = RowPacker.of(StepState, 8)
+    assert packer.pack_many(states) == b"".join(packer.pack(s) or b"" for s in states)
+    assert packer.pack_many(states[:1]) == packer.pack(states[0])
+    s = states[5]
+    for odd in (dataclasses.replace(s, eps_source="unknown"),
+                dataclasses.replace(s, q=s.q[:7]),
+                dataclasses.replace(s, q=s.q[:7], dq=np.append(s.dq, 0.0)),  # sizes add up
+                dataclasses.replace(s, q=s.q.astype(np.float32)),
+                dataclasses.replace(s, q=s.q.astype(">f8")),  # the same size, other bytes
+                dataclasses.replace(s, base=np.array([1, 2, 3])),  # int64: 8 bytes each
+                dataclasses.replace(s, q=np.repeat(s.q, 2)[::2]),
+                dataclasses.replace(s, eps="0.5")):  # type: ignore[arg-type]
+        block = [*states[:5], odd, *states[6:]]
+        assert packer.pack_many(block) is None
+        assert packer.pack(odd) is None

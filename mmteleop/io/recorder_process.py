@@ -123,7 +123,9 @@ class ProcessRecorder:
             _ForwardedMasterRaw(self._enqueue) if isinstance(c, MasterRawChannel) else c
             for c in channels)
         self._lock = threading.Lock()  # the block being filled
-        self._parts: list[bytes] = []
+        self._parts: list[bytes] = []  # the block's packed rows (one or more a part)
+        self._n_block = 0  # states in _parts
+        self._pending: list[StepState] = []  # states written since, not packed yet
         self._block_joints = -1
         self._block_since = 0.0
         self._packers: dict[int, RowPacker] = {}
@@ -148,11 +150,47 @@ class ProcessRecorder:
         if self._closed or self._send_error is not None:
             return
         try:
-            self._write(state)
+            with self._lock:
+                self._n_handed += 1
+                if type(state) is self._state_class and self._packer is not None:
+                    # kept as it is (a state is never changed after it is written), and
+                    # packed with its block: half the cost of a pack each
+                    pending = self._pending
+                    if not pending and not self._n_block:
+                        self._block_since = time.monotonic()
+                    pending.append(state)
+                    if len(pending) + self._n_block >= BLOCK_STATES:
+                        self._pack_pending()
+                        self._send_block()
+                else:
+                    self._pack_pending()
+                    self._write_one(state)
+            if self._n_queued - self._n_sent > MAX_QUEUED_BLOCKS:
+                self._throttle()
         except Exception as exc:  # pragma: no cover - never let the caller see it
             self._send_error = f"recording to {self._path} stopped: {one_line(exc)}"
 
-    def _write(self, state: StepState) -> None:
+    def _pack_pending(self) -> None:
+        """Pack the states kept since the last block, at once, or one by one if one of
+        them does not fit the row (lock held)."""
+        pending = self._pending
+        if not pending:
+            return
+        self._pending = []
+        packer = self._packer
+        data = packer.pack_many(pending) if packer is not None else None
+        if data is None or packer is None:
+            for state in pending:
+                self._write_one(state)
+            return
+        if packer.row.n_joints != self._block_joints:
+            self._send_block()
+            self._block_joints = packer.row.n_joints
+        self._parts.append(data)
+        self._n_block += len(pending)
+
+    def _write_one(self, state: StepState) -> None:
+        """Pack one state into the block, or queue it whole (lock held)."""
         cls = self._state_class
         packer = self._packer
         row = packer.pack(state) if packer is not None and type(state) is cls else None
@@ -162,23 +200,20 @@ class ProcessRecorder:
                 packer = self._packers.get(joints) or RowPacker.of(cls, joints)
                 self._packers[joints] = self._packer = packer
                 row = packer.pack(state)
-        with self._lock:
-            self._n_handed += 1
-            if row is None or packer is None:  # whole, in its place in the order
-                self._send_block()
-                self._send_whole(state)
-                return
-            joints = packer.row.n_joints
-            if joints != self._block_joints:
-                self._send_block()
-            if not self._parts:
-                self._block_since = time.monotonic()
-                self._block_joints = joints
-            self._parts.append(row)
-            if len(self._parts) >= BLOCK_STATES:
-                self._send_block()
-        if self._n_queued - self._n_sent > MAX_QUEUED_BLOCKS:
-            self._throttle()
+        if row is None or packer is None:  # whole, in its place in the order
+            self._send_block()
+            self._send_whole(state)
+            return
+        joints = packer.row.n_joints
+        if joints != self._block_joints:
+            self._send_block()
+        if not self._n_block:
+            self._block_since = time.monotonic()
+            self._block_joints = joints
+        self._parts.append(row)
+        self._n_block += 1
+        if self._n_block >= BLOCK_STATES:
+            self._send_block()
 
     def _send_whole(self, state: StepState) -> None:
         """Queue a state the row cannot hold, pickled (lock held)."""
@@ -205,6 +240,7 @@ class ProcessRecorder:
         if self._parts:
             self._enqueue(("rows", self._block_joints, b"".join(self._parts)))
             self._parts = []
+            self._n_block = 0
 
     def _enqueue(self, message: tuple[Any, ...]) -> None:
         with self._qlock:
@@ -220,6 +256,7 @@ class ProcessRecorder:
             if self._closed:
                 return
             self._closed = True
+            self._pack_pending()
             self._send_block()
         self._queue.put(None)
         self._sender.join()
@@ -251,7 +288,9 @@ class ProcessRecorder:
                     message = get(timeout=BLOCK_PERIOD)
                 except queue.Empty:
                     with self._lock:
-                        if self._parts and time.monotonic() - self._block_since >= BLOCK_PERIOD:
+                        if ((self._parts or self._pending)
+                                and time.monotonic() - self._block_since >= BLOCK_PERIOD):
+                            self._pack_pending()
                             self._send_block()
                     continue
                 if message is None:
