@@ -77,16 +77,17 @@ def _record(cls: Callable[..., object], path: Path, states: list[StepState],
     return rec
 
 
-@pytest.mark.parametrize("dt", [0.001, None])
+@pytest.mark.parametrize(("dt", "start"), [(0.001, "fork"), (None, "fork"), (0.001, "spawn")])
 def test_the_file_is_the_thread_recorders_message_for_message(
-        states: list[StepState], tmp_path: Path, dt: float | None) -> None:
+        states: list[StepState], tmp_path: Path, dt: float | None, start: str) -> None:
     """States, Foxglove channels and raw device samples: the same bytes at the same log
-    times, with the recorder's own time grid (``dt``) and with the states' own ``t``."""
+    times, with the recorder's own time grid (``dt``) and with the states' own ``t``;
+    with the child forked and spawned (its arguments pickled)."""
     extra = {"channels": [FoxgloveChannels()]} if dt else {}
     thread = _record(Recorder, tmp_path / "thread.mcap", states, dt=dt, **dict(extra))
     extra = {"channels": [FoxgloveChannels()]} if dt else {}
     process = _record(ProcessRecorder, tmp_path / "process.mcap", states, dt=dt,
-                      **dict(extra))
+                      start=start, **dict(extra))
     a, b = _messages(tmp_path / "thread.mcap"), _messages(tmp_path / "process.mcap")
     assert set(a) == set(b) and len(a["/mmteleop/state"]) == len(states)
     assert len(a["/master/raw"]) == len(range(0, len(states), 97))
@@ -95,6 +96,7 @@ def test_the_file_is_the_thread_recorders_message_for_message(
     for topic in a:
         assert a[topic] == b[topic], topic
     assert isinstance(process, ProcessRecorder) and isinstance(thread, Recorder)
+    assert process.started == start
     assert process.error is None and process.n_written == thread.n_written == len(states)
     assert process.elapsed == thread.elapsed
     assert process.bytes_written == (tmp_path / "process.mcap").stat().st_size
@@ -192,6 +194,11 @@ def test_the_recorder_choice_follows_the_environment(
     monkeypatch.setenv(RECORDER_ENV, "process")
     with open_recorder(tmp_path / "d.mcap", {}) as rec:
         assert type(rec) is ProcessRecorder
+    monkeypatch.setenv(RECORDER_ENV, "spawn")
+    with open_recorder(tmp_path / "s.mcap", {}) as rec:
+        assert type(rec) is ProcessRecorder and rec.started == "spawn"
+        rec.write(StepState(t=0.5))
+    assert [s.t for s in read_recording(tmp_path / "s.mcap").states] == [0.5]
     monkeypatch.setenv(RECORDER_ENV, "fast")
     with pytest.raises(RecordingError, match="MMTELEOP_RECORDER='fast'"):
         open_recorder(tmp_path / "e.mcap", {})
@@ -215,7 +222,9 @@ def test_a_killed_child_is_an_error_and_what_it_flushed_reads(
     assert back.truncated and len(back.states) == 1000
 
 
-def test_the_child_finishes_the_file_when_the_callers_process_dies(tmp_path: Path) -> None:
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_the_child_finishes_the_file_when_the_callers_process_dies(tmp_path: Path,
+                                                                   start: str) -> None:
     """A process that records and dies without closing (``os._exit``): the child sees
     the pipe close and writes the file's end; every state it was sent is in the file."""
     path = tmp_path / "orphan.mcap"
@@ -223,7 +232,8 @@ def test_the_child_finishes_the_file_when_the_callers_process_dies(tmp_path: Pat
         import os, time
         from mmteleop.io import ProcessRecorder
         from mmteleop.state import StepState
-        rec = ProcessRecorder({str(path)!r}, {{}})
+        rec = ProcessRecorder({str(path)!r}, {{}}, start={start!r})
+        assert rec.started == {start!r}
         for n in range(700):
             rec.write(StepState(t=n * 0.001))
         while rec.backlog:  # every state has reached the child
@@ -241,14 +251,15 @@ def test_the_child_finishes_the_file_when_the_callers_process_dies(tmp_path: Pat
     assert back.states[-1].t == pytest.approx(0.699)
 
 
-def test_the_child_holds_none_of_the_callers_sockets(tmp_path: Path) -> None:
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_the_child_holds_none_of_the_callers_sockets(tmp_path: Path, start: str) -> None:
     """A page's listening socket closed while a recording runs is closed: the child did
     not keep a copy of it open."""
     server = socket.socket()
     server.bind(("127.0.0.1", 0))
     server.listen()
     port = server.getsockname()[1]
-    with ProcessRecorder(tmp_path / "s.mcap", {}) as rec:
+    with ProcessRecorder(tmp_path / "s.mcap", {}, start=start) as rec:
         # stdin and stdout too (a shell waiting for the end of serve's output would wait
         # for the recorder); stderr is kept for a crash's last words
         links = {fd: os.readlink(f"/proc/{rec._pid}/fd/{fd}")
@@ -260,3 +271,20 @@ def test_the_child_holds_none_of_the_callers_sockets(tmp_path: Path) -> None:
             socket.create_connection(("127.0.0.1", port), timeout=10.0)
         rec.write(StepState(t=0.0))
     assert len(read_recording(tmp_path / "s.mcap").states) == 1
+
+
+def test_a_spawned_child_that_cannot_be_given_its_arguments_is_forked(
+        tmp_path: Path) -> None:
+    """A state class defined inside a function cannot be pickled for a fresh interpreter:
+    the child is forked instead, and records it."""
+
+    @dataclasses.dataclass(frozen=True)
+    class Local(StepState):
+        pass
+
+    with ProcessRecorder(tmp_path / "l.mcap", {}, start="spawn", state_class=Local) as rec:
+        assert rec.started == "fork"
+        rec.write(Local(t=0.25))
+    assert rec.error is None and rec.n_written == 1
+    with pytest.raises(RecordingError, match="start='vfork'"):
+        ProcessRecorder(tmp_path / "v.mcap", {}, start="vfork")

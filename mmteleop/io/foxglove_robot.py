@@ -140,6 +140,14 @@ class FoxgloveRobot:
         self._meshes_built = False
         self._lock = threading.Lock()
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without its lock (for a recorder's spawned child)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_lock"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
     @classmethod
     def from_description(cls, description: RobotDescription) -> FoxgloveRobot:
         """The robot of a description (docs/robots.md)."""

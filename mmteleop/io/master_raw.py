@@ -96,6 +96,14 @@ class MasterRawChannel:
         self._channel: int | None = None
         self._seen = 0  # states of the batches handed to messages() so far
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without its lock (for a recorder's spawned child)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_lock"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
     def note(self, index: int, sample: MasterRawSample) -> None:
         """Keep ``sample``, taken before the recording's ``index``-th state (from 0)."""
         with self._lock:

@@ -18,6 +18,8 @@ import os
 import pickle
 import signal
 import struct
+import subprocess
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection
@@ -74,6 +76,67 @@ def fork_child(shared: mmap.mmap, path: Path, metadata: Mapping[str, Any],
     return pid, Connection(rows_write, readable=False), Connection(status_read, writable=False)
 
 
+_BOOT = """
+import signal, sys
+for number in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(number, signal.SIG_IGN)
+from multiprocessing.connection import Connection
+rows = Connection(int(sys.argv[1]), writable=False)
+sys.path[:] = rows.recv()
+from mmteleop.io.recorder_child import spawned_main
+sys.exit(spawned_main(rows, int(sys.argv[2]), int(sys.argv[3])))
+"""
+"""What a spawned child runs: the caller's ``sys.path`` first (from the pipe), then the
+recorder's arguments (:func:`spawned_main`)."""
+
+
+def spawn_child(path: Path, metadata: Mapping[str, Any], kwargs: dict[str, Any],
+                ) -> tuple[subprocess.Popen[bytes], mmap.mmap, Connection, Connection] | None:
+    """Start the child as a fresh interpreter (vfork and exec: the caller's memory is not
+    shared copy-on-write, which costs a forked child's caller a page fault for every page
+    it writes afterwards, ~0.1 s of system CPU in the bench's 30-s scenario); None if the
+    arguments cannot be pickled (then fork). The child is ready once it imported the
+    recorder (0.2-0.9 s here)."""
+    try:
+        setup = pickle.dumps((str(path), dict(metadata), kwargs),
+                             protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # e.g. a class defined inside a function: fork
+        return None
+    shm = os.memfd_create("mmteleop-recorder")
+    rows_read, rows_write = os.pipe()
+    status_read, status_write = os.pipe()
+    try:
+        os.ftruncate(shm, 4096)
+        shared = mmap.mmap(shm, 4096)
+        with contextlib.suppress(OSError, ImportError):  # a bigger pipe: fewer waits
+            import fcntl
+            fcntl.fcntl(rows_write, _F_SETPIPE_SZ, _PIPE_BYTES)
+        fds = (rows_read, status_write, shm)
+        child = subprocess.Popen(
+            [sys.executable, "-c", _BOOT, *map(str, fds)], pass_fds=fds,
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    except BaseException:
+        for fd in (rows_write, status_read):
+            os.close(fd)
+        raise
+    finally:
+        for fd in (rows_read, status_write, shm):
+            os.close(fd)
+    rows = Connection(rows_write, readable=False)
+    with contextlib.suppress(OSError):  # a child that ended at once: the caller is told
+        rows.send(list(sys.path))
+        rows.send_bytes(setup)
+    return child, shared, rows, Connection(status_read, writable=False)
+
+
+def spawned_main(rows: Connection, status_fd: int, shm_fd: int) -> int:
+    """A spawned child's life (see :data:`_BOOT`): :func:`_child_main`'s, with the
+    arguments from the pipe; its exit code."""
+    shared = mmap.mmap(shm_fd, 4096)
+    path, metadata, kwargs = pickle.loads(rows.recv_bytes())
+    return _child_main(rows, status_fd, shared, Path(path), metadata, kwargs)
+
+
 def _quiet_inherited_fds(keep: set[int]) -> None:
     """Point every inherited descriptor but ``keep`` and stderr at ``/dev/null``: the
     child holds no socket, pipe or file of its caller's open (a test or a shell waiting
@@ -93,15 +156,17 @@ def _quiet_inherited_fds(keep: set[int]) -> None:
         os.close(null)
 
 
-def _child_main(rows_fd: int, status_fd: int, shared: mmap.mmap, path: Path,
+def _child_main(rows_in: int | Connection, status_fd: int, shared: mmap.mmap, path: Path,
                 metadata: Mapping[str, Any], kwargs: dict[str, Any]) -> int:
-    """The child: a :class:`~mmteleop.io.recorder.Recorder` fed from the pipe; its exit code."""
-    _quiet_inherited_fds({rows_fd, status_fd})
+    """The child: a :class:`~mmteleop.io.recorder.Recorder` fed from the pipe (its
+    descriptor: forked; its connection: spawned, which inherited no other); its exit code."""
+    if isinstance(rows_in, int):
+        _quiet_inherited_fds({rows_in, status_fd})
     # The caller ends the recording (close, or its own end: the pipe closes); a Ctrl-C or
     # SIGTERM sent to the whole process group must not cut the file's last states off.
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, signal.SIG_IGN)
-    rows = Connection(rows_fd, writable=False)
+    rows = Connection(rows_in, writable=False) if isinstance(rows_in, int) else rows_in
     status = Connection(status_fd, readable=False)
     counters = np.frombuffer(shared, dtype=np.float64, count=len(COUNTERS))
     try:

@@ -30,6 +30,7 @@ import mmap
 import os
 import pickle
 import queue
+import subprocess
 import sys
 import threading
 import time
@@ -45,7 +46,7 @@ from mmteleop.io.master_raw import MasterRawChannel, MasterRawSample
 from mmteleop.io.mcap_writer import Pace
 from mmteleop.io.record_batch import ExtraChannels
 from mmteleop.io.recorder import Recorder
-from mmteleop.io.recorder_child import COUNTERS, fork_child, read_error
+from mmteleop.io.recorder_child import COUNTERS, fork_child, read_error, spawn_child
 from mmteleop.state import StepState
 from mmteleop.state_rows import RowPacker, joints_of
 
@@ -81,7 +82,10 @@ class ProcessRecorder:
     """A :class:`~mmteleop.io.recorder.Recorder` in a child process (see the module doc).
 
     Takes the same arguments and offers the same interface; ``pace`` is accepted and
-    ignored (the child holds no GIL the caller needs). :meth:`write` never raises and
+    ignored (the child holds no GIL the caller needs). ``start``: ``fork`` (the default:
+    the child starts in 30-60 ms) or ``spawn`` (a fresh interpreter, 0.2-0.9 s, which
+    spares the caller the fork's copy-on-write faults; arguments that cannot be pickled
+    fall back to ``fork``; :attr:`started` says which). :meth:`write` never raises and
     does not block while the child keeps up (it waits at most 0.1 s when more than
     :data:`MAX_QUEUED_BLOCKS` blocks wait for the pipe).
 
@@ -94,20 +98,30 @@ class ProcessRecorder:
         self, path: str | Path, metadata: Mapping[str, Any], *, flush_period: float = 0.5,
         pace: Pace | None = None, exclusive: bool = False, dt: float | None = None,
         start_ns: int | None = None, channels: Sequence[ExtraChannels] = (),
-        state_class: type[StepState] = StepState,
+        state_class: type[StepState] = StepState, start: str = "fork",
     ) -> None:
         del pace  # the child's recorder needs none: it shares no GIL with the caller
         if not available():
             raise RecordingError("recording in a process of its own needs Linux (fork)")
         self._path = Path(path)
         self._state_class = state_class
-        self._shared = mmap.mmap(-1, 4096)  # MAP_SHARED: the child's counters and error
-        self._counters = np.frombuffer(self._shared, dtype=np.float64, count=len(COUNTERS))
-        self._counters[:] = 0.0
+        if start not in ("fork", "spawn"):
+            raise RecordingError(f"start={start!r}: use 'fork' or 'spawn'")
         kwargs = dict(flush_period=flush_period, exclusive=exclusive, dt=dt,
                       start_ns=start_ns, channels=tuple(channels), state_class=state_class)
-        self._pid, self._rows, self._status = fork_child(self._shared, self._path, metadata,
-                                                          kwargs)
+        spawned = spawn_child(self._path, metadata, kwargs) if start == "spawn" else None
+        self._popen: subprocess.Popen[bytes] | None = None  # kept: not reaped by subprocess
+        if spawned is not None:
+            self._popen, self._shared, self._rows, self._status = spawned
+            self._pid = self._popen.pid
+        else:  # MAP_SHARED: the child's counters and error
+            self._shared = mmap.mmap(-1, 4096)
+            self._pid, self._rows, self._status = fork_child(self._shared, self._path,
+                                                              metadata, kwargs)
+        self.started = "fork" if spawned is None else "spawn"
+        """How the child was started (``spawn`` falls back to ``fork`` for arguments that
+        cannot be pickled)."""
+        self._counters = np.frombuffer(self._shared, dtype=np.float64, count=len(COUNTERS))
         self._exitcode: int | None = None
         self.child_cpu: float | None = None
         """The child's CPU time [s] (user and system), once it ended."""
@@ -321,6 +335,8 @@ class ProcessRecorder:
                     if pid:
                         self._exitcode = os.waitstatus_to_exitcode(status)
                         self.child_cpu = usage.ru_utime + usage.ru_stime
+                        if self._popen is not None:  # reaped here, not by subprocess
+                            self._popen.returncode = self._exitcode
             return self._exitcode
 
     def _wait_reply(self, timeout: float | None) -> tuple[Any, Any]:
@@ -404,7 +420,8 @@ class ProcessRecorder:
 
 RECORDER_ENV = "MMTELEOP_RECORDER"
 """Environment variable: ``process`` or ``thread`` forces the recorder
-:func:`open_recorder` gives; ``auto`` (the default) chooses by the caller."""
+:func:`open_recorder` gives, ``spawn`` the process recorder with its child started
+without fork; ``auto`` (the default) chooses by the caller."""
 
 
 def open_recorder(path: str | Path, metadata: Mapping[str, Any],
@@ -418,18 +435,23 @@ def open_recorder(path: str | Path, metadata: Mapping[str, Any],
     ``pace``: ``mmteleop scenario``, the bench, ``compare``, ``collect``) gets the thread
     :class:`~mmteleop.io.recorder.Recorder`, which encodes each full batch in the
     caller's thread. Measured on this project's 2-core machine (docs/performance.md,
-    "Fourth round"): packing a state for the pipe costs a flat-out caller 5-8 us, and
-    the headless scenario with recording was no faster with the child (median wall
-    ratio 1.70 against 1.68, 6 interleaved pairs).
+    "Fourth round" and "Fifth round"): the process recorder costs a flat-out caller less
+    CPU (the stepping thread's CPU 1.29x the run without recording with a spawned child,
+    1.37x forked, 1.48x with the thread recorder), but its child needs a core of its own
+    (~0.5 s of CPU for the 30-s scenario, ~1 s spawned): on a machine with none free it
+    was slower in wall time, and a spawned child takes 0.2-0.9 s to start.
 
     Raises:
         RecordingError: :data:`RECORDER_ENV` is none of ``auto``, ``process``,
-            ``thread``; or see either class.
+            ``spawn``, ``thread``; or see either class.
     """
     choice = os.environ.get(RECORDER_ENV, "auto").strip().lower() or "auto"
-    if choice not in ("auto", "process", "thread"):
-        raise RecordingError(f"{RECORDER_ENV}={choice!r}: use 'auto', 'process' or 'thread'")
-    wanted = choice == "process" or (choice == "auto" and kwargs.get("pace") is not None)
+    if choice not in ("auto", "process", "spawn", "thread"):
+        raise RecordingError(
+            f"{RECORDER_ENV}={choice!r}: use 'auto', 'process', 'spawn' or 'thread'")
+    wanted = choice in ("process", "spawn") or (choice == "auto"
+                                               and kwargs.get("pace") is not None)
     if wanted and available():
-        return ProcessRecorder(path, metadata, **kwargs)
+        start = "spawn" if choice == "spawn" else "fork"
+        return ProcessRecorder(path, metadata, start=start, **kwargs)
     return Recorder(path, metadata, **kwargs)
