@@ -1,13 +1,15 @@
 """A recorder in a process of its own: recording costs the caller a copy of the state.
 
 :class:`ProcessRecorder` is a :class:`~mmteleop.io.recorder.Recorder` run in a child
-process (issue 24). Its :meth:`~ProcessRecorder.write` packs the state into its row's
-bytes (:class:`~mmteleop.state_rows.RowPacker`: the shared state ring's layout, float64,
-exact), and a thread hands blocks of up to :data:`BLOCK_STATES` states to a pipe (a
-partial block after :data:`BLOCK_PERIOD`). The child (:mod:`~mmteleop.io.recorder_child`)
-gives each block to a plain ``Recorder`` (:meth:`~mmteleop.io.recorder.Recorder.write_block`),
-which encodes the JSON straight from the rows and writes, compresses and flushes as in
-the caller's process: every channel's messages are the same bytes at the same log times
+process (issue 24). Its :meth:`~ProcessRecorder.write` keeps the state (a state is not
+changed after it is written, as the thread recorder also assumes) and packs each block
+at once into rows' bytes (:meth:`~mmteleop.state_rows.RowPacker.pack_many`: the shared
+state ring's layout, float64, exact), and a thread hands blocks of up to
+:data:`BLOCK_STATES` states to a pipe (a partial block after :data:`BLOCK_PERIOD`).
+The child (:mod:`~mmteleop.io.recorder_child`) gives each block to a plain
+``Recorder`` (:meth:`~mmteleop.io.recorder.Recorder.write_block`), which encodes the
+JSON straight from the rows and writes, compresses and flushes as in the caller's
+process: every channel's messages are the same bytes at the same log times
 (tests/test_recorder_process.py), and the encoding's CPU, a third of a headless step
 (docs/performance.md), is spent on the other core.
 
@@ -16,7 +18,9 @@ another length or type, a state of another class) goes whole, pickled, in its pl
 the order; raw device samples (``/master/raw``) are forwarded the same way.
 
 The child is forked (:func:`available`: Linux): it inherits the metadata and the channels
-(the Foxglove robot) without pickling, and starts in milliseconds. If the caller's
+(the Foxglove robot) without pickling, and starts in milliseconds. With
+``start="spawn"`` it is a fresh interpreter given them pickled (0.2-0.9 s to start), which
+spares the caller the copy-on-write page faults a fork costs it afterwards. If the caller's
 process dies, the child sees the pipe close, finishes the file and exits; if the child
 dies, :attr:`ProcessRecorder.error` says so, and what it flushed stays readable.
 :func:`open_recorder` is what the library records with: this recorder for a paced
@@ -35,6 +39,7 @@ import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
+from multiprocessing.connection import Connection
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -78,7 +83,122 @@ class _ForwardedMasterRaw(MasterRawChannel):
         self._send(("raw", int(index), sample))
 
 
-class ProcessRecorder:
+class _ChildEnd:
+    """The child's end of a :class:`ProcessRecorder`: its exit, its replies and the
+    status it publishes (set up by :class:`ProcessRecorder`)."""
+
+    _pid: int
+    _popen: subprocess.Popen[bytes] | None
+    _exitcode: int | None
+    child_cpu: float | None
+    _reap_lock: threading.Lock
+    _status: Connection
+    _shared: mmap.mmap
+    _counters: np.ndarray
+    _send_error: str | None
+    _closed: bool
+    _final: dict[str, Any] | None
+    _identity: tuple[int, int]
+    _path: Path
+    _n_handed: int
+    _n_throttled: int
+
+    def _reap(self, block: bool) -> int | None:
+        """The child's exit code once it ended (reaped here), else None."""
+        with self._reap_lock:
+            if self._exitcode is None:
+                try:
+                    pid, status, usage = os.wait4(self._pid, 0 if block else os.WNOHANG)
+                except ChildProcessError:  # reaped elsewhere
+                    self._exitcode = -1
+                else:
+                    if pid:
+                        self._exitcode = os.waitstatus_to_exitcode(status)
+                        self.child_cpu = usage.ru_utime + usage.ru_stime
+                        if self._popen is not None:  # reaped here, not by subprocess
+                            self._popen.returncode = self._exitcode
+            return self._exitcode
+
+    def _wait_reply(self, timeout: float | None) -> tuple[Any, Any]:
+        """The child's next status message, or ``("error", why)`` if it ended without one."""
+        give_up = None if timeout is None else time.monotonic() + timeout
+        conn = self._status
+        while give_up is None or time.monotonic() < give_up:
+            try:
+                if conn.poll(0.05):
+                    reply = conn.recv()
+                    return reply[0], reply[1]
+            except (EOFError, OSError):
+                break
+        code = self._reap(block=False)
+        return "error", ("the recorder process did not start in time" if code is None
+                         else f"the recorder process ended (exit code {code})")
+
+    # ------------------------------------------------------------------ status
+
+    def _live(self) -> dict[str, Any]:
+        counters = dict(zip(COUNTERS, self._counters.tolist(), strict=True))
+        error = self._send_error or read_error(self._shared)
+        if error is None and not self._closed and self._reap(block=False) is not None:
+            error = (f"recording to {self._path} stopped: the recorder process ended "
+                     f"(exit code {self._exitcode})")
+        return {"n_written": int(counters["n_written"]),
+                "bytes_written": int(counters["bytes_written"]),
+                "elapsed": counters["elapsed"], "n_encoded": int(counters["n_encoded"]),
+                "error": error}
+
+    def _get(self, name: str) -> Any:
+        final = self._final
+        return (final if final is not None else self._live())[name]
+
+    @property
+    def identity(self) -> tuple[int, int]:
+        """``(st_dev, st_ino)`` of the file the child created."""
+        return self._identity
+
+    @property
+    def path(self) -> Path:
+        """The recording file."""
+        return self._path
+
+    @property
+    def n_written(self) -> int:
+        """Number of state messages flushed to the file so far."""
+        return int(self._get("n_written"))
+
+    @property
+    def bytes_written(self) -> int:
+        """Size of the file so far [bytes]."""
+        return int(self._get("bytes_written"))
+
+    @property
+    def elapsed(self) -> float:
+        """Simulated time [s] covered by the states flushed so far (see ``Recorder``)."""
+        return float(self._get("elapsed"))
+
+    @property
+    def backlog(self) -> int:
+        """States handed to :meth:`write` and not yet encoded by the child."""
+        return max(0, self._n_handed - int(self._get("n_encoded")))
+
+    @property
+    def n_throttled(self) -> int:
+        """How often :meth:`write` had to wait for the pipe."""
+        return self._n_throttled
+
+    @property
+    def error(self) -> str | None:
+        """Why writing stopped (one line), or None while all is well."""
+        error = self._get("error")
+        return None if error is None else str(error)
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._closed
+
+
+class ProcessRecorder(_ChildEnd):
     """A :class:`~mmteleop.io.recorder.Recorder` in a child process (see the module doc).
 
     Takes the same arguments and offers the same interface; ``pace`` is accepted and
@@ -320,102 +440,6 @@ class ProcessRecorder:
         finally:
             with contextlib.suppress(OSError):
                 self._rows.close()
-
-    # ------------------------------------------------------------------ the child's end
-
-    def _reap(self, block: bool) -> int | None:
-        """The child's exit code once it ended (reaped here), else None."""
-        with self._reap_lock:
-            if self._exitcode is None:
-                try:
-                    pid, status, usage = os.wait4(self._pid, 0 if block else os.WNOHANG)
-                except ChildProcessError:  # reaped elsewhere
-                    self._exitcode = -1
-                else:
-                    if pid:
-                        self._exitcode = os.waitstatus_to_exitcode(status)
-                        self.child_cpu = usage.ru_utime + usage.ru_stime
-                        if self._popen is not None:  # reaped here, not by subprocess
-                            self._popen.returncode = self._exitcode
-            return self._exitcode
-
-    def _wait_reply(self, timeout: float | None) -> tuple[Any, Any]:
-        """The child's next status message, or ``("error", why)`` if it ended without one."""
-        give_up = None if timeout is None else time.monotonic() + timeout
-        conn = self._status
-        while give_up is None or time.monotonic() < give_up:
-            try:
-                if conn.poll(0.05):
-                    reply = conn.recv()
-                    return reply[0], reply[1]
-            except (EOFError, OSError):
-                break
-        code = self._reap(block=False)
-        return "error", ("the recorder process did not start in time" if code is None
-                         else f"the recorder process ended (exit code {code})")
-
-    # ------------------------------------------------------------------ status
-
-    def _live(self) -> dict[str, Any]:
-        counters = dict(zip(COUNTERS, self._counters.tolist(), strict=True))
-        error = self._send_error or read_error(self._shared)
-        if error is None and not self._closed and self._reap(block=False) is not None:
-            error = (f"recording to {self._path} stopped: the recorder process ended "
-                     f"(exit code {self._exitcode})")
-        return {"n_written": int(counters["n_written"]),
-                "bytes_written": int(counters["bytes_written"]),
-                "elapsed": counters["elapsed"], "n_encoded": int(counters["n_encoded"]),
-                "error": error}
-
-    def _get(self, name: str) -> Any:
-        final = self._final
-        return (final if final is not None else self._live())[name]
-
-    @property
-    def identity(self) -> tuple[int, int]:
-        """``(st_dev, st_ino)`` of the file the child created."""
-        return self._identity
-
-    @property
-    def path(self) -> Path:
-        """The recording file."""
-        return self._path
-
-    @property
-    def n_written(self) -> int:
-        """Number of state messages flushed to the file so far."""
-        return int(self._get("n_written"))
-
-    @property
-    def bytes_written(self) -> int:
-        """Size of the file so far [bytes]."""
-        return int(self._get("bytes_written"))
-
-    @property
-    def elapsed(self) -> float:
-        """Simulated time [s] covered by the states flushed so far (see ``Recorder``)."""
-        return float(self._get("elapsed"))
-
-    @property
-    def backlog(self) -> int:
-        """States handed to :meth:`write` and not yet encoded by the child."""
-        return max(0, self._n_handed - int(self._get("n_encoded")))
-
-    @property
-    def n_throttled(self) -> int:
-        """How often :meth:`write` had to wait for the pipe."""
-        return self._n_throttled
-
-    @property
-    def error(self) -> str | None:
-        """Why writing stopped (one line), or None while all is well."""
-        error = self._get("error")
-        return None if error is None else str(error)
-
-    @property
-    def closed(self) -> bool:
-        """Whether :meth:`close` was called."""
-        return self._closed
 
 
 RECORDER_ENV = "MMTELEOP_RECORDER"
