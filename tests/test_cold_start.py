@@ -8,6 +8,7 @@ so the cache other processes share is neither read nor touched.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import signal
@@ -84,6 +85,46 @@ class Served:
         took = time.monotonic() - t0
         self._reader.join(10)
         return took
+
+
+@pytest.fixture()
+def compiled_kernel() -> None:
+    """Not the session's compile (conftest.py): this test compiles in a child of its own.
+
+    In a clean clone conftest.py runs this test first and :func:`_share` hands its compile
+    to the suite, so the kernel compiles once per run, not twice.
+    """
+
+
+def _numba_folder(source_dir: Path) -> str:
+    """The folder under ``NUMBA_CACHE_DIR`` that numba (0.5x-0.6x) gives the functions of
+    ``source_dir``: its name and the SHA-1 of its absolute path."""
+    path = os.path.abspath(source_dir)
+    return f"{os.path.basename(path)}_{hashlib.sha1(path.encode()).hexdigest()}"
+
+
+def _share(cache: Path) -> int:
+    """Copy what a served child compiled into ``cache`` (its ``NUMBA_CACHE_DIR``) to where
+    this session's numba looks (``NUMBA_CACHE_DIR`` if set, else each source folder's
+    ``__pycache__``), for the repository's sources, never over a file already there.
+    An index holds its source file's time stamp and the CPU, not the folder: numba loads
+    the copies. Returns the number of files copied."""
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    copied = 0
+    for source_dir in sorted({f.parent for f in REPO.glob("[am]*/**/*.py")}):
+        folder = cache / _numba_folder(source_dir)
+        if not folder.is_dir():
+            continue
+        target = Path(root) / folder.name if root else source_dir / "__pycache__"
+        target.mkdir(parents=True, exist_ok=True)
+        # Data files first, each index last: an index never names a file not yet there.
+        for f in sorted(folder.iterdir(), key=lambda f: f.suffix == ".nbi"):
+            if f.suffix in (".nbi", ".nbc") and not (target / f.name).exists():
+                tmp = target / f".{f.name}.{os.getpid()}.tmp"
+                tmp.write_bytes(f.read_bytes())
+                tmp.replace(target / f.name)
+                copied += 1
+    return copied
 
 
 def _recorded(record: Path) -> int:
@@ -178,6 +219,7 @@ def test_a_cold_start_serves_the_page_at_once_then_the_loop_runs(tmp_path: Path)
     assert served.proc.returncode == 0, out
     assert "Traceback" not in out, out
     assert not read_recording(record).truncated
+    print(f"{_share(cache)} cache files shared with the session (conftest.py)")
 
 
 def _compile_fails() -> float:
