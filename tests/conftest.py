@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from typing import Any
+
 import pytest
 
 from mmteleop.control._compile import cache_cold, kernels
@@ -29,3 +32,72 @@ def compiled_kernel() -> None:
     subprocesses' start-up (which tests wait for with timeouts): they load the cache.
     """
     kernels()
+
+
+class BrowserPool:
+    """Headless Chromium instances kept for the whole session (Playwright's driver started
+    once, each browser launched once), handed out by ``test_app_browser.launch``.
+
+    A test gets browser 0, 1, ... in the order it asks (distinct browsers: one GPU process
+    per simulated user); at its end every context it opened there is closed, so the next
+    test starts from a browser without pages, cookies or storage. A browser that crashed
+    or was closed is launched again.
+    """
+
+    def __init__(self, executable: str, args: list[str]) -> None:
+        self._executable, self._args = executable, args
+        self._manager: Any = None
+        self._pw: Any = None
+        self._browsers: list[Any] = []
+
+    def get(self, k: int) -> Any:
+        """Browser ``k`` of the pool (launched on first use)."""
+        if self._pw is None:
+            from playwright.sync_api import sync_playwright
+
+            self._manager = sync_playwright()
+            self._pw = self._manager.start()
+        while len(self._browsers) <= k:
+            self._browsers.append(None)
+        b = self._browsers[k]
+        if b is None or not b.is_connected():
+            b = self._pw.chromium.launch(executable_path=self._executable, headless=True,
+                                         args=self._args)
+            self._browsers[k] = b
+        return b
+
+    def release(self, k: int) -> None:
+        """Close every context browser ``k`` has (what a test opened there)."""
+        b = self._browsers[k] if k < len(self._browsers) else None
+        if b is None:
+            return
+        try:
+            for context in list(b.contexts):
+                context.close()
+        except Exception:  # a crashed browser: relaunched by the next get
+            self._browsers[k] = None
+
+    def close(self) -> None:
+        """Close every browser and stop Playwright's driver."""
+        for b in self._browsers:
+            if b is not None:
+                try:
+                    b.close()
+                except Exception:
+                    pass
+        self._browsers = []
+        if self._manager is not None:
+            self._manager.__exit__(None, None, None)
+        self._manager = self._pw = None
+
+
+@pytest.fixture(scope="session")
+def browser_pool() -> Iterator[BrowserPool]:
+    """The session's :class:`BrowserPool` (nothing is started until a test asks)."""
+    from test_app_browser import CHROMIUM, CHROMIUM_ARGS
+
+    pool = BrowserPool(str(CHROMIUM), CHROMIUM_ARGS)
+    try:
+        yield pool
+    finally:
+        pool.close()

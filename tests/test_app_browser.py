@@ -27,6 +27,8 @@ CHROMIUM_ARGS = [
     "--disable-background-networking",
     "--disable-component-update",
     "--no-first-run",
+    "--disable-accelerated-2d-canvas",  # (the plots' 2D canvases: in software, at once)
+    "--disable-gpu-rasterization",
 ]
 ARTIFACTS = REPO / "test-artifacts"
 
@@ -71,26 +73,25 @@ def _wait_for_port(port: int, timeout: float = 60.0, proc: subprocess.Popen | No
 
 
 @pytest.fixture()
-def launch() -> Iterator[Any]:
+def launch(browser_pool: Any) -> Iterator[Any]:
     """Factory of headless Chromium instances (one per simulated user: separate GPU
-    processes, so one page's software rendering does not starve the other's)."""
+    processes, so one page's software rendering does not starve the other's).
+
+    The browsers are the session's (``browser_pool`` of conftest.py: launched once, not
+    per test); what a test opened in them is closed when it ends."""
     _require_chromium()
-    sync_api = pytest.importorskip("playwright.sync_api")
-    browsers: list[Any] = []
-    with sync_api.sync_playwright() as pw:
+    pytest.importorskip("playwright.sync_api")
+    handed: list[int] = []
 
-        def new_browser() -> Any:
-            b = pw.chromium.launch(
-                executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
-            )
-            browsers.append(b)
-            return b
+    def new_browser() -> Any:
+        handed.append(len(handed))
+        return browser_pool.get(handed[-1])
 
-        try:
-            yield new_browser
-        finally:
-            for b in browsers:
-                b.close()
+    try:
+        yield new_browser
+    finally:
+        for k in handed:
+            browser_pool.release(k)
 
 
 def _open(browser: Any, port: int, size: tuple[int, int] = (1600, 1000),

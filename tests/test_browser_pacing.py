@@ -32,9 +32,12 @@ def _require_chromium() -> None:
     pytest.skip(f"{CHROMIUM} is not installed")
 
 
-def test_a_throttled_browser_stays_within_its_own_pace_of_the_server() -> None:
+def test_a_throttled_browser_stays_within_its_own_pace_of_the_server(browser_pool: Any) -> None:
     _require_chromium()
     pytest.importorskip("playwright.sync_api")
+    # page_delays runs a Playwright of its own: one per thread, so the session's browsers
+    # (conftest.py) are closed first (the next browser test launches them again).
+    browser_pool.close()
     from mmteleop_app.browser_bench import page_delays
     from mmteleop_app.served_bench import _Mover, free_port
     from mmteleop_app.teleop import TeleopApp, default_loop
