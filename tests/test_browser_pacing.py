@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 CHROMIUM = Path("/usr/bin/chromium")  # as tests/test_app_browser.py
-SECONDS = 24.0
+SECONDS = 20.0
 """How long the throttled page is watched [s] (>= 20 s: a backlog would grow)."""
 THROTTLE = 6.0
 
