@@ -49,22 +49,32 @@ class BrowserPool:
         self._manager: Any = None
         self._pw: Any = None
         self._browsers: list[Any] = []
+        self._own: dict[str, Any] = {}
 
-    def get(self, k: int) -> Any:
-        """Browser ``k`` of the pool (launched on first use)."""
+    def _launch(self, b: Any) -> Any:
+        """``b`` if it is still connected, else a new browser."""
+        if b is not None and b.is_connected():
+            return b
         if self._pw is None:
             from playwright.sync_api import sync_playwright
 
             self._manager = sync_playwright()
             self._pw = self._manager.start()
+        return self._pw.chromium.launch(executable_path=self._executable, headless=True,
+                                        args=self._args)
+
+    def get(self, k: int) -> Any:
+        """Browser ``k`` of the pool (launched on first use)."""
         while len(self._browsers) <= k:
             self._browsers.append(None)
-        b = self._browsers[k]
-        if b is None or not b.is_connected():
-            b = self._pw.chromium.launch(executable_path=self._executable, headless=True,
-                                         args=self._args)
-            self._browsers[k] = b
-        return b
+        self._browsers[k] = self._launch(self._browsers[k])
+        return self._browsers[k]
+
+    def own(self, key: str) -> Any:
+        """A browser of its own for ``key`` (a module's shared page: never one of
+        :meth:`get`'s, whose contexts each test's end closes)."""
+        self._own[key] = self._launch(self._own.get(key))
+        return self._own[key]
 
     def release(self, k: int) -> None:
         """Close every context browser ``k`` has (what a test opened there)."""
@@ -79,13 +89,13 @@ class BrowserPool:
 
     def close(self) -> None:
         """Close every browser and stop Playwright's driver."""
-        for b in self._browsers:
+        for b in [*self._browsers, *self._own.values()]:
             if b is not None:
                 try:
                     b.close()
                 except Exception:
                     pass
-        self._browsers = []
+        self._browsers, self._own = [], {}
         if self._manager is not None:
             self._manager.__exit__(None, None, None)
         self._manager = self._pw = None

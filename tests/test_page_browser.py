@@ -17,6 +17,7 @@ from test_app_browser import (
     SMALL,
     _free_port,
     _open,
+    _require_chromium,
     _row,
     _wait_until,
     launch,  # noqa: F401 - the fixture
@@ -31,6 +32,22 @@ SIZES = (SMALL, (1400, 900))
 def app(tmp_path: Path) -> Iterator[Any]:
     with served_app(tmp_path) as app:
         yield app
+
+
+@pytest.fixture(scope="module")
+def operator_page(browser_pool: Any, tmp_path_factory: pytest.TempPathFactory
+                  ) -> Iterator[tuple[Any, Any]]:
+    """(app, page): one served app and its operator's page (SMALL), shared by the tests
+    that need nothing else (a page load is the most of such a test under SwiftShader)."""
+    _require_chromium()
+    pytest.importorskip("playwright.sync_api")
+    with served_app(tmp_path_factory.mktemp("operator")) as app:
+        page = _open(browser_pool.own("test_page_browser"), app.port, SMALL)
+        try:
+            assert _wait_until(lambda: app.seat.operator is not None)
+            yield app, page
+        finally:
+            page.context.close()
 
 
 _BOX_JS = """e => { const b = e.getBoundingClientRect();
@@ -284,11 +301,10 @@ def _to_pixels(page: Any, view: View, points: np.ndarray) -> np.ndarray:
                             y0 + 0.5 * (1.0 - ndc[:, 1]) * (y1 - y0)])
 
 
-def test_the_gizmo_moves_the_target_along_world_axes(launch: Any, app: Any) -> None:  # noqa: F811
+def test_the_gizmo_moves_the_target_along_world_axes(operator_page: tuple[Any, Any]) -> None:
     from test_app_browser import _dismiss_notifications
 
-    page = _open(launch(), app.port, SMALL)
-    assert _wait_until(lambda: app.seat.operator is not None)
+    app, page = operator_page
     client = app.server.get_clients()[app.seat.operator]
     assert _wait_until(lambda: _frames(client, _robot_points(app))), _camera_story(
         app, _robot_points(app))
@@ -311,7 +327,6 @@ def test_the_gizmo_moves_the_target_along_world_axes(launch: Any, app: Any) -> N
     p1 = app.loop.command.p_world_target
     assert p1[1] == pytest.approx(p0[1], abs=1e-9) and p1[2] == pytest.approx(p0[2], abs=1e-9)
     np.testing.assert_allclose(app.loop.command.q_world_target, q0)  # Move keeps it
-    page.close()
 
 
 def _box_state(box: Any) -> Any:
@@ -321,11 +336,10 @@ def _box_state(box: Any) -> Any:
                         "!!window.mmteleopBoxes]")
 
 
-def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) -> None:  # noqa: F811
+def test_eps_box_clamps_a_negative_and_reverts_garbage(operator_page: tuple[Any, Any]) -> None:
     from test_app_browser import _eps_input, _reads, _type
 
-    page = _open(launch(), app.port, SMALL)
-    assert _wait_until(lambda: app.seat.operator is not None)
+    app, page = operator_page
     box = _eps_input(page)
     _type(box, 0.6)
     assert _wait_until(lambda: app.loop.command.eps == pytest.approx(0.6))
@@ -354,7 +368,6 @@ def test_eps_box_clamps_a_negative_and_reverts_garbage(launch: Any, app: Any) ->
     assert _wait_until(lambda: _reads(box, 0.45))
     box.press("Tab")
     assert _reads(box, 0.45) and app.loop.command.eps == pytest.approx(0.45)
-    page.close()
 
 
 def test_viewer_number_boxes_are_read_only_and_say_who_operates(
