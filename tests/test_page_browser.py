@@ -302,9 +302,14 @@ def _to_pixels(page: Any, view: View, points: np.ndarray) -> np.ndarray:
 
 
 def test_the_gizmo_moves_the_target_along_world_axes(operator_page: tuple[Any, Any]) -> None:
+    drag_the_gizmo(*operator_page)
+
+
+def drag_the_gizmo(app: Any, page: Any) -> None:
+    """Pull the gizmo's world-x arrow on ``page`` (the operator's, of ``app``): the target
+    moves along world x only (also test_served_process.py's, with the loop's process)."""
     from test_app_browser import _dismiss_notifications
 
-    app, page = operator_page
     client = app.server.get_clients()[app.seat.operator]
     assert _wait_until(lambda: _frames(client, _robot_points(app))), _camera_story(
         app, _robot_points(app))

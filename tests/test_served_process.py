@@ -23,7 +23,7 @@ from test_app_browser import (  # noqa: F401 (launch: a fixture)
     _wait_until,
     launch,
 )
-from test_page_browser import test_the_gizmo_moves_the_target_along_world_axes as _gizmo
+from test_page_browser import drag_the_gizmo
 
 from mmteleop.io.recording import read_recording
 from mmteleop.runtime import RemoteLoop
@@ -37,7 +37,10 @@ def app(tmp_path: Path) -> Iterator[Any]:
 
 
 def test_the_gizmo_drives_a_loop_in_its_own_process(launch: Any, app: Any) -> None:  # noqa: F811
-    _gizmo(launch, app)
+    page = _open(launch(), app.port, SMALL)
+    assert _wait_until(lambda: app.seat.operator is not None)
+    drag_the_gizmo(app, page)
+    page.close()
 
 
 def test_eps_record_download_then_the_loop_process_dies(
