@@ -179,31 +179,41 @@ def _speed_box(page: Any, app: Any, view: Any, floor: np.ndarray) -> None:
     assert _wait_until(lambda: channel.integrator.settings.speed == 0.25)
 
 
+NEAR = 0.05
+"""A history sample this close above the typed x [m] ran the typed target."""
+
+
 def _box_while_driving(page: Any, app: Any, view: Any, floor: np.ndarray) -> None:
     """The target box set while the gamepad drives: the device carries on from the
     typed target, never back on the old track. Judged from the loop's own history of
-    targets (every step), not from polls that a loaded machine may space out: after the
-    first step that ran the typed target, no step's target jumps forward by more than
-    one device integration can move it (speed x ``max_dt`` = 0.25 m), where a jump back
-    to the old track would be >= 0.3 m."""
+    targets (one sample every 8 steps), not from polls that a loaded machine may space
+    out: from the first sample after the typing that is near the typed target (within
+    5 cm: the device moves it on by about 1 cm between two samples, and may do so
+    before a sample takes the typed value itself; the old track is 0.3 m away), no
+    sample's target jumps forward by more than one device integration can move it
+    (speed x ``max_dt`` = 0.25 m), where a jump back to the old track would be >= 0.3 m."""
     start = _released(view)
     _pad(page, [0, -1, 0, 0], lt=1.0)
     assert _wait_until(lambda: np.linalg.norm(_target(app) - start) > 0.03)
     typed_x = round(float(_target(app)[0]) - 0.3, 2)  # back against the motion (+x)
     assert floor[0] > 0.5
+    t_typed = float(app.loop.latest.t)  # the samples that count come after this
     _type(_row(page, "Target [m]").locator("input").first, typed_x)
 
+    def since_typed() -> np.ndarray:
+        snap = app.loop.history.snapshot()
+        return snap.p_world_target[snap.t >= t_typed, 0]
+
     def ran_typed() -> bool:
-        x = app.loop.history.snapshot().p_world_target[:, 0]
-        return bool(np.any(np.abs(x - typed_x) < 1e-9))
+        return bool(np.any(since_typed() < typed_x + NEAR))
 
     assert _wait_until(ran_typed)
     # It carries on from there: forward again, past the typed x.
     assert _wait_until(lambda: float(_target(app)[0]) > typed_x + 0.06)
     _pad(page, [0, 0, 0, 0], lt=0.0)
     _released(view)
-    x = app.loop.history.snapshot().p_world_target[:, 0]
-    first = int(np.flatnonzero(np.abs(x - typed_x) < 1e-9)[0])
+    x = since_typed()
+    first = int(np.flatnonzero(x < typed_x + NEAR)[0])
     after = x[first:]
     jump = float(np.max(np.diff(after))) if after.size > 1 else 0.0
     assert jump < 0.27, (jump, typed_x)  # no jump back to the old track
