@@ -77,15 +77,22 @@ def _record(cls: Callable[..., object], path: Path, states: list[StepState],
     return rec
 
 
-@pytest.mark.parametrize(("dt", "start"), [(0.001, "fork"), (None, "fork"), (0.001, "spawn")])
+@pytest.mark.parametrize(("dt", "start", "paced"), [
+    (0.001, "fork", False), (None, "fork", False), (0.001, "spawn", False),
+    (0.001, "fork", True)])
 def test_the_file_is_the_thread_recorders_message_for_message(
-        states: list[StepState], tmp_path: Path, dt: float | None, start: str) -> None:
+        states: list[StepState], tmp_path: Path, dt: float | None, start: str,
+        paced: bool) -> None:
     """States, Foxglove channels and raw device samples: the same bytes at the same log
     times, with the recorder's own time grid (``dt``) and with the states' own ``t``;
-    with the child forked and spawned (its arguments pickled)."""
+    with the child forked and spawned (its arguments pickled); a flat-out caller's
+    states packed a block at once, a paced one's (``pace``: the served loop) each as it
+    comes."""
     extra = {"channels": [FoxgloveChannels()]} if dt else {}
     thread = _record(Recorder, tmp_path / "thread.mcap", states, dt=dt, **dict(extra))
     extra = {"channels": [FoxgloveChannels()]} if dt else {}
+    if paced:
+        extra["pace"] = lambda need: 0.0
     process = _record(ProcessRecorder, tmp_path / "process.mcap", states, dt=dt,
                       start=start, **dict(extra))
     a, b = _messages(tmp_path / "thread.mcap"), _messages(tmp_path / "process.mcap")

@@ -220,7 +220,11 @@ class ProcessRecorder(_ChildEnd):
         start_ns: int | None = None, channels: Sequence[ExtraChannels] = (),
         state_class: type[StepState] = StepState, start: str = "fork",
     ) -> None:
-        del pace  # the child's recorder needs none: it shares no GIL with the caller
+        # The child's recorder needs no pace (it shares no GIL with the caller). A paced
+        # caller (the served loop) packs each state as it comes, so that no step packs a
+        # whole block (256 states: ~1 ms) nor waits for the sender packing one; a
+        # flat-out caller packs a block at once (pack_many: cheaper a state).
+        self._by_block = pace is None
         if not available():
             raise RecordingError("recording in a process of its own needs Linux (fork)")
         self._path = Path(path)
@@ -286,7 +290,8 @@ class ProcessRecorder(_ChildEnd):
         try:
             with self._lock:
                 self._n_handed += 1
-                if type(state) is self._state_class and self._packer is not None:
+                if (self._by_block and type(state) is self._state_class
+                        and self._packer is not None):
                     # kept as it is (a state is never changed after it is written), and
                     # packed with its block: half the cost of a pack each
                     pending = self._pending
