@@ -1,10 +1,11 @@
 """A recorder in a process of its own: recording costs the caller a copy of the state.
 
 :class:`ProcessRecorder` is a :class:`~mmteleop.io.recorder.Recorder` run in a child
-process (issue 24). Its :meth:`~ProcessRecorder.write` keeps the state (a state is not
-changed after it is written, as the thread recorder also assumes) and packs each block
-at once into rows' bytes (:meth:`~mmteleop.state_rows.RowPacker.pack_many`: the shared
-state ring's layout, float64, exact), and a thread hands blocks of up to
+process (issue 24). Its :meth:`~ProcessRecorder.write` packs the state into its row's
+bytes (the shared state ring's layout, float64, exact): a paced caller's (the served
+loop) at once, a flat-out caller's with its block, kept until then (a state is not
+changed after it is written, as the thread recorder also assumes) and packed at once
+(:meth:`~mmteleop.state_rows.RowPacker.pack_many`); a thread hands blocks of up to
 :data:`BLOCK_STATES` states to a pipe (a partial block after :data:`BLOCK_PERIOD`).
 The child (:mod:`~mmteleop.io.recorder_child`) gives each block to a plain
 ``Recorder`` (:meth:`~mmteleop.io.recorder.Recorder.write_block`), which encodes the
