@@ -150,7 +150,6 @@ class ControlLoop(Calls):
 
         self._latest: StepState = initial_state(self.sim, self.inputs.command)
         self._step_count = 0
-        self.resets = 0  # resets that took effect (the history restarts each time)
         self.history_from = 0  # the step count at the last reset (the history's start)
         self.recording_from = 0  # the step count when the last recording started
         self._step_cond = threading.Condition()
@@ -320,7 +319,6 @@ class ControlLoop(Calls):
         taken = self.inputs.take(float(self._latest.eps))
         if taken.reset_state is not None:
             self._latest = taken.reset_state
-            self.resets += 1
             self.history_from = self._step_count
             self.history.clear()
             self.ghosts.reset()
